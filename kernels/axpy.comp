@@ -1,0 +1,24 @@
+#version 450
+// scale: y[i] = alpha * x[i];  axpy: y[i] += alpha * x[i].
+//! variant scale: SCALE
+//! variant accumulate: ACCUMULATE
+#include "common.glsl"
+layout(local_size_x = WG_SIZE) in;
+
+layout(set = 0, binding = 0) readonly buffer X { float x[]; };
+#if defined(ACCUMULATE)
+layout(set = 0, binding = 1) buffer Y { float y[]; };
+#else
+layout(set = 0, binding = 1) writeonly buffer Y { float y[]; };
+#endif
+layout(push_constant) uniform Push { uint n; float alpha; } p;
+
+void main() {
+    uint i = linear_index();
+    if (i >= p.n) return;
+#if defined(ACCUMULATE)
+    y[i] = fma(p.alpha, x[i], y[i]);
+#else
+    y[i] = p.alpha * x[i];
+#endif
+}

@@ -1,0 +1,65 @@
+//! Runs every registered kernel check and prints one row per (kernel, shape): the
+//! device result against the f64 CPU reference. Exits non-zero if any check fails.
+
+use clap::Parser;
+use mvrefine::check;
+use mvrefine::vk::Context;
+use std::process::ExitCode;
+use std::time::Instant;
+
+#[derive(Parser)]
+#[command(name = "kernel-test", about = "Numeric checks of every kernel against its f64 CPU reference")]
+struct Args {
+    /// Run only the checks whose kernel name contains this.
+    #[arg(long)]
+    filter: Option<String>,
+    /// List the registered checks and exit.
+    #[arg(long)]
+    list: bool,
+    /// Test-only: perturb the device result of this check, to show that a wrong
+    /// kernel makes kernel-test fail.
+    #[arg(long, hide = true)]
+    perturb: Option<String>,
+}
+
+fn main() -> ExitCode {
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
+    let args = Args::parse();
+    if args.list {
+        for c in check::CHECKS {
+            println!("{:<18} shapes {:?}", c.name, c.shapes);
+        }
+        return ExitCode::SUCCESS;
+    }
+    let started = Instant::now();
+    let ctx = match Context::new() {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let stats = ctx.pipeline_stats();
+    println!("device: {} ({}), validation {}", ctx.info().name, ctx.info().driver_info, if ctx.validation_enabled() { "on" } else { "off" });
+    match &stats.cache_file {
+        Some(f) => println!("pipeline cache: {} ({} bytes loaded)", f.display(), stats.loaded_bytes),
+        None => println!("pipeline cache: off"),
+    }
+    println!("{}", check::header());
+    let rows = check::run(&ctx, args.filter.as_deref(), args.perturb.as_deref(), |row| println!("{}", check::format_row(row)));
+    let failed = rows.iter().filter(|r| !r.passed()).count();
+    let stats = ctx.pipeline_stats();
+    println!(
+        "{} passed, {} failed; {} pipelines created in {:.2} s; total {:.2} s",
+        rows.len() - failed,
+        failed,
+        stats.created,
+        stats.creation_seconds,
+        started.elapsed().as_secs_f64()
+    );
+    if rows.is_empty() {
+        eprintln!("error: no check matches --filter {:?}", args.filter.unwrap_or_default());
+        return ExitCode::FAILURE;
+    }
+    if failed > 0 { ExitCode::FAILURE } else { ExitCode::SUCCESS }
+}

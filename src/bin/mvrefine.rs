@@ -1,0 +1,53 @@
+//! The mvrefine command line.
+
+use clap::{Parser, Subcommand};
+use mvrefine::vk::{self, Context};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(name = "mvrefine", version, about = "Corrects 3-D reconstructions from multiple rendered views (Vulkan compute engine)")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Lists every Vulkan device, the one chosen, and the limits and features the engine uses.
+    Info,
+}
+
+fn main() -> ExitCode {
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Info => info(),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn info() -> mvrefine::Result<()> {
+    let devices = vk::list_devices()?;
+    println!("Vulkan devices seen:");
+    for d in &devices {
+        println!("  {}", d.summary());
+    }
+    let ctx = Context::new()?;
+    let chosen = ctx.info();
+    println!("\nchosen: [{}] {} (set MVREFINE_DEVICE=<index or name> to choose another)", chosen.index, chosen.name);
+    println!("{}", chosen.limits_report());
+    let stats = ctx.pipeline_stats();
+    match &stats.cache_file {
+        Some(f) => println!("  pipeline cache             {} ({} bytes loaded)", f.display(), stats.loaded_bytes),
+        None => println!("  pipeline cache             off"),
+    }
+    println!("  validation layer           {}", if ctx.validation_enabled() { "on" } else { "off (MVREFINE_VALIDATE=1 turns it on)" });
+    println!("  kernels built in           {}", mvrefine::kernels::KERNELS.len());
+    Ok(())
+}

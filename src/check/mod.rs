@@ -1,0 +1,196 @@
+//! The numeric checks of every kernel: random inputs in [-1, 1] from a fixed seed, at
+//! several shapes (odd ones included), device result against the f64 CPU reference.
+//! [`CHECKS`] is the single list; `kernel-test` and `cargo test` both run it.
+
+mod tolerance;
+
+pub use tolerance::Tolerance;
+
+use crate::error::{Error, Result};
+use crate::ops;
+use crate::vk::Context;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::fmt::Write as _;
+use std::time::Instant;
+
+/// Seed of every check's inputs (mixed with the check's name and shape, so that each
+/// row gets the same inputs whatever `--filter` selects).
+pub const SEED: u64 = 0x6d76_7265_6669_6e65;
+
+/// Element-wise shapes: one element, 7×13, a workgroup multiple and one past it, an
+/// NCHW image of odd sides, and a network-sized feature map.
+const ELEMENTWISE: &[&[usize]] = &[&[1], &[7, 13], &[256], &[257], &[1, 3, 7, 13], &[2, 16, 48, 144]];
+/// Adds a tensor needing more than 65535 workgroups, i.e. a 2-D grid.
+const ELEMENTWISE_LARGE: &[&[usize]] = &[&[1], &[7, 13], &[256], &[257], &[1, 3, 7, 13], &[65535 * 256 + 1]];
+/// Sums: lengths around a workgroup's 1024 elements and ones that need several passes.
+const REDUCTION: &[&[usize]] = &[&[1], &[7, 13], &[1024], &[1025], &[300_001], &[4, 8, 48, 144]];
+
+pub struct Check {
+    /// The kernel this check is about (`--filter` matches a substring of it).
+    pub name: &'static str,
+    pub shapes: &'static [&'static [usize]],
+    pub run: fn(&mut CheckCx<'_>, &[usize]) -> Result<Comparison>,
+}
+
+pub static CHECKS: &[Check] = &[
+    Check { name: "fill", shapes: ELEMENTWISE_LARGE, run: ops::fill::check },
+    Check { name: "copy", shapes: ELEMENTWISE_LARGE, run: ops::copy::check },
+    Check { name: "binary_add", shapes: ELEMENTWISE, run: ops::binary::check_add },
+    Check { name: "binary_mul", shapes: ELEMENTWISE, run: ops::binary::check_mul },
+    Check { name: "axpy_scale", shapes: ELEMENTWISE, run: ops::scale::check_scale },
+    Check { name: "axpy_accumulate", shapes: ELEMENTWISE, run: ops::scale::check_axpy },
+    Check { name: "elu", shapes: ELEMENTWISE, run: ops::elu::check_forward },
+    Check { name: "elu_backward", shapes: ELEMENTWISE, run: ops::elu::check_backward },
+    Check { name: "reduce_sum", shapes: REDUCTION, run: ops::reduce::check },
+];
+
+/// What a check's body gets: the context, its random inputs, and the comparison.
+pub struct CheckCx<'a> {
+    pub ctx: &'a Context,
+    rng: ChaCha8Rng,
+    perturb: bool,
+}
+
+/// Device result against the reference.
+#[derive(Clone, Debug)]
+pub struct Comparison {
+    pub max_abs: f64,
+    /// Largest |got − want| / |want| over elements with want ≠ 0.
+    pub max_rel: f64,
+    pub worst_index: usize,
+    pub tolerance: Tolerance,
+    pub passed: bool,
+}
+
+impl CheckCx<'_> {
+    /// `n` values uniform in [-1, 1].
+    pub fn uniform(&mut self, n: usize) -> Vec<f32> {
+        (0..n).map(|_| self.rng.random_range(-1.0f32..=1.0)).collect()
+    }
+
+    /// Compares element-wise; `scale[i]` replaces `|want[i]|` in the tolerance.
+    pub fn compare(&self, got: &[f32], want: &[f64], scale: Option<&[f64]>, tolerance: Tolerance) -> Comparison {
+        let mut got = got.to_vec();
+        if self.perturb {
+            // Test-only: a deliberately wrong device result, to show checks can fail.
+            if let Some(first) = got.first_mut() {
+                *first += 1e-3 * (1.0 + first.abs());
+            }
+        }
+        let mut c = Comparison { max_abs: 0.0, max_rel: 0.0, worst_index: 0, tolerance, passed: got.len() == want.len() };
+        let mut worst = -1.0;
+        for (i, (&g, &w)) in got.iter().zip(want).enumerate() {
+            let err = (f64::from(g) - w).abs();
+            let s = scale.map_or(w.abs(), |s| s[i]);
+            let err = if err.is_nan() { f64::INFINITY } else { err };
+            c.max_abs = c.max_abs.max(err);
+            if w != 0.0 {
+                c.max_rel = c.max_rel.max(err / w.abs());
+            }
+            if !tolerance.allows(err, s) {
+                c.passed = false;
+            }
+            let normalised = err / (tolerance.abs + tolerance.rel * s).max(f64::MIN_POSITIVE);
+            if normalised > worst {
+                worst = normalised;
+                c.worst_index = i;
+            }
+        }
+        c
+    }
+}
+
+/// Checks an analytic f64 element-wise backward, `want[i] = dy[i]·f'(x[i])`, against
+/// central differences of the f64 forward `f`. Points within a step of a kink (where
+/// `f` is not differentiable) are skipped.
+pub fn finite_difference_elementwise(op: &str, x: &[f64], dy: &[f64], want: &[f64], f: impl Fn(f64) -> f64) -> Result<()> {
+    let h = Tolerance::FINITE_DIFFERENCE_STEP;
+    for i in 0..x.len() {
+        if x[i].abs() < 2.0 * h {
+            continue;
+        }
+        let numeric = dy[i] * (f(x[i] + h) - f(x[i] - h)) / (2.0 * h);
+        if (numeric - want[i]).abs() > Tolerance::FINITE_DIFFERENCE_AGREEMENT * (1.0 + want[i].abs()) {
+            return Err(Error::Invalid(format!(
+                "{op}: the f64 reference backward disagrees with central differences at element {i} (x = {}): {} vs {numeric}",
+                x[i], want[i]
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// One row of kernel-test's table.
+#[derive(Clone, Debug)]
+pub struct Row {
+    pub check: &'static str,
+    pub shape: Vec<usize>,
+    pub outcome: std::result::Result<Comparison, String>,
+    pub seconds: f64,
+}
+
+impl Row {
+    pub fn passed(&self) -> bool {
+        matches!(&self.outcome, Ok(c) if c.passed)
+    }
+}
+
+/// Runs every check whose name contains `filter`. `perturb` names a check whose device
+/// result is deliberately made wrong (for the test that shows kernel-test fails).
+/// A validation message during a check fails that row.
+pub fn run(ctx: &Context, filter: Option<&str>, perturb: Option<&str>, mut on_row: impl FnMut(&Row)) -> Vec<Row> {
+    let mut rows = Vec::new();
+    for check in CHECKS.iter().filter(|c| filter.is_none_or(|f| c.name.contains(f))) {
+        for &shape in check.shapes {
+            let seed = SEED ^ fnv1a(check.name.as_bytes()) ^ fnv1a(format!("{shape:?}").as_bytes());
+            let mut cx = CheckCx { ctx, rng: ChaCha8Rng::seed_from_u64(seed), perturb: perturb == Some(check.name) };
+            let started = Instant::now();
+            let mut outcome = (check.run)(&mut cx, shape).map_err(|e| e.to_string());
+            let messages = ctx.take_validation_messages();
+            if !messages.is_empty() {
+                outcome = Err(format!("validation: {}", messages.join(" | ")));
+            }
+            let row = Row { check: check.name, shape: shape.to_vec(), outcome, seconds: started.elapsed().as_secs_f64() };
+            on_row(&row);
+            rows.push(row);
+        }
+    }
+    rows
+}
+
+fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3))
+}
+
+pub fn header() -> String {
+    let mut s = String::from("tolerances: an element passes when |got - want| <= abs + rel * scale (scale = |want| unless noted)\n");
+    for t in Tolerance::ALL {
+        let _ = writeln!(s, "  {:<12} abs {:<9.2e} rel {:<9.2e} {}", t.name, t.abs, t.rel, t.why);
+    }
+    let _ = writeln!(
+        s,
+        "  backward references are also checked against central differences (step {:.0e}, agreement {:.0e})",
+        Tolerance::FINITE_DIFFERENCE_STEP,
+        Tolerance::FINITE_DIFFERENCE_AGREEMENT
+    );
+    let _ = write!(s, "{:<18} {:<18} {:>10} {:>10} {:>12} {:>6} {:>8}", "kernel", "shape", "max abs", "max rel", "tolerance", "result", "time");
+    s
+}
+
+pub fn format_row(row: &Row) -> String {
+    let shape = format!("{:?}", row.shape);
+    match &row.outcome {
+        Ok(c) => format!(
+            "{:<18} {:<18} {:>10.2e} {:>10.2e} {:>12} {:>6} {:>7.2}s",
+            row.check,
+            shape,
+            c.max_abs,
+            c.max_rel,
+            c.tolerance.name,
+            if c.passed { "pass" } else { "FAIL" },
+            row.seconds
+        ),
+        Err(e) => format!("{:<18} {:<18} {:>10} {:>10} {:>12} {:>6} {:>7.2}s  {e}", row.check, shape, "-", "-", "-", "FAIL", row.seconds),
+    }
+}

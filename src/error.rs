@@ -1,0 +1,71 @@
+//! The engine's error type. Every failure a user can cause (bad input, a missing
+//! package, a device that lacks a feature) is an `Error` with a message that says what
+//! was expected, never a panic.
+
+use std::path::PathBuf;
+
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    #[error(
+        "no Vulkan loader found ({0}); install one with `apt-get install libvulkan1 mesa-vulkan-drivers` \
+         (or run tools/setup)"
+    )]
+    NoVulkanLoader(String),
+
+    #[error(
+        "no Vulkan 1.2 device with a compute queue found; install a driver, e.g. \
+         `apt-get install mesa-vulkan-drivers` for the lavapipe CPU device (or run tools/setup){0}"
+    )]
+    NoDevice(String),
+
+    #[error("MVREFINE_DEVICE={wanted:?} matches no device; devices seen:\n{seen}")]
+    DeviceNotFound { wanted: String, seen: String },
+
+    #[error(
+        "MVREFINE_VALIDATE=1 but the Khronos validation layer is not installed; \
+         install it with `apt-get install vulkan-validationlayers` (or run tools/setup)"
+    )]
+    NoValidationLayer,
+
+    #[error("Vulkan call {call} failed: {result}")]
+    Vulkan { call: &'static str, result: ash::vk::Result },
+
+    #[error("device memory: {0}")]
+    Memory(#[from] gpu_allocator::AllocationError),
+
+    #[error("{op}: {what}: expected {expected}, got {got}")]
+    Mismatch { op: String, what: String, expected: String, got: String },
+
+    #[error(
+        "{op}: tensor of {bytes} bytes exceeds the device's maximum storage-buffer range of {limit} bytes; \
+         split the work into smaller tensors"
+    )]
+    TooLargeForBinding { op: String, bytes: u64, limit: u64 },
+
+    #[error("kernel {kernel} needs the device feature `{feature}`, which {device} does not have")]
+    MissingFeature { kernel: String, feature: String, device: String },
+
+    #[error("{path}: {message}")]
+    File { path: PathBuf, message: String },
+
+    #[error("{0}")]
+    Invalid(String),
+}
+
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// Turns an `ash` result into an [`Error`] that names the failing call.
+pub(crate) trait VkContext<T> {
+    fn vk(self, call: &'static str) -> Result<T>;
+}
+
+impl<T> VkContext<T> for std::result::Result<T, ash::vk::Result> {
+    fn vk(self, call: &'static str) -> Result<T> {
+        self.map_err(|result| Error::Vulkan { call, result })
+    }
+}
+
+/// Shorthand for a [`Error::Mismatch`].
+pub(crate) fn mismatch(op: &str, what: &str, expected: impl ToString, got: impl ToString) -> Error {
+    Error::Mismatch { op: op.into(), what: what.into(), expected: expected.to_string(), got: got.to_string() }
+}

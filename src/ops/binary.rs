@@ -1,0 +1,82 @@
+//! Element-wise add and multiply of two tensors of the same shape. Backward of add is
+//! the identity on both inputs, of mul `da = dy·b, db = dy·a` (two mul launches).
+
+use crate::check::{CheckCx, Comparison, Tolerance};
+use crate::error::Result;
+use crate::kernels::{ids, KernelId};
+use crate::tensor::{DType, Tensor};
+use crate::vk::Recorder;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BinaryOp {
+    Add,
+    Mul,
+}
+
+impl BinaryOp {
+    fn kernel(self) -> KernelId {
+        match self {
+            BinaryOp::Add => ids::BINARY_ADD,
+            BinaryOp::Mul => ids::BINARY_MUL,
+        }
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            BinaryOp::Add => "add",
+            BinaryOp::Mul => "mul",
+        }
+    }
+
+    pub fn reference(self, a: f64, b: f64) -> f64 {
+        match self {
+            BinaryOp::Add => a + b,
+            BinaryOp::Mul => a * b,
+        }
+    }
+}
+
+/// `out = a op b`; all three f32 with the same shape (`out` may be `a` or `b`).
+pub fn binary_into(rec: &mut Recorder<'_>, op: BinaryOp, a: &Tensor, b: &Tensor, out: &Tensor) -> Result<()> {
+    a.expect_dtype(op.name(), DType::F32)?;
+    a.expect_same(op.name(), b)?;
+    a.expect_same(op.name(), out)?;
+    let n = super::count(a);
+    super::elementwise(rec, op.kernel(), &[a, b, out], bytemuck::bytes_of(&n), n)
+}
+
+pub fn add(rec: &mut Recorder<'_>, a: &Tensor, b: &Tensor) -> Result<Tensor> {
+    let out = rec.tensor(a.dims(), DType::F32)?;
+    binary_into(rec, BinaryOp::Add, a, b, &out)?;
+    Ok(out)
+}
+
+pub fn mul(rec: &mut Recorder<'_>, a: &Tensor, b: &Tensor) -> Result<Tensor> {
+    let out = rec.tensor(a.dims(), DType::F32)?;
+    binary_into(rec, BinaryOp::Mul, a, b, &out)?;
+    Ok(out)
+}
+
+fn check(cx: &mut CheckCx<'_>, dims: &[usize], op: BinaryOp) -> Result<Comparison> {
+    let n = dims.iter().product::<usize>();
+    let (a_data, b_data) = (cx.uniform(n), cx.uniform(n));
+    let a = cx.ctx.tensor_from_f32(dims, &a_data)?;
+    let b = cx.ctx.tensor_from_f32(dims, &b_data)?;
+    let mut rec = cx.ctx.recorder()?;
+    let out = match op {
+        BinaryOp::Add => add(&mut rec, &a, &b)?,
+        BinaryOp::Mul => mul(&mut rec, &a, &b)?,
+    };
+    rec.submit()?;
+    let want: Vec<f64> = a_data.iter().zip(&b_data).map(|(&x, &y)| op.reference(x.into(), y.into())).collect();
+    // Both are correctly rounded in Vulkan: one rounding of the exact result.
+    Ok(cx.compare(&out.download_f32()?, &want, None, Tolerance::ONE_ROUNDING))
+}
+
+pub(crate) fn check_add(cx: &mut CheckCx<'_>, dims: &[usize]) -> Result<Comparison> {
+    check(cx, dims, BinaryOp::Add)
+}
+
+pub(crate) fn check_mul(cx: &mut CheckCx<'_>, dims: &[usize]) -> Result<Comparison> {
+    check(cx, dims, BinaryOp::Mul)
+}

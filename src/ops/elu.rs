@@ -1,0 +1,77 @@
+//! ELU, `y = x` for x > 0 and `α(eˣ − 1)` otherwise, and its backward from the saved
+//! input, `dx = dy` for x > 0 and `dy·α·eˣ` otherwise.
+
+use crate::check::{self, CheckCx, Comparison, Tolerance};
+use crate::error::Result;
+use crate::kernels::ids;
+use crate::tensor::{DType, Tensor};
+use crate::vk::Recorder;
+
+use super::CountAndScalar;
+
+pub const DEFAULT_ALPHA: f32 = 1.0;
+
+pub fn forward_into(rec: &mut Recorder<'_>, x: &Tensor, alpha: f32, y: &Tensor) -> Result<()> {
+    x.expect_dtype("elu", DType::F32)?;
+    x.expect_same("elu", y)?;
+    let n = super::count(x);
+    super::elementwise(rec, ids::ELU, &[x, y], bytemuck::bytes_of(&CountAndScalar { n, value: alpha }), n)
+}
+
+pub fn forward(rec: &mut Recorder<'_>, x: &Tensor, alpha: f32) -> Result<Tensor> {
+    let y = rec.tensor(x.dims(), DType::F32)?;
+    forward_into(rec, x, alpha, &y)?;
+    Ok(y)
+}
+
+/// `dx` from the forward's input `x` and the upstream gradient `dy`.
+pub fn backward_into(rec: &mut Recorder<'_>, x: &Tensor, dy: &Tensor, alpha: f32, dx: &Tensor) -> Result<()> {
+    x.expect_dtype("elu_backward", DType::F32)?;
+    x.expect_same("elu_backward", dy)?;
+    x.expect_same("elu_backward", dx)?;
+    let n = super::count(x);
+    super::elementwise(rec, ids::ELU_BACKWARD, &[x, dy, dx], bytemuck::bytes_of(&CountAndScalar { n, value: alpha }), n)
+}
+
+pub fn backward(rec: &mut Recorder<'_>, x: &Tensor, dy: &Tensor, alpha: f32) -> Result<Tensor> {
+    let dx = rec.tensor(x.dims(), DType::F32)?;
+    backward_into(rec, x, dy, alpha, &dx)?;
+    Ok(dx)
+}
+
+pub fn reference(x: f64, alpha: f64) -> f64 {
+    if x > 0.0 { x } else { alpha * x.exp_m1() }
+}
+
+pub fn reference_backward(x: f64, dy: f64, alpha: f64) -> f64 {
+    if x > 0.0 { dy } else { dy * alpha * x.exp() }
+}
+
+pub(crate) fn check_forward(cx: &mut CheckCx<'_>, dims: &[usize]) -> Result<Comparison> {
+    let n = dims.iter().product::<usize>();
+    let x_data = cx.uniform(n);
+    let x = cx.ctx.tensor_from_f32(dims, &x_data)?;
+    let mut rec = cx.ctx.recorder()?;
+    let y = forward(&mut rec, &x, DEFAULT_ALPHA)?;
+    rec.submit()?;
+    let want: Vec<f64> = x_data.iter().map(|&v| reference(v.into(), DEFAULT_ALPHA.into())).collect();
+    Ok(cx.compare(&y.download_f32()?, &want, None, Tolerance::EXP))
+}
+
+pub(crate) fn check_backward(cx: &mut CheckCx<'_>, dims: &[usize]) -> Result<Comparison> {
+    let n = dims.iter().product::<usize>();
+    let (x_data, dy_data) = (cx.uniform(n), cx.uniform(n));
+    let alpha = f64::from(DEFAULT_ALPHA);
+    // The analytic reference must agree with central differences of the forward.
+    let x64: Vec<f64> = x_data.iter().map(|&v| v.into()).collect();
+    let dy64: Vec<f64> = dy_data.iter().map(|&v| v.into()).collect();
+    let want: Vec<f64> = x64.iter().zip(&dy64).map(|(&x, &dy)| reference_backward(x, dy, alpha)).collect();
+    check::finite_difference_elementwise("elu_backward", &x64, &dy64, &want, |x| reference(x, alpha))?;
+
+    let x = cx.ctx.tensor_from_f32(dims, &x_data)?;
+    let dy = cx.ctx.tensor_from_f32(dims, &dy_data)?;
+    let mut rec = cx.ctx.recorder()?;
+    let dx = backward(&mut rec, &x, &dy, DEFAULT_ALPHA)?;
+    rec.submit()?;
+    Ok(cx.compare(&dx.download_f32()?, &want, None, Tolerance::EXP))
+}

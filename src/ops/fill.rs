@@ -1,0 +1,46 @@
+//! Fill a tensor with one value (f32 or u32).
+
+use crate::check::{CheckCx, Comparison, Tolerance};
+use crate::error::Result;
+use crate::kernels::ids;
+use crate::tensor::{DType, Tensor};
+use crate::vk::Recorder;
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Push {
+    n: u32,
+    value_bits: u32,
+}
+
+/// `t[i] = value` for an f32 tensor.
+pub fn fill(rec: &mut Recorder<'_>, t: &Tensor, value: f32) -> Result<()> {
+    t.expect_dtype("fill", DType::F32)?;
+    fill_bits(rec, t, value.to_bits())
+}
+
+/// `t[i] = value` for a u32 tensor.
+pub fn fill_u32(rec: &mut Recorder<'_>, t: &Tensor, value: u32) -> Result<()> {
+    t.expect_dtype("fill_u32", DType::U32)?;
+    fill_bits(rec, t, value)
+}
+
+fn fill_bits(rec: &mut Recorder<'_>, t: &Tensor, value_bits: u32) -> Result<()> {
+    let n = super::count(t);
+    super::elementwise(rec, ids::FILL, &[t], bytemuck::bytes_of(&Push { n, value_bits }), n)
+}
+
+/// The reference: every element equals the value.
+pub fn reference(n: usize, value: f64) -> Vec<f64> {
+    vec![value; n]
+}
+
+pub(crate) fn check(cx: &mut CheckCx<'_>, dims: &[usize]) -> Result<Comparison> {
+    let value = cx.uniform(1)[0];
+    let t = cx.ctx.tensor(dims, DType::F32)?;
+    let mut rec = cx.ctx.recorder()?;
+    fill(&mut rec, &t, value)?;
+    rec.submit()?;
+    let want = reference(t.numel(), f64::from(value));
+    Ok(cx.compare(&t.download_f32()?, &want, None, Tolerance::EXACT))
+}

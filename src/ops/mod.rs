@@ -1,0 +1,50 @@
+//! One module per op: the launch of its kernels, its backward where it has one, its
+//! f64 CPU reference, and the numeric check that kernel-test registers.
+
+pub mod binary;
+pub mod copy;
+pub mod elu;
+pub mod fill;
+pub mod reduce;
+pub mod scale;
+
+use crate::error::{mismatch, Result};
+use crate::kernels::KernelId;
+use crate::tensor::Tensor;
+use crate::vk::Recorder;
+
+/// Workgroup size of the element-wise kernels (`WG_SIZE` in kernels/include/common.glsl).
+pub const ELEMENTWISE_WORKGROUP: u32 = 256;
+
+/// The 2-D grid of workgroups that covers `groups` workgroups (the kernels linearise
+/// it, see `linear_index` in common.glsl), staying within the device's per-axis limit.
+pub fn grid(rec: &Recorder<'_>, groups: u64) -> Result<[u32; 3]> {
+    let max_x = u64::from(rec.device_info().max_workgroup_count[0]);
+    let max_y = u64::from(rec.device_info().max_workgroup_count[1]);
+    let groups = groups.max(1);
+    let y = groups.div_ceil(max_x);
+    if y > max_y {
+        return Err(mismatch("grid", "workgroups", format!("at most {}", max_x * max_y), groups));
+    }
+    let x = groups.div_ceil(y);
+    Ok([x as u32, y as u32, 1])
+}
+
+/// Element count as the u32 the kernels take (shapes are limited to 2^32 elements).
+pub(crate) fn count(t: &Tensor) -> u32 {
+    t.numel() as u32
+}
+
+/// Records an element-wise kernel over `n` elements.
+pub(crate) fn elementwise(rec: &mut Recorder<'_>, kernel: KernelId, bindings: &[&Tensor], push: &[u8], n: u32) -> Result<()> {
+    let groups = grid(rec, u64::from(n).div_ceil(u64::from(ELEMENTWISE_WORKGROUP)))?;
+    rec.dispatch(kernel, bindings, push, groups)
+}
+
+/// Push constants of the kernels that take a length and one f32.
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+pub(crate) struct CountAndScalar {
+    pub n: u32,
+    pub value: f32,
+}

@@ -1,0 +1,235 @@
+//! Device buffers: a `VkBuffer` on memory suballocated by gpu-allocator, plus the
+//! access state that the recorder derives barriers from.
+
+use super::context::{lock, Shared};
+use crate::error::{Error, Result, VkContext};
+use ash::vk;
+use gpu_allocator::vulkan::{Allocation, AllocationCreateDesc, AllocationScheme};
+use gpu_allocator::MemoryLocation;
+use std::sync::{Arc, Mutex};
+
+/// How the last commands touched a buffer, in recording order.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct AccessState {
+    /// Stage and access of the last write not yet followed by another write.
+    pub last_write: Option<(vk::PipelineStageFlags, vk::AccessFlags)>,
+    /// Stages whose reads already see `last_write` (a barrier made it visible).
+    pub visible_to: vk::PipelineStageFlags,
+    /// Stages that read the buffer since `last_write`: a new write must wait for them.
+    pub reads_since_write: vk::PipelineStageFlags,
+}
+
+/// What one command does to a buffer.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Access {
+    pub stage: vk::PipelineStageFlags,
+    pub reads: bool,
+    pub writes: bool,
+}
+
+/// The barrier one access needs (merged across a command's buffers by the recorder).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub(crate) struct Hazard {
+    pub src_stage: vk::PipelineStageFlags,
+    pub dst_stage: vk::PipelineStageFlags,
+    pub src_access: vk::AccessFlags,
+    pub dst_access: vk::AccessFlags,
+}
+
+impl Hazard {
+    pub fn merge(&mut self, other: Hazard) {
+        self.src_stage |= other.src_stage;
+        self.dst_stage |= other.dst_stage;
+        self.src_access |= other.src_access;
+        self.dst_access |= other.dst_access;
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.src_stage.is_empty()
+    }
+}
+
+fn read_access(stage: vk::PipelineStageFlags) -> vk::AccessFlags {
+    if stage == vk::PipelineStageFlags::TRANSFER { vk::AccessFlags::TRANSFER_READ } else { vk::AccessFlags::SHADER_READ }
+}
+
+fn write_access(stage: vk::PipelineStageFlags) -> vk::AccessFlags {
+    if stage == vk::PipelineStageFlags::TRANSFER { vk::AccessFlags::TRANSFER_WRITE } else { vk::AccessFlags::SHADER_WRITE }
+}
+
+impl AccessState {
+    /// Updates the state for `access` and returns the barrier it needs first:
+    /// read-after-write (make the write visible), write-after-read (wait for the
+    /// reads), write-after-write (order the writes).
+    pub fn access(&mut self, access: Access) -> Hazard {
+        let mut hazard = Hazard::default();
+        if access.reads {
+            if let Some((stage, acc)) = self.last_write {
+                if !self.visible_to.contains(access.stage) {
+                    hazard.merge(Hazard { src_stage: stage, dst_stage: access.stage, src_access: acc, dst_access: read_access(access.stage) });
+                }
+            }
+        }
+        if access.writes {
+            if !self.reads_since_write.is_empty() {
+                // An execution dependency is enough for write-after-read.
+                hazard.merge(Hazard {
+                    src_stage: self.reads_since_write,
+                    dst_stage: access.stage,
+                    src_access: vk::AccessFlags::empty(),
+                    dst_access: vk::AccessFlags::empty(),
+                });
+            }
+            if let Some((stage, acc)) = self.last_write {
+                hazard.merge(Hazard { src_stage: stage, dst_stage: access.stage, src_access: acc, dst_access: write_access(access.stage) });
+            }
+            *self = AccessState {
+                last_write: Some((access.stage, write_access(access.stage))),
+                visible_to: vk::PipelineStageFlags::empty(),
+                reads_since_write: vk::PipelineStageFlags::empty(),
+            };
+        } else if access.reads {
+            self.visible_to |= access.stage;
+            self.reads_since_write |= access.stage;
+        }
+        hazard
+    }
+}
+
+pub(crate) struct Buffer {
+    pub shared: Arc<Shared>,
+    pub raw: vk::Buffer,
+    pub bytes: u64,
+    /// Unique per context; identifies the buffer in recorders.
+    pub id: u64,
+    allocation: Mutex<Option<Allocation>>,
+    pub state: Mutex<AccessState>,
+}
+
+impl Buffer {
+    pub fn new(shared: &Arc<Shared>, bytes: u64, location: MemoryLocation, name: &str) -> Result<Arc<Buffer>> {
+        if bytes == 0 {
+            return Err(Error::Invalid(format!("{name}: a buffer of 0 bytes cannot be created")));
+        }
+        let usage = vk::BufferUsageFlags::STORAGE_BUFFER | vk::BufferUsageFlags::TRANSFER_SRC | vk::BufferUsageFlags::TRANSFER_DST;
+        let info = vk::BufferCreateInfo::default().size(bytes).usage(usage).sharing_mode(vk::SharingMode::EXCLUSIVE);
+        let device = &shared.device;
+        // SAFETY: valid create info on a live device.
+        let raw = unsafe { device.create_buffer(&info, None) }.vk("vkCreateBuffer")?;
+        let requirements = unsafe { device.get_buffer_memory_requirements(raw) };
+        let allocated = lock(&shared.allocator).allocate(&AllocationCreateDesc {
+            name,
+            requirements,
+            location,
+            linear: true,
+            allocation_scheme: AllocationScheme::GpuAllocatorManaged,
+        });
+        let allocation = match allocated {
+            Ok(a) => a,
+            Err(e) => {
+                unsafe { device.destroy_buffer(raw, None) };
+                return Err(e.into());
+            }
+        };
+        // SAFETY: the allocation satisfies the buffer's requirements and lives as long as it.
+        if let Err(result) = unsafe { device.bind_buffer_memory(raw, allocation.memory(), allocation.offset()) } {
+            let _ = lock(&shared.allocator).free(allocation);
+            unsafe { device.destroy_buffer(raw, None) };
+            return Err(Error::Vulkan { call: "vkBindBufferMemory", result });
+        }
+        Ok(Arc::new(Buffer {
+            shared: shared.clone(),
+            raw,
+            bytes,
+            id: shared.new_buffer_id(),
+            allocation: Mutex::new(Some(allocation)),
+            state: Mutex::new(AccessState::default()),
+        }))
+    }
+
+    /// Host-visible, coherent memory can be read and written without staging.
+    pub fn host_coherent(&self) -> bool {
+        lock(&self.allocation).as_ref().is_some_and(|a| {
+            a.mapped_ptr().is_some()
+                && a.memory_properties().contains(vk::MemoryPropertyFlags::HOST_VISIBLE | vk::MemoryPropertyFlags::HOST_COHERENT)
+        })
+    }
+
+    /// Writes `data` at the start of the mapped memory. The caller makes sure the
+    /// device is not using the buffer.
+    pub fn write_mapped(&self, data: &[u8]) -> Result<()> {
+        let mut guard = lock(&self.allocation);
+        let slice = guard.as_mut().and_then(|a| a.mapped_slice_mut()).ok_or_else(|| Error::Invalid("buffer is not host-visible".into()))?;
+        if data.len() > slice.len() {
+            return Err(Error::Invalid(format!("writing {} bytes into a buffer of {}", data.len(), slice.len())));
+        }
+        slice[..data.len()].copy_from_slice(data);
+        // Host writes before the next submission need no barrier: submission makes them visible.
+        *lock(&self.state) = AccessState::default();
+        Ok(())
+    }
+
+    /// Reads `len` bytes from the start of the mapped memory; the device must be done with it.
+    pub fn read_mapped(&self, len: usize) -> Result<Vec<u8>> {
+        let guard = lock(&self.allocation);
+        let slice = guard.as_ref().and_then(|a| a.mapped_slice()).ok_or_else(|| Error::Invalid("buffer is not host-visible".into()))?;
+        slice.get(..len).map(<[u8]>::to_vec).ok_or_else(|| Error::Invalid(format!("reading {len} bytes from a buffer of {}", slice.len())))
+    }
+}
+
+impl Drop for Buffer {
+    fn drop(&mut self) {
+        // Submissions hold an Arc to each buffer they use, so the device is done with it.
+        if let Some(allocation) = lock(&self.allocation).take() {
+            if let Err(e) = lock(&self.shared.allocator).free(allocation) {
+                log::error!("freeing device memory: {e}");
+            }
+        }
+        // SAFETY: no submission in flight refers to this buffer (see above).
+        unsafe { self.shared.device.destroy_buffer(self.raw, None) };
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    const C: vk::PipelineStageFlags = vk::PipelineStageFlags::COMPUTE_SHADER;
+    const T: vk::PipelineStageFlags = vk::PipelineStageFlags::TRANSFER;
+    fn read(stage: vk::PipelineStageFlags) -> Access {
+        Access { stage, reads: true, writes: false }
+    }
+    fn write(stage: vk::PipelineStageFlags) -> Access {
+        Access { stage, reads: false, writes: true }
+    }
+
+    #[test]
+    fn read_after_write_needs_one_barrier_for_many_reads() {
+        let mut s = AccessState::default();
+        assert!(s.access(write(C)).is_empty(), "a first write needs nothing");
+        let h = s.access(read(C));
+        assert_eq!((h.src_access, h.dst_access), (vk::AccessFlags::SHADER_WRITE, vk::AccessFlags::SHADER_READ));
+        assert!(s.access(read(C)).is_empty(), "the write is already visible to compute reads");
+        let h = s.access(read(T));
+        assert_eq!((h.src_stage, h.dst_stage, h.dst_access), (C, T, vk::AccessFlags::TRANSFER_READ));
+    }
+
+    #[test]
+    fn write_after_read_waits_for_the_readers_and_write_after_write_orders_writes() {
+        let mut s = AccessState::default();
+        assert!(s.access(read(C)).is_empty(), "reading fresh data needs nothing");
+        let h = s.access(write(T));
+        assert_eq!((h.src_stage, h.dst_stage), (C, T));
+        assert!(h.src_access.is_empty(), "WAR is an execution dependency");
+        let h = s.access(write(C));
+        assert_eq!((h.src_access, h.dst_access), (vk::AccessFlags::TRANSFER_WRITE, vk::AccessFlags::SHADER_WRITE));
+    }
+
+    #[test]
+    fn read_write_access_sees_the_previous_write() {
+        let mut s = AccessState::default();
+        s.access(write(C));
+        let h = s.access(Access { stage: C, reads: true, writes: true });
+        assert!(h.src_access.contains(vk::AccessFlags::SHADER_WRITE));
+        assert!(h.dst_access.contains(vk::AccessFlags::SHADER_READ | vk::AccessFlags::SHADER_WRITE));
+    }
+}

@@ -1,0 +1,236 @@
+//! Compute pipelines, created lazily from the kernel table and kept in a
+//! `VkPipelineCache` that is persisted under the user's cache directory, keyed by
+//! device and driver UUID, so that a second run skips the driver's compile.
+//!
+//! Every kernel uses one descriptor-layout shape: set 0, bindings 0..n in order, each
+//! of the kind reflection found. Layouts are shared between kernels of the same shape.
+
+use super::context::lock;
+use super::device_info::{hex, DeviceInfo};
+use crate::error::{Error, Result, VkContext};
+use crate::kernels::{BindingKind, KernelId};
+use ash::vk;
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+pub(crate) struct Pipeline {
+    pub pipeline: vk::Pipeline,
+    pub layout: vk::PipelineLayout,
+    pub set_layout: vk::DescriptorSetLayout,
+}
+
+type LayoutKey = (Vec<BindingKind>, u32);
+
+pub(crate) struct Pipelines {
+    cache: vk::PipelineCache,
+    cache_file: Option<PathBuf>,
+    loaded_bytes: usize,
+    push_descriptors: bool,
+    set_layouts: Mutex<HashMap<Vec<BindingKind>, vk::DescriptorSetLayout>>,
+    layouts: Mutex<HashMap<LayoutKey, vk::PipelineLayout>>,
+    pipelines: Mutex<HashMap<(KernelId, Vec<u32>), Arc<Pipeline>>>,
+    created: AtomicUsize,
+    creation_ns: AtomicU64,
+    dirty: AtomicBool,
+}
+
+/// What pipeline creation cost so far, for kernel-test and benchmarks.
+#[derive(Clone, Debug)]
+pub struct PipelineStats {
+    pub created: usize,
+    pub creation_seconds: f64,
+    pub cache_file: Option<PathBuf>,
+    /// Bytes of cache data loaded from disk at start (0 on a first run).
+    pub loaded_bytes: usize,
+}
+
+impl Pipelines {
+    pub fn new(device: &ash::Device, info: &DeviceInfo, cache_dir: Option<PathBuf>, push_descriptors: bool) -> Pipelines {
+        let cache_file = cache_dir.map(|d| {
+            d.join(format!("pipelines-{:04x}-{:04x}-{}-{}.bin", info.vendor_id, info.device_id, hex(&info.device_uuid), hex(&info.driver_uuid)))
+        });
+        // A missing or unreadable file just means a cold start; the driver itself
+        // rejects data whose header does not match the device.
+        let initial = cache_file.as_ref().and_then(|f| std::fs::read(f).ok()).unwrap_or_default();
+        let create = |data: &[u8]| {
+            let info = vk::PipelineCacheCreateInfo::default().initial_data(data);
+            // SAFETY: valid create info on a live device.
+            unsafe { device.create_pipeline_cache(&info, None) }
+        };
+        let (cache, loaded_bytes) = match create(&initial) {
+            Ok(c) => (c, initial.len()),
+            Err(e) => {
+                log::warn!("pipeline cache data rejected ({e}); starting empty");
+                (create(&[]).unwrap_or(vk::PipelineCache::null()), 0)
+            }
+        };
+        Pipelines {
+            cache,
+            cache_file,
+            loaded_bytes,
+            push_descriptors,
+            set_layouts: Mutex::default(),
+            layouts: Mutex::default(),
+            pipelines: Mutex::default(),
+            created: AtomicUsize::new(0),
+            creation_ns: AtomicU64::new(0),
+            dirty: AtomicBool::new(false),
+        }
+    }
+
+    pub fn push_descriptors(&self) -> bool {
+        self.push_descriptors
+    }
+
+    pub fn stats(&self) -> PipelineStats {
+        PipelineStats {
+            created: self.created.load(Ordering::Relaxed),
+            creation_seconds: self.creation_ns.load(Ordering::Relaxed) as f64 * 1e-9,
+            cache_file: self.cache_file.clone(),
+            loaded_bytes: self.loaded_bytes,
+        }
+    }
+
+    /// The pipeline of `kernel` specialised with `spec` (values in the order of the
+    /// kernel's specialization constants), created on first use.
+    pub fn get(&self, device: &ash::Device, kernel: KernelId, spec: &[u32]) -> Result<Arc<Pipeline>> {
+        let key = (kernel, spec.to_vec());
+        // Held during creation, so that a pipeline is compiled once and the cache is
+        // used by one thread at a time.
+        let mut pipelines = lock(&self.pipelines);
+        if let Some(p) = pipelines.get(&key) {
+            return Ok(p.clone());
+        }
+        let info = kernel.info();
+        let kinds: Vec<BindingKind> = info.bindings.iter().map(|b| b.kind).collect();
+        let set_layout = self.set_layout(device, &kinds)?;
+        let layout = self.layout(device, set_layout, (kinds, info.push_constant_size))?;
+
+        let words = ash::util::read_spv(&mut std::io::Cursor::new(info.spirv))
+            .map_err(|e| Error::Invalid(format!("kernel {}: embedded SPIR-V is malformed: {e}", info.name)))?;
+        let module_info = vk::ShaderModuleCreateInfo::default().code(&words);
+        let started = Instant::now();
+        // SAFETY: the SPIR-V was produced and validated at build time.
+        let module = unsafe { device.create_shader_module(&module_info, None) }.vk("vkCreateShaderModule")?;
+        let entries: Vec<vk::SpecializationMapEntry> = info
+            .spec_constants
+            .iter()
+            .enumerate()
+            .map(|(i, (id, _))| vk::SpecializationMapEntry { constant_id: *id, offset: (i * 4) as u32, size: 4 })
+            .collect();
+        let spec_data: Vec<u8> = spec.iter().flat_map(|v| v.to_le_bytes()).collect();
+        let specialization = vk::SpecializationInfo::default().map_entries(&entries).data(&spec_data);
+        let mut stage = vk::PipelineShaderStageCreateInfo::default().stage(vk::ShaderStageFlags::COMPUTE).module(module).name(c"main");
+        if !entries.is_empty() {
+            stage = stage.specialization_info(&specialization);
+        }
+        let create_info = [vk::ComputePipelineCreateInfo::default().stage(stage).layout(layout)];
+        // SAFETY: module and layout are live; the `pipelines` lock serialises cache use.
+        let result = unsafe { device.create_compute_pipelines(self.cache, &create_info, None) };
+        unsafe { device.destroy_shader_module(module, None) };
+        let pipeline = result.map_err(|(_, r)| Error::Vulkan { call: "vkCreateComputePipelines", result: r })?[0];
+        self.creation_ns.fetch_add(started.elapsed().as_nanos() as u64, Ordering::Relaxed);
+        self.created.fetch_add(1, Ordering::Relaxed);
+        self.dirty.store(true, Ordering::Relaxed);
+        log::debug!("created pipeline {} in {:.1} ms", info.name, started.elapsed().as_secs_f64() * 1e3);
+
+        let p = Arc::new(Pipeline { pipeline, layout, set_layout });
+        pipelines.insert(key, p.clone());
+        Ok(p)
+    }
+
+    fn set_layout(&self, device: &ash::Device, kinds: &[BindingKind]) -> Result<vk::DescriptorSetLayout> {
+        let mut set_layouts = lock(&self.set_layouts);
+        if let Some(l) = set_layouts.get(kinds) {
+            return Ok(*l);
+        }
+        let bindings: Vec<vk::DescriptorSetLayoutBinding> = kinds
+            .iter()
+            .enumerate()
+            .map(|(i, kind)| {
+                vk::DescriptorSetLayoutBinding::default()
+                    .binding(i as u32)
+                    .descriptor_type(descriptor_type(*kind))
+                    .descriptor_count(1)
+                    .stage_flags(vk::ShaderStageFlags::COMPUTE)
+            })
+            .collect();
+        let mut info = vk::DescriptorSetLayoutCreateInfo::default().bindings(&bindings);
+        if self.push_descriptors {
+            info = info.flags(vk::DescriptorSetLayoutCreateFlags::PUSH_DESCRIPTOR_KHR);
+        }
+        // SAFETY: valid create info on a live device.
+        let layout = unsafe { device.create_descriptor_set_layout(&info, None) }.vk("vkCreateDescriptorSetLayout")?;
+        set_layouts.insert(kinds.to_vec(), layout);
+        Ok(layout)
+    }
+
+    fn layout(&self, device: &ash::Device, set_layout: vk::DescriptorSetLayout, key: LayoutKey) -> Result<vk::PipelineLayout> {
+        let mut layouts = lock(&self.layouts);
+        if let Some(l) = layouts.get(&key) {
+            return Ok(*l);
+        }
+        let set_layouts = [set_layout];
+        let ranges = [vk::PushConstantRange { stage_flags: vk::ShaderStageFlags::COMPUTE, offset: 0, size: key.1 }];
+        let mut info = vk::PipelineLayoutCreateInfo::default().set_layouts(&set_layouts);
+        if key.1 > 0 {
+            info = info.push_constant_ranges(&ranges);
+        }
+        // SAFETY: valid create info on a live device.
+        let layout = unsafe { device.create_pipeline_layout(&info, None) }.vk("vkCreatePipelineLayout")?;
+        layouts.insert(key, layout);
+        Ok(layout)
+    }
+
+    /// Writes the cache to disk (temporary file, then rename) if pipelines were added.
+    pub fn save_cache(&self, device: &ash::Device) {
+        let Some(file) = &self.cache_file else { return };
+        if !self.dirty.load(Ordering::Relaxed) || self.cache == vk::PipelineCache::null() {
+            return;
+        }
+        // SAFETY: the cache is live and no pipeline is being created (shutdown).
+        let data = match unsafe { device.get_pipeline_cache_data(self.cache) } {
+            Ok(d) => d,
+            Err(e) => return log::warn!("reading the pipeline cache: {e}"),
+        };
+        let write = || -> std::io::Result<()> {
+            if let Some(dir) = file.parent() {
+                std::fs::create_dir_all(dir)?;
+            }
+            let tmp = file.with_extension(format!("tmp{}", std::process::id()));
+            std::fs::write(&tmp, &data)?;
+            std::fs::rename(&tmp, file)
+        };
+        match write() {
+            Ok(()) => log::debug!("saved {} bytes of pipeline cache to {}", data.len(), file.display()),
+            Err(e) => log::warn!("cannot save the pipeline cache to {}: {e}", file.display()),
+        }
+    }
+
+    /// # Safety
+    /// The device must be idle and no pipeline in use.
+    pub unsafe fn destroy(&self, device: &ash::Device) {
+        unsafe {
+            for p in lock(&self.pipelines).values() {
+                device.destroy_pipeline(p.pipeline, None);
+            }
+            for l in lock(&self.layouts).values() {
+                device.destroy_pipeline_layout(*l, None);
+            }
+            for l in lock(&self.set_layouts).values() {
+                device.destroy_descriptor_set_layout(*l, None);
+            }
+            device.destroy_pipeline_cache(self.cache, None);
+        }
+    }
+}
+
+pub(crate) fn descriptor_type(kind: BindingKind) -> vk::DescriptorType {
+    match kind {
+        BindingKind::StorageBuffer => vk::DescriptorType::STORAGE_BUFFER,
+        BindingKind::UniformBuffer => vk::DescriptorType::UNIFORM_BUFFER,
+    }
+}

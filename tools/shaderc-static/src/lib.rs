@@ -1,0 +1,4 @@
+//! Empty on purpose: this crate exists for its build script, which tells the linker
+//! where Debian's static glslang and SPIRV-Tools archives are. Debian's
+//! `libshaderc_combined.a` holds only shaderc's own objects, so without these the
+//! build script of `mvrefine` (which compiles the kernels) fails to link.
