@@ -151,7 +151,14 @@ fn create_instance(entry: &ash::Entry, validate: bool) -> Result<(ash::Instance,
     }
     create_info = create_info.enabled_layer_names(&layer_names).enabled_extension_names(&extension_names);
     // SAFETY: every pointer in `create_info` refers to locals that outlive the call.
-    let instance = unsafe { entry.create_instance(&create_info, None) }.vk("vkCreateInstance")?;
+    let instance = match unsafe { entry.create_instance(&create_info, None) } {
+        Ok(i) => i,
+        // The loader's answer when it finds no driver (no ICD installed).
+        Err(vk::Result::ERROR_INCOMPATIBLE_DRIVER) => {
+            return Err(Error::NoDevice(" (the Vulkan loader found no driver)".into()));
+        }
+        Err(result) => return Err(Error::Vulkan { call: "vkCreateInstance", result }),
+    };
 
     let messenger = if validate && extension_names.contains(&ash::ext::debug_utils::NAME.as_ptr()) {
         let loader = ash::ext::debug_utils::Instance::new(entry, &instance);

@@ -88,3 +88,27 @@ unsafe extern "system" fn on_message(
     }
     vk::FALSE
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::vk::{CacheDir, Context, Options};
+    use ash::vk;
+
+    #[test]
+    fn an_invalid_call_is_caught_and_attributed_to_its_context() {
+        let options = Options { validate: true, cache_dir: CacheDir::Disabled, ..Options::from_env() };
+        let ctx = Context::with_options(options).expect("context");
+        let clean = Context::with_options(Options { validate: true, cache_dir: CacheDir::Disabled, ..Options::from_env() }).expect("context");
+        assert!(ctx.take_validation_messages().is_empty());
+        // A buffer of size 0 violates VUID-VkBufferCreateInfo-size-00912.
+        let info = vk::BufferCreateInfo::default().size(0).usage(vk::BufferUsageFlags::STORAGE_BUFFER);
+        let device = &ctx.shared.device;
+        // SAFETY: deliberately invalid, to provoke the layer; the buffer is destroyed if created.
+        if let Ok(b) = unsafe { device.create_buffer(&info, None) } {
+            unsafe { device.destroy_buffer(b, None) };
+        }
+        let messages = ctx.take_validation_messages();
+        assert!(messages.iter().any(|m| m.contains("size")), "{messages:?}");
+        assert!(clean.take_validation_messages().is_empty(), "another context's sink stays clean");
+    }
+}

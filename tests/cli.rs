@@ -1,0 +1,35 @@
+//! The command line: `mvrefine info` and its errors.
+
+use std::process::Command;
+
+#[test]
+fn info_lists_the_device_and_its_limits() {
+    let out = Command::new(env!("CARGO_BIN_EXE_mvrefine")).arg("info").output().expect("run mvrefine info");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    for field in ["chosen:", "subgroup size", "shared memory", "max storage-buffer range", "workgroup", "float32 atomic add", "int64 atomics", "timestamps"] {
+        assert!(stdout.contains(field), "`{field}` missing from:\n{stdout}");
+    }
+}
+
+#[test]
+fn no_vulkan_driver_gives_a_clear_error_naming_the_packages() {
+    let out = Command::new(env!("CARGO_BIN_EXE_mvrefine"))
+        .arg("info")
+        .env("VK_ICD_FILENAMES", "/nonexistent/icd.json")
+        .env("VK_DRIVER_FILES", "/nonexistent/icd.json")
+        .output()
+        .expect("run mvrefine info");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(stderr.contains("mesa-vulkan-drivers"), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}
+
+#[test]
+fn an_unknown_device_override_is_an_error_with_exit_code_1() {
+    let out = Command::new(env!("CARGO_BIN_EXE_mvrefine")).arg("info").env("MVREFINE_DEVICE", "no-such-gpu").output().expect("run");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("no-such-gpu"), "{stderr}");
+}

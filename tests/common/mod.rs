@@ -1,0 +1,27 @@
+//! Shared by the integration tests: a context with the validation layer on, and a
+//! check that the work a test did caused no validation message.
+
+#![allow(dead_code)]
+
+use mvrefine::vk::{CacheDir, Context, Options};
+
+/// Options from the environment, with validation forced on: a validation message
+/// fails the test that caused it. The pipeline cache goes to a per-process folder so
+/// tests never touch the user's cache.
+pub fn options() -> Options {
+    let mut options = Options::from_env();
+    options.validate = true;
+    options.cache_dir = CacheDir::At(std::env::temp_dir().join(format!("mvrefine-test-cache-{}", std::process::id())));
+    options
+}
+
+pub fn context() -> Context {
+    Context::with_options(options()).unwrap_or_else(|e| panic!("cannot create a Vulkan context for the tests: {e}"))
+}
+
+/// Fails the test if the validation layer reported anything since the last call.
+pub fn assert_no_validation_messages(ctx: &Context) {
+    assert!(ctx.validation_enabled(), "the tests need the Khronos validation layer (tools/setup installs it)");
+    let messages = ctx.take_validation_messages();
+    assert!(messages.is_empty(), "validation messages:\n{}", messages.join("\n"));
+}

@@ -1,0 +1,183 @@
+//! The engine's behaviour around the kernels: errors instead of panics, barriers,
+//! staging, descriptor fallbacks, profiling and the pipeline cache.
+
+mod common;
+
+use mvrefine::ops::{binary, elu, fill, reduce, scale};
+use mvrefine::vk::{CacheDir, Context, Options};
+use mvrefine::{DType, Error};
+
+#[test]
+fn shape_and_dtype_mismatches_are_errors() {
+    let ctx = common::context();
+    let a = ctx.tensor_from_f32(&[2, 3], &[1.0; 6]).unwrap();
+    let b = ctx.tensor_from_f32(&[3, 2], &[1.0; 6]).unwrap();
+    let ids = ctx.tensor_from_u32(&[2, 3], &[1; 6]).unwrap();
+    let mut rec = ctx.recorder().unwrap();
+    let err = binary::add(&mut rec, &a, &b).unwrap_err();
+    assert!(matches!(err, Error::Mismatch { .. }), "{err}");
+    assert!(err.to_string().contains("shape"), "{err}");
+    let err = elu::forward(&mut rec, &ids, 1.0).unwrap_err();
+    assert!(err.to_string().contains("dtype"), "{err}");
+    drop(rec);
+
+    assert!(a.upload_f32(&[1.0; 5]).unwrap_err().to_string().contains("number of elements"));
+    assert!(a.upload_u32(&[1; 6]).unwrap_err().to_string().contains("dtype"));
+    assert!(ids.download_f32().is_err());
+    assert!(ctx.tensor(&[0, 3], DType::F32).is_err());
+    assert!(ctx.tensor(&[1, 2, 3, 4, 5], DType::F32).is_err());
+    assert!(a.reshape(&[7]).is_err());
+    assert_eq!(a.reshape(&[6]).unwrap().dims(), &[6]);
+    common::assert_no_validation_messages(&ctx);
+}
+
+#[test]
+fn a_tensor_past_the_storage_buffer_range_is_rejected_not_truncated() {
+    let ctx = common::context();
+    let limit = ctx.info().max_storage_buffer_range;
+    let elements = (limit / 4 + 1) as usize;
+    let big = ctx.tensor(&[elements], DType::F32).unwrap();
+    let mut rec = ctx.recorder().unwrap();
+    let err = fill::fill(&mut rec, &big, 1.0).unwrap_err();
+    assert!(matches!(err, Error::TooLargeForBinding { .. }), "{err}");
+    assert!(err.to_string().contains("maximum storage-buffer range"), "{err}");
+    drop(rec);
+    common::assert_no_validation_messages(&ctx);
+}
+
+#[test]
+fn only_one_recorder_is_open_at_a_time_and_uploads_wait_for_it() {
+    let ctx = common::context();
+    let t = ctx.tensor(&[4], DType::F32).unwrap();
+    let rec = ctx.recorder().unwrap();
+    assert!(ctx.recorder().is_err());
+    assert!(t.upload_f32(&[0.0; 4]).is_err(), "an upload while recording would reorder data and commands");
+    rec.submit().unwrap();
+    assert!(ctx.recorder().is_ok());
+}
+
+#[test]
+fn a_chain_of_dependent_dispatches_in_one_submission_is_correct() {
+    // Each op reads what the one before wrote: the tracked barriers must order them
+    // (synchronization validation reports any hazard as a validation message).
+    let ctx = common::context();
+    let n = 3000;
+    let x_data: Vec<f32> = (0..n).map(|i| ((i as f32) * 0.37).sin()).collect();
+    let x = ctx.tensor_from_f32(&[n], &x_data).unwrap();
+    let mut rec = ctx.recorder().unwrap();
+    let doubled = binary::add(&mut rec, &x, &x).unwrap();
+    let y = elu::forward(&mut rec, &doubled, 1.0).unwrap();
+    scale::axpy(&mut rec, -1.0, &x, &y).unwrap();
+    scale::scale_into(&mut rec, &y.clone(), 0.5, &x).unwrap(); // write-after-read of x
+    let total = reduce::sum(&mut rec, &x).unwrap();
+    assert!(rec.dispatch_count() >= 6);
+    rec.submit().unwrap();
+    let want: f64 = x_data
+        .iter()
+        .map(|&v| {
+            let v = f64::from(v);
+            0.5 * (elu::reference(2.0 * v, 1.0) - v)
+        })
+        .sum();
+    let got = f64::from(total.download_f32().unwrap()[0]);
+    assert!((got - want).abs() < 1e-3, "{got} vs {want}");
+    common::assert_no_validation_messages(&ctx);
+}
+
+#[test]
+fn an_abandoned_recorder_leaves_later_work_correct() {
+    let ctx = common::context();
+    let x = ctx.tensor_from_f32(&[300], &[2.0; 300]).unwrap();
+    let mut rec = ctx.recorder().unwrap();
+    fill::fill(&mut rec, &x, 5.0).unwrap();
+    drop(rec); // never submitted
+    let mut rec = ctx.recorder().unwrap();
+    let y = elu::forward(&mut rec, &x, 1.0).unwrap();
+    rec.submit().unwrap();
+    assert_eq!(y.download_f32().unwrap(), vec![2.0; 300]);
+    common::assert_no_validation_messages(&ctx);
+}
+
+#[test]
+fn staging_buffers_and_descriptor_pools_give_the_same_results() {
+    // The paths discrete GPUs take (device memory not host-visible, no push descriptors).
+    let mut options = common::options();
+    options.force_staging = true;
+    options.no_push_descriptors = true;
+    let ctx = Context::with_options(options).unwrap();
+    let rows = mvrefine::check::run(&ctx, None, None, |_| {});
+    let failed: Vec<String> = rows.iter().filter(|r| !r.passed()).map(mvrefine::check::format_row).collect();
+    assert!(failed.is_empty(), "{}", failed.join("\n"));
+    common::assert_no_validation_messages(&ctx);
+}
+
+#[test]
+fn profiling_reports_every_kernel_that_ran() {
+    let mut options = common::options();
+    options.profile = true;
+    let ctx = Context::with_options(options).unwrap();
+    let x = ctx.tensor_from_f32(&[5000], &[0.5; 5000]).unwrap();
+    let mut rec = ctx.recorder().unwrap();
+    for _ in 0..3 {
+        elu::forward(&mut rec, &x, 1.0).unwrap();
+    }
+    reduce::sum(&mut rec, &x).unwrap();
+    rec.submit().unwrap();
+    ctx.wait_idle().unwrap();
+    let report = ctx.profile_report().expect("lavapipe has timestamps");
+    let elu_row = report.lines().find(|l| l.starts_with("elu ")).unwrap_or_else(|| panic!("{report}"));
+    assert!(elu_row.split_whitespace().nth(1) == Some("3"), "three elu calls: {report}");
+    assert!(report.contains("reduce_sum") && report.contains("share"), "{report}");
+    common::assert_no_validation_messages(&ctx);
+}
+
+#[test]
+fn the_pipeline_cache_is_written_and_read_back() {
+    let dir = std::env::temp_dir().join(format!("mvrefine-cache-test-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let options = || {
+        let mut o = common::options();
+        o.cache_dir = CacheDir::At(dir.clone());
+        o
+    };
+    let run_once = |options: Options| {
+        let ctx = Context::with_options(options).unwrap();
+        let loaded = ctx.pipeline_stats().loaded_bytes;
+        let x = ctx.tensor_from_f32(&[10], &[1.0; 10]).unwrap();
+        let mut rec = ctx.recorder().unwrap();
+        elu::forward(&mut rec, &x, 1.0).unwrap();
+        rec.submit().unwrap();
+        ctx.wait_idle().unwrap();
+        loaded
+    };
+    assert_eq!(run_once(options()), 0, "a cold start loads nothing");
+    let files: Vec<_> = std::fs::read_dir(&dir).unwrap().flatten().collect();
+    assert_eq!(files.len(), 1, "one cache file, keyed by device and driver UUID");
+    let name = files[0].file_name().to_string_lossy().into_owned();
+    assert!(name.starts_with("pipelines-") && name.ends_with(".bin"), "{name}");
+    assert!(run_once(options()) > 0, "the second start loads the saved cache");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn an_unknown_device_is_a_clear_error_listing_the_devices() {
+    let mut options = common::options();
+    options.device = Some("no-such-gpu".into());
+    let err = Context::with_options(options).err().expect("no device is called no-such-gpu");
+    let text = err.to_string();
+    assert!(text.contains("no-such-gpu") && text.contains("devices seen"), "{text}");
+}
+
+#[test]
+fn the_kernel_table_comes_from_reflection() {
+    use mvrefine::kernels::{ids, KERNELS};
+    let add = ids::BINARY_ADD.info();
+    assert_eq!(add.bindings.len(), 3);
+    assert!(add.bindings[0].reads && !add.bindings[0].writes);
+    assert!(!add.bindings[2].reads && add.bindings[2].writes, "writeonly output");
+    assert_eq!(add.push_constant_size, 4);
+    assert_eq!(add.workgroup_size, [256, 1, 1]);
+    let acc = ids::AXPY_ACCUMULATE.info();
+    assert!(acc.bindings[1].reads && acc.bindings[1].writes, "y += a*x reads and writes y");
+    assert!(KERNELS.iter().all(|k| k.spirv.len() > 20 && k.spirv[..4] == [0x03, 0x02, 0x23, 0x07]), "embedded SPIR-V");
+}
