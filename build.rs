@@ -32,6 +32,8 @@ struct Binding {
 }
 
 struct Reflection {
+    /// Which reflector read the module: naga where it accepts it, else spirq.
+    reflector: &'static str,
     bindings: Vec<Binding>,
     push_constant_size: u32,
     workgroup_size: [u32; 3],
@@ -146,10 +148,27 @@ fn compile(compiler: &shaderc::Compiler, kernel_dir: &Path, rel: &str, text: &st
     }
 }
 
+/// Reflects with naga, which also tells which bindings the entry point actually reads
+/// and writes; naga's SPIR-V front end rejects some modules (spec-constant
+/// expressions, texel buffers, some subgroup operations), and those go to spirq, which
+/// reports the access each binding declares.
 fn reflect(rel: &str, kernel: &str, words: &[u32]) -> Reflection {
+    let reflection = match reflect_naga(rel, kernel, words) {
+        Ok(r) => r,
+        Err(naga_error) => reflect_spirq(rel, kernel, words)
+            .unwrap_or_else(|e| fail(&format!("{rel} ({kernel}): cannot reflect: naga: {naga_error}; spirq: {e}"))),
+    };
+    for (expected, b) in reflection.bindings.iter().enumerate() {
+        if b.binding != expected as u32 {
+            fail(&format!("{rel} ({kernel}): bindings must be numbered 0, 1, 2, ... without gaps; found {}", b.binding));
+        }
+    }
+    reflection
+}
+
+fn reflect_naga(rel: &str, kernel: &str, words: &[u32]) -> Result<Reflection, String> {
     let bytes = bytemuck_words(words);
-    let module = naga::front::spv::parse_u8_slice(&bytes, &naga::front::spv::Options::default())
-        .unwrap_or_else(|e| fail(&format!("{rel} ({kernel}): naga cannot reflect this module: {e}")));
+    let module = naga::front::spv::parse_u8_slice(&bytes, &naga::front::spv::Options::default()).map_err(|e| e.to_string())?;
     let entry_index = module
         .entry_points
         .iter()
@@ -160,7 +179,7 @@ fn reflect(rel: &str, kernel: &str, words: &[u32]) -> Reflection {
     // barrier tracking at run time is derived from it.
     let info = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all())
         .validate(&module)
-        .unwrap_or_else(|e| fail(&format!("{rel} ({kernel}): naga cannot analyse this module: {e:?}")));
+        .map_err(|e| format!("{e:?}"))?;
     let uses = info.get_entry_point(entry_index);
     if entry.workgroup_size_overrides.is_some() {
         fail(&format!("{rel} ({kernel}): workgroup sizes from specialization constants are not supported; use a define"));
@@ -198,18 +217,62 @@ fn reflect(rel: &str, kernel: &str, words: &[u32]) -> Reflection {
         }
     }
     bindings.sort_by_key(|b| b.binding);
-    for (expected, b) in bindings.iter().enumerate() {
-        if b.binding != expected as u32 {
-            fail(&format!("{rel} ({kernel}): bindings must be numbered 0, 1, 2, ... without gaps; found {}", b.binding));
-        }
-    }
     let mut spec_constants: Vec<(u32, String)> = module
         .overrides
         .iter()
         .filter_map(|(_, o)| o.id.map(|id| (u32::from(id), o.name.clone().unwrap_or_default())))
         .collect();
     spec_constants.sort();
-    Reflection { bindings, push_constant_size, workgroup_size: entry.workgroup_size, spec_constants }
+    Ok(Reflection { reflector: "naga", bindings, push_constant_size, workgroup_size: entry.workgroup_size, spec_constants })
+}
+
+fn reflect_spirq(rel: &str, kernel: &str, words: &[u32]) -> Result<Reflection, String> {
+    use spirq::ty::{AccessType, DescriptorType};
+    use spirq::var::Variable;
+    let entries = spirq::ReflectConfig::new().spv(words).ref_all_rscs(false).reflect().map_err(|e| e.to_string())?;
+    let entry = entries.iter().find(|e| e.name == "main").ok_or("no `main` entry point")?;
+    let mut bindings = Vec::new();
+    let mut push_constant_size = 0;
+    let mut spec_constants = Vec::new();
+    for var in &entry.vars {
+        match var {
+            Variable::Descriptor { name, desc_bind, desc_ty, .. } => {
+                let name = name.clone().unwrap_or_default();
+                if desc_bind.set() != 0 {
+                    fail(&format!("{rel} ({kernel}): binding `{name}` is in set {}; every kernel uses set 0", desc_bind.set()));
+                }
+                let (kind, access) = match desc_ty {
+                    DescriptorType::StorageBuffer(access) => ("StorageBuffer", *access),
+                    DescriptorType::UniformBuffer() => ("UniformBuffer", AccessType::ReadOnly),
+                    other => fail(&format!("{rel} ({kernel}): binding `{name}` is a {other:?}, which the engine does not support yet")),
+                };
+                let reads = !matches!(access, AccessType::WriteOnly);
+                let writes = !matches!(access, AccessType::ReadOnly);
+                bindings.push(Binding { binding: desc_bind.bind(), kind, reads, writes, name });
+            }
+            Variable::PushConstant { ty, .. } => {
+                push_constant_size = ty.nbyte().ok_or("push-constant block of unknown size")? as u32;
+            }
+            Variable::SpecConstant { name, spec_id, .. } => spec_constants.push((*spec_id, name.clone().unwrap_or_default())),
+            _ => {}
+        }
+    }
+    let local_size = entry
+        .exec_modes
+        .iter()
+        .find(|m| m.exec_mode == spirq::spirv::ExecutionMode::LocalSize)
+        .ok_or("no fixed LocalSize execution mode (workgroup sizes from specialization constants are not supported)")?;
+    let mut workgroup_size = [1u32; 3];
+    for (axis, operand) in local_size.operands.iter().take(3).enumerate() {
+        workgroup_size[axis] = match operand.value {
+            spirq::constant::ConstantValue::U32(v) => v,
+            spirq::constant::ConstantValue::S32(v) => v as u32,
+            ref other => return Err(format!("workgroup size operand {other:?}")),
+        };
+    }
+    bindings.sort_by_key(|b| b.binding);
+    spec_constants.sort();
+    Ok(Reflection { reflector: "spirq", bindings, push_constant_size, workgroup_size, spec_constants })
 }
 
 fn write_entry(table: &mut String, rel: &str, name: &str, spv_name: &str, r: &Reflection) {
@@ -226,10 +289,10 @@ fn write_entry(table: &mut String, rel: &str, name: &str, spv_name: &str, r: &Re
     let specs: String = r.spec_constants.iter().map(|(id, n)| format!("({id}, {n:?}), ")).collect();
     let _ = writeln!(
         table,
-        "    KernelInfo {{ name: {name:?}, source: {rel:?}, \
+        "    KernelInfo {{ name: {name:?}, source: {rel:?}, reflector: {:?}, \
          spirv: include_bytes!(concat!(env!(\"OUT_DIR\"), \"/{spv_name}\")), \
          bindings: &[{bindings}], push_constant_size: {}, workgroup_size: {:?}, spec_constants: &[{specs}] }},",
-        r.push_constant_size, r.workgroup_size
+        r.reflector, r.push_constant_size, r.workgroup_size
     );
 }
 

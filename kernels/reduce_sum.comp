@@ -1,10 +1,11 @@
 #version 450
 // One pass of a sum reduction: workgroup g sums src[g*CHUNK .. (g+1)*CHUNK) (clipped
-// to n) into dst[g]. The host repeats passes until one value is left. Each invocation
+// to n, CHUNK = WG_SIZE * ITEMS) into dst[g]. The host repeats passes until one value is left. Each invocation
 // first adds ITEMS strided values, then the workgroup reduces pairwise in shared
 // memory, which keeps the rounding error growing like log(n), not n.
 #include "common.glsl"
-#define ITEMS 4
+// Values each invocation adds before the shared-memory tree (a specialization constant).
+layout(constant_id = 0) const uint ITEMS = 4;
 layout(local_size_x = WG_SIZE) in;
 
 layout(set = 0, binding = 0) readonly buffer Src { float src[]; };

@@ -33,6 +33,8 @@ pub struct BindingInfo {
 pub struct KernelInfo {
     pub name: &'static str,
     pub source: &'static str,
+    /// `naga`, or `spirq` for modules naga's SPIR-V front end does not accept.
+    pub reflector: &'static str,
     pub spirv: &'static [u8],
     pub bindings: &'static [BindingInfo],
     pub push_constant_size: u32,

@@ -27,7 +27,8 @@ const ELEMENTWISE_LARGE: &[&[usize]] = &[&[1], &[7, 13], &[256], &[257], &[1, 3,
 const REDUCTION: &[&[usize]] = &[&[1], &[7, 13], &[1024], &[1025], &[300_001], &[4, 8, 48, 144]];
 
 pub struct Check {
-    /// The kernel this check is about (`--filter` matches a substring of it).
+    /// The kernel this check is about, with its variant in brackets where it has
+    /// several (`--filter` matches a substring of it).
     pub name: &'static str,
     pub shapes: &'static [&'static [usize]],
     pub run: fn(&mut CheckCx<'_>, &[usize]) -> Result<Comparison>,
@@ -43,6 +44,7 @@ pub static CHECKS: &[Check] = &[
     Check { name: "elu", shapes: ELEMENTWISE, run: ops::elu::check_forward },
     Check { name: "elu_backward", shapes: ELEMENTWISE, run: ops::elu::check_backward },
     Check { name: "reduce_sum", shapes: REDUCTION, run: ops::reduce::check },
+    Check { name: "reduce_sum[items=16]", shapes: REDUCTION, run: ops::reduce::check_items_16 },
 ];
 
 /// What a check's body gets: the context, its random inputs, and the comparison.
@@ -174,7 +176,7 @@ pub fn header() -> String {
         Tolerance::FINITE_DIFFERENCE_STEP,
         Tolerance::FINITE_DIFFERENCE_AGREEMENT
     );
-    let _ = write!(s, "{:<18} {:<18} {:>10} {:>10} {:>12} {:>6} {:>8}", "kernel", "shape", "max abs", "max rel", "tolerance", "result", "time");
+    let _ = write!(s, "{:<22} {:<18} {:>10} {:>10} {:>12} {:>6} {:>8}", "kernel", "shape", "max abs", "max rel", "tolerance", "result", "time");
     s
 }
 
@@ -182,7 +184,7 @@ pub fn format_row(row: &Row) -> String {
     let shape = format!("{:?}", row.shape);
     match &row.outcome {
         Ok(c) => format!(
-            "{:<18} {:<18} {:>10.2e} {:>10.2e} {:>12} {:>6} {:>7.2}s",
+            "{:<22} {:<18} {:>10.2e} {:>10.2e} {:>12} {:>6} {:>7.2}s",
             row.check,
             shape,
             c.max_abs,
@@ -191,6 +193,6 @@ pub fn format_row(row: &Row) -> String {
             if c.passed { "pass" } else { "FAIL" },
             row.seconds
         ),
-        Err(e) => format!("{:<18} {:<18} {:>10} {:>10} {:>12} {:>6} {:>7.2}s  {e}", row.check, shape, "-", "-", "-", "FAIL", row.seconds),
+        Err(e) => format!("{:<22} {:<18} {:>10} {:>10} {:>12} {:>6} {:>7.2}s  {e}", row.check, shape, "-", "-", "-", "FAIL", row.seconds),
     }
 }

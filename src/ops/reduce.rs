@@ -7,19 +7,27 @@ use crate::kernels::ids;
 use crate::tensor::{DType, Tensor};
 use crate::vk::Recorder;
 
-/// Elements one workgroup of `reduce_sum` sums (WG_SIZE × ITEMS in the kernel).
-pub const ELEMENTS_PER_GROUP: usize = 256 * 4;
+/// Values each invocation of `reduce_sum` adds before the workgroup's tree (its
+/// specialization constant ITEMS); a workgroup sums 256 × ITEMS elements.
+pub const DEFAULT_ITEMS: u32 = 4;
 
 /// Records the sum of `x` into a new one-element tensor.
 pub fn sum(rec: &mut Recorder<'_>, x: &Tensor) -> Result<Tensor> {
+    sum_with_items(rec, x, DEFAULT_ITEMS)
+}
+
+/// [`sum`] with another per-invocation item count (a pipeline variant).
+pub fn sum_with_items(rec: &mut Recorder<'_>, x: &Tensor, items: u32) -> Result<Tensor> {
     x.expect_dtype("sum", DType::F32)?;
+    let per_group = super::ELEMENTWISE_WORKGROUP as usize * items.max(1) as usize;
     let mut current = x.clone();
     loop {
         let n = current.numel();
-        let groups = n.div_ceil(ELEMENTS_PER_GROUP);
+        let groups = n.div_ceil(per_group);
         let partial = rec.tensor(&[groups], DType::F32)?;
         let grid = super::grid(rec, groups as u64)?;
-        rec.dispatch(ids::REDUCE_SUM, &[&current, &partial], bytemuck::bytes_of(&(n as u32)), grid)?;
+        let push = (n as u32).to_le_bytes();
+        rec.dispatch_specialized(ids::REDUCE_SUM, &[items.max(1)], &[&current, &partial], &push, grid)?;
         if groups == 1 {
             return Ok(partial);
         }
@@ -32,11 +40,19 @@ pub fn reference(x: &[f64]) -> f64 {
 }
 
 pub(crate) fn check(cx: &mut CheckCx<'_>, dims: &[usize]) -> Result<Comparison> {
+    check_items(cx, dims, DEFAULT_ITEMS)
+}
+
+pub(crate) fn check_items_16(cx: &mut CheckCx<'_>, dims: &[usize]) -> Result<Comparison> {
+    check_items(cx, dims, 16)
+}
+
+fn check_items(cx: &mut CheckCx<'_>, dims: &[usize], items: u32) -> Result<Comparison> {
     let n = dims.iter().product::<usize>();
     let data = cx.uniform(n);
     let x = cx.ctx.tensor_from_f32(dims, &data)?;
     let mut rec = cx.ctx.recorder()?;
-    let s = sum(&mut rec, &x)?;
+    let s = sum_with_items(&mut rec, &x, items)?;
     rec.submit()?;
     let x64: Vec<f64> = data.iter().map(|&v| v.into()).collect();
     // Rounding error of a sum is bounded relative to the sum of magnitudes.
