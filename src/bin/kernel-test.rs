@@ -13,6 +13,9 @@ struct Args {
     /// Run only the checks whose kernel name contains this.
     #[arg(long)]
     filter: Option<String>,
+    /// Run the golden cases in every case folder under DIR instead of the checks.
+    #[arg(long, value_name = "DIR")]
+    golden: Option<std::path::PathBuf>,
     /// List the registered checks and exit.
     #[arg(long)]
     list: bool,
@@ -26,7 +29,7 @@ fn main() -> ExitCode {
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
     let args = Args::parse();
     if args.list {
-        for c in check::CHECKS {
+        for c in check::checks() {
             println!("{:<18} shapes {:?}", c.name, c.shapes);
         }
         return ExitCode::SUCCESS;
@@ -39,6 +42,9 @@ fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
+    if let Some(dir) = &args.golden {
+        return run_golden(&ctx, dir);
+    }
     let stats = ctx.pipeline_stats();
     println!("device: {} ({}), validation {}", ctx.info().name, ctx.info().driver_info, if ctx.validation_enabled() { "on" } else { "off" });
     match &stats.cache_file {
@@ -61,5 +67,34 @@ fn main() -> ExitCode {
         eprintln!("error: no check matches --filter {:?}", args.filter.unwrap_or_default());
         return ExitCode::FAILURE;
     }
+    if failed > 0 { ExitCode::FAILURE } else { ExitCode::SUCCESS }
+}
+
+fn run_golden(ctx: &Context, dir: &std::path::Path) -> ExitCode {
+    let cases = match check::golden::run_dir(ctx, dir) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    println!("golden cases in {} (an element passes when |got - want| <= abs + rel * |want|)", dir.display());
+    let mut failed = 0;
+    for case in &cases {
+        match case {
+            Ok(report) => {
+                failed += usize::from(!report.passed);
+                println!("{:<32} {:<16} {}", report.name, report.op, if report.passed { "pass" } else { "FAIL" });
+                for (name, index, got, want, ok) in &report.arrays {
+                    println!("    {name:<10} worst element {index:>7}: got {got:>14.7e} want {want:>14.7e} {}", if *ok { "" } else { "FAIL" });
+                }
+            }
+            Err(e) => {
+                failed += 1;
+                println!("FAIL {e}");
+            }
+        }
+    }
+    println!("{} passed, {} failed", cases.len() - failed, failed);
     if failed > 0 { ExitCode::FAILURE } else { ExitCode::SUCCESS }
 }

@@ -2,6 +2,8 @@
 //! several shapes (odd ones included), device result against the f64 CPU reference.
 //! [`CHECKS`] is the single list; `kernel-test` and `cargo test` both run it.
 
+pub mod bench;
+pub mod golden;
 mod tolerance;
 
 pub use tolerance::Tolerance;
@@ -18,13 +20,16 @@ use std::time::Instant;
 /// row gets the same inputs whatever `--filter` selects).
 pub const SEED: u64 = 0x6d76_7265_6669_6e65;
 
-/// Element-wise shapes: one element, 7×13, a workgroup multiple and one past it, an
-/// NCHW image of odd sides, and a network-sized feature map.
-const ELEMENTWISE: &[&[usize]] = &[&[1], &[7, 13], &[256], &[257], &[1, 3, 7, 13], &[2, 16, 48, 144]];
-/// Adds a tensor needing more than 65535 workgroups, i.e. a 2-D grid.
-const ELEMENTWISE_LARGE: &[&[usize]] = &[&[1], &[7, 13], &[256], &[257], &[1, 3, 7, 13], &[65535 * 256 + 1]];
-/// Sums: lengths around a workgroup's 1024 elements and ones that need several passes.
-const REDUCTION: &[&[usize]] = &[&[1], &[7, 13], &[1024], &[1025], &[300_001], &[4, 8, 48, 144]];
+/// Shapes shared by several checks.
+pub mod shapes {
+    /// Element-wise: one element, 7×13, a workgroup multiple and one past it, an NCHW
+    /// image of odd sides, and a network-sized feature map.
+    pub const ELEMENTWISE: &[&[usize]] = &[&[1], &[7, 13], &[256], &[257], &[1, 3, 7, 13], &[2, 16, 48, 144]];
+    /// Adds a tensor needing more than 65535 workgroups, i.e. a 2-D grid.
+    pub const ELEMENTWISE_LARGE: &[&[usize]] = &[&[1], &[7, 13], &[256], &[257], &[1, 3, 7, 13], &[65535 * 256 + 1]];
+    /// Sums: lengths around a workgroup's 1024 elements and ones that need several passes.
+    pub const REDUCTION: &[&[usize]] = &[&[1], &[7, 13], &[1024], &[1025], &[300_001], &[4, 8, 48, 144]];
+}
 
 pub struct Check {
     /// The kernel this check is about, with its variant in brackets where it has
@@ -34,18 +39,20 @@ pub struct Check {
     pub run: fn(&mut CheckCx<'_>, &[usize]) -> Result<Comparison>,
 }
 
-pub static CHECKS: &[Check] = &[
-    Check { name: "fill", shapes: ELEMENTWISE_LARGE, run: ops::fill::check },
-    Check { name: "copy", shapes: ELEMENTWISE_LARGE, run: ops::copy::check },
-    Check { name: "binary_add", shapes: ELEMENTWISE, run: ops::binary::check_add },
-    Check { name: "binary_mul", shapes: ELEMENTWISE, run: ops::binary::check_mul },
-    Check { name: "axpy_scale", shapes: ELEMENTWISE, run: ops::scale::check_scale },
-    Check { name: "axpy_accumulate", shapes: ELEMENTWISE, run: ops::scale::check_axpy },
-    Check { name: "elu", shapes: ELEMENTWISE, run: ops::elu::check_forward },
-    Check { name: "elu_backward", shapes: ELEMENTWISE, run: ops::elu::check_backward },
-    Check { name: "reduce_sum", shapes: REDUCTION, run: ops::reduce::check },
-    Check { name: "reduce_sum[items=16]", shapes: REDUCTION, run: ops::reduce::check_items_16 },
+/// Every op module's checks: the single registry that kernel-test and `cargo test` run.
+static REGISTRY: &[&[Check]] = &[
+    ops::fill::CHECKS,
+    ops::copy::CHECKS,
+    ops::binary::CHECKS,
+    ops::scale::CHECKS,
+    ops::elu::CHECKS,
+    ops::reduce::CHECKS,
 ];
+
+/// All registered checks, in registry order.
+pub fn checks() -> impl Iterator<Item = &'static Check> {
+    REGISTRY.iter().flat_map(|module| module.iter())
+}
 
 /// What a check's body gets: the context, its random inputs, and the comparison.
 pub struct CheckCx<'a> {
@@ -123,6 +130,37 @@ pub fn finite_difference_elementwise(op: &str, x: &[f64], dy: &[f64], want: &[f6
     Ok(())
 }
 
+/// Checks an analytic gradient `want = ∂loss/∂x` against central differences of the
+/// f64 `loss` at every element of `x` (use small shapes). The step is relative to
+/// |x_i| (at least the absolute step), and the agreement is relative to the gradient's
+/// largest magnitude, so that it works for any scale of input.
+pub fn finite_difference(op: &str, x: &[f64], want: &[f64], loss: impl Fn(&[f64]) -> f64) -> Result<()> {
+    let h0 = Tolerance::FINITE_DIFFERENCE_STEP;
+    let largest = want.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let mut probe = x.to_vec();
+    for i in 0..x.len() {
+        let h = h0 * x[i].abs().max(1.0);
+        probe[i] = x[i] + h;
+        let up = loss(&probe);
+        probe[i] = x[i] - h;
+        let down = loss(&probe);
+        probe[i] = x[i];
+        let numeric = (up - down) / (2.0 * h);
+        if (numeric - want[i]).abs() > Tolerance::FINITE_DIFFERENCE_AGREEMENT * (1.0 + largest) {
+            return Err(Error::Invalid(format!(
+                "{op}: the f64 reference gradient disagrees with central differences at element {i}: {} vs {numeric}",
+                want[i]
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// Upcasts device-precision data for the f64 references.
+pub fn to_f64(v: &[f32]) -> Vec<f64> {
+    v.iter().map(|&x| f64::from(x)).collect()
+}
+
 /// One row of kernel-test's table.
 #[derive(Clone, Debug)]
 pub struct Row {
@@ -143,7 +181,7 @@ impl Row {
 /// A validation message during a check fails that row.
 pub fn run(ctx: &Context, filter: Option<&str>, perturb: Option<&str>, mut on_row: impl FnMut(&Row)) -> Vec<Row> {
     let mut rows = Vec::new();
-    for check in CHECKS.iter().filter(|c| filter.is_none_or(|f| c.name.contains(f))) {
+    for check in checks().filter(|c| filter.is_none_or(|f| c.name.contains(f))) {
         for &shape in check.shapes {
             let seed = SEED ^ fnv1a(check.name.as_bytes()) ^ fnv1a(format!("{shape:?}").as_bytes());
             let mut cx = CheckCx { ctx, rng: ChaCha8Rng::seed_from_u64(seed), perturb: perturb == Some(check.name) };

@@ -1,7 +1,7 @@
 //! Element-wise add and multiply of two tensors of the same shape. Backward of add is
 //! the identity on both inputs, of mul `da = dy·b, db = dy·a` (two mul launches).
 
-use crate::check::{CheckCx, Comparison, Tolerance};
+use crate::check::{shapes, Check, CheckCx, Comparison, Tolerance};
 use crate::error::Result;
 use crate::kernels::{ids, KernelId};
 use crate::tensor::{DType, Tensor};
@@ -80,3 +80,8 @@ pub(crate) fn check_add(cx: &mut CheckCx<'_>, dims: &[usize]) -> Result<Comparis
 pub(crate) fn check_mul(cx: &mut CheckCx<'_>, dims: &[usize]) -> Result<Comparison> {
     check(cx, dims, BinaryOp::Mul)
 }
+
+pub(crate) static CHECKS: &[Check] = &[
+    Check { name: "binary_add", shapes: shapes::ELEMENTWISE, run: check_add },
+    Check { name: "binary_mul", shapes: shapes::ELEMENTWISE, run: check_mul },
+];

@@ -1,6 +1,6 @@
 //! Copy 32-bit elements between tensors, whole or a range (concat and split build on it).
 
-use crate::check::{CheckCx, Comparison, Tolerance};
+use crate::check::{shapes, Check, CheckCx, Comparison, Tolerance};
 use crate::error::{mismatch, Result};
 use crate::kernels::ids;
 use crate::tensor::Tensor;
@@ -63,3 +63,7 @@ pub(crate) fn check(cx: &mut CheckCx<'_>, dims: &[usize]) -> Result<Comparison> 
     reference(&src64, 0, &mut want, offset, len);
     Ok(cx.compare(&dst.download_f32()?, &want, None, Tolerance::EXACT))
 }
+
+pub(crate) static CHECKS: &[Check] = &[
+    Check { name: "copy", shapes: shapes::ELEMENTWISE_LARGE, run: check },
+];

@@ -1,7 +1,7 @@
 //! ELU, `y = x` for x > 0 and `α(eˣ − 1)` otherwise, and its backward from the saved
 //! input, `dx = dy` for x > 0 and `dy·α·eˣ` otherwise.
 
-use crate::check::{self, CheckCx, Comparison, Tolerance};
+use crate::check::{self, bench, golden, shapes, Check, CheckCx, Comparison, Tolerance};
 use crate::error::Result;
 use crate::kernels::ids;
 use crate::tensor::{DType, Tensor};
@@ -74,4 +74,53 @@ pub(crate) fn check_backward(cx: &mut CheckCx<'_>, dims: &[usize]) -> Result<Com
     let dx = backward(&mut rec, &x, &dy, DEFAULT_ALPHA)?;
     rec.submit()?;
     Ok(cx.compare(&dx.download_f32()?, &want, None, Tolerance::EXP))
+}
+
+/// Golden op `elu` (alpha; x → y; dy → dx).
+pub(crate) fn golden(ctx: &crate::vk::Context, case: &golden::GoldenCase) -> Result<golden::GoldenResult> {
+    let alpha = case.param_f64("alpha", Some(f64::from(DEFAULT_ALPHA)))? as f32;
+    let (dims, data) = case.input_f32("x")?;
+    let x = ctx.tensor_from_f32(dims, data)?;
+    let dy = match case.upstream_f32("dy")? {
+        Some((dy_dims, dy_data)) => {
+            case.expect_dims("dy", dy_dims, dims)?;
+            Some(ctx.tensor_from_f32(dims, dy_data)?)
+        }
+        None => None,
+    };
+    let mut rec = ctx.recorder()?;
+    let y = forward(&mut rec, &x, alpha)?;
+    let dx = dy.map(|dy| backward(&mut rec, &x, &dy, alpha)).transpose()?;
+    rec.submit()?;
+    let mut result = golden::GoldenResult::default();
+    result.outputs.insert("y".into(), golden::Array::f32(dims, y.download_f32()?));
+    if let Some(dx) = dx {
+        result.grads.insert("dx".into(), golden::Array::f32(dims, dx.download_f32()?));
+    }
+    Ok(result)
+}
+
+pub(crate) static CHECKS: &[Check] = &[
+    Check { name: "elu", shapes: shapes::ELEMENTWISE, run: check_forward },
+    Check { name: "elu_backward", shapes: shapes::ELEMENTWISE, run: check_backward },
+];
+
+/// A network-sized feature map: 4 views × 16 channels at 96×288 (S0 of the paper preset).
+pub(crate) static BENCHES: &[bench::OpBench] = &[
+    bench::OpBench { name: "elu/4x16x96x288", prepare: |ctx| bench_case(ctx, false) },
+    bench::OpBench { name: "elu_backward/4x16x96x288", prepare: |ctx| bench_case(ctx, true) },
+];
+
+fn bench_case(ctx: &crate::vk::Context, backward_pass: bool) -> Result<(bench::Work, bench::RecordRun)> {
+    let dims = [4, 16, 96, 288];
+    let n: usize = dims.iter().product();
+    let x = ctx.tensor_from_f32(&dims, &bench::inputs(n))?;
+    let dy = ctx.tensor_from_f32(&dims, &bench::inputs(n))?;
+    let out = ctx.tensor(&dims, DType::F32)?;
+    let tensors = if backward_pass { 3.0 } else { 2.0 };
+    let work = bench::Work::Bytes(tensors * 4.0 * n as f64);
+    let run: bench::RecordRun = Box::new(move |rec| {
+        if backward_pass { backward_into(rec, &x, &dy, DEFAULT_ALPHA, &out) } else { forward_into(rec, &x, DEFAULT_ALPHA, &out) }
+    });
+    Ok((work, run))
 }

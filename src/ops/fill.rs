@@ -1,6 +1,6 @@
 //! Fill a tensor with one value (f32 or u32).
 
-use crate::check::{CheckCx, Comparison, Tolerance};
+use crate::check::{shapes, Check, CheckCx, Comparison, Tolerance};
 use crate::error::Result;
 use crate::kernels::ids;
 use crate::tensor::{DType, Tensor};
@@ -44,3 +44,7 @@ pub(crate) fn check(cx: &mut CheckCx<'_>, dims: &[usize]) -> Result<Comparison> 
     let want = reference(t.numel(), f64::from(value));
     Ok(cx.compare(&t.download_f32()?, &want, None, Tolerance::EXACT))
 }
+
+pub(crate) static CHECKS: &[Check] = &[
+    Check { name: "fill", shapes: shapes::ELEMENTWISE_LARGE, run: check },
+];

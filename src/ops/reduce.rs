@@ -1,7 +1,7 @@
 //! Sum of all elements of a tensor, of any length: passes of `reduce_sum` until one
 //! value is left, all in the same submission.
 
-use crate::check::{CheckCx, Comparison, Tolerance};
+use crate::check::{bench, shapes, Check, CheckCx, Comparison, Tolerance};
 use crate::error::Result;
 use crate::kernels::ids;
 use crate::tensor::{DType, Tensor};
@@ -58,4 +58,18 @@ fn check_items(cx: &mut CheckCx<'_>, dims: &[usize], items: u32) -> Result<Compa
     // Rounding error of a sum is bounded relative to the sum of magnitudes.
     let magnitude = x64.iter().map(|v| v.abs()).sum::<f64>();
     Ok(cx.compare(&s.download_f32()?, &[reference(&x64)], Some(&[magnitude]), Tolerance::SUM))
+}
+
+pub(crate) static CHECKS: &[Check] = &[
+    Check { name: "reduce_sum", shapes: shapes::REDUCTION, run: check },
+    Check { name: "reduce_sum[items=16]", shapes: shapes::REDUCTION, run: check_items_16 },
+];
+
+pub(crate) static BENCHES: &[bench::OpBench] = &[bench::OpBench { name: "reduce_sum/4x16x96x288", prepare: bench_case }];
+
+fn bench_case(ctx: &crate::vk::Context) -> Result<(bench::Work, bench::RecordRun)> {
+    let n = 4 * 16 * 96 * 288;
+    let x = ctx.tensor_from_f32(&[n], &bench::inputs(n))?;
+    let run: bench::RecordRun = Box::new(move |rec| sum(rec, &x).map(|_| ()));
+    Ok((bench::Work::Bytes(4.0 * n as f64), run))
 }

@@ -1,6 +1,6 @@
 //! Scaling and axpy: `y = α·x` and `y += α·x` (gradient accumulation, optimiser steps).
 
-use crate::check::{CheckCx, Comparison, Tolerance};
+use crate::check::{shapes, Check, CheckCx, Comparison, Tolerance};
 use crate::error::Result;
 use crate::kernels::ids;
 use crate::tensor::{DType, Tensor};
@@ -51,3 +51,8 @@ pub(crate) fn check_axpy(cx: &mut CheckCx<'_>, dims: &[usize]) -> Result<Compari
     let terms: Vec<f64> = x_data.iter().zip(&y_data).map(|(&x, &y)| (a * f64::from(x)).abs() + f64::from(y).abs()).collect();
     Ok(cx.compare(&y.download_f32()?, &want, Some(&terms), Tolerance::TWO_ROUNDINGS))
 }
+
+pub(crate) static CHECKS: &[Check] = &[
+    Check { name: "axpy_scale", shapes: shapes::ELEMENTWISE, run: check_scale },
+    Check { name: "axpy_accumulate", shapes: shapes::ELEMENTWISE, run: check_axpy },
+];

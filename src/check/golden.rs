@@ -1,0 +1,249 @@
+//! Golden cases from other frameworks (`kernel-test --golden DIR`): each case folder
+//! holds `case.json` and NumPy `.npy` files (C order, `<f4` floats, `<u4` ids). The
+//! case names an op, its params, its inputs and expected outputs, optionally the
+//! upstream gradients and expected input gradients, and a tolerance. An element
+//! passes when |got − want| ≤ abs + rel·|want|. The ops and their names are in
+//! docs/golden.md; [`GOLDEN_OPS`] maps each name to its runner.
+
+use crate::error::{Error, Result};
+use crate::ops;
+use crate::vk::Context;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// An array read from, or compared with, an `.npy` file.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Array {
+    pub dims: Vec<usize>,
+    pub data: ArrayData,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub enum ArrayData {
+    F32(Vec<f32>),
+    U32(Vec<u32>),
+}
+
+impl Array {
+    pub fn f32(dims: &[usize], data: Vec<f32>) -> Array {
+        Array { dims: dims.to_vec(), data: ArrayData::F32(data) }
+    }
+}
+
+/// A loaded case: what a runner gets.
+pub struct GoldenCase {
+    pub name: String,
+    pub op: String,
+    pub params: serde_json::Map<String, serde_json::Value>,
+    pub inputs: BTreeMap<String, Array>,
+    /// Upstream gradients by name (`dy` for output `y`), where the case has `grads`.
+    pub upstream: BTreeMap<String, Array>,
+}
+
+/// What a runner computes: outputs by name, and gradients by name (`dx` for input
+/// `x`) where the case gave upstream gradients.
+#[derive(Default)]
+pub struct GoldenResult {
+    pub outputs: BTreeMap<String, Array>,
+    pub grads: BTreeMap<String, Array>,
+}
+
+pub type GoldenRunner = fn(&Context, &GoldenCase) -> Result<GoldenResult>;
+
+/// Every op that golden cases can name.
+pub static GOLDEN_OPS: &[(&str, GoldenRunner)] = &[("elu", ops::elu::golden)];
+
+impl GoldenCase {
+    fn error(&self, message: impl std::fmt::Display) -> Error {
+        Error::Invalid(format!("golden case {}: {message}", self.name))
+    }
+
+    /// The f32 input `name` with its shape; an error naming the case if missing.
+    pub fn input_f32(&self, name: &str) -> Result<(&[usize], &[f32])> {
+        match self.inputs.get(name) {
+            Some(Array { dims, data: ArrayData::F32(v) }) => Ok((dims, v)),
+            Some(_) => Err(self.error(format!("input `{name}` must be <f4"))),
+            None => Err(self.error(format!("input `{name}` is missing (op {} needs it)", self.op))),
+        }
+    }
+
+    pub fn input_u32(&self, name: &str) -> Result<(&[usize], &[u32])> {
+        match self.inputs.get(name) {
+            Some(Array { dims, data: ArrayData::U32(v) }) => Ok((dims, v)),
+            Some(_) => Err(self.error(format!("input `{name}` must be <u4"))),
+            None => Err(self.error(format!("input `{name}` is missing (op {} needs it)", self.op))),
+        }
+    }
+
+    /// The upstream gradient `name` (e.g. `dy`), if the case has gradients.
+    pub fn upstream_f32(&self, name: &str) -> Result<Option<(&[usize], &[f32])>> {
+        match self.upstream.get(name) {
+            Some(Array { dims, data: ArrayData::F32(v) }) => Ok(Some((dims, v))),
+            Some(_) => Err(self.error(format!("gradient `{name}` must be <f4"))),
+            None => Ok(None),
+        }
+    }
+
+    pub fn param_f64(&self, name: &str, default: Option<f64>) -> Result<f64> {
+        match self.params.get(name) {
+            Some(v) => v.as_f64().ok_or_else(|| self.error(format!("param `{name}` must be a number, got {v}"))),
+            None => default.ok_or_else(|| self.error(format!("param `{name}` is missing"))),
+        }
+    }
+
+    pub fn param_usize(&self, name: &str, default: Option<usize>) -> Result<usize> {
+        match self.params.get(name) {
+            Some(v) => v
+                .as_u64()
+                .map(|v| v as usize)
+                .ok_or_else(|| self.error(format!("param `{name}` must be a non-negative integer, got {v}"))),
+            None => default.ok_or_else(|| self.error(format!("param `{name}` is missing"))),
+        }
+    }
+
+    /// Fails unless `dims` equals `expected` (for inputs whose shapes must agree).
+    pub fn expect_dims(&self, what: &str, dims: &[usize], expected: &[usize]) -> Result<()> {
+        if dims != expected {
+            return Err(self.error(format!("`{what}` has shape {dims:?}, expected {expected:?}")));
+        }
+        Ok(())
+    }
+}
+
+/// The verdict on one case: the worst element of each compared array.
+#[derive(Debug)]
+pub struct CaseReport {
+    pub name: String,
+    pub op: String,
+    /// (array name, index of the worst element, got, want, passed)
+    pub arrays: Vec<(String, usize, f64, f64, bool)>,
+    pub passed: bool,
+}
+
+/// Runs every case folder under `dir` (sorted by name). Errors in a case (a missing
+/// file, a shape that does not fit, an unknown op) fail that case, with the reason.
+pub fn run_dir(ctx: &Context, dir: &Path) -> Result<Vec<std::result::Result<CaseReport, String>>> {
+    let mut folders: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|e| Error::File { path: dir.into(), message: format!("cannot read the golden folder: {e}") })?
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.join("case.json").is_file())
+        .collect();
+    folders.sort();
+    if folders.is_empty() {
+        return Err(Error::File { path: dir.into(), message: "no case folders (with a case.json) inside".into() });
+    }
+    Ok(folders.iter().map(|f| run_case(ctx, f).map_err(|e| e.to_string())).collect())
+}
+
+pub fn run_case(ctx: &Context, folder: &Path) -> Result<CaseReport> {
+    let name = folder.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let file_error = |path: &Path, message: String| Error::File { path: path.into(), message: format!("golden case {name}: {message}") };
+    let json_path = folder.join("case.json");
+    let text = std::fs::read_to_string(&json_path).map_err(|e| file_error(&json_path, e.to_string()))?;
+    let spec: serde_json::Value = serde_json::from_str(&text).map_err(|e| file_error(&json_path, format!("not valid JSON: {e}")))?;
+    let field = |key: &str| spec.get(key);
+    let op = field("op").and_then(|v| v.as_str()).ok_or_else(|| file_error(&json_path, "field `op` (a string) is missing".into()))?;
+    let runner = GOLDEN_OPS.iter().find(|(n, _)| *n == op).map(|(_, r)| *r).ok_or_else(|| {
+        let known: Vec<&str> = GOLDEN_OPS.iter().map(|(n, _)| *n).collect();
+        file_error(&json_path, format!("unknown op `{op}`; known: {}", known.join(", ")))
+    })?;
+    let files = |key: &str| -> Result<BTreeMap<String, PathBuf>> {
+        match field(key) {
+            None => Ok(BTreeMap::new()),
+            Some(serde_json::Value::Object(m)) => m
+                .iter()
+                .map(|(k, v)| {
+                    v.as_str()
+                        .map(|f| (k.clone(), folder.join(f)))
+                        .ok_or_else(|| file_error(&json_path, format!("`{key}.{k}` must be a file name")))
+                })
+                .collect(),
+            Some(_) => Err(file_error(&json_path, format!("`{key}` must be an object of name: file"))),
+        }
+    };
+    let load = |m: BTreeMap<String, PathBuf>| -> Result<BTreeMap<String, Array>> {
+        m.into_iter().map(|(k, p)| read_npy(&p).map(|a| (k, a)).map_err(|e| file_error(&p, e))).collect()
+    };
+    let inputs = load(files("inputs")?)?;
+    let outputs = load(files("outputs")?)?;
+    if outputs.is_empty() {
+        return Err(file_error(&json_path, "`outputs` names no expected output".into()));
+    }
+    // `grads` holds upstream gradients (d<output>) and expected input gradients (d<input>).
+    let mut upstream = BTreeMap::new();
+    let mut expected_grads = BTreeMap::new();
+    for (k, a) in load(files("grads")?)? {
+        let base = k.strip_prefix('d').unwrap_or(&k);
+        if outputs.contains_key(base) {
+            upstream.insert(k, a);
+        } else if inputs.contains_key(base) {
+            expected_grads.insert(k, a);
+        } else {
+            return Err(file_error(&json_path, format!("gradient `{k}` names neither an output nor an input")));
+        }
+    }
+    let tol = field("tol").cloned().unwrap_or_default();
+    let rel = tol.get("rel").and_then(|v| v.as_f64()).unwrap_or(1e-4);
+    let abs = tol.get("abs").and_then(|v| v.as_f64()).unwrap_or(1e-5);
+    let params = field("params").and_then(|v| v.as_object()).cloned().unwrap_or_default();
+
+    let case = GoldenCase { name: name.clone(), op: op.to_string(), params, inputs, upstream };
+    let result = runner(ctx, &case)?;
+    let mut report = CaseReport { name, op: op.to_string(), arrays: Vec::new(), passed: true };
+    for (expected, got, kind) in [(&outputs, &result.outputs, "output"), (&expected_grads, &result.grads, "gradient")] {
+        for (k, want) in expected {
+            let got = got.get(k).ok_or_else(|| case.error(format!("the op produced no {kind} `{k}`")))?;
+            let (index, g, w, ok) = compare(&case, k, got, want, abs, rel)?;
+            report.passed &= ok;
+            report.arrays.push((k.clone(), index, g, w, ok));
+        }
+    }
+    Ok(report)
+}
+
+/// The worst element of `got` against `want`: (index, got, want, passed).
+fn compare(case: &GoldenCase, name: &str, got: &Array, want: &Array, abs: f64, rel: f64) -> Result<(usize, f64, f64, bool)> {
+    if got.dims != want.dims {
+        return Err(case.error(format!("`{name}`: computed shape {:?}, the case expects {:?}", got.dims, want.dims)));
+    }
+    let as_f64 = |a: &Array| -> Vec<f64> {
+        match &a.data {
+            ArrayData::F32(v) => v.iter().map(|&x| f64::from(x)).collect(),
+            ArrayData::U32(v) => v.iter().map(|&x| f64::from(x)).collect(),
+        }
+    };
+    let (g, w) = (as_f64(got), as_f64(want));
+    let mut worst = (0, 0.0, 0.0, f64::NEG_INFINITY);
+    let mut passed = true;
+    for (i, (&gi, &wi)) in g.iter().zip(&w).enumerate() {
+        let err = if (gi - wi).is_nan() { f64::INFINITY } else { (gi - wi).abs() };
+        let bound = abs + rel * wi.abs();
+        passed &= err <= bound;
+        let score = err / bound.max(f64::MIN_POSITIVE);
+        if score > worst.3 {
+            worst = (i, gi, wi, score);
+        }
+    }
+    Ok((worst.0, worst.1, worst.2, passed))
+}
+
+/// Reads a C-order `<f4` or `<u4` `.npy` file.
+pub fn read_npy(path: &Path) -> std::result::Result<Array, String> {
+    let bytes = std::fs::read(path).map_err(|e| format!("cannot read: {e}"))?;
+    let npy = npyz::NpyFile::new(&bytes[..]).map_err(|e| format!("not a .npy file: {e}"))?;
+    if npy.order() != npyz::Order::C {
+        return Err("expected C order (fortran_order False)".into());
+    }
+    let dims: Vec<usize> = npy.shape().iter().map(|&d| d as usize).collect();
+    let dtype = match npy.dtype() {
+        npyz::DType::Plain(ty) => ty.to_string(),
+        other => return Err(format!("dtype {}: expected <f4 (floats) or <u4 (ids)", other.descr())),
+    };
+    let data = match dtype.as_str() {
+        "<f4" => ArrayData::F32(npy.into_vec::<f32>().map_err(|e| format!("truncated or malformed data: {e}"))?),
+        "<u4" => ArrayData::U32(npy.into_vec::<u32>().map_err(|e| format!("truncated or malformed data: {e}"))?),
+        other => return Err(format!("dtype {other}: expected <f4 (floats) or <u4 (ids)")),
+    };
+    Ok(Array { dims, data })
+}
