@@ -179,7 +179,7 @@ fn the_kernel_table_comes_from_reflection() {
     assert_eq!(add.workgroup_size, [256, 1, 1]);
     let acc = ids::AXPY_ACCUMULATE.info();
     assert!(acc.bindings[1].reads && acc.bindings[1].writes, "y += a*x reads and writes y");
-    let reduce = ids::REDUCE_SUM.info();
+    let reduce = ids::REDUCE_SUM_PLAIN.info();
     assert_eq!(reduce.spec_constants, &[(0, "ITEMS")], "specialization constants are reflected");
     assert!(KERNELS.iter().all(|k| k.spirv.len() > 20 && k.spirv[..4] == [0x03, 0x02, 0x23, 0x07]), "embedded SPIR-V");
 }

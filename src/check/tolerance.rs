@@ -38,8 +38,28 @@ impl Tolerance {
         why: "at most 48 levels of f32 additions for n < 2^32; scale = sum of |x|",
     };
 
-    pub const ALL: &'static [Tolerance] =
-        &[Tolerance::EXACT, Tolerance::ONE_ROUNDING, Tolerance::TWO_ROUNDINGS, Tolerance::EXP, Tolerance::SUM];
+    pub const ADAM: Tolerance = Tolerance {
+        name: "adam",
+        abs: 0.0,
+        rel: 32.0 * U,
+        why: "≈16 ulp: 2 divisions (2.5 ulp), sqrt (inverse sqrt, 2 ulp), 6 roundings; scale = sum of |terms|",
+    };
+    pub const GRAD_NORM: Tolerance = Tolerance {
+        name: "grad norm",
+        abs: 0.0,
+        rel: 56.0 * U,
+        why: "the sum's 48 levels, then sqrt and a division",
+    };
+
+    pub const ALL: &'static [Tolerance] = &[
+        Tolerance::EXACT,
+        Tolerance::ONE_ROUNDING,
+        Tolerance::TWO_ROUNDINGS,
+        Tolerance::EXP,
+        Tolerance::SUM,
+        Tolerance::ADAM,
+        Tolerance::GRAD_NORM,
+    ];
 
     /// Relative step and agreement of the central finite-difference checks of the
     /// analytic f64 backward (truncation error is O(h²)).

@@ -1,15 +1,36 @@
-//! Sum of all elements of a tensor, of any length: passes of `reduce_sum` until one
-//! value is left, all in the same submission.
+//! Sum of all elements of a tensor, of any length, and the sum of squares of many
+//! tensors: passes of `reduce_sum` until one value is left, all in the same submission.
 
 use crate::check::{bench, shapes, Check, CheckCx, Comparison, Tolerance};
 use crate::error::Result;
-use crate::kernels::ids;
+use crate::kernels::{ids, KernelId};
 use crate::tensor::{DType, Tensor};
 use crate::vk::Recorder;
 
 /// Values each invocation of `reduce_sum` adds before the workgroup's tree (its
 /// specialization constant ITEMS); a workgroup sums 256 × ITEMS elements.
 pub const DEFAULT_ITEMS: u32 = 4;
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Push {
+    n: u32,
+    dst_offset: u32,
+}
+
+/// Workgroups one pass over `n` elements needs.
+fn groups_for(n: usize, items: u32) -> usize {
+    n.div_ceil(super::ELEMENTWISE_WORKGROUP as usize * items as usize)
+}
+
+/// One pass: the per-workgroup sums (or sums of squares) of `src` into
+/// `dst[dst_offset..dst_offset + groups_for(n)]`.
+fn pass(rec: &mut Recorder<'_>, kernel: KernelId, src: &Tensor, dst: &Tensor, dst_offset: usize, items: u32) -> Result<()> {
+    let n = src.numel();
+    let grid = super::grid(rec, groups_for(n, items) as u64)?;
+    let push = Push { n: n as u32, dst_offset: dst_offset as u32 };
+    rec.dispatch_specialized(kernel, &[items], &[src, dst], bytemuck::bytes_of(&push), grid)
+}
 
 /// Records the sum of `x` into a new one-element tensor.
 pub fn sum(rec: &mut Recorder<'_>, x: &Tensor) -> Result<Tensor> {
@@ -19,20 +40,41 @@ pub fn sum(rec: &mut Recorder<'_>, x: &Tensor) -> Result<Tensor> {
 /// [`sum`] with another per-invocation item count (a pipeline variant).
 pub fn sum_with_items(rec: &mut Recorder<'_>, x: &Tensor, items: u32) -> Result<Tensor> {
     x.expect_dtype("sum", DType::F32)?;
-    let per_group = super::ELEMENTWISE_WORKGROUP as usize * items.max(1) as usize;
-    let mut current = x.clone();
+    sum_passes(rec, x.clone(), items.max(1))
+}
+
+/// Sums (at least one pass, so the result is a new tensor) until one value is left.
+fn sum_passes(rec: &mut Recorder<'_>, mut current: Tensor, items: u32) -> Result<Tensor> {
     loop {
-        let n = current.numel();
-        let groups = n.div_ceil(per_group);
+        let groups = groups_for(current.numel(), items);
         let partial = rec.tensor(&[groups], DType::F32)?;
-        let grid = super::grid(rec, groups as u64)?;
-        let push = (n as u32).to_le_bytes();
-        rec.dispatch_specialized(ids::REDUCE_SUM, &[items.max(1)], &[&current, &partial], &push, grid)?;
+        pass(rec, ids::REDUCE_SUM_PLAIN, &current, &partial, 0, items)?;
         if groups == 1 {
             return Ok(partial);
         }
         current = partial;
     }
+}
+
+/// Records Σ over all `tensors` of Σ x² into a new one-element tensor (the squared
+/// global gradient norm): one squares pass per tensor into a shared buffer of
+/// partial sums, then sum passes.
+pub fn sum_of_squares(rec: &mut Recorder<'_>, tensors: &[&Tensor]) -> Result<Tensor> {
+    if tensors.is_empty() {
+        return Err(crate::Error::Invalid("sum_of_squares: expected at least one tensor".into()));
+    }
+    let counts: Vec<usize> = tensors.iter().map(|t| groups_for(t.numel(), DEFAULT_ITEMS)).collect();
+    let partials = rec.tensor(&[counts.iter().sum()], DType::F32)?;
+    let mut offset = 0;
+    for (t, count) in tensors.iter().zip(&counts) {
+        t.expect_dtype("sum_of_squares", DType::F32)?;
+        pass(rec, ids::REDUCE_SUM_SQUARES, t, &partials, offset, DEFAULT_ITEMS)?;
+        offset += count;
+    }
+    if offset == 1 {
+        return Ok(partials);
+    }
+    sum_passes(rec, partials, DEFAULT_ITEMS)
 }
 
 pub fn reference(x: &[f64]) -> f64 {
@@ -60,9 +102,23 @@ fn check_items(cx: &mut CheckCx<'_>, dims: &[usize], items: u32) -> Result<Compa
     Ok(cx.compare(&s.download_f32()?, &[reference(&x64)], Some(&[magnitude]), Tolerance::SUM))
 }
 
+/// Sum of squares over three tensors of the check's shape and two odd-sized ones.
+fn check_squares(cx: &mut CheckCx<'_>, dims: &[usize]) -> Result<Comparison> {
+    let n = dims.iter().product::<usize>();
+    let data: Vec<Vec<f32>> = [n, n, n, 1, 1025].iter().map(|&len| cx.uniform(len)).collect();
+    let tensors: Vec<Tensor> = data.iter().map(|d| cx.ctx.tensor_from_f32(&[d.len()], d)).collect::<Result<_>>()?;
+    let mut rec = cx.ctx.recorder()?;
+    let s = sum_of_squares(&mut rec, &tensors.iter().collect::<Vec<_>>())?;
+    rec.submit()?;
+    let want: f64 = data.iter().flatten().map(|&v| f64::from(v) * f64::from(v)).sum();
+    // All terms are positive: the sum of magnitudes is the result itself.
+    Ok(cx.compare(&s.download_f32()?, &[want], None, Tolerance::SUM))
+}
+
 pub(crate) static CHECKS: &[Check] = &[
-    Check { name: "reduce_sum", shapes: shapes::REDUCTION, run: check },
-    Check { name: "reduce_sum[items=16]", shapes: shapes::REDUCTION, run: check_items_16 },
+    Check { name: "reduce_sum_squares", shapes: shapes::REDUCTION, run: check_squares },
+    Check { name: "reduce_sum_plain", shapes: shapes::REDUCTION, run: check },
+    Check { name: "reduce_sum_plain[items=16]", shapes: shapes::REDUCTION, run: check_items_16 },
 ];
 
 pub(crate) static BENCHES: &[bench::OpBench] = &[bench::OpBench { name: "reduce_sum/4x16x96x288", prepare: bench_case }];
