@@ -4,6 +4,7 @@
 
 use crate::error::{mismatch, Error, Result};
 use crate::vk::buffer::Buffer;
+use crate::vk::pool::Storage;
 use crate::vk::context::{Context, Shared};
 use crate::vk::Recorder;
 use gpu_allocator::MemoryLocation;
@@ -68,17 +69,18 @@ impl fmt::Display for Shape {
     }
 }
 
-/// A tensor on the device. Cloning shares the buffer.
+/// A tensor on the device. Cloning shares the buffer; when the last clone is dropped,
+/// the buffer returns to the context's pool for reuse.
 #[derive(Clone)]
 pub struct Tensor {
-    buffer: Arc<Buffer>,
+    storage: Arc<Storage>,
     shape: Shape,
     dtype: DType,
 }
 
 impl fmt::Debug for Tensor {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "Tensor({} {}, buffer {})", self.dtype, self.shape, self.buffer.id)
+        write!(f, "Tensor({} {}, buffer {})", self.dtype, self.shape, self.buffer().id)
     }
 }
 
@@ -112,8 +114,11 @@ impl Tensor {
     fn new(shared: &Arc<Shared>, dims: &[usize], dtype: DType) -> Result<Tensor> {
         let shape = Shape::new(dims)?;
         let bytes = (shape.numel() * dtype.size()) as u64;
-        let buffer = Buffer::new(shared, bytes, MemoryLocation::GpuOnly, "tensor")?;
-        Ok(Tensor { buffer, shape, dtype })
+        let buffer = match shared.pool.take(bytes) {
+            Some(b) => b,
+            None => Buffer::new(shared, bytes, MemoryLocation::GpuOnly, "tensor")?,
+        };
+        Ok(Tensor { storage: Arc::new(Storage::new(buffer)), shape, dtype })
     }
 
     pub fn shape(&self) -> &Shape {
@@ -137,7 +142,7 @@ impl Tensor {
     }
 
     pub(crate) fn buffer(&self) -> &Arc<Buffer> {
-        &self.buffer
+        self.storage.buffer()
     }
 
     /// The same data under another shape with as many elements.
@@ -146,7 +151,7 @@ impl Tensor {
         if shape.numel() != self.numel() {
             return Err(mismatch("reshape", "number of elements", self.numel(), format!("{} (shape {shape})", shape.numel())));
         }
-        Ok(Tensor { buffer: self.buffer.clone(), shape, dtype: self.dtype })
+        Ok(Tensor { storage: self.storage.clone(), shape, dtype: self.dtype })
     }
 
     /// Fails unless the tensor has `dtype`.
@@ -191,36 +196,36 @@ impl Tensor {
         if len != self.numel() {
             return Err(mismatch("upload", &format!("number of elements for shape {}", self.shape), self.numel(), len));
         }
-        let shared = &self.buffer.shared;
+        let shared = &self.buffer().shared;
         if shared.recording.load(std::sync::atomic::Ordering::Acquire) {
             return Err(Error::Invalid("upload while a Recorder is open: submit it first, so commands see data in order".into()));
         }
         // The device may still read the old contents.
         shared.retire(true)?;
-        if self.buffer.host_coherent() && !shared.options.force_staging {
-            return self.buffer.write_mapped(bytes);
+        if self.buffer().host_coherent() && !shared.options.force_staging {
+            return self.buffer().write_mapped(bytes);
         }
         let staging = Buffer::new(shared, self.bytes(), MemoryLocation::CpuToGpu, "upload staging")?;
         staging.write_mapped(bytes)?;
         let mut rec = Recorder::new(shared)?;
-        rec.copy_buffer(&staging, &self.buffer, self.bytes());
+        rec.copy_buffer(&staging, self.buffer(), self.bytes());
         rec.submit()
     }
 
     /// Waits for the device and reads the tensor back: the only host round trip.
     fn download_bytes(&self) -> Result<Vec<u8>> {
-        let shared = &self.buffer.shared;
+        let shared = &self.buffer().shared;
         if shared.recording.load(std::sync::atomic::Ordering::Acquire) {
             return Err(Error::Invalid("download while a Recorder is open: submit it first".into()));
         }
         let len = self.bytes() as usize;
-        if self.buffer.host_coherent() && !shared.options.force_staging {
+        if self.buffer().host_coherent() && !shared.options.force_staging {
             shared.retire(true)?;
-            return self.buffer.read_mapped(len);
+            return self.buffer().read_mapped(len);
         }
         let staging = Buffer::new(shared, self.bytes(), MemoryLocation::GpuToCpu, "download staging")?;
         let mut rec = Recorder::new(shared)?;
-        rec.copy_buffer(&self.buffer, &staging, self.bytes());
+        rec.copy_buffer(self.buffer(), &staging, self.bytes());
         rec.submit()?;
         shared.retire(true)?;
         staging.read_mapped(len)

@@ -183,3 +183,34 @@ fn the_kernel_table_comes_from_reflection() {
     assert_eq!(reduce.spec_constants, &[(0, "ITEMS")], "specialization constants are reflected");
     assert!(KERNELS.iter().all(|k| k.spirv.len() > 20 && k.spirv[..4] == [0x03, 0x02, 0x23, 0x07]), "embedded SPIR-V");
 }
+
+#[test]
+fn released_tensors_are_reused_and_memory_stays_flat_over_steps() {
+    let ctx = common::context();
+    let n = 10_000;
+    let x = ctx.tensor_from_f32(&[n], &vec![0.25; n]).unwrap();
+    let mut after_first = None;
+    for step in 0..30 {
+        let mut rec = ctx.recorder().unwrap();
+        // Intermediates dropped mid-recording are reused by later ones in the same
+        // submission; the tracked state orders the reuse.
+        let mut y = elu::forward(&mut rec, &x, 1.0).unwrap();
+        for _ in 0..4 {
+            let z = binary::add(&mut rec, &y, &x).unwrap();
+            y = elu::forward(&mut rec, &z, 1.0).unwrap();
+        }
+        let total = reduce::sum(&mut rec, &y).unwrap();
+        rec.submit().unwrap();
+        let got = total.download_f32().unwrap()[0];
+        assert!((got - 1.25 * n as f32).abs() < 1e-2, "step {step}: {got}");
+        let used = ctx.memory().allocated_bytes;
+        match after_first {
+            None => after_first = Some(used),
+            Some(first) => assert_eq!(used, first, "device memory grew at step {step}"),
+        }
+    }
+    assert!(ctx.memory().pooled_bytes > 0);
+    ctx.trim_pool().unwrap();
+    assert_eq!(ctx.memory().pooled_bytes, 0);
+    common::assert_no_validation_messages(&ctx);
+}

@@ -99,6 +99,7 @@ impl AccessState {
 pub(crate) struct Buffer {
     pub shared: Arc<Shared>,
     pub raw: vk::Buffer,
+    pub bytes: u64,
     /// Unique per context; identifies the buffer in recorders.
     pub id: u64,
     allocation: Mutex<Option<Allocation>>,
@@ -139,6 +140,7 @@ impl Buffer {
         Ok(Arc::new(Buffer {
             shared: shared.clone(),
             raw,
+            bytes,
             id: shared.new_buffer_id(),
             allocation: Mutex::new(Some(allocation)),
             state: Mutex::new(AccessState::default()),

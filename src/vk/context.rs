@@ -71,6 +71,17 @@ impl Options {
     }
 }
 
+/// Device memory in use, from [`Context::memory`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct MemoryReport {
+    /// Bytes in live allocations (tensors, pooled buffers, staging).
+    pub allocated_bytes: u64,
+    /// Bytes of the device memory blocks the allocator holds.
+    pub block_bytes: u64,
+    /// Bytes of released tensor buffers kept for reuse (part of `allocated_bytes`).
+    pub pooled_bytes: u64,
+}
+
 /// The engine's handle on one device. Dropping it waits for work still in flight.
 /// Tensors keep the device alive after the `Context` itself is gone.
 pub struct Context {
@@ -94,6 +105,7 @@ pub(crate) struct Shared {
     pub recording: AtomicBool,
     pub profile: Option<Mutex<ProfileTable>>,
     pub next_buffer_id: AtomicU64,
+    pub pool: super::pool::BufferPool,
     pub options: Options,
 }
 
@@ -261,10 +273,22 @@ impl Context {
         self.shared.profile.as_ref().map(|p| lock(p).report())
     }
 
-    /// Device memory the allocator holds: (bytes in live allocations, bytes of memory blocks).
-    pub fn memory_in_use(&self) -> (u64, u64) {
+    /// Device memory: what the allocator holds, and how much of it waits in the pool
+    /// of released tensor buffers for reuse.
+    pub fn memory(&self) -> MemoryReport {
         let report = lock(&self.shared.allocator).generate_report();
-        (report.total_allocated_bytes, report.total_capacity_bytes)
+        MemoryReport {
+            allocated_bytes: report.total_allocated_bytes,
+            block_bytes: report.total_capacity_bytes,
+            pooled_bytes: self.shared.pool.pooled_bytes(),
+        }
+    }
+
+    /// Frees the buffers of released tensors that wait for reuse.
+    pub fn trim_pool(&self) -> Result<()> {
+        self.shared.retire(true)?;
+        self.shared.pool.clear();
+        Ok(())
     }
 }
 
@@ -273,6 +297,9 @@ impl Drop for Context {
         if let Err(e) = self.shared.retire(true) {
             log::error!("waiting for the device at shutdown: {e}");
         }
+        // Pooled buffers hold the device alive; tensors still held elsewhere are freed
+        // when they are dropped.
+        self.shared.pool.close();
     }
 }
 
@@ -366,6 +393,7 @@ impl Shared {
             recording: AtomicBool::new(false),
             profile,
             next_buffer_id: AtomicU64::new(1),
+            pool: Default::default(),
             options,
         })
     }

@@ -5,11 +5,12 @@ pub(crate) mod buffer;
 pub(crate) mod context;
 pub mod device_info;
 pub(crate) mod pipelines;
+pub(crate) mod pool;
 pub(crate) mod profile;
 pub(crate) mod recorder;
 pub(crate) mod validation;
 
-pub use context::{list_devices, CacheDir, Context, Options};
+pub use context::{list_devices, CacheDir, Context, MemoryReport, Options};
 pub use device_info::DeviceInfo;
 pub use pipelines::PipelineStats;
 pub use recorder::Recorder;
