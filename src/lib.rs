@@ -6,11 +6,13 @@
 //! [`ops`] launches its kernels, and carries its backward and its f64 CPU reference;
 //! [`check`] holds the numeric checks that `kernel-test` and `cargo test` run.
 
+pub mod autograd;
 pub mod check;
 pub mod error;
 pub mod kernels;
 pub mod ops;
 pub mod tensor;
+pub mod train;
 pub mod vk;
 
 pub use error::{Error, Result};

@@ -2,6 +2,7 @@
 //! the identity on both inputs, of mul `da = dy·b, db = dy·a` (two mul launches).
 
 use crate::check::{shapes, Check, CheckCx, Comparison, Tolerance};
+use crate::autograd::{Backward, Tape, Var};
 use crate::error::Result;
 use crate::kernels::{ids, KernelId};
 use crate::tensor::{DType, Tensor};
@@ -55,6 +56,41 @@ pub fn mul(rec: &mut Recorder<'_>, a: &Tensor, b: &Tensor) -> Result<Tensor> {
     let out = rec.tensor(a.dims(), DType::F32)?;
     binary_into(rec, BinaryOp::Mul, a, b, &out)?;
     Ok(out)
+}
+
+/// Backward of add: the output gradient, to both inputs.
+struct AddBackward;
+
+impl Backward for AddBackward {
+    fn backward(&self, _rec: &mut Recorder<'_>, dy: &Tensor, needs: &[bool]) -> Result<Vec<Option<Tensor>>> {
+        Ok(needs.iter().map(|&n| n.then(|| dy.clone())).collect())
+    }
+}
+
+/// Backward of mul: `da = dy·b`, `db = dy·a`.
+struct MulBackward {
+    a: Tensor,
+    b: Tensor,
+}
+
+impl Backward for MulBackward {
+    fn backward(&self, rec: &mut Recorder<'_>, dy: &Tensor, needs: &[bool]) -> Result<Vec<Option<Tensor>>> {
+        let da = if needs[0] { Some(mul(rec, dy, &self.b)?) } else { None };
+        let db = if needs[1] { Some(mul(rec, dy, &self.a)?) } else { None };
+        Ok(vec![da, db])
+    }
+}
+
+/// `a + b` on the tape.
+pub fn add_var(tape: &mut Tape, rec: &mut Recorder<'_>, a: &Var, b: &Var) -> Result<Var> {
+    let y = add(rec, a.value(), b.value())?;
+    Ok(tape.record(&[a, b], y, || AddBackward))
+}
+
+/// `a · b` (element-wise) on the tape.
+pub fn mul_var(tape: &mut Tape, rec: &mut Recorder<'_>, a: &Var, b: &Var) -> Result<Var> {
+    let y = mul(rec, a.value(), b.value())?;
+    Ok(tape.record(&[a, b], y, || MulBackward { a: a.value().clone(), b: b.value().clone() }))
 }
 
 fn check(cx: &mut CheckCx<'_>, dims: &[usize], op: BinaryOp) -> Result<Comparison> {

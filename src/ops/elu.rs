@@ -2,6 +2,7 @@
 //! input, `dx = dy` for x > 0 and `dy·α·eˣ` otherwise.
 
 use crate::check::{self, bench, golden, shapes, Check, CheckCx, Comparison, Tolerance};
+use crate::autograd::{Backward, Tape, Var};
 use crate::error::Result;
 use crate::kernels::ids;
 use crate::tensor::{DType, Tensor};
@@ -37,6 +38,23 @@ pub fn backward(rec: &mut Recorder<'_>, x: &Tensor, dy: &Tensor, alpha: f32) -> 
     let dx = rec.tensor(x.dims(), DType::F32)?;
     backward_into(rec, x, dy, alpha, &dx)?;
     Ok(dx)
+}
+
+struct EluBackward {
+    x: Tensor,
+    alpha: f32,
+}
+
+impl Backward for EluBackward {
+    fn backward(&self, rec: &mut Recorder<'_>, dy: &Tensor, _needs: &[bool]) -> Result<Vec<Option<Tensor>>> {
+        Ok(vec![Some(backward(rec, &self.x, dy, self.alpha)?)])
+    }
+}
+
+/// ELU on the tape.
+pub fn elu_var(tape: &mut Tape, rec: &mut Recorder<'_>, x: &Var, alpha: f32) -> Result<Var> {
+    let y = forward(rec, x.value(), alpha)?;
+    Ok(tape.record(&[x], y, || EluBackward { x: x.value().clone(), alpha }))
 }
 
 pub fn reference(x: f64, alpha: f64) -> f64 {

@@ -76,15 +76,43 @@ pub fn clip_factor(rec: &mut Recorder<'_>, grads: &[&Tensor], max_norm: f32) -> 
     Ok(out)
 }
 
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct FactorPush {
+    n: u32,
+    index: u32,
+    alpha: f32,
+}
+
+fn factor_push(op: &str, n: &Tensor, factor: &Tensor, index: usize, alpha: f32) -> Result<FactorPush> {
+    factor.expect_dtype(op, DType::F32)?;
+    n.expect_dtype(op, DType::F32)?;
+    if index >= factor.numel() {
+        return Err(mismatch(op, "factor index", format!("< {}", factor.numel()), index));
+    }
+    Ok(FactorPush { n: super::count(n), index: index as u32, alpha })
+}
+
 /// `x *= factor[index]`, with the factor read on the device.
 pub fn scale_by_factor(rec: &mut Recorder<'_>, x: &Tensor, factor: &Tensor, index: usize) -> Result<()> {
-    x.expect_dtype("scale_by_factor", DType::F32)?;
-    factor.expect_dtype("scale_by_factor", DType::F32)?;
-    if index >= factor.numel() {
-        return Err(mismatch("scale_by_factor", "factor index", format!("< {}", factor.numel()), index));
-    }
-    let n = super::count(x);
-    super::elementwise(rec, ids::SCALE_BY_FACTOR, &[x, factor], bytemuck::bytes_of(&[n, index as u32]), n)
+    let push = factor_push("scale_by_factor", x, factor, index, 1.0)?;
+    super::elementwise(rec, ids::SCALE_BY_FACTOR_INPLACE, &[factor, x], bytemuck::bytes_of(&push), push.n)
+}
+
+/// `y = alpha · factor[index] · x`.
+pub fn scaled_by_factor(rec: &mut Recorder<'_>, x: &Tensor, factor: &Tensor, index: usize, alpha: f32) -> Result<Tensor> {
+    let push = factor_push("scaled_by_factor", x, factor, index, alpha)?;
+    let y = rec.tensor(x.dims(), DType::F32)?;
+    super::elementwise(rec, ids::SCALE_BY_FACTOR_INTO, &[factor, x, &y], bytemuck::bytes_of(&push), push.n)?;
+    Ok(y)
+}
+
+/// A new tensor of shape `dims` filled with `alpha · factor[index]`.
+pub fn broadcast_factor(rec: &mut Recorder<'_>, dims: &[usize], factor: &Tensor, index: usize, alpha: f32) -> Result<Tensor> {
+    let y = rec.tensor(dims, DType::F32)?;
+    let push = factor_push("broadcast_factor", &y, factor, index, alpha)?;
+    super::elementwise(rec, ids::SCALE_BY_FACTOR_BROADCAST, &[factor, &y], bytemuck::bytes_of(&push), push.n)?;
+    Ok(y)
 }
 
 /// The f64 reference of one Adam step on one element: (param, m, v) after it.
@@ -145,23 +173,32 @@ fn check_clip(cx: &mut CheckCx<'_>, dims: &[usize], clipping: bool) -> Result<Co
     Ok(cx.compare(&out.download_f32()?, &[norm, factor], None, Tolerance::GRAD_NORM))
 }
 
+/// The three variants at once: in place, into a new tensor with alpha, broadcast.
 fn check_scale_by_factor(cx: &mut CheckCx<'_>, dims: &[usize]) -> Result<Comparison> {
     let n = dims.iter().product::<usize>();
-    let (x0, f) = (cx.uniform(n), cx.uniform(3));
+    let (x0, f, alpha) = (cx.uniform(n), cx.uniform(3), cx.uniform(1)[0]);
     let x = cx.ctx.tensor_from_f32(dims, &x0)?;
     let factor = cx.ctx.tensor_from_f32(&[3], &f)?;
     let mut rec = cx.ctx.recorder()?;
+    let into = scaled_by_factor(&mut rec, &x, &factor, 1, alpha)?;
+    let broadcast = broadcast_factor(&mut rec, dims, &factor, 0, alpha)?;
     scale_by_factor(&mut rec, &x, &factor, 2)?;
     rec.submit()?;
-    let want: Vec<f64> = x0.iter().map(|&v| f64::from(v) * f64::from(f[2])).collect();
-    Ok(cx.compare(&x.download_f32()?, &want, None, Tolerance::ONE_ROUNDING))
+    let (a, f64s) = (f64::from(alpha), crate::check::to_f64(&f));
+    let mut want: Vec<f64> = x0.iter().map(|&v| f64::from(v) * f64s[2]).collect();
+    want.extend(x0.iter().map(|&v| a * f64s[1] * f64::from(v)));
+    want.extend(std::iter::repeat_n(a * f64s[0], n));
+    let mut got = x.download_f32()?;
+    got.extend(into.download_f32()?);
+    got.extend(broadcast.download_f32()?);
+    Ok(cx.compare(&got, &want, None, Tolerance::TWO_ROUNDINGS))
 }
 
 pub(crate) static CHECKS: &[Check] = &[
     Check { name: "adam", shapes: shapes::ELEMENTWISE, run: check_adam },
     Check { name: "clip_factor[clipping]", shapes: shapes::REDUCTION, run: |cx, d| check_clip(cx, d, true) },
     Check { name: "clip_factor[no clip]", shapes: &[&[1], &[7, 13], &[300_001]], run: |cx, d| check_clip(cx, d, false) },
-    Check { name: "scale_by_factor", shapes: shapes::ELEMENTWISE, run: check_scale_by_factor },
+    Check { name: "scale_by_factor_*", shapes: shapes::ELEMENTWISE, run: check_scale_by_factor },
 ];
 
 /// The paper preset has 14.0 M parameters: one Adam step over that many, and the norm

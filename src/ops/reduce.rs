@@ -2,6 +2,7 @@
 //! tensors: passes of `reduce_sum` until one value is left, all in the same submission.
 
 use crate::check::{bench, shapes, Check, CheckCx, Comparison, Tolerance};
+use crate::autograd::{Backward, Tape, Var};
 use crate::error::Result;
 use crate::kernels::{ids, KernelId};
 use crate::tensor::{DType, Tensor};
@@ -75,6 +76,45 @@ pub fn sum_of_squares(rec: &mut Recorder<'_>, tensors: &[&Tensor]) -> Result<Ten
         return Ok(partials);
     }
     sum_passes(rec, partials, DEFAULT_ITEMS)
+}
+
+/// Backward of a sum: the output gradient, broadcast to the input's shape.
+struct SumBackward {
+    dims: Vec<usize>,
+}
+
+impl Backward for SumBackward {
+    fn backward(&self, rec: &mut Recorder<'_>, dy: &Tensor, _needs: &[bool]) -> Result<Vec<Option<Tensor>>> {
+        Ok(vec![Some(super::optim::broadcast_factor(rec, &self.dims, dy, 0, 1.0)?)])
+    }
+}
+
+/// The sum of all elements on the tape (a `[1]` tensor).
+pub fn sum_var(tape: &mut Tape, rec: &mut Recorder<'_>, x: &Var) -> Result<Var> {
+    let y = sum(rec, x.value())?;
+    Ok(tape.record(&[x], y, || SumBackward { dims: x.value().dims().to_vec() }))
+}
+
+/// Backward of Σ x²: `dx = 2·dy·x` for each input.
+struct SumOfSquaresBackward {
+    inputs: Vec<Tensor>,
+}
+
+impl Backward for SumOfSquaresBackward {
+    fn backward(&self, rec: &mut Recorder<'_>, dy: &Tensor, needs: &[bool]) -> Result<Vec<Option<Tensor>>> {
+        self.inputs
+            .iter()
+            .zip(needs)
+            .map(|(x, &need)| if need { super::optim::scaled_by_factor(rec, x, dy, 0, 2.0).map(Some) } else { Ok(None) })
+            .collect()
+    }
+}
+
+/// Σ over `xs` of Σ x² on the tape: the L2 regulariser of MODEL.md.
+pub fn sum_of_squares_var(tape: &mut Tape, rec: &mut Recorder<'_>, xs: &[&Var]) -> Result<Var> {
+    let tensors: Vec<&Tensor> = xs.iter().map(|v| v.value()).collect();
+    let y = sum_of_squares(rec, &tensors)?;
+    Ok(tape.record(xs, y, || SumOfSquaresBackward { inputs: xs.iter().map(|v| v.value().clone()).collect() }))
 }
 
 pub fn reference(x: &[f64]) -> f64 {

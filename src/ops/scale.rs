@@ -1,6 +1,7 @@
 //! Scaling and axpy: `y = α·x` and `y += α·x` (gradient accumulation, optimiser steps).
 
 use crate::check::{shapes, Check, CheckCx, Comparison, Tolerance};
+use crate::autograd::{Backward, Tape, Var};
 use crate::error::Result;
 use crate::kernels::ids;
 use crate::tensor::{DType, Tensor};
@@ -22,6 +23,29 @@ pub fn axpy(rec: &mut Recorder<'_>, alpha: f32, x: &Tensor, y: &Tensor) -> Resul
     x.expect_same("axpy", y)?;
     let n = super::count(x);
     super::elementwise(rec, ids::AXPY_ACCUMULATE, &[x, y], bytemuck::bytes_of(&CountAndScalar { n, value: alpha }), n)
+}
+
+/// `alpha · x` into a new tensor.
+pub fn scale(rec: &mut Recorder<'_>, x: &Tensor, alpha: f32) -> Result<Tensor> {
+    let y = rec.tensor(x.dims(), DType::F32)?;
+    scale_into(rec, x, alpha, &y)?;
+    Ok(y)
+}
+
+struct ScaleBackward {
+    alpha: f32,
+}
+
+impl Backward for ScaleBackward {
+    fn backward(&self, rec: &mut Recorder<'_>, dy: &Tensor, _needs: &[bool]) -> Result<Vec<Option<Tensor>>> {
+        Ok(vec![Some(scale(rec, dy, self.alpha)?)])
+    }
+}
+
+/// `alpha · x` on the tape.
+pub fn scale_var(tape: &mut Tape, rec: &mut Recorder<'_>, x: &Var, alpha: f32) -> Result<Var> {
+    let y = scale(rec, x.value(), alpha)?;
+    Ok(tape.record(&[x], y, || ScaleBackward { alpha }))
 }
 
 pub(crate) fn check_scale(cx: &mut CheckCx<'_>, dims: &[usize]) -> Result<Comparison> {

@@ -1,0 +1,120 @@
+//! Checkpoints as safetensors files: every parameter under its dotted name (so the
+//! weights load in Python's `safetensors` under the same names), Adam's moments under
+//! `optimizer.m.<name>` and `optimizer.v.<name>`, and in the metadata the step and the
+//! training config as JSON. Written to a temporary file, then renamed, so a crash
+//! never leaves a half-written checkpoint; on load, names, shapes and dtypes are
+//! checked against the model's parameters.
+
+use super::params::Parameters;
+use crate::error::{Error, Result};
+use safetensors::tensor::{Dtype, TensorView};
+use safetensors::SafeTensors;
+use std::collections::HashMap;
+use std::io::Write as _;
+use std::path::Path;
+
+pub const FORMAT: &str = "mvrefine-checkpoint-1";
+
+/// What a checkpoint holds besides the tensors.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CheckpointInfo {
+    pub step: u64,
+    pub config: serde_json::Value,
+}
+
+fn file_error(path: &Path, message: impl std::fmt::Display) -> Error {
+    Error::File { path: path.to_path_buf(), message: message.to_string() }
+}
+
+/// Writes `params` (values and moments), `step` and `config` to `path` atomically.
+pub fn save(path: &Path, params: &Parameters, step: u64, config: &serde_json::Value) -> Result<()> {
+    let mut owned: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
+    for p in params.iter() {
+        for (name, tensor) in [(p.name.clone(), &p.value), (format!("optimizer.m.{}", p.name), &p.m), (format!("optimizer.v.{}", p.name), &p.v)] {
+            owned.push((name, tensor.dims().to_vec(), bytemuck::cast_slice(&tensor.download_f32()?).to_vec()));
+        }
+    }
+    let views = owned
+        .iter()
+        .map(|(name, dims, bytes)| {
+            TensorView::new(Dtype::F32, dims.clone(), bytes).map(|v| (name.as_str(), v)).map_err(|e| file_error(path, format!("tensor {name}: {e}")))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let metadata = HashMap::from([
+        ("format".to_string(), FORMAT.to_string()),
+        ("step".to_string(), step.to_string()),
+        ("config".to_string(), config.to_string()),
+    ]);
+    let bytes = safetensors::serialize(views, Some(metadata)).map_err(|e| file_error(path, format!("cannot serialise: {e}")))?;
+    write_atomically(path, &bytes)
+}
+
+/// Writes to a temporary file beside `path`, syncs it, then renames it over `path`.
+pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = path.with_file_name(format!(
+        ".{}.tmp{}",
+        path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
+        std::process::id()
+    ));
+    let result = (|| -> std::io::Result<()> {
+        let mut file = std::fs::File::create(&tmp)?;
+        file.write_all(bytes)?;
+        file.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    result.map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        file_error(path, format!("cannot write: {e}"))
+    })
+}
+
+/// Loads `path` into `params` (values and moments), after checking that it holds
+/// exactly the tensors `params` needs, with the same shapes and dtype.
+pub fn load(path: &Path, params: &Parameters) -> Result<CheckpointInfo> {
+    let bytes = std::fs::read(path).map_err(|e| file_error(path, format!("cannot read: {e}")))?;
+    let file = SafeTensors::deserialize(&bytes)
+        .map_err(|e| file_error(path, format!("not a complete safetensors file (truncated or corrupt?): {e}")))?;
+    let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| file_error(path, format!("unreadable header: {e}")))?;
+    let metadata = header.metadata().clone().unwrap_or_default();
+    if metadata.get("format").map(String::as_str) != Some(FORMAT) {
+        return Err(file_error(path, format!("metadata field `format`: expected {FORMAT:?}, got {:?}", metadata.get("format"))));
+    }
+    let step = metadata
+        .get("step")
+        .and_then(|s| s.parse::<u64>().ok())
+        .ok_or_else(|| file_error(path, "metadata field `step`: expected a non-negative integer"))?;
+    let config = metadata
+        .get("config")
+        .map(|c| serde_json::from_str(c).map_err(|e| file_error(path, format!("metadata field `config`: not JSON: {e}"))))
+        .transpose()?
+        .unwrap_or(serde_json::Value::Null);
+
+    let mut expected = Vec::new();
+    for p in params.iter() {
+        for (name, tensor) in [(p.name.clone(), &p.value), (format!("optimizer.m.{}", p.name), &p.m), (format!("optimizer.v.{}", p.name), &p.v)] {
+            expected.push((name, tensor));
+        }
+    }
+    let known: std::collections::HashSet<&str> = expected.iter().map(|(n, _)| n.as_str()).collect();
+    let mut unknown: Vec<&str> = file.names().into_iter().filter(|n| !known.contains(n)).collect();
+    if !unknown.is_empty() {
+        unknown.sort();
+        return Err(file_error(path, format!("tensors the model does not have: {}", unknown.join(", "))));
+    }
+    // Check everything before writing anything, so a bad file leaves the model as it was.
+    let mut views = Vec::new();
+    for (name, tensor) in &expected {
+        let view = file.tensor(name).map_err(|_| file_error(path, format!("tensor `{name}` is missing")))?;
+        if view.dtype() != Dtype::F32 {
+            return Err(file_error(path, format!("tensor `{name}`: dtype {:?}, expected F32", view.dtype())));
+        }
+        if view.shape() != tensor.dims() {
+            return Err(file_error(path, format!("tensor `{name}`: shape {:?}, expected {:?}", view.shape(), tensor.dims())));
+        }
+        views.push((tensor, view));
+    }
+    for (tensor, view) in views {
+        tensor.upload_f32(&bytemuck::pod_collect_to_vec::<u8, f32>(view.data()))?;
+    }
+    Ok(CheckpointInfo { step, config })
+}

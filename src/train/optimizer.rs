@@ -1,0 +1,82 @@
+//! One optimiser step on the device: the global gradient norm and clipping factor,
+//! then Adam on every parameter with the scheduled learning rate. Recorded into the
+//! same submission as the forward and backward passes.
+
+use super::params::Parameters;
+use crate::autograd::{Gradients, Var};
+use crate::error::{mismatch, Result};
+use crate::ops::optim::{self, Adam};
+use crate::tensor::Tensor;
+use crate::vk::Recorder;
+
+/// Linear learning rate from `start` to `end` over `steps` steps, then `end` (the floor).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Schedule {
+    pub start: f32,
+    pub end: f32,
+    pub steps: u64,
+}
+
+impl Default for Schedule {
+    /// MODEL.md: 1e-4 to 5e-6 over 120 000 steps.
+    fn default() -> Schedule {
+        Schedule { start: 1e-4, end: 5e-6, steps: 120_000 }
+    }
+}
+
+impl Schedule {
+    /// The learning rate of step `step` (counting from 1).
+    pub fn lr(&self, step: u64) -> f32 {
+        let t = if self.steps == 0 { 1.0 } else { (step.saturating_sub(1) as f64 / self.steps as f64).min(1.0) };
+        (f64::from(self.start) + (f64::from(self.end) - f64::from(self.start)) * t) as f32
+    }
+}
+
+pub struct Optimizer {
+    pub adam: Adam,
+    pub schedule: Schedule,
+    /// Global gradient-norm clipping threshold (MODEL.md: 80).
+    pub clip_norm: f32,
+    /// Steps taken so far.
+    pub step: u64,
+}
+
+impl Default for Optimizer {
+    fn default() -> Optimizer {
+        Optimizer { adam: Adam::default(), schedule: Schedule::default(), clip_norm: 80.0, step: 0 }
+    }
+}
+
+impl Optimizer {
+    /// Records one step over the parameters whose gradients `grads` holds (`vars` are
+    /// the parameters' variables, in order). Returns the `[norm, factor]` tensor of the
+    /// clipping (the norm is of the unclipped gradients).
+    pub fn record_step(&mut self, rec: &mut Recorder<'_>, params: &Parameters, vars: &[Var], grads: &Gradients) -> Result<Tensor> {
+        if vars.len() != params.len() {
+            return Err(mismatch("optimizer", "parameter variables", params.len(), vars.len()));
+        }
+        let pairs: Vec<_> = params.iter().zip(vars).filter_map(|(p, v)| grads.get(v).map(|g| (p, g))).collect();
+        let all: Vec<&Tensor> = pairs.iter().map(|(_, g)| *g).collect();
+        let clip = optim::clip_factor(rec, &all, self.clip_norm)?;
+        self.step += 1;
+        let lr = self.schedule.lr(self.step);
+        for (p, g) in pairs {
+            optim::adam_step(rec, self.adam, lr, self.step, &p.value, g, &p.m, &p.v, &clip)?;
+        }
+        Ok(clip)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_schedule_is_linear_then_constant() {
+        let s = Schedule::default();
+        assert_eq!(s.lr(1), 1e-4);
+        assert!((s.lr(60_001) - 5.25e-5).abs() < 1e-9);
+        assert_eq!(s.lr(120_001), 5e-6);
+        assert_eq!(s.lr(500_000), 5e-6);
+    }
+}

@@ -1,0 +1,74 @@
+//! Parameters: named tensors with their Adam moments. Names follow the module
+//! hierarchy with dots (`encoder.s0.proj.conv1.weight`), the names checkpoints use.
+
+use crate::autograd::{Tape, Var};
+use crate::error::{Error, Result};
+use crate::tensor::Tensor;
+use crate::vk::Context;
+
+pub struct Parameter {
+    pub name: String,
+    pub value: Tensor,
+    /// Adam's first and second moments.
+    pub m: Tensor,
+    pub v: Tensor,
+    /// Part of the L2 regulariser (conv and linear weights; not biases or GN parameters).
+    pub regularised: bool,
+}
+
+#[derive(Default)]
+pub struct Parameters {
+    list: Vec<Parameter>,
+}
+
+impl Parameters {
+    pub fn new() -> Parameters {
+        Parameters::default()
+    }
+
+    /// Adds a parameter with initial values `init` and zero moments.
+    pub fn add(&mut self, ctx: &Context, name: &str, dims: &[usize], init: &[f32], regularised: bool) -> Result<&Parameter> {
+        let valid = !name.is_empty() && name.split('.').all(|part| !part.is_empty() && part.chars().all(|c| c.is_ascii_alphanumeric() || c == '_'));
+        if !valid {
+            return Err(Error::Invalid(format!("parameter name {name:?}: expected dot-separated parts of letters, digits and _")));
+        }
+        if self.get(name).is_some() {
+            return Err(Error::Invalid(format!("parameter {name} is defined twice")));
+        }
+        let zeros = vec![0.0; init.len()];
+        self.list.push(Parameter {
+            name: name.to_string(),
+            value: ctx.tensor_from_f32(dims, init)?,
+            m: ctx.tensor_from_f32(dims, &zeros)?,
+            v: ctx.tensor_from_f32(dims, &zeros)?,
+            regularised,
+        });
+        Ok(&self.list[self.list.len() - 1])
+    }
+
+    pub fn get(&self, name: &str) -> Option<&Parameter> {
+        self.list.iter().find(|p| p.name == name)
+    }
+
+    pub fn iter(&self) -> impl Iterator<Item = &Parameter> {
+        self.list.iter()
+    }
+
+    pub fn len(&self) -> usize {
+        self.list.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.list.is_empty()
+    }
+
+    /// Total number of values.
+    pub fn count(&self) -> usize {
+        self.list.iter().map(|p| p.value.numel()).sum()
+    }
+
+    /// One leaf variable per parameter, in order, requiring gradients.
+    pub fn vars(&self, tape: &mut Tape) -> Vec<Var> {
+        self.list.iter().map(|p| tape.leaf(p.value.clone(), true)).collect()
+    }
+}
