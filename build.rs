@@ -65,7 +65,7 @@ fn main() {
             let spv_name = format!("{}.spv", variant.name);
             std::fs::write(out_dir.join(&spv_name), bytemuck_words(&words))
                 .unwrap_or_else(|e| fail(&format!("cannot write {spv_name}: {e}")));
-            write_entry(&mut table, &rel, &variant.name, &spv_name, &reflection);
+            write_entry(&mut table, &rel, &variant.name, &spv_name, &reflection, &capabilities(&words));
             let _ = writeln!(ids, "    pub const {}: KernelId = KernelId({index});", variant.name.to_uppercase());
             index += 1;
         }
@@ -275,7 +275,22 @@ fn reflect_spirq(rel: &str, kernel: &str, words: &[u32]) -> Result<Reflection, S
     Ok(Reflection { reflector: "spirq", bindings, push_constant_size, workgroup_size, spec_constants })
 }
 
-fn write_entry(table: &mut String, rel: &str, name: &str, spv_name: &str, r: &Reflection) {
+/// The `OpCapability` operands of a module: which device features it needs.
+fn capabilities(words: &[u32]) -> Vec<u32> {
+    const OP_CAPABILITY: u32 = 17;
+    let mut caps = Vec::new();
+    let mut i = 5; // after the header
+    while i < words.len() {
+        let (count, opcode) = ((words[i] >> 16) as usize, words[i] & 0xffff);
+        if opcode == OP_CAPABILITY && i + 1 < words.len() {
+            caps.push(words[i + 1]);
+        }
+        i += count.max(1);
+    }
+    caps
+}
+
+fn write_entry(table: &mut String, rel: &str, name: &str, spv_name: &str, r: &Reflection, capabilities: &[u32]) {
     let bindings: String = r
         .bindings
         .iter()
@@ -291,7 +306,8 @@ fn write_entry(table: &mut String, rel: &str, name: &str, spv_name: &str, r: &Re
         table,
         "    KernelInfo {{ name: {name:?}, source: {rel:?}, reflector: {:?}, \
          spirv: include_bytes!(concat!(env!(\"OUT_DIR\"), \"/{spv_name}\")), \
-         bindings: &[{bindings}], push_constant_size: {}, workgroup_size: {:?}, spec_constants: &[{specs}] }},",
+         bindings: &[{bindings}], push_constant_size: {}, workgroup_size: {:?}, spec_constants: &[{specs}], \
+         capabilities: &{capabilities:?} }},",
         r.reflector, r.push_constant_size, r.workgroup_size
     );
 }

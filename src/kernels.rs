@@ -41,6 +41,9 @@ pub struct KernelInfo {
     pub workgroup_size: [u32; 3],
     /// (constant id, name) of each specialization constant.
     pub spec_constants: &'static [(u32, &'static str)],
+    /// SPIR-V capabilities the module declares (checked against the device before a
+    /// pipeline is created).
+    pub capabilities: &'static [u32],
 }
 
 include!(concat!(env!("OUT_DIR"), "/kernels.rs"));

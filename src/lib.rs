@@ -11,6 +11,7 @@ pub mod check;
 pub mod error;
 pub mod kernels;
 pub mod ops;
+pub mod render;
 pub mod tensor;
 pub mod train;
 pub mod vk;

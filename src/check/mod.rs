@@ -48,6 +48,7 @@ static REGISTRY: &[&[Check]] = &[
     ops::elu::CHECKS,
     ops::reduce::CHECKS,
     ops::optim::CHECKS,
+    crate::render::raster::CHECKS,
 ];
 
 /// All registered checks, in registry order.

@@ -50,6 +50,12 @@ impl Tolerance {
         rel: 56.0 * U,
         why: "the sum's 48 levels, then sqrt and a division",
     };
+    pub const RASTER: Tolerance = Tolerance {
+        name: "raster",
+        abs: 1e-5,
+        rel: 1e-4,
+        why: "f32 plane intersection and barycentrics in the camera frame (coordinates ≤ 10 m)",
+    };
 
     pub const ALL: &'static [Tolerance] = &[
         Tolerance::EXACT,
@@ -59,6 +65,7 @@ impl Tolerance {
         Tolerance::SUM,
         Tolerance::ADAM,
         Tolerance::GRAD_NORM,
+        Tolerance::RASTER,
     ];
 
     /// Relative step and agreement of the central finite-difference checks of the

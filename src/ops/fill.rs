@@ -11,6 +11,7 @@ use crate::vk::Recorder;
 struct Push {
     n: u32,
     value_bits: u32,
+    offset: u32,
 }
 
 /// `t[i] = value` for an f32 tensor.
@@ -26,8 +27,17 @@ pub fn fill_u32(rec: &mut Recorder<'_>, t: &Tensor, value: u32) -> Result<()> {
 }
 
 fn fill_bits(rec: &mut Recorder<'_>, t: &Tensor, value_bits: u32) -> Result<()> {
-    let n = super::count(t);
-    super::elementwise(rec, ids::FILL, &[t], bytemuck::bytes_of(&Push { n, value_bits }), n)
+    fill_range_bits(rec, t, 0, t.numel(), value_bits)
+}
+
+/// `t[offset..offset + n] = value` for an f32 or u32 tensor (`value` as raw bits:
+/// `f32::to_bits` or the u32 itself).
+pub fn fill_range_bits(rec: &mut Recorder<'_>, t: &Tensor, offset: usize, n: usize, value_bits: u32) -> Result<()> {
+    if offset + n > t.numel() {
+        return Err(crate::error::mismatch("fill", "range", format!("within {} elements", t.numel()), format!("{n} from {offset}")));
+    }
+    let push = Push { n: n as u32, value_bits, offset: offset as u32 };
+    super::elementwise(rec, ids::FILL, &[t], bytemuck::bytes_of(&push), push.n)
 }
 
 /// The reference: every element equals the value.

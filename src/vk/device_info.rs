@@ -178,6 +178,31 @@ impl DeviceInfo {
     }
 }
 
+impl DeviceInfo {
+    /// The first SPIR-V capability in `capabilities` that this device cannot run, by
+    /// the name of the feature it needs.
+    pub fn missing_feature(&self, capabilities: &[u32]) -> Option<&'static str> {
+        let ops = self.subgroup_operations;
+        capabilities.iter().find_map(|&cap| {
+            let (present, name) = match cap {
+                11 => (self.shader_int64, "shaderInt64"),
+                12 => (self.int64_atomics, "shaderBufferInt64Atomics"),
+                6033 => (self.float32_atomic_add, "shaderBufferFloat32AtomicAdd"),
+                61 => (ops.contains(vk::SubgroupFeatureFlags::BASIC), "subgroup basic operations"),
+                62 => (ops.contains(vk::SubgroupFeatureFlags::VOTE), "subgroup vote operations"),
+                63 => (ops.contains(vk::SubgroupFeatureFlags::ARITHMETIC), "subgroup arithmetic operations"),
+                64 => (ops.contains(vk::SubgroupFeatureFlags::BALLOT), "subgroup ballot operations"),
+                65 => (ops.contains(vk::SubgroupFeatureFlags::SHUFFLE), "subgroup shuffle operations"),
+                66 => (ops.contains(vk::SubgroupFeatureFlags::SHUFFLE_RELATIVE), "subgroup relative shuffles"),
+                67 => (ops.contains(vk::SubgroupFeatureFlags::CLUSTERED), "subgroup clustered operations"),
+                68 => (ops.contains(vk::SubgroupFeatureFlags::QUAD), "subgroup quad operations"),
+                _ => (true, ""),
+            };
+            (!present).then_some(name)
+        })
+    }
+}
+
 /// Picks the device: `wanted` (an index or a case-insensitive name substring) if
 /// given, else the most preferred usable device.
 pub(crate) fn choose(devices: &[DeviceInfo], wanted: Option<&str>) -> Result<usize, String> {

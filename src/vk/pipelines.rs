@@ -96,7 +96,7 @@ impl Pipelines {
 
     /// The pipeline of `kernel` specialised with `spec` (values in the order of the
     /// kernel's specialization constants), created on first use.
-    pub fn get(&self, device: &ash::Device, kernel: KernelId, spec: &[u32]) -> Result<Arc<Pipeline>> {
+    pub fn get(&self, device: &ash::Device, info_of_device: &DeviceInfo, kernel: KernelId, spec: &[u32]) -> Result<Arc<Pipeline>> {
         let key = (kernel, spec.to_vec());
         // Held during creation, so that a pipeline is compiled once and the cache is
         // used by one thread at a time.
@@ -105,6 +105,9 @@ impl Pipelines {
             return Ok(p.clone());
         }
         let info = kernel.info();
+        if let Some(feature) = info_of_device.missing_feature(info.capabilities) {
+            return Err(Error::MissingFeature { kernel: info.name.into(), feature: feature.into(), device: info_of_device.name.clone() });
+        }
         let kinds: Vec<BindingKind> = info.bindings.iter().map(|b| b.kind).collect();
         let set_layout = self.set_layout(device, &kinds)?;
         let layout = self.layout(device, set_layout, (kinds, info.push_constant_size))?;

@@ -138,7 +138,7 @@ impl<'c> Recorder<'c> {
                 return Err(Error::TooLargeForBinding { op: info.name.into(), bytes: tensor.bytes(), limit: limits.max_storage_buffer_range });
             }
         }
-        let pipeline = self.shared.pipelines.get(&self.shared.device, kernel, spec)?;
+        let pipeline = self.shared.pipelines.get(&self.shared.device, &self.shared.info, kernel, spec)?;
 
         // One access per distinct buffer (a buffer bound twice is read and written).
         let mut accesses: Vec<(&Arc<Buffer>, Access)> = Vec::new();

@@ -1,0 +1,402 @@
+//! Rasterisation of mesh features on the device: a visibility pass (per triangle,
+//! clipped at the near plane, an atomic minimum of depth and triangle index per pixel)
+//! and a resolve pass (per pixel, the winner's inverse depth, colour, normal, area and
+//! id). The mesh is uploaded once, in chunks that each fit the device's storage-buffer
+//! range, and can then be rendered from any number of cameras in one submission.
+
+use super::ids::triangle_id;
+use crate::check::{Check, CheckCx, Comparison, Tolerance};
+use crate::error::{mismatch, Error, Result};
+use crate::kernels::{ids, KernelId};
+use crate::ops::fill::fill_range_bits;
+use crate::tensor::{DType, Tensor};
+use crate::vk::{Context, Recorder};
+
+/// Channels of a rendered view, in MODEL.md's order.
+pub const FEATURES: usize = 8;
+pub const CHANNEL_NAMES: [&str; FEATURES] = ["idepth", "R", "G", "B", "normal.X", "normal.Y", "normal.Z", "area"];
+
+/// A pinhole camera in DESIGN.md's conventions (OpenCV axes, pixel (i, j) centred at
+/// (u, v) = (j, i)).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RasterCamera {
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    pub width: u32,
+    pub height: u32,
+    /// The 3×4 rigid transform from world to camera coordinates (the inverse of the
+    /// pose `world_from_camera`).
+    pub camera_from_world: [[f64; 4]; 3],
+    pub near: f64,
+    pub far: f64,
+}
+
+impl RasterCamera {
+    /// From a `world_from_camera` pose (row-major 4×4, rigid).
+    pub fn from_pose(fx: f64, fy: f64, cx: f64, cy: f64, width: u32, height: u32, world_from_camera: [[f64; 4]; 4], near: f64, far: f64) -> RasterCamera {
+        let r = world_from_camera;
+        let mut m = [[0.0; 4]; 3];
+        for i in 0..3 {
+            for j in 0..3 {
+                m[i][j] = r[j][i]; // Rᵀ
+            }
+            m[i][3] = -(0..3).map(|k| r[k][i] * r[k][3]).sum::<f64>(); // −Rᵀ t
+        }
+        RasterCamera { fx, fy, cx, cy, width, height, camera_from_world: m, near, far }
+    }
+
+    fn validate(&self) -> Result<()> {
+        let finite = [self.fx, self.fy, self.cx, self.cy, self.near, self.far].iter().all(|v| v.is_finite())
+            && self.camera_from_world.iter().flatten().all(|v| v.is_finite());
+        if !finite || self.fx <= 0.0 || self.fy <= 0.0 {
+            return Err(Error::Invalid(format!("camera: expected finite intrinsics with fx, fy > 0, got {self:?}")));
+        }
+        if !(self.near > 0.0 && self.far > self.near) {
+            return Err(Error::Invalid(format!("camera: expected 0 < near < far, got near {} far {}", self.near, self.far)));
+        }
+        if self.width == 0 || self.height == 0 {
+            return Err(Error::Invalid(format!("camera: image size {}x{} has a zero side", self.width, self.height)));
+        }
+        Ok(())
+    }
+
+    fn to_camera(&self, w: [f64; 3]) -> [f64; 3] {
+        let m = &self.camera_from_world;
+        std::array::from_fn(|i| m[i][0] * w[0] + m[i][1] * w[1] + m[i][2] * w[2] + m[i][3])
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Push {
+    camera_from_world: [[f32; 4]; 3],
+    fx: f32,
+    fy: f32,
+    cx: f32,
+    cy: f32,
+    width: u32,
+    height: u32,
+    near: f32,
+    far: f32,
+    count: u32,
+    base: u32,
+    view: u32,
+    _pad: u32,
+}
+
+struct Chunk {
+    /// 9 floats per triangle: its world-space vertices.
+    triangles: Tensor,
+    colors: Tensor,
+    ids: Tensor,
+    base: u32,
+    count: u32,
+}
+
+/// A mesh on the device, ready to render.
+pub struct GpuMesh {
+    chunks: Vec<Chunk>,
+    pub triangle_count: usize,
+}
+
+/// Bytes per triangle in the largest of a chunk's buffers (9 f32).
+const TRIANGLE_BYTES: u64 = 36;
+
+impl GpuMesh {
+    /// Uploads a mesh (per-vertex positions and colours, triangles as vertex indices),
+    /// split into chunks that fit the device's storage-buffer range.
+    pub fn upload(ctx: &Context, positions: &[[f32; 3]], colors: &[[f32; 3]], triangles: &[[u32; 3]]) -> Result<GpuMesh> {
+        let per_chunk = (ctx.info().max_storage_buffer_range / TRIANGLE_BYTES).min(1 << 22) as usize;
+        GpuMesh::upload_in_chunks(ctx, positions, colors, triangles, per_chunk)
+    }
+
+    /// [`upload`](Self::upload) with at most `per_chunk` triangles a chunk.
+    pub fn upload_in_chunks(ctx: &Context, positions: &[[f32; 3]], colors: &[[f32; 3]], triangles: &[[u32; 3]], per_chunk: usize) -> Result<GpuMesh> {
+        if positions.len() != colors.len() {
+            return Err(mismatch("mesh", "number of colours", positions.len(), colors.len()));
+        }
+        if triangles.is_empty() {
+            return Err(Error::Invalid("mesh: no triangles to render".into()));
+        }
+        if triangles.len() >= u32::MAX as usize {
+            return Err(Error::Invalid(format!("mesh: {} triangles; at most 2^32 - 2 can be rendered", triangles.len())));
+        }
+        let mut chunks = Vec::new();
+        for (c, part) in triangles.chunks(per_chunk.max(1)).enumerate() {
+            let mut xyz = Vec::with_capacity(part.len() * 9);
+            let mut rgb = Vec::with_capacity(part.len() * 9);
+            let mut tri_ids = Vec::with_capacity(part.len());
+            for (k, t) in part.iter().enumerate() {
+                let mut corners = [[0.0f32; 3]; 3];
+                for (corner, &index) in corners.iter_mut().zip(t) {
+                    let v = *positions.get(index as usize).ok_or_else(|| {
+                        Error::Invalid(format!("mesh: triangle {} uses vertex {index}, but there are {}", c * per_chunk + k, positions.len()))
+                    })?;
+                    *corner = v;
+                    xyz.extend(v);
+                    rgb.extend(colors[index as usize]);
+                }
+                tri_ids.push(triangle_id(corners[0], corners[1], corners[2]));
+            }
+            chunks.push(Chunk {
+                triangles: ctx.tensor_from_f32(&[xyz.len()], &xyz)?,
+                colors: ctx.tensor_from_f32(&[rgb.len()], &rgb)?,
+                ids: ctx.tensor_from_u32(&[tri_ids.len()], &tri_ids)?,
+                base: (c * per_chunk) as u32,
+                count: part.len() as u32,
+            });
+        }
+        Ok(GpuMesh { chunks, triangle_count: triangles.len() })
+    }
+
+    pub fn chunk_count(&self) -> usize {
+        self.chunks.len()
+    }
+}
+
+/// Which visibility kernels to use: one 64-bit atomic where the device has it, else
+/// two 32-bit passes (same result).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Visibility {
+    Atomic64,
+    TwoPass32,
+}
+
+impl Visibility {
+    pub fn best(ctx_info: &crate::vk::DeviceInfo) -> Visibility {
+        if ctx_info.int64_atomics && ctx_info.shader_int64 { Visibility::Atomic64 } else { Visibility::TwoPass32 }
+    }
+}
+
+/// Records the rendering of `mesh` from `camera` into view `view` of `features`
+/// ([N, 8, H, W] f32) and `ids` ([N, 1, H, W] u32).
+pub fn render(rec: &mut Recorder<'_>, mesh: &GpuMesh, camera: &RasterCamera, features: &Tensor, ids_out: &Tensor, view: usize) -> Result<()> {
+    let visibility = Visibility::best(rec.device_info());
+    render_with(rec, mesh, camera, features, ids_out, view, visibility)
+}
+
+pub fn render_with(
+    rec: &mut Recorder<'_>,
+    mesh: &GpuMesh,
+    camera: &RasterCamera,
+    features: &Tensor,
+    ids_out: &Tensor,
+    view: usize,
+    visibility: Visibility,
+) -> Result<()> {
+    camera.validate()?;
+    let (h, w) = (camera.height as usize, camera.width as usize);
+    features.expect_dtype("render", DType::F32)?;
+    ids_out.expect_dtype("render", DType::U32)?;
+    let dims = features.dims();
+    if dims.len() != 4 || dims[1] != FEATURES || dims[2] != h || dims[3] != w || view >= dims[0] {
+        return Err(mismatch("render", "features shape", format!("[N > {view}, {FEATURES}, {h}, {w}]"), features.shape()));
+    }
+    if ids_out.dims() != [dims[0], 1, h, w] {
+        return Err(mismatch("render", "ids shape", format!("[{}, 1, {h}, {w}]", dims[0]), ids_out.shape()));
+    }
+    let hw = h * w;
+    let m = &camera.camera_from_world;
+    let mut push = Push {
+        camera_from_world: std::array::from_fn(|i| std::array::from_fn(|j| m[i][j] as f32)),
+        fx: camera.fx as f32,
+        fy: camera.fy as f32,
+        cx: camera.cx as f32,
+        cy: camera.cy as f32,
+        width: camera.width,
+        height: camera.height,
+        near: camera.near as f32,
+        far: camera.far as f32,
+        count: 0,
+        base: 0,
+        view: view as u32,
+        _pad: 0,
+    };
+    // Clear the view (0 = background) and the visibility buffer (all ones = empty).
+    fill_range_bits(rec, features, view * FEATURES * hw, FEATURES * hw, 0)?;
+    fill_range_bits(rec, ids_out, view * hw, hw, 0)?;
+    let groups = |rec: &Recorder<'_>, n: u32| crate::ops::grid(rec, u64::from(n).div_ceil(64));
+    let mut dispatch = |rec: &mut Recorder<'_>, kernel: KernelId, chunk: &Chunk, bindings: &[&Tensor], n: u32| -> Result<()> {
+        push.count = chunk.count;
+        push.base = chunk.base;
+        let g = groups(rec, n)?;
+        rec.dispatch(kernel, bindings, bytemuck::bytes_of(&push), g)
+    };
+    match visibility {
+        Visibility::Atomic64 => {
+            let vis = rec.tensor(&[2 * hw], DType::U32)?;
+            fill_range_bits(rec, &vis, 0, 2 * hw, u32::MAX)?;
+            for c in &mesh.chunks {
+                dispatch(rec, ids::RASTER_ATOMIC64, c, &[&c.triangles, &vis], c.count)?;
+            }
+            for c in &mesh.chunks {
+                dispatch(rec, ids::RESOLVE_ATOMIC64, c, &[&c.triangles, &c.colors, &c.ids, &vis, features, ids_out], hw as u32)?;
+            }
+        }
+        Visibility::TwoPass32 => {
+            let depth = rec.tensor(&[hw], DType::U32)?;
+            let index = rec.tensor(&[hw], DType::U32)?;
+            fill_range_bits(rec, &depth, 0, hw, u32::MAX)?;
+            fill_range_bits(rec, &index, 0, hw, u32::MAX)?;
+            for c in &mesh.chunks {
+                dispatch(rec, ids::RASTER_DEPTH32, c, &[&c.triangles, &depth], c.count)?;
+            }
+            for c in &mesh.chunks {
+                dispatch(rec, ids::RASTER_INDEX32, c, &[&c.triangles, &depth, &index], c.count)?;
+            }
+            for c in &mesh.chunks {
+                dispatch(rec, ids::RESOLVE_INDEX32, c, &[&c.triangles, &c.colors, &c.ids, &index, features, ids_out], hw as u32)?;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The f64 reference of one view: per pixel, every triangle's plane is intersected
+/// with the pixel's ray; the nearest hit inside the triangle with near ≤ z ≤ far wins
+/// (ties: the smaller index). Returns the features (8 × H × W), the ids, and for each
+/// pixel whether it is ambiguous: within `margin` of a triangle edge, or of a depth
+/// tie, where f32 arithmetic may legitimately decide the other way.
+pub fn reference(camera: &RasterCamera, positions: &[[f32; 3]], colors: &[[f32; 3]], triangles: &[[u32; 3]], margin: f64) -> (Vec<f64>, Vec<u32>, Vec<bool>) {
+    let (h, w) = (camera.height as usize, camera.width as usize);
+    let hw = h * w;
+    let mut features = vec![0.0; FEATURES * hw];
+    let mut tri_ids = vec![0u32; hw];
+    let mut ambiguous = vec![false; hw];
+    let cam: Vec<[[f64; 3]; 3]> =
+        triangles.iter().map(|t| t.map(|i| camera.to_camera(positions[i as usize].map(f64::from)))).collect();
+    let sub = |a: [f64; 3], b: [f64; 3]| [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+    let cross = |a: [f64; 3], b: [f64; 3]| [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+    let dot = |a: [f64; 3], b: [f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    for i in 0..h {
+        for j in 0..w {
+            let r = [(j as f64 - camera.cx) / camera.fx, (i as f64 - camera.cy) / camera.fy, 1.0];
+            let mut best: Option<(f64, usize, [f64; 3])> = None;
+            let mut hits = Vec::new();
+            for (t, v) in cam.iter().enumerate() {
+                let n = cross(sub(v[1], v[0]), sub(v[2], v[0]));
+                let (denom, d, nn) = (dot(n, r), dot(n, v[0]), dot(n, n));
+                if denom == 0.0 || nn == 0.0 {
+                    continue;
+                }
+                let z = d / denom;
+                let x = r.map(|c| c * z);
+                let b = [dot(cross(sub(v[1], x), sub(v[2], x)), n) / nn, dot(cross(sub(v[2], x), sub(v[0], x)), n) / nn];
+                let b = [b[0], b[1], 1.0 - b[0] - b[1]];
+                // Distance to an edge in pixels, roughly: barycentric × the triangle's
+                // projected size is not needed — a relative margin on b is enough for
+                // random test meshes of unit-sized triangles.
+                let min_b = b.iter().cloned().fold(f64::INFINITY, f64::min);
+                let near_edge = min_b.abs() < margin || (z - camera.near).abs() < margin || (z - camera.far).abs() < margin;
+                if min_b >= 0.0 && z >= camera.near && z <= camera.far {
+                    hits.push((z, near_edge));
+                    if best.is_none_or(|(bz, _, _)| z < bz) {
+                        best = Some((z, t, b));
+                    }
+                } else if near_edge && z > 0.0 {
+                    hits.push((z, true));
+                }
+            }
+            let p = i * w + j;
+            if let Some((z, t, b)) = best {
+                // Ambiguous if a near-edge candidate could be in front, or a depth tie.
+                ambiguous[p] = hits.iter().any(|&(hz, edge)| (edge && hz <= z * (1.0 + margin)) || (hz != z && (hz - z).abs() < margin * z));
+                let v = cam[t];
+                let n = cross(sub(v[1], v[0]), sub(v[2], v[0]));
+                let nn = dot(n, n);
+                let x = r.map(|c| c * z);
+                let mut normal = n.map(|c| c / nn.sqrt());
+                if dot(normal, x) > 0.0 {
+                    normal = normal.map(|c| -c);
+                }
+                let color: [f64; 3] =
+                    std::array::from_fn(|ch| (0..3).map(|k| b[k] * f64::from(colors[triangles[t][k] as usize][ch])).sum());
+                let values = [1.0 / z, color[0], color[1], color[2], normal[0], normal[1], normal[2], 0.5 * nn.sqrt()];
+                for (c, value) in values.into_iter().enumerate() {
+                    features[c * hw + p] = value;
+                }
+                let tri = triangles[t].map(|i| positions[i as usize]);
+                tri_ids[p] = triangle_id(tri[0], tri[1], tri[2]);
+            } else {
+                ambiguous[p] = hits.iter().any(|&(_, edge)| edge);
+            }
+        }
+    }
+    (features, tri_ids, ambiguous)
+}
+
+/// A random test scene: `n` unit-sized triangles in front of (and some behind, some
+/// crossing the near plane of) a camera at the origin looking along +z, and a camera
+/// of the given size with ~90° field of view.
+fn random_scene(cx: &mut CheckCx<'_>, n: usize, w: u32, h: u32) -> (RasterCamera, Vec<[f32; 3]>, Vec<[f32; 3]>, Vec<[u32; 3]>) {
+    let mut positions = Vec::new();
+    for _ in 0..n {
+        let c = cx.uniform(3);
+        let centre = [2.0 * c[0], 1.2 * c[1], 3.0 + 3.5 * c[2]];
+        for _ in 0..3 {
+            let o = cx.uniform(3);
+            positions.push([centre[0] + o[0], centre[1] + o[1], centre[2] + o[2]]);
+        }
+    }
+    let colors: Vec<[f32; 3]> = (0..3 * n)
+        .map(|_| {
+            let c = cx.uniform(3);
+            [0.5 + 0.5 * c[0], 0.5 + 0.5 * c[1], 0.5 + 0.5 * c[2]]
+        })
+        .collect();
+    let triangles = (0..n as u32).map(|t| [3 * t, 3 * t + 1, 3 * t + 2]).collect();
+    let f = f64::from(w) / 2.0;
+    let pose = [[1.0, 0.0, 0.0, 0.05], [0.0, 1.0, 0.0, -0.02], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
+    let camera = RasterCamera::from_pose(f, f, f64::from(w - 1) / 2.0, f64::from(h - 1) / 2.0, w, h, pose, 0.1, 8.0);
+    (camera, positions, colors, triangles)
+}
+
+/// Device against the reference on a random scene, rendered into view 1 of 2, with
+/// the mesh in chunks of 7 triangles. Ids must agree except at ambiguous pixels; the
+/// features of every pixel where the ids agree are compared.
+fn check(cx: &mut CheckCx<'_>, dims: &[usize], visibility: Visibility) -> Result<Comparison> {
+    let (h, w, n) = (dims[0] as u32, dims[1] as u32, dims[2]);
+    let (camera, positions, colors, triangles) = random_scene(cx, n, w, h);
+    if visibility == Visibility::Atomic64 && Visibility::best(cx.ctx.info()) != Visibility::Atomic64 {
+        return Err(Error::MissingFeature { kernel: "raster_atomic64".into(), feature: "shaderBufferInt64Atomics".into(), device: cx.ctx.info().name.clone() });
+    }
+    let mesh = GpuMesh::upload_in_chunks(cx.ctx, &positions, &colors, &triangles, 7)?;
+    let (hu, wu) = (h as usize, w as usize);
+    let features = cx.ctx.tensor(&[2, FEATURES, hu, wu], DType::F32)?;
+    let ids_out = cx.ctx.tensor(&[2, 1, hu, wu], DType::U32)?;
+    let mut rec = cx.ctx.recorder()?;
+    render_with(&mut rec, &mesh, &camera, &features, &ids_out, 1, visibility)?;
+    rec.submit()?;
+    let hw = hu * wu;
+    let got = features.download_f32()?;
+    let got_ids = ids_out.download_u32()?;
+    let (want, want_ids, ambiguous) = reference(&camera, &positions, &colors, &triangles, 1e-4);
+    let (mut g, mut wv) = (Vec::new(), Vec::new());
+    let mut unexplained = 0;
+    for p in 0..hw {
+        if got_ids[hw + p] != want_ids[p] {
+            unexplained += usize::from(!ambiguous[p]);
+            continue;
+        }
+        for c in 0..FEATURES {
+            g.push(got[(FEATURES + c) * hw + p]);
+            wv.push(want[c * hw + p]);
+        }
+    }
+    let mut comparison = cx.compare(&g, &wv, None, Tolerance::RASTER);
+    if unexplained > 0 {
+        comparison.passed = false;
+        log::error!("raster: {unexplained} pixels have another triangle than the reference, away from edges and ties");
+    }
+    Ok(comparison)
+}
+
+/// (height, width, triangles)
+const SCENES: &[&[usize]] = &[&[7, 13, 5], &[24, 40, 30], &[48, 144, 60]];
+
+pub(crate) static CHECKS: &[Check] = &[
+    Check { name: "raster_atomic64+resolve", shapes: SCENES, run: |cx, d| check(cx, d, Visibility::Atomic64) },
+    Check { name: "raster_two_pass32+resolve", shapes: SCENES, run: |cx, d| check(cx, d, Visibility::TwoPass32) },
+];
