@@ -8,7 +8,9 @@
 
 pub mod autograd;
 pub mod check;
+pub mod data;
 pub mod error;
+pub mod geometry;
 pub mod kernels;
 pub mod ops;
 pub mod render;

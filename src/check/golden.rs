@@ -51,7 +51,11 @@ pub struct GoldenResult {
 pub type GoldenRunner = fn(&Context, &GoldenCase) -> Result<GoldenResult>;
 
 /// Every op that golden cases can name.
-pub static GOLDEN_OPS: &[(&str, GoldenRunner)] = &[("elu", ops::elu::golden)];
+pub static GOLDEN_OPS: &[(&str, GoldenRunner)] = &[
+    ("elu", ops::elu::golden),
+    ("inverse_depth_warp", crate::geometry::warp::golden),
+    ("occlusion_mask", crate::geometry::occlusion::golden),
+];
 
 impl GoldenCase {
     fn error(&self, message: impl std::fmt::Display) -> Error {

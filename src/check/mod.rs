@@ -49,6 +49,9 @@ static REGISTRY: &[&[Check]] = &[
     ops::reduce::CHECKS,
     ops::optim::CHECKS,
     crate::render::raster::CHECKS,
+    crate::geometry::warp::CHECKS,
+    crate::geometry::occlusion::CHECKS,
+    crate::geometry::pyramid::CHECKS,
 ];
 
 /// All registered checks, in registry order.
@@ -69,7 +72,9 @@ pub struct Comparison {
     pub max_abs: f64,
     /// Largest |got − want| / |want| over elements with want ≠ 0.
     pub max_rel: f64,
+    /// The element nearest to (or furthest past) its bound, with its values.
     pub worst_index: usize,
+    pub worst: (f64, f64),
     pub tolerance: Tolerance,
     pub passed: bool,
 }
@@ -89,7 +94,7 @@ impl CheckCx<'_> {
                 *first += 1e-3 * (1.0 + first.abs());
             }
         }
-        let mut c = Comparison { max_abs: 0.0, max_rel: 0.0, worst_index: 0, tolerance, passed: got.len() == want.len() };
+        let mut c = Comparison { max_abs: 0.0, max_rel: 0.0, worst_index: 0, worst: (0.0, 0.0), tolerance, passed: got.len() == want.len() };
         let mut worst = -1.0;
         for (i, (&g, &w)) in got.iter().zip(want).enumerate() {
             let err = (f64::from(g) - w).abs();
@@ -106,6 +111,7 @@ impl CheckCx<'_> {
             if normalised > worst {
                 worst = normalised;
                 c.worst_index = i;
+                c.worst = (f64::from(g), w);
             }
         }
         c
@@ -223,16 +229,22 @@ pub fn header() -> String {
 pub fn format_row(row: &Row) -> String {
     let shape = format!("{:?}", row.shape);
     match &row.outcome {
-        Ok(c) => format!(
-            "{:<22} {:<18} {:>10.2e} {:>10.2e} {:>12} {:>6} {:>7.2}s",
-            row.check,
-            shape,
-            c.max_abs,
-            c.max_rel,
-            c.tolerance.name,
-            if c.passed { "pass" } else { "FAIL" },
-            row.seconds
-        ),
+        Ok(c) => {
+            let mut line = format!(
+                "{:<22} {:<18} {:>10.2e} {:>10.2e} {:>12} {:>6} {:>7.2}s",
+                row.check,
+                shape,
+                c.max_abs,
+                c.max_rel,
+                c.tolerance.name,
+                if c.passed { "pass" } else { "FAIL" },
+                row.seconds
+            );
+            if !c.passed {
+                line += &format!("  worst: element {} got {:.9e} want {:.9e}", c.worst_index, c.worst.0, c.worst.1);
+            }
+            line
+        }
         Err(e) => format!("{:<22} {:<18} {:>10} {:>10} {:>12} {:>6} {:>7.2}s  {e}", row.check, shape, "-", "-", "-", "FAIL", row.seconds),
     }
 }

@@ -56,6 +56,18 @@ impl Tolerance {
         rel: 1e-4,
         why: "f32 plane intersection and barycentrics in the camera frame (coordinates ≤ 10 m)",
     };
+    pub const WARP: Tolerance = Tolerance {
+        name: "warp",
+        abs: 1e-6,
+        rel: 32.0 * U,
+        why: "≈16 ulp on each term of p_n; scale = |value| + its slope × the terms of p_n (PairGeometry::position_reach)",
+    };
+    pub const WARP_GRADIENT: Tolerance = Tolerance {
+        name: "warp grad",
+        abs: 1e-6,
+        rel: 1e-4,
+        why: "sums over pairs, taps and channels of products through dp/dd; scale = sum of |terms|",
+    };
 
     pub const ALL: &'static [Tolerance] = &[
         Tolerance::EXACT,
@@ -66,6 +78,8 @@ impl Tolerance {
         Tolerance::ADAM,
         Tolerance::GRAD_NORM,
         Tolerance::RASTER,
+        Tolerance::WARP,
+        Tolerance::WARP_GRADIENT,
     ];
 
     /// Relative step and agreement of the central finite-difference checks of the

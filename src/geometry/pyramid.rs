@@ -1,0 +1,74 @@
+//! Pyramids of inverse depth and ids: level s sub-samples with stride 2^s (MODEL.md),
+//! so that pixel (i, j) of level s is pixel (2^s·i, 2^s·j) of the full image and the
+//! intrinsics scale by 2^-s. Sizes round up, as the network's stride-2 convs do.
+
+use crate::check::{Check, CheckCx, Comparison, Tolerance};
+use crate::error::{mismatch, Result};
+use crate::kernels::ids;
+use crate::tensor::Tensor;
+use crate::vk::Recorder;
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Push {
+    planes: u32,
+    height: u32,
+    width: u32,
+    out_height: u32,
+    out_width: u32,
+    stride: u32,
+}
+
+/// Size of level `scale` of an `h × w` image.
+pub fn level_size(h: usize, w: usize, scale: u32) -> (usize, usize) {
+    (h.div_ceil(1 << scale), w.div_ceil(1 << scale))
+}
+
+/// Level `scale` of `x` [N, C, H, W] (f32 or u32).
+pub fn subsample(rec: &mut Recorder<'_>, x: &Tensor, scale: u32) -> Result<Tensor> {
+    let d = x.dims();
+    if d.len() != 4 || scale > 8 {
+        return Err(mismatch("subsample", "input and scale", "[N, C, H, W] and scale ≤ 8", format!("{} and {scale}", x.shape())));
+    }
+    let (oh, ow) = level_size(d[2], d[3], scale);
+    let out = rec.tensor(&[d[0], d[1], oh, ow], x.dtype())?;
+    let planes = d[0] * d[1];
+    let push = Push { planes: planes as u32, height: d[2] as u32, width: d[3] as u32, out_height: oh as u32, out_width: ow as u32, stride: 1 << scale };
+    let max_y = rec.device_info().max_workgroup_count[1] as usize;
+    let (y, z) = if planes <= max_y { (planes, 1) } else { (max_y, planes.div_ceil(max_y)) };
+    rec.dispatch(ids::SUBSAMPLE, &[x, &out], bytemuck::bytes_of(&push), [(oh * ow).div_ceil(64) as u32, y as u32, z as u32])?;
+    Ok(out)
+}
+
+/// Levels 0..=`top` of `x` (level 0 is `x` itself).
+pub fn pyramid(rec: &mut Recorder<'_>, x: &Tensor, top: u32) -> Result<Vec<Tensor>> {
+    let mut levels = vec![x.clone()];
+    for s in 1..=top {
+        levels.push(subsample(rec, x, s)?);
+    }
+    Ok(levels)
+}
+
+pub fn reference(x: &[f64], n: usize, h: usize, w: usize, scale: u32) -> Vec<f64> {
+    let (oh, ow) = level_size(h, w, scale);
+    let stride = 1 << scale;
+    (0..n * oh * ow).map(|k| x[((k / (oh * ow)) * h + stride * ((k % (oh * ow)) / ow)) * w + stride * (k % ow)]).collect()
+}
+
+/// Levels 0..4 of [N, C, H, W], compared element for element.
+fn check(cx: &mut CheckCx<'_>, dims: &[usize]) -> Result<Comparison> {
+    let data = cx.uniform(dims.iter().product());
+    let x = cx.ctx.tensor_from_f32(dims, &data)?;
+    let mut rec = cx.ctx.recorder()?;
+    let levels = pyramid(&mut rec, &x, 4)?;
+    rec.submit()?;
+    let x64 = crate::check::to_f64(&data);
+    let (mut got, mut want) = (Vec::new(), Vec::new());
+    for (s, level) in levels.iter().enumerate() {
+        got.extend(level.download_f32()?);
+        want.extend(reference(&x64, dims[0] * dims[1], dims[2], dims[3], s as u32));
+    }
+    Ok(cx.compare(&got, &want, None, Tolerance::EXACT))
+}
+
+pub(crate) static CHECKS: &[Check] = &[Check { name: "subsample", shapes: &[&[1, 1, 7, 13], &[2, 3, 17, 31], &[16, 1, 96, 288]], run: check }];
