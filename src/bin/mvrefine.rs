@@ -15,6 +15,14 @@ struct Cli {
 enum Command {
     /// Lists every Vulkan device, the one chosen, and the limits and features the engine uses.
     Info,
+    /// Times the ops at the network's shapes: median of several runs, GFLOP/s or GB/s.
+    Bench {
+        /// Only the cases whose name contains this (e.g. `conv2d`, `elu`).
+        filter: Option<String>,
+        /// Timed runs per case.
+        #[arg(long, default_value_t = 5)]
+        runs: usize,
+    },
 }
 
 fn main() -> ExitCode {
@@ -22,6 +30,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Info => info(),
+        Command::Bench { filter, runs } => bench(filter.as_deref(), runs),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -49,5 +58,19 @@ fn info() -> mvrefine::Result<()> {
     }
     println!("  validation layer           {}", if ctx.validation_enabled() { "on" } else { "off (MVREFINE_VALIDATE=1 turns it on)" });
     println!("  kernels built in           {}", mvrefine::kernels::KERNELS.len());
+    Ok(())
+}
+
+fn bench(filter: Option<&str>, runs: usize) -> mvrefine::Result<()> {
+    let ctx = Context::new()?;
+    println!("device: {} ({}); median of {runs} runs each (record, submit, wait)", ctx.info().name, ctx.info().driver_info);
+    println!("{:<40} {:>12} {:>12}", "case", "median ms", "rate");
+    let measured = mvrefine::check::bench::measure(&ctx, filter, runs, |m| {
+        let (rate, unit) = m.rate();
+        println!("{:<40} {:>12.3} {:>8.2} {unit}", m.name, m.median_seconds * 1e3, rate);
+    })?;
+    if measured.is_empty() {
+        return Err(mvrefine::Error::Invalid(format!("no bench case matches {:?}", filter.unwrap_or_default())));
+    }
     Ok(())
 }

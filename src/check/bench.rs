@@ -35,3 +35,46 @@ pub fn inputs(n: usize) -> Vec<f32> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(super::SEED);
     (0..n).map(|_| rng.random_range(-1.0f32..=1.0)).collect()
 }
+
+/// One measured bench case (from [`measure`]).
+pub struct Measured {
+    pub name: &'static str,
+    pub work: Work,
+    /// Median wall time of one run (record, submit, wait), in seconds.
+    pub median_seconds: f64,
+    pub runs: usize,
+}
+
+impl Measured {
+    /// GFLOP/s or GB/s, with its unit.
+    pub fn rate(&self) -> (f64, &'static str) {
+        match self.work {
+            Work::Flops(f) => (f / self.median_seconds * 1e-9, "GFLOP/s"),
+            Work::Bytes(b) => (b / self.median_seconds * 1e-9, "GB/s"),
+        }
+    }
+}
+
+/// Runs every case whose name contains `filter`: one warm-up run (pipelines are
+/// compiled on first use), then `runs` timed runs; reports the median.
+pub fn measure(ctx: &Context, filter: Option<&str>, runs: usize, mut on_case: impl FnMut(&Measured)) -> Result<Vec<Measured>> {
+    let mut out = Vec::new();
+    for case in benches().filter(|c| filter.is_none_or(|f| c.name.contains(f))) {
+        let (work, mut run) = (case.prepare)(ctx)?;
+        let mut once = || -> Result<f64> {
+            let started = std::time::Instant::now();
+            let mut rec = ctx.recorder()?;
+            run(&mut rec)?;
+            rec.submit()?;
+            ctx.wait_idle()?;
+            Ok(started.elapsed().as_secs_f64())
+        };
+        once()?;
+        let mut times = (0..runs.max(1)).map(|_| once()).collect::<Result<Vec<f64>>>()?;
+        times.sort_by(f64::total_cmp);
+        let m = Measured { name: case.name, work, median_seconds: times[times.len() / 2], runs: times.len() };
+        on_case(&m);
+        out.push(m);
+    }
+    Ok(out)
+}
