@@ -51,7 +51,10 @@ pub struct GoldenResult {
 pub type GoldenRunner = fn(&Context, &GoldenCase) -> Result<GoldenResult>;
 
 /// Every op that golden cases can name.
-pub static GOLDEN_OPS: &[(&str, GoldenRunner)] = &[("elu", ops::elu::golden)];
+pub static GOLDEN_OPS: &[(&str, GoldenRunner)] = &[
+    ("elu", ops::elu::golden),
+    ("group_norm", ops::group_norm::golden),
+];
 
 impl GoldenCase {
     fn error(&self, message: impl std::fmt::Display) -> Error {

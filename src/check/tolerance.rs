@@ -38,8 +38,31 @@ impl Tolerance {
         why: "at most 48 levels of f32 additions for n < 2^32; scale = sum of |x|",
     };
 
-    pub const ALL: &'static [Tolerance] =
-        &[Tolerance::EXACT, Tolerance::ONE_ROUNDING, Tolerance::TWO_ROUNDINGS, Tolerance::EXP, Tolerance::SUM];
+    pub const NORM: Tolerance = Tolerance {
+        name: "norm",
+        abs: 0.0,
+        rel: 128.0 * U,
+        why: "normalisation statistics from blocked f32 sums (≤ 32 + M/8192 + 8 roundings for M ≤ 2^18 values, \
+              + ≤ 32 terms across channels or views), then rsqrt (2 ulp) and 4 roundings; \
+              scale = the magnitudes the errors of mean and 1/std are relative to (see ops::group_norm)",
+    };
+    pub const MATMUL: Tolerance = Tolerance {
+        name: "matmul",
+        abs: 0.0,
+        rel: 1e-4,
+        why: "dot products summed per K-tile of 16 then across tiles: ≤ 2·16 + K/16 roundings, \
+              ≤ 1e-4 for K ≤ 26 000; scale = sum of |terms|",
+    };
+
+    pub const ALL: &'static [Tolerance] = &[
+        Tolerance::EXACT,
+        Tolerance::ONE_ROUNDING,
+        Tolerance::TWO_ROUNDINGS,
+        Tolerance::EXP,
+        Tolerance::SUM,
+        Tolerance::NORM,
+        Tolerance::MATMUL,
+    ];
 
     /// Relative step and agreement of the central finite-difference checks of the
     /// analytic f64 backward (truncation error is O(h²)).

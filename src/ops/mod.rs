@@ -5,6 +5,7 @@ pub mod binary;
 pub mod copy;
 pub mod elu;
 pub mod fill;
+pub mod group_norm;
 pub mod reduce;
 pub mod scale;
 

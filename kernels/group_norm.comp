@@ -1,0 +1,49 @@
+#version 450
+// Group norm forward.
+//   stats: one workgroup per (n, g) computes the mean of the group's
+//          (C/groups)*H*W contiguous values, then the mean of squared deviations
+//          from it (two passes, f32), and writes (mean, 1/sqrt(var + eps)).
+//   apply: y = (x - mean) * rstd * gamma[c] + beta[c], one invocation per element.
+//! variant stats: STATS
+//! variant apply: APPLY
+#include "stats.glsl"
+layout(local_size_x = WG_SIZE) in;
+#include "group_norm.glsl"
+
+layout(set = 0, binding = 0) readonly buffer X { float x[]; };
+#if defined(STATS)
+layout(set = 0, binding = 1) writeonly buffer Stats { float stats[]; };
+#elif defined(APPLY)
+layout(set = 0, binding = 1) readonly buffer Stats { float stats[]; };
+layout(set = 0, binding = 2) readonly buffer Gamma { float gamma[]; };
+layout(set = 0, binding = 3) readonly buffer Beta { float beta[]; };
+layout(set = 0, binding = 4) writeonly buffer Y { float y[]; };
+#else
+#error "group_norm.comp needs STATS or APPLY"
+#endif
+
+void main() {
+#if defined(STATS)
+    uint group = workgroup_index();
+    // Whole workgroups past the end leave together: barriers stay uniform.
+    if (group >= p.views * p.groups) return;
+    uint count = p.group_channels * p.hw;
+    uint base = group * count;
+    float acc;
+    STRIDED_SUM(float, acc, count, x[base + i]);
+    float mean = workgroup_sum(acc) / float(count);
+    STRIDED_SUM(float, acc, count, (x[base + i] - mean) * (x[base + i] - mean));
+    float var = workgroup_sum(acc) / float(count);
+    if (gl_LocalInvocationID.x == 0) {
+        stats[2 * group] = mean;
+        stats[2 * group + 1] = inversesqrt(var + p.eps);
+    }
+#else
+    uint i = linear_index();
+    if (i >= p.total) return;
+    uint c = (i / p.hw) % p.channels;
+    uint group = (i / (p.hw * p.channels)) * p.groups + c / p.group_channels;
+    float xhat = (x[i] - stats[2 * group]) * stats[2 * group + 1];
+    y[i] = xhat * gamma[c] + beta[c];
+#endif
+}

@@ -1,0 +1,79 @@
+#version 450
+// Group norm backward, with xhat = (x - mean) * rstd from the forward's stats and
+// M = (C/groups)*H*W values per group:
+//   dbeta[c]  = sum over n, hw of dy
+//   dgamma[c] = sum over n, hw of dy * xhat
+//   dx        = rstd * (gamma[c]*dy - A - xhat * B),
+//               A = mean over the group of gamma*dy, B = mean of gamma*dy*xhat.
+// Three passes, all deterministic (no atomics):
+//   reduce: one workgroup per (n, c): sums[n,c] = (sum dy, sum dy*xhat) over H*W.
+//   finish: invocation c < C: dbeta[c], dgamma[c] (sums over n);
+//           invocation C + (n*groups + g): ab[n,g] = (A, B) (sums over the group's channels).
+//   apply:  dx, one invocation per element.
+//! variant reduce: REDUCE
+//! variant finish: FINISH
+//! variant apply: APPLY
+#include "stats.glsl"
+layout(local_size_x = WG_SIZE) in;
+#include "group_norm.glsl"
+
+#if defined(REDUCE)
+layout(set = 0, binding = 0) readonly buffer X { float x[]; };
+layout(set = 0, binding = 1) readonly buffer Dy { float dy[]; };
+layout(set = 0, binding = 2) readonly buffer Stats { float stats[]; };
+layout(set = 0, binding = 3) writeonly buffer Sums { vec2 sums[]; };
+#elif defined(FINISH)
+layout(set = 0, binding = 0) readonly buffer Sums { vec2 sums[]; };
+layout(set = 0, binding = 1) readonly buffer Gamma { float gamma[]; };
+layout(set = 0, binding = 2) writeonly buffer Dgamma { float dgamma[]; };
+layout(set = 0, binding = 3) writeonly buffer Dbeta { float dbeta[]; };
+layout(set = 0, binding = 4) writeonly buffer Ab { vec2 ab[]; };
+#elif defined(APPLY)
+layout(set = 0, binding = 0) readonly buffer X { float x[]; };
+layout(set = 0, binding = 1) readonly buffer Dy { float dy[]; };
+layout(set = 0, binding = 2) readonly buffer Stats { float stats[]; };
+layout(set = 0, binding = 3) readonly buffer Gamma { float gamma[]; };
+layout(set = 0, binding = 4) readonly buffer Ab { vec2 ab[]; };
+layout(set = 0, binding = 5) writeonly buffer Dx { float dx[]; };
+#else
+#error "group_norm_backward.comp needs REDUCE, FINISH or APPLY"
+#endif
+
+void main() {
+#if defined(REDUCE)
+    uint nc = workgroup_index();
+    if (nc >= p.views * p.channels) return;
+    uint group = (nc / p.channels) * p.groups + (nc % p.channels) / p.group_channels;
+    float mean = stats[2 * group];
+    float rstd = stats[2 * group + 1];
+    uint base = nc * p.hw;
+    vec2 acc;
+    STRIDED_SUM(vec2, acc, p.hw, vec2(dy[base + i], dy[base + i] * ((x[base + i] - mean) * rstd)));
+    vec2 total = workgroup_sum2(acc);
+    if (gl_LocalInvocationID.x == 0) sums[nc] = total;
+#elif defined(FINISH)
+    uint t = linear_index();
+    if (t < p.channels) {
+        vec2 acc = vec2(0.0);
+        for (uint n = 0; n < p.views; ++n) acc += sums[n * p.channels + t];
+        dbeta[t] = acc.x;
+        dgamma[t] = acc.y;
+    } else if (t < p.channels + p.views * p.groups) {
+        uint group = t - p.channels;
+        uint c0 = (group % p.groups) * p.group_channels;
+        uint row = (group / p.groups) * p.channels;
+        vec2 acc = vec2(0.0);
+        for (uint k = 0; k < p.group_channels; ++k) acc += gamma[c0 + k] * sums[row + c0 + k];
+        ab[group] = acc / float(p.group_channels * p.hw);
+    }
+#else
+    uint i = linear_index();
+    if (i >= p.total) return;
+    uint c = (i / p.hw) % p.channels;
+    uint group = (i / (p.hw * p.channels)) * p.groups + c / p.group_channels;
+    float rstd = stats[2 * group + 1];
+    float xhat = (x[i] - stats[2 * group]) * rstd;
+    vec2 s = ab[group];
+    dx[i] = rstd * (gamma[c] * dy[i] - s.x - xhat * s.y);
+#endif
+}
