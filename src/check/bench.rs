@@ -27,6 +27,7 @@ static REGISTRY: &[&[OpBench]] = &[
     ops::elu::BENCHES,
     ops::reduce::BENCHES,
     ops::group_norm::BENCHES,
+    ops::pixel_shuffle::BENCHES,
 ];
 
 pub fn benches() -> impl Iterator<Item = &'static OpBench> {

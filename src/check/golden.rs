@@ -54,6 +54,7 @@ pub type GoldenRunner = fn(&Context, &GoldenCase) -> Result<GoldenResult>;
 pub static GOLDEN_OPS: &[(&str, GoldenRunner)] = &[
     ("elu", ops::elu::golden),
     ("group_norm", ops::group_norm::golden),
+    ("pixel_shuffle", ops::pixel_shuffle::golden),
 ];
 
 impl GoldenCase {

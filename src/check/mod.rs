@@ -48,6 +48,7 @@ static REGISTRY: &[&[Check]] = &[
     ops::elu::CHECKS,
     ops::reduce::CHECKS,
     ops::group_norm::CHECKS,
+    ops::pixel_shuffle::CHECKS,
 ];
 
 /// All registered checks, in registry order.

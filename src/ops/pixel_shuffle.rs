@@ -1,0 +1,194 @@
+//! Pixel shuffle by a factor r, in PyTorch's channel order:
+//! `y[n, c, h·r + i, w·r + j] = x[n, c·r² + i·r + j, h, w]`, from `[N, C·r², H, W]` to
+//! `[N, C, H·r, W·r]`. The backward is the inverse permutation (a pixel unshuffle of
+//! `dy`). Both are gathers, one invocation per output element: bit-exact.
+
+use crate::check::{self, bench, golden, Check, CheckCx, Comparison, Tolerance};
+use crate::error::{mismatch, Error, Result};
+use crate::kernels::ids;
+use crate::tensor::{DType, Tensor};
+use crate::vk::Recorder;
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Push {
+    total: u32,
+    channels: u32,
+    height: u32,
+    width: u32,
+    r: u32,
+}
+
+/// The output shape of a pixel shuffle of `dims` (`[N, C·r², H, W]`) by `r`.
+pub fn output_dims(op: &str, dims: &[usize], r: usize) -> Result<[usize; 4]> {
+    let &[n, c, h, w] = dims else {
+        return Err(mismatch(op, "shape of x", "[N, C·r², H, W]", format!("{dims:?}")));
+    };
+    if r == 0 {
+        return Err(mismatch(op, "factor", "at least 1", r));
+    }
+    if c % (r * r) != 0 {
+        return Err(Error::Invalid(format!("{op}: the {c} channels of x (shape {dims:?}) are not divisible by factor² = {}", r * r)));
+    }
+    Ok([n, c / (r * r), h * r, w * r])
+}
+
+/// `y = pixel_shuffle(x, r)`.
+pub fn forward_into(rec: &mut Recorder<'_>, x: &Tensor, r: usize, y: &Tensor) -> Result<()> {
+    let op = "pixel_shuffle";
+    x.expect_dtype(op, DType::F32)?;
+    y.expect_dtype(op, DType::F32)?;
+    let out = output_dims(op, x.dims(), r)?;
+    if y.dims() != out {
+        return Err(mismatch(op, "shape of y", format!("{out:?}"), y.shape()));
+    }
+    let push = Push { total: y.numel() as u32, channels: out[1] as u32, height: out[2] as u32, width: out[3] as u32, r: r as u32 };
+    super::elementwise(rec, ids::PIXEL_SHUFFLE, &[x, y], bytemuck::bytes_of(&push), push.total)
+}
+
+pub fn forward(rec: &mut Recorder<'_>, x: &Tensor, r: usize) -> Result<Tensor> {
+    let y = rec.tensor(&output_dims("pixel_shuffle", x.dims(), r)?, DType::F32)?;
+    forward_into(rec, x, r, &y)?;
+    Ok(y)
+}
+
+/// `dx` (shape of the forward's input, `[N, C·r², H, W]`) from `dy` (`[N, C, H·r, W·r]`).
+pub fn backward_into(rec: &mut Recorder<'_>, dy: &Tensor, r: usize, dx: &Tensor) -> Result<()> {
+    let op = "pixel_shuffle_backward";
+    dy.expect_dtype(op, DType::F32)?;
+    dx.expect_dtype(op, DType::F32)?;
+    let out = output_dims(op, dx.dims(), r)?;
+    if dy.dims() != out {
+        return Err(mismatch(op, "shape of dy", format!("{out:?} (the forward's output for dx {})", dx.shape()), dy.shape()));
+    }
+    let d = dx.dims();
+    let push = Push { total: dx.numel() as u32, channels: d[1] as u32, height: d[2] as u32, width: d[3] as u32, r: r as u32 };
+    super::elementwise(rec, ids::PIXEL_SHUFFLE_BACKWARD, &[dy, dx], bytemuck::bytes_of(&push), push.total)
+}
+
+/// The allocating form of [`backward_into`]; `dy` is `[N, C, H·r, W·r]`.
+pub fn backward(rec: &mut Recorder<'_>, dy: &Tensor, r: usize) -> Result<Tensor> {
+    let &[n, c, h, w] = dy.dims() else {
+        return Err(mismatch("pixel_shuffle_backward", "shape of dy", "[N, C, H·r, W·r]", dy.shape()));
+    };
+    if r == 0 || h % r != 0 || w % r != 0 {
+        return Err(Error::Invalid(format!("pixel_shuffle_backward: dy of shape {} is not the output of a pixel shuffle by {r}", dy.shape())));
+    }
+    let dx = rec.tensor(&[n, c * r * r, h / r, w / r], DType::F32)?;
+    backward_into(rec, dy, r, &dx)?;
+    Ok(dx)
+}
+
+/// The reference: `y` for `x` of shape `dims` (`[N, C·r², H, W]`).
+pub fn reference(x: &[f64], dims: &[usize], r: usize) -> Vec<f64> {
+    let (c, h, w) = (dims[1] / (r * r), dims[2], dims[3]);
+    let mut y = vec![0.0; x.len()];
+    for (o, out) in y.iter_mut().enumerate() {
+        let (ow, oh, ch, b) = (o % (w * r), (o / (w * r)) % (h * r), (o / (w * r * h * r)) % c, o / (w * r * h * r * c));
+        let k = ch * r * r + (oh % r) * r + ow % r;
+        *out = x[((b * c * r * r + k) * h + oh / r) * w + ow / r];
+    }
+    y
+}
+
+/// The reference backward: `dx` (shape `dims`, the forward's input) from `dy`.
+pub fn reference_backward(dy: &[f64], dims: &[usize], r: usize) -> Vec<f64> {
+    // The forward is a permutation: scatter dy back through it.
+    let index: Vec<f64> = (0..dy.len()).map(|i| i as f64).collect();
+    let mut dx = vec![0.0; dy.len()];
+    for (o, &src) in reference(&index, dims, r).iter().enumerate() {
+        dx[src as usize] = dy[o];
+    }
+    dx
+}
+
+/// Shapes of x, `[N, C·r², H, W]`: one channel group, odd sides, and the paper preset's
+/// up-projections for 4 views: E (1024 = 4·256 channels at 6×18) and U1 → U0
+/// (128 = 4·32 channels at 48×144).
+const SHAPES: &[&[usize]] = &[&[1, 4, 1, 1], &[1, 4, 7, 13], &[2, 12, 5, 3], &[4, 1024, 6, 18], &[4, 128, 48, 144]];
+/// Largest tensor whose reference backward is also checked by finite differences.
+const FINITE_DIFFERENCE_MAX: usize = 1024;
+const SHAPES_R3: &[&[usize]] = &[&[1, 9, 1, 1], &[2, 18, 7, 13]];
+
+fn check(cx: &mut CheckCx<'_>, dims: &[usize], r: usize, backward_pass: bool) -> Result<Comparison> {
+    let n = dims.iter().product::<usize>();
+    let data = cx.uniform(n);
+    let x64: Vec<f64> = data.iter().map(|&v| f64::from(v)).collect();
+    let out = output_dims("pixel_shuffle", dims, r)?;
+    let (got, want) = if backward_pass {
+        // `data` is dy here. The reference backward against central differences of
+        // the loss Σ dy·y(x), and the device's dx shuffled forward must give dy back.
+        let want = reference_backward(&x64, dims, r);
+        if n <= FINITE_DIFFERENCE_MAX {
+            let point = check::to_f64(&cx.uniform(n));
+            check::finite_difference("pixel_shuffle_backward", &point, &want, |x| {
+                reference(x, dims, r).iter().zip(&x64).map(|(y, dy)| y * dy).sum()
+            })?;
+        }
+        let dy = cx.ctx.tensor_from_f32(&out, &data)?;
+        let mut rec = cx.ctx.recorder()?;
+        let dx = backward(&mut rec, &dy, r)?;
+        let back = forward(&mut rec, &dx, r)?;
+        rec.submit()?;
+        if back.download_f32()? != data {
+            return Err(Error::Invalid("pixel_shuffle_backward: shuffling dx does not give dy back".into()));
+        }
+        (dx.download_f32()?, want)
+    } else {
+        let x = cx.ctx.tensor_from_f32(dims, &data)?;
+        let mut rec = cx.ctx.recorder()?;
+        let y = forward(&mut rec, &x, r)?;
+        rec.submit()?;
+        (y.download_f32()?, reference(&x64, dims, r))
+    };
+    Ok(cx.compare(&got, &want, None, Tolerance::EXACT))
+}
+
+pub(crate) static CHECKS: &[Check] = &[
+    Check { name: "pixel_shuffle", shapes: SHAPES, run: |cx, d| check(cx, d, 2, false) },
+    Check { name: "pixel_shuffle[r=3]", shapes: SHAPES_R3, run: |cx, d| check(cx, d, 3, false) },
+    Check { name: "pixel_shuffle_backward", shapes: SHAPES, run: |cx, d| check(cx, d, 2, true) },
+    Check { name: "pixel_shuffle_backward[r=3]", shapes: SHAPES_R3, run: |cx, d| check(cx, d, 3, true) },
+];
+
+/// Golden op `pixel_shuffle` (factor; x → y; dy → dx).
+pub(crate) fn golden(ctx: &crate::vk::Context, case: &golden::GoldenCase) -> Result<golden::GoldenResult> {
+    let r = case.param_usize("factor", None)?;
+    let (dims, data) = case.input_f32("x")?;
+    let out = output_dims("pixel_shuffle", dims, r)?;
+    let x = ctx.tensor_from_f32(dims, data)?;
+    let dy = match case.upstream_f32("dy")? {
+        Some((dy_dims, dy_data)) => {
+            case.expect_dims("dy", dy_dims, &out)?;
+            Some(ctx.tensor_from_f32(&out, dy_data)?)
+        }
+        None => None,
+    };
+    let mut rec = ctx.recorder()?;
+    let y = forward(&mut rec, &x, r)?;
+    let dx = dy.map(|dy| backward(&mut rec, &dy, r)).transpose()?;
+    rec.submit()?;
+    let mut result = golden::GoldenResult::default();
+    result.outputs.insert("y".into(), golden::Array::f32(&out, y.download_f32()?));
+    if let Some(dx) = dx {
+        result.grads.insert("dx".into(), golden::Array::f32(dims, dx.download_f32()?));
+    }
+    Ok(result)
+}
+
+/// The paper preset's up-projections of E and U1 for 4 views; GB/s counts x and y.
+pub(crate) static BENCHES: &[bench::OpBench] = &[
+    bench::OpBench { name: "pixel_shuffle/4x1024x6x18", prepare: |ctx| bench_case(ctx, &[4, 1024, 6, 18], false) },
+    bench::OpBench { name: "pixel_shuffle/4x128x48x144", prepare: |ctx| bench_case(ctx, &[4, 128, 48, 144], false) },
+    bench::OpBench { name: "pixel_shuffle_backward/4x128x48x144", prepare: |ctx| bench_case(ctx, &[4, 128, 48, 144], true) },
+];
+
+fn bench_case(ctx: &crate::vk::Context, dims: &[usize], backward_pass: bool) -> Result<(bench::Work, bench::RecordRun)> {
+    let n: usize = dims.iter().product();
+    let out = output_dims("pixel_shuffle", dims, 2)?;
+    let x = ctx.tensor_from_f32(dims, &bench::inputs(n))?;
+    let y = ctx.tensor_from_f32(&out, &bench::inputs(n))?;
+    let run: bench::RecordRun =
+        Box::new(move |rec| if backward_pass { backward_into(rec, &y, 2, &x) } else { forward_into(rec, &x, 2, &y) });
+    Ok((bench::Work::Bytes(2.0 * 4.0 * n as f64), run))
+}
