@@ -28,6 +28,7 @@ static REGISTRY: &[&[OpBench]] = &[
     ops::reduce::BENCHES,
     ops::group_norm::BENCHES,
     ops::pixel_shuffle::BENCHES,
+    ops::concat::BENCHES,
 ];
 
 pub fn benches() -> impl Iterator<Item = &'static OpBench> {

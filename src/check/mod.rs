@@ -49,6 +49,7 @@ static REGISTRY: &[&[Check]] = &[
     ops::reduce::CHECKS,
     ops::group_norm::CHECKS,
     ops::pixel_shuffle::CHECKS,
+    ops::concat::CHECKS,
 ];
 
 /// All registered checks, in registry order.

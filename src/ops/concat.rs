@@ -1,0 +1,207 @@
+//! Concatenation of NCHW tensors along channels, `[a; b; …]` with a's channels first
+//! (MODEL.md), and its backward, the split of a gradient into the parts' shapes. Each
+//! part is one dispatch of the strided block copy `concat` (all N views at once), all
+//! in the caller's recorder: no host round trip. Bit-exact, for f32 and u32 tensors.
+
+use crate::check::{self, bench, Check, CheckCx, Comparison, Tolerance};
+use crate::error::{mismatch, Error, Result};
+use crate::kernels::ids;
+use crate::tensor::{DType, Tensor};
+use crate::vk::Recorder;
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Push {
+    total: u32,
+    block: u32,
+    src_offset: u32,
+    src_stride: u32,
+    dst_offset: u32,
+    dst_stride: u32,
+}
+
+/// Checks that `parts` stack into `[N, ΣC, H, W]`; returns that shape.
+fn stacked_dims(op: &str, parts: &[&Tensor]) -> Result<[usize; 4]> {
+    let Some(first) = parts.first() else {
+        return Err(Error::Invalid(format!("{op}: needs at least one part")));
+    };
+    let mut channels = 0;
+    for (k, part) in parts.iter().enumerate() {
+        let &[n, c, h, w] = part.dims() else {
+            return Err(mismatch(op, &format!("shape of part {k}"), "[N, C, H, W]", part.shape()));
+        };
+        let d = first.dims();
+        if [n, h, w] != [d[0], d[2], d[3]] {
+            return Err(mismatch(op, &format!("N, H, W of part {k}"), format!("{:?} (as part 0)", [d[0], d[2], d[3]]), format!("{:?}", [n, h, w])));
+        }
+        if part.dtype() != first.dtype() {
+            return Err(mismatch(op, &format!("dtype of part {k}"), first.dtype(), part.dtype()));
+        }
+        channels += c;
+    }
+    let d = first.dims();
+    Ok([d[0], channels, d[2], d[3]])
+}
+
+/// Records one block copy per part, between the parts and the stacked tensor.
+fn copy_parts(rec: &mut Recorder<'_>, op: &str, parts: &[&Tensor], stacked: &Tensor, into_stacked: bool) -> Result<()> {
+    let dims = stacked_dims(op, parts)?;
+    if stacked.dims() != dims || stacked.dtype() != parts[0].dtype() {
+        return Err(mismatch(op, "shape of the stacked tensor", format!("{dims:?} {}", parts[0].dtype()), format!("{} {}", stacked.shape(), stacked.dtype())));
+    }
+    let hw = dims[2] * dims[3];
+    let mut channel = 0;
+    for part in parts {
+        let block = part.dims()[1] * hw;
+        let (part_side, stacked_side) = ((0, block), (channel * hw, dims[1] * hw));
+        let ((src_offset, src_stride), (dst_offset, dst_stride)) =
+            if into_stacked { (part_side, stacked_side) } else { (stacked_side, part_side) };
+        let push = Push {
+            total: part.numel() as u32,
+            block: block as u32,
+            src_offset: src_offset as u32,
+            src_stride: src_stride as u32,
+            dst_offset: dst_offset as u32,
+            dst_stride: dst_stride as u32,
+        };
+        let bindings: [&Tensor; 2] = if into_stacked { [part, stacked] } else { [stacked, part] };
+        super::elementwise(rec, ids::CONCAT, &bindings, bytemuck::bytes_of(&push), push.total)?;
+        channel += part.dims()[1];
+    }
+    Ok(())
+}
+
+/// `out = [parts[0]; parts[1]; …]` along channels; `out` is `[N, ΣC, H, W]`.
+pub fn concat_into(rec: &mut Recorder<'_>, parts: &[&Tensor], out: &Tensor) -> Result<()> {
+    copy_parts(rec, "concat", parts, out, true)
+}
+
+pub fn concat(rec: &mut Recorder<'_>, parts: &[&Tensor]) -> Result<Tensor> {
+    let out = rec.tensor(&stacked_dims("concat", parts)?, parts[0].dtype())?;
+    concat_into(rec, parts, &out)?;
+    Ok(out)
+}
+
+/// The backward of [`concat_into`]: `parts[k]` = its channels of `grad`.
+pub fn split_into(rec: &mut Recorder<'_>, grad: &Tensor, parts: &[&Tensor]) -> Result<()> {
+    copy_parts(rec, "split", parts, grad, false)
+}
+
+/// [`split_into`] into new tensors of `channels[k]` channels each.
+pub fn split(rec: &mut Recorder<'_>, grad: &Tensor, channels: &[usize]) -> Result<Vec<Tensor>> {
+    let &[n, _, h, w] = grad.dims() else {
+        return Err(mismatch("split", "shape of grad", "[N, C, H, W]", grad.shape()));
+    };
+    let parts = channels.iter().map(|&c| rec.tensor(&[n, c, h, w], grad.dtype())).collect::<Result<Vec<_>>>()?;
+    let refs: Vec<&Tensor> = parts.iter().collect();
+    split_into(rec, grad, &refs)?;
+    Ok(parts)
+}
+
+/// The reference: parts `(channels, data)` of `n` views of `hw` pixels, stacked.
+pub fn reference(parts: &[(usize, &[f64])], n: usize, hw: usize) -> Vec<f64> {
+    let mut out = Vec::new();
+    for v in 0..n {
+        for (c, data) in parts {
+            out.extend_from_slice(&data[v * c * hw..(v + 1) * c * hw]);
+        }
+    }
+    out
+}
+
+/// The reference split: `grad` (`n` views of ΣC·`hw`) into parts of `channels[k]`
+/// channels, returned concatenated part after part.
+pub fn reference_split(grad: &[f64], channels: &[usize], n: usize, hw: usize) -> Vec<f64> {
+    let total: usize = channels.iter().sum();
+    let mut out = Vec::new();
+    let mut offset = 0;
+    for &c in channels {
+        for v in 0..n {
+            let start = (v * total + offset) * hw;
+            out.extend_from_slice(&grad[start..start + c * hw]);
+        }
+        offset += c;
+    }
+    out
+}
+
+/// Check shapes are `[N, C_1, …, C_k, H, W]`: the parts' channels between N and H, W.
+/// One channel, odd sides, three parts, and the paper preset's U3 (256 + 128 channels
+/// at 12×36) and U0 (32 + 16 at 96×288) for 4 views.
+const SHAPES: &[&[usize]] = &[&[1, 1, 1, 1, 1], &[2, 3, 1, 7, 13], &[1, 1, 2, 3, 5, 3], &[4, 256, 128, 12, 36], &[4, 32, 16, 96, 288]];
+
+/// Largest tensor whose reference backward is also checked by finite differences.
+const FINITE_DIFFERENCE_MAX: usize = 1024;
+
+fn check(cx: &mut CheckCx<'_>, shape: &[usize], backward_pass: bool) -> Result<Comparison> {
+    let (n, channels, hw) = (shape[0], &shape[1..shape.len() - 2], shape[shape.len() - 2] * shape[shape.len() - 1]);
+    let (h, w) = (shape[shape.len() - 2], shape[shape.len() - 1]);
+    let total: usize = channels.iter().sum();
+    if backward_pass {
+        let grad_data = cx.uniform(n * total * hw);
+        let grad64 = check::to_f64(&grad_data);
+        let want = reference_split(&grad64, channels, n, hw);
+        if grad_data.len() <= FINITE_DIFFERENCE_MAX {
+            // The loss Σ_k Σ dy_k·part_k of the stacked input x, with dy_k = want's parts.
+            let flat_dy = check::to_f64(&cx.uniform(want.len()));
+            let want_dx = reference(&split_parts(&flat_dy, channels, n, hw), n, hw);
+            let point = check::to_f64(&cx.uniform(grad_data.len()));
+            check::finite_difference("split", &point, &want_dx, |x| {
+                reference_split(x, channels, n, hw).iter().zip(&flat_dy).map(|(p, d)| p * d).sum()
+            })?;
+        }
+        let grad = cx.ctx.tensor_from_f32(&[n, total, h, w], &grad_data)?;
+        let mut rec = cx.ctx.recorder()?;
+        let parts = split(&mut rec, &grad, channels)?;
+        rec.submit()?;
+        let mut got = Vec::new();
+        for p in &parts {
+            got.extend(p.download_f32()?);
+        }
+        return Ok(cx.compare(&got, &want, None, Tolerance::EXACT));
+    }
+    let datas: Vec<Vec<f32>> = channels.iter().map(|&c| cx.uniform(n * c * hw)).collect();
+    let tensors = channels.iter().zip(&datas).map(|(&c, d)| cx.ctx.tensor_from_f32(&[n, c, h, w], d)).collect::<Result<Vec<_>>>()?;
+    let refs: Vec<&Tensor> = tensors.iter().collect();
+    let mut rec = cx.ctx.recorder()?;
+    let out = concat(&mut rec, &refs)?;
+    rec.submit()?;
+    let datas64: Vec<Vec<f64>> = datas.iter().map(|d| check::to_f64(d)).collect();
+    let parts: Vec<(usize, &[f64])> = channels.iter().zip(&datas64).map(|(&c, d)| (c, &d[..])).collect();
+    Ok(cx.compare(&out.download_f32()?, &reference(&parts, n, hw), None, Tolerance::EXACT))
+}
+
+/// `flat` (parts one after another) as (channels, slice) pairs.
+fn split_parts<'a>(flat: &'a [f64], channels: &[usize], n: usize, hw: usize) -> Vec<(usize, &'a [f64])> {
+    let mut start = 0;
+    channels
+        .iter()
+        .map(|&c| {
+            let part = (c, &flat[start..start + n * c * hw]);
+            start += n * c * hw;
+            part
+        })
+        .collect()
+}
+
+pub(crate) static CHECKS: &[Check] = &[
+    Check { name: "concat", shapes: SHAPES, run: |cx, s| check(cx, s, false) },
+    Check { name: "concat_split", shapes: SHAPES, run: |cx, s| check(cx, s, true) },
+];
+
+/// The paper preset's U0 (32 + 16 channels at 96×288, 4 views); GB/s counts the parts
+/// and the output.
+pub(crate) static BENCHES: &[bench::OpBench] = &[
+    bench::OpBench { name: "concat/4x(32+16)x96x288", prepare: |ctx| bench_case(ctx, false) },
+    bench::OpBench { name: "concat_split/4x(32+16)x96x288", prepare: |ctx| bench_case(ctx, true) },
+];
+
+fn bench_case(ctx: &crate::vk::Context, backward_pass: bool) -> Result<(bench::Work, bench::RecordRun)> {
+    let (n, hw) = (4, 96 * 288);
+    let a = ctx.tensor_from_f32(&[n, 32, 96, 288], &bench::inputs(n * 32 * hw))?;
+    let b = ctx.tensor_from_f32(&[n, 16, 96, 288], &bench::inputs(n * 16 * hw))?;
+    let out = ctx.tensor(&[n, 48, 96, 288], DType::F32)?;
+    let run: bench::RecordRun =
+        Box::new(move |rec| if backward_pass { split_into(rec, &out, &[&a, &b]) } else { concat_into(rec, &[&a, &b], &out) });
+    Ok((bench::Work::Bytes(2.0 * 4.0 * (n * 48 * hw) as f64), run))
+}
