@@ -29,6 +29,7 @@ static REGISTRY: &[&[OpBench]] = &[
     ops::group_norm::BENCHES,
     ops::pixel_shuffle::BENCHES,
     ops::concat::BENCHES,
+    ops::linear::BENCHES,
 ];
 
 pub fn benches() -> impl Iterator<Item = &'static OpBench> {

@@ -55,6 +55,7 @@ pub static GOLDEN_OPS: &[(&str, GoldenRunner)] = &[
     ("elu", ops::elu::golden),
     ("group_norm", ops::group_norm::golden),
     ("pixel_shuffle", ops::pixel_shuffle::golden),
+    ("linear", ops::linear::golden),
 ];
 
 impl GoldenCase {

@@ -50,6 +50,7 @@ static REGISTRY: &[&[Check]] = &[
     ops::group_norm::CHECKS,
     ops::pixel_shuffle::CHECKS,
     ops::concat::CHECKS,
+    ops::linear::CHECKS,
 ];
 
 /// All registered checks, in registry order.

@@ -7,6 +7,7 @@ pub mod copy;
 pub mod elu;
 pub mod fill;
 pub mod group_norm;
+pub mod linear;
 pub mod pixel_shuffle;
 pub mod reduce;
 pub mod scale;

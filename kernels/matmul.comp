@@ -1,0 +1,100 @@
+#version 450
+// Batched matrix product with arbitrary strides, the kernel of linear layers and their
+// backward: for batch z (the grid's z axis), C[z] = A[z] · B[z] (+ bias[j] per column
+// with BIAS), where
+//   A[z](i, k) = a[z*a_batch + i*a_row + k*a_col]   (M × K)
+//   B[z](k, j) = b[z*b_batch + k*b_row + j*b_col]   (K × N)
+//   C[z](i, j) = c[(z*M + i)*N + j]                  (M × N, row-major)
+// so that transposed operands (x·Wᵀ, dyᵀ·x) are strides, not copies. A workgroup of
+// 16×16 invocations computes a 64×64 tile of C, each invocation a 4×4 register block,
+// over K in tiles of 16 staged in shared memory. The products of one K-tile are summed
+// into a partial sum first, then added to the total (see Tolerance::MATMUL).
+//! variant plain:
+//! variant bias: BIAS
+#define TILE 64
+#define KTILE 16
+#define THREADS 16
+layout(local_size_x = THREADS, local_size_y = THREADS) in;
+
+layout(set = 0, binding = 0) readonly buffer A { float a[]; };
+layout(set = 0, binding = 1) readonly buffer B { float b[]; };
+#if defined(BIAS)
+layout(set = 0, binding = 2) readonly buffer Bias { float bias[]; };
+layout(set = 0, binding = 3) writeonly buffer C { float c[]; };
+#else
+layout(set = 0, binding = 2) writeonly buffer C { float c[]; };
+#endif
+layout(push_constant) uniform Push {
+    uint m;
+    uint n;
+    uint k;
+    uint a_batch;
+    uint a_row;
+    uint a_col;
+    uint b_batch;
+    uint b_row;
+    uint b_col;
+} p;
+
+shared float a_tile[KTILE][TILE];  // a_tile[kk][row]
+shared float b_tile[KTILE][TILE];  // b_tile[kk][column]
+
+void main() {
+    uint tx = gl_LocalInvocationID.x;
+    uint ty = gl_LocalInvocationID.y;
+    uint lid = ty * THREADS + tx;
+    uint row0 = gl_WorkGroupID.y * TILE;
+    uint col0 = gl_WorkGroupID.x * TILE;
+    uint z = gl_WorkGroupID.z;
+    uint a_base = z * p.a_batch;
+    uint b_base = z * p.b_batch;
+
+    float acc[4][4];
+    for (uint r = 0; r < 4; ++r)
+        for (uint s = 0; s < 4; ++s) acc[r][s] = 0.0;
+
+    for (uint k0 = 0; k0 < p.k; k0 += KTILE) {
+        // Stage A's 64×16 and B's 16×64 tiles (zeros outside the matrices).
+        for (uint e = lid; e < KTILE * TILE; e += THREADS * THREADS) {
+            uint kk = e % KTILE;
+            uint row = e / KTILE;
+            uint gk = k0 + kk;
+            uint gr = row0 + row;
+            a_tile[kk][row] = (gr < p.m && gk < p.k) ? a[a_base + gr * p.a_row + gk * p.a_col] : 0.0;
+            uint col = e % TILE;
+            uint kb = e / TILE;
+            uint gc = col0 + col;
+            uint gkb = k0 + kb;
+            b_tile[kb][col] = (gc < p.n && gkb < p.k) ? b[b_base + gkb * p.b_row + gc * p.b_col] : 0.0;
+        }
+        barrier();
+        float part[4][4];
+        for (uint r = 0; r < 4; ++r)
+            for (uint s = 0; s < 4; ++s) part[r][s] = 0.0;
+        for (uint kk = 0; kk < KTILE; ++kk) {
+            float av[4];
+            float bv[4];
+            for (uint r = 0; r < 4; ++r) av[r] = a_tile[kk][ty + THREADS * r];
+            for (uint s = 0; s < 4; ++s) bv[s] = b_tile[kk][tx + THREADS * s];
+            for (uint r = 0; r < 4; ++r)
+                for (uint s = 0; s < 4; ++s) part[r][s] += av[r] * bv[s];
+        }
+        for (uint r = 0; r < 4; ++r)
+            for (uint s = 0; s < 4; ++s) acc[r][s] += part[r][s];
+        barrier();
+    }
+
+    for (uint r = 0; r < 4; ++r) {
+        uint row = row0 + ty + THREADS * r;
+        if (row >= p.m) continue;
+        for (uint s = 0; s < 4; ++s) {
+            uint col = col0 + tx + THREADS * s;
+            if (col >= p.n) continue;
+#if defined(BIAS)
+            c[(z * p.m + row) * p.n + col] = acc[r][s] + bias[col];
+#else
+            c[(z * p.m + row) * p.n + col] = acc[r][s];
+#endif
+        }
+    }
+}

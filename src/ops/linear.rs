@@ -1,0 +1,464 @@
+//! Linear layers, `y = x·Wᵀ + b` for `x` `[B, in]`, `W` `[out, in]` (MODEL.md's layout),
+//! `b` `[out]` (optional), with the backward `dx = dy·W`, `dW = dyᵀ·x`, `db = Σ_b dy`;
+//! and the batched product `C[z] = A[z]·B[z]` (`[Z, M, K]·[Z, K, N]`, e.g. the feature
+//! transform's `W_{t,n}·[P_in(F); x_n]` for every view pair at once).
+//!
+//! All products are one kernel, `matmul` (64×64 tiles, 4×4 register blocks), which
+//! reads its operands through strides, so the transposes of the backward cost nothing.
+//! `db` is a column sum (`linear_backward_bias`). Precision: [`Tolerance::MATMUL`] on
+//! the normalised error |got − want| / Σ|terms|.
+
+use crate::check::{self, bench, golden, Check, CheckCx, Comparison, Tolerance};
+use crate::error::{mismatch, Error, Result};
+use crate::kernels::ids;
+use crate::tensor::{DType, Tensor};
+use crate::vk::Recorder;
+
+/// Output tile of a `matmul` workgroup (TILE in kernels/matmul.comp).
+const TILE: usize = 64;
+
+/// Element strides of a matrix operand: `(batch, row, column)`.
+#[derive(Clone, Copy, Debug)]
+pub struct Strides {
+    pub batch: usize,
+    pub row: usize,
+    pub col: usize,
+}
+
+impl Strides {
+    /// A row-major `rows × cols` matrix, batches one after another.
+    pub fn row_major(rows: usize, cols: usize) -> Strides {
+        Strides { batch: rows * cols, row: cols, col: 1 }
+    }
+    /// The transpose of a row-major `cols × rows` matrix, read as `rows × cols`.
+    pub fn transposed(rows: usize, cols: usize) -> Strides {
+        Strides { batch: rows * cols, row: 1, col: rows }
+    }
+    fn at(&self, z: usize, i: usize, j: usize) -> usize {
+        z * self.batch + i * self.row + j * self.col
+    }
+}
+
+/// Sizes of a batched product: `batches` of `(m × k)·(k × n)`.
+#[derive(Clone, Copy, Debug)]
+pub struct Dims {
+    pub batches: usize,
+    pub m: usize,
+    pub n: usize,
+    pub k: usize,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Push {
+    m: u32,
+    n: u32,
+    k: u32,
+    a_batch: u32,
+    a_row: u32,
+    a_col: u32,
+    b_batch: u32,
+    b_row: u32,
+    b_col: u32,
+}
+
+/// `c[z] = A[z]·B[z] (+ bias per column)`, `c` row-major `[batches, m, n]`, operands
+/// read through their strides (checked to stay inside their tensors).
+#[allow(clippy::too_many_arguments)]
+pub fn matmul_strided(
+    rec: &mut Recorder<'_>,
+    d: Dims,
+    a: &Tensor,
+    sa: Strides,
+    b: &Tensor,
+    sb: Strides,
+    bias: Option<&Tensor>,
+    c: &Tensor,
+) -> Result<()> {
+    let op = "matmul";
+    for t in [a, b, c] {
+        t.expect_dtype(op, DType::F32)?;
+    }
+    if d.batches == 0 || d.m == 0 || d.n == 0 || d.k == 0 {
+        return Err(Error::Invalid(format!("{op}: sizes must be positive, got {d:?}")));
+    }
+    for (name, t, s, rows, cols) in [("A", a, sa, d.m, d.k), ("B", b, sb, d.k, d.n)] {
+        let last = s.at(d.batches - 1, rows - 1, cols - 1);
+        if last >= t.numel() {
+            return Err(mismatch(op, &format!("extent of {name} ({} matrices of {rows}×{cols}, strides {s:?})", d.batches), format!("within its {} elements", t.numel()), last + 1));
+        }
+    }
+    if c.numel() != d.batches * d.m * d.n {
+        return Err(mismatch(op, "number of elements of C", d.batches * d.m * d.n, c.numel()));
+    }
+    let push = Push {
+        m: d.m as u32,
+        n: d.n as u32,
+        k: d.k as u32,
+        a_batch: sa.batch as u32,
+        a_row: sa.row as u32,
+        a_col: sa.col as u32,
+        b_batch: sb.batch as u32,
+        b_row: sb.row as u32,
+        b_col: sb.col as u32,
+    };
+    let groups = [d.n.div_ceil(TILE) as u32, d.m.div_ceil(TILE) as u32, d.batches as u32];
+    match bias {
+        Some(bias) => {
+            bias.expect_dtype(op, DType::F32)?;
+            if bias.numel() != d.n {
+                return Err(mismatch(op, "number of elements of bias", d.n, bias.numel()));
+            }
+            rec.dispatch(ids::MATMUL_BIAS, &[a, b, bias, c], bytemuck::bytes_of(&push), groups)
+        }
+        None => rec.dispatch(ids::MATMUL_PLAIN, &[a, b, c], bytemuck::bytes_of(&push), groups),
+    }
+}
+
+/// `(B, in, out)` of a linear layer, checking `x` `[B, in]`, `weight` `[out, in]`.
+fn linear_dims(op: &str, x: &Tensor, weight: &Tensor) -> Result<(usize, usize, usize)> {
+    let &[batch, inputs] = x.dims() else {
+        return Err(mismatch(op, "shape of x", "[B, in]", x.shape()));
+    };
+    let &[outputs, w_in] = weight.dims() else {
+        return Err(mismatch(op, "shape of weight", "[out, in]", weight.shape()));
+    };
+    if w_in != inputs {
+        return Err(mismatch(op, "shape of weight", format!("[out, {inputs}] (in = columns of x)"), weight.shape()));
+    }
+    Ok((batch, inputs, outputs))
+}
+
+fn expect_dims(op: &str, what: &str, t: &Tensor, dims: &[usize]) -> Result<()> {
+    t.expect_dtype(op, DType::F32)?;
+    if t.dims() != dims {
+        return Err(mismatch(op, &format!("shape of {what}"), format!("{dims:?}"), t.shape()));
+    }
+    Ok(())
+}
+
+/// `y = x·Wᵀ (+ b)`: `x` `[B, in]`, `weight` `[out, in]`, `bias` `[out]`, `y` `[B, out]`.
+pub fn forward_into(rec: &mut Recorder<'_>, x: &Tensor, weight: &Tensor, bias: Option<&Tensor>, y: &Tensor) -> Result<()> {
+    let (batch, inputs, outputs) = linear_dims("linear", x, weight)?;
+    if let Some(b) = bias {
+        expect_dims("linear", "bias", b, &[outputs])?;
+    }
+    expect_dims("linear", "y", y, &[batch, outputs])?;
+    let d = Dims { batches: 1, m: batch, n: outputs, k: inputs };
+    matmul_strided(rec, d, x, Strides::row_major(batch, inputs), weight, Strides::transposed(inputs, outputs), bias, y)
+}
+
+pub fn forward(rec: &mut Recorder<'_>, x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
+    let (batch, _, outputs) = linear_dims("linear", x, weight)?;
+    let y = rec.tensor(&[batch, outputs], DType::F32)?;
+    forward_into(rec, x, weight, bias, &y)?;
+    Ok(y)
+}
+
+/// Gradients of a linear layer's inputs; `dbias` where the layer has a bias.
+pub struct LinearGrads {
+    pub dx: Tensor,
+    pub dweight: Tensor,
+    pub dbias: Option<Tensor>,
+}
+
+/// `dx = dy·W`, `dW = dyᵀ·x`, `db = Σ_b dy` from the forward's `x`, `weight` and `dy` `[B, out]`.
+pub fn backward_into(rec: &mut Recorder<'_>, x: &Tensor, weight: &Tensor, dy: &Tensor, grads: &LinearGrads) -> Result<()> {
+    let op = "linear_backward";
+    let (batch, inputs, outputs) = linear_dims(op, x, weight)?;
+    expect_dims(op, "dy", dy, &[batch, outputs])?;
+    expect_dims(op, "dx", &grads.dx, &[batch, inputs])?;
+    expect_dims(op, "dweight", &grads.dweight, &[outputs, inputs])?;
+    let dx = Dims { batches: 1, m: batch, n: inputs, k: outputs };
+    matmul_strided(rec, dx, dy, Strides::row_major(batch, outputs), weight, Strides::row_major(outputs, inputs), None, &grads.dx)?;
+    let dw = Dims { batches: 1, m: outputs, n: inputs, k: batch };
+    matmul_strided(rec, dw, dy, Strides::transposed(outputs, batch), x, Strides::row_major(batch, inputs), None, &grads.dweight)?;
+    if let Some(db) = &grads.dbias {
+        expect_dims(op, "dbias", db, &[outputs])?;
+        let push = [batch as u32, outputs as u32];
+        super::elementwise(rec, ids::LINEAR_BACKWARD_BIAS, &[dy, db], bytemuck::bytes_of(&push), outputs as u32)?;
+    }
+    Ok(())
+}
+
+/// The allocating form of [`backward_into`]; `with_bias` asks for `dbias`.
+pub fn backward(rec: &mut Recorder<'_>, x: &Tensor, weight: &Tensor, dy: &Tensor, with_bias: bool) -> Result<LinearGrads> {
+    let (batch, inputs, outputs) = linear_dims("linear_backward", x, weight)?;
+    let grads = LinearGrads {
+        dx: rec.tensor(&[batch, inputs], DType::F32)?,
+        dweight: rec.tensor(&[outputs, inputs], DType::F32)?,
+        dbias: if with_bias { Some(rec.tensor(&[outputs], DType::F32)?) } else { None },
+    };
+    backward_into(rec, x, weight, dy, &grads)?;
+    Ok(grads)
+}
+
+/// `(Z, M, K, N)` of a batched product of `a` `[Z, M, K]` and `b` `[Z, K, N]`.
+fn batched_dims(a: &Tensor, b: &Tensor) -> Result<Dims> {
+    let op = "matmul_batched";
+    let &[z, m, k] = a.dims() else {
+        return Err(mismatch(op, "shape of A", "[Z, M, K]", a.shape()));
+    };
+    let &[zb, kb, n] = b.dims() else {
+        return Err(mismatch(op, "shape of B", "[Z, K, N]", b.shape()));
+    };
+    if (zb, kb) != (z, k) {
+        return Err(mismatch(op, "shape of B", format!("[{z}, {k}, N] (Z and K of A)"), b.shape()));
+    }
+    Ok(Dims { batches: z, m, n, k })
+}
+
+/// `c[z] = a[z]·b[z]` for `a` `[Z, M, K]`, `b` `[Z, K, N]`, `c` `[Z, M, N]`.
+pub fn matmul_batched_into(rec: &mut Recorder<'_>, a: &Tensor, b: &Tensor, c: &Tensor) -> Result<()> {
+    let d = batched_dims(a, b)?;
+    expect_dims("matmul_batched", "C", c, &[d.batches, d.m, d.n])?;
+    matmul_strided(rec, d, a, Strides::row_major(d.m, d.k), b, Strides::row_major(d.k, d.n), None, c)
+}
+
+pub fn matmul_batched(rec: &mut Recorder<'_>, a: &Tensor, b: &Tensor) -> Result<Tensor> {
+    let d = batched_dims(a, b)?;
+    let c = rec.tensor(&[d.batches, d.m, d.n], DType::F32)?;
+    matmul_batched_into(rec, a, b, &c)?;
+    Ok(c)
+}
+
+// ---------------------------------------------------------------- f64 reference
+
+/// Elements `indices` of the row-major `[batches, m, n]` product (with `bias` per
+/// column), and the sum of the magnitudes of each one's terms.
+#[allow(clippy::too_many_arguments)]
+pub fn reference_matmul(
+    d: Dims,
+    a: &[f64],
+    sa: Strides,
+    b: &[f64],
+    sb: Strides,
+    bias: Option<&[f64]>,
+    indices: &[usize],
+) -> (Vec<f64>, Vec<f64>) {
+    indices
+        .iter()
+        .map(|&e| {
+            let (z, i, j) = (e / (d.m * d.n), (e / d.n) % d.m, e % d.n);
+            let mut value = bias.map_or(0.0, |b| b[j]);
+            let mut terms = value.abs();
+            for k in 0..d.k {
+                let t = a[sa.at(z, i, k)] * b[sb.at(z, k, j)];
+                value += t;
+                terms += t.abs();
+            }
+            (value, terms)
+        })
+        .unzip()
+}
+
+/// All of `0..n` if it is small, else a fixed spread-out sample of 2000 indices.
+pub fn sample_indices(n: usize) -> Vec<usize> {
+    const SAMPLE: usize = 2000;
+    if n <= 4 * SAMPLE {
+        return (0..n).collect();
+    }
+    (0..SAMPLE).map(|i| (i as u64 * 2_654_435_761 % n as u64) as usize).collect()
+}
+
+/// `y` of a linear layer at `indices`, with each element's Σ|terms|.
+pub fn reference(x: &[f64], weight: &[f64], bias: Option<&[f64]>, batch: usize, inputs: usize, indices: &[usize]) -> (Vec<f64>, Vec<f64>) {
+    let outputs = weight.len() / inputs;
+    let d = Dims { batches: 1, m: batch, n: outputs, k: inputs };
+    reference_matmul(d, x, Strides::row_major(batch, inputs), weight, Strides::transposed(inputs, outputs), bias, indices)
+}
+
+/// `[dx; dweight; dbias]` (all elements, dbias where `with_bias`) and their Σ|terms|.
+pub fn reference_backward(x: &[f64], weight: &[f64], dy: &[f64], batch: usize, inputs: usize, with_bias: bool) -> (Vec<f64>, Vec<f64>) {
+    let outputs = weight.len() / inputs;
+    let (mut want, mut scale) = reference_matmul(
+        Dims { batches: 1, m: batch, n: inputs, k: outputs },
+        dy,
+        Strides::row_major(batch, outputs),
+        weight,
+        Strides::row_major(outputs, inputs),
+        None,
+        &(0..batch * inputs).collect::<Vec<_>>(),
+    );
+    let (dw, dw_scale) = reference_matmul(
+        Dims { batches: 1, m: outputs, n: inputs, k: batch },
+        dy,
+        Strides::transposed(outputs, batch),
+        x,
+        Strides::row_major(batch, inputs),
+        None,
+        &(0..outputs * inputs).collect::<Vec<_>>(),
+    );
+    want.extend(dw);
+    scale.extend(dw_scale);
+    if with_bias {
+        for j in 0..outputs {
+            want.push((0..batch).map(|b| dy[b * outputs + j]).sum());
+            scale.push((0..batch).map(|b| dy[b * outputs + j].abs()).sum());
+        }
+    }
+    (want, scale)
+}
+
+// ---------------------------------------------------------------- checks
+
+/// Linear shapes `[B, in, out]`: one element, odd sizes, sizes past one 64-tile, and
+/// the feature transform's MLP (12→128→128→128→1152) on 48 view pairs (4 locations ×
+/// 4 views × 3 others).
+const SHAPES: &[&[usize]] = &[&[1, 1, 1], &[7, 13, 5], &[65, 70, 67], &[48, 12, 128], &[48, 128, 128], &[48, 128, 1152]];
+const BACKWARD_SHAPES: &[&[usize]] = &[&[1, 1, 1], &[3, 4, 5], &[7, 13, 5], &[65, 70, 67], &[48, 12, 128], &[48, 128, 1152]];
+/// Batched shapes `[Z, M, K, N]`: odd sizes, and the feature transform's 32×36 filter
+/// on 36-channel features: every pair at S3 (12×36 pixels), 4 pairs at S0 (96×288).
+const BATCHED_SHAPES: &[&[usize]] = &[&[1, 1, 1, 1], &[3, 7, 13, 5], &[2, 65, 17, 70], &[48, 32, 36, 432], &[4, 32, 36, 27648]];
+
+/// Largest number of parameters whose reference backward is also checked by finite differences.
+const FINITE_DIFFERENCE_MAX: usize = 1024;
+
+fn check_forward(cx: &mut CheckCx<'_>, shape: &[usize], with_bias: bool) -> Result<Comparison> {
+    let (batch, inputs, outputs) = (shape[0], shape[1], shape[2]);
+    let (x_data, w_data, b_data) = (cx.uniform(batch * inputs), cx.uniform(outputs * inputs), cx.uniform(outputs));
+    let x = cx.ctx.tensor_from_f32(&[batch, inputs], &x_data)?;
+    let w = cx.ctx.tensor_from_f32(&[outputs, inputs], &w_data)?;
+    let b = cx.ctx.tensor_from_f32(&[outputs], &b_data)?;
+    let mut rec = cx.ctx.recorder()?;
+    let y = forward(&mut rec, &x, &w, with_bias.then_some(&b))?;
+    rec.submit()?;
+    let b64 = check::to_f64(&b_data);
+    let indices = sample_indices(batch * outputs);
+    let (want, scale) = reference(&check::to_f64(&x_data), &check::to_f64(&w_data), with_bias.then_some(&b64[..]), batch, inputs, &indices);
+    let y = y.download_f32()?;
+    let got: Vec<f32> = indices.iter().map(|&i| y[i]).collect();
+    Ok(cx.compare(&got, &want, Some(&scale), Tolerance::MATMUL))
+}
+
+fn check_backward(cx: &mut CheckCx<'_>, shape: &[usize], with_bias: bool) -> Result<Comparison> {
+    let (batch, inputs, outputs) = (shape[0], shape[1], shape[2]);
+    let (x_data, w_data, b_data) = (cx.uniform(batch * inputs), cx.uniform(outputs * inputs), cx.uniform(outputs));
+    let dy_data = cx.uniform(batch * outputs);
+    let (x64, w64, b64, dy64) = (check::to_f64(&x_data), check::to_f64(&w_data), check::to_f64(&b_data), check::to_f64(&dy_data));
+    let (want, scale) = reference_backward(&x64, &w64, &dy64, batch, inputs, with_bias);
+    let params = x64.len() + w64.len() + if with_bias { outputs } else { 0 };
+    if params <= FINITE_DIFFERENCE_MAX {
+        let point: Vec<f64> = [&x64[..], &w64[..], if with_bias { &b64[..] } else { &[] }].concat();
+        let all: Vec<usize> = (0..batch * outputs).collect();
+        let (nx, nw) = (x64.len(), w64.len());
+        check::finite_difference("linear_backward", &point, &want, |p| {
+            let bias = with_bias.then(|| &p[nx + nw..]);
+            let (y, _) = reference(&p[..nx], &p[nx..nx + nw], bias, batch, inputs, &all);
+            y.iter().zip(&dy64).map(|(y, d)| y * d).sum()
+        })?;
+    }
+    let x = cx.ctx.tensor_from_f32(&[batch, inputs], &x_data)?;
+    let w = cx.ctx.tensor_from_f32(&[outputs, inputs], &w_data)?;
+    let dy = cx.ctx.tensor_from_f32(&[batch, outputs], &dy_data)?;
+    let mut rec = cx.ctx.recorder()?;
+    let grads = backward(&mut rec, &x, &w, &dy, with_bias)?;
+    rec.submit()?;
+    let mut got = grads.dx.download_f32()?;
+    got.extend(grads.dweight.download_f32()?);
+    if let Some(db) = &grads.dbias {
+        got.extend(db.download_f32()?);
+    }
+    Ok(cx.compare(&got, &want, Some(&scale), Tolerance::MATMUL))
+}
+
+fn check_batched(cx: &mut CheckCx<'_>, shape: &[usize]) -> Result<Comparison> {
+    let d = Dims { batches: shape[0], m: shape[1], k: shape[2], n: shape[3] };
+    let (a_data, b_data) = (cx.uniform(d.batches * d.m * d.k), cx.uniform(d.batches * d.k * d.n));
+    let a = cx.ctx.tensor_from_f32(&[d.batches, d.m, d.k], &a_data)?;
+    let b = cx.ctx.tensor_from_f32(&[d.batches, d.k, d.n], &b_data)?;
+    let mut rec = cx.ctx.recorder()?;
+    let c = matmul_batched(&mut rec, &a, &b)?;
+    rec.submit()?;
+    let indices = sample_indices(d.batches * d.m * d.n);
+    let (sa, sb) = (Strides::row_major(d.m, d.k), Strides::row_major(d.k, d.n));
+    let (want, scale) = reference_matmul(d, &check::to_f64(&a_data), sa, &check::to_f64(&b_data), sb, None, &indices);
+    let c = c.download_f32()?;
+    let got: Vec<f32> = indices.iter().map(|&i| c[i]).collect();
+    Ok(cx.compare(&got, &want, Some(&scale), Tolerance::MATMUL))
+}
+
+pub(crate) static CHECKS: &[Check] = &[
+    Check { name: "linear", shapes: SHAPES, run: |cx, s| check_forward(cx, s, true) },
+    Check { name: "linear[no bias]", shapes: &[&[7, 13, 5], &[48, 128, 128]], run: |cx, s| check_forward(cx, s, false) },
+    Check { name: "linear_backward", shapes: BACKWARD_SHAPES, run: |cx, s| check_backward(cx, s, true) },
+    Check { name: "linear_backward[no bias]", shapes: &[&[3, 4, 5], &[48, 128, 128]], run: |cx, s| check_backward(cx, s, false) },
+    Check { name: "matmul_batched", shapes: BATCHED_SHAPES, run: check_batched },
+];
+
+// ---------------------------------------------------------------- golden
+
+/// Golden op `linear` (x [B, in], weight [out, in], bias [out] (optional) → y;
+/// dy → dx, dweight, dbias).
+pub(crate) fn golden(ctx: &crate::vk::Context, case: &golden::GoldenCase) -> Result<golden::GoldenResult> {
+    let (x_dims, x_data) = case.input_f32("x")?;
+    let (w_dims, w_data) = case.input_f32("weight")?;
+    let x = ctx.tensor_from_f32(x_dims, x_data)?;
+    let w = ctx.tensor_from_f32(w_dims, w_data)?;
+    let bias = if case.inputs.contains_key("bias") {
+        let (b_dims, b_data) = case.input_f32("bias")?;
+        Some(ctx.tensor_from_f32(b_dims, b_data)?)
+    } else {
+        None
+    };
+    let (batch, _, outputs) = linear_dims("linear", &x, &w)?;
+    let dy = match case.upstream_f32("dy")? {
+        Some((dy_dims, dy_data)) => {
+            case.expect_dims("dy", dy_dims, &[batch, outputs])?;
+            Some(ctx.tensor_from_f32(dy_dims, dy_data)?)
+        }
+        None => None,
+    };
+    let mut rec = ctx.recorder()?;
+    let y = forward(&mut rec, &x, &w, bias.as_ref())?;
+    let grads = dy.map(|dy| backward(&mut rec, &x, &w, &dy, bias.is_some())).transpose()?;
+    rec.submit()?;
+    let mut result = golden::GoldenResult::default();
+    result.outputs.insert("y".into(), golden::Array::f32(&[batch, outputs], y.download_f32()?));
+    if let Some(g) = grads {
+        result.grads.insert("dx".into(), golden::Array::f32(x_dims, g.dx.download_f32()?));
+        result.grads.insert("dweight".into(), golden::Array::f32(w_dims, g.dweight.download_f32()?));
+        if let Some(db) = g.dbias {
+            result.grads.insert("dbias".into(), golden::Array::f32(&[outputs], db.download_f32()?));
+        }
+    }
+    Ok(result)
+}
+
+// ---------------------------------------------------------------- benches
+
+/// The feature transform's MLP layers on 48 view pairs, and its per-pair 32×36 filter
+/// at S3 for every pair. GFLOP/s counts 2 flops per multiply-add.
+pub(crate) static BENCHES: &[bench::OpBench] = &[
+    bench::OpBench { name: "linear/48x12x128", prepare: |ctx| bench_linear(ctx, [48, 12, 128], false) },
+    bench::OpBench { name: "linear/48x128x128", prepare: |ctx| bench_linear(ctx, [48, 128, 128], false) },
+    bench::OpBench { name: "linear/48x128x1152", prepare: |ctx| bench_linear(ctx, [48, 128, 1152], false) },
+    bench::OpBench { name: "linear_backward/48x128x1152", prepare: |ctx| bench_linear(ctx, [48, 128, 1152], true) },
+    bench::OpBench { name: "matmul_batched/48x32x36x432", prepare: bench_batched },
+];
+
+fn bench_linear(ctx: &crate::vk::Context, [batch, inputs, outputs]: [usize; 3], backward_pass: bool) -> Result<(bench::Work, bench::RecordRun)> {
+    let x = ctx.tensor_from_f32(&[batch, inputs], &bench::inputs(batch * inputs))?;
+    let w = ctx.tensor_from_f32(&[outputs, inputs], &bench::inputs(outputs * inputs))?;
+    let b = ctx.tensor_from_f32(&[outputs], &bench::inputs(outputs))?;
+    let dy = ctx.tensor_from_f32(&[batch, outputs], &bench::inputs(batch * outputs))?;
+    let y = ctx.tensor(&[batch, outputs], DType::F32)?;
+    let grads = LinearGrads {
+        dx: ctx.tensor(&[batch, inputs], DType::F32)?,
+        dweight: ctx.tensor(&[outputs, inputs], DType::F32)?,
+        dbias: Some(ctx.tensor(&[outputs], DType::F32)?),
+    };
+    let flops = 2.0 * (batch * inputs * outputs) as f64 * if backward_pass { 2.0 } else { 1.0 };
+    let run: bench::RecordRun =
+        Box::new(move |rec| if backward_pass { backward_into(rec, &x, &w, &dy, &grads) } else { forward_into(rec, &x, &w, Some(&b), &y) });
+    Ok((bench::Work::Flops(flops), run))
+}
+
+fn bench_batched(ctx: &crate::vk::Context) -> Result<(bench::Work, bench::RecordRun)> {
+    let (z, m, k, n) = (48, 32, 36, 432);
+    let a = ctx.tensor_from_f32(&[z, m, k], &bench::inputs(z * m * k))?;
+    let b = ctx.tensor_from_f32(&[z, k, n], &bench::inputs(z * k * n))?;
+    let c = ctx.tensor(&[z, m, n], DType::F32)?;
+    let run: bench::RecordRun = Box::new(move |rec| matmul_batched_into(rec, &a, &b, &c));
+    Ok((bench::Work::Flops(2.0 * (z * m * k * n) as f64), run))
+}
