@@ -30,6 +30,7 @@ static REGISTRY: &[&[OpBench]] = &[
     ops::pixel_shuffle::BENCHES,
     ops::concat::BENCHES,
     ops::linear::BENCHES,
+    ops::normalize::BENCHES,
 ];
 
 pub fn benches() -> impl Iterator<Item = &'static OpBench> {

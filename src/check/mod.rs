@@ -51,6 +51,7 @@ static REGISTRY: &[&[Check]] = &[
     ops::pixel_shuffle::CHECKS,
     ops::concat::CHECKS,
     ops::linear::CHECKS,
+    ops::normalize::CHECKS,
 ];
 
 /// All registered checks, in registry order.

@@ -135,6 +135,7 @@ pub fn forward_into(
 
 /// The allocating form of [`forward_into`]: `(y, stats)`.
 pub fn forward(rec: &mut Recorder<'_>, x: &Tensor, gamma: &Tensor, beta: &Tensor, params: GroupNormParams) -> Result<(Tensor, Tensor)> {
+    validate("group_norm", x, params, &[("gamma", gamma), ("beta", beta)])?;
     let y = rec.tensor(x.dims(), DType::F32)?;
     let stats = rec.tensor(&stats_dims(x, params), DType::F32)?;
     forward_into(rec, x, gamma, beta, params, &y, &stats)?;

@@ -8,6 +8,7 @@ pub mod elu;
 pub mod fill;
 pub mod group_norm;
 pub mod linear;
+pub mod normalize;
 pub mod pixel_shuffle;
 pub mod reduce;
 pub mod scale;
