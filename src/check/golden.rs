@@ -89,6 +89,18 @@ impl GoldenCase {
         }
     }
 
+    /// The upstream gradient `name` as a tensor of shape `dims` (that of its output), if
+    /// the case has gradients.
+    pub fn upstream_tensor(&self, ctx: &Context, name: &str, dims: &[usize]) -> Result<Option<crate::Tensor>> {
+        match self.upstream_f32(name)? {
+            Some((got, data)) => {
+                self.expect_dims(name, got, dims)?;
+                Ok(Some(ctx.tensor_from_f32(dims, data)?))
+            }
+            None => Ok(None),
+        }
+    }
+
     pub fn param_f64(&self, name: &str, default: Option<f64>) -> Result<f64> {
         match self.params.get(name) {
             Some(v) => v.as_f64().ok_or_else(|| self.error(format!("param `{name}` must be a number, got {v}"))),

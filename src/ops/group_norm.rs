@@ -22,6 +22,8 @@ use crate::kernels::ids;
 use crate::tensor::{DType, Tensor};
 use crate::vk::Recorder;
 
+use super::expect_dims;
+
 pub const DEFAULT_EPS: f32 = 1e-5;
 
 /// Number of groups and the epsilon added to the variance.
@@ -104,14 +106,6 @@ fn validate(op: &str, x: &Tensor, params: GroupNormParams, per_channel: &[(&str,
 /// Shape of the statistics tensor: `[N, groups, 2]`, (mean, 1/sqrt(var + eps)).
 pub fn stats_dims(x: &Tensor, params: GroupNormParams) -> [usize; 3] {
     [x.dims()[0], params.groups, 2]
-}
-
-fn expect_dims(op: &str, what: &str, t: &Tensor, dims: &[usize]) -> Result<()> {
-    t.expect_dtype(op, DType::F32)?;
-    if t.dims() != dims {
-        return Err(mismatch(op, &format!("shape of {what}"), format!("{dims:?}"), t.shape()));
-    }
-    Ok(())
 }
 
 /// `y` and the statistics (`[N, groups, 2]`) from `x`, `gamma` and `beta` (`[C]`).
@@ -245,6 +239,7 @@ pub fn reference(x: &[f64], l: Layout, gamma: &[f64], beta: &[f64], eps: f64) ->
 }
 
 /// `(dx, dgamma, dbeta)` of the loss Σ dy·y.
+#[allow(clippy::needless_range_loop)] // x, dy and the element's (channel, group) share i
 pub fn reference_backward(x: &[f64], l: Layout, gamma: &[f64], dy: &[f64], eps: f64) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
     let s = reference_stats(x, l, eps);
     let xhat = |i: usize, g: usize| (x[i] - s.mean[g]) * s.rstd[g];
@@ -415,13 +410,7 @@ pub(crate) fn golden(ctx: &crate::vk::Context, case: &golden::GoldenCase) -> Res
     let x = ctx.tensor_from_f32(dims, x_data)?;
     let gamma = ctx.tensor_from_f32(w_dims, w_data)?;
     let beta = ctx.tensor_from_f32(b_dims, b_data)?;
-    let dy = match case.upstream_f32("dy")? {
-        Some((dy_dims, dy_data)) => {
-            case.expect_dims("dy", dy_dims, dims)?;
-            Some(ctx.tensor_from_f32(dims, dy_data)?)
-        }
-        None => None,
-    };
+    let dy = case.upstream_tensor(ctx, "dy", dims)?;
     let mut rec = ctx.recorder()?;
     let (y, stats) = forward(&mut rec, &x, &gamma, &beta, params)?;
     let grads = dy.map(|dy| backward(&mut rec, &x, &stats, &gamma, &dy, params)).transpose()?;

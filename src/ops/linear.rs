@@ -14,6 +14,8 @@ use crate::kernels::ids;
 use crate::tensor::{DType, Tensor};
 use crate::vk::Recorder;
 
+use super::expect_dims;
+
 /// Output tile of a `matmul` workgroup (TILE in kernels/matmul.comp).
 const TILE: usize = 64;
 
@@ -127,14 +129,6 @@ fn linear_dims(op: &str, x: &Tensor, weight: &Tensor) -> Result<(usize, usize, u
         return Err(mismatch(op, "shape of weight", format!("[out, {inputs}] (in = columns of x)"), weight.shape()));
     }
     Ok((batch, inputs, outputs))
-}
-
-fn expect_dims(op: &str, what: &str, t: &Tensor, dims: &[usize]) -> Result<()> {
-    t.expect_dtype(op, DType::F32)?;
-    if t.dims() != dims {
-        return Err(mismatch(op, &format!("shape of {what}"), format!("{dims:?}"), t.shape()));
-    }
-    Ok(())
 }
 
 /// `y = x·Wᵀ (+ b)`: `x` `[B, in]`, `weight` `[out, in]`, `bias` `[out]`, `y` `[B, out]`.
@@ -402,13 +396,7 @@ pub(crate) fn golden(ctx: &crate::vk::Context, case: &golden::GoldenCase) -> Res
         None
     };
     let (batch, _, outputs) = linear_dims("linear", &x, &w)?;
-    let dy = match case.upstream_f32("dy")? {
-        Some((dy_dims, dy_data)) => {
-            case.expect_dims("dy", dy_dims, &[batch, outputs])?;
-            Some(ctx.tensor_from_f32(dy_dims, dy_data)?)
-        }
-        None => None,
-    };
+    let dy = case.upstream_tensor(ctx, "dy", &[batch, outputs])?;
     let mut rec = ctx.recorder()?;
     let y = forward(&mut rec, &x, &w, bias.as_ref())?;
     let grads = dy.map(|dy| backward(&mut rec, &x, &w, &dy, bias.is_some())).transpose()?;

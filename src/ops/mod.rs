@@ -35,6 +35,15 @@ pub fn grid(rec: &Recorder<'_>, groups: u64) -> Result<[u32; 3]> {
     Ok([x as u32, y as u32, 1])
 }
 
+/// Fails unless `t` is f32 with shape `dims` (`what` names it in the message).
+pub(crate) fn expect_dims(op: &str, what: &str, t: &Tensor, dims: &[usize]) -> Result<()> {
+    t.expect_dtype(op, crate::tensor::DType::F32)?;
+    if t.dims() != dims {
+        return Err(mismatch(op, &format!("shape of {what}"), format!("{dims:?}"), t.shape()));
+    }
+    Ok(())
+}
+
 /// Element count as the u32 the kernels take (shapes are limited to 2^32 elements).
 pub(crate) fn count(t: &Tensor) -> u32 {
     t.numel() as u32

@@ -157,13 +157,7 @@ pub(crate) fn golden(ctx: &crate::vk::Context, case: &golden::GoldenCase) -> Res
     let (dims, data) = case.input_f32("x")?;
     let out = output_dims("pixel_shuffle", dims, r)?;
     let x = ctx.tensor_from_f32(dims, data)?;
-    let dy = match case.upstream_f32("dy")? {
-        Some((dy_dims, dy_data)) => {
-            case.expect_dims("dy", dy_dims, &out)?;
-            Some(ctx.tensor_from_f32(&out, dy_data)?)
-        }
-        None => None,
-    };
+    let dy = case.upstream_tensor(ctx, "dy", &out)?;
     let mut rec = ctx.recorder()?;
     let y = forward(&mut rec, &x, r)?;
     let dx = dy.map(|dy| backward(&mut rec, &dy, r)).transpose()?;
