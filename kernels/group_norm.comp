@@ -41,8 +41,10 @@ void main() {
 #else
     uint i = linear_index();
     if (i >= p.total) return;
-    uint c = (i / p.hw) % p.channels;
-    uint group = (i / (p.hw * p.channels)) * p.groups + c / p.group_channels;
+    uint nc = i / p.hw;
+    uint n = nc / p.channels;
+    uint c = nc - n * p.channels;
+    uint group = n * p.groups + c / p.group_channels;
     float xhat = (x[i] - stats[2 * group]) * stats[2 * group + 1];
     y[i] = xhat * gamma[c] + beta[c];
 #endif

@@ -6,11 +6,14 @@
 //   dx        = rstd * (gamma[c]*dy - A - xhat * B),
 //               A = mean over the group of gamma*dy, B = mean of gamma*dy*xhat.
 // Three passes, all deterministic (no atomics):
-//   reduce: one workgroup per (n, c): sums[n,c] = (sum dy, sum dy*xhat) over H*W.
+//   reduce: one workgroup per (n, c): sums[n,c] = (sum dy, sum dy*xhat) over H*W;
+//           reduce_serial (for small H*W, where a workgroup per channel would mostly
+//           wait at barriers): one invocation per (n, c), in blocks of SUM_BLOCK.
 //   finish: invocation c < C: dbeta[c], dgamma[c] (sums over n);
 //           invocation C + (n*groups + g): ab[n,g] = (A, B) (sums over the group's channels).
 //   apply:  dx, one invocation per element.
 //! variant reduce: REDUCE
+//! variant reduce_serial: REDUCE SERIAL
 //! variant finish: FINISH
 //! variant apply: APPLY
 #include "stats.glsl"
@@ -41,16 +44,31 @@ layout(set = 0, binding = 5) writeonly buffer Dx { float dx[]; };
 
 void main() {
 #if defined(REDUCE)
+#if defined(SERIAL)
+    uint nc = linear_index();
+#else
     uint nc = workgroup_index();
+#endif
     if (nc >= p.views * p.channels) return;
     uint group = (nc / p.channels) * p.groups + (nc % p.channels) / p.group_channels;
     float mean = stats[2 * group];
     float rstd = stats[2 * group + 1];
     uint base = nc * p.hw;
+#define TERMS(i) vec2(dy[base + i], dy[base + i] * ((x[base + i] - mean) * rstd))
+#if defined(SERIAL)
+    vec2 total = vec2(0.0);
+    for (uint b0 = 0; b0 < p.hw; b0 += SUM_BLOCK) {
+        vec2 part = vec2(0.0);
+        for (uint i = b0; i < min(b0 + SUM_BLOCK, p.hw); ++i) part += TERMS(i);
+        total += part;
+    }
+    sums[nc] = total;
+#else
     vec2 acc;
-    STRIDED_SUM(vec2, acc, p.hw, vec2(dy[base + i], dy[base + i] * ((x[base + i] - mean) * rstd)));
+    STRIDED_SUM(vec2, acc, p.hw, TERMS(i));
     vec2 total = workgroup_sum2(acc);
     if (gl_LocalInvocationID.x == 0) sums[nc] = total;
+#endif
 #elif defined(FINISH)
     uint t = linear_index();
     if (t < p.channels) {
@@ -69,8 +87,10 @@ void main() {
 #else
     uint i = linear_index();
     if (i >= p.total) return;
-    uint c = (i / p.hw) % p.channels;
-    uint group = (i / (p.hw * p.channels)) * p.groups + c / p.group_channels;
+    uint nc = i / p.hw;
+    uint n = nc / p.channels;
+    uint c = nc - n * p.channels;
+    uint group = n * p.groups + c / p.group_channels;
     float rstd = stats[2 * group + 1];
     float xhat = (x[i] - stats[2 * group]) * rstd;
     vec2 s = ab[group];

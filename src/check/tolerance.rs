@@ -42,8 +42,9 @@ impl Tolerance {
         name: "norm",
         abs: 0.0,
         rel: 128.0 * U,
-        why: "normalisation statistics from blocked f32 sums (≤ 32 + M/8192 + 8 roundings for M ≤ 2^18 values, \
-              + ≤ 32 terms across channels or views), then rsqrt (2 ulp) and 4 roundings; \
+        why: "normalisation statistics from blocked f32 sums (≤ 72 roundings for M ≤ 2^18 values: 32 + M/8192 + 8 \
+              per workgroup, 32 + M/32 per invocation for M ≤ 1024; + ≤ 32 terms across channels or views), \
+              then rsqrt (2 ulp) and 4 roundings; \
               scale = the magnitudes the errors of mean and 1/std are relative to (see ops::group_norm)",
     };
     pub const MATMUL: Tolerance = Tolerance {

@@ -26,6 +26,11 @@ use super::expect_dims;
 
 pub const DEFAULT_EPS: f32 = 1e-5;
 
+/// Up to this many pixels per channel, the backward's per-(n, c) sums are one
+/// invocation each (`group_norm_backward_reduce_serial`, ≤ 32 + 1024/32 roundings),
+/// not one workgroup each: on lavapipe a workgroup's barriers cost more than the sum.
+const SERIAL_REDUCE_MAX_HW: u32 = 1024;
+
 /// Number of groups and the epsilon added to the variance.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct GroupNormParams {
@@ -157,8 +162,12 @@ pub fn backward_into(
     let (n, c) = (push.views as usize, push.channels as usize);
     let sums = rec.tensor(&[n, c, 2], DType::F32)?;
     let ab = rec.tensor(&[n, params.groups, 2], DType::F32)?;
-    let grid = super::grid(rec, (n * c) as u64)?;
-    rec.dispatch(ids::GROUP_NORM_BACKWARD_REDUCE, &[x, dy, stats, &sums], push_bytes, grid)?;
+    if push.hw <= SERIAL_REDUCE_MAX_HW {
+        super::elementwise(rec, ids::GROUP_NORM_BACKWARD_REDUCE_SERIAL, &[x, dy, stats, &sums], push_bytes, (n * c) as u32)?;
+    } else {
+        let grid = super::grid(rec, (n * c) as u64)?;
+        rec.dispatch(ids::GROUP_NORM_BACKWARD_REDUCE, &[x, dy, stats, &sums], push_bytes, grid)?;
+    }
     let finishers = (c as u64 + push.views_groups()) as u32;
     super::elementwise(rec, ids::GROUP_NORM_BACKWARD_FINISH, &[&sums, gamma, &grads.dgamma, &grads.dbeta, &ab], push_bytes, finishers)?;
     super::elementwise(rec, ids::GROUP_NORM_BACKWARD_APPLY, &[x, dy, stats, gamma, &ab, &grads.dx], push_bytes, push.total)

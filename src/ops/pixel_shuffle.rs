@@ -13,10 +13,21 @@ use crate::vk::Recorder;
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 struct Push {
     total: u32,
-    channels: u32,
-    height: u32,
-    width: u32,
-    r: u32,
+    out_height: u32,
+    out_width: u32,
+    in_height: u32,
+    in_width: u32,
+}
+
+/// Records `kernel` (the forward or backward gather, factor `r` as its specialization
+/// constant) over `total` elements, between the shuffled (`[.., H·r, W·r]`) and the
+/// unshuffled (`[.., H, W]`) sides.
+fn gather(rec: &mut Recorder<'_>, kernel: crate::kernels::KernelId, r: usize, shuffled: &[usize], bindings: [&Tensor; 2]) -> Result<()> {
+    let total = bindings[1].numel() as u32;
+    let (h, w) = (shuffled[2], shuffled[3]);
+    let push = Push { total, out_height: h as u32, out_width: w as u32, in_height: (h / r) as u32, in_width: (w / r) as u32 };
+    let groups = super::grid(rec, u64::from(total).div_ceil(u64::from(super::ELEMENTWISE_WORKGROUP)))?;
+    rec.dispatch_specialized(kernel, &[r as u32], &bindings, bytemuck::bytes_of(&push), groups)
 }
 
 /// The output shape of a pixel shuffle of `dims` (`[N, C·r², H, W]`) by `r`.
@@ -42,8 +53,7 @@ pub fn forward_into(rec: &mut Recorder<'_>, x: &Tensor, r: usize, y: &Tensor) ->
     if y.dims() != out {
         return Err(mismatch(op, "shape of y", format!("{out:?}"), y.shape()));
     }
-    let push = Push { total: y.numel() as u32, channels: out[1] as u32, height: out[2] as u32, width: out[3] as u32, r: r as u32 };
-    super::elementwise(rec, ids::PIXEL_SHUFFLE, &[x, y], bytemuck::bytes_of(&push), push.total)
+    gather(rec, ids::PIXEL_SHUFFLE, r, &out, [x, y])
 }
 
 pub fn forward(rec: &mut Recorder<'_>, x: &Tensor, r: usize) -> Result<Tensor> {
@@ -61,9 +71,7 @@ pub fn backward_into(rec: &mut Recorder<'_>, dy: &Tensor, r: usize, dx: &Tensor)
     if dy.dims() != out {
         return Err(mismatch(op, "shape of dy", format!("{out:?} (the forward's output for dx {})", dx.shape()), dy.shape()));
     }
-    let d = dx.dims();
-    let push = Push { total: dx.numel() as u32, channels: d[1] as u32, height: d[2] as u32, width: d[3] as u32, r: r as u32 };
-    super::elementwise(rec, ids::PIXEL_SHUFFLE_BACKWARD, &[dy, dx], bytemuck::bytes_of(&push), push.total)
+    gather(rec, ids::PIXEL_SHUFFLE_BACKWARD, r, &out, [dy, dx])
 }
 
 /// The allocating form of [`backward_into`]; `dy` is `[N, C, H·r, W·r]`.
