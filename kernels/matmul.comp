@@ -6,11 +6,15 @@
 //   B[z](k, j) = b[z*b_batch + k*b_row + j*b_col]   (K × N)
 //   C[z](i, j) = c[(z*M + i)*N + j]                  (M × N, row-major)
 // so that transposed operands (x·Wᵀ, dyᵀ·x) are strides, not copies. A workgroup of
-// 16×16 invocations computes a 64×64 tile of C, each invocation a 4×4 register block,
-// over K in tiles of 16 staged in shared memory. The products of one K-tile are summed
-// into a partial sum first, then added to the total (see Tolerance::MATMUL).
-//! variant plain:
-//! variant bias: BIAS
+// 16×16 invocations computes a (16·TM)×64 tile of C, each invocation a TM×4 register
+// block, over K in tiles of 16 staged in shared memory. The products of one K-tile are
+// summed into a partial sum first, then added to the total (see Tolerance::MATMUL).
+// The `_m32` variants (TM = 2) serve products of at most 32 rows.
+//! variant plain: TM=4
+//! variant bias: TM=4 BIAS
+//! variant plain_m32: TM=2
+//! variant bias_m32: TM=2 BIAS
+#define TILE_M (THREADS * TM)
 #define TILE 64
 #define KTILE 16
 #define THREADS 16
@@ -36,31 +40,33 @@ layout(push_constant) uniform Push {
     uint b_col;
 } p;
 
-shared float a_tile[KTILE][TILE];  // a_tile[kk][row]
+shared float a_tile[KTILE][TILE_M];  // a_tile[kk][row]
 shared float b_tile[KTILE][TILE];  // b_tile[kk][column]
 
 void main() {
     uint tx = gl_LocalInvocationID.x;
     uint ty = gl_LocalInvocationID.y;
     uint lid = ty * THREADS + tx;
-    uint row0 = gl_WorkGroupID.y * TILE;
+    uint row0 = gl_WorkGroupID.y * TILE_M;
     uint col0 = gl_WorkGroupID.x * TILE;
     uint z = gl_WorkGroupID.z;
     uint a_base = z * p.a_batch;
     uint b_base = z * p.b_batch;
 
-    float acc[4][4];
-    for (uint r = 0; r < 4; ++r)
+    float acc[TM][4];
+    for (uint r = 0; r < TM; ++r)
         for (uint s = 0; s < 4; ++s) acc[r][s] = 0.0;
 
     for (uint k0 = 0; k0 < p.k; k0 += KTILE) {
-        // Stage A's 64×16 and B's 16×64 tiles (zeros outside the matrices).
-        for (uint e = lid; e < KTILE * TILE; e += THREADS * THREADS) {
+        // Stage A's TILE_M×16 and B's 16×64 tiles (zeros outside the matrices).
+        for (uint e = lid; e < KTILE * TILE_M; e += THREADS * THREADS) {
             uint kk = e % KTILE;
             uint row = e / KTILE;
             uint gk = k0 + kk;
             uint gr = row0 + row;
             a_tile[kk][row] = (gr < p.m && gk < p.k) ? a[a_base + gr * p.a_row + gk * p.a_col] : 0.0;
+        }
+        for (uint e = lid; e < KTILE * TILE; e += THREADS * THREADS) {
             uint col = e % TILE;
             uint kb = e / TILE;
             uint gc = col0 + col;
@@ -68,23 +74,23 @@ void main() {
             b_tile[kb][col] = (gc < p.n && gkb < p.k) ? b[b_base + gkb * p.b_row + gc * p.b_col] : 0.0;
         }
         barrier();
-        float part[4][4];
-        for (uint r = 0; r < 4; ++r)
+        float part[TM][4];
+        for (uint r = 0; r < TM; ++r)
             for (uint s = 0; s < 4; ++s) part[r][s] = 0.0;
         for (uint kk = 0; kk < KTILE; ++kk) {
-            float av[4];
+            float av[TM];
             float bv[4];
-            for (uint r = 0; r < 4; ++r) av[r] = a_tile[kk][ty + THREADS * r];
+            for (uint r = 0; r < TM; ++r) av[r] = a_tile[kk][ty + THREADS * r];
             for (uint s = 0; s < 4; ++s) bv[s] = b_tile[kk][tx + THREADS * s];
-            for (uint r = 0; r < 4; ++r)
+            for (uint r = 0; r < TM; ++r)
                 for (uint s = 0; s < 4; ++s) part[r][s] += av[r] * bv[s];
         }
-        for (uint r = 0; r < 4; ++r)
+        for (uint r = 0; r < TM; ++r)
             for (uint s = 0; s < 4; ++s) acc[r][s] += part[r][s];
         barrier();
     }
 
-    for (uint r = 0; r < 4; ++r) {
+    for (uint r = 0; r < TM; ++r) {
         uint row = row0 + ty + THREADS * r;
         if (row >= p.m) continue;
         for (uint s = 0; s < 4; ++s) {

@@ -16,8 +16,10 @@ use crate::vk::Recorder;
 
 use super::expect_dims;
 
-/// Output tile of a `matmul` workgroup (TILE in kernels/matmul.comp).
+/// Output tile of a `matmul` workgroup: 64 columns (TILE in kernels/matmul.comp) by
+/// 64 rows, or 32 rows in the `_m32` variants, used for products of at most 32 rows.
 const TILE: usize = 64;
+const SMALL_TILE_ROWS: usize = 32;
 
 /// Element strides of a matrix operand: `(batch, row, column)`.
 #[derive(Clone, Copy, Debug)]
@@ -104,16 +106,22 @@ pub fn matmul_strided(
         b_row: sb.row as u32,
         b_col: sb.col as u32,
     };
-    let groups = [d.n.div_ceil(TILE) as u32, d.m.div_ceil(TILE) as u32, d.batches as u32];
+    let small = d.m <= SMALL_TILE_ROWS;
+    let rows = if small { SMALL_TILE_ROWS } else { TILE };
+    let groups = [d.n.div_ceil(TILE) as u32, d.m.div_ceil(rows) as u32, d.batches as u32];
     match bias {
         Some(bias) => {
             bias.expect_dtype(op, DType::F32)?;
             if bias.numel() != d.n {
                 return Err(mismatch(op, "number of elements of bias", d.n, bias.numel()));
             }
-            rec.dispatch(ids::MATMUL_BIAS, &[a, b, bias, c], bytemuck::bytes_of(&push), groups)
+            let kernel = if small { ids::MATMUL_BIAS_M32 } else { ids::MATMUL_BIAS };
+            rec.dispatch(kernel, &[a, b, bias, c], bytemuck::bytes_of(&push), groups)
         }
-        None => rec.dispatch(ids::MATMUL_PLAIN, &[a, b, c], bytemuck::bytes_of(&push), groups),
+        None => {
+            let kernel = if small { ids::MATMUL_PLAIN_M32 } else { ids::MATMUL_PLAIN };
+            rec.dispatch(kernel, &[a, b, c], bytemuck::bytes_of(&push), groups)
+        }
     }
 }
 
