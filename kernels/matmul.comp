@@ -14,6 +14,7 @@
 //! variant bias: TM=4 BIAS
 //! variant plain_m32: TM=2
 //! variant bias_m32: TM=2 BIAS
+#extension GL_EXT_control_flow_attributes : require
 #define TILE_M (THREADS * TM)
 #define TILE 64
 #define KTILE 16
@@ -54,8 +55,8 @@ void main() {
     uint b_base = z * p.b_batch;
 
     float acc[TM][4];
-    for (uint r = 0; r < TM; ++r)
-        for (uint s = 0; s < 4; ++s) acc[r][s] = 0.0;
+    [[unroll]] for (uint r = 0; r < TM; ++r)
+        [[unroll]] for (uint s = 0; s < 4; ++s) acc[r][s] = 0.0;
 
     for (uint k0 = 0; k0 < p.k; k0 += KTILE) {
         // Stage A's TILE_M×16 and B's 16×64 tiles (zeros outside the matrices).
@@ -75,25 +76,25 @@ void main() {
         }
         barrier();
         float part[TM][4];
-        for (uint r = 0; r < TM; ++r)
-            for (uint s = 0; s < 4; ++s) part[r][s] = 0.0;
-        for (uint kk = 0; kk < KTILE; ++kk) {
+        [[unroll]] for (uint r = 0; r < TM; ++r)
+            [[unroll]] for (uint s = 0; s < 4; ++s) part[r][s] = 0.0;
+        [[unroll]] for (uint kk = 0; kk < KTILE; ++kk) {
             float av[TM];
             float bv[4];
-            for (uint r = 0; r < TM; ++r) av[r] = a_tile[kk][ty + THREADS * r];
-            for (uint s = 0; s < 4; ++s) bv[s] = b_tile[kk][tx + THREADS * s];
-            for (uint r = 0; r < TM; ++r)
-                for (uint s = 0; s < 4; ++s) part[r][s] += av[r] * bv[s];
+            [[unroll]] for (uint r = 0; r < TM; ++r) av[r] = a_tile[kk][ty + THREADS * r];
+            [[unroll]] for (uint s = 0; s < 4; ++s) bv[s] = b_tile[kk][tx + THREADS * s];
+            [[unroll]] for (uint r = 0; r < TM; ++r)
+                [[unroll]] for (uint s = 0; s < 4; ++s) part[r][s] += av[r] * bv[s];
         }
-        for (uint r = 0; r < TM; ++r)
-            for (uint s = 0; s < 4; ++s) acc[r][s] += part[r][s];
+        [[unroll]] for (uint r = 0; r < TM; ++r)
+            [[unroll]] for (uint s = 0; s < 4; ++s) acc[r][s] += part[r][s];
         barrier();
     }
 
-    for (uint r = 0; r < TM; ++r) {
+    [[unroll]] for (uint r = 0; r < TM; ++r) {
         uint row = row0 + ty + THREADS * r;
         if (row >= p.m) continue;
-        for (uint s = 0; s < 4; ++s) {
+        [[unroll]] for (uint s = 0; s < 4; ++s) {
             uint col = col0 + tx + THREADS * s;
             if (col >= p.n) continue;
 #if defined(BIAS)

@@ -43,9 +43,9 @@ impl GroupNormParams {
         GroupNormParams { groups, eps: DEFAULT_EPS }
     }
 
-    /// The presets' rule: 8 groups, or C/2 where a layer has fewer than 16 channels
-    /// (`tiny` preset), and at least one.
-    pub fn preset(channels: usize) -> GroupNormParams {
+    /// The `tiny` preset's rule, groups = min(8, C/2) (at least 1); the `paper` and
+    /// `small` presets use 8 groups everywhere ([`GroupNormParams::new`]`(8)`).
+    pub fn tiny(channels: usize) -> GroupNormParams {
         GroupNormParams::new(8.min(channels / 2).max(1))
     }
 }
@@ -322,7 +322,8 @@ pub fn backward_scale(x: &[f64], l: Layout, gamma: &[f64], dy: &[f64], eps: f64)
 
 // ---------------------------------------------------------------- checks
 
-/// Shapes `[N, C, H, W]`, with groups by the presets' rule: one channel, odd sides,
+/// Shapes `[N, C, H, W]`, with groups by the tiny preset's rule min(8, C/2) (8 for the
+/// paper preset's shapes, as there): one channel, odd sides,
 /// one pixel, 3 groups of 2, the tiny preset's S0 (4 channels, 2 groups), and the
 /// paper preset's S0 (16 channels at 96×288) and E (256 channels at 6×18) for 4 views.
 const SHAPES: &[&[usize]] =
@@ -344,7 +345,7 @@ struct Inputs {
 
 fn inputs(cx: &mut CheckCx<'_>, dims: &[usize]) -> Inputs {
     let n = dims.iter().product::<usize>();
-    let params = GroupNormParams::preset(dims[1]);
+    let params = GroupNormParams::tiny(dims[1]);
     Inputs { x: cx.uniform(n), gamma: cx.uniform(dims[1]), beta: cx.uniform(dims[1]), layout: Layout::new(dims, params.groups), params }
 }
 
