@@ -23,7 +23,16 @@ pub struct OpBench {
     pub prepare: fn(&Context) -> Result<(Work, RecordRun)>,
 }
 
-static REGISTRY: &[&[OpBench]] = &[ops::elu::BENCHES, ops::reduce::BENCHES, ops::optim::BENCHES];
+static REGISTRY: &[&[OpBench]] = &[
+    ops::elu::BENCHES,
+    ops::reduce::BENCHES,
+    ops::group_norm::BENCHES,
+    ops::pixel_shuffle::BENCHES,
+    ops::concat::BENCHES,
+    ops::linear::BENCHES,
+    ops::normalize::BENCHES,
+    ops::optim::BENCHES,
+];
 
 pub fn benches() -> impl Iterator<Item = &'static OpBench> {
     REGISTRY.iter().flat_map(|module| module.iter())

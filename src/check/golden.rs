@@ -55,6 +55,9 @@ pub static GOLDEN_OPS: &[(&str, GoldenRunner)] = &[
     ("elu", ops::elu::golden),
     ("inverse_depth_warp", crate::geometry::warp::golden),
     ("occlusion_mask", crate::geometry::occlusion::golden),
+    ("group_norm", ops::group_norm::golden),
+    ("pixel_shuffle", ops::pixel_shuffle::golden),
+    ("linear", ops::linear::golden),
 ];
 
 impl GoldenCase {
@@ -84,6 +87,18 @@ impl GoldenCase {
         match self.upstream.get(name) {
             Some(Array { dims, data: ArrayData::F32(v) }) => Ok(Some((dims, v))),
             Some(_) => Err(self.error(format!("gradient `{name}` must be <f4"))),
+            None => Ok(None),
+        }
+    }
+
+    /// The upstream gradient `name` as a tensor of shape `dims` (that of its output), if
+    /// the case has gradients.
+    pub fn upstream_tensor(&self, ctx: &Context, name: &str, dims: &[usize]) -> Result<Option<crate::Tensor>> {
+        match self.upstream_f32(name)? {
+            Some((got, data)) => {
+                self.expect_dims(name, got, dims)?;
+                Ok(Some(ctx.tensor_from_f32(dims, data)?))
+            }
             None => Ok(None),
         }
     }

@@ -52,6 +52,11 @@ static REGISTRY: &[&[Check]] = &[
     crate::geometry::warp::CHECKS,
     crate::geometry::occlusion::CHECKS,
     crate::geometry::pyramid::CHECKS,
+    ops::group_norm::CHECKS,
+    ops::pixel_shuffle::CHECKS,
+    ops::concat::CHECKS,
+    ops::linear::CHECKS,
+    ops::normalize::CHECKS,
 ];
 
 /// All registered checks, in registry order.

@@ -68,6 +68,22 @@ impl Tolerance {
         rel: 1e-4,
         why: "sums over pairs, taps and channels of products through dp/dd; scale = sum of |terms|",
     };
+    pub const NORM: Tolerance = Tolerance {
+        name: "norm",
+        abs: 0.0,
+        rel: 128.0 * U,
+        why: "normalisation statistics from blocked f32 sums (≤ 72 roundings for M ≤ 2^18 values: 32 + M/8192 + 8 \
+              per workgroup, 32 + M/32 per invocation for M ≤ 1024; + ≤ 32 terms across channels or views), \
+              then rsqrt (2 ulp) and 4 roundings; \
+              scale = the magnitudes the errors of mean and 1/std are relative to (see ops::group_norm)",
+    };
+    pub const MATMUL: Tolerance = Tolerance {
+        name: "matmul",
+        abs: 0.0,
+        rel: 1e-4,
+        why: "dot products summed per K-tile of 16 then across tiles: ≤ 2·16 + K/16 roundings, \
+              ≤ 1e-4 for K ≤ 26 000; scale = sum of |terms|",
+    };
 
     pub const ALL: &'static [Tolerance] = &[
         Tolerance::EXACT,
@@ -80,6 +96,8 @@ impl Tolerance {
         Tolerance::RASTER,
         Tolerance::WARP,
         Tolerance::WARP_GRADIENT,
+        Tolerance::NORM,
+        Tolerance::MATMUL,
     ];
 
     /// Relative step and agreement of the central finite-difference checks of the

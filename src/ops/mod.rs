@@ -2,10 +2,15 @@
 //! f64 CPU reference, and the numeric check that kernel-test registers.
 
 pub mod binary;
+pub mod concat;
 pub mod copy;
 pub mod elu;
 pub mod fill;
+pub mod group_norm;
+pub mod linear;
+pub mod normalize;
 pub mod optim;
+pub mod pixel_shuffle;
 pub mod reduce;
 pub mod scale;
 
@@ -29,6 +34,15 @@ pub fn grid(rec: &Recorder<'_>, groups: u64) -> Result<[u32; 3]> {
     }
     let x = groups.div_ceil(y);
     Ok([x as u32, y as u32, 1])
+}
+
+/// Fails unless `t` is f32 with shape `dims` (`what` names it in the message).
+pub(crate) fn expect_dims(op: &str, what: &str, t: &Tensor, dims: &[usize]) -> Result<()> {
+    t.expect_dtype(op, crate::tensor::DType::F32)?;
+    if t.dims() != dims {
+        return Err(mismatch(op, &format!("shape of {what}"), format!("{dims:?}"), t.shape()));
+    }
+    Ok(())
 }
 
 /// Element count as the u32 the kernels take (shapes are limited to 2^32 elements).
