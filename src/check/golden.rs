@@ -51,7 +51,11 @@ pub struct GoldenResult {
 pub type GoldenRunner = fn(&Context, &GoldenCase) -> Result<GoldenResult>;
 
 /// Every op that golden cases can name.
-pub static GOLDEN_OPS: &[(&str, GoldenRunner)] = &[("elu", ops::elu::golden)];
+pub static GOLDEN_OPS: &[(&str, GoldenRunner)] = &[
+    ("elu", ops::elu::golden),
+    ("dynamic_filter", ops::dynamic_filter::golden),
+    ("softmax_views", ops::softmax_views::golden),
+];
 
 impl GoldenCase {
     fn error(&self, message: impl std::fmt::Display) -> Error {

@@ -47,6 +47,9 @@ static REGISTRY: &[&[Check]] = &[
     ops::scale::CHECKS,
     ops::elu::CHECKS,
     ops::reduce::CHECKS,
+    ops::dynamic_filter::CHECKS,
+    ops::softmax_views::CHECKS,
+    ops::losses::CHECKS,
 ];
 
 /// All registered checks, in registry order.
@@ -154,6 +157,15 @@ pub fn finite_difference(op: &str, x: &[f64], want: &[f64], loss: impl Fn(&[f64]
         }
     }
     Ok(())
+}
+
+/// Indices of the elements a check compares: all `total` of them if at most `count`,
+/// else `count` fixed, spread-out indices (for outputs too big for the f64 reference).
+pub fn sample(total: usize, count: usize) -> Vec<usize> {
+    if total <= count {
+        return (0..total).collect();
+    }
+    (0..count as u64).map(|k| ((k.wrapping_mul(0x9e37_79b9_7f4a_7c15) >> 11) % total as u64) as usize).collect()
 }
 
 /// Upcasts device-precision data for the f64 references.

@@ -38,8 +38,37 @@ impl Tolerance {
         why: "at most 48 levels of f32 additions for n < 2^32; scale = sum of |x|",
     };
 
-    pub const ALL: &'static [Tolerance] =
-        &[Tolerance::EXACT, Tolerance::ONE_ROUNDING, Tolerance::TWO_ROUNDINGS, Tolerance::EXP, Tolerance::SUM];
+    /// Long dot products and pixel sums (dynamic filter, weighted sums of views): the
+    /// error is measured against Σ|terms| of the output element.
+    pub const NORMALISED_SUM: Tolerance = Tolerance {
+        name: "normalised",
+        abs: 0.0,
+        rel: 1e-4,
+        why: "sums of k products in f32 err ≤ (k+1)·2^-24·Σ|terms| worst case; 1e-4 covers k ≤ 1600 sequential terms (chunks of 1024 then chunk sums); scale = Σ|terms|",
+    };
+    pub const SOFTMAX: Tolerance = Tolerance {
+        name: "softmax",
+        abs: 0.0,
+        rel: 32.0 * U,
+        why: "exp(x−max) for |x| ≤ 1 within 7 ulp, the subtraction 2, a sum of V ≤ 8 positive terms 7, the division 2.5: < 32·2^-24; backward scale = y·(|dy| + Σ|y·dy|)",
+    };
+    pub const LOSS: Tolerance = Tolerance {
+        name: "loss",
+        abs: 0.0,
+        rel: 64.0 * U,
+        why: "each term ≤ 10 roundings (a division is 2.5 ulp), the tree sum ≤ 24 levels, the mean one division: < 64·2^-24; forward scale = Σ|terms| / count",
+    };
+
+    pub const ALL: &'static [Tolerance] = &[
+        Tolerance::EXACT,
+        Tolerance::ONE_ROUNDING,
+        Tolerance::TWO_ROUNDINGS,
+        Tolerance::EXP,
+        Tolerance::SUM,
+        Tolerance::NORMALISED_SUM,
+        Tolerance::SOFTMAX,
+        Tolerance::LOSS,
+    ];
 
     /// Relative step and agreement of the central finite-difference checks of the
     /// analytic f64 backward (truncation error is O(h²)).

@@ -3,10 +3,13 @@
 
 pub mod binary;
 pub mod copy;
+pub mod dynamic_filter;
 pub mod elu;
 pub mod fill;
+pub mod losses;
 pub mod reduce;
 pub mod scale;
+pub mod softmax_views;
 
 use crate::error::{mismatch, Result};
 use crate::kernels::KernelId;

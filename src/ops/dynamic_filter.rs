@@ -1,0 +1,403 @@
+//! Dynamic 1×1 filter of the feature transform (MODEL.md, "Feature transform"): for each
+//! view pair n and pixel p, `y[n,·,p] = W_n · [f[n,·,p]; x[n,·,p]]`, with `f` the
+//! D-channel projected features `[N, D, H, W]`, `x` the homogeneous point of the warp
+//! `[N, 4, H, W]` and one matrix per pair `W [N, D, D+4]` (row-major: column j < D
+//! multiplies f, j ≥ D multiplies x). Output `y [N, D, H, W]`.
+//!
+//! Backward: `d[f; x][n,j,p] = Σ_i W[n,i,j]·dy[n,i,p]` (one gather kernel writing df and
+//! dx), and `dW[n,i,j] = Σ_p dy[n,i,p]·[f; x][n,j,p]`, a reduction over pixels done
+//! deterministically: per-chunk partial sums of [`GRAD_WEIGHT_CHUNK`] pixels, then a
+//! second pass that adds the chunks in order.
+
+use crate::check::{self, bench, golden, Check, CheckCx, Comparison, Tolerance};
+use crate::error::{mismatch, Result};
+use crate::kernels::ids;
+use crate::tensor::{DType, Tensor};
+use crate::vk::Recorder;
+
+/// Channels one invocation of the forward and input-gradient kernels computes (ROWS).
+const ROWS: usize = 8;
+/// Pixels per chunk of the first pass of the filter gradient.
+pub const GRAD_WEIGHT_CHUNK: usize = 1024;
+/// Side of the (i, j) tile one invocation of the filter gradient accumulates (BLOCK).
+const GRAD_WEIGHT_BLOCK: usize = 4;
+/// Channels of the point `x`.
+pub const POINT_CHANNELS: usize = 4;
+
+/// The sizes of one call: N pairs, D feature channels, H×W pixels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FilterDims {
+    pub n: usize,
+    pub d: usize,
+    pub h: usize,
+    pub w: usize,
+}
+
+impl FilterDims {
+    /// Columns of W: D + 4.
+    pub fn k(&self) -> usize {
+        self.d + POINT_CHANNELS
+    }
+
+    pub fn hw(&self) -> usize {
+        self.h * self.w
+    }
+
+    /// The sizes of `f [N, D, H, W]`, checking `x [N, 4, H, W]`, `w [N, D, D+4]` and dtypes.
+    pub fn of(op: &str, f: &Tensor, x: &Tensor, w: &Tensor) -> Result<FilterDims> {
+        for (name, t) in [("f", f), ("x", x), ("w", w)] {
+            t.expect_dtype(&format!("{op} ({name})"), DType::F32)?;
+        }
+        let &[n, d, h, wd] = f.dims() else {
+            return Err(mismatch(op, "shape of f", "[N, D, H, W]", f.shape()));
+        };
+        let dims = FilterDims { n, d, h, w: wd };
+        if x.dims() != [n, POINT_CHANNELS, h, wd] {
+            return Err(mismatch(op, "shape of x", format!("[{n}, {POINT_CHANNELS}, {h}, {wd}] (N, 4, H, W of f)"), x.shape()));
+        }
+        if w.dims() != [n, d, dims.k()] {
+            return Err(mismatch(op, "shape of w", format!("[{n}, {d}, {}] (N, D, D+4 of f)", dims.k()), w.shape()));
+        }
+        Ok(dims)
+    }
+
+    fn chunks(&self) -> usize {
+        self.hw().div_ceil(GRAD_WEIGHT_CHUNK)
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct FilterPush {
+    d: u32,
+    hw: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct GradWeightPush {
+    n: u32,
+    d: u32,
+    hw: u32,
+    chunk: u32,
+    chunks: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct ChunkSumPush {
+    total: u32,
+    per_pair: u32,
+    chunks: u32,
+}
+
+fn pixel_grid(dims: &FilterDims, channels: usize) -> [u32; 3] {
+    let groups = dims.hw().div_ceil(super::ELEMENTWISE_WORKGROUP as usize);
+    [groups as u32, channels.div_ceil(ROWS) as u32, dims.n as u32]
+}
+
+/// Records `y = W·[f; x]` into `y [N, D, H, W]`.
+pub fn forward_into(rec: &mut Recorder<'_>, f: &Tensor, x: &Tensor, w: &Tensor, y: &Tensor) -> Result<()> {
+    let dims = FilterDims::of("dynamic_filter", f, x, w)?;
+    f.expect_same("dynamic_filter (y)", y)?;
+    let push = FilterPush { d: dims.d as u32, hw: dims.hw() as u32 };
+    rec.dispatch(ids::DYNAMIC_FILTER, &[f, x, w, y], bytemuck::bytes_of(&push), pixel_grid(&dims, dims.d))
+}
+
+pub fn forward(rec: &mut Recorder<'_>, f: &Tensor, x: &Tensor, w: &Tensor) -> Result<Tensor> {
+    let y = rec.tensor(f.dims(), DType::F32)?;
+    forward_into(rec, f, x, w, &y)?;
+    Ok(y)
+}
+
+/// Gradients of the three inputs, shaped like them.
+pub struct FilterGrads {
+    pub df: Tensor,
+    pub dx: Tensor,
+    pub dw: Tensor,
+}
+
+/// Records the gradients of `f`, `x` and `w` from the upstream `dy [N, D, H, W]`.
+pub fn backward_into(rec: &mut Recorder<'_>, f: &Tensor, x: &Tensor, w: &Tensor, dy: &Tensor, grads: &FilterGrads) -> Result<()> {
+    let op = "dynamic_filter_backward";
+    let dims = FilterDims::of(op, f, x, w)?;
+    f.expect_same(&format!("{op} (dy)"), dy)?;
+    f.expect_same(&format!("{op} (df)"), &grads.df)?;
+    x.expect_same(&format!("{op} (dx)"), &grads.dx)?;
+    w.expect_same(&format!("{op} (dw)"), &grads.dw)?;
+    let push = FilterPush { d: dims.d as u32, hw: dims.hw() as u32 };
+    rec.dispatch(ids::DYNAMIC_FILTER_GRAD_INPUT, &[w, dy, &grads.df, &grads.dx], bytemuck::bytes_of(&push), pixel_grid(&dims, dims.k()))?;
+
+    let chunks = dims.chunks();
+    let tiles = dims.d.div_ceil(GRAD_WEIGHT_BLOCK) * dims.k().div_ceil(GRAD_WEIGHT_BLOCK);
+    let invocations = dims.n * chunks * tiles;
+    if invocations > u32::MAX as usize {
+        return Err(mismatch(op, "pairs × pixel chunks × filter tiles", "fewer than 2^32", invocations));
+    }
+    let partial = rec.tensor(&[dims.n * chunks, dims.d, dims.k()], DType::F32)?;
+    let push = GradWeightPush {
+        n: dims.n as u32,
+        d: dims.d as u32,
+        hw: dims.hw() as u32,
+        chunk: GRAD_WEIGHT_CHUNK as u32,
+        chunks: chunks as u32,
+    };
+    let groups = super::grid(rec, (invocations as u64).div_ceil(u64::from(super::ELEMENTWISE_WORKGROUP)))?;
+    rec.dispatch(ids::DYNAMIC_FILTER_GRAD_WEIGHT, &[f, x, dy, &partial], bytemuck::bytes_of(&push), groups)?;
+    let total = super::count(&grads.dw);
+    let push = ChunkSumPush { total, per_pair: (dims.d * dims.k()) as u32, chunks: chunks as u32 };
+    super::elementwise(rec, ids::DYNAMIC_FILTER_GRAD_WEIGHT_SUM, &[&partial, &grads.dw], bytemuck::bytes_of(&push), total)
+}
+
+pub fn backward(rec: &mut Recorder<'_>, f: &Tensor, x: &Tensor, w: &Tensor, dy: &Tensor) -> Result<FilterGrads> {
+    let grads = FilterGrads {
+        df: rec.tensor(f.dims(), DType::F32)?,
+        dx: rec.tensor(x.dims(), DType::F32)?,
+        dw: rec.tensor(w.dims(), DType::F32)?,
+    };
+    backward_into(rec, f, x, w, dy, &grads)?;
+    Ok(grads)
+}
+
+/// The f64 reference: inputs in the tensors' layouts. Each method returns one element
+/// of an output with the sum of the magnitudes of its terms (the check's scale).
+#[derive(Clone, Copy)]
+pub struct Reference<'a> {
+    pub dims: FilterDims,
+    pub f: &'a [f64],
+    pub x: &'a [f64],
+    pub w: &'a [f64],
+}
+
+impl Reference<'_> {
+    /// `[f; x][n, j, p]`.
+    fn input(&self, n: usize, j: usize, p: usize) -> f64 {
+        let FilterDims { d, .. } = self.dims;
+        let hw = self.dims.hw();
+        if j < d { self.f[(n * d + j) * hw + p] } else { self.x[(n * POINT_CHANNELS + j - d) * hw + p] }
+    }
+
+    fn weight(&self, n: usize, i: usize, j: usize) -> f64 {
+        self.w[(n * self.dims.d + i) * self.dims.k() + j]
+    }
+
+    /// `y[n, i, p]`.
+    pub fn output(&self, n: usize, i: usize, p: usize) -> (f64, f64) {
+        (0..self.dims.k()).map(|j| self.weight(n, i, j) * self.input(n, j, p)).fold((0.0, 0.0), |(s, m), t| (s + t, m + t.abs()))
+    }
+
+    /// `d[f; x][n, j, p]` from `dy`.
+    pub fn grad_input(&self, dy: &[f64], n: usize, j: usize, p: usize) -> (f64, f64) {
+        let hw = self.dims.hw();
+        (0..self.dims.d)
+            .map(|i| self.weight(n, i, j) * dy[(n * self.dims.d + i) * hw + p])
+            .fold((0.0, 0.0), |(s, m), t| (s + t, m + t.abs()))
+    }
+
+    /// `dW[n, i, j]` from `dy`.
+    pub fn grad_weight(&self, dy: &[f64], n: usize, i: usize, j: usize) -> (f64, f64) {
+        let hw = self.dims.hw();
+        (0..hw).map(|p| dy[(n * self.dims.d + i) * hw + p] * self.input(n, j, p)).fold((0.0, 0.0), |(s, m), t| (s + t, m + t.abs()))
+    }
+
+    /// The whole output `y`.
+    pub fn forward(&self) -> Vec<f64> {
+        let (d, hw) = (self.dims.d, self.dims.hw());
+        (0..self.dims.n * d * hw).map(|e| self.output(e / (d * hw), e / hw % d, e % hw).0).collect()
+    }
+
+    /// Element `e` of df (e < N·D·H·W) or of dx (the rest), in that order.
+    fn grad_input_at(&self, dy: &[f64], e: usize) -> (f64, f64) {
+        let (d, hw) = (self.dims.d, self.dims.hw());
+        let nf = self.dims.n * d * hw;
+        if e < nf {
+            self.grad_input(dy, e / (d * hw), e / hw % d, e % hw)
+        } else {
+            let e = e - nf;
+            self.grad_input(dy, e / (POINT_CHANNELS * hw), d + e / hw % POINT_CHANNELS, e % hw)
+        }
+    }
+
+    fn grad_weight_at(&self, dy: &[f64], e: usize) -> (f64, f64) {
+        let (d, k) = (self.dims.d, self.dims.k());
+        self.grad_weight(dy, e / (d * k), e / k % d, e % k)
+    }
+
+    /// The whole gradients (df, dx, dw).
+    pub fn backward(&self, dy: &[f64]) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+        let nf = self.f.len();
+        let din: Vec<f64> = (0..nf + self.x.len()).map(|e| self.grad_input_at(dy, e).0).collect();
+        let dw = (0..self.w.len()).map(|e| self.grad_weight_at(dy, e).0).collect();
+        (din[..nf].to_vec(), din[nf..].to_vec(), dw)
+    }
+}
+
+/// Outputs compared element by element below this many; beyond, a fixed sample.
+const CHECKED_OUTPUTS: usize = 20_000;
+/// Filter-gradient elements compared (each one is a sum over all pixels).
+const CHECKED_FILTER_GRADS: usize = 2_000;
+/// Central differences only where (cost of a loss) × (number of inputs) stays below this.
+const FINITE_DIFFERENCE_WORK: usize = 50_000_000;
+
+struct CheckData {
+    dims: FilterDims,
+    f: Vec<f32>,
+    x: Vec<f32>,
+    w: Vec<f32>,
+}
+
+impl CheckData {
+    fn new(cx: &mut CheckCx<'_>, shape: &[usize]) -> Result<CheckData> {
+        let &[n, d, h, w] = shape else { return Err(mismatch("dynamic_filter check", "shape", "[N, D, H, W]", format!("{shape:?}"))) };
+        let dims = FilterDims { n, d, h, w };
+        Ok(CheckData { dims, f: cx.uniform(n * d * dims.hw()), x: cx.uniform(n * POINT_CHANNELS * dims.hw()), w: cx.uniform(n * d * dims.k()) })
+    }
+
+    fn tensors(&self, ctx: &crate::vk::Context) -> Result<[Tensor; 3]> {
+        let FilterDims { n, d, h, w } = self.dims;
+        Ok([
+            ctx.tensor_from_f32(&[n, d, h, w], &self.f)?,
+            ctx.tensor_from_f32(&[n, POINT_CHANNELS, h, w], &self.x)?,
+            ctx.tensor_from_f32(&[n, d, self.dims.k()], &self.w)?,
+        ])
+    }
+}
+
+fn pick(values: &[f32], indices: &[usize]) -> Vec<f32> {
+    indices.iter().map(|&i| values[i]).collect()
+}
+
+pub(crate) fn check_forward(cx: &mut CheckCx<'_>, shape: &[usize]) -> Result<Comparison> {
+    let data = CheckData::new(cx, shape)?;
+    let [f, x, w] = data.tensors(cx.ctx)?;
+    let mut rec = cx.ctx.recorder()?;
+    let y = forward(&mut rec, &f, &x, &w)?;
+    rec.submit()?;
+    let got = y.download_f32()?;
+    let (f64s, x64, w64) = (check::to_f64(&data.f), check::to_f64(&data.x), check::to_f64(&data.w));
+    let reference = Reference { dims: data.dims, f: &f64s, x: &x64, w: &w64 };
+    let (d, hw) = (data.dims.d, data.dims.hw());
+    let indices = check::sample(got.len(), CHECKED_OUTPUTS);
+    let (want, scale): (Vec<f64>, Vec<f64>) = indices.iter().map(|&e| reference.output(e / (d * hw), e / hw % d, e % hw)).unzip();
+    Ok(cx.compare(&pick(&got, &indices), &want, Some(&scale), Tolerance::NORMALISED_SUM))
+}
+
+pub(crate) fn check_backward(cx: &mut CheckCx<'_>, shape: &[usize]) -> Result<Comparison> {
+    let data = CheckData::new(cx, shape)?;
+    let dy_data = cx.uniform(data.f.len());
+    let (f64s, x64, w64, dy64) = (check::to_f64(&data.f), check::to_f64(&data.x), check::to_f64(&data.w), check::to_f64(&dy_data));
+    let dims = data.dims;
+    let reference = Reference { dims, f: &f64s, x: &x64, w: &w64 };
+
+    // (a) The analytic reference against central differences of loss = Σ dy·y.
+    let loss_cost = dims.n * dims.d * dims.k() * dims.hw();
+    if loss_cost * (f64s.len() + x64.len() + w64.len()) <= FINITE_DIFFERENCE_WORK {
+        let loss = |r: Reference<'_>| r.forward().iter().zip(&dy64).map(|(y, dy)| y * dy).sum::<f64>();
+        let (df, dx, dw) = reference.backward(&dy64);
+        check::finite_difference("dynamic_filter_backward (df)", &f64s, &df, |p| loss(Reference { f: p, ..reference }))?;
+        check::finite_difference("dynamic_filter_backward (dx)", &x64, &dx, |p| loss(Reference { x: p, ..reference }))?;
+        check::finite_difference("dynamic_filter_backward (dw)", &w64, &dw, |p| loss(Reference { w: p, ..reference }))?;
+    }
+
+    // (b) The device against the analytic reference: df and dx, then dw, concatenated.
+    let [f, x, w] = data.tensors(cx.ctx)?;
+    let dy = cx.ctx.tensor_from_f32(f.dims(), &dy_data)?;
+    let mut rec = cx.ctx.recorder()?;
+    let grads = backward(&mut rec, &f, &x, &w, &dy)?;
+    rec.submit()?;
+    let mut din = grads.df.download_f32()?;
+    din.extend(grads.dx.download_f32()?);
+    let dw = grads.dw.download_f32()?;
+    let din_indices = check::sample(din.len(), CHECKED_OUTPUTS);
+    let dw_indices = check::sample(dw.len(), CHECKED_FILTER_GRADS);
+    let mut got = pick(&din, &din_indices);
+    got.extend(pick(&dw, &dw_indices));
+    let (mut want, mut scale): (Vec<f64>, Vec<f64>) = din_indices.iter().map(|&e| reference.grad_input_at(&dy64, e)).unzip();
+    for &e in &dw_indices {
+        let (v, s) = reference.grad_weight_at(&dy64, e);
+        want.push(v);
+        scale.push(s);
+    }
+    Ok(cx.compare(&got, &want, Some(&scale), Tolerance::NORMALISED_SUM))
+}
+
+/// Golden op `dynamic_filter` (f [N,D,H,W], x [N,4,H,W], w [N,D,D+4] → y; dy → df, dx, dw).
+pub(crate) fn golden(ctx: &crate::vk::Context, case: &golden::GoldenCase) -> Result<golden::GoldenResult> {
+    let upload = |name: &str| -> Result<Tensor> {
+        let (dims, data) = case.input_f32(name)?;
+        ctx.tensor_from_f32(dims, data)
+    };
+    let (f, x, w) = (upload("f")?, upload("x")?, upload("w")?);
+    let dy = match case.upstream_f32("dy")? {
+        Some((dims, data)) => {
+            case.expect_dims("dy", dims, f.dims())?;
+            Some(ctx.tensor_from_f32(dims, data)?)
+        }
+        None => None,
+    };
+    let mut rec = ctx.recorder()?;
+    let y = forward(&mut rec, &f, &x, &w)?;
+    let grads = dy.map(|dy| backward(&mut rec, &f, &x, &w, &dy)).transpose()?;
+    rec.submit()?;
+    let mut result = golden::GoldenResult::default();
+    result.outputs.insert("y".into(), golden::Array::f32(y.dims(), y.download_f32()?));
+    if let Some(g) = grads {
+        for (name, t) in [("df", &g.df), ("dx", &g.dx), ("dw", &g.dw)] {
+            result.grads.insert(name.into(), golden::Array::f32(t.dims(), t.download_f32()?));
+        }
+    }
+    Ok(result)
+}
+
+/// [N, D, H, W]: one channel, D = 3, one pixel, a chunk boundary (37×41 > 1024 pixels,
+/// D = 5), D = 32 at 7×13, and the network's: 4 locations × 12 ordered pairs = 48 pairs
+/// of D = 32 at the scales S1..E. At S0 (96×288) 48 pairs are 170 MB per tensor, over
+/// lavapipe's 128 MiB storage-buffer range (the op returns `TooLargeForBinding`), so
+/// the network filters S0 one location (12 pairs) at a time, and so does this check.
+const SHAPES: &[&[usize]] = &[
+    &[1, 1, 7, 13],
+    &[2, 3, 5, 9],
+    &[1, 3, 1, 1],
+    &[2, 5, 37, 41],
+    &[3, 32, 7, 13],
+    &[12, 32, 96, 288],
+    &[48, 32, 48, 144],
+    &[48, 32, 24, 72],
+    &[48, 32, 12, 36],
+    &[48, 32, 6, 18],
+];
+
+pub(crate) static CHECKS: &[Check] = &[
+    Check { name: "dynamic_filter", shapes: SHAPES, run: check_forward },
+    Check { name: "dynamic_filter_backward", shapes: SHAPES, run: check_backward },
+];
+
+/// S0 of the paper preset for one location (12 ordered pairs, D = 32, 96×288: the
+/// 48 pairs of a batch do not fit one binding there) and S1 for the batch's 48 pairs.
+pub(crate) static BENCHES: &[bench::OpBench] = &[
+    bench::OpBench { name: "dynamic_filter/12x32x96x288", prepare: |ctx| bench_case(ctx, FilterDims { n: 12, d: 32, h: 96, w: 288 }, false) },
+    bench::OpBench {
+        name: "dynamic_filter_backward/12x32x96x288",
+        prepare: |ctx| bench_case(ctx, FilterDims { n: 12, d: 32, h: 96, w: 288 }, true),
+    },
+    bench::OpBench { name: "dynamic_filter/48x32x48x144", prepare: |ctx| bench_case(ctx, FilterDims { n: 48, d: 32, h: 48, w: 144 }, false) },
+    bench::OpBench {
+        name: "dynamic_filter_backward/48x32x48x144",
+        prepare: |ctx| bench_case(ctx, FilterDims { n: 48, d: 32, h: 48, w: 144 }, true),
+    },
+];
+
+fn bench_case(ctx: &crate::vk::Context, dims: FilterDims, backward_pass: bool) -> Result<(bench::Work, bench::RecordRun)> {
+    let f = ctx.tensor_from_f32(&[dims.n, dims.d, dims.h, dims.w], &bench::inputs(dims.n * dims.d * dims.hw()))?;
+    let x = ctx.tensor_from_f32(&[dims.n, POINT_CHANNELS, dims.h, dims.w], &bench::inputs(dims.n * POINT_CHANNELS * dims.hw()))?;
+    let w = ctx.tensor_from_f32(&[dims.n, dims.d, dims.k()], &bench::inputs(dims.n * dims.d * dims.k()))?;
+    let dy = ctx.tensor_from_f32(f.dims(), &bench::inputs(f.numel()))?;
+    let y = ctx.tensor(f.dims(), DType::F32)?;
+    let grads = FilterGrads { df: ctx.tensor(f.dims(), DType::F32)?, dx: ctx.tensor(x.dims(), DType::F32)?, dw: ctx.tensor(w.dims(), DType::F32)? };
+    let flops = 2.0 * (dims.n * dims.d * dims.k() * dims.hw()) as f64;
+    let work = bench::Work::Flops(if backward_pass { 2.0 * flops } else { flops });
+    let run: bench::RecordRun = Box::new(move |rec| {
+        if backward_pass { backward_into(rec, &f, &x, &w, &dy, &grads) } else { forward_into(rec, &f, &x, &w, &y) }
+    });
+    Ok((work, run))
+}

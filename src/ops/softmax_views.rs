@@ -1,0 +1,457 @@
+//! Attention over views (MODEL.md, "Aggregation"): the masked softmax of V candidate
+//! scores per pixel, and the weighted sum of the V candidate maps.
+//!
+//! Tensors are NCHW with the V candidates stacked view-major in the batch dimension
+//! (tensors have at most 4 dimensions, so `[V, N, C, H, W]` is stored as
+//! `[V·N, C, H, W]`, the same memory): scores `x` and `mask` (u32, non-zero = keep)
+//! `[V·N, 1, H, W]`, weights `a` `[V·N, 1, H, W]`, maps `g` `[V·N, C, H, W]`, the sum
+//! `out` `[N, C, H, W]`. The launchers take V as `views`.
+//!
+//! - softmax: `y[v] = exp(x[v] − m) / Σ_{u kept} exp(x[u] − m)` over the kept entries
+//!   (m = their largest score); masked entries get 0 (a score of −∞), and a pixel with
+//!   every view masked gets 0 everywhere (and zero gradient). The softmax is taken per
+//!   element of the trailing `[C, H, W]`, so any C works; the network uses C = 1.
+//! - softmax backward from the output: `dx[v] = y[v]·(dy[v] − Σ_u y[u]·dy[u])`.
+//! - weighted sum `out[n,c,p] = Σ_v a[v,n,p]·g[v,n,c,p]`, backward
+//!   `da[v,n,p] = Σ_c dout[n,c,p]·g[v,n,c,p]` and `dg[v,n,c,p] = a[v,n,p]·dout[n,c,p]`.
+
+use crate::check::{self, bench, golden, Check, CheckCx, Comparison, Tolerance};
+use crate::error::{mismatch, Error, Result};
+use crate::kernels::ids;
+use crate::tensor::{DType, Tensor};
+use crate::vk::Recorder;
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct SoftmaxPush {
+    views: u32,
+    m: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct WeightedSumPush {
+    views: u32,
+    total: u32,
+    chw: u32,
+    hw: u32,
+    nhw: u32,
+}
+
+/// The number of maps per view, N, of a `[V·N, C, H, W]` tensor.
+fn maps_per_view(op: &str, name: &str, t: &Tensor, views: usize) -> Result<usize> {
+    if views == 0 {
+        return Err(Error::Invalid(format!("{op}: views must be at least 1")));
+    }
+    let expected = || mismatch(op, &format!("shape of {name}"), format!("[V·N, C, H, W] with V = {views} dividing V·N"), t.shape());
+    match *t.dims() {
+        [vn, _, _, _] if vn % views == 0 => Ok(vn / views),
+        _ => Err(expected()),
+    }
+}
+
+/// Records the masked softmax over `views` candidates of `x` into `y` (both f32,
+/// `mask` u32, all three the same shape `[V·N, C, H, W]`).
+pub fn forward_into(rec: &mut Recorder<'_>, x: &Tensor, mask: &Tensor, views: usize, y: &Tensor) -> Result<()> {
+    let op = "softmax_views";
+    x.expect_dtype(&format!("{op} (x)"), DType::F32)?;
+    mask.expect_dtype(&format!("{op} (mask)"), DType::U32)?;
+    if mask.dims() != x.dims() {
+        return Err(mismatch(op, "shape of mask", x.shape(), mask.shape()));
+    }
+    x.expect_same(&format!("{op} (y)"), y)?;
+    maps_per_view(op, "x", x, views)?;
+    let m = (x.numel() / views) as u32;
+    let push = SoftmaxPush { views: views as u32, m };
+    super::elementwise(rec, ids::SOFTMAX_VIEWS, &[x, mask, y], bytemuck::bytes_of(&push), m)
+}
+
+pub fn forward(rec: &mut Recorder<'_>, x: &Tensor, mask: &Tensor, views: usize) -> Result<Tensor> {
+    let y = rec.tensor(x.dims(), DType::F32)?;
+    forward_into(rec, x, mask, views, &y)?;
+    Ok(y)
+}
+
+/// Records `dx` from the forward's output `y` and the upstream `dy`.
+pub fn backward_into(rec: &mut Recorder<'_>, y: &Tensor, dy: &Tensor, views: usize, dx: &Tensor) -> Result<()> {
+    let op = "softmax_views_backward";
+    y.expect_dtype(&format!("{op} (y)"), DType::F32)?;
+    y.expect_same(&format!("{op} (dy)"), dy)?;
+    y.expect_same(&format!("{op} (dx)"), dx)?;
+    maps_per_view(op, "y", y, views)?;
+    let m = (y.numel() / views) as u32;
+    let push = SoftmaxPush { views: views as u32, m };
+    super::elementwise(rec, ids::SOFTMAX_VIEWS_BACKWARD, &[y, dy, dx], bytemuck::bytes_of(&push), m)
+}
+
+pub fn backward(rec: &mut Recorder<'_>, y: &Tensor, dy: &Tensor, views: usize) -> Result<Tensor> {
+    let dx = rec.tensor(y.dims(), DType::F32)?;
+    backward_into(rec, y, dy, views, &dx)?;
+    Ok(dx)
+}
+
+/// Checks `a [V·N, 1, H, W]` against `g [V·N, C, H, W]`; returns the push constants and
+/// the output's dims `[N, C, H, W]`.
+fn weighted_sum_sizes(op: &str, a: &Tensor, g: &Tensor, views: usize) -> Result<(WeightedSumPush, [usize; 4])> {
+    a.expect_dtype(&format!("{op} (a)"), DType::F32)?;
+    g.expect_dtype(&format!("{op} (g)"), DType::F32)?;
+    let n = maps_per_view(op, "g", g, views)?;
+    let &[vn, c, h, w] = g.dims() else { return Err(mismatch(op, "shape of g", "[V·N, C, H, W]", g.shape())) };
+    if a.dims() != [vn, 1, h, w] {
+        return Err(mismatch(op, "shape of a", format!("[{vn}, 1, {h}, {w}] (V·N, 1, H, W of g)"), a.shape()));
+    }
+    let push = WeightedSumPush {
+        views: views as u32,
+        total: (n * c * h * w) as u32,
+        chw: (c * h * w) as u32,
+        hw: (h * w) as u32,
+        nhw: (n * h * w) as u32,
+    };
+    Ok((push, [n, c, h, w]))
+}
+
+/// Records `out = Σ_v a[v]·g[v]` into `out [N, C, H, W]`.
+pub fn weighted_sum_into(rec: &mut Recorder<'_>, a: &Tensor, g: &Tensor, views: usize, out: &Tensor) -> Result<()> {
+    let op = "weighted_sum_views";
+    let (push, dims) = weighted_sum_sizes(op, a, g, views)?;
+    if out.dims() != dims || out.dtype() != DType::F32 {
+        return Err(mismatch(op, "out", format!("f32 {dims:?}"), format!("{} {}", out.dtype(), out.shape())));
+    }
+    super::elementwise(rec, ids::WEIGHTED_SUM_VIEWS, &[a, g, out], bytemuck::bytes_of(&push), push.total)
+}
+
+pub fn weighted_sum(rec: &mut Recorder<'_>, a: &Tensor, g: &Tensor, views: usize) -> Result<Tensor> {
+    let (_, dims) = weighted_sum_sizes("weighted_sum_views", a, g, views)?;
+    let out = rec.tensor(&dims, DType::F32)?;
+    weighted_sum_into(rec, a, g, views, &out)?;
+    Ok(out)
+}
+
+/// Gradients of the weighted sum's inputs, shaped like them.
+pub struct WeightedSumGrads {
+    pub da: Tensor,
+    pub dg: Tensor,
+}
+
+/// Records `da` and `dg` from the upstream `dout [N, C, H, W]`.
+pub fn weighted_sum_backward_into(rec: &mut Recorder<'_>, a: &Tensor, g: &Tensor, dout: &Tensor, views: usize, grads: &WeightedSumGrads) -> Result<()> {
+    let op = "weighted_sum_views_backward";
+    let (push, dims) = weighted_sum_sizes(op, a, g, views)?;
+    if dout.dims() != dims || dout.dtype() != DType::F32 {
+        return Err(mismatch(op, "dout", format!("f32 {dims:?}"), format!("{} {}", dout.dtype(), dout.shape())));
+    }
+    a.expect_same(&format!("{op} (da)"), &grads.da)?;
+    g.expect_same(&format!("{op} (dg)"), &grads.dg)?;
+    let bytes = bytemuck::bytes_of(&push);
+    super::elementwise(rec, ids::WEIGHTED_SUM_VIEWS_GRAD_WEIGHTS, &[g, dout, &grads.da], bytes, super::count(a))?;
+    super::elementwise(rec, ids::WEIGHTED_SUM_VIEWS_GRAD_MAPS, &[a, dout, &grads.dg], bytes, super::count(g))
+}
+
+pub fn weighted_sum_backward(rec: &mut Recorder<'_>, a: &Tensor, g: &Tensor, dout: &Tensor, views: usize) -> Result<WeightedSumGrads> {
+    let grads = WeightedSumGrads { da: rec.tensor(a.dims(), DType::F32)?, dg: rec.tensor(g.dims(), DType::F32)? };
+    weighted_sum_backward_into(rec, a, g, dout, views, &grads)?;
+    Ok(grads)
+}
+
+/// f64 reference of the masked softmax (`x`, `mask` of V equal blocks of M).
+pub fn reference(x: &[f64], mask: &[u32], views: usize) -> Vec<f64> {
+    let m = x.len() / views;
+    let mut y = vec![0.0; x.len()];
+    for q in 0..m {
+        let kept: Vec<usize> = (0..views).map(|v| v * m + q).filter(|&e| mask[e] != 0).collect();
+        let top = kept.iter().map(|&e| x[e]).fold(f64::NEG_INFINITY, f64::max);
+        let total: f64 = kept.iter().map(|&e| (x[e] - top).exp()).sum();
+        for &e in &kept {
+            y[e] = (x[e] - top).exp() / total;
+        }
+    }
+    y
+}
+
+/// f64 reference of the softmax backward from its output: (dx, scale), with scale
+/// `y·(|dy| + Σ_u |y_u·dy_u|)`, the magnitude of the terms of dx.
+pub fn reference_backward(y: &[f64], dy: &[f64], views: usize) -> (Vec<f64>, Vec<f64>) {
+    let m = y.len() / views;
+    let mut dx = vec![0.0; y.len()];
+    let mut scale = vec![0.0; y.len()];
+    for q in 0..m {
+        let s: f64 = (0..views).map(|v| y[v * m + q] * dy[v * m + q]).sum();
+        let s_abs: f64 = (0..views).map(|v| (y[v * m + q] * dy[v * m + q]).abs()).sum();
+        for v in 0..views {
+            let e = v * m + q;
+            dx[e] = y[e] * (dy[e] - s);
+            scale[e] = y[e].abs() * (dy[e].abs() + s_abs);
+        }
+    }
+    (dx, scale)
+}
+
+/// Sizes of a weighted sum: V views of N maps of C channels, H·W pixels.
+#[derive(Clone, Copy, Debug)]
+pub struct WeightedSumDims {
+    pub views: usize,
+    pub n: usize,
+    pub c: usize,
+    pub hw: usize,
+}
+
+impl WeightedSumDims {
+    fn out_len(&self) -> usize {
+        self.n * self.c * self.hw
+    }
+
+    /// (index into a of view v, index into g of view v) for output element `idx`.
+    fn at(&self, v: usize, idx: usize) -> (usize, usize) {
+        let pos = idx / (self.c * self.hw) * self.hw + idx % self.hw;
+        (v * self.n * self.hw + pos, v * self.out_len() + idx)
+    }
+}
+
+/// f64 reference of the weighted sum: (out, Σ|terms| per output).
+pub fn weighted_sum_reference(a: &[f64], g: &[f64], dims: WeightedSumDims) -> (Vec<f64>, Vec<f64>) {
+    (0..dims.out_len())
+        .map(|idx| {
+            (0..dims.views).map(|v| dims.at(v, idx)).map(|(ia, ig)| a[ia] * g[ig]).fold((0.0, 0.0), |(s, m), t| (s + t, m + t.abs()))
+        })
+        .unzip()
+}
+
+/// f64 reference of the weighted sum's backward: (da, Σ|terms| of da, dg).
+pub fn weighted_sum_reference_backward(a: &[f64], g: &[f64], dout: &[f64], dims: WeightedSumDims) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+    let mut da = vec![0.0; a.len()];
+    let mut da_scale = vec![0.0; a.len()];
+    let mut dg = vec![0.0; g.len()];
+    for idx in 0..dims.out_len() {
+        for v in 0..dims.views {
+            let (ia, ig) = dims.at(v, idx);
+            let t = dout[idx] * g[ig];
+            da[ia] += t;
+            da_scale[ia] += t.abs();
+            dg[ig] = a[ia] * dout[idx];
+        }
+    }
+    (da, da_scale, dg)
+}
+
+/// A mask that keeps about 70% of the entries, with every view masked at every 7th
+/// position (so that fully masked pixels are always covered).
+fn check_mask(cx: &mut CheckCx<'_>, views: usize, m: usize) -> Vec<u32> {
+    let u = cx.uniform(views * m);
+    (0..views * m).map(|e| u32::from(u[e] > -0.4 && e % m % 7 != 3)).collect()
+}
+
+/// Softmax shapes `[V, N, H, W]` (tensor `[V·N, 1, H, W]`).
+fn softmax_dims(shape: &[usize]) -> Result<(usize, [usize; 4])> {
+    let &[v, n, h, w] = shape else { return Err(mismatch("softmax_views check", "shape", "[V, N, H, W]", format!("{shape:?}"))) };
+    Ok((v, [v * n, 1, h, w]))
+}
+
+pub(crate) fn check_forward(cx: &mut CheckCx<'_>, shape: &[usize]) -> Result<Comparison> {
+    let (views, dims) = softmax_dims(shape)?;
+    let len: usize = dims.iter().product();
+    let x_data = cx.uniform(len);
+    let mask_data = check_mask(cx, views, len / views);
+    let x = cx.ctx.tensor_from_f32(&dims, &x_data)?;
+    let mask = cx.ctx.tensor_from_u32(&dims, &mask_data)?;
+    let mut rec = cx.ctx.recorder()?;
+    let y = forward(&mut rec, &x, &mask, views)?;
+    rec.submit()?;
+    let want = reference(&check::to_f64(&x_data), &mask_data, views);
+    Ok(cx.compare(&y.download_f32()?, &want, None, Tolerance::SOFTMAX))
+}
+
+/// Central differences only on inputs up to this many elements.
+const FINITE_DIFFERENCE_ELEMENTS: usize = 1_000;
+
+pub(crate) fn check_backward(cx: &mut CheckCx<'_>, shape: &[usize]) -> Result<Comparison> {
+    let (views, dims) = softmax_dims(shape)?;
+    let len: usize = dims.iter().product();
+    let (x_data, dy_data) = (cx.uniform(len), cx.uniform(len));
+    let mask_data = check_mask(cx, views, len / views);
+    let (x64, dy64) = (check::to_f64(&x_data), check::to_f64(&dy_data));
+    let y64 = reference(&x64, &mask_data, views);
+    let (want, scale) = reference_backward(&y64, &dy64, views);
+    if len <= FINITE_DIFFERENCE_ELEMENTS {
+        check::finite_difference("softmax_views_backward", &x64, &want, |x| {
+            reference(x, &mask_data, views).iter().zip(&dy64).map(|(y, dy)| y * dy).sum()
+        })?;
+    }
+    // The device backward takes the device forward's y, as the network does.
+    let x = cx.ctx.tensor_from_f32(&dims, &x_data)?;
+    let mask = cx.ctx.tensor_from_u32(&dims, &mask_data)?;
+    let dy = cx.ctx.tensor_from_f32(&dims, &dy_data)?;
+    let mut rec = cx.ctx.recorder()?;
+    let y = forward(&mut rec, &x, &mask, views)?;
+    let dx = backward(&mut rec, &y, &dy, views)?;
+    rec.submit()?;
+    Ok(cx.compare(&dx.download_f32()?, &want, Some(&scale), Tolerance::SOFTMAX))
+}
+
+/// Weighted-sum shapes `[V, N, C, H, W]`.
+struct WeightedSumCase {
+    dims: WeightedSumDims,
+    a: Tensor,
+    g: Tensor,
+    a_data: Vec<f64>,
+    g_data: Vec<f64>,
+}
+
+impl WeightedSumCase {
+    fn new(cx: &mut CheckCx<'_>, shape: &[usize]) -> Result<WeightedSumCase> {
+        let &[views, n, c, h, w] = shape else {
+            return Err(mismatch("weighted_sum_views check", "shape", "[V, N, C, H, W]", format!("{shape:?}")));
+        };
+        let dims = WeightedSumDims { views, n, c, hw: h * w };
+        let (a_data, g_data) = (cx.uniform(views * n * h * w), cx.uniform(views * n * c * h * w));
+        let a = cx.ctx.tensor_from_f32(&[views * n, 1, h, w], &a_data)?;
+        let g = cx.ctx.tensor_from_f32(&[views * n, c, h, w], &g_data)?;
+        Ok(WeightedSumCase { dims, a, g, a_data: check::to_f64(&a_data), g_data: check::to_f64(&g_data) })
+    }
+
+    /// Σ dout·out, the loss of the finite-difference checks.
+    fn loss(&self, a: &[f64], g: &[f64], dout: &[f64]) -> f64 {
+        weighted_sum_reference(a, g, self.dims).0.iter().zip(dout).map(|(o, d)| o * d).sum()
+    }
+
+    /// The device backward with a random upstream gradient: (dout, grads).
+    fn backward(&self, cx: &mut CheckCx<'_>) -> Result<(Vec<f64>, WeightedSumGrads)> {
+        let dout_data = cx.uniform(self.dims.out_len());
+        let dims = [self.dims.n, self.dims.c, self.g.dims()[2], self.g.dims()[3]];
+        let dout = cx.ctx.tensor_from_f32(&dims, &dout_data)?;
+        let mut rec = cx.ctx.recorder()?;
+        let grads = weighted_sum_backward(&mut rec, &self.a, &self.g, &dout, self.dims.views)?;
+        rec.submit()?;
+        Ok((check::to_f64(&dout_data), grads))
+    }
+}
+
+pub(crate) fn check_weighted_sum(cx: &mut CheckCx<'_>, shape: &[usize]) -> Result<Comparison> {
+    let case = WeightedSumCase::new(cx, shape)?;
+    let mut rec = cx.ctx.recorder()?;
+    let out = weighted_sum(&mut rec, &case.a, &case.g, case.dims.views)?;
+    rec.submit()?;
+    let (want, scale) = weighted_sum_reference(&case.a_data, &case.g_data, case.dims);
+    Ok(cx.compare(&out.download_f32()?, &want, Some(&scale), Tolerance::NORMALISED_SUM))
+}
+
+pub(crate) fn check_weighted_sum_grad_weights(cx: &mut CheckCx<'_>, shape: &[usize]) -> Result<Comparison> {
+    let case = WeightedSumCase::new(cx, shape)?;
+    let (dout, grads) = case.backward(cx)?;
+    let (da, scale, _) = weighted_sum_reference_backward(&case.a_data, &case.g_data, &dout, case.dims);
+    if case.g_data.len() <= FINITE_DIFFERENCE_ELEMENTS {
+        check::finite_difference("weighted_sum_views_backward (da)", &case.a_data, &da, |a| case.loss(a, &case.g_data, &dout))?;
+    }
+    Ok(cx.compare(&grads.da.download_f32()?, &da, Some(&scale), Tolerance::NORMALISED_SUM))
+}
+
+pub(crate) fn check_weighted_sum_grad_maps(cx: &mut CheckCx<'_>, shape: &[usize]) -> Result<Comparison> {
+    let case = WeightedSumCase::new(cx, shape)?;
+    let (dout, grads) = case.backward(cx)?;
+    let (_, _, dg) = weighted_sum_reference_backward(&case.a_data, &case.g_data, &dout, case.dims);
+    if case.g_data.len() <= FINITE_DIFFERENCE_ELEMENTS {
+        check::finite_difference("weighted_sum_views_backward (dg)", &case.g_data, &dg, |g| case.loss(&case.a_data, g, &dout))?;
+    }
+    Ok(cx.compare(&grads.dg.download_f32()?, &dg, None, Tolerance::ONE_ROUNDING))
+}
+
+/// Golden op `softmax_views` (x [V,N,1,H,W], mask [V,N,1,H,W] u32 → y; dy → dx).
+pub(crate) fn golden(ctx: &crate::vk::Context, case: &golden::GoldenCase) -> Result<golden::GoldenResult> {
+    let (x_dims, x_data) = case.input_f32("x")?;
+    let (mask_dims, mask_data) = case.input_u32("mask")?;
+    case.expect_dims("mask", mask_dims, x_dims)?;
+    let &[views, n, c, h, w] = x_dims else {
+        return Err(Error::Invalid(format!("golden case {}: `x` has shape {x_dims:?}, expected [V, N, 1, H, W]", case.name)));
+    };
+    let dims = [views * n, c, h, w];
+    let x = ctx.tensor_from_f32(&dims, x_data)?;
+    let mask = ctx.tensor_from_u32(&dims, mask_data)?;
+    let dy = match case.upstream_f32("dy")? {
+        Some((dy_dims, dy_data)) => {
+            case.expect_dims("dy", dy_dims, x_dims)?;
+            Some(ctx.tensor_from_f32(&dims, dy_data)?)
+        }
+        None => None,
+    };
+    let mut rec = ctx.recorder()?;
+    let y = forward(&mut rec, &x, &mask, views)?;
+    let dx = dy.map(|dy| backward(&mut rec, &y, &dy, views)).transpose()?;
+    rec.submit()?;
+    let mut result = golden::GoldenResult::default();
+    result.outputs.insert("y".into(), golden::Array::f32(x_dims, y.download_f32()?));
+    if let Some(dx) = dx {
+        result.grads.insert("dx".into(), golden::Array::f32(x_dims, dx.download_f32()?));
+    }
+    Ok(result)
+}
+
+/// `[V, N, H, W]`: one view, 7×13, one pixel, and the network's: 4 candidate views for
+/// each of the 16 target maps (4 locations × 4 views) at 96×288.
+const SOFTMAX_SHAPES: &[&[usize]] = &[&[1, 1, 7, 13], &[3, 2, 5, 9], &[5, 3, 1, 1], &[4, 16, 7, 13], &[4, 16, 96, 288]];
+/// `[V, N, C, H, W]`: one view and one channel, odd sizes, and the network's five
+/// aggregated scales (4 candidates, 16 targets, C of S0..S3 and E).
+const WEIGHTED_SUM_SHAPES: &[&[usize]] = &[
+    &[1, 1, 1, 7, 13],
+    &[3, 2, 5, 5, 9],
+    &[4, 16, 16, 96, 288],
+    &[4, 16, 32, 48, 144],
+    &[4, 16, 64, 24, 72],
+    &[4, 16, 128, 12, 36],
+    &[4, 16, 256, 6, 18],
+];
+
+pub(crate) static CHECKS: &[Check] = &[
+    Check { name: "softmax_views", shapes: SOFTMAX_SHAPES, run: check_forward },
+    Check { name: "softmax_views_backward", shapes: SOFTMAX_SHAPES, run: check_backward },
+    Check { name: "weighted_sum_views", shapes: WEIGHTED_SUM_SHAPES, run: check_weighted_sum },
+    Check { name: "weighted_sum_views_grad_weights", shapes: WEIGHTED_SUM_SHAPES, run: check_weighted_sum_grad_weights },
+    Check { name: "weighted_sum_views_grad_maps", shapes: WEIGHTED_SUM_SHAPES, run: check_weighted_sum_grad_maps },
+];
+
+/// S0 of the paper preset: 4 candidates × 16 target maps at 96×288, C = 16.
+pub(crate) static BENCHES: &[bench::OpBench] = &[
+    bench::OpBench { name: "softmax_views/4x16x96x288", prepare: |ctx| bench_softmax(ctx, false) },
+    bench::OpBench { name: "softmax_views_backward/4x16x96x288", prepare: |ctx| bench_softmax(ctx, true) },
+    bench::OpBench { name: "weighted_sum_views/4x16x16x96x288", prepare: |ctx| bench_weighted_sum(ctx, false) },
+    bench::OpBench { name: "weighted_sum_views_backward/4x16x16x96x288", prepare: |ctx| bench_weighted_sum(ctx, true) },
+];
+
+const BENCH_VIEWS: usize = 4;
+const BENCH_DIMS: [usize; 4] = [BENCH_VIEWS * 16, 1, 96, 288];
+
+fn bench_softmax(ctx: &crate::vk::Context, backward_pass: bool) -> Result<(bench::Work, bench::RecordRun)> {
+    let len: usize = BENCH_DIMS.iter().product();
+    let x = ctx.tensor_from_f32(&BENCH_DIMS, &bench::inputs(len))?;
+    let mask = ctx.tensor_from_u32(&BENCH_DIMS, &bench::inputs(len).iter().map(|&u| u32::from(u > -0.4)).collect::<Vec<_>>())?;
+    let dy = ctx.tensor_from_f32(&BENCH_DIMS, &bench::inputs(len))?;
+    let y = ctx.tensor(&BENCH_DIMS, DType::F32)?;
+    let dx = ctx.tensor(&BENCH_DIMS, DType::F32)?;
+    // Bytes moved: x, mask, y (forward); y, dy, dx (backward).
+    let work = bench::Work::Bytes(3.0 * 4.0 * len as f64);
+    let run: bench::RecordRun = Box::new(move |rec| {
+        if backward_pass { backward_into(rec, &y, &dy, BENCH_VIEWS, &dx) } else { forward_into(rec, &x, &mask, BENCH_VIEWS, &y) }
+    });
+    Ok((work, run))
+}
+
+fn bench_weighted_sum(ctx: &crate::vk::Context, backward_pass: bool) -> Result<(bench::Work, bench::RecordRun)> {
+    let c = 16;
+    let [vn, _, h, w] = BENCH_DIMS;
+    let (a_len, g_len) = (vn * h * w, vn * c * h * w);
+    let a = ctx.tensor_from_f32(&BENCH_DIMS, &bench::inputs(a_len))?;
+    let g = ctx.tensor_from_f32(&[vn, c, h, w], &bench::inputs(g_len))?;
+    let out_dims = [vn / BENCH_VIEWS, c, h, w];
+    let dout = ctx.tensor_from_f32(&out_dims, &bench::inputs(g_len / BENCH_VIEWS))?;
+    let out = ctx.tensor(&out_dims, DType::F32)?;
+    let grads = WeightedSumGrads { da: ctx.tensor(a.dims(), DType::F32)?, dg: ctx.tensor(g.dims(), DType::F32)? };
+    // Bytes moved: a, g, out (forward); g, dout, da, then a, dout, dg (backward).
+    let out_len = g_len / BENCH_VIEWS;
+    let bytes = if backward_pass { 2 * g_len + 2 * a_len + 2 * out_len } else { a_len + g_len + out_len };
+    let run: bench::RecordRun = Box::new(move |rec| {
+        if backward_pass {
+            weighted_sum_backward_into(rec, &a, &g, &dout, BENCH_VIEWS, &grads)
+        } else {
+            weighted_sum_into(rec, &a, &g, BENCH_VIEWS, &out)
+        }
+    });
+    Ok((bench::Work::Bytes(4.0 * bytes as f64), run))
+}
