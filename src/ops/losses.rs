@@ -1,5 +1,530 @@
-use crate::check::{bench, golden, Check};
-pub(crate) static CHECKS: &[Check] = &[];
-pub(crate) static BENCHES: &[bench::OpBench] = &[];
-#[allow(dead_code)]
-pub(crate) fn golden(_ctx: &crate::vk::Context, _case: &golden::GoldenCase) -> crate::error::Result<golden::GoldenResult> { todo!() }
+//! The training losses of MODEL.md ("Losses"), each a mean over its own pixel set, as a
+//! scalar on the device (no host round trip), with its backward:
+//!
+//! - [`berhu`]: berHu(e) of e = Δ* − Δ (`pred − target`) over the valid mask V:
+//!   |e| if |e| ≤ c, else (e² + c²)/(2c), with c = 0.2·max|e| over V in the whole batch,
+//!   treated as a constant (no gradient through c). c = 0 (every error in V is 0) gives
+//!   |e| everywhere, i.e. a loss of 0.
+//! - [`gradient_loss`]: ½(|Sx(Δ*) − Sx(Δ)| + |Sy(Δ*) − Sy(Δ)|) with the un-normalised 3×3
+//!   Sobel operator (Sx = [[-1,0,1],[-2,0,2],[-1,0,1]] as a correlation, Sy its
+//!   transpose; computed as Sx(e), Sy(e) since they are linear), over the pixels whose
+//!   whole 3×3 neighbourhood is inside the image and in V (the eroded mask).
+//! - [`masked_mean`]: the mean of a map over a mask.
+//!
+//! Masks are u32 tensors of the loss's shape, non-zero = in the set (V = d_hq > 0).
+//! Every mean divides by its set's size; an empty set gives a loss of 0 and a zero
+//! gradient. Subgradients at the kinks of |·|: sign(0) = 0 (GLSL `sign`), so a pixel
+//! with e = 0 (berHu) or Sx = 0 / Sy = 0 (gradient loss) contributes no gradient there.
+//!
+//! Reductions are deterministic: workgroups of 1024 elements reduce in a fixed tree
+//! (`loss_partial`), and one workgroup adds the group results in a fixed order
+//! (`loss_finish`); the max is exact anyway.
+
+use crate::check::{self, bench, Check, CheckCx, Comparison, Tolerance};
+use crate::error::{mismatch, Result};
+use crate::kernels::{ids, KernelId};
+use crate::tensor::{DType, Tensor};
+use crate::vk::Recorder;
+
+/// c = BERHU_THRESHOLD · max|e| over V.
+pub const BERHU_THRESHOLD: f32 = 0.2;
+/// Elements one workgroup of `loss_partial` reduces (WG_SIZE · ITEMS).
+const PARTIAL_CHUNK: usize = 1024;
+
+/// What a loss's forward leaves on the device: the scalar `loss [1]`, and `stats [2]`
+/// for its backward: `[c, count]` (c, the berHu threshold, is only set by [`berhu`];
+/// count is the size of the pixel set, as f32).
+pub struct LossOutput {
+    pub loss: Tensor,
+    pub stats: Tensor,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct PlanePush {
+    n: u32,
+    h: u32,
+    w: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct FinishPush {
+    groups: u32,
+    factor: f32,
+}
+
+/// Checks that `pred` and `target` are f32 of one shape and `mask` u32 of that shape.
+fn expect_inputs(op: &str, pred: &Tensor, target: Option<&Tensor>, mask: &Tensor) -> Result<()> {
+    pred.expect_dtype(&format!("{op} (pred)"), DType::F32)?;
+    if let Some(target) = target {
+        pred.expect_same(&format!("{op} (target)"), target)?;
+    }
+    mask.expect_dtype(&format!("{op} (mask)"), DType::U32)?;
+    if mask.dims() != pred.dims() {
+        return Err(mismatch(op, "shape of mask", pred.shape(), mask.shape()));
+    }
+    Ok(())
+}
+
+/// The plane size (H, W) of a `[N, C, H, W]` tensor, for the Sobel kernels.
+fn planes(op: &str, t: &Tensor) -> Result<(u32, u32)> {
+    match *t.dims() {
+        [_, _, h, w] => Ok((h as u32, w as u32)),
+        _ => Err(mismatch(op, "shape of pred", "[N, C, H, W]", t.shape())),
+    }
+}
+
+/// Checks the backward's `stats [2]` and `dloss [1]`.
+fn expect_scalars(op: &str, stats: &Tensor, dloss: &Tensor) -> Result<()> {
+    stats.expect_dtype(&format!("{op} (stats)"), DType::F32)?;
+    dloss.expect_dtype(&format!("{op} (dloss)"), DType::F32)?;
+    if stats.numel() != 2 {
+        return Err(mismatch(op, "elements of stats (from the forward)", 2, stats.numel()));
+    }
+    if dloss.numel() != 1 {
+        return Err(mismatch(op, "elements of dloss (the gradient of a scalar)", 1, dloss.numel()));
+    }
+    Ok(())
+}
+
+/// Records the first pass (`kernel` of loss_partial) over `n` elements; returns the
+/// partial results and their number.
+fn partial_pass(rec: &mut Recorder<'_>, kernel: KernelId, inputs: &[&Tensor], push: PlanePush) -> Result<(Tensor, u32)> {
+    let groups = (push.n as usize).div_ceil(PARTIAL_CHUNK);
+    let partial = rec.tensor(&[groups, 2], DType::F32)?;
+    let grid = super::grid(rec, groups as u64)?;
+    let mut bindings = inputs.to_vec();
+    bindings.push(&partial);
+    rec.dispatch(kernel, &bindings, bytemuck::bytes_of(&push), grid)?;
+    Ok((partial, groups as u32))
+}
+
+/// Records the mean of the partial sums into `out.loss`, and the count into `out.stats[1]`.
+fn finish_mean(rec: &mut Recorder<'_>, partial: &Tensor, groups: u32, out: &LossOutput) -> Result<()> {
+    let push = FinishPush { groups, factor: 1.0 };
+    rec.dispatch(ids::LOSS_FINISH_MEAN, &[partial, &out.loss, &out.stats], bytemuck::bytes_of(&push), [1, 1, 1])
+}
+
+fn new_output(rec: &Recorder<'_>) -> Result<LossOutput> {
+    Ok(LossOutput { loss: rec.tensor(&[1], DType::F32)?, stats: rec.tensor(&[2], DType::F32)? })
+}
+
+fn element_push(t: &Tensor) -> PlanePush {
+    PlanePush { n: super::count(t), h: 1, w: 1 }
+}
+
+/// Records the berHu loss of `pred − target` over `mask`.
+pub fn berhu(rec: &mut Recorder<'_>, pred: &Tensor, target: &Tensor, mask: &Tensor) -> Result<LossOutput> {
+    expect_inputs("berhu", pred, Some(target), mask)?;
+    let out = new_output(rec)?;
+    let push = element_push(pred);
+    let (partial, groups) = partial_pass(rec, ids::LOSS_PARTIAL_BERHU_MAX, &[pred, target, mask], push)?;
+    let finish = FinishPush { groups, factor: BERHU_THRESHOLD };
+    rec.dispatch(ids::LOSS_FINISH_MAX, &[&partial, &out.stats], bytemuck::bytes_of(&finish), [1, 1, 1])?;
+    let (partial, groups) = partial_pass(rec, ids::LOSS_PARTIAL_BERHU, &[pred, target, mask, &out.stats], push)?;
+    finish_mean(rec, &partial, groups, &out)?;
+    Ok(out)
+}
+
+/// Records `dpred` of the berHu loss from the forward's `stats` and the upstream `dloss [1]`.
+pub fn berhu_backward_into(
+    rec: &mut Recorder<'_>,
+    pred: &Tensor,
+    target: &Tensor,
+    mask: &Tensor,
+    forward: &LossOutput,
+    dloss: &Tensor,
+    dpred: &Tensor,
+) -> Result<()> {
+    let op = "berhu_backward";
+    expect_inputs(op, pred, Some(target), mask)?;
+    expect_scalars(op, &forward.stats, dloss)?;
+    pred.expect_same(&format!("{op} (dpred)"), dpred)?;
+    let n = super::count(pred);
+    super::elementwise(rec, ids::LOSS_BACKWARD_BERHU, &[pred, target, mask, &forward.stats, dloss, dpred], bytemuck::bytes_of(&n), n)
+}
+
+pub fn berhu_backward(rec: &mut Recorder<'_>, pred: &Tensor, target: &Tensor, mask: &Tensor, forward: &LossOutput, dloss: &Tensor) -> Result<Tensor> {
+    let dpred = rec.tensor(pred.dims(), DType::F32)?;
+    berhu_backward_into(rec, pred, target, mask, forward, dloss, &dpred)?;
+    Ok(dpred)
+}
+
+/// Records the Sobel gradient loss of `pred` against `target` (`[N, C, H, W]`, each
+/// H×W plane on its own) over the eroded `mask`.
+pub fn gradient_loss(rec: &mut Recorder<'_>, pred: &Tensor, target: &Tensor, mask: &Tensor) -> Result<LossOutput> {
+    let op = "gradient_loss";
+    expect_inputs(op, pred, Some(target), mask)?;
+    let (h, w) = planes(op, pred)?;
+    let out = new_output(rec)?;
+    let (partial, groups) = partial_pass(rec, ids::LOSS_PARTIAL_SOBEL, &[pred, target, mask], PlanePush { n: super::count(pred), h, w })?;
+    finish_mean(rec, &partial, groups, &out)?;
+    Ok(out)
+}
+
+/// Records `dpred` of the gradient loss from the forward's `stats` and `dloss [1]`.
+pub fn gradient_loss_backward_into(
+    rec: &mut Recorder<'_>,
+    pred: &Tensor,
+    target: &Tensor,
+    mask: &Tensor,
+    forward: &LossOutput,
+    dloss: &Tensor,
+    dpred: &Tensor,
+) -> Result<()> {
+    let op = "gradient_loss_backward";
+    expect_inputs(op, pred, Some(target), mask)?;
+    expect_scalars(op, &forward.stats, dloss)?;
+    pred.expect_same(&format!("{op} (dpred)"), dpred)?;
+    let (h, w) = planes(op, pred)?;
+    let push = PlanePush { n: super::count(pred), h, w };
+    let signs = rec.tensor(&[pred.numel(), 2], DType::F32)?;
+    super::elementwise(rec, ids::SOBEL_LOSS_BACKWARD_SIGNS, &[pred, target, mask, &signs], bytemuck::bytes_of(&push), push.n)?;
+    super::elementwise(rec, ids::SOBEL_LOSS_BACKWARD_GATHER, &[&signs, &forward.stats, dloss, dpred], bytemuck::bytes_of(&push), push.n)
+}
+
+pub fn gradient_loss_backward(rec: &mut Recorder<'_>, pred: &Tensor, target: &Tensor, mask: &Tensor, forward: &LossOutput, dloss: &Tensor) -> Result<Tensor> {
+    let dpred = rec.tensor(pred.dims(), DType::F32)?;
+    gradient_loss_backward_into(rec, pred, target, mask, forward, dloss, &dpred)?;
+    Ok(dpred)
+}
+
+/// Records the mean of `map` over `mask`.
+pub fn masked_mean(rec: &mut Recorder<'_>, map: &Tensor, mask: &Tensor) -> Result<LossOutput> {
+    expect_inputs("masked_mean", map, None, mask)?;
+    let out = new_output(rec)?;
+    let (partial, groups) = partial_pass(rec, ids::LOSS_PARTIAL_MEAN, &[map, mask], element_push(map))?;
+    finish_mean(rec, &partial, groups, &out)?;
+    Ok(out)
+}
+
+/// Records `dmap = dloss/count` over the mask (0 elsewhere).
+pub fn masked_mean_backward_into(rec: &mut Recorder<'_>, mask: &Tensor, forward: &LossOutput, dloss: &Tensor, dmap: &Tensor) -> Result<()> {
+    let op = "masked_mean_backward";
+    mask.expect_dtype(&format!("{op} (mask)"), DType::U32)?;
+    expect_scalars(op, &forward.stats, dloss)?;
+    dmap.expect_dtype(&format!("{op} (dmap)"), DType::F32)?;
+    if dmap.dims() != mask.dims() {
+        return Err(mismatch(op, "shape of dmap", mask.shape(), dmap.shape()));
+    }
+    let n = super::count(mask);
+    super::elementwise(rec, ids::LOSS_BACKWARD_MEAN, &[mask, &forward.stats, dloss, dmap], bytemuck::bytes_of(&n), n)
+}
+
+pub fn masked_mean_backward(rec: &mut Recorder<'_>, mask: &Tensor, forward: &LossOutput, dloss: &Tensor) -> Result<Tensor> {
+    let dmap = rec.tensor(mask.dims(), DType::F32)?;
+    masked_mean_backward_into(rec, mask, forward, dloss, &dmap)?;
+    Ok(dmap)
+}
+
+// ---- f64 references. Each forward returns (loss, Σ|terms| / count), the check's scale.
+
+fn mean_of(terms: impl Iterator<Item = f64>) -> (f64, f64, usize) {
+    let (sum, magnitude, count) = terms.fold((0.0, 0.0, 0usize), |(s, m, c), t| (s + t, m + t.abs(), c + 1));
+    if count == 0 { (0.0, 0.0, 0) } else { (sum / count as f64, magnitude / count as f64, count) }
+}
+
+/// c = 0.2·max|pred − target| over the mask (0 if the mask is empty).
+pub fn berhu_threshold_reference(pred: &[f64], target: &[f64], mask: &[u32]) -> f64 {
+    let top = (0..pred.len()).filter(|&i| mask[i] != 0).map(|i| (pred[i] - target[i]).abs()).fold(0.0, f64::max);
+    f64::from(BERHU_THRESHOLD) * top
+}
+
+fn berhu_term(e: f64, c: f64) -> f64 {
+    let a = e.abs();
+    if a <= c || c <= 0.0 { a } else { (a * a + c * c) / (2.0 * c) }
+}
+
+/// The berHu loss with the threshold `c` given (the gradient treats it as a constant).
+pub fn berhu_reference(pred: &[f64], target: &[f64], mask: &[u32], c: f64) -> (f64, f64) {
+    let (loss, scale, _) = mean_of((0..pred.len()).filter(|&i| mask[i] != 0).map(|i| berhu_term(pred[i] - target[i], c)));
+    (loss, scale)
+}
+
+pub fn berhu_reference_backward(pred: &[f64], target: &[f64], mask: &[u32], c: f64, dloss: f64) -> Vec<f64> {
+    let count = mask.iter().filter(|&&m| m != 0).count();
+    (0..pred.len())
+        .map(|i| {
+            if mask[i] == 0 {
+                return 0.0;
+            }
+            let e = pred[i] - target[i];
+            let slope = if e.abs() <= c || c <= 0.0 { sign(e) } else { e / c };
+            dloss * slope / count as f64
+        })
+        .collect()
+}
+
+/// sign with sign(0) = 0, the subgradient the kernels use.
+fn sign(v: f64) -> f64 {
+    if v > 0.0 {
+        1.0
+    } else if v < 0.0 {
+        -1.0
+    } else {
+        0.0
+    }
+}
+
+/// Plane geometry of the gradient loss: `planes` planes of h×w.
+#[derive(Clone, Copy, Debug)]
+pub struct Planes {
+    pub h: usize,
+    pub w: usize,
+}
+
+/// (Sx(e), Sy(e)) at element i, or None outside the eroded mask.
+fn sobel_reference_at(pred: &[f64], target: &[f64], mask: &[u32], planes: Planes, i: usize) -> Option<(f64, f64)> {
+    let Planes { h, w } = planes;
+    let (r, c) = (i / w % h, i % w);
+    if r == 0 || c == 0 || r + 1 >= h || c + 1 >= w {
+        return None;
+    }
+    let at = |dr: isize, dc: isize| (i as isize + dr * w as isize + dc) as usize;
+    let taps = [-1isize, 0, 1];
+    if taps.iter().any(|&dr| taps.iter().any(|&dc| mask[at(dr, dc)] == 0)) {
+        return None;
+    }
+    let (mut sx, mut sy) = (0.0, 0.0);
+    for dr in taps {
+        for dc in taps {
+            let e = pred[at(dr, dc)] - target[at(dr, dc)];
+            sx += (dc * if dr == 0 { 2 } else { 1 }) as f64 * e;
+            sy += (dr * if dc == 0 { 2 } else { 1 }) as f64 * e;
+        }
+    }
+    Some((sx, sy))
+}
+
+pub fn gradient_loss_reference(pred: &[f64], target: &[f64], mask: &[u32], planes: Planes) -> (f64, f64) {
+    let terms = (0..pred.len()).filter_map(|i| sobel_reference_at(pred, target, mask, planes, i)).map(|(sx, sy)| 0.5 * (sx.abs() + sy.abs()));
+    let (loss, scale, _) = mean_of(terms);
+    (loss, scale)
+}
+
+pub fn gradient_loss_reference_backward(pred: &[f64], target: &[f64], mask: &[u32], planes: Planes, dloss: f64) -> Vec<f64> {
+    let Planes { w, .. } = planes;
+    let signs: Vec<Option<(f64, f64)>> = (0..pred.len()).map(|i| sobel_reference_at(pred, target, mask, planes, i)).collect();
+    let count = signs.iter().flatten().count();
+    // Sums of ±k/2 are exact; scaled once at the end, like the kernel.
+    let mut grad = vec![0.0; pred.len()];
+    if count == 0 {
+        return grad;
+    }
+    for (p, s) in signs.iter().enumerate() {
+        let Some((sx, sy)) = *s else { continue };
+        // p is interior, so all its taps lie in its plane.
+        for dr in -1isize..=1 {
+            for dc in -1isize..=1 {
+                let q = (p as isize + dr * w as isize + dc) as usize;
+                let kx = (dc * if dr == 0 { 2 } else { 1 }) as f64;
+                let ky = (dr * if dc == 0 { 2 } else { 1 }) as f64;
+                grad[q] += 0.5 * (sign(sx) * kx + sign(sy) * ky);
+            }
+        }
+    }
+    grad.iter().map(|g| g * dloss / count as f64).collect()
+}
+
+pub fn masked_mean_reference(map: &[f64], mask: &[u32]) -> (f64, f64) {
+    let (loss, scale, _) = mean_of((0..map.len()).filter(|&i| mask[i] != 0).map(|i| map[i]));
+    (loss, scale)
+}
+
+pub fn masked_mean_reference_backward(mask: &[u32], dloss: f64) -> Vec<f64> {
+    let count = mask.iter().filter(|&&m| m != 0).count();
+    mask.iter().map(|&m| if m != 0 { dloss / count as f64 } else { 0.0 }).collect()
+}
+
+// ---- checks
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Loss {
+    Berhu,
+    Gradient,
+    Mean,
+}
+
+/// What the inputs are: random (mask mostly valid), an empty mask, or target = pred
+/// (every error 0: berHu's c = 0, every Sobel difference 0).
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Inputs {
+    Random,
+    EmptyMask,
+    ZeroError,
+}
+
+/// Central differences only on inputs up to this many elements.
+const FINITE_DIFFERENCE_ELEMENTS: usize = 2_000;
+
+struct Case {
+    loss: Loss,
+    dims: Vec<usize>,
+    pred: Vec<f64>,
+    target: Vec<f64>,
+    mask: Vec<u32>,
+    tensors: [Tensor; 3],
+}
+
+impl Case {
+    fn new(cx: &mut CheckCx<'_>, loss: Loss, inputs: Inputs, dims: &[usize]) -> Result<Case> {
+        let n: usize = dims.iter().product();
+        let pred = cx.uniform(n);
+        let target = if inputs == Inputs::ZeroError { pred.clone() } else { cx.uniform(n) };
+        // ≈ 80% valid; 95% for the Sobel loss, whose eroded mask keeps 0.95⁹ ≈ 63% of that.
+        let keep = if loss == Loss::Gradient { -0.9 } else { -0.6 };
+        let mask: Vec<u32> = if inputs == Inputs::EmptyMask { vec![0; n] } else { cx.uniform(n).iter().map(|&u| u32::from(u > keep)).collect() };
+        let tensors = [cx.ctx.tensor_from_f32(dims, &pred)?, cx.ctx.tensor_from_f32(dims, &target)?, cx.ctx.tensor_from_u32(dims, &mask)?];
+        Ok(Case { loss, dims: dims.to_vec(), pred: check::to_f64(&pred), target: check::to_f64(&target), mask, tensors })
+    }
+
+    fn planes(&self) -> Planes {
+        let k = self.dims.len();
+        Planes { h: if k >= 2 { self.dims[k - 2] } else { 1 }, w: self.dims[k - 1] }
+    }
+
+    /// The reference loss of `pred` (with berHu's c from the unperturbed inputs).
+    fn reference(&self, pred: &[f64], c: f64) -> (f64, f64) {
+        match self.loss {
+            Loss::Berhu => berhu_reference(pred, &self.target, &self.mask, c),
+            Loss::Gradient => gradient_loss_reference(pred, &self.target, &self.mask, self.planes()),
+            Loss::Mean => masked_mean_reference(pred, &self.mask),
+        }
+    }
+
+    fn reference_backward(&self, c: f64, dloss: f64) -> Vec<f64> {
+        match self.loss {
+            Loss::Berhu => berhu_reference_backward(&self.pred, &self.target, &self.mask, c, dloss),
+            Loss::Gradient => gradient_loss_reference_backward(&self.pred, &self.target, &self.mask, self.planes(), dloss),
+            Loss::Mean => masked_mean_reference_backward(&self.mask, dloss),
+        }
+    }
+
+    fn threshold(&self) -> f64 {
+        berhu_threshold_reference(&self.pred, &self.target, &self.mask)
+    }
+
+    fn forward(&self, rec: &mut Recorder<'_>) -> Result<LossOutput> {
+        let [pred, target, mask] = &self.tensors;
+        match self.loss {
+            Loss::Berhu => berhu(rec, pred, target, mask),
+            Loss::Gradient => gradient_loss(rec, pred, target, mask),
+            Loss::Mean => masked_mean(rec, pred, mask),
+        }
+    }
+
+    fn backward(&self, rec: &mut Recorder<'_>, forward: &LossOutput, dloss: &Tensor) -> Result<Tensor> {
+        let [pred, target, mask] = &self.tensors;
+        match self.loss {
+            Loss::Berhu => berhu_backward(rec, pred, target, mask, forward, dloss),
+            Loss::Gradient => gradient_loss_backward(rec, pred, target, mask, forward, dloss),
+            Loss::Mean => masked_mean_backward(rec, mask, forward, dloss),
+        }
+    }
+}
+
+fn check_forward(cx: &mut CheckCx<'_>, dims: &[usize], loss: Loss, inputs: Inputs) -> Result<Comparison> {
+    let case = Case::new(cx, loss, inputs, dims)?;
+    let mut rec = cx.ctx.recorder()?;
+    let out = case.forward(&mut rec)?;
+    rec.submit()?;
+    let (want, scale) = case.reference(&case.pred, case.threshold());
+    Ok(cx.compare(&out.loss.download_f32()?, &[want], Some(&[scale]), Tolerance::LOSS))
+}
+
+fn check_backward(cx: &mut CheckCx<'_>, dims: &[usize], loss: Loss, inputs: Inputs) -> Result<Comparison> {
+    let case = Case::new(cx, loss, inputs, dims)?;
+    let dloss_data = cx.uniform(1);
+    let dloss64 = f64::from(dloss_data[0]);
+    let c = case.threshold();
+    let want = case.reference_backward(c, dloss64);
+    // (a) Against central differences of dloss·loss, c held constant. Not at target =
+    // pred, where every element sits on a kink of |·|.
+    if case.pred.len() <= FINITE_DIFFERENCE_ELEMENTS && inputs != Inputs::ZeroError {
+        check::finite_difference(&format!("{loss:?} loss backward"), &case.pred, &want, |p| dloss64 * case.reference(p, c).0)?;
+    }
+    let dloss = cx.ctx.tensor_from_f32(&[1], &dloss_data)?;
+    let mut rec = cx.ctx.recorder()?;
+    let out = case.forward(&mut rec)?;
+    let grad = case.backward(&mut rec, &out, &dloss)?;
+    rec.submit()?;
+    Ok(cx.compare(&grad.download_f32()?, &want, None, Tolerance::LOSS))
+}
+
+/// [N, C, H, W]: one pixel (no interior pixel for the Sobel loss), 7×13, odd planes,
+/// several channels, and the network's 16 maps (4 locations × 4 views) at 96×288.
+const SHAPES: &[&[usize]] = &[&[1, 1, 1, 1], &[1, 1, 7, 13], &[2, 1, 5, 9], &[3, 2, 4, 3], &[16, 1, 96, 288]];
+/// Degenerate inputs (empty mask, zero error) at a small and the real shape.
+const DEGENERATE_SHAPES: &[&[usize]] = &[&[2, 1, 5, 9], &[16, 1, 96, 288]];
+
+macro_rules! loss_checks {
+    ($($name:literal, $shapes:expr, $loss:ident, $inputs:ident, $run:ident;)*) => {
+        pub(crate) static CHECKS: &[Check] = &[
+            $(Check { name: $name, shapes: $shapes, run: |cx, dims| $run(cx, dims, Loss::$loss, Inputs::$inputs) },)*
+        ];
+    };
+}
+
+loss_checks! {
+    "berhu", SHAPES, Berhu, Random, check_forward;
+    "berhu_backward", SHAPES, Berhu, Random, check_backward;
+    "berhu[empty mask]", DEGENERATE_SHAPES, Berhu, EmptyMask, check_forward;
+    "berhu_backward[empty mask]", DEGENERATE_SHAPES, Berhu, EmptyMask, check_backward;
+    "berhu[c=0]", DEGENERATE_SHAPES, Berhu, ZeroError, check_forward;
+    "berhu_backward[c=0]", DEGENERATE_SHAPES, Berhu, ZeroError, check_backward;
+    "gradient_loss", SHAPES, Gradient, Random, check_forward;
+    "gradient_loss_backward", SHAPES, Gradient, Random, check_backward;
+    "gradient_loss[empty mask]", DEGENERATE_SHAPES, Gradient, EmptyMask, check_forward;
+    "gradient_loss_backward[empty mask]", DEGENERATE_SHAPES, Gradient, EmptyMask, check_backward;
+    "gradient_loss_backward[zero error]", DEGENERATE_SHAPES, Gradient, ZeroError, check_backward;
+    "masked_mean", SHAPES, Mean, Random, check_forward;
+    "masked_mean_backward", SHAPES, Mean, Random, check_backward;
+    "masked_mean[empty mask]", DEGENERATE_SHAPES, Mean, EmptyMask, check_forward;
+    "masked_mean_backward[empty mask]", DEGENERATE_SHAPES, Mean, EmptyMask, check_backward;
+}
+
+/// The network's 16 maps (4 locations × 4 views) at 96×288.
+pub(crate) static BENCHES: &[bench::OpBench] = &[
+    bench::OpBench { name: "berhu/16x1x96x288", prepare: |ctx| bench_case(ctx, Loss::Berhu, false) },
+    bench::OpBench { name: "berhu_backward/16x1x96x288", prepare: |ctx| bench_case(ctx, Loss::Berhu, true) },
+    bench::OpBench { name: "gradient_loss/16x1x96x288", prepare: |ctx| bench_case(ctx, Loss::Gradient, false) },
+    bench::OpBench { name: "gradient_loss_backward/16x1x96x288", prepare: |ctx| bench_case(ctx, Loss::Gradient, true) },
+    bench::OpBench { name: "masked_mean/16x1x96x288", prepare: |ctx| bench_case(ctx, Loss::Mean, false) },
+    bench::OpBench { name: "masked_mean_backward/16x1x96x288", prepare: |ctx| bench_case(ctx, Loss::Mean, true) },
+];
+
+fn bench_case(ctx: &crate::vk::Context, loss: Loss, backward_pass: bool) -> Result<(bench::Work, bench::RecordRun)> {
+    let dims = [16, 1, 96, 288];
+    let n: usize = dims.iter().product();
+    let pred = ctx.tensor_from_f32(&dims, &bench::inputs(n))?;
+    let target = ctx.tensor_from_f32(&dims, &bench::inputs(n).iter().map(|v| v * 0.5).collect::<Vec<_>>())?;
+    let mask = ctx.tensor_from_u32(&dims, &bench::inputs(n).iter().map(|&u| u32::from(u > -0.6)).collect::<Vec<_>>())?;
+    let dloss = ctx.tensor_from_f32(&[1], &[1.0])?;
+    let grad = ctx.tensor(&dims, DType::F32)?;
+    let mut rec = ctx.recorder()?;
+    let forward = match loss {
+        Loss::Berhu => berhu(&mut rec, &pred, &target, &mask)?,
+        Loss::Gradient => gradient_loss(&mut rec, &pred, &target, &mask)?,
+        Loss::Mean => masked_mean(&mut rec, &pred, &mask)?,
+    };
+    rec.submit()?;
+    // Bytes each run reads and writes (4 per element of each tensor pass).
+    let per_element = match (loss, backward_pass) {
+        (Loss::Berhu, false) => 24,
+        (Loss::Berhu, true) => 16,
+        (Loss::Gradient, false) => 12,
+        (Loss::Gradient, true) => 36,
+        (Loss::Mean, false) => 8,
+        (Loss::Mean, true) => 8,
+    };
+    let run: bench::RecordRun = Box::new(move |rec| match (loss, backward_pass) {
+        (Loss::Berhu, false) => berhu(rec, &pred, &target, &mask).map(|_| ()),
+        (Loss::Berhu, true) => berhu_backward_into(rec, &pred, &target, &mask, &forward, &dloss, &grad),
+        (Loss::Gradient, false) => gradient_loss(rec, &pred, &target, &mask).map(|_| ()),
+        (Loss::Gradient, true) => gradient_loss_backward_into(rec, &pred, &target, &mask, &forward, &dloss, &grad),
+        (Loss::Mean, false) => masked_mean(rec, &pred, &mask).map(|_| ()),
+        (Loss::Mean, true) => masked_mean_backward_into(rec, &mask, &forward, &dloss, &grad),
+    });
+    Ok((bench::Work::Bytes((per_element * n) as f64), run))
+}
