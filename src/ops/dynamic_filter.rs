@@ -17,6 +17,8 @@ use crate::vk::Recorder;
 
 /// Channels one invocation of the forward and input-gradient kernels computes (ROWS).
 const ROWS: usize = 8;
+/// Pixels one invocation of those kernels computes (PIX).
+const PIX: usize = 4;
 /// Pixels per chunk of the first pass of the filter gradient.
 pub const GRAD_WEIGHT_CHUNK: usize = 1024;
 /// Side of the (i, j) tile one invocation of the filter gradient accumulates (BLOCK).
@@ -92,7 +94,7 @@ struct ChunkSumPush {
 }
 
 fn pixel_grid(dims: &FilterDims, channels: usize) -> [u32; 3] {
-    let groups = dims.hw().div_ceil(super::ELEMENTWISE_WORKGROUP as usize);
+    let groups = dims.hw().div_ceil(super::ELEMENTWISE_WORKGROUP as usize * PIX);
     [groups as u32, channels.div_ceil(ROWS) as u32, dims.n as u32]
 }
 
@@ -321,6 +323,22 @@ pub(crate) fn check_backward(cx: &mut CheckCx<'_>, shape: &[usize]) -> Result<Co
     Ok(cx.compare(&got, &want, Some(&scale), Tolerance::NORMALISED_SUM))
 }
 
+/// The filter gradient is a reduction over pixels: two runs must agree bit for bit.
+pub(crate) fn check_backward_repeatable(cx: &mut CheckCx<'_>, shape: &[usize]) -> Result<Comparison> {
+    let data = CheckData::new(cx, shape)?;
+    let dy_data = cx.uniform(data.f.len());
+    let [f, x, w] = data.tensors(cx.ctx)?;
+    let dy = cx.ctx.tensor_from_f32(f.dims(), &dy_data)?;
+    let mut runs = Vec::new();
+    for _ in 0..2 {
+        let mut rec = cx.ctx.recorder()?;
+        let grads = backward(&mut rec, &f, &x, &w, &dy)?;
+        rec.submit()?;
+        runs.push(grads.dw.download_f32()?);
+    }
+    Ok(cx.compare(&runs[1], &check::to_f64(&runs[0]), None, Tolerance::EXACT))
+}
+
 /// Golden op `dynamic_filter` (f [N,D,H,W], x [N,4,H,W], w [N,D,D+4] → y; dy → df, dx, dw).
 pub(crate) fn golden(ctx: &crate::vk::Context, case: &golden::GoldenCase) -> Result<golden::GoldenResult> {
     let upload = |name: &str| -> Result<Tensor> {
@@ -349,7 +367,8 @@ pub(crate) fn golden(ctx: &crate::vk::Context, case: &golden::GoldenCase) -> Res
     Ok(result)
 }
 
-/// [N, D, H, W]: one channel, D = 3, one pixel, a chunk boundary (37×41 > 1024 pixels,
+/// [N, D, H, W]: one channel, D = 3, one pixel, D = 32 on 2×3 (small enough for
+/// central differences), a chunk boundary (37×41 > 1024 pixels,
 /// D = 5), D = 32 at 7×13, and the network's: 4 locations × 12 ordered pairs = 48 pairs
 /// of D = 32 at the scales S1..E. At S0 (96×288) 48 pairs are 170 MB per tensor, over
 /// lavapipe's 128 MiB storage-buffer range (the op returns `TooLargeForBinding`), so
@@ -358,6 +377,7 @@ const SHAPES: &[&[usize]] = &[
     &[1, 1, 7, 13],
     &[2, 3, 5, 9],
     &[1, 3, 1, 1],
+    &[1, 32, 2, 3],
     &[2, 5, 37, 41],
     &[3, 32, 7, 13],
     &[12, 32, 96, 288],
@@ -370,6 +390,7 @@ const SHAPES: &[&[usize]] = &[
 pub(crate) static CHECKS: &[Check] = &[
     Check { name: "dynamic_filter", shapes: SHAPES, run: check_forward },
     Check { name: "dynamic_filter_backward", shapes: SHAPES, run: check_backward },
+    Check { name: "dynamic_filter_backward[repeat]", shapes: &[&[2, 5, 37, 41], &[48, 32, 24, 72]], run: check_backward_repeatable },
 ];
 
 /// S0 of the paper preset for one location (12 ordered pairs, D = 32, 96×288: the

@@ -452,6 +452,24 @@ fn check_backward(cx: &mut CheckCx<'_>, dims: &[usize], loss: Loss, inputs: Inpu
     Ok(cx.compare(&grad.download_f32()?, &want, None, Tolerance::LOSS))
 }
 
+/// The losses are reductions: two runs of forward and backward must agree bit for bit.
+fn check_repeatable(cx: &mut CheckCx<'_>, dims: &[usize], loss: Loss) -> Result<Comparison> {
+    let case = Case::new(cx, loss, Inputs::Random, dims)?;
+    let dloss = cx.ctx.tensor_from_f32(&[1], &cx.uniform(1))?;
+    let mut runs = Vec::new();
+    for _ in 0..2 {
+        let mut rec = cx.ctx.recorder()?;
+        let out = case.forward(&mut rec)?;
+        let grad = case.backward(&mut rec, &out, &dloss)?;
+        rec.submit()?;
+        let mut values = out.loss.download_f32()?;
+        values.extend(out.stats.download_f32()?.iter().skip(usize::from(loss != Loss::Berhu)));
+        values.extend(grad.download_f32()?);
+        runs.push(values);
+    }
+    Ok(cx.compare(&runs[1], &check::to_f64(&runs[0]), None, Tolerance::EXACT))
+}
+
 /// [N, C, H, W]: one pixel (no interior pixel for the Sobel loss), 7×13, odd planes,
 /// several channels, and the network's 16 maps (4 locations × 4 views) at 96×288.
 const SHAPES: &[&[usize]] = &[&[1, 1, 1, 1], &[1, 1, 7, 13], &[2, 1, 5, 9], &[3, 2, 4, 3], &[16, 1, 96, 288]];
@@ -462,9 +480,13 @@ macro_rules! loss_checks {
     ($($name:literal, $shapes:expr, $loss:ident, $inputs:ident, $run:ident;)*) => {
         pub(crate) static CHECKS: &[Check] = &[
             $(Check { name: $name, shapes: $shapes, run: |cx, dims| $run(cx, dims, Loss::$loss, Inputs::$inputs) },)*
+            Check { name: "berhu[repeat]", shapes: REAL_SHAPE, run: |cx, dims| check_repeatable(cx, dims, Loss::Berhu) },
+            Check { name: "gradient_loss[repeat]", shapes: REAL_SHAPE, run: |cx, dims| check_repeatable(cx, dims, Loss::Gradient) },
+            Check { name: "masked_mean[repeat]", shapes: REAL_SHAPE, run: |cx, dims| check_repeatable(cx, dims, Loss::Mean) },
         ];
     };
 }
+const REAL_SHAPE: &[&[usize]] = &[&[16, 1, 96, 288]];
 
 loss_checks! {
     "berhu", SHAPES, Berhu, Random, check_forward;
