@@ -39,6 +39,15 @@ pub struct LossOutput {
     pub stats: Tensor,
 }
 
+/// A prediction Δ*, its target Δ and the mask of the pixels that count (V), for
+/// [`berhu`] and [`gradient_loss`]: `pred`, `target` f32 and `mask` u32, one shape.
+#[derive(Clone, Copy, Debug)]
+pub struct Masked<'a> {
+    pub pred: &'a Tensor,
+    pub target: &'a Tensor,
+    pub mask: &'a Tensor,
+}
+
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 struct PlanePush {
@@ -88,6 +97,15 @@ fn expect_scalars(op: &str, stats: &Tensor, dloss: &Tensor) -> Result<()> {
     Ok(())
 }
 
+/// The checks of a backward of `pred` against `target` over `mask`: inputs, the
+/// forward's stats, `dloss`, and `dpred` shaped like `pred`.
+fn expect_backward(op: &str, inputs: Masked<'_>, forward: &LossOutput, dloss: &Tensor, dpred: &Tensor) -> Result<()> {
+    let Masked { pred, target, mask } = inputs;
+    expect_inputs(op, pred, Some(target), mask)?;
+    expect_scalars(op, &forward.stats, dloss)?;
+    pred.expect_same(&format!("{op} (dpred)"), dpred)
+}
+
 /// Records the first pass (`kernel` of loss_partial) over `n` elements; returns the
 /// partial results and their number.
 fn partial_pass(rec: &mut Recorder<'_>, kernel: KernelId, inputs: &[&Tensor], push: PlanePush) -> Result<(Tensor, u32)> {
@@ -115,7 +133,8 @@ fn element_push(t: &Tensor) -> PlanePush {
 }
 
 /// Records the berHu loss of `pred − target` over `mask`.
-pub fn berhu(rec: &mut Recorder<'_>, pred: &Tensor, target: &Tensor, mask: &Tensor) -> Result<LossOutput> {
+pub fn berhu(rec: &mut Recorder<'_>, inputs: Masked<'_>) -> Result<LossOutput> {
+    let Masked { pred, target, mask } = inputs;
     expect_inputs("berhu", pred, Some(target), mask)?;
     let out = new_output(rec)?;
     let push = element_push(pred);
@@ -128,32 +147,23 @@ pub fn berhu(rec: &mut Recorder<'_>, pred: &Tensor, target: &Tensor, mask: &Tens
 }
 
 /// Records `dpred` of the berHu loss from the forward's `stats` and the upstream `dloss [1]`.
-pub fn berhu_backward_into(
-    rec: &mut Recorder<'_>,
-    pred: &Tensor,
-    target: &Tensor,
-    mask: &Tensor,
-    forward: &LossOutput,
-    dloss: &Tensor,
-    dpred: &Tensor,
-) -> Result<()> {
-    let op = "berhu_backward";
-    expect_inputs(op, pred, Some(target), mask)?;
-    expect_scalars(op, &forward.stats, dloss)?;
-    pred.expect_same(&format!("{op} (dpred)"), dpred)?;
+pub fn berhu_backward_into(rec: &mut Recorder<'_>, inputs: Masked<'_>, forward: &LossOutput, dloss: &Tensor, dpred: &Tensor) -> Result<()> {
+    expect_backward("berhu_backward", inputs, forward, dloss, dpred)?;
+    let Masked { pred, target, mask } = inputs;
     let n = super::count(pred);
     super::elementwise(rec, ids::LOSS_BACKWARD_BERHU, &[pred, target, mask, &forward.stats, dloss, dpred], bytemuck::bytes_of(&n), n)
 }
 
-pub fn berhu_backward(rec: &mut Recorder<'_>, pred: &Tensor, target: &Tensor, mask: &Tensor, forward: &LossOutput, dloss: &Tensor) -> Result<Tensor> {
-    let dpred = rec.tensor(pred.dims(), DType::F32)?;
-    berhu_backward_into(rec, pred, target, mask, forward, dloss, &dpred)?;
+pub fn berhu_backward(rec: &mut Recorder<'_>, inputs: Masked<'_>, forward: &LossOutput, dloss: &Tensor) -> Result<Tensor> {
+    let dpred = rec.tensor(inputs.pred.dims(), DType::F32)?;
+    berhu_backward_into(rec, inputs, forward, dloss, &dpred)?;
     Ok(dpred)
 }
 
 /// Records the Sobel gradient loss of `pred` against `target` (`[N, C, H, W]`, each
 /// H×W plane on its own) over the eroded `mask`.
-pub fn gradient_loss(rec: &mut Recorder<'_>, pred: &Tensor, target: &Tensor, mask: &Tensor) -> Result<LossOutput> {
+pub fn gradient_loss(rec: &mut Recorder<'_>, inputs: Masked<'_>) -> Result<LossOutput> {
+    let Masked { pred, target, mask } = inputs;
     let op = "gradient_loss";
     expect_inputs(op, pred, Some(target), mask)?;
     let (h, w) = planes(op, pred)?;
@@ -164,19 +174,10 @@ pub fn gradient_loss(rec: &mut Recorder<'_>, pred: &Tensor, target: &Tensor, mas
 }
 
 /// Records `dpred` of the gradient loss from the forward's `stats` and `dloss [1]`.
-pub fn gradient_loss_backward_into(
-    rec: &mut Recorder<'_>,
-    pred: &Tensor,
-    target: &Tensor,
-    mask: &Tensor,
-    forward: &LossOutput,
-    dloss: &Tensor,
-    dpred: &Tensor,
-) -> Result<()> {
+pub fn gradient_loss_backward_into(rec: &mut Recorder<'_>, inputs: Masked<'_>, forward: &LossOutput, dloss: &Tensor, dpred: &Tensor) -> Result<()> {
     let op = "gradient_loss_backward";
-    expect_inputs(op, pred, Some(target), mask)?;
-    expect_scalars(op, &forward.stats, dloss)?;
-    pred.expect_same(&format!("{op} (dpred)"), dpred)?;
+    expect_backward(op, inputs, forward, dloss, dpred)?;
+    let Masked { pred, target, mask } = inputs;
     let (h, w) = planes(op, pred)?;
     let push = PlanePush { n: super::count(pred), h, w };
     let signs = rec.tensor(&[pred.numel(), 2], DType::F32)?;
@@ -184,9 +185,9 @@ pub fn gradient_loss_backward_into(
     super::elementwise(rec, ids::SOBEL_LOSS_BACKWARD_GATHER, &[&signs, &forward.stats, dloss, dpred], bytemuck::bytes_of(&push), push.n)
 }
 
-pub fn gradient_loss_backward(rec: &mut Recorder<'_>, pred: &Tensor, target: &Tensor, mask: &Tensor, forward: &LossOutput, dloss: &Tensor) -> Result<Tensor> {
-    let dpred = rec.tensor(pred.dims(), DType::F32)?;
-    gradient_loss_backward_into(rec, pred, target, mask, forward, dloss, &dpred)?;
+pub fn gradient_loss_backward(rec: &mut Recorder<'_>, inputs: Masked<'_>, forward: &LossOutput, dloss: &Tensor) -> Result<Tensor> {
+    let dpred = rec.tensor(inputs.pred.dims(), DType::F32)?;
+    gradient_loss_backward_into(rec, inputs, forward, dloss, &dpred)?;
     Ok(dpred)
 }
 
@@ -405,21 +406,24 @@ impl Case {
         berhu_threshold_reference(&self.pred, &self.target, &self.mask)
     }
 
-    fn forward(&self, rec: &mut Recorder<'_>) -> Result<LossOutput> {
+    fn inputs(&self) -> Masked<'_> {
         let [pred, target, mask] = &self.tensors;
+        Masked { pred, target, mask }
+    }
+
+    fn forward(&self, rec: &mut Recorder<'_>) -> Result<LossOutput> {
         match self.loss {
-            Loss::Berhu => berhu(rec, pred, target, mask),
-            Loss::Gradient => gradient_loss(rec, pred, target, mask),
-            Loss::Mean => masked_mean(rec, pred, mask),
+            Loss::Berhu => berhu(rec, self.inputs()),
+            Loss::Gradient => gradient_loss(rec, self.inputs()),
+            Loss::Mean => masked_mean(rec, self.inputs().pred, self.inputs().mask),
         }
     }
 
     fn backward(&self, rec: &mut Recorder<'_>, forward: &LossOutput, dloss: &Tensor) -> Result<Tensor> {
-        let [pred, target, mask] = &self.tensors;
         match self.loss {
-            Loss::Berhu => berhu_backward(rec, pred, target, mask, forward, dloss),
-            Loss::Gradient => gradient_loss_backward(rec, pred, target, mask, forward, dloss),
-            Loss::Mean => masked_mean_backward(rec, mask, forward, dloss),
+            Loss::Berhu => berhu_backward(rec, self.inputs(), forward, dloss),
+            Loss::Gradient => gradient_loss_backward(rec, self.inputs(), forward, dloss),
+            Loss::Mean => masked_mean_backward(rec, self.inputs().mask, forward, dloss),
         }
     }
 }
@@ -525,9 +529,10 @@ fn bench_case(ctx: &crate::vk::Context, loss: Loss, backward_pass: bool) -> Resu
     let dloss = ctx.tensor_from_f32(&[1], &[1.0])?;
     let grad = ctx.tensor(&dims, DType::F32)?;
     let mut rec = ctx.recorder()?;
+    let inputs = Masked { pred: &pred, target: &target, mask: &mask };
     let forward = match loss {
-        Loss::Berhu => berhu(&mut rec, &pred, &target, &mask)?,
-        Loss::Gradient => gradient_loss(&mut rec, &pred, &target, &mask)?,
+        Loss::Berhu => berhu(&mut rec, inputs)?,
+        Loss::Gradient => gradient_loss(&mut rec, inputs)?,
         Loss::Mean => masked_mean(&mut rec, &pred, &mask)?,
     };
     rec.submit()?;
@@ -540,13 +545,16 @@ fn bench_case(ctx: &crate::vk::Context, loss: Loss, backward_pass: bool) -> Resu
         (Loss::Mean, false) => 8,
         (Loss::Mean, true) => 8,
     };
-    let run: bench::RecordRun = Box::new(move |rec| match (loss, backward_pass) {
-        (Loss::Berhu, false) => berhu(rec, &pred, &target, &mask).map(|_| ()),
-        (Loss::Berhu, true) => berhu_backward_into(rec, &pred, &target, &mask, &forward, &dloss, &grad),
-        (Loss::Gradient, false) => gradient_loss(rec, &pred, &target, &mask).map(|_| ()),
-        (Loss::Gradient, true) => gradient_loss_backward_into(rec, &pred, &target, &mask, &forward, &dloss, &grad),
-        (Loss::Mean, false) => masked_mean(rec, &pred, &mask).map(|_| ()),
-        (Loss::Mean, true) => masked_mean_backward_into(rec, &mask, &forward, &dloss, &grad),
+    let run: bench::RecordRun = Box::new(move |rec| {
+        let inputs = Masked { pred: &pred, target: &target, mask: &mask };
+        match (loss, backward_pass) {
+            (Loss::Berhu, false) => berhu(rec, inputs).map(|_| ()),
+            (Loss::Berhu, true) => berhu_backward_into(rec, inputs, &forward, &dloss, &grad),
+            (Loss::Gradient, false) => gradient_loss(rec, inputs).map(|_| ()),
+            (Loss::Gradient, true) => gradient_loss_backward_into(rec, inputs, &forward, &dloss, &grad),
+            (Loss::Mean, false) => masked_mean(rec, &pred, &mask).map(|_| ()),
+            (Loss::Mean, true) => masked_mean_backward_into(rec, &mask, &forward, &dloss, &grad),
+        }
     });
     Ok((bench::Work::Bytes((per_element * n) as f64), run))
 }
