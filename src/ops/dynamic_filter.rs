@@ -113,6 +113,7 @@ pub fn forward(rec: &mut Recorder<'_>, f: &Tensor, x: &Tensor, w: &Tensor) -> Re
 }
 
 /// Gradients of the three inputs, shaped like them.
+#[derive(Debug)]
 pub struct FilterGrads {
     pub df: Tensor,
     pub dx: Tensor,

@@ -34,6 +34,7 @@ const PARTIAL_CHUNK: usize = 1024;
 /// What a loss's forward leaves on the device: the scalar `loss [1]`, and `stats [2]`
 /// for its backward: `[c, count]` (c, the berHu threshold, is only set by [`berhu`];
 /// count is the size of the pixel set, as f32).
+#[derive(Debug)]
 pub struct LossOutput {
     pub loss: Tensor,
     pub stats: Tensor,

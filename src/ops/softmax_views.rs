@@ -128,6 +128,7 @@ pub fn weighted_sum(rec: &mut Recorder<'_>, a: &Tensor, g: &Tensor, views: usize
 }
 
 /// Gradients of the weighted sum's inputs, shaped like them.
+#[derive(Debug)]
 pub struct WeightedSumGrads {
     pub da: Tensor,
     pub dg: Tensor,
@@ -221,13 +222,13 @@ pub fn weighted_sum_reference_backward(a: &[f64], g: &[f64], dout: &[f64], dims:
     let mut da = vec![0.0; a.len()];
     let mut da_scale = vec![0.0; a.len()];
     let mut dg = vec![0.0; g.len()];
-    for idx in 0..dims.out_len() {
+    for (idx, &d) in dout.iter().enumerate() {
         for v in 0..dims.views {
             let (ia, ig) = dims.at(v, idx);
-            let t = dout[idx] * g[ig];
+            let t = d * g[ig];
             da[ia] += t;
             da_scale[ia] += t.abs();
-            dg[ig] = a[ia] * dout[idx];
+            dg[ig] = a[ia] * d;
         }
     }
     (da, da_scale, dg)
