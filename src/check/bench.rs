@@ -32,6 +32,9 @@ static REGISTRY: &[&[OpBench]] = &[
     ops::linear::BENCHES,
     ops::normalize::BENCHES,
     ops::optim::BENCHES,
+    ops::dynamic_filter::BENCHES,
+    ops::softmax_views::BENCHES,
+    ops::losses::BENCHES,
 ];
 
 pub fn benches() -> impl Iterator<Item = &'static OpBench> {

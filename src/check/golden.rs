@@ -58,6 +58,8 @@ pub static GOLDEN_OPS: &[(&str, GoldenRunner)] = &[
     ("group_norm", ops::group_norm::golden),
     ("pixel_shuffle", ops::pixel_shuffle::golden),
     ("linear", ops::linear::golden),
+    ("dynamic_filter", ops::dynamic_filter::golden),
+    ("softmax_views", ops::softmax_views::golden),
 ];
 
 impl GoldenCase {

@@ -4,15 +4,18 @@
 pub mod binary;
 pub mod concat;
 pub mod copy;
+pub mod dynamic_filter;
 pub mod elu;
 pub mod fill;
 pub mod group_norm;
 pub mod linear;
+pub mod losses;
 pub mod normalize;
 pub mod optim;
 pub mod pixel_shuffle;
 pub mod reduce;
 pub mod scale;
+pub mod softmax_views;
 
 use crate::error::{mismatch, Result};
 use crate::kernels::KernelId;
