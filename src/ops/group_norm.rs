@@ -17,6 +17,7 @@
 //! proportional to).
 
 use crate::check::{self, bench, golden, Check, CheckCx, Comparison, Tolerance};
+use crate::autograd::{Backward, Tape, Var};
 use crate::error::{mismatch, Error, Result};
 use crate::kernels::ids;
 use crate::tensor::{DType, Tensor};
@@ -189,6 +190,26 @@ pub fn backward(
     };
     backward_into(rec, x, stats, gamma, dy, params, &grads)?;
     Ok(grads)
+}
+
+struct GroupNormBackward {
+    x: Tensor,
+    stats: Tensor,
+    gamma: Tensor,
+    params: GroupNormParams,
+}
+
+impl Backward for GroupNormBackward {
+    fn backward(&self, rec: &mut Recorder<'_>, dy: &Tensor, needs: &[bool]) -> Result<Vec<Option<Tensor>>> {
+        let g = backward(rec, &self.x, &self.stats, &self.gamma, dy, self.params)?;
+        Ok([g.dx, g.dgamma, g.dbeta].into_iter().zip(needs).map(|(t, &n)| n.then_some(t)).collect())
+    }
+}
+
+/// Group norm on the tape (inputs x, gamma, beta).
+pub fn group_norm_var(tape: &mut Tape, rec: &mut Recorder<'_>, x: &Var, gamma: &Var, beta: &Var, params: GroupNormParams) -> Result<Var> {
+    let (y, stats) = forward(rec, x.value(), gamma.value(), beta.value(), params)?;
+    Ok(tape.record(&[x, gamma, beta], y, || GroupNormBackward { x: x.value().clone(), stats, gamma: gamma.value().clone(), params }))
 }
 
 // ---------------------------------------------------------------- f64 reference

@@ -21,6 +21,7 @@
 //! (`loss_finish`); the max is exact anyway.
 
 use crate::check::{self, bench, Check, CheckCx, Comparison, Tolerance};
+use crate::autograd::{Backward, Tape, Var};
 use crate::error::{mismatch, Result};
 use crate::kernels::{ids, KernelId};
 use crate::tensor::{DType, Tensor};
@@ -159,6 +160,54 @@ pub fn berhu_backward(rec: &mut Recorder<'_>, inputs: Masked<'_>, forward: &Loss
     let dpred = rec.tensor(inputs.pred.dims(), DType::F32)?;
     berhu_backward_into(rec, inputs, forward, dloss, &dpred)?;
     Ok(dpred)
+}
+
+/// Which loss a [`LossBackward`] differentiates.
+#[derive(Clone, Copy)]
+enum LossKind {
+    Berhu,
+    Gradient,
+}
+
+/// Backward of a prediction-target loss on the tape: the upstream gradient is the
+/// device scalar d loss, so nothing comes back to the host.
+struct LossBackward {
+    kind: LossKind,
+    pred: Tensor,
+    target: Tensor,
+    mask: Tensor,
+    forward: LossOutput,
+}
+
+impl Backward for LossBackward {
+    fn backward(&self, rec: &mut Recorder<'_>, dloss: &Tensor, _needs: &[bool]) -> Result<Vec<Option<Tensor>>> {
+        let inputs = Masked { pred: &self.pred, target: &self.target, mask: &self.mask };
+        let dpred = match self.kind {
+            LossKind::Berhu => berhu_backward(rec, inputs, &self.forward, dloss)?,
+            LossKind::Gradient => gradient_loss_backward(rec, inputs, &self.forward, dloss)?,
+        };
+        Ok(vec![Some(dpred)])
+    }
+}
+
+fn loss_var(tape: &mut Tape, rec: &mut Recorder<'_>, kind: LossKind, pred: &Var, target: &Tensor, mask: &Tensor) -> Result<Var> {
+    let inputs = Masked { pred: pred.value(), target, mask };
+    let forward = match kind {
+        LossKind::Berhu => berhu(rec, inputs)?,
+        LossKind::Gradient => gradient_loss(rec, inputs)?,
+    };
+    let loss = forward.loss.clone();
+    Ok(tape.record(&[pred], loss, || LossBackward { kind, pred: pred.value().clone(), target: target.clone(), mask: mask.clone(), forward }))
+}
+
+/// The berHu loss of `pred − target` over `mask` on the tape (target and mask are data).
+pub fn berhu_var(tape: &mut Tape, rec: &mut Recorder<'_>, pred: &Var, target: &Tensor, mask: &Tensor) -> Result<Var> {
+    loss_var(tape, rec, LossKind::Berhu, pred, target, mask)
+}
+
+/// The Sobel gradient loss on the tape.
+pub fn gradient_loss_var(tape: &mut Tape, rec: &mut Recorder<'_>, pred: &Var, target: &Tensor, mask: &Tensor) -> Result<Var> {
+    loss_var(tape, rec, LossKind::Gradient, pred, target, mask)
 }
 
 /// Records the Sobel gradient loss of `pred` against `target` (`[N, C, H, W]`, each

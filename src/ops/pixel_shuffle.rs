@@ -4,6 +4,7 @@
 //! `dy`). Both are gathers, one invocation per output element: bit-exact.
 
 use crate::check::{self, bench, golden, Check, CheckCx, Comparison, Tolerance};
+use crate::autograd::{Backward, Tape, Var};
 use crate::error::{mismatch, Error, Result};
 use crate::kernels::ids;
 use crate::tensor::{DType, Tensor};
@@ -88,6 +89,22 @@ pub fn backward(rec: &mut Recorder<'_>, dy: &Tensor, r: usize) -> Result<Tensor>
 }
 
 /// The reference: `y` for `x` of shape `dims` (`[N, C·r², H, W]`).
+struct PixelShuffleBackward {
+    r: usize,
+}
+
+impl Backward for PixelShuffleBackward {
+    fn backward(&self, rec: &mut Recorder<'_>, dy: &Tensor, _needs: &[bool]) -> Result<Vec<Option<Tensor>>> {
+        Ok(vec![Some(backward(rec, dy, self.r)?)])
+    }
+}
+
+/// Pixel shuffle by `r` on the tape.
+pub fn pixel_shuffle_var(tape: &mut Tape, rec: &mut Recorder<'_>, x: &Var, r: usize) -> Result<Var> {
+    let y = forward(rec, x.value(), r)?;
+    Ok(tape.record(&[x], y, || PixelShuffleBackward { r }))
+}
+
 pub fn reference(x: &[f64], dims: &[usize], r: usize) -> Vec<f64> {
     let (c, h, w) = (dims[1] / (r * r), dims[2], dims[3]);
     let mut y = vec![0.0; x.len()];
