@@ -69,3 +69,10 @@ impl<T> VkContext<T> for std::result::Result<T, ash::vk::Result> {
 pub(crate) fn mismatch(op: &str, what: &str, expected: impl ToString, got: impl ToString) -> Error {
     Error::Mismatch { op: op.into(), what: what.into(), expected: expected.to_string(), got: got.to_string() }
 }
+
+impl Error {
+    /// An [`Error::File`] for `path` with `message` (what was wrong, and what was expected).
+    pub fn file(path: impl AsRef<std::path::Path>, message: impl std::fmt::Display) -> Error {
+        Error::File { path: path.as_ref().to_path_buf(), message: message.to_string() }
+    }
+}

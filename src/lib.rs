@@ -8,9 +8,13 @@
 
 pub mod autograd;
 pub mod check;
+pub mod data;
 pub mod error;
+pub mod files;
+pub mod geometry;
 pub mod kernels;
 pub mod ops;
+pub mod render;
 pub mod tensor;
 pub mod train;
 pub mod vk;

@@ -2,6 +2,7 @@
 
 use clap::{Parser, Subcommand};
 use mvrefine::vk::{self, Context};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser)]
@@ -15,6 +16,22 @@ struct Cli {
 enum Command {
     /// Lists every Vulkan device, the one chosen, and the limits and features the engine uses.
     Info,
+    /// Writes a synthetic street: DIR/hq.obj (high quality), DIR/lq.obj (degraded like a
+    /// stereo reconstruction), DIR/trajectory.kitti.txt and DIR/synth.json (docs/synth.md).
+    Synth {
+        /// Output folder (created if missing).
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// Seed of the layout and the degradation [default: 0, or the config's].
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Road length in metres [default: 60, or the config's].
+        #[arg(long, value_name = "METRES")]
+        length: Option<f64>,
+        /// TOML file overriding any scene or degradation parameter (docs/synth.md).
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
+    },
 }
 
 fn main() -> ExitCode {
@@ -22,6 +39,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Info => info(),
+        Command::Synth { out, seed, length, config } => synth(&out, seed, length, config.as_deref()),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -49,5 +67,28 @@ fn info() -> mvrefine::Result<()> {
     }
     println!("  validation layer           {}", if ctx.validation_enabled() { "on" } else { "off (MVREFINE_VALIDATE=1 turns it on)" });
     println!("  kernels built in           {}", mvrefine::kernels::KERNELS.len());
+    Ok(())
+}
+
+fn synth(out: &std::path::Path, seed: Option<u64>, length: Option<f64>, config: Option<&std::path::Path>) -> mvrefine::Result<()> {
+    use mvrefine::data::synth::{self, SynthConfig};
+    let mut cfg = match config {
+        Some(path) => SynthConfig::load(path)?,
+        None => SynthConfig::default(),
+    };
+    if let Some(seed) = seed {
+        cfg.seed = seed;
+    }
+    if let Some(length) = length {
+        cfg.length = length;
+    }
+    cfg.validate().map_err(mvrefine::Error::Invalid)?;
+    let started = std::time::Instant::now();
+    let w = synth::write(&cfg, out)?;
+    println!("synthetic street, {} m, seed {} ({:.1} s):", cfg.length, cfg.seed, started.elapsed().as_secs_f64());
+    println!("  high-quality mesh   {} ({} triangles)", w.hq.display(), w.hq_triangles);
+    println!("  low-quality mesh    {} ({} triangles)", w.lq.display(), w.lq_triangles);
+    println!("  trajectory (KITTI)  {} ({} poses, OpenCV camera frame)", w.trajectory.display(), w.poses);
+    println!("  parameters          {}", w.parameters.display());
     Ok(())
 }

@@ -10,7 +10,6 @@ use crate::error::{Error, Result};
 use safetensors::tensor::{Dtype, TensorView};
 use safetensors::SafeTensors;
 use std::collections::HashMap;
-use std::io::Write as _;
 use std::path::Path;
 
 pub const FORMAT: &str = "mvrefine-checkpoint-1";
@@ -49,24 +48,7 @@ pub fn save(path: &Path, params: &Parameters, step: u64, config: &serde_json::Va
     write_atomically(path, &bytes)
 }
 
-/// Writes to a temporary file beside `path`, syncs it, then renames it over `path`.
-pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = path.with_file_name(format!(
-        ".{}.tmp{}",
-        path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
-        std::process::id()
-    ));
-    let result = (|| -> std::io::Result<()> {
-        let mut file = std::fs::File::create(&tmp)?;
-        file.write_all(bytes)?;
-        file.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    result.map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        file_error(path, format!("cannot write: {e}"))
-    })
-}
+pub use crate::files::write_atomically;
 
 /// Loads `path` into `params` (values and moments), after checking that it holds
 /// exactly the tensors `params` needs, with the same shapes and dtype.

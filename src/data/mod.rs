@@ -1,0 +1,3 @@
+//! Data sets: synthetic scenes ([`synth`]).
+
+pub mod synth;
