@@ -1,4 +1,5 @@
-//! Datasets of views: EXR files, PNG previews.
+//! Data sets: synthetic scenes ([`synth`]), views as EXR files ([`exr_io`]), PNG previews.
 
 pub mod exr_io;
 pub mod preview;
+pub mod synth;
