@@ -23,7 +23,7 @@ pub struct OpBench {
     pub prepare: fn(&Context) -> Result<(Work, RecordRun)>,
 }
 
-static REGISTRY: &[&[OpBench]] = &[ops::elu::BENCHES, ops::reduce::BENCHES];
+static REGISTRY: &[&[OpBench]] = &[ops::elu::BENCHES, ops::reduce::BENCHES, ops::conv2d::BENCHES];
 
 pub fn benches() -> impl Iterator<Item = &'static OpBench> {
     REGISTRY.iter().flat_map(|module| module.iter())

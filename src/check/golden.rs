@@ -51,7 +51,7 @@ pub struct GoldenResult {
 pub type GoldenRunner = fn(&Context, &GoldenCase) -> Result<GoldenResult>;
 
 /// Every op that golden cases can name.
-pub static GOLDEN_OPS: &[(&str, GoldenRunner)] = &[("elu", ops::elu::golden)];
+pub static GOLDEN_OPS: &[(&str, GoldenRunner)] = &[("elu", ops::elu::golden), ("conv2d", ops::conv2d::golden)];
 
 impl GoldenCase {
     fn error(&self, message: impl std::fmt::Display) -> Error {

@@ -47,6 +47,7 @@ static REGISTRY: &[&[Check]] = &[
     ops::scale::CHECKS,
     ops::elu::CHECKS,
     ops::reduce::CHECKS,
+    ops::conv2d::CHECKS,
 ];
 
 /// All registered checks, in registry order.

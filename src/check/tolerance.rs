@@ -37,9 +37,15 @@ impl Tolerance {
         rel: 48.0 * U,
         why: "at most 48 levels of f32 additions for n < 2^32; scale = sum of |x|",
     };
+    pub const CONV: Tolerance = Tolerance {
+        name: "conv",
+        abs: 0.0,
+        rel: 1e-4,
+        why: "f32 sums of products (conv2d): scale = sum of |terms|; error ~ sqrt(L)·2^-24 for L terms, at most L·2^-24",
+    };
 
     pub const ALL: &'static [Tolerance] =
-        &[Tolerance::EXACT, Tolerance::ONE_ROUNDING, Tolerance::TWO_ROUNDINGS, Tolerance::EXP, Tolerance::SUM];
+        &[Tolerance::EXACT, Tolerance::ONE_ROUNDING, Tolerance::TWO_ROUNDINGS, Tolerance::EXP, Tolerance::SUM, Tolerance::CONV];
 
     /// Relative step and agreement of the central finite-difference checks of the
     /// analytic f64 backward (truncation error is O(h²)).

@@ -2,6 +2,7 @@
 //! f64 CPU reference, and the numeric check that kernel-test registers.
 
 pub mod binary;
+pub mod conv2d;
 pub mod copy;
 pub mod elu;
 pub mod fill;

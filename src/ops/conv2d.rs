@@ -1,0 +1,849 @@
+//! 2-D convolution, NCHW f32, with PyTorch's semantics: weight `[C_out, C_in/groups,
+//! kh, kw]`, optional bias `[C_out]`, stride, zero padding, dilation and groups
+//! (grouped and depthwise included),
+//! `y[b, o, oy, ox] = bias[o] + Σ_{ci, ky, kx} weight[o, ci, ky, kx] ·
+//! x[b, g·C_in/groups + ci, oy·stride − padding + ky·dilation, ox·stride − padding + kx·dilation]`
+//! with `g = o / (C_out/groups)`, and its backward as three gathers (input, weight,
+//! bias), deterministic and without atomics.
+
+use crate::check::{self, bench, golden, Check, CheckCx, Comparison, Tolerance};
+use crate::error::{mismatch, Error, Result};
+use crate::kernels::{ids, KernelId};
+use crate::tensor::{DType, Tensor};
+use crate::vk::Recorder;
+
+/// Output (or input) channels × pixels of a row that one invocation of the forward and
+/// grad-input kernels computes, and output channels per grad-weight workgroup
+/// (`CH_BLOCK`, `PX_BLOCK` in kernels/include/conv2d.glsl).
+const CH_BLOCK: usize = 4;
+const PX_BLOCK: usize = 4;
+
+/// Stride, zero padding (the same on all four sides), dilation and groups.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct Conv2dParams {
+    pub stride: usize,
+    pub padding: usize,
+    pub dilation: usize,
+    pub groups: usize,
+}
+
+impl Default for Conv2dParams {
+    fn default() -> Self {
+        Conv2dParams { stride: 1, padding: 0, dilation: 1, groups: 1 }
+    }
+}
+
+impl Conv2dParams {
+    /// The network's convention: padding = k/2 (same size at stride 1, exact halving at
+    /// stride 2 for odd k and even sides), no dilation, no groups.
+    pub fn same(kernel: usize, stride: usize) -> Conv2dParams {
+        Conv2dParams { stride, padding: kernel / 2, ..Conv2dParams::default() }
+    }
+}
+
+/// The validated geometry of a convolution.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Conv2dShape {
+    pub n: usize,
+    pub c_in: usize,
+    pub h: usize,
+    pub w: usize,
+    pub c_out: usize,
+    pub kh: usize,
+    pub kw: usize,
+    pub ho: usize,
+    pub wo: usize,
+    pub params: Conv2dParams,
+}
+
+/// Largest padded extent or dilated kernel the kernels' i32 index arithmetic allows.
+const MAX_EXTENT: usize = 1 << 30;
+
+fn dims4(op: &str, what: &str, dims: &[usize]) -> Result<[usize; 4]> {
+    dims.try_into().map_err(|_| mismatch(op, &format!("rank of {what}"), 4, format!("{} (shape {dims:?})", dims.len())))
+}
+
+impl Conv2dShape {
+    /// Validates the input shape `[N, C_in, H, W]`, the weight shape `[C_out,
+    /// C_in/groups, kh, kw]` and the params, and derives the output size.
+    pub fn new(op: &str, x: &[usize], weight: &[usize], params: Conv2dParams) -> Result<Conv2dShape> {
+        let [n, c_in, h, w] = dims4(op, "input x [N, C_in, H, W]", x)?;
+        let [c_out, cin_g, kh, kw] = dims4(op, "weight [C_out, C_in/groups, kh, kw]", weight)?;
+        let Conv2dParams { stride, padding, dilation, groups } = params;
+        for (name, v) in [("stride", stride), ("dilation", dilation), ("groups", groups)] {
+            if v == 0 || v >= MAX_EXTENT {
+                return Err(mismatch(op, name, format!("1..{MAX_EXTENT}"), v));
+            }
+        }
+        if c_in % groups != 0 {
+            return Err(mismatch(op, "groups", format!("a divisor of the input channels C_in = {c_in}"), groups));
+        }
+        if c_out % groups != 0 {
+            return Err(mismatch(op, "groups", format!("a divisor of the output channels C_out = {c_out} (weight dim 0)"), groups));
+        }
+        if cin_g != c_in / groups {
+            return Err(mismatch(
+                op,
+                "weight dim 1 (C_in/groups)",
+                format!("{} (C_in {c_in} / groups {groups})", c_in / groups),
+                format!("{cin_g} (weight shape {weight:?})"),
+            ));
+        }
+        if padding >= MAX_EXTENT || h + 2 * padding >= MAX_EXTENT || w + 2 * padding >= MAX_EXTENT {
+            return Err(mismatch(op, "padding", format!("padded sides below {MAX_EXTENT}"), padding));
+        }
+        let span = |k: usize| (k - 1).checked_mul(dilation).filter(|&s| s < MAX_EXTENT).map(|s| s + 1);
+        let (Some(span_h), Some(span_w)) = (span(kh), span(kw)) else {
+            return Err(mismatch(op, "dilated kernel size", format!("below {MAX_EXTENT}"), format!("{kh}x{kw} dilated by {dilation}")));
+        };
+        if span_h > h + 2 * padding || span_w > w + 2 * padding {
+            return Err(Error::Invalid(format!(
+                "{op}: the kernel {kh}x{kw} (dilation {dilation}, spanning {span_h}x{span_w}) is larger than the padded input \
+                 {}x{} (input {h}x{w}, padding {padding}): the output would be empty",
+                h + 2 * padding,
+                w + 2 * padding
+            )));
+        }
+        let ho = (h + 2 * padding - span_h) / stride + 1;
+        let wo = (w + 2 * padding - span_w) / stride + 1;
+        Ok(Conv2dShape { n, c_in, h, w, c_out, kh, kw, ho, wo, params })
+    }
+
+    pub fn x_dims(&self) -> [usize; 4] {
+        [self.n, self.c_in, self.h, self.w]
+    }
+
+    pub fn weight_dims(&self) -> [usize; 4] {
+        [self.c_out, self.cin_g(), self.kh, self.kw]
+    }
+
+    pub fn y_dims(&self) -> [usize; 4] {
+        [self.n, self.c_out, self.ho, self.wo]
+    }
+
+    pub fn cin_g(&self) -> usize {
+        self.c_in / self.params.groups
+    }
+
+    pub fn cout_g(&self) -> usize {
+        self.c_out / self.params.groups
+    }
+
+    /// Multiply-adds of the forward (also of each of grad-input and grad-weight).
+    pub fn macs(&self) -> f64 {
+        (self.n * self.c_out * self.ho * self.wo) as f64 * (self.cin_g() * self.kh * self.kw) as f64
+    }
+
+    fn push(&self) -> ConvPush {
+        let u = |v: usize| v as u32;
+        ConvPush {
+            n: u(self.n),
+            c_in: u(self.c_in),
+            h: u(self.h),
+            w: u(self.w),
+            c_out: u(self.c_out),
+            ho: u(self.ho),
+            wo: u(self.wo),
+            kh: u(self.kh),
+            kw: u(self.kw),
+            stride: u(self.params.stride),
+            padding: u(self.params.padding),
+            dilation: u(self.params.dilation),
+            cin_g: u(self.cin_g()),
+            cout_g: u(self.cout_g()),
+            groups: u(self.params.groups),
+            unused: 0,
+        }
+    }
+}
+
+/// Push constants of every conv2d kernel (`Push` in kernels/include/conv2d.glsl).
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct ConvPush {
+    n: u32,
+    c_in: u32,
+    h: u32,
+    w: u32,
+    c_out: u32,
+    ho: u32,
+    wo: u32,
+    kh: u32,
+    kw: u32,
+    stride: u32,
+    padding: u32,
+    dilation: u32,
+    cin_g: u32,
+    cout_g: u32,
+    groups: u32,
+    unused: u32,
+}
+
+fn expect_dims(op: &str, what: &str, t: &Tensor, want: &[usize]) -> Result<()> {
+    t.expect_dtype(op, DType::F32)?;
+    if t.dims() != want {
+        return Err(mismatch(op, &format!("shape of {what}"), format!("{want:?}"), format!("{:?}", t.dims())));
+    }
+    Ok(())
+}
+
+/// Records `kernel` with specialization constants `spec` over `workgroups` workgroups
+/// on a 2-D grid.
+fn launch(rec: &mut Recorder<'_>, kernel: KernelId, spec: &[u32], bindings: &[&Tensor], push: &ConvPush, workgroups: usize) -> Result<()> {
+    let grid = super::grid(rec, workgroups as u64)?;
+    rec.dispatch_specialized(kernel, spec, bindings, bytemuck::bytes_of(push), grid)
+}
+
+fn workgroups_for(kernel: KernelId, invocations: usize) -> usize {
+    invocations.div_ceil(kernel.info().workgroup_size[0] as usize)
+}
+
+/// `y = conv2d(x, weight) + bias` into `y` of shape `[N, C_out, ho, wo]`.
+pub fn forward_into(rec: &mut Recorder<'_>, x: &Tensor, weight: &Tensor, bias: Option<&Tensor>, params: Conv2dParams, y: &Tensor) -> Result<()> {
+    let op = "conv2d";
+    let s = Conv2dShape::new(op, x.dims(), weight.dims(), params)?;
+    x.expect_dtype(op, DType::F32)?;
+    weight.expect_dtype(op, DType::F32)?;
+    expect_dims(op, "output y", y, &s.y_dims())?;
+    let blocks = s.n * s.params.groups * s.cout_g().div_ceil(CH_BLOCK) * s.ho * s.wo.div_ceil(PX_BLOCK);
+    match bias {
+        Some(b) => {
+            expect_dims(op, "bias [C_out]", b, &[s.c_out])?;
+            launch(rec, ids::CONV2D_BIAS, &[], &[x, weight, y, b], &s.push(), workgroups_for(ids::CONV2D_BIAS, blocks))
+        }
+        None => launch(rec, ids::CONV2D_NOBIAS, &[], &[x, weight, y], &s.push(), workgroups_for(ids::CONV2D_NOBIAS, blocks)),
+    }
+}
+
+pub fn forward(rec: &mut Recorder<'_>, x: &Tensor, weight: &Tensor, bias: Option<&Tensor>, params: Conv2dParams) -> Result<Tensor> {
+    let s = Conv2dShape::new("conv2d", x.dims(), weight.dims(), params)?;
+    let y = rec.tensor(&s.y_dims(), DType::F32)?;
+    forward_into(rec, x, weight, bias, params, &y)?;
+    Ok(y)
+}
+
+/// `dx` (shape of the forward's input) from the upstream gradient `dy` and the weight.
+pub fn grad_input_into(rec: &mut Recorder<'_>, dy: &Tensor, weight: &Tensor, params: Conv2dParams, dx: &Tensor) -> Result<()> {
+    let op = "conv2d_grad_input";
+    let s = Conv2dShape::new(op, dx.dims(), weight.dims(), params)?;
+    dx.expect_dtype(op, DType::F32)?;
+    weight.expect_dtype(op, DType::F32)?;
+    expect_dims(op, "upstream gradient dy", dy, &s.y_dims())?;
+    let blocks = s.n * s.params.groups * s.cin_g().div_ceil(CH_BLOCK) * s.h * s.w.div_ceil(PX_BLOCK);
+    // The stride is a specialization constant of the kernel.
+    let spec = [s.params.stride as u32];
+    launch(rec, ids::CONV2D_GRAD_INPUT, &spec, &[dy, weight, dx], &s.push(), workgroups_for(ids::CONV2D_GRAD_INPUT, blocks))
+}
+
+/// As [`grad_input_into`]; `x_dims` is the forward's input shape (with stride 2 several
+/// input sizes give the same output size).
+pub fn grad_input(rec: &mut Recorder<'_>, dy: &Tensor, weight: &Tensor, params: Conv2dParams, x_dims: &[usize]) -> Result<Tensor> {
+    Conv2dShape::new("conv2d_grad_input", x_dims, weight.dims(), params)?;
+    let dx = rec.tensor(x_dims, DType::F32)?;
+    grad_input_into(rec, dy, weight, params, &dx)?;
+    Ok(dx)
+}
+
+/// `dweight` (shape of the weight) from the forward's input `x` and `dy`.
+pub fn grad_weight_into(rec: &mut Recorder<'_>, x: &Tensor, dy: &Tensor, params: Conv2dParams, dweight: &Tensor) -> Result<()> {
+    let op = "conv2d_grad_weight";
+    let s = Conv2dShape::new(op, x.dims(), dweight.dims(), params)?;
+    x.expect_dtype(op, DType::F32)?;
+    dweight.expect_dtype(op, DType::F32)?;
+    expect_dims(op, "upstream gradient dy", dy, &s.y_dims())?;
+    // A block per (block of output channels, input channel of the group, kernel row),
+    // `split` invocations per block; stride, kernel width and split are specialization
+    // constants.
+    let blocks = s.params.groups * s.cout_g().div_ceil(CH_BLOCK) * s.cin_g() * s.kh;
+    let split = grad_weight_split(s.n * s.ho * s.wo);
+    let per_workgroup = ids::CONV2D_GRAD_WEIGHT.info().workgroup_size[0] as usize / split;
+    let spec = [s.params.stride as u32, s.kw as u32, split as u32];
+    launch(rec, ids::CONV2D_GRAD_WEIGHT, &spec, &[x, dy, dweight], &s.push(), blocks.div_ceil(per_workgroup))
+}
+
+/// Invocations that share a block of the weight gradient, for `positions` = N·ho·wo
+/// terms per weight: a power of two, so that each adds at least
+/// [`GRAD_WEIGHT_POSITIONS`] positions, at most the workgroup size.
+fn grad_weight_split(positions: usize) -> usize {
+    let wg = ids::CONV2D_GRAD_WEIGHT.info().workgroup_size[0] as usize;
+    let mut split = 1;
+    while split < wg && positions / (2 * split) >= GRAD_WEIGHT_POSITIONS {
+        split *= 2;
+    }
+    split
+}
+
+/// Output positions that one invocation of the grad-weight kernel adds, at least.
+const GRAD_WEIGHT_POSITIONS: usize = 64;
+
+pub fn grad_weight(rec: &mut Recorder<'_>, x: &Tensor, dy: &Tensor, params: Conv2dParams, weight_dims: &[usize]) -> Result<Tensor> {
+    Conv2dShape::new("conv2d_grad_weight", x.dims(), weight_dims, params)?;
+    let dweight = rec.tensor(weight_dims, DType::F32)?;
+    grad_weight_into(rec, x, dy, params, &dweight)?;
+    Ok(dweight)
+}
+
+/// `dbias[o] = Σ_{b, y, x} dy[b, o, y, x]` into `dbias` of shape `[C_out]`.
+pub fn grad_bias_into(rec: &mut Recorder<'_>, dy: &Tensor, dbias: &Tensor) -> Result<()> {
+    let op = "conv2d_grad_bias";
+    let [n, c_out, ho, wo] = dims4(op, "upstream gradient dy [N, C_out, ho, wo]", dy.dims())?;
+    dy.expect_dtype(op, DType::F32)?;
+    expect_dims(op, "dbias [C_out]", dbias, &[c_out])?;
+    // The kernel reads n, c_out, ho and wo only; one workgroup per output channel.
+    let (n, c_out, ho, wo) = (n as u32, c_out as u32, ho as u32, wo as u32);
+    let push = ConvPush { n, c_out, ho, wo, ..bytemuck::Zeroable::zeroed() };
+    launch(rec, ids::CONV2D_GRAD_BIAS, &[], &[dy, dbias], &push, c_out as usize)
+}
+
+pub fn grad_bias(rec: &mut Recorder<'_>, dy: &Tensor) -> Result<Tensor> {
+    let [_, c_out, _, _] = dims4("conv2d_grad_bias", "upstream gradient dy [N, C_out, ho, wo]", dy.dims())?;
+    let dbias = rec.tensor(&[c_out], DType::F32)?;
+    grad_bias_into(rec, dy, &dbias)?;
+    Ok(dbias)
+}
+
+// ---------------------------------------------------------------------------------
+// f64 references. Each returns an element and the sum of the magnitudes of its terms
+// (the scale of the normalised error measure).
+
+/// The input coordinate that output coordinate `o` reads through tap `k`, if inside.
+fn input_coord(o: usize, k: usize, size: usize, p: &Conv2dParams) -> Option<usize> {
+    (o * p.stride + k * p.dilation).checked_sub(p.padding).filter(|&i| i < size)
+}
+
+/// The output coordinate that reads input coordinate `i` through tap `k`, if any.
+fn output_coord(i: usize, k: usize, size: usize, p: &Conv2dParams) -> Option<usize> {
+    let t = (i + p.padding).checked_sub(k * p.dilation)?;
+    (t % p.stride == 0 && t / p.stride < size).then_some(t / p.stride)
+}
+
+/// Splits a row-major index into four coordinates.
+fn unravel(mut i: usize, dims: [usize; 4]) -> [usize; 4] {
+    let mut out = [0; 4];
+    for d in (0..4).rev() {
+        out[d] = i % dims[d];
+        i /= dims[d];
+    }
+    out
+}
+
+fn at(dims: [usize; 4], c: [usize; 4]) -> usize {
+    ((c[0] * dims[1] + c[1]) * dims[2] + c[2]) * dims[3] + c[3]
+}
+
+/// Element `index` of the forward output, and Σ|terms| (bias included).
+pub fn reference_forward_at(s: &Conv2dShape, x: &[f64], weight: &[f64], bias: Option<&[f64]>, index: usize) -> (f64, f64) {
+    let [b, o, oy, ox] = unravel(index, s.y_dims());
+    let g = o / s.cout_g();
+    let (mut sum, mut mag) = bias.map_or((0.0, 0.0), |bias| (bias[o], bias[o].abs()));
+    for ci in 0..s.cin_g() {
+        for ky in 0..s.kh {
+            let Some(iy) = input_coord(oy, ky, s.h, &s.params) else { continue };
+            for kx in 0..s.kw {
+                let Some(ix) = input_coord(ox, kx, s.w, &s.params) else { continue };
+                let term = weight[at(s.weight_dims(), [o, ci, ky, kx])] * x[at(s.x_dims(), [b, g * s.cin_g() + ci, iy, ix])];
+                sum += term;
+                mag += term.abs();
+            }
+        }
+    }
+    (sum, mag)
+}
+
+/// Element `index` of the input gradient, and Σ|terms|.
+pub fn reference_grad_input_at(s: &Conv2dShape, dy: &[f64], weight: &[f64], index: usize) -> (f64, f64) {
+    let [b, c, iy, ix] = unravel(index, s.x_dims());
+    let (g, ci) = (c / s.cin_g(), c % s.cin_g());
+    let (mut sum, mut mag) = (0.0, 0.0);
+    for o in g * s.cout_g()..(g + 1) * s.cout_g() {
+        for ky in 0..s.kh {
+            let Some(oy) = output_coord(iy, ky, s.ho, &s.params) else { continue };
+            for kx in 0..s.kw {
+                let Some(ox) = output_coord(ix, kx, s.wo, &s.params) else { continue };
+                let term = weight[at(s.weight_dims(), [o, ci, ky, kx])] * dy[at(s.y_dims(), [b, o, oy, ox])];
+                sum += term;
+                mag += term.abs();
+            }
+        }
+    }
+    (sum, mag)
+}
+
+/// Element `index` of the weight gradient, and Σ|terms|.
+pub fn reference_grad_weight_at(s: &Conv2dShape, x: &[f64], dy: &[f64], index: usize) -> (f64, f64) {
+    let [o, ci, ky, kx] = unravel(index, s.weight_dims());
+    let c = o / s.cout_g() * s.cin_g() + ci;
+    let (mut sum, mut mag) = (0.0, 0.0);
+    for b in 0..s.n {
+        for oy in 0..s.ho {
+            let Some(iy) = input_coord(oy, ky, s.h, &s.params) else { continue };
+            for ox in 0..s.wo {
+                let Some(ix) = input_coord(ox, kx, s.w, &s.params) else { continue };
+                let term = dy[at(s.y_dims(), [b, o, oy, ox])] * x[at(s.x_dims(), [b, c, iy, ix])];
+                sum += term;
+                mag += term.abs();
+            }
+        }
+    }
+    (sum, mag)
+}
+
+/// Element `o` of the bias gradient, and Σ|terms|.
+pub fn reference_grad_bias_at(s: &Conv2dShape, dy: &[f64], o: usize) -> (f64, f64) {
+    let plane = s.ho * s.wo;
+    (0..s.n).flat_map(|b| dy[(b * s.c_out + o) * plane..][..plane].iter()).fold((0.0, 0.0), |(sum, mag), &v| (sum + v, mag + v.abs()))
+}
+
+/// The whole forward output.
+pub fn reference_forward(s: &Conv2dShape, x: &[f64], weight: &[f64], bias: Option<&[f64]>) -> Vec<f64> {
+    (0..s.y_dims().iter().product()).map(|i| reference_forward_at(s, x, weight, bias, i).0).collect()
+}
+
+pub fn reference_grad_input(s: &Conv2dShape, dy: &[f64], weight: &[f64]) -> Vec<f64> {
+    (0..s.x_dims().iter().product()).map(|i| reference_grad_input_at(s, dy, weight, i).0).collect()
+}
+
+pub fn reference_grad_weight(s: &Conv2dShape, x: &[f64], dy: &[f64]) -> Vec<f64> {
+    (0..s.weight_dims().iter().product()).map(|i| reference_grad_weight_at(s, x, dy, i).0).collect()
+}
+
+pub fn reference_grad_bias(s: &Conv2dShape, dy: &[f64]) -> Vec<f64> {
+    (0..s.c_out).map(|o| reference_grad_bias_at(s, dy, o).0).collect()
+}
+
+// ---------------------------------------------------------------------------------
+// Checks. A check's shape is `[N, C_in, H, W, C_out, k, stride, padding, dilation,
+// groups, bias (0/1)]` (square kernels).
+
+/// Odd shapes: one channel, 7×13 images, one view and two, groups 2, depthwise (and a
+/// channel multiplier of 2), stride 2, kernels 1/3/7, no padding, wide padding,
+/// dilation, a kernel wider than the image but not than the padded image, channel
+/// counts that are no multiple of the kernels' blocks; with and without bias.
+static SHAPES: &[&[usize]] = &[
+    &[1, 1, 7, 13, 1, 3, 1, 1, 1, 1, 0],
+    &[1, 1, 7, 13, 1, 7, 1, 3, 1, 1, 1],
+    &[1, 3, 7, 13, 5, 1, 1, 0, 1, 1, 1],
+    &[2, 4, 7, 13, 6, 3, 1, 1, 1, 2, 0],
+    &[1, 6, 7, 13, 6, 3, 1, 1, 1, 6, 1],
+    &[1, 4, 7, 13, 8, 3, 1, 1, 1, 4, 0],
+    &[1, 3, 7, 13, 5, 3, 2, 1, 1, 1, 1],
+    &[1, 6, 7, 13, 9, 1, 2, 0, 1, 3, 0],
+    &[2, 5, 13, 7, 9, 7, 2, 3, 1, 1, 0],
+    &[1, 4, 7, 13, 6, 3, 2, 1, 1, 2, 1],
+    &[1, 2, 7, 13, 3, 3, 1, 0, 1, 1, 0],
+    &[1, 2, 7, 13, 3, 3, 1, 4, 1, 1, 1],
+    &[1, 2, 7, 13, 3, 3, 1, 2, 2, 1, 1],
+    &[2, 5, 9, 11, 7, 3, 2, 2, 2, 1, 0],
+    &[1, 2, 3, 5, 3, 7, 1, 3, 1, 1, 1],
+];
+
+/// Every distinct conv of the `paper`, `small` and `tiny` presets (/work/shared/MODEL.md),
+/// one view, padding k/2, no dilation or groups; where several layers share a shape the
+/// comment names them all (bias = 1 where any of them has a bias). Derived from
+/// MODEL.md's tables: the encoder stages S0..S3 and E (Projection: its k×k/stride conv,
+/// its 3x3 and its 1x1/stride shortcut; Residual: 3x3), the decoder's UpProjections
+/// (3x3 Ci→4Co before the pixel shuffle, 3x3 Co→Co after it, 1x1 Ci→4Co shortcut),
+/// the output Residuals and the output conv3x3(→1, bias), and at each aggregated scale
+/// (S0..S3, E, with C channels) the attention scorer 3x3(2C→32), 1x1(32→32),
+/// 1x1(32→1) and the feature transform's P_in 1x1(C→32) and P_out 1x1(32→C), all with
+/// bias. The scorer's width 32 is not scaled by the preset (P_in's 32 is fixed by W's
+/// 32×36). `shapes_cover_the_presets` below re-derives this list from the tables.
+pub static PRESET_SHAPES: &[&[usize]] = &[
+    &[1, 8, 96, 288, 16, 7, 1, 3, 1, 1, 0], // paper: S0 Proj 7x7/s1
+    &[1, 16, 96, 288, 16, 3, 1, 1, 1, 1, 0], // paper: S0 Proj 3x3, S0 Residual 3x3
+    &[1, 8, 96, 288, 16, 1, 1, 0, 1, 1, 0], // paper: S0 Proj shortcut 1x1/s1
+    &[1, 16, 96, 288, 32, 3, 2, 1, 1, 1, 0], // paper: S1 Proj 3x3/s2
+    &[1, 32, 48, 144, 32, 3, 1, 1, 1, 1, 0], // paper: S1 Proj 3x3, S1 Residual 3x3
+    &[1, 16, 96, 288, 32, 1, 2, 0, 1, 1, 0], // paper: S1 Proj shortcut 1x1/s2
+    &[1, 32, 48, 144, 64, 3, 2, 1, 1, 1, 0], // paper: S2 Proj 3x3/s2
+    &[1, 64, 24, 72, 64, 3, 1, 1, 1, 1, 0], // paper: S2 Proj 3x3, S2 Residual 3x3
+    &[1, 32, 48, 144, 64, 1, 2, 0, 1, 1, 0], // paper: S2 Proj shortcut 1x1/s2
+    &[1, 64, 24, 72, 128, 3, 2, 1, 1, 1, 0], // paper: S3 Proj 3x3/s2
+    &[1, 128, 12, 36, 128, 3, 1, 1, 1, 1, 0], // paper: S3 Proj 3x3, S3 Residual 3x3
+    &[1, 64, 24, 72, 128, 1, 2, 0, 1, 1, 0], // paper: S3 Proj shortcut 1x1/s2
+    &[1, 128, 12, 36, 256, 3, 2, 1, 1, 1, 0], // paper: E Proj 3x3/s2
+    &[1, 256, 6, 18, 256, 3, 1, 1, 1, 1, 0], // paper: E Proj 3x3, E Residual 3x3
+    &[1, 128, 12, 36, 256, 1, 2, 0, 1, 1, 0], // paper: E Proj shortcut 1x1/s2
+    &[1, 256, 6, 18, 1024, 3, 1, 1, 1, 1, 0], // paper: U3 UpProj 3x3 pre-shuffle
+    &[1, 256, 12, 36, 256, 3, 1, 1, 1, 1, 0], // paper: U3 UpProj 3x3 post-shuffle
+    &[1, 256, 6, 18, 1024, 1, 1, 0, 1, 1, 0], // paper: U3 UpProj shortcut 1x1
+    &[1, 384, 12, 36, 512, 3, 1, 1, 1, 1, 0], // paper: U2 UpProj 3x3 pre-shuffle
+    &[1, 128, 24, 72, 128, 3, 1, 1, 1, 1, 0], // paper: U2 UpProj 3x3 post-shuffle
+    &[1, 384, 12, 36, 512, 1, 1, 0, 1, 1, 0], // paper: U2 UpProj shortcut 1x1
+    &[1, 192, 24, 72, 256, 3, 1, 1, 1, 1, 0], // paper: U1 UpProj 3x3 pre-shuffle
+    &[1, 64, 48, 144, 64, 3, 1, 1, 1, 1, 0], // paper: U1 UpProj 3x3 post-shuffle
+    &[1, 192, 24, 72, 256, 1, 1, 0, 1, 1, 0], // paper: U1 UpProj shortcut 1x1
+    &[1, 96, 48, 144, 128, 3, 1, 1, 1, 1, 0], // paper: U0 UpProj 3x3 pre-shuffle
+    &[1, 32, 96, 288, 32, 3, 1, 1, 1, 1, 1], // paper: U0 UpProj 3x3 post-shuffle, S0 scorer 3x3
+    &[1, 96, 48, 144, 128, 1, 1, 0, 1, 1, 0], // paper: U0 UpProj shortcut 1x1
+    &[1, 48, 96, 288, 48, 3, 1, 1, 1, 1, 0], // paper: out Residual 3x3
+    &[1, 48, 96, 288, 1, 3, 1, 1, 1, 1, 1], // paper: out 3x3
+    &[1, 32, 96, 288, 32, 1, 1, 0, 1, 1, 1], // paper: S0 scorer 1x1
+    &[1, 32, 96, 288, 1, 1, 1, 0, 1, 1, 1], // paper: S0 scorer 1x1->1
+    &[1, 16, 96, 288, 32, 1, 1, 0, 1, 1, 1], // paper: S0 FT P_in
+    &[1, 32, 96, 288, 16, 1, 1, 0, 1, 1, 1], // paper: S0 FT P_out
+    &[1, 64, 48, 144, 32, 3, 1, 1, 1, 1, 1], // paper: S1 scorer 3x3
+    &[1, 32, 48, 144, 32, 1, 1, 0, 1, 1, 1], // paper: S1 scorer 1x1, S1 FT P_in, S1 FT P_out; small: S0 scorer 1x1; tiny: S0 scorer 1x1
+    &[1, 32, 48, 144, 1, 1, 1, 0, 1, 1, 1], // paper: S1 scorer 1x1->1; small: S0 scorer 1x1->1; tiny: S0 scorer 1x1->1
+    &[1, 128, 24, 72, 32, 3, 1, 1, 1, 1, 1], // paper: S2 scorer 3x3
+    &[1, 32, 24, 72, 32, 1, 1, 0, 1, 1, 1], // paper: S2 scorer 1x1; small: S1 scorer 1x1; tiny: S1 scorer 1x1
+    &[1, 32, 24, 72, 1, 1, 1, 0, 1, 1, 1], // paper: S2 scorer 1x1->1; small: S1 scorer 1x1->1; tiny: S1 scorer 1x1->1
+    &[1, 64, 24, 72, 32, 1, 1, 0, 1, 1, 1], // paper: S2 FT P_in
+    &[1, 32, 24, 72, 64, 1, 1, 0, 1, 1, 1], // paper: S2 FT P_out
+    &[1, 256, 12, 36, 32, 3, 1, 1, 1, 1, 1], // paper: S3 scorer 3x3
+    &[1, 32, 12, 36, 32, 1, 1, 0, 1, 1, 1], // paper: S3 scorer 1x1; small: S2 scorer 1x1, S2 FT P_in, S2 FT P_out; tiny: S2 scorer 1x1
+    &[1, 32, 12, 36, 1, 1, 1, 0, 1, 1, 1], // paper: S3 scorer 1x1->1; small: S2 scorer 1x1->1; tiny: S2 scorer 1x1->1
+    &[1, 128, 12, 36, 32, 1, 1, 0, 1, 1, 1], // paper: S3 FT P_in
+    &[1, 32, 12, 36, 128, 1, 1, 0, 1, 1, 1], // paper: S3 FT P_out
+    &[1, 512, 6, 18, 32, 3, 1, 1, 1, 1, 1], // paper: E scorer 3x3
+    &[1, 32, 6, 18, 32, 1, 1, 0, 1, 1, 1], // paper: E scorer 1x1; small: S3 scorer 1x1; tiny: S3 scorer 1x1, S3 FT P_in, S3 FT P_out
+    &[1, 32, 6, 18, 1, 1, 1, 0, 1, 1, 1], // paper: E scorer 1x1->1; small: S3 scorer 1x1->1; tiny: S3 scorer 1x1->1
+    &[1, 256, 6, 18, 32, 1, 1, 0, 1, 1, 1], // paper: E FT P_in
+    &[1, 32, 6, 18, 256, 1, 1, 0, 1, 1, 1], // paper: E FT P_out
+    &[1, 8, 48, 144, 8, 7, 1, 3, 1, 1, 0], // small: S0 Proj 7x7/s1
+    &[1, 8, 48, 144, 8, 3, 1, 1, 1, 1, 0], // small: S0 Proj 3x3, S0 Residual 3x3; tiny: U0 UpProj 3x3 post-shuffle
+    &[1, 8, 48, 144, 8, 1, 1, 0, 1, 1, 0], // small: S0 Proj shortcut 1x1/s1
+    &[1, 8, 48, 144, 16, 3, 2, 1, 1, 1, 0], // small: S1 Proj 3x3/s2
+    &[1, 16, 24, 72, 16, 3, 1, 1, 1, 1, 0], // small: S1 Proj 3x3, S1 Residual 3x3; tiny: U1 UpProj 3x3 post-shuffle
+    &[1, 8, 48, 144, 16, 1, 2, 0, 1, 1, 0], // small: S1 Proj shortcut 1x1/s2
+    &[1, 16, 24, 72, 32, 3, 2, 1, 1, 1, 0], // small: S2 Proj 3x3/s2
+    &[1, 32, 12, 36, 32, 3, 1, 1, 1, 1, 1], // small: S2 Proj 3x3, S2 Residual 3x3; tiny: U2 UpProj 3x3 post-shuffle, S2 scorer 3x3
+    &[1, 16, 24, 72, 32, 1, 2, 0, 1, 1, 0], // small: S2 Proj shortcut 1x1/s2
+    &[1, 32, 12, 36, 64, 3, 2, 1, 1, 1, 0], // small: S3 Proj 3x3/s2
+    &[1, 64, 6, 18, 64, 3, 1, 1, 1, 1, 0], // small: S3 Proj 3x3, S3 Residual 3x3; tiny: U3 UpProj 3x3 post-shuffle
+    &[1, 32, 12, 36, 64, 1, 2, 0, 1, 1, 0], // small: S3 Proj shortcut 1x1/s2
+    &[1, 64, 6, 18, 128, 3, 2, 1, 1, 1, 0], // small: E Proj 3x3/s2
+    &[1, 128, 3, 9, 128, 3, 1, 1, 1, 1, 0], // small: E Proj 3x3, E Residual 3x3
+    &[1, 64, 6, 18, 128, 1, 2, 0, 1, 1, 0], // small: E Proj shortcut 1x1/s2
+    &[1, 128, 3, 9, 512, 3, 1, 1, 1, 1, 0], // small: U3 UpProj 3x3 pre-shuffle
+    &[1, 128, 6, 18, 128, 3, 1, 1, 1, 1, 0], // small: U3 UpProj 3x3 post-shuffle
+    &[1, 128, 3, 9, 512, 1, 1, 0, 1, 1, 0], // small: U3 UpProj shortcut 1x1
+    &[1, 192, 6, 18, 256, 3, 1, 1, 1, 1, 0], // small: U2 UpProj 3x3 pre-shuffle
+    &[1, 64, 12, 36, 64, 3, 1, 1, 1, 1, 0], // small: U2 UpProj 3x3 post-shuffle
+    &[1, 192, 6, 18, 256, 1, 1, 0, 1, 1, 0], // small: U2 UpProj shortcut 1x1
+    &[1, 96, 12, 36, 128, 3, 1, 1, 1, 1, 0], // small: U1 UpProj 3x3 pre-shuffle
+    &[1, 32, 24, 72, 32, 3, 1, 1, 1, 1, 1], // small: U1 UpProj 3x3 post-shuffle, S1 scorer 3x3
+    &[1, 96, 12, 36, 128, 1, 1, 0, 1, 1, 0], // small: U1 UpProj shortcut 1x1
+    &[1, 48, 24, 72, 64, 3, 1, 1, 1, 1, 0], // small: U0 UpProj 3x3 pre-shuffle
+    &[1, 16, 48, 144, 16, 3, 1, 1, 1, 1, 0], // small: U0 UpProj 3x3 post-shuffle
+    &[1, 48, 24, 72, 64, 1, 1, 0, 1, 1, 0], // small: U0 UpProj shortcut 1x1
+    &[1, 24, 48, 144, 24, 3, 1, 1, 1, 1, 0], // small: out Residual 3x3
+    &[1, 24, 48, 144, 1, 3, 1, 1, 1, 1, 1], // small: out 3x3
+    &[1, 16, 48, 144, 32, 3, 1, 1, 1, 1, 1], // small: S0 scorer 3x3
+    &[1, 8, 48, 144, 32, 1, 1, 0, 1, 1, 1], // small: S0 FT P_in
+    &[1, 32, 48, 144, 8, 1, 1, 0, 1, 1, 1], // small: S0 FT P_out
+    &[1, 16, 24, 72, 32, 1, 1, 0, 1, 1, 1], // small: S1 FT P_in
+    &[1, 32, 24, 72, 16, 1, 1, 0, 1, 1, 1], // small: S1 FT P_out
+    &[1, 64, 12, 36, 32, 3, 1, 1, 1, 1, 1], // small: S2 scorer 3x3
+    &[1, 128, 6, 18, 32, 3, 1, 1, 1, 1, 1], // small: S3 scorer 3x3
+    &[1, 64, 6, 18, 32, 1, 1, 0, 1, 1, 1], // small: S3 FT P_in
+    &[1, 32, 6, 18, 64, 1, 1, 0, 1, 1, 1], // small: S3 FT P_out
+    &[1, 256, 3, 9, 32, 3, 1, 1, 1, 1, 1], // small: E scorer 3x3
+    &[1, 32, 3, 9, 32, 1, 1, 0, 1, 1, 1], // small: E scorer 1x1; tiny: E scorer 1x1
+    &[1, 32, 3, 9, 1, 1, 1, 0, 1, 1, 1], // small: E scorer 1x1->1; tiny: E scorer 1x1->1
+    &[1, 128, 3, 9, 32, 1, 1, 0, 1, 1, 1], // small: E FT P_in
+    &[1, 32, 3, 9, 128, 1, 1, 0, 1, 1, 1], // small: E FT P_out
+    &[1, 8, 48, 144, 4, 7, 1, 3, 1, 1, 0], // tiny: S0 Proj 7x7/s1
+    &[1, 4, 48, 144, 4, 3, 1, 1, 1, 1, 0], // tiny: S0 Proj 3x3, S0 Residual 3x3
+    &[1, 8, 48, 144, 4, 1, 1, 0, 1, 1, 0], // tiny: S0 Proj shortcut 1x1/s1
+    &[1, 4, 48, 144, 8, 3, 2, 1, 1, 1, 0], // tiny: S1 Proj 3x3/s2
+    &[1, 8, 24, 72, 8, 3, 1, 1, 1, 1, 0], // tiny: S1 Proj 3x3, S1 Residual 3x3
+    &[1, 4, 48, 144, 8, 1, 2, 0, 1, 1, 0], // tiny: S1 Proj shortcut 1x1/s2
+    &[1, 8, 24, 72, 16, 3, 2, 1, 1, 1, 0], // tiny: S2 Proj 3x3/s2
+    &[1, 16, 12, 36, 16, 3, 1, 1, 1, 1, 0], // tiny: S2 Proj 3x3, S2 Residual 3x3
+    &[1, 8, 24, 72, 16, 1, 2, 0, 1, 1, 0], // tiny: S2 Proj shortcut 1x1/s2
+    &[1, 16, 12, 36, 32, 3, 2, 1, 1, 1, 0], // tiny: S3 Proj 3x3/s2
+    &[1, 32, 6, 18, 32, 3, 1, 1, 1, 1, 0], // tiny: S3 Proj 3x3, S3 Residual 3x3
+    &[1, 16, 12, 36, 32, 1, 2, 0, 1, 1, 0], // tiny: S3 Proj shortcut 1x1/s2
+    &[1, 32, 6, 18, 64, 3, 2, 1, 1, 1, 0], // tiny: E Proj 3x3/s2
+    &[1, 64, 3, 9, 64, 3, 1, 1, 1, 1, 0], // tiny: E Proj 3x3, E Residual 3x3
+    &[1, 32, 6, 18, 64, 1, 2, 0, 1, 1, 0], // tiny: E Proj shortcut 1x1/s2
+    &[1, 64, 3, 9, 256, 3, 1, 1, 1, 1, 0], // tiny: U3 UpProj 3x3 pre-shuffle
+    &[1, 64, 3, 9, 256, 1, 1, 0, 1, 1, 0], // tiny: U3 UpProj shortcut 1x1
+    &[1, 96, 6, 18, 128, 3, 1, 1, 1, 1, 0], // tiny: U2 UpProj 3x3 pre-shuffle
+    &[1, 96, 6, 18, 128, 1, 1, 0, 1, 1, 0], // tiny: U2 UpProj shortcut 1x1
+    &[1, 48, 12, 36, 64, 3, 1, 1, 1, 1, 0], // tiny: U1 UpProj 3x3 pre-shuffle
+    &[1, 48, 12, 36, 64, 1, 1, 0, 1, 1, 0], // tiny: U1 UpProj shortcut 1x1
+    &[1, 24, 24, 72, 32, 3, 1, 1, 1, 1, 0], // tiny: U0 UpProj 3x3 pre-shuffle
+    &[1, 24, 24, 72, 32, 1, 1, 0, 1, 1, 0], // tiny: U0 UpProj shortcut 1x1
+    &[1, 12, 48, 144, 12, 3, 1, 1, 1, 1, 0], // tiny: out Residual 3x3
+    &[1, 12, 48, 144, 1, 3, 1, 1, 1, 1, 1], // tiny: out 3x3
+    &[1, 8, 48, 144, 32, 3, 1, 1, 1, 1, 1], // tiny: S0 scorer 3x3
+    &[1, 4, 48, 144, 32, 1, 1, 0, 1, 1, 1], // tiny: S0 FT P_in
+    &[1, 32, 48, 144, 4, 1, 1, 0, 1, 1, 1], // tiny: S0 FT P_out
+    &[1, 16, 24, 72, 32, 3, 1, 1, 1, 1, 1], // tiny: S1 scorer 3x3
+    &[1, 8, 24, 72, 32, 1, 1, 0, 1, 1, 1], // tiny: S1 FT P_in
+    &[1, 32, 24, 72, 8, 1, 1, 0, 1, 1, 1], // tiny: S1 FT P_out
+    &[1, 16, 12, 36, 32, 1, 1, 0, 1, 1, 1], // tiny: S2 FT P_in
+    &[1, 32, 12, 36, 16, 1, 1, 0, 1, 1, 1], // tiny: S2 FT P_out
+    &[1, 64, 6, 18, 32, 3, 1, 1, 1, 1, 1], // tiny: S3 scorer 3x3
+    &[1, 128, 3, 9, 32, 3, 1, 1, 1, 1, 1], // tiny: E scorer 3x3
+    &[1, 64, 3, 9, 32, 1, 1, 0, 1, 1, 1], // tiny: E FT P_in
+    &[1, 32, 3, 9, 64, 1, 1, 0, 1, 1, 1], // tiny: E FT P_out
+];
+
+fn decode(spec: &[usize]) -> Result<(Conv2dShape, bool)> {
+    let &[n, c_in, h, w, c_out, k, stride, padding, dilation, groups, bias] = spec else {
+        return Err(Error::Invalid(format!("conv2d check: shape {spec:?} is not [N, C_in, H, W, C_out, k, stride, padding, dilation, groups, bias]")));
+    };
+    let params = Conv2dParams { stride, padding, dilation, groups };
+    Ok((Conv2dShape::new("conv2d check", &[n, c_in, h, w], &[c_out, c_in / groups.max(1), k, k], params)?, bias != 0))
+}
+
+/// A check's random inputs (all of them, in a fixed order, for every direction).
+struct Inputs {
+    x: Vec<f32>,
+    weight: Vec<f32>,
+    bias: Option<Vec<f32>>,
+    dy: Vec<f32>,
+}
+
+impl Inputs {
+    fn new(cx: &mut CheckCx<'_>, s: &Conv2dShape, bias: bool) -> Inputs {
+        let count = |d: [usize; 4]| d.iter().product::<usize>();
+        let x = cx.uniform(count(s.x_dims()));
+        let weight = cx.uniform(count(s.weight_dims()));
+        let bias = bias.then(|| cx.uniform(s.c_out));
+        let dy = cx.uniform(count(s.y_dims()));
+        Inputs { x, weight, bias, dy }
+    }
+}
+
+/// The reference computes a whole result where that costs at most
+/// [`REFERENCE_BUDGET`] multiply-adds; otherwise a fixed random sample of the elements,
+/// as many as the budget allows but from [`MIN_SAMPLE`] to [`MAX_SAMPLE`], to keep the
+/// registry fast.
+const REFERENCE_BUDGET: f64 = 4e6;
+const MIN_SAMPLE: usize = 200;
+const MAX_SAMPLE: usize = 2000;
+/// Finite differences of the references run where they cost at most this many
+/// multiply-adds (2 forwards per perturbed element): the small shapes.
+const FINITE_DIFFERENCE_BUDGET: f64 = 2e7;
+
+/// `cost`: multiply-adds of the reference per element.
+fn sample(len: usize, cost: f64) -> Vec<usize> {
+    use rand::SeedableRng;
+    if len as f64 * cost <= REFERENCE_BUDGET {
+        return (0..len).collect();
+    }
+    let count = ((REFERENCE_BUDGET / cost.max(1.0)) as usize).clamp(MIN_SAMPLE, MAX_SAMPLE).min(len);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(check::SEED ^ len as u64);
+    let mut indices = rand::seq::index::sample(&mut rng, len, count).into_vec();
+    indices.sort_unstable();
+    indices
+}
+
+/// Device result against the reference at [`sample`]d elements, on the normalised
+/// measure (scale = Σ|terms| of each element); `cost` as for [`sample`].
+fn compare_sampled(cx: &CheckCx<'_>, got: &[f32], cost: usize, reference: impl Fn(usize) -> (f64, f64)) -> Comparison {
+    let indices = sample(got.len(), cost as f64);
+    let (want, scale): (Vec<f64>, Vec<f64>) = indices.iter().map(|&i| reference(i)).unzip();
+    let got: Vec<f32> = indices.iter().map(|&i| got[i]).collect();
+    cx.compare(&got, &want, Some(&scale), Tolerance::CONV)
+}
+
+/// Checks an analytic reference gradient against central differences of
+/// `loss = Σ dy·y` as a function of `param` (where affordable).
+fn finite_difference(
+    op: &str,
+    s: &Conv2dShape,
+    dy: &[f64],
+    param: &[f64],
+    want: impl FnOnce() -> Vec<f64>,
+    forward: impl Fn(&[f64]) -> Vec<f64>,
+) -> Result<()> {
+    if 2.0 * param.len() as f64 * s.macs() > FINITE_DIFFERENCE_BUDGET {
+        return Ok(());
+    }
+    check::finite_difference(op, param, &want(), |p| forward(p).iter().zip(dy).map(|(y, d)| y * d).sum())
+}
+
+fn check_forward(cx: &mut CheckCx<'_>, spec: &[usize]) -> Result<Comparison> {
+    let (s, has_bias) = decode(spec)?;
+    let inp = Inputs::new(cx, &s, has_bias);
+    let x = cx.ctx.tensor_from_f32(&s.x_dims(), &inp.x)?;
+    let weight = cx.ctx.tensor_from_f32(&s.weight_dims(), &inp.weight)?;
+    let bias = inp.bias.as_ref().map(|b| cx.ctx.tensor_from_f32(&[s.c_out], b)).transpose()?;
+    let mut rec = cx.ctx.recorder()?;
+    let y = forward(&mut rec, &x, &weight, bias.as_ref(), s.params)?;
+    rec.submit()?;
+    let (x64, w64, b64) = (check::to_f64(&inp.x), check::to_f64(&inp.weight), inp.bias.as_deref().map(check::to_f64));
+    Ok(compare_sampled(cx, &y.download_f32()?, s.cin_g() * s.kh * s.kw, |i| reference_forward_at(&s, &x64, &w64, b64.as_deref(), i)))
+}
+
+fn check_grad_input(cx: &mut CheckCx<'_>, spec: &[usize]) -> Result<Comparison> {
+    let (s, has_bias) = decode(spec)?;
+    let inp = Inputs::new(cx, &s, has_bias);
+    let (x64, w64, dy64) = (check::to_f64(&inp.x), check::to_f64(&inp.weight), check::to_f64(&inp.dy));
+    let want = || reference_grad_input(&s, &dy64, &w64);
+    finite_difference("conv2d_grad_input", &s, &dy64, &x64, want, |x| reference_forward(&s, x, &w64, None))?;
+    let dy = cx.ctx.tensor_from_f32(&s.y_dims(), &inp.dy)?;
+    let weight = cx.ctx.tensor_from_f32(&s.weight_dims(), &inp.weight)?;
+    let mut rec = cx.ctx.recorder()?;
+    let dx = grad_input(&mut rec, &dy, &weight, s.params, &s.x_dims())?;
+    rec.submit()?;
+    Ok(compare_sampled(cx, &dx.download_f32()?, s.cout_g() * s.kh * s.kw, |i| reference_grad_input_at(&s, &dy64, &w64, i)))
+}
+
+fn check_grad_weight(cx: &mut CheckCx<'_>, spec: &[usize]) -> Result<Comparison> {
+    let (s, has_bias) = decode(spec)?;
+    let inp = Inputs::new(cx, &s, has_bias);
+    let (x64, w64, dy64) = (check::to_f64(&inp.x), check::to_f64(&inp.weight), check::to_f64(&inp.dy));
+    let want = || reference_grad_weight(&s, &x64, &dy64);
+    finite_difference("conv2d_grad_weight", &s, &dy64, &w64, want, |w| reference_forward(&s, &x64, w, None))?;
+    let x = cx.ctx.tensor_from_f32(&s.x_dims(), &inp.x)?;
+    let dy = cx.ctx.tensor_from_f32(&s.y_dims(), &inp.dy)?;
+    let mut rec = cx.ctx.recorder()?;
+    let dweight = grad_weight(&mut rec, &x, &dy, s.params, &s.weight_dims())?;
+    rec.submit()?;
+    Ok(compare_sampled(cx, &dweight.download_f32()?, s.n * s.ho * s.wo, |i| reference_grad_weight_at(&s, &x64, &dy64, i)))
+}
+
+/// The bias gradient depends on dy alone, so it is checked at every shape, with or
+/// without a bias in the forward.
+fn check_grad_bias(cx: &mut CheckCx<'_>, spec: &[usize]) -> Result<Comparison> {
+    let (s, has_bias) = decode(spec)?;
+    let inp = Inputs::new(cx, &s, has_bias);
+    let (x64, w64, dy64) = (check::to_f64(&inp.x), check::to_f64(&inp.weight), check::to_f64(&inp.dy));
+    let b64 = inp.bias.as_deref().map_or_else(|| vec![0.0; s.c_out], check::to_f64);
+    let want = || reference_grad_bias(&s, &dy64);
+    finite_difference("conv2d_grad_bias", &s, &dy64, &b64, want, |b| reference_forward(&s, &x64, &w64, Some(b)))?;
+    let dy = cx.ctx.tensor_from_f32(&s.y_dims(), &inp.dy)?;
+    let mut rec = cx.ctx.recorder()?;
+    let dbias = grad_bias(&mut rec, &dy)?;
+    rec.submit()?;
+    Ok(compare_sampled(cx, &dbias.download_f32()?, s.n * s.ho * s.wo, |o| reference_grad_bias_at(&s, &dy64, o)))
+}
+
+pub(crate) static CHECKS: &[Check] = &[
+    Check { name: "conv2d", shapes: SHAPES, run: check_forward },
+    Check { name: "conv2d_grad_input", shapes: SHAPES, run: check_grad_input },
+    Check { name: "conv2d_grad_weight", shapes: SHAPES, run: check_grad_weight },
+    Check { name: "conv2d_grad_bias", shapes: SHAPES, run: check_grad_bias },
+    Check { name: "conv2d[presets]", shapes: PRESET_SHAPES, run: check_forward },
+    Check { name: "conv2d_grad_input[presets]", shapes: PRESET_SHAPES, run: check_grad_input },
+    Check { name: "conv2d_grad_weight[presets]", shapes: PRESET_SHAPES, run: check_grad_weight },
+    Check { name: "conv2d_grad_bias[presets]", shapes: PRESET_SHAPES, run: check_grad_bias },
+];
+
+/// Golden op `conv2d` (params stride, padding, dilation, groups; inputs x, weight and
+/// optionally bias → y; dy → dx, dweight and, with a bias, dbias).
+pub(crate) fn golden(ctx: &crate::vk::Context, case: &golden::GoldenCase) -> Result<golden::GoldenResult> {
+    const PARAMS: [&str; 4] = ["stride", "padding", "dilation", "groups"];
+    if let Some(unknown) = case.params.keys().find(|k| !PARAMS.contains(&k.as_str())) {
+        return Err(Error::Invalid(format!("golden case {}: unknown param `{unknown}` of conv2d (known: {})", case.name, PARAMS.join(", "))));
+    }
+    let params = Conv2dParams {
+        stride: case.param_usize("stride", Some(1))?,
+        padding: case.param_usize("padding", Some(0))?,
+        dilation: case.param_usize("dilation", Some(1))?,
+        groups: case.param_usize("groups", Some(1))?,
+    };
+    let (x_dims, x_data) = case.input_f32("x")?;
+    let (w_dims, w_data) = case.input_f32("weight")?;
+    let s = Conv2dShape::new("conv2d", x_dims, w_dims, params)?;
+    let x = ctx.tensor_from_f32(x_dims, x_data)?;
+    let weight = ctx.tensor_from_f32(w_dims, w_data)?;
+    let bias = match case.inputs.contains_key("bias") {
+        true => {
+            let (b_dims, b_data) = case.input_f32("bias")?;
+            case.expect_dims("bias", b_dims, &[s.c_out])?;
+            Some(ctx.tensor_from_f32(b_dims, b_data)?)
+        }
+        false => None,
+    };
+    let dy = match case.upstream_f32("dy")? {
+        Some((dy_dims, dy_data)) => {
+            case.expect_dims("dy", dy_dims, &s.y_dims())?;
+            Some(ctx.tensor_from_f32(dy_dims, dy_data)?)
+        }
+        None => None,
+    };
+    let mut rec = ctx.recorder()?;
+    let y = forward(&mut rec, &x, &weight, bias.as_ref(), params)?;
+    let grads = match &dy {
+        Some(dy) => Some((
+            grad_input(&mut rec, dy, &weight, params, x_dims)?,
+            grad_weight(&mut rec, &x, dy, params, w_dims)?,
+            bias.as_ref().map(|_| grad_bias(&mut rec, dy)).transpose()?,
+        )),
+        None => None,
+    };
+    rec.submit()?;
+    let mut result = golden::GoldenResult::default();
+    result.outputs.insert("y".into(), golden::Array::f32(&s.y_dims(), y.download_f32()?));
+    if let Some((dx, dweight, dbias)) = grads {
+        result.grads.insert("dx".into(), golden::Array::f32(x_dims, dx.download_f32()?));
+        result.grads.insert("dweight".into(), golden::Array::f32(w_dims, dweight.download_f32()?));
+        if let Some(dbias) = dbias {
+            result.grads.insert("dbias".into(), golden::Array::f32(&[s.c_out], dbias.download_f32()?));
+        }
+    }
+    Ok(result)
+}
+
+// ---------------------------------------------------------------------------------
+// Benches: representative convs of the paper preset, batch of 4 views.
+
+/// `[N, C_in, H, W, C_out, k, stride]` (padding k/2).
+const BENCH_SHAPES: [[usize; 7]; 5] = [
+    [4, 8, 96, 288, 16, 7, 1],    // S0 Projection conv7x7
+    [4, 32, 48, 144, 32, 3, 1],   // S1 Residual conv3x3
+    [4, 256, 6, 18, 256, 3, 1],   // E Residual conv3x3
+    [4, 16, 96, 288, 32, 3, 2],   // S1 Projection conv3x3/s2
+    [4, 96, 48, 144, 128, 1, 1],  // U0 UpProjection shortcut conv1x1
+];
+
+#[derive(Clone, Copy)]
+enum Pass {
+    Forward,
+    GradInput,
+    GradWeight,
+    GradBias,
+}
+
+pub(crate) static BENCHES: &[bench::OpBench] = &[
+    bench::OpBench { name: "conv2d/7x7_8to16_4x96x288", prepare: |ctx| bench_case(ctx, 0, Pass::Forward) },
+    bench::OpBench { name: "conv2d/3x3_32to32_4x48x144", prepare: |ctx| bench_case(ctx, 1, Pass::Forward) },
+    bench::OpBench { name: "conv2d/3x3_256to256_4x6x18", prepare: |ctx| bench_case(ctx, 2, Pass::Forward) },
+    bench::OpBench { name: "conv2d/3x3s2_16to32_4x96x288", prepare: |ctx| bench_case(ctx, 3, Pass::Forward) },
+    bench::OpBench { name: "conv2d/1x1_96to128_4x48x144", prepare: |ctx| bench_case(ctx, 4, Pass::Forward) },
+    bench::OpBench { name: "conv2d_grad_input/7x7_8to16_4x96x288", prepare: |ctx| bench_case(ctx, 0, Pass::GradInput) },
+    bench::OpBench { name: "conv2d_grad_input/3x3_32to32_4x48x144", prepare: |ctx| bench_case(ctx, 1, Pass::GradInput) },
+    bench::OpBench { name: "conv2d_grad_input/3x3_256to256_4x6x18", prepare: |ctx| bench_case(ctx, 2, Pass::GradInput) },
+    bench::OpBench { name: "conv2d_grad_input/3x3s2_16to32_4x96x288", prepare: |ctx| bench_case(ctx, 3, Pass::GradInput) },
+    bench::OpBench { name: "conv2d_grad_input/1x1_96to128_4x48x144", prepare: |ctx| bench_case(ctx, 4, Pass::GradInput) },
+    bench::OpBench { name: "conv2d_grad_weight/7x7_8to16_4x96x288", prepare: |ctx| bench_case(ctx, 0, Pass::GradWeight) },
+    bench::OpBench { name: "conv2d_grad_weight/3x3_32to32_4x48x144", prepare: |ctx| bench_case(ctx, 1, Pass::GradWeight) },
+    bench::OpBench { name: "conv2d_grad_weight/3x3_256to256_4x6x18", prepare: |ctx| bench_case(ctx, 2, Pass::GradWeight) },
+    bench::OpBench { name: "conv2d_grad_weight/3x3s2_16to32_4x96x288", prepare: |ctx| bench_case(ctx, 3, Pass::GradWeight) },
+    bench::OpBench { name: "conv2d_grad_weight/1x1_96to128_4x48x144", prepare: |ctx| bench_case(ctx, 4, Pass::GradWeight) },
+    bench::OpBench { name: "conv2d_grad_bias/4x128x48x144", prepare: |ctx| bench_case(ctx, 4, Pass::GradBias) },
+];
+
+fn bench_case(ctx: &crate::vk::Context, shape: usize, pass: Pass) -> Result<(bench::Work, bench::RecordRun)> {
+    let [n, c_in, h, w, c_out, k, stride] = BENCH_SHAPES[shape];
+    let s = Conv2dShape::new("conv2d bench", &[n, c_in, h, w], &[c_out, c_in, k, k], Conv2dParams::same(k, stride))?;
+    let tensor = |dims: [usize; 4]| ctx.tensor_from_f32(&dims, &bench::inputs(dims.iter().product()));
+    let (x, weight, dy) = (tensor(s.x_dims())?, tensor(s.weight_dims())?, tensor(s.y_dims())?);
+    let flops = bench::Work::Flops(2.0 * s.macs());
+    let params = s.params;
+    Ok(match pass {
+        Pass::Forward => {
+            let y = ctx.tensor(&s.y_dims(), DType::F32)?;
+            (flops, Box::new(move |rec| forward_into(rec, &x, &weight, None, params, &y)))
+        }
+        Pass::GradInput => {
+            let dx = ctx.tensor(&s.x_dims(), DType::F32)?;
+            (flops, Box::new(move |rec| grad_input_into(rec, &dy, &weight, params, &dx)))
+        }
+        Pass::GradWeight => {
+            let dweight = ctx.tensor(&s.weight_dims(), DType::F32)?;
+            (flops, Box::new(move |rec| grad_weight_into(rec, &x, &dy, params, &dweight)))
+        }
+        Pass::GradBias => {
+            let dbias = ctx.tensor(&[s.c_out], DType::F32)?;
+            (bench::Work::Bytes(4.0 * dy.numel() as f64), Box::new(move |rec| grad_bias_into(rec, &dy, &dbias)))
+        }
+    })
+}
