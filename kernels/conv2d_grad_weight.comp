@@ -1,24 +1,27 @@
 #version 450
 // conv2d backward to the weight: dweight[o, ci, ky, kx] = Σ_{b, oy, ox} dy[b, o, oy, ox] ·
 // x[b, g·cin_g + ci, oy·STRIDE − padding + ky·dilation, ox·STRIDE − padding + kx·dilation].
-// A block of weights is CH_BLOCK output channels of a group × one kernel row (KW taps)
-// of one input channel ci. SPLIT invocations share a block: each adds every SPLIT-th
-// output position, then they reduce pairwise in shared memory. Deterministic, no
-// atomics; the rounding error grows like n/SPLIT + log2(SPLIT) for n = N·ho·wo.
+// A block of weights is OC_BLOCK output channels of a group × ROWS kernel rows (of KW
+// taps each) of one input channel ci. SPLIT invocations share a block: each adds every
+// SPLIT-th output position, then they reduce pairwise in shared memory. Deterministic,
+// no atomics; the rounding error grows like n/SPLIT + log2(SPLIT) for n = N·ho·wo.
 #include "conv2d.glsl"
+#define OC_BLOCK 4
 // Specialization constants: the stride and the kernel width (p.stride and p.kw hold the
-// same values), for constant divisions and a register block per kernel row, and the
-// invocations per block (a power of two, at most CONV_WG; the host picks it from n).
+// same values), for constant divisions and the register block, the kernel rows per
+// block (a divisor of kh) and the invocations per block (a power of two, at most
+// CONV_WG); the host picks the last two.
 layout(constant_id = 0) const uint STRIDE = 1;
 layout(constant_id = 1) const uint KW = 3;
-layout(constant_id = 2) const uint SPLIT = CONV_WG;
+layout(constant_id = 2) const uint ROWS = 1;
+layout(constant_id = 3) const uint SPLIT = CONV_WG;
 layout(local_size_x = CONV_WG) in;
 
 layout(set = 0, binding = 0) readonly buffer X { float x[]; };
 layout(set = 0, binding = 1) readonly buffer DY { float dy[]; };
 layout(set = 0, binding = 2) writeonly buffer DW { float dweight[]; };
 
-shared float partial[CH_BLOCK * KW][CONV_WG];
+shared float partial[OC_BLOCK * ROWS * KW][CONV_WG];
 
 void main() {
     uint lid = gl_LocalInvocationID.x;
@@ -26,42 +29,47 @@ void main() {
     // become OpSpecConstantOp, which the build's reflection does not evaluate.
     uint split = SPLIT;
     uint part = lid % split;
-    uint cblocks = div_up(p.cout_g, CH_BLOCK);
-    uint blocks = p.groups * cblocks * p.cin_g * p.kh;
+    uint cblocks = div_up(p.cout_g, OC_BLOCK);
+    uint rows = ROWS;
+    uint chunks = p.kh / rows;
+    uint blocks = p.groups * cblocks * p.cin_g * chunks;
     uint first = workgroup_index() * (CONV_WG / split);
     // Groups past the end (the 2-D grid rounds up) leave together: barrier() stays uniform.
     if (first >= blocks) return;
     uint i = first + lid / split;
     bool in_range = i < blocks;
     i = min(i, blocks - 1);
-    uint ky = i % p.kh; i /= p.kh;
+    uint ky0 = i % chunks * rows; i /= chunks;
     uint ci = i % p.cin_g; i /= p.cin_g;
     uint cb = i % cblocks;
     uint g = i / cblocks;
 
-    uint o0 = g * p.cout_g + cb * CH_BLOCK;
-    uint nc = min(uint(CH_BLOCK), p.cout_g - cb * CH_BLOCK);
+    uint o0 = g * p.cout_g + cb * OC_BLOCK;
+    uint nc = min(uint(OC_BLOCK), p.cout_g - cb * OC_BLOCK);
     uint cx = g * p.cin_g + ci;                          // input channel
     uint hw = p.ho * p.wo;
-    int iy_off = int(ky * p.dilation) - int(p.padding);
+    int iy_off = int(ky0 * p.dilation) - int(p.padding);
 
-    float acc[CH_BLOCK * KW];
-    for (uint j = 0; j < CH_BLOCK * KW; ++j) acc[j] = 0.0;
+    // acc[(c · ROWS + r) · KW + kx] is the weight (o0 + c, ci, ky0 + r, kx).
+    float acc[OC_BLOCK * ROWS * KW];
+    for (uint j = 0; j < OC_BLOCK * ROWS * KW; ++j) acc[j] = 0.0;
     // Output position (b, oy, ox) = part, part + split, ...: advanced without divisions.
     uint step_y = split / p.wo, step_x = split % p.wo;
     uint b = part / hw, oy = part % hw / p.wo, ox = part % p.wo;
     while (b < p.n) {
-        int iy = int(oy * STRIDE) + iy_off;
-        if (iy >= 0 && iy < int(p.h)) {
-            uint xrow = ((b * p.c_in + cx) * p.h + uint(iy)) * p.w;
-            uint d = ((b * p.c_out + o0) * p.ho + oy) * p.wo + ox;
-            float dv[CH_BLOCK];
-            for (uint c = 0; c < CH_BLOCK; ++c) dv[c] = c < nc ? dy[d + c * hw] : 0.0;
-            int ix0 = int(ox * STRIDE) - int(p.padding);
+        uint d = ((b * p.c_out + o0) * p.ho + oy) * p.wo + ox;
+        float dv[OC_BLOCK];
+        for (uint c = 0; c < OC_BLOCK; ++c) dv[c] = c < nc ? dy[d + c * hw] : 0.0;
+        int ix0 = int(ox * STRIDE) - int(p.padding);
+        uint xplane = (b * p.c_in + cx) * p.h;
+        for (uint r = 0; r < ROWS; ++r) {
+            int iy = int(oy * STRIDE) + iy_off + int(r * p.dilation);
+            if (iy < 0 || iy >= int(p.h)) continue;
+            uint xrow = (xplane + uint(iy)) * p.w;
             for (uint kx = 0; kx < KW; ++kx) {
                 int ix = ix0 + int(kx * p.dilation);
                 float xv = (ix >= 0 && ix < int(p.w)) ? x[xrow + uint(ix)] : 0.0;
-                for (uint c = 0; c < CH_BLOCK; ++c) acc[c * KW + kx] += dv[c] * xv;
+                for (uint c = 0; c < OC_BLOCK; ++c) acc[(c * ROWS + r) * KW + kx] += dv[c] * xv;
             }
         }
         ox += step_x;
@@ -70,17 +78,18 @@ void main() {
         while (oy >= p.ho) { oy -= p.ho; b += 1; }
     }
     if (split > 1) {
-        for (uint j = 0; j < CH_BLOCK * KW; ++j) partial[j][lid] = acc[j];
+        for (uint j = 0; j < OC_BLOCK * ROWS * KW; ++j) partial[j][lid] = acc[j];
         barrier();
         for (uint s = split / 2; s > 0; s /= 2) {
             if (part < s)
-                for (uint j = 0; j < CH_BLOCK * KW; ++j) partial[j][lid] += partial[j][lid + s];
+                for (uint j = 0; j < OC_BLOCK * ROWS * KW; ++j) partial[j][lid] += partial[j][lid + s];
             barrier();
         }
-        for (uint j = 0; j < CH_BLOCK * KW; ++j) acc[j] = partial[j][lid];
+        for (uint j = 0; j < OC_BLOCK * ROWS * KW; ++j) acc[j] = partial[j][lid];
     }
     if (in_range && part == 0)
         for (uint c = 0; c < nc; ++c)
-            for (uint kx = 0; kx < KW; ++kx)
-                dweight[(((o0 + c) * p.cin_g + ci) * p.kh + ky) * KW + kx] = acc[c * KW + kx];
+            for (uint r = 0; r < ROWS; ++r)
+                for (uint kx = 0; kx < KW; ++kx)
+                    dweight[(((o0 + c) * p.cin_g + ci) * p.kh + ky0 + r) * KW + kx] = acc[(c * ROWS + r) * KW + kx];
 }

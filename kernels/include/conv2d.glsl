@@ -4,8 +4,8 @@
 // and runs CONV_WG invocations per workgroup on a 2-D grid of workgroups.
 #define CONV_WG 64
 // Output (or input) channels and pixels of a row that one invocation computes.
-#define CH_BLOCK 4
-#define PX_BLOCK 4
+#define CH_BLOCK 8
+#define PX_BLOCK 8
 
 layout(push_constant) uniform Push {
     uint n; uint c_in; uint h; uint w;

@@ -13,10 +13,14 @@ use crate::tensor::{DType, Tensor};
 use crate::vk::Recorder;
 
 /// Output (or input) channels × pixels of a row that one invocation of the forward and
-/// grad-input kernels computes, and output channels per grad-weight workgroup
-/// (`CH_BLOCK`, `PX_BLOCK` in kernels/include/conv2d.glsl).
-const CH_BLOCK: usize = 4;
-const PX_BLOCK: usize = 4;
+/// grad-input kernels computes (`CH_BLOCK`, `PX_BLOCK` in kernels/include/conv2d.glsl),
+/// and output channels of a grad-weight block (`OC_BLOCK` in conv2d_grad_weight.comp).
+const CH_BLOCK: usize = 8;
+const PX_BLOCK: usize = 8;
+const GRAD_WEIGHT_OC_BLOCK: usize = 4;
+/// Most weights that one grad-weight invocation accumulates (OC_BLOCK × rows × kw): it
+/// takes all kernel rows (kh) where they fit, one row otherwise.
+const GRAD_WEIGHT_MAX_BLOCK: usize = 36;
 
 /// Stride, zero padding (the same on all four sides), dilation and groups.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -251,13 +255,14 @@ pub fn grad_weight_into(rec: &mut Recorder<'_>, x: &Tensor, dy: &Tensor, params:
     x.expect_dtype(op, DType::F32)?;
     dweight.expect_dtype(op, DType::F32)?;
     expect_dims(op, "upstream gradient dy", dy, &s.y_dims())?;
-    // A block per (block of output channels, input channel of the group, kernel row),
-    // `split` invocations per block; stride, kernel width and split are specialization
-    // constants.
-    let blocks = s.params.groups * s.cout_g().div_ceil(CH_BLOCK) * s.cin_g() * s.kh;
+    // A block per (block of output channels, input channel of the group, `rows` kernel
+    // rows), `split` invocations per block; stride, kernel width, rows and split are
+    // specialization constants.
+    let rows = if GRAD_WEIGHT_OC_BLOCK * s.kh * s.kw <= GRAD_WEIGHT_MAX_BLOCK { s.kh } else { 1 };
+    let blocks = s.params.groups * s.cout_g().div_ceil(GRAD_WEIGHT_OC_BLOCK) * s.cin_g() * (s.kh / rows);
     let split = grad_weight_split(s.n * s.ho * s.wo);
     let per_workgroup = ids::CONV2D_GRAD_WEIGHT.info().workgroup_size[0] as usize / split;
-    let spec = [s.params.stride as u32, s.kw as u32, split as u32];
+    let spec = [s.params.stride as u32, s.kw as u32, rows as u32, split as u32];
     launch(rec, ids::CONV2D_GRAD_WEIGHT, &spec, &[x, dy, dweight], &s.push(), blocks.div_ceil(per_workgroup))
 }
 
