@@ -852,3 +852,104 @@ fn bench_case(ctx: &crate::vk::Context, shape: usize, pass: Pass) -> Result<(ben
         }
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every conv of a preset as `[1, C_in, H, W, C_out, k, stride, k/2, 1, 1, bias]`,
+    /// walked from MODEL.md's tables (widths divided by `div`, input `h`×`w`).
+    fn preset_convs(div: usize, h: usize, w: usize) -> Vec<[usize; 11]> {
+        let mut out = Vec::new();
+        let mut add = |ci: usize, co: usize, k: usize, s: usize, h: usize, w: usize, bias: usize| {
+            out.push([1, ci, h, w, co, k, s, k / 2, 1, 1, bias]);
+        };
+        let c = |width: usize| width / div;
+        let (mut h, mut w) = (h, w);
+        // Encoder: Projection(k, s, ci→co) then Residual(co); (name width, H, W) per scale.
+        let mut scales = Vec::new();
+        let mut ci = 8;
+        for (k, s, co) in [(7, 1, c(16)), (3, 2, c(32)), (3, 2, c(64)), (3, 2, c(128)), (3, 2, c(256))] {
+            add(ci, co, k, s, h, w, 0);
+            add(ci, co, 1, s, h, w, 0);
+            (h, w) = (h / s, w / s);
+            add(co, co, 3, 1, h, w, 0); // the Projection's second conv and every Residual
+            scales.push((co, h, w));
+            ci = co;
+        }
+        // Decoder: UpProjection(ci→co), then concatenation with the skip.
+        for (co, skip) in [(c(256), 3), (c(128), 2), (c(64), 1), (c(32), 0)] {
+            add(ci, 4 * co, 3, 1, h, w, 0);
+            add(ci, 4 * co, 1, 1, h, w, 0);
+            (h, w) = (2 * h, 2 * w);
+            add(co, co, 3, 1, h, w, 0);
+            ci = co + scales[skip].0;
+        }
+        add(ci, ci, 3, 1, h, w, 0); // output Residuals
+        add(ci, 1, 3, 1, h, w, 1); // output conv
+        for &(ch, h, w) in &scales {
+            add(2 * ch, 32, 3, 1, h, w, 1); // attention scorer
+            add(32, 32, 1, 1, h, w, 1);
+            add(32, 1, 1, 1, h, w, 1);
+            add(ch, 32, 1, 1, h, w, 1); // feature transform P_in, P_out
+            add(32, ch, 1, 1, h, w, 1);
+        }
+        out
+    }
+
+    #[test]
+    fn shapes_cover_the_presets() {
+        let mut derived: Vec<[usize; 11]> = Vec::new();
+        for (div, h, w) in [(1, 96, 288), (2, 48, 144), (4, 48, 144)] {
+            for conv in preset_convs(div, h, w) {
+                // Shapes equal but for the bias are one entry, with a bias if any has one.
+                match derived.iter_mut().find(|d| d[..10] == conv[..10]) {
+                    Some(d) => d[10] |= conv[10],
+                    None => derived.push(conv),
+                }
+            }
+        }
+        let mut table: Vec<Vec<usize>> = PRESET_SHAPES.iter().map(|s| s.to_vec()).collect();
+        let mut derived: Vec<Vec<usize>> = derived.iter().map(|d| d.to_vec()).collect();
+        table.sort();
+        derived.sort();
+        assert_eq!(table, derived, "PRESET_SHAPES differs from the convs of MODEL.md's presets");
+    }
+
+    fn error(x: &[usize], weight: &[usize], params: Conv2dParams) -> String {
+        match Conv2dShape::new("conv2d", x, weight, params) {
+            Ok(s) => panic!("expected an error for x {x:?}, weight {weight:?}, {params:?}; got {s:?}"),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    #[test]
+    fn impossible_shapes_and_params_are_clear_errors() {
+        let p = Conv2dParams::default();
+        let e = error(&[1, 6, 8, 8], &[4, 1, 3, 3], Conv2dParams { groups: 4, ..p });
+        assert!(e.contains("groups") && e.contains("C_in = 6"), "{e}");
+        let e = error(&[1, 4, 8, 8], &[6, 1, 3, 3], Conv2dParams { groups: 4, ..p });
+        assert!(e.contains("groups") && e.contains("C_out = 6"), "{e}");
+        let e = error(&[1, 4, 8, 8], &[6, 4, 3, 3], Conv2dParams { groups: 2, ..p });
+        assert!(e.contains("weight dim 1") && e.contains("expected 2"), "{e}");
+        let e = error(&[1, 4, 5, 8], &[6, 4, 7, 7], Conv2dParams { padding: 0, ..p });
+        assert!(e.contains("larger than the padded input"), "{e}");
+        let e = error(&[1, 4, 5, 8], &[6, 4, 3, 3], Conv2dParams { dilation: 3, ..p });
+        assert!(e.contains("larger than the padded input"), "{e}");
+        for (name, bad) in [("stride", Conv2dParams { stride: 0, ..p }), ("groups", Conv2dParams { groups: 0, ..p })] {
+            assert!(error(&[1, 4, 8, 8], &[6, 4, 3, 3], bad).contains(name));
+        }
+        assert!(error(&[4, 8, 8], &[6, 4, 3, 3], p).contains("rank of input"));
+        assert!(error(&[1, 4, 8, 8], &[6, 4, 3], p).contains("rank of weight"));
+    }
+
+    #[test]
+    fn output_sizes_follow_pytorch() {
+        let s = |x: [usize; 4], k: usize, params| Conv2dShape::new("conv2d", &x, &[2, x[1], k, k], params).map(|s| (s.ho, s.wo));
+        assert_eq!(s([1, 2, 96, 288], 3, Conv2dParams::same(3, 2)).ok(), Some((48, 144)));
+        assert_eq!(s([1, 2, 7, 13], 3, Conv2dParams::same(3, 2)).ok(), Some((4, 7)));
+        assert_eq!(s([1, 2, 7, 13], 7, Conv2dParams::same(7, 1)).ok(), Some((7, 13)));
+        assert_eq!(s([1, 2, 7, 13], 3, Conv2dParams { padding: 2, dilation: 2, ..Conv2dParams::default() }).ok(), Some((7, 13)));
+        assert_eq!(s([1, 2, 3, 5], 7, Conv2dParams::same(7, 1)).ok(), Some((3, 5)));
+    }
+}
