@@ -18,8 +18,9 @@ use crate::vk::Recorder;
 const CH_BLOCK: usize = 8;
 const PX_BLOCK: usize = 8;
 const GRAD_WEIGHT_OC_BLOCK: usize = 4;
-/// Most weights that one grad-weight invocation accumulates (OC_BLOCK × rows × kw): it
-/// takes all kernel rows (kh) where they fit, one row otherwise.
+/// Most weights that one grad-weight invocation accumulates (OC_BLOCK × input channels
+/// × rows × kw): it takes all kernel rows (kh) where they fit, one row otherwise, and
+/// as many input channels (1, 2, 4 or 8) as fit then.
 const GRAD_WEIGHT_MAX_BLOCK: usize = 36;
 
 /// Stride, zero padding (the same on all four sides), dilation and groups.
@@ -255,14 +256,25 @@ pub fn grad_weight_into(rec: &mut Recorder<'_>, x: &Tensor, dy: &Tensor, params:
     x.expect_dtype(op, DType::F32)?;
     dweight.expect_dtype(op, DType::F32)?;
     expect_dims(op, "upstream gradient dy", dy, &s.y_dims())?;
-    // A block per (block of output channels, input channel of the group, `rows` kernel
-    // rows), `split` invocations per block; stride, kernel width, rows and split are
-    // specialization constants.
+    // A block per (block of output channels, `cis` input channels of the group, `rows`
+    // kernel rows), `split` invocations per block; stride, kernel width, rows, split and
+    // cis are specialization constants.
     let rows = if GRAD_WEIGHT_OC_BLOCK * s.kh * s.kw <= GRAD_WEIGHT_MAX_BLOCK { s.kh } else { 1 };
-    let blocks = s.params.groups * s.cout_g().div_ceil(GRAD_WEIGHT_OC_BLOCK) * s.cin_g() * (s.kh / rows);
+    let fit = GRAD_WEIGHT_MAX_BLOCK / (GRAD_WEIGHT_OC_BLOCK * rows * s.kw);
+    let cis = [8, 4, 2].into_iter().find(|&c| c <= fit && c <= s.cin_g()).unwrap_or(1);
+    let blocks = s.params.groups * s.cout_g().div_ceil(GRAD_WEIGHT_OC_BLOCK) * s.cin_g().div_ceil(cis) * (s.kh / rows);
     let split = grad_weight_split(s.n * s.ho * s.wo);
-    let per_workgroup = ids::CONV2D_GRAD_WEIGHT.info().workgroup_size[0] as usize / split;
-    let spec = [s.params.stride as u32, s.kw as u32, rows as u32, split as u32];
+    let wg = ids::CONV2D_GRAD_WEIGHT.info().workgroup_size[0] as usize;
+    let shared_bytes = GRAD_WEIGHT_OC_BLOCK * cis * rows * s.kw * wg * 4;
+    let limit = rec.device_info().max_shared_memory_bytes as usize;
+    if shared_bytes > limit {
+        return Err(Error::Invalid(format!(
+            "{op}: a kernel {} wide needs {shared_bytes} bytes of workgroup memory, more than the device's {limit}",
+            s.kw
+        )));
+    }
+    let per_workgroup = wg / split;
+    let spec = [s.params.stride as u32, s.kw as u32, rows as u32, split as u32, cis as u32];
     launch(rec, ids::CONV2D_GRAD_WEIGHT, &spec, &[x, dy, dweight], &s.push(), blocks.div_ceil(per_workgroup))
 }
 
