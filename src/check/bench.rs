@@ -35,6 +35,7 @@ static REGISTRY: &[&[OpBench]] = &[
     ops::dynamic_filter::BENCHES,
     ops::softmax_views::BENCHES,
     ops::losses::BENCHES,
+    ops::conv2d::BENCHES,
 ];
 
 pub fn benches() -> impl Iterator<Item = &'static OpBench> {

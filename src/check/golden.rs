@@ -60,6 +60,7 @@ pub static GOLDEN_OPS: &[(&str, GoldenRunner)] = &[
     ("linear", ops::linear::golden),
     ("dynamic_filter", ops::dynamic_filter::golden),
     ("softmax_views", ops::softmax_views::golden),
+    ("conv2d", ops::conv2d::golden),
 ];
 
 impl GoldenCase {

@@ -60,6 +60,7 @@ static REGISTRY: &[&[Check]] = &[
     ops::dynamic_filter::CHECKS,
     ops::softmax_views::CHECKS,
     ops::losses::CHECKS,
+    ops::conv2d::CHECKS,
 ];
 
 /// All registered checks, in registry order.

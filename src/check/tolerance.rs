@@ -37,7 +37,6 @@ impl Tolerance {
         rel: 48.0 * U,
         why: "at most 48 levels of f32 additions for n < 2^32; scale = sum of |x|",
     };
-
     pub const ADAM: Tolerance = Tolerance {
         name: "adam",
         abs: 0.0,
@@ -77,20 +76,16 @@ impl Tolerance {
               then rsqrt (2 ulp) and 4 roundings; \
               scale = the magnitudes the errors of mean and 1/std are relative to (see ops::group_norm)",
     };
-    pub const MATMUL: Tolerance = Tolerance {
-        name: "matmul",
-        abs: 0.0,
-        rel: 1e-4,
-        why: "dot products summed per K-tile of 16 then across tiles: ≤ 2·16 + K/16 roundings, \
-              ≤ 1e-4 for K ≤ 26 000; scale = sum of |terms|",
-    };
-    /// Long dot products and pixel sums (dynamic filter, weighted sums of views): the
-    /// error is measured against Σ|terms| of the output element.
-    pub const NORMALISED_SUM: Tolerance = Tolerance {
+    /// Long sums of products (convolutions, matmuls, the dynamic filter, weighted sums
+    /// of views), measured against Σ|terms| of each output element: the issue's
+    /// "normalised measure".
+    pub const DOT: Tolerance = Tolerance {
         name: "normalised",
         abs: 0.0,
         rel: 1e-4,
-        why: "sums of k products in f32 err ≤ (k+1)·2^-24·Σ|terms| worst case; 1e-4 covers k ≤ 1600 sequential terms (chunks of 1024 then chunk sums); scale = Σ|terms|",
+        why: "sums of k products in f32 err ≤ k·2^-24·Σ|terms| at worst (~sqrt(k)·2^-24 typically); the kernels \
+              sum in blocks (K-tiles of 16, chunks of 1024, split reductions), ≤ 1e-4 for every shape checked; \
+              scale = Σ|terms|",
     };
     pub const SOFTMAX: Tolerance = Tolerance {
         name: "softmax",
@@ -117,8 +112,7 @@ impl Tolerance {
         Tolerance::WARP,
         Tolerance::WARP_GRADIENT,
         Tolerance::NORM,
-        Tolerance::MATMUL,
-        Tolerance::NORMALISED_SUM,
+        Tolerance::DOT,
         Tolerance::SOFTMAX,
         Tolerance::LOSS,
     ];

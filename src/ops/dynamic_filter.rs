@@ -282,7 +282,7 @@ pub(crate) fn check_forward(cx: &mut CheckCx<'_>, shape: &[usize]) -> Result<Com
     let (d, hw) = (data.dims.d, data.dims.hw());
     let indices = check::sample(got.len(), CHECKED_OUTPUTS);
     let (want, scale): (Vec<f64>, Vec<f64>) = indices.iter().map(|&e| reference.output(e / (d * hw), e / hw % d, e % hw)).unzip();
-    Ok(cx.compare(&pick(&got, &indices), &want, Some(&scale), Tolerance::NORMALISED_SUM))
+    Ok(cx.compare(&pick(&got, &indices), &want, Some(&scale), Tolerance::DOT))
 }
 
 pub(crate) fn check_backward(cx: &mut CheckCx<'_>, shape: &[usize]) -> Result<Comparison> {
@@ -321,7 +321,7 @@ pub(crate) fn check_backward(cx: &mut CheckCx<'_>, shape: &[usize]) -> Result<Co
         want.push(v);
         scale.push(s);
     }
-    Ok(cx.compare(&got, &want, Some(&scale), Tolerance::NORMALISED_SUM))
+    Ok(cx.compare(&got, &want, Some(&scale), Tolerance::DOT))
 }
 
 /// The filter gradient is a reduction over pixels: two runs must agree bit for bit.

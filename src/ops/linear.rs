@@ -5,7 +5,7 @@
 //!
 //! All products are one kernel, `matmul` (64×64 tiles, 4×4 register blocks), which
 //! reads its operands through strides, so the transposes of the backward cost nothing.
-//! `db` is a column sum (`linear_backward_bias`). Precision: [`Tolerance::MATMUL`] on
+//! `db` is a column sum (`linear_backward_bias`). Precision: [`Tolerance::DOT`] on
 //! the normalised error |got − want| / Σ|terms|.
 
 use crate::check::{self, bench, golden, Check, CheckCx, Comparison, Tolerance};
@@ -330,7 +330,7 @@ fn check_forward(cx: &mut CheckCx<'_>, shape: &[usize], with_bias: bool) -> Resu
     let (want, scale) = reference(&check::to_f64(&x_data), &check::to_f64(&w_data), with_bias.then_some(&b64[..]), batch, inputs, &indices);
     let y = y.download_f32()?;
     let got: Vec<f32> = indices.iter().map(|&i| y[i]).collect();
-    Ok(cx.compare(&got, &want, Some(&scale), Tolerance::MATMUL))
+    Ok(cx.compare(&got, &want, Some(&scale), Tolerance::DOT))
 }
 
 fn check_backward(cx: &mut CheckCx<'_>, shape: &[usize], with_bias: bool) -> Result<Comparison> {
@@ -361,7 +361,7 @@ fn check_backward(cx: &mut CheckCx<'_>, shape: &[usize], with_bias: bool) -> Res
     if let Some(db) = &grads.dbias {
         got.extend(db.download_f32()?);
     }
-    Ok(cx.compare(&got, &want, Some(&scale), Tolerance::MATMUL))
+    Ok(cx.compare(&got, &want, Some(&scale), Tolerance::DOT))
 }
 
 fn check_batched(cx: &mut CheckCx<'_>, shape: &[usize]) -> Result<Comparison> {
@@ -377,7 +377,7 @@ fn check_batched(cx: &mut CheckCx<'_>, shape: &[usize]) -> Result<Comparison> {
     let (want, scale) = reference_matmul(d, &check::to_f64(&a_data), sa, &check::to_f64(&b_data), sb, None, &indices);
     let c = c.download_f32()?;
     let got: Vec<f32> = indices.iter().map(|&i| c[i]).collect();
-    Ok(cx.compare(&got, &want, Some(&scale), Tolerance::MATMUL))
+    Ok(cx.compare(&got, &want, Some(&scale), Tolerance::DOT))
 }
 
 pub(crate) static CHECKS: &[Check] = &[

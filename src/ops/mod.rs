@@ -3,6 +3,7 @@
 
 pub mod binary;
 pub mod concat;
+pub mod conv2d;
 pub mod copy;
 pub mod dynamic_filter;
 pub mod elu;

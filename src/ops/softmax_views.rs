@@ -332,7 +332,7 @@ pub(crate) fn check_weighted_sum(cx: &mut CheckCx<'_>, shape: &[usize]) -> Resul
     let out = weighted_sum(&mut rec, &case.a, &case.g, case.dims.views)?;
     rec.submit()?;
     let (want, scale) = weighted_sum_reference(&case.a_data, &case.g_data, case.dims);
-    Ok(cx.compare(&out.download_f32()?, &want, Some(&scale), Tolerance::NORMALISED_SUM))
+    Ok(cx.compare(&out.download_f32()?, &want, Some(&scale), Tolerance::DOT))
 }
 
 pub(crate) fn check_weighted_sum_grad_weights(cx: &mut CheckCx<'_>, shape: &[usize]) -> Result<Comparison> {
@@ -342,7 +342,7 @@ pub(crate) fn check_weighted_sum_grad_weights(cx: &mut CheckCx<'_>, shape: &[usi
     if case.g_data.len() <= FINITE_DIFFERENCE_ELEMENTS {
         check::finite_difference("weighted_sum_views_backward (da)", &case.a_data, &da, |a| case.loss(a, &case.g_data, &dout))?;
     }
-    Ok(cx.compare(&grads.da.download_f32()?, &da, Some(&scale), Tolerance::NORMALISED_SUM))
+    Ok(cx.compare(&grads.da.download_f32()?, &da, Some(&scale), Tolerance::DOT))
 }
 
 pub(crate) fn check_weighted_sum_grad_maps(cx: &mut CheckCx<'_>, shape: &[usize]) -> Result<Comparison> {
