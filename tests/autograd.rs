@@ -286,3 +286,100 @@ fn checkpoints_load_in_python_safetensors_under_the_same_names() {
         Err(e) => eprintln!("no python3 here ({e}): the Python check did not run"),
     }
 }
+
+/// The parameters and input of the composite net, as host data.
+struct NetData {
+    x: Vec<f32>,
+    w1: Vec<f32>,
+    gamma: Vec<f32>,
+    beta: Vec<f32>,
+    w2: Vec<f32>,
+    b2: Vec<f32>,
+}
+
+const X_DIMS: [usize; 4] = [1, 2, 6, 8];
+const W1_DIMS: [usize; 4] = [8, 2, 3, 3];
+const W2_DIMS: [usize; 4] = [1, 2, 3, 3];
+
+/// conv3x3 (2→8) → group norm (2 groups) → ELU → pixel shuffle ×2 → conv3x3 (2→1, bias),
+/// as the f64 references compose it; returns the prediction [1, 1, 12, 16].
+fn net_reference(d: &[Vec<f64>; 6]) -> Vec<f64> {
+    use mvrefine::ops::{conv2d, group_norm, pixel_shuffle};
+    let [x, w1, gamma, beta, w2, b2] = d;
+    let p = conv2d::Conv2dParams::same(3, 1);
+    let s1 = conv2d::Conv2dShape::new("net", &X_DIMS, &W1_DIMS, p).unwrap();
+    let h1 = conv2d::reference_forward(&s1, x, w1, None);
+    let h2 = group_norm::reference(&h1, group_norm::Layout::new(&[1, 8, 6, 8], 2), gamma, beta, 1e-5);
+    let h3: Vec<f64> = h2.iter().map(|&v| elu::reference(v, 1.0)).collect();
+    let h4 = pixel_shuffle::reference(&h3, &[1, 8, 6, 8], 2);
+    let s2 = conv2d::Conv2dShape::new("net", &[1, 2, 12, 16], &W2_DIMS, p).unwrap();
+    conv2d::reference_forward(&s2, &h4, w2, Some(b2))
+}
+
+#[test]
+fn gradients_of_a_conv_norm_shuffle_net_with_berhu_match_finite_differences() {
+    use mvrefine::ops::{conv2d, group_norm, losses, pixel_shuffle};
+    let ctx = common::context();
+    let data = NetData {
+        x: uniform(96, 11),
+        w1: uniform(144, 12).iter().map(|v| 0.4 * v).collect(),
+        gamma: uniform(8, 13).iter().map(|v| 1.0 + 0.3 * v).collect(),
+        beta: uniform(8, 14),
+        w2: uniform(18, 15).iter().map(|v| 0.5 * v).collect(),
+        b2: vec![0.1],
+    };
+    let target = uniform(192, 16);
+    let mask: Vec<u32> = uniform(192, 17).iter().map(|&v| u32::from(v > -0.6)).collect();
+
+    let mut tape = Tape::new();
+    let leaf = |tape: &mut Tape, dims: &[usize], v: &[f32]| tape.leaf(ctx.tensor_from_f32(dims, v).unwrap(), true);
+    let vars = [
+        leaf(&mut tape, &X_DIMS, &data.x),
+        leaf(&mut tape, &W1_DIMS, &data.w1),
+        leaf(&mut tape, &[8], &data.gamma),
+        leaf(&mut tape, &[8], &data.beta),
+        leaf(&mut tape, &W2_DIMS, &data.w2),
+        leaf(&mut tape, &[1], &data.b2),
+    ];
+    let target_t = ctx.tensor_from_f32(&[1, 1, 12, 16], &target).unwrap();
+    let mask_t = ctx.tensor_from_u32(&[1, 1, 12, 16], &mask).unwrap();
+    let mut rec = ctx.recorder().unwrap();
+    let r = &mut rec;
+    let p = conv2d::Conv2dParams::same(3, 1);
+    let h1 = conv2d::conv2d_var(&mut tape, r, &vars[0], &vars[1], None, p).unwrap();
+    let h2 = group_norm::group_norm_var(&mut tape, r, &h1, &vars[2], &vars[3], group_norm::GroupNormParams::new(2)).unwrap();
+    let h3 = elu::elu_var(&mut tape, r, &h2, 1.0).unwrap();
+    let h4 = pixel_shuffle::pixel_shuffle_var(&mut tape, r, &h3, 2).unwrap();
+    let pred = conv2d::conv2d_var(&mut tape, r, &h4, &vars[4], Some(&vars[5]), p).unwrap();
+    let loss = losses::berhu_var(&mut tape, r, &pred, &target_t, &mask_t).unwrap();
+    let grads = tape.backward(r, &loss).unwrap();
+    rec.submit().unwrap();
+
+    let host: [Vec<f64>; 6] = [&data.x, &data.w1, &data.gamma, &data.beta, &data.w2, &data.b2].map(|v| v.iter().map(|&x| f64::from(x)).collect());
+    let target64: Vec<f64> = target.iter().map(|&v| v.into()).collect();
+    // berHu's threshold is a constant for the gradient: fixed at the unperturbed point.
+    let c = losses::berhu_threshold_reference(&net_reference(&host), &target64, &mask);
+    let loss_of = |d: &[Vec<f64>; 6]| losses::berhu_reference(&net_reference(d), &target64, &mask, c).0;
+    let want_loss = loss_of(&host);
+    let got_loss = f64::from(loss.value().download_f32().unwrap()[0]);
+    assert!((got_loss - want_loss).abs() < 1e-5 * (1.0 + want_loss), "loss {got_loss} vs {want_loss}");
+    let names = ["x", "conv1.weight", "norm.weight", "norm.bias", "conv2.weight", "conv2.bias"];
+    for (k, name) in names.iter().enumerate() {
+        let numeric = central_difference(
+            |v| {
+                let mut d = host.clone();
+                d[k] = v.to_vec();
+                loss_of(&d)
+            },
+            &host[k],
+        );
+        let got = grads.get(&vars[k]).unwrap().download_f32().unwrap();
+        let largest = numeric.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        assert!(largest > 1e-3, "{name}: the loss must depend on it (largest gradient {largest})");
+        for (i, (&g, &n)) in got.iter().zip(&numeric).enumerate() {
+            // Device f32 through the whole net against f64 finite differences.
+            assert!((f64::from(g) - n).abs() <= 1e-4 * (largest + 1e-3), "{name}[{i}]: tape {g} vs finite differences {n} (largest {largest})");
+        }
+    }
+    common::assert_no_validation_messages(&ctx);
+}

@@ -7,6 +7,7 @@
 //! bias), deterministic and without atomics.
 
 use crate::check::{self, bench, golden, Check, CheckCx, Comparison, Tolerance};
+use crate::autograd::{Backward, Tape, Var};
 use crate::error::{mismatch, Error, Result};
 use crate::kernels::{ids, KernelId};
 use crate::tensor::{DType, Tensor};
@@ -346,6 +347,32 @@ fn unravel(mut i: usize, dims: [usize; 4]) -> [usize; 4] {
 
 fn at(dims: [usize; 4], c: [usize; 4]) -> usize {
     ((c[0] * dims[1] + c[1]) * dims[2] + c[2]) * dims[3] + c[3]
+}
+
+struct Conv2dBackward {
+    x: Tensor,
+    weight: Tensor,
+    params: Conv2dParams,
+}
+
+impl Backward for Conv2dBackward {
+    fn backward(&self, rec: &mut Recorder<'_>, dy: &Tensor, needs: &[bool]) -> Result<Vec<Option<Tensor>>> {
+        let dx = if needs[0] { Some(grad_input(rec, dy, &self.weight, self.params, self.x.dims())?) } else { None };
+        let dw = if needs[1] { Some(grad_weight(rec, &self.x, dy, self.params, self.weight.dims())?) } else { None };
+        let mut grads = vec![dx, dw];
+        if needs.len() == 3 {
+            grads.push(if needs[2] { Some(grad_bias(rec, dy)?) } else { None });
+        }
+        Ok(grads)
+    }
+}
+
+/// conv2d on the tape (inputs x, weight and, if given, bias).
+pub fn conv2d_var(tape: &mut Tape, rec: &mut Recorder<'_>, x: &Var, weight: &Var, bias: Option<&Var>, params: Conv2dParams) -> Result<Var> {
+    let y = forward(rec, x.value(), weight.value(), bias.map(Var::value), params)?;
+    let mut inputs = vec![x, weight];
+    inputs.extend(bias);
+    Ok(tape.record(&inputs, y, || Conv2dBackward { x: x.value().clone(), weight: weight.value().clone(), params }))
 }
 
 /// Element `index` of the forward output, and Σ|terms| (bias included).
