@@ -6,7 +6,9 @@ use crate::error::{Error, Result};
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-fn temporary_beside(path: &Path) -> PathBuf {
+/// The temporary name `path` is written under before the rename (for writers that
+/// need a file of their own, like the EXR encoder, which seeks).
+pub fn temporary_beside(path: &Path) -> PathBuf {
     path.with_file_name(format!(
         ".{}.tmp{}",
         path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),

@@ -40,11 +40,7 @@ pub fn write(path: &Path, width: usize, height: usize, channels: Vec<(&str, Samp
         list.push(AnyChannel::new(name, flat));
     }
     let layer = Layer::new((width, height), LayerAttributes::default(), Encoding::FAST_LOSSLESS, AnyChannels::sort(list));
-    let tmp = path.with_file_name(format!(
-        ".{}.tmp{}.exr",
-        path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
-        std::process::id()
-    ));
+    let tmp = crate::files::temporary_beside(path);
     let written = Image::from_layer(layer).write().to_file(&tmp).map_err(|e| e.to_string()).and_then(|()| std::fs::rename(&tmp, path).map_err(|e| e.to_string()));
     written.map_err(|e| {
         let _ = std::fs::remove_file(&tmp);

@@ -37,25 +37,17 @@ pub fn error_rgb(error: &[f32], valid: &[bool], scale: f32) -> Vec<u8> {
         .collect()
 }
 
-/// Writes an 8-bit RGB PNG.
+/// Writes an 8-bit RGB PNG, atomically.
 pub fn write_png(path: &Path, width: usize, height: usize, rgb: &[u8]) -> Result<()> {
-    let error = |message: String| Error::File { path: path.to_path_buf(), message };
     if rgb.len() != width * height * 3 {
-        return Err(error(format!("{} bytes for a {width}x{height} RGB image", rgb.len())));
+        return Err(Error::File { path: path.to_path_buf(), message: format!("{} bytes for a {width}x{height} RGB image", rgb.len()) });
     }
-    let tmp = path.with_file_name(format!(".{}.tmp{}", path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(), std::process::id()));
-    let encode = || -> std::result::Result<(), String> {
-        let file = std::fs::File::create(&tmp).map_err(|e| e.to_string())?;
-        let mut encoder = png::Encoder::new(std::io::BufWriter::new(file), width as u32, height as u32);
+    crate::files::write_atomically_with(path, |w| {
+        let mut encoder = png::Encoder::new(w, width as u32, height as u32);
         encoder.set_color(png::ColorType::Rgb);
         encoder.set_depth(png::BitDepth::Eight);
-        let mut writer = encoder.write_header().map_err(|e| e.to_string())?;
-        writer.write_image_data(rgb).map_err(|e| e.to_string())?;
-        writer.finish().map_err(|e| e.to_string())?;
-        std::fs::rename(&tmp, path).map_err(|e| e.to_string())
-    };
-    encode().map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        error(format!("cannot write PNG: {e}"))
+        let mut writer = encoder.write_header().map_err(std::io::Error::other)?;
+        writer.write_image_data(rgb).map_err(std::io::Error::other)?;
+        writer.finish().map_err(std::io::Error::other)
     })
 }

@@ -199,15 +199,10 @@ impl Pipelines {
             Ok(d) => d,
             Err(e) => return log::warn!("reading the pipeline cache: {e}"),
         };
-        let write = || -> std::io::Result<()> {
-            if let Some(dir) = file.parent() {
-                std::fs::create_dir_all(dir)?;
-            }
-            let tmp = file.with_extension(format!("tmp{}", std::process::id()));
-            std::fs::write(&tmp, &data)?;
-            std::fs::rename(&tmp, file)
-        };
-        match write() {
+        if let Some(dir) = file.parent() {
+            let _ = std::fs::create_dir_all(dir);
+        }
+        match crate::files::write_atomically(file, &data) {
             Ok(()) => log::debug!("saved {} bytes of pipeline cache to {}", data.len(), file.display()),
             Err(e) => log::warn!("cannot save the pipeline cache to {}: {e}", file.display()),
         }
