@@ -38,14 +38,49 @@ pub fn write_atomically_with(path: &Path, fill: impl FnOnce(&mut dyn Write) -> s
     })
 }
 
+/// A fresh folder under the system's temporary folder, removed with its contents when
+/// dropped: scratch space for tests and tools.
+pub struct ScratchDir {
+    path: PathBuf,
+}
+
+impl ScratchDir {
+    /// Creates `mvrefine-<tag>-<process>-<n>` in the temporary folder.
+    pub fn new(tag: &str) -> Result<ScratchDir> {
+        static COUNT: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        let n = COUNT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let path = std::env::temp_dir().join(format!("mvrefine-{tag}-{}-{n}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&path);
+        std::fs::create_dir_all(&path).map_err(|e| Error::file(&path, format!("cannot create a scratch folder: {e}")))?;
+        Ok(ScratchDir { path })
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Writes `bytes` to the file `name` inside the folder and returns its path.
+    pub fn write(&self, name: &str, bytes: impl AsRef<[u8]>) -> Result<PathBuf> {
+        let p = self.path.join(name);
+        std::fs::write(&p, bytes).map_err(|e| Error::file(&p, format!("cannot write: {e}")))?;
+        Ok(p)
+    }
+}
+
+impl Drop for ScratchDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.path);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
     fn writes_and_replaces_atomically() {
-        let dir = std::env::temp_dir().join(format!("mvrefine-files-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let scratch = ScratchDir::new("files").unwrap();
+        let dir = scratch.path().to_path_buf();
         let path = dir.join("a.txt");
         write_atomically(&path, b"one").unwrap();
         write_atomically_with(&path, |w| w.write_all(b"two")).unwrap();
@@ -55,6 +90,7 @@ mod tests {
         assert!(err.to_string().contains("a.txt"), "{err}");
         assert_eq!(std::fs::read(&path).unwrap(), b"two");
         assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 1);
-        std::fs::remove_dir_all(&dir).unwrap();
+        drop(scratch);
+        assert!(!dir.exists());
     }
 }

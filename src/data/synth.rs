@@ -4,7 +4,8 @@
 //!
 //! World frame: x along the start of the road, y to its left, z up, metres; road
 //! surface at z = 0. The road runs straight for `straight_fraction` of its length, then
-//! turns left on an arc of `curve_radius`.
+//! turns left on an arc of `curve_radius` by at most `max_turn_degrees`, then runs
+//! straight again.
 //!
 //! High-quality mesh: road (asphalt, white lane markings), kerbs, pavements, building
 //! façades on both sides (varied colours and heights, recessed windows and doors),
@@ -98,37 +99,30 @@ impl Default for Degradation {
 impl Degradation {
     /// Checks every field; the message names it and the range expected.
     pub fn validate(&self) -> std::result::Result<(), String> {
-        let positive = [
-            ("cluster_size", self.cluster_size),
-            ("bulge_wavelength", self.bulge_wavelength),
-            ("hole_wavelength", self.hole_wavelength),
-            ("blob_radius", self.blob_radius),
+        // (field, value, lowest, lowest allowed?, highest)
+        let ranges = [
+            ("cluster_size", self.cluster_size, 0.0, false, f64::INFINITY),
+            ("bulge_wavelength", self.bulge_wavelength, 0.0, false, f64::INFINITY),
+            ("hole_wavelength", self.hole_wavelength, 0.0, false, f64::INFINITY),
+            ("blob_radius", self.blob_radius, 0.0, false, f64::INFINITY),
+            ("depth_noise", self.depth_noise, 0.0, true, f64::INFINITY),
+            ("bulge_amplitude", self.bulge_amplitude, 0.0, true, f64::INFINITY),
+            ("hole_start_distance", self.hole_start_distance, 0.0, true, f64::INFINITY),
+            ("blob_min_distance", self.blob_min_distance, 0.0, true, f64::INFINITY),
+            ("smoothing_lambda", self.smoothing_lambda, 0.0, true, 1.0),
+            ("hole_far_fraction", self.hole_far_fraction, 0.0, true, 1.0),
+            ("hole_textureless_fraction", self.hole_textureless_fraction, 0.0, true, 1.0),
+            ("textureless_std", self.textureless_std, 0.0, true, 1.0),
         ];
-        for (name, v) in positive {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(format!("degradation field `{name}`: expected a positive number, got {v}"));
-            }
-        }
-        let non_negative = [
-            ("depth_noise", self.depth_noise),
-            ("bulge_amplitude", self.bulge_amplitude),
-            ("hole_start_distance", self.hole_start_distance),
-            ("blob_min_distance", self.blob_min_distance),
-        ];
-        for (name, v) in non_negative {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(format!("degradation field `{name}`: expected a number ≥ 0, got {v}"));
-            }
-        }
-        let fractions = [
-            ("smoothing_lambda", self.smoothing_lambda),
-            ("hole_far_fraction", self.hole_far_fraction),
-            ("hole_textureless_fraction", self.hole_textureless_fraction),
-            ("textureless_std", self.textureless_std),
-        ];
-        for (name, v) in fractions {
-            if !(v.is_finite() && (0.0..=1.0).contains(&v)) {
-                return Err(format!("degradation field `{name}`: expected a number in [0, 1], got {v}"));
+        for (name, v, lo, closed, hi) in ranges {
+            let above = if closed { v >= lo } else { v > lo };
+            if !(v.is_finite() && above && v <= hi) {
+                let range = match (closed, hi.is_finite()) {
+                    (false, _) => "a positive number".to_string(),
+                    (true, false) => "a number ≥ 0".to_string(),
+                    (true, true) => format!("a number in [{lo}, {hi}]"),
+                };
+                return Err(format!("degradation field `{name}`: expected {range}, got {v}"));
             }
         }
         if !(self.hole_full_distance.is_finite() && self.hole_full_distance > self.hole_start_distance) {
@@ -160,6 +154,8 @@ pub struct SynthConfig {
     pub straight_fraction: f64,
     /// Radius of the curve, metres.
     pub curve_radius: f64,
+    /// Largest turn of the curve, degrees; beyond it the road runs straight again.
+    pub max_turn_degrees: f64,
     /// Longest edge of the high-quality mesh, metres.
     pub max_edge: f64,
     /// Height of the trajectory (the vehicle origin) above the road, metres.
@@ -176,6 +172,7 @@ impl Default for SynthConfig {
             length: 60.0,
             straight_fraction: 0.4,
             curve_radius: 35.0,
+            max_turn_degrees: 90.0,
             max_edge: 0.25,
             camera_height: 1.7,
             pose_spacing: 0.1,
@@ -202,6 +199,9 @@ impl SynthConfig {
         }
         if !(self.curve_radius.is_finite() && self.curve_radius >= 2.0 * FACADE_OFFSET) {
             return Err(format!("field `curve_radius`: expected at least {} m (twice the façade offset), got {}", 2.0 * FACADE_OFFSET, self.curve_radius));
+        }
+        if !(self.max_turn_degrees.is_finite() && (0.0..=180.0).contains(&self.max_turn_degrees)) {
+            return Err(format!("field `max_turn_degrees`: expected degrees in [0, 180], got {}", self.max_turn_degrees));
         }
         if !(self.max_edge.is_finite() && (0.02..=2.0).contains(&self.max_edge)) {
             return Err(format!("field `max_edge`: expected metres in [0.02, 2], got {}", self.max_edge));
@@ -249,21 +249,23 @@ const CENTRE_LINE_HALF: f64 = 0.06;
 const EDGE_LINE: (f64, f64) = (3.0, 3.12);
 const DASH: f64 = 3.0;
 
-/// The road's centre line: straight, then a left arc.
+/// The road's centre line: straight, a left arc of at most `max_turn` radians, straight again.
 struct Road {
     straight: f64,
     radius: f64,
+    max_turn: f64,
 }
 
 impl Road {
     /// Centre point and unit tangent at arc length `s`.
     fn centre(&self, s: f64) -> (DVec2, DVec2) {
         if s <= self.straight {
-            (DVec2::new(s, 0.0), DVec2::X)
-        } else {
-            let a = (s - self.straight) / self.radius;
-            (DVec2::new(self.straight + self.radius * a.sin(), self.radius * (1.0 - a.cos())), DVec2::new(a.cos(), a.sin()))
+            return (DVec2::new(s, 0.0), DVec2::X);
         }
+        let a = ((s - self.straight) / self.radius).min(self.max_turn);
+        let beyond = s - self.straight - a * self.radius;
+        let t = DVec2::new(a.cos(), a.sin());
+        (DVec2::new(self.straight + self.radius * a.sin(), self.radius * (1.0 - a.cos())) + t * beyond, t)
     }
 
     /// The world point `w` metres to the left of the centre at `s`, `z` above the road.
@@ -522,7 +524,7 @@ fn value_noise(seed: u64, p: DVec3) -> f64 {
 /// Generates the scene for `config`.
 pub fn generate(config: &SynthConfig) -> Result<Scene> {
     config.validate().map_err(Error::Invalid)?;
-    let road = Road { straight: config.length * config.straight_fraction, radius: config.curve_radius };
+    let road = Road { straight: config.length * config.straight_fraction, radius: config.curve_radius, max_turn: config.max_turn_degrees.to_radians() };
     let hq = street(config, &road);
     hq.validate().map_err(|m| Error::Invalid(format!("synthetic high-quality mesh: {m}")))?;
 
@@ -980,6 +982,15 @@ mod tests {
         let heading = last.transform_vector3(DVec3::Z);
         let a: f64 = 30.0 / 35.0;
         assert!(heading.abs_diff_eq(DVec3::new(a.cos(), a.sin(), 0.0), 1e-9), "{heading}");
+    }
+
+    #[test]
+    fn curve_stops_turning_at_the_limit() {
+        let c = SynthConfig { length: 120.0, straight_fraction: 0.0, curve_radius: 20.0, max_turn_degrees: 90.0, ..SynthConfig::default() };
+        let road = Road { straight: 0.0, radius: c.curve_radius, max_turn: c.max_turn_degrees.to_radians() };
+        let arc = 20.0 * std::f64::consts::FRAC_PI_2;
+        let (p, t) = road.centre(arc + 10.0);
+        assert!(t.abs_diff_eq(DVec2::Y, 1e-12) && p.abs_diff_eq(DVec2::new(20.0, 30.0), 1e-9), "{p} {t}");
     }
 
     #[test]

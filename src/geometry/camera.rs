@@ -125,7 +125,7 @@ pub fn check_rigid(m: &DMat4, tolerance: f64) -> std::result::Result<(), String>
 pub fn check_rotation(r: &DMat3, tolerance: f64) -> std::result::Result<(), String> {
     let e = r.transpose() * *r - DMat3::IDENTITY;
     let err = e.to_cols_array().iter().fold(0.0f64, |m, v| m.max(v.abs()));
-    if !(err <= tolerance) {
+    if err.is_nan() || err > tolerance {
         return Err(format!("rotation block is not orthonormal: |RᵀR − I| reaches {err:.3e} (tolerance {tolerance:.0e})"));
     }
     if r.determinant() <= 0.0 {
@@ -250,8 +250,8 @@ mod tests {
 
     #[test]
     fn pose_files_round_trip_and_bad_ones_say_why() {
-        let dir = std::env::temp_dir().join(format!("mvrefine-pose-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let scratch = crate::files::ScratchDir::new("pose").unwrap();
+        let dir = scratch.path();
         let path = dir.join("pose.txt");
         let p = some_pose();
         write_pose(&path, &p).unwrap();
@@ -273,6 +273,5 @@ mod tests {
         }
         let e = read_pose(&dir.join("missing.txt")).unwrap_err().to_string();
         assert!(e.contains("missing.txt") && e.contains("cannot read"), "{e}");
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -336,10 +336,9 @@ mod tests {
 
     #[test]
     fn kitti_file_round_trips_and_name_picks_format() {
-        let dir = std::env::temp_dir().join(format!("mvrefine-traj-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let scratch = crate::files::ScratchDir::new("traj").unwrap();
         let t = arc(50, 0.5);
-        let path = dir.join("run.kitti.txt");
+        let path = scratch.path().join("run.kitti.txt");
         t.write_kitti(&path).unwrap();
         let back = Trajectory::load(&path, None).unwrap();
         for (a, b) in t.poses.iter().zip(&back.poses) {
@@ -348,7 +347,6 @@ mod tests {
         std::fs::write(&path, "1 0 0 0 0 1 0 0\n").unwrap();
         let e = Trajectory::load(&path, None).unwrap_err().to_string();
         assert!(e.contains("run.kitti.txt") && e.contains("line 1: expected 12 numbers"), "{e}");
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

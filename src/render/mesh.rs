@@ -113,7 +113,7 @@ fn index_u32(n: usize) -> Result<u32> {
 fn load_obj(path: &Path) -> Result<Mesh> {
     let file = std::fs::File::open(path).map_err(|e| Error::file(path, format!("cannot open: {e}")))?;
     let mut reader = BufReader::with_capacity(1 << 20, file);
-    let options = tobj::LoadOptions { triangulate: true, single_index: false, ignore_points: true, ignore_lines: true, ..Default::default() };
+    let options = tobj::LoadOptions { triangulate: true, single_index: false, ignore_points: true, ignore_lines: true };
     let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
     // A material file that is present but malformed is an error; tobj's own parser
     // would panic on a colour line with fewer than three numbers, so those are checked first.
@@ -167,6 +167,7 @@ fn load_obj(path: &Path) -> Result<Mesh> {
 fn locate_obj_error(path: &Path, kind: &str) -> String {
     let Ok(file) = std::fs::File::open(path) else { return format!("not a valid OBJ file: {kind}") };
     let (mut v, mut vt, mut vn, mut faces) = (0usize, 0usize, 0usize, 0usize);
+    let mut first_coloured: Option<bool> = None;
     for (n, line) in BufReader::new(file).lines().enumerate() {
         let Ok(line) = line else { return format!("line {}: not UTF-8 text ({kind})", n + 1) };
         let line_no = n + 1;
@@ -180,6 +181,18 @@ fn locate_obj_error(path: &Path, kind: &str) -> String {
         match key {
             "v" => {
                 v += 1;
+                let coloured = rest.len() == 6;
+                match first_coloured {
+                    None => first_coloured = Some(coloured),
+                    Some(c) if c != coloured => {
+                        return format!(
+                            "line {line_no} (vertex {v}): {} but vertex 1 {}; expected colours on every vertex or on none",
+                            if coloured { "has a colour" } else { "has no colour" },
+                            if c { "has one" } else { "has none" }
+                        )
+                    }
+                    _ => {}
+                }
                 match numbers(&[3, 4, 6]) {
                     None => return format!("line {line_no} (vertex {v}): expected `v x y z [w | r g b]` with numbers, got {line:?}"),
                     Some(p) if p.iter().any(|x| !x.is_finite()) => return format!("line {line_no} (vertex {v}): position {:?} is not finite", &p[..3]),
@@ -400,24 +413,19 @@ fn load_ply(path: &Path) -> Result<Mesh> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::files::ScratchDir;
     use std::path::PathBuf;
 
-    struct Dir(PathBuf);
+    struct Dir(ScratchDir);
     impl Dir {
         fn new(tag: &str) -> Dir {
-            let d = std::env::temp_dir().join(format!("mvrefine-mesh-{tag}-{}", std::process::id()));
-            std::fs::create_dir_all(&d).unwrap();
-            Dir(d)
+            Dir(ScratchDir::new(tag).unwrap())
         }
         fn write(&self, name: &str, bytes: &[u8]) -> PathBuf {
-            let p = self.0.join(name);
-            std::fs::write(&p, bytes).unwrap();
-            p
+            self.0.write(name, bytes).unwrap()
         }
-    }
-    impl Drop for Dir {
-        fn drop(&mut self) {
-            let _ = std::fs::remove_dir_all(&self.0);
+        fn join(&self, name: &str) -> PathBuf {
+            self.0.path().join(name)
         }
     }
 
@@ -459,19 +467,20 @@ mod tests {
     #[test]
     fn obj_errors_name_the_line() {
         let d = Dir::new("objbad");
-        let cases: [(&str, &[u8], &str); 6] = [
+        let cases: [(&str, &[u8], &str); 7] = [
             ("nan.obj", b"v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n", "line 2 (vertex 2): position"),
             ("index.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\nf 1 2 9\n", "line 5 (face 2): vertex index \"9\" is out of range"),
             ("garbage.obj", b"v 0 0 0\nv 1 zero 0\nv 0 1 0\nf 1 2 3\n", "line 2 (vertex 2)"),
             ("empty.obj", b"# nothing\n", "no faces"),
             ("lines.obj", b"v 0 0 0\nv 1 0 0\nl 1 2\n", "no faces"),
             ("face.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 x 3\n", "line 4 (face 1)"),
+            ("mixed.obj", b"v 0 0 0 1 0 0\nv 1 0 0 1 0 0\nv 0 1 0\nf 1 2 3\n", "line 3 (vertex 3): has no colour but vertex 1 has one"),
         ];
         for (name, text, want) in cases {
             let e = err(&d.write(name, text));
             assert!(e.contains(name) && e.contains(want), "{name}: {e}");
         }
-        assert!(err(&d.0.join("missing.obj")).contains("cannot open"));
+        assert!(err(&d.join("missing.obj")).contains("cannot open"));
         assert!(err(&d.write("x.stl", b"solid")).contains("expected a .obj or .ply"));
     }
 
@@ -552,7 +561,7 @@ mod tests {
             colors: vec![[0.1, 0.2, 0.3], [1.0, 1.0, 1.0], [0.0, 0.5, 0.25]],
             triangles: vec![[0, 1, 2], [2, 1, 0]],
         };
-        let p = d.0.join("out.obj");
+        let p = d.join("out.obj");
         m.write_obj(&p).unwrap();
         assert_eq!(Mesh::load(&p).unwrap(), m);
         let mut twice = m.clone();
