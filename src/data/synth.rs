@@ -50,6 +50,9 @@ pub struct Degradation {
     pub bulge_amplitude: f64,
     /// Spatial wavelength of the bulge field, metres.
     pub bulge_wavelength: f64,
+    /// Stereo range: triangles with a vertex farther than this from every trajectory
+    /// position are dropped, metres.
+    pub max_distance: f64,
     /// Distance beyond which far holes start, metres.
     pub hole_start_distance: f64,
     /// Distance at which the far-hole fraction reaches `hole_far_fraction`, metres.
@@ -82,6 +85,7 @@ impl Default for Degradation {
             depth_noise: 0.0008,
             bulge_amplitude: 0.002,
             bulge_wavelength: 2.5,
+            max_distance: 40.0,
             hole_start_distance: 10.0,
             hole_full_distance: 25.0,
             hole_far_fraction: 0.7,
@@ -102,6 +106,7 @@ impl Degradation {
         // (field, value, lowest, lowest allowed?, highest)
         let ranges = [
             ("cluster_size", self.cluster_size, 0.0, false, f64::INFINITY),
+            ("max_distance", self.max_distance, 0.0, false, 10_000.0),
             ("bulge_wavelength", self.bulge_wavelength, 0.0, false, f64::INFINITY),
             ("hole_wavelength", self.hole_wavelength, 0.0, false, f64::INFINITY),
             ("blob_radius", self.blob_radius, 0.0, false, f64::INFINITY),
@@ -118,7 +123,8 @@ impl Degradation {
             let above = if closed { v >= lo } else { v > lo };
             if !(v.is_finite() && above && v <= hi) {
                 let range = match (closed, hi.is_finite()) {
-                    (false, _) => "a positive number".to_string(),
+                    (false, false) => "a positive number".to_string(),
+                    (false, true) => format!("a number in (0, {hi}]"),
                     (true, false) => "a number ≥ 0".to_string(),
                     (true, true) => format!("a number in [{lo}, {hi}]"),
                 };
@@ -689,53 +695,65 @@ fn car(b: &mut Builder, frame: &DMat4, paint: u16, glass: u16, tyre: u16) {
     }
 }
 
-/// Nearest-point queries on a set of points, bucketed in a uniform grid.
+/// Nearest-point queries within a radius on a set of points, bucketed in a uniform
+/// grid, with a coarse occupancy grid (cells of the radius) that answers "nothing in
+/// range" in 27 lookups.
 struct PointGrid {
     cell: f64,
+    radius: f64,
     buckets: HashMap<[i64; 3], Vec<u32>>,
+    coarse: HashSet<[i64; 3]>,
     points: Vec<DVec3>,
 }
 
 impl PointGrid {
-    fn new(points: &[DVec3], cell: f64) -> PointGrid {
+    fn new(points: &[DVec3], cell: f64, radius: f64) -> PointGrid {
         let mut buckets: HashMap<[i64; 3], Vec<u32>> = HashMap::new();
+        let mut coarse = HashSet::new();
         for (i, p) in points.iter().enumerate() {
             buckets.entry(Self::key(*p, cell)).or_default().push(i as u32);
+            coarse.insert(Self::key(*p, radius));
         }
-        PointGrid { cell, buckets, points: points.to_vec() }
+        PointGrid { cell, radius, buckets, coarse, points: points.to_vec() }
     }
 
     fn key(p: DVec3, cell: f64) -> [i64; 3] {
         (p / cell).floor().as_i64vec3().to_array()
     }
 
-    /// The nearest point to `p` (the grid holds at least one point).
-    fn nearest(&self, p: DVec3) -> DVec3 {
+    fn neighbours(k: [i64; 3], ring: i64) -> impl Iterator<Item = [i64; 3]> {
+        (-ring..=ring).flat_map(move |dx| {
+            (-ring..=ring).flat_map(move |dy| {
+                (-ring..=ring).filter(move |dz| dx.abs().max(dy.abs()).max(dz.abs()) == ring).map(move |dz| [k[0] + dx, k[1] + dy, k[2] + dz])
+            })
+        })
+    }
+
+    /// The nearest point to `p` if one lies within the radius.
+    fn nearest(&self, p: DVec3) -> Option<DVec3> {
+        let c = Self::key(p, self.radius);
+        if !(0..=1).flat_map(|r| Self::neighbours(c, r)).any(|k| self.coarse.contains(&k)) {
+            return None;
+        }
         let k = Self::key(p, self.cell);
-        let mut best = (f64::INFINITY, self.points[0]);
-        for ring in 0i64.. {
-            for dx in -ring..=ring {
-                for dy in -ring..=ring {
-                    for dz in -ring..=ring {
-                        if dx.abs().max(dy.abs()).max(dz.abs()) != ring {
-                            continue;
-                        }
-                        for &i in self.buckets.get(&[k[0] + dx, k[1] + dy, k[2] + dz]).map_or(&[][..], Vec::as_slice) {
-                            let q = self.points[i as usize];
-                            let d = q.distance_squared(p);
-                            if d < best.0 {
-                                best = (d, q);
-                            }
-                        }
+        let mut best = (f64::INFINITY, p);
+        let rings = (self.radius / self.cell).ceil() as i64 + 1;
+        for ring in 0..=rings {
+            for key in Self::neighbours(k, ring) {
+                for &i in self.buckets.get(&key).map_or(&[][..], Vec::as_slice) {
+                    let q = self.points[i as usize];
+                    let d = q.distance_squared(p);
+                    if d < best.0 {
+                        best = (d, q);
                     }
                 }
             }
             // Every point not yet seen is more than `ring` cells away.
-            if best.0.sqrt() <= ring as f64 * self.cell || ring > 4096 {
+            if best.0.sqrt() <= ring as f64 * self.cell {
                 break;
             }
         }
-        best.1
+        (best.0.sqrt() <= self.radius).then_some(best.1)
     }
 }
 
@@ -746,6 +764,9 @@ pub fn degrade(hq: &Mesh, viewpoints: &[DVec3], params: &Degradation, seed: u64)
     hq.validate().map_err(|m| Error::Invalid(format!("mesh to degrade: {m}")))?;
     if viewpoints.is_empty() {
         return Err(Error::Invalid("degrade: expected at least one viewpoint".into()));
+    }
+    if let Some(i) = viewpoints.iter().position(|v| !v.is_finite()) {
+        return Err(Error::Invalid(format!("degrade: viewpoint {i} is not finite: {}", viewpoints[i])));
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_10e5);
 
@@ -817,12 +838,13 @@ pub fn degrade(hq: &Mesh, viewpoints: &[DVec3], params: &Degradation, seed: u64)
     }
 
     // 3. Depth noise and bulges along the viewing ray, growing with d².
-    let grid = PointGrid::new(viewpoints, 8.0);
+    // Vertices beyond `max_distance` are out of stereo range: their triangles go (step 4).
+    let grid = PointGrid::new(viewpoints, (params.max_distance / 6.0).max(8.0), params.max_distance);
     let bulge_seed = seed ^ 0xb01d;
     let distance: Vec<f64> = positions
         .iter_mut()
         .map(|p| {
-            let eye = grid.nearest(*p);
+            let Some(eye) = grid.nearest(*p) else { return f64::INFINITY };
             let ray = *p - eye;
             let d = ray.length();
             let dir = ray.normalize_or_zero();
@@ -838,6 +860,9 @@ pub fn degrade(hq: &Mesh, viewpoints: &[DVec3], params: &Degradation, seed: u64)
     let span = params.hole_full_distance - params.hole_start_distance;
     triangles.retain(|t| {
         let d = t.iter().map(|&i| distance[i as usize]).sum::<f64>() / 3.0;
+        if !d.is_finite() {
+            return false;
+        }
         let far = ((d - params.hole_start_distance) / span).clamp(0.0, 1.0) * params.hole_far_fraction;
         let flat = if t.iter().all(|&i| textureless[i as usize]) { params.hole_textureless_fraction } else { 0.0 };
         let centroid = t.iter().fold(DVec3::ZERO, |acc, &i| acc + positions[i as usize]) / 3.0;
@@ -1024,6 +1049,10 @@ mod tests {
         assert!(far > 5.0 * near, "near {near}, far {far}");
         let lq = degrade(&wall(3.0), &[DVec3::ZERO], &params, 1).unwrap();
         assert!(lq.positions.len() < 41 * 41);
+        // Beyond the stereo range nothing is left.
+        let short = Degradation { max_distance: 10.0, ..params.clone() };
+        let e = degrade(&wall(15.0), &[DVec3::ZERO], &short, 1).unwrap_err().to_string();
+        assert!(e.contains("no triangles"), "{e}");
         // Far holes remove surface.
         let holes = Degradation { hole_start_distance: 0.0, hole_full_distance: 1.0, hole_far_fraction: 1.0, floating_blobs: 0, ..Degradation::default() };
         let holed = degrade(&wall(15.0), &[DVec3::ZERO], &holes, 1);
