@@ -424,10 +424,11 @@ impl Builder {
             let a = std::f64::consts::TAU * k as f64 / segments as f64;
             e1 * a.cos() + e2 * a.sin()
         };
-        // Rows of vertices: the bottom cap's rings inwards-out, the side, the top cap's outside-in.
+        // Rows of vertices: the bottom cap's rings inside-out, the side, the top cap's
+        // rings outside-in; fans close both caps at their centres.
         let mut rows: Vec<(f64, f64)> = (1..=caps).map(|c| (0.0, radius * c as f64 / caps as f64)).collect();
         rows.extend((1..=rings).map(|r| (length * r as f64 / rings as f64, radius)));
-        rows.extend((0..caps).rev().map(|c| (length, radius * c as f64 / caps as f64)));
+        rows.extend((1..caps).rev().map(|c| (length, radius * c as f64 / caps as f64)));
         let bottom = self.vertex(base, material);
         let top = self.vertex(base + axis * length, material);
         let row_vertices: Vec<Vec<u32>> = rows
@@ -964,6 +965,41 @@ mod tests {
         assert!(b.windows(2).all(|w| w[1] > w[0] && w[1] - w[0] <= 0.25 + 1e-12));
     }
 
+    /// Signed volume of a closed mesh: positive when every triangle faces outwards.
+    fn signed_volume(m: &Mesh) -> f64 {
+        let p = |i: u32| DVec3::from_array(m.positions[i as usize].map(f64::from));
+        m.triangles.iter().map(|t| p(t[0]).dot(p(t[1]).cross(p(t[2]))) / 6.0).sum()
+    }
+
+    #[test]
+    fn primitives_are_closed_and_face_outwards() {
+        let builder = || {
+            let mut b = Builder { mesh: Mesh::default(), materials: Vec::new(), max_edge: 0.1, seed: 0 };
+            let m = b.material([0.5; 3], 0.0);
+            (b, m)
+        };
+        let frame = DMat4::from_rotation_translation(glam::DQuat::from_rotation_z(0.7), DVec3::new(3.0, -2.0, 1.0));
+        let (mut b, m) = builder();
+        b.rounded_box(&frame, DVec3::new(0.2, 0.0, 0.5), DVec3::new(1.0, 0.5, 0.3), 0.1, m);
+        // A 2 × 1 × 0.6 box with edges rounded by r = 0.1: the inner box grown by a ball of r
+        // (faceted, so a little smaller).
+        let (a, bb, c, r) = (1.8, 0.8, 0.4, 0.1f64);
+        let pi = std::f64::consts::PI;
+        let exact = a * bb * c + 2.0 * r * (a * bb + bb * c + c * a) + pi * r * r * (a + bb + c) + 4.0 / 3.0 * pi * r.powi(3);
+        let v = signed_volume(&b.mesh);
+        assert!(v > 0.0 && (v - exact).abs() < 0.02 * exact, "box volume {v} vs {exact}");
+        let (mut b, m) = builder();
+        b.cylinder(&frame, DVec3::ZERO, DVec3::new(0.0, 1.0, 1.0).normalize(), 0.3, 1.5, m);
+        let v = signed_volume(&b.mesh);
+        let exact = std::f64::consts::PI * 0.09 * 1.5;
+        assert!(v > 0.0 && (v - exact).abs() < 0.02 * exact, "cylinder volume {v} vs {exact}");
+        let (mut b, m) = builder();
+        b.blobby_sphere(DVec3::new(1.0, 2.0, 3.0), 0.8, 0.0, m, 0.1, 0);
+        let v = signed_volume(&b.mesh);
+        let exact = 4.0 / 3.0 * std::f64::consts::PI * 0.512;
+        assert!(v > 0.0 && (v - exact).abs() < 0.02 * exact, "sphere volume {v} vs {exact}");
+    }
+
     #[test]
     fn value_noise_is_smooth_and_bounded() {
         let mut prev = value_noise(3, DVec3::new(0.0, 0.3, 0.7));
@@ -989,6 +1025,21 @@ mod tests {
         let longest = a.hq.triangles.iter().flat_map(|t| [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])]).map(|(x, y)| p(x).distance(p(y))).fold(0.0, f64::max);
         assert!(longest <= 0.36, "longest edge {longest}");
         assert!(a.lq.triangles.len() < a.hq.triangles.len());
+        // The road faces up and the façades (on the straight part) face the road.
+        let normal = |t: &[u32; 3]| (p(t[1]) - p(t[0])).cross(p(t[2]) - p(t[0])).normalize();
+        let (mut road, mut facade) = (0, 0);
+        for t in &a.hq.triangles {
+            let v = t.map(p);
+            if v.iter().all(|q| q.z.abs() < 1e-6) {
+                assert!(normal(t).z > 0.999);
+                road += 1;
+            }
+            if v.iter().all(|q| (q.y.abs() - FACADE_OFFSET).abs() < 1e-5 && q.x < 4.0) {
+                assert!(normal(t).y * -v[0].y.signum() > 0.999);
+                facade += 1;
+            }
+        }
+        assert!(road > 1000 && facade > 100, "{road} {facade}");
         // Colours: asphalt, white markings and dark windows are all there.
         assert!(a.hq.colors.iter().any(|c| c[0] > 0.85 && c[1] > 0.85));
         assert!(a.hq.colors.iter().any(|c| c[0] < 0.2 && c[2] < 0.25));
