@@ -554,6 +554,36 @@ mod tests {
     }
 
     #[test]
+    fn mutated_files_never_panic() {
+        use rand::{Rng, SeedableRng};
+        let d = Dir::new("fuzz");
+        d.write("m.mtl", b"newmtl a\nKd 0.1 0.2 0.3\nKa 1 1 1\n");
+        let obj = b"mtllib m.mtl\no a\nv 0 0 0 1 0 0\nv 1 0 0 0 1 0\nv 1 1 0 0 0 1\nv 0 1 0 1 1 1\nvt 0 0\nvn 0 0 1\nusemtl a\nf 1/1/1 2/1/1 3/1/1 4/1/1\ng b\nf -1 -2 -3\n".to_vec();
+        let ply = format!("{PLY_HEADER}0 0 0 255 0 0\n1 0 0 0 255 0\n1 1 0 0 0 255\n0 1 0 51 51 51\n4 0 1 2 3\n").into_bytes();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let alphabet = b" \n/-.0123456789vfnatelx#";
+        for (name, original) in [("f.obj", &obj), ("f.ply", &ply)] {
+            for _ in 0..300 {
+                let mut bytes = original.clone();
+                for _ in 0..rng.random_range(1..4) {
+                    let at = rng.random_range(0..bytes.len());
+                    match rng.random_range(0..3) {
+                        0 => bytes[at] = alphabet[rng.random_range(0..alphabet.len())],
+                        1 => {
+                            bytes.remove(at);
+                        }
+                        _ => bytes.insert(at, alphabet[rng.random_range(0..alphabet.len())]),
+                    }
+                }
+                let p = d.write(name, &bytes);
+                if let Ok(m) = Mesh::load(&p) {
+                    m.validate().unwrap();
+                }
+            }
+        }
+    }
+
+    #[test]
     fn write_obj_round_trips() {
         let d = Dir::new("write");
         let m = Mesh {
