@@ -4,7 +4,8 @@
 //!
 //! World frame: x along the start of the road, y to its left, z up, metres; road
 //! surface at z = 0. The road runs straight for `straight_fraction` of its length, then
-//! turns left on an arc of `curve_radius`.
+//! turns left on an arc of `curve_radius` by at most `max_turn_degrees`, then runs
+//! straight again.
 //!
 //! High-quality mesh: road (asphalt, white lane markings), kerbs, pavements, building
 //! façades on both sides (varied colours and heights, recessed windows and doors),
@@ -49,6 +50,9 @@ pub struct Degradation {
     pub bulge_amplitude: f64,
     /// Spatial wavelength of the bulge field, metres.
     pub bulge_wavelength: f64,
+    /// Stereo range: triangles with a vertex farther than this from every trajectory
+    /// position are dropped, metres.
+    pub max_distance: f64,
     /// Distance beyond which far holes start, metres.
     pub hole_start_distance: f64,
     /// Distance at which the far-hole fraction reaches `hole_far_fraction`, metres.
@@ -81,6 +85,7 @@ impl Default for Degradation {
             depth_noise: 0.0008,
             bulge_amplitude: 0.002,
             bulge_wavelength: 2.5,
+            max_distance: 40.0,
             hole_start_distance: 10.0,
             hole_full_distance: 25.0,
             hole_far_fraction: 0.7,
@@ -98,37 +103,32 @@ impl Default for Degradation {
 impl Degradation {
     /// Checks every field; the message names it and the range expected.
     pub fn validate(&self) -> std::result::Result<(), String> {
-        let positive = [
-            ("cluster_size", self.cluster_size),
-            ("bulge_wavelength", self.bulge_wavelength),
-            ("hole_wavelength", self.hole_wavelength),
-            ("blob_radius", self.blob_radius),
+        // (field, value, lowest, lowest allowed?, highest)
+        let ranges = [
+            ("cluster_size", self.cluster_size, 0.0, false, f64::INFINITY),
+            ("max_distance", self.max_distance, 0.0, false, 10_000.0),
+            ("bulge_wavelength", self.bulge_wavelength, 0.0, false, f64::INFINITY),
+            ("hole_wavelength", self.hole_wavelength, 0.0, false, f64::INFINITY),
+            ("blob_radius", self.blob_radius, 0.0, false, f64::INFINITY),
+            ("depth_noise", self.depth_noise, 0.0, true, f64::INFINITY),
+            ("bulge_amplitude", self.bulge_amplitude, 0.0, true, f64::INFINITY),
+            ("hole_start_distance", self.hole_start_distance, 0.0, true, f64::INFINITY),
+            ("blob_min_distance", self.blob_min_distance, 0.0, true, f64::INFINITY),
+            ("smoothing_lambda", self.smoothing_lambda, 0.0, true, 1.0),
+            ("hole_far_fraction", self.hole_far_fraction, 0.0, true, 1.0),
+            ("hole_textureless_fraction", self.hole_textureless_fraction, 0.0, true, 1.0),
+            ("textureless_std", self.textureless_std, 0.0, true, 1.0),
         ];
-        for (name, v) in positive {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(format!("degradation field `{name}`: expected a positive number, got {v}"));
-            }
-        }
-        let non_negative = [
-            ("depth_noise", self.depth_noise),
-            ("bulge_amplitude", self.bulge_amplitude),
-            ("hole_start_distance", self.hole_start_distance),
-            ("blob_min_distance", self.blob_min_distance),
-        ];
-        for (name, v) in non_negative {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(format!("degradation field `{name}`: expected a number ≥ 0, got {v}"));
-            }
-        }
-        let fractions = [
-            ("smoothing_lambda", self.smoothing_lambda),
-            ("hole_far_fraction", self.hole_far_fraction),
-            ("hole_textureless_fraction", self.hole_textureless_fraction),
-            ("textureless_std", self.textureless_std),
-        ];
-        for (name, v) in fractions {
-            if !(v.is_finite() && (0.0..=1.0).contains(&v)) {
-                return Err(format!("degradation field `{name}`: expected a number in [0, 1], got {v}"));
+        for (name, v, lo, closed, hi) in ranges {
+            let above = if closed { v >= lo } else { v > lo };
+            if !(v.is_finite() && above && v <= hi) {
+                let range = match (closed, hi.is_finite()) {
+                    (false, false) => "a positive number".to_string(),
+                    (false, true) => format!("a number in (0, {hi}]"),
+                    (true, false) => "a number ≥ 0".to_string(),
+                    (true, true) => format!("a number in [{lo}, {hi}]"),
+                };
+                return Err(format!("degradation field `{name}`: expected {range}, got {v}"));
             }
         }
         if !(self.hole_full_distance.is_finite() && self.hole_full_distance > self.hole_start_distance) {
@@ -160,6 +160,8 @@ pub struct SynthConfig {
     pub straight_fraction: f64,
     /// Radius of the curve, metres.
     pub curve_radius: f64,
+    /// Largest turn of the curve, degrees; beyond it the road runs straight again.
+    pub max_turn_degrees: f64,
     /// Longest edge of the high-quality mesh, metres.
     pub max_edge: f64,
     /// Height of the trajectory (the vehicle origin) above the road, metres.
@@ -176,6 +178,7 @@ impl Default for SynthConfig {
             length: 60.0,
             straight_fraction: 0.4,
             curve_radius: 35.0,
+            max_turn_degrees: 90.0,
             max_edge: 0.25,
             camera_height: 1.7,
             pose_spacing: 0.1,
@@ -202,6 +205,9 @@ impl SynthConfig {
         }
         if !(self.curve_radius.is_finite() && self.curve_radius >= 2.0 * FACADE_OFFSET) {
             return Err(format!("field `curve_radius`: expected at least {} m (twice the façade offset), got {}", 2.0 * FACADE_OFFSET, self.curve_radius));
+        }
+        if !(self.max_turn_degrees.is_finite() && (0.0..=180.0).contains(&self.max_turn_degrees)) {
+            return Err(format!("field `max_turn_degrees`: expected degrees in [0, 180], got {}", self.max_turn_degrees));
         }
         if !(self.max_edge.is_finite() && (0.02..=2.0).contains(&self.max_edge)) {
             return Err(format!("field `max_edge`: expected metres in [0.02, 2], got {}", self.max_edge));
@@ -249,21 +255,23 @@ const CENTRE_LINE_HALF: f64 = 0.06;
 const EDGE_LINE: (f64, f64) = (3.0, 3.12);
 const DASH: f64 = 3.0;
 
-/// The road's centre line: straight, then a left arc.
+/// The road's centre line: straight, a left arc of at most `max_turn` radians, straight again.
 struct Road {
     straight: f64,
     radius: f64,
+    max_turn: f64,
 }
 
 impl Road {
     /// Centre point and unit tangent at arc length `s`.
     fn centre(&self, s: f64) -> (DVec2, DVec2) {
         if s <= self.straight {
-            (DVec2::new(s, 0.0), DVec2::X)
-        } else {
-            let a = (s - self.straight) / self.radius;
-            (DVec2::new(self.straight + self.radius * a.sin(), self.radius * (1.0 - a.cos())), DVec2::new(a.cos(), a.sin()))
+            return (DVec2::new(s, 0.0), DVec2::X);
         }
+        let a = ((s - self.straight) / self.radius).min(self.max_turn);
+        let beyond = s - self.straight - a * self.radius;
+        let t = DVec2::new(a.cos(), a.sin());
+        (DVec2::new(self.straight + self.radius * a.sin(), self.radius * (1.0 - a.cos())) + t * beyond, t)
     }
 
     /// The world point `w` metres to the left of the centre at `s`, `z` above the road.
@@ -416,10 +424,11 @@ impl Builder {
             let a = std::f64::consts::TAU * k as f64 / segments as f64;
             e1 * a.cos() + e2 * a.sin()
         };
-        // Rows of vertices: the bottom cap's rings inwards-out, the side, the top cap's outside-in.
+        // Rows of vertices: the bottom cap's rings inside-out, the side, the top cap's
+        // rings outside-in; fans close both caps at their centres.
         let mut rows: Vec<(f64, f64)> = (1..=caps).map(|c| (0.0, radius * c as f64 / caps as f64)).collect();
         rows.extend((1..=rings).map(|r| (length * r as f64 / rings as f64, radius)));
-        rows.extend((0..caps).rev().map(|c| (length, radius * c as f64 / caps as f64)));
+        rows.extend((1..caps).rev().map(|c| (length, radius * c as f64 / caps as f64)));
         let bottom = self.vertex(base, material);
         let top = self.vertex(base + axis * length, material);
         let row_vertices: Vec<Vec<u32>> = rows
@@ -522,7 +531,7 @@ fn value_noise(seed: u64, p: DVec3) -> f64 {
 /// Generates the scene for `config`.
 pub fn generate(config: &SynthConfig) -> Result<Scene> {
     config.validate().map_err(Error::Invalid)?;
-    let road = Road { straight: config.length * config.straight_fraction, radius: config.curve_radius };
+    let road = Road { straight: config.length * config.straight_fraction, radius: config.curve_radius, max_turn: config.max_turn_degrees.to_radians() };
     let hq = street(config, &road);
     hq.validate().map_err(|m| Error::Invalid(format!("synthetic high-quality mesh: {m}")))?;
 
@@ -687,53 +696,65 @@ fn car(b: &mut Builder, frame: &DMat4, paint: u16, glass: u16, tyre: u16) {
     }
 }
 
-/// Nearest-point queries on a set of points, bucketed in a uniform grid.
+/// Nearest-point queries within a radius on a set of points, bucketed in a uniform
+/// grid, with a coarse occupancy grid (cells of the radius) that answers "nothing in
+/// range" in 27 lookups.
 struct PointGrid {
     cell: f64,
+    radius: f64,
     buckets: HashMap<[i64; 3], Vec<u32>>,
+    coarse: HashSet<[i64; 3]>,
     points: Vec<DVec3>,
 }
 
 impl PointGrid {
-    fn new(points: &[DVec3], cell: f64) -> PointGrid {
+    fn new(points: &[DVec3], cell: f64, radius: f64) -> PointGrid {
         let mut buckets: HashMap<[i64; 3], Vec<u32>> = HashMap::new();
+        let mut coarse = HashSet::new();
         for (i, p) in points.iter().enumerate() {
             buckets.entry(Self::key(*p, cell)).or_default().push(i as u32);
+            coarse.insert(Self::key(*p, radius));
         }
-        PointGrid { cell, buckets, points: points.to_vec() }
+        PointGrid { cell, radius, buckets, coarse, points: points.to_vec() }
     }
 
     fn key(p: DVec3, cell: f64) -> [i64; 3] {
         (p / cell).floor().as_i64vec3().to_array()
     }
 
-    /// The nearest point to `p` (the grid holds at least one point).
-    fn nearest(&self, p: DVec3) -> DVec3 {
+    fn neighbours(k: [i64; 3], ring: i64) -> impl Iterator<Item = [i64; 3]> {
+        (-ring..=ring).flat_map(move |dx| {
+            (-ring..=ring).flat_map(move |dy| {
+                (-ring..=ring).filter(move |dz| dx.abs().max(dy.abs()).max(dz.abs()) == ring).map(move |dz| [k[0] + dx, k[1] + dy, k[2] + dz])
+            })
+        })
+    }
+
+    /// The nearest point to `p` if one lies within the radius.
+    fn nearest(&self, p: DVec3) -> Option<DVec3> {
+        let c = Self::key(p, self.radius);
+        if !(0..=1).flat_map(|r| Self::neighbours(c, r)).any(|k| self.coarse.contains(&k)) {
+            return None;
+        }
         let k = Self::key(p, self.cell);
-        let mut best = (f64::INFINITY, self.points[0]);
-        for ring in 0i64.. {
-            for dx in -ring..=ring {
-                for dy in -ring..=ring {
-                    for dz in -ring..=ring {
-                        if dx.abs().max(dy.abs()).max(dz.abs()) != ring {
-                            continue;
-                        }
-                        for &i in self.buckets.get(&[k[0] + dx, k[1] + dy, k[2] + dz]).map_or(&[][..], Vec::as_slice) {
-                            let q = self.points[i as usize];
-                            let d = q.distance_squared(p);
-                            if d < best.0 {
-                                best = (d, q);
-                            }
-                        }
+        let mut best = (f64::INFINITY, p);
+        let rings = (self.radius / self.cell).ceil() as i64 + 1;
+        for ring in 0..=rings {
+            for key in Self::neighbours(k, ring) {
+                for &i in self.buckets.get(&key).map_or(&[][..], Vec::as_slice) {
+                    let q = self.points[i as usize];
+                    let d = q.distance_squared(p);
+                    if d < best.0 {
+                        best = (d, q);
                     }
                 }
             }
             // Every point not yet seen is more than `ring` cells away.
-            if best.0.sqrt() <= ring as f64 * self.cell || ring > 4096 {
+            if best.0.sqrt() <= ring as f64 * self.cell {
                 break;
             }
         }
-        best.1
+        (best.0.sqrt() <= self.radius).then_some(best.1)
     }
 }
 
@@ -744,6 +765,9 @@ pub fn degrade(hq: &Mesh, viewpoints: &[DVec3], params: &Degradation, seed: u64)
     hq.validate().map_err(|m| Error::Invalid(format!("mesh to degrade: {m}")))?;
     if viewpoints.is_empty() {
         return Err(Error::Invalid("degrade: expected at least one viewpoint".into()));
+    }
+    if let Some(i) = viewpoints.iter().position(|v| !v.is_finite()) {
+        return Err(Error::Invalid(format!("degrade: viewpoint {i} is not finite: {}", viewpoints[i])));
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_10e5);
 
@@ -815,12 +839,13 @@ pub fn degrade(hq: &Mesh, viewpoints: &[DVec3], params: &Degradation, seed: u64)
     }
 
     // 3. Depth noise and bulges along the viewing ray, growing with d².
-    let grid = PointGrid::new(viewpoints, 8.0);
+    // Vertices beyond `max_distance` are out of stereo range: their triangles go (step 4).
+    let grid = PointGrid::new(viewpoints, (params.max_distance / 6.0).max(8.0), params.max_distance);
     let bulge_seed = seed ^ 0xb01d;
     let distance: Vec<f64> = positions
         .iter_mut()
         .map(|p| {
-            let eye = grid.nearest(*p);
+            let Some(eye) = grid.nearest(*p) else { return f64::INFINITY };
             let ray = *p - eye;
             let d = ray.length();
             let dir = ray.normalize_or_zero();
@@ -836,6 +861,9 @@ pub fn degrade(hq: &Mesh, viewpoints: &[DVec3], params: &Degradation, seed: u64)
     let span = params.hole_full_distance - params.hole_start_distance;
     triangles.retain(|t| {
         let d = t.iter().map(|&i| distance[i as usize]).sum::<f64>() / 3.0;
+        if !d.is_finite() {
+            return false;
+        }
         let far = ((d - params.hole_start_distance) / span).clamp(0.0, 1.0) * params.hole_far_fraction;
         let flat = if t.iter().all(|&i| textureless[i as usize]) { params.hole_textureless_fraction } else { 0.0 };
         let centroid = t.iter().fold(DVec3::ZERO, |acc, &i| acc + positions[i as usize]) / 3.0;
@@ -937,6 +965,41 @@ mod tests {
         assert!(b.windows(2).all(|w| w[1] > w[0] && w[1] - w[0] <= 0.25 + 1e-12));
     }
 
+    /// Signed volume of a closed mesh: positive when every triangle faces outwards.
+    fn signed_volume(m: &Mesh) -> f64 {
+        let p = |i: u32| DVec3::from_array(m.positions[i as usize].map(f64::from));
+        m.triangles.iter().map(|t| p(t[0]).dot(p(t[1]).cross(p(t[2]))) / 6.0).sum()
+    }
+
+    #[test]
+    fn primitives_are_closed_and_face_outwards() {
+        let builder = || {
+            let mut b = Builder { mesh: Mesh::default(), materials: Vec::new(), max_edge: 0.1, seed: 0 };
+            let m = b.material([0.5; 3], 0.0);
+            (b, m)
+        };
+        let frame = DMat4::from_rotation_translation(glam::DQuat::from_rotation_z(0.7), DVec3::new(3.0, -2.0, 1.0));
+        let (mut b, m) = builder();
+        b.rounded_box(&frame, DVec3::new(0.2, 0.0, 0.5), DVec3::new(1.0, 0.5, 0.3), 0.1, m);
+        // A 2 × 1 × 0.6 box with edges rounded by r = 0.1: the inner box grown by a ball of r
+        // (faceted, so a little smaller).
+        let (a, bb, c, r) = (1.8, 0.8, 0.4, 0.1f64);
+        let pi = std::f64::consts::PI;
+        let exact = a * bb * c + 2.0 * r * (a * bb + bb * c + c * a) + pi * r * r * (a + bb + c) + 4.0 / 3.0 * pi * r.powi(3);
+        let v = signed_volume(&b.mesh);
+        assert!(v > 0.0 && (v - exact).abs() < 0.02 * exact, "box volume {v} vs {exact}");
+        let (mut b, m) = builder();
+        b.cylinder(&frame, DVec3::ZERO, DVec3::new(0.0, 1.0, 1.0).normalize(), 0.3, 1.5, m);
+        let v = signed_volume(&b.mesh);
+        let exact = std::f64::consts::PI * 0.09 * 1.5;
+        assert!(v > 0.0 && (v - exact).abs() < 0.02 * exact, "cylinder volume {v} vs {exact}");
+        let (mut b, m) = builder();
+        b.blobby_sphere(DVec3::new(1.0, 2.0, 3.0), 0.8, 0.0, m, 0.1, 0);
+        let v = signed_volume(&b.mesh);
+        let exact = 4.0 / 3.0 * std::f64::consts::PI * 0.512;
+        assert!(v > 0.0 && (v - exact).abs() < 0.02 * exact, "sphere volume {v} vs {exact}");
+    }
+
     #[test]
     fn value_noise_is_smooth_and_bounded() {
         let mut prev = value_noise(3, DVec3::new(0.0, 0.3, 0.7));
@@ -962,6 +1025,21 @@ mod tests {
         let longest = a.hq.triangles.iter().flat_map(|t| [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])]).map(|(x, y)| p(x).distance(p(y))).fold(0.0, f64::max);
         assert!(longest <= 0.36, "longest edge {longest}");
         assert!(a.lq.triangles.len() < a.hq.triangles.len());
+        // The road faces up and the façades (on the straight part) face the road.
+        let normal = |t: &[u32; 3]| (p(t[1]) - p(t[0])).cross(p(t[2]) - p(t[0])).normalize();
+        let (mut road, mut facade) = (0, 0);
+        for t in &a.hq.triangles {
+            let v = t.map(p);
+            if v.iter().all(|q| q.z.abs() < 1e-6) {
+                assert!(normal(t).z > 0.999);
+                road += 1;
+            }
+            if v.iter().all(|q| (q.y.abs() - FACADE_OFFSET).abs() < 1e-5 && q.x < 4.0) {
+                assert!(normal(t).y * -v[0].y.signum() > 0.999);
+                facade += 1;
+            }
+        }
+        assert!(road > 1000 && facade > 100, "{road} {facade}");
         // Colours: asphalt, white markings and dark windows are all there.
         assert!(a.hq.colors.iter().any(|c| c[0] > 0.85 && c[1] > 0.85));
         assert!(a.hq.colors.iter().any(|c| c[0] < 0.2 && c[2] < 0.25));
@@ -980,6 +1058,15 @@ mod tests {
         let heading = last.transform_vector3(DVec3::Z);
         let a: f64 = 30.0 / 35.0;
         assert!(heading.abs_diff_eq(DVec3::new(a.cos(), a.sin(), 0.0), 1e-9), "{heading}");
+    }
+
+    #[test]
+    fn curve_stops_turning_at_the_limit() {
+        let c = SynthConfig { length: 120.0, straight_fraction: 0.0, curve_radius: 20.0, max_turn_degrees: 90.0, ..SynthConfig::default() };
+        let road = Road { straight: 0.0, radius: c.curve_radius, max_turn: c.max_turn_degrees.to_radians() };
+        let arc = 20.0 * std::f64::consts::FRAC_PI_2;
+        let (p, t) = road.centre(arc + 10.0);
+        assert!(t.abs_diff_eq(DVec2::Y, 1e-12) && p.abs_diff_eq(DVec2::new(20.0, 30.0), 1e-9), "{p} {t}");
     }
 
     #[test]
@@ -1013,6 +1100,10 @@ mod tests {
         assert!(far > 5.0 * near, "near {near}, far {far}");
         let lq = degrade(&wall(3.0), &[DVec3::ZERO], &params, 1).unwrap();
         assert!(lq.positions.len() < 41 * 41);
+        // Beyond the stereo range nothing is left.
+        let short = Degradation { max_distance: 10.0, ..params.clone() };
+        let e = degrade(&wall(15.0), &[DVec3::ZERO], &short, 1).unwrap_err().to_string();
+        assert!(e.contains("no triangles"), "{e}");
         // Far holes remove surface.
         let holes = Degradation { hole_start_distance: 0.0, hole_full_distance: 1.0, hole_far_fraction: 1.0, floating_blobs: 0, ..Degradation::default() };
         let holed = degrade(&wall(15.0), &[DVec3::ZERO], &holes, 1);
