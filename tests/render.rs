@@ -112,3 +112,36 @@ fn bad_meshes_and_cameras_are_errors() {
     let cam = camera(16, 9);
     assert!(raster::render(&mut rec, &mesh, &cam, &features, &ids, 0).unwrap_err().to_string().contains("shape"));
 }
+
+#[test]
+fn a_mesh_of_five_million_triangles_renders_in_chunks() {
+    let ctx = common::context();
+    // A 1600 × 1563 grid of quads (5.0 M triangles) filling the view at z = 5.
+    let (nx, ny) = (1600u32, 1563u32);
+    let mut positions = Vec::with_capacity(((nx + 1) * (ny + 1)) as usize);
+    for i in 0..=ny {
+        for j in 0..=nx {
+            positions.push([-6.0 + 12.0 * j as f32 / nx as f32, -4.0 + 8.0 * i as f32 / ny as f32, 5.0 + 0.001 * (j % 7) as f32]);
+        }
+    }
+    let colors = vec![[0.5f32; 3]; positions.len()];
+    let mut triangles = Vec::with_capacity((2 * nx * ny) as usize);
+    for i in 0..ny {
+        for j in 0..nx {
+            let a = i * (nx + 1) + j;
+            triangles.push([a, a + 1, a + nx + 1]);
+            triangles.push([a + 1, a + nx + 2, a + nx + 1]);
+        }
+    }
+    assert!(triangles.len() >= 5_000_000);
+    let mesh = GpuMesh::upload(&ctx, &positions, &colors, &triangles).unwrap();
+    assert!(mesh.chunk_count() >= 2, "5 M triangles do not fit one 128 MiB binding: {} chunk(s)", mesh.chunk_count());
+    let cam = camera(96, 64);
+    let (features, ids) = render(&ctx, &mesh, &cam, Visibility::best(ctx.info()));
+    let hw = 96 * 64;
+    assert!(ids.iter().all(|&id| id != 0), "the grid covers the whole view");
+    // The bottom rows see triangles of the last chunk: their depth is right.
+    let bottom = &features[hw - 96..hw];
+    assert!(bottom.iter().all(|&d| (d - 0.2).abs() < 1e-3), "inverse depth 1/5 m: {:?}", &bottom[..4]);
+    common::assert_no_validation_messages(&ctx);
+}

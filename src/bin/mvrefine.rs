@@ -1,7 +1,13 @@
 //! The mvrefine command line.
 
 use clap::{Parser, Subcommand};
+use mvrefine::data::{dataset, exr_io, preview};
+use mvrefine::geometry::{Rig, Sampling};
+use mvrefine::render::raster::{self, GpuMesh, RasterCamera, CHANNEL_NAMES, FEATURES};
+use mvrefine::render::Mesh;
 use mvrefine::vk::{self, Context};
+use mvrefine::{DType, Error};
+use std::path::Path;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -23,6 +29,70 @@ enum Command {
         /// Timed runs per case.
         #[arg(long, default_value_t = 5)]
         runs: usize,
+    },
+    /// Renders one view of a mesh into an EXR file (channels idepth, R, G, B, normal.X,
+    /// normal.Y, normal.Z, area as f32 and id as u32), with an optional PNG preview.
+    RenderView {
+        #[arg(long, value_name = "FILE")]
+        mesh: PathBuf,
+        /// fx,fy,cx,cy in pixels (OpenCV convention: pixel (i, j) is centred at (j, i)).
+        #[arg(long, value_name = "FX,FY,CX,CY")]
+        intrinsics: String,
+        /// Image size, width x height.
+        #[arg(long, value_name = "WxH")]
+        size: String,
+        /// 4×4 world_from_camera matrix: 16 whitespace-separated numbers, row-major.
+        #[arg(long, value_name = "FILE")]
+        pose: PathBuf,
+        #[arg(long, default_value_t = 0.1)]
+        near: f64,
+        #[arg(long, default_value_t = 1000.0)]
+        far: f64,
+        #[arg(long, value_name = "FILE")]
+        out: PathBuf,
+        /// Also write a PNG preview of the inverse depth.
+        #[arg(long, value_name = "FILE")]
+        png: Option<PathBuf>,
+    },
+    /// Renders a dataset: for every view along a trajectory, the low-quality mesh's
+    /// features and the high-quality mesh's inverse depth and ids (EXR), plus
+    /// DIR/index.json. Resumable: finished views are skipped.
+    Render {
+        #[arg(long, value_name = "FILE")]
+        lq: PathBuf,
+        #[arg(long, value_name = "FILE")]
+        hq: PathBuf,
+        /// KITTI or TUM pose file.
+        #[arg(long, value_name = "FILE")]
+        trajectory: PathBuf,
+        /// Rig file (TOML, docs/rig.md) [default: the four default views].
+        #[arg(long, value_name = "FILE")]
+        rig: Option<PathBuf>,
+        /// Metres of path between samples.
+        #[arg(long, default_value_t = 0.65)]
+        spacing: f64,
+        /// Perturbed copies of each view.
+        #[arg(long, default_value_t = 3)]
+        perturbations: usize,
+        #[arg(long, default_value_t = 0.1)]
+        near: f64,
+        #[arg(long, default_value_t = 1000.0)]
+        far: f64,
+        /// Only the first N locations.
+        #[arg(long)]
+        locations: Option<usize>,
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+    },
+    /// The main job, end to end on a built-in synthetic street: writes the scene,
+    /// renders a short stretch, and writes PNG previews (low- and high-quality inverse
+    /// depth and their difference).
+    Demo {
+        #[arg(long, value_name = "DIR", default_value = "mvrefine-demo")]
+        out: PathBuf,
+        /// Locations (trajectory samples 0.65 m apart) to render.
+        #[arg(long, default_value_t = 8)]
+        locations: usize,
     },
     /// Writes a synthetic street: DIR/hq.obj (high quality), DIR/lq.obj (degraded like a
     /// stereo reconstruction), DIR/trajectory.kitti.txt and DIR/synth.json (docs/synth.md).
@@ -49,6 +119,14 @@ fn main() -> ExitCode {
         Command::Info => info(),
         Command::Bench { filter, runs } => bench(filter.as_deref(), runs),
         Command::Synth { out, seed, length, config } => synth(&out, seed, length, config.as_deref()),
+        Command::RenderView { mesh, intrinsics, size, pose, near, far, out, png } => {
+            render_view(&mesh, &intrinsics, &size, &pose, near, far, &out, png.as_deref())
+        }
+        Command::Render { lq, hq, trajectory, rig, spacing, perturbations, near, far, locations, out } => {
+            let sampling = Sampling { spacing, perturbations, ..Sampling::default() };
+            render(&lq, &hq, &trajectory, rig.as_deref(), sampling, near, far, locations, &out).map(|_| ())
+        }
+        Command::Demo { out, locations } => demo(&out, locations),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -113,5 +191,123 @@ fn synth(out: &std::path::Path, seed: Option<u64>, length: Option<f64>, config: 
     println!("  low-quality mesh    {} ({} triangles)", w.lq.display(), w.lq_triangles);
     println!("  trajectory (KITTI)  {} ({} poses, OpenCV camera frame)", w.trajectory.display(), w.poses);
     println!("  parameters          {}", w.parameters.display());
+    Ok(())
+}
+
+/// Parses `a,b,c,d` (or `WxH` with `x`) into numbers, naming the option on error.
+fn numbers(option: &str, text: &str, separator: char, count: usize) -> mvrefine::Result<Vec<f64>> {
+    let parts: Vec<&str> = text.split(separator).map(str::trim).collect();
+    let values: Option<Vec<f64>> = parts.iter().map(|p| p.parse::<f64>().ok().filter(|v| v.is_finite())).collect();
+    match values {
+        Some(v) if v.len() == count => Ok(v),
+        _ => Err(Error::Invalid(format!("--{option} {text:?}: expected {count} numbers separated by '{separator}'"))),
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn render_view(mesh: &Path, intrinsics: &str, size: &str, pose: &Path, near: f64, far: f64, out: &Path, png: Option<&Path>) -> mvrefine::Result<()> {
+    let k = numbers("intrinsics", intrinsics, ',', 4)?;
+    let wh = numbers("size", size, 'x', 2)?;
+    if wh.iter().any(|&v| v < 1.0 || v.fract() != 0.0 || v > 16384.0) {
+        return Err(Error::Invalid(format!("--size {size:?}: expected whole numbers of pixels, e.g. 288x96")));
+    }
+    let (w, h) = (wh[0] as u32, wh[1] as u32);
+    let world_from_camera = mvrefine::geometry::read_pose(pose)?;
+    let rows = mvrefine::geometry::camera::mat4_to_rows(&world_from_camera);
+    let cam = RasterCamera::from_pose(k[0], k[1], k[2], k[3], w, h, std::array::from_fn(|r| std::array::from_fn(|c| rows[4 * r + c])), near, far);
+    let mesh = Mesh::load(mesh)?;
+    let ctx = Context::new()?;
+    let gpu = GpuMesh::upload(&ctx, &mesh.positions, &mesh.colors, &mesh.triangles)?;
+    let (hu, wu) = (h as usize, w as usize);
+    let features = ctx.tensor(&[1, FEATURES, hu, wu], DType::F32)?;
+    let ids = ctx.tensor(&[1, 1, hu, wu], DType::U32)?;
+    let mut rec = ctx.recorder()?;
+    raster::render(&mut rec, &gpu, &cam, &features, &ids, 0)?;
+    rec.submit()?;
+    let (f, id) = (features.download_f32()?, ids.download_u32()?);
+    let hw = hu * wu;
+    let mut channels: Vec<(&str, exr_io::Samples)> =
+        CHANNEL_NAMES.iter().enumerate().map(|(c, &name)| (name, exr_io::Samples::F32(f[c * hw..(c + 1) * hw].to_vec()))).collect();
+    channels.push(("id", exr_io::Samples::U32(id.clone())));
+    exr_io::write(out, wu, hu, channels)?;
+    let covered = id.iter().filter(|&&i| i != 0).count();
+    println!("wrote {} ({wu}x{hu}, {:.1}% of the pixels see the mesh)", out.display(), 100.0 * covered as f64 / hw as f64);
+    if let Some(png) = png {
+        preview::write_png(png, wu, hu, &preview::idepth_rgb(&f[..hw], None))?;
+        println!("wrote {}", png.display());
+    }
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn render(lq: &Path, hq: &Path, trajectory: &Path, rig: Option<&Path>, sampling: Sampling, near: f64, far: f64, locations: Option<usize>, out: &Path) -> mvrefine::Result<dataset::RenderReport> {
+    let rig = match rig {
+        Some(path) => Rig::load(path)?,
+        None => Rig::default(),
+    };
+    let ctx = Context::new()?;
+    let job = dataset::RenderJob { lq_mesh: lq, hq_mesh: hq, trajectory, rig, sampling, near, far, max_locations: locations, out };
+    let bar = indicatif::ProgressBar::new(0);
+    if let Ok(style) = indicatif::ProgressStyle::with_template("rendering {bar:40} {pos}/{len} views ({elapsed}, {eta} left)") {
+        bar.set_style(style);
+    }
+    let report = dataset::render(&ctx, &job, |done, total| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    })?;
+    bar.finish();
+    println!("{} views rendered, {} already there; index: {}", report.rendered, report.skipped, report.index.display());
+    Ok(report)
+}
+
+fn demo(out: &Path, locations: usize) -> mvrefine::Result<()> {
+    use mvrefine::data::synth::{self, SynthConfig};
+    let started = std::time::Instant::now();
+    let scene_dir = out.join("scene");
+    let config = SynthConfig { length: 30.0, ..SynthConfig::default() };
+    let written = synth::write(&config, &scene_dir)?;
+    println!("1. synthetic street ({} m): {} ({} triangles), {} ({} triangles)", config.length, written.hq.display(), written.hq_triangles, written.lq.display(), written.lq_triangles);
+    let sampling = Sampling { perturbations: 0, ..Sampling::default() };
+    let views_dir = out.join("views");
+    let report = render(&written.lq, &written.hq, &written.trajectory, None, sampling, 0.1, 200.0, Some(locations), &views_dir)?;
+    println!("2. rendered {} views of {locations} locations: {}", report.rendered + report.skipped, report.index.display());
+    let data = dataset::Dataset::open(&views_dir)?;
+    let previews = out.join("previews");
+    std::fs::create_dir_all(&previews).map_err(|e| Error::File { path: previews.clone(), message: format!("cannot create: {e}") })?;
+    let ctx = Context::new()?;
+    let mut written_previews = Vec::new();
+    let (mut abs_error, mut count) = (0.0f64, 0usize);
+    for entry in data.index.views.iter().filter(|v| v.location == locations / 2 || v.location == 0) {
+        let batch = data.load_batch(&ctx, &[vec![entry]])?;
+        let (lq, hq) = (batch.lq.download_f32()?, batch.hq_idepth.download_f32()?);
+        let (w, h) = (entry.intrinsics.width as usize, entry.intrinsics.height as usize);
+        let hw = w * h;
+        let d_lq = &lq[..hw];
+        let top = d_lq.iter().chain(&hq).cloned().fold(0.0f32, f32::max);
+        let valid: Vec<bool> = hq.iter().map(|&d| d > 0.0).collect();
+        let error: Vec<f32> = d_lq.iter().zip(&hq).map(|(l, h)| l - h).collect();
+        for (e, &v) in error.iter().zip(&valid) {
+            if v {
+                abs_error += f64::from(e.abs());
+                count += 1;
+            }
+        }
+        // One picture per view: low-quality, high-quality, error (±0.05 m⁻¹), stacked.
+        let mut rgb = preview::idepth_rgb(d_lq, Some(top));
+        rgb.extend(preview::idepth_rgb(&hq, Some(top)));
+        rgb.extend(preview::error_rgb(&error, &valid, 0.05));
+        let path = previews.join(format!("{:06}_{}.png", entry.location, entry.view_name));
+        preview::write_png(&path, w, 3 * h, &rgb)?;
+        written_previews.push(path);
+    }
+    println!("3. previews (top to bottom: low-quality inverse depth, high-quality, error ±0.05 1/m):");
+    for p in &written_previews {
+        println!("   {}", p.display());
+    }
+    println!(
+        "   mean |d_lq − d_hq| over pixels with a high-quality surface: {:.4} 1/m ({count} pixels)",
+        abs_error / count.max(1) as f64
+    );
+    println!("done in {:.1} s; everything is under {}", started.elapsed().as_secs_f64(), out.display());
     Ok(())
 }

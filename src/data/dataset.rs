@@ -1,0 +1,306 @@
+//! Datasets of rendered views: for every view along a trajectory, the low-quality
+//! mesh's features (MODEL.md's 8 channels and triangle ids) and the high-quality
+//! mesh's inverse depth and ids, as EXR files, plus `index.json` describing them.
+//!
+//! Rendering is resumable: the index is written first, then every view whose two
+//! files are missing or unreadable is rendered (in batches, one submission each) and
+//! written atomically. A reader yields batches of B locations × V views as device
+//! tensors, location-major.
+
+use super::exr_io::{self, Samples};
+use crate::error::{Error, Result};
+use crate::geometry::camera::mat4_to_rows;
+use crate::geometry::{sample_views, Intrinsics, Rig, Sampling, Trajectory};
+use crate::render::raster::{self, GpuMesh, RasterCamera, CHANNEL_NAMES, FEATURES};
+use crate::render::Mesh;
+use crate::tensor::{DType, Tensor};
+use crate::vk::Context;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+pub const FORMAT: &str = "mvrefine-dataset-1";
+/// Views rendered per submission.
+const VIEWS_PER_SUBMISSION: usize = 16;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Split {
+    Train,
+    Validation,
+    Test,
+}
+
+impl Split {
+    /// The paper's split along the trajectory: the first 80% of the locations train,
+    /// the next 10% validation, the last 10% test.
+    pub fn of(location: usize, locations: usize) -> Split {
+        let f = (location as f64 + 0.5) / locations.max(1) as f64;
+        if f < 0.8 {
+            Split::Train
+        } else if f < 0.9 {
+            Split::Validation
+        } else {
+            Split::Test
+        }
+    }
+}
+
+/// One view of the dataset.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ViewEntry {
+    pub location: usize,
+    /// Index of the rig view.
+    pub view: usize,
+    pub view_name: String,
+    pub perturbation: usize,
+    pub split: Split,
+    pub intrinsics: Intrinsics,
+    /// world_from_camera, row-major.
+    pub world_from_camera: [f64; 16],
+    /// Relative to the dataset folder.
+    pub lq_file: String,
+    pub hq_file: String,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Index {
+    pub format: String,
+    pub lq_mesh: PathBuf,
+    pub hq_mesh: PathBuf,
+    pub trajectory: PathBuf,
+    pub rig: Rig,
+    pub sampling: Sampling,
+    pub near: f64,
+    pub far: f64,
+    pub locations: usize,
+    pub views: Vec<ViewEntry>,
+}
+
+fn file_error(path: &Path, message: impl std::fmt::Display) -> Error {
+    Error::File { path: path.to_path_buf(), message: message.to_string() }
+}
+
+/// What [`render`] is asked to do.
+pub struct RenderJob<'a> {
+    pub lq_mesh: &'a Path,
+    pub hq_mesh: &'a Path,
+    pub trajectory: &'a Path,
+    pub rig: Rig,
+    pub sampling: Sampling,
+    pub near: f64,
+    pub far: f64,
+    /// Render only the first this many locations (for demos and tests).
+    pub max_locations: Option<usize>,
+    pub out: &'a Path,
+}
+
+/// What [`render`] did.
+pub struct RenderReport {
+    pub rendered: usize,
+    pub skipped: usize,
+    pub index: PathBuf,
+}
+
+/// The camera of a view entry.
+pub fn camera(entry: &ViewEntry, near: f64, far: f64) -> RasterCamera {
+    let i = entry.intrinsics;
+    let m = entry.world_from_camera;
+    let rows = std::array::from_fn(|r| std::array::from_fn(|c| m[4 * r + c]));
+    RasterCamera::from_pose(i.fx, i.fy, i.cx, i.cy, i.width, i.height, rows, near, far)
+}
+
+/// The channels of a low-quality view file: the 8 features then `id`.
+pub fn lq_channels() -> Vec<(&'static str, bool)> {
+    CHANNEL_NAMES.iter().map(|&n| (n, false)).chain([("id", true)]).collect()
+}
+
+/// The channels of a high-quality view file.
+pub const HQ_CHANNELS: [(&str, bool); 2] = [("idepth", false), ("id", true)];
+
+/// Renders the dataset (see the module docs), calling `progress(done, total)`.
+pub fn render(ctx: &Context, job: &RenderJob<'_>, mut progress: impl FnMut(usize, usize)) -> Result<RenderReport> {
+    let trajectory = Trajectory::load(job.trajectory, None)?;
+    let mut samples = sample_views(&trajectory, &job.rig, &job.sampling)?;
+    let locations_total = samples.iter().map(|s| s.location + 1).max().unwrap_or(0);
+    let locations = job.max_locations.map_or(locations_total, |m| m.min(locations_total));
+    samples.retain(|s| s.location < locations);
+    if samples.is_empty() {
+        return Err(file_error(job.trajectory, "the trajectory gives no view to render (is it shorter than one sample spacing?)"));
+    }
+    std::fs::create_dir_all(job.out.join("views")).map_err(|e| file_error(job.out, format!("cannot create: {e}")))?;
+    let views: Vec<ViewEntry> = samples
+        .iter()
+        .map(|s| {
+            let name = &job.rig.views[s.view].name;
+            let stem = format!("views/{:06}_{name}_p{}", s.location, s.perturbation);
+            ViewEntry {
+                location: s.location,
+                view: s.view,
+                view_name: name.clone(),
+                perturbation: s.perturbation,
+                split: Split::of(s.location, locations),
+                intrinsics: job.rig.views[s.view].intrinsics,
+                world_from_camera: mat4_to_rows(&s.world_from_camera),
+                lq_file: format!("{stem}.lq.exr"),
+                hq_file: format!("{stem}.hq.exr"),
+            }
+        })
+        .collect();
+    let index = Index {
+        format: FORMAT.into(),
+        lq_mesh: job.lq_mesh.to_path_buf(),
+        hq_mesh: job.hq_mesh.to_path_buf(),
+        trajectory: job.trajectory.to_path_buf(),
+        rig: job.rig.clone(),
+        sampling: job.sampling.clone(),
+        near: job.near,
+        far: job.far,
+        locations,
+        views,
+    };
+    let index_path = job.out.join("index.json");
+    let json = serde_json::to_string_pretty(&index).map_err(|e| file_error(&index_path, e))?;
+    crate::files::write_atomically(&index_path, json.as_bytes())?;
+
+    // Resume: a view is done when both its files read back.
+    let todo: Vec<&ViewEntry> = index.views.iter().filter(|v| !view_complete(job.out, v)).collect();
+    let skipped = index.views.len() - todo.len();
+    progress(skipped, index.views.len());
+    if !todo.is_empty() {
+        let upload = |path: &Path| -> Result<GpuMesh> {
+            let mesh = Mesh::load(path)?;
+            GpuMesh::upload(ctx, &mesh.positions, &mesh.colors, &mesh.triangles)
+        };
+        let (lq, hq) = (upload(job.lq_mesh)?, upload(job.hq_mesh)?);
+        let mut done = skipped;
+        for batch in todo.chunks(VIEWS_PER_SUBMISSION) {
+            render_batch(ctx, &lq, &hq, batch, job.near, job.far, job.out)?;
+            done += batch.len();
+            progress(done, index.views.len());
+        }
+    }
+    Ok(RenderReport { rendered: todo.len(), skipped, index: index_path })
+}
+
+fn view_complete(dir: &Path, v: &ViewEntry) -> bool {
+    let lq = lq_channels();
+    exr_io::read(&dir.join(&v.lq_file), &lq).is_ok() && exr_io::read(&dir.join(&v.hq_file), &HQ_CHANNELS).is_ok()
+}
+
+/// Renders a batch of views (all of one size) from both meshes in one submission,
+/// then writes their files.
+fn render_batch(ctx: &Context, lq: &GpuMesh, hq: &GpuMesh, batch: &[&ViewEntry], near: f64, far: f64, out: &Path) -> Result<()> {
+    let (w, h) = (batch[0].intrinsics.width as usize, batch[0].intrinsics.height as usize);
+    if batch.iter().any(|v| (v.intrinsics.width as usize, v.intrinsics.height as usize) != (w, h)) {
+        // Views of other sizes go one at a time.
+        for v in batch {
+            render_batch(ctx, lq, hq, std::slice::from_ref(v), near, far, out)?;
+        }
+        return Ok(());
+    }
+    let n = batch.len();
+    let (lq_features, lq_ids) = (ctx.tensor(&[n, FEATURES, h, w], DType::F32)?, ctx.tensor(&[n, 1, h, w], DType::U32)?);
+    let (hq_features, hq_ids) = (ctx.tensor(&[n, FEATURES, h, w], DType::F32)?, ctx.tensor(&[n, 1, h, w], DType::U32)?);
+    let mut rec = ctx.recorder()?;
+    for (k, v) in batch.iter().enumerate() {
+        let cam = camera(v, near, far);
+        raster::render(&mut rec, lq, &cam, &lq_features, &lq_ids, k)?;
+        raster::render(&mut rec, hq, &cam, &hq_features, &hq_ids, k)?;
+    }
+    rec.submit()?;
+    let (lqf, lqi, hqf, hqi) = (lq_features.download_f32()?, lq_ids.download_u32()?, hq_features.download_f32()?, hq_ids.download_u32()?);
+    let hw = h * w;
+    for (k, v) in batch.iter().enumerate() {
+        let plane = |data: &[f32], c: usize| data[(k * FEATURES + c) * hw..(k * FEATURES + c + 1) * hw].to_vec();
+        let mut channels: Vec<(&str, Samples)> = CHANNEL_NAMES.iter().enumerate().map(|(c, &name)| (name, Samples::F32(plane(&lqf, c)))).collect();
+        channels.push(("id", Samples::U32(lqi[k * hw..(k + 1) * hw].to_vec())));
+        exr_io::write(&out.join(&v.lq_file), w, h, channels)?;
+        let hq_channels = vec![("idepth", Samples::F32(plane(&hqf, 0))), ("id", Samples::U32(hqi[k * hw..(k + 1) * hw].to_vec()))];
+        exr_io::write(&out.join(&v.hq_file), w, h, hq_channels)?;
+    }
+    Ok(())
+}
+
+/// A rendered dataset, opened for reading.
+pub struct Dataset {
+    pub dir: PathBuf,
+    pub index: Index,
+}
+
+/// One batch: B locations × V views, location-major (N = B·V).
+pub struct Batch {
+    /// [N, 8, H, W]: MODEL.md's input channels, unnormalised.
+    pub lq: Tensor,
+    /// [N, 1, H, W] u32
+    pub lq_ids: Tensor,
+    /// [N, 1, H, W]
+    pub hq_idepth: Tensor,
+    /// [N, 1, H, W] u32
+    pub hq_ids: Tensor,
+    /// The entries, in batch order.
+    pub views: Vec<ViewEntry>,
+}
+
+impl Dataset {
+    pub fn open(dir: &Path) -> Result<Dataset> {
+        let path = dir.join("index.json");
+        let text = std::fs::read_to_string(&path).map_err(|e| file_error(&path, format!("cannot read: {e}")))?;
+        let index: Index = serde_json::from_str(&text).map_err(|e| file_error(&path, format!("not a dataset index: {e}")))?;
+        if index.format != FORMAT {
+            return Err(file_error(&path, format!("field `format`: expected {FORMAT:?}, got {:?}", index.format)));
+        }
+        Ok(Dataset { dir: dir.to_path_buf(), index })
+    }
+
+    /// The groups of views that make one batch item: for each location of `split` and
+    /// each perturbation, its rig views in rig order.
+    pub fn items(&self, split: Split) -> Vec<Vec<&ViewEntry>> {
+        let mut items: Vec<Vec<&ViewEntry>> = Vec::new();
+        for v in self.index.views.iter().filter(|v| v.split == split) {
+            match items.iter_mut().find(|g| g[0].location == v.location && g[0].perturbation == v.perturbation) {
+                Some(g) => g.push(v),
+                None => items.push(vec![v]),
+            }
+        }
+        for g in &mut items {
+            g.sort_by_key(|v| v.view);
+        }
+        items
+    }
+
+    /// Reads the views of `items` (each a location's V views) into device tensors.
+    pub fn load_batch(&self, ctx: &Context, items: &[Vec<&ViewEntry>]) -> Result<Batch> {
+        let views: Vec<ViewEntry> = items.iter().flatten().map(|v| (*v).clone()).collect();
+        let first = views.first().ok_or_else(|| Error::Invalid("load_batch: no views".into()))?;
+        let (w, h) = (first.intrinsics.width as usize, first.intrinsics.height as usize);
+        let n = views.len();
+        let hw = h * w;
+        let (mut lq, mut lq_ids, mut hq, mut hq_ids) = (Vec::with_capacity(n * FEATURES * hw), Vec::with_capacity(n * hw), Vec::with_capacity(n * hw), Vec::with_capacity(n * hw));
+        let lq_spec = lq_channels();
+        for v in &views {
+            for (file, spec) in [(&v.lq_file, &lq_spec[..]), (&v.hq_file, &HQ_CHANNELS[..])] {
+                let path = self.dir.join(file);
+                let image = exr_io::read(&path, spec)?;
+                if (image.width, image.height) != (w, h) {
+                    return Err(file_error(&path, format!("size {}x{}, expected {w}x{h} like the batch's first view", image.width, image.height)));
+                }
+                let is_hq = spec.len() == HQ_CHANNELS.len();
+                for samples in image.channels {
+                    match (samples, is_hq) {
+                        (Samples::F32(s), false) => lq.extend(s),
+                        (Samples::U32(s), false) => lq_ids.extend(s),
+                        (Samples::F32(s), true) => hq.extend(s),
+                        (Samples::U32(s), true) => hq_ids.extend(s),
+                    }
+                }
+            }
+        }
+        Ok(Batch {
+            lq: ctx.tensor_from_f32(&[n, FEATURES, h, w], &lq)?,
+            lq_ids: ctx.tensor_from_u32(&[n, 1, h, w], &lq_ids)?,
+            hq_idepth: ctx.tensor_from_f32(&[n, 1, h, w], &hq)?,
+            hq_ids: ctx.tensor_from_u32(&[n, 1, h, w], &hq_ids)?,
+            views,
+        })
+    }
+}
