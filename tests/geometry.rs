@@ -53,7 +53,8 @@ fn warped_rendered_depth_matches_the_reprojected_depth_where_unoccluded() {
 
     let mut rec = ctx.recorder().unwrap();
     for (view, p) in poses.iter().enumerate() {
-        let cam = RasterCamera::from_pose(k[0], k[1], k[2], k[3], w as u32, h as u32, *p, 0.1, 100.0);
+        let intrinsics = mvrefine::geometry::Intrinsics { fx: k[0], fy: k[1], cx: k[2], cy: k[3], width: w as u32, height: h as u32 };
+        let cam = RasterCamera::from_pose(intrinsics, *p, 0.1, 100.0);
         raster::render(&mut rec, &mesh, &cam, &features, &ids, view).unwrap();
     }
     rec.submit().unwrap();

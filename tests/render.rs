@@ -10,11 +10,12 @@ const IDENTITY: [[f64; 4]; 4] = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.
 
 fn camera(w: u32, h: u32) -> RasterCamera {
     let f = f64::from(w) / 2.0;
-    RasterCamera::from_pose(f, f, f64::from(w - 1) / 2.0, f64::from(h - 1) / 2.0, w, h, IDENTITY, 0.1, 50.0)
+    let k = mvrefine::geometry::Intrinsics { fx: f, fy: f, cx: f64::from(w - 1) / 2.0, cy: f64::from(h - 1) / 2.0, width: w, height: h };
+    RasterCamera::from_pose(k, IDENTITY, 0.1, 50.0)
 }
 
 fn render(ctx: &Context, mesh: &GpuMesh, cam: &RasterCamera, visibility: Visibility) -> (Vec<f32>, Vec<u32>) {
-    let (h, w) = (cam.height as usize, cam.width as usize);
+    let (h, w) = (cam.intrinsics.height as usize, cam.intrinsics.width as usize);
     let features = ctx.tensor(&[1, FEATURES, h, w], DType::F32).unwrap();
     let ids = ctx.tensor(&[1, 1, h, w], DType::U32).unwrap();
     let mut rec = ctx.recorder().unwrap();

@@ -214,7 +214,8 @@ fn render_view(mesh: &Path, intrinsics: &str, size: &str, pose: &Path, near: f64
     let (w, h) = (wh[0] as u32, wh[1] as u32);
     let world_from_camera = mvrefine::geometry::read_pose(pose)?;
     let rows = mvrefine::geometry::camera::mat4_to_rows(&world_from_camera);
-    let cam = RasterCamera::from_pose(k[0], k[1], k[2], k[3], w, h, std::array::from_fn(|r| std::array::from_fn(|c| rows[4 * r + c])), near, far);
+    let intrinsics = mvrefine::geometry::Intrinsics { fx: k[0], fy: k[1], cx: k[2], cy: k[3], width: w, height: h };
+    let cam = RasterCamera::from_pose(intrinsics, std::array::from_fn(|r| std::array::from_fn(|c| rows[4 * r + c])), near, far);
     let mesh = Mesh::load(mesh)?;
     let ctx = Context::new()?;
     let gpu = GpuMesh::upload(&ctx, &mesh.positions, &mesh.colors, &mesh.triangles)?;

@@ -103,10 +103,9 @@ pub struct RenderReport {
 
 /// The camera of a view entry.
 pub fn camera(entry: &ViewEntry, near: f64, far: f64) -> RasterCamera {
-    let i = entry.intrinsics;
     let m = entry.world_from_camera;
     let rows = std::array::from_fn(|r| std::array::from_fn(|c| m[4 * r + c]));
-    RasterCamera::from_pose(i.fx, i.fy, i.cx, i.cy, i.width, i.height, rows, near, far)
+    RasterCamera::from_pose(entry.intrinsics, rows, near, far)
 }
 
 /// The channels of a low-quality view file: the 8 features then `id`.

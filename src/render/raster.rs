@@ -7,6 +7,7 @@
 use super::ids::triangle_id;
 use crate::check::{Check, CheckCx, Comparison, Tolerance};
 use crate::error::{mismatch, Error, Result};
+use crate::geometry::Intrinsics;
 use crate::kernels::{ids, KernelId};
 use crate::ops::fill::fill_range_bits;
 use crate::tensor::{DType, Tensor};
@@ -20,12 +21,7 @@ pub const CHANNEL_NAMES: [&str; FEATURES] = ["idepth", "R", "G", "B", "normal.X"
 /// (u, v) = (j, i)).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RasterCamera {
-    pub fx: f64,
-    pub fy: f64,
-    pub cx: f64,
-    pub cy: f64,
-    pub width: u32,
-    pub height: u32,
+    pub intrinsics: Intrinsics,
     /// The 3×4 rigid transform from world to camera coordinates (the inverse of the
     /// pose `world_from_camera`).
     pub camera_from_world: [[f64; 4]; 3],
@@ -35,7 +31,7 @@ pub struct RasterCamera {
 
 impl RasterCamera {
     /// From a `world_from_camera` pose (row-major 4×4, rigid).
-    pub fn from_pose(fx: f64, fy: f64, cx: f64, cy: f64, width: u32, height: u32, world_from_camera: [[f64; 4]; 4], near: f64, far: f64) -> RasterCamera {
+    pub fn from_pose(intrinsics: Intrinsics, world_from_camera: [[f64; 4]; 4], near: f64, far: f64) -> RasterCamera {
         let r = world_from_camera;
         let mut m = [[0.0; 4]; 3];
         for i in 0..3 {
@@ -44,20 +40,16 @@ impl RasterCamera {
             }
             m[i][3] = -(0..3).map(|k| r[k][i] * r[k][3]).sum::<f64>(); // −Rᵀ t
         }
-        RasterCamera { fx, fy, cx, cy, width, height, camera_from_world: m, near, far }
+        RasterCamera { intrinsics, camera_from_world: m, near, far }
     }
 
     fn validate(&self) -> Result<()> {
-        let finite = [self.fx, self.fy, self.cx, self.cy, self.near, self.far].iter().all(|v| v.is_finite())
-            && self.camera_from_world.iter().flatten().all(|v| v.is_finite());
-        if !finite || self.fx <= 0.0 || self.fy <= 0.0 {
-            return Err(Error::Invalid(format!("camera: expected finite intrinsics with fx, fy > 0, got {self:?}")));
+        self.intrinsics.validate().map_err(|e| Error::Invalid(format!("camera: {e}")))?;
+        if !self.camera_from_world.iter().flatten().all(|v| v.is_finite()) {
+            return Err(Error::Invalid(format!("camera: the pose has a NaN or infinite entry: {:?}", self.camera_from_world)));
         }
-        if !(self.near > 0.0 && self.far > self.near) {
+        if !(self.near > 0.0 && self.far > self.near && self.far.is_finite()) {
             return Err(Error::Invalid(format!("camera: expected 0 < near < far, got near {} far {}", self.near, self.far)));
-        }
-        if self.width == 0 || self.height == 0 {
-            return Err(Error::Invalid(format!("camera: image size {}x{} has a zero side", self.width, self.height)));
         }
         Ok(())
     }
@@ -187,7 +179,8 @@ pub fn render_with(
     visibility: Visibility,
 ) -> Result<()> {
     camera.validate()?;
-    let (h, w) = (camera.height as usize, camera.width as usize);
+    let k = &camera.intrinsics;
+    let (h, w) = (k.height as usize, k.width as usize);
     features.expect_dtype("render", DType::F32)?;
     ids_out.expect_dtype("render", DType::U32)?;
     let dims = features.dims();
@@ -201,12 +194,12 @@ pub fn render_with(
     let m = &camera.camera_from_world;
     let mut push = Push {
         camera_from_world: std::array::from_fn(|i| std::array::from_fn(|j| m[i][j] as f32)),
-        fx: camera.fx as f32,
-        fy: camera.fy as f32,
-        cx: camera.cx as f32,
-        cy: camera.cy as f32,
-        width: camera.width,
-        height: camera.height,
+        fx: k.fx as f32,
+        fy: k.fy as f32,
+        cx: k.cx as f32,
+        cy: k.cy as f32,
+        width: k.width,
+        height: k.height,
         near: camera.near as f32,
         far: camera.far as f32,
         count: 0,
@@ -260,7 +253,8 @@ pub fn render_with(
 /// pixel whether it is ambiguous: within `margin` of a triangle edge, or of a depth
 /// tie, where f32 arithmetic may legitimately decide the other way.
 pub fn reference(camera: &RasterCamera, positions: &[[f32; 3]], colors: &[[f32; 3]], triangles: &[[u32; 3]], margin: f64) -> (Vec<f64>, Vec<u32>, Vec<bool>) {
-    let (h, w) = (camera.height as usize, camera.width as usize);
+    let k = &camera.intrinsics;
+    let (h, w) = (k.height as usize, k.width as usize);
     let hw = h * w;
     let mut features = vec![0.0; FEATURES * hw];
     let mut tri_ids = vec![0u32; hw];
@@ -272,7 +266,7 @@ pub fn reference(camera: &RasterCamera, positions: &[[f32; 3]], colors: &[[f32; 
     let dot = |a: [f64; 3], b: [f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
     for i in 0..h {
         for j in 0..w {
-            let r = [(j as f64 - camera.cx) / camera.fx, (i as f64 - camera.cy) / camera.fy, 1.0];
+            let r = [(j as f64 - k.cx) / k.fx, (i as f64 - k.cy) / k.fy, 1.0];
             let mut best: Option<(f64, usize, [f64; 3])> = None;
             let mut hits = Vec::new();
             for (t, v) in cam.iter().enumerate() {
@@ -349,7 +343,8 @@ fn random_scene(cx: &mut CheckCx<'_>, n: usize, w: u32, h: u32) -> (RasterCamera
     let triangles = (0..n as u32).map(|t| [3 * t, 3 * t + 1, 3 * t + 2]).collect();
     let f = f64::from(w) / 2.0;
     let pose = [[1.0, 0.0, 0.0, 0.05], [0.0, 1.0, 0.0, -0.02], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
-    let camera = RasterCamera::from_pose(f, f, f64::from(w - 1) / 2.0, f64::from(h - 1) / 2.0, w, h, pose, 0.1, 8.0);
+    let k = Intrinsics { fx: f, fy: f, cx: f64::from(w - 1) / 2.0, cy: f64::from(h - 1) / 2.0, width: w, height: h };
+    let camera = RasterCamera::from_pose(k, pose, 0.1, 8.0);
     (camera, positions, colors, triangles)
 }
 
