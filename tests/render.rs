@@ -146,3 +146,111 @@ fn a_mesh_of_five_million_triangles_renders_in_chunks() {
     assert!(bottom.iter().all(|&d| (d - 0.2).abs() < 1e-3), "inverse depth 1/5 m: {:?}", &bottom[..4]);
     common::assert_no_validation_messages(&ctx);
 }
+
+/// A plane z = 4 + 0.5·x (in the camera frame of an identity pose) as two triangles.
+fn plane() -> (Vec<[f32; 3]>, Vec<[f32; 3]>, Vec<[u32; 3]>) {
+    let z = |x: f32| 4.0 + 0.5 * x;
+    let positions = vec![[-20.0, -20.0, z(-20.0)], [20.0, -20.0, z(20.0)], [20.0, 20.0, z(20.0)], [-20.0, 20.0, z(-20.0)]];
+    (positions, vec![[0.5; 3]; 4], vec![[0, 1, 2], [0, 2, 3]])
+}
+
+#[test]
+fn a_plane_renders_the_closed_form_inverse_depth_and_exact_ids() {
+    let ctx = common::context();
+    let (positions, colors, triangles) = plane();
+    let mesh = GpuMesh::upload(&ctx, &positions, &colors, &triangles).unwrap();
+    let cam = camera(64, 48);
+    let (features, ids) = render(&ctx, &mesh, &cam, Visibility::best(ctx.info()));
+    let k = cam.intrinsics;
+    let id = |t: usize| mvrefine::render::ids::triangle_id(positions[triangles[t][0] as usize], positions[triangles[t][1] as usize], positions[triangles[t][2] as usize]);
+    for i in 0..48 {
+        for j in 0..64 {
+            // Ray (x', y', 1)·z meets z = 4 + 0.5·x' z: 1/z = (1 − 0.5·x') / 4.
+            let xr = (j as f64 - k.cx) / k.fx;
+            let want = (1.0 - 0.5 * xr) / 4.0;
+            let got = f64::from(features[i * 64 + j]);
+            assert!((got - want).abs() <= 1e-5 * want, "pixel ({i}, {j}): {got} vs {want}");
+            // The diagonal from (−20,−20) to (20,20) splits the two triangles.
+            let yr = (i as f64 - k.cy) / k.fy;
+            let (x, y) = (xr / want, yr / want);
+            if (x - y).abs() > 1e-3 {
+                assert_eq!(ids[i * 64 + j], if x > y { id(0) } else { id(1) }, "pixel ({i}, {j})");
+            }
+        }
+    }
+}
+
+#[test]
+fn equal_depth_overlaps_go_to_the_smaller_index_and_a_camera_inside_a_box_sees_walls_everywhere() {
+    let ctx = common::context();
+    // Two coincident triangles, red (index 0) and blue (index 1, other winding): the
+    // smaller index must win every pixel, on both visibility paths.
+    let red = [[-5.0, -5.0, 3.0], [5.0, -5.0, 3.0], [0.0, 5.0, 3.0]];
+    let blue = [[-5.0, -5.0, 3.0], [0.0, 5.0, 3.0], [5.0, -5.0, 3.0]];
+    let all: Vec<[f32; 3]> = red.iter().chain(&blue).copied().collect();
+    let colors: Vec<[f32; 3]> = [[[1.0, 0.0, 0.0]; 3], [[0.0, 0.0, 1.0]; 3]].concat();
+    let mesh = GpuMesh::upload(&ctx, &all, &colors, &[[0, 1, 2], [3, 4, 5]]).unwrap();
+    let cam = camera(32, 24);
+    let hw = 32 * 24;
+    for visibility in [Visibility::best(ctx.info()), Visibility::TwoPass32] {
+        let (features, ids) = render(&ctx, &mesh, &cam, visibility);
+        let covered: Vec<usize> = (0..hw).filter(|&p| ids[p] != 0).collect();
+        assert!(covered.len() > hw / 4);
+        for &p in &covered {
+            let (r, b) = (features[hw + p], features[3 * hw + p]);
+            assert!(r > 0.9999 && b.abs() < 1e-6, "pixel {p} ({visibility:?}): the red triangle wins, got r {r} b {b}");
+        }
+    }
+    // A camera inside a closed box: every pixel sees a wall, at the right depth.
+    let (mut positions, mut triangles) = (Vec::new(), Vec::new());
+    for (axis, sign) in [(0, -1.0f32), (0, 1.0), (1, -1.0), (1, 1.0), (2, -1.0), (2, 1.0)] {
+        let base = positions.len() as u32;
+        for (a, b) in [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)] {
+            let mut v = [0.0f32; 3];
+            v[axis] = 3.0 * sign;
+            v[(axis + 1) % 3] = 3.0 * a;
+            v[(axis + 2) % 3] = 3.0 * b;
+            positions.push(v);
+        }
+        triangles.extend([[base, base + 1, base + 2], [base, base + 2, base + 3]]);
+    }
+    let mesh = GpuMesh::upload(&ctx, &positions, &vec![[0.5; 3]; positions.len()], &triangles).unwrap();
+    let (features, ids) = render(&ctx, &mesh, &cam, Visibility::best(ctx.info()));
+    assert!(ids[..32 * 24].iter().all(|&id| id != 0), "a wall in every direction");
+    let (want, _, _) = raster::reference(&cam, &positions, &vec![[0.5; 3]; positions.len()], &triangles, 0.0);
+    for p in 0..32 * 24 {
+        assert!((f64::from(features[p]) - want[p]).abs() <= 1e-5 * want[p], "pixel {p}: {} vs {}", features[p], want[p]);
+    }
+}
+
+#[test]
+fn a_random_mesh_agrees_with_the_f64_reference_on_999_in_1000_pixels() {
+    let ctx = common::context();
+    // 400 random triangles in front of the camera, some crossing the near plane.
+    let mut state = 0x2545_f491_4f6c_dd1du64;
+    let mut next = || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0
+    };
+    let mut positions = Vec::new();
+    for _ in 0..400 {
+        let c = [4.0 * next(), 3.0 * next(), 4.0 + 3.5 * next()];
+        for _ in 0..3 {
+            positions.push([c[0] + next(), c[1] + next(), c[2] + next()]);
+        }
+    }
+    let triangles: Vec<[u32; 3]> = (0..400).map(|t| [3 * t, 3 * t + 1, 3 * t + 2]).collect();
+    let colors = vec![[0.5f32; 3]; positions.len()];
+    let mesh = GpuMesh::upload(&ctx, &positions, &colors, &triangles).unwrap();
+    let cam = camera(160, 120);
+    let (_, ids) = render(&ctx, &mesh, &cam, Visibility::best(ctx.info()));
+    let (_, want_ids, ambiguous) = raster::reference(&cam, &positions, &colors, &triangles, 1e-4);
+    let hw = 160 * 120;
+    let agree = (0..hw).filter(|&p| ids[p] == want_ids[p]).count();
+    let unexplained = (0..hw).filter(|&p| ids[p] != want_ids[p] && !ambiguous[p]).count();
+    println!("random mesh: ids agree on {agree} of {hw} pixels; {unexplained} disagreements away from edges and ties");
+    assert!(agree * 1000 >= hw * 999, "ids agree on {agree} of {hw} pixels");
+    assert_eq!(unexplained, 0);
+}
