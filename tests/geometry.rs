@@ -106,3 +106,153 @@ fn warp_errors_name_what_was_expected() {
     assert!(warp::Pairs::new(&ctx, vec![(0, 0)], vec![nan]).is_err());
     let _ = Context::with_options(common::options()).unwrap();
 }
+
+fn identity() -> [[f64; 4]; 4] {
+    [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
+}
+
+fn ramp(n: usize, seed: f32) -> Vec<f32> {
+    (0..n).map(|i| ((i as f32 * 0.37 + seed).sin() + 1.0) * 0.4 + 0.1).collect()
+}
+
+#[test]
+fn the_identity_pose_returns_the_input_exactly_and_a_pure_rotation_ignores_depth() {
+    let ctx = common::context();
+    let (c, h, w) = (3usize, 9usize, 13usize);
+    // fx a power of two and cx, cy halves: K⁻¹ then K are exact in f32.
+    let k = [16.0, 16.0, 6.5, 4.5];
+    let src_data = ramp(2 * c * h * w, 0.3);
+    let src = ctx.tensor_from_f32(&[2, c, h, w], &src_data).unwrap();
+    let depth_a = ctx.tensor_from_f32(&[2, 1, h, w], &ramp(2 * h * w, 1.0)).unwrap();
+    let depth_b = ctx.tensor_from_f32(&[2, 1, h, w], &ramp(2 * h * w, 2.0)).unwrap();
+    let (yaw, pitch) = (0.05f64, -0.03f64);
+    let rotation = [[yaw.cos(), 0.0, yaw.sin(), 0.0], [pitch.sin() * yaw.sin(), pitch.cos(), -pitch.sin() * yaw.cos(), 0.0], [-pitch.cos() * yaw.sin(), pitch.sin(), pitch.cos() * yaw.cos(), 0.0], [0.0, 0.0, 0.0, 1.0]];
+    let pairs = |t: [[f64; 4]; 4]| warp::Pairs::new(&ctx, vec![(0, 1)], vec![warp::PairGeometry { target: k, source: k, t_nt: t }]).unwrap();
+    let (same, rotated) = (pairs(identity()), pairs(rotation));
+    let mut rec = ctx.recorder().unwrap();
+    let out = warp::warp(&mut rec, &same, &src, &depth_a, 0).unwrap();
+    let rot_a = warp::warp(&mut rec, &rotated, &src, &depth_a, 0).unwrap();
+    let rot_b = warp::warp(&mut rec, &rotated, &src, &depth_b, 0).unwrap();
+    rec.submit().unwrap();
+    assert_eq!(out.warped.download_f32().unwrap(), src_data[c * h * w..], "view 1 comes back unchanged");
+    assert!(out.valid.download_f32().unwrap().iter().all(|&v| v == 1.0));
+    let depth: Vec<f32> = ramp(2 * h * w, 1.0)[..h * w].to_vec();
+    assert_eq!(out.reproj.download_f32().unwrap(), depth, "d̃ = d under the identity");
+    assert_eq!(rot_a.warped.download_f32().unwrap(), rot_b.warped.download_f32().unwrap(), "a pure rotation samples the same places whatever the depth");
+    assert_eq!(rot_a.valid.download_f32().unwrap(), rot_b.valid.download_f32().unwrap());
+    common::assert_no_validation_messages(&ctx);
+}
+
+#[test]
+fn coarse_scales_give_exactly_the_sub_sampled_full_resolution_correspondences() {
+    let ctx = common::context();
+    let (h, w) = (96usize, 288usize);
+    let k = [144.0, 144.0, 143.5, 47.5];
+    let poses = [pose(0.0, 0.0), pose(0.04, 0.3)];
+    let pairs = warp::Pairs::all_ordered(&ctx, 1, 2, |_, t, n| warp::PairGeometry { target: k, source: k, t_nt: warp::relative(&poses[n], &poses[t]) }).unwrap();
+    let depth = ctx.tensor_from_f32(&[2, 1, h, w], &ramp(2 * h * w, 0.7)).unwrap();
+    let mut rec = ctx.recorder().unwrap();
+    let full = warp::warp(&mut rec, &pairs, &depth, &depth, 0).unwrap();
+    let levels: Vec<_> = (1..=4).map(|s| {
+        let d = pyramid::subsample(&mut rec, &depth, s).unwrap();
+        warp::warp(&mut rec, &pairs, &d, &d, s).unwrap()
+    }).collect();
+    rec.submit().unwrap();
+    let xn0 = full.xn.download_f32().unwrap();
+    for (s, level) in (1..=4u32).zip(&levels) {
+        let (hs, ws) = pyramid::level_size(h, w, s);
+        let xn = level.xn.download_f32().unwrap();
+        for q in 0..2 {
+            for k4 in 0..4 {
+                for i in 0..hs {
+                    for j in 0..ws {
+                        let coarse = xn[((q * 4 + k4) * hs + i) * ws + j];
+                        let fine = xn0[((q * 4 + k4) * h + (i << s)) * w + (j << s)];
+                        assert_eq!(coarse.to_bits(), fine.to_bits(), "scale {s}, pair {q}, x_n[{k4}] at ({i}, {j})");
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn views_of_the_synthetic_street_warp_into_each_other() {
+    use mvrefine::data::synth;
+    use mvrefine::geometry::{sample_views, Rig, Sampling};
+    let ctx = common::context();
+    let dir = std::env::temp_dir().join(format!("mvrefine-street-warp-{}", std::process::id()));
+    let written = synth::write(&synth::SynthConfig { length: 12.0, ..synth::SynthConfig::default() }, &dir).unwrap();
+    // The low-quality mesh, whose ids the occlusion test uses in the model (MODEL.md).
+    let mesh = mvrefine::render::Mesh::load(&written.lq).unwrap();
+    let gpu = GpuMesh::upload(&ctx, &mesh.positions, &mesh.colors, &mesh.triangles).unwrap();
+    let trajectory = mvrefine::geometry::Trajectory::load(&written.trajectory, None).unwrap();
+    let rig = Rig::default();
+    let samples = sample_views(&trajectory, &rig, &Sampling { perturbations: 1, ..Sampling::default() }).unwrap();
+    // The left view of location 3, unperturbed and perturbed: two overlapping views.
+    let pick = |p: usize| samples.iter().find(|s| s.location == 3 && s.view == 0 && s.perturbation == p).unwrap().world_from_camera;
+    let poses: Vec<[[f64; 4]; 4]> = [pick(0), pick(1)].iter().map(|m| {
+        let r = mvrefine::geometry::camera::mat4_to_rows(m);
+        std::array::from_fn(|i| std::array::from_fn(|j| r[4 * i + j]))
+    }).collect();
+    let intr = rig.views[0].intrinsics;
+    let (h, w) = (intr.height as usize, intr.width as usize);
+    let features = ctx.tensor(&[2, FEATURES, h, w], DType::F32).unwrap();
+    let ids = ctx.tensor(&[2, 1, h, w], DType::U32).unwrap();
+    let k = [intr.fx, intr.fy, intr.cx, intr.cy];
+    let pairs = warp::Pairs::all_ordered(&ctx, 1, 2, |_, t, n| warp::PairGeometry { target: k, source: k, t_nt: warp::relative(&poses[n], &poses[t]) }).unwrap();
+    let mut rec = ctx.recorder().unwrap();
+    for (v, p) in poses.iter().enumerate() {
+        raster::render(&mut rec, &gpu, &RasterCamera::from_pose(intr, *p, 0.1, 200.0), &features, &ids, v).unwrap();
+    }
+    rec.submit().unwrap();
+    let all = features.download_f32().unwrap();
+    let hw = h * w;
+    let d: Vec<f32> = (0..2).flat_map(|v| all[v * FEATURES * hw..v * FEATURES * hw + hw].to_vec()).collect();
+    let depth = ctx.tensor_from_f32(&[2, 1, h, w], &d).unwrap();
+    let mut rec = ctx.recorder().unwrap();
+    let out = warp::warp(&mut rec, &pairs, &depth, &depth, 0).unwrap();
+    let mask = occlusion::mask(&mut rec, &pairs, &depth, &ids, &ids, 0).unwrap();
+    rec.submit().unwrap();
+    let (warped, reproj, valid, mask) = (out.warped.download_f32().unwrap(), out.reproj.download_f32().unwrap(), out.valid.download_f32().unwrap(), mask.download_f32().unwrap());
+    let (xn, id) = (out.xn.download_f32().unwrap(), ids.download_u32().unwrap());
+    let target_has_surface = |i: usize| d[(i / hw) * hw + i % hw] > 0.0;
+    let relative = |i: usize| (f64::from(warped[i]) - f64::from(reproj[i])).abs() / f64::from(reproj[i]);
+    let seen: Vec<usize> = (0..mask.len()).filter(|&i| mask[i] == 1.0).collect();
+    let mut errors: Vec<f64> = seen.iter().map(|&i| relative(i)).collect();
+    errors.sort_by(f64::total_cmp);
+    let median = errors[errors.len() / 2];
+    // Co-visible by geometry: valid, and the warped depth agrees with d̃ within 1%.
+    let covisible: Vec<usize> = (0..valid.len()).filter(|&i| valid[i] == 1.0 && target_has_surface(i) && reproj[i] > 0.0 && relative(i) < 0.01).collect();
+    let same_ids = covisible.iter().filter(|&&i| mask[i] == 1.0).count();
+    // The nearest pixel to p_n can lie across an edge of the triangle the point is on
+    // (triangles here are a few pixels wide); one of the four pixels around p_n then
+    // still carries the target's id.
+    let near_ids = covisible
+        .iter()
+        .filter(|&&i| {
+            let (q, px) = (i / hw, i % hw);
+            let n = 1 - q;
+            let x: Vec<f64> = (0..3).map(|c| f64::from(xn[(q * 4 + c) * hw + px])).collect();
+            let (u, v) = (k[0] * x[0] / x[2] + k[2], k[1] * x[1] / x[2] + k[3]);
+            let id_t = id[q * hw + px];
+            [(0, 0), (1, 0), (0, 1), (1, 1)].iter().any(|&(dx, dy)| {
+                let (c, r) = ((u.floor() as usize + dx).min(w - 1), (v.floor() as usize + dy).min(h - 1));
+                id[n * hw + r * w + c] == id_t
+            })
+        })
+        .count();
+    let share = |k: usize| 100.0 * k as f64 / covisible.len() as f64;
+    println!(
+        "street: {} pixels seen by the id test, median |warped − d̃|/d̃ {median:.2e}; of {} geometrically co-visible pixels, the nearest source pixel has the target's id on {:.2}%, one of the four around p_n on {:.2}%",
+        seen.len(),
+        covisible.len(),
+        share(same_ids),
+        share(near_ids)
+    );
+    assert!(seen.len() > hw / 2, "most of the view is co-visible");
+    assert!(median <= 1e-3, "median relative error {median}");
+    assert!(near_ids * 100 >= covisible.len() * 99, "ids around p_n agree on {near_ids} of {} co-visible pixels", covisible.len());
+    common::assert_no_validation_messages(&ctx);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -36,6 +36,7 @@ static REGISTRY: &[&[OpBench]] = &[
     ops::softmax_views::BENCHES,
     ops::losses::BENCHES,
     ops::conv2d::BENCHES,
+    crate::geometry::warp::BENCHES,
 ];
 
 pub fn benches() -> impl Iterator<Item = &'static OpBench> {

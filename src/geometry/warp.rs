@@ -685,3 +685,48 @@ pub(crate) fn golden_geometry(case: &golden::GoldenCase) -> Result<PairGeometry>
     let intrinsics = [k[0], k[4], k[2], k[5]].map(f64::from);
     Ok(PairGeometry { target: intrinsics, source: intrinsics, t_nt: std::array::from_fn(|i| std::array::from_fn(|j| f64::from(t[4 * i + j]))) })
 }
+
+/// MODEL.md's aggregation: all 12 ordered pairs of a 4-view location, a 64-channel map
+/// at each of the 5 scales of a 96×288 view (forward warps, and with `backward`, the
+/// backward to the source and to the depth).
+pub(crate) static BENCHES: &[crate::check::bench::OpBench] = &[
+    crate::check::bench::OpBench { name: "warp/12pairs_64ch_5scales", prepare: |ctx| bench_case(ctx, false) },
+    crate::check::bench::OpBench { name: "warp_backward/12pairs_64ch_5scales", prepare: |ctx| bench_case(ctx, true) },
+];
+
+fn bench_case(ctx: &Context, backward: bool) -> Result<(crate::check::bench::Work, crate::check::bench::RecordRun)> {
+    use crate::check::bench;
+    let (views, c, h, w) = (4usize, 64usize, 96usize, 288usize);
+    let k = [144.0, 144.0, 143.5, 47.5];
+    let poses: Vec<[[f64; 4]; 4]> = (0..views)
+        .map(|v| {
+            let a = 0.02 * v as f64;
+            [[a.cos(), 0.0, a.sin(), 0.2 * v as f64], [0.0, 1.0, 0.0, 0.0], [-a.sin(), 0.0, a.cos(), 0.0], [0.0, 0.0, 0.0, 1.0]]
+        })
+        .collect();
+    let pairs = Pairs::all_ordered(ctx, 1, views, |_, t, n| PairGeometry { target: k, source: k, t_nt: relative(&poses[n], &poses[t]) })?;
+    let mut levels = Vec::new();
+    let mut bytes = 0.0;
+    for s in 0..5u32 {
+        let (hs, ws) = super::pyramid::level_size(h, w, s);
+        let src = ctx.tensor_from_f32(&[views, c, hs, ws], &bench::inputs(views * c * hs * ws))?;
+        let depth: Vec<f32> = bench::inputs(views * hs * ws).iter().map(|v| 0.3 + 0.1 * v).collect();
+        let depth = ctx.tensor_from_f32(&[views, 1, hs, ws], &depth)?;
+        let dwarped = ctx.tensor_from_f32(&[pairs.len(), c, hs, ws], &bench::inputs(pairs.len() * c * hs * ws))?;
+        // Per pair and pixel: C values gathered (4 taps) and written.
+        bytes += (pairs.len() * hs * ws * c * 4 * (4 + 1)) as f64 * if backward { 2.0 } else { 1.0 };
+        levels.push((s, src, depth, dwarped));
+    }
+    let run: bench::RecordRun = Box::new(move |rec| {
+        for (s, src, depth, dwarped) in &levels {
+            if backward {
+                backward_src(rec, &pairs, src.dims(), depth, dwarped, *s, Scatter::best(rec.device_info()))?;
+                backward_depth(rec, &pairs, src, depth, Some(dwarped), None, *s)?;
+            } else {
+                warp(rec, &pairs, src, depth, *s)?;
+            }
+        }
+        Ok(())
+    });
+    Ok((bench::Work::Bytes(bytes), run))
+}
