@@ -205,9 +205,14 @@ impl Row {
 /// Runs every check whose name contains `filter`. `perturb` names a check whose device
 /// result is deliberately made wrong (for the test that shows kernel-test fails).
 /// A validation message during a check fails that row.
-pub fn run(ctx: &Context, filter: Option<&str>, perturb: Option<&str>, mut on_row: impl FnMut(&Row)) -> Vec<Row> {
+pub fn run(ctx: &Context, filter: Option<&str>, perturb: Option<&str>, on_row: impl FnMut(&Row)) -> Vec<Row> {
+    run_where(ctx, |name| filter.is_none_or(|f| name.contains(f)), perturb, on_row)
+}
+
+/// [`run`] for the checks whose name satisfies `keep`.
+pub fn run_where(ctx: &Context, keep: impl Fn(&str) -> bool, perturb: Option<&str>, mut on_row: impl FnMut(&Row)) -> Vec<Row> {
     let mut rows = Vec::new();
-    for check in checks().filter(|c| filter.is_none_or(|f| c.name.contains(f))) {
+    for check in checks().filter(|c| keep(c.name)) {
         for &shape in check.shapes {
             let seed = SEED ^ fnv1a(check.name.as_bytes()) ^ fnv1a(format!("{shape:?}").as_bytes());
             let mut cx = CheckCx { ctx, rng: ChaCha8Rng::seed_from_u64(seed), perturb: perturb == Some(check.name) };
@@ -240,7 +245,7 @@ pub fn header() -> String {
         Tolerance::FINITE_DIFFERENCE_STEP,
         Tolerance::FINITE_DIFFERENCE_AGREEMENT
     );
-    let _ = write!(s, "{:<22} {:<18} {:>10} {:>10} {:>12} {:>6} {:>8}", "kernel", "shape", "max abs", "max rel", "tolerance", "result", "time");
+    let _ = write!(s, "{:<32} {:<18} {:>10} {:>10} {:>12} {:>6} {:>8}", "kernel", "shape", "max abs", "max rel", "tolerance", "result", "time");
     s
 }
 
@@ -249,7 +254,7 @@ pub fn format_row(row: &Row) -> String {
     match &row.outcome {
         Ok(c) => {
             let mut line = format!(
-                "{:<22} {:<18} {:>10.2e} {:>10.2e} {:>12} {:>6} {:>7.2}s",
+                "{:<32} {:<18} {:>10.2e} {:>10.2e} {:>12} {:>6} {:>7.2}s",
                 row.check,
                 shape,
                 c.max_abs,
@@ -263,6 +268,6 @@ pub fn format_row(row: &Row) -> String {
             }
             line
         }
-        Err(e) => format!("{:<22} {:<18} {:>10} {:>10} {:>12} {:>6} {:>7.2}s  {e}", row.check, shape, "-", "-", "-", "FAIL", row.seconds),
+        Err(e) => format!("{:<32} {:<18} {:>10} {:>10} {:>12} {:>6} {:>7.2}s  {e}", row.check, shape, "-", "-", "-", "FAIL", row.seconds),
     }
 }
