@@ -298,6 +298,19 @@ mod tests {
     }
 
     #[test]
+    fn kernels_needing_a_missing_feature_are_named() {
+        let mut d = device(0, "gpu", vk::PhysicalDeviceType::DISCRETE_GPU);
+        // Int64 (11) and Int64Atomics (12), as the 64-bit visibility kernel declares.
+        assert_eq!(d.missing_feature(&[1, 11, 12]), Some("shaderInt64"));
+        d.shader_int64 = true;
+        assert_eq!(d.missing_feature(&[1, 11, 12]), Some("shaderBufferInt64Atomics"));
+        d.int64_atomics = true;
+        assert_eq!(d.missing_feature(&[1, 11, 12]), None);
+        assert_eq!(d.missing_feature(&[65]), Some("subgroup shuffle operations"));
+        assert_eq!(d.missing_feature(&[6033]), Some("shaderBufferFloat32AtomicAdd"));
+    }
+
+    #[test]
     fn rejects_devices_older_than_vulkan_1_2() {
         let mut old = device(0, "old", vk::PhysicalDeviceType::DISCRETE_GPU);
         old.api_version = vk::make_api_version(0, 1, 1, 0);
