@@ -8,7 +8,7 @@ mod common;
 
 use mvrefine::geometry::{occlusion, pyramid, warp};
 use mvrefine::render::raster::{self, GpuMesh, RasterCamera, FEATURES};
-use mvrefine::{Context, DType};
+use mvrefine::DType;
 
 fn surface() -> (Vec<[f32; 3]>, Vec<[f32; 3]>, Vec<[u32; 3]>) {
     let (mut positions, mut colors, mut triangles) = (Vec::new(), Vec::new(), Vec::new());
@@ -104,7 +104,6 @@ fn warp_errors_name_what_was_expected() {
     nan.t_nt[0][3] = f64::NAN;
     drop(rec);
     assert!(warp::Pairs::new(&ctx, vec![(0, 0)], vec![nan]).is_err());
-    let _ = Context::with_options(common::options()).unwrap();
 }
 
 fn identity() -> [[f64; 4]; 4] {
