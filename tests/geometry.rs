@@ -255,3 +255,49 @@ fn views_of_the_synthetic_street_warp_into_each_other() {
     common::assert_no_validation_messages(&ctx);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn the_warp_on_the_tape_gives_the_gradients_of_its_backward_kernels() {
+    use mvrefine::autograd::Tape;
+    use mvrefine::ops::{binary, reduce};
+    let ctx = common::context();
+    let (views, c, h, w) = (2usize, 2usize, 12usize, 20usize);
+    let k = [12.0, 12.0, 9.5, 5.5];
+    let poses = [pose(0.0, 0.0), pose(0.05, 0.2)];
+    let pairs = std::sync::Arc::new(
+        warp::Pairs::all_ordered(&ctx, 1, views, |_, t, n| warp::PairGeometry { target: k, source: k, t_nt: warp::relative(&poses[n], &poses[t]) }).unwrap(),
+    );
+    let src_data = ramp(views * c * h * w, 0.2);
+    let depth_data = ramp(views * h * w, 0.9);
+    let (wa, wb) = (ramp(2 * c * h * w, 1.7), ramp(2 * h * w, 2.3));
+    let (a, b) = (ctx.tensor_from_f32(&[2, c, h, w], &wa).unwrap(), ctx.tensor_from_f32(&[2, 1, h, w], &wb).unwrap());
+    let src_t = ctx.tensor_from_f32(&[views, c, h, w], &src_data).unwrap();
+    let depth_t = ctx.tensor_from_f32(&[views, 1, h, w], &depth_data).unwrap();
+    let mut tape = Tape::new();
+    let src = tape.leaf(src_t.clone(), true);
+    let depth = tape.leaf(depth_t.clone(), true);
+    let (av, bv) = (tape.leaf(a.clone(), false), tape.leaf(b.clone(), false));
+    let mut rec = ctx.recorder().unwrap();
+    // loss = Σ a·warped + Σ b·reproj: its gradients are the backward kernels fed a and b.
+    let (warped, reproj, _) = warp::warp_var(&mut tape, &mut rec, &pairs, &src, &depth, 0).unwrap();
+    let wa_term = binary::mul_var(&mut tape, &mut rec, &warped, &av).unwrap();
+    let wb_term = binary::mul_var(&mut tape, &mut rec, &reproj, &bv).unwrap();
+    let sa = reduce::sum_var(&mut tape, &mut rec, &wa_term).unwrap();
+    let sb = reduce::sum_var(&mut tape, &mut rec, &wb_term).unwrap();
+    let loss = binary::add_var(&mut tape, &mut rec, &sa, &sb).unwrap();
+    let grads = tape.backward(&mut rec, &loss).unwrap();
+    let dsrc = warp::backward_src(&mut rec, &pairs, &[views, c, h, w], &depth_t, &a, 0, warp::Scatter::CompareAndSwap).unwrap();
+    let ddepth = warp::backward_depth(&mut rec, &pairs, &src_t, &depth_t, Some(&a), Some(&b), 0).unwrap();
+    rec.submit().unwrap();
+    let close = |got: Vec<f32>, want: Vec<f32>, what: &str| {
+        let top = want.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        assert!(top > 0.0, "{what}: a gradient to compare");
+        for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+            // The tape adds the two depth paths separately; the kernel sums them in one go.
+            assert!((g - w).abs() <= 1e-5 * (1.0 + top), "{what}[{i}]: tape {g} vs kernel {w}");
+        }
+    };
+    close(grads.get(&src).unwrap().download_f32().unwrap(), dsrc.download_f32().unwrap(), "dsrc");
+    close(grads.get(&depth).unwrap().download_f32().unwrap(), ddepth.download_f32().unwrap(), "ddepth");
+    common::assert_no_validation_messages(&ctx);
+}

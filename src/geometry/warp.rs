@@ -730,3 +730,52 @@ fn bench_case(ctx: &Context, backward: bool) -> Result<(crate::check::bench::Wor
     });
     Ok((bench::Work::Bytes(bytes), run))
 }
+
+/// Backward of the warped maps on the tape: to the source maps (scatter) and, if the
+/// depth requires it, to the target depth through the sampling position.
+struct WarpedBackward {
+    pairs: std::sync::Arc<Pairs>,
+    src: Tensor,
+    idepth: Tensor,
+    scale: u32,
+}
+
+impl crate::autograd::Backward for WarpedBackward {
+    fn backward(&self, rec: &mut Recorder<'_>, dwarped: &Tensor, needs: &[bool]) -> Result<Vec<Option<Tensor>>> {
+        let dsrc = if needs[0] { Some(backward_src(rec, &self.pairs, self.src.dims(), &self.idepth, dwarped, self.scale, Scatter::best(rec.device_info()))?) } else { None };
+        let didepth = if needs[1] { Some(backward_depth(rec, &self.pairs, &self.src, &self.idepth, Some(dwarped), None, self.scale)?) } else { None };
+        Ok(vec![dsrc, didepth])
+    }
+}
+
+/// Backward of the reprojected inverse depth d̃ to the target depth.
+struct ReprojBackward {
+    pairs: std::sync::Arc<Pairs>,
+    src: Tensor,
+    idepth: Tensor,
+    scale: u32,
+}
+
+impl crate::autograd::Backward for ReprojBackward {
+    fn backward(&self, rec: &mut Recorder<'_>, dreproj: &Tensor, _needs: &[bool]) -> Result<Vec<Option<Tensor>>> {
+        Ok(vec![Some(backward_depth(rec, &self.pairs, &self.src, &self.idepth, None, Some(dreproj), self.scale)?)])
+    }
+}
+
+/// The warp on the tape: `(warped, reproj)` as variables, from the source maps and the
+/// target depth (the geometric-consistency loss differentiates both: the sampled
+/// values reach d*_n, the reprojection and the sampling positions reach d*_t). The
+/// point x_n and the mask are returned as plain tensors.
+pub fn warp_var(tape: &mut crate::autograd::Tape, rec: &mut Recorder<'_>, pairs: &std::sync::Arc<Pairs>, src: &crate::autograd::Var, idepth: &crate::autograd::Var, scale: u32) -> Result<(crate::autograd::Var, crate::autograd::Var, Warped)> {
+    let out = warp(rec, pairs, src.value(), idepth.value(), scale)?;
+    let saved = || (pairs.clone(), src.value().clone(), idepth.value().clone());
+    let warped = tape.record(&[src, idepth], out.warped.clone(), || {
+        let (pairs, src, idepth) = saved();
+        WarpedBackward { pairs, src, idepth, scale }
+    });
+    let reproj = tape.record(&[idepth], out.reproj.clone(), || {
+        let (pairs, src, idepth) = saved();
+        ReprojBackward { pairs, src, idepth, scale }
+    });
+    Ok((warped, reproj, out))
+}
