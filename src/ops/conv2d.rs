@@ -204,21 +204,127 @@ fn workgroups_for(kernel: KernelId, invocations: usize) -> usize {
     invocations.div_ceil(kernel.info().workgroup_size[0] as usize)
 }
 
+/// How the forward runs: the plain kernel (conv2d.comp, any device) or the subgroup
+/// kernel (conv2d_sg.comp: output channels on subgroup lanes, inputs broadcast by
+/// `subgroupShuffle`) with a tile of `px` pixels × 8·`cpl` output channels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ForwardVariant {
+    Plain,
+    Subgroup { px: usize, cpl: usize },
+}
+
+impl std::fmt::Display for ForwardVariant {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ForwardVariant::Plain => write!(f, "plain"),
+            ForwardVariant::Subgroup { px, cpl } => write!(f, "subgroup px{px} c{}", 8 * cpl),
+        }
+    }
+}
+
+/// Lanes of a cluster, window slices and the widest kernel that the subgroup kernel
+/// allows (`LANES`, `XR_MAX`, `KW_MAX` in kernels/conv2d_sg.comp).
+const SG_LANES: usize = 8;
+const SG_XR_MAX: usize = 6;
+const SG_KW_MAX: usize = 7;
+
+/// The subgroup tiles (pixels, channels per lane), each a pair of kernels (with and
+/// without bias); kernel-test checks each (`conv2d[subgroup …]` rows).
+pub const SUBGROUP_TILES: [(usize, usize); 4] = [(8, 2), (8, 4), (32, 1), (32, 2)];
+
+fn subgroup_kernels(px: usize, cpl: usize) -> Option<(KernelId, KernelId)> {
+    match (px, cpl) {
+        (8, 2) => Some((ids::CONV2D_SG_P8C2_BIAS, ids::CONV2D_SG_P8C2_NOBIAS)),
+        (8, 4) => Some((ids::CONV2D_SG_P8C4_BIAS, ids::CONV2D_SG_P8C4_NOBIAS)),
+        (32, 1) => Some((ids::CONV2D_SG_P32C1_BIAS, ids::CONV2D_SG_P32C1_NOBIAS)),
+        (32, 2) => Some((ids::CONV2D_SG_P32C2_BIAS, ids::CONV2D_SG_P32C2_NOBIAS)),
+        _ => None,
+    }
+}
+
+/// Whether the device runs the subgroup kernel correctly: shuffles, and a subgroup size
+/// that is a multiple of the cluster (8) and divides the workgroup (64).
+fn subgroup_usable(info: &crate::vk::DeviceInfo) -> bool {
+    use ash::vk::SubgroupFeatureFlags as F;
+    let size = info.subgroup_size as usize;
+    let wg = ids::CONV2D_SG_P8C2_NOBIAS.info().workgroup_size[0] as usize;
+    info.subgroup_operations.contains(F::BASIC | F::SHUFFLE) && size >= SG_LANES && size % SG_LANES == 0 && wg % size == 0
+}
+
+/// `variant` if it can run this shape on this device, else the plain kernel.
+fn usable_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape, variant: ForwardVariant) -> ForwardVariant {
+    match variant {
+        ForwardVariant::Subgroup { px, cpl } => {
+            let window = (px - 1) * s.params.stride + (s.kw - 1) * s.params.dilation + 1;
+            let fits = subgroup_kernels(px, cpl).is_some() && s.kw <= SG_KW_MAX && s.kh <= SG_KW_MAX && window <= SG_LANES * SG_XR_MAX;
+            if fits && subgroup_usable(info) { variant } else { ForwardVariant::Plain }
+        }
+        ForwardVariant::Plain => ForwardVariant::Plain,
+    }
+}
+
+/// The forward variant for a shape on a device: the subgroup kernel where it can run.
+/// Larger tiles amortise the per-lane (gathered) loads better on lavapipe: rows of 32
+/// pixels where the window fits (stride 1), with 16 channels a tile where the group has
+/// that many; 8 pixels × 16 or 32 channels otherwise (stride 2). Measured on lavapipe
+/// (subgroup size 8), `mvrefine bench conv2d`.
+pub fn forward_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> ForwardVariant {
+    let c = s.cout_g();
+    let wide = ForwardVariant::Subgroup { px: 32, cpl: if c >= 2 * SG_LANES { 2 } else { 1 } };
+    if usable_variant(info, s, wide) == wide {
+        return wide;
+    }
+    usable_variant(info, s, ForwardVariant::Subgroup { px: 8, cpl: if c >= 4 * SG_LANES { 4 } else { 2 } })
+}
+
 /// `y = conv2d(x, weight) + bias` into `y` of shape `[N, C_out, ho, wo]`.
 pub fn forward_into(rec: &mut Recorder<'_>, x: &Tensor, weight: &Tensor, bias: Option<&Tensor>, params: Conv2dParams, y: &Tensor) -> Result<()> {
+    forward_into_variant(rec, x, weight, bias, params, y, None)
+}
+
+/// As [`forward_into`] with the variant forced (`None`: [`forward_variant`]'s); a
+/// subgroup variant that cannot run the shape on the device runs as the plain one.
+pub fn forward_into_variant(
+    rec: &mut Recorder<'_>,
+    x: &Tensor,
+    weight: &Tensor,
+    bias: Option<&Tensor>,
+    params: Conv2dParams,
+    y: &Tensor,
+    variant: Option<ForwardVariant>,
+) -> Result<()> {
     let op = "conv2d";
     let s = Conv2dShape::new(op, x.dims(), weight.dims(), params)?;
     x.expect_dtype(op, DType::F32)?;
     weight.expect_dtype(op, DType::F32)?;
     expect_dims(op, "output y", y, &s.y_dims())?;
-    let blocks = s.n * s.params.groups * s.cout_g().div_ceil(CH_BLOCK) * s.ho * s.wo.div_ceil(PX_BLOCK);
-    match bias {
-        Some(b) => {
-            expect_dims(op, "bias [C_out]", b, &[s.c_out])?;
-            launch(rec, ids::CONV2D_BIAS, &[], &[x, weight, y, b], &s.push(), workgroups_for(ids::CONV2D_BIAS, blocks))
-        }
-        None => launch(rec, ids::CONV2D_NOBIAS, &[], &[x, weight, y], &s.push(), workgroups_for(ids::CONV2D_NOBIAS, blocks)),
+    if let Some(b) = bias {
+        expect_dims(op, "bias [C_out]", b, &[s.c_out])?;
     }
+    let info = rec.device_info();
+    let variant = match variant {
+        Some(v) => usable_variant(info, &s, v),
+        None => forward_variant(info, &s),
+    };
+    let (kernel, spec, invocations) = match variant {
+        ForwardVariant::Plain => {
+            let kernel = if bias.is_some() { ids::CONV2D_BIAS } else { ids::CONV2D_NOBIAS };
+            (kernel, Vec::new(), s.n * s.params.groups * s.cout_g().div_ceil(CH_BLOCK) * s.ho * s.wo.div_ceil(PX_BLOCK))
+        }
+        ForwardVariant::Subgroup { px, cpl } => {
+            let (with_bias, without) = subgroup_kernels(px, cpl).ok_or_else(|| Error::Invalid(format!("{op}: no subgroup tile {px}x{cpl}")))?;
+            let kernel = if bias.is_some() { with_bias } else { without };
+
+            let p = &s.params;
+            let whole = if info.subgroup_size as usize == SG_LANES { SG_LANES } else { 0 };
+            let spec = [s.kh, s.kw, p.stride, p.dilation, whole].map(|v| v as u32).to_vec();
+            let tiles = s.n * p.groups * s.cout_g().div_ceil(SG_LANES * cpl) * s.ho * s.wo.div_ceil(px);
+            (kernel, spec, tiles * SG_LANES)
+        }
+    };
+    let mut bindings = vec![x, weight, y];
+    bindings.extend(bias);
+    launch(rec, kernel, &spec, &bindings, &s.push(), workgroups_for(kernel, invocations))
 }
 
 pub fn forward(rec: &mut Recorder<'_>, x: &Tensor, weight: &Tensor, bias: Option<&Tensor>, params: Conv2dParams) -> Result<Tensor> {
@@ -703,16 +809,27 @@ fn finite_difference(
 }
 
 fn check_forward(cx: &mut CheckCx<'_>, spec: &[usize]) -> Result<Comparison> {
+    check_forward_variant(cx, spec, None)
+}
+
+/// The forward with the variant forced (`None`: the one the device and shape get).
+fn check_forward_variant(cx: &mut CheckCx<'_>, spec: &[usize], variant: Option<ForwardVariant>) -> Result<Comparison> {
     let (s, has_bias) = decode(spec)?;
     let inp = Inputs::new(cx, &s, has_bias);
     let x = cx.ctx.tensor_from_f32(&s.x_dims(), &inp.x)?;
     let weight = cx.ctx.tensor_from_f32(&s.weight_dims(), &inp.weight)?;
     let bias = inp.bias.as_ref().map(|b| cx.ctx.tensor_from_f32(&[s.c_out], b)).transpose()?;
     let mut rec = cx.ctx.recorder()?;
-    let y = forward(&mut rec, &x, &weight, bias.as_ref(), s.params)?;
+    let y = rec.tensor(&s.y_dims(), DType::F32)?;
+    forward_into_variant(&mut rec, &x, &weight, bias.as_ref(), s.params, &y, variant)?;
     rec.submit()?;
     let (x64, w64, b64) = (check::to_f64(&inp.x), check::to_f64(&inp.weight), inp.bias.as_deref().map(check::to_f64));
     Ok(compare_sampled(cx, &y.download_f32()?, s.cin_g() * s.kh * s.kw, |i| reference_forward_at(&s, &x64, &w64, b64.as_deref(), i)))
+}
+
+fn check_forward_tile(cx: &mut CheckCx<'_>, spec: &[usize], tile: usize) -> Result<Comparison> {
+    let (px, cpl) = SUBGROUP_TILES[tile];
+    check_forward_variant(cx, spec, Some(ForwardVariant::Subgroup { px, cpl }))
 }
 
 fn check_grad_input(cx: &mut CheckCx<'_>, spec: &[usize]) -> Result<Comparison> {
@@ -761,10 +878,19 @@ fn check_grad_bias(cx: &mut CheckCx<'_>, spec: &[usize]) -> Result<Comparison> {
 
 pub(crate) static CHECKS: &[Check] = &[
     Check { name: "conv2d", shapes: SHAPES, run: check_forward },
+    // Every forward variant on the odd shapes (a subgroup tile that cannot run a shape
+    // on the device runs the plain kernel); the rows above and the preset rows run the
+    // variant that each shape gets.
+    Check { name: "conv2d[plain]", shapes: SHAPES, run: |cx, spec| check_forward_variant(cx, spec, Some(ForwardVariant::Plain)) },
+    Check { name: "conv2d[subgroup px8 c16]", shapes: SHAPES, run: |cx, spec| check_forward_tile(cx, spec, 0) },
+    Check { name: "conv2d[subgroup px8 c32]", shapes: SHAPES, run: |cx, spec| check_forward_tile(cx, spec, 1) },
+    Check { name: "conv2d[subgroup px32 c8]", shapes: SHAPES, run: |cx, spec| check_forward_tile(cx, spec, 2) },
+    Check { name: "conv2d[subgroup px32 c16]", shapes: SHAPES, run: |cx, spec| check_forward_tile(cx, spec, 3) },
     Check { name: "conv2d_grad_input", shapes: SHAPES, run: check_grad_input },
     Check { name: "conv2d_grad_weight", shapes: SHAPES, run: check_grad_weight },
     Check { name: "conv2d_grad_bias", shapes: SHAPES, run: check_grad_bias },
     Check { name: "conv2d[presets]", shapes: PRESET_SHAPES, run: check_forward },
+    Check { name: "conv2d[plain,presets]", shapes: PRESET_SHAPES, run: |cx, spec| check_forward_variant(cx, spec, Some(ForwardVariant::Plain)) },
     Check { name: "conv2d_grad_input[presets]", shapes: PRESET_SHAPES, run: check_grad_input },
     Check { name: "conv2d_grad_weight[presets]", shapes: PRESET_SHAPES, run: check_grad_weight },
     Check { name: "conv2d_grad_bias[presets]", shapes: PRESET_SHAPES, run: check_grad_bias },

@@ -1,0 +1,153 @@
+#version 450
+// conv2d forward (as conv2d.comp) with output channels on subgroup lanes. The subgroup
+// is split into clusters of LANES invocations with consecutive subgroup invocation ids;
+// a cluster computes LANES·CPL output channels of one group (lane l: channels
+// l, l + LANES, …) × PX consecutive pixels of one output row. For each input channel and
+// kernel row the cluster loads the input window the PX pixels read (lane l its elements
+// l, l + LANES, …) once, and every lane takes each value from its owner with
+// subgroupShuffle. Correct for any subgroup size that is a multiple of LANES and divides
+// the workgroup size (the host checks; src/ops/conv2d.rs); clusters never diverge (all
+// of a cluster's lanes share the pixel tile, so every branch is uniform in a cluster),
+// and every invocation runs to the end (those past the last tile compute tile 0 and
+// store nothing), so the lanes that a shuffle reads are active.
+// The tile (PX, CPL) is a define of each variant and the loops over kernel columns,
+// pixels and channels are unrolled here by macros (lavapipe does not unroll them
+// otherwise); the kernel's shape, stride and dilation are specialization constants, so
+// that the unrolled code's indices are constants.
+//! variant p8c2_bias: HAS_BIAS PX=8 CPL=2
+//! variant p8c2_nobias: PX=8 CPL=2
+//! variant p8c4_bias: HAS_BIAS PX=8 CPL=4
+//! variant p8c4_nobias: PX=8 CPL=4
+//! variant p32c1_bias: HAS_BIAS PX=32 CPL=1
+//! variant p32c1_nobias: PX=32 CPL=1
+//! variant p32c2_bias: HAS_BIAS PX=32 CPL=2
+//! variant p32c2_nobias: PX=32 CPL=2
+#extension GL_KHR_shader_subgroup_basic : require
+#extension GL_KHR_shader_subgroup_shuffle : require
+#include "conv2d.glsl"
+#define LANES 8
+// LANES-element slices of the input window that a lane holds (XR_MAX · LANES ≥
+// (PX − 1)·stride + (kw − 1)·dilation + 1) and the widest kernel (the host checks both).
+#define XR_MAX 6
+#define KW_MAX 7
+#define KH_MAX 7
+layout(constant_id = 0) const uint KH = 3;
+layout(constant_id = 1) const uint KW = 3;
+layout(constant_id = 2) const uint STRIDE = 1;
+layout(constant_id = 3) const uint DILATION = 1;
+// LANES where the device's subgroup size is LANES (the host passes 0 otherwise): the
+// clusters are then the subgroups and the shuffles read constant lanes.
+layout(constant_id = 4) const uint SUBGROUP_IS_CLUSTER = 0;
+layout(local_size_x = CONV_WG) in;
+
+layout(set = 0, binding = 0) readonly buffer X { float x[]; };
+layout(set = 0, binding = 1) readonly buffer Wt { float weight[]; };
+layout(set = 0, binding = 2) writeonly buffer Y { float y[]; };
+#ifdef HAS_BIAS
+layout(set = 0, binding = 3) readonly buffer B { float bias[]; };
+#endif
+
+#define LW(J, KX) wv##J = weight[w##J + wtap + KX];
+#if CPL == 1
+#define FMA_J(Q) acc0[Q] += wv0 * xv;
+#define LOAD_W(KX) LW(0, KX)
+#elif CPL == 2
+#define FMA_J(Q) acc0[Q] += wv0 * xv; acc1[Q] += wv1 * xv;
+#define LOAD_W(KX) LW(0, KX) LW(1, KX)
+#else
+#define FMA_J(Q) acc0[Q] += wv0 * xv; acc1[Q] += wv1 * xv; acc2[Q] += wv2 * xv; acc3[Q] += wv3 * xv;
+#define LOAD_W(KX) LW(0, KX) LW(1, KX) LW(2, KX) LW(3, KX)
+#endif
+#define STEP(KX, Q) { uint e = (Q) * stride + (KX) * dilation; float xv = subgroupShuffle(xr[e / LANES], first + e % LANES); FMA_J(Q) }
+#define STEPS8(KX, Q0) STEP(KX, Q0) STEP(KX, Q0 + 1) STEP(KX, Q0 + 2) STEP(KX, Q0 + 3) STEP(KX, Q0 + 4) STEP(KX, Q0 + 5) STEP(KX, Q0 + 6) STEP(KX, Q0 + 7)
+#if PX == 8
+#define STEPS(KX) STEPS8(KX, 0)
+#elif PX == 16
+#define STEPS(KX) STEPS8(KX, 0) STEPS8(KX, 8)
+#else
+#define STEPS(KX) STEPS8(KX, 0) STEPS8(KX, 8) STEPS8(KX, 16) STEPS8(KX, 24)
+#endif
+#define TAP(KX) if (KX < kw) { LOAD_W(KX) STEPS(KX) }
+// Inputs outside the image read a clamped position and select zero, without branches.
+#define SLICE(R) if (R < slices) { \
+        int ix = ix0 + int(R * LANES + lane); \
+        float v = x[xrow + uint(clamp(ix, 0, int(p.w) - 1))]; \
+        xr[R] = mix(0.0, v, row_in && ix >= 0 && ix < int(p.w)); }
+#define ROW(KY) { \
+        int iy = iy0 + int(KY * dilation); \
+        bool row_in = iy >= 0 && iy < int(p.h); \
+        uint xrow = (xplane + uint(clamp(iy, 0, int(p.h) - 1))) * p.w; \
+        float xr[XR_MAX]; \
+        SLICE(0) SLICE(1) SLICE(2) SLICE(3) SLICE(4) SLICE(5) \
+        uint wtap = ci * taps + KY * kw; \
+        TAP(0) TAP(1) TAP(2) TAP(3) TAP(4) TAP(5) TAP(6) }
+
+void main() {
+    // Copies of the specialization constants (expressions of them would become
+    // OpSpecConstantOp, which the reflection cannot read).
+    uint kh = KH, kw = KW, stride = STRIDE, dilation = DILATION, whole = SUBGROUP_IS_CLUSTER;
+    uint px = PX, cpl = CPL;
+    uint window = (px - 1) * stride + (kw - 1) * dilation + 1;
+    uint slices = div_up(window, LANES);
+
+    uint lane = gl_SubgroupInvocationID % LANES;
+    uint first = whole == LANES ? 0 : gl_SubgroupInvocationID - lane;   // the cluster's first lane
+    uint cluster = gl_SubgroupID * (gl_SubgroupSize / LANES) + gl_SubgroupInvocationID / LANES;
+    uint t = workgroup_index() * (CONV_WG / LANES) + cluster;
+    uint wblocks = div_up(p.wo, px);
+    uint cblocks = div_up(p.cout_g, LANES * cpl);
+    bool live = t < p.n * p.groups * cblocks * p.ho * wblocks;
+    if (!live) t = 0;
+    uint owb = t % wblocks; t /= wblocks;
+    uint oy = t % p.ho; t /= p.ho;
+    uint cb = t % cblocks; t /= cblocks;
+    uint g = t % p.groups;
+    uint b = t / p.groups;
+
+    uint ox0 = owb * px;
+    uint taps = kh * kw;
+    int iy0 = int(oy * stride) - int(p.padding);
+    int ix0 = int(ox0 * stride) - int(p.padding);
+    // Per channel of the lane: whether it is one of the group's, its weights' offset
+    // (channels past the group's read the last one's and store nothing), accumulators.
+#define CHANNEL(J) \
+    uint oc##J = cb * LANES * cpl + J * LANES + lane; \
+    bool in##J = oc##J < p.cout_g; \
+    uint w##J = (g * p.cout_g + min(oc##J, p.cout_g - 1)) * p.cin_g * taps; \
+    float acc##J[PX]; \
+    for (uint q = 0; q < px; ++q) acc##J[q] = 0.0; \
+    float wv##J;
+    CHANNEL(0)
+#if CPL >= 2
+    CHANNEL(1)
+#endif
+#if CPL == 4
+    CHANNEL(2)
+    CHANNEL(3)
+#endif
+
+    for (uint ci = 0; ci < p.cin_g; ++ci) {
+        uint xplane = (b * p.c_in + g * p.cin_g + ci) * p.h;
+        for (uint ky = 0; ky < kh; ++ky) ROW(ky)
+    }
+
+    if (!live) return;
+#ifdef HAS_BIAS
+#define ADD(W, OC) (bias[g * p.cout_g + OC])
+#else
+#define ADD(W, OC) 0.0
+#endif
+#define STORE(IN, OC, ACC) if (IN) { \
+        float add = ADD(W, OC); \
+        uint yrow = ((b * p.c_out + g * p.cout_g + OC) * p.ho + oy) * p.wo; \
+        for (uint q = 0; q < px; ++q) \
+            if (ox0 + q < p.wo) y[yrow + ox0 + q] = ACC[q] + add; }
+    STORE(in0, oc0, acc0)
+#if CPL >= 2
+    STORE(in1, oc1, acc1)
+#endif
+#if CPL == 4
+    STORE(in2, oc2, acc2)
+    STORE(in3, oc3, acc3)
+#endif
+}
