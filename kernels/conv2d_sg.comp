@@ -22,13 +22,21 @@
 //! variant p32c1_nobias: PX=32 CPL=1
 //! variant p32c2_bias: HAS_BIAS PX=32 CPL=2
 //! variant p32c2_nobias: PX=32 CPL=2
+//! variant t8c2: TRANSPOSED PX=8 CPL=2
+//! variant t8c4: TRANSPOSED PX=8 CPL=4
+//! variant t32c1: TRANSPOSED PX=32 CPL=1
+//! variant t32c2: TRANSPOSED PX=32 CPL=2
+// TRANSPOSED: the grad-input of a stride-1 conv as this forward (src/ops/conv2d.rs):
+// x is dy, y is dx, the push constants describe the transposed conv (channels swapped,
+// padding dilation·(k − 1) − padding) and the weight is the forward's, read as
+// w'[c, o, ky, kx] = w[o, c, kh − 1 − ky, kw − 1 − kx].
 #extension GL_KHR_shader_subgroup_basic : require
 #extension GL_KHR_shader_subgroup_shuffle : require
 #include "conv2d.glsl"
 #define LANES 8
 // LANES-element slices of the input window that a lane holds (XR_MAX · LANES ≥
 // (PX − 1)·stride + (kw − 1)·dilation + 1) and the widest kernel (the host checks both).
-#define XR_MAX 6
+#define XR_MAX 9
 #define KW_MAX 7
 #define KH_MAX 7
 layout(constant_id = 0) const uint KH = 3;
@@ -47,7 +55,11 @@ layout(set = 0, binding = 2) writeonly buffer Y { float y[]; };
 layout(set = 0, binding = 3) readonly buffer B { float bias[]; };
 #endif
 
+#ifdef TRANSPOSED
+#define LW(J, KX) wv##J = weight[w##J + wtap - KX];
+#else
 #define LW(J, KX) wv##J = weight[w##J + wtap + KX];
+#endif
 #if CPL == 1
 #define FMA_J(Q) acc0[Q] += wv0 * xv;
 #define LOAD_W(KX) LW(0, KX)
@@ -62,10 +74,25 @@ layout(set = 0, binding = 3) readonly buffer B { float bias[]; };
 #define STEPS8(KX, Q0) STEP(KX, Q0) STEP(KX, Q0 + 1) STEP(KX, Q0 + 2) STEP(KX, Q0 + 3) STEP(KX, Q0 + 4) STEP(KX, Q0 + 5) STEP(KX, Q0 + 6) STEP(KX, Q0 + 7)
 #if PX == 8
 #define STEPS(KX) STEPS8(KX, 0)
-#elif PX == 16
-#define STEPS(KX) STEPS8(KX, 0) STEPS8(KX, 8)
 #else
 #define STEPS(KX) STEPS8(KX, 0) STEPS8(KX, 8) STEPS8(KX, 16) STEPS8(KX, 24)
+#endif
+// Every index into the accumulators is a constant (no loops over them), so that they
+// stay in registers.
+#define REP8(M, A, Q0) M(A, Q0) M(A, Q0 + 1) M(A, Q0 + 2) M(A, Q0 + 3) M(A, Q0 + 4) M(A, Q0 + 5) M(A, Q0 + 6) M(A, Q0 + 7)
+#if PX == 8
+#define REP(M, A) REP8(M, A, 0)
+#elif PX != 32
+#error "PX is 8 or 32"
+#else
+#define REP(M, A) REP8(M, A, 0) REP8(M, A, 8) REP8(M, A, 16) REP8(M, A, 24)
+#endif
+#define ZERO(ACC, Q) ACC[Q] = 0.0;
+#define PUT(ACC, Q) if (ox0 + (Q) < p.wo) y[yrow + ox0 + (Q)] = ACC[Q] + add;
+#ifdef TRANSPOSED
+#define WTAP(KY) ci * wci + (kh - 1 - (KY)) * kw + kw - 1
+#else
+#define WTAP(KY) ci * wci + (KY) * kw
 #endif
 #define TAP(KX) if (KX < kw) { LOAD_W(KX) STEPS(KX) }
 // Inputs outside the image read a clamped position and select zero, without branches.
@@ -78,8 +105,8 @@ layout(set = 0, binding = 3) readonly buffer B { float bias[]; };
         bool row_in = iy >= 0 && iy < int(p.h); \
         uint xrow = (xplane + uint(clamp(iy, 0, int(p.h) - 1))) * p.w; \
         float xr[XR_MAX]; \
-        SLICE(0) SLICE(1) SLICE(2) SLICE(3) SLICE(4) SLICE(5) \
-        uint wtap = ci * taps + KY * kw; \
+        SLICE(0) SLICE(1) SLICE(2) SLICE(3) SLICE(4) SLICE(5) SLICE(6) SLICE(7) SLICE(8) \
+        uint wtap = WTAP(KY); \
         TAP(0) TAP(1) TAP(2) TAP(3) TAP(4) TAP(5) TAP(6) }
 
 void main() {
@@ -110,12 +137,20 @@ void main() {
     int ix0 = int(ox0 * stride) - int(p.padding);
     // Per channel of the lane: whether it is one of the group's, its weights' offset
     // (channels past the group's read the last one's and store nothing), accumulators.
+#ifdef TRANSPOSED
+    // The forward's weight [g·cin_g + ci, oc, ·, ·] with this kernel's cin_g, cout_g.
+#define WBASE(OC) (g * p.cin_g * p.cout_g + OC) * taps
+    uint wci = p.cout_g * taps;
+#else
+#define WBASE(OC) (g * p.cout_g + OC) * p.cin_g * taps
+    uint wci = taps;
+#endif
 #define CHANNEL(J) \
     uint oc##J = cb * LANES * cpl + J * LANES + lane; \
     bool in##J = oc##J < p.cout_g; \
-    uint w##J = (g * p.cout_g + min(oc##J, p.cout_g - 1)) * p.cin_g * taps; \
+    uint w##J = WBASE(min(oc##J, p.cout_g - 1)); \
     float acc##J[PX]; \
-    for (uint q = 0; q < px; ++q) acc##J[q] = 0.0; \
+    REP(ZERO, acc##J) \
     float wv##J;
     CHANNEL(0)
 #if CPL >= 2
@@ -140,8 +175,7 @@ void main() {
 #define STORE(IN, OC, ACC) if (IN) { \
         float add = ADD(W, OC); \
         uint yrow = ((b * p.c_out + g * p.cout_g + OC) * p.ho + oy) * p.wo; \
-        for (uint q = 0; q < px; ++q) \
-            if (ox0 + q < p.wo) y[yrow + ox0 + q] = ACC[q] + add; }
+        REP(PUT, ACC) }
     STORE(in0, oc0, acc0)
 #if CPL >= 2
     STORE(in1, oc1, acc1)

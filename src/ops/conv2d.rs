@@ -225,7 +225,7 @@ impl std::fmt::Display for ForwardVariant {
 /// Lanes of a cluster, window slices and the widest kernel that the subgroup kernel
 /// allows (`LANES`, `XR_MAX`, `KW_MAX` in kernels/conv2d_sg.comp).
 const SG_LANES: usize = 8;
-const SG_XR_MAX: usize = 6;
+const SG_XR_MAX: usize = 9;
 const SG_KW_MAX: usize = 7;
 
 /// The subgroup tiles (pixels, channels per lane), each a pair of kernels (with and
@@ -265,9 +265,9 @@ fn usable_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape, variant: Forwar
 
 /// The forward variant for a shape on a device: the subgroup kernel where it can run.
 /// Larger tiles amortise the per-lane (gathered) loads better on lavapipe: rows of 32
-/// pixels where the window fits (stride 1), with 16 channels a tile where the group has
-/// that many; 8 pixels × 16 or 32 channels otherwise (stride 2). Measured on lavapipe
-/// (subgroup size 8), `mvrefine bench conv2d`.
+/// pixels where the input window fits (strides 1 and 2 at k ≤ 7), with 16 channels a
+/// tile where the group has that many; 8 pixels × 16 or 32 channels otherwise (wide
+/// dilations). Measured on lavapipe (subgroup size 8), `mvrefine bench conv2d`.
 pub fn forward_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> ForwardVariant {
     let c = s.cout_g();
     let wide = ForwardVariant::Subgroup { px: 32, cpl: if c >= 2 * SG_LANES { 2 } else { 1 } };
@@ -336,11 +336,60 @@ pub fn forward(rec: &mut Recorder<'_>, x: &Tensor, weight: &Tensor, bias: Option
 
 /// `dx` (shape of the forward's input) from the upstream gradient `dy` and the weight.
 pub fn grad_input_into(rec: &mut Recorder<'_>, dy: &Tensor, weight: &Tensor, params: Conv2dParams, dx: &Tensor) -> Result<()> {
+    grad_input_into_variant(rec, dy, weight, params, dx, None)
+}
+
+/// The stride-1 grad-input as a forward conv of dy (the subgroup kernel's TRANSPOSED
+/// variants): channels swapped, padding dilation·(k − 1) − padding, output the input
+/// size; `None` where that is no conv of this form (stride > 1, non-square kernel,
+/// padding wider than the dilated kernel).
+fn transposed(s: &Conv2dShape) -> Option<Conv2dShape> {
+    let p = s.params;
+    let span = p.dilation * (s.kh - 1);
+    if p.stride != 1 || s.kh != s.kw || p.padding > span {
+        return None;
+    }
+    let params = Conv2dParams { padding: span - p.padding, ..p };
+    let t = Conv2dShape { n: s.n, c_in: s.c_out, h: s.ho, w: s.wo, c_out: s.c_in, kh: s.kh, kw: s.kw, ho: s.h, wo: s.w, params };
+    // Validated against Conv2dShape::new's rules and output size.
+    Conv2dShape::new("conv2d_grad_input", &[t.n, t.c_in, t.h, t.w], &t.weight_dims(), params).ok().filter(|v| *v == t)
+}
+
+/// As [`grad_input_into`] with the variant forced (`None`: the one the transposed
+/// shape gets from [`forward_variant`]); shapes without a transposed form, or whose
+/// variant cannot run, run the plain gather kernel.
+pub fn grad_input_into_variant(
+    rec: &mut Recorder<'_>,
+    dy: &Tensor,
+    weight: &Tensor,
+    params: Conv2dParams,
+    dx: &Tensor,
+    variant: Option<ForwardVariant>,
+) -> Result<()> {
     let op = "conv2d_grad_input";
     let s = Conv2dShape::new(op, dx.dims(), weight.dims(), params)?;
     dx.expect_dtype(op, DType::F32)?;
     weight.expect_dtype(op, DType::F32)?;
     expect_dims(op, "upstream gradient dy", dy, &s.y_dims())?;
+    let info = rec.device_info();
+    if let Some(t) = transposed(&s) {
+        let variant = match variant {
+            Some(v) => usable_variant(info, &t, v),
+            None => forward_variant(info, &t),
+        };
+        if let ForwardVariant::Subgroup { px, cpl } = variant {
+            let kernel = match (px, cpl) {
+                (8, 2) => ids::CONV2D_SG_T8C2,
+                (8, 4) => ids::CONV2D_SG_T8C4,
+                (32, 1) => ids::CONV2D_SG_T32C1,
+                _ => ids::CONV2D_SG_T32C2,
+            };
+            let whole = if info.subgroup_size as usize == SG_LANES { SG_LANES } else { 0 };
+            let spec = [t.kh, t.kw, 1, t.params.dilation, whole].map(|v| v as u32);
+            let tiles = t.n * t.params.groups * t.cout_g().div_ceil(SG_LANES * cpl) * t.ho * t.wo.div_ceil(px);
+            return launch(rec, kernel, &spec, &[dy, weight, dx], &t.push(), workgroups_for(kernel, tiles * SG_LANES));
+        }
+    }
     let blocks = s.n * s.params.groups * s.cin_g().div_ceil(CH_BLOCK) * s.h * s.w.div_ceil(PX_BLOCK);
     // The stride is a specialization constant of the kernel.
     let spec = [s.params.stride as u32];
@@ -833,6 +882,15 @@ fn check_forward_tile(cx: &mut CheckCx<'_>, spec: &[usize], tile: usize) -> Resu
 }
 
 fn check_grad_input(cx: &mut CheckCx<'_>, spec: &[usize]) -> Result<Comparison> {
+    check_grad_input_variant(cx, spec, None)
+}
+
+fn check_grad_input_tile(cx: &mut CheckCx<'_>, spec: &[usize], tile: usize) -> Result<Comparison> {
+    let (px, cpl) = SUBGROUP_TILES[tile];
+    check_grad_input_variant(cx, spec, Some(ForwardVariant::Subgroup { px, cpl }))
+}
+
+fn check_grad_input_variant(cx: &mut CheckCx<'_>, spec: &[usize], variant: Option<ForwardVariant>) -> Result<Comparison> {
     let (s, has_bias) = decode(spec)?;
     let inp = Inputs::new(cx, &s, has_bias);
     let (x64, w64, dy64) = (check::to_f64(&inp.x), check::to_f64(&inp.weight), check::to_f64(&inp.dy));
@@ -841,7 +899,8 @@ fn check_grad_input(cx: &mut CheckCx<'_>, spec: &[usize]) -> Result<Comparison> 
     let dy = cx.ctx.tensor_from_f32(&s.y_dims(), &inp.dy)?;
     let weight = cx.ctx.tensor_from_f32(&s.weight_dims(), &inp.weight)?;
     let mut rec = cx.ctx.recorder()?;
-    let dx = grad_input(&mut rec, &dy, &weight, s.params, &s.x_dims())?;
+    let dx = rec.tensor(&s.x_dims(), DType::F32)?;
+    grad_input_into_variant(&mut rec, &dy, &weight, s.params, &dx, variant)?;
     rec.submit()?;
     Ok(compare_sampled(cx, &dx.download_f32()?, s.cout_g() * s.kh * s.kw, |i| reference_grad_input_at(&s, &dy64, &w64, i)))
 }
@@ -887,11 +946,17 @@ pub(crate) static CHECKS: &[Check] = &[
     Check { name: "conv2d[subgroup px32 c8]", shapes: SHAPES, run: |cx, spec| check_forward_tile(cx, spec, 2) },
     Check { name: "conv2d[subgroup px32 c16]", shapes: SHAPES, run: |cx, spec| check_forward_tile(cx, spec, 3) },
     Check { name: "conv2d_grad_input", shapes: SHAPES, run: check_grad_input },
+    Check { name: "conv2d_grad_input[plain]", shapes: SHAPES, run: |cx, spec| check_grad_input_variant(cx, spec, Some(ForwardVariant::Plain)) },
+    Check { name: "conv2d_grad_input[subgroup px8 c16]", shapes: SHAPES, run: |cx, spec| check_grad_input_tile(cx, spec, 0) },
+    Check { name: "conv2d_grad_input[subgroup px8 c32]", shapes: SHAPES, run: |cx, spec| check_grad_input_tile(cx, spec, 1) },
+    Check { name: "conv2d_grad_input[subgroup px32 c8]", shapes: SHAPES, run: |cx, spec| check_grad_input_tile(cx, spec, 2) },
+    Check { name: "conv2d_grad_input[subgroup px32 c16]", shapes: SHAPES, run: |cx, spec| check_grad_input_tile(cx, spec, 3) },
     Check { name: "conv2d_grad_weight", shapes: SHAPES, run: check_grad_weight },
     Check { name: "conv2d_grad_bias", shapes: SHAPES, run: check_grad_bias },
     Check { name: "conv2d[presets]", shapes: PRESET_SHAPES, run: check_forward },
     Check { name: "conv2d[plain,presets]", shapes: PRESET_SHAPES, run: |cx, spec| check_forward_variant(cx, spec, Some(ForwardVariant::Plain)) },
     Check { name: "conv2d_grad_input[presets]", shapes: PRESET_SHAPES, run: check_grad_input },
+    Check { name: "conv2d_grad_input[plain,presets]", shapes: PRESET_SHAPES, run: |cx, spec| check_grad_input_variant(cx, spec, Some(ForwardVariant::Plain)) },
     Check { name: "conv2d_grad_weight[presets]", shapes: PRESET_SHAPES, run: check_grad_weight },
     Check { name: "conv2d_grad_bias[presets]", shapes: PRESET_SHAPES, run: check_grad_bias },
 ];
