@@ -22,10 +22,13 @@
 //! variant p32c1_nobias: PX=32 CPL=1
 //! variant p32c2_bias: HAS_BIAS PX=32 CPL=2
 //! variant p32c2_nobias: PX=32 CPL=2
+//! variant p32c4_bias: HAS_BIAS PX=32 CPL=4
+//! variant p32c4_nobias: PX=32 CPL=4
 //! variant t8c2: TRANSPOSED PX=8 CPL=2
 //! variant t8c4: TRANSPOSED PX=8 CPL=4
 //! variant t32c1: TRANSPOSED PX=32 CPL=1
 //! variant t32c2: TRANSPOSED PX=32 CPL=2
+//! variant t32c4: TRANSPOSED PX=32 CPL=4
 // TRANSPOSED: the grad-input of a stride-1 conv as this forward (src/ops/conv2d.rs):
 // x is dy, y is dx, the push constants describe the transposed conv (channels swapped,
 // padding dilation·(k − 1) − padding) and the weight is the forward's, read as

@@ -230,7 +230,7 @@ const SG_KW_MAX: usize = 7;
 
 /// The subgroup tiles (pixels, channels per lane), each a pair of kernels (with and
 /// without bias); kernel-test checks each (`conv2d[subgroup …]` rows).
-pub const SUBGROUP_TILES: [(usize, usize); 4] = [(8, 2), (8, 4), (32, 1), (32, 2)];
+pub const SUBGROUP_TILES: [(usize, usize); 5] = [(8, 2), (8, 4), (32, 1), (32, 2), (32, 4)];
 
 fn subgroup_kernels(px: usize, cpl: usize) -> Option<(KernelId, KernelId)> {
     match (px, cpl) {
@@ -238,6 +238,7 @@ fn subgroup_kernels(px: usize, cpl: usize) -> Option<(KernelId, KernelId)> {
         (8, 4) => Some((ids::CONV2D_SG_P8C4_BIAS, ids::CONV2D_SG_P8C4_NOBIAS)),
         (32, 1) => Some((ids::CONV2D_SG_P32C1_BIAS, ids::CONV2D_SG_P32C1_NOBIAS)),
         (32, 2) => Some((ids::CONV2D_SG_P32C2_BIAS, ids::CONV2D_SG_P32C2_NOBIAS)),
+        (32, 4) => Some((ids::CONV2D_SG_P32C4_BIAS, ids::CONV2D_SG_P32C4_NOBIAS)),
         _ => None,
     }
 }
@@ -265,12 +266,13 @@ fn usable_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape, variant: Forwar
 
 /// The forward variant for a shape on a device: the subgroup kernel where it can run.
 /// Larger tiles amortise the per-lane (gathered) loads better on lavapipe: rows of 32
-/// pixels where the input window fits (strides 1 and 2 at k ≤ 7), with 16 channels a
-/// tile where the group has that many; 8 pixels × 16 or 32 channels otherwise (wide
-/// dilations). Measured on lavapipe (subgroup size 8), `mvrefine bench conv2d`.
+/// pixels where the input window fits (strides 1 and 2 at k ≤ 7), with 32 or 16
+/// channels a tile where the group has that many; 8 pixels × 16 or 32 channels
+/// otherwise (wide dilations). Measured on lavapipe (subgroup size 8), `mvrefine bench conv2d`.
 pub fn forward_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> ForwardVariant {
     let c = s.cout_g();
-    let wide = ForwardVariant::Subgroup { px: 32, cpl: if c >= 2 * SG_LANES { 2 } else { 1 } };
+    let cpl = [4, 2].into_iter().find(|&cpl| c >= cpl * SG_LANES).unwrap_or(1);
+    let wide = ForwardVariant::Subgroup { px: 32, cpl };
     if usable_variant(info, s, wide) == wide {
         return wide;
     }
@@ -382,7 +384,8 @@ pub fn grad_input_into_variant(
                 (8, 2) => ids::CONV2D_SG_T8C2,
                 (8, 4) => ids::CONV2D_SG_T8C4,
                 (32, 1) => ids::CONV2D_SG_T32C1,
-                _ => ids::CONV2D_SG_T32C2,
+                (32, 2) => ids::CONV2D_SG_T32C2,
+                _ => ids::CONV2D_SG_T32C4,
             };
             let whole = if info.subgroup_size as usize == SG_LANES { SG_LANES } else { 0 };
             let spec = [t.kh, t.kw, 1, t.params.dilation, whole].map(|v| v as u32);
@@ -945,12 +948,14 @@ pub(crate) static CHECKS: &[Check] = &[
     Check { name: "conv2d[subgroup px8 c32]", shapes: SHAPES, run: |cx, spec| check_forward_tile(cx, spec, 1) },
     Check { name: "conv2d[subgroup px32 c8]", shapes: SHAPES, run: |cx, spec| check_forward_tile(cx, spec, 2) },
     Check { name: "conv2d[subgroup px32 c16]", shapes: SHAPES, run: |cx, spec| check_forward_tile(cx, spec, 3) },
+    Check { name: "conv2d[subgroup px32 c32]", shapes: SHAPES, run: |cx, spec| check_forward_tile(cx, spec, 4) },
     Check { name: "conv2d_grad_input", shapes: SHAPES, run: check_grad_input },
     Check { name: "conv2d_grad_input[plain]", shapes: SHAPES, run: |cx, spec| check_grad_input_variant(cx, spec, Some(ForwardVariant::Plain)) },
     Check { name: "conv2d_grad_input[subgroup px8 c16]", shapes: SHAPES, run: |cx, spec| check_grad_input_tile(cx, spec, 0) },
     Check { name: "conv2d_grad_input[subgroup px8 c32]", shapes: SHAPES, run: |cx, spec| check_grad_input_tile(cx, spec, 1) },
     Check { name: "conv2d_grad_input[subgroup px32 c8]", shapes: SHAPES, run: |cx, spec| check_grad_input_tile(cx, spec, 2) },
     Check { name: "conv2d_grad_input[subgroup px32 c16]", shapes: SHAPES, run: |cx, spec| check_grad_input_tile(cx, spec, 3) },
+    Check { name: "conv2d_grad_input[subgroup px32 c32]", shapes: SHAPES, run: |cx, spec| check_grad_input_tile(cx, spec, 4) },
     Check { name: "conv2d_grad_weight", shapes: SHAPES, run: check_grad_weight },
     Check { name: "conv2d_grad_bias", shapes: SHAPES, run: check_grad_bias },
     Check { name: "conv2d[presets]", shapes: PRESET_SHAPES, run: check_forward },
