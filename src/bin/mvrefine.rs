@@ -82,10 +82,10 @@ fn info() -> mvrefine::Result<()> {
 fn bench(filter: Option<&str>, runs: usize) -> mvrefine::Result<()> {
     let ctx = Context::new()?;
     println!("device: {} ({}); median of {runs} runs each (record, submit, wait)", ctx.info().name, ctx.info().driver_info);
-    println!("{:<40} {:>12} {:>12}", "case", "median ms", "rate");
+    println!("{:<40} {:>12} {:>16}  kernels", "case", "median ms", "rate");
     let measured = mvrefine::check::bench::measure(&ctx, filter, runs, |m| {
         let (rate, unit) = m.rate();
-        println!("{:<40} {:>12.3} {:>8.2} {unit}", m.name, m.median_seconds * 1e3, rate);
+        println!("{:<40} {:>12.3} {:>8.2} {unit:<7}  {}", m.name, m.median_seconds * 1e3, rate, m.kernels.join(" "));
     })?;
     if measured.is_empty() {
         return Err(mvrefine::Error::Invalid(format!("no bench case matches {:?}", filter.unwrap_or_default())));

@@ -56,6 +56,8 @@ pub struct Measured {
     /// Median wall time of one run (record, submit, wait), in seconds.
     pub median_seconds: f64,
     pub runs: usize,
+    /// The kernels that one run dispatches (the variants the op picked).
+    pub kernels: Vec<&'static str>,
 }
 
 impl Measured {
@@ -74,10 +76,12 @@ pub fn measure(ctx: &Context, filter: Option<&str>, runs: usize, mut on_case: im
     let mut out = Vec::new();
     for case in benches().filter(|c| filter.is_none_or(|f| c.name.contains(f))) {
         let (work, mut run) = (case.prepare)(ctx)?;
+        let mut kernels = Vec::new();
         let mut once = || -> Result<f64> {
             let started = std::time::Instant::now();
             let mut rec = ctx.recorder()?;
             run(&mut rec)?;
+            kernels = rec.kernel_names().to_vec();
             rec.submit()?;
             ctx.wait_idle()?;
             Ok(started.elapsed().as_secs_f64())
@@ -85,7 +89,7 @@ pub fn measure(ctx: &Context, filter: Option<&str>, runs: usize, mut on_case: im
         once()?;
         let mut times = (0..runs.max(1)).map(|_| once()).collect::<Result<Vec<f64>>>()?;
         times.sort_by(f64::total_cmp);
-        let m = Measured { name: case.name, work, median_seconds: times[times.len() / 2], runs: times.len() };
+        let m = Measured { name: case.name, work, median_seconds: times[times.len() / 2], runs: times.len(), kernels };
         on_case(&m);
         out.push(m);
     }

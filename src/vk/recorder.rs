@@ -31,6 +31,8 @@ pub struct Recorder<'c> {
     spans: Vec<(&'static str, u32)>,
     queries_used: u32,
     dispatches: usize,
+    /// The kernels recorded so far, each once, in order of first use.
+    kernels: Vec<&'static str>,
     submitted: bool,
 }
 
@@ -79,6 +81,7 @@ impl<'c> Recorder<'c> {
                 spans: Vec::new(),
                 queries_used: 0,
                 dispatches: 0,
+                kernels: Vec::new(),
                 submitted: false,
             }),
             Err(e) => {
@@ -99,6 +102,12 @@ impl<'c> Recorder<'c> {
     /// Number of dispatches recorded so far.
     pub fn dispatch_count(&self) -> usize {
         self.dispatches
+    }
+
+    /// The kernels recorded so far (each once, in order of first use): which variant
+    /// an op picked.
+    pub fn kernel_names(&self) -> &[&'static str] {
+        &self.kernels
     }
 
     /// Records `kernel` over `groups` workgroups with `bindings` (in binding order) and
@@ -198,6 +207,9 @@ impl<'c> Recorder<'c> {
             self.keep.entry(t.buffer().id).or_insert_with(|| t.buffer().clone());
         }
         self.dispatches += 1;
+        if !self.kernels.contains(&info.name) {
+            self.kernels.push(info.name);
+        }
         Ok(())
     }
 
