@@ -29,10 +29,10 @@
 //! variant t32c1: TRANSPOSED PX=32 CPL=1
 //! variant t32c2: TRANSPOSED PX=32 CPL=2
 //! variant t32c4: TRANSPOSED PX=32 CPL=4
-// TRANSPOSED: the grad-input of a stride-1 conv as this forward (src/ops/conv2d.rs):
-// x is dy, y is dx, the push constants describe the transposed conv (channels swapped,
-// padding dilation·(k − 1) − padding) and the weight is the forward's, read as
-// w'[c, o, ky, kx] = w[o, c, kh − 1 − ky, kw − 1 − kx].
+// TRANSPOSED: the grad-input of a conv as this forward (src/ops/conv2d.rs): x is dy
+// (upsampled by the conv's stride, UPSAMPLE), y is dx, the push constants describe the
+// transposed conv (channels swapped, stride 1, padding dilation·(k − 1) − padding) and
+// the weight is the forward's, read as w'[c, o, ky, kx] = w[o, c, kh − 1 − ky, kw − 1 − kx].
 #extension GL_KHR_shader_subgroup_basic : require
 #extension GL_KHR_shader_subgroup_shuffle : require
 #include "conv2d.glsl"
@@ -49,6 +49,7 @@ layout(constant_id = 3) const uint DILATION = 1;
 // LANES where the device's subgroup size is LANES (the host passes 0 otherwise): the
 // clusters are then the subgroups and the shuffles read constant lanes.
 layout(constant_id = 4) const uint SUBGROUP_IS_CLUSTER = 0;
+layout(constant_id = 5) const uint UPSAMPLE = 1;
 layout(local_size_x = CONV_WG) in;
 
 layout(set = 0, binding = 0) readonly buffer X { float x[]; };
@@ -99,14 +100,18 @@ layout(set = 0, binding = 3) readonly buffer B { float bias[]; };
 #endif
 #define TAP(KX) if (KX < kw) { LOAD_W(KX) STEPS(KX) }
 // Inputs outside the image read a clamped position and select zero, without branches.
+// The input is x upsampled by UPSAMPLE (the transposed conv of a strided conv): virtual
+// position v holds x[v / UPSAMPLE] where UPSAMPLE divides v, zero elsewhere.
 #define SLICE(R) if (R < slices) { \
         int ix = ix0 + int(R * LANES + lane); \
-        float v = x[xrow + uint(clamp(ix, 0, int(p.w) - 1))]; \
-        xr[R] = mix(0.0, v, row_in && ix >= 0 && ix < int(p.w)); }
+        uint vx = uint(max(ix, 0)); \
+        float v = x[xrow + min(vx / up, p.w - 1)]; \
+        xr[R] = mix(0.0, v, row_in && ix >= 0 && vx % up == 0 && vx / up < p.w); }
 #define ROW(KY) { \
         int iy = iy0 + int(KY * dilation); \
-        bool row_in = iy >= 0 && iy < int(p.h); \
-        uint xrow = (xplane + uint(clamp(iy, 0, int(p.h) - 1))) * p.w; \
+        uint vy = uint(max(iy, 0)); \
+        bool row_in = iy >= 0 && vy % up == 0 && vy / up < p.h; \
+        uint xrow = (xplane + min(vy / up, p.h - 1)) * p.w; \
         float xr[XR_MAX]; \
         SLICE(0) SLICE(1) SLICE(2) SLICE(3) SLICE(4) SLICE(5) SLICE(6) SLICE(7) SLICE(8) \
         uint wtap = WTAP(KY); \
@@ -116,7 +121,7 @@ void main() {
     // Copies of the specialization constants (expressions of them would become
     // OpSpecConstantOp, which the reflection cannot read).
     uint kh = KH, kw = KW, stride = STRIDE, dilation = DILATION, whole = SUBGROUP_IS_CLUSTER;
-    uint px = PX, cpl = CPL;
+    uint px = PX, cpl = CPL, up = UPSAMPLE;
     uint window = (px - 1) * stride + (kw - 1) * dilation + 1;
     uint slices = div_up(window, LANES);
 

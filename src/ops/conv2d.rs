@@ -319,7 +319,7 @@ pub fn forward_into_variant(
 
             let p = &s.params;
             let whole = if info.subgroup_size as usize == SG_LANES { SG_LANES } else { 0 };
-            let spec = [s.kh, s.kw, p.stride, p.dilation, whole].map(|v| v as u32).to_vec();
+            let spec = [s.kh, s.kw, p.stride, p.dilation, whole, 1].map(|v| v as u32).to_vec();
             let tiles = s.n * p.groups * s.cout_g().div_ceil(SG_LANES * cpl) * s.ho * s.wo.div_ceil(px);
             (kernel, spec, tiles * SG_LANES)
         }
@@ -341,20 +341,19 @@ pub fn grad_input_into(rec: &mut Recorder<'_>, dy: &Tensor, weight: &Tensor, par
     grad_input_into_variant(rec, dy, weight, params, dx, None)
 }
 
-/// The stride-1 grad-input as a forward conv of dy (the subgroup kernel's TRANSPOSED
-/// variants): channels swapped, padding dilation·(k − 1) − padding, output the input
-/// size; `None` where that is no conv of this form (stride > 1, non-square kernel,
-/// padding wider than the dilated kernel).
+/// The grad-input as a stride-1 forward conv of dy upsampled by the stride (the
+/// subgroup kernel's TRANSPOSED variants): channels swapped, padding dilation·(k − 1) −
+/// padding, output the input size (`h`, `w` here are dy's real size; the kernel reads
+/// the upsampled positions); `None` where that is no conv of this form (non-square
+/// kernel, padding wider than the dilated kernel).
 fn transposed(s: &Conv2dShape) -> Option<Conv2dShape> {
     let p = s.params;
     let span = p.dilation * (s.kh - 1);
-    if p.stride != 1 || s.kh != s.kw || p.padding > span {
+    if s.kh != s.kw || p.padding > span {
         return None;
     }
-    let params = Conv2dParams { padding: span - p.padding, ..p };
-    let t = Conv2dShape { n: s.n, c_in: s.c_out, h: s.ho, w: s.wo, c_out: s.c_in, kh: s.kh, kw: s.kw, ho: s.h, wo: s.w, params };
-    // Validated against Conv2dShape::new's rules and output size.
-    Conv2dShape::new("conv2d_grad_input", &[t.n, t.c_in, t.h, t.w], &t.weight_dims(), params).ok().filter(|v| *v == t)
+    let params = Conv2dParams { stride: 1, padding: span - p.padding, ..p };
+    Some(Conv2dShape { n: s.n, c_in: s.c_out, h: s.ho, w: s.wo, c_out: s.c_in, kh: s.kh, kw: s.kw, ho: s.h, wo: s.w, params })
 }
 
 /// As [`grad_input_into`] with the variant forced (`None`: the one the transposed
@@ -388,7 +387,7 @@ pub fn grad_input_into_variant(
                 _ => ids::CONV2D_SG_T32C4,
             };
             let whole = if info.subgroup_size as usize == SG_LANES { SG_LANES } else { 0 };
-            let spec = [t.kh, t.kw, 1, t.params.dilation, whole].map(|v| v as u32);
+            let spec = [t.kh, t.kw, 1, t.params.dilation, whole, s.params.stride].map(|v| v as u32);
             let tiles = t.n * t.params.groups * t.cout_g().div_ceil(SG_LANES * cpl) * t.ho * t.wo.div_ceil(px);
             return launch(rec, kernel, &spec, &[dy, weight, dx], &t.push(), workgroups_for(kernel, tiles * SG_LANES));
         }
