@@ -731,34 +731,26 @@ fn bench_case(ctx: &Context, backward: bool) -> Result<(crate::check::bench::Wor
     Ok((bench::Work::Bytes(bytes), run))
 }
 
-/// Backward of the warped maps on the tape: to the source maps (scatter) and, if the
-/// depth requires it, to the target depth through the sampling position.
-struct WarpedBackward {
+/// Backward of one of the warp's outputs on the tape: the warped maps (to the source
+/// maps by scatter and, if the depth requires it, to the target depth through the
+/// sampling position) or the reprojected inverse depth d̃ (to the target depth).
+struct WarpBackward {
     pairs: std::sync::Arc<Pairs>,
     src: Tensor,
     idepth: Tensor,
     scale: u32,
+    reprojected: bool,
 }
 
-impl crate::autograd::Backward for WarpedBackward {
-    fn backward(&self, rec: &mut Recorder<'_>, dwarped: &Tensor, needs: &[bool]) -> Result<Vec<Option<Tensor>>> {
-        let dsrc = if needs[0] { Some(backward_src(rec, &self.pairs, self.src.dims(), &self.idepth, dwarped, self.scale, Scatter::best(rec.device_info()))?) } else { None };
-        let didepth = if needs[1] { Some(backward_depth(rec, &self.pairs, &self.src, &self.idepth, Some(dwarped), None, self.scale)?) } else { None };
+impl crate::autograd::Backward for WarpBackward {
+    fn backward(&self, rec: &mut Recorder<'_>, grad: &Tensor, needs: &[bool]) -> Result<Vec<Option<Tensor>>> {
+        let (pairs, src, idepth, scale) = (&self.pairs, &self.src, &self.idepth, self.scale);
+        if self.reprojected {
+            return Ok(vec![Some(backward_depth(rec, pairs, src, idepth, None, Some(grad), scale)?)]);
+        }
+        let dsrc = if needs[0] { Some(backward_src(rec, pairs, src.dims(), idepth, grad, scale, Scatter::best(rec.device_info()))?) } else { None };
+        let didepth = if needs[1] { Some(backward_depth(rec, pairs, src, idepth, Some(grad), None, scale)?) } else { None };
         Ok(vec![dsrc, didepth])
-    }
-}
-
-/// Backward of the reprojected inverse depth d̃ to the target depth.
-struct ReprojBackward {
-    pairs: std::sync::Arc<Pairs>,
-    src: Tensor,
-    idepth: Tensor,
-    scale: u32,
-}
-
-impl crate::autograd::Backward for ReprojBackward {
-    fn backward(&self, rec: &mut Recorder<'_>, dreproj: &Tensor, _needs: &[bool]) -> Result<Vec<Option<Tensor>>> {
-        Ok(vec![Some(backward_depth(rec, &self.pairs, &self.src, &self.idepth, None, Some(dreproj), self.scale)?)])
     }
 }
 
@@ -768,14 +760,8 @@ impl crate::autograd::Backward for ReprojBackward {
 /// point x_n and the mask are returned as plain tensors.
 pub fn warp_var(tape: &mut crate::autograd::Tape, rec: &mut Recorder<'_>, pairs: &std::sync::Arc<Pairs>, src: &crate::autograd::Var, idepth: &crate::autograd::Var, scale: u32) -> Result<(crate::autograd::Var, crate::autograd::Var, Warped)> {
     let out = warp(rec, pairs, src.value(), idepth.value(), scale)?;
-    let saved = || (pairs.clone(), src.value().clone(), idepth.value().clone());
-    let warped = tape.record(&[src, idepth], out.warped.clone(), || {
-        let (pairs, src, idepth) = saved();
-        WarpedBackward { pairs, src, idepth, scale }
-    });
-    let reproj = tape.record(&[idepth], out.reproj.clone(), || {
-        let (pairs, src, idepth) = saved();
-        ReprojBackward { pairs, src, idepth, scale }
-    });
+    let saved = |reprojected| WarpBackward { pairs: pairs.clone(), src: src.value().clone(), idepth: idepth.value().clone(), scale, reprojected };
+    let warped = tape.record(&[src, idepth], out.warped.clone(), || saved(false));
+    let reproj = tape.record(&[idepth], out.reproj.clone(), || saved(true));
     Ok((warped, reproj, out))
 }
