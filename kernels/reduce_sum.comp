@@ -5,8 +5,7 @@
 // invocation first adds ITEMS strided values, then the workgroup sums pairwise.
 //! variant plain: PLAIN
 //! variant squares: SQUARES
-#include "common.glsl"
-#include "workgroup_sum.glsl"
+#include "stats.glsl"  // common.glsl and workgroup_sum
 // Values each invocation adds before the workgroup's tree (a specialization constant).
 layout(constant_id = 0) const uint ITEMS = 4;
 layout(local_size_x = WG_SIZE) in;
@@ -16,7 +15,7 @@ layout(set = 0, binding = 1) writeonly buffer Dst { float dst[]; };
 layout(push_constant) uniform Push { uint n; uint dst_offset; } p;
 
 void main() {
-    uint group = gl_WorkGroupID.y * gl_NumWorkGroups.x + gl_WorkGroupID.x;
+    uint group = workgroup_index();
     uint base = group * (WG_SIZE * ITEMS);
     // Groups past the end (the 2-D grid rounds up) leave together: barrier() stays uniform.
     if (base >= p.n) return;
