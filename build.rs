@@ -244,6 +244,9 @@ fn reflect_spirq(rel: &str, kernel: &str, words: &[u32]) -> Result<Reflection, S
                 let (kind, access) = match desc_ty {
                     DescriptorType::StorageBuffer(access) => ("StorageBuffer", *access),
                     DescriptorType::UniformBuffer() => ("UniformBuffer", AccessType::ReadOnly),
+                    // `uniform samplerBuffer` (naga's front end refuses these modules, so
+                    // they always come here).
+                    DescriptorType::UniformTexelBuffer() => ("UniformTexelBuffer", AccessType::ReadOnly),
                     other => fail(&format!("{rel} ({kernel}): binding `{name}` is a {other:?}, which the engine does not support yet")),
                 };
                 let reads = !matches!(access, AccessType::WriteOnly);

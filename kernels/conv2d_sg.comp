@@ -52,17 +52,21 @@ layout(constant_id = 4) const uint SUBGROUP_IS_CLUSTER = 0;
 layout(constant_id = 5) const uint UPSAMPLE = 1;
 layout(local_size_x = CONV_WG) in;
 
-layout(set = 0, binding = 0) readonly buffer X { float x[]; };
-layout(set = 0, binding = 1) readonly buffer Wt { float weight[]; };
+// Inputs and weights are read through texel buffers: on lavapipe a scattered
+// storage-buffer load runs lane by lane, a texel fetch is one gather.
+layout(set = 0, binding = 0) uniform samplerBuffer X;
+layout(set = 0, binding = 1) uniform samplerBuffer Wt;
+#define x(I) texelFetch(X, int(I)).x
+#define weight(I) texelFetch(Wt, int(I)).x
 layout(set = 0, binding = 2) writeonly buffer Y { float y[]; };
 #ifdef HAS_BIAS
 layout(set = 0, binding = 3) readonly buffer B { float bias[]; };
 #endif
 
 #ifdef TRANSPOSED
-#define LW(J, KX) wv##J = weight[w##J + wtap - KX];
+#define LW(J, KX) wv##J = weight(w##J + wtap - KX);
 #else
-#define LW(J, KX) wv##J = weight[w##J + wtap + KX];
+#define LW(J, KX) wv##J = weight(w##J + wtap + KX);
 #endif
 #if CPL == 1
 #define FMA_J(Q) acc0[Q] += wv0 * xv;
@@ -105,7 +109,7 @@ layout(set = 0, binding = 3) readonly buffer B { float bias[]; };
 #define SLICE(R) if (R < slices) { \
         int ix = ix0 + int(R * LANES + lane); \
         uint vx = uint(max(ix, 0)); \
-        float v = x[xrow + min(vx / up, p.w - 1)]; \
+        float v = x(xrow + min(vx / up, p.w - 1)); \
         xr[R] = mix(0.0, v, row_in && ix >= 0 && vx % up == 0 && vx / up < p.w); }
 #define ROW(KY) { \
         int iy = iy0 + int(KY * dilation); \

@@ -16,6 +16,10 @@ impl KernelId {
 pub enum BindingKind {
     StorageBuffer,
     UniformBuffer,
+    /// `uniform samplerBuffer`: an f32 tensor read with `texelFetch` through an
+    /// R32_SFLOAT buffer view (on lavapipe much faster than scattered storage-buffer
+    /// loads: they become a gather instead of a per-lane loop).
+    UniformTexelBuffer,
 }
 
 #[derive(Debug)]

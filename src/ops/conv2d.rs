@@ -407,13 +407,161 @@ pub fn grad_input(rec: &mut Recorder<'_>, dy: &Tensor, weight: &Tensor, params: 
     Ok(dx)
 }
 
+/// How the weight gradient runs: the plain kernel (conv2d_grad_weight.comp, any
+/// device) or the subgroup kernel (conv2d_grad_weight_sg.comp: output channels on
+/// lanes, `cpl` per lane, inputs broadcast by `subgroupShuffle`, tiles of `px` pixels).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum GradWeightVariant {
+    Plain,
+    Subgroup { px: usize, cpl: usize },
+}
+
+impl std::fmt::Display for GradWeightVariant {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            GradWeightVariant::Plain => write!(f, "plain"),
+            GradWeightVariant::Subgroup { px, cpl } => write!(f, "subgroup px{px} c{}", SG_LANES * cpl),
+        }
+    }
+}
+
+/// The subgroup grad-weight tiles (pixels, channels per lane); kernel-test checks each.
+pub const GRAD_WEIGHT_TILES: [(usize, usize); 6] = [(8, 1), (8, 2), (8, 4), (32, 1), (32, 2), (32, 4)];
+
+fn grad_weight_kernel(px: usize, cpl: usize) -> Option<KernelId> {
+    match (px, cpl) {
+        (8, 1) => Some(ids::CONV2D_GRAD_WEIGHT_SG_P8C1),
+        (8, 2) => Some(ids::CONV2D_GRAD_WEIGHT_SG_P8C2),
+        (8, 4) => Some(ids::CONV2D_GRAD_WEIGHT_SG_P8C4),
+        (32, 1) => Some(ids::CONV2D_GRAD_WEIGHT_SG_P32C1),
+        (32, 2) => Some(ids::CONV2D_GRAD_WEIGHT_SG_P32C2),
+        (32, 4) => Some(ids::CONV2D_GRAD_WEIGHT_SG_P32C4),
+        _ => None,
+    }
+}
+
+/// Most rows (ci, ky) a grad-weight block takes and most accumulators a lane holds
+/// (`ROWS_MAX` in conv2d_grad_weight_sg.comp; beyond ~40 the spills cost more than the
+/// reuse gains on lavapipe).
+const GW_ROWS_MAX: usize = 8;
+const GW_ACCUMULATORS: usize = 40;
+/// Clusters (of 8 lanes) a grad-weight launch aims for, splitting the output rows into
+/// chunks where the blocks alone are fewer: both lavapipe threads stay busy to the end.
+const GW_CLUSTERS: usize = 256;
+
+/// Most tiles one cluster loops over: llvmpipe silently ends every loop of an invocation
+/// after 65535 iterations in all (`LP_MAX_TGSI_LOOP_ITERATIONS`), so large images are
+/// split into more chunks.
+const GW_TILES_MAX: usize = 16384;
+
+/// The block and chunking of a subgroup grad-weight launch.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct GradWeightPlan {
+    px: usize,
+    cpl: usize,
+    rows: usize,
+    chunks: usize,
+}
+
+impl GradWeightPlan {
+    fn new(s: &Conv2dShape, px: usize, cpl: usize) -> GradWeightPlan {
+        let kt = s.cin_g() * s.kh;
+        let rows = (GW_ACCUMULATORS / (cpl * s.kw)).clamp(1, GW_ROWS_MAX).min(kt);
+        let blocks = s.params.groups * s.cout_g().div_ceil(SG_LANES * cpl) * kt.div_ceil(rows);
+        let rows_out = s.n * s.ho;
+        let tiles = rows_out * s.wo.div_ceil(px);
+        let chunks = GW_CLUSTERS.div_ceil(blocks).max(tiles.div_ceil(GW_TILES_MAX)).clamp(1, rows_out);
+        GradWeightPlan { px, cpl, rows, chunks }
+    }
+
+    fn clusters(&self, s: &Conv2dShape) -> usize {
+        self.chunks * s.params.groups * s.cout_g().div_ceil(SG_LANES * self.cpl) * (s.cin_g() * s.kh).div_ceil(self.rows)
+    }
+
+    /// Estimated cost per useful multiply-add on lavapipe (in FMA times): the FMA, its
+    /// share of a shuffle, and of the texel gathers (about 20 FMAs each: the dy values
+    /// of a tile and the input windows), times the work wasted on padding lanes, rows
+    /// and pixels.
+    fn cost(&self, s: &Conv2dShape) -> f64 {
+        let (px, cpl, rows) = (self.px as f64, self.cpl as f64, self.rows as f64);
+        let window = (self.px - 1) * s.params.stride + (s.kw - 1) * s.params.dilation + 1;
+        let gathers = cpl * px + rows * window.div_ceil(SG_LANES) as f64;
+        let fmas = cpl * rows * s.kw as f64 * px;
+        let waste = |n: usize, tile: usize| (n.div_ceil(tile) * tile) as f64 / n as f64;
+        let wasted = waste(s.cout_g(), SG_LANES * self.cpl) * waste(s.cin_g() * s.kh, self.rows) * waste(s.wo, self.px);
+        (1.0 + 1.0 / cpl + 20.0 * gathers / fmas) * wasted
+    }
+}
+
+/// `variant` if it can run this shape on this device, else the plain kernel.
+fn usable_grad_weight(info: &crate::vk::DeviceInfo, s: &Conv2dShape, variant: GradWeightVariant) -> GradWeightVariant {
+    match variant {
+        GradWeightVariant::Subgroup { px, cpl } => {
+            let window = (px - 1) * s.params.stride + (s.kw - 1) * s.params.dilation + 1;
+            let fits = grad_weight_kernel(px, cpl).is_some() && s.kw <= SG_KW_MAX && window <= SG_LANES * SG_XR_MAX;
+            if fits && subgroup_usable(info) { variant } else { GradWeightVariant::Plain }
+        }
+        GradWeightVariant::Plain => GradWeightVariant::Plain,
+    }
+}
+
+/// The grad-weight variant for a shape on a device: the subgroup tile of least
+/// estimated cost ([`GradWeightPlan::cost`]) where the subgroup kernel can run.
+pub fn grad_weight_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> GradWeightVariant {
+    GRAD_WEIGHT_TILES
+        .iter()
+        .map(|&(px, cpl)| GradWeightVariant::Subgroup { px, cpl })
+        .filter(|&v| usable_grad_weight(info, s, v) == v)
+        .min_by(|a, b| {
+            let cost = |v: &GradWeightVariant| match *v {
+                GradWeightVariant::Subgroup { px, cpl } => GradWeightPlan::new(s, px, cpl).cost(s),
+                GradWeightVariant::Plain => f64::INFINITY,
+            };
+            cost(a).total_cmp(&cost(b))
+        })
+        .unwrap_or(GradWeightVariant::Plain)
+}
+
 /// `dweight` (shape of the weight) from the forward's input `x` and `dy`.
 pub fn grad_weight_into(rec: &mut Recorder<'_>, x: &Tensor, dy: &Tensor, params: Conv2dParams, dweight: &Tensor) -> Result<()> {
+    grad_weight_into_variant(rec, x, dy, params, dweight, None)
+}
+
+/// As [`grad_weight_into`] with the variant forced (`None`: [`grad_weight_variant`]'s);
+/// a subgroup variant that cannot run the shape on the device runs as the plain one.
+pub fn grad_weight_into_variant(
+    rec: &mut Recorder<'_>,
+    x: &Tensor,
+    dy: &Tensor,
+    params: Conv2dParams,
+    dweight: &Tensor,
+    variant: Option<GradWeightVariant>,
+) -> Result<()> {
     let op = "conv2d_grad_weight";
     let s = Conv2dShape::new(op, x.dims(), dweight.dims(), params)?;
     x.expect_dtype(op, DType::F32)?;
     dweight.expect_dtype(op, DType::F32)?;
     expect_dims(op, "upstream gradient dy", dy, &s.y_dims())?;
+    let info = rec.device_info();
+    let variant = match variant {
+        Some(v) => usable_grad_weight(info, &s, v),
+        None => grad_weight_variant(info, &s),
+    };
+    if let GradWeightVariant::Subgroup { px, cpl } = variant {
+        let plan = GradWeightPlan::new(&s, px, cpl);
+        let kernel = grad_weight_kernel(px, cpl).ok_or_else(|| Error::Invalid(format!("{op}: no subgroup tile {px}x{cpl}")))?;
+        let whole = if info.subgroup_size as usize == SG_LANES { SG_LANES } else { 0 };
+        let p = &s.params;
+        let spec = [s.kw, p.stride, p.dilation, whole, plan.rows, plan.chunks].map(|v| v as u32);
+        let workgroups = workgroups_for(kernel, plan.clusters(&s) * SG_LANES);
+        if plan.chunks == 1 {
+            return launch(rec, kernel, &spec, &[x, dy, dweight], &s.push(), workgroups);
+        }
+        let per_chunk = dweight.numel();
+        let partial = rec.tensor(&[plan.chunks, per_chunk], DType::F32)?;
+        launch(rec, kernel, &spec, &[x, dy, &partial], &s.push(), workgroups)?;
+        return super::sum_chunks(rec, &partial, dweight, per_chunk, plan.chunks);
+    }
     // A block per (block of output channels, `cis` input channels of the group, `rows`
     // kernel rows), `split` invocations per block; stride, kernel width, rows, split and
     // cis are specialization constants.
@@ -908,6 +1056,15 @@ fn check_grad_input_variant(cx: &mut CheckCx<'_>, spec: &[usize], variant: Optio
 }
 
 fn check_grad_weight(cx: &mut CheckCx<'_>, spec: &[usize]) -> Result<Comparison> {
+    check_grad_weight_variant(cx, spec, None)
+}
+
+fn check_grad_weight_tile(cx: &mut CheckCx<'_>, spec: &[usize], tile: usize) -> Result<Comparison> {
+    let (px, cpl) = GRAD_WEIGHT_TILES[tile];
+    check_grad_weight_variant(cx, spec, Some(GradWeightVariant::Subgroup { px, cpl }))
+}
+
+fn check_grad_weight_variant(cx: &mut CheckCx<'_>, spec: &[usize], variant: Option<GradWeightVariant>) -> Result<Comparison> {
     let (s, has_bias) = decode(spec)?;
     let inp = Inputs::new(cx, &s, has_bias);
     let (x64, w64, dy64) = (check::to_f64(&inp.x), check::to_f64(&inp.weight), check::to_f64(&inp.dy));
@@ -916,7 +1073,8 @@ fn check_grad_weight(cx: &mut CheckCx<'_>, spec: &[usize]) -> Result<Comparison>
     let x = cx.ctx.tensor_from_f32(&s.x_dims(), &inp.x)?;
     let dy = cx.ctx.tensor_from_f32(&s.y_dims(), &inp.dy)?;
     let mut rec = cx.ctx.recorder()?;
-    let dweight = grad_weight(&mut rec, &x, &dy, s.params, &s.weight_dims())?;
+    let dweight = rec.tensor(&s.weight_dims(), DType::F32)?;
+    grad_weight_into_variant(&mut rec, &x, &dy, s.params, &dweight, variant)?;
     rec.submit()?;
     Ok(compare_sampled(cx, &dweight.download_f32()?, s.n * s.ho * s.wo, |i| reference_grad_weight_at(&s, &x64, &dy64, i)))
 }
@@ -956,6 +1114,13 @@ pub(crate) static CHECKS: &[Check] = &[
     Check { name: "conv2d_grad_input[subgroup px32 c16]", shapes: SHAPES, run: |cx, spec| check_grad_input_tile(cx, spec, 3) },
     Check { name: "conv2d_grad_input[subgroup px32 c32]", shapes: SHAPES, run: |cx, spec| check_grad_input_tile(cx, spec, 4) },
     Check { name: "conv2d_grad_weight", shapes: SHAPES, run: check_grad_weight },
+    Check { name: "conv2d_grad_weight[plain]", shapes: SHAPES, run: |cx, spec| check_grad_weight_variant(cx, spec, Some(GradWeightVariant::Plain)) },
+    Check { name: "conv2d_grad_weight[subgroup px8 c8]", shapes: SHAPES, run: |cx, spec| check_grad_weight_tile(cx, spec, 0) },
+    Check { name: "conv2d_grad_weight[subgroup px8 c16]", shapes: SHAPES, run: |cx, spec| check_grad_weight_tile(cx, spec, 1) },
+    Check { name: "conv2d_grad_weight[subgroup px8 c32]", shapes: SHAPES, run: |cx, spec| check_grad_weight_tile(cx, spec, 2) },
+    Check { name: "conv2d_grad_weight[subgroup px32 c8]", shapes: SHAPES, run: |cx, spec| check_grad_weight_tile(cx, spec, 3) },
+    Check { name: "conv2d_grad_weight[subgroup px32 c16]", shapes: SHAPES, run: |cx, spec| check_grad_weight_tile(cx, spec, 4) },
+    Check { name: "conv2d_grad_weight[subgroup px32 c32]", shapes: SHAPES, run: |cx, spec| check_grad_weight_tile(cx, spec, 5) },
     Check { name: "conv2d_grad_bias", shapes: SHAPES, run: check_grad_bias },
     Check { name: "conv2d[presets]", shapes: PRESET_SHAPES, run: check_forward },
     Check { name: "conv2d[plain,presets]", shapes: PRESET_SHAPES, run: |cx, spec| check_forward_variant(cx, spec, Some(ForwardVariant::Plain)) },

@@ -85,14 +85,6 @@ struct GradWeightPush {
     chunks: u32,
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct ChunkSumPush {
-    total: u32,
-    per_pair: u32,
-    chunks: u32,
-}
-
 fn pixel_grid(dims: &FilterDims, channels: usize) -> [u32; 3] {
     let groups = dims.hw().div_ceil(super::ELEMENTWISE_WORKGROUP as usize * PIX);
     [groups as u32, channels.div_ceil(ROWS) as u32, dims.n as u32]
@@ -147,9 +139,7 @@ pub fn backward_into(rec: &mut Recorder<'_>, f: &Tensor, x: &Tensor, w: &Tensor,
     };
     let groups = super::grid(rec, (invocations as u64).div_ceil(u64::from(super::ELEMENTWISE_WORKGROUP)))?;
     rec.dispatch(ids::DYNAMIC_FILTER_GRAD_WEIGHT, &[f, x, dy, &partial], bytemuck::bytes_of(&push), groups)?;
-    let total = super::count(&grads.dw);
-    let push = ChunkSumPush { total, per_pair: (dims.d * dims.k()) as u32, chunks: chunks as u32 };
-    super::elementwise(rec, ids::DYNAMIC_FILTER_GRAD_WEIGHT_SUM, &[&partial, &grads.dw], bytemuck::bytes_of(&push), total)
+    super::sum_chunks(rec, &partial, &grads.dw, dims.d * dims.k(), chunks)
 }
 
 pub fn backward(rec: &mut Recorder<'_>, f: &Tensor, x: &Tensor, w: &Tensor, dy: &Tensor) -> Result<FilterGrads> {

@@ -54,6 +54,23 @@ pub(crate) fn count(t: &Tensor) -> u32 {
     t.numel() as u32
 }
 
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct ChunkSumPush {
+    total: u32,
+    per_item: u32,
+    chunks: u32,
+}
+
+/// `out[n, e] = Σ_c partial[n, c, e]` over `chunks` chunks in order (kernels/sum_chunks.comp),
+/// for `out` of `N · per_item` elements: the deterministic second pass of chunked
+/// gradient sums.
+pub(crate) fn sum_chunks(rec: &mut Recorder<'_>, partial: &Tensor, out: &Tensor, per_item: usize, chunks: usize) -> Result<()> {
+    let total = count(out);
+    let push = ChunkSumPush { total, per_item: per_item as u32, chunks: chunks as u32 };
+    elementwise(rec, crate::kernels::ids::SUM_CHUNKS, &[partial, out], bytemuck::bytes_of(&push), total)
+}
+
 /// Records an element-wise kernel over `n` elements.
 pub(crate) fn elementwise(rec: &mut Recorder<'_>, kernel: KernelId, bindings: &[&Tensor], push: &[u8], n: u32) -> Result<()> {
     let groups = grid(rec, u64::from(n).div_ceil(u64::from(ELEMENTWISE_WORKGROUP)))?;

@@ -104,6 +104,9 @@ pub(crate) struct Buffer {
     pub id: u64,
     allocation: Mutex<Option<Allocation>>,
     pub state: Mutex<AccessState>,
+    /// An R32_SFLOAT view of the whole buffer, made on its first binding as a uniform
+    /// texel buffer and kept while the buffer lives (pooled buffers keep theirs).
+    texel_view: Mutex<Option<vk::BufferView>>,
 }
 
 impl Buffer {
@@ -111,7 +114,10 @@ impl Buffer {
         if bytes == 0 {
             return Err(Error::Invalid(format!("{name}: a buffer of 0 bytes cannot be created")));
         }
-        let usage = vk::BufferUsageFlags::STORAGE_BUFFER | vk::BufferUsageFlags::TRANSFER_SRC | vk::BufferUsageFlags::TRANSFER_DST;
+        let usage = vk::BufferUsageFlags::STORAGE_BUFFER
+            | vk::BufferUsageFlags::UNIFORM_TEXEL_BUFFER
+            | vk::BufferUsageFlags::TRANSFER_SRC
+            | vk::BufferUsageFlags::TRANSFER_DST;
         let info = vk::BufferCreateInfo::default().size(bytes).usage(usage).sharing_mode(vk::SharingMode::EXCLUSIVE);
         let device = &shared.device;
         // SAFETY: valid create info on a live device.
@@ -144,7 +150,23 @@ impl Buffer {
             id: shared.new_buffer_id(),
             allocation: Mutex::new(Some(allocation)),
             state: Mutex::new(AccessState::default()),
+            texel_view: Mutex::new(None),
         }))
+    }
+
+    /// The buffer's f32 texel view (`uniform samplerBuffer` bindings), created once;
+    /// the recorder checks the size against `maxTexelBufferElements` first.
+    pub fn texel_view(&self) -> Result<vk::BufferView> {
+        let mut view = lock(&self.texel_view);
+        if let Some(v) = *view {
+            return Ok(v);
+        }
+        let info = vk::BufferViewCreateInfo::default().buffer(self.raw).format(vk::Format::R32_SFLOAT).offset(0).range(self.bytes / 4 * 4);
+        // SAFETY: live buffer created with UNIFORM_TEXEL_BUFFER usage; R32_SFLOAT texel
+        // buffers are required by the specification.
+        let v = unsafe { self.shared.device.create_buffer_view(&info, None) }.vk("vkCreateBufferView")?;
+        *view = Some(v);
+        Ok(v)
     }
 
     /// Host-visible, coherent memory can be read and written without staging.
@@ -185,8 +207,13 @@ impl Drop for Buffer {
                 log::error!("freeing device memory: {e}");
             }
         }
-        // SAFETY: no submission in flight refers to this buffer (see above).
-        unsafe { self.shared.device.destroy_buffer(self.raw, None) };
+        // SAFETY: no submission in flight refers to this buffer or its view (see above).
+        unsafe {
+            if let Some(view) = lock(&self.texel_view).take() {
+                self.shared.device.destroy_buffer_view(view, None);
+            }
+            self.shared.device.destroy_buffer(self.raw, None)
+        };
     }
 }
 

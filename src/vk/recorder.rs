@@ -6,8 +6,8 @@ use super::buffer::{Access, AccessState, Buffer, Hazard};
 use super::context::{lock, Context, Shared};
 use super::pipelines::descriptor_type;
 use crate::error::{mismatch, Error, Result, VkContext};
-use crate::kernels::KernelId;
-use crate::tensor::Tensor;
+use crate::kernels::{BindingKind, KernelId};
+use crate::tensor::{DType, Tensor};
 use ash::vk;
 use std::collections::HashMap;
 use std::sync::atomic::Ordering;
@@ -142,8 +142,14 @@ impl<'c> Recorder<'c> {
                 return Err(mismatch(info.name, &format!("workgroup count on axis {axis}"), format!("1..={max}"), g));
             }
         }
-        for tensor in bindings {
-            if tensor.bytes() > limits.max_storage_buffer_range {
+        for (tensor, binding) in bindings.iter().zip(info.bindings) {
+            if binding.kind == BindingKind::UniformTexelBuffer {
+                tensor.expect_dtype(info.name, DType::F32)?;
+                let texels = tensor.buffer().bytes / 4;
+                if texels > limits.max_texel_buffer_elements {
+                    return Err(Error::TooLargeForBinding { op: info.name.into(), bytes: tensor.bytes(), limit: 4 * limits.max_texel_buffer_elements });
+                }
+            } else if tensor.bytes() > limits.max_storage_buffer_range {
                 return Err(Error::TooLargeForBinding { op: info.name.into(), bytes: tensor.bytes(), limit: limits.max_storage_buffer_range });
             }
         }
@@ -171,11 +177,18 @@ impl<'c> Recorder<'c> {
             .iter()
             .map(|t| [vk::DescriptorBufferInfo { buffer: t.buffer().raw, offset: 0, range: t.bytes() }])
             .collect();
-        let writes: Vec<vk::WriteDescriptorSet> = buffer_infos
+        let texel_views: Vec<[vk::BufferView; 1]> = bindings
             .iter()
             .zip(info.bindings)
-            .map(|(bi, b)| {
-                vk::WriteDescriptorSet::default().dst_binding(b.binding).descriptor_type(descriptor_type(b.kind)).buffer_info(bi)
+            .map(|(t, b)| Ok([if b.kind == BindingKind::UniformTexelBuffer { t.buffer().texel_view()? } else { vk::BufferView::null() }]))
+            .collect::<Result<_>>()?;
+        let writes: Vec<vk::WriteDescriptorSet> = buffer_infos
+            .iter()
+            .zip(&texel_views)
+            .zip(info.bindings)
+            .map(|((bi, view), b)| {
+                let write = vk::WriteDescriptorSet::default().dst_binding(b.binding).descriptor_type(descriptor_type(b.kind));
+                if b.kind == BindingKind::UniformTexelBuffer { write.texel_buffer_view(view) } else { write.buffer_info(bi) }
             })
             .collect();
         // SAFETY: the command buffer is recording; pipeline, layout and buffers are live
@@ -265,6 +278,7 @@ impl<'c> Recorder<'c> {
         let sizes = [
             vk::DescriptorPoolSize { ty: vk::DescriptorType::STORAGE_BUFFER, descriptor_count: DESCRIPTORS_PER_POOL },
             vk::DescriptorPoolSize { ty: vk::DescriptorType::UNIFORM_BUFFER, descriptor_count: DESCRIPTORS_PER_POOL },
+            vk::DescriptorPoolSize { ty: vk::DescriptorType::UNIFORM_TEXEL_BUFFER, descriptor_count: DESCRIPTORS_PER_POOL },
         ];
         let info = vk::DescriptorPoolCreateInfo::default().max_sets(SETS_PER_POOL).pool_sizes(&sizes);
         let pool = unsafe { device.create_descriptor_pool(&info, None) }.vk("vkCreateDescriptorPool")?;

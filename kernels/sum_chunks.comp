@@ -1,0 +1,21 @@
+#version 450
+// The second pass of the chunked weight gradients (dynamic filter, conv2d):
+//   out[n, e] = sum over chunks c, in order, of partial[n, c, e],
+// deterministic (the chunks' partial sums are added in a fixed order).
+#include "common.glsl"
+layout(local_size_x = WG_SIZE) in;
+
+layout(set = 0, binding = 0) readonly buffer Partial { float partial[]; };
+layout(set = 0, binding = 1) writeonly buffer Out { float out_sum[]; };
+layout(push_constant) uniform Push { uint total; uint per_item; uint chunks; } p;
+
+void main() {
+    uint idx = linear_index();
+    if (idx >= p.total) return;
+    uint n = idx / p.per_item;
+    uint e = idx % p.per_item;
+    uint base = n * p.chunks * p.per_item + e;
+    float acc = 0.0;
+    for (uint c = 0; c < p.chunks; ++c) acc += partial[base + c * p.per_item];
+    out_sum[idx] = acc;
+}
