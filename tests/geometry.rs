@@ -6,7 +6,7 @@
 
 mod common;
 
-use mvrefine::geometry::{occlusion, pyramid, warp};
+use mvrefine::geometry::{occlusion, pyramid, warp, Intrinsics};
 use mvrefine::render::raster::{self, GpuMesh, RasterCamera, FEATURES};
 use mvrefine::DType;
 
@@ -53,7 +53,7 @@ fn warped_rendered_depth_matches_the_reprojected_depth_where_unoccluded() {
 
     let mut rec = ctx.recorder().unwrap();
     for (view, p) in poses.iter().enumerate() {
-        let intrinsics = mvrefine::geometry::Intrinsics { fx: k[0], fy: k[1], cx: k[2], cy: k[3], width: w as u32, height: h as u32 };
+        let intrinsics = Intrinsics { fx: k[0], fy: k[1], cx: k[2], cy: k[3], width: w as u32, height: h as u32 };
         let cam = RasterCamera::from_pose(intrinsics, *p, 0.1, 100.0);
         raster::render(&mut rec, &mesh, &cam, &features, &ids, view).unwrap();
     }
@@ -175,6 +175,48 @@ fn coarse_scales_give_exactly_the_sub_sampled_full_resolution_correspondences() 
     }
 }
 
+/// Renders `poses` with the intrinsics `intr` scaled by `factor` (K·factor, an image
+/// `factor` times as wide and high). Pixel centres are at integer coordinates
+/// (DESIGN.md), so the view at factor 1 is exactly this one sub-sampled with stride
+/// `factor`. The large image is rendered as factor × factor tiles of the size of
+/// `intr` (the principal point moves by the tile's offset), one row of tiles a
+/// submission: lavapipe ends a shader invocation's loops after 65535 iterations in
+/// all, and the rasteriser loops over a triangle's pixels, so it must see no more of
+/// them than at the rig's size. Returns every view's inverse depth and ids, [N, H, W]
+/// flat, and the scaled intrinsics.
+fn render_scaled(ctx: &mvrefine::Context, mesh: &GpuMesh, intr: Intrinsics, factor: u32, poses: &[[[f64; 4]; 4]]) -> (Vec<f32>, Vec<u32>, Intrinsics) {
+    let f = f64::from(factor);
+    let full = Intrinsics { fx: f * intr.fx, fy: f * intr.fy, cx: f * intr.cx, cy: f * intr.cy, width: factor * intr.width, height: factor * intr.height };
+    let (th, tw, tiles) = (intr.height as usize, intr.width as usize, factor as usize);
+    let (fh, fw) = (th * tiles, tw * tiles);
+    let (mut depth, mut ids) = (vec![0.0; poses.len() * fh * fw], vec![0; poses.len() * fh * fw]);
+    let features = ctx.tensor(&[tiles, FEATURES, th, tw], DType::F32).unwrap();
+    let tile_ids = ctx.tensor(&[tiles, 1, th, tw], DType::U32).unwrap();
+    for (v, pose) in poses.iter().enumerate() {
+        for ty in 0..tiles {
+            let mut rec = ctx.recorder().unwrap();
+            for tx in 0..tiles {
+                let tile = Intrinsics { cx: full.cx - (tx * tw) as f64, cy: full.cy - (ty * th) as f64, width: intr.width, height: intr.height, ..full };
+                raster::render(&mut rec, mesh, &RasterCamera::from_pose(tile, *pose, 0.1, 200.0), &features, &tile_ids, tx).unwrap();
+            }
+            rec.submit().unwrap();
+            let (all, all_ids) = (features.download_f32().unwrap(), tile_ids.download_u32().unwrap());
+            for tx in 0..tiles {
+                for i in 0..th {
+                    let (from, to) = ((tx * th + i) * tw, (v * fh + ty * th + i) * fw + tx * tw);
+                    depth[to..to + tw].copy_from_slice(&all[tx * FEATURES * th * tw + i * tw..][..tw]);
+                    ids[to..to + tw].copy_from_slice(&all_ids[from..from + tw]);
+                }
+            }
+        }
+    }
+    (depth, ids, full)
+}
+
+/// The end-to-end criterion, with the occlusion test as the model runs it at a
+/// coarse scale s (MODEL.md): the views at the rig's resolution are level s of the
+/// same cameras rendered 2^s times larger, and the source id is looked up in that
+/// larger id image at 2^s·p_n.
 #[test]
 fn views_of_the_synthetic_street_warp_into_each_other() {
     use mvrefine::data::synth;
@@ -195,63 +237,65 @@ fn views_of_the_synthetic_street_warp_into_each_other() {
         std::array::from_fn(|i| std::array::from_fn(|j| r[4 * i + j]))
     }).collect();
     let intr = rig.views[0].intrinsics;
-    let (h, w) = (intr.height as usize, intr.width as usize);
-    let features = ctx.tensor(&[2, FEATURES, h, w], DType::F32).unwrap();
-    let ids = ctx.tensor(&[2, 1, h, w], DType::U32).unwrap();
-    let k = [intr.fx, intr.fy, intr.cx, intr.cy];
-    let pairs = warp::Pairs::all_ordered(&ctx, 1, 2, |_, t, n| warp::PairGeometry { target: k, source: k, t_nt: warp::relative(&poses[n], &poses[t]) }).unwrap();
-    let mut rec = ctx.recorder().unwrap();
-    for (v, p) in poses.iter().enumerate() {
-        raster::render(&mut rec, &gpu, &RasterCamera::from_pose(intr, *p, 0.1, 200.0), &features, &ids, v).unwrap();
-    }
-    rec.submit().unwrap();
-    let all = features.download_f32().unwrap();
-    let hw = h * w;
-    let d: Vec<f32> = (0..2).flat_map(|v| all[v * FEATURES * hw..v * FEATURES * hw + hw].to_vec()).collect();
+    let scale = 4u32;
+    let (d, id, _) = render_scaled(&ctx, &gpu, intr, 1, &poses);
+    let (d_full, id_full, full) = render_scaled(&ctx, &gpu, intr, 1 << scale, &poses);
+    let (h, w, fh, fw) = (intr.height as usize, intr.width as usize, full.height as usize, full.width as usize);
+    let (hw, fhw) = (h * w, fh * fw);
+    // The premise: the rig-resolution views are the large ones sub-sampled, bit for bit.
+    let f = 1usize << scale;
+    let sub = |k: usize| (k / hw) * fhw + (k % hw / w) * f * fw + (k % w) * f;
+    assert!((0..2 * hw).all(|k| id[k] == id_full[sub(k)] && d[k].to_bits() == d_full[sub(k)].to_bits()), "the rig's views are level {scale} of the large ones");
+    let pairs_with = |i: Intrinsics| {
+        let k = [i.fx, i.fy, i.cx, i.cy];
+        warp::Pairs::all_ordered(&ctx, 1, 2, |_, t, n| warp::PairGeometry { target: k, source: k, t_nt: warp::relative(&poses[n], &poses[t]) }).unwrap()
+    };
+    let (pairs, pairs_full) = (pairs_with(intr), pairs_with(full));
     let depth = ctx.tensor_from_f32(&[2, 1, h, w], &d).unwrap();
+    let ids = ctx.tensor_from_u32(&[2, 1, h, w], &id).unwrap();
+    let ids_full = ctx.tensor_from_u32(&[2, 1, fh, fw], &id_full).unwrap();
     let mut rec = ctx.recorder().unwrap();
-    let out = warp::warp(&mut rec, &pairs, &depth, &depth, 0).unwrap();
-    let mask = occlusion::mask(&mut rec, &pairs, &depth, &ids, &ids, 0).unwrap();
+    // The rig-resolution maps as level `scale` of the large cameras.
+    let out = warp::warp(&mut rec, &pairs_full, &depth, &depth, scale).unwrap();
+    let mask = occlusion::mask(&mut rec, &pairs_full, &depth, &ids, &ids_full, scale).unwrap();
+    // The same test with the source ids at the rig's resolution, for comparison.
+    let mask_equal = occlusion::mask(&mut rec, &pairs, &depth, &ids, &ids, 0).unwrap();
     rec.submit().unwrap();
-    let (warped, reproj, valid, mask) = (out.warped.download_f32().unwrap(), out.reproj.download_f32().unwrap(), out.valid.download_f32().unwrap(), mask.download_f32().unwrap());
-    let (xn, id) = (out.xn.download_f32().unwrap(), ids.download_u32().unwrap());
-    let target_has_surface = |i: usize| d[(i / hw) * hw + i % hw] > 0.0;
-    let relative = |i: usize| (f64::from(warped[i]) - f64::from(reproj[i])).abs() / f64::from(reproj[i]);
-    let seen: Vec<usize> = (0..mask.len()).filter(|&i| mask[i] == 1.0).collect();
-    let mut errors: Vec<f64> = seen.iter().map(|&i| relative(i)).collect();
+    let (warped, reproj, valid, xn) = (out.warped.download_f32().unwrap(), out.reproj.download_f32().unwrap(), out.valid.download_f32().unwrap(), out.xn.download_f32().unwrap());
+    let (mask, mask_equal) = (mask.download_f32().unwrap(), mask_equal.download_f32().unwrap());
+    let relative = |a: f32, b: f32| (f64::from(a) - f64::from(b)).abs() / f64::from(b);
+    // Co-visible by geometry alone: the warp is valid, the target has a surface, and the
+    // source's inverse depth at the large pixel nearest to 2^s·p_n is d̃ within 1%.
+    let covisible: Vec<usize> = (0..valid.len())
+        .filter(|&i| {
+            let ((t, n), px) = (pairs.table[i / hw], i % hw);
+            if valid[i] != 1.0 || d[t * hw + px] <= 0.0 || id[t * hw + px] == 0 || reproj[i] <= 0.0 {
+                return false;
+            }
+            let x: [f64; 3] = std::array::from_fn(|c| f64::from(xn[((i / hw) * 4 + c) * hw + px]));
+            let (u, v) = (full.fx * x[0] / x[2] + full.cx, full.fy * x[1] / x[2] + full.cy);
+            let (c, r) = (((u + 0.5).floor() as usize).min(fw - 1), ((v + 0.5).floor() as usize).min(fh - 1));
+            relative(d_full[n * fhw + r * fw + c], reproj[i]) < 0.01
+        })
+        .collect();
+    let mut errors: Vec<f64> = covisible.iter().map(|&i| relative(warped[i], reproj[i])).collect();
     errors.sort_by(f64::total_cmp);
     let median = errors[errors.len() / 2];
-    // Co-visible by geometry: valid, and the warped depth agrees with d̃ within 1%.
-    let covisible: Vec<usize> = (0..valid.len()).filter(|&i| valid[i] == 1.0 && target_has_surface(i) && reproj[i] > 0.0 && relative(i) < 0.01).collect();
-    let same_ids = covisible.iter().filter(|&&i| mask[i] == 1.0).count();
-    // The nearest pixel to p_n can lie across an edge of the triangle the point is on
-    // (triangles here are a few pixels wide); one of the four pixels around p_n then
-    // still carries the target's id.
-    let near_ids = covisible
-        .iter()
-        .filter(|&&i| {
-            let (q, px) = (i / hw, i % hw);
-            let n = 1 - q;
-            let x: Vec<f64> = (0..3).map(|c| f64::from(xn[(q * 4 + c) * hw + px])).collect();
-            let (u, v) = (k[0] * x[0] / x[2] + k[2], k[1] * x[1] / x[2] + k[3]);
-            let id_t = id[q * hw + px];
-            [(0, 0), (1, 0), (0, 1), (1, 1)].iter().any(|&(dx, dy)| {
-                let (c, r) = ((u.floor() as usize + dx).min(w - 1), (v.floor() as usize + dy).min(h - 1));
-                id[n * hw + r * w + c] == id_t
-            })
-        })
-        .count();
-    let share = |k: usize| 100.0 * k as f64 / covisible.len() as f64;
+    let share = |m: &[f32]| 100.0 * covisible.iter().filter(|&&i| m[i] == 1.0).count() as f64 / covisible.len() as f64;
+    let (same, same_equal) = (share(&mask), share(&mask_equal));
     println!(
-        "street: {} pixels seen by the id test, median |warped − d̃|/d̃ {median:.2e}; of {} geometrically co-visible pixels, the nearest source pixel has the target's id on {:.2}%, one of the four around p_n on {:.2}%",
-        seen.len(),
-        covisible.len(),
-        share(same_ids),
-        share(near_ids)
+        "street: {} geometrically co-visible pixels, median |warped − d̃|/d̃ {median:.2e}; the source id at 2^{scale}·p_n in the {fw}×{fh} render is the target's on {same:.2}%, the nearest pixel's at the rig's {w}×{h} on {same_equal:.2}%",
+        covisible.len()
     );
-    assert!(seen.len() > hw / 2, "most of the view is co-visible");
+    assert!(covisible.len() > hw / 2, "most of the view is co-visible: {} of {hw}", covisible.len());
     assert!(median <= 1e-3, "median relative error {median}");
-    assert!(near_ids * 100 >= covisible.len() * 99, "ids around p_n agree on {near_ids} of {} co-visible pixels", covisible.len());
+    assert!(same >= 99.0, "ids equal on {same:.2}% of the co-visible pixels");
+    // At equal resolution the nearest source pixel centre is up to 0.7 px from p_n, and
+    // the triangles here are a few pixels wide: that pixel often lies across an edge of
+    // the triangle the point is on. At 2^s times the resolution it is 2^s times closer,
+    // and the misses shrink with it (here ~89% at equal resolution, 98.7% at s = 3,
+    // 99.3% at s = 4; every miss at s = 4 has the target's id one large pixel away).
+    assert!(same_equal >= 85.0 && same_equal < same, "ids equal at equal resolution on {same_equal:.2}%");
     common::assert_no_validation_messages(&ctx);
     let _ = std::fs::remove_dir_all(&dir);
 }
