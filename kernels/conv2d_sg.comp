@@ -50,6 +50,10 @@ layout(constant_id = 3) const uint DILATION = 1;
 // clusters are then the subgroups and the shuffles read constant lanes.
 layout(constant_id = 4) const uint SUBGROUP_IS_CLUSTER = 0;
 layout(constant_id = 5) const uint UPSAMPLE = 1;
+// With UPSAMPLE 2: the parity of the (transposed) padding. Tiles start at even columns,
+// so the window element e is an upsampled zero unless e % 2 == PARITY: those steps are
+// left out at compile time, and only the kernel rows that meet an input row run.
+layout(constant_id = 6) const uint PARITY = 0;
 layout(local_size_x = CONV_WG) in;
 
 // Inputs and weights are read through texel buffers: on lavapipe a scattered
@@ -78,7 +82,8 @@ layout(set = 0, binding = 3) readonly buffer B { float bias[]; };
 #define FMA_J(Q) acc0[Q] += wv0 * xv; acc1[Q] += wv1 * xv; acc2[Q] += wv2 * xv; acc3[Q] += wv3 * xv;
 #define LOAD_W(KX) LW(0, KX) LW(1, KX) LW(2, KX) LW(3, KX)
 #endif
-#define STEP(KX, Q) { uint e = (Q) * stride + (KX) * dilation; float xv = subgroupShuffle(xr[e / LANES], first + e % LANES); FMA_J(Q) }
+#define STEP(KX, Q) { uint e = (Q) * stride + (KX) * dilation; \
+        if (up != 2 || e % 2 == parity) { float xv = subgroupShuffle(xr[e / LANES], first + e % LANES); FMA_J(Q) } }
 #define STEPS8(KX, Q0) STEP(KX, Q0) STEP(KX, Q0 + 1) STEP(KX, Q0 + 2) STEP(KX, Q0 + 3) STEP(KX, Q0 + 4) STEP(KX, Q0 + 5) STEP(KX, Q0 + 6) STEP(KX, Q0 + 7)
 #if PX == 8
 #define STEPS(KX) STEPS8(KX, 0)
@@ -125,7 +130,7 @@ void main() {
     // Copies of the specialization constants (expressions of them would become
     // OpSpecConstantOp, which the reflection cannot read).
     uint kh = KH, kw = KW, stride = STRIDE, dilation = DILATION, whole = SUBGROUP_IS_CLUSTER;
-    uint px = PX, cpl = CPL, up = UPSAMPLE;
+    uint px = PX, cpl = CPL, up = UPSAMPLE, parity = PARITY;
     uint window = (px - 1) * stride + (kw - 1) * dilation + 1;
     uint slices = div_up(window, LANES);
 
@@ -173,9 +178,12 @@ void main() {
     CHANNEL(3)
 #endif
 
+    // Upsampled by 2 with an odd dilation, every other kernel row meets only zeros.
+    bool halve = up == 2 && dilation % 2 == 1;
+    uint ky_first = halve ? uint(iy0 & 1) : 0, ky_step = halve ? 2 : 1;
     for (uint ci = 0; ci < p.cin_g; ++ci) {
         uint xplane = (b * p.c_in + g * p.cin_g + ci) * p.h;
-        for (uint ky = 0; ky < kh; ++ky) ROW(ky)
+        for (uint ky = ky_first; ky < kh; ky += ky_step) ROW(ky)
     }
 
     if (!live) return;

@@ -319,7 +319,7 @@ pub fn forward_into_variant(
 
             let p = &s.params;
             let whole = if info.subgroup_size as usize == SG_LANES { SG_LANES } else { 0 };
-            let spec = [s.kh, s.kw, p.stride, p.dilation, whole, 1].map(|v| v as u32).to_vec();
+            let spec = [s.kh, s.kw, p.stride, p.dilation, whole, 1, 0].map(|v| v as u32).to_vec();
             let tiles = s.n * p.groups * s.cout_g().div_ceil(SG_LANES * cpl) * s.ho * s.wo.div_ceil(px);
             (kernel, spec, tiles * SG_LANES)
         }
@@ -387,7 +387,7 @@ pub fn grad_input_into_variant(
                 _ => ids::CONV2D_SG_T32C4,
             };
             let whole = if info.subgroup_size as usize == SG_LANES { SG_LANES } else { 0 };
-            let spec = [t.kh, t.kw, 1, t.params.dilation, whole, s.params.stride].map(|v| v as u32);
+            let spec = [t.kh, t.kw, 1, t.params.dilation, whole, s.params.stride, t.params.padding % 2].map(|v| v as u32);
             let tiles = t.n * t.params.groups * t.cout_g().div_ceil(SG_LANES * cpl) * t.ho * t.wo.div_ceil(px);
             return launch(rec, kernel, &spec, &[dy, weight, dx], &t.push(), workgroups_for(kernel, tiles * SG_LANES));
         }
