@@ -1091,51 +1091,13 @@ fn bench_case(ctx: &crate::vk::Context, shape: usize, pass: Pass) -> Result<(ben
 mod tests {
     use super::*;
 
-    /// Every conv of a preset as `[1, C_in, H, W, C_out, k, stride, k/2, 1, 1, bias]`,
-    /// walked from MODEL.md's tables (widths divided by `div`, input `h`×`w`).
-    fn preset_convs(div: usize, h: usize, w: usize) -> Vec<[usize; 11]> {
-        let mut out = Vec::new();
-        let mut add = |ci: usize, co: usize, k: usize, s: usize, h: usize, w: usize, bias: usize| {
-            out.push([1, ci, h, w, co, k, s, k / 2, 1, 1, bias]);
-        };
-        let c = |width: usize| width / div;
-        let (mut h, mut w) = (h, w);
-        // Encoder: Projection(k, s, ci→co) then Residual(co); (name width, H, W) per scale.
-        let mut scales = Vec::new();
-        let mut ci = 8;
-        for (k, s, co) in [(7, 1, c(16)), (3, 2, c(32)), (3, 2, c(64)), (3, 2, c(128)), (3, 2, c(256))] {
-            add(ci, co, k, s, h, w, 0);
-            add(ci, co, 1, s, h, w, 0);
-            (h, w) = (h / s, w / s);
-            add(co, co, 3, 1, h, w, 0); // the Projection's second conv and every Residual
-            scales.push((co, h, w));
-            ci = co;
-        }
-        // Decoder: UpProjection(ci→co), then concatenation with the skip.
-        for (co, skip) in [(c(256), 3), (c(128), 2), (c(64), 1), (c(32), 0)] {
-            add(ci, 4 * co, 3, 1, h, w, 0);
-            add(ci, 4 * co, 1, 1, h, w, 0);
-            (h, w) = (2 * h, 2 * w);
-            add(co, co, 3, 1, h, w, 0);
-            ci = co + scales[skip].0;
-        }
-        add(ci, ci, 3, 1, h, w, 0); // output Residuals
-        add(ci, 1, 3, 1, h, w, 1); // output conv
-        for &(ch, h, w) in &scales {
-            add(2 * ch, 32, 3, 1, h, w, 1); // attention scorer
-            add(32, 32, 1, 1, h, w, 1);
-            add(32, 1, 1, 1, h, w, 1);
-            add(ch, 32, 1, 1, h, w, 1); // feature transform P_in, P_out
-            add(32, ch, 1, 1, h, w, 1);
-        }
-        out
-    }
-
     #[test]
     fn shapes_cover_the_presets() {
         let mut derived: Vec<[usize; 11]> = Vec::new();
-        for (div, h, w) in [(1, 96, 288), (2, 48, 144), (4, 48, 144)] {
-            for conv in preset_convs(div, h, w) {
+        for preset in crate::ops::conv2d_presets::Preset::ALL {
+            for c in crate::ops::conv2d_presets::forward_convs(preset, 4).unwrap() {
+                let (s, p) = (c.shape, c.shape.params);
+                let conv = [1, s.c_in, s.h, s.w, s.c_out, s.kh, p.stride, p.padding, p.dilation, p.groups, c.bias as usize];
                 // Shapes equal but for the bias are one entry, with a bias if any has one.
                 match derived.iter_mut().find(|d| d[..10] == conv[..10]) {
                     Some(d) => d[10] |= conv[10],
@@ -1185,5 +1147,24 @@ mod tests {
         assert_eq!(s([1, 2, 7, 13], 7, Conv2dParams::same(7, 1)).ok(), Some((7, 13)));
         assert_eq!(s([1, 2, 7, 13], 3, Conv2dParams { padding: 2, dilation: 2, ..Conv2dParams::default() }).ok(), Some((7, 13)));
         assert_eq!(s([1, 2, 3, 5], 7, Conv2dParams::same(7, 1)).ok(), Some((3, 5)));
+    }
+
+    #[test]
+    fn forward_variants_are_usable_at_every_subgroup_size() {
+        use ash::vk::SubgroupFeatureFlags as F;
+        let presets = crate::ops::conv2d_presets::Preset::ALL.map(|p| crate::ops::conv2d_presets::forward_convs(p, 4).unwrap());
+        let mut shapes: Vec<Conv2dShape> = presets.iter().flatten().map(|c| c.shape).collect();
+        shapes.extend(SHAPES.iter().map(|s| decode(s).unwrap().0));
+        for (size, ops) in [(8, F::BASIC | F::SHUFFLE), (32, F::BASIC | F::SHUFFLE), (64, F::BASIC | F::SHUFFLE), (8, F::BASIC), (32, F::BASIC)] {
+            let mut info = crate::vk::device_info::tests::device(0, "test", ash::vk::PhysicalDeviceType::CPU);
+            (info.subgroup_size, info.subgroup_operations) = (size, ops);
+            for s in &shapes {
+                let v = forward_variant(&info, s);
+                assert_eq!(usable_variant(&info, s, v), v, "subgroup size {size}, {ops:?}: {s:?}");
+                assert!(ops.contains(F::SHUFFLE) || v == ForwardVariant::Plain, "no shuffle, yet {v} for {s:?}");
+            }
+            let subgroup = shapes.iter().filter(|s| forward_variant(&info, s) != ForwardVariant::Plain).count();
+            assert!(size != 8 || !ops.contains(F::SHUFFLE) || subgroup > 0, "lavapipe-like devices get the subgroup kernel");
+        }
     }
 }

@@ -4,6 +4,7 @@
 pub mod binary;
 pub mod concat;
 pub mod conv2d;
+pub mod conv2d_presets;
 pub mod copy;
 pub mod dynamic_filter;
 pub mod elu;

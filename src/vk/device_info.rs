@@ -248,10 +248,11 @@ fn subgroup_ops_names(flags: vk::SubgroupFeatureFlags) -> String {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    fn device(index: usize, name: &str, device_type: vk::PhysicalDeviceType) -> DeviceInfo {
+    /// A lavapipe-like device (subgroup size 8, basic subgroup operations) for tests.
+    pub(crate) fn device(index: usize, name: &str, device_type: vk::PhysicalDeviceType) -> DeviceInfo {
         DeviceInfo {
             index,
             name: name.into(),

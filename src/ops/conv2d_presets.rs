@@ -1,0 +1,234 @@
+//! Every convolution of one forward pass of the network at a preset's sizes, derived from
+//! the tables of /work/shared/MODEL.md: the single list that the preset checks
+//! (`conv2d::PRESET_SHAPES` is tested against it), `mvrefine bench convs` and
+//! `cargo bench --bench convs` use.
+//!
+//! Batch of each conv, for one location of `views` views (4 in the paper) forwarded
+//! together:
+//! - encoder, decoder and output convs run per view: N = views;
+//! - the attention scorer `a` runs once per target t and source n ∈ {t} ∪ others
+//!   (`E_{t,n} = a([F_t; G_{t,n}])` for the views·(views − 1) ordered pairs t ≠ n, and
+//!   `E_{t,t} = a([F_t; F_t])` for each view): N = views² (16);
+//! - the feature transform's P_in and P_out run on the warped maps `F_{t←n}` of the
+//!   ordered pairs t ≠ n only (`G_{t,t} = F_t`): N = views·(views − 1) (12).
+//!
+//! The full model is counted: attention aggregation with the feature transform, at the
+//! five aggregated scales S0..S3 and E, each conv evaluated as written in MODEL.md (not
+//! through the composed matrices). Order: the encoder (S0, S1, S2, S3, E), the
+//! aggregation of each scale (S0..S3, E), the decoder (U3..U0) and the output layers.
+
+use super::conv2d::{Conv2dParams, Conv2dShape};
+use crate::error::{Error, Result};
+
+/// The network's sizes (MODEL.md): `paper` (96×288), `small` (every width halved,
+/// 48×144), `tiny` (every width quartered, 48×144).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Preset {
+    Paper,
+    Small,
+    Tiny,
+}
+
+impl Preset {
+    pub const ALL: [Preset; 3] = [Preset::Paper, Preset::Small, Preset::Tiny];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Paper => "paper",
+            Preset::Small => "small",
+            Preset::Tiny => "tiny",
+        }
+    }
+
+    /// What the paper's widths (16..256) are divided by.
+    pub fn width_divisor(self) -> usize {
+        match self {
+            Preset::Paper => 1,
+            Preset::Small => 2,
+            Preset::Tiny => 4,
+        }
+    }
+
+    /// Input height × width.
+    pub fn image_size(self) -> (usize, usize) {
+        match self {
+            Preset::Paper => (96, 288),
+            Preset::Small | Preset::Tiny => (48, 144),
+        }
+    }
+}
+
+impl std::fmt::Display for Preset {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Preset {
+    type Err = Error;
+
+    fn from_str(s: &str) -> Result<Preset> {
+        Preset::ALL.into_iter().find(|p| p.name() == s.trim()).ok_or_else(|| Error::Invalid(format!("unknown preset {s:?} (known: paper, small, tiny)")))
+    }
+}
+
+/// Views of one location in the paper's batches.
+pub const VIEWS: usize = 4;
+
+/// One conv layer of the forward pass, at its batch.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PresetConv {
+    /// Where it sits, e.g. `S1.res2.conv1`, `agg.S0.scorer.conv3x3`, `U3.up.shortcut1x1`.
+    pub layer: String,
+    pub shape: Conv2dShape,
+    pub bias: bool,
+}
+
+/// Input channels of the network (MODEL.md: d_lq, r, g, b, nx, ny, nz, area).
+const INPUT_CHANNELS: usize = 8;
+/// Hidden width of the attention scorer and of the feature transform's P_in (fixed by
+/// W's 32×36), the same in every preset.
+const AGGREGATION_WIDTH: usize = 32;
+
+/// Every conv of one forward of `views` views at `preset`'s sizes, in network order,
+/// each layer once (see the module's doc for the batches).
+pub fn forward_convs(preset: Preset, views: usize) -> Result<Vec<PresetConv>> {
+    let mut out = Vec::new();
+    let mut add = |layer: String, n: usize, ci: usize, co: usize, k: usize, stride: usize, (h, w): (usize, usize), bias: bool| -> Result<()> {
+        if n > 0 {
+            let shape = Conv2dShape::new("preset conv", &[n, ci, h, w], &[co, ci, k, k], Conv2dParams::same(k, stride))?;
+            out.push(PresetConv { layer, shape, bias });
+        }
+        Ok(())
+    };
+    let c = |width: usize| width / preset.width_divisor();
+    let mut hw = preset.image_size();
+    let residual = |add: &mut dyn FnMut(String, usize, usize, usize, usize, usize, (usize, usize), bool) -> Result<()>, name: String, ch: usize, hw| {
+        add(format!("{name}.conv1"), views, ch, ch, 3, 1, hw, false)?;
+        add(format!("{name}.conv2"), views, ch, ch, 3, 1, hw, false)
+    };
+
+    // Encoder: Projection(k, s, ci→co), then its Residuals; (name, channels, size) per scale.
+    let mut scales = Vec::new();
+    let mut ci = INPUT_CHANNELS;
+    for (name, k, s, co, residuals) in [("S0", 7, 1, c(16), 1), ("S1", 3, 2, c(32), 2), ("S2", 3, 2, c(64), 2), ("S3", 3, 2, c(128), 2), ("E", 3, 2, c(256), 5)] {
+        add(format!("{name}.proj.conv{k}x{k}/s{s}"), views, ci, co, k, s, hw, false)?;
+        let out_hw = (hw.0 / s, hw.1 / s);
+        add(format!("{name}.proj.conv3x3"), views, co, co, 3, 1, out_hw, false)?;
+        add(format!("{name}.proj.shortcut1x1/s{s}"), views, ci, co, 1, s, hw, false)?;
+        hw = out_hw;
+        for r in 1..=residuals {
+            residual(&mut add, format!("{name}.res{r}"), co, hw)?;
+        }
+        scales.push((name, co, hw));
+        ci = co;
+    }
+
+    // Aggregation at every scale: the scorer on [F_t; G_{t,n}] (views² evaluations), the
+    // feature transform's P_in and P_out on the warped maps of the ordered pairs.
+    let (scored, pairs) = (views * views, views * views.saturating_sub(1));
+    let a = AGGREGATION_WIDTH;
+    for &(name, ch, hw) in &scales {
+        add(format!("agg.{name}.scorer.conv3x3"), scored, 2 * ch, a, 3, 1, hw, true)?;
+        add(format!("agg.{name}.scorer.conv1x1a"), scored, a, a, 1, 1, hw, true)?;
+        add(format!("agg.{name}.scorer.conv1x1b"), scored, a, 1, 1, 1, hw, true)?;
+        add(format!("agg.{name}.ft.P_in"), pairs, ch, a, 1, 1, hw, true)?;
+        add(format!("agg.{name}.ft.P_out"), pairs, a, ch, 1, 1, hw, true)?;
+    }
+
+    // Decoder: UpProjection(ci→co) (3x3 to 4·co, pixel shuffle, 3x3; shortcut 1x1 to
+    // 4·co), then the concatenation with the aggregated skip.
+    for (name, co, skip) in [("U3", c(256), 3), ("U2", c(128), 2), ("U1", c(64), 1), ("U0", c(32), 0)] {
+        add(format!("{name}.up.conv3x3"), views, ci, 4 * co, 3, 1, hw, false)?;
+        let up = (2 * hw.0, 2 * hw.1);
+        add(format!("{name}.up.conv3x3_post"), views, co, co, 3, 1, up, false)?;
+        add(format!("{name}.up.shortcut1x1"), views, ci, 4 * co, 1, 1, hw, false)?;
+        hw = up;
+        ci = co + scales[skip].1;
+    }
+    for r in 1..=2 {
+        residual(&mut add, format!("out.res{r}"), ci, hw)?;
+    }
+    add("out.conv3x3".into(), views, ci, 1, 3, 1, hw, true)?;
+    Ok(out)
+}
+
+/// The distinct convs of a list: (shape, bias where `by_bias`, else whether any has
+/// one), the layers of each in order, and how many there are.
+pub fn distinct(convs: &[PresetConv], by_bias: bool) -> Vec<(PresetConv, Vec<String>)> {
+    let mut out: Vec<(PresetConv, Vec<String>)> = Vec::new();
+    for conv in convs {
+        match out.iter_mut().find(|(d, _)| d.shape == conv.shape && (!by_bias || d.bias == conv.bias)) {
+            Some((d, layers)) => {
+                d.bias |= conv.bias;
+                layers.push(conv.layer.clone());
+            }
+            None => out.push((conv.clone(), vec![conv.layer.clone()])),
+        }
+    }
+    out
+}
+
+/// Layer names shortened for a table: those that differ only in the number after
+/// `res` become one, e.g. `E.res1-5.conv1`.
+pub fn layer_summary(layers: &[String]) -> String {
+    let mut groups: Vec<(String, String, Vec<usize>)> = Vec::new();
+    for layer in layers {
+        let split = layer.find(".res").map(|i| i + 4).and_then(|start| {
+            let digits = layer[start..].chars().take_while(char::is_ascii_digit).count();
+            let index = layer[start..start + digits].parse().ok()?;
+            Some((layer[..start].to_string(), layer[start + digits..].to_string(), index))
+        });
+        match split {
+            Some((head, tail, index)) => match groups.iter_mut().find(|(h, t, _)| *h == head && *t == tail) {
+                Some(g) => g.2.push(index),
+                None => groups.push((head, tail, vec![index])),
+            },
+            None => groups.push((layer.clone(), String::new(), Vec::new())),
+        }
+    }
+    let names: Vec<String> = groups
+        .into_iter()
+        .map(|(head, tail, indices)| match indices.as_slice() {
+            [] => head,
+            [one] => format!("{head}{one}{tail}"),
+            [first, .., last] if indices.windows(2).all(|w| w[1] == w[0] + 1) => format!("{head}{first}-{last}{tail}"),
+            _ => format!("{head}{}{tail}", indices.iter().map(usize::to_string).collect::<Vec<_>>().join(",")),
+        })
+        .collect();
+    names.join(" ")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn gflop(convs: &[PresetConv]) -> f64 {
+        convs.iter().map(|c| 2.0 * c.shape.macs()).sum::<f64>() * 1e-9
+    }
+
+    #[test]
+    fn the_paper_preset_costs_what_model_md_says() {
+        let convs = forward_convs(Preset::Paper, VIEWS).unwrap();
+        // Encoder 3 + 2 (S0) + 3 + 4 ×3 (S1..S3) + 3 + 10 (E), aggregation 5 × 5,
+        // decoder 4 × 3, output 4 + 1.
+        assert_eq!(convs.len(), 5 + 3 * 7 + 13 + 25 + 12 + 5);
+        let per_view: Vec<PresetConv> = convs.iter().filter(|c| !c.layer.starts_with("agg.")).cloned().collect();
+        assert!(per_view.iter().all(|c| c.shape.n == VIEWS));
+        // MODEL.md: about 16.6 GFLOP per view, convolutions only (the per-view network).
+        let g = gflop(&per_view) / VIEWS as f64;
+        assert!((g - 16.6).abs() < 0.1, "{g} GFLOP per view");
+        let batch = |layer: &str| convs.iter().find(|c| c.layer == layer).map(|c| c.shape.n);
+        assert_eq!(batch("agg.S0.scorer.conv3x3"), Some(16));
+        assert_eq!(batch("agg.E.ft.P_out"), Some(12));
+        assert_eq!(forward_convs(Preset::Tiny, 1).unwrap().iter().filter(|c| c.layer.contains(".ft.")).count(), 0);
+    }
+
+    #[test]
+    fn layer_names_are_summarised() {
+        let names: Vec<String> = ["E.proj.conv3x3", "E.res1.conv1", "E.res2.conv1", "E.res3.conv1", "E.res1.conv2", "S1.res2.conv2"].map(String::from).into();
+        assert_eq!(layer_summary(&names), "E.proj.conv3x3 E.res1-3.conv1 E.res1.conv2 S1.res2.conv2");
+        assert_eq!("small".parse::<Preset>().ok(), Some(Preset::Small));
+        assert!("huge".parse::<Preset>().is_err());
+    }
+}
