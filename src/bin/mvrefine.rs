@@ -24,6 +24,8 @@ enum Command {
     Info,
     /// Times the ops at the network's shapes: median of several runs, GFLOP/s or GB/s.
     Bench {
+        #[command(subcommand)]
+        mode: Option<BenchMode>,
         /// Only the cases whose name contains this (e.g. `conv2d`, `elu`).
         filter: Option<String>,
         /// Timed runs per case.
@@ -112,12 +114,34 @@ enum Command {
     },
 }
 
+#[derive(Subcommand)]
+enum BenchMode {
+    /// Every conv of one 4-view forward of a preset, per distinct shape and pass (median
+    /// ms, GFLOP/s, kernel), the totals, the pipelines' startup cost, and the whole
+    /// forward and backward sets each in one submission.
+    Convs {
+        /// paper, small or tiny (MODEL.md).
+        #[arg(long, default_value = "paper")]
+        preset: String,
+        /// Timed runs per case.
+        #[arg(long, default_value_t = 5)]
+        runs: usize,
+        /// forward, grad-input, grad-weight or all.
+        #[arg(long, default_value = "all")]
+        pass: String,
+        /// Only the startup figure (pipeline creation and first runs).
+        #[arg(long)]
+        startup: bool,
+    },
+}
+
 fn main() -> ExitCode {
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Info => info(),
-        Command::Bench { filter, runs } => bench(filter.as_deref(), runs),
+        Command::Bench { mode: Some(BenchMode::Convs { preset, runs, pass, startup }), .. } => bench_convs(&preset, runs, &pass, startup),
+        Command::Bench { mode: None, filter, runs } => bench(filter.as_deref(), runs),
         Command::Synth { out, seed, length, config } => synth(&out, seed, length, config.as_deref()),
         Command::RenderView { mesh, intrinsics, size, pose, near, far, out, png } => {
             render_view(&mesh, &intrinsics, &size, &pose, near, far, &out, png.as_deref())
@@ -168,6 +192,26 @@ fn bench(filter: Option<&str>, runs: usize) -> mvrefine::Result<()> {
     if measured.is_empty() {
         return Err(mvrefine::Error::Invalid(format!("no bench case matches {:?}", filter.unwrap_or_default())));
     }
+    Ok(())
+}
+
+fn bench_convs(preset: &str, runs: usize, pass: &str, startup_only: bool) -> mvrefine::Result<()> {
+    use mvrefine::check::conv_bench::{self, Pass};
+    let (preset, passes) = (preset.parse()?, Pass::parse_list(pass)?);
+    let started = std::time::Instant::now();
+    let ctx = Context::new()?;
+    let opts = conv_bench::Options { preset, runs, passes, startup_only, context_seconds: started.elapsed().as_secs_f64() };
+    let bar = indicatif::ProgressBar::new(0);
+    if let Ok(style) = indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} ({elapsed}) {msg}") {
+        bar.set_style(style);
+    }
+    let mut progress = |done: usize, total: usize, case: &str| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+        bar.set_message(case.to_string());
+    };
+    conv_bench::report(&ctx, &opts, &mut progress, &mut |line| bar.suspend(|| println!("{line}")))?;
+    bar.finish_and_clear();
     Ok(())
 }
 

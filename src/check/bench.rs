@@ -77,22 +77,48 @@ pub fn measure(ctx: &Context, filter: Option<&str>, runs: usize, mut on_case: im
     let mut out = Vec::new();
     for case in benches().filter(|c| filter.is_none_or(|f| c.name.contains(f))) {
         let (work, mut run) = (case.prepare)(ctx)?;
-        let mut kernels = Vec::new();
-        let mut once = || -> Result<f64> {
-            let started = std::time::Instant::now();
-            let mut rec = ctx.recorder()?;
-            run(&mut rec)?;
-            kernels = rec.kernel_names().to_vec();
-            rec.submit()?;
-            ctx.wait_idle()?;
-            Ok(started.elapsed().as_secs_f64())
-        };
-        once()?;
-        let mut times = (0..runs.max(1)).map(|_| once()).collect::<Result<Vec<f64>>>()?;
-        times.sort_by(f64::total_cmp);
-        let m = Measured { name: case.name, work, median_seconds: times[times.len() / 2], runs: times.len(), kernels };
+        let t = time_runs(ctx, runs, &mut run)?;
+        let m = Measured { name: case.name, work, median_seconds: t.median_seconds, runs: t.runs, kernels: t.kernels };
         on_case(&m);
         out.push(m);
     }
     Ok(out)
+}
+
+/// What [`time_runs`] measured.
+pub struct Timing {
+    /// The first run (record, submit, wait), which creates the pipelines it needs.
+    pub first_seconds: f64,
+    /// Median of the timed runs after it.
+    pub median_seconds: f64,
+    pub runs: usize,
+    /// The kernels that one run dispatches, and how many dispatches it records.
+    pub kernels: Vec<&'static str>,
+    pub dispatches: usize,
+}
+
+/// Times `run`: one first (warm-up) run, then `runs` (at least 1) timed runs, each
+/// recorded into one recorder, submitted and waited for.
+pub fn time_runs(ctx: &Context, runs: usize, run: &mut dyn FnMut(&mut Recorder<'_>) -> Result<()>) -> Result<Timing> {
+    let (mut kernels, mut dispatches) = (Vec::new(), 0);
+    let mut once = || -> Result<f64> {
+        let started = std::time::Instant::now();
+        (kernels, dispatches) = run_once(ctx, run)?;
+        Ok(started.elapsed().as_secs_f64())
+    };
+    let first_seconds = once()?;
+    let mut times = (0..runs.max(1)).map(|_| once()).collect::<Result<Vec<f64>>>()?;
+    times.sort_by(f64::total_cmp);
+    Ok(Timing { first_seconds, median_seconds: times[times.len() / 2], runs: times.len(), kernels, dispatches })
+}
+
+/// Records `run` into one recorder, submits it and waits for the device; returns the
+/// kernels it dispatched (each once, in order) and the number of dispatches.
+pub fn run_once(ctx: &Context, run: &mut dyn FnMut(&mut Recorder<'_>) -> Result<()>) -> Result<(Vec<&'static str>, usize)> {
+    let mut rec = ctx.recorder()?;
+    run(&mut rec)?;
+    let recorded = (rec.kernel_names().to_vec(), rec.dispatch_count());
+    rec.submit()?;
+    ctx.wait_idle()?;
+    Ok(recorded)
 }

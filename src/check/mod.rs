@@ -3,6 +3,7 @@
 //! [`CHECKS`] is the single list; `kernel-test` and `cargo test` both run it.
 
 pub mod bench;
+pub mod conv_bench;
 pub mod golden;
 mod tolerance;
 

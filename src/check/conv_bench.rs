@@ -1,0 +1,272 @@
+//! `mvrefine bench convs`: every conv of one 4-view forward of a preset
+//! ([`conv2d_presets::forward_convs`]) timed per distinct shape and pass (forward, grad
+//! input, grad weight), then the whole set back to back in one submission, and what
+//! creating the pipelines cost. `cargo bench --bench convs` runs the same cases.
+//!
+//! GFLOP counts 2 flops per multiply-add ([`Conv2dShape::macs`], the same for each of
+//! the three passes). Bias adds are not counted: the forward adds its bias in the same
+//! kernel; the bias gradient (a separate kernel, `N·C_out·ho·wo` adds) is not a row of
+//! its own and is not folded into grad weight, but runs inside the whole backward set
+//! (its time counted, its adds not).
+
+use super::bench::{self, time_runs, RecordRun, Timing, Work};
+use crate::error::{Error, Result};
+use crate::ops::conv2d::{self, Conv2dParams, Conv2dShape};
+use crate::ops::conv2d_presets::{distinct, forward_convs, layer_summary, Preset, PresetConv, VIEWS};
+use crate::tensor::{DType, Tensor};
+use crate::vk::Context;
+use std::collections::HashMap;
+
+/// One direction of a conv.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Pass {
+    Forward,
+    GradInput,
+    GradWeight,
+}
+
+impl Pass {
+    pub const ALL: [Pass; 3] = [Pass::Forward, Pass::GradInput, Pass::GradWeight];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Pass::Forward => "forward",
+            Pass::GradInput => "grad-input",
+            Pass::GradWeight => "grad-weight",
+        }
+    }
+
+    /// `forward`, `grad-input`, `grad-weight` or `all`.
+    pub fn parse_list(s: &str) -> Result<Vec<Pass>> {
+        match s.trim() {
+            "all" => Ok(Pass::ALL.to_vec()),
+            name => Pass::ALL
+                .into_iter()
+                .find(|p| p.name() == name)
+                .map(|p| vec![p])
+                .ok_or_else(|| Error::Invalid(format!("--pass {s:?}: expected forward, grad-input, grad-weight or all"))),
+        }
+    }
+}
+
+fn input(ctx: &Context, dims: &[usize]) -> Result<Tensor> {
+    ctx.tensor_from_f32(dims, &bench::inputs(dims.iter().product()))
+}
+
+/// Tensors shared by every conv that needs the same dims: inputs (filled once) or
+/// outputs (consecutive convs writing one output are ordered by its barriers, as the
+/// layers of a real forward are by their data).
+struct Pool<'c> {
+    ctx: &'c Context,
+    filled: bool,
+    tensors: HashMap<Vec<usize>, Tensor>,
+}
+
+impl<'c> Pool<'c> {
+    fn new(ctx: &'c Context, filled: bool) -> Self {
+        Pool { ctx, filled, tensors: HashMap::new() }
+    }
+
+    fn get(&mut self, dims: &[usize]) -> Result<Tensor> {
+        if let Some(t) = self.tensors.get(dims) {
+            return Ok(t.clone());
+        }
+        let t = if self.filled { input(self.ctx, dims)? } else { self.ctx.tensor(dims, DType::F32)? };
+        self.tensors.insert(dims.to_vec(), t.clone());
+        Ok(t)
+    }
+}
+
+/// Records one run of `pass` of `conv` (with its bias in the forward), on tensors
+/// prepared here.
+pub fn prepare(ctx: &Context, conv: &PresetConv, pass: Pass) -> Result<(Work, RecordRun)> {
+    let s = conv.shape;
+    let params = s.params;
+    let weight = input(ctx, &s.weight_dims())?;
+    let run: RecordRun = match pass {
+        Pass::Forward => {
+            let x = input(ctx, &s.x_dims())?;
+            let bias = if conv.bias { Some(input(ctx, &[s.c_out])?) } else { None };
+            let y = ctx.tensor(&s.y_dims(), DType::F32)?;
+            Box::new(move |rec| conv2d::forward_into(rec, &x, &weight, bias.as_ref(), params, &y))
+        }
+        Pass::GradInput => {
+            let dy = input(ctx, &s.y_dims())?;
+            let dx = ctx.tensor(&s.x_dims(), DType::F32)?;
+            Box::new(move |rec| conv2d::grad_input_into(rec, &dy, &weight, params, &dx))
+        }
+        Pass::GradWeight => {
+            let (x, dy) = (input(ctx, &s.x_dims())?, input(ctx, &s.y_dims())?);
+            Box::new(move |rec| conv2d::grad_weight_into(rec, &x, &dy, params, &weight))
+        }
+    };
+    Ok((Work::Flops(2.0 * s.macs()), run))
+}
+
+/// Every conv of `convs`, forward, back to back in one recorder: inputs shared by dims,
+/// a weight (and bias) per conv, outputs shared by dims.
+pub fn prepare_forward_set(ctx: &Context, convs: &[PresetConv]) -> Result<(Work, RecordRun)> {
+    let (mut inputs, mut outputs) = (Pool::new(ctx, true), Pool::new(ctx, false));
+    let mut ops: Vec<(Tensor, Tensor, Option<Tensor>, Tensor, Conv2dParams)> = Vec::new();
+    for conv in convs {
+        let s = conv.shape;
+        let bias = if conv.bias { Some(input(ctx, &[s.c_out])?) } else { None };
+        ops.push((inputs.get(&s.x_dims())?, input(ctx, &s.weight_dims())?, bias, outputs.get(&s.y_dims())?, s.params));
+    }
+    let flops = convs.iter().map(|c| 2.0 * c.shape.macs()).sum();
+    let run: RecordRun = Box::new(move |rec| ops.iter().try_for_each(|(x, w, b, y, p)| conv2d::forward_into(rec, x, w, b.as_ref(), *p, y)));
+    Ok((Work::Flops(flops), run))
+}
+
+/// The backward of every conv of `convs` (grad input, grad weight and, where the conv
+/// has a bias, grad bias) back to back in one recorder; flops of grad input and grad
+/// weight only.
+pub fn prepare_backward_set(ctx: &Context, convs: &[PresetConv]) -> Result<(Work, RecordRun)> {
+    let (mut inputs, mut outputs) = (Pool::new(ctx, true), Pool::new(ctx, false));
+    struct Grads {
+        x: Tensor,
+        dy: Tensor,
+        weight: Tensor,
+        dx: Tensor,
+        dweight: Tensor,
+        dbias: Option<Tensor>,
+        params: Conv2dParams,
+    }
+    let mut ops = Vec::new();
+    for conv in convs {
+        let s = conv.shape;
+        let dbias = if conv.bias { Some(ctx.tensor(&[s.c_out], DType::F32)?) } else { None };
+        let (x, dy, weight) = (inputs.get(&s.x_dims())?, inputs.get(&s.y_dims())?, input(ctx, &s.weight_dims())?);
+        let (dx, dweight) = (outputs.get(&s.x_dims())?, ctx.tensor(&s.weight_dims(), DType::F32)?);
+        ops.push(Grads { x, dy, weight, dx, dweight, dbias, params: s.params });
+    }
+    let flops = convs.iter().map(|c| 4.0 * c.shape.macs()).sum();
+    let run: RecordRun = Box::new(move |rec| {
+        for g in &ops {
+            conv2d::grad_input_into(rec, &g.dy, &g.weight, g.params, &g.dx)?;
+            conv2d::grad_weight_into(rec, &g.x, &g.dy, g.params, &g.dweight)?;
+            if let Some(dbias) = &g.dbias {
+                conv2d::grad_bias_into(rec, &g.dy, dbias)?;
+            }
+        }
+        Ok(())
+    });
+    Ok((Work::Flops(flops), run))
+}
+
+/// `N×C_in×H×W → C_out, k, stride`.
+pub fn shape_label(s: &Conv2dShape) -> String {
+    format!("{}×{}×{}×{} → {}, k{}, s{}", s.n, s.c_in, s.h, s.w, s.c_out, s.kh, s.params.stride)
+}
+
+/// What `mvrefine bench convs` runs.
+#[derive(Clone, Debug)]
+pub struct Options {
+    pub preset: Preset,
+    /// Timed runs per case (after the first run).
+    pub runs: usize,
+    pub passes: Vec<Pass>,
+    /// Only the startup figure: each case's first run and one timed run, no table and
+    /// no whole sets.
+    pub startup_only: bool,
+    /// Seconds that creating the context took, for the startup figure.
+    pub context_seconds: f64,
+}
+
+/// The per-pass tables, the totals, the startup figure and the whole sets, each line
+/// through `print`; `progress(done, total, case)` before each case.
+pub fn report(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usize, &str), print: &mut dyn FnMut(&str)) -> Result<()> {
+    let convs = forward_convs(opts.preset, VIEWS)?;
+    let runs = if opts.startup_only { 1 } else { opts.runs.max(1) };
+    let forward_gflop: f64 = convs.iter().map(|c| 2e-9 * c.shape.macs()).sum();
+    let with_bias = convs.iter().filter(|c| c.bias).count();
+    let groups: Vec<(Pass, Vec<(PresetConv, Vec<String>)>)> = opts.passes.iter().map(|&p| (p, distinct(&convs, p == Pass::Forward))).collect();
+    let backward = opts.passes.iter().any(|&p| p != Pass::Forward);
+    let sets = if opts.startup_only { 0 } else { usize::from(opts.passes.contains(&Pass::Forward)) + usize::from(backward) };
+    let total = groups.iter().map(|(_, cases)| cases.len()).sum::<usize>() + sets;
+    print(&format!(
+        "device: {} ({}); preset {}, {VIEWS} views: {} convs ({with_bias} with bias), {forward_gflop:.2} GFLOP per forward; median of {runs} runs (record, submit, wait)",
+        ctx.info().name,
+        ctx.info().driver_info,
+        opts.preset,
+        convs.len()
+    ));
+    let before = ctx.pipeline_stats();
+    let (mut first, mut median, mut done) = (0.0, 0.0, 0);
+    for (pass, cases) in &groups {
+        if !opts.startup_only {
+            print(&format!("\n{} ({} distinct convs)", pass.name(), cases.len()));
+            print(&format!("{:>5} {:<28} {:>8} {:>10} {:>9}  {:<26} layers", "count", "shape", "GFLOP", "median ms", "GFLOP/s", "kernel"));
+        }
+        let (mut pass_gflop, mut pass_seconds) = (0.0, 0.0);
+        for (conv, layers) in cases {
+            progress(done, total, &format!("{} {}", pass.name(), shape_label(&conv.shape)));
+            done += 1;
+            let (_, mut run) = prepare(ctx, conv, *pass)?;
+            let t = time_runs(ctx, runs, &mut run)?;
+            let (gflop, count) = (2e-9 * conv.shape.macs(), layers.len() as f64);
+            (first, median) = (first + t.first_seconds, median + t.median_seconds);
+            (pass_gflop, pass_seconds) = (pass_gflop + count * gflop, pass_seconds + count * t.median_seconds);
+            if !opts.startup_only {
+                print(&format!(
+                    "{:>5} {:<28} {gflop:>8.3} {:>10.3} {:>9.2}  {:<26} {}",
+                    layers.len(),
+                    shape_label(&conv.shape),
+                    t.median_seconds * 1e3,
+                    gflop / t.median_seconds,
+                    t.kernels.join(" "),
+                    layer_summary(layers)
+                ));
+            }
+        }
+        if !opts.startup_only {
+            print(&format!(
+                "total {}: {pass_gflop:.2} GFLOP in {} convs, Σ count × median = {:.1} ms: {:.2} GFLOP/s",
+                pass.name(),
+                convs.len(),
+                pass_seconds * 1e3,
+                pass_gflop / pass_seconds
+            ));
+        }
+    }
+    let after = ctx.pipeline_stats();
+    print(&format!(
+        "\nstartup: context {:.2} s; pipelines: {} created in {:.2} s (vkCreateComputePipelines; cache {}); first runs {first:.2} s (including the compiles), median runs {median:.2} s, startup overhead {:.2} s",
+        opts.context_seconds,
+        after.created - before.created,
+        after.creation_seconds - before.creation_seconds,
+        match (&after.cache_file, after.loaded_bytes) {
+            (None, _) => "off".to_string(),
+            (Some(_), 0) => "empty at start".to_string(),
+            (Some(_), bytes) => format!("{bytes} bytes loaded"),
+        },
+        first - median
+    ));
+    if opts.startup_only {
+        return Ok(());
+    }
+    let mut whole = |name: &str, prepared: (Work, RecordRun), what: String, print: &mut dyn FnMut(&str)| -> Result<Timing> {
+        progress(done, total, name);
+        done += 1;
+        let (Work::Flops(flops) | Work::Bytes(flops), mut run) = prepared;
+        let t = time_runs(ctx, runs, &mut run)?;
+        print(&format!(
+            "whole {name} set: {what}, {} dispatches in one submission, {:.2} GFLOP, median {:.1} ms (first run {:.1} ms): {:.2} GFLOP/s effective",
+            t.dispatches,
+            flops * 1e-9,
+            t.median_seconds * 1e3,
+            t.first_seconds * 1e3,
+            flops * 1e-9 / t.median_seconds
+        ));
+        Ok(t)
+    };
+    if opts.passes.contains(&Pass::Forward) {
+        whole("forward", prepare_forward_set(ctx, &convs)?, format!("{} convs", convs.len()), print)?;
+    }
+    if backward {
+        let what = format!("{} × (grad input + grad weight) + {with_bias} grad bias (its adds not counted)", convs.len());
+        whole("backward", prepare_backward_set(ctx, &convs)?, what, print)?;
+    }
+    progress(total, total, "done");
+    Ok(())
+}
