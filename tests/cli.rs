@@ -33,3 +33,16 @@ fn an_unknown_device_override_is_an_error_with_exit_code_1() {
     assert_eq!(out.status.code(), Some(1), "{stderr}");
     assert!(stderr.contains("no-such-gpu"), "{stderr}");
 }
+
+#[test]
+fn bench_convs_prints_the_totals_and_the_whole_sets() {
+    let out = Command::new(env!("CARGO_BIN_EXE_mvrefine")).args(["bench", "convs", "--preset", "tiny", "--runs", "1"]).output().expect("run mvrefine bench convs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    for line in ["preset tiny, 4 views: 81 convs", "total forward:", "total grad-input:", "total grad-weight:", "startup: context", "whole forward set: 81 convs", "whole backward set:"] {
+        assert!(stdout.contains(line), "`{line}` missing from:\n{stdout}");
+    }
+    let out = Command::new(env!("CARGO_BIN_EXE_mvrefine")).args(["bench", "convs", "--pass", "sideways"]).output().expect("run");
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("grad-weight"));
+}
