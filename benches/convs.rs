@@ -27,20 +27,24 @@ fn bench_convs(c: &mut Criterion) {
     let mut group = c.benchmark_group("convs");
     // Some cases take seconds a run: the same number of runs in every sample.
     group.sample_size(10).sampling_mode(SamplingMode::Flat).warm_up_time(Duration::from_millis(500)).measurement_time(Duration::from_secs(2));
-    let mut add = |name: String, prepared: mvrefine::Result<(Work, RecordRun)>| {
-        let (work, mut run) = prepared.unwrap_or_else(|e| panic!("{name}: {e}"));
-        let (Work::Flops(flops) | Work::Bytes(flops)) = work;
+    // Each case's tensors are made when criterion first runs it (not for filtered-out cases).
+    let mut add = |name: String, flops: f64, prepare: &dyn Fn() -> mvrefine::Result<(Work, RecordRun)>| {
         group.throughput(Throughput::Elements(flops as u64));
-        group.bench_function(&name, |b| b.iter(|| run_once(&ctx, &mut run).expect("record, submit and wait")));
+        let mut prepared: Option<RecordRun> = None;
+        group.bench_function(&name, |b| {
+            let run = prepared.get_or_insert_with(|| prepare().unwrap_or_else(|e| panic!("{name}: {e}")).1);
+            b.iter(|| run_once(&ctx, run).expect("record, submit and wait"))
+        });
     };
     for pass in Pass::ALL {
         for (conv, _) in distinct(&convs, pass == Pass::Forward) {
             let bias = pass == Pass::Forward && conv.bias;
-            add(format!("{}/{}", pass.name(), case_name(&conv.shape, bias)), prepare(&ctx, &conv, pass));
+            add(format!("{}/{}", pass.name(), case_name(&conv.shape, bias)), 2.0 * conv.shape.macs(), &|| prepare(&ctx, &conv, pass));
         }
     }
-    add("forward-set/paper".into(), prepare_forward_set(&ctx, &convs));
-    add("backward-set/paper".into(), prepare_backward_set(&ctx, &convs));
+    let forward: f64 = convs.iter().map(|c| 2.0 * c.shape.macs()).sum();
+    add("forward-set/paper".into(), forward, &|| prepare_forward_set(&ctx, &convs));
+    add("backward-set/paper".into(), 2.0 * forward, &|| prepare_backward_set(&ctx, &convs));
     group.finish();
 }
 
