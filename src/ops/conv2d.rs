@@ -207,10 +207,13 @@ fn workgroups_for(kernel: KernelId, invocations: usize) -> usize {
 /// How the forward runs: the plain kernel (conv2d.comp, any device) or the subgroup
 /// kernel (conv2d_sg.comp: output channels on subgroup lanes, inputs broadcast by
 /// `subgroupShuffle`) with a tile of `px` pixels × 8·`cpl` output channels.
+/// Or, for kernels up to 3×3 without dilation, the two-row kernel (conv2d_sg_rows.comp:
+/// two output rows a tile, a lane's weights of an input channel held in registers).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ForwardVariant {
     Plain,
     Subgroup { px: usize, cpl: usize },
+    Rows { px: usize, cpl: usize },
 }
 
 impl std::fmt::Display for ForwardVariant {
@@ -218,6 +221,7 @@ impl std::fmt::Display for ForwardVariant {
         match self {
             ForwardVariant::Plain => write!(f, "plain"),
             ForwardVariant::Subgroup { px, cpl } => write!(f, "subgroup px{px} c{}", 8 * cpl),
+            ForwardVariant::Rows { px, cpl } => write!(f, "rows px{px} c{}", 8 * cpl),
         }
     }
 }
@@ -243,6 +247,25 @@ fn subgroup_kernels(px: usize, cpl: usize) -> Option<(KernelId, KernelId)> {
     }
 }
 
+/// The two-row tiles (pixels, channels per lane), each a bias, a no-bias and a
+/// transposed (grad-input) kernel; kernel-test checks each (`conv2d[rows …]` rows).
+pub const ROWS_TILES: [(usize, usize); 4] = [(16, 2), (16, 4), (32, 2), (32, 4)];
+
+fn rows_kernels(px: usize, cpl: usize) -> Option<[KernelId; 3]> {
+    match (px, cpl) {
+        (16, 2) => Some([ids::CONV2D_SG_ROWS_P16C2_BIAS, ids::CONV2D_SG_ROWS_P16C2_NOBIAS, ids::CONV2D_SG_ROWS_T16C2]),
+        (16, 4) => Some([ids::CONV2D_SG_ROWS_P16C4_BIAS, ids::CONV2D_SG_ROWS_P16C4_NOBIAS, ids::CONV2D_SG_ROWS_T16C4]),
+        (32, 2) => Some([ids::CONV2D_SG_ROWS_P32C2_BIAS, ids::CONV2D_SG_ROWS_P32C2_NOBIAS, ids::CONV2D_SG_ROWS_T32C2]),
+        (32, 4) => Some([ids::CONV2D_SG_ROWS_P32C4_BIAS, ids::CONV2D_SG_ROWS_P32C4_NOBIAS, ids::CONV2D_SG_ROWS_T32C4]),
+        _ => None,
+    }
+}
+
+/// Output rows of a two-row tile and the largest kernel the two-row kernel takes
+/// (`OUT_ROWS`, `K_MAX` in kernels/conv2d_sg_rows.comp).
+const ROWS_OUT: usize = 2;
+const ROWS_K_MAX: usize = 3;
+
 /// Whether the device runs the subgroup kernel correctly: shuffles, and a subgroup size
 /// that is a multiple of the cluster (8) and divides the workgroup (64).
 fn subgroup_usable(info: &crate::vk::DeviceInfo) -> bool {
@@ -260,16 +283,45 @@ fn usable_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape, variant: Forwar
             let fits = subgroup_kernels(px, cpl).is_some() && s.kw <= SG_KW_MAX && s.kh <= SG_KW_MAX && window <= SG_LANES * SG_XR_MAX;
             if fits && subgroup_usable(info) { variant } else { ForwardVariant::Plain }
         }
+        ForwardVariant::Rows { px, cpl } => {
+            let p = &s.params;
+            let window = (px - 1) * p.stride + s.kw;
+            let fits = rows_kernels(px, cpl).is_some()
+                && s.kh <= ROWS_K_MAX
+                && s.kw <= ROWS_K_MAX
+                && p.dilation == 1
+                && p.stride <= 2
+                && window <= SG_LANES * SG_XR_MAX;
+            if fits && subgroup_usable(info) { variant } else { ForwardVariant::Plain }
+        }
         ForwardVariant::Plain => ForwardVariant::Plain,
     }
 }
 
-/// The forward variant for a shape on a device: the subgroup kernel where it can run.
+/// The forward variant for a shape on a device: the two-row kernel where it can run
+/// and the group has at least 16 output channels (it halves the loads per multiply-add;
+/// measured on lavapipe, `mvrefine bench conv2d`), with 32 channels a tile where there
+/// are that many and the tile width (16 or 32) that pads the rows least (32 on a tie);
+/// otherwise [`shuffle_variant`].
+pub fn forward_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> ForwardVariant {
+    let c = s.cout_g();
+    if c >= 2 * SG_LANES {
+        let padded = |px: usize| s.wo.div_ceil(px) * px;
+        let px = if padded(16) < padded(32) { 16 } else { 32 };
+        let rows = ForwardVariant::Rows { px, cpl: if c >= 4 * SG_LANES { 4 } else { 2 } };
+        if usable_variant(info, s, rows) == rows {
+            return rows;
+        }
+    }
+    shuffle_variant(info, s)
+}
+
+/// The one-row subgroup kernel's variant for a shape on a device: the subgroup kernel where it can run.
 /// Larger tiles amortise the per-lane (gathered) loads better on lavapipe: rows of 32
 /// pixels where the input window fits (strides 1 and 2 at k ≤ 7), with 32 or 16
 /// channels a tile where the group has that many; 8 pixels × 16 or 32 channels
 /// otherwise (wide dilations). Measured on lavapipe (subgroup size 8), `mvrefine bench conv2d`.
-pub fn forward_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> ForwardVariant {
+pub fn shuffle_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> ForwardVariant {
     let c = s.cout_g();
     let cpl = [4, 2].into_iter().find(|&cpl| c >= cpl * SG_LANES).unwrap_or(1);
     let wide = ForwardVariant::Subgroup { px: 32, cpl };
@@ -312,6 +364,14 @@ pub fn forward_into_variant(
         ForwardVariant::Plain => {
             let kernel = if bias.is_some() { ids::CONV2D_BIAS } else { ids::CONV2D_NOBIAS };
             (kernel, Vec::new(), s.n * s.params.groups * s.cout_g().div_ceil(CH_BLOCK) * s.ho * s.wo.div_ceil(PX_BLOCK))
+        }
+        ForwardVariant::Rows { px, cpl } => {
+            let [with_bias, without, _] = rows_kernels(px, cpl).ok_or_else(|| Error::Invalid(format!("{op}: no two-row tile {px}x{cpl}")))?;
+            let kernel = if bias.is_some() { with_bias } else { without };
+            let whole = if info.subgroup_size as usize == SG_LANES { SG_LANES } else { 0 };
+            let spec = [s.kh, s.kw, s.params.stride, whole].map(|v| v as u32).to_vec();
+            let tiles = s.n * s.params.groups * s.cout_g().div_ceil(SG_LANES * cpl) * s.ho.div_ceil(ROWS_OUT) * s.wo.div_ceil(px);
+            (kernel, spec, tiles * SG_LANES)
         }
         ForwardVariant::Subgroup { px, cpl } => {
             let (with_bias, without) = subgroup_kernels(px, cpl).ok_or_else(|| Error::Invalid(format!("{op}: no subgroup tile {px}x{cpl}")))?;
@@ -374,10 +434,21 @@ pub fn grad_input_into_variant(
     expect_dims(op, "upstream gradient dy", dy, &s.y_dims())?;
     let info = rec.device_info();
     if let Some(t) = transposed(&s) {
-        let variant = match variant {
+        let mut variant = match variant {
             Some(v) => usable_variant(info, &t, v),
             None => forward_variant(info, &t),
         };
+        // The two-row kernel does not read an upsampled input.
+        if matches!(variant, ForwardVariant::Rows { .. }) && s.params.stride != 1 {
+            variant = shuffle_variant(info, &t);
+        }
+        if let ForwardVariant::Rows { px, cpl } = variant {
+            let [_, _, kernel] = rows_kernels(px, cpl).ok_or_else(|| Error::Invalid(format!("{op}: no two-row tile {px}x{cpl}")))?;
+            let whole = if info.subgroup_size as usize == SG_LANES { SG_LANES } else { 0 };
+            let spec = [t.kh, t.kw, 1, whole].map(|v| v as u32);
+            let tiles = t.n * t.params.groups * t.cout_g().div_ceil(SG_LANES * cpl) * t.ho.div_ceil(ROWS_OUT) * t.wo.div_ceil(px);
+            return launch(rec, kernel, &spec, &[dy, weight, dx], &t.push(), workgroups_for(kernel, tiles * SG_LANES));
+        }
         if let ForwardVariant::Subgroup { px, cpl } = variant {
             let kernel = match (px, cpl) {
                 (8, 2) => ids::CONV2D_SG_T8C2,
@@ -1031,6 +1102,16 @@ fn check_forward_tile(cx: &mut CheckCx<'_>, spec: &[usize], tile: usize) -> Resu
     check_forward_variant(cx, spec, Some(ForwardVariant::Subgroup { px, cpl }))
 }
 
+fn check_forward_rows(cx: &mut CheckCx<'_>, spec: &[usize], tile: usize) -> Result<Comparison> {
+    let (px, cpl) = ROWS_TILES[tile];
+    check_forward_variant(cx, spec, Some(ForwardVariant::Rows { px, cpl }))
+}
+
+fn check_grad_input_rows(cx: &mut CheckCx<'_>, spec: &[usize], tile: usize) -> Result<Comparison> {
+    let (px, cpl) = ROWS_TILES[tile];
+    check_grad_input_variant(cx, spec, Some(ForwardVariant::Rows { px, cpl }))
+}
+
 fn check_grad_input(cx: &mut CheckCx<'_>, spec: &[usize]) -> Result<Comparison> {
     check_grad_input_variant(cx, spec, None)
 }
@@ -1106,7 +1187,15 @@ pub(crate) static CHECKS: &[Check] = &[
     Check { name: "conv2d[subgroup px32 c8]", shapes: SHAPES, run: |cx, spec| check_forward_tile(cx, spec, 2) },
     Check { name: "conv2d[subgroup px32 c16]", shapes: SHAPES, run: |cx, spec| check_forward_tile(cx, spec, 3) },
     Check { name: "conv2d[subgroup px32 c32]", shapes: SHAPES, run: |cx, spec| check_forward_tile(cx, spec, 4) },
+    Check { name: "conv2d[rows px16 c16]", shapes: SHAPES, run: |cx, spec| check_forward_rows(cx, spec, 0) },
+    Check { name: "conv2d[rows px16 c32]", shapes: SHAPES, run: |cx, spec| check_forward_rows(cx, spec, 1) },
+    Check { name: "conv2d[rows px32 c16]", shapes: SHAPES, run: |cx, spec| check_forward_rows(cx, spec, 2) },
+    Check { name: "conv2d[rows px32 c32]", shapes: SHAPES, run: |cx, spec| check_forward_rows(cx, spec, 3) },
     Check { name: "conv2d_grad_input", shapes: SHAPES, run: check_grad_input },
+    Check { name: "conv2d_grad_input[rows px16 c16]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, 0) },
+    Check { name: "conv2d_grad_input[rows px16 c32]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, 1) },
+    Check { name: "conv2d_grad_input[rows px32 c16]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, 2) },
+    Check { name: "conv2d_grad_input[rows px32 c32]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, 3) },
     Check { name: "conv2d_grad_input[plain]", shapes: SHAPES, run: |cx, spec| check_grad_input_variant(cx, spec, Some(ForwardVariant::Plain)) },
     Check { name: "conv2d_grad_input[subgroup px8 c16]", shapes: SHAPES, run: |cx, spec| check_grad_input_tile(cx, spec, 0) },
     Check { name: "conv2d_grad_input[subgroup px8 c32]", shapes: SHAPES, run: |cx, spec| check_grad_input_tile(cx, spec, 1) },

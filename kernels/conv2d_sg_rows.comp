@@ -1,0 +1,156 @@
+#version 450
+// conv2d forward for kernels up to 3×3 without dilation, as conv2d_sg.comp (output
+// channels on subgroup lanes, input windows broadcast with subgroupShuffle) but a
+// cluster computes OUT_ROWS output rows × PX pixels × LANES·CPL channels, and holds a
+// lane's weights of one input channel (CPL·kh·kw) in registers: each weight loaded is
+// used for OUT_ROWS·PX pixels and each input row window for every output row it meets.
+// On lavapipe the loads (gathers) cost about 30 multiply-adds each; this halves them
+// (3×3 32→32 at 48×144: 31 → 55 GFLOP/s). Subgroup rules as in conv2d_sg.comp.
+//! variant p16c2_bias: HAS_BIAS PX=16 CPL=2
+//! variant p16c2_nobias: PX=16 CPL=2
+//! variant p16c4_bias: HAS_BIAS PX=16 CPL=4
+//! variant p16c4_nobias: PX=16 CPL=4
+//! variant p32c2_bias: HAS_BIAS PX=32 CPL=2
+//! variant p32c2_nobias: PX=32 CPL=2
+//! variant p32c4_bias: HAS_BIAS PX=32 CPL=4
+//! variant p32c4_nobias: PX=32 CPL=4
+//! variant t16c2: TRANSPOSED PX=16 CPL=2
+//! variant t16c4: TRANSPOSED PX=16 CPL=4
+//! variant t32c2: TRANSPOSED PX=32 CPL=2
+//! variant t32c4: TRANSPOSED PX=32 CPL=4
+// TRANSPOSED: the stride-1 grad-input of a conv as this forward (as in conv2d_sg.comp):
+// x is dy, y is dx, the push constants describe the transposed conv, and the weight is
+// the forward's, read as w'[c, o, ky, kx] = w[o, c, kh − 1 − ky, kw − 1 − kx].
+#extension GL_KHR_shader_subgroup_basic : require
+#extension GL_KHR_shader_subgroup_shuffle : require
+#include "conv2d.glsl"
+#define LANES 8
+#define OUT_ROWS 2
+#define XR_MAX 9
+#define K_MAX 3
+layout(constant_id = 0) const uint KH = 3;
+layout(constant_id = 1) const uint KW = 3;
+layout(constant_id = 2) const uint STRIDE = 1;
+layout(constant_id = 3) const uint SUBGROUP_IS_CLUSTER = 0;
+layout(local_size_x = CONV_WG) in;
+
+layout(set = 0, binding = 0) uniform samplerBuffer X;
+layout(set = 0, binding = 1) uniform samplerBuffer Wt;
+layout(set = 0, binding = 2) writeonly buffer Y { float y[]; };
+#ifdef HAS_BIAS
+layout(set = 0, binding = 3) readonly buffer B { float bias[]; };
+#endif
+
+#if CPL == 2
+#define FOR_J(M, A, B, C) M(0, A, B, C) M(1, A, B, C)
+#else
+#define FOR_J(M, A, B, C) M(0, A, B, C) M(1, A, B, C) M(2, A, B, C) M(3, A, B, C)
+#endif
+#define REP8(M, A, B, Q0) M(A, B, Q0) M(A, B, Q0 + 1) M(A, B, Q0 + 2) M(A, B, Q0 + 3) M(A, B, Q0 + 4) M(A, B, Q0 + 5) M(A, B, Q0 + 6) M(A, B, Q0 + 7)
+#if PX == 16
+#define REP_PX(M, A, B) REP8(M, A, B, 0) REP8(M, A, B, 8)
+#else
+#define REP_PX(M, A, B) REP8(M, A, B, 0) REP8(M, A, B, 8) REP8(M, A, B, 16) REP8(M, A, B, 24)
+#endif
+#define REP_K(M, A) M(A, 0) M(A, 1) M(A, 2)
+#define REP_K2(M, A) M(A, 0) M(A, 1) M(A, 2)
+// Input row RI (of (OUT_ROWS − 1)·stride + kh) feeds output row JR through kernel row
+// RI − JR·stride.
+#define IN_ROWS_MAX 5
+
+// acc##J[JR * PX + Q]: channel J, output row JR, pixel Q; wk##J[KY * K_MAX + KX].
+#ifdef TRANSPOSED
+#define LOADW1(J, KY, KX, U) wk##J[(KY) * K_MAX + (KX)] = texelFetch(Wt, int(wbase##J + taps - 1 - (KY) * kw - (KX))).x;
+#else
+#define LOADW1(J, KY, KX, U) wk##J[(KY) * K_MAX + (KX)] = texelFetch(Wt, int(wbase##J + (KY) * kw + (KX))).x;
+#endif
+#define LOADW_KX(KY, KX) if (KY < kh && KX < kw) { FOR_J(LOADW1, KY, KX, 0) }
+#define LOADW_KY(U, KY) REP_K2(LOADW_KX, KY)
+#define FMA1(J, T, Q, U) acc##J[T + (Q)] += wk##J[wi] * xv;
+#define STEP(T, KXX, Q) { uint e = (Q) * stride + (KXX); float xv = subgroupShuffle(xr[e / LANES], first + e % LANES); FOR_J(FMA1, T, Q, 0) }
+// Output row JR, kernel row KY = RI − JR·stride, tap KX.
+#define TAP(RI, JR, KX) { \
+        int ky = int(RI) - int(JR) * int(stride); \
+        if (ky >= 0 && ky < int(kh) && KX < kw) { uint wi = uint(ky) * K_MAX + KX; REP_PX(STEP, JR * PX, KX) } }
+#define OUT_ROW(RI, JR) TAP(RI, JR, 0) TAP(RI, JR, 1) TAP(RI, JR, 2)
+#define SLICE(S) if (S < slices) { \
+        int ix = ix0 + int(S * LANES + lane); \
+        float v = texelFetch(X, int(xrow + min(uint(max(ix, 0)), p.w - 1))).x; \
+        xr[S] = mix(0.0, v, row_in && ix >= 0 && ix < int(p.w)); }
+#define IN_ROW(RI) if (RI < in_rows) { \
+        int iy = iy0 + int(RI); \
+        bool row_in = iy >= 0 && iy < int(p.h); \
+        uint xrow = (xplane + min(uint(max(iy, 0)), p.h - 1)) * p.w; \
+        float xr[XR_MAX]; \
+        SLICE(0) SLICE(1) SLICE(2) SLICE(3) SLICE(4) SLICE(5) SLICE(6) SLICE(7) SLICE(8) \
+        OUT_ROW(RI, 0) OUT_ROW(RI, 1) }
+
+#define ZERO1(J, T, Q, U) acc##J[T + (Q)] = 0.0;
+#define ZERO_Q(T, U, Q) FOR_J(ZERO1, T, Q, 0)
+#define PUT1(J, T, Q, JR) if (in##J && ox0 + (Q) < p.wo && oy + JR < p.ho) y[yrow##J + (JR) * p.wo + ox0 + (Q)] = acc##J[T + (Q)] + add##J;
+#define PUT_Q0(T, U, Q) FOR_J(PUT1, T, Q, 0)
+#define PUT_Q1(T, U, Q) FOR_J(PUT1, T, Q, 1)
+
+void main() {
+    uint kh = KH, kw = KW, stride = STRIDE, whole = SUBGROUP_IS_CLUSTER;
+    uint px = PX, cpl = CPL;
+    uint window = (px - 1) * stride + kw;
+    uint slices = div_up(window, LANES);
+    uint in_rows = (OUT_ROWS - 1) * stride + kh;
+
+    uint lane = gl_SubgroupInvocationID % LANES;
+    uint first = whole == LANES ? 0 : gl_SubgroupInvocationID - lane;
+    uint cluster = gl_SubgroupID * (gl_SubgroupSize / LANES) + gl_SubgroupInvocationID / LANES;
+    uint t = workgroup_index() * (CONV_WG / LANES) + cluster;
+    uint wblocks = div_up(p.wo, px);
+    uint hblocks = div_up(p.ho, OUT_ROWS);
+    uint cblocks = div_up(p.cout_g, LANES * cpl);
+    bool live = t < p.n * p.groups * cblocks * hblocks * wblocks;
+    if (!live) t = 0;
+    uint owb = t % wblocks; t /= wblocks;
+    uint oy = t % hblocks * OUT_ROWS; t /= hblocks;
+    uint cb = t % cblocks; t /= cblocks;
+    uint g = t % p.groups;
+    uint b = t / p.groups;
+    uint ox0 = owb * px;
+    int iy0 = int(oy * stride) - int(p.padding);
+    int ix0 = int(ox0 * stride) - int(p.padding);
+    uint taps = kh * kw;
+
+    // A lane's weights of input channel ci start at wbase##J (advanced by wci per ci).
+#ifdef TRANSPOSED
+#define WBASE(OC) (g * p.cin_g * p.cout_g + OC) * taps
+    uint wci = p.cout_g * taps;
+#else
+#define WBASE(OC) (g * p.cout_g + OC) * p.cin_g * taps
+    uint wci = taps;
+#endif
+#define CHANNEL(J, U, V, W) \
+    uint oc##J = cb * LANES * cpl + J * LANES + lane; \
+    bool in##J = live && oc##J < p.cout_g; \
+    uint wbase##J = WBASE(min(oc##J, p.cout_g - 1)); \
+    float acc##J[OUT_ROWS * PX]; \
+    float wk##J[K_MAX * K_MAX];
+    FOR_J(CHANNEL, 0, 0, 0)
+    REP_PX(ZERO_Q, 0, 0)
+    REP_PX(ZERO_Q, PX, 0)
+
+    for (uint ci = 0; ci < p.cin_g; ++ci) {
+        uint xplane = (b * p.c_in + g * p.cin_g + ci) * p.h;
+        REP_K(LOADW_KY, 0)
+#define NEXT_CI(J, U, V, W) wbase##J += wci;
+        FOR_J(NEXT_CI, 0, 0, 0)
+        IN_ROW(0) IN_ROW(1) IN_ROW(2) IN_ROW(3) IN_ROW(4)
+    }
+
+#ifdef HAS_BIAS
+#define ADD(J, U, V, W) float add##J = bias[g * p.cout_g + min(oc##J, p.cout_g - 1)];
+#else
+#define ADD(J, U, V, W) float add##J = 0.0;
+#endif
+    FOR_J(ADD, 0, 0, 0)
+#define YROW(J, U, V, W) uint yrow##J = ((b * p.c_out + g * p.cout_g + oc##J) * p.ho + oy) * p.wo;
+    FOR_J(YROW, 0, 0, 0)
+    REP_PX(PUT_Q0, 0, 0)
+    REP_PX(PUT_Q1, PX, 0)
+}
