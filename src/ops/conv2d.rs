@@ -511,14 +511,17 @@ fn grad_weight_kernel(px: usize, cpl: usize) -> Option<KernelId> {
     }
 }
 
-/// Most rows (ci, ky) a grad-weight block takes and most accumulators a lane holds
-/// (`ROWS_MAX` in conv2d_grad_weight_sg.comp; beyond ~40 the spills cost more than the
-/// reuse gains on lavapipe).
+/// Most rows (ci, ky) a grad-weight block takes (`ROWS_MAX` in
+/// conv2d_grad_weight_sg.comp) and most accumulators a lane holds: larger blocks load
+/// less per multiply-add, and the spills cost less than the loads they save on lavapipe
+/// (`mvrefine bench conv2d_grad_weight`: at 40, 21–36 GFLOP/s on the 3×3 cases; at 96, 30–49).
 const GW_ROWS_MAX: usize = 8;
-const GW_ACCUMULATORS: usize = 40;
+const GW_ACCUMULATORS: usize = 96;
 /// Clusters (of 8 lanes) a grad-weight launch aims for, splitting the output rows into
-/// chunks where the blocks alone are fewer: both lavapipe threads stay busy to the end.
-const GW_CLUSTERS: usize = 256;
+/// chunks where the blocks alone are fewer: both lavapipe threads stay busy to the end,
+/// while chunks stay long enough to amortise storing their partial sums (256 made the
+/// stride-2 case 33 → 23 GFLOP/s at 96 accumulators).
+const GW_CLUSTERS: usize = 128;
 
 /// Most tiles one cluster loops over: llvmpipe silently ends every loop of an invocation
 /// after 65535 iterations in all (`LP_MAX_TGSI_LOOP_ITERATIONS`), so large images are
