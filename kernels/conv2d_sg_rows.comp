@@ -32,6 +32,13 @@ layout(constant_id = 0) const uint KH = 3;
 layout(constant_id = 1) const uint KW = 3;
 layout(constant_id = 2) const uint STRIDE = 1;
 layout(constant_id = 3) const uint SUBGROUP_IS_CLUSTER = 0;
+// The input read as upsampled by UPSAMPLE (the grad-input of a strided conv: virtual
+// position v holds x[v / UPSAMPLE] where UPSAMPLE divides v, zero elsewhere). With
+// UPSAMPLE 2, PARITY is the padding's parity: tiles start at even rows and columns, so
+// which input rows and window elements are zeros is known at compile time, and they
+// are left out.
+layout(constant_id = 4) const uint UPSAMPLE = 1;
+layout(constant_id = 5) const uint PARITY = 0;
 layout(local_size_x = CONV_WG) in;
 
 layout(set = 0, binding = 0) uniform samplerBuffer X;
@@ -67,7 +74,8 @@ layout(set = 0, binding = 3) readonly buffer B { float bias[]; };
 #define LOADW_KX(KY, KX) if (KY < kh && KX < kw) { FOR_J(LOADW1, KY, KX, 0) }
 #define LOADW_KY(U, KY) REP_K2(LOADW_KX, KY)
 #define FMA1(J, T, Q, U) acc##J[T + (Q)] += wk##J[wi] * xv;
-#define STEP(T, KXX, Q) { uint e = (Q) * stride + (KXX); float xv = subgroupShuffle(xr[e / LANES], first + e % LANES); FOR_J(FMA1, T, Q, 0) }
+#define STEP(T, KXX, Q) { uint e = (Q) * stride + (KXX); \
+        if (up != 2 || e % 2 == parity) { float xv = subgroupShuffle(xr[e / LANES], first + e % LANES); FOR_J(FMA1, T, Q, 0) } }
 // Output row JR, kernel row KY = RI − JR·stride, tap KX.
 #define TAP(RI, JR, KX) { \
         int ky = int(RI) - int(JR) * int(stride); \
@@ -75,12 +83,14 @@ layout(set = 0, binding = 3) readonly buffer B { float bias[]; };
 #define OUT_ROW(RI, JR) TAP(RI, JR, 0) TAP(RI, JR, 1) TAP(RI, JR, 2)
 #define SLICE(S) if (S < slices) { \
         int ix = ix0 + int(S * LANES + lane); \
-        float v = texelFetch(X, int(xrow + min(uint(max(ix, 0)), p.w - 1))).x; \
-        xr[S] = mix(0.0, v, row_in && ix >= 0 && ix < int(p.w)); }
-#define IN_ROW(RI) if (RI < in_rows) { \
+        uint vx = uint(max(ix, 0)); \
+        float v = texelFetch(X, int(xrow + min(vx / up, p.w - 1))).x; \
+        xr[S] = mix(0.0, v, row_in && ix >= 0 && vx % up == 0 && vx / up < p.w); }
+#define IN_ROW(RI) if (RI < in_rows && (up != 2 || (RI + parity) % 2 == 0)) { \
         int iy = iy0 + int(RI); \
-        bool row_in = iy >= 0 && iy < int(p.h); \
-        uint xrow = (xplane + min(uint(max(iy, 0)), p.h - 1)) * p.w; \
+        uint vy = uint(max(iy, 0)); \
+        bool row_in = iy >= 0 && vy % up == 0 && vy / up < p.h; \
+        uint xrow = (xplane + min(vy / up, p.h - 1)) * p.w; \
         float xr[XR_MAX]; \
         SLICE(0) SLICE(1) SLICE(2) SLICE(3) SLICE(4) SLICE(5) SLICE(6) SLICE(7) SLICE(8) \
         OUT_ROW(RI, 0) OUT_ROW(RI, 1) }
@@ -92,7 +102,7 @@ layout(set = 0, binding = 3) readonly buffer B { float bias[]; };
 #define PUT_Q1(T, U, Q) FOR_J(PUT1, T, Q, 1)
 
 void main() {
-    uint kh = KH, kw = KW, stride = STRIDE, whole = SUBGROUP_IS_CLUSTER;
+    uint kh = KH, kw = KW, stride = STRIDE, whole = SUBGROUP_IS_CLUSTER, up = UPSAMPLE, parity = PARITY;
     uint px = PX, cpl = CPL;
     uint window = (px - 1) * stride + kw;
     uint slices = div_up(window, LANES);

@@ -369,7 +369,7 @@ pub fn forward_into_variant(
             let [with_bias, without, _] = rows_kernels(px, cpl).ok_or_else(|| Error::Invalid(format!("{op}: no two-row tile {px}x{cpl}")))?;
             let kernel = if bias.is_some() { with_bias } else { without };
             let whole = if info.subgroup_size as usize == SG_LANES { SG_LANES } else { 0 };
-            let spec = [s.kh, s.kw, s.params.stride, whole].map(|v| v as u32).to_vec();
+            let spec = [s.kh, s.kw, s.params.stride, whole, 1, 0].map(|v| v as u32).to_vec();
             let tiles = s.n * s.params.groups * s.cout_g().div_ceil(SG_LANES * cpl) * s.ho.div_ceil(ROWS_OUT) * s.wo.div_ceil(px);
             (kernel, spec, tiles * SG_LANES)
         }
@@ -438,14 +438,15 @@ pub fn grad_input_into_variant(
             Some(v) => usable_variant(info, &t, v),
             None => forward_variant(info, &t),
         };
-        // The two-row kernel does not read an upsampled input.
-        if matches!(variant, ForwardVariant::Rows { .. }) && s.params.stride != 1 {
+        // The two-row kernel reads inputs upsampled by 1 or 2 (its tiles start at even
+        // rows, so it cannot skip the zeros of other factors).
+        if matches!(variant, ForwardVariant::Rows { .. }) && s.params.stride > 2 {
             variant = shuffle_variant(info, &t);
         }
         if let ForwardVariant::Rows { px, cpl } = variant {
             let [_, _, kernel] = rows_kernels(px, cpl).ok_or_else(|| Error::Invalid(format!("{op}: no two-row tile {px}x{cpl}")))?;
             let whole = if info.subgroup_size as usize == SG_LANES { SG_LANES } else { 0 };
-            let spec = [t.kh, t.kw, 1, whole].map(|v| v as u32);
+            let spec = [t.kh, t.kw, 1, whole, s.params.stride, t.params.padding % 2].map(|v| v as u32);
             let tiles = t.n * t.params.groups * t.cout_g().div_ceil(SG_LANES * cpl) * t.ho.div_ceil(ROWS_OUT) * t.wo.div_ceil(px);
             return launch(rec, kernel, &spec, &[dy, weight, dx], &t.push(), workgroups_for(kernel, tiles * SG_LANES));
         }
