@@ -254,3 +254,45 @@ fn a_random_mesh_agrees_with_the_f64_reference_on_999_in_1000_pixels() {
     assert!(agree * 1000 >= hw * 999, "ids agree on {agree} of {hw} pixels");
     assert_eq!(unexplained, 0);
 }
+
+/// A near quad (the plane z = 4 + 0.5·x, two triangles) filling large views: each
+/// triangle's bounding box is most of the image, far more pixels than llvmpipe lets
+/// one invocation's loops run (65535 iterations in all), so the rasteriser splits it
+/// into blocks. Every pixel must be written, with the closed-form inverse depth and
+/// the right id; both visibility paths, and a size whose blocks do not divide it. Both
+/// triangles cross the near plane, so each is clipped to a quad drawn as two pieces:
+/// the pixels along their shared diagonal must not be lost either.
+#[test]
+fn a_near_quad_filling_a_large_view_is_rendered_in_full() {
+    let ctx = common::context();
+    let (positions, colors, triangles) = plane();
+    let mesh = GpuMesh::upload(&ctx, &positions, &colors, &triangles).unwrap();
+    let id = |t: usize| mvrefine::render::ids::triangle_id(positions[triangles[t][0] as usize], positions[triangles[t][1] as usize], positions[triangles[t][2] as usize]);
+    for (w, h, visibility) in [(2048u32, 2048u32, Visibility::best(ctx.info())), (2500, 1201, Visibility::TwoPass32)] {
+        let cam = camera(w, h);
+        let (features, ids) = render(&ctx, &mesh, &cam, visibility);
+        let k = cam.intrinsics;
+        let (w, h) = (w as usize, h as usize);
+        let (mut missing, mut wrong_depth, mut wrong_id, mut first_missing) = (0usize, 0usize, 0usize, None);
+        for i in 0..h {
+            for j in 0..w {
+                let p = i * w + j;
+                if ids[p] == 0 {
+                    missing += 1;
+                    first_missing.get_or_insert((i, j));
+                    continue;
+                }
+                let xr = (j as f64 - k.cx) / k.fx;
+                let want = (1.0 - 0.5 * xr) / 4.0;
+                wrong_depth += usize::from((f64::from(features[p]) - want).abs() > 1e-5 * want);
+                let yr = (i as f64 - k.cy) / k.fy;
+                let (x, y) = (xr / want, yr / want);
+                if (x - y).abs() > 1e-3 {
+                    wrong_id += usize::from(ids[p] != if x > y { id(0) } else { id(1) });
+                }
+            }
+        }
+        assert_eq!((missing, wrong_depth, wrong_id), (0, 0, 0), "{w}x{h} {visibility:?}: (missing, wrong depth, wrong id) of {} pixels; first missing {first_missing:?}", w * h);
+    }
+    common::assert_no_validation_messages(&ctx);
+}

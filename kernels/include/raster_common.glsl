@@ -12,6 +12,9 @@ layout(push_constant) uniform Push {
     uint count;   // triangles in this chunk
     uint base;    // global index of the chunk's first triangle
     uint view;    // output view (resolve only)
+    // Visibility only: a triangle's bounding box is rasterised in blocks of
+    // block_rows x block_cols pixels, block block_base + gl_WorkGroupID.z here.
+    uint block_rows, block_cols, block_base;
 } p;
 
 vec3 to_camera(vec3 w) {

@@ -1,9 +1,11 @@
 #version 450
-// Visibility pass: one invocation per triangle. The triangle is moved to the camera
-// frame, clipped against the near plane (so triangles crossing it are kept), projected,
-// and every pixel centre inside it (both faces, edges inclusive) gets the key
+// Visibility pass: one invocation per triangle and block. The triangle is moved to the
+// camera frame, clipped against the near plane (so triangles crossing it are kept),
+// projected, and every pixel centre inside it (both faces, edges inclusive) within
+// block block_base + gl_WorkGroupID.z of its bounding box gets the key
 // (depth, global triangle index) through an atomic minimum: the nearest surface wins,
-// and at equal depth the smallest index, so the result is deterministic.
+// and at equal depth the smallest index, so the result is deterministic. The blocks
+// bound each invocation's loop iterations (llvmpipe's limit, see common.glsl).
 //   atomic64: one 64-bit atomicMin of (depth bits << 32 | index)
 //   depth32 then index32: the fallback for devices without 64-bit atomics — the
 //   nearest depth first, then the smallest index among the triangles at that depth.
@@ -52,17 +54,33 @@ float edge(vec2 a, vec2 b, vec2 q) {
     return (b.x - a.x) * (q.y - a.y) - (b.y - a.y) * (q.x - a.x);
 }
 
-void raster_projected(vec2 a, vec2 b, vec2 c) {
+// `split`: the edge a-b is the diagonal the clipped quad was split along, shared with
+// the first piece as its edge b-a. A pixel on it passes if either piece's f32 edge
+// function says so, so that no pixel along the diagonal is lost to both pieces'
+// different rounding (coverage elsewhere is as before).
+void raster_projected(vec2 a, vec2 b, vec2 c, bool split) {
     float area = edge(a, b, c);
     if (area == 0.0) return;
     float s = sign(area);  // both faces are visible
     vec2 lo = min(a, min(b, c)), hi = max(a, max(b, c));
     int j0 = max(int(ceil(lo.x)), 0), j1 = min(int(floor(hi.x)), int(p.width) - 1);
     int i0 = max(int(ceil(lo.y)), 0), i1 = min(int(floor(hi.y)), int(p.height) - 1);
+    if (i0 > i1 || j0 > j1) return;
+    // This invocation's block of the (clipped) bounding box: block k of
+    // block_rows x block_cols pixels, row-major from the box's corner.
+    uint block_x = uint(j1 - j0) / p.block_cols + 1u;
+    uint k = p.block_base + gl_WorkGroupID.z;
+    int bi = i0 + int((k / block_x) * p.block_rows), bj = j0 + int((k % block_x) * p.block_cols);
+    if (bi > i1) return;
+    i0 = bi;
+    i1 = min(i1, bi + int(p.block_rows) - 1);
+    j0 = bj;
+    j1 = min(j1, bj + int(p.block_cols) - 1);
     for (int i = i0; i <= i1; ++i) {
         for (int j = j0; j <= j1; ++j) {
             vec2 q = vec2(j, i);
-            if (s * edge(a, b, q) >= 0.0 && s * edge(b, c, q) >= 0.0 && s * edge(c, a, q) >= 0.0) cover(uint(i), uint(j));
+            bool ab = s * edge(a, b, q) >= 0.0 || (split && s * edge(b, a, q) <= 0.0);
+            if (ab && s * edge(b, c, q) >= 0.0 && s * edge(c, a, q) >= 0.0) cover(uint(i), uint(j));
         }
     }
 }
@@ -91,6 +109,6 @@ void main() {
     }
     if (count < 3) return;
     vec2 q0 = project(poly[0]);
-    raster_projected(q0, project(poly[1]), project(poly[2]));
-    if (count == 4) raster_projected(q0, project(poly[2]), project(poly[3]));
+    raster_projected(q0, project(poly[1]), project(poly[2]), false);
+    if (count == 4) raster_projected(q0, project(poly[2]), project(poly[3]), true);
 }

@@ -75,7 +75,27 @@ struct Push {
     count: u32,
     base: u32,
     view: u32,
-    _pad: u32,
+    block_rows: u32,
+    block_cols: u32,
+    block_base: u32,
+    _pad: [u32; 2],
+}
+
+/// Most loop iterations the visibility kernel may spend on one of a triangle's (at
+/// most two, after clipping) projected pieces. llvmpipe silently ends every loop of an
+/// invocation after 65535 iterations in all (`LP_MAX_TGSI_LOOP_ITERATIONS`, see
+/// kernels/include/common.glsl); a block of r × c pixels costs r·(c + 2) + 1.
+const BLOCK_ITERATIONS: usize = 30_000;
+/// Widest block: wider images are split into columns of blocks too.
+const BLOCK_COLS_MAX: usize = 1024;
+
+/// The blocks the visibility pass splits a triangle's bounding box into, for an image
+/// of `h` × `w`: (rows, columns) of a block and how many blocks cover the image. At the
+/// model's 96 × 288 one block covers the image, so each triangle is one invocation.
+fn raster_blocks(h: usize, w: usize) -> (usize, usize, usize) {
+    let cols = w.clamp(1, BLOCK_COLS_MAX);
+    let rows = (BLOCK_ITERATIONS / (cols + 2)).clamp(1, h.max(1));
+    (rows, cols, h.div_ceil(rows) * w.div_ceil(cols))
 }
 
 struct Chunk {
@@ -205,27 +225,40 @@ pub fn render_with(
         count: 0,
         base: 0,
         view: view as u32,
-        _pad: 0,
+        block_rows: 0,
+        block_cols: 0,
+        block_base: 0,
+        _pad: [0; 2],
     };
+    let (block_rows, block_cols, blocks) = raster_blocks(h, w);
+    let max_z = rec.device_info().max_workgroup_count[2] as usize;
     // Clear the view (0 = background) and the visibility buffer (all ones = empty).
     fill_range_bits(rec, features, view * FEATURES * hw, FEATURES * hw, 0)?;
     fill_range_bits(rec, ids_out, view * hw, hw, 0)?;
     let groups = |rec: &Recorder<'_>, n: u32| crate::ops::grid(rec, u64::from(n).div_ceil(64));
-    let mut dispatch = |rec: &mut Recorder<'_>, kernel: KernelId, chunk: &Chunk, bindings: &[&Tensor], n: u32| -> Result<()> {
+    // The resolve passes (one block: every invocation is one pixel) and the visibility
+    // passes (`blocks` blocks of each triangle, at most max_z a dispatch).
+    let mut dispatch = |rec: &mut Recorder<'_>, kernel: KernelId, chunk: &Chunk, bindings: &[&Tensor], n: u32, blocks: usize| -> Result<()> {
         push.count = chunk.count;
         push.base = chunk.base;
-        let g = groups(rec, n)?;
-        rec.dispatch(kernel, bindings, bytemuck::bytes_of(&push), g)
+        push.block_rows = block_rows as u32;
+        push.block_cols = block_cols as u32;
+        let [x, y, _] = groups(rec, n)?;
+        for base in (0..blocks).step_by(max_z) {
+            push.block_base = base as u32;
+            rec.dispatch(kernel, bindings, bytemuck::bytes_of(&push), [x, y, (blocks - base).min(max_z) as u32])?;
+        }
+        Ok(())
     };
     match visibility {
         Visibility::Atomic64 => {
             let vis = rec.tensor(&[2 * hw], DType::U32)?;
             fill_range_bits(rec, &vis, 0, 2 * hw, u32::MAX)?;
             for c in &mesh.chunks {
-                dispatch(rec, ids::RASTER_ATOMIC64, c, &[&c.triangles, &vis], c.count)?;
+                dispatch(rec, ids::RASTER_ATOMIC64, c, &[&c.triangles, &vis], c.count, blocks)?;
             }
             for c in &mesh.chunks {
-                dispatch(rec, ids::RESOLVE_ATOMIC64, c, &[&c.triangles, &c.colors, &c.ids, &vis, features, ids_out], hw as u32)?;
+                dispatch(rec, ids::RESOLVE_ATOMIC64, c, &[&c.triangles, &c.colors, &c.ids, &vis, features, ids_out], hw as u32, 1)?;
             }
         }
         Visibility::TwoPass32 => {
@@ -234,13 +267,13 @@ pub fn render_with(
             fill_range_bits(rec, &depth, 0, hw, u32::MAX)?;
             fill_range_bits(rec, &index, 0, hw, u32::MAX)?;
             for c in &mesh.chunks {
-                dispatch(rec, ids::RASTER_DEPTH32, c, &[&c.triangles, &depth], c.count)?;
+                dispatch(rec, ids::RASTER_DEPTH32, c, &[&c.triangles, &depth], c.count, blocks)?;
             }
             for c in &mesh.chunks {
-                dispatch(rec, ids::RASTER_INDEX32, c, &[&c.triangles, &depth, &index], c.count)?;
+                dispatch(rec, ids::RASTER_INDEX32, c, &[&c.triangles, &depth, &index], c.count, blocks)?;
             }
             for c in &mesh.chunks {
-                dispatch(rec, ids::RESOLVE_INDEX32, c, &[&c.triangles, &c.colors, &c.ids, &index, features, ids_out], hw as u32)?;
+                dispatch(rec, ids::RESOLVE_INDEX32, c, &[&c.triangles, &c.colors, &c.ids, &index, features, ids_out], hw as u32, 1)?;
             }
         }
     }
@@ -395,3 +428,20 @@ pub(crate) static CHECKS: &[Check] = &[
     Check { name: "raster_atomic64+resolve", shapes: SCENES, run: |cx, d| check(cx, d, Visibility::Atomic64) },
     Check { name: "raster_two_pass32+resolve", shapes: SCENES, run: |cx, d| check(cx, d, Visibility::TwoPass32) },
 ];
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn raster_blocks_bound_the_loop_iterations_and_cover_the_image() {
+        for &(h, w) in &[(1, 1), (96, 288), (1, 100_000), (100_000, 1), (2048, 2048), (1201, 2500), (7, 13), (65535, 65535)] {
+            let (rows, cols, blocks) = raster_blocks(h, w);
+            // Two pieces a triangle, each at most a block: rows + 1 outer and cols + 1
+            // inner iterations a row, plus the main function's short loops.
+            assert!(2 * (rows * (cols + 2) + 1) + 8 <= 60_100, "{h}x{w}: {rows}x{cols}");
+            assert!(rows * h.div_ceil(rows) >= h && cols * w.div_ceil(cols) >= w && blocks == h.div_ceil(rows) * w.div_ceil(cols));
+        }
+        assert_eq!(raster_blocks(96, 288).2, 1, "the model's views are one block");
+    }
+}
