@@ -9,7 +9,10 @@
 // 16×16 invocations computes a (16·TM)×64 tile of C, each invocation a TM×4 register
 // block, over K in tiles of 16 staged in shared memory. The products of one K-tile are
 // summed into a partial sum first, then added to the total (see Tolerance::MATMUL).
-// The `_m32` variants (TM = 2) serve products of at most 32 rows.
+// The `_m32` variants (TM = 2) serve products of at most 32 rows. One dispatch covers
+// the K-tiles in [k_begin, k_end); with `resume` it starts from the partial sums that
+// the previous range stored in C, so that a long K split into ranges on the host (the
+// loop limit in common.glsl) adds the same values in the same order as one range.
 //! variant plain: TM=4
 //! variant bias: TM=4 BIAS
 //! variant plain_m32: TM=2
@@ -25,9 +28,9 @@ layout(set = 0, binding = 0) readonly buffer A { float a[]; };
 layout(set = 0, binding = 1) readonly buffer B { float b[]; };
 #if defined(BIAS)
 layout(set = 0, binding = 2) readonly buffer Bias { float bias[]; };
-layout(set = 0, binding = 3) writeonly buffer C { float c[]; };
+layout(set = 0, binding = 3) buffer C { float c[]; };
 #else
-layout(set = 0, binding = 2) writeonly buffer C { float c[]; };
+layout(set = 0, binding = 2) buffer C { float c[]; };
 #endif
 layout(push_constant) uniform Push {
     uint m;
@@ -39,6 +42,9 @@ layout(push_constant) uniform Push {
     uint b_batch;
     uint b_row;
     uint b_col;
+    uint k_begin;  // a multiple of KTILE
+    uint k_end;
+    uint resume;
 } p;
 
 shared float a_tile[KTILE][TILE_M];  // a_tile[kk][row]
@@ -55,10 +61,15 @@ void main() {
     uint b_base = z * p.b_batch;
 
     float acc[TM][4];
-    [[unroll]] for (uint r = 0; r < TM; ++r)
-        [[unroll]] for (uint s = 0; s < 4; ++s) acc[r][s] = 0.0;
+    [[unroll]] for (uint r = 0; r < TM; ++r) {
+        uint row = row0 + ty + THREADS * r;
+        [[unroll]] for (uint s = 0; s < 4; ++s) {
+            uint col = col0 + tx + THREADS * s;
+            acc[r][s] = (p.resume != 0 && row < p.m && col < p.n) ? c[(z * p.m + row) * p.n + col] : 0.0;
+        }
+    }
 
-    for (uint k0 = 0; k0 < p.k; k0 += KTILE) {
+    for (uint k0 = p.k_begin; k0 < p.k_end; k0 += KTILE) {
         // Stage A's TILE_M×16 and B's 16×64 tiles (zeros outside the matrices).
         for (uint e = lid; e < KTILE * TILE_M; e += THREADS * THREADS) {
             uint kk = e % KTILE;

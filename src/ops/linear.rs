@@ -64,8 +64,19 @@ struct Push {
     b_batch: u32,
     b_row: u32,
     b_col: u32,
+    k_begin: u32,
+    k_end: u32,
+    resume: u32,
 }
 
+/// Most of K one `matmul` dispatch covers: llvmpipe ends every loop of an invocation
+/// after 65535 iterations in all (kernels/include/common.glsl), and a K-tile of 16 costs
+/// 11 of them (the tile loop and the two staging loops), so a longer K is split into
+/// ranges (4096 tiles, ~45k iterations), each resuming from the partial sums in C.
+const K_RANGE: usize = 65536;
+/// Most rows one `linear_backward_bias` dispatch adds (18 loop iterations a block of
+/// 16, so ~37k), for the same reason.
+const BIAS_ROW_RANGE: usize = 32768;
 /// `c[z] = A[z]·B[z] (+ bias per column)`, `c` row-major `[batches, m, n]`, operands
 /// read through their strides (checked to stay inside their tensors).
 #[allow(clippy::too_many_arguments)]
@@ -95,7 +106,7 @@ pub fn matmul_strided(
     if c.numel() != d.batches * d.m * d.n {
         return Err(mismatch(op, "number of elements of C", d.batches * d.m * d.n, c.numel()));
     }
-    let push = Push {
+    let mut push = Push {
         m: d.m as u32,
         n: d.n as u32,
         k: d.k as u32,
@@ -105,24 +116,34 @@ pub fn matmul_strided(
         b_batch: sb.batch as u32,
         b_row: sb.row as u32,
         b_col: sb.col as u32,
+        k_begin: 0,
+        k_end: 0,
+        resume: 0,
     };
     let small = d.m <= SMALL_TILE_ROWS;
     let rows = if small { SMALL_TILE_ROWS } else { TILE };
     let groups = [d.n.div_ceil(TILE) as u32, d.m.div_ceil(rows) as u32, d.batches as u32];
-    match bias {
-        Some(bias) => {
-            bias.expect_dtype(op, DType::F32)?;
-            if bias.numel() != d.n {
-                return Err(mismatch(op, "number of elements of bias", d.n, bias.numel()));
-            }
-            let kernel = if small { ids::MATMUL_BIAS_M32 } else { ids::MATMUL_BIAS };
-            rec.dispatch(kernel, &[a, b, bias, c], bytemuck::bytes_of(&push), groups)
-        }
-        None => {
-            let kernel = if small { ids::MATMUL_PLAIN_M32 } else { ids::MATMUL_PLAIN };
-            rec.dispatch(kernel, &[a, b, c], bytemuck::bytes_of(&push), groups)
+    if let Some(bias) = bias {
+        bias.expect_dtype(op, DType::F32)?;
+        if bias.numel() != d.n {
+            return Err(mismatch(op, "number of elements of bias", d.n, bias.numel()));
         }
     }
+    let plain = if small { ids::MATMUL_PLAIN_M32 } else { ids::MATMUL_PLAIN };
+    for k_begin in (0..d.k).step_by(K_RANGE) {
+        push.k_begin = k_begin as u32;
+        push.k_end = (k_begin + K_RANGE).min(d.k) as u32;
+        push.resume = u32::from(k_begin > 0);
+        // The bias is added once, by the last range.
+        match bias {
+            Some(bias) if k_begin + K_RANGE >= d.k => {
+                let kernel = if small { ids::MATMUL_BIAS_M32 } else { ids::MATMUL_BIAS };
+                rec.dispatch(kernel, &[a, b, bias, c], bytemuck::bytes_of(&push), groups)?;
+            }
+            _ => rec.dispatch(plain, &[a, b, c], bytemuck::bytes_of(&push), groups)?,
+        }
+    }
+    Ok(())
 }
 
 /// `(B, in, out)` of a linear layer, checking `x` `[B, in]`, `weight` `[out, in]`.
@@ -177,8 +198,10 @@ pub fn backward_into(rec: &mut Recorder<'_>, x: &Tensor, weight: &Tensor, dy: &T
     matmul_strided(rec, dw, dy, Strides::transposed(outputs, batch), x, Strides::row_major(batch, inputs), None, &grads.dweight)?;
     if let Some(db) = &grads.dbias {
         expect_dims(op, "dbias", db, &[outputs])?;
-        let push = [batch as u32, outputs as u32];
-        super::elementwise(rec, ids::LINEAR_BACKWARD_BIAS, &[dy, db], bytemuck::bytes_of(&push), outputs as u32)?;
+        for begin in (0..batch).step_by(BIAS_ROW_RANGE) {
+            let push = [batch as u32, outputs as u32, begin as u32, (begin + BIAS_ROW_RANGE).min(batch) as u32, u32::from(begin > 0)];
+            super::elementwise(rec, ids::LINEAR_BACKWARD_BIAS, &[dy, db], bytemuck::bytes_of(&push), outputs as u32)?;
+        }
     }
     Ok(())
 }
