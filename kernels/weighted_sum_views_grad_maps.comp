@@ -7,7 +7,7 @@ layout(local_size_x = WG_SIZE) in;
 layout(set = 0, binding = 0) readonly buffer A { float a[]; };
 layout(set = 0, binding = 1) readonly buffer Dout { float dout[]; };
 layout(set = 0, binding = 2) writeonly buffer Dg { float dg[]; };
-layout(push_constant) uniform Push { uint views; uint total; uint chw; uint hw; uint nhw; } p;
+layout(push_constant) uniform Push { uint views; uint total; uint chw; uint hw; uint nhw; uint begin; uint end; uint resume; } p;
 
 void main() {
     uint e = linear_index();

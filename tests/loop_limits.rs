@@ -84,3 +84,96 @@ fn linear_backward_with_a_batch_past_the_loop_limit() {
     assert_close("linear backward [dx; dweight; dbias]", &got, &want, &scale);
     common::assert_no_validation_messages(&ctx);
 }
+
+/// 70 000 views (the sum's loop) and 70 000 channels (the weights' gradient's loop),
+/// each past the limit in one invocation.
+#[test]
+fn weighted_sum_of_views_past_the_loop_limit() {
+    use mvrefine::ops::softmax_views::{self, WeightedSumDims};
+    let ctx = common::context();
+    let views = 70_000;
+    let (a, g) = (values(views, 9), values(views, 10));
+    let at = ctx.tensor_from_f32(&[views, 1, 1, 1], &a).unwrap();
+    let gt = ctx.tensor_from_f32(&[views, 1, 1, 1], &g).unwrap();
+    let mut rec = ctx.recorder().unwrap();
+    let out = softmax_views::weighted_sum(&mut rec, &at, &gt, views).unwrap();
+    rec.submit().unwrap();
+    let (want, scale) = softmax_views::weighted_sum_reference(&f64s(&a), &f64s(&g), WeightedSumDims { views, n: 1, c: 1, hw: 1 });
+    assert_close("weighted sum out", &out.download_f32().unwrap(), &want, &scale);
+
+    let channels = 70_000;
+    let (a, g, dout) = (values(2, 11), values(2 * channels, 12), values(channels, 13));
+    let at = ctx.tensor_from_f32(&[2, 1, 1, 1], &a).unwrap();
+    let gt = ctx.tensor_from_f32(&[2, channels, 1, 1], &g).unwrap();
+    let dt = ctx.tensor_from_f32(&[1, channels, 1, 1], &dout).unwrap();
+    let mut rec = ctx.recorder().unwrap();
+    let grads = softmax_views::weighted_sum_backward(&mut rec, &at, &gt, &dt, 2).unwrap();
+    rec.submit().unwrap();
+    let (da, da_scale, dg) = softmax_views::weighted_sum_reference_backward(&f64s(&a), &f64s(&g), &f64s(&dout), WeightedSumDims { views: 2, n: 1, c: channels, hw: 1 });
+    assert_close("weighted sum da", &grads.da.download_f32().unwrap(), &da, &da_scale);
+    let got_dg = grads.dg.download_f32().unwrap();
+    assert!(got_dg.iter().zip(&dg).all(|(&x, &y)| (f64::from(x) - y).abs() <= 1e-6 * y.abs()), "dg = a·dout");
+    common::assert_no_validation_messages(&ctx);
+}
+
+/// Loops that must see a whole reduction in one invocation refuse shapes past the
+/// limit with an error naming the op and the field, and accept those within it.
+#[test]
+fn shapes_whose_loops_cannot_be_split_are_refused() {
+    use mvrefine::ops::{group_norm, softmax_views, LOOP_ITERATIONS_MAX};
+    let ctx = common::context();
+    let expect_refused = |what: &str, result: mvrefine::Result<()>, field: &str| {
+        let err = result.err().unwrap_or_else(|| panic!("{what}: accepted")).to_string();
+        assert!(err.contains(what) && err.contains(field) && err.contains("65535"), "{what}: {err}");
+    };
+    // Softmax over views: three loops over V forward, two backward.
+    let views = LOOP_ITERATIONS_MAX / 3 - 1;
+    let x = ctx.tensor_from_f32(&[views, 1, 1, 1], &values(views, 14)).unwrap();
+    let mask = ctx.tensor_from_u32(&[views, 1, 1, 1], &vec![1; views]).unwrap();
+    let mut rec = ctx.recorder().unwrap();
+    let y = softmax_views::forward(&mut rec, &x, &mask, views).unwrap();
+    rec.submit().unwrap();
+    let y = y.download_f32().unwrap();
+    let sum: f64 = y.iter().map(|&v| f64::from(v)).sum();
+    assert!((sum - 1.0).abs() < 1e-3, "{views} views (within the limit) sum to {sum}");
+    let views = views + 1;
+    let x = ctx.tensor_from_f32(&[views, 1, 1, 1], &values(views, 15)).unwrap();
+    let mask = ctx.tensor_from_u32(&[views, 1, 1, 1], &vec![1; views]).unwrap();
+    let back_views = LOOP_ITERATIONS_MAX / 2;
+    let y = ctx.tensor_from_f32(&[back_views, 1, 1, 1], &values(back_views, 16)).unwrap();
+    // Group norm backward: the finish pass loops over the views and a group's channels.
+    let n = LOOP_ITERATIONS_MAX;
+    let xg = ctx.tensor_from_f32(&[n, 1, 1, 1], &values(n, 17)).unwrap();
+    let (gamma, beta) = (ctx.tensor_from_f32(&[1], &[1.0]).unwrap(), ctx.tensor_from_f32(&[1], &[0.0]).unwrap());
+    let params = group_norm::GroupNormParams::new(1);
+    let mut rec = ctx.recorder().unwrap();
+    expect_refused("softmax_views", softmax_views::forward(&mut rec, &x, &mask, views).map(|_| ()), &format!("views = {views}"));
+    expect_refused("softmax_views_backward", softmax_views::backward(&mut rec, &y, &y, back_views).map(|_| ()), &format!("views = {back_views}"));
+    let (_, stats) = group_norm::forward(&mut rec, &xg, &gamma, &beta, params).unwrap();
+    expect_refused("group_norm_backward", group_norm::backward(&mut rec, &xg, &stats, &gamma, &xg, params).map(|_| ()), &format!("views = {n}"));
+}
+
+/// The warps loop over channels (and the depth gradient over a target's pairs too).
+#[test]
+fn warps_with_more_channels_than_the_loop_limit_allows_are_refused() {
+    use mvrefine::geometry::warp::{self, PairGeometry, Pairs, Scatter};
+    let ctx = common::context();
+    let identity = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
+    let geometry = |_, _, _| PairGeometry { target: [1.0, 1.0, 0.0, 0.0], source: [1.0, 1.0, 0.0, 0.0], t_nt: identity };
+    let pairs = Pairs::all_ordered(&ctx, 1, 2, geometry).unwrap();
+    let c = 60_000;
+    let src = ctx.tensor(&[2, c, 1, 1], mvrefine::DType::F32).unwrap();
+    let idepth = ctx.tensor_from_f32(&[2, 1, 1, 1], &[0.5, 0.5]).unwrap();
+    let dwarped = ctx.tensor(&[2, c, 1, 1], mvrefine::DType::F32).unwrap();
+    let mut rec = ctx.recorder().unwrap();
+    let err = warp::warp(&mut rec, &pairs, &src, &idepth, 0).err().expect("refused").to_string();
+    assert!(err.contains("warp") && err.contains("channels = 60000"), "{err}");
+    let err = warp::backward_src(&mut rec, &pairs, &[2, c, 1, 1], &idepth, &dwarped, 0, Scatter::FloatAtomics).err().expect("refused").to_string();
+    assert!(err.contains("warp_backward_src") && err.contains("channels"), "{err}");
+    let err = warp::backward_depth(&mut rec, &pairs, &src, &idepth, Some(&dwarped), None, 0).err().expect("refused").to_string();
+    assert!(err.contains("warp_backward_depth") && err.contains("pairs per target = 1"), "{err}");
+    // Within the limit they run.
+    let c = 1000;
+    let src = ctx.tensor(&[2, c, 1, 1], mvrefine::DType::F32).unwrap();
+    assert!(warp::warp(&mut rec, &pairs, &src, &idepth, 0).is_ok());
+}

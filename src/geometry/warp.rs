@@ -178,6 +178,8 @@ fn grid(pixels: usize, planes: usize) -> [u32; 3] {
 pub fn warp(rec: &mut Recorder<'_>, pairs: &Pairs, src: &Tensor, idepth: &Tensor, scale: u32) -> Result<Warped> {
     let (n, c, h, w) = dims_of("warp", src, idepth)?;
     pairs.check_views("warp", n)?;
+    // One invocation samples every channel (the taps are unrolled).
+    crate::ops::loop_budget("warp", &format!("channels = {c}"), c + 1)?;
     let p = pairs.len();
     let out = Warped {
         warped: rec.tensor(&[p, c, h, w], DType::F32)?,
@@ -216,6 +218,13 @@ pub fn backward_src(rec: &mut Recorder<'_>, pairs: &Pairs, src_dims: &[usize], i
         return Err(mismatch("warp_backward_src", "dwarped shape", format!("[{}, {c}, {h}, {w}]", pairs.len()), dwarped.shape()));
     }
     pairs.check_views("warp_backward_src", src_dims[0])?;
+    // Four taps of every channel an invocation; each compare-and-swap add is a loop of
+    // at least one trip more (plus its retries, which depend on contention).
+    let per_add = match scatter {
+        Scatter::FloatAtomics => 0,
+        Scatter::CompareAndSwap => 1,
+    };
+    crate::ops::loop_budget("warp_backward_src", &format!("channels = {c}"), 4 * (c + 1) + 4 * c * per_add)?;
     crate::ops::fill::fill(rec, &dsrc, 0.0)?;
     let kernel = match scatter {
         Scatter::FloatAtomics => ids::WARP_BACKWARD_SRC_ATOMIC_FLOAT,
@@ -251,6 +260,10 @@ pub fn backward_depth(
     let per_target = pairs.per_target(n).ok_or_else(|| {
         Error::Invalid(format!("warp_backward_depth: the pairs must be target-major with the same number for each of the {n} views"))
     })?;
+    // One invocation gathers over its target's pairs and, through the position, over the
+    // four taps of every channel.
+    let position_loops = if dwarped.is_some() { 4 * (c + 1) } else { 0 };
+    crate::ops::loop_budget("warp_backward_depth", &format!("pairs per target = {per_target} with channels = {c}"), per_target * (1 + position_loops) + 1)?;
     let p = pairs.len();
     for (name, t, channels) in [("dwarped", dwarped, c), ("dreproj", dreproj, 1)] {
         if let Some(t) = t {

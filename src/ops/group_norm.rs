@@ -161,6 +161,10 @@ pub fn backward_into(
     expect_dims(op, "stats", stats, &stats_dims(x, params))?;
     let push_bytes = bytemuck::bytes_of(&push);
     let (n, c) = (push.views as usize, push.channels as usize);
+    // The finish pass sums over the views (dgamma, dbeta) and over a group's channels
+    // (A, B); an invocation vector can hold both kinds, so both loops count.
+    let group_channels = push.group_channels as usize;
+    super::loop_budget(op, &format!("views = {n} and channels per group = {group_channels}"), n + group_channels + 2)?;
     let sums = rec.tensor(&[n, c, 2], DType::F32)?;
     let ab = rec.tensor(&[n, params.groups, 2], DType::F32)?;
     if push.hw <= SERIAL_REDUCE_MAX_HW {

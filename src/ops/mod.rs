@@ -71,6 +71,25 @@ pub(crate) fn sum_chunks(rec: &mut Recorder<'_>, partial: &Tensor, out: &Tensor,
     elementwise(rec, crate::kernels::ids::SUM_CHUNKS, &[partial, out], bytemuck::bytes_of(&push), total)
 }
 
+/// Most loop iterations a launcher lets one invocation run, all its loops together:
+/// llvmpipe (lavapipe) silently ends every loop of an invocation after 65535 iterations
+/// in all (`LP_MAX_TGSI_LOOP_ITERATIONS`, kernels/include/common.glsl). A loop of n trips
+/// costs n + 1; loops of a constant trip count are unrolled and cost nothing. Launchers
+/// split longer loops into ranges or blocks, or refuse the shape (`loop_budget`).
+pub const LOOP_ITERATIONS_MAX: usize = 60_000;
+
+/// Refuses a shape whose loops would run `iterations` in one invocation of `op`'s
+/// kernel, more than [`LOOP_ITERATIONS_MAX`]; `what` names the field and its value.
+pub(crate) fn loop_budget(op: &str, what: &str, iterations: usize) -> Result<()> {
+    if iterations > LOOP_ITERATIONS_MAX {
+        return Err(crate::error::Error::Invalid(format!(
+            "{op}: {what} needs {iterations} loop iterations in one invocation; at most {LOOP_ITERATIONS_MAX} are supported \
+             (llvmpipe silently ends an invocation's loops after 65535 in all)"
+        )));
+    }
+    Ok(())
+}
+
 /// Records an element-wise kernel over `n` elements.
 pub(crate) fn elementwise(rec: &mut Recorder<'_>, kernel: KernelId, bindings: &[&Tensor], push: &[u8], n: u32) -> Result<()> {
     let groups = grid(rec, u64::from(n).div_ceil(u64::from(ELEMENTWISE_WORKGROUP)))?;

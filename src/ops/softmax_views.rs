@@ -36,6 +36,33 @@ struct WeightedSumPush {
     chw: u32,
     hw: u32,
     nhw: u32,
+    /// The range of views (the sum) or channels (the weights' gradient) a dispatch adds.
+    begin: u32,
+    end: u32,
+    resume: u32,
+}
+
+/// Most views (channels) one weighted-sum (weights' gradient) dispatch adds: longer
+/// sums are split into ranges, each resuming from the previous one's partial sum, so
+/// an invocation stays within llvmpipe's loop limit ([`super::LOOP_ITERATIONS_MAX`]).
+const SUM_RANGE: usize = 32768;
+
+/// Records `kernel` once per range of `SUM_RANGE` of `0..len`, in order.
+fn in_ranges(rec: &mut Recorder<'_>, kernel: crate::kernels::KernelId, bindings: &[&Tensor], mut push: WeightedSumPush, len: usize, n: u32) -> Result<()> {
+    for begin in (0..len).step_by(SUM_RANGE) {
+        push.begin = begin as u32;
+        push.end = (begin + SUM_RANGE).min(len) as u32;
+        push.resume = u32::from(begin > 0);
+        super::elementwise(rec, kernel, bindings, bytemuck::bytes_of(&push), n)?;
+    }
+    Ok(())
+}
+
+/// Softmax loop iterations one invocation runs over `views` (three loops forward,
+/// two backward), refused past llvmpipe's limit: the softmax needs all of a position's
+/// views in one invocation.
+fn softmax_loops(op: &str, views: usize, loops: usize) -> Result<()> {
+    super::loop_budget(op, &format!("views = {views}"), loops * (views + 1))
 }
 
 /// The number of maps per view, N, of a `[V·N, C, H, W]` tensor.
@@ -61,6 +88,7 @@ pub fn forward_into(rec: &mut Recorder<'_>, x: &Tensor, mask: &Tensor, views: us
     }
     x.expect_same(&format!("{op} (y)"), y)?;
     maps_per_view(op, "x", x, views)?;
+    softmax_loops(op, views, 3)?;
     let m = (x.numel() / views) as u32;
     let push = SoftmaxPush { views: views as u32, m };
     super::elementwise(rec, ids::SOFTMAX_VIEWS, &[x, mask, y], bytemuck::bytes_of(&push), m)
@@ -79,6 +107,7 @@ pub fn backward_into(rec: &mut Recorder<'_>, y: &Tensor, dy: &Tensor, views: usi
     y.expect_same(&format!("{op} (dy)"), dy)?;
     y.expect_same(&format!("{op} (dx)"), dx)?;
     maps_per_view(op, "y", y, views)?;
+    softmax_loops(op, views, 2)?;
     let m = (y.numel() / views) as u32;
     let push = SoftmaxPush { views: views as u32, m };
     super::elementwise(rec, ids::SOFTMAX_VIEWS_BACKWARD, &[y, dy, dx], bytemuck::bytes_of(&push), m)
@@ -106,6 +135,9 @@ fn weighted_sum_sizes(op: &str, a: &Tensor, g: &Tensor, views: usize) -> Result<
         chw: (c * h * w) as u32,
         hw: (h * w) as u32,
         nhw: (n * h * w) as u32,
+        begin: 0,
+        end: 0,
+        resume: 0,
     };
     Ok((push, [n, c, h, w]))
 }
@@ -117,7 +149,7 @@ pub fn weighted_sum_into(rec: &mut Recorder<'_>, a: &Tensor, g: &Tensor, views: 
     if out.dims() != dims || out.dtype() != DType::F32 {
         return Err(mismatch(op, "out", format!("f32 {dims:?}"), format!("{} {}", out.dtype(), out.shape())));
     }
-    super::elementwise(rec, ids::WEIGHTED_SUM_VIEWS, &[a, g, out], bytemuck::bytes_of(&push), push.total)
+    in_ranges(rec, ids::WEIGHTED_SUM_VIEWS, &[a, g, out], push, views, push.total)
 }
 
 pub fn weighted_sum(rec: &mut Recorder<'_>, a: &Tensor, g: &Tensor, views: usize) -> Result<Tensor> {
@@ -143,9 +175,8 @@ pub fn weighted_sum_backward_into(rec: &mut Recorder<'_>, a: &Tensor, g: &Tensor
     }
     a.expect_same(&format!("{op} (da)"), &grads.da)?;
     g.expect_same(&format!("{op} (dg)"), &grads.dg)?;
-    let bytes = bytemuck::bytes_of(&push);
-    super::elementwise(rec, ids::WEIGHTED_SUM_VIEWS_GRAD_WEIGHTS, &[g, dout, &grads.da], bytes, super::count(a))?;
-    super::elementwise(rec, ids::WEIGHTED_SUM_VIEWS_GRAD_MAPS, &[a, dout, &grads.dg], bytes, super::count(g))
+    in_ranges(rec, ids::WEIGHTED_SUM_VIEWS_GRAD_WEIGHTS, &[g, dout, &grads.da], push, dims[1], super::count(a))?;
+    super::elementwise(rec, ids::WEIGHTED_SUM_VIEWS_GRAD_MAPS, &[a, dout, &grads.dg], bytemuck::bytes_of(&push), super::count(g))
 }
 
 pub fn weighted_sum_backward(rec: &mut Recorder<'_>, a: &Tensor, g: &Tensor, dout: &Tensor, views: usize) -> Result<WeightedSumGrads> {
