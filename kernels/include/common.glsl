@@ -5,6 +5,13 @@
 // devices (and 65535 * 256 elements is less than a 128 MiB buffer holds).
 #define WG_SIZE 256
 
+// Loop limit: llvmpipe (lavapipe) silently ends every loop of an invocation once the
+// invocation has run 65535 loop iterations in all, over all its loops
+// (LP_MAX_TGSI_LOOP_ITERATIONS; a loop of n trips costs n + 1, loops of a constant trip
+// count are unrolled and cost nothing). Results are just truncated, so hosts must bound
+// each invocation's loops (ops::LOOP_ITERATIONS_MAX): split long loops into ranges,
+// blocks or more invocations, or refuse the shape.
+
 uint linear_index() {
     return (gl_WorkGroupID.y * gl_NumWorkGroups.x + gl_WorkGroupID.x) * WG_SIZE + gl_LocalInvocationID.x;
 }
