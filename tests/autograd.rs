@@ -8,16 +8,7 @@ use mvrefine::ops::{binary, elu, reduce, scale};
 use mvrefine::train::{checkpoint, Optimizer, Parameters, Schedule};
 use mvrefine::{Context, Recorder, Result};
 
-fn uniform(n: usize, seed: u64) -> Vec<f32> {
-    // A small LCG is enough for test inputs in [-1, 1].
-    let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-    (0..n)
-        .map(|_| {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-        })
-        .collect()
-}
+use common::uniform;
 
 /// loss = Σ elu(0.5·(elu(x)·w + x))  — x is used twice (a residual connection).
 fn composite(tape: &mut Tape, rec: &mut Recorder<'_>, x: &Var, w: &Var) -> Result<Var> {
