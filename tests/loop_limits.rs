@@ -158,9 +158,9 @@ fn warps_with_more_channels_than_the_loop_limit_allows_are_refused() {
     let mut rec = ctx.recorder().unwrap();
     let err = warp::warp(&mut rec, &pairs, &src, &idepth, 0).err().expect("refused").to_string();
     assert!(err.contains("warp") && err.contains("channels = 60000"), "{err}");
-    let err = warp::backward_src(&mut rec, &pairs, &[2, c, 1, 1], &idepth, &dwarped, 0, Scatter::FloatAtomics).err().expect("refused").to_string();
+    let err = warp::backward_src(&mut rec, &pairs, &[2, c, 1, 1], &idepth, &dwarped, 0, Scatter::FloatAtomics).expect_err("refused").to_string();
     assert!(err.contains("warp_backward_src") && err.contains("channels"), "{err}");
-    let err = warp::backward_depth(&mut rec, &pairs, &src, &idepth, Some(&dwarped), None, 0).err().expect("refused").to_string();
+    let err = warp::backward_depth(&mut rec, &pairs, &src, &idepth, Some(&dwarped), None, 0).expect_err("refused").to_string();
     assert!(err.contains("warp_backward_depth") && err.contains("pairs per target = 1"), "{err}");
     // Within the limit they run.
     let c = 1000;
