@@ -110,7 +110,7 @@ fn weighted_sum_of_views_past_the_loop_limit() {
 /// limit with an error naming the op and the field, and accept those within it.
 #[test]
 fn shapes_whose_loops_cannot_be_split_are_refused() {
-    use mvrefine::ops::{group_norm, softmax_views, LOOP_ITERATIONS_MAX};
+    use mvrefine::ops::{group_norm, reduce, softmax_views, LOOP_ITERATIONS_MAX};
     let ctx = common::context();
     let expect_refused = |what: &str, result: mvrefine::Result<()>, field: &str| {
         let err = result.err().unwrap_or_else(|| panic!("{what}: accepted")).to_string();
@@ -139,6 +139,7 @@ fn shapes_whose_loops_cannot_be_split_are_refused() {
     let mut rec = ctx.recorder().unwrap();
     expect_refused("softmax_views", softmax_views::forward(&mut rec, &x, &mask, views).map(|_| ()), &format!("views = {views}"));
     expect_refused("softmax_views_backward", softmax_views::backward(&mut rec, &y, &y, back_views).map(|_| ()), &format!("views = {back_views}"));
+    expect_refused("sum", reduce::sum_with_items(&mut rec, &gamma, 70_000).map(|_| ()), "items = 70000");
     let (_, stats) = group_norm::forward(&mut rec, &xg, &gamma, &beta, params).unwrap();
     expect_refused("group_norm_backward", group_norm::backward(&mut rec, &xg, &stats, &gamma, &xg, params).map(|_| ()), &format!("views = {n}"));
 }
