@@ -28,9 +28,9 @@ layout(set = 0, binding = 3) writeonly buffer Sums { vec2 sums[]; };
 #elif defined(FINISH)
 layout(set = 0, binding = 0) readonly buffer Sums { vec2 sums[]; };
 layout(set = 0, binding = 1) readonly buffer Gamma { float gamma[]; };
-layout(set = 0, binding = 2) writeonly buffer Dgamma { float dgamma[]; };
-layout(set = 0, binding = 3) writeonly buffer Dbeta { float dbeta[]; };
-layout(set = 0, binding = 4) writeonly buffer Ab { vec2 ab[]; };
+layout(set = 0, binding = 2) buffer Dgamma { float dgamma[]; };
+layout(set = 0, binding = 3) buffer Dbeta { float dbeta[]; };
+layout(set = 0, binding = 4) buffer Ab { vec2 ab[]; };
 #elif defined(APPLY)
 layout(set = 0, binding = 0) readonly buffer X { float x[]; };
 layout(set = 0, binding = 1) readonly buffer Dy { float dy[]; };
@@ -72,17 +72,17 @@ void main() {
 #elif defined(FINISH)
     uint t = linear_index();
     if (t < p.channels) {
-        vec2 acc = vec2(0.0);
-        for (uint n = 0; n < p.views; ++n) acc += sums[n * p.channels + t];
+        vec2 acc = p.resume != 0 ? vec2(dbeta[t], dgamma[t]) : vec2(0.0);
+        for (uint n = p.range_begin; n < min(p.range_end, p.views); ++n) acc += sums[n * p.channels + t];
         dbeta[t] = acc.x;
         dgamma[t] = acc.y;
     } else if (t < p.channels + p.views * p.groups) {
         uint group = t - p.channels;
         uint c0 = (group % p.groups) * p.group_channels;
         uint row = (group / p.groups) * p.channels;
-        vec2 acc = vec2(0.0);
-        for (uint k = 0; k < p.group_channels; ++k) acc += gamma[c0 + k] * sums[row + c0 + k];
-        ab[group] = acc / float(p.group_channels * p.hw);
+        vec2 acc = p.resume != 0 ? ab[group] : vec2(0.0);
+        for (uint k = p.range_begin; k < min(p.range_end, p.group_channels); ++k) acc += gamma[c0 + k] * sums[row + c0 + k];
+        ab[group] = p.last != 0 ? acc / float(p.group_channels * p.hw) : acc;
     }
 #else
     uint i = linear_index();

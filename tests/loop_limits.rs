@@ -110,7 +110,7 @@ fn weighted_sum_of_views_past_the_loop_limit() {
 /// limit with an error naming the op and the field, and accept those within it.
 #[test]
 fn shapes_whose_loops_cannot_be_split_are_refused() {
-    use mvrefine::ops::{group_norm, reduce, softmax_views, LOOP_ITERATIONS_MAX};
+    use mvrefine::ops::{reduce, softmax_views, LOOP_ITERATIONS_MAX};
     let ctx = common::context();
     let expect_refused = |what: &str, result: mvrefine::Result<()>, field: &str| {
         let err = result.err().unwrap_or_else(|| panic!("{what}: accepted")).to_string();
@@ -131,17 +131,11 @@ fn shapes_whose_loops_cannot_be_split_are_refused() {
     let mask = ctx.tensor_from_u32(&[views, 1, 1, 1], &vec![1; views]).unwrap();
     let back_views = LOOP_ITERATIONS_MAX / 2;
     let y = ctx.tensor_from_f32(&[back_views, 1, 1, 1], &values(back_views, 16)).unwrap();
-    // Group norm backward: the finish pass loops over the views and a group's channels.
-    let n = LOOP_ITERATIONS_MAX;
-    let xg = ctx.tensor_from_f32(&[n, 1, 1, 1], &values(n, 17)).unwrap();
-    let (gamma, beta) = (ctx.tensor_from_f32(&[1], &[1.0]).unwrap(), ctx.tensor_from_f32(&[1], &[0.0]).unwrap());
-    let params = group_norm::GroupNormParams::new(1);
+    let gamma = ctx.tensor_from_f32(&[1], &[1.0]).unwrap();
     let mut rec = ctx.recorder().unwrap();
     expect_refused("softmax_views", softmax_views::forward(&mut rec, &x, &mask, views).map(|_| ()), &format!("views = {views}"));
     expect_refused("softmax_views_backward", softmax_views::backward(&mut rec, &y, &y, back_views).map(|_| ()), &format!("views = {back_views}"));
     expect_refused("sum", reduce::sum_with_items(&mut rec, &gamma, 70_000).map(|_| ()), "items = 70000");
-    let (_, stats) = group_norm::forward(&mut rec, &xg, &gamma, &beta, params).unwrap();
-    expect_refused("group_norm_backward", group_norm::backward(&mut rec, &xg, &stats, &gamma, &xg, params).map(|_| ()), &format!("views = {n}"));
 }
 
 /// The warps loop over channels (and the depth gradient over a target's pairs too).
@@ -167,4 +161,33 @@ fn warps_with_more_channels_than_the_loop_limit_allows_are_refused() {
     let c = 1000;
     let src = ctx.tensor(&[2, c, 1, 1], mvrefine::DType::F32).unwrap();
     assert!(warp::warp(&mut rec, &pairs, &src, &idepth, 0).is_ok());
+}
+
+/// Group norm backward with 70 000 views (the finish pass's sums of dgamma and dbeta
+/// over the views) and with 70 000 channels in one group (its sums A, B over them).
+#[test]
+fn group_norm_backward_past_the_loop_limit() {
+    use mvrefine::ops::group_norm::{self, GroupNormParams, Layout};
+    let ctx = common::context();
+    for (dims, seed) in [([70_000usize, 1, 1, 2], 20u64), ([1, 70_000, 1, 1], 30)] {
+        let len = dims.iter().product();
+        let c = dims[1];
+        let (x, gamma, beta, dy) = (values(len, seed), values(c, seed + 1), values(c, seed + 2), values(len, seed + 3));
+        let params = GroupNormParams::new(1);
+        let xt = ctx.tensor_from_f32(&dims, &x).unwrap();
+        let gt = ctx.tensor_from_f32(&[c], &gamma).unwrap();
+        let bt = ctx.tensor_from_f32(&[c], &beta).unwrap();
+        let dyt = ctx.tensor_from_f32(&dims, &dy).unwrap();
+        let mut rec = ctx.recorder().unwrap();
+        let (_, stats) = group_norm::forward(&mut rec, &xt, &gt, &bt, params).unwrap();
+        let grads = group_norm::backward(&mut rec, &xt, &stats, &gt, &dyt, params).unwrap();
+        rec.submit().unwrap();
+        let got = [grads.dx.download_f32().unwrap(), grads.dgamma.download_f32().unwrap(), grads.dbeta.download_f32().unwrap()].concat();
+        let (l, eps) = (Layout::new(&dims, 1), f64::from(params.eps));
+        let (dx, dgamma, dbeta) = group_norm::reference_backward(&f64s(&x), l, &f64s(&gamma), &f64s(&dy), eps);
+        let scale = group_norm::backward_scale(&f64s(&x), l, &f64s(&gamma), &f64s(&dy), eps);
+        // Sums of 70 000 terms in f32: the normalised tolerance of long sums.
+        assert_close(&format!("group norm backward {dims:?} [dx; dgamma; dbeta]"), &got, &[dx, dgamma, dbeta].concat(), &scale);
+    }
+    common::assert_no_validation_messages(&ctx);
 }

@@ -9,4 +9,8 @@ layout(push_constant) uniform Push {
     uint groups;
     uint views;           // N
     float eps;
+    // backward finish only: the views (dgamma, dbeta) and a group's channels (A, B)
+    // in [range_begin, range_end) are added, with `resume` to the previous range's sums
+    // (ab holds them undivided until the `last` range): the loop limit, common.glsl.
+    uint range_begin, range_end, resume, last;
 } p;

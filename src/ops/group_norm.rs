@@ -68,7 +68,16 @@ struct Push {
     groups: u32,
     views: u32,
     eps: f32,
+    range_begin: u32,
+    range_end: u32,
+    resume: u32,
+    last: u32,
 }
+
+/// Most views (and channels of a group) one backward finish dispatch adds: an
+/// invocation vector can hold both kinds of finisher, so a range costs up to
+/// 2·(FINISH_RANGE + 1) loop iterations, within [`super::LOOP_ITERATIONS_MAX`].
+const FINISH_RANGE: usize = 16384;
 
 impl Push {
     fn views_groups(&self) -> u64 {
@@ -106,6 +115,10 @@ fn validate(op: &str, x: &Tensor, params: GroupNormParams, per_channel: &[(&str,
         groups: params.groups as u32,
         views: n as u32,
         eps: params.eps,
+        range_begin: 0,
+        range_end: 0,
+        resume: 0,
+        last: 0,
     })
 }
 
@@ -161,10 +174,6 @@ pub fn backward_into(
     expect_dims(op, "stats", stats, &stats_dims(x, params))?;
     let push_bytes = bytemuck::bytes_of(&push);
     let (n, c) = (push.views as usize, push.channels as usize);
-    // The finish pass sums over the views (dgamma, dbeta) and over a group's channels
-    // (A, B); an invocation vector can hold both kinds, so both loops count.
-    let group_channels = push.group_channels as usize;
-    super::loop_budget(op, &format!("views = {n} and channels per group = {group_channels}"), n + group_channels + 2)?;
     let sums = rec.tensor(&[n, c, 2], DType::F32)?;
     let ab = rec.tensor(&[n, params.groups, 2], DType::F32)?;
     if push.hw <= SERIAL_REDUCE_MAX_HW {
@@ -174,7 +183,13 @@ pub fn backward_into(
         rec.dispatch(ids::GROUP_NORM_BACKWARD_REDUCE, &[x, dy, stats, &sums], push_bytes, grid)?;
     }
     let finishers = (c as u64 + push.views_groups()) as u32;
-    super::elementwise(rec, ids::GROUP_NORM_BACKWARD_FINISH, &[&sums, gamma, &grads.dgamma, &grads.dbeta, &ab], push_bytes, finishers)?;
+    // The finish pass sums over the views (dgamma, dbeta) and a group's channels (A, B),
+    // in ranges.
+    let len = n.max(push.group_channels as usize);
+    for begin in (0..len).step_by(FINISH_RANGE) {
+        let range = Push { range_begin: begin as u32, range_end: (begin + FINISH_RANGE) as u32, resume: u32::from(begin > 0), last: u32::from(begin + FINISH_RANGE >= len), ..push };
+        super::elementwise(rec, ids::GROUP_NORM_BACKWARD_FINISH, &[&sums, gamma, &grads.dgamma, &grads.dbeta, &ab], bytemuck::bytes_of(&range), finishers)?;
+    }
     super::elementwise(rec, ids::GROUP_NORM_BACKWARD_APPLY, &[x, dy, stats, gamma, &ab, &grads.dx], push_bytes, push.total)
 }
 
