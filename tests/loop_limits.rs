@@ -138,29 +138,35 @@ fn shapes_whose_loops_cannot_be_split_are_refused() {
     expect_refused("sum", reduce::sum_with_items(&mut rec, &gamma, 70_000).map(|_| ()), "items = 70000");
 }
 
-/// The warps loop over channels (and the depth gradient over a target's pairs too).
+/// The warps loop over channels: 70 000 of them. With the identity pose, unit focal
+/// lengths and the principal point at 0, every pixel samples itself exactly (one tap of
+/// weight 1), so the warp is a copy of the other view and the source gradient the
+/// other pair's upstream gradient. The depth gradient also loops over a target's pairs
+/// in the same invocation, and must see all of them: it refuses such shapes.
 #[test]
-fn warps_with_more_channels_than_the_loop_limit_allows_are_refused() {
+fn warps_with_channels_past_the_loop_limit() {
     use mvrefine::geometry::warp::{self, PairGeometry, Pairs, Scatter};
     let ctx = common::context();
     let identity = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
     let geometry = |_, _, _| PairGeometry { target: [1.0, 1.0, 0.0, 0.0], source: [1.0, 1.0, 0.0, 0.0], t_nt: identity };
-    let pairs = Pairs::all_ordered(&ctx, 1, 2, geometry).unwrap();
-    let c = 60_000;
-    let src = ctx.tensor(&[2, c, 1, 1], mvrefine::DType::F32).unwrap();
-    let idepth = ctx.tensor_from_f32(&[2, 1, 1, 1], &[0.5, 0.5]).unwrap();
-    let dwarped = ctx.tensor(&[2, c, 1, 1], mvrefine::DType::F32).unwrap();
+    let pairs = Pairs::all_ordered(&ctx, 1, 2, geometry).unwrap(); // (0 ← 1), (1 ← 0)
+    let (c, hw) = (70_000, 4);
+    let (src, dwarped) = (values(2 * c * hw, 40), values(2 * c * hw, 41));
+    let srct = ctx.tensor_from_f32(&[2, c, 2, 2], &src).unwrap();
+    let idepth = ctx.tensor_from_f32(&[2, 1, 2, 2], &[0.5; 8]).unwrap();
+    let dwt = ctx.tensor_from_f32(&[2, c, 2, 2], &dwarped).unwrap();
     let mut rec = ctx.recorder().unwrap();
-    let err = warp::warp(&mut rec, &pairs, &src, &idepth, 0).err().expect("refused").to_string();
-    assert!(err.contains("warp") && err.contains("channels = 60000"), "{err}");
-    let err = warp::backward_src(&mut rec, &pairs, &[2, c, 1, 1], &idepth, &dwarped, 0, Scatter::FloatAtomics).expect_err("refused").to_string();
-    assert!(err.contains("warp_backward_src") && err.contains("channels"), "{err}");
-    let err = warp::backward_depth(&mut rec, &pairs, &src, &idepth, Some(&dwarped), None, 0).expect_err("refused").to_string();
-    assert!(err.contains("warp_backward_depth") && err.contains("pairs per target = 1"), "{err}");
-    // Within the limit they run.
-    let c = 1000;
-    let src = ctx.tensor(&[2, c, 1, 1], mvrefine::DType::F32).unwrap();
-    assert!(warp::warp(&mut rec, &pairs, &src, &idepth, 0).is_ok());
+    let out = warp::warp(&mut rec, &pairs, &srct, &idepth, 0).unwrap();
+    let dsrc = warp::backward_src(&mut rec, &pairs, &[2, c, 2, 2], &idepth, &dwt, 0, Scatter::best(ctx.info())).unwrap();
+    let err = warp::backward_depth(&mut rec, &pairs, &srct, &idepth, Some(&dwt), None, 0).expect_err("refused").to_string();
+    assert!(err.contains("warp_backward_depth") && err.contains("pairs per target = 1") && err.contains("65535"), "{err}");
+    rec.submit().unwrap();
+    let (plane, half) = (c * hw, c * hw);
+    let swap = |v: &[f32]| [&v[half..], &v[..half]].concat();
+    assert!(out.warped.download_f32().unwrap() == swap(&src), "warped = the other view, every channel");
+    assert!(out.valid.download_f32().unwrap().iter().all(|&v| v == 1.0));
+    assert!(dsrc.download_f32().unwrap() == swap(&dwarped), "dsrc = the other pair's dwarped, every channel ({plane} a view)");
+    common::assert_no_validation_messages(&ctx);
 }
 
 /// Group norm backward with 70 000 views (the finish pass's sums of dgamma and dbeta

@@ -5,6 +5,7 @@
 //   atomic_float: atomicAdd on floats (VK_EXT_shader_atomic_float)
 //   cas:          a compare-and-swap loop on the float's bits, for devices without it
 // The order of the adds varies, so the result may differ in the last bits run to run.
+// One dispatch scatters the channels [c_begin, c_end) (the loop limit, common.glsl).
 //! variant atomic_float: ATOMIC_FLOAT
 //! variant cas: CAS
 #if defined(ATOMIC_FLOAT)
@@ -20,7 +21,7 @@ layout(set = 0, binding = 4) buffer Dsrc { float dsrc[]; };                 // [
 #else
 layout(set = 0, binding = 4) buffer Dsrc { uint dsrc[]; };
 #endif
-layout(push_constant) uniform Push { uint channels; uint height; uint width; float scale; } p;
+layout(push_constant) uniform Push { uint channels; uint height; uint width; float scale; uint c_begin; uint c_end; } p;
 
 void add(uint index, float value) {
 #if defined(ATOMIC_FLOAT)
@@ -50,7 +51,7 @@ void main() {
     for (int k = 0; k < 4; ++k) {
         int x = x0 + (k & 1), y = y0 + (k >> 1);
         if (x < 0 || y < 0 || x >= int(p.width) || y >= int(p.height)) continue;
-        for (uint c = 0; c < p.channels; ++c) {
+        for (uint c = p.c_begin; c < p.c_end; ++c) {
             float g = dwarped[(q * p.channels + c) * hw + pixel];
             if (g != 0.0) add(((n * p.channels + c) * p.height + uint(y)) * p.width + uint(x), w[k] * g);
         }

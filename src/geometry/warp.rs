@@ -151,6 +151,32 @@ struct Push {
     scale: f32,
 }
 
+/// The push constants of the forward and the source gradient: channels [c_begin, c_end)
+/// of a dispatch.
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct ChannelPush {
+    base: Push,
+    c_begin: u32,
+    c_end: u32,
+}
+
+/// Most channels one forward or source-gradient dispatch handles: an invocation loops
+/// over the channels (four taps each in the gradient, and a compare-and-swap add is a
+/// loop too), so more are split into ranges, within llvmpipe's loop limit
+/// ([`crate::ops::LOOP_ITERATIONS_MAX`]).
+const CHANNEL_RANGE: usize = 4096;
+
+/// Records `kernel` once per range of [`CHANNEL_RANGE`] of the `base.channels`.
+fn by_channel_ranges(rec: &mut Recorder<'_>, kernel: crate::kernels::KernelId, bindings: &[&Tensor], base: Push, groups: [u32; 3]) -> Result<()> {
+    let c = base.channels as usize;
+    for begin in (0..c.max(1)).step_by(CHANNEL_RANGE) {
+        let push = ChannelPush { base, c_begin: begin as u32, c_end: (begin + CHANNEL_RANGE).min(c) as u32 };
+        rec.dispatch(kernel, bindings, bytemuck::bytes_of(&push), groups)?;
+    }
+    Ok(())
+}
+
 /// Checks `src` [N, C, H, W] and `idepth` [N, 1, H, W] and returns (N, C, H, W).
 fn dims_of(op: &str, src: &Tensor, idepth: &Tensor) -> Result<(usize, usize, usize, usize)> {
     src.expect_dtype(op, DType::F32)?;
@@ -178,8 +204,6 @@ fn grid(pixels: usize, planes: usize) -> [u32; 3] {
 pub fn warp(rec: &mut Recorder<'_>, pairs: &Pairs, src: &Tensor, idepth: &Tensor, scale: u32) -> Result<Warped> {
     let (n, c, h, w) = dims_of("warp", src, idepth)?;
     pairs.check_views("warp", n)?;
-    // One invocation samples every channel (the taps are unrolled).
-    crate::ops::loop_budget("warp", &format!("channels = {c}"), c + 1)?;
     let p = pairs.len();
     let out = Warped {
         warped: rec.tensor(&[p, c, h, w], DType::F32)?,
@@ -188,12 +212,7 @@ pub fn warp(rec: &mut Recorder<'_>, pairs: &Pairs, src: &Tensor, idepth: &Tensor
         valid: rec.tensor(&[p, 1, h, w], DType::F32)?,
     };
     let push = Push { channels: c as u32, height: h as u32, width: w as u32, scale: scale_factor(scale)? };
-    rec.dispatch(
-        ids::WARP,
-        &[&pairs.gpu_geometry, &pairs.gpu_table, src, idepth, &out.warped, &out.reproj, &out.xn, &out.valid],
-        bytemuck::bytes_of(&push),
-        grid(h * w, p),
-    )?;
+    by_channel_ranges(rec, ids::WARP, &[&pairs.gpu_geometry, &pairs.gpu_table, src, idepth, &out.warped, &out.reproj, &out.xn, &out.valid], push, grid(h * w, p))?;
     Ok(out)
 }
 
@@ -218,20 +237,13 @@ pub fn backward_src(rec: &mut Recorder<'_>, pairs: &Pairs, src_dims: &[usize], i
         return Err(mismatch("warp_backward_src", "dwarped shape", format!("[{}, {c}, {h}, {w}]", pairs.len()), dwarped.shape()));
     }
     pairs.check_views("warp_backward_src", src_dims[0])?;
-    // Four taps of every channel an invocation; each compare-and-swap add is a loop of
-    // at least one trip more (plus its retries, which depend on contention).
-    let per_add = match scatter {
-        Scatter::FloatAtomics => 0,
-        Scatter::CompareAndSwap => 1,
-    };
-    crate::ops::loop_budget("warp_backward_src", &format!("channels = {c}"), 4 * (c + 1) + 4 * c * per_add)?;
     crate::ops::fill::fill(rec, &dsrc, 0.0)?;
     let kernel = match scatter {
         Scatter::FloatAtomics => ids::WARP_BACKWARD_SRC_ATOMIC_FLOAT,
         Scatter::CompareAndSwap => ids::WARP_BACKWARD_SRC_CAS,
     };
     let push = Push { channels: c as u32, height: h as u32, width: w as u32, scale: scale_factor(scale)? };
-    rec.dispatch(kernel, &[&pairs.gpu_geometry, &pairs.gpu_table, idepth, dwarped, &dsrc], bytemuck::bytes_of(&push), grid(h * w, pairs.len()))?;
+    by_channel_ranges(rec, kernel, &[&pairs.gpu_geometry, &pairs.gpu_table, idepth, dwarped, &dsrc], push, grid(h * w, pairs.len()))?;
     Ok(dsrc)
 }
 
