@@ -141,8 +141,8 @@ fn shapes_whose_loops_cannot_be_split_are_refused() {
 /// The warps loop over channels: 70 000 of them. With the identity pose, unit focal
 /// lengths and the principal point at 0, every pixel samples itself exactly (one tap of
 /// weight 1), so the warp is a copy of the other view and the source gradient the
-/// other pair's upstream gradient. The depth gradient also loops over a target's pairs
-/// in the same invocation, and must see all of them: it refuses such shapes.
+/// other pair's upstream gradient. The depth gradient adds up one pair's channels in
+/// one invocation, so it refuses this many.
 #[test]
 fn warps_with_channels_past_the_loop_limit() {
     use mvrefine::geometry::warp::{self, PairGeometry, Pairs, Scatter};
@@ -159,7 +159,7 @@ fn warps_with_channels_past_the_loop_limit() {
     let out = warp::warp(&mut rec, &pairs, &srct, &idepth, 0).unwrap();
     let dsrc = warp::backward_src(&mut rec, &pairs, &[2, c, 2, 2], &idepth, &dwt, 0, Scatter::best(ctx.info())).unwrap();
     let err = warp::backward_depth(&mut rec, &pairs, &srct, &idepth, Some(&dwt), None, 0).expect_err("refused").to_string();
-    assert!(err.contains("warp_backward_depth") && err.contains("pairs per target = 1") && err.contains("65535"), "{err}");
+    assert!(err.contains("warp_backward_depth") && err.contains("channels = 70000") && err.contains("65535"), "{err}");
     rec.submit().unwrap();
     let (plane, half) = (c * hw, c * hw);
     let swap = |v: &[f32]| [&v[half..], &v[..half]].concat();
@@ -195,5 +195,32 @@ fn group_norm_backward_past_the_loop_limit() {
         // Sums of 70 000 terms in f32: the normalised tolerance of long sums.
         assert_close(&format!("group norm backward {dims:?} [dx; dgamma; dbeta]"), &got, &[dx, dgamma, dbeta].concat(), &scale);
     }
+    common::assert_no_validation_messages(&ctx);
+}
+
+/// The depth gradient of 9 views (8 pairs a target) of 2500 channels: 8 · (4 · 2501 + 1)
+/// loop iterations a pixel, split into ranges of pairs. With the identity geometry the
+/// position path adds exact zeros and the reprojection path adds dreproj itself, so
+/// each pixel's gradient is the f32 sum, in pair order, of its pairs' dreproj.
+#[test]
+fn warp_depth_gradient_over_pairs_and_channels_past_the_loop_limit() {
+    use mvrefine::geometry::warp::{self, PairGeometry, Pairs};
+    let ctx = common::context();
+    let identity = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
+    let geometry = |_, _, _| PairGeometry { target: [1.0, 1.0, 0.0, 0.0], source: [1.0, 1.0, 0.0, 0.0], t_nt: identity };
+    let (views, c, hw) = (9, 2500, 4);
+    let pairs = Pairs::all_ordered(&ctx, 1, views, geometry).unwrap();
+    let p = pairs.len();
+    let dreproj = values(p * hw, 50);
+    let srct = ctx.tensor_from_f32(&[views, c, 2, 2], &values(views * c * hw, 51)).unwrap();
+    let idepth = ctx.tensor_from_f32(&[views, 1, 2, 2], &vec![0.5; views * hw]).unwrap();
+    let dwt = ctx.tensor_from_f32(&[p, c, 2, 2], &values(p * c * hw, 52)).unwrap();
+    let drt = ctx.tensor_from_f32(&[p, 1, 2, 2], &dreproj).unwrap();
+    let mut rec = ctx.recorder().unwrap();
+    let didepth = warp::backward_depth(&mut rec, &pairs, &srct, &idepth, Some(&dwt), Some(&drt), 0).unwrap();
+    rec.submit().unwrap();
+    let per_target = p / views;
+    let want: Vec<f32> = (0..views * hw).map(|e| (0..per_target).fold(0.0f32, |acc, k| acc + dreproj[((e / hw) * per_target + k) * hw + e % hw])).collect();
+    assert_eq!(didepth.download_f32().unwrap(), want);
     common::assert_no_validation_messages(&ctx);
 }

@@ -4,7 +4,9 @@
 // stored target-major, `per_target` each), so no atomics are needed. Two optional
 // paths: through the reprojected inverse depth d̃ = x_n(4)/x_n(3), and through the
 // sampling position p_n (the bilinear sample's gradient). x_n is linear in d with
-// slope T_{n,t}[:, 3].
+// slope T_{n,t}[:, 3]. One dispatch adds the target's pairs [k_begin, k_end), with
+// `resume` to the previous range's sum in didepth (a target's pairs are split into
+// ranges on the host: the loop limit in common.glsl).
 #include "warp_common.glsl"
 layout(local_size_x = 64) in;
 
@@ -12,10 +14,11 @@ layout(set = 0, binding = 2) readonly buffer Src { float src[]; };          // [
 layout(set = 0, binding = 3) readonly buffer Idepth { float idepth[]; };    // [N, 1, H, W]
 layout(set = 0, binding = 4) readonly buffer Dwarped { float dwarped[]; };  // [P, C, H, W]
 layout(set = 0, binding = 5) readonly buffer Dreproj { float dreproj[]; };  // [P, 1, H, W]
-layout(set = 0, binding = 6) writeonly buffer Didepth { float didepth[]; }; // [N, 1, H, W]
+layout(set = 0, binding = 6) buffer Didepth { float didepth[]; };           // [N, 1, H, W]
 layout(push_constant) uniform Push {
     uint channels; uint height; uint width; float scale;
     uint per_target; uint through_reproj; uint through_position;
+    uint k_begin; uint k_end; uint resume;
 } p;
 
 void main() {
@@ -24,8 +27,8 @@ void main() {
     uint t = gl_WorkGroupID.y;
     if (pixel >= hw) return;
     float d = idepth[t * hw + pixel];
-    float grad = 0.0;
-    for (uint k = 0; k < p.per_target; ++k) {
+    float grad = p.resume != 0 ? didepth[t * hw + pixel] : 0.0;
+    for (uint k = p.k_begin; k < p.k_end; ++k) {
         uint q = t * p.per_target + k;
         uint n = pairs[2 * q + 1];
         Projection r = project_pair(q, pixel / p.width, pixel % p.width, d, p.scale);

@@ -254,6 +254,9 @@ struct DepthPush {
     per_target: u32,
     through_reproj: u32,
     through_position: u32,
+    k_begin: u32,
+    k_end: u32,
+    resume: u32,
 }
 
 /// The gradient of the targets' inverse depth [N, 1, H, W], through the reprojected
@@ -273,9 +276,12 @@ pub fn backward_depth(
         Error::Invalid(format!("warp_backward_depth: the pairs must be target-major with the same number for each of the {n} views"))
     })?;
     // One invocation gathers over its target's pairs and, through the position, over the
-    // four taps of every channel.
-    let position_loops = if dwarped.is_some() { 4 * (c + 1) } else { 0 };
-    crate::ops::loop_budget("warp_backward_depth", &format!("pairs per target = {per_target} with channels = {c}"), per_target * (1 + position_loops) + 1)?;
+    // four taps of every channel: the pairs are split into ranges that fit llvmpipe's
+    // loop limit (resuming from the partial sum, so the order of the adds is kept); the
+    // channels of one pair cannot be split without changing that order.
+    let per_pair = 1 + if dwarped.is_some() { 4 * (c + 1) } else { 0 };
+    crate::ops::loop_budget("warp_backward_depth", &format!("channels = {c} (for one pair)"), per_pair + 1)?;
+    let pairs_per_range = (crate::ops::LOOP_ITERATIONS_MAX - 1) / per_pair;
     let p = pairs.len();
     for (name, t, channels) in [("dwarped", dwarped, c), ("dreproj", dreproj, 1)] {
         if let Some(t) = t {
@@ -307,13 +313,19 @@ pub fn backward_depth(
         per_target: per_target as u32,
         through_reproj: u32::from(dreproj.is_some()),
         through_position: u32::from(dwarped.is_some()),
+        k_begin: 0,
+        k_end: 0,
+        resume: 0,
     };
-    rec.dispatch(
-        ids::WARP_BACKWARD_DEPTH,
-        &[&pairs.gpu_geometry, &pairs.gpu_table, src, idepth, dwarped_t, dreproj_t, &didepth],
-        bytemuck::bytes_of(&push),
-        grid(h * w, n),
-    )?;
+    for begin in (0..per_target.max(1)).step_by(pairs_per_range) {
+        let range = DepthPush { k_begin: begin as u32, k_end: (begin + pairs_per_range).min(per_target) as u32, resume: u32::from(begin > 0), ..push };
+        rec.dispatch(
+            ids::WARP_BACKWARD_DEPTH,
+            &[&pairs.gpu_geometry, &pairs.gpu_table, src, idepth, dwarped_t, dreproj_t, &didepth],
+            bytemuck::bytes_of(&range),
+            grid(h * w, n),
+        )?;
+    }
     Ok(didepth)
 }
 
