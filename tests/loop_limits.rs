@@ -106,36 +106,48 @@ fn weighted_sum_of_views_past_the_loop_limit() {
     common::assert_no_validation_messages(&ctx);
 }
 
-/// Loops that must see a whole reduction in one invocation refuse shapes past the
-/// limit with an error naming the op and the field, and accept those within it.
+/// The softmax over 70 000 views: three loops over the views forward, two backward, run
+/// as phases over ranges of views. Two of the three positions keep about 70% of the
+/// views, the third none (it gets 0).
 #[test]
-fn shapes_whose_loops_cannot_be_split_are_refused() {
-    use mvrefine::ops::{reduce, softmax_views, LOOP_ITERATIONS_MAX};
+fn softmax_over_views_past_the_loop_limit() {
+    use mvrefine::ops::softmax_views;
     let ctx = common::context();
-    let expect_refused = |what: &str, result: mvrefine::Result<()>, field: &str| {
-        let err = result.err().unwrap_or_else(|| panic!("{what}: accepted")).to_string();
-        assert!(err.contains(what) && err.contains(field) && err.contains("65535"), "{what}: {err}");
-    };
-    // Softmax over views: three loops over V forward, two backward.
-    let views = LOOP_ITERATIONS_MAX / 3 - 1;
-    let x = ctx.tensor_from_f32(&[views, 1, 1, 1], &values(views, 14)).unwrap();
-    let mask = ctx.tensor_from_u32(&[views, 1, 1, 1], &vec![1; views]).unwrap();
+    let (views, m) = (70_000, 3);
+    let (x, dy, keep) = (values(views * m, 60), values(views * m, 61), values(views * m, 62));
+    let mask: Vec<u32> = (0..views * m).map(|e| u32::from(e % m != 2 && keep[e] > -0.4)).collect();
+    let xt = ctx.tensor_from_f32(&[views, 1, 1, m], &x).unwrap();
+    let mt = ctx.tensor_from_u32(&[views, 1, 1, m], &mask).unwrap();
+    let dyt = ctx.tensor_from_f32(&[views, 1, 1, m], &dy).unwrap();
     let mut rec = ctx.recorder().unwrap();
-    let y = softmax_views::forward(&mut rec, &x, &mask, views).unwrap();
+    let y = softmax_views::forward(&mut rec, &xt, &mt, views).unwrap();
+    let dx = softmax_views::backward(&mut rec, &y, &dyt, views).unwrap();
     rec.submit().unwrap();
-    let y = y.download_f32().unwrap();
-    let sum: f64 = y.iter().map(|&v| f64::from(v)).sum();
-    assert!((sum - 1.0).abs() < 1e-3, "{views} views (within the limit) sum to {sum}");
-    let views = views + 1;
-    let x = ctx.tensor_from_f32(&[views, 1, 1, 1], &values(views, 15)).unwrap();
-    let mask = ctx.tensor_from_u32(&[views, 1, 1, 1], &vec![1; views]).unwrap();
-    let back_views = LOOP_ITERATIONS_MAX / 2;
-    let y = ctx.tensor_from_f32(&[back_views, 1, 1, 1], &values(back_views, 16)).unwrap();
-    let gamma = ctx.tensor_from_f32(&[1], &[1.0]).unwrap();
+    let (y, dx) = (y.download_f32().unwrap(), dx.download_f32().unwrap());
+    // Sums of up to 70 000 terms in f32: k·2^-24 ≈ 4.2e-3 at worst (a truncated loop is
+    // off by far more: the terms are of equal size).
+    let rel = 5e-3;
+    let want_y = softmax_views::reference(&f64s(&x), &mask, views);
+    for (e, (&g, &w)) in y.iter().zip(&want_y).enumerate() {
+        assert!((f64::from(g) - w).abs() <= rel * w.abs(), "y[{e}]: {g} vs {w}");
+    }
+    let (want_dx, scale) = softmax_views::reference_backward(&f64s(&y), &f64s(&dy), views);
+    for (e, ((&g, &w), &s)) in dx.iter().zip(&want_dx).zip(&scale).enumerate() {
+        assert!((f64::from(g) - w).abs() <= rel * s, "dx[{e}]: {g} vs {w} (scale {s})");
+    }
+    common::assert_no_validation_messages(&ctx);
+}
+
+/// A reduction's per-invocation item count is a pipeline constant: one past the limit is
+/// refused with an error naming the op and the field.
+#[test]
+fn a_sum_with_more_items_an_invocation_than_the_loop_limit_is_refused() {
+    use mvrefine::ops::reduce;
+    let ctx = common::context();
+    let t = ctx.tensor_from_f32(&[1], &[1.0]).unwrap();
     let mut rec = ctx.recorder().unwrap();
-    expect_refused("softmax_views", softmax_views::forward(&mut rec, &x, &mask, views).map(|_| ()), &format!("views = {views}"));
-    expect_refused("softmax_views_backward", softmax_views::backward(&mut rec, &y, &y, back_views).map(|_| ()), &format!("views = {back_views}"));
-    expect_refused("sum", reduce::sum_with_items(&mut rec, &gamma, 70_000).map(|_| ()), "items = 70000");
+    let err = reduce::sum_with_items(&mut rec, &t, 70_000).expect_err("refused").to_string();
+    assert!(err.contains("sum") && err.contains("items = 70000") && err.contains("65535"), "{err}");
 }
 
 /// The warps loop over channels: 70 000 of them. With the identity pose, unit focal

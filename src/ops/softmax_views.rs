@@ -42,9 +42,10 @@ struct WeightedSumPush {
     resume: u32,
 }
 
-/// Most views (channels) one weighted-sum (weights' gradient) dispatch adds: longer
-/// sums are split into ranges, each resuming from the previous one's partial sum, so
-/// an invocation stays within llvmpipe's loop limit ([`super::LOOP_ITERATIONS_MAX`]).
+/// Most views (channels) one weighted-sum (weights' gradient) dispatch adds, and one
+/// phase of the many-view softmax: longer loops are split into ranges, each resuming
+/// from the previous one's partial result, so an invocation stays within llvmpipe's
+/// loop limit ([`super::LOOP_ITERATIONS_MAX`]).
 const SUM_RANGE: usize = 32768;
 
 /// Records `kernel` once per range of `SUM_RANGE` of `0..len`, in order.
@@ -58,11 +59,32 @@ fn in_ranges(rec: &mut Recorder<'_>, kernel: crate::kernels::KernelId, bindings:
     Ok(())
 }
 
-/// Softmax loop iterations one invocation runs over `views` (three loops forward,
-/// two backward), refused past llvmpipe's limit: the softmax needs all of a position's
-/// views in one invocation.
-fn softmax_loops(op: &str, views: usize, loops: usize) -> Result<()> {
-    super::loop_budget(op, &format!("views = {views}"), loops * (views + 1))
+/// Whether the one-dispatch softmax kernel's `loops` loops over `views` fit llvmpipe's
+/// loop limit ([`super::LOOP_ITERATIONS_MAX`]); if not, the `*_ranges` kernels run
+/// each loop as a phase over ranges of the views (same order, same results).
+fn fits_one_dispatch(views: usize, loops: usize) -> bool {
+    loops * (views + 1) <= super::LOOP_ITERATIONS_MAX
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct RangePush {
+    views: u32,
+    m: u32,
+    begin: u32,
+    end: u32,
+    resume: u32,
+}
+
+/// Records each of `phases` (kernel, bindings) over the views in ranges of `SUM_RANGE`.
+fn softmax_phases(rec: &mut Recorder<'_>, phases: &[(crate::kernels::KernelId, &[&Tensor])], views: usize, m: u32) -> Result<()> {
+    for &(kernel, bindings) in phases {
+        for begin in (0..views).step_by(SUM_RANGE) {
+            let push = RangePush { views: views as u32, m, begin: begin as u32, end: (begin + SUM_RANGE).min(views) as u32, resume: u32::from(begin > 0) };
+            super::elementwise(rec, kernel, bindings, bytemuck::bytes_of(&push), m)?;
+        }
+    }
+    Ok(())
 }
 
 /// The number of maps per view, N, of a `[V·N, C, H, W]` tensor.
@@ -88,8 +110,13 @@ pub fn forward_into(rec: &mut Recorder<'_>, x: &Tensor, mask: &Tensor, views: us
     }
     x.expect_same(&format!("{op} (y)"), y)?;
     maps_per_view(op, "x", x, views)?;
-    softmax_loops(op, views, 3)?;
     let m = (x.numel() / views) as u32;
+    if !fits_one_dispatch(views, 3) {
+        let state = rec.tensor(&[m as usize, 3], DType::F32)?;
+        let phases: [(_, &[&Tensor]); 3] =
+            [(ids::SOFTMAX_VIEWS_RANGES_MAX, &[x, mask, &state]), (ids::SOFTMAX_VIEWS_RANGES_SUM, &[x, mask, &state]), (ids::SOFTMAX_VIEWS_RANGES_WRITE, &[x, mask, &state, y])];
+        return softmax_phases(rec, &phases, views, m);
+    }
     let push = SoftmaxPush { views: views as u32, m };
     super::elementwise(rec, ids::SOFTMAX_VIEWS, &[x, mask, y], bytemuck::bytes_of(&push), m)
 }
@@ -107,8 +134,12 @@ pub fn backward_into(rec: &mut Recorder<'_>, y: &Tensor, dy: &Tensor, views: usi
     y.expect_same(&format!("{op} (dy)"), dy)?;
     y.expect_same(&format!("{op} (dx)"), dx)?;
     maps_per_view(op, "y", y, views)?;
-    softmax_loops(op, views, 2)?;
     let m = (y.numel() / views) as u32;
+    if !fits_one_dispatch(views, 2) {
+        let s = rec.tensor(&[m as usize], DType::F32)?;
+        let phases: [(_, &[&Tensor]); 2] = [(ids::SOFTMAX_VIEWS_BACKWARD_RANGES_DOT, &[y, dy, &s]), (ids::SOFTMAX_VIEWS_BACKWARD_RANGES_WRITE, &[y, dy, &s, dx])];
+        return softmax_phases(rec, &phases, views, m);
+    }
     let push = SoftmaxPush { views: views as u32, m };
     super::elementwise(rec, ids::SOFTMAX_VIEWS_BACKWARD, &[y, dy, dx], bytemuck::bytes_of(&push), m)
 }
