@@ -151,6 +151,32 @@ struct Push {
     scale: f32,
 }
 
+/// The push constants of the forward and the source gradient: channels [c_begin, c_end)
+/// of a dispatch.
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct ChannelPush {
+    base: Push,
+    c_begin: u32,
+    c_end: u32,
+}
+
+/// Most channels one forward or source-gradient dispatch handles: an invocation loops
+/// over the channels (four taps each in the gradient, and a compare-and-swap add is a
+/// loop too), so more are split into ranges, within llvmpipe's loop limit
+/// ([`crate::ops::LOOP_ITERATIONS_MAX`]).
+const CHANNEL_RANGE: usize = 4096;
+
+/// Records `kernel` once per range of [`CHANNEL_RANGE`] of the `base.channels`.
+fn by_channel_ranges(rec: &mut Recorder<'_>, kernel: crate::kernels::KernelId, bindings: &[&Tensor], base: Push, groups: [u32; 3]) -> Result<()> {
+    let c = base.channels as usize;
+    for begin in (0..c.max(1)).step_by(CHANNEL_RANGE) {
+        let push = ChannelPush { base, c_begin: begin as u32, c_end: (begin + CHANNEL_RANGE).min(c) as u32 };
+        rec.dispatch(kernel, bindings, bytemuck::bytes_of(&push), groups)?;
+    }
+    Ok(())
+}
+
 /// Checks `src` [N, C, H, W] and `idepth` [N, 1, H, W] and returns (N, C, H, W).
 fn dims_of(op: &str, src: &Tensor, idepth: &Tensor) -> Result<(usize, usize, usize, usize)> {
     src.expect_dtype(op, DType::F32)?;
@@ -186,12 +212,7 @@ pub fn warp(rec: &mut Recorder<'_>, pairs: &Pairs, src: &Tensor, idepth: &Tensor
         valid: rec.tensor(&[p, 1, h, w], DType::F32)?,
     };
     let push = Push { channels: c as u32, height: h as u32, width: w as u32, scale: scale_factor(scale)? };
-    rec.dispatch(
-        ids::WARP,
-        &[&pairs.gpu_geometry, &pairs.gpu_table, src, idepth, &out.warped, &out.reproj, &out.xn, &out.valid],
-        bytemuck::bytes_of(&push),
-        grid(h * w, p),
-    )?;
+    by_channel_ranges(rec, ids::WARP, &[&pairs.gpu_geometry, &pairs.gpu_table, src, idepth, &out.warped, &out.reproj, &out.xn, &out.valid], push, grid(h * w, p))?;
     Ok(out)
 }
 
@@ -222,7 +243,7 @@ pub fn backward_src(rec: &mut Recorder<'_>, pairs: &Pairs, src_dims: &[usize], i
         Scatter::CompareAndSwap => ids::WARP_BACKWARD_SRC_CAS,
     };
     let push = Push { channels: c as u32, height: h as u32, width: w as u32, scale: scale_factor(scale)? };
-    rec.dispatch(kernel, &[&pairs.gpu_geometry, &pairs.gpu_table, idepth, dwarped, &dsrc], bytemuck::bytes_of(&push), grid(h * w, pairs.len()))?;
+    by_channel_ranges(rec, kernel, &[&pairs.gpu_geometry, &pairs.gpu_table, idepth, dwarped, &dsrc], push, grid(h * w, pairs.len()))?;
     Ok(dsrc)
 }
 
@@ -233,6 +254,9 @@ struct DepthPush {
     per_target: u32,
     through_reproj: u32,
     through_position: u32,
+    k_begin: u32,
+    k_end: u32,
+    resume: u32,
 }
 
 /// The gradient of the targets' inverse depth [N, 1, H, W], through the reprojected
@@ -251,6 +275,13 @@ pub fn backward_depth(
     let per_target = pairs.per_target(n).ok_or_else(|| {
         Error::Invalid(format!("warp_backward_depth: the pairs must be target-major with the same number for each of the {n} views"))
     })?;
+    // One invocation gathers over its target's pairs and, through the position, over the
+    // four taps of every channel: the pairs are split into ranges that fit llvmpipe's
+    // loop limit (resuming from the partial sum, so the order of the adds is kept); the
+    // channels of one pair cannot be split without changing that order.
+    let per_pair = 1 + if dwarped.is_some() { 4 * (c + 1) } else { 0 };
+    crate::ops::loop_budget("warp_backward_depth", &format!("channels = {c} (for one pair)"), per_pair + 1)?;
+    let pairs_per_range = (crate::ops::LOOP_ITERATIONS_MAX - 1) / per_pair;
     let p = pairs.len();
     for (name, t, channels) in [("dwarped", dwarped, c), ("dreproj", dreproj, 1)] {
         if let Some(t) = t {
@@ -282,13 +313,19 @@ pub fn backward_depth(
         per_target: per_target as u32,
         through_reproj: u32::from(dreproj.is_some()),
         through_position: u32::from(dwarped.is_some()),
+        k_begin: 0,
+        k_end: 0,
+        resume: 0,
     };
-    rec.dispatch(
-        ids::WARP_BACKWARD_DEPTH,
-        &[&pairs.gpu_geometry, &pairs.gpu_table, src, idepth, dwarped_t, dreproj_t, &didepth],
-        bytemuck::bytes_of(&push),
-        grid(h * w, n),
-    )?;
+    for begin in (0..per_target.max(1)).step_by(pairs_per_range) {
+        let range = DepthPush { k_begin: begin as u32, k_end: (begin + pairs_per_range).min(per_target) as u32, resume: u32::from(begin > 0), ..push };
+        rec.dispatch(
+            ids::WARP_BACKWARD_DEPTH,
+            &[&pairs.gpu_geometry, &pairs.gpu_table, src, idepth, dwarped_t, dreproj_t, &didepth],
+            bytemuck::bytes_of(&range),
+            grid(h * w, n),
+        )?;
+    }
     Ok(didepth)
 }
 
