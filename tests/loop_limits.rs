@@ -124,9 +124,7 @@ fn softmax_over_views_past_the_loop_limit() {
     let dx = softmax_views::backward(&mut rec, &y, &dyt, views).unwrap();
     rec.submit().unwrap();
     let (y, dx) = (y.download_f32().unwrap(), dx.download_f32().unwrap());
-    // Sums of up to 70 000 terms in f32: k·2^-24 ≈ 4.2e-3 at worst (a truncated loop is
-    // off by far more: the terms are of equal size).
-    let rel = 5e-3;
+    let rel = Tolerance::LONG_SOFTMAX.rel;
     let want_y = softmax_views::reference(&f64s(&x), &mask, views);
     for (e, (&g, &w)) in y.iter().zip(&want_y).enumerate() {
         assert!((f64::from(g) - w).abs() <= rel * w.abs(), "y[{e}]: {g} vs {w}");

@@ -99,6 +99,14 @@ impl Tolerance {
         rel: 64.0 * U,
         why: "each term ≤ 10 roundings (a division is 2.5 ulp), the tree sum ≤ 24 levels, the mean one division: < 64·2^-24; forward scale = Σ|terms| / count",
     };
+    /// Softmax over 70 000 views (tests/loop_limits.rs): its sequential sums of equal
+    /// terms, not the 8 views of the network.
+    pub const LONG_SOFTMAX: Tolerance = Tolerance {
+        name: "long softmax",
+        abs: 0.0,
+        rel: 5e-3,
+        why: "a sequential f32 sum of k ≤ 70 000 equal-size terms errs by ≤ k·2^-24 ≈ 4.2e-3 (a truncated loop is off by far more); scale as softmax",
+    };
 
     pub const ALL: &'static [Tolerance] = &[
         Tolerance::EXACT,
@@ -115,6 +123,7 @@ impl Tolerance {
         Tolerance::DOT,
         Tolerance::SOFTMAX,
         Tolerance::LOSS,
+        Tolerance::LONG_SOFTMAX,
     ];
 
     /// Relative step and agreement of the central finite-difference checks of the
