@@ -35,7 +35,6 @@ layout(constant_id = 2) const uint DILATION = 1;
 // LANES where the device's subgroup size is LANES, 0 otherwise (as in conv2d_sg.comp).
 layout(constant_id = 3) const uint SUBGROUP_IS_CLUSTER = 0;
 layout(constant_id = 4) const uint ROWS = 1;
-layout(constant_id = 5) const uint CHUNKS = 1;
 layout(local_size_x = CONV_WG) in;
 
 // Texel buffers: on lavapipe a scattered storage-buffer load runs lane by lane.
@@ -99,7 +98,7 @@ layout(set = 0, binding = 2) writeonly buffer Partial { float partial[]; };
 void main() {
     // Copies of the specialization constants (expressions of them would become
     // OpSpecConstantOp, which the reflection cannot read).
-    uint kw = KW, stride = STRIDE, dilation = DILATION, whole = SUBGROUP_IS_CLUSTER, rows = ROWS, chunks = CHUNKS;
+    uint kw = KW, stride = STRIDE, dilation = DILATION, whole = SUBGROUP_IS_CLUSTER, rows = ROWS, chunks = p.chunks;
     uint px = PX;
     uint window = (px - 1) * stride + (kw - 1) * dilation + 1;
     uint slices = div_up(window, LANES);

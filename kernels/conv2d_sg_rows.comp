@@ -10,14 +10,8 @@
 //! variant p16c2_nobias: PX=16 CPL=2
 //! variant p16c4_bias: HAS_BIAS PX=16 CPL=4
 //! variant p16c4_nobias: PX=16 CPL=4
-//! variant p32c2_bias: HAS_BIAS PX=32 CPL=2
-//! variant p32c2_nobias: PX=32 CPL=2
-//! variant p32c4_bias: HAS_BIAS PX=32 CPL=4
-//! variant p32c4_nobias: PX=32 CPL=4
 //! variant t16c2: TRANSPOSED PX=16 CPL=2
 //! variant t16c4: TRANSPOSED PX=16 CPL=4
-//! variant t32c2: TRANSPOSED PX=32 CPL=2
-//! variant t32c4: TRANSPOSED PX=32 CPL=4
 // TRANSPOSED: the stride-1 grad-input of a conv as this forward (as in conv2d_sg.comp):
 // x is dy, y is dx, the push constants describe the transposed conv, and the weight is
 // the forward's, read as w'[c, o, ky, kx] = w[o, c, kh − 1 − ky, kw − 1 − kx].
@@ -54,11 +48,10 @@ layout(set = 0, binding = 3) readonly buffer B { float bias[]; };
 #define FOR_J(M, A, B, C) M(0, A, B, C) M(1, A, B, C) M(2, A, B, C) M(3, A, B, C)
 #endif
 #define REP8(M, A, B, Q0) M(A, B, Q0) M(A, B, Q0 + 1) M(A, B, Q0 + 2) M(A, B, Q0 + 3) M(A, B, Q0 + 4) M(A, B, Q0 + 5) M(A, B, Q0 + 6) M(A, B, Q0 + 7)
-#if PX == 16
-#define REP_PX(M, A, B) REP8(M, A, B, 0) REP8(M, A, B, 8)
-#else
-#define REP_PX(M, A, B) REP8(M, A, B, 0) REP8(M, A, B, 8) REP8(M, A, B, 16) REP8(M, A, B, 24)
+#if PX != 16
+#error "PX is 16"
 #endif
+#define REP_PX(M, A, B) REP8(M, A, B, 0) REP8(M, A, B, 8)
 #define REP_K(M, A) M(A, 0) M(A, 1) M(A, 2)
 #define REP_K2(M, A) M(A, 0) M(A, 1) M(A, 2)
 // Input row RI (of (OUT_ROWS − 1)·stride + kh) feeds output row JR through kernel row

@@ -11,7 +11,7 @@ layout(push_constant) uniform Push {
     uint n; uint c_in; uint h; uint w;
     uint c_out; uint ho; uint wo; uint kh;
     uint kw; uint stride; uint padding; uint dilation;
-    uint cin_g; uint cout_g; uint groups; uint unused;
+    uint cin_g; uint cout_g; uint groups; uint chunks;   // chunks: conv2d_grad_weight_sg.comp's
 } p;
 
 uint workgroup_index() {

@@ -158,7 +158,7 @@ impl Conv2dShape {
             cin_g: u(self.cin_g()),
             cout_g: u(self.cout_g()),
             groups: u(self.params.groups),
-            unused: 0,
+            chunks: 1,
         }
     }
 }
@@ -182,7 +182,9 @@ struct ConvPush {
     cin_g: u32,
     cout_g: u32,
     groups: u32,
-    unused: u32,
+    /// Chunks of output rows of the subgroup grad-weight kernel (a push constant, not a
+    /// specialization constant, so that it makes no new pipelines); 1 elsewhere.
+    chunks: u32,
 }
 
 fn expect_dims(op: &str, what: &str, t: &Tensor, want: &[usize]) -> Result<()> {
@@ -249,14 +251,15 @@ fn subgroup_kernels(px: usize, cpl: usize) -> Option<(KernelId, KernelId)> {
 
 /// The two-row tiles (pixels, channels per lane), each a bias, a no-bias and a
 /// transposed (grad-input) kernel; kernel-test checks each (`conv2d[rows …]` rows).
-pub const ROWS_TILES: [(usize, usize); 4] = [(16, 2), (16, 4), (32, 2), (32, 4)];
+/// Tiles of 16 pixels only: as fast as 32 on the paper preset's convs (the forward set
+/// 39–41 against 37–38 GFLOP/s, `mvrefine bench convs --pass forward`) at a third of
+/// the pipeline-creation time (llvmpipe runs NIR over the unrolled code at creation).
+pub const ROWS_TILES: [(usize, usize); 2] = [(16, 2), (16, 4)];
 
 fn rows_kernels(px: usize, cpl: usize) -> Option<[KernelId; 3]> {
     match (px, cpl) {
         (16, 2) => Some([ids::CONV2D_SG_ROWS_P16C2_BIAS, ids::CONV2D_SG_ROWS_P16C2_NOBIAS, ids::CONV2D_SG_ROWS_T16C2]),
         (16, 4) => Some([ids::CONV2D_SG_ROWS_P16C4_BIAS, ids::CONV2D_SG_ROWS_P16C4_NOBIAS, ids::CONV2D_SG_ROWS_T16C4]),
-        (32, 2) => Some([ids::CONV2D_SG_ROWS_P32C2_BIAS, ids::CONV2D_SG_ROWS_P32C2_NOBIAS, ids::CONV2D_SG_ROWS_T32C2]),
-        (32, 4) => Some([ids::CONV2D_SG_ROWS_P32C4_BIAS, ids::CONV2D_SG_ROWS_P32C4_NOBIAS, ids::CONV2D_SG_ROWS_T32C4]),
         _ => None,
     }
 }
@@ -301,14 +304,11 @@ fn usable_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape, variant: Forwar
 /// The forward variant for a shape on a device: the two-row kernel where it can run
 /// and the group has at least 16 output channels (it halves the loads per multiply-add;
 /// measured on lavapipe, `mvrefine bench conv2d`), with 32 channels a tile where there
-/// are that many and the tile width (16 or 32) that pads the rows least (32 on a tie);
-/// otherwise [`shuffle_variant`].
+/// are that many; otherwise [`shuffle_variant`].
 pub fn forward_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> ForwardVariant {
     let c = s.cout_g();
     if c >= 2 * SG_LANES {
-        let padded = |px: usize| s.wo.div_ceil(px) * px;
-        let px = if padded(16) < padded(32) { 16 } else { 32 };
-        let rows = ForwardVariant::Rows { px, cpl: if c >= 4 * SG_LANES { 4 } else { 2 } };
+        let rows = ForwardVariant::Rows { px: 16, cpl: if c >= 4 * SG_LANES { 4 } else { 2 } };
         if usable_variant(info, s, rows) == rows {
             return rows;
         }
@@ -627,14 +627,15 @@ pub fn grad_weight_into_variant(
         let kernel = grad_weight_kernel(px, cpl).ok_or_else(|| Error::Invalid(format!("{op}: no subgroup tile {px}x{cpl}")))?;
         let whole = if info.subgroup_size as usize == SG_LANES { SG_LANES } else { 0 };
         let p = &s.params;
-        let spec = [s.kw, p.stride, p.dilation, whole, plan.rows, plan.chunks].map(|v| v as u32);
+        let spec = [s.kw, p.stride, p.dilation, whole, plan.rows].map(|v| v as u32);
         let workgroups = workgroups_for(kernel, plan.clusters(&s) * SG_LANES);
+        let push = ConvPush { chunks: plan.chunks as u32, ..s.push() };
         if plan.chunks == 1 {
-            return launch(rec, kernel, &spec, &[x, dy, dweight], &s.push(), workgroups);
+            return launch(rec, kernel, &spec, &[x, dy, dweight], &push, workgroups);
         }
         let per_chunk = dweight.numel();
         let partial = rec.tensor(&[plan.chunks, per_chunk], DType::F32)?;
-        launch(rec, kernel, &spec, &[x, dy, &partial], &s.push(), workgroups)?;
+        launch(rec, kernel, &spec, &[x, dy, &partial], &push, workgroups)?;
         return super::sum_chunks(rec, &partial, dweight, per_chunk, plan.chunks);
     }
     // A block per (block of output channels, `cis` input channels of the group, `rows`
@@ -1193,13 +1194,9 @@ pub(crate) static CHECKS: &[Check] = &[
     Check { name: "conv2d[subgroup px32 c32]", shapes: SHAPES, run: |cx, spec| check_forward_tile(cx, spec, 4) },
     Check { name: "conv2d[rows px16 c16]", shapes: SHAPES, run: |cx, spec| check_forward_rows(cx, spec, 0) },
     Check { name: "conv2d[rows px16 c32]", shapes: SHAPES, run: |cx, spec| check_forward_rows(cx, spec, 1) },
-    Check { name: "conv2d[rows px32 c16]", shapes: SHAPES, run: |cx, spec| check_forward_rows(cx, spec, 2) },
-    Check { name: "conv2d[rows px32 c32]", shapes: SHAPES, run: |cx, spec| check_forward_rows(cx, spec, 3) },
     Check { name: "conv2d_grad_input", shapes: SHAPES, run: check_grad_input },
     Check { name: "conv2d_grad_input[rows px16 c16]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, 0) },
     Check { name: "conv2d_grad_input[rows px16 c32]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, 1) },
-    Check { name: "conv2d_grad_input[rows px32 c16]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, 2) },
-    Check { name: "conv2d_grad_input[rows px32 c32]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, 3) },
     Check { name: "conv2d_grad_input[plain]", shapes: SHAPES, run: |cx, spec| check_grad_input_variant(cx, spec, Some(ForwardVariant::Plain)) },
     Check { name: "conv2d_grad_input[subgroup px8 c16]", shapes: SHAPES, run: |cx, spec| check_grad_input_tile(cx, spec, 0) },
     Check { name: "conv2d_grad_input[subgroup px8 c32]", shapes: SHAPES, run: |cx, spec| check_grad_input_tile(cx, spec, 1) },
