@@ -180,10 +180,9 @@ fn coarse_scales_give_exactly_the_sub_sampled_full_resolution_correspondences() 
 /// (DESIGN.md), so the view at factor 1 is exactly this one sub-sampled with stride
 /// `factor`. The large image is rendered as factor × factor tiles of the size of
 /// `intr` (the principal point moves by the tile's offset), one row of tiles a
-/// submission: lavapipe ends a shader invocation's loops after 65535 iterations in
-/// all, and the rasteriser loops over a triangle's pixels, so it must see no more of
-/// them than at the rig's size. Returns every view's inverse depth and ids, [N, H, W]
-/// flat, and the scaled intrinsics.
+/// submission: the 8 feature channels of the whole image (226 MB at 16 × 288×96) would
+/// not fit one 128 MiB storage binding. Returns every view's inverse depth and ids,
+/// [N, H, W] flat, and the scaled intrinsics.
 fn render_scaled(ctx: &mvrefine::Context, mesh: &GpuMesh, intr: Intrinsics, factor: u32, poses: &[[[f64; 4]; 4]]) -> (Vec<f32>, Vec<u32>, Intrinsics) {
     let f = f64::from(factor);
     let full = Intrinsics { fx: f * intr.fx, fy: f * intr.fy, cx: f * intr.cx, cy: f * intr.cy, width: factor * intr.width, height: factor * intr.height };
