@@ -10,7 +10,10 @@
 //! variant p16c2_nobias: PX=16 CPL=2
 //! variant p16c4_bias: HAS_BIAS PX=16 CPL=4
 //! variant p16c4_nobias: PX=16 CPL=4
+//! variant p16c3_bias: HAS_BIAS PX=16 CPL=3
+//! variant p16c3_nobias: PX=16 CPL=3
 //! variant t16c2: TRANSPOSED PX=16 CPL=2
+//! variant t16c3: TRANSPOSED PX=16 CPL=3
 //! variant t16c4: TRANSPOSED PX=16 CPL=4
 // TRANSPOSED: the stride-1 grad-input of a conv as this forward (as in conv2d_sg.comp):
 // x is dy, y is dx, the push constants describe the transposed conv, and the weight is
@@ -44,6 +47,8 @@ layout(set = 0, binding = 3) readonly buffer B { float bias[]; };
 
 #if CPL == 2
 #define FOR_J(M, A, B, C) M(0, A, B, C) M(1, A, B, C)
+#elif CPL == 3
+#define FOR_J(M, A, B, C) M(0, A, B, C) M(1, A, B, C) M(2, A, B, C)
 #else
 #define FOR_J(M, A, B, C) M(0, A, B, C) M(1, A, B, C) M(2, A, B, C) M(3, A, B, C)
 #endif

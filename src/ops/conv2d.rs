@@ -254,11 +254,12 @@ fn subgroup_kernels(px: usize, cpl: usize) -> Option<(KernelId, KernelId)> {
 /// Tiles of 16 pixels only: as fast as 32 on the paper preset's convs (the forward set
 /// 39–41 against 37–38 GFLOP/s, `mvrefine bench convs --pass forward`) at a third of
 /// the pipeline-creation time (llvmpipe runs NIR over the unrolled code at creation).
-pub const ROWS_TILES: [(usize, usize); 2] = [(16, 2), (16, 4)];
+pub const ROWS_TILES: [(usize, usize); 3] = [(16, 2), (16, 3), (16, 4)];
 
 fn rows_kernels(px: usize, cpl: usize) -> Option<[KernelId; 3]> {
     match (px, cpl) {
         (16, 2) => Some([ids::CONV2D_SG_ROWS_P16C2_BIAS, ids::CONV2D_SG_ROWS_P16C2_NOBIAS, ids::CONV2D_SG_ROWS_T16C2]),
+        (16, 3) => Some([ids::CONV2D_SG_ROWS_P16C3_BIAS, ids::CONV2D_SG_ROWS_P16C3_NOBIAS, ids::CONV2D_SG_ROWS_T16C3]),
         (16, 4) => Some([ids::CONV2D_SG_ROWS_P16C4_BIAS, ids::CONV2D_SG_ROWS_P16C4_NOBIAS, ids::CONV2D_SG_ROWS_T16C4]),
         _ => None,
     }
@@ -303,12 +304,14 @@ fn usable_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape, variant: Forwar
 
 /// The forward variant for a shape on a device: the two-row kernel where it can run
 /// and the group has at least 16 output channels (it halves the loads per multiply-add;
-/// measured on lavapipe, `mvrefine bench conv2d`), with 32 channels a tile where there
-/// are that many; otherwise [`shuffle_variant`].
+/// measured on lavapipe, `mvrefine bench conv2d`), with the channels a tile (32, 24 or
+/// 16) that pad the group's least, the most on a tie; otherwise [`shuffle_variant`].
 pub fn forward_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> ForwardVariant {
     let c = s.cout_g();
     if c >= 2 * SG_LANES {
-        let rows = ForwardVariant::Rows { px: 16, cpl: if c >= 4 * SG_LANES { 4 } else { 2 } };
+        let padded = |cpl: usize| c.div_ceil(SG_LANES * cpl) * SG_LANES * cpl;
+        let cpl = [4, 3, 2].into_iter().min_by_key(|&cpl| padded(cpl)).unwrap_or(2);
+        let rows = ForwardVariant::Rows { px: 16, cpl };
         if usable_variant(info, s, rows) == rows {
             return rows;
         }
@@ -1193,10 +1196,12 @@ pub(crate) static CHECKS: &[Check] = &[
     Check { name: "conv2d[subgroup px32 c16]", shapes: SHAPES, run: |cx, spec| check_forward_tile(cx, spec, 3) },
     Check { name: "conv2d[subgroup px32 c32]", shapes: SHAPES, run: |cx, spec| check_forward_tile(cx, spec, 4) },
     Check { name: "conv2d[rows px16 c16]", shapes: SHAPES, run: |cx, spec| check_forward_rows(cx, spec, 0) },
-    Check { name: "conv2d[rows px16 c32]", shapes: SHAPES, run: |cx, spec| check_forward_rows(cx, spec, 1) },
+    Check { name: "conv2d[rows px16 c24]", shapes: SHAPES, run: |cx, spec| check_forward_rows(cx, spec, 1) },
+    Check { name: "conv2d[rows px16 c32]", shapes: SHAPES, run: |cx, spec| check_forward_rows(cx, spec, 2) },
     Check { name: "conv2d_grad_input", shapes: SHAPES, run: check_grad_input },
     Check { name: "conv2d_grad_input[rows px16 c16]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, 0) },
-    Check { name: "conv2d_grad_input[rows px16 c32]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, 1) },
+    Check { name: "conv2d_grad_input[rows px16 c24]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, 1) },
+    Check { name: "conv2d_grad_input[rows px16 c32]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, 2) },
     Check { name: "conv2d_grad_input[plain]", shapes: SHAPES, run: |cx, spec| check_grad_input_variant(cx, spec, Some(ForwardVariant::Plain)) },
     Check { name: "conv2d_grad_input[subgroup px8 c16]", shapes: SHAPES, run: |cx, spec| check_grad_input_tile(cx, spec, 0) },
     Check { name: "conv2d_grad_input[subgroup px8 c32]", shapes: SHAPES, run: |cx, spec| check_grad_input_tile(cx, spec, 1) },
