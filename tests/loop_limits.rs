@@ -234,3 +234,26 @@ fn warp_depth_gradient_over_pairs_and_channels_past_the_loop_limit() {
     assert_eq!(didepth.download_f32().unwrap(), want);
     common::assert_no_validation_messages(&ctx);
 }
+
+/// Convs whose one invocation would loop past the limit are refused with the field
+/// named, never run truncated: a 7×7 conv over 10 000 input channels (plain and
+/// one-row kernels), and the bias gradient of a 2000×2000 plane.
+#[test]
+fn convs_past_the_loop_limit_are_refused() {
+    use mvrefine::ops::conv2d::{self, Conv2dParams, ForwardVariant};
+    let ctx = common::context();
+    let params = Conv2dParams::same(7, 1);
+    let x = ctx.tensor(&[1, 10_000, 8, 8], mvrefine::DType::F32).unwrap();
+    let w = ctx.tensor(&[1, 10_000, 7, 7], mvrefine::DType::F32).unwrap();
+    let mut rec = ctx.recorder().unwrap();
+    let y = rec.tensor(&[1, 1, 8, 8], mvrefine::DType::F32).unwrap();
+    for variant in [None, Some(ForwardVariant::Plain)] {
+        let e = conv2d::forward_into_variant(&mut rec, &x, &w, None, params, &y, variant).unwrap_err().to_string();
+        assert!(e.contains("conv2d") && e.contains("C_in/groups = 10000") && e.contains("loop iterations"), "{e}");
+    }
+    let dy = ctx.tensor(&[1, 1, 2000, 2000], mvrefine::DType::F32).unwrap();
+    let e = conv2d::grad_bias(&mut rec, &dy).unwrap_err().to_string();
+    assert!(e.contains("conv2d_grad_bias") && e.contains("loop iterations"), "{e}");
+    drop(rec);
+    common::assert_no_validation_messages(&ctx);
+}

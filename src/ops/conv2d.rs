@@ -302,6 +302,17 @@ fn usable_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape, variant: Forwar
     }
 }
 
+/// Loop iterations of one forward (or transposed grad-input) invocation reducing over
+/// `channels` input channels (llvmpipe's limit, [`super::LOOP_ITERATIONS_MAX`]): the
+/// channel loop, and in the plain and one-row kernels the kernel rows (and columns) in it.
+fn reduction_loops(s: &Conv2dShape, channels: usize, variant: ForwardVariant) -> usize {
+    match variant {
+        ForwardVariant::Plain => channels * (s.kh * (s.kw + 1) + 1) + 1,
+        ForwardVariant::Subgroup { .. } => channels * (s.kh + 1) + 1,
+        ForwardVariant::Rows { .. } => channels + 1,
+    }
+}
+
 /// The forward variant for a shape on a device: the two-row kernel where it can run
 /// and the group has at least 16 output channels (it halves the loads per multiply-add;
 /// measured on lavapipe, `mvrefine bench conv2d`), with the channels a tile (32, 24 or
@@ -363,6 +374,7 @@ pub fn forward_into_variant(
         Some(v) => usable_variant(info, &s, v),
         None => forward_variant(info, &s),
     };
+    super::loop_budget(op, &format!("C_in/groups = {} with a {}x{} kernel ({variant})", s.cin_g(), s.kh, s.kw), reduction_loops(&s, s.cin_g(), variant))?;
     let (kernel, spec, invocations) = match variant {
         ForwardVariant::Plain => {
             let kernel = if bias.is_some() { ids::CONV2D_BIAS } else { ids::CONV2D_NOBIAS };
@@ -446,6 +458,10 @@ pub fn grad_input_into_variant(
         if matches!(variant, ForwardVariant::Rows { .. }) && s.params.stride > 2 {
             variant = shuffle_variant(info, &t);
         }
+        if variant != ForwardVariant::Plain {
+            let what = format!("C_out/groups = {} with a {}x{} kernel ({variant})", s.cout_g(), s.kh, s.kw);
+            super::loop_budget(op, &what, reduction_loops(&t, t.cin_g(), variant))?;
+        }
         if let ForwardVariant::Rows { px, cpl } = variant {
             let [_, _, kernel] = rows_kernels(px, cpl).ok_or_else(|| Error::Invalid(format!("{op}: no two-row tile {px}x{cpl}")))?;
             let whole = if info.subgroup_size as usize == SG_LANES { SG_LANES } else { 0 };
@@ -467,6 +483,8 @@ pub fn grad_input_into_variant(
             return launch(rec, kernel, &spec, &[dy, weight, dx], &t.push(), workgroups_for(kernel, tiles * SG_LANES));
         }
     }
+    let what = format!("C_out/groups = {} with a {}x{} kernel", s.cout_g(), s.kh, s.kw);
+    super::loop_budget(op, &what, reduction_loops(&s, s.cout_g(), ForwardVariant::Plain))?;
     let blocks = s.n * s.params.groups * s.cin_g().div_ceil(CH_BLOCK) * s.h * s.w.div_ceil(PX_BLOCK);
     // The stride is a specialization constant of the kernel.
     let spec = [s.params.stride as u32];
@@ -658,6 +676,8 @@ pub fn grad_weight_into_variant(
             s.kw
         )));
     }
+    let positions = (s.n * s.ho * s.wo).div_ceil(split);
+    super::loop_budget(op, &format!("N·ho·wo = {} output positions", s.n * s.ho * s.wo), positions * (cis * (rows * (s.kw + 1) + 1) + 2) + 1)?;
     let per_workgroup = wg / split;
     let spec = [s.params.stride as u32, s.kw as u32, rows as u32, split as u32, cis as u32];
     launch(rec, ids::CONV2D_GRAD_WEIGHT, &spec, &[x, dy, dweight], &s.push(), blocks.div_ceil(per_workgroup))
@@ -691,7 +711,11 @@ pub fn grad_bias_into(rec: &mut Recorder<'_>, dy: &Tensor, dbias: &Tensor) -> Re
     let [n, c_out, ho, wo] = dims4(op, "upstream gradient dy [N, C_out, ho, wo]", dy.dims())?;
     dy.expect_dtype(op, DType::F32)?;
     expect_dims(op, "dbias [C_out]", dbias, &[c_out])?;
-    // The kernel reads n, c_out, ho and wo only; one workgroup per output channel.
+    // One workgroup per output channel, each invocation adding every 64th value of each
+    // of the N planes.
+    let wg = ids::CONV2D_GRAD_BIAS.info().workgroup_size[0] as usize;
+    super::loop_budget(op, &format!("N = {n} planes of ho·wo = {}", ho * wo), n * ((ho * wo).div_ceil(wg) + 1) + 1)?;
+    // The kernel reads n, c_out, ho and wo only.
     let (n, c_out, ho, wo) = (n as u32, c_out as u32, ho as u32, wo as u32);
     let push = ConvPush { n, c_out, ho, wo, ..bytemuck::Zeroable::zeroed() };
     launch(rec, ids::CONV2D_GRAD_BIAS, &[], &[dy, dbias], &push, c_out as usize)
