@@ -126,7 +126,7 @@ enum BenchMode {
         /// Timed runs per case.
         #[arg(long, default_value_t = 5)]
         runs: usize,
-        /// forward, grad-input, grad-weight or all.
+        /// all, or a comma-separated list of forward, grad-input, grad-weight.
         #[arg(long, default_value = "all")]
         pass: String,
         /// Only the startup figure (pipeline creation and first runs).

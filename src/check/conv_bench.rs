@@ -36,16 +36,21 @@ impl Pass {
         }
     }
 
-    /// `forward`, `grad-input`, `grad-weight` or `all`.
+    /// `all`, or a comma-separated list of `forward`, `grad-input`, `grad-weight`.
     pub fn parse_list(s: &str) -> Result<Vec<Pass>> {
-        match s.trim() {
-            "all" => Ok(Pass::ALL.to_vec()),
-            name => Pass::ALL
-                .into_iter()
-                .find(|p| p.name() == name)
-                .map(|p| vec![p])
-                .ok_or_else(|| Error::Invalid(format!("--pass {s:?}: expected forward, grad-input, grad-weight or all"))),
+        if s.trim() == "all" {
+            return Ok(Pass::ALL.to_vec());
         }
+        let mut passes = Vec::new();
+        for name in s.split(',').map(str::trim) {
+            let pass = Pass::ALL.into_iter().find(|p| p.name() == name).ok_or_else(|| {
+                Error::Invalid(format!("--pass {s:?}: `{name}` is not one of forward, grad-input, grad-weight (or all)"))
+            })?;
+            if !passes.contains(&pass) {
+                passes.push(pass);
+            }
+        }
+        Ok(passes)
     }
 }
 
@@ -269,4 +274,17 @@ pub fn report(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usi
     }
     progress(total, total, "done");
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Pass;
+
+    #[test]
+    fn passes_parse_as_all_or_a_list() {
+        assert_eq!(Pass::parse_list("all").unwrap(), Pass::ALL.to_vec());
+        assert_eq!(Pass::parse_list("grad-weight, forward,forward").unwrap(), vec![Pass::GradWeight, Pass::Forward]);
+        let e = Pass::parse_list("forward,backward").unwrap_err().to_string();
+        assert!(e.contains("`backward`"), "{e}");
+    }
 }

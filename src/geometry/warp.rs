@@ -280,7 +280,7 @@ pub fn backward_depth(
     // loop limit (resuming from the partial sum, so the order of the adds is kept); the
     // channels of one pair cannot be split without changing that order.
     let per_pair = 1 + if dwarped.is_some() { 4 * (c + 1) } else { 0 };
-    crate::ops::loop_budget("warp_backward_depth", &format!("channels = {c} (for one pair)"), per_pair + 1)?;
+    crate::ops::loop_budget("warp_backward_depth", || format!("channels = {c} (for one pair)"), per_pair + 1)?;
     let pairs_per_range = (crate::ops::LOOP_ITERATIONS_MAX - 1) / per_pair;
     let p = pairs.len();
     for (name, t, channels) in [("dwarped", dwarped, c), ("dreproj", dreproj, 1)] {

@@ -270,6 +270,13 @@ fn rows_kernels(px: usize, cpl: usize) -> Option<[KernelId; 3]> {
 const ROWS_OUT: usize = 2;
 const ROWS_K_MAX: usize = 3;
 
+/// The subgroup kernels' `SUBGROUP_IS_CLUSTER` specialization constant: the cluster
+/// size where the device's subgroups are exactly one cluster (the shuffles then read
+/// constant lanes), 0 otherwise.
+fn cluster_is_subgroup(info: &crate::vk::DeviceInfo) -> usize {
+    if info.subgroup_size as usize == SG_LANES { SG_LANES } else { 0 }
+}
+
 /// Whether the device runs the subgroup kernel correctly: shuffles, and a subgroup size
 /// that is a multiple of the cluster (8) and divides the workgroup (64).
 fn subgroup_usable(info: &crate::vk::DeviceInfo) -> bool {
@@ -330,8 +337,8 @@ pub fn forward_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> Forward
     shuffle_variant(info, s)
 }
 
-/// The one-row subgroup kernel's variant for a shape on a device: the subgroup kernel where it can run.
-/// Larger tiles amortise the per-lane (gathered) loads better on lavapipe: rows of 32
+/// The one-row subgroup kernel's variant for a shape on a device (the plain kernel
+/// where it cannot run). Larger tiles amortise the per-lane (gathered) loads better on lavapipe: rows of 32
 /// pixels where the input window fits (strides 1 and 2 at k ≤ 7), with 32 or 16
 /// channels a tile where the group has that many; 8 pixels × 16 or 32 channels
 /// otherwise (wide dilations). Measured on lavapipe (subgroup size 8), `mvrefine bench conv2d`.
@@ -374,7 +381,7 @@ pub fn forward_into_variant(
         Some(v) => usable_variant(info, &s, v),
         None => forward_variant(info, &s),
     };
-    super::loop_budget(op, &format!("C_in/groups = {} with a {}x{} kernel ({variant})", s.cin_g(), s.kh, s.kw), reduction_loops(&s, s.cin_g(), variant))?;
+    super::loop_budget(op, || format!("C_in/groups = {} with a {}x{} kernel ({variant})", s.cin_g(), s.kh, s.kw), reduction_loops(&s, s.cin_g(), variant))?;
     let (kernel, spec, invocations) = match variant {
         ForwardVariant::Plain => {
             let kernel = if bias.is_some() { ids::CONV2D_BIAS } else { ids::CONV2D_NOBIAS };
@@ -383,7 +390,7 @@ pub fn forward_into_variant(
         ForwardVariant::Rows { px, cpl } => {
             let [with_bias, without, _] = rows_kernels(px, cpl).ok_or_else(|| Error::Invalid(format!("{op}: no two-row tile {px}x{cpl}")))?;
             let kernel = if bias.is_some() { with_bias } else { without };
-            let whole = if info.subgroup_size as usize == SG_LANES { SG_LANES } else { 0 };
+            let whole = cluster_is_subgroup(info);
             let spec = [s.kh, s.kw, s.params.stride, whole, 1, 0].map(|v| v as u32).to_vec();
             let tiles = s.n * s.params.groups * s.cout_g().div_ceil(SG_LANES * cpl) * s.ho.div_ceil(ROWS_OUT) * s.wo.div_ceil(px);
             (kernel, spec, tiles * SG_LANES)
@@ -393,7 +400,7 @@ pub fn forward_into_variant(
             let kernel = if bias.is_some() { with_bias } else { without };
 
             let p = &s.params;
-            let whole = if info.subgroup_size as usize == SG_LANES { SG_LANES } else { 0 };
+            let whole = cluster_is_subgroup(info);
             let spec = [s.kh, s.kw, p.stride, p.dilation, whole, 1, 0].map(|v| v as u32).to_vec();
             let tiles = s.n * p.groups * s.cout_g().div_ceil(SG_LANES * cpl) * s.ho * s.wo.div_ceil(px);
             (kernel, spec, tiles * SG_LANES)
@@ -459,12 +466,12 @@ pub fn grad_input_into_variant(
             variant = shuffle_variant(info, &t);
         }
         if variant != ForwardVariant::Plain {
-            let what = format!("C_out/groups = {} with a {}x{} kernel ({variant})", s.cout_g(), s.kh, s.kw);
-            super::loop_budget(op, &what, reduction_loops(&t, t.cin_g(), variant))?;
+            let what = || format!("C_out/groups = {} with a {}x{} kernel ({variant})", s.cout_g(), s.kh, s.kw);
+            super::loop_budget(op, what, reduction_loops(&t, t.cin_g(), variant))?;
         }
         if let ForwardVariant::Rows { px, cpl } = variant {
             let [_, _, kernel] = rows_kernels(px, cpl).ok_or_else(|| Error::Invalid(format!("{op}: no two-row tile {px}x{cpl}")))?;
-            let whole = if info.subgroup_size as usize == SG_LANES { SG_LANES } else { 0 };
+            let whole = cluster_is_subgroup(info);
             let spec = [t.kh, t.kw, 1, whole, s.params.stride, t.params.padding % 2].map(|v| v as u32);
             let tiles = t.n * t.params.groups * t.cout_g().div_ceil(SG_LANES * cpl) * t.ho.div_ceil(ROWS_OUT) * t.wo.div_ceil(px);
             return launch(rec, kernel, &spec, &[dy, weight, dx], &t.push(), workgroups_for(kernel, tiles * SG_LANES));
@@ -477,14 +484,14 @@ pub fn grad_input_into_variant(
                 (32, 2) => ids::CONV2D_SG_T32C2,
                 _ => ids::CONV2D_SG_T32C4,
             };
-            let whole = if info.subgroup_size as usize == SG_LANES { SG_LANES } else { 0 };
+            let whole = cluster_is_subgroup(info);
             let spec = [t.kh, t.kw, 1, t.params.dilation, whole, s.params.stride, t.params.padding % 2].map(|v| v as u32);
             let tiles = t.n * t.params.groups * t.cout_g().div_ceil(SG_LANES * cpl) * t.ho * t.wo.div_ceil(px);
             return launch(rec, kernel, &spec, &[dy, weight, dx], &t.push(), workgroups_for(kernel, tiles * SG_LANES));
         }
     }
-    let what = format!("C_out/groups = {} with a {}x{} kernel", s.cout_g(), s.kh, s.kw);
-    super::loop_budget(op, &what, reduction_loops(&s, s.cout_g(), ForwardVariant::Plain))?;
+    let what = || format!("C_out/groups = {} with a {}x{} kernel", s.cout_g(), s.kh, s.kw);
+    super::loop_budget(op, what, reduction_loops(&s, s.cout_g(), ForwardVariant::Plain))?;
     let blocks = s.n * s.params.groups * s.cin_g().div_ceil(CH_BLOCK) * s.h * s.w.div_ceil(PX_BLOCK);
     // The stride is a specialization constant of the kernel.
     let spec = [s.params.stride as u32];
@@ -646,7 +653,7 @@ pub fn grad_weight_into_variant(
     if let GradWeightVariant::Subgroup { px, cpl } = variant {
         let plan = GradWeightPlan::new(&s, px, cpl);
         let kernel = grad_weight_kernel(px, cpl).ok_or_else(|| Error::Invalid(format!("{op}: no subgroup tile {px}x{cpl}")))?;
-        let whole = if info.subgroup_size as usize == SG_LANES { SG_LANES } else { 0 };
+        let whole = cluster_is_subgroup(info);
         let p = &s.params;
         let spec = [s.kw, p.stride, p.dilation, whole, plan.rows].map(|v| v as u32);
         let workgroups = workgroups_for(kernel, plan.clusters(&s) * SG_LANES);
@@ -677,7 +684,7 @@ pub fn grad_weight_into_variant(
         )));
     }
     let positions = (s.n * s.ho * s.wo).div_ceil(split);
-    super::loop_budget(op, &format!("N·ho·wo = {} output positions", s.n * s.ho * s.wo), positions * (cis * (rows * (s.kw + 1) + 1) + 2) + 1)?;
+    super::loop_budget(op, || format!("N·ho·wo = {} output positions", s.n * s.ho * s.wo), positions * (cis * (rows * (s.kw + 1) + 1) + 2) + 1)?;
     let per_workgroup = wg / split;
     let spec = [s.params.stride as u32, s.kw as u32, rows as u32, split as u32, cis as u32];
     launch(rec, ids::CONV2D_GRAD_WEIGHT, &spec, &[x, dy, dweight], &s.push(), blocks.div_ceil(per_workgroup))
@@ -714,7 +721,7 @@ pub fn grad_bias_into(rec: &mut Recorder<'_>, dy: &Tensor, dbias: &Tensor) -> Re
     // One workgroup per output channel, each invocation adding every 64th value of each
     // of the N planes.
     let wg = ids::CONV2D_GRAD_BIAS.info().workgroup_size[0] as usize;
-    super::loop_budget(op, &format!("N = {n} planes of ho·wo = {}", ho * wo), n * ((ho * wo).div_ceil(wg) + 1) + 1)?;
+    super::loop_budget(op, || format!("N = {n} planes of ho·wo = {}", ho * wo), n * ((ho * wo).div_ceil(wg) + 1) + 1)?;
     // The kernel reads n, c_out, ho and wo only.
     let (n, c_out, ho, wo) = (n as u32, c_out as u32, ho as u32, wo as u32);
     let push = ConvPush { n, c_out, ho, wo, ..bytemuck::Zeroable::zeroed() };
@@ -1317,13 +1324,7 @@ const BENCH_SHAPES: [[usize; 7]; 5] = [
     [4, 96, 48, 144, 128, 1, 1],  // U0 UpProjection shortcut conv1x1
 ];
 
-#[derive(Clone, Copy)]
-enum Pass {
-    Forward,
-    GradInput,
-    GradWeight,
-    GradBias,
-}
+use crate::check::conv_bench::Pass;
 
 pub(crate) static BENCHES: &[bench::OpBench] = &[
     bench::OpBench { name: "conv2d/7x7_8to16_4x96x288", prepare: |ctx| bench_case(ctx, 0, Pass::Forward) },
@@ -1341,34 +1342,27 @@ pub(crate) static BENCHES: &[bench::OpBench] = &[
     bench::OpBench { name: "conv2d_grad_weight/3x3_256to256_4x6x18", prepare: |ctx| bench_case(ctx, 2, Pass::GradWeight) },
     bench::OpBench { name: "conv2d_grad_weight/3x3s2_16to32_4x96x288", prepare: |ctx| bench_case(ctx, 3, Pass::GradWeight) },
     bench::OpBench { name: "conv2d_grad_weight/1x1_96to128_4x48x144", prepare: |ctx| bench_case(ctx, 4, Pass::GradWeight) },
-    bench::OpBench { name: "conv2d_grad_bias/4x128x48x144", prepare: |ctx| bench_case(ctx, 4, Pass::GradBias) },
+    bench::OpBench { name: "conv2d_grad_bias/4x128x48x144", prepare: |ctx| bench_grad_bias(ctx, 4) },
 ];
 
+/// One pass of `BENCH_SHAPES[shape]`, prepared as `mvrefine bench convs` prepares its
+/// cases ([`crate::check::conv_bench::prepare`]).
 fn bench_case(ctx: &crate::vk::Context, shape: usize, pass: Pass) -> Result<(bench::Work, bench::RecordRun)> {
+    let s = bench_shape(shape)?;
+    crate::check::conv_bench::prepare(ctx, &crate::ops::conv2d_presets::PresetConv { layer: String::new(), shape: s, bias: false }, pass)
+}
+
+fn bench_shape(shape: usize) -> Result<Conv2dShape> {
     let [n, c_in, h, w, c_out, k, stride] = BENCH_SHAPES[shape];
-    let s = Conv2dShape::new("conv2d bench", &[n, c_in, h, w], &[c_out, c_in, k, k], Conv2dParams::same(k, stride))?;
-    let tensor = |dims: [usize; 4]| ctx.tensor_from_f32(&dims, &bench::inputs(dims.iter().product()));
-    let (x, weight, dy) = (tensor(s.x_dims())?, tensor(s.weight_dims())?, tensor(s.y_dims())?);
-    let flops = bench::Work::Flops(2.0 * s.macs());
-    let params = s.params;
-    Ok(match pass {
-        Pass::Forward => {
-            let y = ctx.tensor(&s.y_dims(), DType::F32)?;
-            (flops, Box::new(move |rec| forward_into(rec, &x, &weight, None, params, &y)))
-        }
-        Pass::GradInput => {
-            let dx = ctx.tensor(&s.x_dims(), DType::F32)?;
-            (flops, Box::new(move |rec| grad_input_into(rec, &dy, &weight, params, &dx)))
-        }
-        Pass::GradWeight => {
-            let dweight = ctx.tensor(&s.weight_dims(), DType::F32)?;
-            (flops, Box::new(move |rec| grad_weight_into(rec, &x, &dy, params, &dweight)))
-        }
-        Pass::GradBias => {
-            let dbias = ctx.tensor(&[s.c_out], DType::F32)?;
-            (bench::Work::Bytes(4.0 * dy.numel() as f64), Box::new(move |rec| grad_bias_into(rec, &dy, &dbias)))
-        }
-    })
+    Conv2dShape::new("conv2d bench", &[n, c_in, h, w], &[c_out, c_in, k, k], Conv2dParams::same(k, stride))
+}
+
+/// The bias gradient of `BENCH_SHAPES[shape]`'s output, in GB/s of dy read.
+fn bench_grad_bias(ctx: &crate::vk::Context, shape: usize) -> Result<(bench::Work, bench::RecordRun)> {
+    let s = bench_shape(shape)?;
+    let dy = ctx.tensor_from_f32(&s.y_dims(), &bench::inputs(s.y_dims().iter().product()))?;
+    let dbias = ctx.tensor(&[s.c_out], DType::F32)?;
+    Ok((bench::Work::Bytes(4.0 * dy.numel() as f64), Box::new(move |rec| grad_bias_into(rec, &dy, &dbias))))
 }
 
 #[cfg(test)]

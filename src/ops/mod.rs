@@ -80,9 +80,11 @@ pub(crate) fn sum_chunks(rec: &mut Recorder<'_>, partial: &Tensor, out: &Tensor,
 pub const LOOP_ITERATIONS_MAX: usize = 60_000;
 
 /// Refuses a shape whose loops would run `iterations` in one invocation of `op`'s
-/// kernel, more than [`LOOP_ITERATIONS_MAX`]; `what` names the field and its value.
-pub(crate) fn loop_budget(op: &str, what: &str, iterations: usize) -> Result<()> {
+/// kernel, more than [`LOOP_ITERATIONS_MAX`]; `what` names the field and its value
+/// (made only for the message: launches call this on every dispatch).
+pub(crate) fn loop_budget(op: &str, what: impl FnOnce() -> String, iterations: usize) -> Result<()> {
     if iterations > LOOP_ITERATIONS_MAX {
+        let what = what();
         return Err(crate::error::Error::Invalid(format!(
             "{op}: {what} needs {iterations} loop iterations in one invocation; at most {LOOP_ITERATIONS_MAX} are supported \
              (llvmpipe silently ends an invocation's loops after 65535 in all)"

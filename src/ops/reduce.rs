@@ -42,7 +42,7 @@ pub fn sum(rec: &mut Recorder<'_>, x: &Tensor) -> Result<Tensor> {
 pub fn sum_with_items(rec: &mut Recorder<'_>, x: &Tensor, items: u32) -> Result<Tensor> {
     x.expect_dtype("sum", DType::F32)?;
     // The ITEMS loop is constant per pipeline; counted as if it were not unrolled.
-    super::loop_budget("sum", &format!("items = {items}"), items as usize + 1)?;
+    super::loop_budget("sum", || format!("items = {items}"), items as usize + 1)?;
     sum_passes(rec, x.clone(), items.max(1))
 }
 
