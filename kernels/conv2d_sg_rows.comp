@@ -59,9 +59,8 @@ layout(set = 0, binding = 3) readonly buffer B { float bias[]; };
 #define REP_PX(M, A, B) REP8(M, A, B, 0) REP8(M, A, B, 8)
 #define REP_K(M, A) M(A, 0) M(A, 1) M(A, 2)
 #define REP_K2(M, A) M(A, 0) M(A, 1) M(A, 2)
-// Input row RI (of (OUT_ROWS − 1)·stride + kh) feeds output row JR through kernel row
-// RI − JR·stride.
-#define IN_ROWS_MAX 5
+// Input row RI (of (OUT_ROWS − 1)·stride + kh ≤ 5, unrolled in main) feeds output row
+// JR through kernel row RI − JR·stride.
 
 // acc##J[JR * PX + Q]: channel J, output row JR, pixel Q; wk##J[KY * K_MAX + KX].
 #ifdef TRANSPOSED
