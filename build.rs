@@ -62,6 +62,7 @@ fn main() {
         for variant in parse_variants(&rel, stem, &text) {
             let words = compile(&compiler, &kernel_dir, &rel, &text, &variant);
             let reflection = reflect(&rel, &variant.name, &words);
+            let words = if reflection.spec_constants.is_empty() { words } else { to_ssa(&rel, &variant.name, &words) };
             let spv_name = format!("{}.spv", variant.name);
             std::fs::write(out_dir.join(&spv_name), bytemuck_words(&words))
                 .unwrap_or_else(|e| fail(&format!("cannot write {spv_name}: {e}")));
@@ -78,6 +79,15 @@ fn main() {
          pub mod ids {{\n    use super::KernelId;\n{ids}}}\n"
     );
     std::fs::write(out_dir.join("kernels.rs"), generated).unwrap_or_else(|e| fail(&format!("cannot write kernels.rs: {e}")));
+}
+
+/// Local variables to SSA values, which holds for every specialization: what is left
+/// at run time, when a kernel is specialized before the driver sees it
+/// (src/vk/specialize.rs), is folding constants and dropping the branches they decide.
+/// glslang (optimisation off) keeps every `uint kh = KH;` in a function variable.
+fn to_ssa(rel: &str, kernel: &str, words: &[u32]) -> Vec<u32> {
+    const PASSES: &[&str] = &["--eliminate-local-single-block", "--eliminate-local-single-store", "--ssa-rewrite"];
+    spirv_tools_static::optimize(words, PASSES).unwrap_or_else(|e| fail(&format!("{rel} ({kernel}): SPIRV-Tools {PASSES:?}: {e}")))
 }
 
 fn fail(message: &str) -> ! {

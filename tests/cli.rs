@@ -13,6 +13,18 @@ fn info_lists_the_device_and_its_limits() {
 }
 
 #[test]
+fn info_says_who_specializes_the_kernels() {
+    let info = |value: &str| {
+        let out = Command::new(env!("CARGO_BIN_EXE_mvrefine")).arg("info").env("MVREFINE_SPECIALIZE", value).output().expect("run mvrefine info");
+        assert!(out.status.success());
+        let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+        stdout.lines().find(|l| l.contains("kernels specialized")).unwrap_or_else(|| panic!("no specialization line in:\n{stdout}")).to_string()
+    };
+    assert!(info("1").contains("ahead, by SPIRV-Tools"));
+    assert!(info("0").contains("by the driver"));
+}
+
+#[test]
 fn no_vulkan_driver_gives_a_clear_error_naming_the_packages() {
     let out = Command::new(env!("CARGO_BIN_EXE_mvrefine"))
         .arg("info")

@@ -3,8 +3,8 @@
 
 mod common;
 
-use mvrefine::ops::{binary, elu, fill, reduce, scale};
-use mvrefine::vk::{CacheDir, Context, Options};
+use mvrefine::ops::{binary, conv2d, elu, fill, reduce, scale};
+use mvrefine::vk::{CacheDir, Context, Options, PipelineStats, Specialize};
 use mvrefine::{DType, Error};
 
 #[test]
@@ -159,6 +159,63 @@ fn the_pipeline_cache_is_written_and_read_back() {
     let name = files[0].file_name().to_string_lossy().into_owned();
     assert!(name.starts_with("pipelines-") && name.ends_with(".bin"), "{name}");
     assert!(run_once(options()) > 0, "the second start loads the saved cache");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn kernels_specialized_ahead_give_the_drivers_results_and_are_cached() {
+    let dir = std::env::temp_dir().join(format!("mvrefine-specialize-test-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    // A strided 3×3 conv: forward (two-row kernel, bias), grad input (the input read as
+    // upsampled by 2, zero rows left out by parity) and grad weight: every
+    // specialization constant of the subgroup kernels decides code here.
+    let params = conv2d::Conv2dParams::same(3, 2);
+    let run = |specialize: Specialize| -> (Vec<Vec<f32>>, PipelineStats) {
+        let mut options = common::options();
+        options.cache_dir = CacheDir::At(dir.clone());
+        options.specialize = specialize;
+        let ctx = Context::with_options(options).unwrap();
+        let x = ctx.tensor_from_f32(&[2, 16, 13, 21], &common::uniform(2 * 16 * 13 * 21, 1)).unwrap();
+        let w = ctx.tensor_from_f32(&[32, 16, 3, 3], &common::uniform(32 * 16 * 9, 2)).unwrap();
+        let b = ctx.tensor_from_f32(&[32], &common::uniform(32, 3)).unwrap();
+        let dy = ctx.tensor_from_f32(&[2, 32, 7, 11], &common::uniform(2 * 32 * 7 * 11, 4)).unwrap();
+        let mut rec = ctx.recorder().unwrap();
+        let y = conv2d::forward(&mut rec, &x, &w, Some(&b), params).unwrap();
+        let dx = conv2d::grad_input(&mut rec, &dy, &w, params, &[2, 16, 13, 21]).unwrap();
+        let dw = conv2d::grad_weight(&mut rec, &x, &dy, params, &[32, 16, 3, 3]).unwrap();
+        rec.submit().unwrap();
+        let out = [y, dx, dw].iter().map(|t| t.download_f32().unwrap()).collect();
+        common::assert_no_validation_messages(&ctx);
+        (out, ctx.pipeline_stats())
+    };
+    let (by_driver, stats) = run(Specialize::Never);
+    assert_eq!(stats.specialized, 0);
+    let (ahead, stats) = run(Specialize::Always);
+    assert!(stats.specialized >= 3 && stats.specialized_from_cache == 0, "{stats:?}");
+    // Same operations in the same order, whoever folds the constants: the same bits.
+    assert!(ahead == by_driver, "specializing ahead changed the results");
+    let (warm, stats) = run(Specialize::Always);
+    assert!(stats.specialized >= 3 && stats.specialized_from_cache == stats.specialized, "a warm start reads every module: {stats:?}");
+    assert!(warm == ahead);
+
+    // Damaged files (a torn write, a flipped word) are specialized again and rewritten.
+    let files: Vec<_> = std::fs::read_dir(dir.join("spirv")).unwrap().flatten().map(|e| e.path()).collect();
+    assert_eq!(files.len(), stats.specialized, "one file per specialized module: {files:?}");
+    for (i, f) in files.iter().enumerate() {
+        let mut bytes = std::fs::read(f).unwrap();
+        if i % 2 == 0 {
+            bytes.truncate(bytes.len() / 2);
+        } else {
+            let k = bytes.len() - 8;
+            bytes[k] ^= 1;
+        }
+        std::fs::write(f, bytes).unwrap();
+    }
+    let (repaired, stats) = run(Specialize::Always);
+    assert_eq!(stats.specialized_from_cache, 0, "{stats:?}");
+    assert!(repaired == ahead);
+    let (_, stats) = run(Specialize::Always);
+    assert_eq!(stats.specialized_from_cache, stats.specialized, "the damaged files were rewritten: {stats:?}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -176,6 +176,10 @@ fn info() -> mvrefine::Result<()> {
         Some(f) => println!("  pipeline cache             {} ({} bytes loaded)", f.display(), stats.loaded_bytes),
         None => println!("  pipeline cache             off"),
     }
+    println!(
+        "  kernels specialized        {}",
+        if stats.specializing { "ahead, by SPIRV-Tools (MVREFINE_SPECIALIZE=0 leaves it to the driver)" } else { "by the driver (MVREFINE_SPECIALIZE=1: ahead)" }
+    );
     println!("  validation layer           {}", if ctx.validation_enabled() { "on" } else { "off (MVREFINE_VALIDATE=1 turns it on)" });
     println!("  kernels built in           {}", mvrefine::kernels::KERNELS.len());
     Ok(())

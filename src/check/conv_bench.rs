@@ -236,8 +236,16 @@ pub fn report(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usi
     }
     let after = ctx.pipeline_stats();
     print(&format!(
-        "\nstartup: context {:.2} s; pipelines: {} created in {:.2} s (vkCreateComputePipelines; cache {}); first runs {first:.2} s (including the compiles), median runs {median:.2} s, startup overhead {:.2} s",
+        "\nstartup: context {:.2} s; {}pipelines: {} created in {:.2} s (vkCreateComputePipelines; cache {}); first runs {first:.2} s (including the compiles), median runs {median:.2} s, startup overhead {:.2} s",
         opts.context_seconds,
+        match after.specialized - before.specialized {
+            _ if !after.specializing => "kernels specialized by the driver (MVREFINE_SPECIALIZE=1: ahead); ".to_string(),
+            n => format!(
+                "{n} kernels specialized in {:.2} s ({} from the cache); ",
+                after.specialization_seconds - before.specialization_seconds,
+                after.specialized_from_cache - before.specialized_from_cache
+            ),
+        },
         after.created - before.created,
         after.creation_seconds - before.creation_seconds,
         match (&after.cache_file, after.loaded_bytes) {

@@ -4,6 +4,7 @@
 
 use super::device_info::{self, DeviceInfo};
 use super::pipelines::Pipelines;
+use super::specialize::Specialize;
 use super::profile::ProfileTable;
 use super::recorder::Submission;
 use super::validation::{self, Messenger, ValidationSink};
@@ -34,6 +35,9 @@ pub struct Options {
     pub force_staging: bool,
     /// Use descriptor pools even where push descriptors exist (`MVREFINE_NO_PUSH_DESCRIPTORS=1`).
     pub no_push_descriptors: bool,
+    /// Specialize kernels before pipeline creation (`MVREFINE_SPECIALIZE=1|0`; default:
+    /// on CPU devices). See src/vk/specialize.rs.
+    pub specialize: Specialize,
 }
 
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -59,6 +63,7 @@ impl Options {
             cache_dir,
             force_staging: flag("MVREFINE_FORCE_STAGING"),
             no_push_descriptors: flag("MVREFINE_NO_PUSH_DESCRIPTORS"),
+            specialize: Specialize::from_env_value(std::env::var("MVREFINE_SPECIALIZE").ok().as_deref()),
         }
     }
 
@@ -372,7 +377,8 @@ impl Shared {
                 return Err((Error::Vulkan { call: "vkCreateCommandPool", result }, messenger));
             }
         };
-        let pipelines = Pipelines::new(&device, &info, options.cache_path(), use_push_descriptors);
+        let specialize = options.specialize.applies_to(info.device_type);
+        let pipelines = Pipelines::new(&device, &info, options.cache_path(), use_push_descriptors, specialize);
         let push_descriptor = use_push_descriptors.then(|| ash::khr::push_descriptor::Device::new(&instance, &device));
         let profile = (options.profile && info.timestamp_period_ns.is_some()).then(|| Mutex::new(ProfileTable::default()));
         if options.profile && profile.is_none() {

@@ -8,9 +8,11 @@ pub(crate) mod pipelines;
 pub(crate) mod pool;
 pub(crate) mod profile;
 pub(crate) mod recorder;
+pub(crate) mod specialize;
 pub(crate) mod validation;
 
 pub use context::{list_devices, CacheDir, Context, MemoryReport, Options};
 pub use device_info::DeviceInfo;
 pub use pipelines::PipelineStats;
 pub use recorder::Recorder;
+pub use specialize::Specialize;

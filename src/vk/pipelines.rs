@@ -1,6 +1,7 @@
 //! Compute pipelines, created lazily from the kernel table and kept in a
 //! `VkPipelineCache` that is persisted under the user's cache directory, keyed by
-//! device and driver UUID, so that a second run skips the driver's compile.
+//! device and driver UUID, so that a second run skips the driver's compile. Where the
+//! device is a CPU, kernels are specialized before the driver sees them (specialize.rs).
 //!
 //! Every kernel uses one descriptor-layout shape: set 0, bindings 0..n in order, each
 //! of the kind reflection found. Layouts are shared between kernels of the same shape.
@@ -27,6 +28,10 @@ type LayoutKey = (Vec<BindingKind>, u32);
 pub(crate) struct Pipelines {
     cache: vk::PipelineCache,
     cache_file: Option<PathBuf>,
+    /// Specialize kernels before the driver sees them (src/vk/specialize.rs), caching
+    /// the modules here where there is a cache directory.
+    specialize: bool,
+    cache_dir: Option<PathBuf>,
     loaded_bytes: usize,
     push_descriptors: bool,
     set_layouts: Mutex<HashMap<Vec<BindingKind>, vk::DescriptorSetLayout>>,
@@ -34,6 +39,9 @@ pub(crate) struct Pipelines {
     pipelines: Mutex<HashMap<(KernelId, Vec<u32>), Arc<Pipeline>>>,
     created: AtomicUsize,
     creation_ns: AtomicU64,
+    specialized: AtomicUsize,
+    specialized_from_cache: AtomicUsize,
+    specialization_ns: AtomicU64,
     dirty: AtomicBool,
 }
 
@@ -45,11 +53,18 @@ pub struct PipelineStats {
     pub cache_file: Option<PathBuf>,
     /// Bytes of cache data loaded from disk at start (0 on a first run).
     pub loaded_bytes: usize,
+    /// Whether this device gets kernels specialized before pipeline creation.
+    pub specializing: bool,
+    /// Modules specialized before creation, how many of them came from the cache, and
+    /// the seconds it took (not part of `creation_seconds`).
+    pub specialized: usize,
+    pub specialized_from_cache: usize,
+    pub specialization_seconds: f64,
 }
 
 impl Pipelines {
-    pub fn new(device: &ash::Device, info: &DeviceInfo, cache_dir: Option<PathBuf>, push_descriptors: bool) -> Pipelines {
-        let cache_file = cache_dir.map(|d| {
+    pub fn new(device: &ash::Device, info: &DeviceInfo, cache_dir: Option<PathBuf>, push_descriptors: bool, specialize: bool) -> Pipelines {
+        let cache_file = cache_dir.as_ref().map(|d| {
             d.join(format!("pipelines-{:04x}-{:04x}-{}-{}.bin", info.vendor_id, info.device_id, hex(&info.device_uuid), hex(&info.driver_uuid)))
         });
         // A missing or unreadable file just means a cold start; the driver itself
@@ -70,6 +85,8 @@ impl Pipelines {
         Pipelines {
             cache,
             cache_file,
+            specialize,
+            cache_dir,
             loaded_bytes,
             push_descriptors,
             set_layouts: Mutex::default(),
@@ -77,6 +94,9 @@ impl Pipelines {
             pipelines: Mutex::default(),
             created: AtomicUsize::new(0),
             creation_ns: AtomicU64::new(0),
+            specialized: AtomicUsize::new(0),
+            specialized_from_cache: AtomicUsize::new(0),
+            specialization_ns: AtomicU64::new(0),
             dirty: AtomicBool::new(false),
         }
     }
@@ -91,6 +111,10 @@ impl Pipelines {
             creation_seconds: self.creation_ns.load(Ordering::Relaxed) as f64 * 1e-9,
             cache_file: self.cache_file.clone(),
             loaded_bytes: self.loaded_bytes,
+            specializing: self.specialize,
+            specialized: self.specialized.load(Ordering::Relaxed),
+            specialized_from_cache: self.specialized_from_cache.load(Ordering::Relaxed),
+            specialization_seconds: self.specialization_ns.load(Ordering::Relaxed) as f64 * 1e-9,
         }
     }
 
@@ -114,9 +138,11 @@ impl Pipelines {
 
         let words = ash::util::read_spv(&mut std::io::Cursor::new(info.spirv))
             .map_err(|e| Error::Invalid(format!("kernel {}: embedded SPIR-V is malformed: {e}", info.name)))?;
-        let module_info = vk::ShaderModuleCreateInfo::default().code(&words);
+        let specialized = self.specialized_words(info, &words, spec);
+        let module_info = vk::ShaderModuleCreateInfo::default().code(specialized.as_deref().unwrap_or(&words));
         let started = Instant::now();
-        // SAFETY: the SPIR-V was produced and validated at build time.
+        // SAFETY: the SPIR-V was produced and validated at build time, or specialized
+        // from it by SPIRV-Tools (a cached copy is checked against its hash first).
         let module = unsafe { device.create_shader_module(&module_info, None) }.vk("vkCreateShaderModule")?;
         let entries: Vec<vk::SpecializationMapEntry> = info
             .spec_constants
@@ -127,7 +153,7 @@ impl Pipelines {
         let spec_data: Vec<u8> = spec.iter().flat_map(|v| v.to_le_bytes()).collect();
         let specialization = vk::SpecializationInfo::default().map_entries(&entries).data(&spec_data);
         let mut stage = vk::PipelineShaderStageCreateInfo::default().stage(vk::ShaderStageFlags::COMPUTE).module(module).name(c"main");
-        if !entries.is_empty() {
+        if !entries.is_empty() && specialized.is_none() {
             stage = stage.specialization_info(&specialization);
         }
         let create_info = [vk::ComputePipelineCreateInfo::default().stage(stage).layout(layout)];
@@ -143,6 +169,28 @@ impl Pipelines {
         let p = Arc::new(Pipeline { pipeline, layout, set_layout });
         pipelines.insert(key, p.clone());
         Ok(p)
+    }
+
+    /// `kernel`'s module specialized with `spec`, where this device specializes;
+    /// `None` (the driver specializes) otherwise, or if SPIRV-Tools fails (logged).
+    fn specialized_words(&self, kernel: &crate::kernels::KernelInfo, words: &[u32], spec: &[u32]) -> Option<Vec<u32>> {
+        if !self.specialize || kernel.spec_constants.is_empty() {
+            return None;
+        }
+        let started = Instant::now();
+        let result = super::specialize::specialize(kernel, words, spec, self.cache_dir.as_deref());
+        self.specialization_ns.fetch_add(started.elapsed().as_nanos() as u64, Ordering::Relaxed);
+        match result {
+            Ok(s) => {
+                self.specialized.fetch_add(1, Ordering::Relaxed);
+                self.specialized_from_cache.fetch_add(usize::from(s.from_cache), Ordering::Relaxed);
+                Some(s.words)
+            }
+            Err(e) => {
+                log::warn!("cannot specialize kernel {} with {spec:?}; the driver will: {e}", kernel.name);
+                None
+            }
+        }
     }
 
     fn set_layout(&self, device: &ash::Device, kinds: &[BindingKind]) -> Result<vk::DescriptorSetLayout> {

@@ -6,12 +6,13 @@
 use mvrefine::vk::{CacheDir, Context, Options};
 
 /// Options from the environment, with validation forced on: a validation message
-/// fails the test that caused it. The pipeline cache goes to a per-process folder so
-/// tests never touch the user's cache.
+/// fails the test that caused it. The caches (pipelines, specialized kernels) go to a
+/// folder under the build's target directory, shared by the test binaries, so tests
+/// never touch the user's cache and each kernel is specialized once per build folder.
 pub fn options() -> Options {
     let mut options = Options::from_env();
     options.validate = true;
-    options.cache_dir = CacheDir::At(std::env::temp_dir().join(format!("mvrefine-test-cache-{}", std::process::id())));
+    options.cache_dir = CacheDir::At(std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("test-cache"));
     options
 }
 

@@ -1,6 +1,7 @@
 //! Links the static archives that Debian's `libshaderc_combined.a` leaves undefined.
 //! The libraries are linked whole so that their position on the linker's command line
-//! (which Cargo chooses) does not matter.
+//! (which Cargo chooses) does not matter. SPIRV-Tools, which glslang also needs, comes
+//! from `spirv-tools-static` (this crate depends on it), so that a binary holds one copy.
 
 const ARCHIVES: &[&str] = &[
     "glslang",
@@ -11,8 +12,6 @@ const ARCHIVES: &[&str] = &[
     "HLSL",
     "SPIRV",
     "glslang-default-resource-limits",
-    "SPIRV-Tools-opt",
-    "SPIRV-Tools",
 ];
 
 fn main() {
