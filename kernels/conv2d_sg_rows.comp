@@ -15,9 +15,15 @@
 //! variant t16c2: TRANSPOSED PX=16 CPL=2
 //! variant t16c3: TRANSPOSED PX=16 CPL=3
 //! variant t16c4: TRANSPOSED PX=16 CPL=4
+//! variant t32c2: TRANSPOSED PX=32 CPL=2
+//! variant t32c3: TRANSPOSED PX=32 CPL=3
+//! variant t32c4: TRANSPOSED PX=32 CPL=4
 // TRANSPOSED: the stride-1 grad-input of a conv as this forward (as in conv2d_sg.comp):
 // x is dy, y is dx, the push constants describe the transposed conv, and the weight is
 // the forward's, read as w'[c, o, ky, kx] = w[o, c, kh − 1 − ky, kw − 1 − kx].
+// Tiles of 32 pixels are transposed only: a stride-2 conv's grad input reads an input
+// upsampled by 2, whose zeros leave a quarter of the multiply-adds per weight loaded,
+// so its tiles take twice the pixels (src/ops/conv2d.rs says where).
 #extension GL_KHR_shader_subgroup_basic : require
 #extension GL_KHR_shader_subgroup_shuffle : require
 #include "conv2d.glsl"
@@ -53,10 +59,13 @@ layout(set = 0, binding = 3) readonly buffer B { float bias[]; };
 #define FOR_J(M, A, B, C) M(0, A, B, C) M(1, A, B, C) M(2, A, B, C) M(3, A, B, C)
 #endif
 #define REP8(M, A, B, Q0) M(A, B, Q0) M(A, B, Q0 + 1) M(A, B, Q0 + 2) M(A, B, Q0 + 3) M(A, B, Q0 + 4) M(A, B, Q0 + 5) M(A, B, Q0 + 6) M(A, B, Q0 + 7)
-#if PX != 16
-#error "PX is 16"
-#endif
+#if PX == 16
 #define REP_PX(M, A, B) REP8(M, A, B, 0) REP8(M, A, B, 8)
+#elif PX == 32
+#define REP_PX(M, A, B) REP8(M, A, B, 0) REP8(M, A, B, 8) REP8(M, A, B, 16) REP8(M, A, B, 24)
+#else
+#error "PX is 16 or 32"
+#endif
 #define REP_K(M, A) M(A, 0) M(A, 1) M(A, 2)
 #define REP_K2(M, A) M(A, 0) M(A, 1) M(A, 2)
 // Input row RI (of (OUT_ROWS − 1)·stride + kh ≤ 5, unrolled in main) feeds output row

@@ -251,18 +251,38 @@ fn subgroup_kernels(px: usize, cpl: usize) -> Option<(KernelId, KernelId)> {
 
 /// The two-row tiles (pixels, channels per lane), each a bias, a no-bias and a
 /// transposed (grad-input) kernel; kernel-test checks each (`conv2d[rows …]` rows).
-/// Tiles of 16 pixels only: as fast as 32 on the paper preset's convs (the forward set
-/// 39–41 against 37–38 GFLOP/s, `mvrefine bench convs --pass forward`) at a third of
-/// the pipeline-creation time (llvmpipe runs NIR over the unrolled code at creation).
+/// Forward tiles of 16 pixels only: as fast as 32 on the paper preset's convs (the
+/// forward set 39–41 against 37–38 GFLOP/s, `mvrefine bench convs --pass forward`).
 pub const ROWS_TILES: [(usize, usize); 3] = [(16, 2), (16, 3), (16, 4)];
 
-fn rows_kernels(px: usize, cpl: usize) -> Option<[KernelId; 3]> {
+/// Two-row tiles of 32 pixels, transposed only: for the grad input of stride-2 convs
+/// ([`wide_tiles_pay`]); kernel-test checks each (`conv2d_grad_input[rows px32 …]`).
+pub const ROWS_WIDE_TILES: [(usize, usize); 3] = [(32, 2), (32, 3), (32, 4)];
+
+/// A two-row tile's kernels: the forward's with and without bias (16-pixel tiles
+/// only), and the transposed one.
+fn rows_kernels(px: usize, cpl: usize) -> Option<(Option<[KernelId; 2]>, KernelId)> {
     match (px, cpl) {
-        (16, 2) => Some([ids::CONV2D_SG_ROWS_P16C2_BIAS, ids::CONV2D_SG_ROWS_P16C2_NOBIAS, ids::CONV2D_SG_ROWS_T16C2]),
-        (16, 3) => Some([ids::CONV2D_SG_ROWS_P16C3_BIAS, ids::CONV2D_SG_ROWS_P16C3_NOBIAS, ids::CONV2D_SG_ROWS_T16C3]),
-        (16, 4) => Some([ids::CONV2D_SG_ROWS_P16C4_BIAS, ids::CONV2D_SG_ROWS_P16C4_NOBIAS, ids::CONV2D_SG_ROWS_T16C4]),
+        (16, 2) => Some((Some([ids::CONV2D_SG_ROWS_P16C2_BIAS, ids::CONV2D_SG_ROWS_P16C2_NOBIAS]), ids::CONV2D_SG_ROWS_T16C2)),
+        (16, 3) => Some((Some([ids::CONV2D_SG_ROWS_P16C3_BIAS, ids::CONV2D_SG_ROWS_P16C3_NOBIAS]), ids::CONV2D_SG_ROWS_T16C3)),
+        (16, 4) => Some((Some([ids::CONV2D_SG_ROWS_P16C4_BIAS, ids::CONV2D_SG_ROWS_P16C4_NOBIAS]), ids::CONV2D_SG_ROWS_T16C4)),
+        (32, 2) => Some((None, ids::CONV2D_SG_ROWS_T32C2)),
+        (32, 3) => Some((None, ids::CONV2D_SG_ROWS_T32C3)),
+        (32, 4) => Some((None, ids::CONV2D_SG_ROWS_T32C4)),
         _ => None,
     }
+}
+
+/// Whether the grad input of conv `s` (transposed shape `t`) takes 32-pixel two-row
+/// tiles instead of 16: a stride-2 conv's upsampled input leaves a quarter of a 3×3
+/// tile's multiply-adds per weight loaded. Measured on lavapipe side by side (medians
+/// of alternating runs, `mvrefine bench convs --pass grad-input` and `mvrefine bench
+/// conv2d_grad_input/3x3s2`): 1.11–1.27× for 16→32 @96×288, 1.03–1.04× (noise) at
+/// rows of 144 and 72 pixels, which 32-pixel tiles pad more, 0.86× at 36. So only
+/// where they pad the row no more than 16-pixel tiles do.
+fn wide_tiles_pay(s: &Conv2dShape, t: &Conv2dShape) -> bool {
+    let padded = |px: usize| t.wo.div_ceil(px) * px;
+    s.params.stride == 2 && s.kh >= 2 && s.kw >= 2 && padded(32) <= padded(16)
 }
 
 /// Output rows of a two-row tile and the largest kernel the two-row kernel takes
@@ -286,8 +306,9 @@ fn subgroup_usable(info: &crate::vk::DeviceInfo) -> bool {
     info.subgroup_operations.contains(F::BASIC | F::SHUFFLE) && size >= SG_LANES && size % SG_LANES == 0 && wg % size == 0
 }
 
-/// `variant` if it can run this shape on this device, else the plain kernel.
-fn usable_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape, variant: ForwardVariant) -> ForwardVariant {
+/// `variant` if it can run this shape on this device, else the plain kernel; with
+/// `transposed`, `s` is the transposed conv of a grad input.
+fn usable_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape, variant: ForwardVariant, transposed: bool) -> ForwardVariant {
     match variant {
         ForwardVariant::Subgroup { px, cpl } => {
             let window = (px - 1) * s.params.stride + (s.kw - 1) * s.params.dilation + 1;
@@ -297,7 +318,7 @@ fn usable_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape, variant: Forwar
         ForwardVariant::Rows { px, cpl } => {
             let p = &s.params;
             let window = (px - 1) * p.stride + s.kw;
-            let fits = rows_kernels(px, cpl).is_some()
+            let fits = rows_kernels(px, cpl).is_some_and(|(forward, _)| transposed || forward.is_some())
                 && s.kh <= ROWS_K_MAX
                 && s.kw <= ROWS_K_MAX
                 && p.dilation == 1
@@ -330,7 +351,7 @@ pub fn forward_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> Forward
         let padded = |cpl: usize| c.div_ceil(SG_LANES * cpl) * SG_LANES * cpl;
         let cpl = [4, 3, 2].into_iter().min_by_key(|&cpl| padded(cpl)).unwrap_or(2);
         let rows = ForwardVariant::Rows { px: 16, cpl };
-        if usable_variant(info, s, rows) == rows {
+        if usable_variant(info, s, rows, false) == rows {
             return rows;
         }
     }
@@ -346,10 +367,10 @@ pub fn shuffle_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> Forward
     let c = s.cout_g();
     let cpl = [4, 2].into_iter().find(|&cpl| c >= cpl * SG_LANES).unwrap_or(1);
     let wide = ForwardVariant::Subgroup { px: 32, cpl };
-    if usable_variant(info, s, wide) == wide {
+    if usable_variant(info, s, wide, false) == wide {
         return wide;
     }
-    usable_variant(info, s, ForwardVariant::Subgroup { px: 8, cpl: if c >= 4 * SG_LANES { 4 } else { 2 } })
+    usable_variant(info, s, ForwardVariant::Subgroup { px: 8, cpl: if c >= 4 * SG_LANES { 4 } else { 2 } }, false)
 }
 
 /// `y = conv2d(x, weight) + bias` into `y` of shape `[N, C_out, ho, wo]`.
@@ -378,7 +399,7 @@ pub fn forward_into_variant(
     }
     let info = rec.device_info();
     let variant = match variant {
-        Some(v) => usable_variant(info, &s, v),
+        Some(v) => usable_variant(info, &s, v, false),
         None => forward_variant(info, &s),
     };
     super::loop_budget(op, || format!("C_in/groups = {} with a {}x{} kernel ({variant})", s.cin_g(), s.kh, s.kw), reduction_loops(&s, s.cin_g(), variant))?;
@@ -388,7 +409,8 @@ pub fn forward_into_variant(
             (kernel, Vec::new(), s.n * s.params.groups * s.cout_g().div_ceil(CH_BLOCK) * s.ho * s.wo.div_ceil(PX_BLOCK))
         }
         ForwardVariant::Rows { px, cpl } => {
-            let [with_bias, without, _] = rows_kernels(px, cpl).ok_or_else(|| Error::Invalid(format!("{op}: no two-row tile {px}x{cpl}")))?;
+            let [with_bias, without] =
+                rows_kernels(px, cpl).and_then(|(forward, _)| forward).ok_or_else(|| Error::Invalid(format!("{op}: no two-row forward tile {px}x{cpl}")))?;
             let kernel = if bias.is_some() { with_bias } else { without };
             let whole = cluster_is_subgroup(info);
             let spec = [s.kh, s.kw, s.params.stride, whole, 1, 0].map(|v| v as u32).to_vec();
@@ -457,8 +479,11 @@ pub fn grad_input_into_variant(
     let info = rec.device_info();
     if let Some(t) = transposed(&s) {
         let mut variant = match variant {
-            Some(v) => usable_variant(info, &t, v),
-            None => forward_variant(info, &t),
+            Some(v) => usable_variant(info, &t, v, true),
+            None => match forward_variant(info, &t) {
+                ForwardVariant::Rows { px: 16, cpl } if wide_tiles_pay(&s, &t) => usable_variant(info, &t, ForwardVariant::Rows { px: 32, cpl }, true),
+                v => v,
+            },
         };
         // The two-row kernel reads inputs upsampled by 1 or 2 (its tiles start at even
         // rows, so it cannot skip the zeros of other factors).
@@ -470,7 +495,7 @@ pub fn grad_input_into_variant(
             super::loop_budget(op, what, reduction_loops(&t, t.cin_g(), variant))?;
         }
         if let ForwardVariant::Rows { px, cpl } = variant {
-            let [_, _, kernel] = rows_kernels(px, cpl).ok_or_else(|| Error::Invalid(format!("{op}: no two-row tile {px}x{cpl}")))?;
+            let (_, kernel) = rows_kernels(px, cpl).ok_or_else(|| Error::Invalid(format!("{op}: no two-row tile {px}x{cpl}")))?;
             let whole = cluster_is_subgroup(info);
             let spec = [t.kh, t.kw, 1, whole, s.params.stride, t.params.padding % 2].map(|v| v as u32);
             let tiles = t.n * t.params.groups * t.cout_g().div_ceil(SG_LANES * cpl) * t.ho.div_ceil(ROWS_OUT) * t.wo.div_ceil(px);
@@ -1141,13 +1166,11 @@ fn check_forward_tile(cx: &mut CheckCx<'_>, spec: &[usize], tile: usize) -> Resu
     check_forward_variant(cx, spec, Some(ForwardVariant::Subgroup { px, cpl }))
 }
 
-fn check_forward_rows(cx: &mut CheckCx<'_>, spec: &[usize], tile: usize) -> Result<Comparison> {
-    let (px, cpl) = ROWS_TILES[tile];
+fn check_forward_rows(cx: &mut CheckCx<'_>, spec: &[usize], (px, cpl): (usize, usize)) -> Result<Comparison> {
     check_forward_variant(cx, spec, Some(ForwardVariant::Rows { px, cpl }))
 }
 
-fn check_grad_input_rows(cx: &mut CheckCx<'_>, spec: &[usize], tile: usize) -> Result<Comparison> {
-    let (px, cpl) = ROWS_TILES[tile];
+fn check_grad_input_rows(cx: &mut CheckCx<'_>, spec: &[usize], (px, cpl): (usize, usize)) -> Result<Comparison> {
     check_grad_input_variant(cx, spec, Some(ForwardVariant::Rows { px, cpl }))
 }
 
@@ -1226,13 +1249,16 @@ pub(crate) static CHECKS: &[Check] = &[
     Check { name: "conv2d[subgroup px32 c8]", shapes: SHAPES, run: |cx, spec| check_forward_tile(cx, spec, 2) },
     Check { name: "conv2d[subgroup px32 c16]", shapes: SHAPES, run: |cx, spec| check_forward_tile(cx, spec, 3) },
     Check { name: "conv2d[subgroup px32 c32]", shapes: SHAPES, run: |cx, spec| check_forward_tile(cx, spec, 4) },
-    Check { name: "conv2d[rows px16 c16]", shapes: SHAPES, run: |cx, spec| check_forward_rows(cx, spec, 0) },
-    Check { name: "conv2d[rows px16 c24]", shapes: SHAPES, run: |cx, spec| check_forward_rows(cx, spec, 1) },
-    Check { name: "conv2d[rows px16 c32]", shapes: SHAPES, run: |cx, spec| check_forward_rows(cx, spec, 2) },
+    Check { name: "conv2d[rows px16 c16]", shapes: SHAPES, run: |cx, spec| check_forward_rows(cx, spec, ROWS_TILES[0]) },
+    Check { name: "conv2d[rows px16 c24]", shapes: SHAPES, run: |cx, spec| check_forward_rows(cx, spec, ROWS_TILES[1]) },
+    Check { name: "conv2d[rows px16 c32]", shapes: SHAPES, run: |cx, spec| check_forward_rows(cx, spec, ROWS_TILES[2]) },
     Check { name: "conv2d_grad_input", shapes: SHAPES, run: check_grad_input },
-    Check { name: "conv2d_grad_input[rows px16 c16]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, 0) },
-    Check { name: "conv2d_grad_input[rows px16 c24]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, 1) },
-    Check { name: "conv2d_grad_input[rows px16 c32]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, 2) },
+    Check { name: "conv2d_grad_input[rows px16 c16]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, ROWS_TILES[0]) },
+    Check { name: "conv2d_grad_input[rows px16 c24]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, ROWS_TILES[1]) },
+    Check { name: "conv2d_grad_input[rows px16 c32]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, ROWS_TILES[2]) },
+    Check { name: "conv2d_grad_input[rows px32 c16]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, ROWS_WIDE_TILES[0]) },
+    Check { name: "conv2d_grad_input[rows px32 c24]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, ROWS_WIDE_TILES[1]) },
+    Check { name: "conv2d_grad_input[rows px32 c32]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, ROWS_WIDE_TILES[2]) },
     Check { name: "conv2d_grad_input[plain]", shapes: SHAPES, run: |cx, spec| check_grad_input_variant(cx, spec, Some(ForwardVariant::Plain)) },
     Check { name: "conv2d_grad_input[subgroup px8 c16]", shapes: SHAPES, run: |cx, spec| check_grad_input_tile(cx, spec, 0) },
     Check { name: "conv2d_grad_input[subgroup px8 c32]", shapes: SHAPES, run: |cx, spec| check_grad_input_tile(cx, spec, 1) },
@@ -1438,7 +1464,7 @@ mod tests {
             (info.subgroup_size, info.subgroup_operations) = (size, ops);
             for s in &shapes {
                 let v = forward_variant(&info, s);
-                assert_eq!(usable_variant(&info, s, v), v, "subgroup size {size}, {ops:?}: {s:?}");
+                assert_eq!(usable_variant(&info, s, v, false), v, "subgroup size {size}, {ops:?}: {s:?}");
                 assert!(ops.contains(F::SHUFFLE) || v == ForwardVariant::Plain, "no shuffle, yet {v} for {s:?}");
             }
             let subgroup = shapes.iter().filter(|s| forward_variant(&info, s) != ForwardVariant::Plain).count();
