@@ -256,7 +256,7 @@ fn subgroup_kernels(px: usize, cpl: usize) -> Option<(KernelId, KernelId)> {
 pub const ROWS_TILES: [(usize, usize); 3] = [(16, 2), (16, 3), (16, 4)];
 
 /// Two-row tiles of 32 pixels, transposed only: for the grad input of stride-2 convs
-/// ([`wide_tiles_pay`]); kernel-test checks each (`conv2d_grad_input[rows px32 …]`).
+/// (`wide_tiles_pay`); kernel-test checks each (`conv2d_grad_input[rows px32 …]`).
 pub const ROWS_WIDE_TILES: [(usize, usize); 3] = [(32, 2), (32, 3), (32, 4)];
 
 /// A two-row tile's kernels: the forward's with and without bias (16-pixel tiles
