@@ -143,4 +143,33 @@ mod tests {
         assert!(Specialize::Auto.applies_to(ash::vk::PhysicalDeviceType::CPU));
         assert!(!Specialize::Auto.applies_to(ash::vk::PhysicalDeviceType::DISCRETE_GPU));
     }
+
+    #[test]
+    fn spirv_tools_failures_are_errors_not_crashes() {
+        let e = spirv_tools_static::optimize(&[0x0723_0203, 1, 2], &["--ccp"]).unwrap_err();
+        assert!(!e.is_empty());
+        let e = spirv_tools_static::optimize(&[0x0723_0203], &["--no-such-pass"]).unwrap_err();
+        assert!(e.contains("pass flag"), "{e}");
+    }
+
+    #[test]
+    fn a_specialized_kernel_has_no_specialization_constants_left_and_is_smaller() {
+        use crate::kernels::{ids, KernelId};
+        let kernel: KernelId = ids::CONV2D_SG_ROWS_P16C2_NOBIAS;
+        let info = kernel.info();
+        let source: Vec<u32> = ash::util::read_spv(&mut std::io::Cursor::new(info.spirv)).unwrap();
+        // A 1×1 stride-1 conv: the 3×3 taps, the third input row and most window
+        // slices are decided away.
+        let spec = [1, 1, 1, 8, 1, 0];
+        assert_eq!(spec.len(), info.spec_constants.len());
+        let s = specialize(info, &source, &spec, None).unwrap();
+        assert!(!s.from_cache);
+        const OP_SPEC_CONSTANT: u32 = 50;
+        let mut i = 5;
+        while i < s.words.len() {
+            assert_ne!(s.words[i] & 0xffff, OP_SPEC_CONSTANT, "a specialization constant is left");
+            i += (s.words[i] >> 16).max(1) as usize;
+        }
+        assert!(s.words.len() * 3 < source.len(), "{} words from {}", s.words.len(), source.len());
+    }
 }

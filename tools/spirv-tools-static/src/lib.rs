@@ -47,15 +47,4 @@ pub fn optimize(words: &[u32], flags: &[&str]) -> Result<Vec<u32>, String> {
     Ok(result)
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_malformed_module_and_an_unknown_pass_are_errors_not_crashes() {
-        let e = optimize(&[0x0723_0203, 1, 2], &["--ccp"]).unwrap_err();
-        assert!(!e.is_empty());
-        let e = optimize(&[0x0723_0203], &["--no-such-pass"]).unwrap_err();
-        assert!(e.contains("pass flag"), "{e}");
-    }
-}
+// Tested from the mvrefine crate (src/vk/specialize.rs), whose tests CI runs.
