@@ -111,8 +111,8 @@ fn read_cached(file: &Path, source_hash: u64) -> Option<Vec<u32>> {
     }
     let words: Vec<u32> = bytes.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
     let (header, payload) = words.split_at(HEADER_WORDS);
-    let expected = [MAGIC, FORMAT, split(source_hash)[0], split(source_hash)[1]];
-    if header[..4] != expected || header[6] as usize != payload.len() || header[4..6] != split(fnv(payload.iter().copied())) {
+    let stale = header[..2] != [MAGIC, FORMAT] || header[2..4] != split(source_hash);
+    if stale || header[6] as usize != payload.len() || header[4..6] != split(fnv(payload.iter().copied())) {
         log::info!("ignoring the cached kernel {} (stale or damaged)", file.display());
         return None;
     }

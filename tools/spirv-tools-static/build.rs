@@ -1,7 +1,7 @@
 //! Compiles the C++ shim over `spvtools::Optimizer` and links Debian's static
-//! SPIRV-Tools archives after it (only the objects the shim needs are pulled in; not
-//! bundled into the rlib, so that a binary that also links them whole, as build.rs does
-//! through shaderc-static, gets one copy).
+//! SPIRV-Tools archives after it (only the objects a binary needs are pulled in). Not
+//! bundled into the rlib: the final link takes them from the system folder once, for
+//! the shim and for glslang (shaderc-static depends on this crate for them).
 //! Debian's SPIRV-Tools 2023.1 has no C API for the optimizer, hence the shim.
 
 fn main() {
