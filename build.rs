@@ -12,6 +12,9 @@
 //!
 //! which produces the kernels `<stem>_add` and `<stem>_mul`. A file without variant
 //! lines produces one kernel named after its stem.
+//!
+//! A `uniform samplerBuffer` is bound as an R32_SFLOAT view of its tensor, or as an
+//! R32G32B32A32_SFLOAT view (four floats a texel) where its name ends in `4`.
 
 extern crate shaderc_static; // links glslang + SPIRV-Tools (see tools/shaderc-static)
 
@@ -255,7 +258,8 @@ fn reflect_spirq(rel: &str, kernel: &str, words: &[u32]) -> Result<Reflection, S
                     DescriptorType::StorageBuffer(access) => ("StorageBuffer", *access),
                     DescriptorType::UniformBuffer() => ("UniformBuffer", AccessType::ReadOnly),
                     // `uniform samplerBuffer` (naga's front end refuses these modules, so
-                    // they always come here).
+                    // they always come here); a name ending in 4 reads four floats a texel.
+                    DescriptorType::UniformTexelBuffer() if name.ends_with('4') => ("UniformTexelBuffer4", AccessType::ReadOnly),
                     DescriptorType::UniformTexelBuffer() => ("UniformTexelBuffer", AccessType::ReadOnly),
                     other => fail(&format!("{rel} ({kernel}): binding `{name}` is a {other:?}, which the engine does not support yet")),
                 };

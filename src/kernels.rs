@@ -20,6 +20,10 @@ pub enum BindingKind {
     /// R32_SFLOAT buffer view (on lavapipe much faster than scattered storage-buffer
     /// loads: they become a gather instead of a per-lane loop).
     UniformTexelBuffer,
+    /// `uniform samplerBuffer` whose name ends in `4`: read through an
+    /// R32G32B32A32_SFLOAT view, four consecutive floats a texel (one gather fetches
+    /// four values; the tensor's length is a multiple of 4 where a kernel uses it).
+    UniformTexelBuffer4,
 }
 
 #[derive(Debug)]

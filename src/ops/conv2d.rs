@@ -216,6 +216,8 @@ pub enum ForwardVariant {
     Plain,
     Subgroup { px: usize, cpl: usize },
     Rows { px: usize, cpl: usize },
+    /// 1×1 convs: conv2d_1x1.comp (tiles of 32 pixels × 32 channels, four floats a fetch).
+    Pointwise,
 }
 
 impl std::fmt::Display for ForwardVariant {
@@ -224,6 +226,7 @@ impl std::fmt::Display for ForwardVariant {
             ForwardVariant::Plain => write!(f, "plain"),
             ForwardVariant::Subgroup { px, cpl } => write!(f, "subgroup px{px} c{}", 8 * cpl),
             ForwardVariant::Rows { px, cpl } => write!(f, "rows px{px} c{}", 8 * cpl),
+            ForwardVariant::Pointwise => write!(f, "pointwise"),
         }
     }
 }
@@ -326,8 +329,19 @@ fn usable_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape, variant: Forwar
                 && window <= SG_LANES * SG_XR_MAX;
             if fits && subgroup_usable(info) { variant } else { ForwardVariant::Plain }
         }
+        ForwardVariant::Pointwise => {
+            let p = &s.params;
+            let fits = s.kh == 1 && s.kw == 1 && p.stride == 1 && p.padding == 0 && s.cin_g() % 4 == 0 && s.cout_g() % 4 == 0 && (s.h * s.w) % 4 == 0;
+            if fits && subgroup_usable(info) { variant } else { ForwardVariant::Plain }
+        }
         ForwardVariant::Plain => ForwardVariant::Plain,
     }
+}
+
+/// Tiles (clusters) of the 1×1 kernel: 32 flattened pixels × 32 channels each.
+fn pointwise_tiles(s: &Conv2dShape) -> usize {
+    const PX: usize = 32;
+    s.n * s.params.groups * s.cout_g().div_ceil(SG_LANES * 4) * (s.h * s.w).div_ceil(PX)
 }
 
 /// Loop iterations of one forward (or transposed grad-input) invocation reducing over
@@ -338,6 +352,7 @@ fn reduction_loops(s: &Conv2dShape, channels: usize, variant: ForwardVariant) ->
         ForwardVariant::Plain => channels * (s.kh * (s.kw + 1) + 1) + 1,
         ForwardVariant::Subgroup { .. } => channels * (s.kh + 1) + 1,
         ForwardVariant::Rows { .. } => channels + 1,
+        ForwardVariant::Pointwise => channels / 4 + 1,
     }
 }
 
@@ -346,6 +361,15 @@ fn reduction_loops(s: &Conv2dShape, channels: usize, variant: ForwardVariant) ->
 /// measured on lavapipe, `mvrefine bench conv2d`), with the channels a tile (32, 24 or
 /// 16) that pad the group's least, the most on a tie; otherwise [`shuffle_variant`].
 pub fn forward_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> ForwardVariant {
+    if s.cout_g() >= 2 * SG_LANES && usable_variant(info, s, ForwardVariant::Pointwise, false) == ForwardVariant::Pointwise {
+        return ForwardVariant::Pointwise;
+    }
+    tiled_variant(info, s)
+}
+
+/// [`forward_variant`] without the 1×1 kernel: the two-row kernel where it can run and
+/// the group has at least 16 output channels, else [`shuffle_variant`].
+fn tiled_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> ForwardVariant {
     let c = s.cout_g();
     if c >= 2 * SG_LANES {
         let padded = |cpl: usize| c.div_ceil(SG_LANES * cpl) * SG_LANES * cpl;
@@ -427,6 +451,10 @@ pub fn forward_into_variant(
             let tiles = s.n * p.groups * s.cout_g().div_ceil(SG_LANES * cpl) * s.ho * s.wo.div_ceil(px);
             (kernel, spec, tiles * SG_LANES)
         }
+        ForwardVariant::Pointwise => {
+            let kernel = if bias.is_some() { ids::CONV2D_1X1_BIAS } else { ids::CONV2D_1X1_NOBIAS };
+            (kernel, vec![cluster_is_subgroup(info) as u32], pointwise_tiles(&s) * SG_LANES)
+        }
     };
     let mut bindings = vec![x, weight, y];
     bindings.extend(bias);
@@ -480,7 +508,8 @@ pub fn grad_input_into_variant(
     if let Some(t) = transposed(&s) {
         let mut variant = match variant {
             Some(v) => usable_variant(info, &t, v, true),
-            None => match forward_variant(info, &t) {
+            // The 1×1 kernel reads no upsampled input.
+            None => match if s.params.stride == 1 { forward_variant(info, &t) } else { tiled_variant(info, &t) } {
                 ForwardVariant::Rows { px: 16, cpl } if wide_tiles_pay(&s, &t) => usable_variant(info, &t, ForwardVariant::Rows { px: 32, cpl }, true),
                 v => v,
             },
@@ -493,6 +522,13 @@ pub fn grad_input_into_variant(
         if variant != ForwardVariant::Plain {
             let what = || format!("C_out/groups = {} with a {}x{} kernel ({variant})", s.cout_g(), s.kh, s.kw);
             super::loop_budget(op, what, reduction_loops(&t, t.cin_g(), variant))?;
+        }
+        if variant == ForwardVariant::Pointwise && s.params.stride != 1 {
+            variant = tiled_variant(info, &t);
+        }
+        if variant == ForwardVariant::Pointwise {
+            let spec = [cluster_is_subgroup(info) as u32];
+            return launch(rec, ids::CONV2D_1X1_T, &spec, &[dy, weight, dx], &t.push(), workgroups_for(ids::CONV2D_1X1_T, pointwise_tiles(&t) * SG_LANES));
         }
         if let ForwardVariant::Rows { px, cpl } = variant {
             let (_, kernel) = rows_kernels(px, cpl).ok_or_else(|| Error::Invalid(format!("{op}: no two-row tile {px}x{cpl}")))?;
@@ -919,6 +955,9 @@ static SHAPES: &[&[usize]] = &[
     &[1, 2, 7, 13, 3, 3, 1, 2, 2, 1, 1],
     &[2, 5, 9, 11, 7, 3, 2, 2, 2, 1, 0],
     &[1, 2, 3, 5, 3, 7, 1, 3, 1, 1, 1],
+    // 1×1 kernel (conv2d_1x1.comp): a partial last tile of pixels and of channels; groups.
+    &[2, 8, 5, 12, 36, 1, 1, 0, 1, 1, 1],
+    &[1, 16, 3, 4, 24, 1, 1, 0, 1, 2, 0],
 ];
 
 /// Every distinct conv of the `paper`, `small` and `tiny` presets (/work/shared/MODEL.md),
@@ -1252,6 +1291,7 @@ pub(crate) static CHECKS: &[Check] = &[
     Check { name: "conv2d[rows px16 c16]", shapes: SHAPES, run: |cx, spec| check_forward_rows(cx, spec, ROWS_TILES[0]) },
     Check { name: "conv2d[rows px16 c24]", shapes: SHAPES, run: |cx, spec| check_forward_rows(cx, spec, ROWS_TILES[1]) },
     Check { name: "conv2d[rows px16 c32]", shapes: SHAPES, run: |cx, spec| check_forward_rows(cx, spec, ROWS_TILES[2]) },
+    Check { name: "conv2d[pointwise]", shapes: SHAPES, run: |cx, spec| check_forward_variant(cx, spec, Some(ForwardVariant::Pointwise)) },
     Check { name: "conv2d_grad_input", shapes: SHAPES, run: check_grad_input },
     Check { name: "conv2d_grad_input[rows px16 c16]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, ROWS_TILES[0]) },
     Check { name: "conv2d_grad_input[rows px16 c24]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, ROWS_TILES[1]) },
@@ -1259,6 +1299,7 @@ pub(crate) static CHECKS: &[Check] = &[
     Check { name: "conv2d_grad_input[rows px32 c16]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, ROWS_WIDE_TILES[0]) },
     Check { name: "conv2d_grad_input[rows px32 c24]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, ROWS_WIDE_TILES[1]) },
     Check { name: "conv2d_grad_input[rows px32 c32]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, ROWS_WIDE_TILES[2]) },
+    Check { name: "conv2d_grad_input[pointwise]", shapes: SHAPES, run: |cx, spec| check_grad_input_variant(cx, spec, Some(ForwardVariant::Pointwise)) },
     Check { name: "conv2d_grad_input[plain]", shapes: SHAPES, run: |cx, spec| check_grad_input_variant(cx, spec, Some(ForwardVariant::Plain)) },
     Check { name: "conv2d_grad_input[subgroup px8 c16]", shapes: SHAPES, run: |cx, spec| check_grad_input_tile(cx, spec, 0) },
     Check { name: "conv2d_grad_input[subgroup px8 c32]", shapes: SHAPES, run: |cx, spec| check_grad_input_tile(cx, spec, 1) },

@@ -3,6 +3,7 @@
 
 use super::context::{lock, Shared};
 use crate::error::{Error, Result, VkContext};
+use crate::kernels::BindingKind;
 use ash::vk;
 use gpu_allocator::vulkan::{Allocation, AllocationCreateDesc, AllocationScheme};
 use gpu_allocator::MemoryLocation;
@@ -96,6 +97,31 @@ impl AccessState {
     }
 }
 
+/// Floats a texel of a buffer view.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum TexelFloats {
+    One,
+    Four,
+}
+
+impl TexelFloats {
+    /// The view a binding of this kind reads through, if it is a texel buffer.
+    pub fn of(kind: BindingKind) -> Option<TexelFloats> {
+        match kind {
+            BindingKind::UniformTexelBuffer => Some(TexelFloats::One),
+            BindingKind::UniformTexelBuffer4 => Some(TexelFloats::Four),
+            BindingKind::StorageBuffer | BindingKind::UniformBuffer => None,
+        }
+    }
+
+    pub fn bytes(self) -> u64 {
+        match self {
+            TexelFloats::One => 4,
+            TexelFloats::Four => 16,
+        }
+    }
+}
+
 pub(crate) struct Buffer {
     pub shared: Arc<Shared>,
     pub raw: vk::Buffer,
@@ -104,9 +130,10 @@ pub(crate) struct Buffer {
     pub id: u64,
     allocation: Mutex<Option<Allocation>>,
     pub state: Mutex<AccessState>,
-    /// An R32_SFLOAT view of the whole buffer, made on its first binding as a uniform
-    /// texel buffer and kept while the buffer lives (pooled buffers keep theirs).
-    texel_view: Mutex<Option<vk::BufferView>>,
+    /// The R32_SFLOAT and R32G32B32A32_SFLOAT views of the whole buffer, each made on
+    /// its first binding as a uniform texel buffer of that kind and kept while the
+    /// buffer lives (pooled buffers keep theirs).
+    texel_views: Mutex<[Option<vk::BufferView>; 2]>,
 }
 
 impl Buffer {
@@ -150,22 +177,28 @@ impl Buffer {
             id: shared.new_buffer_id(),
             allocation: Mutex::new(Some(allocation)),
             state: Mutex::new(AccessState::default()),
-            texel_view: Mutex::new(None),
+            texel_views: Mutex::new([None; 2]),
         }))
     }
 
-    /// The buffer's f32 texel view (`uniform samplerBuffer` bindings), created once;
-    /// the recorder checks the size against `maxTexelBufferElements` first.
-    pub fn texel_view(&self) -> Result<vk::BufferView> {
-        let mut view = lock(&self.texel_view);
-        if let Some(v) = *view {
+    /// The buffer's texel view of `floats` (1 or 4) f32 a texel (`uniform
+    /// samplerBuffer` bindings), created once; the recorder checks the size against
+    /// `maxTexelBufferElements` first.
+    pub fn texel_view(&self, floats: TexelFloats) -> Result<vk::BufferView> {
+        let mut views = lock(&self.texel_views);
+        let (slot, format) = match floats {
+            TexelFloats::One => (0, vk::Format::R32_SFLOAT),
+            TexelFloats::Four => (1, vk::Format::R32G32B32A32_SFLOAT),
+        };
+        let texel_bytes = floats.bytes();
+        if let Some(v) = views[slot] {
             return Ok(v);
         }
-        let info = vk::BufferViewCreateInfo::default().buffer(self.raw).format(vk::Format::R32_SFLOAT).offset(0).range(self.bytes / 4 * 4);
-        // SAFETY: live buffer created with UNIFORM_TEXEL_BUFFER usage; R32_SFLOAT texel
-        // buffers are required by the specification.
+        let info = vk::BufferViewCreateInfo::default().buffer(self.raw).format(format).offset(0).range(self.bytes / texel_bytes * texel_bytes);
+        // SAFETY: live buffer created with UNIFORM_TEXEL_BUFFER usage; R32_SFLOAT and
+        // R32G32B32A32_SFLOAT uniform texel buffers are required by the specification.
         let v = unsafe { self.shared.device.create_buffer_view(&info, None) }.vk("vkCreateBufferView")?;
-        *view = Some(v);
+        views[slot] = Some(v);
         Ok(v)
     }
 
@@ -209,7 +242,7 @@ impl Drop for Buffer {
         }
         // SAFETY: no submission in flight refers to this buffer or its view (see above).
         unsafe {
-            if let Some(view) = lock(&self.texel_view).take() {
+            for view in lock(&self.texel_views).iter_mut().filter_map(Option::take) {
                 self.shared.device.destroy_buffer_view(view, None);
             }
             self.shared.device.destroy_buffer(self.raw, None)

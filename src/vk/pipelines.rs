@@ -278,6 +278,6 @@ pub(crate) fn descriptor_type(kind: BindingKind) -> vk::DescriptorType {
     match kind {
         BindingKind::StorageBuffer => vk::DescriptorType::STORAGE_BUFFER,
         BindingKind::UniformBuffer => vk::DescriptorType::UNIFORM_BUFFER,
-        BindingKind::UniformTexelBuffer => vk::DescriptorType::UNIFORM_TEXEL_BUFFER,
+        BindingKind::UniformTexelBuffer | BindingKind::UniformTexelBuffer4 => vk::DescriptorType::UNIFORM_TEXEL_BUFFER,
     }
 }

@@ -2,11 +2,11 @@
 //! tracked per-buffer state calls for, submitted once. Results come back to the host
 //! only when a tensor is downloaded.
 
-use super::buffer::{Access, AccessState, Buffer, Hazard};
+use super::buffer::{Access, AccessState, Buffer, Hazard, TexelFloats};
 use super::context::{lock, Context, Shared};
 use super::pipelines::descriptor_type;
 use crate::error::{mismatch, Error, Result, VkContext};
-use crate::kernels::{BindingKind, KernelId};
+use crate::kernels::KernelId;
 use crate::tensor::{DType, Tensor};
 use ash::vk;
 use std::collections::HashMap;
@@ -143,11 +143,11 @@ impl<'c> Recorder<'c> {
             }
         }
         for (tensor, binding) in bindings.iter().zip(info.bindings) {
-            if binding.kind == BindingKind::UniformTexelBuffer {
+            if let Some(texel) = TexelFloats::of(binding.kind) {
                 tensor.expect_dtype(info.name, DType::F32)?;
-                let texels = tensor.buffer().bytes / 4;
-                if texels > limits.max_texel_buffer_elements {
-                    return Err(Error::TooLargeForBinding { op: info.name.into(), bytes: tensor.bytes(), limit: 4 * limits.max_texel_buffer_elements });
+                if tensor.buffer().bytes / texel.bytes() > limits.max_texel_buffer_elements {
+                    let limit = texel.bytes() * limits.max_texel_buffer_elements;
+                    return Err(Error::TooLargeForBinding { op: info.name.into(), bytes: tensor.bytes(), limit });
                 }
             } else if tensor.bytes() > limits.max_storage_buffer_range {
                 return Err(Error::TooLargeForBinding { op: info.name.into(), bytes: tensor.bytes(), limit: limits.max_storage_buffer_range });
@@ -180,7 +180,10 @@ impl<'c> Recorder<'c> {
         let texel_views: Vec<[vk::BufferView; 1]> = bindings
             .iter()
             .zip(info.bindings)
-            .map(|(t, b)| Ok([if b.kind == BindingKind::UniformTexelBuffer { t.buffer().texel_view()? } else { vk::BufferView::null() }]))
+            .map(|(t, b)| Ok([match TexelFloats::of(b.kind) {
+                Some(texel) => t.buffer().texel_view(texel)?,
+                None => vk::BufferView::null(),
+            }]))
             .collect::<Result<_>>()?;
         let writes: Vec<vk::WriteDescriptorSet> = buffer_infos
             .iter()
@@ -188,7 +191,7 @@ impl<'c> Recorder<'c> {
             .zip(info.bindings)
             .map(|((bi, view), b)| {
                 let write = vk::WriteDescriptorSet::default().dst_binding(b.binding).descriptor_type(descriptor_type(b.kind));
-                if b.kind == BindingKind::UniformTexelBuffer { write.texel_buffer_view(view) } else { write.buffer_info(bi) }
+                if TexelFloats::of(b.kind).is_some() { write.texel_buffer_view(view) } else { write.buffer_info(bi) }
             })
             .collect();
         // SAFETY: the command buffer is recording; pipeline, layout and buffers are live
