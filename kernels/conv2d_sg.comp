@@ -68,28 +68,29 @@ layout(set = 0, binding = 3) readonly buffer B { float bias[]; };
 #endif
 
 #ifdef TRANSPOSED
-#define LW(J, KX) wv##J = weight(w##J + wtap - KX);
+#define LW(J, KX) wv##J[KX] = weight(w##J + wtap - KX);
 #else
-#define LW(J, KX) wv##J = weight(w##J + wtap + KX);
+#define LW(J, KX) wv##J[KX] = weight(w##J + wtap + KX);
 #endif
 #if CPL == 1
-#define FMA_J(Q) acc0[Q] += wv0 * xv;
-#define LOAD_W(KX) LW(0, KX)
+#define FOR_J(M, A) M(0, A)
 #elif CPL == 2
-#define FMA_J(Q) acc0[Q] += wv0 * xv; acc1[Q] += wv1 * xv;
-#define LOAD_W(KX) LW(0, KX) LW(1, KX)
+#define FOR_J(M, A) M(0, A) M(1, A)
 #else
-#define FMA_J(Q) acc0[Q] += wv0 * xv; acc1[Q] += wv1 * xv; acc2[Q] += wv2 * xv; acc3[Q] += wv3 * xv;
-#define LOAD_W(KX) LW(0, KX) LW(1, KX) LW(2, KX) LW(3, KX)
+#define FOR_J(M, A) M(0, A) M(1, A) M(2, A) M(3, A)
 #endif
-#define STEP(KX, Q) { uint e = (Q) * stride + (KX) * dilation; \
-        if (up != 2 || e % 2 == parity) { float xv = subgroupShuffle(xr[e / LANES], first + e % LANES); FMA_J(Q) } }
-#define STEPS8(KX, Q0) STEP(KX, Q0) STEP(KX, Q0 + 1) STEP(KX, Q0 + 2) STEP(KX, Q0 + 3) STEP(KX, Q0 + 4) STEP(KX, Q0 + 5) STEP(KX, Q0 + 6) STEP(KX, Q0 + 7)
-#if PX == 8
-#define STEPS(KX) STEPS8(KX, 0)
-#else
-#define STEPS(KX) STEPS8(KX, 0) STEPS8(KX, 8) STEPS8(KX, 16) STEPS8(KX, 24)
-#endif
+#define LOAD_W(KX) if (KX < kw) { FOR_J(LW, KX) }
+// Tap KX of output pixel Q is live: inside the kernel, and with UPSAMPLE 2 on a column
+// that is not a zero (known at compile time).
+#define LIVE(KX, Q) (KX < kw && (up != 2 || ((Q) * stride + (KX) * dilation) % 2 == parity))
+#define XV(KX, Q) float xv##KX = 0.0; if (LIVE(KX, Q)) { uint e = (Q) * stride + (KX) * dilation; \
+        xv##KX = subgroupShuffle(xr[e / LANES], first + e % LANES); }
+#define MAC(J, Q, KX) if (LIVE(KX, Q)) acc##J[Q] += wv##J[KX] * xv##KX;
+// A kernel row's taps of one output pixel, one accumulator after the other: llvmpipe
+// keeps the accumulators in memory, so each is loaded and stored once for its up to
+// KW_MAX multiply-adds (in the order kx, as before: the same sums).
+#define MACS(J, Q) MAC(J, Q, 0) MAC(J, Q, 1) MAC(J, Q, 2) MAC(J, Q, 3) MAC(J, Q, 4) MAC(J, Q, 5) MAC(J, Q, 6)
+#define PIXEL(U, Q) { XV(0, Q) XV(1, Q) XV(2, Q) XV(3, Q) XV(4, Q) XV(5, Q) XV(6, Q) FOR_J(MACS, Q) }
 // Every index into the accumulators is a constant (no loops over them), so that they
 // stay in registers.
 #define REP8(M, A, Q0) M(A, Q0) M(A, Q0 + 1) M(A, Q0 + 2) M(A, Q0 + 3) M(A, Q0 + 4) M(A, Q0 + 5) M(A, Q0 + 6) M(A, Q0 + 7)
@@ -107,7 +108,6 @@ layout(set = 0, binding = 3) readonly buffer B { float bias[]; };
 #else
 #define WTAP(KY) ci * wci + (KY) * kw
 #endif
-#define TAP(KX) if (KX < kw) { LOAD_W(KX) STEPS(KX) }
 // Inputs outside the image read a clamped position and select zero, without branches.
 // The input is x upsampled by UPSAMPLE (the transposed conv of a strided conv): virtual
 // position v holds x[v / UPSAMPLE] where UPSAMPLE divides v, zero elsewhere.
@@ -124,7 +124,8 @@ layout(set = 0, binding = 3) readonly buffer B { float bias[]; };
         float xr[XR_MAX]; \
         SLICE(0) SLICE(1) SLICE(2) SLICE(3) SLICE(4) SLICE(5) SLICE(6) SLICE(7) SLICE(8) \
         uint wtap = WTAP(KY); \
-        TAP(0) TAP(1) TAP(2) TAP(3) TAP(4) TAP(5) TAP(6) }
+        LOAD_W(0) LOAD_W(1) LOAD_W(2) LOAD_W(3) LOAD_W(4) LOAD_W(5) LOAD_W(6) \
+        REP(PIXEL, 0) }
 
 void main() {
     // Copies of the specialization constants (expressions of them would become
@@ -168,7 +169,7 @@ void main() {
     uint w##J = WBASE(min(oc##J, p.cout_g - 1)); \
     float acc##J[PX]; \
     REP(ZERO, acc##J) \
-    float wv##J;
+    float wv##J[KW_MAX];
     CHANNEL(0)
 #if CPL >= 2
     CHANNEL(1)

@@ -68,8 +68,9 @@ layout(set = 0, binding = 3) readonly buffer B { float bias[]; };
 #endif
 #define REP_K(M, A) M(A, 0) M(A, 1) M(A, 2)
 #define REP_K2(M, A) M(A, 0) M(A, 1) M(A, 2)
-// Input row RI (of (OUT_ROWS − 1)·stride + kh ≤ 5, unrolled in main) feeds output row
-// JR through kernel row RI − JR·stride.
+// Input row RI (of (OUT_ROWS − 1)·stride + kh ≤ IN_ROWS_MAX) feeds output row JR
+// through kernel row RI − JR·stride.
+#define IN_ROWS_MAX 5
 
 // acc##J[JR * PX + Q]: channel J, output row JR, pixel Q; wk##J[KY * K_MAX + KX].
 #ifdef TRANSPOSED
@@ -79,27 +80,36 @@ layout(set = 0, binding = 3) readonly buffer B { float bias[]; };
 #endif
 #define LOADW_KX(KY, KX) if (KY < kh && KX < kw) { FOR_J(LOADW1, KY, KX, 0) }
 #define LOADW_KY(U, KY) REP_K2(LOADW_KX, KY)
-#define FMA1(J, T, Q, U) acc##J[T + (Q)] += wk##J[wi] * xv;
-#define STEP(T, KXX, Q) { uint e = (Q) * stride + (KXX); \
-        if (up != 2 || e % 2 == parity) { float xv = subgroupShuffle(xr[e / LANES], first + e % LANES); FOR_J(FMA1, T, Q, 0) } }
-// Output row JR, kernel row KY = RI − JR·stride, tap KX.
-#define TAP(RI, JR, KX) { \
-        int ky = int(RI) - int(JR) * int(stride); \
-        if (ky >= 0 && ky < int(kh) && KX < kw) { uint wi = uint(ky) * K_MAX + KX; REP_PX(STEP, JR * PX, KX) } }
-#define OUT_ROW(RI, JR) TAP(RI, JR, 0) TAP(RI, JR, 1) TAP(RI, JR, 2)
-#define SLICE(S) if (S < slices) { \
+// Tap (KY, KX) of output pixel (JR, Q) is live: inside the kernel, and with UPSAMPLE 2
+// on an input row and column that are not zeros (known at compile time).
+#define LIVE(JR, Q, KY, KX) (KY < kh && KX < kw \
+        && (up != 2 || (((JR) * stride + KY + parity) % 2 == 0 && ((Q) * stride + KX) % 2 == parity)))
+#define XV1(JR, Q, KY, KX) float xv##KY##KX = 0.0; if (LIVE(JR, Q, KY, KX)) { uint e = (Q) * stride + KX; \
+        xv##KY##KX = subgroupShuffle(xr[((JR) * stride + KY) * XR_MAX + e / LANES], first + e % LANES); }
+#define FMA1(J, T, JR, Q, KY, KX) if (LIVE(JR, Q, KY, KX)) acc##J[T] += wk##J[KY * K_MAX + KX] * xv##KY##KX;
+// Every tap of one output pixel, one accumulator after the other: llvmpipe keeps the
+// accumulators in memory, so each is loaded and stored once for its up to 9
+// multiply-adds (in the order ky, kx, as before: the same sums).
+#define FMA_J(J, T, JR, Q) FMA1(J, T, JR, Q, 0, 0) FMA1(J, T, JR, Q, 0, 1) FMA1(J, T, JR, Q, 0, 2) \
+        FMA1(J, T, JR, Q, 1, 0) FMA1(J, T, JR, Q, 1, 1) FMA1(J, T, JR, Q, 1, 2) \
+        FMA1(J, T, JR, Q, 2, 0) FMA1(J, T, JR, Q, 2, 1) FMA1(J, T, JR, Q, 2, 2)
+#define PIXEL(JR, U, Q) { \
+        XV1(JR, Q, 0, 0) XV1(JR, Q, 0, 1) XV1(JR, Q, 0, 2) \
+        XV1(JR, Q, 1, 0) XV1(JR, Q, 1, 1) XV1(JR, Q, 1, 2) \
+        XV1(JR, Q, 2, 0) XV1(JR, Q, 2, 1) XV1(JR, Q, 2, 2) \
+        FOR_J(FMA_J, (JR) * PX + (Q), JR, Q) }
+#define SLICE(RI, S) if (S < slices) { \
         int ix = ix0 + int(S * LANES + lane); \
         uint vx = uint(max(ix, 0)); \
         float v = texelFetch(X, int(xrow + min(vx / up, p.w - 1))).x; \
-        xr[S] = mix(0.0, v, row_in && ix >= 0 && vx % up == 0 && vx / up < p.w); }
+        xr[(RI) * XR_MAX + S] = mix(0.0, v, row_in && ix >= 0 && vx % up == 0 && vx / up < p.w); }
+// Input row RI's window, where an output row reads it (not a zero row of UPSAMPLE 2).
 #define IN_ROW(RI) if (RI < in_rows && (up != 2 || (RI + parity) % 2 == 0)) { \
         int iy = iy0 + int(RI); \
         uint vy = uint(max(iy, 0)); \
         bool row_in = iy >= 0 && vy % up == 0 && vy / up < p.h; \
         uint xrow = (xplane + min(vy / up, p.h - 1)) * p.w; \
-        float xr[XR_MAX]; \
-        SLICE(0) SLICE(1) SLICE(2) SLICE(3) SLICE(4) SLICE(5) SLICE(6) SLICE(7) SLICE(8) \
-        OUT_ROW(RI, 0) OUT_ROW(RI, 1) }
+        SLICE(RI, 0) SLICE(RI, 1) SLICE(RI, 2) SLICE(RI, 3) SLICE(RI, 4) SLICE(RI, 5) SLICE(RI, 6) SLICE(RI, 7) SLICE(RI, 8) }
 
 #define ZERO1(J, T, Q, U) acc##J[T + (Q)] = 0.0;
 #define ZERO_Q(T, U, Q) FOR_J(ZERO1, T, Q, 0)
@@ -156,7 +166,10 @@ void main() {
         REP_K(LOADW_KY, 0)
 #define NEXT_CI(J, U, V, W) wbase##J += wci;
         FOR_J(NEXT_CI, 0, 0, 0)
+        float xr[IN_ROWS_MAX * XR_MAX];
         IN_ROW(0) IN_ROW(1) IN_ROW(2) IN_ROW(3) IN_ROW(4)
+        REP_PX(PIXEL, 0, 0)
+        REP_PX(PIXEL, 1, 0)
     }
 
 #ifdef HAS_BIAS

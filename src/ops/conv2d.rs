@@ -1512,4 +1512,24 @@ mod tests {
             assert!(size != 8 || !ops.contains(F::SHUFFLE) || subgroup > 0, "lavapipe-like devices get the subgroup kernel");
         }
     }
+
+    #[test]
+    fn paper_pointwise_convs_take_the_1x1_kernel_where_it_reads_them() {
+        use ash::vk::SubgroupFeatureFlags as F;
+        let mut info = crate::vk::device_info::tests::device(0, "test", ash::vk::PhysicalDeviceType::CPU);
+        (info.subgroup_size, info.subgroup_operations) = (8, F::BASIC | F::SHUFFLE);
+        let convs = crate::ops::conv2d_presets::forward_convs(crate::ops::conv2d_presets::Preset::Paper, 4).unwrap();
+        let mut pointwise = 0;
+        for s in convs.iter().map(|c| c.shape).filter(|s| s.kh == 1) {
+            let fits = s.params.stride == 1 && s.cout_g() >= 16 && s.cin_g() % 4 == 0 && (s.h * s.w) % 4 == 0;
+            assert_eq!(forward_variant(&info, &s) == ForwardVariant::Pointwise, fits, "{s:?}");
+            pointwise += usize::from(fits);
+        }
+        assert!(pointwise >= 10, "most of the paper's 1x1 convs take the 1x1 kernel ({pointwise})");
+        // A strided 1x1's grad input reads dy upsampled: never the 1x1 kernel.
+        let strided = Conv2dShape::new("test", &[4, 16, 96, 288], &[32, 16, 1, 1], Conv2dParams { stride: 2, ..Conv2dParams::default() }).unwrap();
+        let t = transposed(&strided).unwrap();
+        assert_eq!(forward_variant(&info, &t), ForwardVariant::Pointwise, "the transposed shape alone would fit");
+        assert_ne!(tiled_variant(&info, &t), ForwardVariant::Pointwise);
+    }
 }
