@@ -68,29 +68,29 @@ layout(set = 0, binding = 3) readonly buffer B { float bias[]; };
 #endif
 
 #ifdef TRANSPOSED
-#define LW(J, KX) wv##J[KX] = weight(w##J + wtap - KX);
+#define LW(J, KX, U) wv##J[KX] = weight(w##J + wtap - KX);
 #else
-#define LW(J, KX) wv##J[KX] = weight(w##J + wtap + KX);
+#define LW(J, KX, U) wv##J[KX] = weight(w##J + wtap + KX);
 #endif
 #if CPL == 1
-#define FOR_J(M, A) M(0, A)
+#define FOR_J(M, A, B) M(0, A, B)
 #elif CPL == 2
-#define FOR_J(M, A) M(0, A) M(1, A)
+#define FOR_J(M, A, B) M(0, A, B) M(1, A, B)
 #else
-#define FOR_J(M, A) M(0, A) M(1, A) M(2, A) M(3, A)
+#define FOR_J(M, A, B) M(0, A, B) M(1, A, B) M(2, A, B) M(3, A, B)
 #endif
-#define LOAD_W(KX) if (KX < kw) { FOR_J(LW, KX) }
+#define LOAD_W(KX) if (KX < kw) { FOR_J(LW, KX, 0) }
 // Tap KX of output pixel Q is live: inside the kernel, and with UPSAMPLE 2 on a column
 // that is not a zero (known at compile time).
 #define LIVE(KX, Q) (KX < kw && (up != 2 || ((Q) * stride + (KX) * dilation) % 2 == parity))
-#define XV(KX, Q) float xv##KX = 0.0; if (LIVE(KX, Q)) { uint e = (Q) * stride + (KX) * dilation; \
-        xv##KX = subgroupShuffle(xr[e / LANES], first + e % LANES); }
-#define MAC(J, Q, KX) if (LIVE(KX, Q)) acc##J[Q] += wv##J[KX] * xv##KX;
-// A kernel row's taps of one output pixel, one accumulator after the other: llvmpipe
-// keeps the accumulators in memory, so each is loaded and stored once for its up to
-// KW_MAX multiply-adds (in the order kx, as before: the same sums).
-#define MACS(J, Q) MAC(J, Q, 0) MAC(J, Q, 1) MAC(J, Q, 2) MAC(J, Q, 3) MAC(J, Q, 4) MAC(J, Q, 5) MAC(J, Q, 6)
-#define PIXEL(U, Q) { XV(0, Q) XV(1, Q) XV(2, Q) XV(3, Q) XV(4, Q) XV(5, Q) XV(6, Q) FOR_J(MACS, Q) }
+#define MAC(J, Q, KX) acc##J[Q] += wv##J[KX] * xv;
+#define TAP(KX, Q) if (LIVE(KX, Q)) { uint e = (Q) * stride + (KX) * dilation; \
+        float xv = subgroupShuffle(xr[e / LANES], first + e % LANES); FOR_J(MAC, Q, KX) }
+// A kernel row's taps of one output pixel before the next pixel: llvmpipe keeps the
+// accumulators in memory, so each is loaded and stored once for its up to KW_MAX
+// multiply-adds, and the channels' sums are independent chains (order kx as before:
+// the same sums).
+#define PIXEL(U, Q) { TAP(0, Q) TAP(1, Q) TAP(2, Q) TAP(3, Q) TAP(4, Q) TAP(5, Q) TAP(6, Q) }
 // Every index into the accumulators is a constant (no loops over them), so that they
 // stay in registers.
 #define REP8(M, A, Q0) M(A, Q0) M(A, Q0 + 1) M(A, Q0 + 2) M(A, Q0 + 3) M(A, Q0 + 4) M(A, Q0 + 5) M(A, Q0 + 6) M(A, Q0 + 7)

@@ -84,20 +84,17 @@ layout(set = 0, binding = 3) readonly buffer B { float bias[]; };
 // on an input row and column that are not zeros (known at compile time).
 #define LIVE(JR, Q, KY, KX) (KY < kh && KX < kw \
         && (up != 2 || (((JR) * stride + KY + parity) % 2 == 0 && ((Q) * stride + KX) % 2 == parity)))
-#define XV1(JR, Q, KY, KX) float xv##KY##KX = 0.0; if (LIVE(JR, Q, KY, KX)) { uint e = (Q) * stride + KX; \
-        xv##KY##KX = subgroupShuffle(xr[((JR) * stride + KY) * XR_MAX + e / LANES], first + e % LANES); }
-#define FMA1(J, T, JR, Q, KY, KX) if (LIVE(JR, Q, KY, KX)) acc##J[T] += wk##J[KY * K_MAX + KX] * xv##KY##KX;
-// Every tap of one output pixel, one accumulator after the other: llvmpipe keeps the
-// accumulators in memory, so each is loaded and stored once for its up to 9
-// multiply-adds (in the order ky, kx, as before: the same sums).
-#define FMA_J(J, T, JR, Q) FMA1(J, T, JR, Q, 0, 0) FMA1(J, T, JR, Q, 0, 1) FMA1(J, T, JR, Q, 0, 2) \
-        FMA1(J, T, JR, Q, 1, 0) FMA1(J, T, JR, Q, 1, 1) FMA1(J, T, JR, Q, 1, 2) \
-        FMA1(J, T, JR, Q, 2, 0) FMA1(J, T, JR, Q, 2, 1) FMA1(J, T, JR, Q, 2, 2)
+#define FMA1(J, T, KY, KX) acc##J[T] += wk##J[KY * K_MAX + KX] * xv;
+#define TAP(JR, Q, KY, KX) if (LIVE(JR, Q, KY, KX)) { uint e = (Q) * stride + KX; \
+        float xv = subgroupShuffle(xr[((JR) * stride + KY) * XR_MAX + e / LANES], first + e % LANES); \
+        FOR_J(FMA1, (JR) * PX + (Q), KY, KX) }
+// Every tap of one output pixel before the next pixel: llvmpipe keeps the accumulators
+// in memory, so each is loaded and stored once for its up to 9 multiply-adds, and the
+// channels' sums are independent chains (order ky, kx as before: the same sums).
 #define PIXEL(JR, U, Q) { \
-        XV1(JR, Q, 0, 0) XV1(JR, Q, 0, 1) XV1(JR, Q, 0, 2) \
-        XV1(JR, Q, 1, 0) XV1(JR, Q, 1, 1) XV1(JR, Q, 1, 2) \
-        XV1(JR, Q, 2, 0) XV1(JR, Q, 2, 1) XV1(JR, Q, 2, 2) \
-        FOR_J(FMA_J, (JR) * PX + (Q), JR, Q) }
+        TAP(JR, Q, 0, 0) TAP(JR, Q, 0, 1) TAP(JR, Q, 0, 2) \
+        TAP(JR, Q, 1, 0) TAP(JR, Q, 1, 1) TAP(JR, Q, 1, 2) \
+        TAP(JR, Q, 2, 0) TAP(JR, Q, 2, 1) TAP(JR, Q, 2, 2) }
 #define SLICE(RI, S) if (S < slices) { \
         int ix = ix0 + int(S * LANES + lane); \
         uint vx = uint(max(ix, 0)); \

@@ -8,9 +8,9 @@
 //! 1×1 conv's pipeline cost as much as a 3×3 one's. Specialized first, the module the
 //! driver gets is a fraction of the size (`mvrefine bench convs --startup`, README).
 //!
-//! Specialized modules are cached under `<cache dir>/spirv/`, keyed by kernel and
-//! specialization values and checked against a hash of the source module and of the
-//! passes, so a warm start skips SPIRV-Tools too. A file that fails any check (torn
+//! Specialized modules are cached under `<cache dir>/spirv/`, named by kernel,
+//! specialization values and a hash of the source module and of the passes (checked
+//! again against the file's header), so a warm start skips SPIRV-Tools too. A file that fails any check (torn
 //! write, other version, hand edit) is specialized again and rewritten.
 
 use crate::kernels::KernelInfo;
@@ -64,8 +64,8 @@ pub(crate) struct Specialized {
 /// `kernel`'s module with `spec` (values in the order of `kernel.spec_constants`)
 /// frozen in; read from `dir` where cached there, else made and stored there.
 pub(crate) fn specialize(kernel: &KernelInfo, source: &[u32], spec: &[u32], dir: Option<&Path>) -> Result<Specialized, String> {
-    let file = dir.map(|d| cache_file(d, kernel, spec));
     let source_hash = source_hash(source, spec);
+    let file = dir.map(|d| cache_file(d, kernel, spec, source_hash));
     if let Some(words) = file.as_deref().and_then(|f| read_cached(f, source_hash)) {
         return Ok(Specialized { words, from_cache: true });
     }
@@ -81,9 +81,12 @@ pub(crate) fn specialize(kernel: &KernelInfo, source: &[u32], spec: &[u32], dir:
     Ok(Specialized { words, from_cache: false })
 }
 
-fn cache_file(dir: &Path, kernel: &KernelInfo, spec: &[u32]) -> PathBuf {
+/// Named by kernel, values and source hash, so that builds with different kernel
+/// sources sharing a cache folder keep their own files instead of overwriting each
+/// other's (files of old builds stay; they are small).
+fn cache_file(dir: &Path, kernel: &KernelInfo, spec: &[u32], source_hash: u64) -> PathBuf {
     let values: Vec<String> = spec.iter().map(u32::to_string).collect();
-    dir.join("spirv").join(format!("{}-{}.spv", kernel.name, values.join("_")))
+    dir.join("spirv").join(format!("{}-{}-{source_hash:016x}.spv", kernel.name, values.join("_")))
 }
 
 fn fnv(words: impl IntoIterator<Item = u32>) -> u64 {
