@@ -306,7 +306,7 @@ fn subgroup_usable(info: &crate::vk::DeviceInfo) -> bool {
     use ash::vk::SubgroupFeatureFlags as F;
     let size = info.subgroup_size as usize;
     let wg = ids::CONV2D_SG_P8C2_NOBIAS.info().workgroup_size[0] as usize;
-    info.subgroup_operations.contains(F::BASIC | F::SHUFFLE) && size >= SG_LANES && size % SG_LANES == 0 && wg % size == 0
+    info.subgroup_operations.contains(F::BASIC | F::SHUFFLE) && size >= SG_LANES && size.is_multiple_of(SG_LANES) && wg.is_multiple_of(size)
 }
 
 /// `variant` if it can run this shape on this device, else the plain kernel; with
@@ -331,7 +331,7 @@ fn usable_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape, variant: Forwar
         }
         ForwardVariant::Pointwise => {
             let p = &s.params;
-            let fits = s.kh == 1 && s.kw == 1 && p.stride == 1 && p.padding == 0 && s.cin_g() % 4 == 0 && s.cout_g() % 4 == 0 && (s.h * s.w) % 4 == 0;
+            let fits = s.kh == 1 && s.kw == 1 && p.stride == 1 && p.padding == 0 && s.cin_g().is_multiple_of(4) && s.cout_g().is_multiple_of(4) && (s.h * s.w).is_multiple_of(4);
             if fits && subgroup_usable(info) { variant } else { ForwardVariant::Plain }
         }
         ForwardVariant::Plain => ForwardVariant::Plain,
@@ -1521,7 +1521,7 @@ mod tests {
         let convs = crate::ops::conv2d_presets::forward_convs(crate::ops::conv2d_presets::Preset::Paper, 4).unwrap();
         let mut pointwise = 0;
         for s in convs.iter().map(|c| c.shape).filter(|s| s.kh == 1) {
-            let fits = s.params.stride == 1 && s.cout_g() >= 16 && s.cin_g() % 4 == 0 && (s.h * s.w) % 4 == 0;
+            let fits = s.params.stride == 1 && s.cout_g() >= 16 && s.cout_g().is_multiple_of(4) && s.cin_g().is_multiple_of(4) && (s.h * s.w).is_multiple_of(4);
             assert_eq!(forward_variant(&info, &s) == ForwardVariant::Pointwise, fits, "{s:?}");
             pointwise += usize::from(fits);
         }
