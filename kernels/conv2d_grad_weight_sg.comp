@@ -35,12 +35,16 @@ layout(constant_id = 2) const uint DILATION = 1;
 // LANES where the device's subgroup size is LANES, 0 otherwise (as in conv2d_sg.comp).
 layout(constant_id = 3) const uint SUBGROUP_IS_CLUSTER = 0;
 layout(constant_id = 4) const uint ROWS = 1;
+// 1 where dy's rows are whole quads (wo % 4 == 0, the host checks): dy is then read four
+// pixels a fetch (DY4, the same tensor as DY), a quarter of the gathers.
+layout(constant_id = 5) const uint DY_QUADS = 0;
 layout(local_size_x = CONV_WG) in;
 
 // Texel buffers: on lavapipe a scattered storage-buffer load runs lane by lane.
 layout(set = 0, binding = 0) uniform samplerBuffer X;
 layout(set = 0, binding = 1) uniform samplerBuffer DY;
 layout(set = 0, binding = 2) writeonly buffer Partial { float partial[]; };
+layout(set = 0, binding = 3) uniform samplerBuffer DY4;
 
 #define REP8(M, A, B, Q0) M(A, B, Q0) M(A, B, Q0 + 1) M(A, B, Q0 + 2) M(A, B, Q0 + 3) M(A, B, Q0 + 4) M(A, B, Q0 + 5) M(A, B, Q0 + 6) M(A, B, Q0 + 7)
 #if PX == 8
@@ -64,6 +68,11 @@ layout(set = 0, binding = 2) writeonly buffer Partial { float partial[]; };
 // dy of the lane's channel J at pixel ox0 + Q of the tile (zero past the row's end).
 #define LOAD_DY1(J, Q, U, V) dv##J[Q] = mix(0.0, texelFetch(DY, int(dyrow##J + min(ox0 + (Q), p.wo - 1))).x, ox0 + (Q) < p.wo);
 #define LOAD_DY(A, B, Q) FOR_J(LOAD_DY1, Q, 0, 0)
+// The same from quads: pixels ox0 + 4K .. ox0 + 4K + 3 (a quad is inside the row or past it).
+#define LOAD_DYQ1(J, K, U, V) { vec4 d = texelFetch(DY4, int((dyrow##J + min(ox0 + 4 * (K), p.wo - 4)) / 4)); \
+        d = ox0 + 4 * (K) < p.wo ? d : vec4(0.0); \
+        dv##J[4 * (K)] = d.x; dv##J[4 * (K) + 1] = d.y; dv##J[4 * (K) + 2] = d.z; dv##J[4 * (K) + 3] = d.w; }
+#define LOAD_DYQ(A, B, Q) if ((Q) % 4 == 0) { FOR_J(LOAD_DYQ1, (Q) / 4, 0, 0) }
 // One pixel Q of tap KX of row R: the input value from its owner lane, into every
 // channel's accumulator.
 #define FMA1(J, R, KX, Q) acc##J[(R) * KW_MAX + (KX)] += dv##J[Q] * xv;
@@ -98,7 +107,7 @@ layout(set = 0, binding = 2) writeonly buffer Partial { float partial[]; };
 void main() {
     // Copies of the specialization constants (expressions of them would become
     // OpSpecConstantOp, which the reflection cannot read).
-    uint kw = KW, stride = STRIDE, dilation = DILATION, whole = SUBGROUP_IS_CLUSTER, rows = ROWS, chunks = p.chunks;
+    uint kw = KW, stride = STRIDE, dilation = DILATION, whole = SUBGROUP_IS_CLUSTER, rows = ROWS, chunks = p.chunks, dy_quads = DY_QUADS;
     uint px = PX;
     uint window = (px - 1) * stride + (kw - 1) * dilation + 1;
     uint slices = div_up(window, LANES);
@@ -146,7 +155,11 @@ void main() {
         for (uint owb = 0; owb < wblocks; ++owb) {
             uint ox0 = owb * px;
             int ix0 = int(ox0 * stride) - int(p.padding);
-            REP_PX(LOAD_DY, 0, 0)
+            if (dy_quads == 1) {
+                REP_PX(LOAD_DYQ, 0, 0)
+            } else {
+                REP_PX(LOAD_DY, 0, 0)
+            }
             REP_ROWS(ROW)
         }
     }

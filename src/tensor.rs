@@ -113,7 +113,8 @@ impl Recorder<'_> {
 impl Tensor {
     fn new(shared: &Arc<Shared>, dims: &[usize], dtype: DType) -> Result<Tensor> {
         let shape = Shape::new(dims)?;
-        let bytes = (shape.numel() * dtype.size()) as u64;
+        // Whole 16-byte texels, so that every tensor has a four-float texel view.
+        let bytes = ((shape.numel() * dtype.size()) as u64).next_multiple_of(16);
         let buffer = match shared.pool.take(bytes) {
             Some(b) => b,
             None => Buffer::new(shared, bytes, MemoryLocation::GpuOnly, "tensor")?,

@@ -716,15 +716,17 @@ pub fn grad_weight_into_variant(
         let kernel = grad_weight_kernel(px, cpl).ok_or_else(|| Error::Invalid(format!("{op}: no subgroup tile {px}x{cpl}")))?;
         let whole = cluster_is_subgroup(info);
         let p = &s.params;
-        let spec = [s.kw, p.stride, p.dilation, whole, plan.rows].map(|v| v as u32);
+        // dy read four pixels a fetch where its rows are whole quads.
+        let dy_quads = s.wo.is_multiple_of(4);
+        let spec = [s.kw, p.stride, p.dilation, whole, plan.rows, usize::from(dy_quads)].map(|v| v as u32);
         let workgroups = workgroups_for(kernel, plan.clusters(&s) * SG_LANES);
         let push = ConvPush { chunks: plan.chunks as u32, ..s.push() };
         if plan.chunks == 1 {
-            return launch(rec, kernel, &spec, &[x, dy, dweight], &push, workgroups);
+            return launch(rec, kernel, &spec, &[x, dy, dweight, dy], &push, workgroups);
         }
         let per_chunk = dweight.numel();
         let partial = rec.tensor(&[plan.chunks, per_chunk], DType::F32)?;
-        launch(rec, kernel, &spec, &[x, dy, &partial], &push, workgroups)?;
+        launch(rec, kernel, &spec, &[x, dy, &partial, dy], &push, workgroups)?;
         return super::sum_chunks(rec, &partial, dweight, per_chunk, plan.chunks);
     }
     // A block per (block of output channels, `cis` input channels of the group, `rows`
@@ -958,6 +960,9 @@ static SHAPES: &[&[usize]] = &[
     // 1×1 kernel (conv2d_1x1.comp): a partial last tile of pixels and of channels; groups.
     &[2, 8, 5, 12, 36, 1, 1, 0, 1, 1, 1],
     &[1, 16, 3, 4, 24, 1, 1, 0, 1, 2, 0],
+    // One float of output: every tensor still has a four-float texel view (the grad
+    // weight binds dy as one).
+    &[1, 2, 1, 1, 1, 1, 1, 0, 1, 1, 1],
 ];
 
 /// Every distinct conv of the `paper`, `small` and `tiny` presets (/work/shared/MODEL.md),
