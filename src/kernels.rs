@@ -21,8 +21,8 @@ pub enum BindingKind {
     /// loads: they become a gather instead of a per-lane loop).
     UniformTexelBuffer,
     /// `uniform samplerBuffer` whose name ends in `4`: read through an
-    /// R32G32B32A32_SFLOAT view, four consecutive floats a texel (one gather fetches
-    /// four values; the tensor's length is a multiple of 4 where a kernel uses it).
+    /// R32G32B32A32_SFLOAT view, four consecutive floats a texel (one fetch reads four
+    /// values; where a kernel uses it, the quads it reads are aligned).
     UniformTexelBuffer4,
 }
 

@@ -120,6 +120,13 @@ impl TexelFloats {
             TexelFloats::Four => 16,
         }
     }
+
+    fn format(self) -> vk::Format {
+        match self {
+            TexelFloats::One => vk::Format::R32_SFLOAT,
+            TexelFloats::Four => vk::Format::R32G32B32A32_SFLOAT,
+        }
+    }
 }
 
 pub(crate) struct Buffer {
@@ -181,20 +188,17 @@ impl Buffer {
         }))
     }
 
-    /// The buffer's texel view of `floats` (1 or 4) f32 a texel (`uniform
-    /// samplerBuffer` bindings), created once; the recorder checks the size against
+    /// The buffer's texel view of one or four f32 a texel (`uniform samplerBuffer`
+    /// bindings), created once; the recorder checks the size against
     /// `maxTexelBufferElements` first.
-    pub fn texel_view(&self, floats: TexelFloats) -> Result<vk::BufferView> {
+    pub fn texel_view(&self, texel: TexelFloats) -> Result<vk::BufferView> {
         let mut views = lock(&self.texel_views);
-        let (slot, format) = match floats {
-            TexelFloats::One => (0, vk::Format::R32_SFLOAT),
-            TexelFloats::Four => (1, vk::Format::R32G32B32A32_SFLOAT),
-        };
-        let texel_bytes = floats.bytes();
+        let slot = texel as usize;
         if let Some(v) = views[slot] {
             return Ok(v);
         }
-        let info = vk::BufferViewCreateInfo::default().buffer(self.raw).format(format).offset(0).range(self.bytes / texel_bytes * texel_bytes);
+        let range = self.bytes / texel.bytes() * texel.bytes();
+        let info = vk::BufferViewCreateInfo::default().buffer(self.raw).format(texel.format()).offset(0).range(range);
         // SAFETY: live buffer created with UNIFORM_TEXEL_BUFFER usage; R32_SFLOAT and
         // R32G32B32A32_SFLOAT uniform texel buffers are required by the specification.
         let v = unsafe { self.shared.device.create_buffer_view(&info, None) }.vk("vkCreateBufferView")?;
