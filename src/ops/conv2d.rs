@@ -338,10 +338,14 @@ fn usable_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape, variant: Forwar
     }
 }
 
+/// Flattened pixels and channels a lane of a 1×1 tile (`PX`, `CPL` in
+/// kernels/conv2d_1x1.comp).
+const POINTWISE_PX: usize = 32;
+const POINTWISE_CPL: usize = 4;
+
 /// Tiles (clusters) of the 1×1 kernel: 32 flattened pixels × 32 channels each.
 fn pointwise_tiles(s: &Conv2dShape) -> usize {
-    const PX: usize = 32;
-    s.n * s.params.groups * s.cout_g().div_ceil(SG_LANES * 4) * (s.h * s.w).div_ceil(PX)
+    s.n * s.params.groups * s.cout_g().div_ceil(SG_LANES * POINTWISE_CPL) * (s.h * s.w).div_ceil(POINTWISE_PX)
 }
 
 /// Loop iterations of one forward (or transposed grad-input) invocation reducing over
@@ -488,6 +492,24 @@ fn transposed(s: &Conv2dShape) -> Option<Conv2dShape> {
     Some(Conv2dShape { n: s.n, c_in: s.c_out, h: s.ho, w: s.wo, c_out: s.c_in, kh: s.kh, kw: s.kw, ho: s.h, wo: s.w, params })
 }
 
+/// The variant that runs the grad input of conv `s` as the transposed conv `t`:
+/// `forced` where it can run, else [`forward_variant`]'s for `t` (32-pixel two-row
+/// tiles where [`wide_tiles_pay`]); then what the kernel reads decides: the 1×1 kernel
+/// reads no upsampled input (strided convs take [`tiled_variant`]'s), the two-row
+/// kernel inputs upsampled by 1 or 2 only (its tiles start at even rows, so it cannot
+/// skip the zeros of other factors).
+fn grad_input_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape, t: &Conv2dShape, forced: Option<ForwardVariant>) -> ForwardVariant {
+    let variant = match forced {
+        Some(v) => usable_variant(info, t, v, true),
+        None => match forward_variant(info, t) {
+            ForwardVariant::Rows { px: 16, cpl } if wide_tiles_pay(s, t) => usable_variant(info, t, ForwardVariant::Rows { px: 32, cpl }, true),
+            v => v,
+        },
+    };
+    let variant = if variant == ForwardVariant::Pointwise && s.params.stride != 1 { tiled_variant(info, t) } else { variant };
+    if matches!(variant, ForwardVariant::Rows { .. }) && s.params.stride > 2 { shuffle_variant(info, t) } else { variant }
+}
+
 /// As [`grad_input_into`] with the variant forced (`None`: the one the transposed
 /// shape gets from [`forward_variant`]); shapes without a transposed form, or whose
 /// variant cannot run, run the plain gather kernel.
@@ -506,25 +528,10 @@ pub fn grad_input_into_variant(
     expect_dims(op, "upstream gradient dy", dy, &s.y_dims())?;
     let info = rec.device_info();
     if let Some(t) = transposed(&s) {
-        let mut variant = match variant {
-            Some(v) => usable_variant(info, &t, v, true),
-            // The 1×1 kernel reads no upsampled input.
-            None => match if s.params.stride == 1 { forward_variant(info, &t) } else { tiled_variant(info, &t) } {
-                ForwardVariant::Rows { px: 16, cpl } if wide_tiles_pay(&s, &t) => usable_variant(info, &t, ForwardVariant::Rows { px: 32, cpl }, true),
-                v => v,
-            },
-        };
-        // The two-row kernel reads inputs upsampled by 1 or 2 (its tiles start at even
-        // rows, so it cannot skip the zeros of other factors).
-        if matches!(variant, ForwardVariant::Rows { .. }) && s.params.stride > 2 {
-            variant = shuffle_variant(info, &t);
-        }
+        let variant = grad_input_variant(info, &s, &t, variant);
         if variant != ForwardVariant::Plain {
             let what = || format!("C_out/groups = {} with a {}x{} kernel ({variant})", s.cout_g(), s.kh, s.kw);
             super::loop_budget(op, what, reduction_loops(&t, t.cin_g(), variant))?;
-        }
-        if variant == ForwardVariant::Pointwise && s.params.stride != 1 {
-            variant = tiled_variant(info, &t);
         }
         if variant == ForwardVariant::Pointwise {
             let spec = [cluster_is_subgroup(info) as u32];
@@ -1531,10 +1538,23 @@ mod tests {
             pointwise += usize::from(fits);
         }
         assert!(pointwise >= 10, "most of the paper's 1x1 convs take the 1x1 kernel ({pointwise})");
-        // A strided 1x1's grad input reads dy upsampled: never the 1x1 kernel.
-        let strided = Conv2dShape::new("test", &[4, 16, 96, 288], &[32, 16, 1, 1], Conv2dParams { stride: 2, ..Conv2dParams::default() }).unwrap();
+        // The grad input of a stride-1 1x1 takes it; a strided one's reads dy upsampled,
+        // so never, chosen or forced, though its transposed shape alone would fit.
+        let shape = |stride| Conv2dShape::new("test", &[4, 16, 96, 288], &[32, 16, 1, 1], Conv2dParams { stride, ..Conv2dParams::default() }).unwrap();
+        let (plain, strided) = (shape(1), shape(2));
+        assert_eq!(grad_input_variant(&info, &plain, &transposed(&plain).unwrap(), None), ForwardVariant::Pointwise);
         let t = transposed(&strided).unwrap();
-        assert_eq!(forward_variant(&info, &t), ForwardVariant::Pointwise, "the transposed shape alone would fit");
-        assert_ne!(tiled_variant(&info, &t), ForwardVariant::Pointwise);
+        assert_eq!(forward_variant(&info, &t), ForwardVariant::Pointwise);
+        for forced in [None, Some(ForwardVariant::Pointwise)] {
+            assert_ne!(grad_input_variant(&info, &strided, &t, forced), ForwardVariant::Pointwise, "{forced:?}");
+        }
+        // At stride 3 neither the 1x1 kernel nor the two-row one (which skips the
+        // zeros of an upsampling by 2 only) may run it, even forced to the 1x1 kernel.
+        let s3 = shape(3);
+        let t3 = transposed(&s3).unwrap();
+        for forced in [None, Some(ForwardVariant::Pointwise)] {
+            let v = grad_input_variant(&info, &s3, &t3, forced);
+            assert!(!matches!(v, ForwardVariant::Pointwise | ForwardVariant::Rows { .. }), "{forced:?}: {v}");
+        }
     }
 }

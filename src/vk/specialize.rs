@@ -10,8 +10,9 @@
 //!
 //! Specialized modules are cached under `<cache dir>/spirv/`, named by kernel,
 //! specialization values and a hash of the source module and of the passes (checked
-//! again against the file's header), so a warm start skips SPIRV-Tools too. A file that fails any check (torn
-//! write, other version, hand edit) is specialized again and rewritten.
+//! again against the file's header), so a warm start skips SPIRV-Tools too. A file
+//! that fails any check (torn write, other version, hand edit) is specialized again
+//! and rewritten.
 
 use crate::kernels::KernelInfo;
 use std::hash::Hasher;
