@@ -7,7 +7,9 @@
 //! the three passes). Bias adds are not counted: the forward adds its bias in the same
 //! kernel; the bias gradient (a separate kernel, `N·C_out·ho·wo` adds) is not a row of
 //! its own and is not folded into grad weight, but runs inside the whole backward set
-//! (its time counted, its adds not).
+//! (its time counted, its adds not). Convs that run as Winograd (`conv2d_winograd_*`
+//! kernels) do fewer multiply-adds than they are counted for: their rates are effective
+//! (the direct conv's flops over the time), as the header line says.
 
 use super::bench::{self, time_runs, RecordRun, Timing, Work};
 use crate::error::{Error, Result};
@@ -190,7 +192,8 @@ pub fn report(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usi
     let sets = if opts.startup_only { 0 } else { usize::from(opts.passes.contains(&Pass::Forward)) + usize::from(backward) };
     let total = groups.iter().map(|(_, cases)| cases.len()).sum::<usize>() + sets;
     print(&format!(
-        "device: {} ({}); preset {}, {VIEWS} views: {} convs ({with_bias} with bias), {forward_gflop:.2} GFLOP per forward; median of {runs} runs (record, submit, wait)",
+        "device: {} ({}); preset {}, {VIEWS} views: {} convs ({with_bias} with bias), {forward_gflop:.2} GFLOP per forward \
+         (a direct conv's; Winograd rows' rates are effective); median of {runs} runs (record, submit, wait)",
         ctx.info().name,
         ctx.info().driver_info,
         opts.preset,

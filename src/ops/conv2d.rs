@@ -218,6 +218,8 @@ pub enum ForwardVariant {
     Rows { px: usize, cpl: usize },
     /// 1×1 convs: conv2d_1x1.comp (tiles of 32 pixels × 32 channels, four floats a fetch).
     Pointwise,
+    /// Stride-1 3×3 convs as Winograd F(2×2, 3×3) (src/ops/conv2d_winograd.rs).
+    Winograd,
 }
 
 impl std::fmt::Display for ForwardVariant {
@@ -227,6 +229,7 @@ impl std::fmt::Display for ForwardVariant {
             ForwardVariant::Subgroup { px, cpl } => write!(f, "subgroup px{px} c{}", 8 * cpl),
             ForwardVariant::Rows { px, cpl } => write!(f, "rows px{px} c{}", 8 * cpl),
             ForwardVariant::Pointwise => write!(f, "pointwise"),
+            ForwardVariant::Winograd => write!(f, "winograd"),
         }
     }
 }
@@ -334,8 +337,16 @@ fn usable_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape, variant: Forwar
             let fits = s.kh == 1 && s.kw == 1 && p.stride == 1 && p.padding == 0 && s.cin_g().is_multiple_of(4) && s.cout_g().is_multiple_of(4) && (s.h * s.w).is_multiple_of(4);
             if fits && subgroup_usable(info) { variant } else { ForwardVariant::Plain }
         }
+        ForwardVariant::Winograd => {
+            if super::conv2d_winograd::fits(info, s) { variant } else { ForwardVariant::Plain }
+        }
         ForwardVariant::Plain => ForwardVariant::Plain,
     }
+}
+
+/// Whether the 1×1 kernel runs conv `s` on this device.
+pub(super) fn pointwise_fits(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> bool {
+    usable_variant(info, s, ForwardVariant::Pointwise, false) == ForwardVariant::Pointwise
 }
 
 /// Flattened pixels and channels a lane of a 1×1 tile (`PX`, `CPL` in
@@ -356,7 +367,7 @@ fn reduction_loops(s: &Conv2dShape, channels: usize, variant: ForwardVariant) ->
         ForwardVariant::Plain => channels * (s.kh * (s.kw + 1) + 1) + 1,
         ForwardVariant::Subgroup { .. } => channels * (s.kh + 1) + 1,
         ForwardVariant::Rows { .. } => channels + 1,
-        ForwardVariant::Pointwise => channels / 4 + 1,
+        ForwardVariant::Pointwise | ForwardVariant::Winograd => channels / 4 + 1,
     }
 }
 
@@ -365,11 +376,28 @@ fn reduction_loops(s: &Conv2dShape, channels: usize, variant: ForwardVariant) ->
 /// measured on lavapipe, `mvrefine bench conv2d`), with the channels a tile (32, 24 or
 /// 16) that pad the group's least, the most on a tie; otherwise [`shuffle_variant`].
 pub fn forward_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> ForwardVariant {
-    if s.cout_g() >= 2 * SG_LANES && usable_variant(info, s, ForwardVariant::Pointwise, false) == ForwardVariant::Pointwise {
+    if s.cout_g() >= 2 * SG_LANES && pointwise_fits(info, s) {
         return ForwardVariant::Pointwise;
+    }
+    if winograd_pays(s) && usable_variant(info, s, ForwardVariant::Winograd, false) == ForwardVariant::Winograd {
+        return ForwardVariant::Winograd;
     }
     tiled_variant(info, s)
 }
+
+/// Whether Winograd beats the two-row kernel on conv `s`: it saves 20 of the 36
+/// multiply-adds of a 2×2 tile per pair of input and output channels, and costs its
+/// transforms per tile and channel (in or out), so it pays where the pairs per channel,
+/// C_in·C_out / (C_in + C_out) per group, are many. Measured on lavapipe (`mvrefine
+/// bench convs --pass forward,grad-input`, both kernels alternated): 1.07–3.5× at 28 or
+/// more (64→64 1.1–1.2×, 256→256 2.6–3.1×, 512→32 1.6–1.8×, 256→32 1.07×), 0.4–1.05× below
+/// (16→16 0.4×, 32→32 0.7–0.9×, 48→48 0.86–0.96×, 128→32 0.93–1.05×).
+fn winograd_pays(s: &Conv2dShape) -> bool {
+    let (ci, co) = (s.cin_g(), s.cout_g());
+    ci * co >= WINOGRAD_PAIRS_PER_CHANNEL * (ci + co)
+}
+
+const WINOGRAD_PAIRS_PER_CHANNEL: usize = 28;
 
 /// [`forward_variant`] without the 1×1 kernel: the two-row kernel where it can run and
 /// the group has at least 16 output channels, else [`shuffle_variant`].
@@ -431,6 +459,9 @@ pub fn forward_into_variant(
         None => forward_variant(info, &s),
     };
     super::loop_budget(op, || format!("C_in/groups = {} with a {}x{} kernel ({variant})", s.cin_g(), s.kh, s.kw), reduction_loops(&s, s.cin_g(), variant))?;
+    if variant == ForwardVariant::Winograd {
+        return super::conv2d_winograd::forward(rec, x, weight, bias, &s, y);
+    }
     let (kernel, spec, invocations) = match variant {
         ForwardVariant::Plain => {
             let kernel = if bias.is_some() { ids::CONV2D_BIAS } else { ids::CONV2D_NOBIAS };
@@ -459,6 +490,7 @@ pub fn forward_into_variant(
             let kernel = if bias.is_some() { ids::CONV2D_1X1_BIAS } else { ids::CONV2D_1X1_NOBIAS };
             (kernel, vec![cluster_is_subgroup(info) as u32], pointwise_tiles(&s) * SG_LANES)
         }
+        ForwardVariant::Winograd => unreachable!("recorded above"),
     };
     let mut bindings = vec![x, weight, y];
     bindings.extend(bias);
@@ -493,20 +525,24 @@ fn transposed(s: &Conv2dShape) -> Option<Conv2dShape> {
 }
 
 /// The variant that runs the grad input of conv `s` as the transposed conv `t`:
-/// `forced` where it can run, else [`forward_variant`]'s for `t` (32-pixel two-row
-/// tiles where [`wide_tiles_pay`]); then what the kernel reads decides: the 1×1 kernel
-/// reads no upsampled input (strided convs take [`tiled_variant`]'s), the two-row
-/// kernel inputs upsampled by 1 or 2 only (its tiles start at even rows, so it cannot
-/// skip the zeros of other factors).
+/// `forced` where it can run, else [`forward_variant`]'s for `t`; then what the kernels
+/// read decides: the 1×1 and Winograd kernels read no upsampled input (strided convs
+/// take [`tiled_variant`]'s), the two-row kernel inputs upsampled by 1 or 2 only (its
+/// tiles start at even rows, so it cannot skip the zeros of other factors). Unless
+/// forced, 32-pixel two-row tiles where [`wide_tiles_pay`].
 fn grad_input_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape, t: &Conv2dShape, forced: Option<ForwardVariant>) -> ForwardVariant {
     let variant = match forced {
         Some(v) => usable_variant(info, t, v, true),
-        None => match forward_variant(info, t) {
-            ForwardVariant::Rows { px: 16, cpl } if wide_tiles_pay(s, t) => usable_variant(info, t, ForwardVariant::Rows { px: 32, cpl }, true),
-            v => v,
-        },
+        None => forward_variant(info, t),
     };
-    let variant = if variant == ForwardVariant::Pointwise && s.params.stride != 1 { tiled_variant(info, t) } else { variant };
+    let variant = match variant {
+        ForwardVariant::Pointwise | ForwardVariant::Winograd if s.params.stride != 1 => tiled_variant(info, t),
+        v => v,
+    };
+    let variant = match variant {
+        ForwardVariant::Rows { px: 16, cpl } if forced.is_none() && wide_tiles_pay(s, t) => usable_variant(info, t, ForwardVariant::Rows { px: 32, cpl }, true),
+        v => v,
+    };
     if matches!(variant, ForwardVariant::Rows { .. }) && s.params.stride > 2 { shuffle_variant(info, t) } else { variant }
 }
 
@@ -532,6 +568,9 @@ pub fn grad_input_into_variant(
         if variant != ForwardVariant::Plain {
             let what = || format!("C_out/groups = {} with a {}x{} kernel ({variant})", s.cout_g(), s.kh, s.kw);
             super::loop_budget(op, what, reduction_loops(&t, t.cin_g(), variant))?;
+        }
+        if variant == ForwardVariant::Winograd {
+            return super::conv2d_winograd::grad_input(rec, dy, weight, &s, &t, dx);
         }
         if variant == ForwardVariant::Pointwise {
             let spec = [cluster_is_subgroup(info) as u32];
@@ -970,7 +1009,16 @@ static SHAPES: &[&[usize]] = &[
     // One float of output: every tensor still has a four-float texel view (the grad
     // weight binds dy as one).
     &[1, 2, 1, 1, 1, 1, 1, 0, 1, 1, 1],
+    // Winograd (3×3 stride 1, channels in fours, ≥ 16 out): odd sizes (partial tiles, a
+    // tile count no multiple of 4), paddings 0 and 2, groups.
+    &[2, 16, 7, 13, 16, 3, 1, 1, 1, 1, 1],
+    &[1, 32, 5, 9, 32, 3, 1, 2, 1, 2, 0],
+    &[1, 8, 6, 10, 20, 3, 1, 0, 1, 1, 1],
 ];
+
+/// Winograd convs whose images' transformed tiles (16 × 32 channels × 33·128 tiles × 4
+/// bytes = 8.6 MB) exceed a chunk's 8 MiB, so each image is a chunk of its own.
+static WINOGRAD_CHUNK_SHAPES: &[&[usize]] = &[&[3, 32, 66, 256, 32, 3, 1, 1, 1, 1, 1]];
 
 /// Every distinct conv of the `paper`, `small` and `tiny` presets (/work/shared/MODEL.md),
 /// one view, padding k/2, no dilation or groups; where several layers share a shape the
@@ -1304,6 +1352,7 @@ pub(crate) static CHECKS: &[Check] = &[
     Check { name: "conv2d[rows px16 c24]", shapes: SHAPES, run: |cx, spec| check_forward_rows(cx, spec, ROWS_TILES[1]) },
     Check { name: "conv2d[rows px16 c32]", shapes: SHAPES, run: |cx, spec| check_forward_rows(cx, spec, ROWS_TILES[2]) },
     Check { name: "conv2d[pointwise]", shapes: SHAPES, run: |cx, spec| check_forward_variant(cx, spec, Some(ForwardVariant::Pointwise)) },
+    Check { name: "conv2d[winograd]", shapes: SHAPES, run: |cx, spec| check_forward_variant(cx, spec, Some(ForwardVariant::Winograd)) },
     Check { name: "conv2d_grad_input", shapes: SHAPES, run: check_grad_input },
     Check { name: "conv2d_grad_input[rows px16 c16]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, ROWS_TILES[0]) },
     Check { name: "conv2d_grad_input[rows px16 c24]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, ROWS_TILES[1]) },
@@ -1312,6 +1361,9 @@ pub(crate) static CHECKS: &[Check] = &[
     Check { name: "conv2d_grad_input[rows px32 c24]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, ROWS_WIDE_TILES[1]) },
     Check { name: "conv2d_grad_input[rows px32 c32]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, ROWS_WIDE_TILES[2]) },
     Check { name: "conv2d_grad_input[pointwise]", shapes: SHAPES, run: |cx, spec| check_grad_input_variant(cx, spec, Some(ForwardVariant::Pointwise)) },
+    Check { name: "conv2d_grad_input[winograd]", shapes: SHAPES, run: |cx, spec| check_grad_input_variant(cx, spec, Some(ForwardVariant::Winograd)) },
+    Check { name: "conv2d[winograd chunks]", shapes: WINOGRAD_CHUNK_SHAPES, run: |cx, spec| check_forward_variant(cx, spec, Some(ForwardVariant::Winograd)) },
+    Check { name: "conv2d_grad_input[winograd chunks]", shapes: WINOGRAD_CHUNK_SHAPES, run: |cx, spec| check_grad_input_variant(cx, spec, Some(ForwardVariant::Winograd)) },
     Check { name: "conv2d_grad_input[plain]", shapes: SHAPES, run: |cx, spec| check_grad_input_variant(cx, spec, Some(ForwardVariant::Plain)) },
     Check { name: "conv2d_grad_input[subgroup px8 c16]", shapes: SHAPES, run: |cx, spec| check_grad_input_tile(cx, spec, 0) },
     Check { name: "conv2d_grad_input[subgroup px8 c32]", shapes: SHAPES, run: |cx, spec| check_grad_input_tile(cx, spec, 1) },
@@ -1556,5 +1608,38 @@ mod tests {
             let v = grad_input_variant(&info, &s3, &t3, forced);
             assert!(!matches!(v, ForwardVariant::Pointwise | ForwardVariant::Rows { .. }), "{forced:?}: {v}");
         }
+    }
+
+    /// The paper's stride-1 3×3 convs with many channel pairs per channel run as
+    /// Winograd, forward and grad input; strided ones never (their grad input reads dy
+    /// upsampled), and a conv whose image's transformed tiles overflow one binding runs
+    /// the two-row kernel.
+    #[test]
+    fn paper_3x3_convs_take_winograd_where_it_pays_and_fits() {
+        use ash::vk::SubgroupFeatureFlags as F;
+        let mut info = crate::vk::device_info::tests::device(0, "test", ash::vk::PhysicalDeviceType::CPU);
+        (info.subgroup_size, info.subgroup_operations) = (8, F::BASIC | F::SHUFFLE);
+        let convs = crate::ops::conv2d_presets::forward_convs(crate::ops::conv2d_presets::Preset::Paper, 4).unwrap();
+        let mut winograd = 0;
+        for s in convs.iter().map(|c| c.shape).filter(|s| s.kh == 3) {
+            let t = transposed(&s).unwrap();
+            let stride1 = s.params.stride == 1;
+            let fours = |s: &Conv2dShape| s.cout_g().is_multiple_of(4) && s.cin_g().is_multiple_of(4);
+            let pays = |s: &Conv2dShape| s.cin_g() * s.cout_g() >= 28 * (s.cin_g() + s.cout_g()) && fours(s);
+            assert_eq!(forward_variant(&info, &s) == ForwardVariant::Winograd, stride1 && pays(&s), "{s:?}");
+            assert_eq!(grad_input_variant(&info, &s, &t, None) == ForwardVariant::Winograd, stride1 && pays(&t), "{s:?}");
+            let forced = grad_input_variant(&info, &s, &t, Some(ForwardVariant::Winograd));
+            assert_eq!(forced == ForwardVariant::Winograd, stride1 && fours(&t), "{s:?}");
+            winograd += usize::from(stride1 && pays(&s));
+        }
+        assert!(winograd >= 30, "most of the paper's 3x3 convs run as Winograd ({winograd})");
+        // The stride-2 16→32 grad input still gets the 32-pixel two-row tiles.
+        let s = Conv2dShape::new("test", &[4, 16, 96, 288], &[32, 16, 3, 3], Conv2dParams::same(3, 2)).unwrap();
+        assert_eq!(grad_input_variant(&info, &s, &transposed(&s).unwrap(), None), ForwardVariant::Rows { px: 32, cpl: 2 });
+        // 16 positions × 256 channels × 24·72 tiles × 4 bytes = 28 MB an image.
+        let big = Conv2dShape::new("test", &[4, 256, 48, 144], &[256, 256, 3, 3], Conv2dParams::same(3, 1)).unwrap();
+        assert_eq!(forward_variant(&info, &big), ForwardVariant::Winograd);
+        info.max_storage_buffer_range = 16 << 20;
+        assert!(matches!(forward_variant(&info, &big), ForwardVariant::Rows { .. }));
     }
 }

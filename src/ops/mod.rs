@@ -5,6 +5,7 @@ pub mod binary;
 pub mod concat;
 pub mod conv2d;
 pub mod conv2d_presets;
+mod conv2d_winograd;
 pub mod copy;
 pub mod dynamic_filter;
 pub mod elu;
