@@ -1577,12 +1577,18 @@ mod tests {
         }
     }
 
-    #[test]
-    fn paper_pointwise_convs_take_the_1x1_kernel_where_it_reads_them() {
+    /// A device like lavapipe (subgroups of 8 with shuffles) and the paper preset's
+    /// convs of one 4-view forward.
+    fn lavapipe_like_and_paper_convs() -> (crate::vk::DeviceInfo, Vec<crate::ops::conv2d_presets::PresetConv>) {
         use ash::vk::SubgroupFeatureFlags as F;
         let mut info = crate::vk::device_info::tests::device(0, "test", ash::vk::PhysicalDeviceType::CPU);
         (info.subgroup_size, info.subgroup_operations) = (8, F::BASIC | F::SHUFFLE);
-        let convs = crate::ops::conv2d_presets::forward_convs(crate::ops::conv2d_presets::Preset::Paper, 4).unwrap();
+        (info, crate::ops::conv2d_presets::forward_convs(crate::ops::conv2d_presets::Preset::Paper, 4).unwrap())
+    }
+
+    #[test]
+    fn paper_pointwise_convs_take_the_1x1_kernel_where_it_reads_them() {
+        let (info, convs) = lavapipe_like_and_paper_convs();
         let mut pointwise = 0;
         for s in convs.iter().map(|c| c.shape).filter(|s| s.kh == 1) {
             let fits = s.params.stride == 1 && s.cout_g() >= 16 && s.cout_g().is_multiple_of(4) && s.cin_g().is_multiple_of(4) && (s.h * s.w).is_multiple_of(4);
@@ -1616,10 +1622,7 @@ mod tests {
     /// the two-row kernel.
     #[test]
     fn paper_3x3_convs_take_winograd_where_it_pays_and_fits() {
-        use ash::vk::SubgroupFeatureFlags as F;
-        let mut info = crate::vk::device_info::tests::device(0, "test", ash::vk::PhysicalDeviceType::CPU);
-        (info.subgroup_size, info.subgroup_operations) = (8, F::BASIC | F::SHUFFLE);
-        let convs = crate::ops::conv2d_presets::forward_convs(crate::ops::conv2d_presets::Preset::Paper, 4).unwrap();
+        let (mut info, convs) = lavapipe_like_and_paper_convs();
         let mut winograd = 0;
         for s in convs.iter().map(|c| c.shape).filter(|s| s.kh == 3) {
             let t = transposed(&s).unwrap();
