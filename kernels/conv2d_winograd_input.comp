@@ -1,19 +1,34 @@
 #version 450
-// Winograd F(2×2, 3×3) input transform (kernels/include/conv2d_winograd.glsl): each
-// invocation takes four consecutive tiles of one channel of one image (the four lanes
-// of a vec4), reads their 4×4 windows (zero outside the image) and writes
-// V = Bᵀ d B as 16 quads, Bᵀ = [1 0 −1 0; 0 1 1 0; 0 −1 1 0; 0 1 0 −1]. Padding tiles
-// (t ≥ tiles) get zeros. Reads are texel fetches (on lavapipe one gather; a
-// storage-buffer load is a loop over the lanes). Unrolled by macros, no arrays
-// (llvmpipe keeps an array indexed in a loop in memory).
+// Winograd input transform (kernels/include/conv2d_winograd.glsl): each invocation
+// takes four consecutive tiles of one channel of one image (the four lanes of a vec4),
+// reads their WIN×WIN windows (zero outside the image) and writes V = Bᵀ d B as WIN²
+// quads. Padding tiles (t ≥ tiles) get zeros.
+//! variant f2: TILE=2
+//! variant f4: TILE=4
 #include "conv2d_winograd.glsl"
 layout(local_size_x = WG_SIZE) in;
 
 layout(set = 0, binding = 0) uniform samplerBuffer X;
-layout(set = 0, binding = 1) writeonly buffer V { vec4 v4[]; };
+layout(set = 0, binding = 1) writeonly buffer V { vec4 v_out[]; };
 
-// Bᵀ applied to four values a column (or row) apart.
-#define BT(o0, o1, o2, o3, i0, i1, i2, i3) o0 = i0 - i2; o1 = i1 + i2; o2 = i2 - i1; o3 = i1 - i3;
+// O = Bᵀ I along a column or row x of I (F: COL_AT or ROW_AT).
+#if TILE == 2
+// Bᵀ = [1 0 −1 0; 0 1 1 0; 0 −1 1 0; 0 1 0 −1]
+#define BT(O, I, F, x) \
+    F(O, 0, x) = F(I, 0, x) - F(I, 2, x); \
+    F(O, 1, x) = F(I, 1, x) + F(I, 2, x); \
+    F(O, 2, x) = F(I, 2, x) - F(I, 1, x); \
+    F(O, 3, x) = F(I, 1, x) - F(I, 3, x);
+#else
+// Bᵀ = [4 0 −5 0 1 0; 0 −4 −4 1 1 0; 0 4 −4 −1 1 0; 0 −2 −1 2 1 0; 0 2 −1 −2 1 0; 0 4 0 −5 0 1]
+#define BT(O, I, F, x) \
+    F(O, 0, x) = 4.0 * F(I, 0, x) - 5.0 * F(I, 2, x) + F(I, 4, x); \
+    F(O, 1, x) = F(I, 3, x) + F(I, 4, x) - 4.0 * (F(I, 1, x) + F(I, 2, x)); \
+    F(O, 2, x) = 4.0 * (F(I, 1, x) - F(I, 2, x)) + F(I, 4, x) - F(I, 3, x); \
+    F(O, 3, x) = 2.0 * (F(I, 3, x) - F(I, 1, x)) + F(I, 4, x) - F(I, 2, x); \
+    F(O, 4, x) = 2.0 * (F(I, 1, x) - F(I, 3, x)) + F(I, 4, x) - F(I, 2, x); \
+    F(O, 5, x) = 4.0 * F(I, 1, x) - 5.0 * F(I, 3, x) + F(I, 5, x);
+#endif
 
 void main() {
     uint quads = p.tiles_padded / 4;
@@ -24,18 +39,19 @@ void main() {
     uint b = o / (quads * p.c_in);
     uint plane = ((p.n0 + b) * p.c_in + c) * p.h * p.w;
     // Window origin of each of the four tiles (far outside for padding tiles).
-#define ORIGIN(k) int y0##k = int(2 * ((4 * q + k) / p.tiles_w)) - int(p.padding); \
-    int x0##k = 4 * q + k < p.tiles ? int(2 * ((4 * q + k) % p.tiles_w)) - int(p.padding) : -8;
+#define ORIGIN(k) int y0##k = int(TILE * ((4 * q + k) / p.tiles_w)) - int(p.padding); \
+    int x0##k = 4 * q + k < p.tiles ? int(TILE * ((4 * q + k) % p.tiles_w)) - int(p.padding) : -16;
     ORIGIN(0) ORIGIN(1) ORIGIN(2) ORIGIN(3)
 #define AT(k, i, j) (y0##k + i >= 0 && y0##k + i < int(p.h) && x0##k + j >= 0 && x0##k + j < int(p.w) ? texelFetch(X, int(plane + uint(y0##k + i) * p.w + uint(x0##k + j))).x : 0.0)
 #define LOAD(i, j) vec4 d##i##j = vec4(AT(0, i, j), AT(1, i, j), AT(2, i, j), AT(3, i, j));
-#define LOAD_ROW(i) LOAD(i, 0) LOAD(i, 1) LOAD(i, 2) LOAD(i, 3)
-    LOAD_ROW(0) LOAD_ROW(1) LOAD_ROW(2) LOAD_ROW(3)
-    // r = Bᵀ d (rows a), then v = r B (columns).
-#define COL(j) vec4 r0##j, r1##j, r2##j, r3##j; BT(r0##j, r1##j, r2##j, r3##j, d0##j, d1##j, d2##j, d3##j)
-    COL(0) COL(1) COL(2) COL(3)
-#define STORE(a, e) v4[((b * 16 + 4 * a + e) * p.c_in + c) * quads + q] = v##a##e;
-#define ROW(a) vec4 v##a##0, v##a##1, v##a##2, v##a##3; BT(v##a##0, v##a##1, v##a##2, v##a##3, r##a##0, r##a##1, r##a##2, r##a##3) \
-    STORE(a, 0) STORE(a, 1) STORE(a, 2) STORE(a, 3)
-    ROW(0) ROW(1) ROW(2) ROW(3)
+#define LOAD_ROW(i) ALL_WIN(LOAD, i)
+    FOR_WIN(LOAD_ROW)
+    // r = Bᵀ d (a column at a time), then v = r B (a row at a time).
+#define DECLARE_R(j, a) vec4 r##a##j;
+#define COL(j) ALL_WIN(DECLARE_R, j) BT(r, d, COL_AT, j)
+    FOR_WIN(COL)
+#define DECLARE_V(a, e) vec4 v##a##e;
+#define STORE(a, e) v_out[((b * POSITIONS + WIN * a + e) * p.c_in + c) * quads + q] = v##a##e;
+#define ROW(a) ALL_WIN(DECLARE_V, a) BT(v, r, ROW_AT, a) ALL_WIN(STORE, a)
+    FOR_WIN(ROW)
 }

@@ -218,8 +218,9 @@ pub enum ForwardVariant {
     Rows { px: usize, cpl: usize },
     /// 1×1 convs: conv2d_1x1.comp (tiles of 32 pixels × 32 channels, four floats a fetch).
     Pointwise,
-    /// Stride-1 3×3 convs as Winograd F(2×2, 3×3) (src/ops/conv2d_winograd.rs).
-    Winograd,
+    /// Stride-1 3×3 convs as Winograd F(tile×tile, 3×3), tile 2 or 4
+    /// (src/ops/conv2d_winograd.rs).
+    Winograd { tile: usize },
 }
 
 impl std::fmt::Display for ForwardVariant {
@@ -229,7 +230,7 @@ impl std::fmt::Display for ForwardVariant {
             ForwardVariant::Subgroup { px, cpl } => write!(f, "subgroup px{px} c{}", 8 * cpl),
             ForwardVariant::Rows { px, cpl } => write!(f, "rows px{px} c{}", 8 * cpl),
             ForwardVariant::Pointwise => write!(f, "pointwise"),
-            ForwardVariant::Winograd => write!(f, "winograd"),
+            ForwardVariant::Winograd { tile } => write!(f, "winograd f{tile}"),
         }
     }
 }
@@ -337,8 +338,8 @@ fn usable_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape, variant: Forwar
             let fits = s.kh == 1 && s.kw == 1 && p.stride == 1 && p.padding == 0 && s.cin_g().is_multiple_of(4) && s.cout_g().is_multiple_of(4) && (s.h * s.w).is_multiple_of(4);
             if fits && subgroup_usable(info) { variant } else { ForwardVariant::Plain }
         }
-        ForwardVariant::Winograd => {
-            if super::conv2d_winograd::fits(info, s) { variant } else { ForwardVariant::Plain }
+        ForwardVariant::Winograd { tile } => {
+            if super::conv2d_winograd::fits(info, s, tile) { variant } else { ForwardVariant::Plain }
         }
         ForwardVariant::Plain => ForwardVariant::Plain,
     }
@@ -367,7 +368,7 @@ fn reduction_loops(s: &Conv2dShape, channels: usize, variant: ForwardVariant) ->
         ForwardVariant::Plain => channels * (s.kh * (s.kw + 1) + 1) + 1,
         ForwardVariant::Subgroup { .. } => channels * (s.kh + 1) + 1,
         ForwardVariant::Rows { .. } => channels + 1,
-        ForwardVariant::Pointwise | ForwardVariant::Winograd => channels / 4 + 1,
+        ForwardVariant::Pointwise | ForwardVariant::Winograd { .. } => channels / 4 + 1,
     }
 }
 
@@ -379,8 +380,9 @@ pub fn forward_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> Forward
     if s.cout_g() >= 2 * SG_LANES && pointwise_fits(info, s) {
         return ForwardVariant::Pointwise;
     }
-    if winograd_pays(s) && usable_variant(info, s, ForwardVariant::Winograd, false) == ForwardVariant::Winograd {
-        return ForwardVariant::Winograd;
+    let winograd = ForwardVariant::Winograd { tile: super::conv2d_winograd::best_tile(s) };
+    if winograd_pays(s) && usable_variant(info, s, winograd, false) == winograd {
+        return winograd;
     }
     tiled_variant(info, s)
 }
@@ -459,8 +461,8 @@ pub fn forward_into_variant(
         None => forward_variant(info, &s),
     };
     super::loop_budget(op, || format!("C_in/groups = {} with a {}x{} kernel ({variant})", s.cin_g(), s.kh, s.kw), reduction_loops(&s, s.cin_g(), variant))?;
-    if variant == ForwardVariant::Winograd {
-        return super::conv2d_winograd::forward(rec, x, weight, bias, &s, y);
+    if let ForwardVariant::Winograd { tile } = variant {
+        return super::conv2d_winograd::forward(rec, x, weight, bias, &s, tile, y);
     }
     let (kernel, spec, invocations) = match variant {
         ForwardVariant::Plain => {
@@ -490,7 +492,7 @@ pub fn forward_into_variant(
             let kernel = if bias.is_some() { ids::CONV2D_1X1_BIAS } else { ids::CONV2D_1X1_NOBIAS };
             (kernel, vec![cluster_is_subgroup(info) as u32], pointwise_tiles(&s) * SG_LANES)
         }
-        ForwardVariant::Winograd => unreachable!("recorded above"),
+        ForwardVariant::Winograd { .. } => unreachable!("recorded above"),
     };
     let mut bindings = vec![x, weight, y];
     bindings.extend(bias);
@@ -536,7 +538,7 @@ fn grad_input_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape, t: &Conv2dS
         None => forward_variant(info, t),
     };
     let variant = match variant {
-        ForwardVariant::Pointwise | ForwardVariant::Winograd if s.params.stride != 1 => tiled_variant(info, t),
+        ForwardVariant::Pointwise | ForwardVariant::Winograd { .. } if s.params.stride != 1 => tiled_variant(info, t),
         v => v,
     };
     let variant = match variant {
@@ -569,8 +571,8 @@ pub fn grad_input_into_variant(
             let what = || format!("C_out/groups = {} with a {}x{} kernel ({variant})", s.cout_g(), s.kh, s.kw);
             super::loop_budget(op, what, reduction_loops(&t, t.cin_g(), variant))?;
         }
-        if variant == ForwardVariant::Winograd {
-            return super::conv2d_winograd::grad_input(rec, dy, weight, &s, &t, dx);
+        if let ForwardVariant::Winograd { tile } = variant {
+            return super::conv2d_winograd::grad_input(rec, dy, weight, &s, &t, tile, dx);
         }
         if variant == ForwardVariant::Pointwise {
             let spec = [cluster_is_subgroup(info) as u32];
@@ -1016,8 +1018,9 @@ static SHAPES: &[&[usize]] = &[
     &[1, 8, 6, 10, 20, 3, 1, 0, 1, 1, 1],
 ];
 
-/// Winograd convs whose images' transformed tiles (16 × 32 channels × 33·128 tiles × 4
-/// bytes = 8.6 MB) exceed a chunk's 8 MiB, so each image is a chunk of its own.
+/// Winograd convs whose images' transformed tiles (F(2×2): 16 positions × 32 channels ×
+/// 33·128 tiles × 4 bytes = 8.6 MB; F(4×4): 36 × 32 × 17·64 × 4 = 5.0 MB) leave room
+/// for one image in a chunk's 8 MiB: three chunks.
 static WINOGRAD_CHUNK_SHAPES: &[&[usize]] = &[&[3, 32, 66, 256, 32, 3, 1, 1, 1, 1, 1]];
 
 /// Every distinct conv of the `paper`, `small` and `tiny` presets (/work/shared/MODEL.md),
@@ -1352,7 +1355,8 @@ pub(crate) static CHECKS: &[Check] = &[
     Check { name: "conv2d[rows px16 c24]", shapes: SHAPES, run: |cx, spec| check_forward_rows(cx, spec, ROWS_TILES[1]) },
     Check { name: "conv2d[rows px16 c32]", shapes: SHAPES, run: |cx, spec| check_forward_rows(cx, spec, ROWS_TILES[2]) },
     Check { name: "conv2d[pointwise]", shapes: SHAPES, run: |cx, spec| check_forward_variant(cx, spec, Some(ForwardVariant::Pointwise)) },
-    Check { name: "conv2d[winograd]", shapes: SHAPES, run: |cx, spec| check_forward_variant(cx, spec, Some(ForwardVariant::Winograd)) },
+    Check { name: "conv2d[winograd f2]", shapes: SHAPES, run: |cx, spec| check_forward_variant(cx, spec, Some(ForwardVariant::Winograd { tile: 2 })) },
+    Check { name: "conv2d[winograd f4]", shapes: SHAPES, run: |cx, spec| check_forward_variant(cx, spec, Some(ForwardVariant::Winograd { tile: 4 })) },
     Check { name: "conv2d_grad_input", shapes: SHAPES, run: check_grad_input },
     Check { name: "conv2d_grad_input[rows px16 c16]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, ROWS_TILES[0]) },
     Check { name: "conv2d_grad_input[rows px16 c24]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, ROWS_TILES[1]) },
@@ -1361,9 +1365,12 @@ pub(crate) static CHECKS: &[Check] = &[
     Check { name: "conv2d_grad_input[rows px32 c24]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, ROWS_WIDE_TILES[1]) },
     Check { name: "conv2d_grad_input[rows px32 c32]", shapes: SHAPES, run: |cx, spec| check_grad_input_rows(cx, spec, ROWS_WIDE_TILES[2]) },
     Check { name: "conv2d_grad_input[pointwise]", shapes: SHAPES, run: |cx, spec| check_grad_input_variant(cx, spec, Some(ForwardVariant::Pointwise)) },
-    Check { name: "conv2d_grad_input[winograd]", shapes: SHAPES, run: |cx, spec| check_grad_input_variant(cx, spec, Some(ForwardVariant::Winograd)) },
-    Check { name: "conv2d[winograd chunks]", shapes: WINOGRAD_CHUNK_SHAPES, run: |cx, spec| check_forward_variant(cx, spec, Some(ForwardVariant::Winograd)) },
-    Check { name: "conv2d_grad_input[winograd chunks]", shapes: WINOGRAD_CHUNK_SHAPES, run: |cx, spec| check_grad_input_variant(cx, spec, Some(ForwardVariant::Winograd)) },
+    Check { name: "conv2d_grad_input[winograd f2]", shapes: SHAPES, run: |cx, spec| check_grad_input_variant(cx, spec, Some(ForwardVariant::Winograd { tile: 2 })) },
+    Check { name: "conv2d_grad_input[winograd f4]", shapes: SHAPES, run: |cx, spec| check_grad_input_variant(cx, spec, Some(ForwardVariant::Winograd { tile: 4 })) },
+    Check { name: "conv2d[winograd f2 chunks]", shapes: WINOGRAD_CHUNK_SHAPES, run: |cx, spec| check_forward_variant(cx, spec, Some(ForwardVariant::Winograd { tile: 2 })) },
+    Check { name: "conv2d_grad_input[winograd f2 chunks]", shapes: WINOGRAD_CHUNK_SHAPES, run: |cx, spec| check_grad_input_variant(cx, spec, Some(ForwardVariant::Winograd { tile: 2 })) },
+    Check { name: "conv2d[winograd f4 chunks]", shapes: WINOGRAD_CHUNK_SHAPES, run: |cx, spec| check_forward_variant(cx, spec, Some(ForwardVariant::Winograd { tile: 4 })) },
+    Check { name: "conv2d_grad_input[winograd f4 chunks]", shapes: WINOGRAD_CHUNK_SHAPES, run: |cx, spec| check_grad_input_variant(cx, spec, Some(ForwardVariant::Winograd { tile: 4 })) },
     Check { name: "conv2d_grad_input[plain]", shapes: SHAPES, run: |cx, spec| check_grad_input_variant(cx, spec, Some(ForwardVariant::Plain)) },
     Check { name: "conv2d_grad_input[subgroup px8 c16]", shapes: SHAPES, run: |cx, spec| check_grad_input_tile(cx, spec, 0) },
     Check { name: "conv2d_grad_input[subgroup px8 c32]", shapes: SHAPES, run: |cx, spec| check_grad_input_tile(cx, spec, 1) },
@@ -1618,8 +1625,8 @@ mod tests {
 
     /// The paper's stride-1 3×3 convs with many channel pairs per channel run as
     /// Winograd, forward and grad input; strided ones never (their grad input reads dy
-    /// upsampled), and a conv whose image's transformed tiles overflow one binding runs
-    /// the two-row kernel.
+    /// upsampled); the tile is F(4×4) but on small images, and a conv whose image's
+    /// transformed tiles overflow one binding runs the two-row kernel.
     #[test]
     fn paper_3x3_convs_take_winograd_where_it_pays_and_fits() {
         let (mut info, convs) = lavapipe_like_and_paper_convs();
@@ -1629,20 +1636,28 @@ mod tests {
             let stride1 = s.params.stride == 1;
             let fours = |s: &Conv2dShape| s.cout_g().is_multiple_of(4) && s.cin_g().is_multiple_of(4);
             let pays = |s: &Conv2dShape| s.cin_g() * s.cout_g() >= 28 * (s.cin_g() + s.cout_g()) && fours(s);
-            assert_eq!(forward_variant(&info, &s) == ForwardVariant::Winograd, stride1 && pays(&s), "{s:?}");
-            assert_eq!(grad_input_variant(&info, &s, &t, None) == ForwardVariant::Winograd, stride1 && pays(&t), "{s:?}");
-            let forced = grad_input_variant(&info, &s, &t, Some(ForwardVariant::Winograd));
-            assert_eq!(forced == ForwardVariant::Winograd, stride1 && fours(&t), "{s:?}");
+            let is_winograd = |v: ForwardVariant| matches!(v, ForwardVariant::Winograd { .. });
+            assert_eq!(is_winograd(forward_variant(&info, &s)), stride1 && pays(&s), "{s:?}");
+            assert_eq!(is_winograd(grad_input_variant(&info, &s, &t, None)), stride1 && pays(&t), "{s:?}");
+            for tile in [2, 4] {
+                let forced = grad_input_variant(&info, &s, &t, Some(ForwardVariant::Winograd { tile }));
+                assert_eq!(is_winograd(forced), stride1 && fours(&t), "{s:?}");
+            }
             winograd += usize::from(stride1 && pays(&s));
         }
         assert!(winograd >= 30, "most of the paper's 3x3 convs run as Winograd ({winograd})");
         // The stride-2 16→32 grad input still gets the 32-pixel two-row tiles.
         let s = Conv2dShape::new("test", &[4, 16, 96, 288], &[32, 16, 3, 3], Conv2dParams::same(3, 2)).unwrap();
         assert_eq!(grad_input_variant(&info, &s, &transposed(&s).unwrap(), None), ForwardVariant::Rows { px: 32, cpl: 2 });
-        // 16 positions × 256 channels × 24·72 tiles × 4 bytes = 28 MB an image.
+        // An image's tiles: F(4×4) 36 positions × 256 channels × 12·36 tiles × 4 bytes
+        // = 15.9 MB (F(2×2): 16 × 256 × 24·72 × 4 = 28 MB).
         let big = Conv2dShape::new("test", &[4, 256, 48, 144], &[256, 256, 3, 3], Conv2dParams::same(3, 1)).unwrap();
-        assert_eq!(forward_variant(&info, &big), ForwardVariant::Winograd);
-        info.max_storage_buffer_range = 16 << 20;
+        assert_eq!(forward_variant(&info, &big), ForwardVariant::Winograd { tile: 4 });
+        // Small images take F(2×2): 6×18 is 27 tiles of 2×2 (one block of the 1×1
+        // kernel), 10 of 4×4 (a block too, of 36 positions instead of 16).
+        let e = Conv2dShape::new("test", &[4, 256, 6, 18], &[256, 256, 3, 3], Conv2dParams::same(3, 1)).unwrap();
+        assert_eq!(forward_variant(&info, &e), ForwardVariant::Winograd { tile: 2 });
+        info.max_storage_buffer_range = 15 << 20;
         assert!(matches!(forward_variant(&info, &big), ForwardVariant::Rows { .. }));
     }
 }

@@ -1,17 +1,17 @@
-//! Winograd F(2×2, 3×3): a stride-1 3×3 conv (and the grad input of one, itself such a
-//! conv of dy with the flipped weight) as 16 matrix products over the channels, one per
-//! position of a 4×4 input tile, which take 16 multiply-adds per 2×2 outputs and input
-//! channel where the direct conv takes 36 (Lavin & Gray, "Fast Algorithms for
-//! Convolutional Neural Networks", 2016). Three transform kernels
-//! (conv2d_winograd_{weight,input,output}.comp, layouts in
+//! Winograd F(m×m, 3×3), m = 2 or 4: a stride-1 3×3 conv (and the grad input of one,
+//! itself such a conv of dy with the flipped weight) as (m + 2)² matrix products over
+//! the channels, one per position of an (m + 2)² input tile, which take (m + 2)²
+//! multiply-adds per m×m outputs and channel pair where the direct conv takes 9·m²
+//! (Lavin & Gray, "Fast Algorithms for Convolutional Neural Networks", 2016). Three
+//! transform kernels (conv2d_winograd_{weight,input,output}.comp, layouts in
 //! kernels/include/conv2d_winograd.glsl) around the products, which are one grouped 1×1
-//! conv (conv2d_1x1.comp, 16 groups per conv group).
+//! conv (conv2d_1x1.comp, (m + 2)² groups per conv group).
 //!
 //! The products are sums of transformed terms, so the results differ from the direct
 //! kernels' in the last bits; kernel-test checks them against the same f64 reference
-//! and tolerance (`conv2d[winograd]`, `conv2d_grad_input[winograd]`, and the preset rows
-//! where the shape takes it). Images go through in chunks whose transformed tiles fit
-//! one storage-buffer binding and a few MB of scratch.
+//! and tolerance (`conv2d[winograd f2]`, `conv2d[winograd f4]`, their grad-input rows,
+//! and the preset rows where the shape takes it). Images go through in chunks whose
+//! transformed tiles fit one storage-buffer binding and a few MB of scratch.
 
 use super::conv2d::{forward_into_variant, Conv2dParams, Conv2dShape, ForwardVariant};
 use crate::error::{Error, Result};
@@ -19,8 +19,29 @@ use crate::kernels::ids;
 use crate::tensor::{DType, Tensor};
 use crate::vk::{DeviceInfo, Recorder};
 
-/// Positions of a 4×4 input tile: the matrix products.
-const POSITIONS: usize = 16;
+/// The output tiles the kernels take (`TILE` in kernels/include/conv2d_winograd.glsl):
+/// F(2×2, 3×3) and F(4×4, 3×3).
+pub const TILES: [usize; 2] = [2, 4];
+
+/// Positions of a (tile + 2)² input tile: the matrix products.
+fn positions(tile: usize) -> usize {
+    (tile + 2) * (tile + 2)
+}
+
+/// Tiles of flattened pixels that the 1×1 kernel computes at a time (`PX` in
+/// conv2d_1x1.comp): the products' unit of work.
+const PRODUCT_BLOCK: usize = 32;
+
+/// The tile for conv `s`: the one whose products do the least work, counted in the 1×1
+/// kernel's blocks of 32 tiles an image. F(4×4) does 36 multiply-adds per 16 outputs
+/// and channel pair where F(2×2) does 64, but a small image leaves most of a block
+/// empty: measured on lavapipe side by side (`mvrefine bench convs --pass
+/// forward,grad-input`, alternating, corrected by the unchanged convs), F(4×4) against
+/// F(2×2) 1.1–1.8× at 24×72 and 48×144, 1.0–1.6× at 12×36 (one 0.7×), 0.4× at 6×18.
+pub fn best_tile(s: &Conv2dShape) -> usize {
+    let work = |tile: usize| positions(tile) * tiles(s, tile).1.div_ceil(PRODUCT_BLOCK);
+    TILES.into_iter().min_by_key(|&tile| work(tile)).unwrap_or(2)
+}
 
 /// Push constants of the three transform kernels (`Push` in
 /// kernels/include/conv2d_winograd.glsl).
@@ -45,23 +66,23 @@ struct Push {
 
 /// 2×2 output tiles of an image of `s`'s output: across, in all, and rounded up to a
 /// whole number of quads (the 1×1 kernel reads four at a time).
-fn tiles(s: &Conv2dShape) -> (usize, usize, usize) {
-    let across = s.wo.div_ceil(2);
-    let all = s.ho.div_ceil(2) * across;
+fn tiles(s: &Conv2dShape, tile: usize) -> (usize, usize, usize) {
+    let across = s.wo.div_ceil(tile);
+    let all = s.ho.div_ceil(tile) * across;
     (across, all, all.div_ceil(4) * 4)
 }
 
 /// Bytes of one image's transformed tiles: of the input (V) or the products (M),
 /// whichever has more channels.
-fn image_bytes(s: &Conv2dShape) -> u64 {
-    (POSITIONS * s.c_in.max(s.c_out) * tiles(s).2 * 4) as u64
+fn image_bytes(s: &Conv2dShape, tile: usize) -> u64 {
+    (positions(tile) * s.c_in.max(s.c_out) * tiles(s, tile).2 * 4) as u64
 }
 
 /// The 1×1 conv of the products for `images` images of `s`.
-fn product_shape(s: &Conv2dShape, images: usize) -> Result<Conv2dShape> {
-    let tiles_padded = tiles(s).2;
-    let params = Conv2dParams { stride: 1, padding: 0, dilation: 1, groups: POSITIONS * s.params.groups };
-    Conv2dShape::new("conv2d winograd", &[images, POSITIONS * s.c_in, 1, tiles_padded], &[POSITIONS * s.c_out, s.cin_g(), 1, 1], params)
+fn product_shape(s: &Conv2dShape, images: usize, tile: usize) -> Result<Conv2dShape> {
+    let tiles_padded = tiles(s, tile).2;
+    let params = Conv2dParams { stride: 1, padding: 0, dilation: 1, groups: positions(tile) * s.params.groups };
+    Conv2dShape::new("conv2d winograd", &[images, positions(tile) * s.c_in, 1, tiles_padded], &[positions(tile) * s.c_out, s.cin_g(), 1, 1], params)
 }
 
 /// Whether conv `s` (a forward, or the transposed conv of a grad input) can run as
@@ -69,14 +90,15 @@ fn product_shape(s: &Conv2dShape, images: usize) -> Result<Conv2dShape> {
 /// reads some of the image), products that the 1×1 kernel takes (channels a group in
 /// fours), one image's transformed tiles and the output each within one storage-buffer
 /// binding, and the input and weight within one texel-buffer binding.
-pub(super) fn fits(info: &DeviceInfo, s: &Conv2dShape) -> bool {
+pub(super) fn fits(info: &DeviceInfo, s: &Conv2dShape, tile: usize) -> bool {
     let p = &s.params;
     let conv = s.kh == 3 && s.kw == 3 && p.stride == 1 && p.dilation == 1 && p.padding <= 2;
     let elements = |dims: [usize; 4]| dims.iter().product::<usize>() as u64;
-    conv && image_bytes(s) <= info.max_storage_buffer_range
+    conv && TILES.contains(&tile)
+        && image_bytes(s, tile) <= info.max_storage_buffer_range
         && 4 * elements(s.y_dims()) <= info.max_storage_buffer_range
         && elements(s.x_dims()).max(elements(s.weight_dims())) <= info.max_texel_buffer_elements
-        && product_shape(s, 1).is_ok_and(|m| super::conv2d::pointwise_fits(info, &m))
+        && product_shape(s, 1, tile).is_ok_and(|m| super::conv2d::pointwise_fits(info, &m))
 }
 
 /// Most bytes of transformed tiles (input or products) a chunk of images takes, unless
@@ -86,31 +108,37 @@ const CHUNK_BYTES: u64 = 8 << 20;
 
 /// Images a chunk takes: the most that divide N and whose tiles fit [`CHUNK_BYTES`] and
 /// one binding (the scratch tensors are reused by every chunk).
-fn images_per_chunk(info: &DeviceInfo, s: &Conv2dShape) -> usize {
-    let most = (info.max_storage_buffer_range.min(CHUNK_BYTES) / image_bytes(s)).max(1) as usize;
+fn images_per_chunk(info: &DeviceInfo, s: &Conv2dShape, tile: usize) -> usize {
+    let most = (info.max_storage_buffer_range.min(CHUNK_BYTES) / image_bytes(s, tile)).max(1) as usize;
     (1..=s.n.min(most)).rev().find(|&k| s.n.is_multiple_of(k)).unwrap_or(1)
 }
 
 /// `y = conv2d(x, weight) + bias` of shape `s` as Winograd.
-pub(super) fn forward(rec: &mut Recorder<'_>, x: &Tensor, weight: &Tensor, bias: Option<&Tensor>, s: &Conv2dShape, y: &Tensor) -> Result<()> {
-    record(rec, [x, weight, y], bias, s, s, false)
+pub(super) fn forward(rec: &mut Recorder<'_>, x: &Tensor, weight: &Tensor, bias: Option<&Tensor>, s: &Conv2dShape, tile: usize, y: &Tensor) -> Result<()> {
+    record(rec, [x, weight, y], bias, (s, s, false), tile)
 }
 
 /// The grad input `dx` of conv `forward` from `dy` as Winograd: its transposed conv `t`,
 /// which reads the weight flipped with its channels swapped.
-pub(super) fn grad_input(rec: &mut Recorder<'_>, dy: &Tensor, weight: &Tensor, forward: &Conv2dShape, t: &Conv2dShape, dx: &Tensor) -> Result<()> {
-    record(rec, [dy, weight, dx], None, forward, t, true)
+pub(super) fn grad_input(rec: &mut Recorder<'_>, dy: &Tensor, weight: &Tensor, forward: &Conv2dShape, t: &Conv2dShape, tile: usize, dx: &Tensor) -> Result<()> {
+    record(rec, [dy, weight, dx], None, (forward, t, true), tile)
 }
 
 /// Records conv `s` of `x` into `y`; `weight` is the forward conv's (shape `forward`),
 /// read transposed and flipped with `transposed`.
-fn record(rec: &mut Recorder<'_>, [x, weight, y]: [&Tensor; 3], bias: Option<&Tensor>, forward: &Conv2dShape, s: &Conv2dShape, transposed: bool) -> Result<()> {
-    if !fits(rec.device_info(), s) {
-        return Err(Error::Invalid(format!("conv2d winograd: the shape {:?} → {:?} does not fit the Winograd kernels", s.x_dims(), s.y_dims())));
+fn record(
+    rec: &mut Recorder<'_>,
+    [x, weight, y]: [&Tensor; 3],
+    bias: Option<&Tensor>,
+    (forward, s, transposed): (&Conv2dShape, &Conv2dShape, bool),
+    tile: usize,
+) -> Result<()> {
+    if !fits(rec.device_info(), s, tile) {
+        return Err(Error::Invalid(format!("conv2d winograd: the shape {:?} → {:?} does not fit the Winograd kernels with {tile}×{tile} tiles", s.x_dims(), s.y_dims())));
     }
     let u32_of = |v: usize| v as u32;
-    let (tiles_w, tiles, tiles_padded) = tiles(s);
-    let images = images_per_chunk(rec.device_info(), s);
+    let (tiles_w, tiles, tiles_padded) = tiles(s, tile);
+    let images = images_per_chunk(rec.device_info(), s, tile);
     let push = |n0: usize, shape: &Conv2dShape| Push {
         n0: u32_of(n0),
         images: u32_of(images),
@@ -127,17 +155,29 @@ fn record(rec: &mut Recorder<'_>, [x, weight, y]: [&Tensor; 3], bias: Option<&Te
         cin_g: u32_of(shape.cin_g()),
         cout_g: u32_of(shape.cout_g()),
     };
-    let m_shape = product_shape(s, images)?;
+    let m_shape = product_shape(s, images, tile)?;
     let u = rec.tensor(&m_shape.weight_dims(), DType::F32)?;
-    let (kernel, weights) = if transposed { (ids::CONV2D_WINOGRAD_WEIGHT_T, forward) } else { (ids::CONV2D_WINOGRAD_WEIGHT_FORWARD, s) };
+    let f4 = tile == 4;
+    let (kernel, weights) = match (transposed, f4) {
+        (true, false) => (ids::CONV2D_WINOGRAD_WEIGHT_T_F2, forward),
+        (true, true) => (ids::CONV2D_WINOGRAD_WEIGHT_T_F4, forward),
+        (false, false) => (ids::CONV2D_WINOGRAD_WEIGHT_FORWARD_F2, s),
+        (false, true) => (ids::CONV2D_WINOGRAD_WEIGHT_FORWARD_F4, s),
+    };
     dispatch(rec, kernel, &[weight, &u], &push(0, weights), weights.c_out * weights.cin_g() / 4)?;
 
     let v = rec.tensor(&m_shape.x_dims(), DType::F32)?;
     let m = rec.tensor(&m_shape.y_dims(), DType::F32)?;
-    let output = if bias.is_some() { ids::CONV2D_WINOGRAD_OUTPUT_BIAS } else { ids::CONV2D_WINOGRAD_OUTPUT_NOBIAS };
+    let output = match (bias.is_some(), f4) {
+        (true, false) => ids::CONV2D_WINOGRAD_OUTPUT_BIAS_F2,
+        (false, false) => ids::CONV2D_WINOGRAD_OUTPUT_NOBIAS_F2,
+        (true, true) => ids::CONV2D_WINOGRAD_OUTPUT_BIAS_F4,
+        (false, true) => ids::CONV2D_WINOGRAD_OUTPUT_NOBIAS_F4,
+    };
+    let input = if f4 { ids::CONV2D_WINOGRAD_INPUT_F4 } else { ids::CONV2D_WINOGRAD_INPUT_F2 };
     for n0 in (0..s.n).step_by(images) {
         let push = push(n0, s);
-        dispatch(rec, ids::CONV2D_WINOGRAD_INPUT, &[x, &v], &push, images * s.c_in * tiles_padded / 4)?;
+        dispatch(rec, input, &[x, &v], &push, images * s.c_in * tiles_padded / 4)?;
         forward_into_variant(rec, &v, &u, None, m_shape.params, &m, Some(ForwardVariant::Pointwise))?;
         let mut bindings = vec![&m, y];
         bindings.extend(bias);
