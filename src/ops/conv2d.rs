@@ -387,19 +387,21 @@ pub fn forward_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> Forward
     tiled_variant(info, s)
 }
 
-/// Whether Winograd beats the two-row kernel on conv `s`: it saves 20 of the 36
-/// multiply-adds of a 2×2 tile per pair of input and output channels, and costs its
-/// transforms per tile and channel (in or out), so it pays where the pairs per channel,
-/// C_in·C_out / (C_in + C_out) per group, are many. Measured on lavapipe (`mvrefine
-/// bench convs --pass forward,grad-input`, both kernels alternated): 1.07–3.5× at 28 or
-/// more (64→64 1.1–1.2×, 256→256 2.6–3.1×, 512→32 1.6–1.8×, 256→32 1.07×), 0.4–1.05× below
-/// (16→16 0.4×, 32→32 0.7–0.9×, 48→48 0.86–0.96×, 128→32 0.93–1.05×).
+/// Whether Winograd beats the two-row kernel on conv `s`: it saves most of the
+/// multiply-adds per pair of input and output channels, and costs its transforms per
+/// tile and channel (in or out), so it pays where the pairs per channel,
+/// C_in·C_out / (C_in + C_out) per group, are many. Measured on lavapipe (`mvrefine bench
+/// convs --pass forward,grad-input`, alternated with the two-row kernel): with F(2×2)
+/// alone 1.07–3.5× at 28 or more, 0.4–1.05× below; with F(4×4) on the larger images
+/// (`best_tile`), lowering the bound from 28 to 12 gained 1.15–1.20× on 48→48 @96×288
+/// (24 pairs a channel), 1.19–1.25× on 64→32 (21.3), 1.43–1.52× on 128→32 (25.6), and
+/// 0.94–1.26× on 32→32 (16): so 20.
 fn winograd_pays(s: &Conv2dShape) -> bool {
     let (ci, co) = (s.cin_g(), s.cout_g());
     ci * co >= WINOGRAD_PAIRS_PER_CHANNEL * (ci + co)
 }
 
-const WINOGRAD_PAIRS_PER_CHANNEL: usize = 28;
+const WINOGRAD_PAIRS_PER_CHANNEL: usize = 20;
 
 /// [`forward_variant`] without the 1×1 kernel: the two-row kernel where it can run and
 /// the group has at least 16 output channels, else [`shuffle_variant`].
@@ -1635,7 +1637,7 @@ mod tests {
             let t = transposed(&s).unwrap();
             let stride1 = s.params.stride == 1;
             let fours = |s: &Conv2dShape| s.cout_g().is_multiple_of(4) && s.cin_g().is_multiple_of(4);
-            let pays = |s: &Conv2dShape| s.cin_g() * s.cout_g() >= 28 * (s.cin_g() + s.cout_g()) && fours(s);
+            let pays = |s: &Conv2dShape| s.cin_g() * s.cout_g() >= 20 * (s.cin_g() + s.cout_g()) && fours(s);
             let is_winograd = |v: ForwardVariant| matches!(v, ForwardVariant::Winograd { .. });
             assert_eq!(is_winograd(forward_variant(&info, &s)), stride1 && pays(&s), "{s:?}");
             assert_eq!(is_winograd(grad_input_variant(&info, &s, &t, None)), stride1 && pays(&t), "{s:?}");
