@@ -352,7 +352,7 @@ pub(super) fn pointwise_fits(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> b
 
 /// Flattened pixels and channels a lane of a 1×1 tile (`PX`, `CPL` in
 /// kernels/conv2d_1x1.comp).
-const POINTWISE_PX: usize = 32;
+pub(super) const POINTWISE_PX: usize = 32;
 const POINTWISE_CPL: usize = 4;
 
 /// Tiles (clusters) of the 1×1 kernel: 32 flattened pixels × 32 channels each.

@@ -21,25 +21,21 @@ use crate::vk::{DeviceInfo, Recorder};
 
 /// The output tiles the kernels take (`TILE` in kernels/include/conv2d_winograd.glsl):
 /// F(2×2, 3×3) and F(4×4, 3×3).
-pub const TILES: [usize; 2] = [2, 4];
+pub(super) const TILES: [usize; 2] = [2, 4];
 
 /// Positions of a (tile + 2)² input tile: the matrix products.
 fn positions(tile: usize) -> usize {
     (tile + 2) * (tile + 2)
 }
 
-/// Tiles of flattened pixels that the 1×1 kernel computes at a time (`PX` in
-/// conv2d_1x1.comp): the products' unit of work.
-const PRODUCT_BLOCK: usize = 32;
-
 /// The tile for conv `s`: the one whose products do the least work, counted in the 1×1
-/// kernel's blocks of 32 tiles an image. F(4×4) does 36 multiply-adds per 16 outputs
+/// kernel's blocks of 32 tiles an image ([`super::conv2d::POINTWISE_PX`]). F(4×4) does 36 multiply-adds per 16 outputs
 /// and channel pair where F(2×2) does 64, but a small image leaves most of a block
 /// empty: measured on lavapipe side by side (`mvrefine bench convs --pass
 /// forward,grad-input`, alternating, corrected by the unchanged convs), F(4×4) against
 /// F(2×2) 1.1–1.8× at 24×72 and 48×144, 1.0–1.6× at 12×36 (one 0.7×), 0.4× at 6×18.
-pub fn best_tile(s: &Conv2dShape) -> usize {
-    let work = |tile: usize| positions(tile) * tiles(s, tile).1.div_ceil(PRODUCT_BLOCK);
+pub(super) fn best_tile(s: &Conv2dShape) -> usize {
+    let work = |tile: usize| positions(tile) * tiles(s, tile).1.div_ceil(super::conv2d::POINTWISE_PX);
     TILES.into_iter().min_by_key(|&tile| work(tile)).unwrap_or(2)
 }
 
@@ -64,8 +60,8 @@ struct Push {
     cout_g: u32,
 }
 
-/// 2×2 output tiles of an image of `s`'s output: across, in all, and rounded up to a
-/// whole number of quads (the 1×1 kernel reads four at a time).
+/// `tile`×`tile` output tiles of an image of `s`'s output: across, in all, and rounded up
+/// to a whole number of quads (the 1×1 kernel reads four at a time).
 fn tiles(s: &Conv2dShape, tile: usize) -> (usize, usize, usize) {
     let across = s.wo.div_ceil(tile);
     let all = s.ho.div_ceil(tile) * across;
@@ -102,8 +98,8 @@ pub(super) fn fits(info: &DeviceInfo, s: &Conv2dShape, tile: usize) -> bool {
 }
 
 /// Most bytes of transformed tiles (input or products) a chunk of images takes, unless
-/// one image has more: bounds the scratch memory, and the kernel-test row
-/// `conv2d[winograd chunks]` runs convs of several chunks at a small size.
+/// one image has more: bounds the scratch memory, and the kernel-test rows
+/// `conv2d[winograd f2 chunks]` and `… f4 chunks` run convs of several chunks at a small size.
 const CHUNK_BYTES: u64 = 8 << 20;
 
 /// Images a chunk takes: the most that divide N and whose tiles fit [`CHUNK_BYTES`] and
