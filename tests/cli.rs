@@ -51,9 +51,17 @@ fn bench_convs_prints_the_totals_and_the_whole_sets() {
     let out = Command::new(env!("CARGO_BIN_EXE_mvrefine")).args(["bench", "convs", "--preset", "tiny", "--runs", "1"]).output().expect("run mvrefine bench convs");
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
-    for line in ["preset tiny, 4 views: 81 convs", "total forward:", "total grad-input:", "total grad-weight:", "startup: context", "whole forward set: 81 convs", "whole backward set:"] {
+    for line in ["preset tiny, 4 views: 81 convs", "total forward:", "total grad-input:", "total grad-weight:", "startup (case by case): context", "whole forward set: 81 convs", "whole backward set:"] {
         assert!(stdout.contains(line), "`{line}` missing from:\n{stdout}");
     }
+    // Startup alone: the whole sets' first runs, no per-case table.
+    let out = Command::new(env!("CARGO_BIN_EXE_mvrefine")).args(["bench", "convs", "--preset", "tiny", "--startup"]).output().expect("run mvrefine bench convs --startup");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    for line in ["whole forward set: 81 convs", "whole backward set:", "startup (the whole sets, each in one submission): context"] {
+        assert!(stdout.contains(line), "`{line}` missing from:\n{stdout}");
+    }
+    assert!(!stdout.contains("total forward:"), "{stdout}");
     let out = Command::new(env!("CARGO_BIN_EXE_mvrefine")).args(["bench", "convs", "--pass", "sideways"]).output().expect("run");
     assert_eq!(out.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&out.stderr).contains("grad-weight"));

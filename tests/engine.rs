@@ -162,31 +162,36 @@ fn the_pipeline_cache_is_written_and_read_back() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A strided 3×3 conv: forward (two-row kernel, bias), grad input (the input read as
+/// upsampled by 2, zero rows left out by parity) and grad weight: every specialization
+/// constant of the subgroup kernels decides code here. The three results and the
+/// context's pipeline figures.
+fn strided_conv_and_grads(options: Options) -> (Vec<Vec<f32>>, PipelineStats) {
+    let params = conv2d::Conv2dParams::same(3, 2);
+    let ctx = Context::with_options(options).unwrap();
+    let x = ctx.tensor_from_f32(&[2, 16, 13, 21], &common::uniform(2 * 16 * 13 * 21, 1)).unwrap();
+    let w = ctx.tensor_from_f32(&[32, 16, 3, 3], &common::uniform(32 * 16 * 9, 2)).unwrap();
+    let b = ctx.tensor_from_f32(&[32], &common::uniform(32, 3)).unwrap();
+    let dy = ctx.tensor_from_f32(&[2, 32, 7, 11], &common::uniform(2 * 32 * 7 * 11, 4)).unwrap();
+    let mut rec = ctx.recorder().unwrap();
+    let y = conv2d::forward(&mut rec, &x, &w, Some(&b), params).unwrap();
+    let dx = conv2d::grad_input(&mut rec, &dy, &w, params, &[2, 16, 13, 21]).unwrap();
+    let dw = conv2d::grad_weight(&mut rec, &x, &dy, params, &[32, 16, 3, 3]).unwrap();
+    rec.submit().unwrap();
+    let out = [y, dx, dw].iter().map(|t| t.download_f32().unwrap()).collect();
+    common::assert_no_validation_messages(&ctx);
+    (out, ctx.pipeline_stats())
+}
+
 #[test]
 fn kernels_specialized_ahead_give_the_drivers_results_and_are_cached() {
     let dir = std::env::temp_dir().join(format!("mvrefine-specialize-test-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    // A strided 3×3 conv: forward (two-row kernel, bias), grad input (the input read as
-    // upsampled by 2, zero rows left out by parity) and grad weight: every
-    // specialization constant of the subgroup kernels decides code here.
-    let params = conv2d::Conv2dParams::same(3, 2);
     let run = |specialize: Specialize| -> (Vec<Vec<f32>>, PipelineStats) {
         let mut options = common::options();
         options.cache_dir = CacheDir::At(dir.clone());
         options.specialize = specialize;
-        let ctx = Context::with_options(options).unwrap();
-        let x = ctx.tensor_from_f32(&[2, 16, 13, 21], &common::uniform(2 * 16 * 13 * 21, 1)).unwrap();
-        let w = ctx.tensor_from_f32(&[32, 16, 3, 3], &common::uniform(32 * 16 * 9, 2)).unwrap();
-        let b = ctx.tensor_from_f32(&[32], &common::uniform(32, 3)).unwrap();
-        let dy = ctx.tensor_from_f32(&[2, 32, 7, 11], &common::uniform(2 * 32 * 7 * 11, 4)).unwrap();
-        let mut rec = ctx.recorder().unwrap();
-        let y = conv2d::forward(&mut rec, &x, &w, Some(&b), params).unwrap();
-        let dx = conv2d::grad_input(&mut rec, &dy, &w, params, &[2, 16, 13, 21]).unwrap();
-        let dw = conv2d::grad_weight(&mut rec, &x, &dy, params, &[32, 16, 3, 3]).unwrap();
-        rec.submit().unwrap();
-        let out = [y, dx, dw].iter().map(|t| t.download_f32().unwrap()).collect();
-        common::assert_no_validation_messages(&ctx);
-        (out, ctx.pipeline_stats())
+        strided_conv_and_grads(options)
     };
     let (by_driver, stats) = run(Specialize::Never);
     assert_eq!(stats.specialized, 0);
@@ -217,6 +222,22 @@ fn kernels_specialized_ahead_give_the_drivers_results_and_are_cached() {
     let (_, stats) = run(Specialize::Always);
     assert_eq!(stats.specialized_from_cache, stats.specialized, "the damaged files were rewritten: {stats:?}");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn warmed_up_pipelines_give_the_same_results() {
+    // Each new pipeline's zero-workgroup dispatch, submitted on its own, is valid (the
+    // validation layer is on), retires with the rest, and changes nothing.
+    let run = |warm_up: bool| {
+        let mut options = common::options();
+        options.warm_up = Some(warm_up);
+        strided_conv_and_grads(options)
+    };
+    let (cold, stats) = run(false);
+    assert_eq!(stats.warm_ups, 0, "{stats:?}");
+    let (warmed, stats) = run(true);
+    assert!(stats.warm_ups >= 3 && stats.warm_ups == stats.created, "one warm-up a new pipeline: {stats:?}");
+    assert!(warmed == cold, "warm-ups changed the results");
 }
 
 #[test]

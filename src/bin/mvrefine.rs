@@ -129,7 +129,8 @@ enum BenchMode {
         /// all, or a comma-separated list of forward, grad-input, grad-weight.
         #[arg(long, default_value = "all")]
         pass: String,
-        /// Only the startup figure (pipeline creation and first runs).
+        /// Only the startup figure: the whole forward and backward sets, each recorded into
+        /// one submission as the network runs, first run against the next (no per-case table).
         #[arg(long)]
         startup: bool,
     },

@@ -173,8 +173,8 @@ pub struct Options {
     /// Timed runs per case (after the first run).
     pub runs: usize,
     pub passes: Vec<Pass>,
-    /// Only the startup figure: each case's first run and one timed run, no table and
-    /// no whole sets.
+    /// Only the startup figure: the whole sets' first runs and one timed run each, no
+    /// per-case table.
     pub startup_only: bool,
     /// Seconds that creating the context took, for the startup figure.
     pub context_seconds: f64,
@@ -189,8 +189,8 @@ pub fn report(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usi
     let with_bias = convs.iter().filter(|c| c.bias).count();
     let groups: Vec<(Pass, Vec<(PresetConv, Vec<String>)>)> = opts.passes.iter().map(|&p| (p, distinct(&convs, p == Pass::Forward))).collect();
     let backward = opts.passes.iter().any(|&p| p != Pass::Forward);
-    let sets = if opts.startup_only { 0 } else { usize::from(opts.passes.contains(&Pass::Forward)) + usize::from(backward) };
-    let total = groups.iter().map(|(_, cases)| cases.len()).sum::<usize>() + sets;
+    let set_count = usize::from(opts.passes.contains(&Pass::Forward)) + usize::from(backward);
+    let total = if opts.startup_only { 0 } else { groups.iter().map(|(_, cases)| cases.len()).sum::<usize>() } + set_count;
     print(&format!(
         "device: {} ({}); preset {}, {VIEWS} views: {} convs ({with_bias} with bias), {forward_gflop:.2} GFLOP per forward \
          (a direct conv's; Winograd rows' rates are effective); median of {runs} runs (record, submit, wait)",
@@ -201,21 +201,19 @@ pub fn report(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usi
     ));
     let before = ctx.pipeline_stats();
     let (mut first, mut median, mut done) = (0.0, 0.0, 0);
-    for (pass, cases) in &groups {
-        if !opts.startup_only {
+    if !opts.startup_only {
+        for (pass, cases) in &groups {
             print(&format!("\n{} ({} distinct convs)", pass.name(), cases.len()));
             print(&format!("{:>5} {:<28} {:>8} {:>10} {:>9}  {:<26} layers", "count", "shape", "GFLOP", "median ms", "GFLOP/s", "kernel"));
-        }
-        let (mut pass_gflop, mut pass_seconds) = (0.0, 0.0);
-        for (conv, layers) in cases {
-            progress(done, total, &format!("{} {}", pass.name(), shape_label(&conv.shape)));
-            done += 1;
-            let (_, mut run) = prepare(ctx, conv, *pass)?;
-            let t = time_runs(ctx, runs, &mut run)?;
-            let (gflop, count) = (2e-9 * conv.shape.macs(), layers.len() as f64);
-            (first, median) = (first + t.first_seconds, median + t.median_seconds);
-            (pass_gflop, pass_seconds) = (pass_gflop + count * gflop, pass_seconds + count * t.median_seconds);
-            if !opts.startup_only {
+            let (mut pass_gflop, mut pass_seconds) = (0.0, 0.0);
+            for (conv, layers) in cases {
+                progress(done, total, &format!("{} {}", pass.name(), shape_label(&conv.shape)));
+                done += 1;
+                let (_, mut run) = prepare(ctx, conv, *pass)?;
+                let t = time_runs(ctx, runs, &mut run)?;
+                let (gflop, count) = (2e-9 * conv.shape.macs(), layers.len() as f64);
+                (first, median) = (first + t.first_seconds, median + t.median_seconds);
+                (pass_gflop, pass_seconds) = (pass_gflop + count * gflop, pass_seconds + count * t.median_seconds);
                 print(&format!(
                     "{:>5} {:<28} {gflop:>8.3} {:>10.3} {:>9.2}  {:<26} {}",
                     layers.len(),
@@ -226,8 +224,6 @@ pub fn report(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usi
                     layer_summary(layers)
                 ));
             }
-        }
-        if !opts.startup_only {
             print(&format!(
                 "total {}: {pass_gflop:.2} GFLOP in {} convs, Σ count × median = {:.1} ms: {:.2} GFLOP/s",
                 pass.name(),
@@ -237,9 +233,43 @@ pub fn report(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usi
             ));
         }
     }
+    let mut whole = |name: &str, prepared: (Work, RecordRun), what: String, print: &mut dyn FnMut(&str)| -> Result<Timing> {
+        progress(done, total, name);
+        done += 1;
+        let (Work::Flops(flops) | Work::Bytes(flops), mut run) = prepared;
+        let t = time_runs(ctx, runs, &mut run)?;
+        print(&format!(
+            "whole {name} set: {what}, {} dispatches in one submission, {:.2} GFLOP, median {:.1} ms (first run {:.1} ms): {:.2} GFLOP/s effective",
+            t.dispatches,
+            flops * 1e-9,
+            t.median_seconds * 1e3,
+            t.first_seconds * 1e3,
+            flops * 1e-9 / t.median_seconds
+        ));
+        Ok(t)
+    };
+    let mut sets = |print: &mut dyn FnMut(&str)| -> Result<Vec<Timing>> {
+        let mut timings = Vec::new();
+        if opts.passes.contains(&Pass::Forward) {
+            timings.push(whole("forward", prepare_forward_set(ctx, &convs)?, format!("{} convs", convs.len()), print)?);
+        }
+        if backward {
+            let what = format!("{} × (grad input + grad weight) + {with_bias} grad bias (its adds not counted)", convs.len());
+            timings.push(whole("backward", prepare_backward_set(ctx, &convs)?, what, print)?);
+        }
+        Ok(timings)
+    };
+    // Startup alone times the whole sets, each recorded into one submission as the
+    // network records its convs: lavapipe compiles on its queue's thread while the host
+    // goes on specializing and recording (warm_up.rs).
+    let startup_sets = if opts.startup_only { sets(print)? } else { Vec::new() };
+    for t in &startup_sets {
+        (first, median) = (first + t.first_seconds, median + t.median_seconds);
+    }
     let after = ctx.pipeline_stats();
     print(&format!(
-        "\nstartup: context {:.2} s; {}pipelines: {} created in {:.2} s (vkCreateComputePipelines; cache {}); first runs {first:.2} s (including the compiles), median runs {median:.2} s, startup overhead {:.2} s",
+        "\nstartup ({}): context {:.2} s; {}pipelines: {} created in {:.2} s (vkCreateComputePipelines; cache {}); first runs {first:.2} s (including the compiles), median runs {median:.2} s, startup overhead {:.2} s",
+        if opts.startup_only { "the whole sets, each in one submission" } else { "case by case" },
         opts.context_seconds,
         match after.specialized - before.specialized {
             _ if !after.specializing => "kernels specialized by the driver (MVREFINE_SPECIALIZE=1: ahead); ".to_string(),
@@ -258,30 +288,8 @@ pub fn report(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usi
         },
         first - median
     ));
-    if opts.startup_only {
-        return Ok(());
-    }
-    let mut whole = |name: &str, prepared: (Work, RecordRun), what: String, print: &mut dyn FnMut(&str)| -> Result<Timing> {
-        progress(done, total, name);
-        done += 1;
-        let (Work::Flops(flops) | Work::Bytes(flops), mut run) = prepared;
-        let t = time_runs(ctx, runs, &mut run)?;
-        print(&format!(
-            "whole {name} set: {what}, {} dispatches in one submission, {:.2} GFLOP, median {:.1} ms (first run {:.1} ms): {:.2} GFLOP/s effective",
-            t.dispatches,
-            flops * 1e-9,
-            t.median_seconds * 1e3,
-            t.first_seconds * 1e3,
-            flops * 1e-9 / t.median_seconds
-        ));
-        Ok(t)
-    };
-    if opts.passes.contains(&Pass::Forward) {
-        whole("forward", prepare_forward_set(ctx, &convs)?, format!("{} convs", convs.len()), print)?;
-    }
-    if backward {
-        let what = format!("{} × (grad input + grad weight) + {with_bias} grad bias (its adds not counted)", convs.len());
-        whole("backward", prepare_backward_set(ctx, &convs)?, what, print)?;
+    if !opts.startup_only {
+        sets(print)?;
     }
     progress(total, total, "done");
     Ok(())

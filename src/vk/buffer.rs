@@ -105,6 +105,8 @@ pub(crate) enum TexelFloats {
 }
 
 impl TexelFloats {
+    pub const ALL: [TexelFloats; 2] = [TexelFloats::One, TexelFloats::Four];
+
     /// The view a binding of this kind reads through, if it is a texel buffer.
     pub fn of(kind: BindingKind) -> Option<TexelFloats> {
         match kind {
@@ -129,10 +131,28 @@ impl TexelFloats {
     }
 }
 
+/// The size the driver is told: `bytes`, or a little more where lavapipe would compile
+/// a kernel differently for it. llvmpipe keys a compiled kernel on each texel-read
+/// buffer's size being a power of two (`pot_width`) and on bits 8..15 of its view's byte
+/// range being zero (`level_zero_only`, read from a union that the range shares), so
+/// one kernel could compile up to four times as the sizes it meets vary, and a warm-up
+/// (warm_up.rs) could compile a variant that the real dispatch does not use. Every
+/// buffer and texel view here has a size with neither: one variant a kernel.
+fn driver_bytes(bytes: u64) -> u64 {
+    let neutral = |n: u64| !n.is_power_of_two() && (n >> 8) & 0xff != 0;
+    let mut size = bytes;
+    while !(neutral(size) && TexelFloats::ALL.iter().all(|t| neutral(size / t.bytes() * t.bytes()))) {
+        size += 16;
+    }
+    size
+}
+
 pub(crate) struct Buffer {
     pub shared: Arc<Shared>,
     pub raw: vk::Buffer,
     pub bytes: u64,
+    /// What the driver was told (`driver_bytes`): texel views cover all of it.
+    pub driver_bytes: u64,
     /// Unique per context; identifies the buffer in recorders.
     pub id: u64,
     allocation: Mutex<Option<Allocation>>,
@@ -152,7 +172,7 @@ impl Buffer {
             | vk::BufferUsageFlags::UNIFORM_TEXEL_BUFFER
             | vk::BufferUsageFlags::TRANSFER_SRC
             | vk::BufferUsageFlags::TRANSFER_DST;
-        let info = vk::BufferCreateInfo::default().size(bytes).usage(usage).sharing_mode(vk::SharingMode::EXCLUSIVE);
+        let info = vk::BufferCreateInfo::default().size(driver_bytes(bytes)).usage(usage).sharing_mode(vk::SharingMode::EXCLUSIVE);
         let device = &shared.device;
         // SAFETY: valid create info on a live device.
         let raw = unsafe { device.create_buffer(&info, None) }.vk("vkCreateBuffer")?;
@@ -181,6 +201,7 @@ impl Buffer {
             shared: shared.clone(),
             raw,
             bytes,
+            driver_bytes: info.size,
             id: shared.new_buffer_id(),
             allocation: Mutex::new(Some(allocation)),
             state: Mutex::new(AccessState::default()),
@@ -197,7 +218,7 @@ impl Buffer {
         if let Some(v) = views[slot] {
             return Ok(v);
         }
-        let range = self.bytes / texel.bytes() * texel.bytes();
+        let range = self.driver_bytes / texel.bytes() * texel.bytes();
         let info = vk::BufferViewCreateInfo::default().buffer(self.raw).format(texel.format()).offset(0).range(range);
         // SAFETY: live buffer created with UNIFORM_TEXEL_BUFFER usage; R32_SFLOAT and
         // R32G32B32A32_SFLOAT uniform texel buffers are required by the specification.
@@ -257,6 +278,20 @@ impl Drop for Buffer {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn driver_sizes_are_never_powers_of_two_nor_zero_in_bits_8_to_15() {
+        let neutral = |n: u64| !n.is_power_of_two() && (n >> 8) & 0xff != 0;
+        let sizes = (3..=20).flat_map(|k| [(1u64 << k) - 4, 1 << k, (1 << k) + 4]).chain((4..200_000).step_by(4 * 37)).chain([65536 * 3, 1 << 30]);
+        for bytes in sizes {
+            let size = driver_bytes(bytes);
+            assert!(size >= bytes && size < bytes + 512, "{bytes} -> {size}");
+            assert!(neutral(size) && neutral(size / 4 * 4) && neutral(size / 16 * 16), "{bytes} -> {size}");
+            if neutral(bytes) && neutral(bytes / 16 * 16) {
+                assert_eq!(size, bytes, "a size lavapipe treats alike stays");
+            }
+        }
+    }
     const C: vk::PipelineStageFlags = vk::PipelineStageFlags::COMPUTE_SHADER;
     const T: vk::PipelineStageFlags = vk::PipelineStageFlags::TRANSFER;
     fn read(stage: vk::PipelineStageFlags) -> Access {
@@ -297,3 +332,4 @@ mod tests {
         assert!(h.dst_access.contains(vk::AccessFlags::SHADER_READ | vk::AccessFlags::SHADER_WRITE));
     }
 }
+

@@ -38,6 +38,9 @@ pub struct Options {
     /// Specialize kernels before pipeline creation (`MVREFINE_SPECIALIZE=1|0`; default:
     /// on CPU devices). See src/vk/specialize.rs.
     pub specialize: Specialize,
+    /// Start each new pipeline's compile at once with a zero-sized dispatch
+    /// (`MVREFINE_WARM_UP=1|0`; `None`, the default: on CPU devices). See src/vk/warm_up.rs.
+    pub warm_up: Option<bool>,
 }
 
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -64,6 +67,7 @@ impl Options {
             force_staging: flag("MVREFINE_FORCE_STAGING"),
             no_push_descriptors: flag("MVREFINE_NO_PUSH_DESCRIPTORS"),
             specialize: Specialize::from_env_value(std::env::var("MVREFINE_SPECIALIZE").ok().as_deref()),
+            warm_up: std::env::var("MVREFINE_WARM_UP").ok().filter(|v| !v.trim().is_empty()).map(|_| flag("MVREFINE_WARM_UP")),
         }
     }
 

@@ -10,6 +10,7 @@ pub(crate) mod profile;
 pub(crate) mod recorder;
 pub(crate) mod specialize;
 pub(crate) mod validation;
+pub(crate) mod warm_up;
 
 pub use context::{list_devices, CacheDir, Context, MemoryReport, Options};
 pub use device_info::DeviceInfo;

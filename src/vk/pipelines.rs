@@ -42,6 +42,7 @@ pub(crate) struct Pipelines {
     specialized: AtomicUsize,
     specialized_from_cache: AtomicUsize,
     specialization_ns: AtomicU64,
+    warm_ups: AtomicUsize,
     dirty: AtomicBool,
 }
 
@@ -60,6 +61,8 @@ pub struct PipelineStats {
     pub specialized: usize,
     pub specialized_from_cache: usize,
     pub specialization_seconds: f64,
+    /// New pipelines given a warm-up dispatch (src/vk/warm_up.rs).
+    pub warm_ups: usize,
 }
 
 impl Pipelines {
@@ -97,6 +100,7 @@ impl Pipelines {
             specialized: AtomicUsize::new(0),
             specialized_from_cache: AtomicUsize::new(0),
             specialization_ns: AtomicU64::new(0),
+            warm_ups: AtomicUsize::new(0),
             dirty: AtomicBool::new(false),
         }
     }
@@ -115,18 +119,20 @@ impl Pipelines {
             specialized: self.specialized.load(Ordering::Relaxed),
             specialized_from_cache: self.specialized_from_cache.load(Ordering::Relaxed),
             specialization_seconds: self.specialization_ns.load(Ordering::Relaxed) as f64 * 1e-9,
+            warm_ups: self.warm_ups.load(Ordering::Relaxed),
         }
     }
 
     /// The pipeline of `kernel` specialised with `spec` (values in the order of the
-    /// kernel's specialization constants), created on first use.
-    pub fn get(&self, device: &ash::Device, info_of_device: &DeviceInfo, kernel: KernelId, spec: &[u32]) -> Result<Arc<Pipeline>> {
+    /// kernel's specialization constants), created on first use; and whether this call
+    /// created it.
+    pub fn get(&self, device: &ash::Device, info_of_device: &DeviceInfo, kernel: KernelId, spec: &[u32]) -> Result<(Arc<Pipeline>, bool)> {
         let key = (kernel, spec.to_vec());
         // Held during creation, so that a pipeline is compiled once and the cache is
         // used by one thread at a time.
         let mut pipelines = lock(&self.pipelines);
         if let Some(p) = pipelines.get(&key) {
-            return Ok(p.clone());
+            return Ok((p.clone(), false));
         }
         let info = kernel.info();
         if let Some(feature) = info_of_device.missing_feature(info.capabilities) {
@@ -168,7 +174,11 @@ impl Pipelines {
 
         let p = Arc::new(Pipeline { pipeline, layout, set_layout });
         pipelines.insert(key, p.clone());
-        Ok(p)
+        Ok((p, true))
+    }
+
+    pub fn count_warm_up(&self) {
+        self.warm_ups.fetch_add(1, Ordering::Relaxed);
     }
 
     /// `kernel`'s module specialized with `spec`, where this device specializes;
@@ -180,6 +190,7 @@ impl Pipelines {
         let started = Instant::now();
         let result = super::specialize::specialize(kernel, words, spec, self.cache_dir.as_deref());
         self.specialization_ns.fetch_add(started.elapsed().as_nanos() as u64, Ordering::Relaxed);
+        log::debug!("specialized {} {spec:?} in {:.1} ms", kernel.name, started.elapsed().as_secs_f64() * 1e3);
         match result {
             Ok(s) => {
                 self.specialized.fetch_add(1, Ordering::Relaxed);

@@ -145,7 +145,7 @@ impl<'c> Recorder<'c> {
         for (tensor, binding) in bindings.iter().zip(info.bindings) {
             if let Some(texel) = TexelFloats::of(binding.kind) {
                 tensor.expect_dtype(info.name, DType::F32)?;
-                if tensor.buffer().bytes / texel.bytes() > limits.max_texel_buffer_elements {
+                if tensor.buffer().driver_bytes / texel.bytes() > limits.max_texel_buffer_elements {
                     let limit = texel.bytes() * limits.max_texel_buffer_elements;
                     return Err(Error::TooLargeForBinding { op: info.name.into(), bytes: tensor.bytes(), limit });
                 }
@@ -153,7 +153,10 @@ impl<'c> Recorder<'c> {
                 return Err(Error::TooLargeForBinding { op: info.name.into(), bytes: tensor.bytes(), limit: limits.max_storage_buffer_range });
             }
         }
-        let pipeline = self.shared.pipelines.get(&self.shared.device, &self.shared.info, kernel, spec)?;
+        let (pipeline, created) = self.shared.pipelines.get(&self.shared.device, &self.shared.info, kernel, spec)?;
+        if created && super::warm_up::applies(self.shared) {
+            super::warm_up::submit(self.shared, kernel, &pipeline)?;
+        }
 
         // One access per distinct buffer (a buffer bound twice is read and written).
         let mut accesses: Vec<(&Arc<Buffer>, Access)> = Vec::new();
@@ -387,6 +390,11 @@ impl Drop for Recorder<'_> {
 }
 
 impl Submission {
+    /// A warm-up's submission (warm_up.rs): its command buffer and scratch buffer.
+    pub(crate) fn of_warm_up(fence: vk::Fence, cb: vk::CommandBuffer, scratch: Arc<Buffer>) -> Submission {
+        Submission { fence, cb, keep: vec![scratch], descriptor_pools: Vec::new(), query_pools: Vec::new(), spans: Vec::new() }
+    }
+
     /// Finishes the submission if it is done (or, with `wait`, once it is): adds its
     /// timestamps to the profile and frees what it held. Returns it back if still running.
     pub(crate) fn finish(self, shared: &Shared, wait: bool) -> Result<Option<Submission>> {
