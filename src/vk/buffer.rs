@@ -139,12 +139,17 @@ impl TexelFloats {
 /// (warm_up.rs) could compile a variant that the real dispatch does not use. Every
 /// buffer and texel view here has a size with neither: one variant a kernel.
 fn driver_bytes(bytes: u64) -> u64 {
-    let neutral = |n: u64| !n.is_power_of_two() && (n >> 8) & 0xff != 0;
     let mut size = bytes;
-    while !(neutral(size) && TexelFloats::ALL.iter().all(|t| neutral(size / t.bytes() * t.bytes()))) {
+    while !(compiles_alike(size) && TexelFloats::ALL.iter().all(|t| compiles_alike(size / t.bytes() * t.bytes()))) {
         size += 16;
     }
     size
+}
+
+/// Whether lavapipe compiles a kernel reading `bytes` through a texel view as it does
+/// for any other such size (see `driver_bytes`).
+fn compiles_alike(bytes: u64) -> bool {
+    !bytes.is_power_of_two() && (bytes >> 8) & 0xff != 0
 }
 
 pub(crate) struct Buffer {
@@ -281,7 +286,7 @@ mod tests {
 
     #[test]
     fn driver_sizes_are_never_powers_of_two_nor_zero_in_bits_8_to_15() {
-        let neutral = |n: u64| !n.is_power_of_two() && (n >> 8) & 0xff != 0;
+        let neutral = compiles_alike;
         let sizes = (3..=20).flat_map(|k| [(1u64 << k) - 4, 1 << k, (1 << k) + 4]).chain((4..200_000).step_by(4 * 37)).chain([65536 * 3, 1 << 30]);
         for bytes in sizes {
             let size = driver_bytes(bytes);
@@ -292,6 +297,7 @@ mod tests {
             }
         }
     }
+
     const C: vk::PipelineStageFlags = vk::PipelineStageFlags::COMPUTE_SHADER;
     const T: vk::PipelineStageFlags = vk::PipelineStageFlags::TRANSFER;
     fn read(stage: vk::PipelineStageFlags) -> Access {
@@ -332,4 +338,3 @@ mod tests {
         assert!(h.dst_access.contains(vk::AccessFlags::SHADER_READ | vk::AccessFlags::SHADER_WRITE));
     }
 }
-

@@ -155,7 +155,10 @@ impl<'c> Recorder<'c> {
         }
         let (pipeline, created) = self.shared.pipelines.get(&self.shared.device, &self.shared.info, kernel, spec)?;
         if created && super::warm_up::applies(self.shared) {
-            super::warm_up::submit(self.shared, kernel, &pipeline)?;
+            // Only a head start: the real dispatch compiles the pipeline anyway.
+            if let Err(e) = super::warm_up::submit(self.shared, kernel, &pipeline) {
+                log::warn!("no warm-up for {}: {e}", info.name);
+            }
         }
 
         // One access per distinct buffer (a buffer bound twice is read and written).

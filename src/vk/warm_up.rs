@@ -9,8 +9,9 @@
 //! specializes and creates the next ones (`mvrefine bench convs --startup`, README).
 //!
 //! The warm-up binds a small scratch buffer for every binding: the compiled variant
-//! depends on the texel views' formats (the same as the real dispatch's) and on whether
-//! their buffers' sizes are powers of two (never, see `driver_bytes` in buffer.rs).
+//! depends on the texel views' formats (the same as the real dispatch's) and on their
+//! sizes (every buffer's is one that compiles alike: `driver_bytes` in buffer.rs), so
+//! the real dispatch finds the warm-up's variant compiled.
 
 use super::buffer::{Buffer, TexelFloats};
 use super::context::{lock, Shared};
