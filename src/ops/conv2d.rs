@@ -625,6 +625,9 @@ pub fn grad_input(rec: &mut Recorder<'_>, dy: &Tensor, weight: &Tensor, params: 
 pub enum GradWeightVariant {
     Plain,
     Subgroup { px: usize, cpl: usize },
+    /// Winograd with `tile`×`tile` output tiles (src/ops/conv2d_winograd.rs): the
+    /// products' gradient is a 1×1 conv's grad weight, itself a subgroup variant.
+    Winograd { tile: usize },
 }
 
 impl std::fmt::Display for GradWeightVariant {
@@ -632,6 +635,7 @@ impl std::fmt::Display for GradWeightVariant {
         match self {
             GradWeightVariant::Plain => write!(f, "plain"),
             GradWeightVariant::Subgroup { px, cpl } => write!(f, "subgroup px{px} c{}", SG_LANES * cpl),
+            GradWeightVariant::Winograd { tile } => write!(f, "winograd f{tile}"),
         }
     }
 }
@@ -715,13 +719,31 @@ fn usable_grad_weight(info: &crate::vk::DeviceInfo, s: &Conv2dShape, variant: Gr
             let fits = grad_weight_kernel(px, cpl).is_some() && s.kw <= SG_KW_MAX && window <= SG_LANES * SG_XR_MAX;
             if fits && subgroup_usable(info) { variant } else { GradWeightVariant::Plain }
         }
+        GradWeightVariant::Winograd { tile } => {
+            if super::conv2d_winograd::fits(info, s, tile) { variant } else { GradWeightVariant::Plain }
+        }
         GradWeightVariant::Plain => GradWeightVariant::Plain,
     }
 }
 
-/// The grad-weight variant for a shape on a device: the subgroup tile of least
-/// estimated cost ([`GradWeightPlan::cost`]) where the subgroup kernel can run.
+/// Output channels a group needs for the grad weight to run as Winograd (besides
+/// [`winograd_pays`]). Measured on lavapipe (`mvrefine bench convs --pass grad-weight`,
+/// four alternating pairs with the subgroup kernel, each corrected by the convs neither
+/// changes; medians): 1.05–1.59× on every paper conv with 48 or more (64→64 @24×72 1.31,
+/// 256→256 @6×18 1.18, 256→256 @12×36 1.59, 48→48 @96×288 1.13), but 0.55–0.85× on the
+/// attention scorer's 64, 128 and 256 → 32 (16 images; 512→32 1.19), whose direct kernel
+/// fills its 32-channel tiles exactly.
+const WINOGRAD_GRAD_WEIGHT_COUT_MIN: usize = 48;
+
+/// The grad-weight variant for a shape on a device: Winograd where it pays (the
+/// forward's bound and [`WINOGRAD_GRAD_WEIGHT_COUT_MIN`]) and fits, else the subgroup
+/// tile of least estimated cost ([`GradWeightPlan::cost`]) where the subgroup kernel
+/// can run.
 pub fn grad_weight_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> GradWeightVariant {
+    let winograd = GradWeightVariant::Winograd { tile: super::conv2d_winograd::best_tile(s) };
+    if winograd_pays(s) && s.cout_g() >= WINOGRAD_GRAD_WEIGHT_COUT_MIN && usable_grad_weight(info, s, winograd) == winograd {
+        return winograd;
+    }
     GRAD_WEIGHT_TILES
         .iter()
         .map(|&(px, cpl)| GradWeightVariant::Subgroup { px, cpl })
@@ -729,7 +751,7 @@ pub fn grad_weight_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> Gra
         .min_by(|a, b| {
             let cost = |v: &GradWeightVariant| match *v {
                 GradWeightVariant::Subgroup { px, cpl } => GradWeightPlan::new(s, px, cpl).cost(s),
-                GradWeightVariant::Plain => f64::INFINITY,
+                GradWeightVariant::Plain | GradWeightVariant::Winograd { .. } => f64::INFINITY,
             };
             cost(a).total_cmp(&cost(b))
         })
@@ -761,6 +783,9 @@ pub fn grad_weight_into_variant(
         Some(v) => usable_grad_weight(info, &s, v),
         None => grad_weight_variant(info, &s),
     };
+    if let GradWeightVariant::Winograd { tile } = variant {
+        return super::conv2d_winograd::grad_weight(rec, x, dy, &s, tile, dweight);
+    }
     if let GradWeightVariant::Subgroup { px, cpl } = variant {
         let plan = GradWeightPlan::new(&s, px, cpl);
         let kernel = grad_weight_kernel(px, cpl).ok_or_else(|| Error::Invalid(format!("{op}: no subgroup tile {px}x{cpl}")))?;
@@ -1387,6 +1412,10 @@ pub(crate) static CHECKS: &[Check] = &[
     Check { name: "conv2d_grad_weight[subgroup px32 c8]", shapes: SHAPES, run: |cx, spec| check_grad_weight_tile(cx, spec, 3) },
     Check { name: "conv2d_grad_weight[subgroup px32 c16]", shapes: SHAPES, run: |cx, spec| check_grad_weight_tile(cx, spec, 4) },
     Check { name: "conv2d_grad_weight[subgroup px32 c32]", shapes: SHAPES, run: |cx, spec| check_grad_weight_tile(cx, spec, 5) },
+    Check { name: "conv2d_grad_weight[winograd f2]", shapes: SHAPES, run: |cx, spec| check_grad_weight_variant(cx, spec, Some(GradWeightVariant::Winograd { tile: 2 })) },
+    Check { name: "conv2d_grad_weight[winograd f4]", shapes: SHAPES, run: |cx, spec| check_grad_weight_variant(cx, spec, Some(GradWeightVariant::Winograd { tile: 4 })) },
+    Check { name: "conv2d_grad_weight[winograd f2 chunks]", shapes: WINOGRAD_CHUNK_SHAPES, run: |cx, spec| check_grad_weight_variant(cx, spec, Some(GradWeightVariant::Winograd { tile: 2 })) },
+    Check { name: "conv2d_grad_weight[winograd f4 chunks]", shapes: WINOGRAD_CHUNK_SHAPES, run: |cx, spec| check_grad_weight_variant(cx, spec, Some(GradWeightVariant::Winograd { tile: 4 })) },
     Check { name: "conv2d_grad_bias", shapes: SHAPES, run: check_grad_bias },
     Check { name: "conv2d[presets]", shapes: PRESET_SHAPES, run: check_forward },
     Check { name: "conv2d[plain,presets]", shapes: PRESET_SHAPES, run: |cx, spec| check_forward_variant(cx, spec, Some(ForwardVariant::Plain)) },
@@ -1661,5 +1690,29 @@ mod tests {
         assert_eq!(forward_variant(&info, &e), ForwardVariant::Winograd { tile: 2 });
         info.max_storage_buffer_range = 15 << 20;
         assert!(matches!(forward_variant(&info, &big), ForwardVariant::Rows { .. }));
+    }
+
+    /// The grad weight runs as Winograd where the forward's bound holds and a group has
+    /// 48 or more output channels: the attention scorer's → 32 convs, the strided convs
+    /// and the few-channel ones keep the subgroup kernel; the tile is the forward's.
+    #[test]
+    fn paper_grad_weights_take_winograd_where_it_pays() {
+        let (info, convs) = lavapipe_like_and_paper_convs();
+        let mut winograd = 0;
+        for s in convs.iter().map(|c| c.shape) {
+            let pays = s.kh == 3 && s.params.stride == 1 && s.cin_g() * s.cout_g() >= 20 * (s.cin_g() + s.cout_g()) && s.cout_g() >= 48;
+            let got = grad_weight_variant(&info, &s);
+            if pays {
+                assert_eq!(got, GradWeightVariant::Winograd { tile: super::super::conv2d_winograd::best_tile(&s) }, "{s:?}");
+            } else {
+                assert!(!matches!(got, GradWeightVariant::Winograd { .. }), "{s:?}: {got}");
+            }
+            winograd += usize::from(pays);
+        }
+        assert!(winograd >= 20, "most of the paper's 3x3 grad weights run as Winograd ({winograd})");
+        let scorer = Conv2dShape::new("test", &[16, 64, 48, 144], &[32, 64, 3, 3], Conv2dParams::same(3, 1)).unwrap();
+        assert!(matches!(grad_weight_variant(&info, &scorer), GradWeightVariant::Subgroup { .. }));
+        let e = Conv2dShape::new("test", &[4, 256, 6, 18], &[256, 256, 3, 3], Conv2dParams::same(3, 1)).unwrap();
+        assert_eq!(grad_weight_variant(&info, &e), GradWeightVariant::Winograd { tile: 2 });
     }
 }

@@ -5,15 +5,19 @@
 //! (Lavin & Gray, "Fast Algorithms for Convolutional Neural Networks", 2016). Three
 //! transform kernels (conv2d_winograd_{weight,input,output}.comp, layouts in
 //! kernels/include/conv2d_winograd.glsl) around the products, which are one grouped 1×1
-//! conv (conv2d_1x1.comp, (m + 2)² groups per conv group).
+//! conv (conv2d_1x1.comp, (m + 2)² groups per conv group). The grad weight runs the
+//! products' grad weight (a 1×1 conv's, conv2d_grad_weight_sg.comp) between the input
+//! transform and the adjoints of the other two (conv2d_winograd_{output,weight}_grad.comp).
 //!
 //! The products are sums of transformed terms, so the results differ from the direct
 //! kernels' in the last bits; kernel-test checks them against the same f64 reference
-//! and tolerance (`conv2d[winograd f2]`, `conv2d[winograd f4]`, their grad-input rows,
-//! and the preset rows where the shape takes it). Images go through in chunks whose
-//! transformed tiles fit one storage-buffer binding and a few MB of scratch.
+//! and tolerance (`conv2d[winograd f2]`, `conv2d[winograd f4]`, their grad-input and
+//! grad-weight rows, and the preset rows where the shape takes it). Images go through
+//! in chunks whose transformed tiles fit one storage-buffer binding and a few MB of
+//! scratch.
 
-use super::conv2d::{forward_into_variant, Conv2dParams, Conv2dShape, ForwardVariant};
+use super::conv2d::{forward_into_variant, grad_weight_into, Conv2dParams, Conv2dShape, ForwardVariant};
+use super::scale::axpy;
 use crate::error::{Error, Result};
 use crate::kernels::ids;
 use crate::tensor::{DType, Tensor};
@@ -58,6 +62,28 @@ struct Push {
     tiles_padded: u32,
     cin_g: u32,
     cout_g: u32,
+}
+
+/// The transform kernels' push constants for conv `shape`, a chunk of `images` images
+/// from `n0`, and its tiles (across, all, padded: [`tiles`]).
+fn transform_push(shape: &Conv2dShape, n0: usize, images: usize, (tiles_w, tiles, tiles_padded): (usize, usize, usize)) -> Push {
+    let u32_of = |v: usize| v as u32;
+    Push {
+        n0: u32_of(n0),
+        images: u32_of(images),
+        c_in: u32_of(shape.c_in),
+        h: u32_of(shape.h),
+        w: u32_of(shape.w),
+        padding: u32_of(shape.params.padding),
+        c_out: u32_of(shape.c_out),
+        ho: u32_of(shape.ho),
+        wo: u32_of(shape.wo),
+        tiles_w: u32_of(tiles_w),
+        tiles: u32_of(tiles),
+        tiles_padded: u32_of(tiles_padded),
+        cin_g: u32_of(shape.cin_g()),
+        cout_g: u32_of(shape.cout_g()),
+    }
 }
 
 /// `tile`×`tile` output tiles of an image of `s`'s output: across, in all, and rounded up
@@ -132,25 +158,10 @@ fn record(
     if !fits(rec.device_info(), s, tile) {
         return Err(Error::Invalid(format!("conv2d winograd: the shape {:?} → {:?} does not fit the Winograd kernels with {tile}×{tile} tiles", s.x_dims(), s.y_dims())));
     }
-    let u32_of = |v: usize| v as u32;
-    let (tiles_w, tiles, tiles_padded) = tiles(s, tile);
+    let tile_counts = tiles(s, tile);
     let images = images_per_chunk(rec.device_info(), s, tile);
-    let push = |n0: usize, shape: &Conv2dShape| Push {
-        n0: u32_of(n0),
-        images: u32_of(images),
-        c_in: u32_of(shape.c_in),
-        h: u32_of(shape.h),
-        w: u32_of(shape.w),
-        padding: u32_of(shape.params.padding),
-        c_out: u32_of(shape.c_out),
-        ho: u32_of(shape.ho),
-        wo: u32_of(shape.wo),
-        tiles_w: u32_of(tiles_w),
-        tiles: u32_of(tiles),
-        tiles_padded: u32_of(tiles_padded),
-        cin_g: u32_of(shape.cin_g()),
-        cout_g: u32_of(shape.cout_g()),
-    };
+    let tiles_padded = tile_counts.2;
+    let push = |n0: usize, shape: &Conv2dShape| transform_push(shape, n0, images, tile_counts);
     let m_shape = product_shape(s, images, tile)?;
     let u = rec.tensor(&m_shape.weight_dims(), DType::F32)?;
     let f4 = tile == 4;
@@ -180,6 +191,42 @@ fn record(
         dispatch(rec, output, &bindings, &push, images * s.c_out * tiles_padded / 4)?;
     }
     Ok(())
+}
+
+/// The weight gradient `dweight` of conv `s` as Winograd: the gradient of the products'
+/// 1×1 weight, dU[ξ] = Σ over images and tiles of dM[ξ]·V[ξ]ᵀ (that 1×1 conv's grad
+/// weight), with V the forward's transformed input and dM = A dy Aᵀ per tile (the
+/// output transform's adjoint); then dw = Gᵀ dU G (the weight transform's adjoint).
+/// Chunks of images add their dU into one.
+pub(super) fn grad_weight(rec: &mut Recorder<'_>, x: &Tensor, dy: &Tensor, s: &Conv2dShape, tile: usize, dweight: &Tensor) -> Result<()> {
+    if !fits(rec.device_info(), s, tile) {
+        return Err(Error::Invalid(format!("conv2d_grad_weight winograd: the shape {:?} → {:?} does not fit the Winograd kernels with {tile}×{tile} tiles", s.x_dims(), s.y_dims())));
+    }
+    let tile_counts = tiles(s, tile);
+    let images = images_per_chunk(rec.device_info(), s, tile);
+    let tiles_padded = tile_counts.2;
+    let push = |n0: usize| transform_push(s, n0, images, tile_counts);
+    let m_shape = product_shape(s, images, tile)?;
+    let v = rec.tensor(&m_shape.x_dims(), DType::F32)?;
+    let dm = rec.tensor(&m_shape.y_dims(), DType::F32)?;
+    let du = rec.tensor(&m_shape.weight_dims(), DType::F32)?;
+    let chunk_du = if s.n > images { Some(rec.tensor(&m_shape.weight_dims(), DType::F32)?) } else { None };
+    let f4 = tile == 4;
+    let input = if f4 { ids::CONV2D_WINOGRAD_INPUT_F4 } else { ids::CONV2D_WINOGRAD_INPUT_F2 };
+    let output_grad = if f4 { ids::CONV2D_WINOGRAD_OUTPUT_GRAD_F4 } else { ids::CONV2D_WINOGRAD_OUTPUT_GRAD_F2 };
+    for n0 in (0..s.n).step_by(images) {
+        dispatch(rec, input, &[x, &v], &push(n0), images * s.c_in * tiles_padded / 4)?;
+        dispatch(rec, output_grad, &[dy, &dm], &push(n0), images * s.c_out * tiles_padded / 4)?;
+        match (&chunk_du, n0) {
+            (Some(part), 1..) => {
+                grad_weight_into(rec, &v, &dm, m_shape.params, part)?;
+                axpy(rec, 1.0, part, &du)?;
+            }
+            _ => grad_weight_into(rec, &v, &dm, m_shape.params, &du)?,
+        }
+    }
+    let weight_grad = if f4 { ids::CONV2D_WINOGRAD_WEIGHT_GRAD_F4 } else { ids::CONV2D_WINOGRAD_WEIGHT_GRAD_F2 };
+    dispatch(rec, weight_grad, &[&du, dweight], &push(0), s.c_out * s.cin_g() / 4)
 }
 
 fn dispatch(rec: &mut Recorder<'_>, kernel: crate::kernels::KernelId, bindings: &[&Tensor], push: &Push, invocations: usize) -> Result<()> {
