@@ -1,11 +1,13 @@
 #version 450
 // conv2d backward to the bias: dbias[o] = Σ_{b, oy, ox} dy[b, o, oy, ox]. One workgroup
 // per output channel: strided sums, then a pairwise reduction in shared memory
-// (deterministic, no atomics).
+// (deterministic, no atomics). dy is read through a texel view: on lavapipe a
+// storage-buffer load that differs across lanes is a loop over the lanes, a texel
+// fetch one gather.
 #include "conv2d.glsl"
 layout(local_size_x = CONV_WG) in;
 
-layout(set = 0, binding = 0) readonly buffer DY { float dy[]; };
+layout(set = 0, binding = 0) uniform samplerBuffer DY;
 layout(set = 0, binding = 1) writeonly buffer DB { float dbias[]; };
 
 shared float partial[CONV_WG];
@@ -18,7 +20,7 @@ void main() {
     float acc = 0.0;
     for (uint b = 0; b < p.n; ++b) {
         uint plane = (b * p.c_out + o) * hw;
-        for (uint j = lid; j < hw; j += CONV_WG) acc += dy[plane + j];
+        for (uint j = lid; j < hw; j += CONV_WG) acc += texelFetch(DY, int(plane + j)).x;
     }
     partial[lid] = acc;
     barrier();
