@@ -1,11 +1,12 @@
 #version 450
-// scale: y[i] = alpha * x[i];  axpy: y[i] += alpha * x[i].
+// scale: y[i] = alpha * x[i];  axpy: y[i] += alpha * x[i]. x is read through a texel
+// view (on lavapipe a gather; a storage-buffer load is a loop over the lanes).
 //! variant scale: SCALE
 //! variant accumulate: ACCUMULATE
 #include "common.glsl"
 layout(local_size_x = WG_SIZE) in;
 
-layout(set = 0, binding = 0) readonly buffer X { float x[]; };
+layout(set = 0, binding = 0) uniform samplerBuffer X;
 #if defined(ACCUMULATE)
 layout(set = 0, binding = 1) buffer Y { float y[]; };
 #else
@@ -17,8 +18,8 @@ void main() {
     uint i = linear_index();
     if (i >= p.n) return;
 #if defined(ACCUMULATE)
-    y[i] = fma(p.alpha, x[i], y[i]);
+    y[i] = fma(p.alpha, texelFetch(X, int(i)).x, y[i]);
 #else
-    y[i] = p.alpha * x[i];
+    y[i] = p.alpha * texelFetch(X, int(i)).x;
 #endif
 }

@@ -1,11 +1,12 @@
 #version 450
 // The second pass of the chunked weight gradients (dynamic filter, conv2d):
 //   out[n, e] = sum over chunks c, in order, of partial[n, c, e],
-// deterministic (the chunks' partial sums are added in a fixed order).
+// deterministic (the chunks' partial sums are added in a fixed order). The partial
+// sums are read through a texel view (on lavapipe a gather, not a loop over the lanes).
 #include "common.glsl"
 layout(local_size_x = WG_SIZE) in;
 
-layout(set = 0, binding = 0) readonly buffer Partial { float partial[]; };
+layout(set = 0, binding = 0) uniform samplerBuffer Partial;
 layout(set = 0, binding = 1) writeonly buffer Out { float out_sum[]; };
 layout(push_constant) uniform Push { uint total; uint per_item; uint chunks; } p;
 
@@ -16,6 +17,6 @@ void main() {
     uint e = idx % p.per_item;
     uint base = n * p.chunks * p.per_item + e;
     float acc = 0.0;
-    for (uint c = 0; c < p.chunks; ++c) acc += partial[base + c * p.per_item];
+    for (uint c = 0; c < p.chunks; ++c) acc += texelFetch(Partial, int(base + c * p.per_item)).x;
     out_sum[idx] = acc;
 }
