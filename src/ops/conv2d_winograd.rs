@@ -123,6 +123,14 @@ pub(super) fn fits(info: &DeviceInfo, s: &Conv2dShape, tile: usize) -> bool {
         && product_shape(s, 1, tile).is_ok_and(|m| super::conv2d::pointwise_fits(info, &m))
 }
 
+/// [`fits`], as an error naming `op` where it does not.
+fn expect_fits(op: &str, info: &DeviceInfo, s: &Conv2dShape, tile: usize) -> Result<()> {
+    if fits(info, s, tile) {
+        return Ok(());
+    }
+    Err(Error::Invalid(format!("{op} winograd: the shape {:?} → {:?} does not fit the Winograd kernels with {tile}×{tile} tiles", s.x_dims(), s.y_dims())))
+}
+
 /// Most bytes of transformed tiles (input or products) a chunk of images takes, unless
 /// one image has more: bounds the scratch memory, and the kernel-test rows
 /// `conv2d[winograd f2 chunks]` and `… f4 chunks` run convs of several chunks at a small size.
@@ -155,9 +163,7 @@ fn record(
     (forward, s, transposed): (&Conv2dShape, &Conv2dShape, bool),
     tile: usize,
 ) -> Result<()> {
-    if !fits(rec.device_info(), s, tile) {
-        return Err(Error::Invalid(format!("conv2d winograd: the shape {:?} → {:?} does not fit the Winograd kernels with {tile}×{tile} tiles", s.x_dims(), s.y_dims())));
-    }
+    expect_fits("conv2d", rec.device_info(), s, tile)?;
     let tile_counts = tiles(s, tile);
     let images = images_per_chunk(rec.device_info(), s, tile);
     let tiles_padded = tile_counts.2;
@@ -199,9 +205,7 @@ fn record(
 /// output transform's adjoint); then dw = Gᵀ dU G (the weight transform's adjoint).
 /// Chunks of images add their dU into one.
 pub(super) fn grad_weight(rec: &mut Recorder<'_>, x: &Tensor, dy: &Tensor, s: &Conv2dShape, tile: usize, dweight: &Tensor) -> Result<()> {
-    if !fits(rec.device_info(), s, tile) {
-        return Err(Error::Invalid(format!("conv2d_grad_weight winograd: the shape {:?} → {:?} does not fit the Winograd kernels with {tile}×{tile} tiles", s.x_dims(), s.y_dims())));
-    }
+    expect_fits("conv2d_grad_weight", rec.device_info(), s, tile)?;
     let tile_counts = tiles(s, tile);
     let images = images_per_chunk(rec.device_info(), s, tile);
     let tiles_padded = tile_counts.2;
