@@ -55,6 +55,7 @@ static REGISTRY: &[&[Check]] = &[
     crate::geometry::pyramid::CHECKS,
     ops::group_norm::CHECKS,
     ops::pixel_shuffle::CHECKS,
+    ops::subsample::CHECKS,
     ops::concat::CHECKS,
     ops::linear::CHECKS,
     ops::normalize::CHECKS,

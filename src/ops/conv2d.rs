@@ -334,9 +334,7 @@ fn usable_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape, variant: Forwar
             if fits && subgroup_usable(info) { variant } else { ForwardVariant::Plain }
         }
         ForwardVariant::Pointwise => {
-            let p = &s.params;
-            let fits = s.kh == 1 && s.kw == 1 && p.stride == 1 && p.padding == 0 && s.cin_g().is_multiple_of(4) && s.cout_g().is_multiple_of(4) && (s.h * s.w).is_multiple_of(4);
-            if fits && subgroup_usable(info) { variant } else { ForwardVariant::Plain }
+            if pointwise_fits(info, s) || !transposed && subsampled_pointwise(info, s).is_some() { variant } else { ForwardVariant::Plain }
         }
         ForwardVariant::Winograd { tile } => {
             if super::conv2d_winograd::fits(info, s, tile) { variant } else { ForwardVariant::Plain }
@@ -345,10 +343,34 @@ fn usable_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape, variant: Forwar
     }
 }
 
-/// Whether the 1×1 kernel runs conv `s` on this device.
+/// Whether the 1×1 kernel runs conv `s` on this device as it is (stride 1).
 pub(super) fn pointwise_fits(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> bool {
-    usable_variant(info, s, ForwardVariant::Pointwise, false) == ForwardVariant::Pointwise
+    let p = &s.params;
+    let fits = s.kh == 1 && s.kw == 1 && p.stride == 1 && p.padding == 0 && s.cin_g().is_multiple_of(4) && s.cout_g().is_multiple_of(4) && (s.h * s.w).is_multiple_of(4);
+    fits && subgroup_usable(info)
 }
+
+/// Where strided 1×1 conv `s` (no padding) runs as a subsample of its input
+/// (src/ops/subsample.rs) and a stride-1 1×1 conv through the 1×1 kernel: that conv's
+/// shape, if the kernel takes it. The two-row kernel reads one pixel of every `stride`
+/// there; the subsample reads them once, then the 1×1 kernel reads four a fetch.
+pub(super) fn subsampled_pointwise(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> Option<Conv2dShape> {
+    let p = s.params;
+    if s.kh != 1 || s.kw != 1 || p.stride == 1 || p.padding != 0 {
+        return None;
+    }
+    let sub = Conv2dShape { h: s.ho, w: s.wo, params: Conv2dParams { stride: 1, dilation: 1, ..p }, ..*s };
+    pointwise_fits(info, &sub).then_some(sub)
+}
+
+/// Output channels a group needs for a strided 1×1 conv to run as a subsample and the
+/// 1×1 kernel (forward) and for its grad input to run as the 1×1 kernel and a scatter:
+/// the copy costs per input element, the conv per element and output channel. Measured
+/// on the paper's stride-2 shortcuts (`mvrefine bench convs --pass forward,grad-input`,
+/// four alternating pairs against the two-row kernel): forward 16→32 0.65×, 32→64
+/// 0.85×, 64→128 1.79×, 128→256 2.17×; grad input 0.47×, 0.43×, 0.63×, 1.23×.
+const SUBSAMPLE_COUT_MIN_FORWARD: usize = 128;
+const SUBSAMPLE_COUT_MIN_GRAD_INPUT: usize = 256;
 
 /// Flattened pixels and channels a lane of a 1×1 tile (`PX`, `CPL` in
 /// kernels/conv2d_1x1.comp).
@@ -377,7 +399,8 @@ fn reduction_loops(s: &Conv2dShape, channels: usize, variant: ForwardVariant) ->
 /// measured on lavapipe, `mvrefine bench conv2d`), with the channels a tile (32, 24 or
 /// 16) that pad the group's least, the most on a tie; otherwise [`shuffle_variant`].
 pub fn forward_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> ForwardVariant {
-    if s.cout_g() >= 2 * SG_LANES && pointwise_fits(info, s) {
+    let strided_pays = s.params.stride == 1 || s.cout_g() >= SUBSAMPLE_COUT_MIN_FORWARD;
+    if s.cout_g() >= 2 * SG_LANES && strided_pays && usable_variant(info, s, ForwardVariant::Pointwise, false) == ForwardVariant::Pointwise {
         return ForwardVariant::Pointwise;
     }
     let winograd = ForwardVariant::Winograd { tile: super::conv2d_winograd::best_tile(s) };
@@ -466,6 +489,11 @@ pub fn forward_into_variant(
     if let ForwardVariant::Winograd { tile } = variant {
         return super::conv2d_winograd::forward(rec, x, weight, bias, &s, tile, y);
     }
+    if let Some(sub) = subsampled_pointwise(info, &s).filter(|_| variant == ForwardVariant::Pointwise) {
+        let picked = rec.tensor(&sub.x_dims(), DType::F32)?;
+        super::subsample::forward_into(rec, x, s.params.stride, &picked)?;
+        return forward_into_variant(rec, &picked, weight, bias, sub.params, y, Some(ForwardVariant::Pointwise));
+    }
     let (kernel, spec, invocations) = match variant {
         ForwardVariant::Plain => {
             let kernel = if bias.is_some() { ids::CONV2D_BIAS } else { ids::CONV2D_NOBIAS };
@@ -528,6 +556,14 @@ fn transposed(s: &Conv2dShape) -> Option<Conv2dShape> {
     Some(Conv2dShape { n: s.n, c_in: s.c_out, h: s.ho, w: s.wo, c_out: s.c_in, kh: s.kh, kw: s.kw, ho: s.h, wo: s.w, params })
 }
 
+/// The stride-1 1×1 conv whose grad input, scattered back, is the grad input of strided
+/// 1×1 conv `s` ([`subsampled_pointwise`]), where it runs that way: forced to the 1×1
+/// kernel, or by default from [`SUBSAMPLE_COUT_MIN_GRAD_INPUT`] outputs a group.
+fn grad_input_subsampled(info: &crate::vk::DeviceInfo, s: &Conv2dShape, forced: Option<ForwardVariant>) -> Option<Conv2dShape> {
+    let chosen = |sub: &Conv2dShape| forced == Some(ForwardVariant::Pointwise) || forced.is_none() && sub.cout_g() >= SUBSAMPLE_COUT_MIN_GRAD_INPUT;
+    subsampled_pointwise(info, s).filter(chosen)
+}
+
 /// The variant that runs the grad input of conv `s` as the transposed conv `t`:
 /// `forced` where it can run, else [`forward_variant`]'s for `t`; then what the kernels
 /// read decides: the 1×1 and Winograd kernels read no upsampled input (strided convs
@@ -567,6 +603,13 @@ pub fn grad_input_into_variant(
     weight.expect_dtype(op, DType::F32)?;
     expect_dims(op, "upstream gradient dy", dy, &s.y_dims())?;
     let info = rec.device_info();
+    // A strided 1×1 conv as a subsample and a 1×1 conv: the 1×1 conv's grad input,
+    // scattered back with zeros between.
+    if let Some(sub) = grad_input_subsampled(info, &s, variant) {
+        let picked = rec.tensor(&sub.x_dims(), DType::F32)?;
+        grad_input_into_variant(rec, dy, weight, sub.params, &picked, Some(ForwardVariant::Pointwise))?;
+        return super::subsample::backward_into(rec, &picked, s.params.stride, dx);
+    }
     if let Some(t) = transposed(&s) {
         let variant = grad_input_variant(info, &s, &t, variant);
         if variant != ForwardVariant::Plain {
@@ -1035,6 +1078,8 @@ static SHAPES: &[&[usize]] = &[
     // 1×1 kernel (conv2d_1x1.comp): a partial last tile of pixels and of channels; groups.
     &[2, 8, 5, 12, 36, 1, 1, 0, 1, 1, 1],
     &[1, 16, 3, 4, 24, 1, 1, 0, 1, 2, 0],
+    // A strided 1×1 as a subsample and the 1×1 kernel: odd sides, 4×7 pixels picked.
+    &[2, 8, 7, 13, 16, 1, 2, 0, 1, 1, 1],
     // One float of output: every tensor still has a four-float texel view (the grad
     // weight binds dy as one).
     &[1, 2, 1, 1, 1, 1, 1, 0, 1, 1, 1],
@@ -1629,13 +1674,17 @@ mod tests {
         let (info, convs) = lavapipe_like_and_paper_convs();
         let mut pointwise = 0;
         for s in convs.iter().map(|c| c.shape).filter(|s| s.kh == 1) {
-            let fits = s.params.stride == 1 && s.cout_g() >= 16 && s.cout_g().is_multiple_of(4) && s.cin_g().is_multiple_of(4) && (s.h * s.w).is_multiple_of(4);
+            let pixels = if s.params.stride == 1 { s.h * s.w } else { s.ho * s.wo };
+            let strided_pays = s.params.stride == 1 || s.cout_g() >= 128;
+            let fits = s.params.padding == 0 && s.cout_g() >= 16 && strided_pays && s.cout_g().is_multiple_of(4) && s.cin_g().is_multiple_of(4) && pixels.is_multiple_of(4);
             assert_eq!(forward_variant(&info, &s) == ForwardVariant::Pointwise, fits, "{s:?}");
             pointwise += usize::from(fits);
         }
         assert!(pointwise >= 10, "most of the paper's 1x1 convs take the 1x1 kernel ({pointwise})");
-        // The grad input of a stride-1 1x1 takes it; a strided one's reads dy upsampled,
-        // so never, chosen or forced, though its transposed shape alone would fit.
+        // The grad input of a stride-1 1x1 takes it; a strided one's transposed conv
+        // reads dy upsampled, so never, chosen or forced, though its transposed shape
+        // alone would fit (a strided 1x1 runs as a subsample and a 1x1 conv instead:
+        // `subsampled_pointwise`, below).
         let shape = |stride| Conv2dShape::new("test", &[4, 16, 96, 288], &[32, 16, 1, 1], Conv2dParams { stride, ..Conv2dParams::default() }).unwrap();
         let (plain, strided) = (shape(1), shape(2));
         assert_eq!(grad_input_variant(&info, &plain, &transposed(&plain).unwrap(), None), ForwardVariant::Pointwise);
@@ -1643,6 +1692,17 @@ mod tests {
         assert_eq!(forward_variant(&info, &t), ForwardVariant::Pointwise);
         for forced in [None, Some(ForwardVariant::Pointwise)] {
             assert_ne!(grad_input_variant(&info, &strided, &t, forced), ForwardVariant::Pointwise, "{forced:?}");
+        }
+        // The paper's stride-2 shortcuts (16 → 32 @96×288 … 128 → 256 @12×36) could run
+        // as a subsample of x and a stride-1 1x1 conv; the forward does from 128
+        // outputs a group (64 → 128, 128 → 256).
+        let sub = subsampled_pointwise(&info, &strided).expect("the S1 shortcut subsamples");
+        assert_eq!((sub.h, sub.w, sub.params.stride), (48, 144, 1));
+        for s in convs.iter().map(|c| c.shape).filter(|s| s.kh == 1 && s.params.stride == 2) {
+            assert!(subsampled_pointwise(&info, &s).is_some(), "{s:?}");
+            assert_eq!(forward_variant(&info, &s) == ForwardVariant::Pointwise, s.c_out >= 128, "{s:?}");
+            assert_eq!(grad_input_subsampled(&info, &s, None).is_some(), s.c_out >= 256, "{s:?}");
+            assert!(grad_input_subsampled(&info, &s, Some(ForwardVariant::Pointwise)).is_some(), "{s:?}");
         }
         // At stride 3 neither the 1x1 kernel nor the two-row one (which skips the
         // zeros of an upsampling by 2 only) may run it, even forced to the 1x1 kernel.

@@ -19,6 +19,7 @@ pub mod pixel_shuffle;
 pub mod reduce;
 pub mod scale;
 pub mod softmax_views;
+pub mod subsample;
 
 use crate::error::{mismatch, Result};
 use crate::kernels::KernelId;
