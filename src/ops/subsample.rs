@@ -31,26 +31,24 @@ pub fn output_dims(op: &str, dims: &[usize], stride: usize) -> Result<[usize; 4]
     Ok([n, c, h.div_ceil(stride), w.div_ceil(stride)])
 }
 
-/// Records `kernel` between the full-resolution side `full` (dims) and the subsampled
-/// one, over `dst`'s elements.
-fn gather(rec: &mut Recorder<'_>, kernel: KernelId, full: &[usize], stride: usize, [src, dst]: [&Tensor; 2]) -> Result<()> {
-    let sub = output_dims("subsample", full, stride)?;
-    let total = dst.numel() as u32;
+/// Records `kernel` (op `op`) from `src` into `dst` after checking that `sub` is
+/// `full` subsampled by `stride` (both f32).
+fn record(rec: &mut Recorder<'_>, (op, kernel): (&str, KernelId), [full, sub]: [&Tensor; 2], stride: usize, [src, dst]: [&Tensor; 2]) -> Result<()> {
+    full.expect_dtype(op, DType::F32)?;
+    sub.expect_dtype(op, DType::F32)?;
+    let out = output_dims(op, full.dims(), stride)?;
+    if sub.dims() != out {
+        return Err(mismatch(op, "subsampled shape", format!("{out:?} for {}", full.shape()), sub.shape()));
+    }
     let u = |v: usize| v as u32;
-    let push = Push { total, stride: u(stride), h: u(full[2]), w: u(full[3]), ho: u(sub[2]), wo: u(sub[3]) };
+    let total = dst.numel() as u32;
+    let push = Push { total, stride: u(stride), h: u(full.dims()[2]), w: u(full.dims()[3]), ho: u(out[2]), wo: u(out[3]) };
     super::elementwise(rec, kernel, &[src, dst], bytemuck::bytes_of(&push), total)
 }
 
 /// `y = x[:, :, ::stride, ::stride]` into `y`.
 pub fn forward_into(rec: &mut Recorder<'_>, x: &Tensor, stride: usize, y: &Tensor) -> Result<()> {
-    let op = "subsample";
-    x.expect_dtype(op, DType::F32)?;
-    y.expect_dtype(op, DType::F32)?;
-    let out = output_dims(op, x.dims(), stride)?;
-    if y.dims() != out {
-        return Err(mismatch(op, "shape of y", format!("{out:?}"), y.shape()));
-    }
-    gather(rec, ids::SUBSAMPLE_FORWARD, x.dims(), stride, [x, y])
+    record(rec, ("subsample", ids::SUBSAMPLE_FORWARD), [x, y], stride, [x, y])
 }
 
 pub fn forward(rec: &mut Recorder<'_>, x: &Tensor, stride: usize) -> Result<Tensor> {
@@ -62,14 +60,7 @@ pub fn forward(rec: &mut Recorder<'_>, x: &Tensor, stride: usize) -> Result<Tens
 /// `dx` (the forward's input shape) from `dy` (the subsampled shape): dy where the
 /// forward read, zero elsewhere.
 pub fn backward_into(rec: &mut Recorder<'_>, dy: &Tensor, stride: usize, dx: &Tensor) -> Result<()> {
-    let op = "subsample_backward";
-    dy.expect_dtype(op, DType::F32)?;
-    dx.expect_dtype(op, DType::F32)?;
-    let out = output_dims(op, dx.dims(), stride)?;
-    if dy.dims() != out {
-        return Err(mismatch(op, "shape of dy", format!("{out:?} (the forward's output for dx {})", dx.shape()), dy.shape()));
-    }
-    gather(rec, ids::SUBSAMPLE_BACKWARD, dx.dims(), stride, [dy, dx])
+    record(rec, ("subsample_backward", ids::SUBSAMPLE_BACKWARD), [dx, dy], stride, [dy, dx])
 }
 
 /// The reference forward, `x` of shape `dims`.
