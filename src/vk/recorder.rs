@@ -58,20 +58,7 @@ impl<'c> Recorder<'c> {
         if shared.recording.compare_exchange(false, true, Ordering::AcqRel, Ordering::Acquire).is_err() {
             return Err(Error::Invalid("a Recorder is already open on this context; submit or drop it first".into()));
         }
-        let begin = || -> Result<vk::CommandBuffer> {
-            let info = vk::CommandBufferAllocateInfo::default()
-                .command_pool(*lock(&shared.command_pool))
-                .level(vk::CommandBufferLevel::PRIMARY)
-                .command_buffer_count(1);
-            let pool = lock(&shared.command_pool);
-            // SAFETY: the pool is externally synchronised by its lock.
-            let cb = unsafe { shared.device.allocate_command_buffers(&info) }.vk("vkAllocateCommandBuffers")?[0];
-            drop(pool);
-            let begin = vk::CommandBufferBeginInfo::default().flags(vk::CommandBufferUsageFlags::ONE_TIME_SUBMIT);
-            unsafe { shared.device.begin_command_buffer(cb, &begin) }.vk("vkBeginCommandBuffer")?;
-            Ok(cb)
-        };
-        match begin() {
+        match begin_command_buffer(shared) {
             Ok(cb) => Ok(Recorder {
                 shared,
                 cb,
@@ -179,27 +166,9 @@ impl<'c> Recorder<'c> {
         self.barrier_for(&accesses);
 
         let device = &self.shared.device;
-        let buffer_infos: Vec<[vk::DescriptorBufferInfo; 1]> = bindings
-            .iter()
-            .map(|t| [vk::DescriptorBufferInfo { buffer: t.buffer().raw, offset: 0, range: t.bytes() }])
-            .collect();
-        let texel_views: Vec<[vk::BufferView; 1]> = bindings
-            .iter()
-            .zip(info.bindings)
-            .map(|(t, b)| Ok([match TexelFloats::of(b.kind) {
-                Some(texel) => t.buffer().texel_view(texel)?,
-                None => vk::BufferView::null(),
-            }]))
-            .collect::<Result<_>>()?;
-        let writes: Vec<vk::WriteDescriptorSet> = buffer_infos
-            .iter()
-            .zip(&texel_views)
-            .zip(info.bindings)
-            .map(|((bi, view), b)| {
-                let write = vk::WriteDescriptorSet::default().dst_binding(b.binding).descriptor_type(descriptor_type(b.kind));
-                if TexelFloats::of(b.kind).is_some() { write.texel_buffer_view(view) } else { write.buffer_info(bi) }
-            })
-            .collect();
+        let buffers: Vec<(&Buffer, u64)> = bindings.iter().map(|t| (&**t.buffer(), t.bytes())).collect();
+        let descriptors = DescriptorWrites::new(info.bindings, &buffers)?;
+        let writes = descriptors.writes();
         // SAFETY: the command buffer is recording; pipeline, layout and buffers are live
         // and kept alive (pipelines by the context, buffers by `keep`) until it finishes.
         unsafe {
@@ -324,7 +293,7 @@ impl<'c> Recorder<'c> {
         let to_host = [vk::MemoryBarrier::default()
             .src_access_mask(vk::AccessFlags::SHADER_WRITE | vk::AccessFlags::TRANSFER_WRITE)
             .dst_access_mask(vk::AccessFlags::HOST_READ)];
-        let fence = unsafe {
+        unsafe {
             device.cmd_pipeline_barrier(
                 self.cb,
                 vk::PipelineStageFlags::COMPUTE_SHADER | vk::PipelineStageFlags::TRANSFER,
@@ -335,18 +304,8 @@ impl<'c> Recorder<'c> {
                 &[],
             );
             device.end_command_buffer(self.cb).vk("vkEndCommandBuffer")?;
-            device.create_fence(&vk::FenceCreateInfo::default(), None).vk("vkCreateFence")?
         };
-        let cbs = [self.cb];
-        let submit = [vk::SubmitInfo::default().command_buffers(&cbs)];
-        let queue = lock(&self.shared.queue);
-        // SAFETY: the command buffer is complete and the queue is externally synchronised by its lock.
-        if let Err(result) = unsafe { device.queue_submit(*queue, &submit, fence) } {
-            drop(queue);
-            unsafe { device.destroy_fence(fence, None) };
-            return Err(Error::Vulkan { call: "vkQueueSubmit", result });
-        }
-        drop(queue);
+        let fence = submit_with_fence(self.shared, self.cb)?;
         self.submitted = true;
         let submission = Submission {
             fence,
@@ -359,6 +318,76 @@ impl<'c> Recorder<'c> {
         lock(&self.shared.in_flight).push(submission);
         // Release what earlier submissions held, if they are done.
         self.shared.retire(false)
+    }
+}
+
+/// A primary command buffer from the context's pool, begun for one submission.
+pub(crate) fn begin_command_buffer(shared: &Shared) -> Result<vk::CommandBuffer> {
+    let pool = lock(&shared.command_pool);
+    let info = vk::CommandBufferAllocateInfo::default().command_pool(*pool).level(vk::CommandBufferLevel::PRIMARY).command_buffer_count(1);
+    // SAFETY: the pool is externally synchronised by its lock.
+    let cb = unsafe { shared.device.allocate_command_buffers(&info) }.vk("vkAllocateCommandBuffers")?[0];
+    let begin = vk::CommandBufferBeginInfo::default().flags(vk::CommandBufferUsageFlags::ONE_TIME_SUBMIT);
+    // SAFETY: a fresh command buffer; on failure it goes back to the pool still locked.
+    if let Err(result) = unsafe { shared.device.begin_command_buffer(cb, &begin) } {
+        unsafe { shared.device.free_command_buffers(*pool, &[cb]) };
+        return Err(Error::Vulkan { call: "vkBeginCommandBuffer", result });
+    }
+    Ok(cb)
+}
+
+/// Submits the ended command buffer `cb` with a new fence, returned; the caller keeps
+/// `cb` (and frees it itself if this fails).
+pub(crate) fn submit_with_fence(shared: &Shared, cb: vk::CommandBuffer) -> Result<vk::Fence> {
+    let device = &shared.device;
+    // SAFETY: valid create info on a live device.
+    let fence = unsafe { device.create_fence(&vk::FenceCreateInfo::default(), None) }.vk("vkCreateFence")?;
+    let cbs = [cb];
+    let submit = [vk::SubmitInfo::default().command_buffers(&cbs)];
+    let queue = lock(&shared.queue);
+    // SAFETY: the command buffer is complete and the queue is externally synchronised by its lock.
+    let submitted = unsafe { device.queue_submit(*queue, &submit, fence) };
+    drop(queue);
+    if let Err(result) = submitted {
+        unsafe { device.destroy_fence(fence, None) };
+        return Err(Error::Vulkan { call: "vkQueueSubmit", result });
+    }
+    Ok(fence)
+}
+
+/// One dispatch's descriptors: each binding's buffer, whole as a storage buffer or
+/// through its texel view, as `vk::WriteDescriptorSet`s for a push or a set update.
+pub(crate) struct DescriptorWrites {
+    bindings: &'static [crate::kernels::BindingInfo],
+    buffer_infos: Vec<[vk::DescriptorBufferInfo; 1]>,
+    texel_views: Vec<[vk::BufferView; 1]>,
+}
+
+impl DescriptorWrites {
+    /// `buffers`: each binding's buffer and the bytes of it a storage binding covers.
+    pub fn new(bindings: &'static [crate::kernels::BindingInfo], buffers: &[(&Buffer, u64)]) -> Result<DescriptorWrites> {
+        let buffer_infos = buffers.iter().map(|&(b, range)| [vk::DescriptorBufferInfo { buffer: b.raw, offset: 0, range }]).collect();
+        let texel_views = buffers
+            .iter()
+            .zip(bindings)
+            .map(|(&(b, _), binding)| Ok([match TexelFloats::of(binding.kind) {
+                Some(texel) => b.texel_view(texel)?,
+                None => vk::BufferView::null(),
+            }]))
+            .collect::<Result<_>>()?;
+        Ok(DescriptorWrites { bindings, buffer_infos, texel_views })
+    }
+
+    pub fn writes(&self) -> Vec<vk::WriteDescriptorSet<'_>> {
+        self.buffer_infos
+            .iter()
+            .zip(&self.texel_views)
+            .zip(self.bindings)
+            .map(|((bi, view), b)| {
+                let write = vk::WriteDescriptorSet::default().dst_binding(b.binding).descriptor_type(descriptor_type(b.kind));
+                if TexelFloats::of(b.kind).is_some() { write.texel_buffer_view(view) } else { write.buffer_info(bi) }
+            })
+            .collect()
     }
 }
 

@@ -13,11 +13,11 @@
 //! sizes (every buffer's is one that compiles alike: `driver_bytes` in buffer.rs), so
 //! the real dispatch finds the warm-up's variant compiled.
 
-use super::buffer::{Buffer, TexelFloats};
+use super::buffer::Buffer;
 use super::context::{lock, Shared};
-use super::pipelines::{descriptor_type, Pipeline};
-use super::recorder::Submission;
-use crate::error::{Error, Result, VkContext};
+use super::pipelines::Pipeline;
+use super::recorder::{begin_command_buffer, submit_with_fence, DescriptorWrites, Submission};
+use crate::error::{Result, VkContext};
 use crate::kernels::{BindingKind, KernelId};
 use ash::vk;
 use gpu_allocator::MemoryLocation;
@@ -42,63 +42,31 @@ pub(crate) fn submit(shared: &Arc<Shared>, kernel: KernelId, pipeline: &Pipeline
         return Ok(());
     }
     let scratch = Buffer::new(shared, SCRATCH_BYTES, MemoryLocation::GpuOnly, "pipeline warm-up")?;
-    let buffer_info = [vk::DescriptorBufferInfo { buffer: scratch.raw, offset: 0, range: SCRATCH_BYTES }];
-    let views: Vec<[vk::BufferView; 1]> = info
-        .bindings
-        .iter()
-        .map(|b| Ok([match TexelFloats::of(b.kind) {
-            Some(texel) => scratch.texel_view(texel)?,
-            None => vk::BufferView::null(),
-        }]))
-        .collect::<Result<_>>()?;
-    let writes: Vec<vk::WriteDescriptorSet> = info
-        .bindings
-        .iter()
-        .zip(&views)
-        .map(|(b, view)| {
-            let write = vk::WriteDescriptorSet::default().dst_binding(b.binding).descriptor_type(descriptor_type(b.kind));
-            if TexelFloats::of(b.kind).is_some() { write.texel_buffer_view(view) } else { write.buffer_info(&buffer_info) }
-        })
-        .collect();
+    let buffers = vec![(&*scratch, SCRATCH_BYTES); info.bindings.len()];
+    let descriptors = DescriptorWrites::new(info.bindings, &buffers)?;
     let push = vec![0u8; info.push_constant_size as usize];
 
     let device = &shared.device;
-    let allocate = vk::CommandBufferAllocateInfo::default()
-        .command_pool(*lock(&shared.command_pool))
-        .level(vk::CommandBufferLevel::PRIMARY)
-        .command_buffer_count(1);
-    let pool = lock(&shared.command_pool);
-    // SAFETY: the pool is externally synchronised by its lock.
-    let cb = unsafe { device.allocate_command_buffers(&allocate) }.vk("vkAllocateCommandBuffers")?[0];
-    drop(pool);
+    let cb = begin_command_buffer(shared)?;
     // SAFETY: a fresh command buffer recorded here only; the pipeline, its layout and
     // the scratch buffer stay alive until the submission is retired.
-    let fence = unsafe {
-        let begin = vk::CommandBufferBeginInfo::default().flags(vk::CommandBufferUsageFlags::ONE_TIME_SUBMIT);
-        device.begin_command_buffer(cb, &begin).vk("vkBeginCommandBuffer")?;
+    let recorded = unsafe {
         device.cmd_bind_pipeline(cb, vk::PipelineBindPoint::COMPUTE, pipeline.pipeline);
-        push_descriptor.cmd_push_descriptor_set(cb, vk::PipelineBindPoint::COMPUTE, pipeline.layout, 0, &writes);
+        push_descriptor.cmd_push_descriptor_set(cb, vk::PipelineBindPoint::COMPUTE, pipeline.layout, 0, &descriptors.writes());
         if !push.is_empty() {
             device.cmd_push_constants(cb, pipeline.layout, vk::ShaderStageFlags::COMPUTE, 0, &push);
         }
         device.cmd_dispatch(cb, 0, 0, 0);
-        device.end_command_buffer(cb).vk("vkEndCommandBuffer")?;
-        device.create_fence(&vk::FenceCreateInfo::default(), None).vk("vkCreateFence")?
+        device.end_command_buffer(cb).vk("vkEndCommandBuffer")
     };
-    let cbs = [cb];
-    let submit = [vk::SubmitInfo::default().command_buffers(&cbs)];
-    let queue = lock(&shared.queue);
-    // SAFETY: the command buffer is complete and the queue is externally synchronised by its lock.
-    let submitted = unsafe { device.queue_submit(*queue, &submit, fence) };
-    drop(queue);
-    if let Err(result) = submitted {
-        // SAFETY: never submitted, so the device never saw them.
-        unsafe {
-            device.destroy_fence(fence, None);
-            device.free_command_buffers(*lock(&shared.command_pool), &[cb]);
+    let fence = match recorded.and_then(|()| submit_with_fence(shared, cb)) {
+        Ok(fence) => fence,
+        Err(e) => {
+            // SAFETY: never submitted, so the device never saw it.
+            unsafe { device.free_command_buffers(*lock(&shared.command_pool), &[cb]) };
+            return Err(e);
         }
-        return Err(Error::Vulkan { call: "vkQueueSubmit", result });
-    }
+    };
     lock(&shared.in_flight).push(Submission::of_warm_up(fence, cb, scratch));
     shared.pipelines.count_warm_up();
     Ok(())
