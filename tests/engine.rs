@@ -241,6 +241,21 @@ fn warmed_up_pipelines_give_the_same_results() {
 }
 
 #[test]
+fn pipelines_created_on_worker_threads_give_the_same_results() {
+    // Created on four workers while the host records, or on the recording thread: the
+    // same pipelines (validation on, the cache shared by the workers), the same bits.
+    let run = |threads: usize| {
+        let mut options = common::options();
+        options.pipeline_threads = Some(threads);
+        strided_conv_and_grads(options)
+    };
+    let (inline, inline_stats) = run(0);
+    let (workers, worker_stats) = run(4);
+    assert!(worker_stats.created >= 3 && worker_stats.created == inline_stats.created, "{inline_stats:?} {worker_stats:?}");
+    assert!(workers == inline, "pipelines from worker threads changed the results");
+}
+
+#[test]
 fn an_unknown_device_is_a_clear_error_listing_the_devices() {
     let mut options = common::options();
     options.device = Some("no-such-gpu".into());

@@ -92,6 +92,10 @@ pub struct Timing {
     /// Median of the timed runs after it.
     pub median_seconds: f64,
     pub runs: usize,
+    /// The host's part of the first and the median run: recording and submitting, with
+    /// waiting for the pipelines a submission needs (less noisy than the device's part).
+    pub first_host_seconds: f64,
+    pub median_host_seconds: f64,
     /// The kernels that one run dispatches, and how many dispatches it records.
     pub kernels: Vec<&'static str>,
     pub dispatches: usize,
@@ -101,24 +105,40 @@ pub struct Timing {
 /// recorded into one recorder, submitted and waited for.
 pub fn time_runs(ctx: &Context, runs: usize, run: &mut dyn FnMut(&mut Recorder<'_>) -> Result<()>) -> Result<Timing> {
     let (mut kernels, mut dispatches) = (Vec::new(), 0);
-    let mut once = || -> Result<f64> {
+    let mut once = || -> Result<(f64, f64)> {
         let started = std::time::Instant::now();
-        (kernels, dispatches) = run_once(ctx, run)?;
-        Ok(started.elapsed().as_secs_f64())
+        let host_seconds;
+        (kernels, dispatches, host_seconds) = run_once(ctx, run)?;
+        Ok((started.elapsed().as_secs_f64(), host_seconds))
     };
-    let first_seconds = once()?;
-    let mut times = (0..runs.max(1)).map(|_| once()).collect::<Result<Vec<f64>>>()?;
-    times.sort_by(f64::total_cmp);
-    Ok(Timing { first_seconds, median_seconds: times[times.len() / 2], runs: times.len(), kernels, dispatches })
+    let (first_seconds, first_host_seconds) = once()?;
+    let timed = (0..runs.max(1)).map(|_| once()).collect::<Result<Vec<(f64, f64)>>>()?;
+    let median = |pick: fn(&(f64, f64)) -> f64| {
+        let mut v: Vec<f64> = timed.iter().map(pick).collect();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    Ok(Timing {
+        first_seconds,
+        median_seconds: median(|t| t.0),
+        runs: timed.len(),
+        first_host_seconds,
+        median_host_seconds: median(|t| t.1),
+        kernels,
+        dispatches,
+    })
 }
 
 /// Records `run` into one recorder, submits it and waits for the device; returns the
-/// kernels it dispatched (each once, in order) and the number of dispatches.
-pub fn run_once(ctx: &Context, run: &mut dyn FnMut(&mut Recorder<'_>) -> Result<()>) -> Result<(Vec<&'static str>, usize)> {
+/// kernels it dispatched (each once, in order), the number of dispatches, and the
+/// seconds until it was submitted.
+pub fn run_once(ctx: &Context, run: &mut dyn FnMut(&mut Recorder<'_>) -> Result<()>) -> Result<(Vec<&'static str>, usize, f64)> {
+    let started = std::time::Instant::now();
     let mut rec = ctx.recorder()?;
     run(&mut rec)?;
-    let recorded = (rec.kernel_names().to_vec(), rec.dispatch_count());
+    let (kernels, dispatches) = (rec.kernel_names().to_vec(), rec.dispatch_count());
     rec.submit()?;
+    let host_seconds = started.elapsed().as_secs_f64();
     ctx.wait_idle()?;
-    Ok(recorded)
+    Ok((kernels, dispatches, host_seconds))
 }

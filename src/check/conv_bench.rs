@@ -200,7 +200,9 @@ pub fn report(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usi
         convs.len()
     ));
     let before = ctx.pipeline_stats();
-    let (mut first, mut median, mut done) = (0.0, 0.0, 0);
+    // First and median runs summed over what was timed: (whole, host's part).
+    let (mut first, mut median, mut done) = ((0.0, 0.0), (0.0, 0.0), 0);
+    let add = |sum: &mut (f64, f64), whole: f64, host: f64| *sum = (sum.0 + whole, sum.1 + host);
     if !opts.startup_only {
         for (pass, cases) in &groups {
             print(&format!("\n{} ({} distinct convs)", pass.name(), cases.len()));
@@ -212,7 +214,8 @@ pub fn report(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usi
                 let (_, mut run) = prepare(ctx, conv, *pass)?;
                 let t = time_runs(ctx, runs, &mut run)?;
                 let (gflop, count) = (2e-9 * conv.shape.macs(), layers.len() as f64);
-                (first, median) = (first + t.first_seconds, median + t.median_seconds);
+                add(&mut first, t.first_seconds, t.first_host_seconds);
+                add(&mut median, t.median_seconds, t.median_host_seconds);
                 (pass_gflop, pass_seconds) = (pass_gflop + count * gflop, pass_seconds + count * t.median_seconds);
                 print(&format!(
                     "{:>5} {:<28} {gflop:>8.3} {:>10.3} {:>9.2}  {:<26} {}",
@@ -264,11 +267,13 @@ pub fn report(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usi
     // goes on specializing and recording (warm_up.rs).
     let startup_sets = if opts.startup_only { sets(print)? } else { Vec::new() };
     for t in &startup_sets {
-        (first, median) = (first + t.first_seconds, median + t.median_seconds);
+        add(&mut first, t.first_seconds, t.first_host_seconds);
+        add(&mut median, t.median_seconds, t.median_host_seconds);
     }
     let after = ctx.pipeline_stats();
     print(&format!(
-        "\nstartup ({}): context {:.2} s; {}pipelines: {} created in {:.2} s (vkCreateComputePipelines; cache {}); first runs {first:.2} s (including the compiles), median runs {median:.2} s, startup overhead {:.2} s",
+        "\nstartup ({}): context {:.2} s; {}pipelines: {} created in {:.2} s (vkCreateComputePipelines{}; cache {}); first runs {:.2} s (including the compiles), median runs {:.2} s, startup overhead {:.2} s; \
+         of the runs the host's part (recording, waiting for pipelines, submitting): first {:.2} s, median {:.2} s",
         if opts.startup_only { "the whole sets, each in one submission" } else { "case by case" },
         opts.context_seconds,
         match after.specialized - before.specialized {
@@ -281,12 +286,20 @@ pub fn report(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usi
         },
         after.created - before.created,
         after.creation_seconds - before.creation_seconds,
+        match after.worker_threads {
+            0 => String::new(),
+            n => format!(", summed over {n} worker threads"),
+        },
         match (&after.cache_file, after.loaded_bytes) {
             (None, _) => "off".to_string(),
             (Some(_), 0) => "empty at start".to_string(),
             (Some(_), bytes) => format!("{bytes} bytes loaded"),
         },
-        first - median
+        first.0,
+        median.0,
+        first.0 - median.0,
+        first.1,
+        median.1
     ));
     if !opts.startup_only {
         sets(print)?;

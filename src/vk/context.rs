@@ -41,6 +41,10 @@ pub struct Options {
     /// Start each new pipeline's compile at once with a zero-sized dispatch
     /// (`MVREFINE_WARM_UP=1|0`; `None`, the default: on CPU devices). See src/vk/warm_up.rs.
     pub warm_up: Option<bool>,
+    /// Threads that create new pipelines while the host records
+    /// (`MVREFINE_PIPELINE_THREADS`; 0: the recording thread creates them; `None`, the
+    /// default: one a core). See `request` in src/vk/pipelines.rs.
+    pub pipeline_threads: Option<usize>,
 }
 
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -68,6 +72,13 @@ impl Options {
             no_push_descriptors: flag("MVREFINE_NO_PUSH_DESCRIPTORS"),
             specialize: Specialize::from_env_value(std::env::var("MVREFINE_SPECIALIZE").ok().as_deref()),
             warm_up: std::env::var("MVREFINE_WARM_UP").ok().filter(|v| !v.trim().is_empty()).map(|_| flag("MVREFINE_WARM_UP")),
+            pipeline_threads: std::env::var("MVREFINE_PIPELINE_THREADS").ok().filter(|v| !v.trim().is_empty()).and_then(|v| {
+                let parsed = v.trim().parse().ok();
+                if parsed.is_none() {
+                    log::warn!("MVREFINE_PIPELINE_THREADS={v:?} is not a number of threads; using one a core");
+                }
+                parsed
+            }),
         }
     }
 
@@ -382,7 +393,8 @@ impl Shared {
             }
         };
         let specialize = options.specialize.applies_to(info.device_type);
-        let pipelines = Pipelines::new(&device, &info, options.cache_path(), use_push_descriptors, specialize);
+        let threads = options.pipeline_threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+        let pipelines = Pipelines::new(&device, &info, options.cache_path(), use_push_descriptors, specialize, threads);
         let push_descriptor = use_push_descriptors.then(|| ash::khr::push_descriptor::Device::new(&instance, &device));
         let profile = (options.profile && info.timestamp_period_ns.is_some()).then(|| Mutex::new(ProfileTable::default()));
         if options.profile && profile.is_none() {

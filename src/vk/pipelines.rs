@@ -6,7 +6,7 @@
 //! Every kernel uses one descriptor-layout shape: set 0, bindings 0..n in order, each
 //! of the kind reflection found. Layouts are shared between kernels of the same shape.
 
-use super::context::lock;
+use super::context::{lock, Shared};
 use super::device_info::{hex, DeviceInfo};
 use crate::error::{Error, Result, VkContext};
 use crate::kernels::{BindingKind, KernelId};
@@ -14,13 +14,58 @@ use ash::vk;
 use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Condvar, Mutex};
 use std::time::Instant;
 
+/// A pipeline and its layouts. The layouts exist from the request on; the pipeline
+/// itself is created on a worker thread (see [`request`]) and [`handle`](Self::handle)
+/// waits for it.
 pub(crate) struct Pipeline {
-    pub pipeline: vk::Pipeline,
     pub layout: vk::PipelineLayout,
     pub set_layout: vk::DescriptorSetLayout,
+    creation: Mutex<Creation>,
+    settled: Condvar,
+}
+
+enum Creation {
+    Pending,
+    Ready(vk::Pipeline),
+    /// Kept as the parts of an [`Error`] that every waiter can be given.
+    Failed { call: Option<&'static str>, result: vk::Result, message: String },
+}
+
+impl Pipeline {
+    /// The created pipeline, waiting for its worker if need be; its creation's error
+    /// if that failed.
+    pub fn handle(&self) -> Result<vk::Pipeline> {
+        let mut creation = lock(&self.creation);
+        while matches!(*creation, Creation::Pending) {
+            creation = self.settled.wait(creation).unwrap_or_else(|poisoned| poisoned.into_inner());
+        }
+        match &*creation {
+            Creation::Ready(p) => Ok(*p),
+            Creation::Failed { call: Some(call), result, .. } => Err(Error::Vulkan { call, result: *result }),
+            Creation::Failed { message, .. } => Err(Error::Invalid(message.clone())),
+            Creation::Pending => unreachable!("waited above"),
+        }
+    }
+
+    fn settle(&self, result: &Result<vk::Pipeline>) {
+        *lock(&self.creation) = match result {
+            Ok(p) => Creation::Ready(*p),
+            Err(Error::Vulkan { call, result }) => Creation::Failed { call: Some(call), result: *result, message: String::new() },
+            Err(e) => Creation::Failed { call: None, result: vk::Result::SUCCESS, message: e.to_string() },
+        };
+        self.settled.notify_all();
+    }
+
+    /// The pipeline if it was created; `None` while pending or after a failure.
+    fn created(&self) -> Option<vk::Pipeline> {
+        match *lock(&self.creation) {
+            Creation::Ready(p) => Some(p),
+            _ => None,
+        }
+    }
 }
 
 type LayoutKey = (Vec<BindingKind>, u32);
@@ -37,6 +82,8 @@ pub(crate) struct Pipelines {
     set_layouts: Mutex<HashMap<Vec<BindingKind>, vk::DescriptorSetLayout>>,
     layouts: Mutex<HashMap<LayoutKey, vk::PipelineLayout>>,
     pipelines: Mutex<HashMap<(KernelId, Vec<u32>), Arc<Pipeline>>>,
+    /// Threads that create pipelines (`None`: the requesting thread does).
+    workers: Option<rayon_core::ThreadPool>,
     created: AtomicUsize,
     creation_ns: AtomicU64,
     specialized: AtomicUsize,
@@ -63,10 +110,20 @@ pub struct PipelineStats {
     pub specialization_seconds: f64,
     /// New pipelines given a warm-up dispatch (src/vk/warm_up.rs).
     pub warm_ups: usize,
+    /// Threads that create pipelines while the host records (0: the recording thread
+    /// does); `creation_seconds` is summed over them.
+    pub worker_threads: usize,
 }
 
 impl Pipelines {
-    pub fn new(device: &ash::Device, info: &DeviceInfo, cache_dir: Option<PathBuf>, push_descriptors: bool, specialize: bool) -> Pipelines {
+    pub fn new(
+        device: &ash::Device,
+        info: &DeviceInfo,
+        cache_dir: Option<PathBuf>,
+        push_descriptors: bool,
+        specialize: bool,
+        threads: usize,
+    ) -> Pipelines {
         let cache_file = cache_dir.as_ref().map(|d| {
             d.join(format!("pipelines-{:04x}-{:04x}-{}-{}.bin", info.vendor_id, info.device_id, hex(&info.device_uuid), hex(&info.driver_uuid)))
         });
@@ -95,6 +152,7 @@ impl Pipelines {
             set_layouts: Mutex::default(),
             layouts: Mutex::default(),
             pipelines: Mutex::default(),
+            workers: (threads > 0).then(|| worker_pool(threads)).flatten(),
             created: AtomicUsize::new(0),
             creation_ns: AtomicU64::new(0),
             specialized: AtomicUsize::new(0),
@@ -120,28 +178,14 @@ impl Pipelines {
             specialized_from_cache: self.specialized_from_cache.load(Ordering::Relaxed),
             specialization_seconds: self.specialization_ns.load(Ordering::Relaxed) as f64 * 1e-9,
             warm_ups: self.warm_ups.load(Ordering::Relaxed),
+            worker_threads: self.workers.as_ref().map_or(0, |w| w.current_num_threads()),
         }
     }
 
-    /// The pipeline of `kernel` specialised with `spec` (values in the order of the
-    /// kernel's specialization constants), created on first use; and whether this call
-    /// created it.
-    pub fn get(&self, device: &ash::Device, info_of_device: &DeviceInfo, kernel: KernelId, spec: &[u32]) -> Result<(Arc<Pipeline>, bool)> {
-        let key = (kernel, spec.to_vec());
-        // Held during creation, so that a pipeline is compiled once and the cache is
-        // used by one thread at a time.
-        let mut pipelines = lock(&self.pipelines);
-        if let Some(p) = pipelines.get(&key) {
-            return Ok((p.clone(), false));
-        }
+    /// Creates `kernel`'s pipeline with `spec` and returns it, or the error; counted
+    /// in the stats. Runs on a worker thread, or on the caller's where there are none.
+    fn create(&self, device: &ash::Device, kernel: KernelId, spec: &[u32], layout: vk::PipelineLayout) -> Result<vk::Pipeline> {
         let info = kernel.info();
-        if let Some(feature) = info_of_device.missing_feature(info.capabilities) {
-            return Err(Error::MissingFeature { kernel: info.name.into(), feature: feature.into(), device: info_of_device.name.clone() });
-        }
-        let kinds: Vec<BindingKind> = info.bindings.iter().map(|b| b.kind).collect();
-        let set_layout = self.set_layout(device, &kinds)?;
-        let layout = self.layout(device, set_layout, (kinds, info.push_constant_size))?;
-
         let words = ash::util::read_spv(&mut std::io::Cursor::new(info.spirv))
             .map_err(|e| Error::Invalid(format!("kernel {}: embedded SPIR-V is malformed: {e}", info.name)))?;
         let specialized = self.specialized_words(info, &words, spec);
@@ -163,7 +207,8 @@ impl Pipelines {
             stage = stage.specialization_info(&specialization);
         }
         let create_info = [vk::ComputePipelineCreateInfo::default().stage(stage).layout(layout)];
-        // SAFETY: module and layout are live; the `pipelines` lock serialises cache use.
+        // SAFETY: module and layout are live; the pipeline cache is internally
+        // synchronised (created without EXTERNALLY_SYNCHRONIZED), so workers share it.
         let result = unsafe { device.create_compute_pipelines(self.cache, &create_info, None) };
         unsafe { device.destroy_shader_module(module, None) };
         let pipeline = result.map_err(|(_, r)| Error::Vulkan { call: "vkCreateComputePipelines", result: r })?[0];
@@ -171,10 +216,7 @@ impl Pipelines {
         self.created.fetch_add(1, Ordering::Relaxed);
         self.dirty.store(true, Ordering::Relaxed);
         log::debug!("created pipeline {} in {:.1} ms", info.name, started.elapsed().as_secs_f64() * 1e3);
-
-        let p = Arc::new(Pipeline { pipeline, layout, set_layout });
-        pipelines.insert(key, p.clone());
-        Ok((p, true))
+        Ok(pipeline)
     }
 
     pub fn count_warm_up(&self) {
@@ -271,8 +313,9 @@ impl Pipelines {
     /// The device must be idle and no pipeline in use.
     pub unsafe fn destroy(&self, device: &ash::Device) {
         unsafe {
-            for p in lock(&self.pipelines).values() {
-                device.destroy_pipeline(p.pipeline, None);
+            // Every creation has settled: each holds the context alive until it has.
+            for p in lock(&self.pipelines).values().filter_map(|p| p.created()) {
+                device.destroy_pipeline(p, None);
             }
             for l in lock(&self.layouts).values() {
                 device.destroy_pipeline_layout(*l, None);
@@ -283,6 +326,67 @@ impl Pipelines {
             device.destroy_pipeline_cache(self.cache, None);
         }
     }
+}
+
+/// The pipeline of `kernel` specialized with `spec` (values in the order of the
+/// kernel's specialization constants). A new one is created on a worker thread while
+/// the caller goes on recording (the recorder waits for it at submit), and given its
+/// warm-up there where warm-ups apply (warm_up.rs).
+///
+/// Why workers: on lavapipe `vkCreateComputePipelines` runs NIR over the module on every
+/// start, 20-30 ms a conv pipeline on one thread; recording a network's first pass
+/// waited for each in turn (`mvrefine bench convs --startup`, README).
+pub(crate) fn request(shared: &Arc<Shared>, kernel: KernelId, spec: &[u32]) -> Result<Arc<Pipeline>> {
+    let pipelines = &shared.pipelines;
+    let key = (kernel, spec.to_vec());
+    let mut known = lock(&pipelines.pipelines);
+    if let Some(p) = known.get(&key) {
+        return Ok(p.clone());
+    }
+    let info = kernel.info();
+    if let Some(feature) = shared.info.missing_feature(info.capabilities) {
+        return Err(Error::MissingFeature { kernel: info.name.into(), feature: feature.into(), device: shared.info.name.clone() });
+    }
+    let kinds: Vec<BindingKind> = info.bindings.iter().map(|b| b.kind).collect();
+    let set_layout = pipelines.set_layout(&shared.device, &kinds)?;
+    let layout = pipelines.layout(&shared.device, set_layout, (kinds, info.push_constant_size))?;
+    let pipeline = Arc::new(Pipeline { layout, set_layout, creation: Mutex::new(Creation::Pending), settled: Condvar::new() });
+    known.insert(key.clone(), pipeline.clone());
+    drop(known);
+
+    let job = {
+        let (shared, pipeline) = (shared.clone(), pipeline.clone());
+        move || create_and_settle(&shared, key, &pipeline)
+    };
+    match &pipelines.workers {
+        Some(workers) => workers.spawn_fifo(job),
+        None => job(),
+    }
+    Ok(pipeline)
+}
+
+fn create_and_settle(shared: &Arc<Shared>, key: (KernelId, Vec<u32>), pipeline: &Pipeline) {
+    let (kernel, spec) = &key;
+    let result = shared.pipelines.create(&shared.device, *kernel, spec, pipeline.layout);
+    match &result {
+        Ok(handle) if super::warm_up::applies(shared) => {
+            // Only a head start: the real dispatch compiles the pipeline anyway.
+            if let Err(e) = super::warm_up::submit(shared, *kernel, *handle, pipeline.layout) {
+                log::warn!("no warm-up for {}: {e}", kernel.info().name);
+            }
+        }
+        Ok(_) => {}
+        // Forgotten, so that a later request tries again; waiters get the error.
+        Err(_) => {
+            lock(&shared.pipelines.pipelines).remove(&key);
+        }
+    }
+    pipeline.settle(&result);
+}
+
+fn worker_pool(threads: usize) -> Option<rayon_core::ThreadPool> {
+    let built = rayon_core::ThreadPoolBuilder::new().num_threads(threads).thread_name(|i| format!("mvrefine-pipelines-{i}")).build();
+    built.map_err(|e| log::warn!("no pipeline worker threads ({e}); pipelines are created while recording")).ok()
 }
 
 pub(crate) fn descriptor_type(kind: BindingKind) -> vk::DescriptorType {

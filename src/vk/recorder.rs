@@ -1,10 +1,12 @@
-//! The recorder: many dispatches in one command buffer, with the barriers that the
-//! tracked per-buffer state calls for, submitted once. Results come back to the host
-//! only when a tensor is downloaded.
+//! The recorder: many dispatches for one submission, with the barriers that the
+//! tracked per-buffer state calls for. Commands are kept on the host as they are
+//! recorded and written into a command buffer at submit, once every pipeline they use
+//! exists: new pipelines are created on worker threads meanwhile (pipelines.rs).
+//! Results come back to the host only when a tensor is downloaded.
 
 use super::buffer::{Access, AccessState, Buffer, Hazard, TexelFloats};
 use super::context::{lock, Context, Shared};
-use super::pipelines::descriptor_type;
+use super::pipelines::{descriptor_type, Pipeline};
 use crate::error::{mismatch, Error, Result, VkContext};
 use crate::kernels::KernelId;
 use crate::tensor::{DType, Tensor};
@@ -22,7 +24,7 @@ const DESCRIPTORS_PER_POOL: u32 = SETS_PER_POOL * 8;
 /// time, because buffer state is tracked in recording order.
 pub struct Recorder<'c> {
     shared: &'c Arc<Shared>,
-    cb: vk::CommandBuffer,
+    commands: Vec<Command>,
     /// Every buffer the commands use, kept alive until the submission finishes.
     keep: HashMap<u64, Arc<Buffer>>,
     descriptor_pools: Vec<vk::DescriptorPool>,
@@ -34,6 +36,21 @@ pub struct Recorder<'c> {
     /// The kernels recorded so far, each once, in order of first use.
     kernels: Vec<&'static str>,
     submitted: bool,
+}
+
+/// A command as recorded, written into the command buffer at submit.
+enum Command {
+    Barrier(Hazard),
+    Dispatch { pipeline: Arc<Pipeline>, descriptors: Descriptors, push: Vec<u8>, groups: [u32; 3] },
+    Copy { src: vk::Buffer, dst: vk::Buffer, bytes: u64 },
+    ResetQueries(vk::QueryPool),
+    Timestamp { pool: vk::QueryPool, index: u32 },
+}
+
+enum Descriptors {
+    Push(DescriptorWrites),
+    /// A set from the recorder's pools, written at record time.
+    Set(vk::DescriptorSet),
 }
 
 /// A submitted command buffer and everything it uses.
@@ -58,24 +75,18 @@ impl<'c> Recorder<'c> {
         if shared.recording.compare_exchange(false, true, Ordering::AcqRel, Ordering::Acquire).is_err() {
             return Err(Error::Invalid("a Recorder is already open on this context; submit or drop it first".into()));
         }
-        match begin_command_buffer(shared) {
-            Ok(cb) => Ok(Recorder {
-                shared,
-                cb,
-                keep: HashMap::new(),
-                descriptor_pools: Vec::new(),
-                query_pools: Vec::new(),
-                spans: Vec::new(),
-                queries_used: 0,
-                dispatches: 0,
-                kernels: Vec::new(),
-                submitted: false,
-            }),
-            Err(e) => {
-                shared.recording.store(false, Ordering::Release);
-                Err(e)
-            }
-        }
+        Ok(Recorder {
+            shared,
+            commands: Vec::new(),
+            keep: HashMap::new(),
+            descriptor_pools: Vec::new(),
+            query_pools: Vec::new(),
+            spans: Vec::new(),
+            queries_used: 0,
+            dispatches: 0,
+            kernels: Vec::new(),
+            submitted: false,
+        })
     }
 
     pub fn device_info(&self) -> &super::DeviceInfo {
@@ -140,13 +151,7 @@ impl<'c> Recorder<'c> {
                 return Err(Error::TooLargeForBinding { op: info.name.into(), bytes: tensor.bytes(), limit: limits.max_storage_buffer_range });
             }
         }
-        let (pipeline, created) = self.shared.pipelines.get(&self.shared.device, &self.shared.info, kernel, spec)?;
-        if created && super::warm_up::applies(self.shared) {
-            // Only a head start: the real dispatch compiles the pipeline anyway.
-            if let Err(e) = super::warm_up::submit(self.shared, kernel, &pipeline) {
-                log::warn!("no warm-up for {}: {e}", info.name);
-            }
-        }
+        let pipeline = super::pipelines::request(self.shared, kernel, spec)?;
 
         // One access per distinct buffer (a buffer bound twice is read and written).
         let mut accesses: Vec<(&Arc<Buffer>, Access)> = Vec::new();
@@ -165,34 +170,22 @@ impl<'c> Recorder<'c> {
         }
         self.barrier_for(&accesses);
 
-        let device = &self.shared.device;
         let buffers: Vec<(&Buffer, u64)> = bindings.iter().map(|t| (&**t.buffer(), t.bytes())).collect();
-        let descriptors = DescriptorWrites::new(info.bindings, &buffers)?;
-        let writes = descriptors.writes();
-        // SAFETY: the command buffer is recording; pipeline, layout and buffers are live
-        // and kept alive (pipelines by the context, buffers by `keep`) until it finishes.
-        unsafe {
-            device.cmd_bind_pipeline(self.cb, vk::PipelineBindPoint::COMPUTE, pipeline.pipeline);
-            match &self.shared.push_descriptor {
-                Some(pd) if self.shared.pipelines.push_descriptors() => {
-                    pd.cmd_push_descriptor_set(self.cb, vk::PipelineBindPoint::COMPUTE, pipeline.layout, 0, &writes);
-                }
-                _ => {
-                    let set = self.allocate_set(pipeline.set_layout)?;
-                    let writes: Vec<_> = writes.into_iter().map(|w| w.dst_set(set)).collect();
-                    device.update_descriptor_sets(&writes, &[]);
-                    device.cmd_bind_descriptor_sets(self.cb, vk::PipelineBindPoint::COMPUTE, pipeline.layout, 0, &[set], &[]);
-                }
-            }
-            if !push.is_empty() {
-                device.cmd_push_constants(self.cb, pipeline.layout, vk::ShaderStageFlags::COMPUTE, 0, push);
-            }
-            let timed = self.timestamp()?;
-            device.cmd_dispatch(self.cb, groups[0], groups[1], groups[2]);
-            if let Some(first) = timed {
-                self.timestamp()?;
-                self.spans.push((info.name, first));
-            }
+        let writes = DescriptorWrites::new(info.bindings, &buffers)?;
+        let descriptors = if self.shared.push_descriptor.is_some() && self.shared.pipelines.push_descriptors() {
+            Descriptors::Push(writes)
+        } else {
+            let set = self.allocate_set(pipeline.set_layout)?;
+            let writes: Vec<_> = writes.writes().into_iter().map(|w| w.dst_set(set)).collect();
+            // SAFETY: the set is new, from this recorder's pool; the buffers are live.
+            unsafe { self.shared.device.update_descriptor_sets(&writes, &[]) };
+            Descriptors::Set(set)
+        };
+        let timed = self.timestamp()?;
+        self.commands.push(Command::Dispatch { pipeline, descriptors, push: push.to_vec(), groups });
+        if let Some(first) = timed {
+            self.timestamp()?;
+            self.spans.push((info.name, first));
         }
         for t in bindings {
             self.keep.entry(t.buffer().id).or_insert_with(|| t.buffer().clone());
@@ -208,9 +201,7 @@ impl<'c> Recorder<'c> {
     pub(crate) fn copy_buffer(&mut self, src: &Arc<Buffer>, dst: &Arc<Buffer>, bytes: u64) {
         let transfer = vk::PipelineStageFlags::TRANSFER;
         self.barrier_for(&[(src, Access { stage: transfer, reads: true, writes: false }), (dst, Access { stage: transfer, reads: false, writes: true })]);
-        let region = [vk::BufferCopy { src_offset: 0, dst_offset: 0, size: bytes }];
-        // SAFETY: recording command buffer; both buffers are kept alive below.
-        unsafe { self.shared.device.cmd_copy_buffer(self.cb, src.raw, dst.raw, &region) };
+        self.commands.push(Command::Copy { src: src.raw, dst: dst.raw, bytes });
         for b in [src, dst] {
             self.keep.entry(b.id).or_insert_with(|| b.clone());
         }
@@ -223,22 +214,9 @@ impl<'c> Recorder<'c> {
         for (buffer, access) in accesses {
             hazard.merge(lock(&buffer.state).access(*access));
         }
-        if hazard.is_empty() {
-            return;
+        if !hazard.is_empty() {
+            self.commands.push(Command::Barrier(hazard));
         }
-        let barrier = [vk::MemoryBarrier::default().src_access_mask(hazard.src_access).dst_access_mask(hazard.dst_access)];
-        // SAFETY: recording command buffer.
-        unsafe {
-            self.shared.device.cmd_pipeline_barrier(
-                self.cb,
-                hazard.src_stage,
-                hazard.dst_stage,
-                vk::DependencyFlags::empty(),
-                &barrier,
-                &[],
-                &[],
-            )
-        };
     }
 
     fn allocate_set(&mut self, layout: vk::DescriptorSetLayout) -> Result<vk::DescriptorSet> {
@@ -265,51 +243,46 @@ impl<'c> Recorder<'c> {
         Ok(unsafe { device.allocate_descriptor_sets(&info) }.vk("vkAllocateDescriptorSets")?[0])
     }
 
-    /// Writes a timestamp where profiling is on; returns its query index.
+    /// Records a timestamp where profiling is on; returns its query index.
     fn timestamp(&mut self) -> Result<Option<u32>> {
         if self.shared.profile.is_none() {
             return Ok(None);
         }
-        let device = &self.shared.device;
         if self.queries_used == self.query_pools.len() as u32 * QUERIES_PER_POOL {
             let info = vk::QueryPoolCreateInfo::default().query_type(vk::QueryType::TIMESTAMP).query_count(QUERIES_PER_POOL);
             // SAFETY: valid create info; the new pool is reset before its first use.
-            let pool = unsafe { device.create_query_pool(&info, None) }.vk("vkCreateQueryPool")?;
-            unsafe { device.cmd_reset_query_pool(self.cb, pool, 0, QUERIES_PER_POOL) };
+            let pool = unsafe { self.shared.device.create_query_pool(&info, None) }.vk("vkCreateQueryPool")?;
+            self.commands.push(Command::ResetQueries(pool));
             self.query_pools.push(pool);
         }
         let index = self.queries_used;
         let pool = self.query_pools[(index / QUERIES_PER_POOL) as usize];
-        unsafe { device.cmd_write_timestamp(self.cb, vk::PipelineStageFlags::BOTTOM_OF_PIPE, pool, index % QUERIES_PER_POOL) };
+        self.commands.push(Command::Timestamp { pool, index: index % QUERIES_PER_POOL });
         self.queries_used += 1;
         Ok(Some(index))
     }
 
-    /// Ends the command buffer and submits it. Does not wait: downloads do.
+    /// Waits for the pipelines the commands use, writes the commands into a command
+    /// buffer and submits it. Does not wait for the device: downloads do.
     pub fn submit(mut self) -> Result<()> {
-        let device = &self.shared.device;
-        // Make every write of this submission available to the host, for downloads
-        // straight from mapped memory.
-        let to_host = [vk::MemoryBarrier::default()
-            .src_access_mask(vk::AccessFlags::SHADER_WRITE | vk::AccessFlags::TRANSFER_WRITE)
-            .dst_access_mask(vk::AccessFlags::HOST_READ)];
-        unsafe {
-            device.cmd_pipeline_barrier(
-                self.cb,
-                vk::PipelineStageFlags::COMPUTE_SHADER | vk::PipelineStageFlags::TRANSFER,
-                vk::PipelineStageFlags::HOST,
-                vk::DependencyFlags::empty(),
-                &to_host,
-                &[],
-                &[],
-            );
-            device.end_command_buffer(self.cb).vk("vkEndCommandBuffer")?;
-        };
-        let fence = submit_with_fence(self.shared, self.cb)?;
+        let started = std::time::Instant::now();
+        let mut handles = HashMap::new();
+        for command in &self.commands {
+            if let Command::Dispatch { pipeline, .. } = command {
+                if let std::collections::hash_map::Entry::Vacant(e) = handles.entry(Arc::as_ptr(pipeline)) {
+                    e.insert(pipeline.handle()?);
+                }
+            }
+        }
+        log::debug!("submit: {} commands, {:.1} ms waiting for their {} pipelines", self.commands.len(), started.elapsed().as_secs_f64() * 1e3, handles.len());
+        let (fence, cb) = submit_commands(self.shared, |cb| {
+            self.write_commands(cb, &handles);
+            Ok(())
+        })?;
         self.submitted = true;
         let submission = Submission {
             fence,
-            cb: self.cb,
+            cb,
             keep: std::mem::take(&mut self.keep).into_values().collect(),
             descriptor_pools: std::mem::take(&mut self.descriptor_pools),
             query_pools: std::mem::take(&mut self.query_pools),
@@ -319,40 +292,103 @@ impl<'c> Recorder<'c> {
         // Release what earlier submissions held, if they are done.
         self.shared.retire(false)
     }
+
+    /// Writes the recorded commands into `cb`, then a barrier that makes every write
+    /// available to the host (downloads read straight from mapped memory).
+    fn write_commands(&self, cb: vk::CommandBuffer, handles: &HashMap<*const Pipeline, vk::Pipeline>) {
+        let device = &self.shared.device;
+        // SAFETY: `cb` is recording; pipelines, layouts, sets, query pools and buffers
+        // are live and kept alive (pipelines by the context, the rest by the
+        // submission) until it finishes.
+        unsafe {
+            for command in &self.commands {
+                match command {
+                    Command::Barrier(h) => {
+                        let barrier = [vk::MemoryBarrier::default().src_access_mask(h.src_access).dst_access_mask(h.dst_access)];
+                        device.cmd_pipeline_barrier(cb, h.src_stage, h.dst_stage, vk::DependencyFlags::empty(), &barrier, &[], &[]);
+                    }
+                    Command::Dispatch { pipeline, descriptors, push, groups } => {
+                        device.cmd_bind_pipeline(cb, vk::PipelineBindPoint::COMPUTE, handles[&Arc::as_ptr(pipeline)]);
+                        match (descriptors, &self.shared.push_descriptor) {
+                            (Descriptors::Push(writes), Some(pd)) => {
+                                pd.cmd_push_descriptor_set(cb, vk::PipelineBindPoint::COMPUTE, pipeline.layout, 0, &writes.writes());
+                            }
+                            (Descriptors::Set(set), _) => {
+                                device.cmd_bind_descriptor_sets(cb, vk::PipelineBindPoint::COMPUTE, pipeline.layout, 0, &[*set], &[]);
+                            }
+                            (Descriptors::Push(_), None) => unreachable!("push descriptors are recorded only where the device has them"),
+                        }
+                        if !push.is_empty() {
+                            device.cmd_push_constants(cb, pipeline.layout, vk::ShaderStageFlags::COMPUTE, 0, push);
+                        }
+                        device.cmd_dispatch(cb, groups[0], groups[1], groups[2]);
+                    }
+                    Command::Copy { src, dst, bytes } => {
+                        let region = [vk::BufferCopy { src_offset: 0, dst_offset: 0, size: *bytes }];
+                        device.cmd_copy_buffer(cb, *src, *dst, &region);
+                    }
+                    Command::ResetQueries(pool) => device.cmd_reset_query_pool(cb, *pool, 0, QUERIES_PER_POOL),
+                    Command::Timestamp { pool, index } => {
+                        device.cmd_write_timestamp(cb, vk::PipelineStageFlags::BOTTOM_OF_PIPE, *pool, *index);
+                    }
+                }
+            }
+            let to_host = [vk::MemoryBarrier::default()
+                .src_access_mask(vk::AccessFlags::SHADER_WRITE | vk::AccessFlags::TRANSFER_WRITE)
+                .dst_access_mask(vk::AccessFlags::HOST_READ)];
+            device.cmd_pipeline_barrier(
+                cb,
+                vk::PipelineStageFlags::COMPUTE_SHADER | vk::PipelineStageFlags::TRANSFER,
+                vk::PipelineStageFlags::HOST,
+                vk::DependencyFlags::empty(),
+                &to_host,
+                &[],
+                &[],
+            );
+        }
+    }
 }
 
-/// A primary command buffer from the context's pool, begun for one submission.
-pub(crate) fn begin_command_buffer(shared: &Shared) -> Result<vk::CommandBuffer> {
+/// Records a primary command buffer from the context's pool with `record`, submits it
+/// with a new fence and returns both; the pool stays locked while recording, since
+/// pipeline workers submit warm-ups from other threads. On failure nothing is left.
+pub(crate) fn submit_commands(shared: &Shared, record: impl FnOnce(vk::CommandBuffer) -> Result<()>) -> Result<(vk::Fence, vk::CommandBuffer)> {
+    let device = &shared.device;
     let pool = lock(&shared.command_pool);
     let info = vk::CommandBufferAllocateInfo::default().command_pool(*pool).level(vk::CommandBufferLevel::PRIMARY).command_buffer_count(1);
-    // SAFETY: the pool is externally synchronised by its lock.
-    let cb = unsafe { shared.device.allocate_command_buffers(&info) }.vk("vkAllocateCommandBuffers")?[0];
+    // SAFETY: the pool is externally synchronised by its lock, held until the command
+    // buffer is ended (or freed).
+    let cb = unsafe { device.allocate_command_buffers(&info) }.vk("vkAllocateCommandBuffers")?[0];
     let begin = vk::CommandBufferBeginInfo::default().flags(vk::CommandBufferUsageFlags::ONE_TIME_SUBMIT);
-    // SAFETY: a fresh command buffer; on failure it goes back to the pool still locked.
-    if let Err(result) = unsafe { shared.device.begin_command_buffer(cb, &begin) } {
-        unsafe { shared.device.free_command_buffers(*pool, &[cb]) };
-        return Err(Error::Vulkan { call: "vkBeginCommandBuffer", result });
+    let recorded = unsafe { device.begin_command_buffer(cb, &begin) }
+        .vk("vkBeginCommandBuffer")
+        .and_then(|()| record(cb))
+        .and_then(|()| unsafe { device.end_command_buffer(cb) }.vk("vkEndCommandBuffer"));
+    let fence = recorded.and_then(|()| {
+        // SAFETY: valid create info on a live device.
+        unsafe { device.create_fence(&vk::FenceCreateInfo::default(), None) }.vk("vkCreateFence")
+    });
+    let submitted = fence.and_then(|fence| {
+        let cbs = [cb];
+        let submit = [vk::SubmitInfo::default().command_buffers(&cbs)];
+        let queue = lock(&shared.queue);
+        // SAFETY: the command buffer is complete and the queue is externally synchronised by its lock.
+        match unsafe { device.queue_submit(*queue, &submit, fence) } {
+            Ok(()) => Ok(fence),
+            Err(result) => {
+                unsafe { device.destroy_fence(fence, None) };
+                Err(Error::Vulkan { call: "vkQueueSubmit", result })
+            }
+        }
+    });
+    match submitted {
+        Ok(fence) => Ok((fence, cb)),
+        Err(e) => {
+            // SAFETY: never submitted, so the device never saw it.
+            unsafe { device.free_command_buffers(*pool, &[cb]) };
+            Err(e)
+        }
     }
-    Ok(cb)
-}
-
-/// Submits the ended command buffer `cb` with a new fence, returned; the caller keeps
-/// `cb` (and frees it itself if this fails).
-pub(crate) fn submit_with_fence(shared: &Shared, cb: vk::CommandBuffer) -> Result<vk::Fence> {
-    let device = &shared.device;
-    // SAFETY: valid create info on a live device.
-    let fence = unsafe { device.create_fence(&vk::FenceCreateInfo::default(), None) }.vk("vkCreateFence")?;
-    let cbs = [cb];
-    let submit = [vk::SubmitInfo::default().command_buffers(&cbs)];
-    let queue = lock(&shared.queue);
-    // SAFETY: the command buffer is complete and the queue is externally synchronised by its lock.
-    let submitted = unsafe { device.queue_submit(*queue, &submit, fence) };
-    drop(queue);
-    if let Err(result) = submitted {
-        unsafe { device.destroy_fence(fence, None) };
-        return Err(Error::Vulkan { call: "vkQueueSubmit", result });
-    }
-    Ok(fence)
 }
 
 /// One dispatch's descriptors: each binding's buffer, whole as a storage buffer or
@@ -406,9 +442,6 @@ impl Drop for Recorder<'_> {
             let device = &self.shared.device;
             // SAFETY: nothing was submitted, so the device never saw these objects.
             unsafe {
-                let pool = lock(&self.shared.command_pool);
-                device.free_command_buffers(*pool, &[self.cb]);
-                drop(pool);
                 for p in self.descriptor_pools.drain(..) {
                     device.destroy_descriptor_pool(p, None);
                 }

@@ -2,11 +2,11 @@
 //!
 //! Why: lavapipe (Mesa 22.3) compiles a compute pipeline with LLVM at its first
 //! dispatch, on the queue's thread, not in `vkCreateComputePipelines`. Recorded into one
-//! submission, a network's first forward specializes and creates every pipeline on the
-//! host thread and only then has the queue thread compile them all, one core idle at a
-//! time. A dispatch of zero workgroups of each new pipeline, submitted at once in its
-//! own command buffer, starts the compile on the queue thread while the host
-//! specializes and creates the next ones (`mvrefine bench convs --startup`, README).
+//! submission, a network's first forward would have the queue thread compile every
+//! pipeline only after the submit. A dispatch of zero workgroups of each new pipeline,
+//! submitted at once in its own command buffer by the worker that created it
+//! (pipelines.rs), starts the compile on the queue thread while the others are still
+//! being created and the host records (`mvrefine bench convs --startup`, README).
 //!
 //! The warm-up binds a small scratch buffer for every binding: the compiled variant
 //! depends on the texel views' formats (the same as the real dispatch's) and on their
@@ -15,9 +15,8 @@
 
 use super::buffer::Buffer;
 use super::context::{lock, Shared};
-use super::pipelines::Pipeline;
-use super::recorder::{begin_command_buffer, submit_with_fence, DescriptorWrites, Submission};
-use crate::error::{Result, VkContext};
+use super::recorder::{submit_commands, DescriptorWrites, Submission};
+use crate::error::Result;
 use crate::kernels::{BindingKind, KernelId};
 use ash::vk;
 use gpu_allocator::MemoryLocation;
@@ -33,9 +32,9 @@ pub(crate) fn applies(shared: &Shared) -> bool {
     wanted && shared.push_descriptor.is_some() && shared.pipelines.push_descriptors()
 }
 
-/// Submits a zero-workgroup dispatch of `pipeline` (the kernel `kernel`'s) on its own;
-/// it is retired with the other submissions.
-pub(crate) fn submit(shared: &Arc<Shared>, kernel: KernelId, pipeline: &Pipeline) -> Result<()> {
+/// Submits a zero-workgroup dispatch of `pipeline` (the kernel `kernel`'s, with
+/// `layout`) on its own; it is retired with the other submissions.
+pub(crate) fn submit(shared: &Arc<Shared>, kernel: KernelId, pipeline: vk::Pipeline, layout: vk::PipelineLayout) -> Result<()> {
     let info = kernel.info();
     let Some(push_descriptor) = &shared.push_descriptor else { return Ok(()) };
     if info.bindings.iter().any(|b| b.kind == BindingKind::UniformBuffer) {
@@ -47,26 +46,17 @@ pub(crate) fn submit(shared: &Arc<Shared>, kernel: KernelId, pipeline: &Pipeline
     let push = vec![0u8; info.push_constant_size as usize];
 
     let device = &shared.device;
-    let cb = begin_command_buffer(shared)?;
-    // SAFETY: a fresh command buffer recorded here only; the pipeline, its layout and
-    // the scratch buffer stay alive until the submission is retired.
-    let recorded = unsafe {
-        device.cmd_bind_pipeline(cb, vk::PipelineBindPoint::COMPUTE, pipeline.pipeline);
-        push_descriptor.cmd_push_descriptor_set(cb, vk::PipelineBindPoint::COMPUTE, pipeline.layout, 0, &descriptors.writes());
+    // SAFETY: the pipeline, its layout and the scratch buffer stay alive until the
+    // submission is retired.
+    let (fence, cb) = submit_commands(shared, |cb| unsafe {
+        device.cmd_bind_pipeline(cb, vk::PipelineBindPoint::COMPUTE, pipeline);
+        push_descriptor.cmd_push_descriptor_set(cb, vk::PipelineBindPoint::COMPUTE, layout, 0, &descriptors.writes());
         if !push.is_empty() {
-            device.cmd_push_constants(cb, pipeline.layout, vk::ShaderStageFlags::COMPUTE, 0, &push);
+            device.cmd_push_constants(cb, layout, vk::ShaderStageFlags::COMPUTE, 0, &push);
         }
         device.cmd_dispatch(cb, 0, 0, 0);
-        device.end_command_buffer(cb).vk("vkEndCommandBuffer")
-    };
-    let fence = match recorded.and_then(|()| submit_with_fence(shared, cb)) {
-        Ok(fence) => fence,
-        Err(e) => {
-            // SAFETY: never submitted, so the device never saw it.
-            unsafe { device.free_command_buffers(*lock(&shared.command_pool), &[cb]) };
-            return Err(e);
-        }
-    };
+        Ok(())
+    })?;
     lock(&shared.in_flight).push(Submission::of_warm_up(fence, cb, scratch));
     shared.pipelines.count_warm_up();
     Ok(())
