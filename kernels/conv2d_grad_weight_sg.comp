@@ -4,7 +4,7 @@
 // x[b, g·cin_g + ci, oy·stride − padding + ky·dilation, ox·stride − padding + kx·dilation].
 // A group's weights of one output channel are rows t = ci·kh + ky of kw taps. A cluster
 // of LANES invocations computes LANES·CPL output channels (lane l: l, l + LANES, …) ×
-// ROWS consecutive rows t × all kw taps, over one chunk of the output rows (b, oy):
+// ROWS consecutive rows t × all kw taps, over one chunk of the output tiles (b, oy, ox):
 // per tile of PX output pixels each lane holds its channels' dy values, and for each
 // row t the cluster loads the input window once (lane l its elements l, l + LANES, …);
 // every lane takes each value from its owner with subgroupShuffle. Chunk c writes its
@@ -126,10 +126,11 @@ void main() {
     uint g = t % p.groups;
     uint chunk = t / p.groups;
     uint t0 = tb * rows;
-    // The chunk's output rows (b, oy): [r0, r1) of the N·ho rows.
-    uint nrows = p.n * p.ho;
-    uint r0 = chunk * nrows / chunks, r1 = (chunk + 1) * nrows / chunks;
+    // The chunk's tiles: [q0, q1) of the N·ho·wblocks tiles of PX output pixels, in
+    // order of (b, oy, owb), so that a chunk may end inside a row.
     uint wblocks = div_up(p.wo, px);
+    uint ntiles = p.n * p.ho * wblocks;
+    uint q0 = chunk * ntiles / chunks, q1 = (chunk + 1) * ntiles / chunks;
 
 #define CHANNEL(J, U, V, W) \
     uint oc##J = cb * LANES * CPL + J * LANES + lane; \
@@ -143,24 +144,27 @@ void main() {
     REP_ROWS(ZERO_ROW)
     REP_ROWS(PREP_ROW)
 
-    // Output row (b, oy) advanced without divisions.
-    uint b = r0 / p.ho, oy = r0 % p.ho;
-    for (uint r = r0; r < r1; ++r, ++oy) {
-        if (oy == p.ho) {
-            oy = 0;
-            ++b;
-        }
+    // Tile (b, oy, owb) advanced without divisions.
+    uint row = q0 / wblocks, owb = q0 % wblocks;
+    uint b = row / p.ho, oy = row % p.ho;
 #define DYROW(J, U, V, W) dyrow##J = ((b * p.c_out + dyc##J) * p.ho + oy) * p.wo;
-        FOR_J(DYROW, 0, 0, 0)
-        for (uint owb = 0; owb < wblocks; ++owb) {
-            uint ox0 = owb * px;
-            int ix0 = int(ox0 * stride) - int(p.padding);
-            if (dy_quads == 1) {
-                REP_PX(LOAD_DYQ, 0, 0)
-            } else {
-                REP_PX(LOAD_DY, 0, 0)
+    FOR_J(DYROW, 0, 0, 0)
+    for (uint q = q0; q < q1; ++q) {
+        uint ox0 = owb * px;
+        int ix0 = int(ox0 * stride) - int(p.padding);
+        if (dy_quads == 1) {
+            REP_PX(LOAD_DYQ, 0, 0)
+        } else {
+            REP_PX(LOAD_DY, 0, 0)
+        }
+        REP_ROWS(ROW)
+        if (++owb == wblocks) {
+            owb = 0;
+            if (++oy == p.ho) {
+                oy = 0;
+                ++b;
             }
-            REP_ROWS(ROW)
+            FOR_J(DYROW, 0, 0, 0)
         }
     }
     REP_ROWS(PUT_ROW)

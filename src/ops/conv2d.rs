@@ -729,9 +729,8 @@ impl GradWeightPlan {
         let kt = s.cin_g() * s.kh;
         let rows = (GW_ACCUMULATORS / (cpl * s.kw)).clamp(1, GW_ROWS_MAX).min(kt);
         let blocks = s.params.groups * s.cout_g().div_ceil(SG_LANES * cpl) * kt.div_ceil(rows);
-        let rows_out = s.n * s.ho;
-        let tiles = rows_out * s.wo.div_ceil(px);
-        let chunks = GW_CLUSTERS.div_ceil(blocks).max(tiles.div_ceil(GW_TILES_MAX)).clamp(1, rows_out);
+        let tiles = s.n * s.ho * s.wo.div_ceil(px);
+        let chunks = GW_CLUSTERS.div_ceil(blocks).max(tiles.div_ceil(GW_TILES_MAX)).clamp(1, tiles);
         GradWeightPlan { px, cpl, rows, chunks }
     }
 
@@ -778,11 +777,24 @@ fn usable_grad_weight(info: &crate::vk::DeviceInfo, s: &Conv2dShape, variant: Gr
 /// fills its 32-channel tiles exactly.
 const WINOGRAD_GRAD_WEIGHT_COUT_MIN: usize = 48;
 
+/// A 1×1 conv of stride 1 without padding as one of a single row of h·w pixels (the
+/// same memory): its grad weight is a product over the flattened pixels, so the
+/// grad-weight tiles then run on past the ends of image rows, and dy is read in quads
+/// wherever h·w is a multiple of 4 (at 6×18, rows of 18 wasted a quarter of every
+/// third tile and read dy a float a fetch). Chunks split the tiles, not the rows, so
+/// one row of a whole image loses no parallelism.
+pub(super) fn flattened_pointwise(s: &Conv2dShape) -> Option<Conv2dShape> {
+    let p = &s.params;
+    let pointwise = s.kh == 1 && s.kw == 1 && p.stride == 1 && p.padding == 0 && s.h > 1;
+    pointwise.then_some(Conv2dShape { h: 1, w: s.h * s.w, ho: 1, wo: s.h * s.w, ..*s })
+}
+
 /// The grad-weight variant for a shape on a device: Winograd where it pays (the
 /// forward's bound and [`WINOGRAD_GRAD_WEIGHT_COUT_MIN`]) and fits, else the subgroup
 /// tile of least estimated cost ([`GradWeightPlan::cost`]) where the subgroup kernel
 /// can run.
 pub fn grad_weight_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> GradWeightVariant {
+    let s = &flattened_pointwise(s).unwrap_or(*s);
     let winograd = GradWeightVariant::Winograd { tile: super::conv2d_winograd::best_tile(s) };
     if winograd_pays(s) && s.cout_g() >= WINOGRAD_GRAD_WEIGHT_COUT_MIN && usable_grad_weight(info, s, winograd) == winograd {
         return winograd;
@@ -821,6 +833,11 @@ pub fn grad_weight_into_variant(
     x.expect_dtype(op, DType::F32)?;
     dweight.expect_dtype(op, DType::F32)?;
     expect_dims(op, "upstream gradient dy", dy, &s.y_dims())?;
+    let flat = flattened_pointwise(&s);
+    let (x, dy, s) = match flat {
+        Some(f) => (&x.reshape(&f.x_dims())?, &dy.reshape(&f.y_dims())?, f),
+        None => (x, dy, s),
+    };
     let info = rec.device_info();
     let variant = match variant {
         Some(v) => usable_grad_weight(info, &s, v),
@@ -1078,6 +1095,9 @@ static SHAPES: &[&[usize]] = &[
     // 1×1 kernel (conv2d_1x1.comp): a partial last tile of pixels and of channels; groups.
     &[2, 8, 5, 12, 36, 1, 1, 0, 1, 1, 1],
     &[1, 16, 3, 4, 24, 1, 1, 0, 1, 2, 0],
+    // A 1×1 whose rows are no whole quads but whose images are: the grad weight's tiles
+    // run across the rows of the flattened image, reading dy in quads.
+    &[2, 8, 6, 10, 12, 1, 1, 0, 1, 1, 0],
     // A strided 1×1 as a subsample and the 1×1 kernel: odd sides, 4×7 pixels picked.
     &[2, 8, 7, 13, 16, 1, 2, 0, 1, 1, 1],
     // One float of output: every tensor still has a four-float texel view (the grad
@@ -1667,6 +1687,32 @@ mod tests {
         let mut info = crate::vk::device_info::tests::device(0, "test", ash::vk::PhysicalDeviceType::CPU);
         (info.subgroup_size, info.subgroup_operations) = (8, F::BASIC | F::SHUFFLE);
         (info, crate::ops::conv2d_presets::forward_convs(crate::ops::conv2d_presets::Preset::Paper, 4).unwrap())
+    }
+
+    #[test]
+    fn stride_1_pointwise_grad_weights_run_over_flattened_images() {
+        let (info, convs) = lavapipe_like_and_paper_convs();
+        let mut flattened = 0;
+        for s in convs.iter().map(|c| c.shape) {
+            let p = s.params;
+            let expected = s.kh == 1 && s.kw == 1 && p.stride == 1 && p.padding == 0;
+            let flat = flattened_pointwise(&s);
+            assert_eq!(flat.is_some(), expected, "{s:?}");
+            if let Some(f) = flat {
+                // The same memory: one row of the image's pixels, the same output.
+                assert_eq!((f.h, f.w, f.ho, f.wo), (1, s.h * s.w, 1, s.h * s.w), "{s:?}");
+                assert_eq!(f.x_dims().iter().product::<usize>(), s.x_dims().iter().product::<usize>());
+                assert_eq!(flattened_pointwise(&f), None, "flattened once");
+                // The variant is chosen for what runs: the flattened shape.
+                assert_eq!(grad_weight_variant(&info, &s), grad_weight_variant(&info, &f), "{s:?}");
+                flattened += 1;
+            }
+        }
+        assert!(flattened >= 19, "the paper's stride-1 1x1 convs ({flattened})");
+        // A chunk may end inside a row: one row of a whole image keeps its chunks.
+        let shortcut = Conv2dShape::new("test", &[4, 8, 96, 288], &[16, 8, 1, 1], Conv2dParams::default()).unwrap();
+        let f = flattened_pointwise(&shortcut).unwrap();
+        assert!(GradWeightPlan::new(&f, 8, 2).chunks > f.n, "{:?}", GradWeightPlan::new(&f, 8, 2));
     }
 
     #[test]
