@@ -221,6 +221,12 @@ pub enum ForwardVariant {
     /// Stride-1 3×3 convs as Winograd F(tile×tile, 3×3), tile 2 or 4
     /// (src/ops/conv2d_winograd.rs).
     Winograd { tile: usize },
+    /// Convs to one output channel ([`to_one_fits`]): conv2d_to_one.comp (pixels on
+    /// lanes, four a lane, read four floats a fetch). Forward only: the same layout for
+    /// the grad input (a dy window read once, every channel's quad stored from it) ran
+    /// 0.7–1.1× the two-row kernel at 96×288 (both store-bound, about 1.5 GB/s on
+    /// lavapipe), so it was dropped.
+    ToOne,
 }
 
 impl std::fmt::Display for ForwardVariant {
@@ -231,6 +237,7 @@ impl std::fmt::Display for ForwardVariant {
             ForwardVariant::Rows { px, cpl } => write!(f, "rows px{px} c{}", 8 * cpl),
             ForwardVariant::Pointwise => write!(f, "pointwise"),
             ForwardVariant::Winograd { tile } => write!(f, "winograd f{tile}"),
+            ForwardVariant::ToOne => write!(f, "to one"),
         }
     }
 }
@@ -339,9 +346,26 @@ fn usable_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape, variant: Forwar
         ForwardVariant::Winograd { tile } => {
             if super::conv2d_winograd::fits(info, s, tile) { variant } else { ForwardVariant::Plain }
         }
+        ForwardVariant::ToOne => {
+            if !transposed && to_one_fits(s) { variant } else { ForwardVariant::Plain }
+        }
         ForwardVariant::Plain => ForwardVariant::Plain,
     }
 }
+
+/// Whether conv2d_to_one.comp runs conv `s`: one output channel, stride 1, no dilation
+/// or groups; a 1×1 kernel without padding over images of whole quads, or a 3×3 one
+/// padded by 1 over rows of whole quads.
+pub(super) fn to_one_fits(s: &Conv2dShape) -> bool {
+    let p = &s.params;
+    let pointwise = s.kh == 1 && s.kw == 1 && p.padding == 0 && (s.h * s.w).is_multiple_of(4);
+    let three = s.kh == 3 && s.kw == 3 && p.padding == 1 && s.w.is_multiple_of(4);
+    s.c_out == 1 && p.groups == 1 && p.stride == 1 && p.dilation == 1 && (pointwise || three)
+}
+
+/// Output rows an invocation of conv2d_to_one.comp computes for a 3×3 conv (`ROWS`):
+/// each input row then serves three of them (`ROWS_MAX` in the kernel).
+const TO_ONE_ROWS: usize = 4;
 
 /// Whether the 1×1 kernel runs conv `s` on this device as it is (stride 1).
 pub(super) fn pointwise_fits(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> bool {
@@ -391,6 +415,7 @@ fn reduction_loops(s: &Conv2dShape, channels: usize, variant: ForwardVariant) ->
         ForwardVariant::Subgroup { .. } => channels * (s.kh + 1) + 1,
         ForwardVariant::Rows { .. } => channels + 1,
         ForwardVariant::Pointwise | ForwardVariant::Winograd { .. } => channels / 4 + 1,
+        ForwardVariant::ToOne => channels * 10 + 1,
     }
 }
 
@@ -399,6 +424,9 @@ fn reduction_loops(s: &Conv2dShape, channels: usize, variant: ForwardVariant) ->
 /// measured on lavapipe, `mvrefine bench conv2d`), with the channels a tile (32, 24 or
 /// 16) that pad the group's least, the most on a tie; otherwise [`shuffle_variant`].
 pub fn forward_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> ForwardVariant {
+    if to_one_fits(s) {
+        return ForwardVariant::ToOne;
+    }
     let strided_pays = s.params.stride == 1 || s.cout_g() >= SUBSAMPLE_COUT_MIN_FORWARD;
     if s.cout_g() >= 2 * SG_LANES && strided_pays && usable_variant(info, s, ForwardVariant::Pointwise, false) == ForwardVariant::Pointwise {
         return ForwardVariant::Pointwise;
@@ -522,6 +550,12 @@ pub fn forward_into_variant(
             let kernel = if bias.is_some() { ids::CONV2D_1X1_BIAS } else { ids::CONV2D_1X1_NOBIAS };
             (kernel, vec![cluster_is_subgroup(info) as u32], pointwise_tiles(&s) * SG_LANES)
         }
+        ForwardVariant::ToOne => {
+            let kernel = if bias.is_some() { ids::CONV2D_TO_ONE_BIAS } else { ids::CONV2D_TO_ONE_NOBIAS };
+            let rows = if s.kh == 1 { 1 } else { TO_ONE_ROWS };
+            let quads = if s.kh == 1 { s.h * s.w / 4 } else { s.h.div_ceil(rows) * s.w / 4 };
+            (kernel, vec![s.kh as u32, rows as u32], s.n * quads)
+        }
         ForwardVariant::Winograd { .. } => unreachable!("recorded above"),
     };
     let mut bindings = vec![x, weight, y];
@@ -577,6 +611,8 @@ fn grad_input_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape, t: &Conv2dS
     };
     let variant = match variant {
         ForwardVariant::Pointwise | ForwardVariant::Winograd { .. } if s.params.stride != 1 => tiled_variant(info, t),
+        // A transposed conv to one channel (a conv from one): no transposed to-one kernel.
+        ForwardVariant::ToOne => tiled_variant(info, t),
         v => v,
     };
     let variant = match variant {
@@ -1098,6 +1134,10 @@ static SHAPES: &[&[usize]] = &[
     // A 1×1 whose rows are no whole quads but whose images are: the grad weight's tiles
     // run across the rows of the flattened image, reading dy in quads.
     &[2, 8, 6, 10, 12, 1, 1, 0, 1, 1, 0],
+    // To one channel (conv2d_to_one.comp): a 3×3 over rows of two quads, its height no
+    // multiple of the rows an invocation takes; a 1×1 over images of three quads.
+    &[2, 5, 6, 8, 1, 3, 1, 1, 1, 1, 1],
+    &[2, 6, 3, 4, 1, 1, 1, 0, 1, 1, 0],
     // A strided 1×1 as a subsample and the 1×1 kernel: odd sides, 4×7 pixels picked.
     &[2, 8, 7, 13, 16, 1, 2, 0, 1, 1, 1],
     // One float of output: every tensor still has a four-float texel view (the grad
@@ -1447,6 +1487,7 @@ pub(crate) static CHECKS: &[Check] = &[
     Check { name: "conv2d[rows px16 c24]", shapes: SHAPES, run: |cx, spec| check_forward_rows(cx, spec, ROWS_TILES[1]) },
     Check { name: "conv2d[rows px16 c32]", shapes: SHAPES, run: |cx, spec| check_forward_rows(cx, spec, ROWS_TILES[2]) },
     Check { name: "conv2d[pointwise]", shapes: SHAPES, run: |cx, spec| check_forward_variant(cx, spec, Some(ForwardVariant::Pointwise)) },
+    Check { name: "conv2d[to one]", shapes: SHAPES, run: |cx, spec| check_forward_variant(cx, spec, Some(ForwardVariant::ToOne)) },
     Check { name: "conv2d[winograd f2]", shapes: SHAPES, run: |cx, spec| check_forward_variant(cx, spec, Some(ForwardVariant::Winograd { tile: 2 })) },
     Check { name: "conv2d[winograd f4]", shapes: SHAPES, run: |cx, spec| check_forward_variant(cx, spec, Some(ForwardVariant::Winograd { tile: 4 })) },
     Check { name: "conv2d_grad_input", shapes: SHAPES, run: check_grad_input },
@@ -1673,7 +1714,9 @@ mod tests {
             for s in &shapes {
                 let v = forward_variant(&info, s);
                 assert_eq!(usable_variant(&info, s, v, false), v, "subgroup size {size}, {ops:?}: {s:?}");
-                assert!(ops.contains(F::SHUFFLE) || v == ForwardVariant::Plain, "no shuffle, yet {v} for {s:?}");
+                // (The to-one kernel uses no subgroup operations.)
+                let needs_shuffle = !matches!(v, ForwardVariant::Plain | ForwardVariant::ToOne);
+                assert!(ops.contains(F::SHUFFLE) || !needs_shuffle, "no shuffle, yet {v} for {s:?}");
             }
             let subgroup = shapes.iter().filter(|s| forward_variant(&info, s) != ForwardVariant::Plain).count();
             assert!(size != 8 || !ops.contains(F::SHUFFLE) || subgroup > 0, "lavapipe-like devices get the subgroup kernel");
@@ -1687,6 +1730,24 @@ mod tests {
         let mut info = crate::vk::device_info::tests::device(0, "test", ash::vk::PhysicalDeviceType::CPU);
         (info.subgroup_size, info.subgroup_operations) = (8, F::BASIC | F::SHUFFLE);
         (info, crate::ops::conv2d_presets::forward_convs(crate::ops::conv2d_presets::Preset::Paper, 4).unwrap())
+    }
+
+    #[test]
+    fn paper_convs_to_one_channel_take_the_to_one_kernel_forward() {
+        let (info, convs) = lavapipe_like_and_paper_convs();
+        let mut to_one = 0;
+        for s in convs.iter().map(|c| c.shape).filter(|s| s.c_out == 1) {
+            assert_eq!(forward_variant(&info, &s), ForwardVariant::ToOne, "{s:?}");
+            let t = transposed(&s).unwrap();
+            assert_ne!(grad_input_variant(&info, &s, &t, None), ForwardVariant::ToOne, "{s:?}");
+            to_one += 1;
+        }
+        assert!(to_one >= 6, "the scorers' 32 -> 1 and the output's 48 -> 1 ({to_one})");
+        // A conv from one channel, transposed, is one to one channel: never this kernel.
+        let from_one = Conv2dShape::new("test", &[2, 1, 8, 16], &[8, 1, 3, 3], Conv2dParams::same(3, 1)).unwrap();
+        let t = transposed(&from_one).unwrap();
+        assert!(to_one_fits(&t));
+        assert_ne!(grad_input_variant(&info, &from_one, &t, None), ForwardVariant::ToOne);
     }
 
     #[test]
