@@ -314,6 +314,7 @@ impl Context {
 
 impl Drop for Context {
     fn drop(&mut self) {
+        self.shared.pipelines.wait_for_creations();
         if let Err(e) = self.shared.retire(true) {
             log::error!("waiting for the device at shutdown: {e}");
         }

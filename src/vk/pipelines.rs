@@ -84,6 +84,10 @@ pub(crate) struct Pipelines {
     pipelines: Mutex<HashMap<(KernelId, Vec<u32>), Arc<Pipeline>>>,
     /// Threads that create pipelines (`None`: the requesting thread does).
     workers: Option<rayon_core::ThreadPool>,
+    /// Creations not finished yet, waited for when the context is dropped: a worker
+    /// still in the driver when the process exits can abort it (the driver's C++
+    /// unwinding through Rust frames).
+    unfinished: Arc<(Mutex<usize>, Condvar)>,
     created: AtomicUsize,
     creation_ns: AtomicU64,
     specialized: AtomicUsize,
@@ -153,6 +157,7 @@ impl Pipelines {
             layouts: Mutex::default(),
             pipelines: Mutex::default(),
             workers: (threads > 0).then(|| worker_pool(threads)).flatten(),
+            unfinished: Arc::default(),
             created: AtomicUsize::new(0),
             creation_ns: AtomicU64::new(0),
             specialized: AtomicUsize::new(0),
@@ -217,6 +222,16 @@ impl Pipelines {
         self.dirty.store(true, Ordering::Relaxed);
         log::debug!("created pipeline {} in {:.1} ms", info.name, started.elapsed().as_secs_f64() * 1e3);
         Ok(pipeline)
+    }
+
+    /// Waits until every pipeline creation requested so far has finished, its job's
+    /// hold on the context released.
+    pub fn wait_for_creations(&self) {
+        let (count, finished) = &*self.unfinished;
+        let mut n = lock(count);
+        while *n > 0 {
+            n = finished.wait(n).unwrap_or_else(|poisoned| poisoned.into_inner());
+        }
     }
 
     pub fn count_warm_up(&self) {
@@ -354,9 +369,16 @@ pub(crate) fn request(shared: &Arc<Shared>, kernel: KernelId, spec: &[u32]) -> R
     known.insert(key.clone(), pipeline.clone());
     drop(known);
 
+    *lock(&pipelines.unfinished.0) += 1;
     let job = {
-        let (shared, pipeline) = (shared.clone(), pipeline.clone());
-        move || create_and_settle(&shared, key, &pipeline)
+        let (shared, pipeline, unfinished) = (shared.clone(), pipeline.clone(), pipelines.unfinished.clone());
+        move || {
+            create_and_settle(&shared, key, &pipeline);
+            drop((shared, pipeline));
+            let (count, finished) = &*unfinished;
+            *lock(count) -= 1;
+            finished.notify_all();
+        }
     };
     match &pipelines.workers {
         Some(workers) => workers.spawn_fifo(job),
