@@ -707,6 +707,9 @@ pub enum GradWeightVariant {
     /// Winograd with `tile`×`tile` output tiles (src/ops/conv2d_winograd.rs): the
     /// products' gradient is a 1×1 conv's grad weight, itself a subgroup variant.
     Winograd { tile: usize },
+    /// 1×1 convs to one output channel: conv2d_to_one_grad_weight.comp (pixels on
+    /// lanes, a workgroup's sums added in shared memory).
+    ToOne,
 }
 
 impl std::fmt::Display for GradWeightVariant {
@@ -715,6 +718,7 @@ impl std::fmt::Display for GradWeightVariant {
             GradWeightVariant::Plain => write!(f, "plain"),
             GradWeightVariant::Subgroup { px, cpl } => write!(f, "subgroup px{px} c{}", SG_LANES * cpl),
             GradWeightVariant::Winograd { tile } => write!(f, "winograd f{tile}"),
+            GradWeightVariant::ToOne => write!(f, "to one"),
         }
     }
 }
@@ -800,9 +804,22 @@ fn usable_grad_weight(info: &crate::vk::DeviceInfo, s: &Conv2dShape, variant: Gr
         GradWeightVariant::Winograd { tile } => {
             if super::conv2d_winograd::fits(info, s, tile) { variant } else { GradWeightVariant::Plain }
         }
+        GradWeightVariant::ToOne => {
+            if s.kh == 1 && to_one_fits(s) { variant } else { GradWeightVariant::Plain }
+        }
         GradWeightVariant::Plain => GradWeightVariant::Plain,
     }
 }
+
+/// Workgroups a to-one grad weight aims for (input-channel blocks × chunks of the
+/// pixels), so that both lavapipe threads stay busy to the end; input channels a
+/// workgroup takes (`CB` in conv2d_to_one_grad_weight.comp).
+const TO_ONE_GW_WORKGROUPS: usize = 64;
+const TO_ONE_GW_CHANNELS: usize = 8;
+/// Quads an invocation adds at least before a chunk is split off: each workgroup ends
+/// in a tree of barriers (lavapipe switches its invocations at each), which cost more
+/// than the small images' work (at 64 workgroups regardless, 6×18 took 1.6 ms, not 0.2).
+const TO_ONE_GW_QUADS_MIN: usize = 16;
 
 /// Output channels a group needs for the grad weight to run as Winograd (besides
 /// [`winograd_pays`]). Measured on lavapipe (`mvrefine bench convs --pass grad-weight`,
@@ -831,6 +848,9 @@ pub(super) fn flattened_pointwise(s: &Conv2dShape) -> Option<Conv2dShape> {
 /// can run.
 pub fn grad_weight_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> GradWeightVariant {
     let s = &flattened_pointwise(s).unwrap_or(*s);
+    if usable_grad_weight(info, s, GradWeightVariant::ToOne) == GradWeightVariant::ToOne {
+        return GradWeightVariant::ToOne;
+    }
     let winograd = GradWeightVariant::Winograd { tile: super::conv2d_winograd::best_tile(s) };
     if winograd_pays(s) && s.cout_g() >= WINOGRAD_GRAD_WEIGHT_COUT_MIN && usable_grad_weight(info, s, winograd) == winograd {
         return winograd;
@@ -842,7 +862,7 @@ pub fn grad_weight_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> Gra
         .min_by(|a, b| {
             let cost = |v: &GradWeightVariant| match *v {
                 GradWeightVariant::Subgroup { px, cpl } => GradWeightPlan::new(s, px, cpl).cost(s),
-                GradWeightVariant::Plain | GradWeightVariant::Winograd { .. } => f64::INFINITY,
+                GradWeightVariant::Plain | GradWeightVariant::Winograd { .. } | GradWeightVariant::ToOne => f64::INFINITY,
             };
             cost(a).total_cmp(&cost(b))
         })
@@ -881,6 +901,21 @@ pub fn grad_weight_into_variant(
     };
     if let GradWeightVariant::Winograd { tile } = variant {
         return super::conv2d_winograd::grad_weight(rec, x, dy, &s, tile, dweight);
+    }
+    if variant == GradWeightVariant::ToOne {
+        let kernel = ids::CONV2D_TO_ONE_GRAD_WEIGHT;
+        let wg = kernel.info().workgroup_size[0] as usize;
+        let (cblocks, quads) = (s.c_in.div_ceil(TO_ONE_GW_CHANNELS), s.n * s.h * s.w / 4);
+        let chunks = TO_ONE_GW_WORKGROUPS.div_ceil(cblocks).min(quads / (wg * TO_ONE_GW_QUADS_MIN)).max(quads.div_ceil(wg * super::LOOP_ITERATIONS_MAX / 2)).max(1);
+        super::loop_budget(op, || format!("N·h·w = {} pixels ({variant})", 4 * quads), quads.div_ceil(chunks * wg) + 10)?;
+        let push = ConvPush { chunks: chunks as u32, ..s.push() };
+        let workgroups = workgroups_for(kernel, cblocks * chunks * wg);
+        if chunks == 1 {
+            return launch(rec, kernel, &[], &[x, dy, dweight], &push, workgroups);
+        }
+        let partial = rec.tensor(&[chunks, s.c_in], DType::F32)?;
+        launch(rec, kernel, &[], &[x, dy, &partial], &push, workgroups)?;
+        return super::sum_chunks(rec, &partial, dweight, s.c_in, chunks);
     }
     if let GradWeightVariant::Subgroup { px, cpl } = variant {
         let plan = GradWeightPlan::new(&s, px, cpl);
@@ -1512,6 +1547,7 @@ pub(crate) static CHECKS: &[Check] = &[
     Check { name: "conv2d_grad_input[subgroup px32 c32]", shapes: SHAPES, run: |cx, spec| check_grad_input_tile(cx, spec, 4) },
     Check { name: "conv2d_grad_weight", shapes: SHAPES, run: check_grad_weight },
     Check { name: "conv2d_grad_weight[plain]", shapes: SHAPES, run: |cx, spec| check_grad_weight_variant(cx, spec, Some(GradWeightVariant::Plain)) },
+    Check { name: "conv2d_grad_weight[to one]", shapes: SHAPES, run: |cx, spec| check_grad_weight_variant(cx, spec, Some(GradWeightVariant::ToOne)) },
     Check { name: "conv2d_grad_weight[subgroup px8 c8]", shapes: SHAPES, run: |cx, spec| check_grad_weight_tile(cx, spec, 0) },
     Check { name: "conv2d_grad_weight[subgroup px8 c16]", shapes: SHAPES, run: |cx, spec| check_grad_weight_tile(cx, spec, 1) },
     Check { name: "conv2d_grad_weight[subgroup px8 c32]", shapes: SHAPES, run: |cx, spec| check_grad_weight_tile(cx, spec, 2) },
@@ -1740,6 +1776,7 @@ mod tests {
             assert_eq!(forward_variant(&info, &s), ForwardVariant::ToOne, "{s:?}");
             let t = transposed(&s).unwrap();
             assert_ne!(grad_input_variant(&info, &s, &t, None), ForwardVariant::ToOne, "{s:?}");
+            assert_eq!(grad_weight_variant(&info, &s) == GradWeightVariant::ToOne, s.kh == 1, "the 1x1s' grad weights: {s:?}");
             to_one += 1;
         }
         assert!(to_one >= 6, "the scorers' 32 -> 1 and the output's 48 -> 1 ({to_one})");
