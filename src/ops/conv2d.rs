@@ -842,6 +842,16 @@ pub(super) fn flattened_pointwise(s: &Conv2dShape) -> Option<Conv2dShape> {
     pointwise.then_some(Conv2dShape { h: 1, w: s.h * s.w, ho: 1, wo: s.h * s.w, ..*s })
 }
 
+/// Refuses `units` (tiles, quads) in `chunks` chunks where the kernels' 32-bit bounds
+/// of a chunk (chunk · units / chunks) would overflow: only on devices whose storage
+/// buffers pass 128 MiB.
+fn chunk_bounds_fit(op: &str, units: usize, chunks: usize) -> Result<()> {
+    if (units as u64) * (chunks as u64 + 1) > u64::from(u32::MAX) {
+        return Err(Error::Invalid(format!("{op}: {units} tiles of the output in {chunks} chunks overflow the kernel's 32-bit indices; split the batch")));
+    }
+    Ok(())
+}
+
 /// The grad-weight variant for a shape on a device: Winograd where it pays (the
 /// forward's bound and [`WINOGRAD_GRAD_WEIGHT_COUT_MIN`]) and fits, else the subgroup
 /// tile of least estimated cost ([`GradWeightPlan::cost`]) where the subgroup kernel
@@ -908,6 +918,7 @@ pub fn grad_weight_into_variant(
         let (cblocks, quads) = (s.c_in.div_ceil(TO_ONE_GW_CHANNELS), s.n * s.h * s.w / 4);
         let chunks = TO_ONE_GW_WORKGROUPS.div_ceil(cblocks).min(quads / (wg * TO_ONE_GW_QUADS_MIN)).max(quads.div_ceil(wg * super::LOOP_ITERATIONS_MAX / 2)).max(1);
         super::loop_budget(op, || format!("N·h·w = {} pixels ({variant})", 4 * quads), quads.div_ceil(chunks * wg) + 10)?;
+        chunk_bounds_fit(op, quads, chunks)?;
         let push = ConvPush { chunks: chunks as u32, ..s.push() };
         let workgroups = workgroups_for(kernel, cblocks * chunks * wg);
         if chunks == 1 {
@@ -919,6 +930,7 @@ pub fn grad_weight_into_variant(
     }
     if let GradWeightVariant::Subgroup { px, cpl } = variant {
         let plan = GradWeightPlan::new(&s, px, cpl);
+        chunk_bounds_fit(op, s.n * s.ho * s.wo.div_ceil(px), plan.chunks)?;
         let kernel = grad_weight_kernel(px, cpl).ok_or_else(|| Error::Invalid(format!("{op}: no subgroup tile {px}x{cpl}")))?;
         let whole = cluster_is_subgroup(info);
         let p = &s.params;
@@ -1785,6 +1797,13 @@ mod tests {
         let t = transposed(&from_one).unwrap();
         assert!(to_one_fits(&t));
         assert_ne!(grad_input_variant(&info, &from_one, &t, None), ForwardVariant::ToOne);
+    }
+
+    #[test]
+    fn chunk_bounds_that_overflow_32_bits_are_refused() {
+        assert!(chunk_bounds_fit("test", 55_296, 128).is_ok(), "the paper's largest");
+        let err = chunk_bounds_fit("test", 1 << 26, 128).unwrap_err().to_string();
+        assert!(err.contains("32-bit") && err.contains("split the batch"), "{err}");
     }
 
     #[test]
