@@ -1,6 +1,7 @@
-//! Compute pipelines, created lazily from the kernel table and kept in a
-//! `VkPipelineCache` that is persisted under the user's cache directory, keyed by
-//! device and driver UUID, so that a second run skips the driver's compile. Where the
+//! Compute pipelines, created lazily from the kernel table, on worker threads while
+//! the host records ([`request`]), and kept in a `VkPipelineCache` that is persisted
+//! under the user's cache directory, keyed by device and driver UUID, so that a second
+//! run skips the driver's compile. Where the
 //! device is a CPU, kernels are specialized before the driver sees them (specialize.rs).
 //!
 //! Every kernel uses one descriptor-layout shape: set 0, bindings 0..n in order, each
@@ -30,8 +31,10 @@ pub(crate) struct Pipeline {
 enum Creation {
     Pending,
     Ready(vk::Pipeline),
-    /// Kept as the parts of an [`Error`] that every waiter can be given.
-    Failed { call: Option<&'static str>, result: vk::Result, message: String },
+    /// Failures, kept so that every waiter can be given the error: a Vulkan call's, or
+    /// any other's message.
+    CallFailed { call: &'static str, result: vk::Result },
+    Failed(String),
 }
 
 impl Pipeline {
@@ -44,8 +47,8 @@ impl Pipeline {
         }
         match &*creation {
             Creation::Ready(p) => Ok(*p),
-            Creation::Failed { call: Some(call), result, .. } => Err(Error::Vulkan { call, result: *result }),
-            Creation::Failed { message, .. } => Err(Error::Invalid(message.clone())),
+            Creation::CallFailed { call, result } => Err(Error::Vulkan { call, result: *result }),
+            Creation::Failed(message) => Err(Error::Invalid(message.clone())),
             Creation::Pending => unreachable!("waited above"),
         }
     }
@@ -53,8 +56,8 @@ impl Pipeline {
     fn settle(&self, result: &Result<vk::Pipeline>) {
         *lock(&self.creation) = match result {
             Ok(p) => Creation::Ready(*p),
-            Err(Error::Vulkan { call, result }) => Creation::Failed { call: Some(call), result: *result, message: String::new() },
-            Err(e) => Creation::Failed { call: None, result: vk::Result::SUCCESS, message: e.to_string() },
+            Err(Error::Vulkan { call, result }) => Creation::CallFailed { call, result: *result },
+            Err(e) => Creation::Failed(e.to_string()),
         };
         self.settled.notify_all();
     }
