@@ -265,20 +265,16 @@ impl<'c> Recorder<'c> {
     /// Waits for the pipelines the commands use, writes the commands into a command
     /// buffer and submits it. Does not wait for the device: downloads do.
     pub fn submit(mut self) -> Result<()> {
+        // Waited for before the command pool is locked: a worker takes that lock for its
+        // pipeline's warm-up before the pipeline counts as created.
         let started = std::time::Instant::now();
-        let mut handles = HashMap::new();
         for command in &self.commands {
             if let Command::Dispatch { pipeline, .. } = command {
-                if let std::collections::hash_map::Entry::Vacant(e) = handles.entry(Arc::as_ptr(pipeline)) {
-                    e.insert(pipeline.handle()?);
-                }
+                pipeline.handle()?;
             }
         }
-        log::debug!("submit: {} commands, {:.1} ms waiting for their {} pipelines", self.commands.len(), started.elapsed().as_secs_f64() * 1e3, handles.len());
-        let (fence, cb) = submit_commands(self.shared, |cb| {
-            self.write_commands(cb, &handles);
-            Ok(())
-        })?;
+        log::debug!("submit: {} commands, {:.1} ms waiting for their pipelines", self.commands.len(), started.elapsed().as_secs_f64() * 1e3);
+        let (fence, cb) = submit_commands(self.shared, |cb| self.write_commands(cb))?;
         self.submitted = true;
         let submission = Submission {
             fence,
@@ -295,7 +291,7 @@ impl<'c> Recorder<'c> {
 
     /// Writes the recorded commands into `cb`, then a barrier that makes every write
     /// available to the host (downloads read straight from mapped memory).
-    fn write_commands(&self, cb: vk::CommandBuffer, handles: &HashMap<*const Pipeline, vk::Pipeline>) {
+    fn write_commands(&self, cb: vk::CommandBuffer) -> Result<()> {
         let device = &self.shared.device;
         // SAFETY: `cb` is recording; pipelines, layouts, sets, query pools and buffers
         // are live and kept alive (pipelines by the context, the rest by the
@@ -308,7 +304,8 @@ impl<'c> Recorder<'c> {
                         device.cmd_pipeline_barrier(cb, h.src_stage, h.dst_stage, vk::DependencyFlags::empty(), &barrier, &[], &[]);
                     }
                     Command::Dispatch { pipeline, descriptors, push, groups } => {
-                        device.cmd_bind_pipeline(cb, vk::PipelineBindPoint::COMPUTE, handles[&Arc::as_ptr(pipeline)]);
+                        // Created already (submit waited): no wait here.
+                        device.cmd_bind_pipeline(cb, vk::PipelineBindPoint::COMPUTE, pipeline.handle()?);
                         match (descriptors, &self.shared.push_descriptor) {
                             (Descriptors::Push(writes), Some(pd)) => {
                                 pd.cmd_push_descriptor_set(cb, vk::PipelineBindPoint::COMPUTE, pipeline.layout, 0, &writes.writes());
@@ -346,6 +343,7 @@ impl<'c> Recorder<'c> {
                 &[],
             );
         }
+        Ok(())
     }
 }
 
