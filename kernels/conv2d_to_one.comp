@@ -18,7 +18,11 @@ layout(constant_id = 1) const uint ROWS = 1;
 layout(local_size_x = CONV_WG) in;
 
 layout(set = 0, binding = 0) uniform samplerBuffer X4;
-layout(set = 0, binding = 1) readonly buffer W { float w[]; };
+// The weights as a uniform buffer: lavapipe reads a storage buffer one lane at a time
+// (a loop over the lanes, each value bounds-checked), a uniform buffer with one gather.
+// 1024 quads, the 16 KiB every device allows (src/ops/conv2d.rs: TO_ONE_WEIGHTS_MAX).
+layout(set = 0, binding = 1) uniform W { vec4 w4[1024]; };
+#define WT(I) w4[(I) >> 2][(I) & 3]
 layout(set = 0, binding = 2) writeonly buffer Y { vec4 y4[]; };
 #ifdef HAS_BIAS
 layout(set = 0, binding = 3) readonly buffer B { float bias[]; };
@@ -55,7 +59,7 @@ void main() {
         uint xq = b * p.c_in * quads + q;
         vec4 acc = vec4(0.0);
         for (uint ci = 0; ci < p.c_in; ++ci, xq += quads) {
-            acc += w[ci] * texelFetch(X4, int(xq));
+            acc += WT(ci) * texelFetch(X4, int(xq));
         }
         y4[b * quads + q] = acc + ADD;
         return;
@@ -72,7 +76,7 @@ void main() {
     uint plane_quads = p.h * wq;
     for (uint ci = 0; ci < p.c_in; ++ci) {
         float wv[9];
-        for (uint i = 0; i < 9; ++i) wv[i] = w[ci * 9 + i];
+        for (uint i = 0; i < 9; ++i) wv[i] = WT(ci * 9 + i);
         uint plane = (b * p.c_in + ci) * plane_quads;
         IN_ROW(0) IN_ROW(1) IN_ROW(2) IN_ROW(3) IN_ROW(4) IN_ROW(5)
     }

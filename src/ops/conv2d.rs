@@ -355,13 +355,22 @@ fn usable_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape, variant: Forwar
 
 /// Whether conv2d_to_one.comp runs conv `s`: one output channel, stride 1, no dilation
 /// or groups; a 1×1 kernel without padding over images of whole quads, or a 3×3 one
-/// padded by 1 over rows of whole quads.
+/// padded by 1 over rows of whole quads; weights that fit its uniform buffer.
 pub(super) fn to_one_fits(s: &Conv2dShape) -> bool {
     let p = &s.params;
     let pointwise = s.kh == 1 && s.kw == 1 && p.padding == 0 && (s.h * s.w).is_multiple_of(4);
     let three = s.kh == 3 && s.kw == 3 && p.padding == 1 && s.w.is_multiple_of(4);
-    s.c_out == 1 && p.groups == 1 && p.stride == 1 && p.dilation == 1 && (pointwise || three)
+    let weights_fit = s.c_in * s.kh * s.kw <= TO_ONE_WEIGHTS_MAX;
+    s.c_out == 1 && p.groups == 1 && p.stride == 1 && p.dilation == 1 && (pointwise || three) && weights_fit
 }
+
+/// Weights conv2d_to_one.comp's uniform buffer holds: 16 KiB, the least
+/// `maxUniformBufferRange` a device may have. A uniform buffer because lavapipe
+/// (Mesa 22.3) reads a storage buffer a lane at a time, in a loop over the lanes, and a
+/// uniform one with one gather: through a storage buffer the paper's 32→1 1×1s ran
+/// 1.7–2.8× and its 48→1 3×3 2.8× slower (`mvrefine bench convs --pass forward`, three
+/// alternating pairs).
+const TO_ONE_WEIGHTS_MAX: usize = 4096;
 
 /// Output rows an invocation of conv2d_to_one.comp computes for a 3×3 conv (`ROWS`):
 /// each input row then serves three of them (`ROWS_MAX` in the kernel).
@@ -1797,6 +1806,12 @@ mod tests {
         let t = transposed(&from_one).unwrap();
         assert!(to_one_fits(&t));
         assert_ne!(grad_input_variant(&info, &from_one, &t, None), ForwardVariant::ToOne);
+        // Weights past its uniform buffer's 16 KiB take another kernel.
+        let x = |c: usize| [1, c, 8, 16];
+        let fits = Conv2dShape::new("test", &x(455), &[1, 455, 3, 3], Conv2dParams::same(3, 1)).unwrap();
+        let too_many = Conv2dShape::new("test", &x(456), &[1, 456, 3, 3], Conv2dParams::same(3, 1)).unwrap();
+        assert_eq!(forward_variant(&info, &fits), ForwardVariant::ToOne);
+        assert!(!to_one_fits(&too_many) && forward_variant(&info, &too_many) != ForwardVariant::ToOne);
     }
 
     #[test]

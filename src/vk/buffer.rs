@@ -50,8 +50,10 @@ impl Hazard {
     }
 }
 
+/// A shader's reads: storage and texel buffers (SHADER_READ) and uniform buffers
+/// (UNIFORM_READ, which SHADER_READ does not cover).
 fn read_access(stage: vk::PipelineStageFlags) -> vk::AccessFlags {
-    if stage == vk::PipelineStageFlags::TRANSFER { vk::AccessFlags::TRANSFER_READ } else { vk::AccessFlags::SHADER_READ }
+    if stage == vk::PipelineStageFlags::TRANSFER { vk::AccessFlags::TRANSFER_READ } else { vk::AccessFlags::SHADER_READ | vk::AccessFlags::UNIFORM_READ }
 }
 
 fn write_access(stage: vk::PipelineStageFlags) -> vk::AccessFlags {
@@ -174,6 +176,7 @@ impl Buffer {
             return Err(Error::Invalid(format!("{name}: a buffer of 0 bytes cannot be created")));
         }
         let usage = vk::BufferUsageFlags::STORAGE_BUFFER
+            | vk::BufferUsageFlags::UNIFORM_BUFFER
             | vk::BufferUsageFlags::UNIFORM_TEXEL_BUFFER
             | vk::BufferUsageFlags::TRANSFER_SRC
             | vk::BufferUsageFlags::TRANSFER_DST;
@@ -312,7 +315,7 @@ mod tests {
         let mut s = AccessState::default();
         assert!(s.access(write(C)).is_empty(), "a first write needs nothing");
         let h = s.access(read(C));
-        assert_eq!((h.src_access, h.dst_access), (vk::AccessFlags::SHADER_WRITE, vk::AccessFlags::SHADER_READ));
+        assert_eq!((h.src_access, h.dst_access), (vk::AccessFlags::SHADER_WRITE, vk::AccessFlags::SHADER_READ | vk::AccessFlags::UNIFORM_READ));
         assert!(s.access(read(C)).is_empty(), "the write is already visible to compute reads");
         let h = s.access(read(T));
         assert_eq!((h.src_stage, h.dst_stage, h.dst_access), (C, T, vk::AccessFlags::TRANSFER_READ));

@@ -25,6 +25,8 @@ pub struct DeviceInfo {
     pub subgroup_operations: vk::SubgroupFeatureFlags,
     pub max_shared_memory_bytes: u32,
     pub max_storage_buffer_range: u64,
+    /// Bytes a uniform-buffer binding may cover (`maxUniformBufferRange`, at least 16 KiB).
+    pub max_uniform_buffer_range: u64,
     /// Elements a texel-buffer view may hold (`maxTexelBufferElements`).
     pub max_texel_buffer_elements: u64,
     pub max_push_constants_size: u32,
@@ -90,6 +92,7 @@ impl DeviceInfo {
                 subgroup_operations: subgroup.supported_operations,
                 max_shared_memory_bytes: props.limits.max_compute_shared_memory_size,
                 max_storage_buffer_range: u64::from(props.limits.max_storage_buffer_range),
+                max_uniform_buffer_range: u64::from(props.limits.max_uniform_buffer_range),
                 max_texel_buffer_elements: u64::from(props.limits.max_texel_buffer_elements),
                 max_push_constants_size: props.limits.max_push_constants_size,
                 max_workgroup_invocations: props.limits.max_compute_work_group_invocations,
@@ -159,6 +162,7 @@ impl DeviceInfo {
         let _ = writeln!(s, "  subgroup operations        {}", subgroup_ops_names(self.subgroup_operations));
         let _ = writeln!(s, "  shared memory              {} KiB", self.max_shared_memory_bytes / 1024);
         let _ = writeln!(s, "  max storage-buffer range   {} MiB ({} bytes)", self.max_storage_buffer_range >> 20, self.max_storage_buffer_range);
+        let _ = writeln!(s, "  max uniform-buffer range   {} KiB ({} bytes)", self.max_uniform_buffer_range >> 10, self.max_uniform_buffer_range);
         let _ = writeln!(s, "  max texel-buffer elements  {}", self.max_texel_buffer_elements);
         let _ = writeln!(s, "  max push constants         {} bytes", self.max_push_constants_size);
         let _ = writeln!(s, "  max workgroup invocations  {}", self.max_workgroup_invocations);
@@ -273,6 +277,7 @@ pub(crate) mod tests {
             subgroup_operations: vk::SubgroupFeatureFlags::BASIC,
             max_shared_memory_bytes: 32768,
             max_storage_buffer_range: 1 << 27,
+            max_uniform_buffer_range: 1 << 16,
             max_texel_buffer_elements: 1 << 27,
             max_push_constants_size: 128,
             max_workgroup_invocations: 1024,

@@ -8,7 +8,7 @@ use super::buffer::{Access, AccessState, Buffer, Hazard, TexelFloats};
 use super::context::{lock, Context, Shared};
 use super::pipelines::{descriptor_type, Pipeline};
 use crate::error::{mismatch, Error, Result, VkContext};
-use crate::kernels::KernelId;
+use crate::kernels::{BindingKind, KernelId};
 use crate::tensor::{DType, Tensor};
 use ash::vk;
 use std::collections::HashMap;
@@ -147,6 +147,8 @@ impl<'c> Recorder<'c> {
                     let limit = texel.bytes() * limits.max_texel_buffer_elements;
                     return Err(Error::TooLargeForBinding { op: info.name.into(), bytes: tensor.bytes(), limit });
                 }
+            } else if binding.kind == BindingKind::UniformBuffer && tensor.bytes() > limits.max_uniform_buffer_range {
+                return Err(Error::TooLargeForBinding { op: info.name.into(), bytes: tensor.bytes(), limit: limits.max_uniform_buffer_range });
             } else if tensor.bytes() > limits.max_storage_buffer_range {
                 return Err(Error::TooLargeForBinding { op: info.name.into(), bytes: tensor.bytes(), limit: limits.max_storage_buffer_range });
             }

@@ -17,7 +17,7 @@ use super::buffer::Buffer;
 use super::context::{lock, Shared};
 use super::recorder::{submit_commands, DescriptorWrites, Submission};
 use crate::error::Result;
-use crate::kernels::{BindingKind, KernelId};
+use crate::kernels::KernelId;
 use ash::vk;
 use gpu_allocator::MemoryLocation;
 use std::sync::Arc;
@@ -37,9 +37,6 @@ pub(crate) fn applies(shared: &Shared) -> bool {
 pub(crate) fn submit(shared: &Arc<Shared>, kernel: KernelId, pipeline: vk::Pipeline, layout: vk::PipelineLayout) -> Result<()> {
     let info = kernel.info();
     let Some(push_descriptor) = &shared.push_descriptor else { return Ok(()) };
-    if info.bindings.iter().any(|b| b.kind == BindingKind::UniformBuffer) {
-        return Ok(());
-    }
     let scratch = Buffer::new(shared, SCRATCH_BYTES, MemoryLocation::GpuOnly, "pipeline warm-up")?;
     let buffers = vec![(&*scratch, SCRATCH_BYTES); info.bindings.len()];
     let descriptors = DescriptorWrites::new(info.bindings, &buffers)?;
