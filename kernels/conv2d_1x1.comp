@@ -9,6 +9,12 @@
 // A lane owns four consecutive channels, so the TRANSPOSED weight w'[c, o] = w[o, c]
 // (the grad input) is also read as a quad along c. Needs C_in/groups, C_out/groups and
 // h·w multiples of 4 (src/ops/conv2d.rs checks).
+// STRIDE 2, forward: output pixel (y, x) reads input pixel (2y, 2x), a lane's quad the
+// even floats of two input quads (no subsample pass: each is read once, and only here).
+// Needs wo % 4 == 0 (a quad in one row) and an even w (quads aligned). Transposed (the
+// grad input of a stride-2 1×1): the tiles run over dy's pixels (h × w here, w % 4 == 0)
+// and each lane's quad goes to dx (ho × wo = 2h × 2w, or one row less) at even rows and
+// columns, with the zeros between: dx whole, no scatter pass.
 //! variant bias: HAS_BIAS
 //! variant nobias: NO_BIAS
 //! variant t: TRANSPOSED
@@ -19,6 +25,7 @@
 #define CPL 4
 #define PX 32
 layout(constant_id = 0) const uint SUBGROUP_IS_CLUSTER = 0;
+layout(constant_id = 1) const uint STRIDE = 1;
 layout(local_size_x = CONV_WG) in;
 
 layout(set = 0, binding = 0) uniform samplerBuffer X4;
@@ -46,7 +53,9 @@ layout(set = 0, binding = 3) readonly buffer B { float bias[]; };
 #define FMA4(J, Q) acc##J[Q] += WEIGHT(J, 0) * xv0 + WEIGHT(J, 1) * xv1 + WEIGHT(J, 2) * xv2 + WEIGHT(J, 3) * xv3;
 #define BCAST(S, Q) float xv##S = subgroupShuffle(xq##S[(Q) % 4], first + (Q) / 4);
 #define STEP(U, Q) { BCAST(0, Q) BCAST(1, Q) BCAST(2, Q) BCAST(3, Q) FOR_J(FMA4, Q) }
-#define INPUT(S, U) vec4 xq##S = texelFetch(X4, int(xquad + (S) * plane_quads)); xq##S = pix_in ? xq##S : vec4(0.0);
+#define INPUT(S, U) vec4 xq##S = texelFetch(X4, int(xquad + (S) * plane_quads)); \
+        if (gather) { vec4 next = texelFetch(X4, int(xquad + (S) * plane_quads + 1)); xq##S = vec4(xq##S.xz, next.xz); } \
+        xq##S = pix_in ? xq##S : vec4(0.0);
 
 void main() {
     uint whole = SUBGROUP_IS_CLUSTER;
@@ -54,8 +63,16 @@ void main() {
     uint first = whole == LANES ? 0 : gl_SubgroupInvocationID - lane;
     uint cluster = gl_SubgroupID * (gl_SubgroupSize / LANES) + gl_SubgroupInvocationID / LANES;
     uint t = workgroup_index() * (CONV_WG / LANES) + cluster;
-    uint hw = p.h * p.w;
-    uint plane_quads = hw / 4;
+    uint stride = STRIDE;
+#ifdef TRANSPOSED
+    bool gather = false, scatter = stride == 2;
+#else
+    bool gather = stride == 2, scatter = false;
+#endif
+    // Pixels a plane the tiles run over: the output's, or dy's where they scatter.
+    uint hw = scatter ? p.h * p.w : p.ho * p.wo;
+    uint out_plane = p.ho * p.wo;
+    uint plane_quads = p.h * p.w / 4;
     uint pblocks = div_up(hw, PX);
     uint cblocks = div_up(p.cout_g, LANES * CPL);
     bool live = t < p.n * p.groups * cblocks * pblocks;
@@ -71,7 +88,13 @@ void main() {
     uint oc = min(oc0, p.cout_g - CPL);
     bool pix_in = p0 + 4 * lane < hw;
     // Quad index of the lane's 4 pixels of the first reduction channel.
-    uint xquad = (b * p.c_in + g * p.cin_g) * plane_quads + min(p0 / 4 + lane, plane_quads - 1);
+    uint out_quad = min(p0 / 4 + lane, hw / 4 - 1);  // (of the pixels the tiles run over)
+    uint in_quad = out_quad;
+    if (gather) {
+        uint oy = 4 * out_quad / p.wo, ox = 4 * out_quad % p.wo;
+        in_quad = (2 * oy * p.w + 2 * ox) / 4;
+    }
+    uint xquad = (b * p.c_in + g * p.cin_g) * plane_quads + in_quad;
 #ifdef TRANSPOSED
     // w'[c, o] = w[o, c] with w [C_in' (= this conv's C_in), C_out'/groups]: the quad
     // of the lane's channels of input channel ci.
@@ -104,7 +127,8 @@ void main() {
 
     if (!ch_in) return;
 #define STORE_J(J, U) { \
-        uint yquad = ((b * p.c_out + g * p.cout_g + oc + J) * hw + p0) / 4; \
+        uint plane = (b * p.c_out + g * p.cout_g + oc + J) * out_plane; \
+        uint yquad = (plane + p0) / 4; \
         float add = ADD(J); \
         STORE_QUADS(J) }
 #ifdef HAS_BIAS
@@ -113,7 +137,16 @@ void main() {
 #define ADD(J) 0.0
 #endif
     // Pixels p0..p0+31: eight quads, those inside the plane (hw % 4 == 0).
-#define QUAD(J, K) if (p0 + 4 * K < hw) y4[yquad + K] = vec4(acc##J[4 * K], acc##J[4 * K + 1], acc##J[4 * K + 2], acc##J[4 * K + 3]) + add;
+#define QUAD(J, K) if (p0 + 4 * K < hw) { \
+        vec4 v = vec4(acc##J[4 * K], acc##J[4 * K + 1], acc##J[4 * K + 2], acc##J[4 * K + 3]) + add; \
+        if (scatter) SCATTER(v, p0 + 4 * K) else y4[yquad + K] = v; }
+// dy pixels PIX..PIX+3 (one row) to dx row 2·sy, columns 2·sx.., and the row below zero.
+#define SCATTER(V, PIX) { \
+        uint sy = (PIX) / p.w, sx = (PIX) % p.w; \
+        uint dq = (plane + 2 * sy * p.wo + 2 * sx) / 4; \
+        y4[dq] = vec4(V.x, 0.0, V.y, 0.0); \
+        y4[dq + 1] = vec4(V.z, 0.0, V.w, 0.0); \
+        if (2 * sy + 1 < p.ho) { y4[dq + p.wo / 4] = vec4(0.0); y4[dq + p.wo / 4 + 1] = vec4(0.0); } }
 #define STORE_QUADS(J) QUAD(J, 0) QUAD(J, 1) QUAD(J, 2) QUAD(J, 3) QUAD(J, 4) QUAD(J, 5) QUAD(J, 6) QUAD(J, 7)
     FOR_J(STORE_J, 0)
 }

@@ -341,7 +341,8 @@ fn usable_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape, variant: Forwar
             if fits && subgroup_usable(info) { variant } else { ForwardVariant::Plain }
         }
         ForwardVariant::Pointwise => {
-            if pointwise_fits(info, s) || !transposed && subsampled_pointwise(info, s).is_some() { variant } else { ForwardVariant::Plain }
+            let strided = !transposed && (strided_pointwise_fits(info, s) || subsampled_pointwise(info, s).is_some());
+            if pointwise_fits(info, s) || strided { variant } else { ForwardVariant::Plain }
         }
         ForwardVariant::Winograd { tile } => {
             if super::conv2d_winograd::fits(info, s, tile) { variant } else { ForwardVariant::Plain }
@@ -383,10 +384,31 @@ pub(super) fn pointwise_fits(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> b
     fits && subgroup_usable(info)
 }
 
+/// Whether the 1×1 kernel runs stride-2 conv `s` forward, reading every other input
+/// pixel itself (`STRIDE` 2): output rows of whole quads, input rows of even length.
+/// Measured on lavapipe on the paper's stride-2 shortcuts (`mvrefine bench convs --pass
+/// forward,grad-input`, three alternating pairs): forward 16→32 2.8× and 32→64 2.0× the
+/// two-row kernel, 64→128 1.2× the subsample and 1×1 kernel; the grad input
+/// ([`strided_pointwise_grad_input_fits`]) 3.0×, 2.7× and 4.2× the two-row kernel.
+pub(super) fn strided_pointwise_fits(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> bool {
+    let p = &s.params;
+    let fits = s.kh == 1 && s.kw == 1 && p.stride == 2 && p.padding == 0 && s.cin_g().is_multiple_of(4) && s.cout_g().is_multiple_of(4);
+    fits && s.wo.is_multiple_of(4) && s.w.is_multiple_of(2) && subgroup_usable(info)
+}
+
+/// Whether the transposed 1×1 kernel runs the grad input of stride-2 conv `s`, writing
+/// dx whole (`STRIDE` 2: the values at even rows and columns, zeros between): dy's rows
+/// of whole quads, x's rows twice as long.
+fn strided_pointwise_grad_input_fits(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> bool {
+    strided_pointwise_fits(info, s) && s.w == 2 * s.wo
+}
+
 /// Where strided 1×1 conv `s` (no padding) runs as a subsample of its input
 /// (src/ops/subsample.rs) and a stride-1 1×1 conv through the 1×1 kernel: that conv's
 /// shape, if the kernel takes it. The two-row kernel reads one pixel of every `stride`
-/// there; the subsample reads them once, then the 1×1 kernel reads four a fetch.
+/// there; the subsample reads them once, then the 1×1 kernel reads four a fetch. The
+/// grad weight too, from [`SUBSAMPLE_COUT_MIN_GRAD_WEIGHT`] outputs a group (its kernel
+/// then reads the picked pixels over flattened images, [`flattened_pointwise`]).
 pub(super) fn subsampled_pointwise(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> Option<Conv2dShape> {
     let p = s.params;
     if s.kh != 1 || s.kw != 1 || p.stride == 1 || p.padding != 0 {
@@ -396,23 +418,36 @@ pub(super) fn subsampled_pointwise(info: &crate::vk::DeviceInfo, s: &Conv2dShape
     pointwise_fits(info, &sub).then_some(sub)
 }
 
-/// Output channels a group needs for a strided 1×1 conv to run as a subsample and the
-/// 1×1 kernel (forward) and for its grad input to run as the 1×1 kernel and a scatter:
+/// Output channels a group needs for a strided 1×1 conv that the 1×1 kernel cannot read
+/// (or write) strided itself to run as a subsample and the 1×1 kernel (forward) and for
+/// its grad input to run as the 1×1 kernel and a scatter:
 /// the copy costs per input element, the conv per element and output channel. Measured
 /// on the paper's stride-2 shortcuts (`mvrefine bench convs --pass forward,grad-input`,
 /// four alternating pairs against the two-row kernel): forward 16→32 0.65×, 32→64
 /// 0.85×, 64→128 1.79×, 128→256 2.17×; grad input 0.47×, 0.43×, 0.63×, 1.23×.
 const SUBSAMPLE_COUT_MIN_FORWARD: usize = 128;
+const SUBSAMPLE_COUT_MIN_GRAD_WEIGHT: usize = 256;
 const SUBSAMPLE_COUT_MIN_GRAD_INPUT: usize = 256;
+
+/// The stride-1 1×1 conv over the subsampled input whose grad weight is that of strided
+/// 1×1 conv `s`, where it runs that way: measured against the subgroup grad-weight
+/// kernel reading x strided (`mvrefine bench convs --pass grad-weight`, two sets of three
+/// alternating pairs): 16→32 @96×288 0.35×, 32→64 @48×144 0.55×, 64→128 @24×72 1.25× and
+/// 0.63× (noise), 128→256 @12×36 2.3× and 1.4× (the subsample's stores cost per input
+/// pixel, the product per pixel and output channel).
+fn grad_weight_subsampled(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> Option<Conv2dShape> {
+    subsampled_pointwise(info, s).filter(|sub| sub.cout_g() >= SUBSAMPLE_COUT_MIN_GRAD_WEIGHT)
+}
 
 /// Flattened pixels and channels a lane of a 1×1 tile (`PX`, `CPL` in
 /// kernels/conv2d_1x1.comp).
 pub(super) const POINTWISE_PX: usize = 32;
 const POINTWISE_CPL: usize = 4;
 
-/// Tiles (clusters) of the 1×1 kernel: 32 flattened pixels × 32 channels each.
-fn pointwise_tiles(s: &Conv2dShape) -> usize {
-    s.n * s.params.groups * s.cout_g().div_ceil(SG_LANES * POINTWISE_CPL) * (s.h * s.w).div_ceil(POINTWISE_PX)
+/// Tiles (clusters) of the 1×1 kernel: 32 of a plane's `pixels` (flattened) × 32
+/// channels each.
+fn pointwise_tiles(s: &Conv2dShape, pixels: usize) -> usize {
+    s.n * s.params.groups * s.cout_g().div_ceil(SG_LANES * POINTWISE_CPL) * pixels.div_ceil(POINTWISE_PX)
 }
 
 /// Loop iterations of one forward (or transposed grad-input) invocation reducing over
@@ -436,7 +471,7 @@ pub fn forward_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> Forward
     if to_one_fits(s) {
         return ForwardVariant::ToOne;
     }
-    let strided_pays = s.params.stride == 1 || s.cout_g() >= SUBSAMPLE_COUT_MIN_FORWARD;
+    let strided_pays = s.params.stride == 1 || strided_pointwise_fits(info, s) || s.cout_g() >= SUBSAMPLE_COUT_MIN_FORWARD;
     if s.cout_g() >= 2 * SG_LANES && strided_pays && usable_variant(info, s, ForwardVariant::Pointwise, false) == ForwardVariant::Pointwise {
         return ForwardVariant::Pointwise;
     }
@@ -526,7 +561,8 @@ pub fn forward_into_variant(
     if let ForwardVariant::Winograd { tile } = variant {
         return super::conv2d_winograd::forward(rec, x, weight, bias, &s, tile, y);
     }
-    if let Some(sub) = subsampled_pointwise(info, &s).filter(|_| variant == ForwardVariant::Pointwise) {
+    let direct = strided_pointwise_fits(info, &s);
+    if let Some(sub) = subsampled_pointwise(info, &s).filter(|_| variant == ForwardVariant::Pointwise && !direct) {
         let picked = rec.tensor(&sub.x_dims(), DType::F32)?;
         super::subsample::forward_into(rec, x, s.params.stride, &picked)?;
         return forward_into_variant(rec, &picked, weight, bias, sub.params, y, Some(ForwardVariant::Pointwise));
@@ -557,7 +593,7 @@ pub fn forward_into_variant(
         }
         ForwardVariant::Pointwise => {
             let kernel = if bias.is_some() { ids::CONV2D_1X1_BIAS } else { ids::CONV2D_1X1_NOBIAS };
-            (kernel, vec![cluster_is_subgroup(info) as u32], pointwise_tiles(&s) * SG_LANES)
+            (kernel, vec![cluster_is_subgroup(info) as u32, s.params.stride as u32], pointwise_tiles(&s, s.ho * s.wo) * SG_LANES)
         }
         ForwardVariant::ToOne => {
             let kernel = if bias.is_some() { ids::CONV2D_TO_ONE_BIAS } else { ids::CONV2D_TO_ONE_NOBIAS };
@@ -648,7 +684,16 @@ pub fn grad_input_into_variant(
     weight.expect_dtype(op, DType::F32)?;
     expect_dims(op, "upstream gradient dy", dy, &s.y_dims())?;
     let info = rec.device_info();
-    // A strided 1×1 conv as a subsample and a 1×1 conv: the 1×1 conv's grad input,
+    // A stride-2 1×1 conv: the transposed 1×1 kernel over dy, dx written whole.
+    let pointwise = matches!(variant, None | Some(ForwardVariant::Pointwise));
+    if let Some(t) = transposed(&s).filter(|_| pointwise && strided_pointwise_grad_input_fits(info, &s)) {
+        let what = || format!("C_out/groups = {} with a 1x1 kernel (pointwise)", s.cout_g());
+        super::loop_budget(op, what, reduction_loops(&t, t.cin_g(), ForwardVariant::Pointwise))?;
+        let spec = [cluster_is_subgroup(info) as u32, 2];
+        let invocations = pointwise_tiles(&t, t.h * t.w) * SG_LANES;
+        return launch(rec, ids::CONV2D_1X1_T, &spec, &[dy, weight, dx], &t.push(), workgroups_for(ids::CONV2D_1X1_T, invocations));
+    }
+    // Other strided 1×1 convs as a subsample and a 1×1 conv: the 1×1 conv's grad input,
     // scattered back with zeros between.
     if let Some(sub) = grad_input_subsampled(info, &s, variant) {
         let picked = rec.tensor(&sub.x_dims(), DType::F32)?;
@@ -665,8 +710,8 @@ pub fn grad_input_into_variant(
             return super::conv2d_winograd::grad_input(rec, dy, weight, &s, &t, tile, dx);
         }
         if variant == ForwardVariant::Pointwise {
-            let spec = [cluster_is_subgroup(info) as u32];
-            return launch(rec, ids::CONV2D_1X1_T, &spec, &[dy, weight, dx], &t.push(), workgroups_for(ids::CONV2D_1X1_T, pointwise_tiles(&t) * SG_LANES));
+            let spec = [cluster_is_subgroup(info) as u32, 1];
+            return launch(rec, ids::CONV2D_1X1_T, &spec, &[dy, weight, dx], &t.push(), workgroups_for(ids::CONV2D_1X1_T, pointwise_tiles(&t, t.ho * t.wo) * SG_LANES));
         }
         if let ForwardVariant::Rows { px, cpl } = variant {
             let (_, kernel) = rows_kernels(px, cpl).ok_or_else(|| Error::Invalid(format!("{op}: no two-row tile {px}x{cpl}")))?;
@@ -866,6 +911,8 @@ fn chunk_bounds_fit(op: &str, units: usize, chunks: usize) -> Result<()> {
 /// tile of least estimated cost ([`GradWeightPlan::cost`]) where the subgroup kernel
 /// can run.
 pub fn grad_weight_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> GradWeightVariant {
+    // What runs: a strided 1×1 over its subsampled input, a 1×1 over flattened images.
+    let s = &grad_weight_subsampled(info, s).unwrap_or(*s);
     let s = &flattened_pointwise(s).unwrap_or(*s);
     if usable_grad_weight(info, s, GradWeightVariant::ToOne) == GradWeightVariant::ToOne {
         return GradWeightVariant::ToOne;
@@ -908,6 +955,12 @@ pub fn grad_weight_into_variant(
     x.expect_dtype(op, DType::F32)?;
     dweight.expect_dtype(op, DType::F32)?;
     expect_dims(op, "upstream gradient dy", dy, &s.y_dims())?;
+    // A strided 1×1 conv: the grad weight of a stride-1 1×1 conv over the subsampled x.
+    if let Some(sub) = grad_weight_subsampled(rec.device_info(), &s).filter(|_| variant.is_none()) {
+        let picked = rec.tensor(&sub.x_dims(), DType::F32)?;
+        super::subsample::forward_into(rec, x, s.params.stride, &picked)?;
+        return grad_weight_into_variant(rec, &picked, dy, sub.params, dweight, None);
+    }
     let flat = flattened_pointwise(&s);
     let (x, dy, s) = match flat {
         Some(f) => (&x.reshape(&f.x_dims())?, &dy.reshape(&f.y_dims())?, f),
@@ -1196,6 +1249,10 @@ static SHAPES: &[&[usize]] = &[
     &[2, 6, 3, 4, 1, 1, 1, 0, 1, 1, 0],
     // A strided 1×1 as a subsample and the 1×1 kernel: odd sides, 4×7 pixels picked.
     &[2, 8, 7, 13, 16, 1, 2, 0, 1, 1, 1],
+    // Strided 1×1s the 1×1 kernel runs itself (every other pixel of rows of even length
+    // into rows of whole quads): an odd height, a partial tile; groups.
+    &[2, 8, 7, 16, 16, 1, 2, 0, 1, 1, 1],
+    &[1, 8, 5, 8, 8, 1, 2, 0, 1, 2, 0],
     // One float of output: every tensor still has a four-float texel view (the grad
     // weight binds dy as one).
     &[1, 2, 1, 1, 1, 1, 1, 0, 1, 1, 1],
@@ -1853,16 +1910,17 @@ mod tests {
         let mut pointwise = 0;
         for s in convs.iter().map(|c| c.shape).filter(|s| s.kh == 1) {
             let pixels = if s.params.stride == 1 { s.h * s.w } else { s.ho * s.wo };
-            let strided_pays = s.params.stride == 1 || s.cout_g() >= 128;
+            let direct = s.params.stride == 2 && s.wo.is_multiple_of(4) && s.w.is_multiple_of(2);
+            let strided_pays = s.params.stride == 1 || direct || s.cout_g() >= 128;
             let fits = s.params.padding == 0 && s.cout_g() >= 16 && strided_pays && s.cout_g().is_multiple_of(4) && s.cin_g().is_multiple_of(4) && pixels.is_multiple_of(4);
             assert_eq!(forward_variant(&info, &s) == ForwardVariant::Pointwise, fits, "{s:?}");
             pointwise += usize::from(fits);
         }
         assert!(pointwise >= 10, "most of the paper's 1x1 convs take the 1x1 kernel ({pointwise})");
         // The grad input of a stride-1 1x1 takes it; a strided one's transposed conv
-        // reads dy upsampled, so never, chosen or forced, though its transposed shape
-        // alone would fit (a strided 1x1 runs as a subsample and a 1x1 conv instead:
-        // `subsampled_pointwise`, below).
+        // reads dy upsampled, so never as the transposed conv, chosen or forced, though
+        // its transposed shape alone would fit (a stride-2 1x1 runs as the 1x1 kernel
+        // writing dx strided, or as a subsample and a 1x1 conv: below).
         let shape = |stride| Conv2dShape::new("test", &[4, 16, 96, 288], &[32, 16, 1, 1], Conv2dParams { stride, ..Conv2dParams::default() }).unwrap();
         let (plain, strided) = (shape(1), shape(2));
         assert_eq!(grad_input_variant(&info, &plain, &transposed(&plain).unwrap(), None), ForwardVariant::Pointwise);
@@ -1871,17 +1929,30 @@ mod tests {
         for forced in [None, Some(ForwardVariant::Pointwise)] {
             assert_ne!(grad_input_variant(&info, &strided, &t, forced), ForwardVariant::Pointwise, "{forced:?}");
         }
-        // The paper's stride-2 shortcuts (16 → 32 @96×288 … 128 → 256 @12×36) could run
-        // as a subsample of x and a stride-1 1x1 conv; the forward does from 128
-        // outputs a group (64 → 128, 128 → 256).
+        // The paper's stride-2 shortcuts (16 → 32 @96×288 … 128 → 256 @12×36) run as the
+        // 1x1 kernel reading (forward) or writing (grad input) every other pixel where
+        // the output's rows are whole quads (all but 128 → 256, into rows of 18); they
+        // could all run as a subsample of x and a stride-1 1x1 conv, which that last one's
+        // forward does (128 outputs a group or more) and its grad input (256 or more).
         let sub = subsampled_pointwise(&info, &strided).expect("the S1 shortcut subsamples");
         assert_eq!((sub.h, sub.w, sub.params.stride), (48, 144, 1));
+        let mut direct = 0;
         for s in convs.iter().map(|c| c.shape).filter(|s| s.kh == 1 && s.params.stride == 2) {
+            let rows_of_quads = s.wo.is_multiple_of(4);
+            assert_eq!(strided_pointwise_fits(&info, &s), rows_of_quads, "{s:?}");
+            assert_eq!(strided_pointwise_grad_input_fits(&info, &s), rows_of_quads, "{s:?}");
+            direct += usize::from(rows_of_quads);
             assert!(subsampled_pointwise(&info, &s).is_some(), "{s:?}");
-            assert_eq!(forward_variant(&info, &s) == ForwardVariant::Pointwise, s.c_out >= 128, "{s:?}");
+            assert_eq!(forward_variant(&info, &s) == ForwardVariant::Pointwise, rows_of_quads || s.c_out >= 128, "{s:?}");
             assert_eq!(grad_input_subsampled(&info, &s, None).is_some(), s.c_out >= 256, "{s:?}");
+            assert_eq!(grad_weight_subsampled(&info, &s).is_some(), s.c_out >= 256, "{s:?}");
             assert!(grad_input_subsampled(&info, &s, Some(ForwardVariant::Pointwise)).is_some(), "{s:?}");
         }
+        assert_eq!(direct, 3, "the shortcuts of S1, S2 and S3");
+        // Odd input rows: every other pixel is no whole quad of them.
+        let odd = Conv2dShape::new("test", &[4, 16, 96, 287], &[32, 16, 1, 1], Conv2dParams { stride: 2, ..Conv2dParams::default() }).unwrap();
+        assert_eq!(odd.wo, 144);
+        assert!(!strided_pointwise_fits(&info, &odd) && !strided_pointwise_grad_input_fits(&info, &odd));
         // At stride 3 neither the 1x1 kernel nor the two-row one (which skips the
         // zeros of an upsampling by 2 only) may run it, even forced to the 1x1 kernel.
         let s3 = shape(3);
