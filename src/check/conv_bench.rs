@@ -1,7 +1,8 @@
 //! `mvrefine bench convs`: every conv of one 4-view forward of a preset
 //! ([`conv2d_presets::forward_convs`]) timed per distinct shape and pass (forward, grad
-//! input, grad weight), then the whole set back to back in one submission, and what
-//! creating the pipelines cost. `cargo bench --bench convs` runs the same cases.
+//! input, grad weight), the medians of the categories the speed targets name (met or
+//! not), then the whole set back to back in one submission, and what creating the
+//! pipelines cost. `cargo bench --bench convs` runs the same cases.
 //!
 //! GFLOP counts 2 flops per multiply-add ([`Conv2dShape::macs`], the same for each of
 //! the three passes). Bias adds are not counted: the forward adds its bias in the same
@@ -161,6 +162,72 @@ pub fn prepare_backward_set(ctx: &Context, convs: &[PresetConv]) -> Result<(Work
     Ok((Work::Flops(flops), run))
 }
 
+/// The groups of convs the speed targets of issue 3 name, each with its targets
+/// (forward, grad input, grad weight; GFLOP/s on lavapipe, 2 threads), in the order
+/// `mvrefine bench convs` prints them.
+const CATEGORIES: [(&str, Option<[f64; 3]>); 6] = [
+    ("3×3 stride 1, C ≥ 16", Some([40.0, 30.0, 25.0])),
+    ("1×1 stride 1", Some([20.0; 3])),
+    ("7×7", Some([20.0; 3])),
+    ("stride 2", Some([20.0; 3])),
+    ("to one channel", None),
+    ("other", None),
+];
+
+/// Index into [`CATEGORIES`] of conv `s`.
+fn category(s: &Conv2dShape) -> usize {
+    let stride = s.params.stride;
+    if s.c_out == 1 {
+        4
+    } else if stride == 2 {
+        3
+    } else if stride == 1 && s.kh == 3 && s.c_in >= 16 && s.c_out >= 16 {
+        0
+    } else if stride == 1 && s.kh == 1 {
+        1
+    } else if s.kh == 7 {
+        2
+    } else {
+        5
+    }
+}
+
+fn median(values: &[f64]) -> f64 {
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    if v.len() % 2 == 1 { v[v.len() / 2] } else { 0.5 * (v[v.len() / 2 - 1] + v[v.len() / 2]) }
+}
+
+/// Lines of the category table: per category the distinct convs, each pass's median
+/// GFLOP/s over them, and the targets with whether each is met.
+fn category_lines(passes: &[Pass], rates: &[Vec<Vec<f64>>]) -> Vec<String> {
+    let mut lines = vec![format!(
+        "{:<22} {:>5} {}  targets",
+        "category",
+        "convs",
+        passes.iter().map(|p| format!("{:>11}", p.name())).collect::<Vec<_>>().join(" ")
+    )];
+    for (c, (name, targets)) in CATEGORIES.iter().enumerate() {
+        let Some(count) = rates.first().map(|r| r[c].len()).filter(|&n| n > 0) else { continue };
+        let medians: Vec<f64> = rates.iter().map(|r| median(&r[c])).collect();
+        let cells: Vec<String> = medians.iter().map(|m| format!("{m:>11.2}")).collect();
+        let verdict = match targets {
+            None => "none".to_string(),
+            Some(t) => passes
+                .iter()
+                .zip(&medians)
+                .map(|(p, m)| {
+                    let target = t[Pass::ALL.iter().position(|q| q == p).unwrap_or(0)];
+                    format!("{} ≥ {target}: {}", p.name(), if *m >= target { "met" } else { "not met" })
+                })
+                .collect::<Vec<_>>()
+                .join(", "),
+        };
+        lines.push(format!("{name:<22} {count:>5} {}  {verdict}", cells.join(" ")));
+    }
+    lines
+}
+
 /// `N×C_in×H×W → C_out, k, stride`.
 pub fn shape_label(s: &Conv2dShape) -> String {
     format!("{}×{}×{}×{} → {}, k{}, s{}", s.n, s.c_in, s.h, s.w, s.c_out, s.kh, s.params.stride)
@@ -203,8 +270,11 @@ pub fn report(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usi
     // First and median runs summed over what was timed: (whole, host's part).
     let (mut first, mut median, mut done) = ((0.0, 0.0), (0.0, 0.0), 0);
     let add = |sum: &mut (f64, f64), whole: f64, host: f64| *sum = (sum.0 + whole, sum.1 + host);
+    // Per pass, per category, the distinct convs' GFLOP/s.
+    let mut rates: Vec<Vec<Vec<f64>>> = Vec::new();
     if !opts.startup_only {
         for (pass, cases) in &groups {
+            let mut pass_rates = vec![Vec::new(); CATEGORIES.len()];
             print(&format!("\n{} ({} distinct convs)", pass.name(), cases.len()));
             print(&format!("{:>5} {:<28} {:>8} {:>10} {:>9}  {:<26} layers", "count", "shape", "GFLOP", "median ms", "GFLOP/s", "kernel"));
             let (mut pass_gflop, mut pass_seconds) = (0.0, 0.0);
@@ -217,6 +287,7 @@ pub fn report(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usi
                 add(&mut first, t.first_seconds, t.first_host_seconds);
                 add(&mut median, t.median_seconds, t.median_host_seconds);
                 (pass_gflop, pass_seconds) = (pass_gflop + count * gflop, pass_seconds + count * t.median_seconds);
+                pass_rates[category(&conv.shape)].push(gflop / t.median_seconds);
                 print(&format!(
                     "{:>5} {:<28} {gflop:>8.3} {:>10.3} {:>9.2}  {:<26} {}",
                     layers.len(),
@@ -234,6 +305,11 @@ pub fn report(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usi
                 pass_seconds * 1e3,
                 pass_gflop / pass_seconds
             ));
+            rates.push(pass_rates);
+        }
+        print("\nby category (medians of the distinct convs' GFLOP/s; targets: issue 3's, set for the paper preset on lavapipe):");
+        for line in category_lines(&opts.passes, &rates) {
+            print(&line);
         }
     }
     let mut whole = |name: &str, prepared: (Work, RecordRun), what: String, print: &mut dyn FnMut(&str)| -> Result<Timing> {
@@ -310,7 +386,36 @@ pub fn report(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usi
 
 #[cfg(test)]
 mod tests {
-    use super::Pass;
+    use super::{category, category_lines, median, Pass, CATEGORIES};
+    use crate::ops::conv2d_presets::{forward_convs, Preset, VIEWS};
+
+    #[test]
+    fn the_paper_convs_fall_into_the_target_categories() {
+        let convs = forward_convs(Preset::Paper, VIEWS).unwrap();
+        let mut counts = [0; CATEGORIES.len()];
+        for c in &convs {
+            counts[category(&c.shape)] += 1;
+        }
+        assert_eq!(counts[5], 0, "every paper conv has a target category: {counts:?}");
+        assert!(counts[0] > 0 && counts[1] > 0 && counts[2] == 1 && counts[3] == 8 && counts[4] == 6, "{counts:?}");
+        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), 2.5);
+    }
+
+    #[test]
+    fn category_lines_say_which_targets_are_met() {
+        let mut rates = vec![vec![Vec::new(); CATEGORIES.len()]; 2];
+        rates[0][0] = vec![39.0, 41.0, 45.0];
+        rates[1][0] = vec![31.0, 29.0, 35.0];
+        rates[0][4] = vec![1.0];
+        rates[1][4] = vec![2.0];
+        let lines = category_lines(&[Pass::Forward, Pass::GradInput], &rates);
+        assert_eq!(lines.len(), 3, "{lines:?}");
+        assert!(lines[1].contains("41.00") && lines[1].contains("forward ≥ 40: met") && lines[1].contains("grad-input ≥ 30: met"), "{}", lines[1]);
+        assert!(lines[2].starts_with("to one channel") && lines[2].ends_with("none"), "{}", lines[2]);
+        rates[1][0] = vec![29.0];
+        assert!(category_lines(&[Pass::Forward, Pass::GradInput], &rates)[1].contains("grad-input ≥ 30: not met"));
+    }
 
     #[test]
     fn passes_parse_as_all_or_a_list() {
