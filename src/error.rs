@@ -37,10 +37,10 @@ pub enum Error {
     Mismatch { op: String, what: String, expected: String, got: String },
 
     #[error(
-        "{op}: tensor of {bytes} bytes exceeds the device's maximum storage-buffer range of {limit} bytes; \
+        "{op}: tensor of {bytes} bytes exceeds the device's maximum {range} of {limit} bytes; \
          split the work into smaller tensors"
     )]
-    TooLargeForBinding { op: String, bytes: u64, limit: u64 },
+    TooLargeForBinding { op: String, bytes: u64, limit: u64, range: &'static str },
 
     #[error("kernel {kernel} needs the device feature `{feature}`, which {device} does not have")]
     MissingFeature { kernel: String, feature: String, device: String },

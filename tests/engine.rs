@@ -46,6 +46,23 @@ fn a_tensor_past_the_storage_buffer_range_is_rejected_not_truncated() {
 }
 
 #[test]
+fn a_tensor_past_the_uniform_buffer_range_is_rejected_naming_that_range() {
+    let ctx = common::context();
+    let limit = ctx.info().max_uniform_buffer_range;
+    let weights = ctx.tensor(&[(limit / 4 + 1) as usize], DType::F32).unwrap();
+    let (x, y) = (ctx.tensor(&[1, 1, 4, 4], DType::F32).unwrap(), ctx.tensor(&[1, 1, 4, 4], DType::F32).unwrap());
+    let mut rec = ctx.recorder().unwrap();
+    // conv2d_to_one.comp reads its weights (binding 1) from a uniform buffer.
+    let kernel = mvrefine::kernels::ids::CONV2D_TO_ONE_NOBIAS;
+    let push = vec![0u8; kernel.info().push_constant_size as usize];
+    let err = rec.dispatch_specialized(kernel, &[1, 1], &[&x, &weights, &y], &push, [1, 1, 1]).unwrap_err();
+    assert!(matches!(err, Error::TooLargeForBinding { .. }), "{err}");
+    assert!(err.to_string().contains(&format!("maximum uniform-buffer range of {limit} bytes")), "{err}");
+    drop(rec);
+    common::assert_no_validation_messages(&ctx);
+}
+
+#[test]
 fn only_one_recorder_is_open_at_a_time_and_uploads_wait_for_it() {
     let ctx = common::context();
     let t = ctx.tensor(&[4], DType::F32).unwrap();

@@ -141,16 +141,19 @@ impl<'c> Recorder<'c> {
             }
         }
         for (tensor, binding) in bindings.iter().zip(info.bindings) {
-            if let Some(texel) = TexelFloats::of(binding.kind) {
+            let texel = TexelFloats::of(binding.kind);
+            if texel.is_some() {
                 tensor.expect_dtype(info.name, DType::F32)?;
-                if tensor.buffer().driver_bytes / texel.bytes() > limits.max_texel_buffer_elements {
-                    let limit = texel.bytes() * limits.max_texel_buffer_elements;
-                    return Err(Error::TooLargeForBinding { op: info.name.into(), bytes: tensor.bytes(), limit });
-                }
-            } else if binding.kind == BindingKind::UniformBuffer && tensor.bytes() > limits.max_uniform_buffer_range {
-                return Err(Error::TooLargeForBinding { op: info.name.into(), bytes: tensor.bytes(), limit: limits.max_uniform_buffer_range });
-            } else if tensor.bytes() > limits.max_storage_buffer_range {
-                return Err(Error::TooLargeForBinding { op: info.name.into(), bytes: tensor.bytes(), limit: limits.max_storage_buffer_range });
+            }
+            // The bytes the binding covers against the device's limit for its kind (a
+            // texel view covers the buffer's whole texels).
+            let (covered, limit, range) = match (texel, binding.kind) {
+                (Some(t), _) => (tensor.buffer().driver_bytes / t.bytes() * t.bytes(), t.bytes() * limits.max_texel_buffer_elements, "texel-buffer range"),
+                (None, BindingKind::UniformBuffer) => (tensor.bytes(), limits.max_uniform_buffer_range, "uniform-buffer range"),
+                (None, _) => (tensor.bytes(), limits.max_storage_buffer_range, "storage-buffer range"),
+            };
+            if covered > limit {
+                return Err(Error::TooLargeForBinding { op: info.name.into(), bytes: tensor.bytes(), limit, range });
             }
         }
         let pipeline = super::pipelines::request(self.shared, kernel, spec)?;
