@@ -684,24 +684,17 @@ pub fn grad_input_into_variant(
     weight.expect_dtype(op, DType::F32)?;
     expect_dims(op, "upstream gradient dy", dy, &s.y_dims())?;
     let info = rec.device_info();
-    // A stride-2 1×1 conv: the transposed 1×1 kernel over dy, dx written whole.
-    let pointwise = matches!(variant, None | Some(ForwardVariant::Pointwise));
-    if let Some(t) = transposed(&s).filter(|_| pointwise && strided_pointwise_grad_input_fits(info, &s)) {
-        let what = || format!("C_out/groups = {} with a 1x1 kernel (pointwise)", s.cout_g());
-        super::loop_budget(op, what, reduction_loops(&t, t.cin_g(), ForwardVariant::Pointwise))?;
-        let spec = [cluster_is_subgroup(info) as u32, 2];
-        let invocations = pointwise_tiles(&t, t.h * t.w) * SG_LANES;
-        return launch(rec, ids::CONV2D_1X1_T, &spec, &[dy, weight, dx], &t.push(), workgroups_for(ids::CONV2D_1X1_T, invocations));
-    }
-    // Other strided 1×1 convs as a subsample and a 1×1 conv: the 1×1 conv's grad input,
-    // scattered back with zeros between.
-    if let Some(sub) = grad_input_subsampled(info, &s, variant) {
+    // A stride-2 1×1 conv whose dx the transposed 1×1 kernel writes whole runs through it
+    // (below); other strided 1×1 convs as a subsample and a 1×1 conv: the 1×1 conv's
+    // grad input, scattered back with zeros between.
+    let strided_pointwise = matches!(variant, None | Some(ForwardVariant::Pointwise)) && strided_pointwise_grad_input_fits(info, &s);
+    if let Some(sub) = grad_input_subsampled(info, &s, variant).filter(|_| !strided_pointwise) {
         let picked = rec.tensor(&sub.x_dims(), DType::F32)?;
         grad_input_into_variant(rec, dy, weight, sub.params, &picked, Some(ForwardVariant::Pointwise))?;
         return super::subsample::backward_into(rec, &picked, s.params.stride, dx);
     }
     if let Some(t) = transposed(&s) {
-        let variant = grad_input_variant(info, &s, &t, variant);
+        let variant = if strided_pointwise { ForwardVariant::Pointwise } else { grad_input_variant(info, &s, &t, variant) };
         if variant != ForwardVariant::Plain {
             let what = || format!("C_out/groups = {} with a {}x{} kernel ({variant})", s.cout_g(), s.kh, s.kw);
             super::loop_budget(op, what, reduction_loops(&t, t.cin_g(), variant))?;
@@ -710,8 +703,11 @@ pub fn grad_input_into_variant(
             return super::conv2d_winograd::grad_input(rec, dy, weight, &s, &t, tile, dx);
         }
         if variant == ForwardVariant::Pointwise {
-            let spec = [cluster_is_subgroup(info) as u32, 1];
-            return launch(rec, ids::CONV2D_1X1_T, &spec, &[dy, weight, dx], &t.push(), workgroups_for(ids::CONV2D_1X1_T, pointwise_tiles(&t, t.ho * t.wo) * SG_LANES));
+            // Tiles over dy's pixels (at stride 1 also dx's); at stride 2 (`STRIDE`) the
+            // kernel writes them to dx's even rows and columns, zeros between.
+            let spec = [cluster_is_subgroup(info) as u32, s.params.stride as u32];
+            let invocations = pointwise_tiles(&t, t.h * t.w) * SG_LANES;
+            return launch(rec, ids::CONV2D_1X1_T, &spec, &[dy, weight, dx], &t.push(), workgroups_for(ids::CONV2D_1X1_T, invocations));
         }
         if let ForwardVariant::Rows { px, cpl } = variant {
             let (_, kernel) = rows_kernels(px, cpl).ok_or_else(|| Error::Invalid(format!("{op}: no two-row tile {px}x{cpl}")))?;
