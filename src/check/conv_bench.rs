@@ -162,33 +162,58 @@ pub fn prepare_backward_set(ctx: &Context, convs: &[PresetConv]) -> Result<(Work
     Ok((Work::Flops(flops), run))
 }
 
-/// The groups of convs the speed targets of issue 3 name, each with its targets
-/// (forward, grad input, grad weight; GFLOP/s on lavapipe, 2 threads), in the order
-/// `mvrefine bench convs` prints them.
-const CATEGORIES: [(&str, Option<[f64; 3]>); 6] = [
-    ("3×3 stride 1, C ≥ 16", Some([40.0, 30.0, 25.0])),
-    ("1×1 stride 1", Some([20.0; 3])),
-    ("7×7", Some([20.0; 3])),
-    ("stride 2", Some([20.0; 3])),
-    ("to one channel", None),
-    ("other", None),
-];
+/// The groups of convs the speed targets of issue 3 name, in the order `mvrefine bench
+/// convs` prints them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Category {
+    ThreeByThree,
+    Pointwise,
+    SevenBySeven,
+    Strided,
+    ToOne,
+    Other,
+}
 
-/// Index into [`CATEGORIES`] of conv `s`.
-fn category(s: &Conv2dShape) -> usize {
-    let stride = s.params.stride;
-    if s.c_out == 1 {
-        4
-    } else if stride == 2 {
-        3
-    } else if stride == 1 && s.kh == 3 && s.c_in >= 16 && s.c_out >= 16 {
-        0
-    } else if stride == 1 && s.kh == 1 {
-        1
-    } else if s.kh == 7 {
-        2
-    } else {
-        5
+impl Category {
+    const ALL: [Category; 6] =
+        [Category::ThreeByThree, Category::Pointwise, Category::SevenBySeven, Category::Strided, Category::ToOne, Category::Other];
+
+    fn of(s: &Conv2dShape) -> Category {
+        let stride = s.params.stride;
+        if s.c_out == 1 {
+            Category::ToOne
+        } else if stride == 2 {
+            Category::Strided
+        } else if stride == 1 && s.kh == 3 && s.c_in >= 16 && s.c_out >= 16 {
+            Category::ThreeByThree
+        } else if stride == 1 && s.kh == 1 {
+            Category::Pointwise
+        } else if s.kh == 7 {
+            Category::SevenBySeven
+        } else {
+            Category::Other
+        }
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            Category::ThreeByThree => "3×3 stride 1, C ≥ 16",
+            Category::Pointwise => "1×1 stride 1",
+            Category::SevenBySeven => "7×7",
+            Category::Strided => "stride 2",
+            Category::ToOne => "to one channel",
+            Category::Other => "other",
+        }
+    }
+
+    /// GFLOP/s the targets ask for, in `Pass` order (forward, grad input, grad weight; lavapipe, 2
+    /// threads), if any.
+    fn targets(self) -> Option<[f64; 3]> {
+        match self {
+            Category::ThreeByThree => Some([40.0, 30.0, 25.0]),
+            Category::Pointwise | Category::SevenBySeven | Category::Strided => Some([20.0; 3]),
+            Category::ToOne | Category::Other => None,
+        }
     }
 }
 
@@ -199,7 +224,8 @@ fn median(values: &[f64]) -> f64 {
 }
 
 /// Lines of the category table: per category the distinct convs, each pass's median
-/// GFLOP/s over them, and the targets with whether each is met.
+/// GFLOP/s over them, and the targets with whether each is met. `rates[pass][category]`:
+/// the distinct convs' GFLOP/s.
 fn category_lines(passes: &[Pass], rates: &[Vec<Vec<f64>>]) -> Vec<String> {
     let mut lines = vec![format!(
         "{:<22} {:>5} {}  targets",
@@ -207,23 +233,24 @@ fn category_lines(passes: &[Pass], rates: &[Vec<Vec<f64>>]) -> Vec<String> {
         "convs",
         passes.iter().map(|p| format!("{:>11}", p.name())).collect::<Vec<_>>().join(" ")
     )];
-    for (c, (name, targets)) in CATEGORIES.iter().enumerate() {
+    for category in Category::ALL {
+        let c = category as usize;
         let Some(count) = rates.first().map(|r| r[c].len()).filter(|&n| n > 0) else { continue };
         let medians: Vec<f64> = rates.iter().map(|r| median(&r[c])).collect();
         let cells: Vec<String> = medians.iter().map(|m| format!("{m:>11.2}")).collect();
-        let verdict = match targets {
+        let verdict = match category.targets() {
             None => "none".to_string(),
             Some(t) => passes
                 .iter()
                 .zip(&medians)
-                .map(|(p, m)| {
-                    let target = t[Pass::ALL.iter().position(|q| q == p).unwrap_or(0)];
+                .map(|(&p, m)| {
+                    let target = t[p as usize];
                     format!("{} ≥ {target}: {}", p.name(), if *m >= target { "met" } else { "not met" })
                 })
                 .collect::<Vec<_>>()
                 .join(", "),
         };
-        lines.push(format!("{name:<22} {count:>5} {}  {verdict}", cells.join(" ")));
+        lines.push(format!("{:<22} {count:>5} {}  {verdict}", category.name(), cells.join(" ")));
     }
     lines
 }
@@ -274,7 +301,7 @@ pub fn report(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usi
     let mut rates: Vec<Vec<Vec<f64>>> = Vec::new();
     if !opts.startup_only {
         for (pass, cases) in &groups {
-            let mut pass_rates = vec![Vec::new(); CATEGORIES.len()];
+            let mut pass_rates = vec![Vec::new(); Category::ALL.len()];
             print(&format!("\n{} ({} distinct convs)", pass.name(), cases.len()));
             print(&format!("{:>5} {:<28} {:>8} {:>10} {:>9}  {:<26} layers", "count", "shape", "GFLOP", "median ms", "GFLOP/s", "kernel"));
             let (mut pass_gflop, mut pass_seconds) = (0.0, 0.0);
@@ -287,7 +314,7 @@ pub fn report(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usi
                 add(&mut first, t.first_seconds, t.first_host_seconds);
                 add(&mut median, t.median_seconds, t.median_host_seconds);
                 (pass_gflop, pass_seconds) = (pass_gflop + count * gflop, pass_seconds + count * t.median_seconds);
-                pass_rates[category(&conv.shape)].push(gflop / t.median_seconds);
+                pass_rates[Category::of(&conv.shape) as usize].push(gflop / t.median_seconds);
                 print(&format!(
                     "{:>5} {:<28} {gflop:>8.3} {:>10.3} {:>9.2}  {:<26} {}",
                     layers.len(),
@@ -386,34 +413,33 @@ pub fn report(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usi
 
 #[cfg(test)]
 mod tests {
-    use super::{category, category_lines, median, Pass, CATEGORIES};
+    use super::{category_lines, median, Category, Pass};
     use crate::ops::conv2d_presets::{forward_convs, Preset, VIEWS};
 
     #[test]
     fn the_paper_convs_fall_into_the_target_categories() {
         let convs = forward_convs(Preset::Paper, VIEWS).unwrap();
-        let mut counts = [0; CATEGORIES.len()];
-        for c in &convs {
-            counts[category(&c.shape)] += 1;
-        }
-        assert_eq!(counts[5], 0, "every paper conv has a target category: {counts:?}");
-        assert!(counts[0] > 0 && counts[1] > 0 && counts[2] == 1 && counts[3] == 8 && counts[4] == 6, "{counts:?}");
+        let count = |category| convs.iter().filter(|c| Category::of(&c.shape) == category).count();
+        assert_eq!(count(Category::Other), 0, "every paper conv has a target category");
+        assert!(count(Category::ThreeByThree) > 0 && count(Category::Pointwise) > 0);
+        assert_eq!((count(Category::SevenBySeven), count(Category::Strided), count(Category::ToOne)), (1, 8, 6));
         assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
         assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), 2.5);
     }
 
     #[test]
     fn category_lines_say_which_targets_are_met() {
-        let mut rates = vec![vec![Vec::new(); CATEGORIES.len()]; 2];
-        rates[0][0] = vec![39.0, 41.0, 45.0];
-        rates[1][0] = vec![31.0, 29.0, 35.0];
-        rates[0][4] = vec![1.0];
-        rates[1][4] = vec![2.0];
+        let (three, to_one) = (Category::ThreeByThree as usize, Category::ToOne as usize);
+        let mut rates = vec![vec![Vec::new(); Category::ALL.len()]; 2];
+        rates[0][three] = vec![39.0, 41.0, 45.0];
+        rates[1][three] = vec![31.0, 29.0, 35.0];
+        rates[0][to_one] = vec![1.0];
+        rates[1][to_one] = vec![2.0];
         let lines = category_lines(&[Pass::Forward, Pass::GradInput], &rates);
         assert_eq!(lines.len(), 3, "{lines:?}");
         assert!(lines[1].contains("41.00") && lines[1].contains("forward ≥ 40: met") && lines[1].contains("grad-input ≥ 30: met"), "{}", lines[1]);
         assert!(lines[2].starts_with("to one channel") && lines[2].ends_with("none"), "{}", lines[2]);
-        rates[1][0] = vec![29.0];
+        rates[1][three] = vec![29.0];
         assert!(category_lines(&[Pass::Forward, Pass::GradInput], &rates)[1].contains("grad-input ≥ 30: not met"));
     }
 
