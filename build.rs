@@ -65,7 +65,7 @@ fn main() {
         for variant in parse_variants(&rel, stem, &text) {
             let words = compile(&compiler, &kernel_dir, &rel, &text, &variant);
             let reflection = reflect(&rel, &variant.name, &words);
-            let words = if reflection.spec_constants.is_empty() { words } else { to_ssa(&rel, &variant.name, &words) };
+            let words = to_ssa(&rel, &variant.name, &words);
             let spv_name = format!("{}.spv", variant.name);
             std::fs::write(out_dir.join(&spv_name), bytemuck_words(&words))
                 .unwrap_or_else(|e| fail(&format!("cannot write {spv_name}: {e}")));
@@ -87,9 +87,23 @@ fn main() {
 /// Local variables to SSA values, which holds for every specialization: what is left
 /// at run time, when a kernel is specialized before the driver sees it
 /// (src/vk/specialize.rs), is folding constants and dropping the branches they decide.
-/// glslang (optimisation off) keeps every `uint kh = KH;` in a function variable.
+/// glslang (optimisation off) keeps every `uint kh = KH;` in a function variable, and
+/// the macro-unrolled kernels' accumulator, weight and window arrays (indexed by
+/// constants only) in array variables: scalar replacement makes their elements SSA
+/// values too, which lavapipe would otherwise do in NIR at every pipeline creation.
+/// Measured (`mvrefine bench convs --startup`, three alternating pairs, 51 pipelines):
+/// `vkCreateComputePipelines` 1.19–1.30 → 0.92–1.04 s summed, the specialized
+/// sg_rows module 325 → 198 KB, the cold start's specialization 8.7 → 5.0 s; the kernels
+/// run as fast (`bench convs`, two alternating pairs). Costs the build about 10 s.
 fn to_ssa(rel: &str, kernel: &str, words: &[u32]) -> Vec<u32> {
-    const PASSES: &[&str] = &["--eliminate-local-single-block", "--eliminate-local-single-store", "--ssa-rewrite"];
+    const PASSES: &[&str] = &[
+        "--eliminate-local-single-block",
+        "--eliminate-local-single-store",
+        "--ssa-rewrite",
+        "--scalar-replacement=0",
+        "--ssa-rewrite",
+        "--eliminate-dead-code-aggressive",
+    ];
     spirv_tools_static::optimize(words, PASSES).unwrap_or_else(|e| fail(&format!("{rel} ({kernel}): SPIRV-Tools {PASSES:?}: {e}")))
 }
 
