@@ -85,8 +85,8 @@ layout(set = 0, binding = 3) readonly buffer B { float bias[]; };
 #define LIVE(JR, Q, KY, KX) (KY < kh && KX < kw \
         && (up != 2 || (((JR) * stride + KY + parity) % 2 == 0 && ((Q) * stride + KX) % 2 == parity)))
 #define FMA1(J, T, KY, KX) acc##J[T] += wk##J[KY * K_MAX + KX] * xv;
-#define TAP(JR, Q, KY, KX) if (LIVE(JR, Q, KY, KX)) { uint e = (Q) * stride + KX; \
-        float xv = subgroupShuffle(xr[((JR) * stride + KY) * XR_MAX + e / LANES], first + e % LANES); \
+#define TAP(JR, Q, KY, KX) if (LIVE(JR, Q, KY, KX)) { uint e = (Q) * stride + KX, j = up == 2 ? (e + parity) / 2 : e; \
+        float xv = subgroupShuffle(xr[((JR) * stride + KY) * XR_MAX + j / LANES], first + j % LANES); \
         FOR_J(FMA1, (JR) * PX + (Q), KY, KX) }
 // Every tap of one output pixel before the next pixel: llvmpipe keeps the accumulators
 // in memory, so each is loaded and stored once for its up to 9 multiply-adds, and the
@@ -96,10 +96,9 @@ layout(set = 0, binding = 3) readonly buffer B { float bias[]; };
         TAP(JR, Q, 1, 0) TAP(JR, Q, 1, 1) TAP(JR, Q, 1, 2) \
         TAP(JR, Q, 2, 0) TAP(JR, Q, 2, 1) TAP(JR, Q, 2, 2) }
 #define SLICE(RI, S) if (S < slices) { \
-        int ix = ix0 + int(S * LANES + lane); \
-        uint vx = uint(max(ix, 0)); \
-        float v = texelFetch(X, int(xrow + min(vx / up, p.w - 1))).x; \
-        xr[(RI) * XR_MAX + S] = mix(0.0, v, row_in && ix >= 0 && vx % up == 0 && vx / up < p.w); }
+        int ix = x0 + int(S * LANES + lane); \
+        float v = texelFetch(X, int(xrow + min(uint(max(ix, 0)), p.w - 1))).x; \
+        xr[(RI) * XR_MAX + S] = mix(0.0, v, row_in && ix >= 0 && ix < int(p.w)); }
 // Input row RI's window, where an output row reads it (not a zero row of UPSAMPLE 2).
 #define IN_ROW(RI) if (RI < in_rows && (up != 2 || (RI + parity) % 2 == 0)) { \
         int iy = iy0 + int(RI); \
@@ -118,7 +117,9 @@ void main() {
     uint kh = KH, kw = KW, stride = STRIDE, whole = SUBGROUP_IS_CLUSTER, up = UPSAMPLE, parity = PARITY;
     uint px = PX, cpl = CPL;
     uint window = (px - 1) * stride + kw;
-    uint slices = div_up(window, LANES);
+    // With UPSAMPLE 2 only the window's real elements are read: element e of the
+    // upsampled window (real where e % 2 == PARITY) is x[x0 + (e + PARITY) / 2].
+    uint slices = div_up(up == 2 ? (window + parity + 1) / 2 : window, LANES);
     uint in_rows = (OUT_ROWS - 1) * stride + kh;
 
     uint lane = gl_SubgroupInvocationID % LANES;
@@ -138,6 +139,9 @@ void main() {
     uint ox0 = owb * px;
     int iy0 = int(oy * stride) - int(p.padding);
     int ix0 = int(ox0 * stride) - int(p.padding);
+    // The first input column a window reads (ix0 − PARITY is even with UPSAMPLE 2:
+    // tiles start at even columns).
+    int x0 = up == 2 ? (ix0 - int(parity)) / 2 : ix0;
     uint taps = kh * kw;
 
     // A lane's weights of input channel ci start at wbase##J (advanced by wci per ci).
