@@ -12,6 +12,12 @@
 //! variant p16c4_nobias: PX=16 CPL=4
 //! variant p16c3_bias: HAS_BIAS PX=16 CPL=3
 //! variant p16c3_nobias: PX=16 CPL=3
+//! variant q16c2_bias: HAS_BIAS PX=16 CPL=2 QUADS
+//! variant q16c2_nobias: PX=16 CPL=2 QUADS
+//! variant q16c4_bias: HAS_BIAS PX=16 CPL=4 QUADS
+//! variant q16c4_nobias: PX=16 CPL=4 QUADS
+//! variant q16c3_bias: HAS_BIAS PX=16 CPL=3 QUADS
+//! variant q16c3_nobias: PX=16 CPL=3 QUADS
 //! variant t16c2: TRANSPOSED PX=16 CPL=2
 //! variant t16c3: TRANSPOSED PX=16 CPL=3
 //! variant t16c4: TRANSPOSED PX=16 CPL=4
@@ -24,6 +30,12 @@
 // Tiles of 32 pixels are transposed only: a stride-2 conv's grad input reads an input
 // upsampled by 2, whose zeros leave a quarter of the multiply-adds per weight loaded,
 // so its tiles take twice the pixels (src/ops/conv2d.rs says where).
+// QUADS (forward only): input rows of whole quads (w % 4 == 0) read four floats a
+// fetch (an R32G32B32A32 view): a window of 16 pixels is one fetch a lane at stride 1
+// (21 floats from its quad's start), two at stride 2 (36), instead of 3 and 5. X_SHIFT
+// is the window's first column within its quad, (−padding) mod 4 (tiles start at
+// multiples of 16 columns), so which quad, lane and component hold an element is
+// known at compile time.
 #extension GL_KHR_shader_subgroup_basic : require
 #extension GL_KHR_shader_subgroup_shuffle : require
 #include "conv2d.glsl"
@@ -44,7 +56,14 @@ layout(constant_id = 4) const uint UPSAMPLE = 1;
 layout(constant_id = 5) const uint PARITY = 0;
 layout(local_size_x = CONV_WG) in;
 
+#ifdef QUADS
+layout(constant_id = 6) const uint X_SHIFT = 0;
+layout(set = 0, binding = 0) uniform samplerBuffer X4;
+#define WINDOW_T vec4
+#else
 layout(set = 0, binding = 0) uniform samplerBuffer X;
+#define WINDOW_T float
+#endif
 layout(set = 0, binding = 1) uniform samplerBuffer Wt;
 layout(set = 0, binding = 2) writeonly buffer Y { float y[]; };
 #ifdef HAS_BIAS
@@ -85,8 +104,15 @@ layout(set = 0, binding = 3) readonly buffer B { float bias[]; };
 #define LIVE(JR, Q, KY, KX) (KY < kh && KX < kw \
         && (up != 2 || (((JR) * stride + KY + parity) % 2 == 0 && ((Q) * stride + KX) % 2 == parity)))
 #define FMA1(J, T, KY, KX) acc##J[T] += wk##J[KY * K_MAX + KX] * xv;
+#ifdef QUADS
+// Element e of the window: float (X_SHIFT + e) % 4 of quad k = (X_SHIFT + e) / 4, which
+// lane k % LANES of slice k / LANES holds.
+#define WINDOW_AT(R, E) subgroupShuffle(xr[(R) * XR_MAX + (X_SHIFT + (E)) / (4 * LANES)][(X_SHIFT + (E)) % 4], first + (X_SHIFT + (E)) / 4 % LANES)
+#else
+#define WINDOW_AT(R, J) subgroupShuffle(xr[(R) * XR_MAX + (J) / LANES], first + (J) % LANES)
+#endif
 #define TAP(JR, Q, KY, KX) if (LIVE(JR, Q, KY, KX)) { uint e = (Q) * stride + KX, j = up == 2 ? (e + parity) / 2 : e; \
-        float xv = subgroupShuffle(xr[((JR) * stride + KY) * XR_MAX + j / LANES], first + j % LANES); \
+        float xv = WINDOW_AT((JR) * stride + KY, j); \
         FOR_J(FMA1, (JR) * PX + (Q), KY, KX) }
 // Every tap of one output pixel before the next pixel: llvmpipe keeps the accumulators
 // in memory, so each is loaded and stored once for its up to 9 multiply-adds, and the
@@ -95,10 +121,18 @@ layout(set = 0, binding = 3) readonly buffer B { float bias[]; };
         TAP(JR, Q, 0, 0) TAP(JR, Q, 0, 1) TAP(JR, Q, 0, 2) \
         TAP(JR, Q, 1, 0) TAP(JR, Q, 1, 1) TAP(JR, Q, 1, 2) \
         TAP(JR, Q, 2, 0) TAP(JR, Q, 2, 1) TAP(JR, Q, 2, 2) }
+#ifdef QUADS
+// Quad q of the row (whole quads: inside the row or outside it).
+#define SLICE(RI, S) if (S < slices) { \
+        int q = (x0 - int(X_SHIFT)) / 4 + int(S * LANES + lane); \
+        vec4 v = texelFetch(X4, int(xrow / 4 + uint(clamp(q, 0, int(p.w / 4) - 1)))); \
+        xr[(RI) * XR_MAX + S] = row_in && q >= 0 && q < int(p.w / 4) ? v : vec4(0.0); }
+#else
 #define SLICE(RI, S) if (S < slices) { \
         int ix = x0 + int(S * LANES + lane); \
         float v = texelFetch(X, int(xrow + min(uint(max(ix, 0)), p.w - 1))).x; \
         xr[(RI) * XR_MAX + S] = mix(0.0, v, row_in && ix >= 0 && ix < int(p.w)); }
+#endif
 // Input row RI's window, where an output row reads it (not a zero row of UPSAMPLE 2).
 #define IN_ROW(RI) if (RI < in_rows && (up != 2 || (RI + parity) % 2 == 0)) { \
         int iy = iy0 + int(RI); \
@@ -119,7 +153,11 @@ void main() {
     uint window = (px - 1) * stride + kw;
     // With UPSAMPLE 2 only the window's real elements are read: element e of the
     // upsampled window (real where e % 2 == PARITY) is x[x0 + (e + PARITY) / 2].
+#ifdef QUADS
+    uint slices = div_up(div_up(X_SHIFT + window, 4), LANES);
+#else
     uint slices = div_up(up == 2 ? (window + parity + 1) / 2 : window, LANES);
+#endif
     uint in_rows = (OUT_ROWS - 1) * stride + kh;
 
     uint lane = gl_SubgroupInvocationID % LANES;
@@ -167,7 +205,7 @@ void main() {
         REP_K(LOADW_KY, 0)
 #define NEXT_CI(J, U, V, W) wbase##J += wci;
         FOR_J(NEXT_CI, 0, 0, 0)
-        float xr[IN_ROWS_MAX * XR_MAX];
+        WINDOW_T xr[IN_ROWS_MAX * XR_MAX];
         IN_ROW(0) IN_ROW(1) IN_ROW(2) IN_ROW(3) IN_ROW(4)
         REP_PX(PIXEL, 0, 0)
         REP_PX(PIXEL, 1, 0)

@@ -287,6 +287,26 @@ fn rows_kernels(px: usize, cpl: usize) -> Option<(Option<[KernelId; 2]>, KernelI
     }
 }
 
+/// The two-row tile's forward kernels that read the input four floats a fetch (with and
+/// without bias; `QUADS` in kernels/conv2d_sg_rows.comp), for rows of whole quads
+/// ([`rows_read_quads`]).
+fn rows_quad_kernels(px: usize, cpl: usize) -> Option<[KernelId; 2]> {
+    match (px, cpl) {
+        (16, 2) => Some([ids::CONV2D_SG_ROWS_Q16C2_BIAS, ids::CONV2D_SG_ROWS_Q16C2_NOBIAS]),
+        (16, 3) => Some([ids::CONV2D_SG_ROWS_Q16C3_BIAS, ids::CONV2D_SG_ROWS_Q16C3_NOBIAS]),
+        (16, 4) => Some([ids::CONV2D_SG_ROWS_Q16C4_BIAS, ids::CONV2D_SG_ROWS_Q16C4_NOBIAS]),
+        _ => None,
+    }
+}
+
+/// Whether the two-row forward reads conv `s`'s input four floats a fetch: rows of whole
+/// quads. Measured on lavapipe (three alternating pairs of `mvrefine bench convs --pass
+/// forward` against the float-a-fetch kernel; the other convs, unchanged, 0.96× as the
+/// control): the paper's 3×3 stride-2 convs 1.10–1.20×, its stride-1 ones 1.03–1.10×.
+fn rows_read_quads(s: &Conv2dShape) -> bool {
+    s.w.is_multiple_of(4)
+}
+
 /// Whether the grad input of conv `s` (transposed shape `t`) takes 32-pixel two-row
 /// tiles instead of 16: a stride-2 conv's upsampled input leaves a quarter of a 3×3
 /// tile's multiply-adds per weight loaded. Measured on lavapipe side by side (medians
@@ -573,11 +593,18 @@ pub fn forward_into_variant(
             (kernel, Vec::new(), s.n * s.params.groups * s.cout_g().div_ceil(CH_BLOCK) * s.ho * s.wo.div_ceil(PX_BLOCK))
         }
         ForwardVariant::Rows { px, cpl } => {
-            let [with_bias, without] =
-                rows_kernels(px, cpl).and_then(|(forward, _)| forward).ok_or_else(|| Error::Invalid(format!("{op}: no two-row forward tile {px}x{cpl}")))?;
+            let quads = rows_quad_kernels(px, cpl).filter(|_| rows_read_quads(&s));
+            let [with_bias, without] = quads
+                .or_else(|| rows_kernels(px, cpl).and_then(|(forward, _)| forward))
+                .ok_or_else(|| Error::Invalid(format!("{op}: no two-row forward tile {px}x{cpl}")))?;
             let kernel = if bias.is_some() { with_bias } else { without };
             let whole = cluster_is_subgroup(info);
-            let spec = [s.kh, s.kw, s.params.stride, whole, 1, 0].map(|v| v as u32).to_vec();
+            let mut spec = [s.kh, s.kw, s.params.stride, whole, 1, 0].map(|v| v as u32).to_vec();
+            if quads.is_some() {
+                // X_SHIFT: the first window's column within its quad (tiles start at
+                // multiples of 16 columns).
+                spec.push(((4 - s.params.padding % 4) % 4) as u32);
+            }
             let tiles = s.n * s.params.groups * s.cout_g().div_ceil(SG_LANES * cpl) * s.ho.div_ceil(ROWS_OUT) * s.wo.div_ceil(px);
             (kernel, spec, tiles * SG_LANES)
         }
@@ -1233,6 +1260,14 @@ static SHAPES: &[&[usize]] = &[
     &[1, 2, 7, 13, 3, 3, 1, 2, 2, 1, 1],
     &[2, 5, 9, 11, 7, 3, 2, 2, 2, 1, 0],
     &[1, 2, 3, 5, 3, 7, 1, 3, 1, 1, 1],
+    // The two-row forward reading rows of whole quads: paddings 1, 0, 2 and 4 (the
+    // window's first column at float 3, 0, 2 and 0 of its quad), strides 1 and 2, a
+    // partial tile of columns, groups.
+    &[1, 3, 7, 20, 5, 3, 1, 1, 1, 1, 1],
+    &[2, 4, 6, 12, 6, 3, 2, 1, 1, 2, 0],
+    &[1, 3, 5, 8, 9, 3, 1, 0, 1, 1, 0],
+    &[1, 2, 9, 24, 3, 3, 2, 2, 1, 1, 1],
+    &[1, 2, 7, 12, 3, 3, 1, 4, 1, 1, 1],
     // 1×1 kernel (conv2d_1x1.comp): a partial last tile of pixels and of channels; groups.
     &[2, 8, 5, 12, 36, 1, 1, 0, 1, 1, 1],
     &[1, 16, 3, 4, 24, 1, 1, 0, 1, 2, 0],
