@@ -24,18 +24,24 @@
 //! variant t32c2: TRANSPOSED PX=32 CPL=2
 //! variant t32c3: TRANSPOSED PX=32 CPL=3
 //! variant t32c4: TRANSPOSED PX=32 CPL=4
+//! variant tq16c2: TRANSPOSED PX=16 CPL=2 QUADS
+//! variant tq16c3: TRANSPOSED PX=16 CPL=3 QUADS
+//! variant tq16c4: TRANSPOSED PX=16 CPL=4 QUADS
+//! variant tq32c2: TRANSPOSED PX=32 CPL=2 QUADS
+//! variant tq32c3: TRANSPOSED PX=32 CPL=3 QUADS
+//! variant tq32c4: TRANSPOSED PX=32 CPL=4 QUADS
 // TRANSPOSED: the stride-1 grad-input of a conv as this forward (as in conv2d_sg.comp):
 // x is dy, y is dx, the push constants describe the transposed conv, and the weight is
 // the forward's, read as w'[c, o, ky, kx] = w[o, c, kh − 1 − ky, kw − 1 − kx].
 // Tiles of 32 pixels are transposed only: a stride-2 conv's grad input reads an input
 // upsampled by 2, whose zeros leave a quarter of the multiply-adds per weight loaded,
 // so its tiles take twice the pixels (src/ops/conv2d.rs says where).
-// QUADS (forward only): input rows of whole quads (w % 4 == 0) read four floats a
-// fetch (an R32G32B32A32 view): a window of 16 pixels is one fetch a lane at stride 1
-// (21 floats from its quad's start), two at stride 2 (36), instead of 3 and 5. X_SHIFT
-// is the window's first column within its quad, (−padding) mod 4 (tiles start at
-// multiples of 16 columns), so which quad, lane and component hold an element is
-// known at compile time.
+// QUADS: input rows of whole quads (w % 4 == 0) read four floats a fetch (an
+// R32G32B32A32 view): a window of 16 pixels is one fetch a lane at stride 1 (21 floats
+// from its quad's start), two at stride 2 (36), instead of 3 and 5. X_SHIFT is the
+// first float read within its quad: (−padding) mod 4, as tiles start at multiples of
+// 16 columns (with UPSAMPLE 2, of the real window: (−(padding + PARITY)/2) mod 4), so
+// which quad, lane and component hold an element is known at compile time.
 #extension GL_KHR_shader_subgroup_basic : require
 #extension GL_KHR_shader_subgroup_shuffle : require
 #include "conv2d.glsl"
@@ -105,9 +111,9 @@ layout(set = 0, binding = 3) readonly buffer B { float bias[]; };
         && (up != 2 || (((JR) * stride + KY + parity) % 2 == 0 && ((Q) * stride + KX) % 2 == parity)))
 #define FMA1(J, T, KY, KX) acc##J[T] += wk##J[KY * K_MAX + KX] * xv;
 #ifdef QUADS
-// Element e of the window: float (X_SHIFT + e) % 4 of quad k = (X_SHIFT + e) / 4, which
+// Element J of those read: float (X_SHIFT + J) % 4 of quad k = (X_SHIFT + J) / 4, which
 // lane k % LANES of slice k / LANES holds.
-#define WINDOW_AT(R, E) subgroupShuffle(xr[(R) * XR_MAX + (X_SHIFT + (E)) / (4 * LANES)][(X_SHIFT + (E)) % 4], first + (X_SHIFT + (E)) / 4 % LANES)
+#define WINDOW_AT(R, J) subgroupShuffle(xr[(R) * XR_MAX + (X_SHIFT + (J)) / (4 * LANES)][(X_SHIFT + (J)) % 4], first + (X_SHIFT + (J)) / 4 % LANES)
 #else
 #define WINDOW_AT(R, J) subgroupShuffle(xr[(R) * XR_MAX + (J) / LANES], first + (J) % LANES)
 #endif
@@ -153,10 +159,11 @@ void main() {
     uint window = (px - 1) * stride + kw;
     // With UPSAMPLE 2 only the window's real elements are read: element e of the
     // upsampled window (real where e % 2 == PARITY) is x[x0 + (e + PARITY) / 2].
+    uint reads = up == 2 ? (window + parity + 1) / 2 : window;
 #ifdef QUADS
-    uint slices = div_up(div_up(X_SHIFT + window, 4), LANES);
+    uint slices = div_up(div_up(X_SHIFT + reads, 4), LANES);
 #else
-    uint slices = div_up(up == 2 ? (window + parity + 1) / 2 : window, LANES);
+    uint slices = div_up(reads, LANES);
 #endif
     uint in_rows = (OUT_ROWS - 1) * stride + kh;
 

@@ -287,24 +287,48 @@ fn rows_kernels(px: usize, cpl: usize) -> Option<(Option<[KernelId; 2]>, KernelI
     }
 }
 
-/// The two-row tile's forward kernels that read the input four floats a fetch (with and
-/// without bias; `QUADS` in kernels/conv2d_sg_rows.comp), for rows of whole quads
-/// ([`rows_read_quads`]).
-fn rows_quad_kernels(px: usize, cpl: usize) -> Option<[KernelId; 2]> {
+/// The two-row tile's kernels that read the input four floats a fetch (`QUADS` in
+/// kernels/conv2d_sg_rows.comp), laid out as [`rows_kernels`]'s.
+fn rows_quad_kernels(px: usize, cpl: usize) -> Option<(Option<[KernelId; 2]>, KernelId)> {
     match (px, cpl) {
-        (16, 2) => Some([ids::CONV2D_SG_ROWS_Q16C2_BIAS, ids::CONV2D_SG_ROWS_Q16C2_NOBIAS]),
-        (16, 3) => Some([ids::CONV2D_SG_ROWS_Q16C3_BIAS, ids::CONV2D_SG_ROWS_Q16C3_NOBIAS]),
-        (16, 4) => Some([ids::CONV2D_SG_ROWS_Q16C4_BIAS, ids::CONV2D_SG_ROWS_Q16C4_NOBIAS]),
+        (16, 2) => Some((Some([ids::CONV2D_SG_ROWS_Q16C2_BIAS, ids::CONV2D_SG_ROWS_Q16C2_NOBIAS]), ids::CONV2D_SG_ROWS_TQ16C2)),
+        (16, 3) => Some((Some([ids::CONV2D_SG_ROWS_Q16C3_BIAS, ids::CONV2D_SG_ROWS_Q16C3_NOBIAS]), ids::CONV2D_SG_ROWS_TQ16C3)),
+        (16, 4) => Some((Some([ids::CONV2D_SG_ROWS_Q16C4_BIAS, ids::CONV2D_SG_ROWS_Q16C4_NOBIAS]), ids::CONV2D_SG_ROWS_TQ16C4)),
+        (32, 2) => Some((None, ids::CONV2D_SG_ROWS_TQ32C2)),
+        (32, 3) => Some((None, ids::CONV2D_SG_ROWS_TQ32C3)),
+        (32, 4) => Some((None, ids::CONV2D_SG_ROWS_TQ32C4)),
         _ => None,
     }
 }
 
-/// Whether the two-row forward reads conv `s`'s input four floats a fetch: rows of whole
-/// quads. Measured on lavapipe (three alternating pairs of `mvrefine bench convs --pass
-/// forward` against the float-a-fetch kernel; the other convs, unchanged, 0.96× as the
-/// control): the paper's 3×3 stride-2 convs 1.10–1.20×, its stride-1 ones 1.03–1.10×.
-fn rows_read_quads(s: &Conv2dShape) -> bool {
-    s.w.is_multiple_of(4)
+/// The two-row kernel's specialization constants for conv `s` (the transposed conv of
+/// a grad input, its input upsampled by `upsample`): the kernel, stride, cluster and
+/// upsampling with the padding's parity, and where its input rows are whole quads
+/// ([`rows_kernels_for`]) `X_SHIFT`, the first float a window reads within its quad
+/// (tiles start at multiples of 16 columns; with `upsample` 2 the window's real floats
+/// start at column (16·i − padding − parity)/2).
+fn rows_spec(info: &crate::vk::DeviceInfo, s: &Conv2dShape, upsample: usize, quads: bool) -> Vec<u32> {
+    let p = &s.params;
+    let parity = if upsample == 2 { p.padding % 2 } else { 0 };
+    let mut spec = vec![s.kh, s.kw, p.stride, cluster_is_subgroup(info), upsample, parity];
+    if quads {
+        let skipped = if upsample == 2 { (p.padding + parity) / 2 } else { p.padding };
+        spec.push((4 - skipped % 4) % 4);
+    }
+    spec.into_iter().map(|v| v as u32).collect()
+}
+
+/// The two-row tile's kernels for conv `s` (forward or transposed) and whether they read
+/// the input four floats a fetch: where its rows are whole quads. Measured on lavapipe
+/// (three alternating pairs of `mvrefine bench convs --pass forward` against the
+/// float-a-fetch kernel; the other convs, unchanged, 0.96× as the control): the
+/// paper's 3×3 stride-2 forwards 1.10–1.20×, its stride-1 ones 1.03–1.10×; grad inputs
+/// (four alternating pairs of `mvrefine bench conv2d_grad_input/3x3 --runs 10`) 1.06×
+/// at stride 2 (16→32 @96×288), 1.01× at stride 1 (32→32 @48×144).
+fn rows_kernels_for(s: &Conv2dShape, px: usize, cpl: usize) -> Option<((Option<[KernelId; 2]>, KernelId), bool)> {
+    let quads = s.w.is_multiple_of(4);
+    let kernels = if quads { rows_quad_kernels(px, cpl) } else { rows_kernels(px, cpl) };
+    kernels.map(|k| (k, quads))
 }
 
 /// Whether the grad input of conv `s` (transposed shape `t`) takes 32-pixel two-row
@@ -593,18 +617,11 @@ pub fn forward_into_variant(
             (kernel, Vec::new(), s.n * s.params.groups * s.cout_g().div_ceil(CH_BLOCK) * s.ho * s.wo.div_ceil(PX_BLOCK))
         }
         ForwardVariant::Rows { px, cpl } => {
-            let quads = rows_quad_kernels(px, cpl).filter(|_| rows_read_quads(&s));
-            let [with_bias, without] = quads
-                .or_else(|| rows_kernels(px, cpl).and_then(|(forward, _)| forward))
-                .ok_or_else(|| Error::Invalid(format!("{op}: no two-row forward tile {px}x{cpl}")))?;
+            let Some(((Some([with_bias, without]), _), quads)) = rows_kernels_for(&s, px, cpl) else {
+                return Err(Error::Invalid(format!("{op}: no two-row forward tile {px}x{cpl}")));
+            };
             let kernel = if bias.is_some() { with_bias } else { without };
-            let whole = cluster_is_subgroup(info);
-            let mut spec = [s.kh, s.kw, s.params.stride, whole, 1, 0].map(|v| v as u32).to_vec();
-            if quads.is_some() {
-                // X_SHIFT: the first window's column within its quad (tiles start at
-                // multiples of 16 columns).
-                spec.push(((4 - s.params.padding % 4) % 4) as u32);
-            }
+            let spec = rows_spec(info, &s, 1, quads);
             let tiles = s.n * s.params.groups * s.cout_g().div_ceil(SG_LANES * cpl) * s.ho.div_ceil(ROWS_OUT) * s.wo.div_ceil(px);
             (kernel, spec, tiles * SG_LANES)
         }
@@ -737,9 +754,10 @@ pub fn grad_input_into_variant(
             return launch(rec, ids::CONV2D_1X1_T, &spec, &[dy, weight, dx], &t.push(), workgroups_for(ids::CONV2D_1X1_T, invocations));
         }
         if let ForwardVariant::Rows { px, cpl } = variant {
-            let (_, kernel) = rows_kernels(px, cpl).ok_or_else(|| Error::Invalid(format!("{op}: no two-row tile {px}x{cpl}")))?;
-            let whole = cluster_is_subgroup(info);
-            let spec = [t.kh, t.kw, 1, whole, s.params.stride, t.params.padding % 2].map(|v| v as u32);
+            let Some(((_, kernel), quads)) = rows_kernels_for(&t, px, cpl) else {
+                return Err(Error::Invalid(format!("{op}: no two-row tile {px}x{cpl}")));
+            };
+            let spec = rows_spec(info, &t, s.params.stride, quads);
             let tiles = t.n * t.params.groups * t.cout_g().div_ceil(SG_LANES * cpl) * t.ho.div_ceil(ROWS_OUT) * t.wo.div_ceil(px);
             return launch(rec, kernel, &spec, &[dy, weight, dx], &t.push(), workgroups_for(kernel, tiles * SG_LANES));
         }
@@ -1268,6 +1286,13 @@ static SHAPES: &[&[usize]] = &[
     &[1, 3, 5, 8, 9, 3, 1, 0, 1, 1, 0],
     &[1, 2, 9, 24, 3, 3, 2, 2, 1, 1, 1],
     &[1, 2, 7, 12, 3, 3, 1, 4, 1, 1, 1],
+    // Grad inputs through the two-row kernel over dy rows of whole quads: stride 2
+    // (paddings 1, 0, 2: the real window's first float at 3, 3, 0 of its quad) and
+    // stride 1 with padding 0 (at 2).
+    &[1, 3, 8, 16, 5, 3, 2, 1, 1, 1, 1],
+    &[1, 2, 9, 17, 4, 3, 2, 0, 1, 1, 0],
+    &[1, 2, 8, 30, 3, 3, 2, 2, 1, 1, 1],
+    &[1, 3, 5, 10, 4, 3, 1, 0, 1, 1, 0],
     // 1×1 kernel (conv2d_1x1.comp): a partial last tile of pixels and of channels; groups.
     &[2, 8, 5, 12, 36, 1, 1, 0, 1, 1, 1],
     &[1, 16, 3, 4, 24, 1, 1, 0, 1, 2, 0],
