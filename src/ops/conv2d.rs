@@ -275,30 +275,27 @@ pub const ROWS_WIDE_TILES: [(usize, usize); 3] = [(32, 2), (32, 3), (32, 4)];
 
 /// A two-row tile's kernels: the forward's with and without bias (16-pixel tiles
 /// only), and the transposed one.
-fn rows_kernels(px: usize, cpl: usize) -> Option<(Option<[KernelId; 2]>, KernelId)> {
-    match (px, cpl) {
-        (16, 2) => Some((Some([ids::CONV2D_SG_ROWS_P16C2_BIAS, ids::CONV2D_SG_ROWS_P16C2_NOBIAS]), ids::CONV2D_SG_ROWS_T16C2)),
-        (16, 3) => Some((Some([ids::CONV2D_SG_ROWS_P16C3_BIAS, ids::CONV2D_SG_ROWS_P16C3_NOBIAS]), ids::CONV2D_SG_ROWS_T16C3)),
-        (16, 4) => Some((Some([ids::CONV2D_SG_ROWS_P16C4_BIAS, ids::CONV2D_SG_ROWS_P16C4_NOBIAS]), ids::CONV2D_SG_ROWS_T16C4)),
-        (32, 2) => Some((None, ids::CONV2D_SG_ROWS_T32C2)),
-        (32, 3) => Some((None, ids::CONV2D_SG_ROWS_T32C3)),
-        (32, 4) => Some((None, ids::CONV2D_SG_ROWS_T32C4)),
-        _ => None,
-    }
-}
+type RowsKernels = (Option<[KernelId; 2]>, KernelId);
 
-/// The two-row tile's kernels that read the input four floats a fetch (`QUADS` in
-/// kernels/conv2d_sg_rows.comp), laid out as [`rows_kernels`]'s.
-fn rows_quad_kernels(px: usize, cpl: usize) -> Option<(Option<[KernelId; 2]>, KernelId)> {
-    match (px, cpl) {
-        (16, 2) => Some((Some([ids::CONV2D_SG_ROWS_Q16C2_BIAS, ids::CONV2D_SG_ROWS_Q16C2_NOBIAS]), ids::CONV2D_SG_ROWS_TQ16C2)),
-        (16, 3) => Some((Some([ids::CONV2D_SG_ROWS_Q16C3_BIAS, ids::CONV2D_SG_ROWS_Q16C3_NOBIAS]), ids::CONV2D_SG_ROWS_TQ16C3)),
-        (16, 4) => Some((Some([ids::CONV2D_SG_ROWS_Q16C4_BIAS, ids::CONV2D_SG_ROWS_Q16C4_NOBIAS]), ids::CONV2D_SG_ROWS_TQ16C4)),
-        (32, 2) => Some((None, ids::CONV2D_SG_ROWS_TQ32C2)),
-        (32, 3) => Some((None, ids::CONV2D_SG_ROWS_TQ32C3)),
-        (32, 4) => Some((None, ids::CONV2D_SG_ROWS_TQ32C4)),
-        _ => None,
-    }
+/// A two-row tile's kernels; with `quads`, those that read the input four floats a
+/// fetch (`QUADS` in kernels/conv2d_sg_rows.comp).
+fn rows_kernels(px: usize, cpl: usize, quads: bool) -> Option<RowsKernels> {
+    use ids::*;
+    Some(match (px, cpl, quads) {
+        (16, 2, false) => (Some([CONV2D_SG_ROWS_P16C2_BIAS, CONV2D_SG_ROWS_P16C2_NOBIAS]), CONV2D_SG_ROWS_T16C2),
+        (16, 3, false) => (Some([CONV2D_SG_ROWS_P16C3_BIAS, CONV2D_SG_ROWS_P16C3_NOBIAS]), CONV2D_SG_ROWS_T16C3),
+        (16, 4, false) => (Some([CONV2D_SG_ROWS_P16C4_BIAS, CONV2D_SG_ROWS_P16C4_NOBIAS]), CONV2D_SG_ROWS_T16C4),
+        (32, 2, false) => (None, CONV2D_SG_ROWS_T32C2),
+        (32, 3, false) => (None, CONV2D_SG_ROWS_T32C3),
+        (32, 4, false) => (None, CONV2D_SG_ROWS_T32C4),
+        (16, 2, true) => (Some([CONV2D_SG_ROWS_Q16C2_BIAS, CONV2D_SG_ROWS_Q16C2_NOBIAS]), CONV2D_SG_ROWS_TQ16C2),
+        (16, 3, true) => (Some([CONV2D_SG_ROWS_Q16C3_BIAS, CONV2D_SG_ROWS_Q16C3_NOBIAS]), CONV2D_SG_ROWS_TQ16C3),
+        (16, 4, true) => (Some([CONV2D_SG_ROWS_Q16C4_BIAS, CONV2D_SG_ROWS_Q16C4_NOBIAS]), CONV2D_SG_ROWS_TQ16C4),
+        (32, 2, true) => (None, CONV2D_SG_ROWS_TQ32C2),
+        (32, 3, true) => (None, CONV2D_SG_ROWS_TQ32C3),
+        (32, 4, true) => (None, CONV2D_SG_ROWS_TQ32C4),
+        _ => return None,
+    })
 }
 
 /// The two-row kernel's specialization constants for conv `s` (the transposed conv of
@@ -325,10 +322,9 @@ fn rows_spec(info: &crate::vk::DeviceInfo, s: &Conv2dShape, upsample: usize, qua
 /// paper's 3×3 stride-2 forwards 1.10–1.20×, its stride-1 ones 1.03–1.10×; grad inputs
 /// (four alternating pairs of `mvrefine bench conv2d_grad_input/3x3 --runs 10`) 1.06×
 /// at stride 2 (16→32 @96×288), 1.01× at stride 1 (32→32 @48×144).
-fn rows_kernels_for(s: &Conv2dShape, px: usize, cpl: usize) -> Option<((Option<[KernelId; 2]>, KernelId), bool)> {
+fn rows_kernels_for(s: &Conv2dShape, px: usize, cpl: usize) -> Option<(RowsKernels, bool)> {
     let quads = s.w.is_multiple_of(4);
-    let kernels = if quads { rows_quad_kernels(px, cpl) } else { rows_kernels(px, cpl) };
-    kernels.map(|k| (k, quads))
+    rows_kernels(px, cpl, quads).map(|k| (k, quads))
 }
 
 /// Whether the grad input of conv `s` (transposed shape `t`) takes 32-pixel two-row
@@ -376,7 +372,8 @@ fn usable_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape, variant: Forwar
         ForwardVariant::Rows { px, cpl } => {
             let p = &s.params;
             let window = (px - 1) * p.stride + s.kw;
-            let fits = rows_kernels(px, cpl).is_some_and(|(forward, _)| transposed || forward.is_some())
+            // (The quad kernels come in the same tiles.)
+            let fits = rows_kernels(px, cpl, false).is_some_and(|(forward, _)| transposed || forward.is_some())
                 && s.kh <= ROWS_K_MAX
                 && s.kw <= ROWS_K_MAX
                 && p.dilation == 1
