@@ -278,7 +278,8 @@ pub const ROWS_WIDE_TILES: [(usize, usize); 3] = [(32, 2), (32, 3), (32, 4)];
 type RowsKernels = (Option<[KernelId; 2]>, KernelId);
 
 /// A two-row tile's kernels; with `quads`, those that read the input four floats a
-/// fetch (`QUADS` in kernels/conv2d_sg_rows.comp).
+/// fetch (`QUADS` in kernels/conv2d_sg_rows.comp). A table of build.rs's generated ids:
+/// the two halves differ in every name, so they stay spelled out.
 fn rows_kernels(px: usize, cpl: usize, quads: bool) -> Option<RowsKernels> {
     use ids::*;
     Some(match (px, cpl, quads) {
@@ -467,8 +468,11 @@ pub(super) fn subsampled_pointwise(info: &crate::vk::DeviceInfo, s: &Conv2dShape
 /// four alternating pairs against the two-row kernel): forward 16→32 0.65×, 32→64
 /// 0.85×, 64→128 1.79×, 128→256 2.17×; grad input 0.47×, 0.43×, 0.63×, 1.23×.
 const SUBSAMPLE_COUT_MIN_FORWARD: usize = 128;
-const SUBSAMPLE_COUT_MIN_GRAD_WEIGHT: usize = 256;
+/// The same for the grad input (the 1×1 kernel's grad input, then a scatter).
 const SUBSAMPLE_COUT_MIN_GRAD_INPUT: usize = 256;
+/// The same for the grad weight over the subsampled input (measured at
+/// [`grad_weight_subsampled`]).
+const SUBSAMPLE_COUT_MIN_GRAD_WEIGHT: usize = 256;
 
 /// The stride-1 1×1 conv over the subsampled input whose grad weight is that of strided
 /// 1×1 conv `s`, where it runs that way: measured against the subgroup grad-weight
