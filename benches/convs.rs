@@ -1,5 +1,5 @@
 //! Every distinct conv of one 4-view forward of the paper preset (the list of
-//! `mvrefine::ops::conv2d_presets`, as `mvrefine bench convs` runs it): forward, grad
+//! `mvrefine::model::preset_convs`, as `mvrefine bench convs` runs it): forward, grad
 //! input and grad weight, then the whole forward set and the whole backward set, each
 //! recorded into one submission. Throughput in elements/s is flop/s (2 per multiply-add).
 //!
@@ -10,7 +10,8 @@ use criterion::{criterion_group, criterion_main, Criterion, SamplingMode, Throug
 use mvrefine::check::bench::{run_once, RecordRun, Work};
 use mvrefine::check::conv_bench::{prepare, prepare_backward_set, prepare_forward_set, Pass};
 use mvrefine::ops::conv2d::Conv2dShape;
-use mvrefine::ops::conv2d_presets::{distinct, forward_convs, Preset, VIEWS};
+use mvrefine::model::preset_convs::{distinct, forward_convs, VIEWS};
+use mvrefine::model::Preset;
 use mvrefine::Context;
 use std::time::Duration;
 

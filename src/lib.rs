@@ -13,6 +13,7 @@ pub mod error;
 pub mod files;
 pub mod geometry;
 pub mod kernels;
+pub mod model;
 pub mod ops;
 pub mod render;
 pub mod tensor;

@@ -155,6 +155,14 @@ impl Tensor {
         Ok(Tensor { storage: self.storage.clone(), shape, dtype: self.dtype })
     }
 
+    /// The same buffer and shape read as another dtype, bits unchanged (every dtype is
+    /// 32-bit, so f32 ↔ u32 always fits). The network reads the occlusion mask's 1.0 /
+    /// 0.0 floats as the softmax's non-zero / zero u32 mask this way, without a kernel;
+    /// note that −0.0 reads as non-zero.
+    pub fn bitcast(&self, dtype: DType) -> Tensor {
+        Tensor { storage: self.storage.clone(), shape: self.shape.clone(), dtype }
+    }
+
     /// Fails unless the tensor has `dtype`.
     pub fn expect_dtype(&self, op: &str, dtype: DType) -> Result<()> {
         if self.dtype != dtype {

@@ -39,6 +39,18 @@ fn central_difference(f: impl Fn(&[f64]) -> f64, x: &[f64]) -> Vec<f64> {
         .collect()
 }
 
+/// Central differences of `loss_of` with respect to input `k` of `inputs`.
+fn central_difference_of_input(inputs: &[Vec<f64>], k: usize, loss_of: &dyn Fn(&[Vec<f64>]) -> f64) -> Vec<f64> {
+    central_difference(
+        |v| {
+            let mut d = inputs.to_vec();
+            d[k] = v.to_vec();
+            loss_of(&d)
+        },
+        &inputs[k],
+    )
+}
+
 fn assert_close(what: &str, got: &[f32], want: &[f64]) {
     for (i, (&g, &w)) in got.iter().zip(want).enumerate() {
         // Device f32 against f64 finite differences (truncation error ~1e-12).
@@ -127,7 +139,7 @@ impl Regression {
     fn step(&self, ctx: &Context, opt: &mut Optimizer) -> (f32, f32) {
         let mut tape = Tape::new();
         let vars = self.params.vars(&mut tape);
-        let (w, b) = (&vars[0], &vars[1]);
+        let (w, b) = (&vars["layer.weight"], &vars["layer.bias"]);
         let x = tape.leaf(self.x.clone(), false);
         let t = tape.leaf(self.target.clone(), false);
         let mut rec = ctx.recorder().unwrap();
@@ -350,20 +362,13 @@ fn gradients_of_a_conv_norm_shuffle_net_with_berhu_match_finite_differences() {
     let target64: Vec<f64> = target.iter().map(|&v| v.into()).collect();
     // berHu's threshold is a constant for the gradient: fixed at the unperturbed point.
     let c = losses::berhu_threshold_reference(&net_reference(&host), &target64, &mask);
-    let loss_of = |d: &[Vec<f64>; 6]| losses::berhu_reference(&net_reference(d), &target64, &mask, c).0;
+    let loss_of = |d: &[Vec<f64>]| losses::berhu_reference(&net_reference(d.try_into().expect("six inputs")), &target64, &mask, c).0;
     let want_loss = loss_of(&host);
     let got_loss = f64::from(loss.value().download_f32().unwrap()[0]);
     assert!((got_loss - want_loss).abs() < 1e-5 * (1.0 + want_loss), "loss {got_loss} vs {want_loss}");
     let names = ["x", "conv1.weight", "norm.weight", "norm.bias", "conv2.weight", "conv2.bias"];
     for (k, name) in names.iter().enumerate() {
-        let numeric = central_difference(
-            |v| {
-                let mut d = host.clone();
-                d[k] = v.to_vec();
-                loss_of(&d)
-            },
-            &host[k],
-        );
+        let numeric = central_difference_of_input(&host, k, &loss_of);
         let got = grads.get(&vars[k]).unwrap().download_f32().unwrap();
         let largest = numeric.iter().fold(0.0f64, |m, v| m.max(v.abs()));
         assert!(largest > 1e-3, "{name}: the loss must depend on it (largest gradient {largest})");
@@ -373,4 +378,371 @@ fn gradients_of_a_conv_norm_shuffle_net_with_berhu_match_finite_differences() {
         }
     }
     common::assert_no_validation_messages(&ctx);
+}
+
+#[test]
+fn a_variable_of_another_tape_has_no_gradient_in_this_one() {
+    let ctx = common::context();
+    let mut tape_a = Tape::new();
+    let mut tape_b = Tape::new();
+    // The first leaf of each tape: with ids counted per tape they would collide.
+    let xa = tape_a.leaf(ctx.tensor_from_f32(&[3], &[1.0, 2.0, 3.0]).unwrap(), true);
+    let xb = tape_b.leaf(ctx.tensor_from_f32(&[3], &[4.0, 5.0, 6.0]).unwrap(), true);
+    let mut rec = ctx.recorder().unwrap();
+    let loss_a = reduce::sum_var(&mut tape_a, &mut rec, &xa).unwrap();
+    let loss_b = reduce::sum_var(&mut tape_b, &mut rec, &xb).unwrap();
+    let grads_b = tape_b.backward(&mut rec, &loss_b).unwrap();
+    assert!(tape_a.backward(&mut rec, &loss_b).is_err(), "a loss of another tape is refused");
+    rec.submit().unwrap();
+    assert_eq!(grads_b.get(&xb).unwrap().download_f32().unwrap(), vec![1.0; 3]);
+    assert!(grads_b.get(&xa).is_none(), "a variable of tape A found a gradient of tape B");
+    assert!(grads_b.get(&loss_a).is_none());
+    common::assert_no_validation_messages(&ctx);
+}
+
+/// Records `build` on a tape over leaves holding `inputs` (all requiring gradients),
+/// takes loss = Σ_k Σ r_k·out_k (r_k fixed random weights, one per output) and checks
+/// the loss against the f64 `reference` of the outputs, and every input's gradient
+/// (shaped like the input) against central differences of it.
+fn check_gradients(
+    ctx: &Context,
+    name: &str,
+    inputs: &[(Vec<usize>, Vec<f32>)],
+    build: impl FnOnce(&mut Tape, &mut Recorder<'_>, &[Var]) -> Result<Vec<Var>>,
+    reference: impl Fn(&[Vec<f64>]) -> Vec<Vec<f64>>,
+) {
+    let mut tape = Tape::new();
+    let vars: Vec<Var> = inputs.iter().map(|(dims, data)| tape.leaf(ctx.tensor_from_f32(dims, data).unwrap(), true)).collect();
+    let mut rec = ctx.recorder().unwrap();
+    let outs = build(&mut tape, &mut rec, &vars).unwrap_or_else(|e| panic!("{name}: {e}"));
+    // The forward in one submission, the loss and backward in another (the weights are
+    // uploaded between them).
+    rec.submit().unwrap();
+    let weights: Vec<Vec<f32>> = outs.iter().enumerate().map(|(k, o)| uniform(o.value().numel(), 900 + k as u64)).collect();
+    let weight_vars: Vec<Var> = outs.iter().zip(&weights).map(|(o, r)| tape.leaf(ctx.tensor_from_f32(o.value().dims(), r).unwrap(), false)).collect();
+    let mut rec = ctx.recorder().unwrap();
+    let mut loss: Option<Var> = None;
+    for (out, r) in outs.iter().zip(&weight_vars) {
+        let product = binary::mul_var(&mut tape, &mut rec, out, r).unwrap();
+        let term = reduce::sum_var(&mut tape, &mut rec, &product).unwrap();
+        loss = Some(match loss {
+            Some(l) => binary::add_var(&mut tape, &mut rec, &l, &term).unwrap(),
+            None => term,
+        });
+    }
+    let loss = loss.expect("at least one output");
+    let grads = tape.backward(&mut rec, &loss).unwrap();
+    rec.submit().unwrap();
+
+    let host: Vec<Vec<f64>> = inputs.iter().map(|(_, d)| d.iter().map(|&v| f64::from(v)).collect()).collect();
+    let r64: Vec<Vec<f64>> = weights.iter().map(|r| r.iter().map(|&v| f64::from(v)).collect()).collect();
+    let loss_of = |d: &[Vec<f64>]| -> f64 {
+        let outs = reference(d);
+        assert_eq!(outs.len(), r64.len(), "{name}: number of outputs of the reference");
+        outs.iter().zip(&r64).map(|(o, r)| o.iter().zip(r).map(|(a, b)| a * b).sum::<f64>()).sum()
+    };
+    for (k, (out, r)) in reference(&host).iter().zip(&r64).enumerate() {
+        assert_eq!(out.len(), r.len(), "{name}: elements of output {k} (reference against tape)");
+    }
+    let want_loss = loss_of(&host);
+    let got_loss = f64::from(loss.value().download_f32().unwrap()[0]);
+    assert!((got_loss - want_loss).abs() <= 1e-5 * (1.0 + want_loss.abs()), "{name}: loss {got_loss} vs {want_loss}");
+    for (k, (dims, _)) in inputs.iter().enumerate() {
+        let numeric = central_difference_of_input(&host, k, &loss_of);
+        let grad = grads.get(&vars[k]).unwrap_or_else(|| panic!("{name}: input {k} has no gradient"));
+        assert_eq!(grad.dims(), &dims[..], "{name}: the gradient of input {k} is shaped like it");
+        let got = grad.download_f32().unwrap();
+        let largest = numeric.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        assert!(largest > 1e-3, "{name}: the loss must depend on input {k} (largest gradient {largest})");
+        for (i, (&g, &n)) in got.iter().zip(&numeric).enumerate() {
+            // Device f32 against f64 finite differences (truncation error ~1e-12).
+            assert!((f64::from(g) - n).abs() <= 2e-5 * (1.0 + largest), "{name}: input {k}[{i}]: tape {g} vs finite differences {n}");
+        }
+    }
+    common::assert_no_validation_messages(ctx);
+}
+
+fn input(dims: &[usize], seed: u64) -> (Vec<usize>, Vec<f32>) {
+    (dims.to_vec(), uniform(dims.iter().product(), seed))
+}
+
+/// Channel split of the f64 reference: `x` `[n, ΣC, hw]` into parts of `channels`.
+fn split_reference(x: &[f64], n: usize, channels: &[usize], hw: usize) -> Vec<Vec<f64>> {
+    let total: usize = channels.iter().sum();
+    let mut start = 0;
+    channels
+        .iter()
+        .map(|&c| {
+            let part = (0..n).flat_map(|v| x[(v * total + start) * hw..(v * total + start + c) * hw].iter().copied()).collect();
+            start += c;
+            part
+        })
+        .collect()
+}
+
+#[test]
+fn split_and_concat_on_the_tape_match_finite_differences() {
+    use mvrefine::ops::concat;
+    let ctx = common::context();
+    let (n, hw) = (2, 3 * 4);
+    let inputs = [input(&[n, 5, 3, 4], 21), input(&[n, 3, 3, 4], 22)];
+    // y = [p2; x2; p0] for (p0, p1, p2) = split(x, [2, 1, 2]); p0 is also an output
+    // itself (two uses), p1 leads nowhere (its part of dx is zero).
+    check_gradients(
+        &ctx,
+        "split/concat",
+        &inputs,
+        |tape, rec, v| {
+            let parts = concat::split_var(tape, rec, &v[0], &[2, 1, 2])?;
+            let y = concat::concat_var(tape, rec, &[&parts[2], &v[1], &parts[0]])?;
+            Ok(vec![y, parts[0].clone()])
+        },
+        |d| {
+            let parts = split_reference(&d[0], n, &[2, 1, 2], hw);
+            let y = concat::reference(&[(2, &parts[2]), (3, &d[1]), (2, &parts[0])], n, hw);
+            vec![y, parts[0].clone()]
+        },
+    );
+    // Bad splits are errors, not panics.
+    let mut tape = Tape::new();
+    let x = tape.leaf(ctx.tensor_from_f32(&[1, 3, 1, 1], &[0.0; 3]).unwrap(), true);
+    let mut rec = ctx.recorder().unwrap();
+    assert!(concat::split_var(&mut tape, &mut rec, &x, &[1, 1]).is_err());
+    assert!(concat::split_var(&mut tape, &mut rec, &x, &[3, 0]).is_err());
+    assert!(concat::concat_var(&mut tape, &mut rec, &[]).is_err());
+}
+
+#[test]
+fn batch_split_concat_and_reshape_on_the_tape_match_finite_differences() {
+    use mvrefine::autograd::reshape_var;
+    use mvrefine::ops::concat;
+    let ctx = common::context();
+    let chw = 2 * 3 * 3;
+    let inputs = [input(&[5, 2, 3, 3], 31), input(&[1, 2, 3, 3], 32)];
+    // (q0, q1) = split_batch(x, [2, 3]); y = [q1; x2; q0] along N, then reshaped flat.
+    check_gradients(
+        &ctx,
+        "split_batch/concat_batch",
+        &inputs,
+        |tape, rec, v| {
+            let q = concat::split_batch_var(tape, rec, &v[0], &[2, 3])?;
+            assert_eq!(q[1].value().dims(), &[3, 2, 3, 3]);
+            let y = concat::concat_batch_var(tape, rec, &[&q[1], &v[1], &q[0]])?;
+            assert_eq!(y.value().dims(), &[6, 2, 3, 3]);
+            Ok(vec![reshape_var(tape, &y, &[6 * chw])?])
+        },
+        |d| vec![[&d[0][2 * chw..], &d[1][..], &d[0][..2 * chw]].concat()],
+    );
+    let mut tape = Tape::new();
+    let a = tape.leaf(ctx.tensor_from_f32(&[1, 2, 3, 3], &[0.0; 18]).unwrap(), true);
+    let b = tape.leaf(ctx.tensor_from_f32(&[1, 3, 3, 2], &[0.0; 18]).unwrap(), true);
+    let mut rec = ctx.recorder().unwrap();
+    let err = concat::concat_batch_var(&mut tape, &mut rec, &[&a, &b]).unwrap_err().to_string();
+    assert!(err.contains("concat_batch") && err.contains("part 1"), "{err}");
+    assert!(concat::split_batch_var(&mut tape, &mut rec, &a, &[2]).is_err());
+    assert!(reshape_var(&mut tape, &a, &[17]).is_err());
+}
+
+#[test]
+fn masked_softmax_and_weighted_sum_of_views_on_the_tape_match_finite_differences() {
+    use mvrefine::ops::softmax_views;
+    use mvrefine::DType;
+    let ctx = common::context();
+    let (views, n, c, h, w) = (3, 2, 2, 3, 5);
+    let m = n * h * w;
+    // The occlusion mask as floats 1.0 / 0.0, read as the softmax's u32 mask; one
+    // pixel has every view masked.
+    let keep: Vec<f32> = (0..views * m).map(|e| if e % m == 4 || e % 5 == 1 { 0.0 } else { 1.0 }).collect();
+    let keep_u32: Vec<u32> = keep.iter().map(|&v| u32::from(v != 0.0)).collect();
+    let keep_t = ctx.tensor_from_f32(&[views * n, 1, h, w], &keep).unwrap().bitcast(DType::U32);
+    assert_eq!(keep_t.download_u32().unwrap(), keep.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+    let inputs = [input(&[views * n, 1, h, w], 41), input(&[views * n, c, h, w], 42)];
+    let dims = softmax_views::WeightedSumDims { views, n, c, hw: h * w };
+    check_gradients(
+        &ctx,
+        "softmax_views/weighted_sum",
+        &inputs,
+        |tape, rec, v| {
+            let a = softmax_views::softmax_views_var(tape, rec, &v[0], &keep_t, views)?;
+            let out = softmax_views::weighted_sum_var(tape, rec, &a, &v[1], views)?;
+            Ok(vec![out, a])
+        },
+        |d| {
+            let a = softmax_views::reference(&d[0], &keep_u32, views);
+            vec![softmax_views::weighted_sum_reference(&a, &d[1], dims).0, a]
+        },
+    );
+}
+
+#[test]
+fn dynamic_filter_on_the_tape_matches_finite_differences() {
+    use mvrefine::ops::dynamic_filter::{self, FilterDims};
+    let ctx = common::context();
+    let dims = FilterDims { n: 2, d: 3, h: 2, w: 5 };
+    let inputs = [input(&[2, 3, 2, 5], 51), input(&[2, 4, 2, 5], 52), input(&[2, 3, 7], 53)];
+    check_gradients(
+        &ctx,
+        "dynamic_filter",
+        &inputs,
+        |tape, rec, v| Ok(vec![dynamic_filter::dynamic_filter_var(tape, rec, &v[0], &v[1], &v[2])?]),
+        |d| vec![dynamic_filter::Reference { dims, f: &d[0], x: &d[1], w: &d[2] }.forward()],
+    );
+}
+
+#[test]
+fn linear_on_the_tape_matches_finite_differences_with_and_without_bias() {
+    use mvrefine::ops::linear;
+    let ctx = common::context();
+    let (batch, inputs_n, outputs) = (3, 4, 5);
+    let all: Vec<usize> = (0..batch * outputs).collect();
+    let inputs = [input(&[batch, inputs_n], 61), input(&[outputs, inputs_n], 62), input(&[outputs], 63)];
+    check_gradients(
+        &ctx,
+        "linear",
+        &inputs,
+        |tape, rec, v| Ok(vec![linear::linear_var(tape, rec, &v[0], &v[1], Some(&v[2]))?]),
+        |d| vec![linear::reference(&d[0], &d[1], Some(&d[2]), batch, inputs_n, &all).0],
+    );
+    check_gradients(
+        &ctx,
+        "linear[no bias]",
+        &inputs[..2],
+        |tape, rec, v| Ok(vec![linear::linear_var(tape, rec, &v[0], &v[1], None)?]),
+        |d| vec![linear::reference(&d[0], &d[1], None, batch, inputs_n, &all).0],
+    );
+}
+
+/// An operand layout of the matmul tests.
+#[derive(Clone, Copy, Debug)]
+struct Layout {
+    transposed: bool,
+    broadcast: bool,
+    /// Read inside rows 2 wider than the matrix, matrices 3 elements apart.
+    padded: bool,
+}
+
+/// The tensor dims and strides of a `rows × cols` operand over `z` batches in `l`.
+fn operand(rows: usize, cols: usize, z: usize, l: Layout) -> (Vec<usize>, mvrefine::ops::linear::Strides) {
+    let (mem_rows, mem_cols) = if l.transposed { (cols, rows) } else { (rows, cols) };
+    let row = mem_cols + if l.padded { 2 } else { 0 };
+    let per = mem_rows * row;
+    let (batch, dims) = match (l.broadcast, l.padded) {
+        (true, _) => (0, vec![mem_rows, row]),
+        (false, false) => (per, vec![z, mem_rows, row]),
+        (false, true) => (per + 3, vec![(z - 1) * (per + 3) + per]),
+    };
+    let s = if l.transposed {
+        mvrefine::ops::linear::Strides { batch, row: 1, col: row }
+    } else {
+        mvrefine::ops::linear::Strides { batch, row, col: 1 }
+    };
+    (dims, s)
+}
+
+#[test]
+fn strided_matmul_on_the_tape_matches_finite_differences_in_every_operand_layout() {
+    use mvrefine::ops::linear::{self, Dims};
+    let ctx = common::context();
+    let d = Dims { batches: 3, m: 4, k: 5, n: 3 };
+    let all: Vec<usize> = (0..d.batches * d.m * d.n).collect();
+    let layouts: Vec<Layout> = (0..8).map(|i| Layout { transposed: i & 1 != 0, broadcast: i & 2 != 0, padded: i & 4 != 0 }).collect();
+    let mut case = 0;
+    for &la in &layouts {
+        for &lb in &layouts {
+            // Padding on both operands or neither: 2 × 16 combinations; bias on every other.
+            if la.padded != lb.padded {
+                continue;
+            }
+            case += 1;
+            let with_bias = case % 2 == 0;
+            let ((a_dims, sa), (b_dims, sb)) = (operand(d.m, d.k, d.batches, la), operand(d.k, d.n, d.batches, lb));
+            let mut inputs = vec![input(&a_dims, 70 + case), input(&b_dims, 170 + case)];
+            if with_bias {
+                inputs.push(input(&[d.n], 270 + case));
+            }
+            check_gradients(
+                &ctx,
+                &format!("matmul A {la:?} B {lb:?} bias {with_bias}"),
+                &inputs,
+                |tape, rec, v| Ok(vec![linear::matmul_var(tape, rec, d, &v[0], sa, &v[1], sb, v.get(2))?]),
+                |h| vec![linear::reference_matmul(d, &h[0], sa, &h[1], sb, h.get(2).map(|b| &b[..]), &all).0],
+            );
+        }
+    }
+    assert_eq!(case, 32);
+
+    // Other layouts are refused with an error naming the operand.
+    let mut tape = Tape::new();
+    let a = tape.leaf(ctx.tensor_from_f32(&[60], &[0.0; 60]).unwrap(), true);
+    let mut rec = ctx.recorder().unwrap();
+    let s = linear::Strides::row_major(d.m, d.k);
+    let strided = linear::Strides { batch: 20, row: 10, col: 2 };
+    let err = linear::matmul_var(&mut tape, &mut rec, d, &a, strided, &a, s, None).unwrap_err().to_string();
+    assert!(err.contains("strides of A"), "{err}");
+    let overlapping = linear::Strides { batch: 4, row: 5, col: 1 };
+    let err = linear::matmul_var(&mut tape, &mut rec, d, &a, s, &a, overlapping, None).unwrap_err().to_string();
+    assert!(err.contains("batch stride of B"), "{err}");
+}
+
+#[test]
+fn the_networks_products_share_an_operand_and_match_finite_differences() {
+    use mvrefine::ops::linear::{self, Dims, Strides};
+    let ctx = common::context();
+    // P pairs, C channels, inner size 4 (32 in the network): W [P, 4, 5] holds W_f in
+    // its first 4 columns; A1 = W_f·Pin, M = Pout·A1, y = uᵀ·Poutᵀ + b. Pout is used
+    // twice, broadcast, once transposed; W's last column gets no gradient.
+    let (p, c, k) = (2, 3, 4);
+    let inputs = [input(&[p, k, k + 1], 81), input(&[k, c], 82), input(&[c, k], 83), input(&[p, 1, k], 84), input(&[c], 85)];
+    let d1 = Dims { batches: p, m: k, k, n: c };
+    let s_wf = Strides { batch: k * (k + 1), row: k + 1, col: 1 };
+    let s_pin = Strides { batch: 0, row: c, col: 1 };
+    let d2 = Dims { batches: p, m: c, k, n: c };
+    let s_pout = Strides { batch: 0, row: k, col: 1 };
+    let d3 = Dims { batches: p, m: 1, k, n: c };
+    let s_pout_t = Strides { batch: 0, row: 1, col: k };
+    let all = |d: Dims| (0..d.batches * d.m * d.n).collect::<Vec<_>>();
+    check_gradients(
+        &ctx,
+        "network products",
+        &inputs,
+        |tape, rec, v| {
+            let a1 = linear::matmul_var(tape, rec, d1, &v[0], s_wf, &v[1], s_pin, None)?;
+            let m = linear::matmul_var(tape, rec, d2, &v[2], s_pout, &a1, Strides::row_major(k, c), None)?;
+            let y = linear::matmul_var(tape, rec, d3, &v[3], Strides::row_major(1, k), &v[2], s_pout_t, Some(&v[4]))?;
+            Ok(vec![m, y])
+        },
+        |h| {
+            let a1 = linear::reference_matmul(d1, &h[0], s_wf, &h[1], s_pin, None, &all(d1)).0;
+            let m = linear::reference_matmul(d2, &h[2], s_pout, &a1, Strides::row_major(k, c), None, &all(d2)).0;
+            let y = linear::reference_matmul(d3, &h[3], Strides::row_major(1, k), &h[2], s_pout_t, Some(&h[4]), &all(d3)).0;
+            vec![m, y]
+        },
+    );
+}
+
+#[test]
+fn plane_bias_scale_back_and_relu_on_the_tape_match_finite_differences() {
+    use mvrefine::ops::{normalize, plane_bias, relu};
+    let ctx = common::context();
+    let (n, c, h, w) = (2, 3, 2, 5);
+    let inputs = [input(&[n, c, h, w], 91), input(&[n, c], 92), input(&[n, 1, h, w], 93), input(&[n, 1, h, w], 94)];
+    let std = [0.7, 1.3];
+    let stats = ctx.tensor_from_f32(&[n, 2], &[0.1, std[0] as f32, -0.2, std[1] as f32]).unwrap();
+    // y = x + b per plane; d* = relu(d_lq + std·Δ̂).
+    check_gradients(
+        &ctx,
+        "plane_bias/scale_back/relu",
+        &inputs,
+        |tape, rec, v| {
+            let y = plane_bias::plane_bias_var(tape, rec, &v[0], &v[1])?;
+            let delta = normalize::scale_back_var(tape, rec, &v[3], &stats)?;
+            let sum = binary::add_var(tape, rec, &v[2], &delta)?;
+            Ok(vec![y, relu::relu_var(tape, rec, &sum)?])
+        },
+        |d| {
+            let delta = normalize::reference_scale_back(&d[3], &[f64::from(std[0] as f32), f64::from(std[1] as f32)]);
+            let pre: Vec<f64> = d[2].iter().zip(&delta).map(|(a, b)| a + b).collect();
+            vec![plane_bias::reference(&d[0], &d[1], h * w), pre.iter().map(|&v| relu::reference(v)).collect()]
+        },
+    );
 }

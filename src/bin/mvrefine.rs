@@ -96,6 +96,37 @@ enum Command {
         #[arg(long, default_value_t = 8)]
         locations: usize,
     },
+    /// Writes freshly initialised weights of a model (PyTorch's default initialisation,
+    /// seeded and deterministic).
+    Init {
+        /// paper, small or tiny (MODEL.md).
+        #[arg(long, default_value = "tiny")]
+        preset: String,
+        /// none (the single-view baseline), average or attention.
+        #[arg(long, default_value = "attention")]
+        aggregation: String,
+        /// off, literal or fused.
+        #[arg(long, default_value = "fused")]
+        transform: String,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, value_name = "W.safetensors")]
+        out: PathBuf,
+    },
+    /// Runs the network on one batch: IN holds `features` f32 [B,V,8,H,W], `ids` u32
+    /// [B,V,1,H,W], `K` f32 [B,V,3,3] and `poses` f32 [B,V,4,4] (world_from_camera);
+    /// OUT gets `delta` (Δ*) and `idepth` (d*), f32 [B,V,1,H,W] (docs/model.md).
+    Forward {
+        #[arg(long, value_name = "W.safetensors")]
+        weights: PathBuf,
+        #[arg(long, value_name = "IN.safetensors")]
+        input: PathBuf,
+        #[arg(long, value_name = "OUT.safetensors")]
+        out: PathBuf,
+        /// Evaluate the feature transform another way (literal or fused: same weights).
+        #[arg(long)]
+        transform: Option<String>,
+    },
     /// Writes a synthetic street: DIR/hq.obj (high quality), DIR/lq.obj (degraded like a
     /// stereo reconstruction), DIR/trajectory.kitti.txt and DIR/synth.json (docs/synth.md).
     Synth {
@@ -116,6 +147,29 @@ enum Command {
 
 #[derive(Subcommand)]
 enum BenchMode {
+    /// The network's forward of one location per number of views and mode: median time,
+    /// rate, ratio to the single-view baseline at the same V (alternating runs), peak
+    /// activation memory, and the device time of encoder, geometry, aggregation, decoder.
+    Forward {
+        /// paper, small or tiny (MODEL.md).
+        #[arg(long, default_value = "paper")]
+        preset: String,
+        /// Comma-separated numbers of views per location.
+        #[arg(long, default_value = "1,2,4,8")]
+        views: String,
+        /// Comma-separated aggregations (the baseline `none` is always measured).
+        #[arg(long, default_value = "none,average,attention")]
+        aggregation: String,
+        /// Comma-separated feature transforms of the aggregated modes.
+        #[arg(long, default_value = "off,fused,literal")]
+        transform: String,
+        /// Timed runs per configuration.
+        #[arg(long, default_value_t = 5)]
+        runs: usize,
+        /// Also write the rows as JSON.
+        #[arg(long, value_name = "FILE")]
+        json: Option<PathBuf>,
+    },
     /// Every conv of one 4-view forward of a preset, per distinct shape and pass (median
     /// ms, GFLOP/s, kernel), the totals, the pipelines' startup cost, and the whole
     /// forward and backward sets each in one submission.
@@ -142,6 +196,9 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Info => info(),
         Command::Bench { mode: Some(BenchMode::Convs { preset, runs, pass, startup }), .. } => bench_convs(&preset, runs, &pass, startup),
+        Command::Bench { mode: Some(BenchMode::Forward { preset, views, aggregation, transform, runs, json }), .. } => {
+            bench_forward(&preset, &views, &aggregation, &transform, runs, json.as_deref())
+        }
         Command::Bench { mode: None, filter, runs } => bench(filter.as_deref(), runs),
         Command::Synth { out, seed, length, config } => synth(&out, seed, length, config.as_deref()),
         Command::RenderView { mesh, intrinsics, size, pose, near, far, out, png } => {
@@ -152,6 +209,8 @@ fn main() -> ExitCode {
             render(&lq, &hq, &trajectory, rig.as_deref(), sampling, near, far, locations, &out).map(|_| ())
         }
         Command::Demo { out, locations } => demo(&out, locations),
+        Command::Init { preset, aggregation, transform, seed, out } => init(&preset, &aggregation, &transform, seed, &out),
+        Command::Forward { weights, input, out, transform } => forward(&weights, &input, &out, transform.as_deref()),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -200,23 +259,104 @@ fn bench(filter: Option<&str>, runs: usize) -> mvrefine::Result<()> {
     Ok(())
 }
 
+/// A progress bar drawn with `template` (indicatif's template syntax).
+fn progress_bar(template: &str) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(0);
+    if let Ok(style) = indicatif::ProgressStyle::with_template(template) {
+        bar.set_style(style);
+    }
+    bar
+}
+
+fn show_progress(bar: &indicatif::ProgressBar, done: usize, total: usize, what: &str) {
+    bar.set_length(total as u64);
+    bar.set_position(done as u64);
+    bar.set_message(what.to_string());
+}
+
 fn bench_convs(preset: &str, runs: usize, pass: &str, startup_only: bool) -> mvrefine::Result<()> {
     use mvrefine::check::conv_bench::{self, Pass};
     let (preset, passes) = (preset.parse()?, Pass::parse_list(pass)?);
     let started = std::time::Instant::now();
     let ctx = Context::new()?;
     let opts = conv_bench::Options { preset, runs, passes, startup_only, context_seconds: started.elapsed().as_secs_f64() };
-    let bar = indicatif::ProgressBar::new(0);
-    if let Ok(style) = indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} ({elapsed}) {msg}") {
-        bar.set_style(style);
-    }
-    let mut progress = |done: usize, total: usize, case: &str| {
-        bar.set_length(total as u64);
-        bar.set_position(done as u64);
-        bar.set_message(case.to_string());
-    };
+    let bar = progress_bar("{bar:30} {pos}/{len} ({elapsed}) {msg}");
+    let mut progress = |done: usize, total: usize, case: &str| show_progress(&bar, done, total, case);
     conv_bench::report(&ctx, &opts, &mut progress, &mut |line| bar.suspend(|| println!("{line}")))?;
     bar.finish_and_clear();
+    Ok(())
+}
+
+fn init(preset: &str, aggregation: &str, transform: &str, seed: u64, out: &Path) -> mvrefine::Result<()> {
+    use mvrefine::model::{Model, ModelConfig};
+    let config = ModelConfig::new(preset.parse()?, aggregation.parse()?, transform.parse()?);
+    let ctx = Context::new()?;
+    let model = Model::init(&ctx, config, seed)?;
+    model.save(out, 0)?;
+    println!("wrote {} ({config}; {} tensors, {} parameters, seed {seed})", out.display(), model.params.len(), model.params.count());
+    Ok(())
+}
+
+fn forward(weights: &Path, input: &Path, out: &Path, transform: Option<&str>) -> mvrefine::Result<()> {
+    use mvrefine::model::{io::ForwardInput, Model, Step};
+    let started = std::time::Instant::now();
+    let data = ForwardInput::read(input)?;
+    let ctx = Context::new()?;
+    let mut model = Model::load(&ctx, weights)?;
+    if let Some(t) = transform {
+        model.config = model.config.with_transform(t.parse()?)?;
+    }
+    let (ph, pw) = model.config.preset.image_size();
+    if (data.height, data.width) != (ph, pw) {
+        return Err(Error::File {
+            path: input.to_path_buf(),
+            message: format!("tensor `features`: views of {}×{}, but the weights are of the {} preset, which runs at {ph}×{pw}", data.height, data.width, model.config.preset),
+        });
+    }
+    let batch = data.upload(&ctx)?;
+    let mut step = Step::inference(&ctx, &model.params)?;
+    let output = model.forward(&mut step, &batch)?;
+    step.submit()?;
+    let (delta, idepth) = (output.delta.value().download_f32()?, output.idepth.value().download_f32()?);
+    mvrefine::model::io::write_output(out, [data.locations, data.views, 1, data.height, data.width], &delta, &idepth)?;
+    println!(
+        "wrote {} ({} locations × {} views of {}×{}, {}; {:.2} s)",
+        out.display(),
+        data.locations,
+        data.views,
+        data.height,
+        data.width,
+        model.config,
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+/// A comma-separated list of values of `T`, naming the option on error.
+fn list<T: std::str::FromStr<Err = Error>>(option: &str, text: &str) -> mvrefine::Result<Vec<T>> {
+    text.split(',').map(|p| p.trim().parse::<T>().map_err(|e| Error::Invalid(format!("--{option}: {e}")))).collect()
+}
+
+fn bench_forward(preset: &str, views: &str, aggregation: &str, transform: &str, runs: usize, json: Option<&Path>) -> mvrefine::Result<()> {
+    use mvrefine::check::forward_bench;
+    let views = views
+        .split(',')
+        .map(|v| v.trim().parse::<usize>().ok().filter(|&v| (1..=64).contains(&v)).ok_or_else(|| Error::Invalid(format!("--views {views:?}: expected numbers from 1 to 64, comma-separated"))))
+        .collect::<mvrefine::Result<Vec<_>>>()?;
+    let opts = forward_bench::Options { preset: preset.parse()?, views, aggregations: list("aggregation", aggregation)?, transforms: list("transform", transform)?, runs };
+    let mut options = vk::Options::from_env();
+    options.profile = true;
+    let ctx = Context::with_options(options)?;
+    let bar = progress_bar("{bar:30} {pos}/{len} ({elapsed}, {eta} left) {msg}");
+    let mut progress = |done: usize, total: usize, what: &str| show_progress(&bar, done, total, what);
+    let rows = forward_bench::run(&ctx, &opts, &mut progress, &mut |line| bar.suspend(|| println!("{line}")))?;
+    bar.finish_and_clear();
+    println!("the paper (Titan V): 11.3 Hz with 4 views aggregated against 12.6 Hz for the baseline, a ratio of 0.897");
+    if let Some(path) = json {
+        let text = serde_json::to_string_pretty(&rows).map_err(|e| Error::Invalid(format!("cannot write JSON: {e}")))?;
+        mvrefine::files::write_atomically(path, text.as_bytes())?;
+        println!("wrote {}", path.display());
+    }
     Ok(())
 }
 

@@ -1,5 +1,5 @@
 //! `mvrefine bench convs`: every conv of one 4-view forward of a preset
-//! ([`conv2d_presets::forward_convs`]) timed per distinct shape and pass (forward, grad
+//! ([`crate::model::preset_convs::forward_convs`]) timed per distinct shape and pass (forward, grad
 //! input, grad weight), the medians of the categories the speed targets name (met or
 //! not), then the whole set back to back in one submission, and what creating the
 //! pipelines cost. `cargo bench --bench convs` runs the same cases.
@@ -15,7 +15,8 @@
 use super::bench::{self, time_runs, RecordRun, Timing, Work};
 use crate::error::{Error, Result};
 use crate::ops::conv2d::{self, Conv2dParams, Conv2dShape};
-use crate::ops::conv2d_presets::{distinct, forward_convs, layer_summary, Preset, PresetConv, VIEWS};
+use crate::model::preset_convs::{distinct, forward_convs, layer_summary, PresetConv, VIEWS};
+use crate::model::Preset;
 use crate::tensor::{DType, Tensor};
 use crate::vk::Context;
 use std::collections::HashMap;
@@ -414,7 +415,8 @@ pub fn report(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usi
 #[cfg(test)]
 mod tests {
     use super::{category_lines, median, Category, Pass};
-    use crate::ops::conv2d_presets::{forward_convs, Preset, VIEWS};
+    use crate::model::preset_convs::{forward_convs, VIEWS};
+    use crate::model::Preset;
 
     #[test]
     fn the_paper_convs_fall_into_the_target_categories() {

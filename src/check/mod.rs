@@ -4,6 +4,7 @@
 
 pub mod bench;
 pub mod conv_bench;
+pub mod forward_bench;
 pub mod golden;
 mod tolerance;
 
@@ -47,6 +48,7 @@ static REGISTRY: &[&[Check]] = &[
     ops::binary::CHECKS,
     ops::scale::CHECKS,
     ops::elu::CHECKS,
+    ops::relu::CHECKS,
     ops::reduce::CHECKS,
     ops::optim::CHECKS,
     crate::render::raster::CHECKS,
@@ -57,6 +59,7 @@ static REGISTRY: &[&[Check]] = &[
     ops::pixel_shuffle::CHECKS,
     ops::subsample::CHECKS,
     ops::concat::CHECKS,
+    ops::plane_bias::CHECKS,
     ops::linear::CHECKS,
     ops::normalize::CHECKS,
     ops::dynamic_filter::CHECKS,

@@ -107,6 +107,25 @@ impl Tolerance {
         rel: 5e-3,
         why: "a sequential f32 sum of k ≤ 70 000 equal-size terms errs by ≤ k·2^-24 ≈ 4.2e-3 (a truncated loop is off by far more); scale as softmax",
     };
+    /// The whole network on the device against its f64 reference (tests/model.rs).
+    pub const NETWORK: Tolerance = Tolerance {
+        name: "network",
+        abs: 0.0,
+        rel: 2e-5,
+        why: "~40 layers of f32 sums (≈ sqrt(k)·2^-24 of Σ|terms| each, DOT's typical case) and group norms that \
+              rescale the error with the signal, adding up layer after layer: ≈ 340 ulp of scale = the largest \
+              |value| of the output (the tiny network measures ≤ 2.3e-6 in every mode)",
+    };
+    /// The device's backward through the whole network against central differences of
+    /// the f64 reference (tests/model.rs).
+    pub const NETWORK_GRADIENT: Tolerance = Tolerance {
+        name: "network grad",
+        abs: 0.0,
+        rel: 5e-3,
+        why: "the backward's f32 sums compound over the forward's and the backward's ~80 layers (NETWORK each way), \
+              and central differences with a step of 1e-4 err by O(1e-8)·f'''; scale = |finite difference| + 1% of the \
+              largest |finite difference| of the sample (gradients near zero are measured against the sample's size)",
+    };
 
     pub const ALL: &'static [Tolerance] = &[
         Tolerance::EXACT,
@@ -124,6 +143,8 @@ impl Tolerance {
         Tolerance::SOFTMAX,
         Tolerance::LOSS,
         Tolerance::LONG_SOFTMAX,
+        Tolerance::NETWORK,
+        Tolerance::NETWORK_GRADIENT,
     ];
 
     /// Relative step and agreement of the central finite-difference checks of the

@@ -2,7 +2,12 @@
 //! (MODEL.md), and its backward, the split of a gradient into the parts' shapes. Each
 //! part is one dispatch of the strided block copy `concat` (all N views at once), all
 //! in the caller's recorder: no host round trip. Bit-exact, for f32 and u32 tensors.
+//!
+//! On the tape: [`concat_var`] and [`split_var`] (one node with a part per output),
+//! and their batch forms along dimension 0, which are the channel ones on tensors
+//! reshaped to `[1, N·C, H, W]` (the same memory).
 
+use crate::autograd::{reshape_var, Backward, BackwardMany, Tape, Var};
 use crate::check::{self, bench, Check, CheckCx, Comparison, Tolerance};
 use crate::error::{mismatch, Error, Result};
 use crate::kernels::ids;
@@ -43,6 +48,50 @@ fn stacked_dims(op: &str, parts: &[&Tensor]) -> Result<[usize; 4]> {
     Ok([d[0], channels, d[2], d[3]])
 }
 
+/// A strided block copy (kernels/concat.comp): `rows` rows of `block` elements,
+/// `dst[dst_offset + r·dst_stride + i] = src[src_offset + r·src_stride + i]`.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Blocks {
+    pub rows: usize,
+    pub block: usize,
+    pub src_offset: usize,
+    pub src_stride: usize,
+    pub dst_offset: usize,
+    pub dst_stride: usize,
+}
+
+/// Records `blocks` from `src` to `dst` (same dtype), checked to stay inside both: the
+/// copies of concat and split, and a gradient placed at an operand's strides
+/// (`ops::linear::matmul_var`).
+pub(crate) fn copy_blocks(rec: &mut Recorder<'_>, src: &Tensor, dst: &Tensor, b: Blocks) -> Result<()> {
+    let op = "block copy";
+    if src.dtype() != dst.dtype() {
+        return Err(mismatch(op, "dtype of dst", src.dtype(), dst.dtype()));
+    }
+    if b.rows == 0 || b.block == 0 {
+        return Ok(());
+    }
+    for (name, t, offset, stride) in [("src", src, b.src_offset, b.src_stride), ("dst", dst, b.dst_offset, b.dst_stride)] {
+        let end = offset + (b.rows - 1) * stride + b.block;
+        if end > t.numel() {
+            return Err(mismatch(op, &format!("extent of {name} ({b:?})"), format!("within its {} elements", t.numel()), end));
+        }
+    }
+    let total = b.rows * b.block;
+    if total > u32::MAX as usize {
+        return Err(mismatch(op, "elements copied", "fewer than 2^32", total));
+    }
+    let push = Push {
+        total: total as u32,
+        block: b.block as u32,
+        src_offset: b.src_offset as u32,
+        src_stride: b.src_stride as u32,
+        dst_offset: b.dst_offset as u32,
+        dst_stride: b.dst_stride as u32,
+    };
+    super::elementwise(rec, ids::CONCAT, &[src, dst], bytemuck::bytes_of(&push), push.total)
+}
+
 /// Records one block copy per part, between the parts and the stacked tensor.
 fn copy_parts(rec: &mut Recorder<'_>, op: &str, parts: &[&Tensor], stacked: &Tensor, into_stacked: bool) -> Result<()> {
     let dims = stacked_dims(op, parts)?;
@@ -56,16 +105,8 @@ fn copy_parts(rec: &mut Recorder<'_>, op: &str, parts: &[&Tensor], stacked: &Ten
         let (part_side, stacked_side) = ((0, block), (channel * hw, dims[1] * hw));
         let ((src_offset, src_stride), (dst_offset, dst_stride)) =
             if into_stacked { (part_side, stacked_side) } else { (stacked_side, part_side) };
-        let push = Push {
-            total: part.numel() as u32,
-            block: block as u32,
-            src_offset: src_offset as u32,
-            src_stride: src_stride as u32,
-            dst_offset: dst_offset as u32,
-            dst_stride: dst_stride as u32,
-        };
-        let bindings: [&Tensor; 2] = if into_stacked { [part, stacked] } else { [stacked, part] };
-        super::elementwise(rec, ids::CONCAT, &bindings, bytemuck::bytes_of(&push), push.total)?;
+        let (src, dst) = if into_stacked { (*part, stacked) } else { (stacked, *part) };
+        copy_blocks(rec, src, dst, Blocks { rows: dims[0], block, src_offset, src_stride, dst_offset, dst_stride })?;
         channel += part.dims()[1];
     }
     Ok(())
@@ -96,6 +137,108 @@ pub fn split(rec: &mut Recorder<'_>, grad: &Tensor, channels: &[usize]) -> Resul
     let refs: Vec<&Tensor> = parts.iter().collect();
     split_into(rec, grad, &refs)?;
     Ok(parts)
+}
+
+/// Backward of concat: the output gradient split into the parts' channels.
+struct ConcatBackward {
+    channels: Vec<usize>,
+}
+
+impl Backward for ConcatBackward {
+    fn backward(&self, rec: &mut Recorder<'_>, dy: &Tensor, needs: &[bool]) -> Result<Vec<Option<Tensor>>> {
+        let parts = split(rec, dy, &self.channels)?;
+        Ok(parts.into_iter().zip(needs).map(|(p, &need)| need.then_some(p)).collect())
+    }
+}
+
+/// Channel concat of `[N, C_k, H, W]` parts on the tape.
+pub fn concat_var(tape: &mut Tape, rec: &mut Recorder<'_>, parts: &[&Var]) -> Result<Var> {
+    let tensors: Vec<&Tensor> = parts.iter().map(|v| v.value()).collect();
+    let y = concat(rec, &tensors)?;
+    Ok(tape.record(parts, y, || ConcatBackward { channels: tensors.iter().map(|t| t.dims()[1]).collect() }))
+}
+
+/// Backward of split: the parts' gradients stacked again, zeros for parts whose
+/// gradient is absent (they do not lead to the loss).
+struct SplitBackward {
+    dims: [usize; 4],
+    channels: Vec<usize>,
+}
+
+impl BackwardMany for SplitBackward {
+    fn backward(&self, rec: &mut Recorder<'_>, grads: &[Option<Tensor>], _needs: &[bool]) -> Result<Vec<Option<Tensor>>> {
+        let [n, _, h, w] = self.dims;
+        let parts = grads
+            .iter()
+            .zip(&self.channels)
+            .map(|(g, &c)| match g {
+                Some(g) => Ok(g.clone()),
+                None => {
+                    let zeros = rec.tensor(&[n, c, h, w], DType::F32)?;
+                    super::fill::fill(rec, &zeros, 0.0)?;
+                    Ok(zeros)
+                }
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let refs: Vec<&Tensor> = parts.iter().collect();
+        Ok(vec![Some(concat(rec, &refs)?)])
+    }
+}
+
+/// Split of `x [N, ΣC, H, W]` into parts of `channels[k]` channels on the tape (the
+/// channels must add up to x's).
+pub fn split_var(tape: &mut Tape, rec: &mut Recorder<'_>, x: &Var, channels: &[usize]) -> Result<Vec<Var>> {
+    let op = "split";
+    let &[n, c, h, w] = x.value().dims() else {
+        return Err(mismatch(op, "shape of x", "[N, C, H, W]", x.value().shape()));
+    };
+    if channels.is_empty() || channels.contains(&0) || channels.iter().sum::<usize>() != c {
+        return Err(mismatch(op, "channels of the parts", format!("one or more, none 0, adding up to {c} (C of x)"), format!("{channels:?}")));
+    }
+    let parts = split(rec, x.value(), channels)?;
+    Ok(tape.record_many(&[x], parts, || SplitBackward { dims: [n, c, h, w], channels: channels.to_vec() }))
+}
+
+/// Concat along dimension 0 of parts `[N_k, C, H, W]` (the same C, H, W) on the tape:
+/// the channel concat of the parts as `[1, N_k·C, H, W]`, which is the same memory.
+pub fn concat_batch_var(tape: &mut Tape, rec: &mut Recorder<'_>, parts: &[&Var]) -> Result<Var> {
+    let op = "concat_batch";
+    let Some(first) = parts.first() else {
+        return Err(Error::Invalid(format!("{op}: needs at least one part")));
+    };
+    let &[_, c, h, w] = first.value().dims() else {
+        return Err(mismatch(op, "shape of part 0", "[N, C, H, W]", first.value().shape()));
+    };
+    let mut flat = Vec::with_capacity(parts.len());
+    let mut total = 0;
+    for (k, part) in parts.iter().enumerate() {
+        let t = part.value();
+        match *t.dims() {
+            [n, ck, hk, wk] if [ck, hk, wk] == [c, h, w] => {
+                flat.push(reshape_var(tape, part, &[1, n * c, h, w])?);
+                total += n;
+            }
+            _ => return Err(mismatch(op, &format!("shape of part {k}"), format!("[N, {c}, {h}, {w}] (C, H, W of part 0)"), t.shape())),
+        }
+    }
+    let refs: Vec<&Var> = flat.iter().collect();
+    let y = concat_var(tape, rec, &refs)?;
+    reshape_var(tape, &y, &[total, c, h, w])
+}
+
+/// Split of `x [ΣN_k, C, H, W]` along dimension 0 into parts of `counts[k]` on the tape.
+pub fn split_batch_var(tape: &mut Tape, rec: &mut Recorder<'_>, x: &Var, counts: &[usize]) -> Result<Vec<Var>> {
+    let op = "split_batch";
+    let &[n, c, h, w] = x.value().dims() else {
+        return Err(mismatch(op, "shape of x", "[N, C, H, W]", x.value().shape()));
+    };
+    if counts.is_empty() || counts.contains(&0) || counts.iter().sum::<usize>() != n {
+        return Err(mismatch(op, "counts of the parts", format!("one or more, none 0, adding up to {n} (N of x)"), format!("{counts:?}")));
+    }
+    let flat = reshape_var(tape, x, &[1, n * c, h, w])?;
+    let channels: Vec<usize> = counts.iter().map(|&k| k * c).collect();
+    let parts = split_var(tape, rec, &flat, &channels)?;
+    parts.iter().zip(counts).map(|(p, &k)| reshape_var(tape, p, &[k, c, h, w])).collect()
 }
 
 /// The reference: parts `(channels, data)` of `n` views of `hw` pixels, stacked.

@@ -1795,7 +1795,7 @@ pub(crate) static BENCHES: &[bench::OpBench] = &[
 /// cases ([`crate::check::conv_bench::prepare`]).
 fn bench_case(ctx: &crate::vk::Context, shape: usize, pass: Pass) -> Result<(bench::Work, bench::RecordRun)> {
     let s = bench_shape(shape)?;
-    crate::check::conv_bench::prepare(ctx, &crate::ops::conv2d_presets::PresetConv { layer: String::new(), shape: s, bias: false }, pass)
+    crate::check::conv_bench::prepare(ctx, &crate::model::preset_convs::PresetConv { layer: String::new(), shape: s, bias: false }, pass)
 }
 
 fn bench_shape(shape: usize) -> Result<Conv2dShape> {
@@ -1818,8 +1818,8 @@ mod tests {
     #[test]
     fn shapes_cover_the_presets() {
         let mut derived: Vec<[usize; 11]> = Vec::new();
-        for preset in crate::ops::conv2d_presets::Preset::ALL {
-            for c in crate::ops::conv2d_presets::forward_convs(preset, 4).unwrap() {
+        for preset in crate::model::Preset::ALL {
+            for c in crate::model::preset_convs::forward_convs(preset, 4).unwrap() {
                 let (s, p) = (c.shape, c.shape.params);
                 let conv = [1, s.c_in, s.h, s.w, s.c_out, s.kh, p.stride, p.padding, p.dilation, p.groups, c.bias as usize];
                 // Shapes equal but for the bias are one entry, with a bias if any has one.
@@ -1876,7 +1876,7 @@ mod tests {
     #[test]
     fn forward_variants_are_usable_at_every_subgroup_size() {
         use ash::vk::SubgroupFeatureFlags as F;
-        let presets = crate::ops::conv2d_presets::Preset::ALL.map(|p| crate::ops::conv2d_presets::forward_convs(p, 4).unwrap());
+        let presets = crate::model::Preset::ALL.map(|p| crate::model::preset_convs::forward_convs(p, 4).unwrap());
         let mut shapes: Vec<Conv2dShape> = presets.iter().flatten().map(|c| c.shape).collect();
         shapes.extend(SHAPES.iter().map(|s| decode(s).unwrap().0));
         for (size, ops) in [(8, F::BASIC | F::SHUFFLE), (32, F::BASIC | F::SHUFFLE), (64, F::BASIC | F::SHUFFLE), (8, F::BASIC), (32, F::BASIC)] {
@@ -1896,11 +1896,11 @@ mod tests {
 
     /// A device like lavapipe (subgroups of 8 with shuffles) and the paper preset's
     /// convs of one 4-view forward.
-    fn lavapipe_like_and_paper_convs() -> (crate::vk::DeviceInfo, Vec<crate::ops::conv2d_presets::PresetConv>) {
+    fn lavapipe_like_and_paper_convs() -> (crate::vk::DeviceInfo, Vec<crate::model::preset_convs::PresetConv>) {
         use ash::vk::SubgroupFeatureFlags as F;
         let mut info = crate::vk::device_info::tests::device(0, "test", ash::vk::PhysicalDeviceType::CPU);
         (info.subgroup_size, info.subgroup_operations) = (8, F::BASIC | F::SHUFFLE);
-        (info, crate::ops::conv2d_presets::forward_convs(crate::ops::conv2d_presets::Preset::Paper, 4).unwrap())
+        (info, crate::model::preset_convs::forward_convs(crate::model::Preset::Paper, 4).unwrap())
     }
 
     #[test]

@@ -9,6 +9,7 @@
 //! deterministically: per-chunk partial sums of [`GRAD_WEIGHT_CHUNK`] pixels, then a
 //! second pass that adds the chunks in order.
 
+use crate::autograd::{Backward, Tape, Var};
 use crate::check::{self, bench, golden, Check, CheckCx, Comparison, Tolerance};
 use crate::error::{mismatch, Result};
 use crate::kernels::ids;
@@ -150,6 +151,27 @@ pub fn backward(rec: &mut Recorder<'_>, f: &Tensor, x: &Tensor, w: &Tensor, dy: 
     };
     backward_into(rec, f, x, w, dy, &grads)?;
     Ok(grads)
+}
+
+/// Backward of the filter: the kernels write df and dx together, and dW, so all three
+/// are computed and the ones not needed dropped (the network needs f's and W's).
+struct FilterBackward {
+    f: Tensor,
+    x: Tensor,
+    w: Tensor,
+}
+
+impl Backward for FilterBackward {
+    fn backward(&self, rec: &mut Recorder<'_>, dy: &Tensor, needs: &[bool]) -> Result<Vec<Option<Tensor>>> {
+        let g = backward(rec, &self.f, &self.x, &self.w, dy)?;
+        Ok([g.df, g.dx, g.dw].into_iter().zip(needs).map(|(t, &need)| need.then_some(t)).collect())
+    }
+}
+
+/// `y = W·[f; x]` on the tape (f `[N, D, H, W]`, x `[N, 4, H, W]`, w `[N, D, D+4]`).
+pub fn dynamic_filter_var(tape: &mut Tape, rec: &mut Recorder<'_>, f: &Var, x: &Var, w: &Var) -> Result<Var> {
+    let y = forward(rec, f.value(), x.value(), w.value())?;
+    Ok(tape.record(&[f, x, w], y, || FilterBackward { f: f.value().clone(), x: x.value().clone(), w: w.value().clone() }))
 }
 
 /// The f64 reference: inputs in the tensors' layouts. Each method returns one element

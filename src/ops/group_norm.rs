@@ -44,11 +44,6 @@ impl GroupNormParams {
         GroupNormParams { groups, eps: DEFAULT_EPS }
     }
 
-    /// The `tiny` preset's rule, groups = min(8, C/2) (at least 1); the `paper` and
-    /// `small` presets use 8 groups everywhere ([`GroupNormParams::new`]`(8)`).
-    pub fn tiny(channels: usize) -> GroupNormParams {
-        GroupNormParams::new(8.min(channels / 2).max(1))
-    }
 }
 
 /// The gradients of the group norm's inputs.
@@ -385,7 +380,8 @@ struct Inputs {
 
 fn inputs(cx: &mut CheckCx<'_>, dims: &[usize]) -> Inputs {
     let n = dims.iter().product::<usize>();
-    let params = GroupNormParams::tiny(dims[1]);
+    // Groups as the tiny preset picks them (model::arch::gn_groups): min(8, C/2), at least 1.
+    let params = GroupNormParams::new(8.min(dims[1] / 2).max(1));
     Inputs { x: cx.uniform(n), gamma: cx.uniform(dims[1]), beta: cx.uniform(dims[1]), layout: Layout::new(dims, params.groups), params }
 }
 

@@ -7,7 +7,12 @@
 //! reads its operands through strides, so the transposes of the backward cost nothing.
 //! `db` is a column sum (`linear_backward_bias`). Precision: [`Tolerance::DOT`] on
 //! the normalised error |got − want| / Σ|terms|.
+//!
+//! On the tape: [`linear_var`], and [`matmul_var`], the strided product whose operands
+//! may each be transposed and broadcast over the batch (see [`matmul_var`] for how
+//! their gradients are laid out).
 
+use crate::autograd::{Backward, Tape, Var};
 use crate::check::{self, bench, golden, Check, CheckCx, Comparison, Tolerance};
 use crate::error::{mismatch, Error, Result};
 use crate::kernels::ids;
@@ -198,10 +203,17 @@ pub fn backward_into(rec: &mut Recorder<'_>, x: &Tensor, weight: &Tensor, dy: &T
     matmul_strided(rec, dw, dy, Strides::transposed(outputs, batch), x, Strides::row_major(batch, inputs), None, &grads.dweight)?;
     if let Some(db) = &grads.dbias {
         expect_dims(op, "dbias", db, &[outputs])?;
-        for begin in (0..batch).step_by(BIAS_ROW_RANGE) {
-            let push = [batch as u32, outputs as u32, begin as u32, (begin + BIAS_ROW_RANGE).min(batch) as u32, u32::from(begin > 0)];
-            super::elementwise(rec, ids::LINEAR_BACKWARD_BIAS, &[dy, db], bytemuck::bytes_of(&push), outputs as u32)?;
-        }
+        column_sums_into(rec, dy, batch, outputs, db)?;
+    }
+    Ok(())
+}
+
+/// `db[j] = Σ_b dy[b, j]` over `rows` rows of `columns` (`linear_backward_bias`, in
+/// ranges of [`BIAS_ROW_RANGE`] rows, in order): the bias gradients.
+fn column_sums_into(rec: &mut Recorder<'_>, dy: &Tensor, rows: usize, columns: usize, db: &Tensor) -> Result<()> {
+    for begin in (0..rows).step_by(BIAS_ROW_RANGE) {
+        let push = [rows as u32, columns as u32, begin as u32, (begin + BIAS_ROW_RANGE).min(rows) as u32, u32::from(begin > 0)];
+        super::elementwise(rec, ids::LINEAR_BACKWARD_BIAS, &[dy, db], bytemuck::bytes_of(&push), columns as u32)?;
     }
     Ok(())
 }
@@ -216,6 +228,199 @@ pub fn backward(rec: &mut Recorder<'_>, x: &Tensor, weight: &Tensor, dy: &Tensor
     };
     backward_into(rec, x, weight, dy, &grads)?;
     Ok(grads)
+}
+
+/// Backward of a linear layer: all of [`backward`], the gradients not needed dropped.
+struct LinearBackward {
+    x: Tensor,
+    weight: Tensor,
+    with_bias: bool,
+}
+
+impl Backward for LinearBackward {
+    fn backward(&self, rec: &mut Recorder<'_>, dy: &Tensor, needs: &[bool]) -> Result<Vec<Option<Tensor>>> {
+        let g = backward(rec, &self.x, &self.weight, dy, self.with_bias)?;
+        let mut grads = vec![needs[0].then_some(g.dx), needs[1].then_some(g.dweight)];
+        if self.with_bias {
+            grads.push(g.dbias.filter(|_| needs[2]));
+        }
+        Ok(grads)
+    }
+}
+
+/// `y = x·Wᵀ (+ b)` on the tape (x `[B, in]`, weight `[out, in]`, bias `[out]`).
+pub fn linear_var(tape: &mut Tape, rec: &mut Recorder<'_>, x: &Var, weight: &Var, bias: Option<&Var>) -> Result<Var> {
+    let y = forward(rec, x.value(), weight.value(), bias.map(Var::value))?;
+    let mut inputs = vec![x, weight];
+    inputs.extend(bias);
+    Ok(tape.record(&inputs, y, || LinearBackward { x: x.value().clone(), weight: weight.value().clone(), with_bias: bias.is_some() }))
+}
+
+/// How [`matmul_var`] reads an operand: row-major (column stride 1) or transposed (row
+/// stride 1), batched or broadcast (batch stride 0 with more than one batch). Its
+/// gradient is that of the matrix as it lies in memory, `mem_rows × mem_cols` with
+/// rows `mem_row` apart and matrices `batch` apart (the transpose's, if transposed).
+#[derive(Clone, Copy, Debug)]
+struct Layout {
+    transposed: bool,
+    broadcast: bool,
+    mem_rows: usize,
+    mem_cols: usize,
+    mem_row: usize,
+    batch: usize,
+}
+
+impl Layout {
+    /// The layout of operand `name`, `rows × cols` per batch, or an error if its
+    /// strides are neither of the supported layouts or its matrices overlap.
+    fn of(op: &str, name: &str, s: Strides, rows: usize, cols: usize, batches: usize) -> Result<Layout> {
+        let row_major = s.col == 1 && (rows == 1 || s.row >= cols);
+        let transposed = !row_major && s.row == 1 && (cols == 1 || s.col >= rows);
+        if !row_major && !transposed {
+            return Err(mismatch(
+                op,
+                &format!("strides of {name} ({rows}×{cols})"),
+                format!("row-major (col 1, row ≥ {cols}) or transposed (row 1, col ≥ {rows})"),
+                format!("{s:?}"),
+            ));
+        }
+        let (mem_rows, mem_cols, mem_row) = if transposed { (cols, rows, s.col) } else { (rows, cols, s.row) };
+        let footprint = (mem_rows - 1) * mem_row + mem_cols;
+        if batches > 1 && s.batch != 0 && s.batch < footprint {
+            return Err(mismatch(op, &format!("batch stride of {name}"), format!("0 (broadcast) or at least {footprint} (matrices apart)"), s.batch));
+        }
+        Ok(Layout { transposed, broadcast: batches > 1 && s.batch == 0, mem_rows, mem_cols, mem_row, batch: s.batch })
+    }
+}
+
+/// One side of a product: a tensor read through strides.
+type Operand<'a> = (&'a Tensor, Strides);
+
+/// The gradient of an operand of tensor `t` read through `layout`, shaped like `t`:
+/// the product `lhs·rhs` of `d` (the gradient of the matrix in memory, one per z),
+/// summed over z in order where the operand is broadcast, placed at the operand's
+/// strides with zeros in the elements the product does not read.
+fn operand_grad(rec: &mut Recorder<'_>, t: &Tensor, layout: Layout, d: Dims, lhs: Operand<'_>, rhs: Operand<'_>) -> Result<Tensor> {
+    let (rows, cols) = (layout.mem_rows, layout.mem_cols);
+    let per = rows * cols;
+    let mut dense = rec.tensor(&[d.batches, rows, cols], DType::F32)?;
+    matmul_strided(rec, d, lhs.0, lhs.1, rhs.0, rhs.1, None, &dense)?;
+    if layout.broadcast {
+        super::loop_budget("matmul_backward", || format!("batches = {} of a broadcast operand", d.batches), d.batches + 1)?;
+        let sum = rec.tensor(&[rows, cols], DType::F32)?;
+        super::sum_chunks(rec, &dense, &sum, per, d.batches)?;
+        dense = sum;
+    }
+    let batches = dense.numel() / per;
+    let tight = layout.mem_row == cols && (batches == 1 || layout.batch == per);
+    if tight && t.numel() == dense.numel() {
+        return dense.reshape(t.dims());
+    }
+    let grad = rec.tensor(t.dims(), DType::F32)?;
+    super::fill::fill(rec, &grad, 0.0)?;
+    let rows_of = |z: usize, count: usize| super::concat::Blocks {
+        rows: count,
+        block: cols,
+        src_offset: z * per,
+        src_stride: cols,
+        dst_offset: z * layout.batch,
+        dst_stride: layout.mem_row,
+    };
+    if batches == 1 || layout.batch == rows * layout.mem_row {
+        // The rows of all matrices are equally far apart: one copy.
+        super::concat::copy_blocks(rec, &dense, &grad, rows_of(0, batches * rows))?;
+    } else {
+        for z in 0..batches {
+            super::concat::copy_blocks(rec, &dense, &grad, rows_of(z, rows))?;
+        }
+    }
+    Ok(grad)
+}
+
+/// Backward of [`matmul_var`].
+struct MatmulBackward {
+    d: Dims,
+    a: Tensor,
+    sa: Strides,
+    la: Layout,
+    b: Tensor,
+    sb: Strides,
+    lb: Layout,
+    bias_dims: Option<Vec<usize>>,
+}
+
+/// The strides of the transpose of a matrix read through `s`.
+fn swapped(s: Strides) -> Strides {
+    Strides { batch: s.batch, row: s.col, col: s.row }
+}
+
+impl Backward for MatmulBackward {
+    fn backward(&self, rec: &mut Recorder<'_>, dc: &Tensor, needs: &[bool]) -> Result<Vec<Option<Tensor>>> {
+        let Dims { batches: z, m, n, k } = self.d;
+        let (a, b) = ((&self.a, self.sa), (&self.b, self.sb));
+        let dc_rows = (dc, Strides::row_major(m, n));
+        let dc_t = (dc, Strides::transposed(n, m));
+        // dA = dC·Bᵀ (m×k); transposed, dAᵀ = B·dCᵀ (k×m).
+        let da = if !needs[0] {
+            None
+        } else if self.la.transposed {
+            Some(operand_grad(rec, &self.a, self.la, Dims { batches: z, m: k, n: m, k: n }, b, dc_t)?)
+        } else {
+            Some(operand_grad(rec, &self.a, self.la, Dims { batches: z, m, n: k, k: n }, dc_rows, (b.0, swapped(b.1)))?)
+        };
+        // dB = Aᵀ·dC (k×n); transposed, dBᵀ = dCᵀ·A (n×k).
+        let db = if !needs[1] {
+            None
+        } else if self.lb.transposed {
+            Some(operand_grad(rec, &self.b, self.lb, Dims { batches: z, m: n, n: k, k: m }, dc_t, a)?)
+        } else {
+            Some(operand_grad(rec, &self.b, self.lb, Dims { batches: z, m: k, n, k: m }, (a.0, swapped(a.1)), dc_rows)?)
+        };
+        let mut grads = vec![da, db];
+        if let Some(dims) = &self.bias_dims {
+            grads.push(if needs[2] {
+                // Column sums over every z and row of dC.
+                let dbias = rec.tensor(dims, DType::F32)?;
+                column_sums_into(rec, dc, z * m, n, &dbias)?;
+                Some(dbias)
+            } else {
+                None
+            });
+        }
+        Ok(grads)
+    }
+}
+
+/// `C[z] = A[z]·B[z] (+ bias[j] per column j)` on the tape, `C` row-major
+/// `[d.batches, d.m, d.n]` ([`matmul_strided`]). Each operand is read through its
+/// strides, either row-major (`col` 1, `row` ≥ its columns: a matrix inside a wider
+/// one) or transposed (`row` 1, `col` ≥ its rows), and either batched (matrices at
+/// least a matrix apart) or broadcast (`batch` 0: the same matrix for every z); other
+/// strides are refused. Each operand's gradient is shaped like its tensor: element e
+/// is d loss / d (element e), summed over z for a broadcast operand (in order:
+/// deterministic), zero where the product does not read. `bias` has `d.n` elements.
+#[allow(clippy::too_many_arguments)]
+pub fn matmul_var(tape: &mut Tape, rec: &mut Recorder<'_>, d: Dims, a: &Var, sa: Strides, b: &Var, sb: Strides, bias: Option<&Var>) -> Result<Var> {
+    let op = "matmul";
+    if d.batches == 0 || d.m == 0 || d.n == 0 || d.k == 0 {
+        return Err(Error::Invalid(format!("{op}: sizes must be positive, got {d:?}")));
+    }
+    let la = Layout::of(op, "A", sa, d.m, d.k, d.batches)?;
+    let lb = Layout::of(op, "B", sb, d.k, d.n, d.batches)?;
+    let c = rec.tensor(&[d.batches, d.m, d.n], DType::F32)?;
+    matmul_strided(rec, d, a.value(), sa, b.value(), sb, bias.map(Var::value), &c)?;
+    let mut inputs = vec![a, b];
+    inputs.extend(bias);
+    Ok(tape.record(&inputs, c, || MatmulBackward {
+        d,
+        a: a.value().clone(),
+        sa,
+        la,
+        b: b.value().clone(),
+        sb,
+        lb,
+        bias_dims: bias.map(|v| v.value().dims().to_vec()),
+    }))
 }
 
 /// `(Z, M, K, N)` of a batched product of `a` `[Z, M, K]` and `b` `[Z, K, N]`.

@@ -4,7 +4,6 @@
 pub mod binary;
 pub mod concat;
 pub mod conv2d;
-pub mod conv2d_presets;
 mod conv2d_winograd;
 pub mod copy;
 pub mod dynamic_filter;
@@ -16,7 +15,9 @@ pub mod losses;
 pub mod normalize;
 pub mod optim;
 pub mod pixel_shuffle;
+pub mod plane_bias;
 pub mod reduce;
+pub mod relu;
 pub mod scale;
 pub mod softmax_views;
 pub mod subsample;

@@ -16,6 +16,7 @@
 //! over H·W values, two passes); the scale-back is one multiply
 //! ([`Tolerance::ONE_ROUNDING`]).
 
+use crate::autograd::{Backward, Tape, Var};
 use crate::check::{self, bench, Check, CheckCx, Comparison, Tolerance};
 use crate::error::{mismatch, Result};
 use crate::kernels::ids;
@@ -102,6 +103,23 @@ pub fn scale_back_backward(rec: &mut Recorder<'_>, d_out: &Tensor, stats: &Tenso
     let d = rec.tensor(d_out.dims(), DType::F32)?;
     scale_back_backward_into(rec, d_out, stats, &d)?;
     Ok(d)
+}
+
+/// Backward of the scale-back: `dΔ̂ = std·dΔ*` (no gradient into the statistics).
+struct ScaleBackBackward {
+    stats: Tensor,
+}
+
+impl Backward for ScaleBackBackward {
+    fn backward(&self, rec: &mut Recorder<'_>, dy: &Tensor, _needs: &[bool]) -> Result<Vec<Option<Tensor>>> {
+        Ok(vec![Some(scale_back_backward(rec, dy, &self.stats)?)])
+    }
+}
+
+/// `Δ* = std·Δ̂` on the tape; `stats` (`[N, 2]` of [`normalize_input`]) is a constant.
+pub fn scale_back_var(tape: &mut Tape, rec: &mut Recorder<'_>, delta_hat: &Var, stats: &Tensor) -> Result<Var> {
+    let y = scale_back(rec, delta_hat.value(), stats)?;
+    Ok(tape.record(&[delta_hat], y, || ScaleBackBackward { stats: stats.clone() }))
 }
 
 // ---------------------------------------------------------------- f64 reference

@@ -15,6 +15,7 @@
 //! - weighted sum `out[n,c,p] = Σ_v a[v,n,p]·g[v,n,c,p]`, backward
 //!   `da[v,n,p] = Σ_c dout[n,c,p]·g[v,n,c,p]` and `dg[v,n,c,p] = a[v,n,p]·dout[n,c,p]`.
 
+use crate::autograd::{Backward, Tape, Var};
 use crate::check::{self, bench, golden, Check, CheckCx, Comparison, Tolerance};
 use crate::error::{mismatch, Error, Result};
 use crate::kernels::ids;
@@ -200,20 +201,96 @@ pub struct WeightedSumGrads {
 /// Records `da` and `dg` from the upstream `dout [N, C, H, W]`.
 pub fn weighted_sum_backward_into(rec: &mut Recorder<'_>, a: &Tensor, g: &Tensor, dout: &Tensor, views: usize, grads: &WeightedSumGrads) -> Result<()> {
     let op = "weighted_sum_views_backward";
+    // Both checked before anything is recorded.
+    weighted_sum_backward_sizes(op, a, g, dout, views)?;
+    g.expect_same(&format!("{op} (dg)"), &grads.dg)?;
+    weighted_sum_grad_weights_into(rec, a, g, dout, views, &grads.da)?;
+    weighted_sum_grad_maps_into(rec, a, g, dout, views, &grads.dg)
+}
+
+/// The push constants of a weighted sum's backward and `dout`'s dims, checked.
+fn weighted_sum_backward_sizes(op: &str, a: &Tensor, g: &Tensor, dout: &Tensor, views: usize) -> Result<(WeightedSumPush, [usize; 4])> {
     let (push, dims) = weighted_sum_sizes(op, a, g, views)?;
     if dout.dims() != dims || dout.dtype() != DType::F32 {
         return Err(mismatch(op, "dout", format!("f32 {dims:?}"), format!("{} {}", dout.dtype(), dout.shape())));
     }
-    a.expect_same(&format!("{op} (da)"), &grads.da)?;
-    g.expect_same(&format!("{op} (dg)"), &grads.dg)?;
-    in_ranges(rec, ids::WEIGHTED_SUM_VIEWS_GRAD_WEIGHTS, &[g, dout, &grads.da], push, dims[1], super::count(a))?;
-    super::elementwise(rec, ids::WEIGHTED_SUM_VIEWS_GRAD_MAPS, &[a, dout, &grads.dg], bytemuck::bytes_of(&push), super::count(g))
+    Ok((push, dims))
+}
+
+/// `da` alone: `da[v,n,p] = Σ_c dout[n,c,p]·g[v,n,c,p]`.
+pub fn weighted_sum_grad_weights_into(rec: &mut Recorder<'_>, a: &Tensor, g: &Tensor, dout: &Tensor, views: usize, da: &Tensor) -> Result<()> {
+    let op = "weighted_sum_views_backward";
+    let (push, dims) = weighted_sum_backward_sizes(op, a, g, dout, views)?;
+    a.expect_same(&format!("{op} (da)"), da)?;
+    in_ranges(rec, ids::WEIGHTED_SUM_VIEWS_GRAD_WEIGHTS, &[g, dout, da], push, dims[1], super::count(a))
+}
+
+/// `dg` alone: `dg[v,n,c,p] = a[v,n,p]·dout[n,c,p]`.
+pub fn weighted_sum_grad_maps_into(rec: &mut Recorder<'_>, a: &Tensor, g: &Tensor, dout: &Tensor, views: usize, dg: &Tensor) -> Result<()> {
+    let op = "weighted_sum_views_backward";
+    let (push, _) = weighted_sum_backward_sizes(op, a, g, dout, views)?;
+    g.expect_same(&format!("{op} (dg)"), dg)?;
+    super::elementwise(rec, ids::WEIGHTED_SUM_VIEWS_GRAD_MAPS, &[a, dout, dg], bytemuck::bytes_of(&push), super::count(g))
 }
 
 pub fn weighted_sum_backward(rec: &mut Recorder<'_>, a: &Tensor, g: &Tensor, dout: &Tensor, views: usize) -> Result<WeightedSumGrads> {
     let grads = WeightedSumGrads { da: rec.tensor(a.dims(), DType::F32)?, dg: rec.tensor(g.dims(), DType::F32)? };
     weighted_sum_backward_into(rec, a, g, dout, views, &grads)?;
     Ok(grads)
+}
+
+/// Backward of the softmax, from its saved output.
+struct SoftmaxBackward {
+    y: Tensor,
+    views: usize,
+}
+
+impl Backward for SoftmaxBackward {
+    fn backward(&self, rec: &mut Recorder<'_>, dy: &Tensor, _needs: &[bool]) -> Result<Vec<Option<Tensor>>> {
+        Ok(vec![Some(backward(rec, &self.y, dy, self.views)?)])
+    }
+}
+
+/// The masked softmax over `views` candidates on the tape (`mask` u32, non-zero =
+/// keep: data, no gradient).
+pub fn softmax_views_var(tape: &mut Tape, rec: &mut Recorder<'_>, x: &Var, mask: &Tensor, views: usize) -> Result<Var> {
+    let y = forward(rec, x.value(), mask, views)?;
+    let saved = y.clone();
+    Ok(tape.record(&[x], y, || SoftmaxBackward { y: saved, views }))
+}
+
+/// Backward of the weighted sum: each input's gradient only where it is needed.
+struct WeightedSumBackward {
+    a: Tensor,
+    g: Tensor,
+    views: usize,
+}
+
+impl Backward for WeightedSumBackward {
+    fn backward(&self, rec: &mut Recorder<'_>, dout: &Tensor, needs: &[bool]) -> Result<Vec<Option<Tensor>>> {
+        let (a, g) = (&self.a, &self.g);
+        let da = if needs[0] {
+            let da = rec.tensor(a.dims(), DType::F32)?;
+            weighted_sum_grad_weights_into(rec, a, g, dout, self.views, &da)?;
+            Some(da)
+        } else {
+            None
+        };
+        let dg = if needs[1] {
+            let dg = rec.tensor(g.dims(), DType::F32)?;
+            weighted_sum_grad_maps_into(rec, a, g, dout, self.views, &dg)?;
+            Some(dg)
+        } else {
+            None
+        };
+        Ok(vec![da, dg])
+    }
+}
+
+/// `Σ_v a[v]·g[v]` on the tape (weights `a [V·N, 1, H, W]`, maps `g [V·N, C, H, W]`).
+pub fn weighted_sum_var(tape: &mut Tape, rec: &mut Recorder<'_>, a: &Var, g: &Var, views: usize) -> Result<Var> {
+    let out = weighted_sum(rec, a.value(), g.value(), views)?;
+    Ok(tape.record(&[a, g], out, || WeightedSumBackward { a: a.value().clone(), g: g.value().clone(), views }))
 }
 
 /// f64 reference of the masked softmax (`x`, `mask` of V equal blocks of M).

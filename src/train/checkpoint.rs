@@ -50,6 +50,29 @@ pub fn save(path: &Path, params: &Parameters, step: u64, config: &serde_json::Va
 
 pub use crate::files::write_atomically;
 
+/// The `config` metadata of a checkpoint, read from its header alone (to know which
+/// model to build before loading its tensors).
+pub fn read_config(path: &Path) -> Result<serde_json::Value> {
+    use std::io::Read;
+    let mut file = std::fs::File::open(path).map_err(|e| file_error(path, format!("cannot read: {e}")))?;
+    let mut len = [0u8; 8];
+    file.read_exact(&mut len).map_err(|_| file_error(path, "not a safetensors file: shorter than its 8-byte header length"))?;
+    let len = u64::from_le_bytes(len);
+    let size = file.metadata().map(|m| m.len()).unwrap_or(0);
+    if len > 100_000_000 || len + 8 > size {
+        return Err(file_error(path, format!("not a safetensors file: header length {len} in a file of {size} bytes")));
+    }
+    let mut header = vec![0u8; len as usize];
+    file.read_exact(&mut header).map_err(|e| file_error(path, format!("cannot read the header: {e}")))?;
+    let header: serde_json::Value = serde_json::from_slice(&header).map_err(|e| file_error(path, format!("the header is not JSON: {e}")))?;
+    let metadata = header.get("__metadata__").ok_or_else(|| file_error(path, "no metadata: not an mvrefine checkpoint"))?;
+    if metadata.get("format").and_then(|f| f.as_str()) != Some(FORMAT) {
+        return Err(file_error(path, format!("metadata field `format`: expected {FORMAT:?}, got {:?}", metadata.get("format"))));
+    }
+    let config = metadata.get("config").and_then(|c| c.as_str()).ok_or_else(|| file_error(path, "metadata field `config` is missing"))?;
+    serde_json::from_str(config).map_err(|e| file_error(path, format!("metadata field `config`: not JSON: {e}")))
+}
+
 /// Loads `path` into `params` (values and moments), after checking that it holds
 /// exactly the tensors `params` needs, with the same shapes and dtype.
 pub fn load(path: &Path, params: &Parameters) -> Result<CheckpointInfo> {

@@ -6,4 +6,4 @@ pub mod optimizer;
 pub mod params;
 
 pub use optimizer::{Optimizer, Schedule};
-pub use params::{Parameter, Parameters};
+pub use params::{ParamVars, Parameter, Parameters};

@@ -2,8 +2,8 @@
 //! then Adam on every parameter with the scheduled learning rate. Recorded into the
 //! same submission as the forward and backward passes.
 
-use super::params::Parameters;
-use crate::autograd::{Gradients, Var};
+use super::params::{ParamVars, Parameters};
+use crate::autograd::Gradients;
 use crate::error::{mismatch, Result};
 use crate::ops::optim::{self, Adam};
 use crate::tensor::Tensor;
@@ -48,14 +48,17 @@ impl Default for Optimizer {
 }
 
 impl Optimizer {
-    /// Records one step over the parameters whose gradients `grads` holds (`vars` are
-    /// the parameters' variables, in order). Returns the `[norm, factor]` tensor of the
+    /// Records one step over the parameters whose gradients `grads` holds (`vars`: the
+    /// parameters' variables by name). Returns the `[norm, factor]` tensor of the
     /// clipping (the norm is of the unclipped gradients).
-    pub fn record_step(&mut self, rec: &mut Recorder<'_>, params: &Parameters, vars: &[Var], grads: &Gradients) -> Result<Tensor> {
-        if vars.len() != params.len() {
-            return Err(mismatch("optimizer", "parameter variables", params.len(), vars.len()));
+    pub fn record_step(&mut self, rec: &mut Recorder<'_>, params: &Parameters, vars: &ParamVars, grads: &Gradients) -> Result<Tensor> {
+        let mut pairs = Vec::with_capacity(params.len());
+        for p in params.iter() {
+            let var = vars.get(&p.name).ok_or_else(|| mismatch("optimizer", "parameter variables", format!("one named {}", p.name), "none"))?;
+            if let Some(g) = grads.get(var) {
+                pairs.push((p, g));
+            }
         }
-        let pairs: Vec<_> = params.iter().zip(vars).filter_map(|(p, v)| grads.get(v).map(|g| (p, g))).collect();
         let all: Vec<&Tensor> = pairs.iter().map(|(_, g)| *g).collect();
         let clip = optim::clip_factor(rec, &all, self.clip_norm)?;
         self.step += 1;

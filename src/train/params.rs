@@ -5,6 +5,7 @@ use crate::autograd::{Tape, Var};
 use crate::error::{Error, Result};
 use crate::tensor::Tensor;
 use crate::vk::Context;
+use std::collections::HashMap;
 
 pub struct Parameter {
     pub name: String,
@@ -67,8 +68,38 @@ impl Parameters {
         self.list.iter().map(|p| p.value.numel()).sum()
     }
 
-    /// One leaf variable per parameter, in order, requiring gradients.
-    pub fn vars(&self, tape: &mut Tape) -> Vec<Var> {
-        self.list.iter().map(|p| tape.leaf(p.value.clone(), true)).collect()
+    /// One leaf variable per parameter on `tape`, requiring gradients, by name.
+    pub fn vars(&self, tape: &mut Tape) -> ParamVars {
+        ParamVars { by_name: self.list.iter().map(|p| (p.name.clone(), tape.leaf(p.value.clone(), true))).collect() }
+    }
+}
+
+/// The parameters' variables on one tape, looked up by their dotted names: the
+/// optimiser, checkpoints and the model find a parameter by name, never by position.
+pub struct ParamVars {
+    by_name: HashMap<String, Var>,
+}
+
+impl ParamVars {
+    pub fn get(&self, name: &str) -> Option<&Var> {
+        self.by_name.get(name)
+    }
+
+    pub fn len(&self) -> usize {
+        self.by_name.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.by_name.is_empty()
+    }
+}
+
+impl std::ops::Index<&str> for ParamVars {
+    type Output = Var;
+
+    /// The variable of parameter `name`; panics if there is none (use [`ParamVars::get`]
+    /// where the name comes from outside).
+    fn index(&self, name: &str) -> &Var {
+        self.get(name).unwrap_or_else(|| panic!("no parameter named {name}"))
     }
 }

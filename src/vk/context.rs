@@ -293,6 +293,12 @@ impl Context {
         self.shared.profile.as_ref().map(|p| lock(p).report())
     }
 
+    /// Device time per phase (`Recorder::set_phase`) of the submissions finished since
+    /// the last call, where profiling is on: (phase, dispatches, nanoseconds).
+    pub fn take_phase_times(&self) -> Option<Vec<(&'static str, u64, f64)>> {
+        self.shared.profile.as_ref().map(|p| lock(p).take_phases())
+    }
+
     /// Device memory: what the allocator holds, and how much of it waits in the pool
     /// of released tensor buffers for reuse.
     pub fn memory(&self) -> MemoryReport {

@@ -9,13 +9,21 @@ use std::fmt::Write as _;
 pub(crate) struct ProfileTable {
     /// kernel name -> (calls, total nanoseconds)
     rows: BTreeMap<&'static str, (u64, f64)>,
+    /// phase (`Recorder::set_phase`) -> (calls, total nanoseconds), until taken
+    phases: BTreeMap<&'static str, (u64, f64)>,
 }
 
 impl ProfileTable {
-    pub fn add(&mut self, kernel: &'static str, nanoseconds: f64) {
-        let row = self.rows.entry(kernel).or_default();
-        row.0 += 1;
-        row.1 += nanoseconds;
+    pub fn add(&mut self, kernel: &'static str, phase: &'static str, nanoseconds: f64) {
+        for row in [self.rows.entry(kernel).or_default(), self.phases.entry(phase).or_default()] {
+            row.0 += 1;
+            row.1 += nanoseconds;
+        }
+    }
+
+    /// The per-phase totals since the last call: (phase, dispatches, nanoseconds).
+    pub fn take_phases(&mut self) -> Vec<(&'static str, u64, f64)> {
+        std::mem::take(&mut self.phases).into_iter().map(|(p, (calls, ns))| (p, calls, ns)).collect()
     }
 
     pub fn report(&self) -> String {

@@ -29,9 +29,13 @@ pub struct Recorder<'c> {
     keep: HashMap<u64, Arc<Buffer>>,
     descriptor_pools: Vec<vk::DescriptorPool>,
     query_pools: Vec<vk::QueryPool>,
-    /// (kernel name, index of its first timestamp) for profiled dispatches.
-    spans: Vec<(&'static str, u32)>,
+    /// (kernel name, phase, index of its first timestamp) for profiled dispatches.
+    spans: Vec<(&'static str, &'static str, u32)>,
     queries_used: u32,
+    /// What the dispatches recorded now belong to, in the profile ([`Recorder::set_phase`]).
+    phase: &'static str,
+    /// Whether dispatches get timestamps (where the context profiles).
+    timestamps: bool,
     dispatches: usize,
     /// The kernels recorded so far, each once, in order of first use.
     kernels: Vec<&'static str>,
@@ -60,7 +64,7 @@ pub(crate) struct Submission {
     keep: Vec<Arc<Buffer>>,
     descriptor_pools: Vec<vk::DescriptorPool>,
     query_pools: Vec<vk::QueryPool>,
-    spans: Vec<(&'static str, u32)>,
+    spans: Vec<(&'static str, &'static str, u32)>,
 }
 
 impl Context {
@@ -83,6 +87,8 @@ impl<'c> Recorder<'c> {
             query_pools: Vec::new(),
             spans: Vec::new(),
             queries_used: 0,
+            phase: "",
+            timestamps: true,
             dispatches: 0,
             kernels: Vec::new(),
             submitted: false,
@@ -190,7 +196,7 @@ impl<'c> Recorder<'c> {
         self.commands.push(Command::Dispatch { pipeline, descriptors, push: push.to_vec(), groups });
         if let Some(first) = timed {
             self.timestamp()?;
-            self.spans.push((info.name, first));
+            self.spans.push((info.name, self.phase, first));
         }
         for t in bindings {
             self.keep.entry(t.buffer().id).or_insert_with(|| t.buffer().clone());
@@ -249,8 +255,20 @@ impl<'c> Recorder<'c> {
     }
 
     /// Records a timestamp where profiling is on; returns its query index.
+    /// Names the part of the work the next dispatches belong to (e.g. `encoder`): the
+    /// profile adds their times up per phase as well as per kernel.
+    pub fn set_phase(&mut self, phase: &'static str) {
+        self.phase = phase;
+    }
+
+    /// Turns the timestamps around dispatches off (or on again) for this recorder, where
+    /// the context profiles: timed runs of a benchmark leave them out.
+    pub fn set_timestamps(&mut self, on: bool) {
+        self.timestamps = on;
+    }
+
     fn timestamp(&mut self) -> Result<Option<u32>> {
-        if self.shared.profile.is_none() {
+        if self.shared.profile.is_none() || !self.timestamps {
             return Ok(None);
         }
         if self.queries_used == self.query_pools.len() as u32 * QUERIES_PER_POOL {
@@ -476,7 +494,7 @@ impl Submission {
         }
         if let (Some(profile), Some(period)) = (&shared.profile, shared.info.timestamp_period_ns) {
             let mask = if shared.info.timestamp_valid_bits >= 64 { u64::MAX } else { (1u64 << shared.info.timestamp_valid_bits) - 1 };
-            let used = self.spans.last().map_or(0, |s| s.1 + 2);
+            let used = self.spans.last().map_or(0, |s| s.2 + 2);
             let mut ticks = vec![0u64; used as usize];
             for (p, pool) in self.query_pools.iter().enumerate() {
                 let start = p as u32 * QUERIES_PER_POOL;
@@ -489,9 +507,9 @@ impl Submission {
                 }
             }
             let mut table = lock(profile);
-            for (name, first) in &self.spans {
+            for (name, phase, first) in &self.spans {
                 let (a, b) = (ticks[*first as usize] & mask, ticks[*first as usize + 1] & mask);
-                table.add(name, b.wrapping_sub(a) as f64 * f64::from(period));
+                table.add(name, phase, b.wrapping_sub(a) as f64 * f64::from(period));
             }
         }
         // SAFETY: the device has finished with all of these.

@@ -1,5 +1,5 @@
 //! Every convolution of one forward pass of the network at a preset's sizes, derived from
-//! the tables of /work/shared/MODEL.md: the single list that the preset checks
+//! MODEL.md's tables: the single list that the preset checks
 //! (`conv2d::PRESET_SHAPES` is tested against it), `mvrefine bench convs` and
 //! `cargo bench --bench convs` use.
 //!
@@ -17,60 +17,9 @@
 //! through the composed matrices). Order: the encoder (S0, S1, S2, S3, E), the
 //! aggregation of each scale (S0..S3, E), the decoder (U3..U0) and the output layers.
 
-use super::conv2d::{Conv2dParams, Conv2dShape};
-use crate::error::{Error, Result};
-
-/// The network's sizes (MODEL.md): `paper` (96×288), `small` (every width halved,
-/// 48×144), `tiny` (every width quartered, 48×144).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum Preset {
-    Paper,
-    Small,
-    Tiny,
-}
-
-impl Preset {
-    pub const ALL: [Preset; 3] = [Preset::Paper, Preset::Small, Preset::Tiny];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Preset::Paper => "paper",
-            Preset::Small => "small",
-            Preset::Tiny => "tiny",
-        }
-    }
-
-    /// What the paper's widths (16..256) are divided by.
-    pub fn width_divisor(self) -> usize {
-        match self {
-            Preset::Paper => 1,
-            Preset::Small => 2,
-            Preset::Tiny => 4,
-        }
-    }
-
-    /// Input height × width.
-    pub fn image_size(self) -> (usize, usize) {
-        match self {
-            Preset::Paper => (96, 288),
-            Preset::Small | Preset::Tiny => (48, 144),
-        }
-    }
-}
-
-impl std::fmt::Display for Preset {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl std::str::FromStr for Preset {
-    type Err = Error;
-
-    fn from_str(s: &str) -> Result<Preset> {
-        Preset::ALL.into_iter().find(|p| p.name() == s.trim()).ok_or_else(|| Error::Invalid(format!("unknown preset {s:?} (known: paper, small, tiny)")))
-    }
-}
+use super::config::Preset;
+use crate::error::Result;
+use crate::ops::conv2d::{Conv2dParams, Conv2dShape};
 
 /// Views of one location in the paper's batches.
 pub const VIEWS: usize = 4;

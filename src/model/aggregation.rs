@@ -1,0 +1,65 @@
+//! Aggregation of one location's views at one scale (MODEL.md): every view's map F_t
+//! combined with the other views' maps warped into it, masked by the occlusion test.
+//!
+//! - average: `out_t = (F_t + Σ_n m_{t,n}·G_{t,n}) / (1 + Σ_n m_{t,n})`, as the weighted
+//!   sum over the candidates with the masked softmax of zero scores as weights;
+//! - attention: the scorer `a` on `[F_t; G_{t,n}]` per candidate, the masked softmax
+//!   over {t} ∪ N, and the weighted sum.
+//!
+//! Candidate 0 of each target is the target itself (G_{t,t} = F_t); candidates
+//! 1..V−1 are the groups of [`LocationGeometry::candidates`].
+
+use super::arch::{self, Stage};
+use super::config::{Aggregation, ModelConfig};
+use super::geometry::LocationGeometry;
+use super::step::Step;
+use super::transform;
+use crate::autograd::Var;
+use crate::error::Result;
+use crate::geometry::warp;
+use crate::ops::conv2d::Conv2dParams;
+
+/// `out` `[V, C, H_s, W_s]` for the stage output `f` of one location's V views.
+/// `filters` holds the feature transform's W per candidate group (if it has one).
+pub fn aggregate(step: &mut Step<'_>, config: &ModelConfig, stage: &Stage, geometry: &LocationGeometry, filters: &[Var], f: &Var) -> Result<Var> {
+    let v = geometry.views;
+    if config.aggregation == Aggregation::None || v == 1 {
+        return Ok(f.clone());
+    }
+    let scale = &geometry.scales[stage.scale as usize];
+    let idepth = step.data(scale.idepth.clone());
+    let mut candidates = vec![f.clone()];
+    for (k, pairs) in geometry.candidates.iter().enumerate() {
+        let (warped, _, out) = warp::warp_var(&mut step.tape, &mut step.rec, pairs, f, &idepth, stage.scale)?;
+        candidates.push(if config.has_transform() { transform::apply(step, config.transform, stage.name, &warped, &out.xn, &filters[k])? } else { warped });
+    }
+    let refs: Vec<&Var> = candidates.iter().collect();
+    let stacked = step.concat_batch(&refs)?;
+    let weights = match config.aggregation {
+        Aggregation::Average => {
+            let w = geometry.average_weights(&mut step.rec, stage.scale as usize)?;
+            step.data(w)
+        }
+        _ => {
+            let mut scores = Vec::with_capacity(v);
+            for g in &candidates {
+                let pair = step.concat(&[f, g])?;
+                scores.push(score(step, stage.name, &pair)?);
+            }
+            let refs: Vec<&Var> = scores.iter().collect();
+            let scores = step.concat_batch(&refs)?;
+            step.softmax_views(&scores, &scale.keep, v)?
+        }
+    };
+    step.weighted_sum_views(&weights, &stacked, v)
+}
+
+/// The attention scorer `conv3x3(2C→32) → ELU → conv1x1(32→32) → ELU → conv1x1(32→1)`.
+fn score(step: &mut Step<'_>, stage: &str, pair: &Var) -> Result<Var> {
+    let p = arch::scorer_prefix(stage);
+    let h = step.conv(pair, &format!("{p}.conv1"), Conv2dParams::same(3, 1), true)?;
+    let h = step.elu(&h)?;
+    let h = step.conv(&h, &format!("{p}.conv2"), Conv2dParams::same(1, 1), true)?;
+    let h = step.elu(&h)?;
+    step.conv(&h, &format!("{p}.conv3"), Conv2dParams::same(1, 1), true)
+}

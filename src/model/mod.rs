@@ -1,0 +1,26 @@
+//! The paper's network (MODEL.md): the per-view encoder–decoder, the aggregation of a
+//! location's views at every scale, and the pose-conditioned feature transform.
+//!
+//! - [`config`]: what a model is (preset, aggregation, transform);
+//! - [`arch`]: the architecture as data, every parameter's name, shape and init;
+//! - [`network`]: the [`Model`] (init, checkpoints, the forward of a [`Batch`]);
+//! - [`blocks`], [`aggregation`], [`transform`], [`geometry`]: its parts;
+//! - [`preset_convs`]: every conv of a preset's forward (for the conv benches and checks);
+//! - [`step`]: the recorder, tape and parameter variables of one forward;
+//! - [`reference`]: the same network in f64 on the CPU, for the tests.
+pub mod aggregation;
+pub mod arch;
+pub mod blocks;
+pub mod config;
+pub mod geometry;
+pub mod io;
+pub mod network;
+pub mod preset_convs;
+pub mod sample;
+pub mod reference;
+pub mod step;
+pub mod transform;
+
+pub use config::{Aggregation, ModelConfig, Preset, Transform};
+pub use network::{Batch, Model, Output};
+pub use step::Step;

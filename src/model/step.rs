@@ -1,0 +1,152 @@
+//! One forward (and, when training, backward) of the network: the recorder that
+//! collects its dispatches into one submission, the tape, and the parameters' variables
+//! by name. Model code calls the layers on the step instead of threading
+//! `(tape, rec)` through every call.
+
+use crate::autograd::{Gradients, Tape, Var};
+use crate::error::{Error, Result};
+use crate::ops::conv2d::{self, Conv2dParams};
+use crate::ops::group_norm::{self, GroupNormParams};
+use crate::ops::linear::{self, Dims, Strides};
+use crate::ops::{binary, concat, dynamic_filter, elu, normalize, pixel_shuffle, plane_bias, relu, softmax_views};
+use crate::tensor::Tensor;
+use crate::train::{ParamVars, Parameters};
+use crate::vk::{Context, Recorder};
+
+pub struct Step<'c> {
+    pub ctx: &'c Context,
+    pub rec: Recorder<'c>,
+    pub tape: Tape,
+    /// The parameters' variables, by name.
+    vars: ParamVars,
+}
+
+impl<'c> Step<'c> {
+    /// A step that records for backward: every parameter requires its gradient.
+    pub fn training(ctx: &'c Context, params: &Parameters) -> Result<Step<'c>> {
+        Step::new(ctx, params, Tape::new())
+    }
+
+    /// A step that records nothing for backward: intermediates return to the buffer
+    /// pool as soon as the model drops them, and later ops of the same recording
+    /// reuse them.
+    pub fn inference(ctx: &'c Context, params: &Parameters) -> Result<Step<'c>> {
+        Step::new(ctx, params, Tape::inference())
+    }
+
+    fn new(ctx: &'c Context, params: &Parameters, mut tape: Tape) -> Result<Step<'c>> {
+        let vars = params.vars(&mut tape);
+        Ok(Step { ctx, rec: ctx.recorder()?, tape, vars })
+    }
+
+    /// The variable of parameter `name`.
+    pub fn param(&self, name: &str) -> Result<Var> {
+        self.vars.get(name).cloned().ok_or_else(|| Error::Invalid(format!("the model has no parameter `{name}`")))
+    }
+
+    /// The parameters' variables by name (what the optimiser takes).
+    pub fn param_vars(&self) -> &ParamVars {
+        &self.vars
+    }
+
+    /// A tensor that is data, not something to differentiate.
+    pub fn data(&mut self, t: Tensor) -> Var {
+        self.tape.leaf(t, false)
+    }
+
+    /// Conv `{prefix}.weight` (and `{prefix}.bias` if `bias`).
+    pub fn conv(&mut self, x: &Var, prefix: &str, params: Conv2dParams, bias: bool) -> Result<Var> {
+        let weight = self.param(&format!("{prefix}.weight"))?;
+        let bias = if bias { Some(self.param(&format!("{prefix}.bias"))?) } else { None };
+        conv2d::conv2d_var(&mut self.tape, &mut self.rec, x, &weight, bias.as_ref(), params)
+    }
+
+    /// Group norm with `{prefix}.weight` (γ) and `{prefix}.bias` (β).
+    pub fn group_norm(&mut self, x: &Var, prefix: &str, groups: usize) -> Result<Var> {
+        let (gamma, beta) = (self.param(&format!("{prefix}.weight"))?, self.param(&format!("{prefix}.bias"))?);
+        group_norm::group_norm_var(&mut self.tape, &mut self.rec, x, &gamma, &beta, GroupNormParams::new(groups))
+    }
+
+    /// ELU with α = 1, the network's only activation.
+    pub fn elu(&mut self, x: &Var) -> Result<Var> {
+        elu::elu_var(&mut self.tape, &mut self.rec, x, 1.0)
+    }
+
+    pub fn add(&mut self, a: &Var, b: &Var) -> Result<Var> {
+        binary::add_var(&mut self.tape, &mut self.rec, a, b)
+    }
+
+    pub fn pixel_shuffle(&mut self, x: &Var) -> Result<Var> {
+        pixel_shuffle::pixel_shuffle_var(&mut self.tape, &mut self.rec, x, 2)
+    }
+
+    /// Linear layer `{prefix}.weight` [out, in], `{prefix}.bias` [out] on `x` [B, in].
+    pub fn linear(&mut self, x: &Var, prefix: &str) -> Result<Var> {
+        let (weight, bias) = (self.param(&format!("{prefix}.weight"))?, self.param(&format!("{prefix}.bias"))?);
+        linear::linear_var(&mut self.tape, &mut self.rec, x, &weight, Some(&bias))
+    }
+
+    /// The batched product of [`linear::matmul_var`] (operands through strides, each
+    /// possibly broadcast over the batch).
+    pub fn matmul(&mut self, d: Dims, a: &Var, sa: Strides, b: &Var, sb: Strides, bias: Option<&Var>) -> Result<Var> {
+        linear::matmul_var(&mut self.tape, &mut self.rec, d, a, sa, b, sb, bias)
+    }
+
+    pub fn reshape(&mut self, x: &Var, dims: &[usize]) -> Result<Var> {
+        crate::autograd::reshape_var(&mut self.tape, x, dims)
+    }
+
+    /// Concatenation along channels.
+    pub fn concat(&mut self, parts: &[&Var]) -> Result<Var> {
+        concat::concat_var(&mut self.tape, &mut self.rec, parts)
+    }
+
+    pub fn split(&mut self, x: &Var, channels: &[usize]) -> Result<Vec<Var>> {
+        concat::split_var(&mut self.tape, &mut self.rec, x, channels)
+    }
+
+    /// Concatenation along the batch (first) dimension.
+    pub fn concat_batch(&mut self, parts: &[&Var]) -> Result<Var> {
+        concat::concat_batch_var(&mut self.tape, &mut self.rec, parts)
+    }
+
+    pub fn split_batch(&mut self, x: &Var, counts: &[usize]) -> Result<Vec<Var>> {
+        concat::split_batch_var(&mut self.tape, &mut self.rec, x, counts)
+    }
+
+    pub fn dynamic_filter(&mut self, f: &Var, x: &Var, w: &Var) -> Result<Var> {
+        dynamic_filter::dynamic_filter_var(&mut self.tape, &mut self.rec, f, x, w)
+    }
+
+    pub fn plane_bias(&mut self, x: &Var, bias: &Var) -> Result<Var> {
+        plane_bias::plane_bias_var(&mut self.tape, &mut self.rec, x, bias)
+    }
+
+    /// The masked softmax over `views` candidates (`keep`: u32, non-zero = kept).
+    pub fn softmax_views(&mut self, scores: &Var, keep: &Tensor, views: usize) -> Result<Var> {
+        softmax_views::softmax_views_var(&mut self.tape, &mut self.rec, scores, keep, views)
+    }
+
+    pub fn weighted_sum_views(&mut self, weights: &Var, maps: &Var, views: usize) -> Result<Var> {
+        softmax_views::weighted_sum_var(&mut self.tape, &mut self.rec, weights, maps, views)
+    }
+
+    /// Δ* = std·Δ̂ per view, with the input normalisation's statistics.
+    pub fn scale_back(&mut self, delta_hat: &Var, stats: &Tensor) -> Result<Var> {
+        normalize::scale_back_var(&mut self.tape, &mut self.rec, delta_hat, stats)
+    }
+
+    pub fn relu(&mut self, x: &Var) -> Result<Var> {
+        relu::relu_var(&mut self.tape, &mut self.rec, x)
+    }
+
+    /// Records the backward of `loss` into this step's recorder; the tape is spent.
+    pub fn backward(&mut self, loss: &Var) -> Result<Gradients> {
+        std::mem::take(&mut self.tape).backward(&mut self.rec, loss)
+    }
+
+    /// Submits everything recorded and waits for it.
+    pub fn submit(self) -> Result<()> {
+        self.rec.submit()
+    }
+}

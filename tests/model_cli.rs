@@ -1,0 +1,199 @@
+//! `mvrefine init` and `mvrefine forward`: a tiny batch end to end (the command's output
+//! equals the library's, bit for bit), and every kind of bad input an error naming the
+//! tensor and what was expected, exit code 1, no panic, nothing written.
+
+use mvrefine::model::io::ForwardInput;
+use mvrefine::model::{sample, Model, Step};
+use safetensors::tensor::{Dtype, TensorView};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("mvrefine-model-cli-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn mvrefine(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_mvrefine")).args(args).output().expect("run mvrefine")
+}
+
+fn init(out: &Path, preset: &str) {
+    let o = mvrefine(&["init", "--preset", preset, "--aggregation", "attention", "--transform", "fused", "--seed", "3", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+fn forward(weights: &Path, input: &Path, out: &Path) -> Output {
+    mvrefine(&["forward", "--weights", weights.to_str().unwrap(), "--input", input.to_str().unwrap(), "--out", out.to_str().unwrap()])
+}
+
+fn read_f32(path: &Path, name: &str) -> (Vec<usize>, Vec<f32>) {
+    let bytes = std::fs::read(path).unwrap();
+    let file = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let t = file.tensor(name).unwrap();
+    assert_eq!(t.dtype(), Dtype::F32);
+    (t.shape().to_vec(), bytemuck::pod_collect_to_vec(t.data()))
+}
+
+#[test]
+fn init_then_forward_writes_what_the_library_computes() {
+    let d = dir("ok");
+    let (weights, input, out) = (d.join("w.safetensors"), d.join("in.safetensors"), d.join("out.safetensors"));
+    init(&weights, "tiny");
+    let batch = sample::wall(1, 2, 48, 144);
+    batch.write(&input).unwrap();
+    let o = forward(&weights, &input, &out);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (dims, delta) = read_f32(&out, "delta");
+    let (idims, idepth) = (read_f32(&out, "idepth").0, read_f32(&out, "idepth").1);
+    assert_eq!(dims, [1, 2, 1, 48, 144]);
+    assert_eq!(idims, dims);
+
+    let ctx = mvrefine::Context::new().unwrap();
+    let model = Model::load(&ctx, &weights).unwrap();
+    // As the command reads it (K and poses as f32).
+    let on_device = ForwardInput::read(&input).unwrap().upload(&ctx).unwrap();
+    let mut step = Step::inference(&ctx, &model.params).unwrap();
+    let want = model.forward(&mut step, &on_device).unwrap();
+    step.submit().unwrap();
+    assert_eq!(delta, want.delta.value().download_f32().unwrap());
+    assert_eq!(idepth, want.idepth.value().download_f32().unwrap());
+    assert!(idepth.iter().all(|&d| d >= 0.0), "d* = max(d_lq + Δ*, 0)");
+    std::fs::remove_dir_all(&d).ok();
+}
+
+/// Writes the tensors of `input` as they are, with `edit` applied to the list first.
+fn write_edited(path: &Path, input: &ForwardInput, edit: impl FnOnce(&mut Vec<(String, Dtype, Vec<usize>, Vec<u8>)>)) {
+    let tmp = path.with_extension("tmp.safetensors");
+    input.write(&tmp).unwrap();
+    let bytes = std::fs::read(&tmp).unwrap();
+    let file = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let mut tensors: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> =
+        ["features", "ids", "K", "poses"].iter().map(|&n| file.tensor(n).unwrap()).zip(["features", "ids", "K", "poses"]).map(|(t, n)| (n.to_string(), t.dtype(), t.shape().to_vec(), t.data().to_vec())).collect();
+    edit(&mut tensors);
+    let views: Vec<(String, TensorView<'_>)> = tensors.iter().map(|(n, d, s, b)| (n.clone(), TensorView::new(*d, s.clone(), b).unwrap())).collect();
+    std::fs::write(path, safetensors::serialize(views, None).unwrap()).unwrap();
+}
+
+fn f32_bytes(v: &[f32]) -> Vec<u8> {
+    bytemuck::cast_slice(v).to_vec()
+}
+
+#[test]
+fn bad_inputs_are_errors_naming_the_tensor_and_nothing_is_written() {
+    let d = dir("bad");
+    let (weights, input, out) = (d.join("w.safetensors"), d.join("in.safetensors"), d.join("out.safetensors"));
+    init(&weights, "tiny");
+    let batch = sample::wall(1, 2, 48, 144);
+    type Edit = Box<dyn FnOnce(&mut Vec<(String, Dtype, Vec<usize>, Vec<u8>)>)>;
+    let cases: Vec<(&str, Edit, &[&str])> = vec![
+        ("a wrong tensor name", Box::new(|t| t[3].0 = "pose".into()), &["unknown tensors pose"]),
+        ("ids as floats", Box::new(|t| t[1].1 = Dtype::F32), &["`ids`", "dtype F32, expected U32"]),
+        ("K of the wrong shape", Box::new(|t| t[2].2 = vec![1, 2, 9]), &["`K`", "expected [B, V, 3, 3]"]),
+        (
+            "poses for another V",
+            Box::new(|t| {
+                t[3].2 = vec![1, 1, 4, 4];
+                t[3].3.truncate(64);
+            }),
+            &["`poses`", "expected [1, 2, 4, 4]"],
+        ),
+        (
+            "ids of another H",
+            Box::new(|t| {
+                t[1].2 = vec![1, 2, 1, 24, 144];
+                t[1].3.truncate(2 * 24 * 144 * 4);
+            }),
+            &["`ids`", "expected [1, 2, 1, 48, 144]"],
+        ),
+        (
+            "a pose that is not rigid",
+            Box::new(|t| {
+                let mut p: Vec<f32> = bytemuck::pod_collect_to_vec(&t[3].3);
+                p[0] *= 2.0;
+                t[3].3 = f32_bytes(&p);
+            }),
+            &["`poses`, view 0", "not a rigid"],
+        ),
+        (
+            "NaN in the features",
+            Box::new(|t| {
+                let mut f: Vec<f32> = bytemuck::pod_collect_to_vec(&t[0].3);
+                f[100] = f32::NAN;
+                t[0].3 = f32_bytes(&f);
+            }),
+            &["`features`", "element 100 is NaN"],
+        ),
+        (
+            "a side that is no multiple of 16",
+            Box::new(|t| {
+                t[0].2 = vec![1, 2, 8, 40, 144];
+                t[0].3.truncate(2 * 8 * 40 * 144 * 4);
+            }),
+            &["`features`", "multiples of 16"],
+        ),
+    ];
+    for (what, edit, needles) in cases {
+        write_edited(&input, &batch, edit);
+        let o = forward(&weights, &input, &out);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{what}: {stderr}");
+        assert!(!stderr.contains("panicked"), "{what}: {stderr}");
+        assert!(stderr.contains(input.to_str().unwrap()), "{what}: the file is named: {stderr}");
+        for needle in needles {
+            assert!(stderr.contains(needle), "{what}: `{needle}` missing from: {stderr}");
+        }
+        assert!(!out.exists(), "{what}: nothing is written");
+    }
+    // Weights of another preset than the views' size.
+    let paper = d.join("paper.safetensors");
+    init(&paper, "paper");
+    batch.write(&input).unwrap();
+    let o = forward(&paper, &input, &out);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("paper preset, which runs at 96×288"), "{stderr}");
+    assert!(!out.exists());
+    // A weights file that is not a model checkpoint.
+    let o = forward(&input, &input, &out);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(!String::from_utf8_lossy(&o.stderr).contains("panicked"));
+    std::fs::remove_dir_all(&d).ok();
+}
+
+/// Whether python3 can run tools/forward-input.py (numpy, safetensors, OpenEXR).
+fn python_with_openexr() -> bool {
+    Command::new("python3").args(["-c", "import numpy, safetensors, OpenEXR"]).output().is_ok_and(|o| o.status.success())
+}
+
+#[test]
+fn the_python_script_writes_a_forward_input_from_a_rendered_dataset() {
+    if !python_with_openexr() {
+        eprintln!("skipped: python3 with numpy, safetensors and OpenEXR is not installed (tools/setup installs them)");
+        return;
+    }
+    let d = dir("python");
+    let (scene, views) = (d.join("scene"), d.join("views"));
+    let o = mvrefine(&["synth", "--out", scene.to_str().unwrap(), "--length", "12"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let rig = concat!(env!("CARGO_MANIFEST_DIR"), "/rigs/default-48x144.toml");
+    let (lq, hq, trajectory) = (scene.join("lq.obj"), scene.join("hq.obj"), scene.join("trajectory.kitti.txt"));
+    let o = mvrefine(&[
+        "render", "--lq", lq.to_str().unwrap(), "--hq", hq.to_str().unwrap(), "--trajectory", trajectory.to_str().unwrap(), "--rig", rig, "--perturbations", "0", "--locations", "1", "--out",
+        views.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let input = d.join("in.safetensors");
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tools/forward-input.py");
+    let o = Command::new("python3").args([script, views.to_str().unwrap(), "0", input.to_str().unwrap()]).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let weights = d.join("w.safetensors");
+    init(&weights, "tiny");
+    let out = d.join("out.safetensors");
+    let o = forward(&weights, &input, &out);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (dims, idepth) = read_f32(&out, "idepth");
+    assert_eq!(dims, [1, 4, 1, 48, 144]);
+    assert!(idepth.iter().any(|&d| d > 0.0), "the street is seen");
+    std::fs::remove_dir_all(&d).ok();
+}
