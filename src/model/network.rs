@@ -50,6 +50,18 @@ impl Batch {
         Ok(batch)
     }
 
+    /// The network's batch of a dataset batch of `locations` locations (its views
+    /// location-major, V = views / locations each): features, ids and geometry.
+    pub fn from_dataset(ctx: &Context, data: &crate::data::dataset::Batch, locations: usize) -> Result<Batch> {
+        let n = data.views.len();
+        if locations == 0 || n % locations != 0 {
+            return Err(mismatch("batch", "views of the dataset batch", format!("a multiple of {locations} locations"), n));
+        }
+        let intrinsics = data.views.iter().map(|v| [v.intrinsics.fx, v.intrinsics.fy, v.intrinsics.cx, v.intrinsics.cy]).collect();
+        let poses = data.views.iter().map(|v| std::array::from_fn(|r| std::array::from_fn(|c| v.world_from_camera[4 * r + c]))).collect();
+        Batch::new(ctx, locations, n / locations, data.lq.clone(), data.lq_ids.clone(), intrinsics, poses)
+    }
+
     /// Checks that the tensors, the geometry and the pairs agree with B and V.
     fn check(&self) -> Result<()> {
         self.check_tensors()?;
