@@ -10,6 +10,7 @@ pub mod autograd;
 pub mod check;
 pub mod data;
 pub mod error;
+pub mod eval;
 pub mod files;
 pub mod geometry;
 pub mod kernels;

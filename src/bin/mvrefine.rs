@@ -127,6 +127,68 @@ enum Command {
         #[arg(long)]
         transform: Option<String>,
     },
+    /// Trains a model on a rendered dataset (MODEL.md's loss, Adam, schedule, clipping):
+    /// RUN/config.toml, metrics.csv, curves.png, last.safetensors, best.safetensors.
+    /// `--resume RUN` continues a run from its last checkpoint, bit for bit.
+    Train {
+        /// A `mvrefine render` dataset (its train split; validation from its validation split).
+        #[arg(long, value_name = "DIR", required_unless_present = "resume")]
+        data: Option<PathBuf>,
+        /// Validation views from this dataset's validation split instead.
+        #[arg(long, value_name = "DIR", conflicts_with = "resume")]
+        val_data: Option<PathBuf>,
+        #[arg(long, default_value = "tiny", conflicts_with = "resume")]
+        preset: String,
+        #[arg(long, default_value = "attention", conflicts_with = "resume")]
+        aggregation: String,
+        #[arg(long, default_value = "fused", conflicts_with = "resume")]
+        transform: String,
+        #[arg(long, default_value_t = 1000, conflicts_with = "resume")]
+        steps: u64,
+        /// Locations × views per batch.
+        #[arg(long, default_value = "4x4", conflicts_with = "resume")]
+        batch: String,
+        #[arg(long, default_value_t = 100, conflicts_with = "resume")]
+        val_every: u64,
+        #[arg(long, default_value_t = 100, conflicts_with = "resume")]
+        checkpoint_every: u64,
+        #[arg(long, default_value_t = 0, conflicts_with = "resume")]
+        seed: u64,
+        /// The run folder.
+        #[arg(long, value_name = "RUN", required_unless_present = "resume")]
+        out: Option<PathBuf>,
+        /// Continue the run in this folder.
+        #[arg(long, value_name = "RUN")]
+        resume: Option<PathBuf>,
+    },
+    /// Measures models on a rendered dataset with the paper's metrics: the table
+    /// (uncorrected first, then one row per weights file) as markdown and CSV, the error
+    /// against distance (CSV, PNG), and per-view error previews.
+    Eval {
+        #[arg(long, value_name = "DIR")]
+        data: PathBuf,
+        /// train, validation or test.
+        #[arg(long, default_value = "test")]
+        split: String,
+        /// One or more checkpoints.
+        #[arg(long, value_name = "W", num_args = 1.., required = true)]
+        weights: Vec<PathBuf>,
+        /// Folder for table.md, table.csv, distance.csv, distance.png and previews.
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+        /// Views with an error preview (for the first weights file).
+        #[arg(long, default_value_t = 8)]
+        previews: usize,
+    },
+    /// The paper's Table II here: renders the dataset (or reuses it), trains every
+    /// configuration of the config with the same seed, data and steps, evaluates each on
+    /// the test split: OUT/table.md, table.csv, curves-RUN.png, runs/, eval/. Resumable.
+    Experiment {
+        #[arg(long, value_name = "FILE", default_value = "experiments/table2.toml")]
+        config: PathBuf,
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+    },
     /// Writes a synthetic street: DIR/hq.obj (high quality), DIR/lq.obj (degraded like a
     /// stereo reconstruction), DIR/trajectory.kitti.txt and DIR/synth.json (docs/synth.md).
     Synth {
@@ -209,6 +271,26 @@ fn main() -> ExitCode {
             render(&lq, &hq, &trajectory, rig.as_deref(), sampling, near, far, locations, &out).map(|_| ())
         }
         Command::Demo { out, locations } => demo(&out, locations),
+        Command::Train { data, val_data, preset, aggregation, transform, steps, batch, val_every, checkpoint_every, seed, out, resume } => match resume {
+            Some(run) => train(None, &run),
+            None => (|| {
+                let model = mvrefine::model::ModelConfig::new(preset.parse()?, aggregation.parse()?, transform.parse()?);
+                // Absolute, so that `--resume` works from any folder.
+                let data = data.unwrap_or_default();
+                let data = std::fs::canonicalize(&data).map_err(|e| Error::File { path: data.clone(), message: format!("cannot open the dataset: {e}") })?;
+                let mut config = mvrefine::train::config::TrainConfig::new(data, model, steps);
+                let val_data = val_data.map(|d| std::fs::canonicalize(&d).map_err(|e| Error::File { path: d.clone(), message: format!("cannot open the dataset: {e}") })).transpose()?;
+                let lv = numbers("batch", &batch, 'x', 2)?;
+                if lv.iter().any(|&v| v < 1.0 || v.fract() != 0.0) {
+                    return Err(Error::Invalid(format!("--batch {batch:?}: expected LOCATIONSxVIEWS, e.g. 4x4")));
+                }
+                (config.locations, config.views) = (lv[0] as usize, lv[1] as usize);
+                (config.val_data, config.val_every, config.checkpoint_every, config.seed) = (val_data, val_every, checkpoint_every, seed);
+                train(Some(config), &out.unwrap_or_default())
+            })(),
+        },
+        Command::Experiment { config, out } => experiment(&config, &out),
+        Command::Eval { data, split, weights, out, previews } => eval(data, &split, weights, out, previews),
         Command::Init { preset, aggregation, transform, seed, out } => init(&preset, &aggregation, &transform, seed, &out),
         Command::Forward { weights, input, out, transform } => forward(&weights, &input, &out, transform.as_deref()),
     };
@@ -284,6 +366,64 @@ fn bench_convs(preset: &str, runs: usize, pass: &str, startup_only: bool) -> mvr
     let mut progress = |done: usize, total: usize, case: &str| show_progress(&bar, done, total, case);
     conv_bench::report(&ctx, &opts, &mut progress, &mut |line| bar.suspend(|| println!("{line}")))?;
     bar.finish_and_clear();
+    Ok(())
+}
+
+fn train(config: Option<mvrefine::train::config::TrainConfig>, run: &Path) -> mvrefine::Result<()> {
+    use mvrefine::train::trainer::Trainer;
+    let ctx = Context::new()?;
+    let mut trainer = match config {
+        Some(config) => Trainer::start(&ctx, run, config)?,
+        None => Trainer::resume(&ctx, run)?,
+    };
+    let (first, total) = (trainer.optimizer.step, trainer.config.steps);
+    println!("training {} on {} ({} × {} views a batch), steps {}..{total}, run {}", trainer.model.config, trainer.config.data.display(), trainer.config.locations, trainer.config.views, first + 1, run.display());
+    let bar = progress_bar("{bar:30} step {pos}/{len} {msg} ({per_sec}, {eta} left)");
+    bar.set_length(total);
+    bar.set_position(first);
+    trainer.run(&mut |r, val| {
+        bar.set_position(r.step);
+        bar.set_message(format!(
+            "loss {:.4} (data {:.4}, grad {:.4}, gc {:.4}, L2 {:.1}) lr {:.2e} |g| {:.3}",
+            r.total, r.data, r.gradient, r.consistency, r.regulariser, r.lr, r.grad_norm
+        ));
+        if let Some(m) = val {
+            bar.suspend(|| println!("step {}: validation iMAE {:.5} iRMSE {:.5} δ<1.05 {:.4}", r.step, m.imae(), m.irmse(), m.thacc(0)));
+        }
+    })?;
+    bar.finish();
+    let files = &trainer.files;
+    println!("done: {}, {}, {}, {}", files.metrics().display(), files.curves().display(), files.last().display(), files.best().display());
+    Ok(())
+}
+
+fn experiment(config: &Path, out: &Path) -> mvrefine::Result<()> {
+    use mvrefine::eval::experiment::{self, Progress};
+    let ctx = Context::new()?;
+    let bar = progress_bar("{bar:30} {pos}/{len} ({elapsed}, {eta} left) {msg}");
+    let rows = experiment::run(&ctx, config, out, &mut |p| match p {
+        Progress::Rendering(done, total) => show_progress(&bar, done, total, "rendering"),
+        Progress::Training { run, step, steps, loss } => show_progress(&bar, step as usize, steps as usize, &format!("training {run}: loss {loss:.4}")),
+        Progress::Skipped(run) => bar.suspend(|| println!("{run}: trained already")),
+        Progress::Evaluating(done, total) => show_progress(&bar, done, total, "evaluating"),
+    })?;
+    bar.finish_and_clear();
+    print!("{}", mvrefine::eval::markdown(&rows));
+    println!("wrote {}: table.md, table.csv, curves-*.png, runs/, eval/", out.display());
+    Ok(())
+}
+
+fn eval(data: PathBuf, split: &str, weights: Vec<PathBuf>, out: Option<PathBuf>, previews: usize) -> mvrefine::Result<()> {
+    use mvrefine::eval::{self, EvalOptions};
+    let opts = EvalOptions { data, split: eval::parse_split(split)?, weights, out, previews };
+    let ctx = Context::new()?;
+    let bar = progress_bar("{bar:30} {pos}/{len} ({elapsed}, {eta} left) {msg}");
+    let rows = eval::run(&ctx, &opts, &mut |done, total, what| show_progress(&bar, done, total, what))?;
+    bar.finish_and_clear();
+    print!("{}", eval::markdown(&rows));
+    if let Some(out) = &opts.out {
+        println!("wrote {}: table.md, table.csv, distance.csv, distance.png, previews/", out.display());
+    }
     Ok(())
 }
 

@@ -126,6 +126,28 @@ impl Tolerance {
               and central differences with a step of 1e-4 err by O(1e-8)·f'''; scale = |finite difference| + 1% of the \
               largest |finite difference| of the sample (gradients near zero are measured against the sample's size)",
     };
+    /// The geometric-consistency loss on the device against its f64 reference
+    /// (tests/loss.rs): a warp, a difference and a masked mean.
+    pub const CONSISTENCY: Tolerance = Tolerance {
+        name: "consistency",
+        abs: 0.0,
+        rel: 128.0 * U,
+        why: "each term |warped − d̃|: the warp's 32 ulp of |warped| + its slope × the reach of p_n (WARP) and of |d̃|, \
+              the difference and |·| one rounding each; then the masked mean (LOSS, 64 ulp): < 128·2^-24 of \
+              scale = the mean over the pixel set of |warped| + |d̃| + the sample's sensitivity to p_n",
+    };
+    /// The training loss's gradient on the tape against finite differences of its f64
+    /// reference (tests/loss.rs).
+    pub const LOSS_GRADIENT: Tolerance = Tolerance {
+        name: "loss grad",
+        abs: 0.0,
+        rel: 1e-3,
+        why: "the tape's f32 backward (berHu and Sobel slopes within a few ulp; the warp's depth backward within \
+              WARP_GRADIENT, 1e-4 of Σ|terms|, which exceeds the gradient where the sampled slope and the \
+              reprojection cancel), the f32 forward moving the bilinear slopes (d* rounded, p_n within WARP), and \
+              extrapolated one-sided differences with a step of 1e-6 (O(h²), f64 rounding 1e-16·L/h); scale = |finite \
+              difference| + 1% of the sample's largest (tests/loss.rs measures ≤ 5e-5)",
+    };
 
     pub const ALL: &'static [Tolerance] = &[
         Tolerance::EXACT,
@@ -145,6 +167,8 @@ impl Tolerance {
         Tolerance::LONG_SOFTMAX,
         Tolerance::NETWORK,
         Tolerance::NETWORK_GRADIENT,
+        Tolerance::CONSISTENCY,
+        Tolerance::LOSS_GRADIENT,
     ];
 
     /// Relative step and agreement of the central finite-difference checks of the

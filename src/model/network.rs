@@ -135,18 +135,32 @@ impl Model {
 
     /// The model a checkpoint holds: its config from the metadata, then its weights.
     pub fn load(ctx: &Context, path: &Path) -> Result<Model> {
+        Model::load_with_info(ctx, path).map(|(model, _)| model)
+    }
+
+    /// [`Model::load`], with the checkpoint's step and config metadata.
+    pub fn load_with_info(ctx: &Context, path: &Path) -> Result<(Model, checkpoint::CheckpointInfo)> {
         let what = path.display().to_string();
         let config = checkpoint::read_config(path)?;
         let model_config = config.get("model").ok_or_else(|| Error::File { path: path.to_path_buf(), message: "metadata field `config.model` is missing: not a model checkpoint".into() })?;
         let config = ModelConfig::from_json(model_config, &what)?;
         let model = Model::init(ctx, config, 0)?;
-        checkpoint::load(path, &model.params)?;
-        Ok(model)
+        let info = checkpoint::load(path, &model.params)?;
+        Ok((model, info))
     }
 
     /// Writes the weights (and Adam's moments, and `step`) atomically.
     pub fn save(&self, path: &Path, step: u64) -> Result<()> {
-        checkpoint::save(path, &self.params, step, &serde_json::json!({ "model": self.config.to_json() }))
+        self.save_with(path, step, serde_json::Value::Null)
+    }
+
+    /// [`Model::save`] with a training run's state under `config.train` (if not null).
+    pub fn save_with(&self, path: &Path, step: u64, train: serde_json::Value) -> Result<()> {
+        let mut config = serde_json::json!({ "model": self.config.to_json() });
+        if !train.is_null() {
+            config["train"] = train;
+        }
+        checkpoint::save(path, &self.params, step, &config)
     }
 
     /// Records the forward of `batch` into `step`.

@@ -145,6 +145,12 @@ impl<'c> Step<'c> {
         std::mem::take(&mut self.tape).backward(&mut self.rec, loss)
     }
 
+    /// Records the optimiser's step on the gradients of this step's parameters;
+    /// returns the clipping's `[norm, factor]` tensor.
+    pub fn optimize(&mut self, optimizer: &mut crate::train::Optimizer, params: &Parameters, grads: &Gradients) -> Result<Tensor> {
+        optimizer.record_step(&mut self.rec, params, &self.vars, grads)
+    }
+
     /// Submits everything recorded and waits for it.
     pub fn submit(self) -> Result<()> {
         self.rec.submit()

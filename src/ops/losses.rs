@@ -9,7 +9,7 @@
 //!   Sobel operator (Sx = [[-1,0,1],[-2,0,2],[-1,0,1]] as a correlation, Sy its
 //!   transpose; computed as Sx(e), Sy(e) since they are linear), over the pixels whose
 //!   whole 3×3 neighbourhood is inside the image and in V (the eroded mask).
-//! - [`masked_mean`]: the mean of a map over a mask.
+//! - [`masked_mean`]: the mean of a map over a mask ([`masked_mean_var`] on the tape).
 //!
 //! Masks are u32 tensors of the loss's shape, non-zero = in the set (V = d_hq > 0).
 //! Every mean divides by its set's size; an empty set gives a loss of 0 and a zero
@@ -267,6 +267,26 @@ pub fn masked_mean_backward(rec: &mut Recorder<'_>, mask: &Tensor, forward: &Los
     let dmap = rec.tensor(mask.dims(), DType::F32)?;
     masked_mean_backward_into(rec, mask, forward, dloss, &dmap)?;
     Ok(dmap)
+}
+
+/// Backward of a masked mean on the tape: `dmap = dloss/count` over the mask.
+struct MeanBackward {
+    mask: Tensor,
+    forward: LossOutput,
+}
+
+impl Backward for MeanBackward {
+    fn backward(&self, rec: &mut Recorder<'_>, dloss: &Tensor, _needs: &[bool]) -> Result<Vec<Option<Tensor>>> {
+        Ok(vec![Some(masked_mean_backward(rec, &self.mask, &self.forward, dloss)?)])
+    }
+}
+
+/// The mean of `map` over `mask` on the tape (the mask is data): the geometric
+/// consistency loss's mean over its own pixel set.
+pub fn masked_mean_var(tape: &mut Tape, rec: &mut Recorder<'_>, map: &Var, mask: &Tensor) -> Result<Var> {
+    let forward = masked_mean(rec, map.value(), mask)?;
+    let loss = forward.loss.clone();
+    Ok(tape.record(&[map], loss, || MeanBackward { mask: mask.clone(), forward }))
 }
 
 // ---- f64 references. Each forward returns (loss, Σ|terms| / count), the check's scale.

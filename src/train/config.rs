@@ -1,0 +1,100 @@
+//! A training run's configuration, `RUN/config.toml`: everything needed to repeat the
+//! run (data, model, batch, steps, schedule, seed). Unknown keys are errors.
+
+use super::optimizer::Schedule;
+use crate::error::{Error, Result};
+use crate::model::{Aggregation, ModelConfig, Preset, Transform};
+use std::path::{Path, PathBuf};
+
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// A `mvrefine render` dataset; batches come from its train split.
+    pub data: PathBuf,
+    /// Validation views: this dataset's validation split [default: `data`'s].
+    pub val_data: Option<PathBuf>,
+    pub preset: String,
+    pub aggregation: String,
+    pub transform: String,
+    pub steps: u64,
+    /// Locations per batch.
+    pub locations: usize,
+    /// Views per location.
+    pub views: usize,
+    /// Validate (and keep `best.safetensors`) every this many steps.
+    pub val_every: u64,
+    /// Write `last.safetensors` every this many steps.
+    pub checkpoint_every: u64,
+    /// Seed of the initialisation and of the data order.
+    pub seed: u64,
+    /// Learning rate from `lr_start` to `lr_end` over `lr_steps`, then constant (MODEL.md).
+    pub lr_start: f32,
+    pub lr_end: f32,
+    pub lr_steps: u64,
+    /// Global gradient-norm clipping threshold.
+    pub clip_norm: f32,
+}
+
+impl TrainConfig {
+    /// MODEL.md's training for `data`: batches of 4 × 4, the schedule, clipping at 80.
+    pub fn new(data: PathBuf, model: ModelConfig, steps: u64) -> TrainConfig {
+        let schedule = Schedule::default();
+        TrainConfig {
+            data,
+            val_data: None,
+            preset: model.preset.name().into(),
+            aggregation: model.aggregation.name().into(),
+            transform: model.transform.name().into(),
+            steps,
+            locations: 4,
+            views: 4,
+            val_every: 100,
+            checkpoint_every: 100,
+            seed: 0,
+            lr_start: schedule.start,
+            lr_end: schedule.end,
+            lr_steps: schedule.steps,
+            clip_norm: 80.0,
+        }
+    }
+
+    pub fn model(&self) -> Result<ModelConfig> {
+        Ok(ModelConfig::new(self.preset.parse::<Preset>()?, self.aggregation.parse::<Aggregation>()?, self.transform.parse::<Transform>()?))
+    }
+
+    pub fn schedule(&self) -> Schedule {
+        Schedule { start: self.lr_start, end: self.lr_end, steps: self.lr_steps }
+    }
+
+    /// Checks every field; `what` names the source in messages.
+    pub fn validate(&self, what: &str) -> Result<()> {
+        let bad = |field: &str, expected: &str, got: String| Err(Error::Invalid(format!("{what}: field `{field}`: expected {expected}, got {got}")));
+        self.model().map_err(|e| Error::Invalid(format!("{what}: {e}")))?;
+        if self.steps == 0 {
+            return bad("steps", "at least 1", self.steps.to_string());
+        }
+        if self.locations == 0 || self.views == 0 || self.locations * self.views > 64 {
+            return bad("locations × views", "1 to 64 views in all", format!("{} × {}", self.locations, self.views));
+        }
+        if self.val_every == 0 || self.checkpoint_every == 0 {
+            return bad("val_every / checkpoint_every", "at least 1", format!("{} / {}", self.val_every, self.checkpoint_every));
+        }
+        let finite = [self.lr_start, self.lr_end, self.clip_norm].iter().all(|v| v.is_finite() && *v >= 0.0);
+        if !finite || self.clip_norm == 0.0 {
+            return bad("lr_start, lr_end, clip_norm", "finite non-negative numbers (clip_norm > 0)", format!("{}, {}, {}", self.lr_start, self.lr_end, self.clip_norm));
+        }
+        Ok(())
+    }
+
+    pub fn load(path: &Path) -> Result<TrainConfig> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::file(path, format!("cannot read: {e}")))?;
+        let config: TrainConfig = toml::from_str(&text).map_err(|e| Error::file(path, format!("not a training config: {e}")))?;
+        config.validate(&path.display().to_string())?;
+        Ok(config)
+    }
+
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let text = toml::to_string(self).map_err(|e| Error::file(path, format!("cannot serialise: {e}")))?;
+        crate::files::write_atomically(path, format!("# mvrefine training run: `mvrefine train --resume {}` continues it\n{text}", path.parent().unwrap_or(Path::new(".")).display()).as_bytes())
+    }
+}

@@ -1,0 +1,318 @@
+//! `mvrefine train`: the training loop of MODEL.md on a rendered dataset, one
+//! submission per step (forward, the whole loss, backward, clipping, Adam; only the
+//! loss parts and the gradient norm come back), with validation, checkpoints and
+//! resuming.
+//!
+//! A run folder holds `config.toml` (all that is needed to repeat the run),
+//! `metrics.csv` (a row per step; validation columns every `val_every` steps),
+//! `curves.png`, `last.safetensors` (every `checkpoint_every` steps) and
+//! `best.safetensors` (best validation iMAE). Checkpoints are written to a temporary
+//! file and renamed, so the last complete one survives a `kill -9` at any moment.
+//!
+//! Resuming is bitwise identical to an uninterrupted run: the data order is a pure
+//! function of the seed and the step (each epoch a seeded shuffle of the train items),
+//! and a checkpoint holds the weights, Adam's moments, the step and the best
+//! validation iMAE — there is no other state.
+
+use super::config::TrainConfig;
+use super::loss::{self, Targets};
+use super::optimizer::Optimizer;
+use crate::data::dataset::{Dataset, Split, ViewEntry};
+use crate::error::{Error, Result};
+use crate::eval::metrics::{Metrics, THRESHOLDS};
+use crate::model::{Batch, Model, Step};
+use crate::vk::Context;
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// The files of a run folder.
+pub struct RunFiles {
+    pub dir: PathBuf,
+}
+
+impl RunFiles {
+    pub fn config(&self) -> PathBuf {
+        self.dir.join("config.toml")
+    }
+    pub fn metrics(&self) -> PathBuf {
+        self.dir.join("metrics.csv")
+    }
+    pub fn curves(&self) -> PathBuf {
+        self.dir.join("curves.png")
+    }
+    pub fn last(&self) -> PathBuf {
+        self.dir.join("last.safetensors")
+    }
+    pub fn best(&self) -> PathBuf {
+        self.dir.join("best.safetensors")
+    }
+}
+
+/// What one step reports.
+#[derive(Clone, Debug)]
+pub struct StepReport {
+    pub step: u64,
+    pub total: f32,
+    pub data: f32,
+    pub gradient: f32,
+    pub consistency: f32,
+    pub regulariser: f32,
+    pub lr: f32,
+    /// Of the unclipped gradients.
+    pub grad_norm: f32,
+    pub seconds: f64,
+}
+
+const CSV_HEADER: &str = "step,total,data,gradient,consistency,regulariser,lr,grad_norm,seconds,val_imae,val_irmse,val_thacc1.05,val_thacc1.15,val_thacc1.25,val_thacc1.56,val_thacc1.95";
+
+pub struct Trainer<'c> {
+    ctx: &'c Context,
+    pub config: TrainConfig,
+    pub model: Model,
+    pub optimizer: Optimizer,
+    pub files: RunFiles,
+    train: Dataset,
+    val: Dataset,
+    /// Train items (a location's first V views, every perturbation), in index order.
+    items: Vec<Vec<ViewEntry>>,
+    val_items: Vec<Vec<ViewEntry>>,
+    /// Best validation iMAE so far (kept in the checkpoints).
+    pub best_val_imae: Option<f64>,
+    /// Points of the curves: (step, training loss) and (step, validation iMAE).
+    loss_curve: Vec<(f64, f64)>,
+    val_curve: Vec<(f64, f64)>,
+}
+
+fn file_error(path: &Path, message: impl std::fmt::Display) -> Error {
+    Error::file(path, message)
+}
+
+/// The first `views` views of every item of `split` (perturbation 0 only if `first_only`).
+fn items_of(data: &Dataset, split: Split, views: usize, first_only: bool) -> Result<Vec<Vec<ViewEntry>>> {
+    let index = data.dir.join("index.json");
+    let mut out = Vec::new();
+    for item in data.items(split).into_iter().filter(|g| !first_only || g[0].perturbation == 0) {
+        if item.len() < views {
+            return Err(file_error(&index, format!("location {} has {} views, the run asks for {views} (field `views`)", item[0].location, item.len())));
+        }
+        out.push(item[..views].iter().map(|v| (*v).clone()).collect());
+    }
+    Ok(out)
+}
+
+impl<'c> Trainer<'c> {
+    /// A new run in `dir` (created; it must not hold a run already).
+    pub fn start(ctx: &'c Context, dir: &Path, config: TrainConfig) -> Result<Trainer<'c>> {
+        config.validate("train")?;
+        let files = RunFiles { dir: dir.to_path_buf() };
+        if files.config().exists() {
+            return Err(file_error(&files.config(), "a run is already here: `mvrefine train --resume` continues it, or choose another --out"));
+        }
+        std::fs::create_dir_all(dir).map_err(|e| file_error(dir, format!("cannot create: {e}")))?;
+        let model = Model::init(ctx, config.model()?, config.seed)?;
+        let trainer = Trainer::with(ctx, files, config, model, 0, None)?;
+        trainer.config.save(&trainer.files.config())?;
+        crate::files::write_atomically(&trainer.files.metrics(), format!("{CSV_HEADER}\n").as_bytes())?;
+        Ok(trainer)
+    }
+
+    /// Continues the run in `dir` from its last checkpoint (from the start if it has none).
+    pub fn resume(ctx: &'c Context, dir: &Path) -> Result<Trainer<'c>> {
+        let files = RunFiles { dir: dir.to_path_buf() };
+        if !files.config().exists() {
+            return Err(file_error(dir, "not a training run: no config.toml (start one with `mvrefine train --data … --out`)"));
+        }
+        let config = TrainConfig::load(&files.config())?;
+        let (model, step, best) = if files.last().exists() {
+            let (model, info) = Model::load_with_info(ctx, &files.last())?;
+            if model.config != config.model()? {
+                return Err(file_error(&files.last(), format!("holds a {} model, config.toml a {}", model.config, config.model()?)));
+            }
+            let best = info.config.get("train").and_then(|t| t.get("best_val_imae")).and_then(|v| v.as_f64());
+            (model, info.step, best)
+        } else {
+            (Model::init(ctx, config.model()?, config.seed)?, 0, None)
+        };
+        let mut trainer = Trainer::with(ctx, files, config, model, step, best)?;
+        trainer.truncate_metrics(step)?;
+        Ok(trainer)
+    }
+
+    fn with(ctx: &'c Context, files: RunFiles, config: TrainConfig, model: Model, step: u64, best: Option<f64>) -> Result<Trainer<'c>> {
+        let train = Dataset::open(&config.data)?;
+        let val = Dataset::open(config.val_data.as_deref().unwrap_or(&config.data))?;
+        let items = items_of(&train, Split::Train, config.views, false)?;
+        let val_items = items_of(&val, Split::Validation, config.views, true)?;
+        if items.len() < config.locations {
+            return Err(file_error(&train.dir.join("index.json"), format!("{} train items, fewer than a batch of {} locations", items.len(), config.locations)));
+        }
+        let (h, w) = model.config.preset.image_size();
+        for (set, list) in [(&train, &items), (&val, &val_items)] {
+            if let Some(v) = list.first().map(|item| &item[0]) {
+                if (v.intrinsics.height as usize, v.intrinsics.width as usize) != (h, w) {
+                    return Err(file_error(
+                        &set.dir.join("index.json"),
+                        format!(
+                            "views of {}×{}, but the {} preset runs at {h}×{w}: render the dataset with a rig of that size (rigs/default-48x144.toml for tiny and small; the default rig for paper)",
+                            v.intrinsics.height, v.intrinsics.width, model.config.preset
+                        ),
+                    ));
+                }
+            }
+        }
+        let optimizer = Optimizer { schedule: config.schedule(), clip_norm: config.clip_norm, step, ..Optimizer::default() };
+        Ok(Trainer { ctx, config, model, optimizer, files, train, val, items, val_items, best_val_imae: best, loss_curve: Vec::new(), val_curve: Vec::new() })
+    }
+
+    /// The train items (each a location's first V views), in the dataset's order.
+    pub fn train_items(&self) -> &[Vec<ViewEntry>] {
+        &self.items
+    }
+
+    /// The items of the batch of step `step` (counting from 1): positions
+    /// (step−1)·B .. step·B of the endless sequence of seeded per-epoch shuffles.
+    pub fn batch_items(&self, step: u64) -> Vec<&Vec<ViewEntry>> {
+        let len = self.items.len() as u64;
+        let b = self.config.locations as u64;
+        (0..b)
+            .map(|i| {
+                let position = (step - 1) * b + i;
+                let epoch = position / len;
+                let mut order: Vec<usize> = (0..self.items.len()).collect();
+                let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(self.config.seed ^ epoch.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+                order.shuffle(&mut rng);
+                &self.items[order[(position % len) as usize]]
+            })
+            .collect()
+    }
+
+    /// One training step (the next one) on its batch.
+    pub fn step(&mut self) -> Result<StepReport> {
+        let items: Vec<Vec<ViewEntry>> = self.batch_items(self.optimizer.step + 1).into_iter().cloned().collect();
+        let refs: Vec<Vec<&ViewEntry>> = items.iter().map(|item| item.iter().collect()).collect();
+        self.step_on(&refs)
+    }
+
+    /// One training step on the batch of `items` (locations of the train dataset): one
+    /// submission, the scalars back.
+    pub fn step_on(&mut self, items: &[Vec<&ViewEntry>]) -> Result<StepReport> {
+        let started = std::time::Instant::now();
+        let step = self.optimizer.step + 1;
+        let data = self.train.load_batch(self.ctx, items)?;
+        let batch = Batch::from_dataset(self.ctx, &data, items.len())?;
+        let targets = Targets::from_dataset(self.ctx, &data)?;
+        let mut s = Step::training(self.ctx, &self.model.params)?;
+        let output = self.model.forward(&mut s, &batch)?;
+        let parts = loss::record(&mut s, &self.model.params, &batch, &output, &targets)?;
+        let grads = s.backward(&parts.total)?;
+        let clip = s.optimize(&mut self.optimizer, &self.model.params, &grads)?;
+        s.submit()?;
+        let scalar = |v: &crate::autograd::Var| -> Result<f32> { Ok(v.value().download_f32()?[0]) };
+        let report = StepReport {
+            step,
+            total: scalar(&parts.total)?,
+            data: scalar(&parts.data)?,
+            gradient: scalar(&parts.gradient)?,
+            consistency: scalar(&parts.consistency)?,
+            regulariser: scalar(&parts.regulariser)?,
+            lr: self.optimizer.schedule.lr(step),
+            grad_norm: clip.download_f32()?[0],
+            seconds: started.elapsed().as_secs_f64(),
+        };
+        if !report.total.is_finite() {
+            return Err(Error::Invalid(format!("train: step {step}: the loss is {} (the last checkpoint is intact)", report.total)));
+        }
+        Ok(report)
+    }
+
+    /// The metrics of the current weights on the validation split (one location at a time).
+    pub fn validate(&self) -> Result<Metrics> {
+        let mut metrics = Metrics::default();
+        for item in &self.val_items {
+            let refs: Vec<&ViewEntry> = item.iter().collect();
+            let data = self.val.load_batch(self.ctx, &[refs])?;
+            let batch = Batch::from_dataset(self.ctx, &data, 1)?;
+            let mut s = Step::inference(self.ctx, &self.model.params)?;
+            let out = self.model.forward(&mut s, &batch)?;
+            s.submit()?;
+            metrics.add(&out.idepth.value().download_f32()?, &data.hq_idepth.download_f32()?);
+        }
+        Ok(metrics)
+    }
+
+    /// Writes `path` with the weights, moments, step and the run's state.
+    fn checkpoint(&self, path: &Path) -> Result<()> {
+        let train = serde_json::json!({ "data": self.config.data.display().to_string(), "best_val_imae": self.best_val_imae });
+        self.model.save_with(path, self.optimizer.step, train)
+    }
+
+    /// Keeps the rows of metrics.csv up to `step` (those of steps after the checkpoint
+    /// are run again), dropping a half-written last line.
+    fn truncate_metrics(&mut self, step: u64) -> Result<()> {
+        let path = self.files.metrics();
+        let text = std::fs::read_to_string(&path).unwrap_or_default();
+        let mut kept = vec![CSV_HEADER.to_string()];
+        for line in text.lines().skip(1) {
+            let fields: Vec<&str> = line.split(',').collect();
+            let Some(s) = fields.first().and_then(|f| f.parse::<u64>().ok()) else { continue };
+            if fields.len() == CSV_HEADER.split(',').count() && s <= step {
+                kept.push(line.to_string());
+                if let Ok(loss) = fields[1].parse::<f64>() {
+                    self.loss_curve.push((s as f64, loss));
+                }
+                if let Ok(imae) = fields[9].parse::<f64>() {
+                    self.val_curve.push((s as f64, imae));
+                }
+            }
+        }
+        crate::files::write_atomically(&path, (kept.join("\n") + "\n").as_bytes())
+    }
+
+    fn append_metrics(&self, r: &StepReport, val: Option<&Metrics>) -> Result<()> {
+        let path = self.files.metrics();
+        let mut line = format!("{},{},{},{},{},{},{},{},{:.4}", r.step, r.total, r.data, r.gradient, r.consistency, r.regulariser, r.lr, r.grad_norm, r.seconds);
+        match val {
+            Some(m) => {
+                line += &format!(",{},{}", m.imae(), m.irmse());
+                for i in 0..THRESHOLDS.len() {
+                    line += &format!(",{}", m.thacc(i));
+                }
+            }
+            None => line += &",".repeat(2 + THRESHOLDS.len()),
+        }
+        let mut file = std::fs::OpenOptions::new().append(true).open(&path).map_err(|e| file_error(&path, format!("cannot append: {e}")))?;
+        writeln!(file, "{line}").map_err(|e| file_error(&path, format!("cannot append: {e}")))
+    }
+
+    /// Trains up to the configured number of steps; `report` sees every step (and the
+    /// validation metrics on the steps that have them).
+    pub fn run(&mut self, report: &mut dyn FnMut(&StepReport, Option<&Metrics>)) -> Result<()> {
+        self.run_until(self.config.steps, report)
+    }
+
+    /// [`Trainer::run`] up to step `last` (at most the configured steps).
+    pub fn run_until(&mut self, last: u64, report: &mut dyn FnMut(&StepReport, Option<&Metrics>)) -> Result<()> {
+        while self.optimizer.step < last.min(self.config.steps) {
+            let r = self.step()?;
+            let step = r.step;
+            let val = if step % self.config.val_every == 0 || step == self.config.steps { Some(self.validate()?) } else { None };
+            self.append_metrics(&r, val.as_ref())?;
+            self.loss_curve.push((step as f64, f64::from(r.total)));
+            if let Some(m) = &val {
+                self.val_curve.push((step as f64, m.imae()));
+                if self.best_val_imae.is_none_or(|best| m.imae() < best) {
+                    self.best_val_imae = Some(m.imae());
+                    self.checkpoint(&self.files.best())?;
+                }
+                crate::eval::plot::curves_plot(&self.files.curves(), &self.loss_curve, &self.val_curve)?;
+            }
+            if step % self.config.checkpoint_every == 0 || step == self.config.steps {
+                self.checkpoint(&self.files.last())?;
+            }
+            report(&r, val.as_ref());
+        }
+        Ok(())
+    }
+}
