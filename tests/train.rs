@@ -183,6 +183,6 @@ fn bad_inputs_are_clear_errors_and_leave_files_unchanged() {
     c.data = broken.clone();
     let mut t = Trainer::start(&ctx, &scratch("broken"), c).unwrap();
     let item: Vec<ViewEntry> = t.train_items()[0].clone();
-    let err = t.step_on(&[item.iter().collect()]).err().expect("a missing view file is an error");
+    let err = t.step_on(&[item.iter().collect()]).expect_err("a missing view file is an error");
     assert!(err.to_string().contains(&victim), "{err}");
 }

@@ -54,7 +54,7 @@ impl Batch {
     /// location-major, V = views / locations each): features, ids and geometry.
     pub fn from_dataset(ctx: &Context, data: &crate::data::dataset::Batch, locations: usize) -> Result<Batch> {
         let n = data.views.len();
-        if locations == 0 || n % locations != 0 {
+        if locations == 0 || !n.is_multiple_of(locations) {
             return Err(mismatch("batch", "views of the dataset batch", format!("a multiple of {locations} locations"), n));
         }
         let intrinsics = data.views.iter().map(|v| [v.intrinsics.fx, v.intrinsics.fy, v.intrinsics.cx, v.intrinsics.cy]).collect();
