@@ -179,7 +179,7 @@ impl Model {
         if self.config.aggregation != super::Aggregation::None && v > 1 {
             step.rec.set_phase("geometry");
             for loc in 0..b {
-                let (idepth, ids) = (slice_views(step, &d_lq, loc, v)?, slice_views(step, &batch.ids, loc, v)?);
+                let (idepth, ids) = (location_views(&mut step.rec, &d_lq, loc, v)?, location_views(&mut step.rec, &batch.ids, loc, v)?);
                 let views = LocationViews { idepth: &idepth, ids: &ids };
                 let pairs = &batch.pairs[loc];
                 let g = LocationGeometry::new(&mut step.rec, pairs, &views, self.arch.stages.len() as u32)?;
@@ -234,16 +234,17 @@ impl Model {
     }
 }
 
-/// Views `loc·V .. (loc+1)·V` of a `[B·V, ...]` tensor (the tensor itself if B = 1).
-fn slice_views(step: &mut Step<'_>, t: &Tensor, loc: usize, v: usize) -> Result<Tensor> {
+/// Views `loc·V .. (loc+1)·V` of a `[B·V, ...]` tensor (the tensor itself if B = 1),
+/// a copy recorded into `rec`: the data of one location (not on the tape).
+pub fn location_views(rec: &mut crate::vk::Recorder<'_>, t: &Tensor, loc: usize, v: usize) -> Result<Tensor> {
     let n = t.dims()[0];
     if n == v {
         return Ok(t.clone());
     }
     let mut dims = t.dims().to_vec();
     dims[0] = v;
-    let out = step.rec.tensor(&dims, t.dtype())?;
+    let out = rec.tensor(&dims, t.dtype())?;
     let per = t.numel() / n;
-    copy::copy_range(&mut step.rec, t, loc * v * per, &out, 0, v * per)?;
+    copy::copy_range(rec, t, loc * v * per, &out, 0, v * per)?;
     Ok(out)
 }

@@ -39,11 +39,12 @@
 use crate::autograd::Var;
 use crate::error::{mismatch, Result};
 use crate::model::geometry::{LocationGeometry, LocationViews};
+use crate::model::network::location_views;
 use crate::model::{self, Step};
-use crate::ops::{binary, concat, copy, fill, losses, reduce, relu, scale};
+use crate::ops::{binary, concat, fill, losses, reduce, relu, scale};
 use crate::tensor::{DType, Tensor};
 use crate::train::Parameters;
-use crate::vk::{Context, Recorder};
+use crate::vk::Context;
 
 /// Weight of the Sobel gradient loss in the total.
 pub const GRADIENT_WEIGHT: f32 = 0.1;
@@ -160,19 +161,6 @@ fn regulariser(step: &mut Step<'_>, params: &Parameters) -> Result<Var> {
     reduce::sum_of_squares_var(&mut step.tape, &mut step.rec, &refs)
 }
 
-/// Views `loc·V .. (loc+1)·V` of a `[B·V, C, H, W]` tensor (the tensor itself if B = 1).
-fn location_views(rec: &mut Recorder<'_>, t: &Tensor, loc: usize, v: usize) -> Result<Tensor> {
-    let n = t.dims()[0];
-    if n == v {
-        return Ok(t.clone());
-    }
-    let mut dims = t.dims().to_vec();
-    dims[0] = v;
-    let out = rec.tensor(&dims, t.dtype())?;
-    let per = t.numel() / n;
-    copy::copy_range(rec, t, loc * v * per, &out, 0, v * per)?;
-    Ok(out)
-}
 
 /// The geometric-consistency loss of every ordered pair of every location (V ≥ 2).
 fn consistency(step: &mut Step<'_>, batch: &model::Batch, output: &model::Output) -> Result<Var> {
