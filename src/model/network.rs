@@ -170,8 +170,7 @@ impl Model {
         let rec = &mut step.rec;
         rec.set_phase("encoder");
         let (normalised, stats) = normalize::normalize_input(rec, &batch.features)?;
-        let mut raw = concat::split(rec, &batch.features, &[1, INPUT_CHANNELS - 1])?;
-        let d_lq = raw.swap_remove(0);
+        let d_lq = concat::channel(rec, &batch.features, 0)?;
 
         // Geometry and the transform's filters, per location.
         let mut geometry = Vec::new();

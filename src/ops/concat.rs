@@ -60,6 +60,21 @@ pub(crate) struct Blocks {
     pub dst_stride: usize,
 }
 
+/// Channel `c` of every image of `x` `[N, C, H, W]`, as `[N, 1, H, W]`: one block copy
+/// (the network's d_lq, channel 0 of its input), not a split into every part.
+pub fn channel(rec: &mut Recorder<'_>, x: &Tensor, c: usize) -> Result<Tensor> {
+    let &[n, channels, h, w] = x.dims() else {
+        return Err(mismatch("channel", "shape of x", "[N, C, H, W]", x.shape()));
+    };
+    if c >= channels {
+        return Err(mismatch("channel", "channel index", format!("< {channels}"), c));
+    }
+    let out = rec.tensor(&[n, 1, h, w], x.dtype())?;
+    let hw = h * w;
+    copy_blocks(rec, x, &out, Blocks { rows: n, block: hw, src_offset: c * hw, src_stride: channels * hw, dst_offset: 0, dst_stride: hw })?;
+    Ok(out)
+}
+
 /// Records `blocks` from `src` to `dst` (same dtype), checked to stay inside both: the
 /// copies of concat and split, and a gradient placed at an operand's strides
 /// (`ops::linear::matmul_var`).

@@ -173,7 +173,7 @@ fn consistency(step: &mut Step<'_>, batch: &model::Batch, output: &model::Output
         return Err(mismatch("loss", "output.geometry", format!("none or one per location ({b})"), output.geometry.len()));
     }
     // The low-quality inverse depth (channel 0 of the features), for geometry built here.
-    let d_lq = if own_geometry { Some(concat::split(&mut step.rec, &batch.features, &[1, batch.features.dims()[1] - 1])?.swap_remove(0)) } else { None };
+    let d_lq = if own_geometry { Some(concat::channel(&mut step.rec, &batch.features, 0)?) } else { None };
     let idepth = if b == 1 { vec![output.idepth.clone()] } else { step.split_batch(&output.idepth, &vec![v; b])? };
     let (mut maps, mut sets) = (Vec::new(), Vec::new());
     for (loc, d) in idepth.iter().enumerate() {
