@@ -197,3 +197,28 @@ fn the_python_script_writes_a_forward_input_from_a_rendered_dataset() {
     assert!(idepth.iter().any(|&d| d > 0.0), "the street is seen");
     std::fs::remove_dir_all(&d).ok();
 }
+
+#[test]
+fn bench_forward_prints_every_configuration_with_its_ratio_and_split() {
+    let d = dir("bench");
+    let json = d.join("rows.json");
+    let o = mvrefine(&["bench", "forward", "--preset", "tiny", "--views", "1,2", "--aggregation", "none,average", "--transform", "fused", "--runs", "1", "--json", json.to_str().unwrap()]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
+    let rows: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let rows = rows.as_array().unwrap();
+    // Per V: the baseline, then average + fused.
+    assert_eq!(rows.len(), 4, "{stdout}");
+    for (row, (v, aggregation)) in rows.iter().zip([(1, "none"), (1, "average"), (2, "none"), (2, "average")]) {
+        assert_eq!((row["views"].as_u64(), row["aggregation"].as_str()), (Some(v), Some(aggregation)));
+        assert!(row["median_ms"].as_f64().unwrap() > 0.0 && row["peak_activation_bytes"].as_u64().unwrap() > 0);
+        let split: f64 = row["split_ms"].as_array().unwrap().iter().map(|p| p[1].as_f64().unwrap()).sum();
+        assert!(split > 0.0, "the device time is split into phases: {row}");
+    }
+    assert_eq!(rows[0]["ratio_to_baseline"].as_f64(), Some(1.0));
+    // Only an aggregated forward has geometry and aggregation time.
+    let phase = |row: &serde_json::Value, name: &str| row["split_ms"].as_array().unwrap().iter().find(|p| p[0] == name).unwrap()[1].as_f64().unwrap();
+    assert_eq!(phase(&rows[2], "aggregation"), 0.0);
+    assert!(phase(&rows[3], "aggregation") > 0.0 && phase(&rows[3], "geometry") > 0.0);
+    std::fs::remove_dir_all(&d).ok();
+}
