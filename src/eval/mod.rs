@@ -20,7 +20,7 @@ pub use report::{csv, distance_csv, markdown, COLUMNS};
 
 use crate::data::dataset::{Dataset, Split, ViewEntry};
 use crate::error::{Error, Result};
-use crate::model::{Batch, Model, ModelConfig, Preset, Step};
+use crate::model::{Batch, Model, ModelConfig, Preset};
 use crate::train::checkpoint;
 use crate::vk::Context;
 use previews::PreviewView;
@@ -179,13 +179,9 @@ pub fn run(ctx: &Context, opts: &EvalOptions, progress: &mut dyn FnMut(usize, us
             rows[0].metrics.add(d_lq(v), d_hq(v));
             rows[0].distance.add(d_lq(v), d_hq(v));
         }
+        let batch = Batch::from_dataset(ctx, &loaded, 1)?;
         for (m, model) in models.iter().enumerate() {
-            // Upload (the batch's geometry) before the step opens its recording.
-            let batch = Batch::from_dataset(ctx, &loaded, 1)?;
-            let mut step = Step::inference(ctx, &model.params)?;
-            let output = model.forward(&mut step, &batch)?;
-            step.submit()?;
-            let pred = output.idepth.value().download_f32()?;
+            let pred = model.predict(ctx, &batch)?;
             for v in 0..item.len() {
                 let p = &pred[v * hw..(v + 1) * hw];
                 rows[m + 1].metrics.add(p, d_hq(v));

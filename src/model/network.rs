@@ -163,6 +163,14 @@ impl Model {
         checkpoint::save(path, &self.params, step, &config)
     }
 
+    /// d* of `batch` (inference: one submission, downloaded), for evaluation.
+    pub fn predict(&self, ctx: &Context, batch: &Batch) -> Result<Vec<f32>> {
+        let mut step = Step::inference(ctx, &self.params)?;
+        let output = self.forward(&mut step, batch)?;
+        step.submit()?;
+        output.idepth.value().download_f32()
+    }
+
     /// Records the forward of `batch` into `step`.
     pub fn forward(&self, step: &mut Step<'_>, batch: &Batch) -> Result<Output> {
         batch.check()?;

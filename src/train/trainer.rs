@@ -234,10 +234,7 @@ impl<'c> Trainer<'c> {
             let refs: Vec<&ViewEntry> = item.iter().collect();
             let data = self.val.load_batch(self.ctx, &[refs])?;
             let batch = Batch::from_dataset(self.ctx, &data, 1)?;
-            let mut s = Step::inference(self.ctx, &self.model.params)?;
-            let out = self.model.forward(&mut s, &batch)?;
-            s.submit()?;
-            metrics.add(&out.idepth.value().download_f32()?, &data.hq_idepth.download_f32()?);
+            metrics.add(&self.model.predict(self.ctx, &batch)?, &data.hq_idepth.download_f32()?);
         }
         Ok(metrics)
     }
