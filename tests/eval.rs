@@ -143,7 +143,7 @@ fn rows_match_the_formulas_on_the_same_views_and_the_files_parse() {
     let f = fixture();
     let ctx = common::context();
     let out = f.dir.join("out");
-    let opts = EvalOptions { data: f.views.clone(), split: Split::Test, weights: vec![f.attention.clone(), f.baseline.clone()], out: Some(out.clone()), previews: 3 };
+    let opts = EvalOptions { data: f.views.clone(), split: Some(Split::Test), weights: vec![f.attention.clone(), f.baseline.clone()], out: Some(out.clone()), previews: 3 };
     let mut calls = Vec::new();
     let rows = eval::run(&ctx, &opts, &mut |done, total, what| calls.push((done, total, what.to_string()))).unwrap();
     assert_eq!(calls.first().map(|c| (c.0, c.1)), Some((0, 2)), "{calls:?}");
@@ -175,6 +175,12 @@ fn rows_match_the_formulas_on_the_same_views_and_the_files_parse() {
         assert_row(row, expected(&pred.into_iter().zip(hq.iter().cloned()).collect::<Vec<_>>()));
     }
     assert!(rows[0].metrics.count() > 4 * 48 * 144 / 2, "most pixels see the street");
+    // `all` (split None): every location of the dataset, perturbation 0.
+    let all = eval::run(&ctx, &EvalOptions { data: f.views.clone(), split: None, weights: vec![], out: None, previews: 0 }, &mut |_, _, _| {}).unwrap();
+    assert_eq!(all[0].test, "views (all)");
+    let every: Vec<(Vec<f32>, Vec<f32>)> = data.index.views.iter().filter(|v| v.perturbation == 0).map(|v| (idepth(&f.views.join(&v.lq_file)), idepth(&f.views.join(&v.hq_file)))).collect();
+    assert!(every.len() > lq.len());
+    assert_row(&all[0], expected(&every));
     common::assert_no_validation_messages(&ctx);
 
     // table.md: the paper's columns, 5 decimals; table.csv: the same at full precision.
@@ -273,7 +279,7 @@ fn bad_inputs_are_errors_naming_the_file_and_outputs_stay_as_they_were() {
     std::fs::write(out.join("table.md"), "old table").unwrap();
     std::fs::write(out.join("table.csv"), "old csv").unwrap();
     let run = |data: &Path, split: Split, weights: Vec<PathBuf>| -> String {
-        let opts = EvalOptions { data: data.to_path_buf(), split, weights, out: Some(out.clone()), previews: 2 };
+        let opts = EvalOptions { data: data.to_path_buf(), split: Some(split), weights, out: Some(out.clone()), previews: 2 };
         let err = eval::run(&ctx, &opts, &mut |_, _, _| {}).expect_err("an error").to_string();
         assert_eq!(std::fs::read_to_string(out.join("table.md")).unwrap(), "old table", "{err}");
         assert_eq!(std::fs::read_to_string(out.join("table.csv")).unwrap(), "old csv", "{err}");
@@ -311,6 +317,7 @@ fn bad_inputs_are_errors_naming_the_file_and_outputs_stay_as_they_were() {
 
     // An unknown split name, as the command line gives it.
     has(&eval::parse_split("tset").unwrap_err().to_string(), &["\"tset\"", "train, validation, test"]);
-    assert_eq!(eval::parse_split("validation").unwrap(), Split::Validation);
+    assert_eq!(eval::parse_split("validation").unwrap(), Some(Split::Validation));
+    assert_eq!(eval::parse_split("all").unwrap(), None, "all: every location");
     common::assert_no_validation_messages(&ctx);
 }

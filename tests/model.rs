@@ -10,7 +10,7 @@ use mvrefine::autograd::Var;
 use mvrefine::check::Tolerance;
 use mvrefine::model::io::ForwardInput;
 use mvrefine::model::reference::{self, RefInputs, RefParams, RefTensor};
-use mvrefine::model::{sample, Aggregation, Model, ModelConfig, Preset, Step, Transform};
+use mvrefine::model::{sample, Aggregation, Model, ModelConfig, OutputInit, Preset, Step, Transform};
 use mvrefine::ops::{binary, reduce};
 use mvrefine::Context;
 
@@ -254,5 +254,32 @@ fn a_checkpoint_round_trip_gives_the_same_bits() {
         assert_eq!(p.value.download_f32().unwrap(), q.value.download_f32().unwrap(), "{}", p.name);
     }
     std::fs::remove_dir_all(&dir).ok();
+    common::assert_no_validation_messages(&ctx);
+}
+
+#[test]
+fn a_zero_output_conv_makes_the_untrained_model_return_d_lq() {
+    let ctx = common::context();
+    let input = sample::wall(1, 3, 48, 80);
+    let config = ModelConfig::new(Preset::Tiny, Aggregation::Attention, Transform::Fused);
+    let zero = Model::init_with(&ctx, config, 4, OutputInit::Zero).unwrap();
+    let run = run_device(&ctx, &zero, &input);
+    assert!(run.delta.iter().all(|&d| d == 0.0), "Δ* = 0 everywhere");
+    let hw = input.height * input.width;
+    let features = mvrefine::model::arch::INPUT_CHANNELS;
+    for v in 0..input.views {
+        let d_lq = &input.features[v * features * hw..(v * features + 1) * hw];
+        assert_eq!(&run.idepth[v * hw..(v + 1) * hw], d_lq, "view {v}: d* = d_lq");
+    }
+    // Only the final conv differs from the default initialisation of the same seed.
+    let default = Model::init(&ctx, config, 4).unwrap();
+    for (p, q) in zero.params.iter().zip(default.params.iter()) {
+        let (a, b) = (p.value.download_f32().unwrap(), q.value.download_f32().unwrap());
+        if p.name.starts_with("decoder.out.conv") {
+            assert!(a.iter().all(|&x| x == 0.0) && b.iter().any(|&x| x != 0.0), "{}", p.name);
+        } else {
+            assert_eq!(a, b, "{}", p.name);
+        }
+    }
     common::assert_no_validation_messages(&ctx);
 }

@@ -140,6 +140,9 @@ fn bad_inputs_are_clear_errors_and_leave_files_unchanged() {
     let mut paper = config(3);
     paper.preset = "paper".into();
     expect_err("paper preset on 48×144 views", Trainer::start(&ctx, &scratch("paper"), paper), "rigs/default-48x144.toml");
+    let mut init = config(3);
+    init.output_init = "ones".into();
+    expect_err("an unknown output_init", Trainer::start(&ctx, &scratch("init"), init), "`output_init`: expected `default` or `zero`");
     // A folder that is not a run.
     expect_err("not a run", Trainer::resume(&ctx, &scratch("empty")), "not a training run");
     // A config with an unknown key: the run's files stay as they were.

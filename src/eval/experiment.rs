@@ -139,7 +139,7 @@ pub fn run(ctx: &Context, config_path: &Path, out: &Path, progress: &mut dyn FnM
         std::fs::hard_link(&best, &named).or_else(|_| std::fs::copy(&best, &named).map(|_| ())).map_err(|e| Error::file(&named, format!("cannot link {}: {e}", best.display())))?;
         weights.push(named);
     }
-    let opts = EvalOptions { data, split: Split::Test, weights, out: Some(out.join("eval")), previews: 4 };
+    let opts = EvalOptions { data, split: Some(Split::Test), weights, out: Some(out.join("eval")), previews: 4 };
     let rows = super::run(ctx, &opts, &mut |done, total, _| progress(Progress::Evaluating(done, total)))?;
     crate::files::write_atomically(&out.join("table.md"), markdown(&rows).as_bytes())?;
     crate::files::write_atomically(&out.join("table.csv"), super::csv(&rows).as_bytes())?;

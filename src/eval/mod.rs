@@ -33,7 +33,8 @@ pub const DISTANCE_BIN_METRES: f64 = 2.0;
 pub struct EvalOptions {
     /// A dataset folder of `mvrefine render` (with `index.json`).
     pub data: PathBuf,
-    pub split: Split,
+    /// The split to evaluate; None: every location of the dataset.
+    pub split: Option<Split>,
     /// Checkpoints, one row each, in this order after `uncorrected`.
     pub weights: Vec<PathBuf>,
     /// Folder for the tables, plots and previews (created); None: write nothing.
@@ -66,12 +67,22 @@ pub fn split_name(split: Split) -> &'static str {
     }
 }
 
-/// A split from its name (`train`, `validation` or `test`), for the command line.
-pub fn parse_split(text: &str) -> Result<Split> {
+/// What an evaluation covers: a split's name, or `all`.
+fn selection_name(split: Option<Split>) -> &'static str {
+    split.map(split_name).unwrap_or("all")
+}
+
+/// A split from its name (`train`, `validation` or `test`; `all`: None, every
+/// location), for the command line.
+pub fn parse_split(text: &str) -> Result<Option<Split>> {
+    if text.trim() == "all" {
+        return Ok(None);
+    }
     [Split::Train, Split::Validation, Split::Test]
         .into_iter()
         .find(|&s| split_name(s) == text.trim())
-        .ok_or_else(|| Error::Invalid(format!("unknown split {text:?} (known: train, validation, test)")))
+        .map(Some)
+        .ok_or_else(|| Error::Invalid(format!("unknown split {text:?} (known: train, validation, test, all)")))
 }
 
 /// A checkpoint to evaluate: its config read from the header alone (so a wrong size
@@ -124,11 +135,13 @@ type Locations<'d> = Vec<Vec<&'d ViewEntry>>;
 /// The locations of `split` (perturbation 0: the views as rendered, not the
 /// augmented copies), each its views in rig order; checked to exist and to share one
 /// size before anything is computed.
-fn views_of(data: &Dataset, split: Split) -> Result<(Locations<'_>, (usize, usize))> {
+fn views_of(data: &Dataset, split: Option<Split>) -> Result<(Locations<'_>, (usize, usize))> {
     let index = data.dir.join("index.json");
-    let items: Vec<Vec<&ViewEntry>> = data.items(split).into_iter().filter(|g| g[0].perturbation == 0).collect();
+    let splits = split.map(|s| vec![s]).unwrap_or_else(|| vec![Split::Train, Split::Validation, Split::Test]);
+    let mut items: Vec<Vec<&ViewEntry>> = splits.into_iter().flat_map(|s| data.items(s)).filter(|g| g[0].perturbation == 0).collect();
+    items.sort_by_key(|g| g[0].location);
     let first = items.first().and_then(|g| g.first()).ok_or_else(|| {
-        Error::file(&index, format!("no views of split `{}` (of {} locations, the last 10% are test, the 10% before validation)", split_name(split), data.index.locations))
+        Error::file(&index, format!("no views of split `{}` (of {} locations, the last 10% are test, the 10% before validation)", selection_name(split), data.index.locations))
     })?;
     let size = (first.intrinsics.height as usize, first.intrinsics.width as usize);
     for v in items.iter().flatten() {
@@ -160,7 +173,7 @@ pub fn run(ctx: &Context, opts: &EvalOptions, progress: &mut dyn FnMut(usize, us
         debug_assert_eq!(c.config, m.config);
     }
     let folder = std::fs::canonicalize(&opts.data).ok().and_then(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()));
-    let test = format!("{} ({})", folder.unwrap_or_else(|| opts.data.display().to_string()), split_name(opts.split));
+    let test = format!("{} ({})", folder.unwrap_or_else(|| opts.data.display().to_string()), selection_name(opts.split));
     let row = |model: &str, train: &str| Row { model: model.into(), train: train.into(), test: test.clone(), metrics: Metrics::default(), distance: DistanceMetrics::new(DISTANCE_BIN_METRES) };
     let mut rows = vec![row("uncorrected", "-")];
     rows.extend(candidates.iter().map(|c| row(&c.model, &c.train)));

@@ -107,6 +107,9 @@ impl Architecture {
     }
 }
 
+/// The final conv3x3 (→ Δ̂, with bias).
+pub const OUTPUT_CONV: &str = "decoder.out.conv";
+
 /// How a parameter is initialised (PyTorch's defaults, MODEL.md's MLP exception).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Init {
@@ -201,7 +204,7 @@ impl Module for ModelConfig {
         for b in blocks {
             b.visit(d);
         }
-        d.conv("decoder.out.conv", arch.out_channels, 1, 3, true);
+        d.conv(OUTPUT_CONV, arch.out_channels, 1, 3, true);
         let a = AGGREGATION_WIDTH;
         if self.aggregation == super::config::Aggregation::Attention {
             for stage in &arch.stages {

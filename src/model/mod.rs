@@ -22,5 +22,5 @@ pub mod step;
 pub mod transform;
 
 pub use config::{Aggregation, ModelConfig, Preset, Transform};
-pub use network::{Batch, Model, Output};
+pub use network::{Batch, Model, Output, OutputInit};
 pub use step::Step;

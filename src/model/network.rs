@@ -103,6 +103,28 @@ pub struct Output {
     pub geometry: Vec<LocationGeometry>,
 }
 
+/// How the final conv (`decoder.out.conv`, → Δ̂) starts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OutputInit {
+    /// PyTorch's default, like every other conv.
+    Default,
+    /// Weight and bias zero: the untrained model returns Δ* = 0, i.e. d* = d_lq, so
+    /// training starts from the uncorrected error instead of from noise of the size of
+    /// each view's d_lq spread (the training default; docs/model.md).
+    Zero,
+}
+
+impl std::str::FromStr for OutputInit {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<OutputInit> {
+        match s {
+            "default" => Ok(OutputInit::Default),
+            "zero" => Ok(OutputInit::Zero),
+            _ => Err(Error::Invalid(format!("`output_init`: expected `default` or `zero`, got `{s}`"))),
+        }
+    }
+}
+
 pub struct Model {
     pub config: ModelConfig,
     pub arch: Architecture,
@@ -113,6 +135,12 @@ impl Model {
     /// Freshly initialised weights (PyTorch's defaults, MODEL.md's MLP exception),
     /// drawn in [`arch::parameters`] order from a ChaCha8 stream seeded by `seed`.
     pub fn init(ctx: &Context, config: ModelConfig, seed: u64) -> Result<Model> {
+        Model::init_with(ctx, config, seed, OutputInit::Default)
+    }
+
+    /// [`Model::init`], with the final conv's initialisation chosen by `output`
+    /// (the same stream is drawn either way, so every other weight is the same).
+    pub fn init_with(ctx: &Context, config: ModelConfig, seed: u64, output: OutputInit) -> Result<Model> {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let mut params = Parameters::new();
         for spec in arch::parameters(&config) {
@@ -128,6 +156,7 @@ impl Model {
                     (0..n).map(|e| if e % cols == e / cols { 1.0 } else { 0.0 }).collect()
                 }
             };
+            let values = if output == OutputInit::Zero && spec.name.starts_with(arch::OUTPUT_CONV) { vec![0.0; n] } else { values };
             params.add(ctx, &spec.name, &spec.dims, &values, spec.regularised)?;
         }
         Ok(Model { config, arch: Architecture::new(config.preset), params })

@@ -3,7 +3,7 @@
 
 use super::optimizer::Schedule;
 use crate::error::{Error, Result};
-use crate::model::{Aggregation, ModelConfig, Preset, Transform};
+use crate::model::{Aggregation, ModelConfig, OutputInit, Preset, Transform};
 use std::path::{Path, PathBuf};
 
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -27,12 +27,20 @@ pub struct TrainConfig {
     pub checkpoint_every: u64,
     /// Seed of the initialisation and of the data order.
     pub seed: u64,
+    /// The final conv's initialisation: `zero` (the untrained model returns d_lq) or
+    /// `default` (PyTorch's, like every other conv).
+    #[serde(default = "zero_output")]
+    pub output_init: String,
     /// Learning rate from `lr_start` to `lr_end` over `lr_steps`, then constant (MODEL.md).
     pub lr_start: f32,
     pub lr_end: f32,
     pub lr_steps: u64,
     /// Global gradient-norm clipping threshold.
     pub clip_norm: f32,
+}
+
+fn zero_output() -> String {
+    "zero".into()
 }
 
 impl TrainConfig {
@@ -51,6 +59,7 @@ impl TrainConfig {
             val_every: 100,
             checkpoint_every: 100,
             seed: 0,
+            output_init: zero_output(),
             lr_start: schedule.start,
             lr_end: schedule.end,
             lr_steps: schedule.steps,
@@ -62,6 +71,10 @@ impl TrainConfig {
         Ok(ModelConfig::new(self.preset.parse::<Preset>()?, self.aggregation.parse::<Aggregation>()?, self.transform.parse::<Transform>()?))
     }
 
+    pub fn output_init(&self) -> Result<OutputInit> {
+        self.output_init.parse()
+    }
+
     pub fn schedule(&self) -> Schedule {
         Schedule { start: self.lr_start, end: self.lr_end, steps: self.lr_steps }
     }
@@ -70,6 +83,7 @@ impl TrainConfig {
     pub fn validate(&self, what: &str) -> Result<()> {
         let bad = |field: &str, expected: &str, got: String| Err(Error::Invalid(format!("{what}: field `{field}`: expected {expected}, got {got}")));
         self.model().map_err(|e| Error::Invalid(format!("{what}: {e}")))?;
+        self.output_init().map_err(|e| Error::Invalid(format!("{what}: field {e}")))?;
         if self.steps == 0 {
             return bad("steps", "at least 1", self.steps.to_string());
         }

@@ -111,7 +111,7 @@ impl<'c> Trainer<'c> {
             return Err(file_error(&files.config(), "a run is already here: `mvrefine train --resume` continues it, or choose another --out"));
         }
         std::fs::create_dir_all(dir).map_err(|e| file_error(dir, format!("cannot create: {e}")))?;
-        let model = Model::init(ctx, config.model()?, config.seed)?;
+        let model = Model::init_with(ctx, config.model()?, config.seed, config.output_init()?)?;
         let trainer = Trainer::with(ctx, files, config, model, 0, None)?;
         trainer.config.save(&trainer.files.config())?;
         crate::files::write_atomically(&trainer.files.metrics(), format!("{CSV_HEADER}\n").as_bytes())?;
@@ -133,7 +133,7 @@ impl<'c> Trainer<'c> {
             let best = info.config.get("train").and_then(|t| t.get("best_val_imae")).and_then(|v| v.as_f64());
             (model, info.step, best)
         } else {
-            (Model::init(ctx, config.model()?, config.seed)?, 0, None)
+            (Model::init_with(ctx, config.model()?, config.seed, config.output_init()?)?, 0, None)
         };
         let mut trainer = Trainer::with(ctx, files, config, model, step, best)?;
         trainer.truncate_metrics(step)?;
