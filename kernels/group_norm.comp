@@ -4,23 +4,26 @@
 //          (C/groups)*H*W contiguous values, then the mean of squared deviations
 //          from it (two passes, f32), and writes (mean, 1/sqrt(var + eps)).
 //   apply: y = (x - mean) * rstd * gamma[c] + beta[c], one invocation per element.
+// Inputs are read through texel buffers: on lavapipe a gather, not a per-lane loop.
 //! variant stats: STATS
 //! variant apply: APPLY
 #include "stats.glsl"
 layout(local_size_x = WG_SIZE) in;
 #include "group_norm.glsl"
 
-layout(set = 0, binding = 0) readonly buffer X { float x[]; };
+layout(set = 0, binding = 0) uniform samplerBuffer x;
 #if defined(STATS)
 layout(set = 0, binding = 1) writeonly buffer Stats { float stats[]; };
 #elif defined(APPLY)
-layout(set = 0, binding = 1) readonly buffer Stats { float stats[]; };
-layout(set = 0, binding = 2) readonly buffer Gamma { float gamma[]; };
-layout(set = 0, binding = 3) readonly buffer Beta { float beta[]; };
+layout(set = 0, binding = 1) uniform samplerBuffer stats;
+layout(set = 0, binding = 2) uniform samplerBuffer gamma;
+layout(set = 0, binding = 3) uniform samplerBuffer beta;
 layout(set = 0, binding = 4) writeonly buffer Y { float y[]; };
 #else
 #error "group_norm.comp needs STATS or APPLY"
 #endif
+
+#define load(t, i) texelFetch(t, int(i)).x
 
 void main() {
 #if defined(STATS)
@@ -30,9 +33,9 @@ void main() {
     uint count = p.group_channels * p.hw;
     uint base = group * count;
     float acc;
-    STRIDED_SUM(float, acc, count, x[base + i]);
+    STRIDED_SUM(float, acc, count, load(x, base + i));
     float mean = workgroup_sum(acc) / float(count);
-    STRIDED_SUM(float, acc, count, (x[base + i] - mean) * (x[base + i] - mean));
+    STRIDED_SUM(float, acc, count, (load(x, base + i) - mean) * (load(x, base + i) - mean));
     float var = workgroup_sum(acc) / float(count);
     if (gl_LocalInvocationID.x == 0) {
         stats[2 * group] = mean;
@@ -45,7 +48,7 @@ void main() {
     uint n = nc / p.channels;
     uint c = nc - n * p.channels;
     uint group = n * p.groups + c / p.group_channels;
-    float xhat = (x[i] - stats[2 * group]) * stats[2 * group + 1];
-    y[i] = xhat * gamma[c] + beta[c];
+    float xhat = (load(x, i) - load(stats, 2 * group)) * load(stats, 2 * group + 1);
+    y[i] = xhat * load(gamma, c) + load(beta, c);
 #endif
 }

@@ -27,6 +27,7 @@ static REGISTRY: &[&[OpBench]] = &[
     ops::elu::BENCHES,
     ops::reduce::BENCHES,
     ops::group_norm::BENCHES,
+    ops::norm_elu::BENCHES,
     ops::pixel_shuffle::BENCHES,
     ops::concat::BENCHES,
     ops::linear::BENCHES,

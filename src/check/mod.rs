@@ -56,6 +56,7 @@ static REGISTRY: &[&[Check]] = &[
     crate::geometry::occlusion::CHECKS,
     crate::geometry::pyramid::CHECKS,
     ops::group_norm::CHECKS,
+    ops::norm_elu::CHECKS,
     ops::pixel_shuffle::CHECKS,
     ops::subsample::CHECKS,
     ops::concat::CHECKS,

@@ -8,7 +8,16 @@ use crate::error::{Error, Result};
 use crate::ops::conv2d::{self, Conv2dParams};
 use crate::ops::group_norm::{self, GroupNormParams};
 use crate::ops::linear::{self, Dims, Strides};
+use crate::ops::norm_elu::{self, SkipVar};
 use crate::ops::{binary, concat, dynamic_filter, elu, normalize, pixel_shuffle, plane_bias, relu, softmax_views};
+
+/// What a block adds to its last group norm before the ELU ([`Step::norm_elu`]).
+pub enum BlockSkip<'v> {
+    None,
+    Residual(&'v Var),
+    /// A second tensor and the prefix of its group norm's parameters.
+    Normed(&'v Var, &'v str),
+}
 use crate::tensor::Tensor;
 use crate::train::{ParamVars, Parameters};
 use crate::vk::{Context, Recorder};
@@ -65,6 +74,21 @@ impl<'c> Step<'c> {
     pub fn group_norm(&mut self, x: &Var, prefix: &str, groups: usize) -> Result<Var> {
         let (gamma, beta) = (self.param(&format!("{prefix}.weight"))?, self.param(&format!("{prefix}.bias"))?);
         group_norm::group_norm_var(&mut self.tape, &mut self.rec, x, &gamma, &beta, GroupNormParams::new(groups))
+    }
+
+    /// `ELU(GN(a) + skip)` in one pass: GN with `{prefix}.weight` and `{prefix}.bias`;
+    /// the skip nothing, a residual, or a second group norm `(b, its prefix)`.
+    pub fn norm_elu(&mut self, a: &Var, prefix: &str, groups: usize, skip: BlockSkip<'_>) -> Result<Var> {
+        let (gamma, beta) = (self.param(&format!("{prefix}.weight"))?, self.param(&format!("{prefix}.bias"))?);
+        let params = GroupNormParams::new(groups);
+        match skip {
+            BlockSkip::None => norm_elu::norm_elu_var(&mut self.tape, &mut self.rec, (a, &gamma, &beta), SkipVar::None, params),
+            BlockSkip::Residual(r) => norm_elu::norm_elu_var(&mut self.tape, &mut self.rec, (a, &gamma, &beta), SkipVar::Residual(r), params),
+            BlockSkip::Normed(b, b_prefix) => {
+                let (gb, bb) = (self.param(&format!("{b_prefix}.weight"))?, self.param(&format!("{b_prefix}.bias"))?);
+                norm_elu::norm_elu_var(&mut self.tape, &mut self.rec, (a, &gamma, &beta), SkipVar::Normed(b, &gb, &bb), params)
+            }
+        }
     }
 
     /// ELU with α = 1, the network's only activation.

@@ -55,8 +55,8 @@ pub struct GroupNormGrads {
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Push {
-    total: u32,
+pub(crate) struct Push {
+    pub(crate) total: u32,
     hw: u32,
     channels: u32,
     group_channels: u32,
@@ -81,7 +81,7 @@ impl Push {
 }
 
 /// Checks `x` ([N, C, H, W], f32), the params and a per-channel tensor; the push constants.
-fn validate(op: &str, x: &Tensor, params: GroupNormParams, per_channel: &[(&str, &Tensor)]) -> Result<Push> {
+pub(crate) fn validate(op: &str, x: &Tensor, params: GroupNormParams, per_channel: &[(&str, &Tensor)]) -> Result<Push> {
     x.expect_dtype(op, DType::F32)?;
     let &[n, c, h, w] = x.dims() else {
         return Err(mismatch(op, "shape of x", "[N, C, H, W]", x.shape()));
@@ -135,10 +135,15 @@ pub fn forward_into(
     let push = validate("group_norm", x, params, &[("gamma", gamma), ("beta", beta)])?;
     x.expect_same("group_norm", y)?;
     expect_dims("group_norm", "stats", stats, &stats_dims(x, params))?;
-    let push_bytes = bytemuck::bytes_of(&push);
+    record_stats(rec, x, &push, stats)?;
+    super::elementwise(rec, ids::GROUP_NORM_APPLY, &[x, stats, gamma, beta, y], bytemuck::bytes_of(&push), push.total)
+}
+
+/// Records `group_norm_stats`: (mean, 1/sqrt(var + eps)) of every (n, g) of `x` into
+/// `stats` (`[N, groups, 2]`), for `push` from [`validate`].
+pub(crate) fn record_stats(rec: &mut Recorder<'_>, x: &Tensor, push: &Push, stats: &Tensor) -> Result<()> {
     let grid = super::grid(rec, push.views_groups())?;
-    rec.dispatch(ids::GROUP_NORM_STATS, &[x, stats], push_bytes, grid)?;
-    super::elementwise(rec, ids::GROUP_NORM_APPLY, &[x, stats, gamma, beta, y], push_bytes, push.total)
+    rec.dispatch(ids::GROUP_NORM_STATS, &[x, stats], bytemuck::bytes_of(push), grid)
 }
 
 /// The allocating form of [`forward_into`]: `(y, stats)`.

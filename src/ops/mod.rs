@@ -12,6 +12,7 @@ pub mod fill;
 pub mod group_norm;
 pub mod linear;
 pub mod losses;
+pub mod norm_elu;
 pub mod normalize;
 pub mod optim;
 pub mod pixel_shuffle;
