@@ -7,7 +7,7 @@
 layout(constant_id = 0) const uint R = 2;
 layout(local_size_x = WG_SIZE) in;
 
-layout(set = 0, binding = 0) readonly buffer X { float x[]; };
+layout(set = 0, binding = 0) uniform samplerBuffer x;  // a gather on lavapipe, not a per-lane loop
 layout(set = 0, binding = 1) writeonly buffer Y { float y[]; };
 // Heights and widths of the output (H*r, W*r) and of the input (H, W).
 layout(push_constant) uniform Push { uint total; uint out_height; uint out_width; uint in_height; uint in_width; } p;
@@ -20,5 +20,5 @@ void main() {
     uint nc = row / p.out_height;          // n*C + c
     uint oh = row - nc * p.out_height;
     uint in_channel = (nc * R + oh % R) * R + ow % R;  // (n*C + c)*r² + i*r + j
-    y[o] = x[(in_channel * p.in_height + oh / R) * p.in_width + ow / R];
+    y[o] = texelFetch(x, int((in_channel * p.in_height + oh / R) * p.in_width + ow / R)).x;
 }

@@ -8,7 +8,7 @@
 layout(constant_id = 0) const uint R = 2;
 layout(local_size_x = WG_SIZE) in;
 
-layout(set = 0, binding = 0) readonly buffer Dy { float dy[]; };
+layout(set = 0, binding = 0) uniform samplerBuffer dy;  // a gather on lavapipe, not a per-lane loop
 layout(set = 0, binding = 1) writeonly buffer Dx { float dx[]; };
 // Heights and widths of dy (H*r, W*r) and of dx (H, W).
 layout(push_constant) uniform Push { uint total; uint out_height; uint out_width; uint in_height; uint in_width; } p;
@@ -23,5 +23,5 @@ void main() {
     uint k = nk % (R * R);
     uint oh = h * R + k / R;
     uint ow = w * R + k % R;
-    dx[o] = dy[((nk / (R * R)) * p.out_height + oh) * p.out_width + ow];
+    dx[o] = texelFetch(dy, int(((nk / (R * R)) * p.out_height + oh) * p.out_width + ow)).x;
 }
