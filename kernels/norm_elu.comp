@@ -6,7 +6,8 @@
 // GN_a and GN_b share the layout (the push constants of group_norm.glsl); their
 // statistics come from group_norm_stats. The sum and the ELU are evaluated in the
 // order of the separate ops (GN apply, add, ELU), so the result has their bits.
-// Every input is read through a texel buffer: on lavapipe a gather, not a per-lane loop.
+// Every input is read through a texel buffer: on lavapipe a gather, not a per-lane
+// loop (also the plane's statistics, γ and β: measured faster than storage loads).
 //! variant plain: PLAIN
 //! variant residual: RESIDUAL
 //! variant normed: NORMED
@@ -36,12 +37,12 @@ layout(set = 0, binding = 8) writeonly buffer Y { float y[]; };
 #define load(t, i) texelFetch(t, int(i)).x
 
 void main() {
-    uint i = linear_index();
-    if (i >= p.total) return;
-    uint nc = i / p.hw;
-    uint n = nc / p.channels;
-    uint c = nc - n * p.channels;
-    uint group = n * p.groups + c / p.group_channels;
+    uint plane = plane_index();  // n * C + c
+    uint j = plane_element();
+    if (plane >= p.views * p.channels || j >= p.hw) return;
+    uint c = plane % p.channels;
+    uint group = (plane / p.channels) * p.groups + c / p.group_channels;
+    uint i = plane * p.hw + j;
     float v = (load(a, i) - load(stats_a, 2 * group)) * load(stats_a, 2 * group + 1) * load(gamma_a, c) + load(beta_a, c);
 #if defined(RESIDUAL)
     v = load(r, i) + v;

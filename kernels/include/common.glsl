@@ -15,3 +15,12 @@
 uint linear_index() {
     return (gl_WorkGroupID.y * gl_NumWorkGroups.x + gl_WorkGroupID.x) * WG_SIZE + gl_LocalInvocationID.x;
 }
+
+// A planewise dispatch (ops::planewise): the plane of this workgroup (uniform: what
+// depends on it only is computed once per workgroup) and the element within it.
+uint plane_index() {
+    return gl_WorkGroupID.z * gl_NumWorkGroups.y + gl_WorkGroupID.y;
+}
+uint plane_element() {
+    return gl_WorkGroupID.x * WG_SIZE + gl_LocalInvocationID.x;
+}

@@ -57,11 +57,11 @@ pub struct GroupNormGrads {
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 pub(crate) struct Push {
     pub(crate) total: u32,
-    hw: u32,
-    channels: u32,
+    pub(crate) hw: u32,
+    pub(crate) channels: u32,
     group_channels: u32,
     groups: u32,
-    views: u32,
+    pub(crate) views: u32,
     eps: f32,
     range_begin: u32,
     range_end: u32,

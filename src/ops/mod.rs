@@ -103,6 +103,24 @@ pub(crate) fn elementwise(rec: &mut Recorder<'_>, kernel: KernelId, bindings: &[
     rec.dispatch(kernel, bindings, push, groups)
 }
 
+/// Dispatches `kernel` over `planes` planes of `plane_len` elements (the (n, c) planes
+/// of an NCHW tensor): workgroups `[ceil(plane_len / 256), planes split over y and z]`,
+/// read by `plane_index()` and `plane_element()` of common.glsl. Everything that is the
+/// same across a plane (its channel, its group's statistics, γ, β) is then computed
+/// once per workgroup, not divided out of a linear index per element: on lavapipe an
+/// integer division per element costs more than the loads.
+pub(crate) fn planewise(rec: &mut Recorder<'_>, kernel: KernelId, bindings: &[&Tensor], push: &[u8], planes: u64, plane_len: u32) -> Result<()> {
+    let limits = rec.device_info().max_workgroup_count;
+    let x = plane_len.div_ceil(ELEMENTWISE_WORKGROUP).max(1);
+    let planes = planes.max(1);
+    let z = planes.div_ceil(u64::from(limits[1]));
+    if x > limits[0] || z > u64::from(limits[2]) {
+        return Err(mismatch("planewise", "workgroups", format!("at most {limits:?}"), format!("{planes} planes of {plane_len}")));
+    }
+    let y = planes.div_ceil(z);
+    rec.dispatch(kernel, bindings, push, [x, y as u32, z as u32])
+}
+
 /// Push constants of the kernels that take a length and one f32.
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]

@@ -55,14 +55,15 @@ pub fn forward(rec: &mut Recorder<'_>, a: Normed<'_>, skip: Skip<'_>, params: Gr
     let y = rec.tensor(a.x.dims(), DType::F32)?;
     let head = [a.x, &stats_a, a.gamma, a.beta];
     let push_bytes = bytemuck::bytes_of(&push);
+    let planes = u64::from(push.views) * u64::from(push.channels);
     let stats_b = match skip {
         Skip::None => {
-            super::elementwise(rec, ids::NORM_ELU_PLAIN, &[&head[..], &[&y]].concat(), push_bytes, push.total)?;
+            super::planewise(rec, ids::NORM_ELU_PLAIN, &[&head[..], &[&y]].concat(), push_bytes, planes, push.hw)?;
             None
         }
         Skip::Residual(r) => {
             a.x.expect_same(op, r)?;
-            super::elementwise(rec, ids::NORM_ELU_RESIDUAL, &[&head[..], &[r, &y]].concat(), push_bytes, push.total)?;
+            super::planewise(rec, ids::NORM_ELU_RESIDUAL, &[&head[..], &[r, &y]].concat(), push_bytes, planes, push.hw)?;
             None
         }
         Skip::Normed(b) => {
@@ -70,7 +71,7 @@ pub fn forward(rec: &mut Recorder<'_>, a: Normed<'_>, skip: Skip<'_>, params: Gr
             a.x.expect_same(op, b.x)?;
             let stats_b = rec.tensor(&stats_dims, DType::F32)?;
             group_norm::record_stats(rec, b.x, &push, &stats_b)?;
-            super::elementwise(rec, ids::NORM_ELU_NORMED, &[&head[..], &[b.x, &stats_b, b.gamma, b.beta, &y]].concat(), push_bytes, push.total)?;
+            super::planewise(rec, ids::NORM_ELU_NORMED, &[&head[..], &[b.x, &stats_b, b.gamma, b.beta, &y]].concat(), push_bytes, planes, push.hw)?;
             Some(stats_b)
         }
     };
