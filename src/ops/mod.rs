@@ -4,7 +4,6 @@
 pub mod binary;
 pub mod concat;
 pub mod conv2d;
-mod conv2d_winograd;
 pub mod copy;
 pub mod dynamic_filter;
 pub mod elu;

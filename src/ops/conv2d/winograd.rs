@@ -16,8 +16,8 @@
 //! in chunks whose transformed tiles fit one storage-buffer binding and a few MB of
 //! scratch.
 
-use super::conv2d::{forward_into_variant, grad_weight_into, Conv2dParams, Conv2dShape, ForwardVariant};
-use super::scale::axpy;
+use super::{forward_into_variant, grad_weight_into, Conv2dParams, Conv2dShape, ForwardVariant};
+use crate::ops::scale::axpy;
 use crate::error::{Error, Result};
 use crate::kernels::ids;
 use crate::tensor::{DType, Tensor};
@@ -33,13 +33,13 @@ fn positions(tile: usize) -> usize {
 }
 
 /// The tile for conv `s`: the one whose products do the least work, counted in the 1×1
-/// kernel's blocks of 32 tiles an image ([`super::conv2d::POINTWISE_PX`]). F(4×4) does 36 multiply-adds per 16 outputs
+/// kernel's blocks of 32 tiles an image ([`super::POINTWISE_PX`]). F(4×4) does 36 multiply-adds per 16 outputs
 /// and channel pair where F(2×2) does 64, but a small image leaves most of a block
 /// empty: measured on lavapipe side by side (`mvrefine bench convs --pass
 /// forward,grad-input`, alternating, corrected by the unchanged convs), F(4×4) against
 /// F(2×2) 1.1–1.8× at 24×72 and 48×144, 1.0–1.6× at 12×36 (one 0.7×), 0.4× at 6×18.
 pub(super) fn best_tile(s: &Conv2dShape) -> usize {
-    let work = |tile: usize| positions(tile) * tiles(s, tile).1.div_ceil(super::conv2d::POINTWISE_PX);
+    let work = |tile: usize| positions(tile) * tiles(s, tile).1.div_ceil(super::POINTWISE_PX);
     TILES.into_iter().min_by_key(|&tile| work(tile)).unwrap_or(2)
 }
 
@@ -120,7 +120,7 @@ pub(super) fn fits(info: &DeviceInfo, s: &Conv2dShape, tile: usize) -> bool {
         && image_bytes(s, tile) <= info.max_storage_buffer_range
         && 4 * elements(s.y_dims()) <= info.max_storage_buffer_range
         && elements(s.x_dims()).max(elements(s.weight_dims())) <= info.max_texel_buffer_elements
-        && product_shape(s, 1, tile).is_ok_and(|m| super::conv2d::pointwise_fits(info, &m))
+        && product_shape(s, 1, tile).is_ok_and(|m| super::pointwise_fits(info, &m))
 }
 
 /// [`fits`], as an error naming `op` where it does not.
@@ -234,6 +234,6 @@ pub(super) fn grad_weight(rec: &mut Recorder<'_>, x: &Tensor, dy: &Tensor, s: &C
 }
 
 fn dispatch(rec: &mut Recorder<'_>, kernel: crate::kernels::KernelId, bindings: &[&Tensor], push: &Push, invocations: usize) -> Result<()> {
-    let groups = super::grid(rec, invocations.div_ceil(super::ELEMENTWISE_WORKGROUP as usize) as u64)?;
+    let groups = crate::ops::grid(rec, invocations.div_ceil(crate::ops::ELEMENTWISE_WORKGROUP as usize) as u64)?;
     rec.dispatch(kernel, bindings, bytemuck::bytes_of(push), groups)
 }

@@ -13,6 +13,8 @@ use crate::kernels::{ids, KernelId};
 use crate::tensor::{DType, Tensor};
 use crate::vk::Recorder;
 
+mod winograd;
+
 /// Output (or input) channels × pixels of a row that one invocation of the forward and
 /// grad-input kernels computes (`CH_BLOCK`, `PX_BLOCK` in kernels/include/conv2d.glsl),
 /// and output channels of a grad-weight block (`OC_BLOCK` in conv2d_grad_weight.comp).
@@ -219,7 +221,7 @@ pub enum ForwardVariant {
     /// 1×1 convs: conv2d_1x1.comp (tiles of 32 pixels × 32 channels, four floats a fetch).
     Pointwise,
     /// Stride-1 3×3 convs as Winograd F(tile×tile, 3×3), tile 2 or 4
-    /// (src/ops/conv2d_winograd.rs).
+    /// (src/ops/conv2d/winograd.rs).
     Winograd { tile: usize },
     /// Convs to one output channel ([`to_one_fits`]): conv2d_to_one.comp (pixels on
     /// lanes, four a lane, read four floats a fetch). Forward only: the same layout for
@@ -387,7 +389,7 @@ fn usable_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape, variant: Forwar
             if pointwise_fits(info, s) || strided { variant } else { ForwardVariant::Plain }
         }
         ForwardVariant::Winograd { tile } => {
-            if super::conv2d_winograd::fits(info, s, tile) { variant } else { ForwardVariant::Plain }
+            if winograd::fits(info, s, tile) { variant } else { ForwardVariant::Plain }
         }
         ForwardVariant::ToOne => {
             if !transposed && to_one_fits(s) { variant } else { ForwardVariant::Plain }
@@ -520,7 +522,7 @@ pub fn forward_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> Forward
     if s.cout_g() >= 2 * SG_LANES && strided_pays && usable_variant(info, s, ForwardVariant::Pointwise, false) == ForwardVariant::Pointwise {
         return ForwardVariant::Pointwise;
     }
-    let winograd = ForwardVariant::Winograd { tile: super::conv2d_winograd::best_tile(s) };
+    let winograd = ForwardVariant::Winograd { tile: winograd::best_tile(s) };
     if winograd_pays(s) && usable_variant(info, s, winograd, false) == winograd {
         return winograd;
     }
@@ -604,7 +606,7 @@ pub fn forward_into_variant(
     };
     super::loop_budget(op, || format!("C_in/groups = {} with a {}x{} kernel ({variant})", s.cin_g(), s.kh, s.kw), reduction_loops(&s, s.cin_g(), variant))?;
     if let ForwardVariant::Winograd { tile } = variant {
-        return super::conv2d_winograd::forward(rec, x, weight, bias, &s, tile, y);
+        return winograd::forward(rec, x, weight, bias, &s, tile, y);
     }
     let direct = strided_pointwise_fits(info, &s);
     if let Some(sub) = subsampled_pointwise(info, &s).filter(|_| variant == ForwardVariant::Pointwise && !direct) {
@@ -745,7 +747,7 @@ pub fn grad_input_into_variant(
             super::loop_budget(op, what, reduction_loops(&t, t.cin_g(), variant))?;
         }
         if let ForwardVariant::Winograd { tile } = variant {
-            return super::conv2d_winograd::grad_input(rec, dy, weight, &s, &t, tile, dx);
+            return winograd::grad_input(rec, dy, weight, &s, &t, tile, dx);
         }
         if variant == ForwardVariant::Pointwise {
             // Tiles over dy's pixels (at stride 1 also dx's); at stride 2 (`STRIDE`) the
@@ -800,7 +802,7 @@ pub fn grad_input(rec: &mut Recorder<'_>, dy: &Tensor, weight: &Tensor, params: 
 pub enum GradWeightVariant {
     Plain,
     Subgroup { px: usize, cpl: usize },
-    /// Winograd with `tile`×`tile` output tiles (src/ops/conv2d_winograd.rs): the
+    /// Winograd with `tile`×`tile` output tiles (src/ops/conv2d/winograd.rs): the
     /// products' gradient is a 1×1 conv's grad weight, itself a subgroup variant.
     Winograd { tile: usize },
     /// 1×1 convs to one output channel: conv2d_to_one_grad_weight.comp (pixels on
@@ -898,7 +900,7 @@ fn usable_grad_weight(info: &crate::vk::DeviceInfo, s: &Conv2dShape, variant: Gr
             if fits && subgroup_usable(info) { variant } else { GradWeightVariant::Plain }
         }
         GradWeightVariant::Winograd { tile } => {
-            if super::conv2d_winograd::fits(info, s, tile) { variant } else { GradWeightVariant::Plain }
+            if winograd::fits(info, s, tile) { variant } else { GradWeightVariant::Plain }
         }
         GradWeightVariant::ToOne => {
             if s.kh == 1 && to_one_fits(s) { variant } else { GradWeightVariant::Plain }
@@ -959,7 +961,7 @@ pub fn grad_weight_variant(info: &crate::vk::DeviceInfo, s: &Conv2dShape) -> Gra
     if usable_grad_weight(info, s, GradWeightVariant::ToOne) == GradWeightVariant::ToOne {
         return GradWeightVariant::ToOne;
     }
-    let winograd = GradWeightVariant::Winograd { tile: super::conv2d_winograd::best_tile(s) };
+    let winograd = GradWeightVariant::Winograd { tile: winograd::best_tile(s) };
     if winograd_pays(s) && s.cout_g() >= WINOGRAD_GRAD_WEIGHT_COUT_MIN && usable_grad_weight(info, s, winograd) == winograd {
         return winograd;
     }
@@ -1014,7 +1016,7 @@ pub fn grad_weight_into_variant(
         None => grad_weight_variant(info, &s),
     };
     if let GradWeightVariant::Winograd { tile } = variant {
-        return super::conv2d_winograd::grad_weight(rec, x, dy, &s, tile, dweight);
+        return winograd::grad_weight(rec, x, dy, &s, tile, dweight);
     }
     if variant == GradWeightVariant::ToOne {
         let kernel = ids::CONV2D_TO_ONE_GRAD_WEIGHT;
@@ -2069,7 +2071,7 @@ mod tests {
             let pays = s.kh == 3 && s.params.stride == 1 && s.cin_g() * s.cout_g() >= 20 * (s.cin_g() + s.cout_g()) && s.cout_g() >= 48;
             let got = grad_weight_variant(&info, &s);
             if pays {
-                assert_eq!(got, GradWeightVariant::Winograd { tile: super::super::conv2d_winograd::best_tile(&s) }, "{s:?}");
+                assert_eq!(got, GradWeightVariant::Winograd { tile: super::winograd::best_tile(&s) }, "{s:?}");
             } else {
                 assert!(!matches!(got, GradWeightVariant::Winograd { .. }), "{s:?}: {got}");
             }
