@@ -249,6 +249,10 @@ enum BenchMode {
         /// one submission as the network runs, first run against the next (no per-case table).
         #[arg(long)]
         startup: bool,
+        /// Print each distinct conv's plan per pass (its kernels, specialization constants
+        /// and workgroups on this device) instead of timing them.
+        #[arg(long)]
+        plans: bool,
     },
 }
 
@@ -257,7 +261,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Info => info(),
-        Command::Bench { mode: Some(BenchMode::Convs { preset, runs, pass, startup }), .. } => bench_convs(&preset, runs, &pass, startup),
+        Command::Bench { mode: Some(BenchMode::Convs { preset, runs, pass, startup, plans }), .. } => bench_convs(&preset, runs, &pass, startup, plans),
         Command::Bench { mode: Some(BenchMode::Forward { preset, views, aggregation, transform, runs, json }), .. } => {
             bench_forward(&preset, &views, &aggregation, &transform, runs, json.as_deref())
         }
@@ -356,11 +360,15 @@ fn show_progress(bar: &indicatif::ProgressBar, done: usize, total: usize, what: 
     bar.set_message(what.to_string());
 }
 
-fn bench_convs(preset: &str, runs: usize, pass: &str, startup_only: bool) -> mvrefine::Result<()> {
+fn bench_convs(preset: &str, runs: usize, pass: &str, startup_only: bool, plans: bool) -> mvrefine::Result<()> {
     use mvrefine::check::conv_bench::{self, Pass};
     let (preset, passes) = (preset.parse()?, Pass::parse_list(pass)?);
     let started = std::time::Instant::now();
     let ctx = Context::new()?;
+    if plans {
+        conv_bench::plan_lines(ctx.info(), preset, &passes)?.iter().for_each(|line| println!("{line}"));
+        return Ok(());
+    }
     let opts = conv_bench::Options { preset, runs, passes, startup_only, context_seconds: started.elapsed().as_secs_f64() };
     let bar = progress_bar("{bar:30} {pos}/{len} ({elapsed}) {msg}");
     let mut progress = |done: usize, total: usize, case: &str| show_progress(&bar, done, total, case);

@@ -14,32 +14,16 @@
 
 use super::bench::{self, time_runs, RecordRun, Timing, Work};
 use crate::error::{Error, Result};
-use crate::ops::conv2d::{self, Conv2dParams, Conv2dShape};
+use crate::ops::conv2d::{self, Conv2dParams, Conv2dShape, DeviceClass};
 use crate::model::preset_convs::{distinct, forward_convs, layer_summary, PresetConv, VIEWS};
 use crate::model::Preset;
 use crate::tensor::{DType, Tensor};
-use crate::vk::Context;
+use crate::vk::{Context, DeviceInfo};
 use std::collections::HashMap;
 
-/// One direction of a conv.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Pass {
-    Forward,
-    GradInput,
-    GradWeight,
-}
+pub use crate::ops::conv2d::Pass;
 
 impl Pass {
-    pub const ALL: [Pass; 3] = [Pass::Forward, Pass::GradInput, Pass::GradWeight];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Pass::Forward => "forward",
-            Pass::GradInput => "grad-input",
-            Pass::GradWeight => "grad-weight",
-        }
-    }
-
     /// `all`, or a comma-separated list of `forward`, `grad-input`, `grad-weight`.
     pub fn parse_list(s: &str) -> Result<Vec<Pass>> {
         if s.trim() == "all" {
@@ -259,6 +243,23 @@ fn category_lines(passes: &[Pass], rates: &[Vec<Vec<f64>>]) -> Vec<String> {
 /// `N×C_in×H×W → C_out, k, stride`.
 pub fn shape_label(s: &Conv2dShape) -> String {
     format!("{}×{}×{}×{} → {}, k{}, s{}", s.n, s.c_in, s.h, s.w, s.c_out, s.kh, s.params.stride)
+}
+
+/// The plan of each distinct conv of `preset`'s forward, per pass, on the device of
+/// `info`: which kernels each layer runs (`mvrefine bench convs --plans`).
+pub fn plan_lines(info: &DeviceInfo, preset: Preset, passes: &[Pass]) -> Result<Vec<String>> {
+    let convs = forward_convs(preset, VIEWS)?;
+    let mut lines = vec![format!("plans of preset {preset}, {VIEWS} views, on {}: {}", info.name, DeviceClass::of(info))];
+    for &pass in passes {
+        let cases = distinct(&convs, pass == Pass::Forward);
+        lines.push(format!("\n{} ({} distinct convs)", pass.name(), cases.len()));
+        for (conv, layers) in &cases {
+            let plan = conv2d::plan_for(info, &conv.shape, pass, conv.bias)?;
+            lines.push(format!("{:>5} {:<28} {}", layers.len(), shape_label(&conv.shape), layer_summary(layers)));
+            lines.push(format!("      {plan}"));
+        }
+    }
+    Ok(lines)
 }
 
 /// What `mvrefine bench convs` runs.
