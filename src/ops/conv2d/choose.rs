@@ -524,7 +524,7 @@ pub(super) fn chunk_bounds_fit(op: &str, units: usize, chunks: usize) -> Result<
 
 /// The grad-weight variant for a shape on a device: Winograd where it pays (the
 /// forward's bound and [`Policy::winograd_grad_weight_cout_min`]) and fits, else the subgroup
-/// tile of least estimated cost ([`GradWeightTiling::cost`]) where the subgroup kernel
+/// tile of least estimated cost (`GradWeightTiling::cost`) where the subgroup kernel
 /// can run.
 pub fn grad_weight_variant(class: &DeviceClass, s: &Conv2dShape) -> GradWeightVariant {
     // What runs: a strided 1×1 over its subsampled input, a 1×1 over flattened images.

@@ -5,6 +5,13 @@
 //! x[b, g·C_in/groups + ci, oy·stride − padding + ky·dilation, ox·stride − padding + kx·dilation]`
 //! with `g = o / (C_out/groups)`, and its backward as three gathers (input, weight,
 //! bias), deterministic and without atomics.
+//!
+//! Here the shape, the params and the entry points. Each entry point asks for the
+//! plan of its pass ([`plan::cached`]: made once per device class, shape and pass) and
+//! records it: choose.rs picks the variant for a [`DeviceClass`] under its [`Policy`]
+//! (policy.rs), plan.rs turns it into kernels and workgroups, launch.rs (and
+//! winograd.rs for Winograd's transforms) binds the tensors. reference.rs holds the f64
+//! references, checks.rs kernel-test's rows, the golden op and the benches.
 
 use crate::autograd::{Backward, Tape, Var};
 use crate::error::{mismatch, Error, Result};

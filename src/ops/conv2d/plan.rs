@@ -1,9 +1,9 @@
-//! The plan of one pass of one conv on one device class: the variant [`super::choose`]
+//! The plan of one pass of one conv on one device class: the variant choose.rs
 //! picks, turned into the kernels it records, their specialization constants, push
 //! constants and workgroups, and the steps around them (a subsample, chunk sums,
 //! Winograd's transforms). A pure function of ([`DeviceClass`], shape, pass); plans are
 //! made once per key and kept in a process-wide map ([`cached`]), so that what a layer
-//! runs can be printed, and the launchers ([`super::launch`]) only record them.
+//! runs can be printed, and the launchers (launch.rs) only record them.
 
 use super::choose::*;
 use super::policy::{DeviceClass, SG_LANES};
