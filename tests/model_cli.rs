@@ -62,6 +62,33 @@ fn init_then_forward_writes_what_the_library_computes() {
     std::fs::remove_dir_all(&d).ok();
 }
 
+#[test]
+fn export_writes_the_weights_alone_and_they_forward_the_same_bits() {
+    let d = dir("export");
+    let (weights, exported, input) = (d.join("w.safetensors"), d.join("shipped.safetensors"), d.join("in.safetensors"));
+    init(&weights, "tiny");
+    let o = mvrefine(&["export", "--weights", weights.to_str().unwrap(), "--out", exported.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let bytes = std::fs::read(&exported).unwrap();
+    let names = safetensors::SafeTensors::deserialize(&bytes).unwrap().names().into_iter().map(String::from).collect::<Vec<_>>();
+    assert!(!names.is_empty() && names.iter().all(|n| !n.starts_with("optimizer.")), "{names:?}");
+    assert!(bytes.len() * 5 / 2 < std::fs::metadata(&weights).unwrap().len() as usize, "about a third of the checkpoint");
+    sample::wall(1, 3, 48, 144).write(&input).unwrap();
+    let (a, b) = (d.join("a.safetensors"), d.join("b.safetensors"));
+    for (w, out) in [(&weights, &a), (&exported, &b)] {
+        let o = forward(w, &input, out);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    assert_eq!(read_f32(&a, "idepth"), read_f32(&b, "idepth"));
+    // Not a checkpoint: an error naming the file, nothing written.
+    let bad = d.join("bad.safetensors");
+    let o = mvrefine(&["export", "--weights", input.to_str().unwrap(), "--out", bad.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("in.safetensors"), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(!bad.exists());
+    std::fs::remove_dir_all(&d).ok();
+}
+
 /// Writes the tensors of `input` as they are, with `edit` applied to the list first.
 fn write_edited(path: &Path, input: &ForwardInput, edit: impl FnOnce(&mut Vec<(String, Dtype, Vec<usize>, Vec<u8>)>)) {
     let tmp = path.with_extension("tmp.safetensors");

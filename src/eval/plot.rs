@@ -77,10 +77,14 @@ fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, panel: &Panel<'
     });
     let (lo, hi) = bounds(&points, |p| p.1);
     let (y0, y1) = padded(lo, hi, panel.log_y);
-    if panel.log_y {
+    // plotters labels a log axis at powers of ten only: within one decade it would
+    // have no labels at all, so such a range is drawn linear.
+    if panel.log_y && y1 / y0 >= 10.0 {
         draw_chart(area, panel, &points, x0..x1, (y0..y1).log_scale())
     } else {
-        draw_chart(area, panel, &points, x0..x1, y0..y1)
+        let (y0, y1) = padded(lo, hi, false);
+        let linear = Panel { log_y: false, ..*panel };
+        draw_chart(area, &linear, &points, x0..x1, y0..y1)
     }
 }
 

@@ -185,11 +185,22 @@ impl Model {
 
     /// [`Model::save`] with a training run's state under `config.train` (if not null).
     pub fn save_with(&self, path: &Path, step: u64, train: serde_json::Value) -> Result<()> {
+        checkpoint::save(path, &self.params, step, &self.metadata(train))
+    }
+
+    /// The weights alone (no Adam moments), with `step` and a run's state under
+    /// `config.train` (if not null): what is shipped, a third of a checkpoint's size.
+    pub fn export(&self, path: &Path, step: u64, train: serde_json::Value) -> Result<()> {
+        checkpoint::save_weights(path, &self.params, step, &self.metadata(train))
+    }
+
+    /// A checkpoint's `config` metadata: the model, and the run's state if not null.
+    fn metadata(&self, train: serde_json::Value) -> serde_json::Value {
         let mut config = serde_json::json!({ "model": self.config.to_json() });
         if !train.is_null() {
             config["train"] = train;
         }
-        checkpoint::save(path, &self.params, step, &config)
+        config
     }
 
     /// d* of `batch` (inference: one submission, downloaded), for evaluation.

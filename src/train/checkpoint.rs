@@ -5,7 +5,8 @@
 //! never leaves a half-written checkpoint; on load, names, shapes and dtypes are
 //! checked against the model's parameters.
 
-use super::params::Parameters;
+use super::params::{Parameter, Parameters};
+use crate::tensor::Tensor;
 use crate::error::{Error, Result};
 use safetensors::tensor::{Dtype, TensorView};
 use safetensors::SafeTensors;
@@ -27,9 +28,28 @@ fn file_error(path: &Path, message: impl std::fmt::Display) -> Error {
 
 /// Writes `params` (values and moments), `step` and `config` to `path` atomically.
 pub fn save(path: &Path, params: &Parameters, step: u64, config: &serde_json::Value) -> Result<()> {
+    write(path, params, step, config, true)
+}
+
+/// [`save`] without Adam's moments: a third of the size, for shipping and inference
+/// ([`load`] reads it with zero moments; training would restart Adam's estimates).
+pub fn save_weights(path: &Path, params: &Parameters, step: u64, config: &serde_json::Value) -> Result<()> {
+    write(path, params, step, config, false)
+}
+
+/// The tensors of `p` a checkpoint holds: its value, then (with moments) Adam's m and v.
+fn entries(p: &Parameter, moments: bool) -> Vec<(String, &Tensor)> {
+    let mut out = vec![(p.name.clone(), &p.value)];
+    if moments {
+        out.extend([(format!("optimizer.m.{}", p.name), &p.m), (format!("optimizer.v.{}", p.name), &p.v)]);
+    }
+    out
+}
+
+fn write(path: &Path, params: &Parameters, step: u64, config: &serde_json::Value, moments: bool) -> Result<()> {
     let mut owned: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
     for p in params.iter() {
-        for (name, tensor) in [(p.name.clone(), &p.value), (format!("optimizer.m.{}", p.name), &p.m), (format!("optimizer.v.{}", p.name), &p.v)] {
+        for (name, tensor) in entries(p, moments) {
             owned.push((name, tensor.dims().to_vec(), bytemuck::cast_slice(&tensor.download_f32()?).to_vec()));
         }
     }
@@ -74,7 +94,8 @@ pub fn read_config(path: &Path) -> Result<serde_json::Value> {
 }
 
 /// Loads `path` into `params` (values and moments), after checking that it holds
-/// exactly the tensors `params` needs, with the same shapes and dtype.
+/// exactly the tensors `params` needs, with the same shapes and dtype. A file without
+/// any moment (from [`save_weights`]) leaves the moments as they are (zero after init).
 pub fn load(path: &Path, params: &Parameters) -> Result<CheckpointInfo> {
     let bytes = std::fs::read(path).map_err(|e| file_error(path, format!("cannot read: {e}")))?;
     let file = SafeTensors::deserialize(&bytes)
@@ -94,12 +115,8 @@ pub fn load(path: &Path, params: &Parameters) -> Result<CheckpointInfo> {
         .transpose()?
         .unwrap_or(serde_json::Value::Null);
 
-    let mut expected = Vec::new();
-    for p in params.iter() {
-        for (name, tensor) in [(p.name.clone(), &p.value), (format!("optimizer.m.{}", p.name), &p.m), (format!("optimizer.v.{}", p.name), &p.v)] {
-            expected.push((name, tensor));
-        }
-    }
+    let moments = file.names().iter().any(|n| n.starts_with("optimizer."));
+    let expected: Vec<(String, &Tensor)> = params.iter().flat_map(|p| entries(p, moments)).collect();
     let known: std::collections::HashSet<&str> = expected.iter().map(|(n, _)| n.as_str()).collect();
     let mut unknown: Vec<&str> = file.names().into_iter().filter(|n| !known.contains(n)).collect();
     if !unknown.is_empty() {

@@ -11,6 +11,8 @@ use std::path::Path;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+mod demo;
+
 #[derive(Parser)]
 #[command(name = "mvrefine", version, about = "Corrects 3-D reconstructions from multiple rendered views (Vulkan compute engine)")]
 struct Cli {
@@ -87,14 +89,26 @@ enum Command {
         out: PathBuf,
     },
     /// The main job, end to end on a built-in synthetic street: writes the scene,
-    /// renders a short stretch, and writes PNG previews (low- and high-quality inverse
-    /// depth and their difference).
+    /// renders a stretch at 48×144, corrects it with the shipped weights, prints the
+    /// table (uncorrected against corrected) and writes PNG previews (low- and
+    /// high-quality inverse depth, the uncorrected and the corrected error).
     Demo {
         #[arg(long, value_name = "DIR", default_value = "mvrefine-demo")]
         out: PathBuf,
-        /// Locations (trajectory samples 0.65 m apart) to render.
-        #[arg(long, default_value_t = 8)]
-        locations: usize,
+        /// Locations (trajectory samples 0.65 m apart) to render [default: 8; with
+        /// --train every location of the street].
+        #[arg(long)]
+        locations: Option<usize>,
+        /// Correct with these weights instead of the shipped weights/tiny-street.safetensors.
+        #[arg(long, value_name = "W")]
+        weights: Option<PathBuf>,
+        /// Train a tiny model from scratch here instead (a few minutes), then correct
+        /// the street's test split with it and show its curves.
+        #[arg(long)]
+        train: bool,
+        /// Training steps with --train.
+        #[arg(long, default_value_t = 60)]
+        steps: u64,
     },
     /// Writes freshly initialised weights of a model (PyTorch's default initialisation,
     /// seeded and deterministic).
@@ -111,6 +125,14 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         seed: u64,
         #[arg(long, value_name = "W.safetensors")]
+        out: PathBuf,
+    },
+    /// Writes a checkpoint's weights alone (no Adam moments: a third of the size), with
+    /// its model and training metadata: the form weights are shipped in.
+    Export {
+        #[arg(long, value_name = "W")]
+        weights: PathBuf,
+        #[arg(long, value_name = "OUT.safetensors")]
         out: PathBuf,
     },
     /// Runs the network on one batch: IN holds `features` f32 [B,V,8,H,W], `ids` u32
@@ -167,7 +189,7 @@ enum Command {
     Eval {
         #[arg(long, value_name = "DIR")]
         data: PathBuf,
-        /// train, validation or test.
+        /// train, validation, test, or all (every location).
         #[arg(long, default_value = "test")]
         split: String,
         /// One or more checkpoints.
@@ -272,9 +294,10 @@ fn main() -> ExitCode {
         }
         Command::Render { lq, hq, trajectory, rig, spacing, perturbations, near, far, locations, out } => {
             let sampling = Sampling { spacing, perturbations, ..Sampling::default() };
-            render(&lq, &hq, &trajectory, rig.as_deref(), sampling, near, far, locations, &out).map(|_| ())
+            let rig = rig.as_deref().map(Rig::load).transpose().map(Option::unwrap_or_default);
+            rig.and_then(|rig| render(&lq, &hq, &trajectory, rig, sampling, near, far, locations, &out)).map(|_| ())
         }
-        Command::Demo { out, locations } => demo(&out, locations),
+        Command::Demo { out, locations, weights, train, steps } => demo::demo(&demo::DemoOptions { out, locations, weights, train: train.then_some(steps) }),
         Command::Train { data, val_data, preset, aggregation, transform, steps, batch, val_every, checkpoint_every, seed, out, resume } => match resume {
             Some(run) => train(None, &run),
             None => (|| {
@@ -296,6 +319,7 @@ fn main() -> ExitCode {
         Command::Experiment { config, out } => experiment(&config, &out),
         Command::Eval { data, split, weights, out, previews } => eval(data, &split, weights, out, previews),
         Command::Init { preset, aggregation, transform, seed, out } => init(&preset, &aggregation, &transform, seed, &out),
+        Command::Export { weights, out } => export(&weights, &out),
         Command::Forward { weights, input, out, transform } => forward(&weights, &input, &out, transform.as_deref()),
     };
     match result {
@@ -445,6 +469,15 @@ fn init(preset: &str, aggregation: &str, transform: &str, seed: u64, out: &Path)
     Ok(())
 }
 
+fn export(weights: &Path, out: &Path) -> mvrefine::Result<()> {
+    use mvrefine::model::Model;
+    let ctx = Context::new()?;
+    let (model, info) = Model::load_with_info(&ctx, weights)?;
+    model.export(out, info.step, info.config.get("train").cloned().unwrap_or_default())?;
+    println!("wrote {} ({}, step {}; {} parameters, no optimiser moments)", out.display(), model.config, info.step, model.params.count());
+    Ok(())
+}
+
 fn forward(weights: &Path, input: &Path, out: &Path, transform: Option<&str>) -> mvrefine::Result<()> {
     use mvrefine::model::{io::ForwardInput, Model, Step};
     let started = std::time::Instant::now();
@@ -578,11 +611,7 @@ fn render_view(mesh: &Path, intrinsics: &str, size: &str, pose: &Path, near: f64
 }
 
 #[allow(clippy::too_many_arguments)]
-fn render(lq: &Path, hq: &Path, trajectory: &Path, rig: Option<&Path>, sampling: Sampling, near: f64, far: f64, locations: Option<usize>, out: &Path) -> mvrefine::Result<dataset::RenderReport> {
-    let rig = match rig {
-        Some(path) => Rig::load(path)?,
-        None => Rig::default(),
-    };
+fn render(lq: &Path, hq: &Path, trajectory: &Path, rig: Rig, sampling: Sampling, near: f64, far: f64, locations: Option<usize>, out: &Path) -> mvrefine::Result<dataset::RenderReport> {
     let ctx = Context::new()?;
     let job = dataset::RenderJob { lq_mesh: lq, hq_mesh: hq, trajectory, rig, sampling, near, far, max_locations: locations, out };
     let bar = indicatif::ProgressBar::new(0);
@@ -598,54 +627,3 @@ fn render(lq: &Path, hq: &Path, trajectory: &Path, rig: Option<&Path>, sampling:
     Ok(report)
 }
 
-fn demo(out: &Path, locations: usize) -> mvrefine::Result<()> {
-    use mvrefine::data::synth::{self, SynthConfig};
-    let started = std::time::Instant::now();
-    let scene_dir = out.join("scene");
-    let config = SynthConfig { length: 30.0, ..SynthConfig::default() };
-    let written = synth::write(&config, &scene_dir)?;
-    println!("1. synthetic street ({} m): {} ({} triangles), {} ({} triangles)", config.length, written.hq.display(), written.hq_triangles, written.lq.display(), written.lq_triangles);
-    let sampling = Sampling { perturbations: 0, ..Sampling::default() };
-    let views_dir = out.join("views");
-    let report = render(&written.lq, &written.hq, &written.trajectory, None, sampling, 0.1, 200.0, Some(locations), &views_dir)?;
-    println!("2. rendered {} views of {locations} locations: {}", report.rendered + report.skipped, report.index.display());
-    let data = dataset::Dataset::open(&views_dir)?;
-    let previews = out.join("previews");
-    std::fs::create_dir_all(&previews).map_err(|e| Error::File { path: previews.clone(), message: format!("cannot create: {e}") })?;
-    let ctx = Context::new()?;
-    let mut written_previews = Vec::new();
-    let (mut abs_error, mut count) = (0.0f64, 0usize);
-    for entry in data.index.views.iter().filter(|v| v.location == locations / 2 || v.location == 0) {
-        let batch = data.load_batch(&ctx, &[vec![entry]])?;
-        let (lq, hq) = (batch.lq.download_f32()?, batch.hq_idepth.download_f32()?);
-        let (w, h) = (entry.intrinsics.width as usize, entry.intrinsics.height as usize);
-        let hw = w * h;
-        let d_lq = &lq[..hw];
-        let top = d_lq.iter().chain(&hq).cloned().fold(0.0f32, f32::max);
-        let valid: Vec<bool> = hq.iter().map(|&d| d > 0.0).collect();
-        let error: Vec<f32> = d_lq.iter().zip(&hq).map(|(l, h)| l - h).collect();
-        for (e, &v) in error.iter().zip(&valid) {
-            if v {
-                abs_error += f64::from(e.abs());
-                count += 1;
-            }
-        }
-        // One picture per view: low-quality, high-quality, error (±0.05 m⁻¹), stacked.
-        let mut rgb = preview::idepth_rgb(d_lq, Some(top));
-        rgb.extend(preview::idepth_rgb(&hq, Some(top)));
-        rgb.extend(preview::error_rgb(&error, &valid, 0.05));
-        let path = previews.join(format!("{:06}_{}.png", entry.location, entry.view_name));
-        preview::write_png(&path, w, 3 * h, &rgb)?;
-        written_previews.push(path);
-    }
-    println!("3. previews (top to bottom: low-quality inverse depth, high-quality, error ±0.05 1/m):");
-    for p in &written_previews {
-        println!("   {}", p.display());
-    }
-    println!(
-        "   mean |d_lq − d_hq| over pixels with a high-quality surface: {:.4} 1/m ({count} pixels)",
-        abs_error / count.max(1) as f64
-    );
-    println!("done in {:.1} s; everything is under {}", started.elapsed().as_secs_f64(), out.display());
-    Ok(())
-}
