@@ -8,46 +8,80 @@
 // order of the separate ops (GN apply, add, ELU), so the result has their bits.
 // Every input is read through a texel buffer: on lavapipe a gather, not a per-lane
 // loop (also the plane's statistics, γ and β: measured faster than storage loads).
+// The quads variants (planes of H·W a multiple of 4) give each invocation four
+// consecutive values: one vec4 texel read per tensor and one vec4 store, where the
+// scalar variants store one value per invocation (on lavapipe every store runs lane by
+// lane).
 //! variant plain: PLAIN
 //! variant residual: RESIDUAL
 //! variant normed: NORMED
+//! variant plain_quads: PLAIN QUADS
+//! variant residual_quads: RESIDUAL QUADS
+//! variant normed_quads: NORMED QUADS
 #include "common.glsl"
 layout(local_size_x = WG_SIZE) in;
 #include "group_norm.glsl"
 
-layout(set = 0, binding = 0) uniform samplerBuffer a;
+#if defined(QUADS)
+#define T vec4
+#define A a4
+#define R r4
+#define B b4
+#define Y_ELEMENT vec4
+#else
+#define T float
+#define A a
+#define R r
+#define B b
+#define Y_ELEMENT float
+#endif
+layout(set = 0, binding = 0) uniform samplerBuffer A;
 layout(set = 0, binding = 1) uniform samplerBuffer stats_a;
 layout(set = 0, binding = 2) uniform samplerBuffer gamma_a;
 layout(set = 0, binding = 3) uniform samplerBuffer beta_a;
 #if defined(PLAIN)
-layout(set = 0, binding = 4) writeonly buffer Y { float y[]; };
+layout(set = 0, binding = 4) writeonly buffer Y { Y_ELEMENT y[]; };
 #elif defined(RESIDUAL)
-layout(set = 0, binding = 4) uniform samplerBuffer r;
-layout(set = 0, binding = 5) writeonly buffer Y { float y[]; };
+layout(set = 0, binding = 4) uniform samplerBuffer R;
+layout(set = 0, binding = 5) writeonly buffer Y { Y_ELEMENT y[]; };
 #elif defined(NORMED)
-layout(set = 0, binding = 4) uniform samplerBuffer b;
+layout(set = 0, binding = 4) uniform samplerBuffer B;
 layout(set = 0, binding = 5) uniform samplerBuffer stats_b;
 layout(set = 0, binding = 6) uniform samplerBuffer gamma_b;
 layout(set = 0, binding = 7) uniform samplerBuffer beta_b;
-layout(set = 0, binding = 8) writeonly buffer Y { float y[]; };
+layout(set = 0, binding = 8) writeonly buffer Y { Y_ELEMENT y[]; };
 #else
 #error "norm_elu.comp needs PLAIN, RESIDUAL or NORMED"
 #endif
 
 #define load(t, i) texelFetch(t, int(i)).x
+#if defined(QUADS)
+#define load_t(t, i) texelFetch(t, int(i))
+#else
+#define load_t(t, i) texelFetch(t, int(i)).x
+#endif
 
 void main() {
     uint plane = plane_index();  // n * C + c
-    uint j = plane_element();
-    if (plane >= p.views * p.channels || j >= p.hw) return;
+    uint j = plane_element();    // a value, or with QUADS a quad, of the plane
+#if defined(QUADS)
+    uint plane_len = p.hw / 4;
+#else
+    uint plane_len = p.hw;
+#endif
+    if (plane >= p.views * p.channels || j >= plane_len) return;
     uint c = plane % p.channels;
     uint group = (plane / p.channels) * p.groups + c / p.group_channels;
-    uint i = plane * p.hw + j;
-    float v = (load(a, i) - load(stats_a, 2 * group)) * load(stats_a, 2 * group + 1) * load(gamma_a, c) + load(beta_a, c);
+    uint i = plane * plane_len + j;
+    T v = (load_t(A, i) - load(stats_a, 2 * group)) * load(stats_a, 2 * group + 1) * load(gamma_a, c) + load(beta_a, c);
 #if defined(RESIDUAL)
-    v = load(r, i) + v;
+    v = load_t(R, i) + v;
 #elif defined(NORMED)
-    v = v + ((load(b, i) - load(stats_b, 2 * group)) * load(stats_b, 2 * group + 1) * load(gamma_b, c) + load(beta_b, c));
+    v = v + ((load_t(B, i) - load(stats_b, 2 * group)) * load(stats_b, 2 * group + 1) * load(gamma_b, c) + load(beta_b, c));
 #endif
+#if defined(QUADS)
+    y[i] = mix(1.0 * (exp(v) - 1.0), v, greaterThan(v, vec4(0.0)));
+#else
     y[i] = v > 0.0 ? v : 1.0 * (exp(v) - 1.0);
+#endif
 }

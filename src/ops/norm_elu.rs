@@ -56,14 +56,18 @@ pub fn forward(rec: &mut Recorder<'_>, a: Normed<'_>, skip: Skip<'_>, params: Gr
     let head = [a.x, &stats_a, a.gamma, a.beta];
     let push_bytes = bytemuck::bytes_of(&push);
     let planes = u64::from(push.views) * u64::from(push.channels);
+    // Four values an invocation where a plane holds whole quads.
+    let quads = push.hw % 4 == 0;
+    let plane_len = if quads { push.hw / 4 } else { push.hw };
+    let kernel = |scalar, quad| if quads { quad } else { scalar };
     let stats_b = match skip {
         Skip::None => {
-            super::planewise(rec, ids::NORM_ELU_PLAIN, &[&head[..], &[&y]].concat(), push_bytes, planes, push.hw)?;
+            super::planewise(rec, kernel(ids::NORM_ELU_PLAIN, ids::NORM_ELU_PLAIN_QUADS), &[&head[..], &[&y]].concat(), push_bytes, planes, plane_len)?;
             None
         }
         Skip::Residual(r) => {
             a.x.expect_same(op, r)?;
-            super::planewise(rec, ids::NORM_ELU_RESIDUAL, &[&head[..], &[r, &y]].concat(), push_bytes, planes, push.hw)?;
+            super::planewise(rec, kernel(ids::NORM_ELU_RESIDUAL, ids::NORM_ELU_RESIDUAL_QUADS), &[&head[..], &[r, &y]].concat(), push_bytes, planes, plane_len)?;
             None
         }
         Skip::Normed(b) => {
@@ -71,7 +75,7 @@ pub fn forward(rec: &mut Recorder<'_>, a: Normed<'_>, skip: Skip<'_>, params: Gr
             a.x.expect_same(op, b.x)?;
             let stats_b = rec.tensor(&stats_dims, DType::F32)?;
             group_norm::record_stats(rec, b.x, &push, &stats_b)?;
-            super::planewise(rec, ids::NORM_ELU_NORMED, &[&head[..], &[b.x, &stats_b, b.gamma, b.beta, &y]].concat(), push_bytes, planes, push.hw)?;
+            super::planewise(rec, kernel(ids::NORM_ELU_NORMED, ids::NORM_ELU_NORMED_QUADS), &[&head[..], &[b.x, &stats_b, b.gamma, b.beta, &y]].concat(), push_bytes, planes, plane_len)?;
             Some(stats_b)
         }
     };
