@@ -280,19 +280,21 @@ fn run_device(cx: &mut CheckCx<'_>, dims: &[usize], inp: &Inputs, dy: Option<&[f
     fn normed(t: &[Tensor]) -> Normed<'_> {
         Normed { x: &t[0], gamma: &t[1], beta: &t[2] }
     }
-    let (skip_op, saved) = match skip.as_slice() {
-        [] => (Skip::None, SavedSkip::None),
-        [r] => (Skip::Residual(r), SavedSkip::Residual),
-        b => (Skip::Normed(normed(b)), SavedSkip::None),
+    let skip_op = match skip.as_slice() {
+        [] => Skip::None,
+        [r] => Skip::Residual(r),
+        b => Skip::Normed(normed(b)),
     };
     let out = forward(&mut rec, normed(&head), skip_op, inp.params)?;
     let Some(dy) = dy else {
         rec.submit()?;
         return out.y.download_f32();
     };
-    let saved = match (saved, &out.stats_b) {
-        (SavedSkip::None, Some(stats)) => SavedSkip::Normed { b: skip[0].clone(), gamma: skip[1].clone(), stats: stats.clone() },
-        (saved, _) => saved,
+    let saved = match (skip.as_slice(), &out.stats_b) {
+        ([], _) => SavedSkip::None,
+        ([_], _) => SavedSkip::Residual,
+        (b, Some(stats)) => SavedSkip::Normed { b: b[0].clone(), gamma: b[1].clone(), stats: stats.clone() },
+        (_, None) => unreachable!("a normed skip has statistics"),
     };
     let node = NormEluBackward { a: (head[0].clone(), head[1].clone()), stats_a: out.stats_a, skip: saved, y: out.y, params: inp.params };
     let grads = node.backward(&mut rec, &dy, &vec![true; head.len() + skip.len()])?;
