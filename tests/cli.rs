@@ -66,3 +66,19 @@ fn bench_convs_prints_the_totals_and_the_whole_sets() {
     assert_eq!(out.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&out.stderr).contains("grad-weight"));
 }
+
+#[test]
+fn bench_rates_memory_bound_cases_against_the_copies_of_the_same_run() {
+    let out = Command::new(env!("CARGO_BIN_EXE_mvrefine")).args(["bench", "elu_backward/", "--runs", "1"]).output().expect("run mvrefine bench elu_backward/");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    // The copies come first whatever the filter, then the selected cases with their shares.
+    let lines: Vec<&str> = stdout.lines().collect();
+    assert!(lines[2].starts_with("copy/4x16x96x288") && lines[3].starts_with("copy_buffer/4x16x96x288"), "{stdout}");
+    let elu = lines.iter().find(|l| l.starts_with("elu_backward/4x16x96x288")).unwrap_or_else(|| panic!("{stdout}"));
+    assert_eq!(elu.matches('%').count(), 2, "shares of the kernel and the driver copy: {elu}");
+    assert!(stdout.contains("memory-bound cases at ≥ 50% of the copy:") && stdout.contains("of 1 against the copy kernel's"), "{stdout}");
+    let out = Command::new(env!("CARGO_BIN_EXE_mvrefine")).args(["bench", "no-such-case", "--runs", "1"]).output().expect("run");
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no bench case matches"));
+}

@@ -226,6 +226,29 @@ fn the_python_script_writes_a_forward_input_from_a_rendered_dataset() {
 }
 
 #[test]
+fn bench_train_step_times_every_configuration_from_the_same_weights() {
+    let d = dir("bench-train");
+    let json = d.join("rows.json");
+    let o = mvrefine(&["bench", "train-step", "--preset", "tiny", "--locations", "1", "--views", "2", "--aggregation", "none,attention", "--transform", "fused", "--runs", "1", "--json", json.to_str().unwrap()]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
+    let rows: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let rows = rows.as_array().unwrap();
+    assert_eq!(rows.len(), 2, "{stdout}");
+    for (row, aggregation) in rows.iter().zip(["none", "attention"]) {
+        assert_eq!(row["aggregation"].as_str(), Some(aggregation));
+        assert!(row["median_ms"].as_f64().unwrap() > 0.0 && row["dispatches"].as_u64().unwrap() > 0, "{row}");
+        let loss = row["first_loss"].as_f64().unwrap();
+        assert!(loss.is_finite() && loss > 0.0, "{row}");
+    }
+    assert_eq!(rows[0]["ratio_to_baseline"].as_f64(), Some(1.0));
+    let o = mvrefine(&["bench", "train-step", "--preset", "tiny", "--locations", "0"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--locations"));
+    std::fs::remove_dir_all(&d).ok();
+}
+
+#[test]
 fn bench_forward_prints_every_configuration_with_its_ratio_and_split() {
     let d = dir("bench");
     let json = d.join("rows.json");
@@ -241,6 +264,9 @@ fn bench_forward_prints_every_configuration_with_its_ratio_and_split() {
         assert!(row["median_ms"].as_f64().unwrap() > 0.0 && row["peak_activation_bytes"].as_u64().unwrap() > 0);
         let split: f64 = row["split_ms"].as_array().unwrap().iter().map(|p| p[1].as_f64().unwrap()).sum();
         assert!(split > 0.0, "the device time is split into phases: {row}");
+        // The same timestamps split into the convolutions and the rest.
+        let (conv, rest, share) = (row["conv_ms"].as_f64().unwrap(), row["non_conv_ms"].as_f64().unwrap(), row["non_conv_share"].as_f64().unwrap());
+        assert!(conv > 0.0 && rest > 0.0 && (share - rest / (conv + rest)).abs() < 1e-12, "{row}");
     }
     assert_eq!(rows[0]["ratio_to_baseline"].as_f64(), Some(1.0));
     // Only an aggregated forward has geometry and aggregation time.

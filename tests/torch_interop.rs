@@ -160,3 +160,29 @@ print("same")
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     std::fs::remove_dir_all(&d).ok();
 }
+
+/// The training loss of tools/torch-bench/mvloss.py against mvrefine's: train_bench.py
+/// runs one step of each configuration on the same weights (`mvrefine init --seed 0`)
+/// and batch as `mvrefine bench train-step`, and both report the first step's total loss.
+#[test]
+fn the_pytorch_training_loss_agrees_with_mvrefines() {
+    let python = python();
+    if !python_with_torch(&python) {
+        eprintln!("skipped: {python} cannot import torch, safetensors and numpy (tools/setup --torch installs them)");
+        return;
+    }
+    let d = dir("train-loss");
+    let json = d.join("rows.json");
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tools/torch-bench/train_bench.py");
+    let args = ["--preset", "tiny", "--locations", "2", "--views", "3", "--aggregation", "none,average,attention", "--transform", "fused", "--runs", "1", "--rounds", "1"];
+    let o = Command::new(&python).arg(script).args(args).args(["--mvrefine", env!("CARGO_BIN_EXE_mvrefine"), "--json", json.to_str().unwrap()]).output().unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
+    let rows: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(rows.as_array().unwrap().len(), 3, "{stdout}");
+    for row in rows.as_array().unwrap() {
+        let (torch, ours) = (row["torch_first_loss"].as_f64().unwrap(), row["mvrefine_first_loss"].as_f64().unwrap());
+        assert!(torch > 0.0 && ((torch - ours) / torch).abs() <= TOLERANCE, "{}: torch {torch}, mvrefine {ours}\n{stdout}", row["aggregation"]);
+    }
+    std::fs::remove_dir_all(&d).ok();
+}

@@ -24,6 +24,7 @@ pub struct OpBench {
 }
 
 static REGISTRY: &[&[OpBench]] = &[
+    ops::copy::BENCHES,
     ops::elu::BENCHES,
     ops::reduce::BENCHES,
     ops::group_norm::BENCHES,
@@ -72,11 +73,11 @@ impl Measured {
     }
 }
 
-/// Runs every case whose name contains `filter`: one warm-up run (pipelines are
+/// Runs every case whose name `select` accepts: one warm-up run (pipelines are
 /// compiled on first use), then `runs` timed runs; reports the median.
-pub fn measure(ctx: &Context, filter: Option<&str>, runs: usize, mut on_case: impl FnMut(&Measured)) -> Result<Vec<Measured>> {
+pub fn measure(ctx: &Context, select: &dyn Fn(&str) -> bool, runs: usize, mut on_case: impl FnMut(&Measured)) -> Result<Vec<Measured>> {
     let mut out = Vec::new();
-    for case in benches().filter(|c| filter.is_none_or(|f| c.name.contains(f))) {
+    for case in benches().filter(|c| select(c.name)) {
         let (work, mut run) = (case.prepare)(ctx)?;
         let t = time_runs(ctx, runs, &mut run)?;
         let m = Measured { name: case.name, work, median_seconds: t.median_seconds, runs: t.runs, kernels: t.kernels };
@@ -84,6 +85,12 @@ pub fn measure(ctx: &Context, filter: Option<&str>, runs: usize, mut on_case: im
         out.push(m);
     }
     Ok(out)
+}
+
+/// The copy cases (ops::copy's kernel and the driver's buffer copy), whose best
+/// bandwidth `mvrefine bench` rates every other memory-bound case against.
+pub fn is_copy(name: &str) -> bool {
+    name.starts_with("copy/") || name.starts_with("copy_buffer/")
 }
 
 /// What [`time_runs`] measured.

@@ -4,7 +4,8 @@
 //! measured in the same run — the configurations of one V alternate run by run, so a
 //! change in the machine's speed hits them alike — the peak device memory of the
 //! activations, and the split of the device time into encoder, geometry, aggregation
-//! and decoder from timestamps (in separate runs: timestamps cost time).
+//! and decoder from timestamps (in separate runs: timestamps cost time), and from the
+//! same timestamps the share of the device time outside the convolutions.
 
 use crate::error::{Error, Result};
 use crate::model::{sample, Aggregation, Batch, Model, ModelConfig, Preset, Step, Transform};
@@ -35,15 +36,25 @@ pub struct Row {
     pub dispatches: usize,
     /// Device time per phase (ms) from timestamps, in a separate run.
     pub split_ms: Vec<(String, f64)>,
+    /// Of the same run's device time: the convolutions' share (every `conv2d*` kernel,
+    /// Winograd's transforms included) and the rest's.
+    pub conv_ms: f64,
+    pub non_conv_ms: f64,
+    pub non_conv_share: f64,
 }
 
-/// The configurations of one V: the baseline first, then every aggregation × transform.
-fn configurations(opts: &Options) -> Vec<ModelConfig> {
-    let mut out = vec![ModelConfig::new(opts.preset, Aggregation::None, Transform::Off)];
-    for &a in opts.aggregations.iter().filter(|&&a| a != Aggregation::None) {
-        for &t in &opts.transforms {
-            out.push(ModelConfig::new(opts.preset, a, t));
-        }
+/// Whether a kernel belongs to a convolution (the conv2d op's kernels, Winograd's
+/// input, weight and output transforms included).
+pub fn is_conv_kernel(name: &str) -> bool {
+    name.starts_with("conv2d")
+}
+
+/// The configurations a bench compares: the baseline first, then every aggregation ×
+/// transform.
+pub(crate) fn configurations(preset: Preset, aggregations: &[Aggregation], transforms: &[Transform]) -> Vec<ModelConfig> {
+    let mut out = vec![ModelConfig::new(preset, Aggregation::None, Transform::Off)];
+    for &a in aggregations.iter().filter(|&&a| a != Aggregation::None) {
+        out.extend(transforms.iter().map(|&t| ModelConfig::new(preset, a, t)));
     }
     out
 }
@@ -72,12 +83,12 @@ pub fn run(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usize,
         return Err(Error::Invalid("bench forward: --views and --runs must be positive".into()));
     }
     let (h, w) = opts.preset.image_size();
-    let configs = configurations(opts);
+    let configs = configurations(opts.preset, &opts.aggregations, &opts.transforms);
     let total = opts.views.len() * configs.len() * (opts.runs + 2);
     let mut done = 0;
     let mut rows = Vec::new();
     print(&format!("device: {} ({}); {} preset at {h}×{w}, one location; median of {} runs, the modes of each V alternating", ctx.info().name, ctx.info().driver_info, opts.preset, opts.runs));
-    print(&format!("{:>2} {:<10} {:<8} {:>10} {:>8} {:>8} {:>10} {:>6}  split (device ms: encoder / geometry / aggregation / decoder)", "V", "aggregation", "transform", "median ms", "Hz", "ratio", "peak MiB", "disp."));
+    print(&format!("{:>2} {:<10} {:<8} {:>10} {:>8} {:>8} {:>10} {:>6} {:>9}  split (device ms: encoder / geometry / aggregation / decoder)", "V", "aggregation", "transform", "median ms", "Hz", "ratio", "peak MiB", "disp.", "non-conv"));
     for &v in &opts.views {
         let batch = sample::wall(1, v, h, w).upload(ctx)?;
         let models = configs.iter().map(|&c| Model::init(ctx, c, 0)).collect::<Result<Vec<_>>>()?;
@@ -107,11 +118,12 @@ pub fn run(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usize,
                 done += 1;
             }
         }
-        let mut splits = Vec::new();
+        let (mut splits, mut kernel_times) = (Vec::new(), Vec::new());
         for model in &models {
-            let _ = ctx.take_phase_times();
+            let (_, _) = (ctx.take_phase_times(), ctx.take_kernel_times());
             forward_once(ctx, model, &batch, true)?;
             splits.push(ctx.take_phase_times().unwrap_or_default());
+            kernel_times.push(ctx.take_kernel_times().unwrap_or_default());
             done += 1;
         }
         let base_rate = 1.0 / median(times[0].clone());
@@ -121,6 +133,8 @@ pub fn run(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usize,
                 .iter()
                 .map(|&p| (p.to_string(), splits[i].iter().filter(|s| s.0 == p).fold(0.0, |sum, s| sum + s.2 * 1e-6)))
                 .collect();
+            let device_ms = |conv: bool| kernel_times[i].iter().filter(|k| is_conv_kernel(k.0) == conv).fold(0.0, |sum, k| sum + k.2 * 1e-6);
+            let (conv_ms, non_conv_ms) = (device_ms(true), device_ms(false));
             let row = Row {
                 preset: opts.preset.name().into(),
                 views: v,
@@ -134,10 +148,13 @@ pub fn run(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usize,
                 parameter_bytes: models[i].params.iter().map(|p| p.value.bytes()).sum(),
                 dispatches: dispatches[i],
                 split_ms,
+                conv_ms,
+                non_conv_ms,
+                non_conv_share: non_conv_ms / (conv_ms + non_conv_ms).max(f64::MIN_POSITIVE),
             };
             let split: Vec<String> = row.split_ms.iter().map(|(_, ms)| format!("{ms:.1}")).collect();
             print(&format!(
-                "{:>2} {:<10} {:<8} {:>10.1} {:>8.2} {:>8.3} {:>10.1} {:>6}  {}",
+                "{:>2} {:<10} {:<8} {:>10.1} {:>8.2} {:>8.3} {:>10.1} {:>6} {:>8.1}%  {}",
                 v,
                 row.aggregation,
                 row.transform,
@@ -146,6 +163,7 @@ pub fn run(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usize,
                 row.ratio_to_baseline,
                 row.peak_activation_bytes as f64 / (1 << 20) as f64,
                 row.dispatches,
+                100.0 * row.non_conv_share,
                 split.join(" / ")
             ));
             rows.push(row);

@@ -6,6 +6,7 @@ pub mod bench;
 pub mod conv_bench;
 pub mod forward_bench;
 pub mod golden;
+pub mod train_bench;
 mod tolerance;
 
 pub use tolerance::Tolerance;

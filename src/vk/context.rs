@@ -299,6 +299,12 @@ impl Context {
         self.shared.profile.as_ref().map(|p| lock(p).take_phases())
     }
 
+    /// Device time per kernel of the submissions finished since the last call, where
+    /// profiling is on: (kernel, dispatches, nanoseconds).
+    pub fn take_kernel_times(&self) -> Option<Vec<(&'static str, u64, f64)>> {
+        self.shared.profile.as_ref().map(|p| lock(p).take_kernels())
+    }
+
     /// Device memory: what the allocator holds, and how much of it waits in the pool
     /// of released tensor buffers for reuse.
     pub fn memory(&self) -> MemoryReport {

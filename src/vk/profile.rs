@@ -11,11 +11,13 @@ pub(crate) struct ProfileTable {
     rows: BTreeMap<&'static str, (u64, f64)>,
     /// phase (`Recorder::set_phase`) -> (calls, total nanoseconds), until taken
     phases: BTreeMap<&'static str, (u64, f64)>,
+    /// kernel name -> (calls, total nanoseconds), until taken
+    recent: BTreeMap<&'static str, (u64, f64)>,
 }
 
 impl ProfileTable {
     pub fn add(&mut self, kernel: &'static str, phase: &'static str, nanoseconds: f64) {
-        for row in [self.rows.entry(kernel).or_default(), self.phases.entry(phase).or_default()] {
+        for row in [self.rows.entry(kernel).or_default(), self.phases.entry(phase).or_default(), self.recent.entry(kernel).or_default()] {
             row.0 += 1;
             row.1 += nanoseconds;
         }
@@ -24,6 +26,11 @@ impl ProfileTable {
     /// The per-phase totals since the last call: (phase, dispatches, nanoseconds).
     pub fn take_phases(&mut self) -> Vec<(&'static str, u64, f64)> {
         std::mem::take(&mut self.phases).into_iter().map(|(p, (calls, ns))| (p, calls, ns)).collect()
+    }
+
+    /// The per-kernel totals since the last call: (kernel, dispatches, nanoseconds).
+    pub fn take_kernels(&mut self) -> Vec<(&'static str, u64, f64)> {
+        std::mem::take(&mut self.recent).into_iter().map(|(k, (calls, ns))| (k, calls, ns)).collect()
     }
 
     pub fn report(&self) -> String {

@@ -296,6 +296,7 @@ class MVNet(nn.Module):
                     "taps": taps,
                     "grid": grid,
                     "front": front.unsqueeze(1),
+                    "valid": (front & inside).unsqueeze(1),
                 })
             levels.append(cands)
         return levels
@@ -377,19 +378,23 @@ class MVNet(nn.Module):
 
     # ---- forward --------------------------------------------------------------------
 
+    def flat_inputs(self, features, ids, K, poses):
+        """The forward's inputs over the B·V views: features [N, 8, H, W] in the model's
+        dtype, ids [N, H, W] int64, intrinsics [N, 4] (fx, fy, cx, cy) f64, poses [N, 4, 4]."""
+        b, v, c, h, w = features.shape
+        if c != INPUT_CHANNELS or h % 16 or w % 16:
+            raise ValueError(f"features {tuple(features.shape)}: expected [B, V, 8, H, W] with sides multiples of 16")
+        n = b * v
+        x = features.reshape(n, c, h, w).to(self.decoder.out.conv.weight.dtype)
+        K = K.reshape(n, 3, 3).to(torch.float64)
+        intrinsics = torch.stack((K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2]), dim=1)
+        return x, ids.reshape(n, h, w).to(torch.int64), intrinsics, poses.reshape(n, 4, 4)
+
     def forward(self, features, ids, K, poses):
         """features [B,V,8,H,W], ids [B,V,1,H,W] (integer), K [B,V,3,3], poses [B,V,4,4]
         world_from_camera → (Δ*, d*) [B,V,1,H,W] in the model's dtype."""
         b, v, c, h, w = features.shape
-        if c != INPUT_CHANNELS or h % 16 or w % 16:
-            raise ValueError(f"features {tuple(features.shape)}: expected [B, V, 8, H, W] with sides multiples of 16")
-        dtype = self.decoder.out.conv.weight.dtype
-        n = b * v
-        x = features.reshape(n, c, h, w).to(dtype)
-        ids = ids.reshape(n, h, w).to(torch.int64)
-        K = K.reshape(n, 3, 3).to(torch.float64)
-        intrinsics = torch.stack((K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2]), dim=1)
-        poses = poses.reshape(n, 4, 4)
+        x, ids, intrinsics, poses = self.flat_inputs(features, ids, K, poses)
         d_lq = x[:, 0]
         mean = d_lq.mean(dim=(1, 2), keepdim=True)
         std = torch.sqrt(((d_lq - mean) ** 2).mean(dim=(1, 2), keepdim=True)).clamp_min(MIN_STD)

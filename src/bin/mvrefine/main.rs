@@ -1,6 +1,7 @@
 //! The mvrefine command line.
 
 use clap::{Parser, Subcommand};
+use bench::BenchMode;
 use mvrefine::data::{dataset, exr_io, preview};
 use mvrefine::geometry::{Rig, Sampling};
 use mvrefine::render::raster::{self, GpuMesh, RasterCamera, CHANNEL_NAMES, FEATURES};
@@ -11,6 +12,7 @@ use std::path::Path;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+mod bench;
 mod demo;
 
 #[derive(Parser)]
@@ -229,65 +231,12 @@ enum Command {
     },
 }
 
-#[derive(Subcommand)]
-enum BenchMode {
-    /// The network's forward of one location per number of views and mode: median time,
-    /// rate, ratio to the single-view baseline at the same V (alternating runs), peak
-    /// activation memory, and the device time of encoder, geometry, aggregation, decoder.
-    Forward {
-        /// paper, small or tiny (MODEL.md).
-        #[arg(long, default_value = "paper")]
-        preset: String,
-        /// Comma-separated numbers of views per location.
-        #[arg(long, default_value = "1,2,4,8")]
-        views: String,
-        /// Comma-separated aggregations (the baseline `none` is always measured).
-        #[arg(long, default_value = "none,average,attention")]
-        aggregation: String,
-        /// Comma-separated feature transforms of the aggregated modes.
-        #[arg(long, default_value = "off,fused,literal")]
-        transform: String,
-        /// Timed runs per configuration.
-        #[arg(long, default_value_t = 5)]
-        runs: usize,
-        /// Also write the rows as JSON.
-        #[arg(long, value_name = "FILE")]
-        json: Option<PathBuf>,
-    },
-    /// Every conv of one 4-view forward of a preset, per distinct shape and pass (median
-    /// ms, GFLOP/s, kernel), the totals, the pipelines' startup cost, and the whole
-    /// forward and backward sets each in one submission.
-    Convs {
-        /// paper, small or tiny (MODEL.md).
-        #[arg(long, default_value = "paper")]
-        preset: String,
-        /// Timed runs per case.
-        #[arg(long, default_value_t = 5)]
-        runs: usize,
-        /// all, or a comma-separated list of forward, grad-input, grad-weight.
-        #[arg(long, default_value = "all")]
-        pass: String,
-        /// Only the startup figure: the whole forward and backward sets, each recorded into
-        /// one submission as the network runs, first run against the next (no per-case table).
-        #[arg(long)]
-        startup: bool,
-        /// Print each distinct conv's plan per pass (its kernels, specialization constants
-        /// and workgroups on this device) instead of timing them.
-        #[arg(long)]
-        plans: bool,
-    },
-}
-
 fn main() -> ExitCode {
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Info => info(),
-        Command::Bench { mode: Some(BenchMode::Convs { preset, runs, pass, startup, plans }), .. } => bench_convs(&preset, runs, &pass, startup, plans),
-        Command::Bench { mode: Some(BenchMode::Forward { preset, views, aggregation, transform, runs, json }), .. } => {
-            bench_forward(&preset, &views, &aggregation, &transform, runs, json.as_deref())
-        }
-        Command::Bench { mode: None, filter, runs } => bench(filter.as_deref(), runs),
+        Command::Bench { mode, filter, runs } => bench::bench(mode, filter.as_deref(), runs),
         Command::Synth { out, seed, length, config } => synth(&out, seed, length, config.as_deref()),
         Command::RenderView { mesh, intrinsics, size, pose, near, far, out, png } => {
             render_view(&mesh, &intrinsics, &size, &pose, near, far, &out, png.as_deref())
@@ -355,22 +304,8 @@ fn info() -> mvrefine::Result<()> {
     Ok(())
 }
 
-fn bench(filter: Option<&str>, runs: usize) -> mvrefine::Result<()> {
-    let ctx = Context::new()?;
-    println!("device: {} ({}); median of {runs} runs each (record, submit, wait)", ctx.info().name, ctx.info().driver_info);
-    println!("{:<40} {:>12} {:>16}  kernels", "case", "median ms", "rate");
-    let measured = mvrefine::check::bench::measure(&ctx, filter, runs, |m| {
-        let (rate, unit) = m.rate();
-        println!("{:<40} {:>12.3} {:>8.2} {unit:<7}  {}", m.name, m.median_seconds * 1e3, rate, m.kernels.join(" "));
-    })?;
-    if measured.is_empty() {
-        return Err(mvrefine::Error::Invalid(format!("no bench case matches {:?}", filter.unwrap_or_default())));
-    }
-    Ok(())
-}
-
 /// A progress bar drawn with `template` (indicatif's template syntax).
-fn progress_bar(template: &str) -> indicatif::ProgressBar {
+pub(crate) fn progress_bar(template: &str) -> indicatif::ProgressBar {
     let bar = indicatif::ProgressBar::new(0);
     if let Ok(style) = indicatif::ProgressStyle::with_template(template) {
         bar.set_style(style);
@@ -378,27 +313,10 @@ fn progress_bar(template: &str) -> indicatif::ProgressBar {
     bar
 }
 
-fn show_progress(bar: &indicatif::ProgressBar, done: usize, total: usize, what: &str) {
+pub(crate) fn show_progress(bar: &indicatif::ProgressBar, done: usize, total: usize, what: &str) {
     bar.set_length(total as u64);
     bar.set_position(done as u64);
     bar.set_message(what.to_string());
-}
-
-fn bench_convs(preset: &str, runs: usize, pass: &str, startup_only: bool, plans: bool) -> mvrefine::Result<()> {
-    use mvrefine::check::conv_bench::{self, Pass};
-    let (preset, passes) = (preset.parse()?, Pass::parse_list(pass)?);
-    let started = std::time::Instant::now();
-    let ctx = Context::new()?;
-    if plans {
-        conv_bench::plan_lines(ctx.info(), preset, &passes)?.iter().for_each(|line| println!("{line}"));
-        return Ok(());
-    }
-    let opts = conv_bench::Options { preset, runs, passes, startup_only, context_seconds: started.elapsed().as_secs_f64() };
-    let bar = progress_bar("{bar:30} {pos}/{len} ({elapsed}) {msg}");
-    let mut progress = |done: usize, total: usize, case: &str| show_progress(&bar, done, total, case);
-    conv_bench::report(&ctx, &opts, &mut progress, &mut |line| bar.suspend(|| println!("{line}")))?;
-    bar.finish_and_clear();
-    Ok(())
 }
 
 fn train(config: Option<mvrefine::train::config::TrainConfig>, run: &Path) -> mvrefine::Result<()> {
@@ -514,31 +432,8 @@ fn forward(weights: &Path, input: &Path, out: &Path, transform: Option<&str>) ->
 }
 
 /// A comma-separated list of values of `T`, naming the option on error.
-fn list<T: std::str::FromStr<Err = Error>>(option: &str, text: &str) -> mvrefine::Result<Vec<T>> {
+pub(crate) fn list<T: std::str::FromStr<Err = Error>>(option: &str, text: &str) -> mvrefine::Result<Vec<T>> {
     text.split(',').map(|p| p.trim().parse::<T>().map_err(|e| Error::Invalid(format!("--{option}: {e}")))).collect()
-}
-
-fn bench_forward(preset: &str, views: &str, aggregation: &str, transform: &str, runs: usize, json: Option<&Path>) -> mvrefine::Result<()> {
-    use mvrefine::check::forward_bench;
-    let views = views
-        .split(',')
-        .map(|v| v.trim().parse::<usize>().ok().filter(|&v| (1..=64).contains(&v)).ok_or_else(|| Error::Invalid(format!("--views {views:?}: expected numbers from 1 to 64, comma-separated"))))
-        .collect::<mvrefine::Result<Vec<_>>>()?;
-    let opts = forward_bench::Options { preset: preset.parse()?, views, aggregations: list("aggregation", aggregation)?, transforms: list("transform", transform)?, runs };
-    let mut options = vk::Options::from_env();
-    options.profile = true;
-    let ctx = Context::with_options(options)?;
-    let bar = progress_bar("{bar:30} {pos}/{len} ({elapsed}, {eta} left) {msg}");
-    let mut progress = |done: usize, total: usize, what: &str| show_progress(&bar, done, total, what);
-    let rows = forward_bench::run(&ctx, &opts, &mut progress, &mut |line| bar.suspend(|| println!("{line}")))?;
-    bar.finish_and_clear();
-    println!("the paper (Titan V): 11.3 Hz with 4 views aggregated against 12.6 Hz for the baseline, a ratio of 0.897");
-    if let Some(path) = json {
-        let text = serde_json::to_string_pretty(&rows).map_err(|e| Error::Invalid(format!("cannot write JSON: {e}")))?;
-        mvrefine::files::write_atomically(path, text.as_bytes())?;
-        println!("wrote {}", path.display());
-    }
-    Ok(())
 }
 
 fn synth(out: &std::path::Path, seed: Option<u64>, length: Option<f64>, config: Option<&std::path::Path>) -> mvrefine::Result<()> {
