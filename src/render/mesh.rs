@@ -1,5 +1,6 @@
 //! Triangle meshes with per-vertex colours: loading OBJ (through `tobj`) and PLY (through
-//! `ply-rs-bw`, ASCII and binary), checking them, and writing OBJ with vertex colours.
+//! `ply-rs-bw`, ASCII and binary), checking them, and writing OBJ with vertex colours
+//! (PLY writing: [`super::ply_write`]).
 //!
 //! * OBJ: all models merged into one mesh, polygons triangulated as fans, points and
 //!   lines ignored. Colour: the `v x y z r g b` vertex colour where the file has one,
