@@ -5,7 +5,7 @@ use crate::error::{Error, Result};
 use std::path::Path;
 
 /// Google's Turbo colour map, as a polynomial fit (Mikhailov 2019), t in [0, 1].
-fn turbo(t: f64) -> [u8; 3] {
+pub fn turbo(t: f64) -> [u8; 3] {
     let t = t.clamp(0.0, 1.0);
     let r = 0.13572138 + t * (4.61539260 + t * (-42.66032258 + t * (132.13108234 + t * (-152.94239396 + t * 59.28637943))));
     let g = 0.09140261 + t * (2.19418839 + t * (4.84296658 + t * (-14.18503333 + t * (4.27729857 + t * 2.82956604))));

@@ -3,12 +3,15 @@
 //! one split, in the columns of its Table II; also the errors by distance, training
 //! curves and per-view error previews.
 //!
+//! - [`compare_meshes`]: a mesh against a reference mesh in 3-D (accuracy, completeness,
+//!   chamfer, precision, recall and F-score over surface samples);
 //! - [`metrics`]: iMAE, iRMSE, δ thresholds over the valid pixels, and per distance bin;
 //! - [`plot`]: line plots as PNG (no system fonts needed), `curves.png` for the trainer;
 //! - [`run`]: evaluates a dataset split and writes `table.md`, `table.csv`,
 //!   `distance.csv`, `distance.png` and `previews/*.png`.
 
 mod canvas;
+pub mod compare_meshes;
 pub mod experiment;
 pub mod metrics;
 pub mod plot;

@@ -11,12 +11,12 @@ pub const COLUMNS: [&str; 10] = ["Model", "Train", "Test", "imae", "irmse", "tha
 pub const DISTANCE_COLUMNS: [&str; 6] = ["Model", "from_m", "to_m", "count", "imae", "irmse"];
 
 /// A markdown table cell: `|` escaped, line breaks as spaces.
-fn md_cell(text: &str) -> String {
+pub(crate) fn md_cell(text: &str) -> String {
     text.replace('|', "\\|").replace(['\n', '\r'], " ")
 }
 
 /// A CSV field (RFC 4180): quoted where it holds a comma, a quote or a line break.
-fn csv_field(text: &str) -> String {
+pub(crate) fn csv_field(text: &str) -> String {
     if text.contains([',', '"', '\n', '\r']) {
         format!("\"{}\"", text.replace('"', "\"\""))
     } else {

@@ -11,6 +11,7 @@ use std::path::Path;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+mod compare;
 mod demo;
 
 #[derive(Parser)]
@@ -202,6 +203,10 @@ enum Command {
         #[arg(long, default_value_t = 8)]
         previews: usize,
     },
+    /// Meshes against a reference mesh in 3-D, on points sampled on both surfaces:
+    /// accuracy, completeness, chamfer, precision, recall and F-score at --tau (docs/refine.md);
+    /// with --out also compare.md, compare.csv and each mesh coloured by its distance.
+    CompareMeshes(compare::CompareArgs),
     /// The paper's Table II here: renders the dataset (or reuses it), trains every
     /// configuration of the config with the same seed, data and steps, evaluates each on
     /// the test split: OUT/table.md, table.csv, curves-RUN.png, runs/, eval/. Resumable.
@@ -318,6 +323,7 @@ fn main() -> ExitCode {
         },
         Command::Experiment { config, out } => experiment(&config, &out),
         Command::Eval { data, split, weights, out, previews } => eval(data, &split, weights, out, previews),
+        Command::CompareMeshes(args) => compare::compare_meshes(&args),
         Command::Init { preset, aggregation, transform, seed, out } => init(&preset, &aggregation, &transform, seed, &out),
         Command::Export { weights, out } => export(&weights, &out),
         Command::Forward { weights, input, out, transform } => forward(&weights, &input, &out, transform.as_deref()),

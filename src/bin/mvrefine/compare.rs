@@ -1,0 +1,118 @@
+//! `mvrefine compare-meshes`: meshes against a reference mesh in 3-D (accuracy,
+//! completeness, chamfer, precision, recall, F-score; `mvrefine::eval::compare_meshes`),
+//! the table on stdout and, with `--out`, the table as markdown and CSV and each mesh
+//! coloured by its distance to the reference. No Vulkan device is needed.
+
+use mvrefine::eval::compare_meshes::{self, CompareOptions, Comparison, SampledSurface, MAX_SAMPLES};
+use mvrefine::render::Mesh;
+use mvrefine::{Error, Result};
+use std::collections::HashSet;
+use std::path::{Path, PathBuf};
+
+#[derive(clap::Args)]
+pub struct CompareArgs {
+    /// The reference mesh (OBJ or PLY), e.g. the high-quality reconstruction.
+    #[arg(long, value_name = "HQ")]
+    reference: PathBuf,
+    /// A mesh to measure (OBJ or PLY); repeat for several, one row each.
+    #[arg(long, value_name = "A", required = true)]
+    mesh: Vec<PathBuf>,
+    /// Distance threshold of precision, recall and F-score, metres; also the top of the
+    /// distance colours.
+    #[arg(long, default_value_t = 0.05)]
+    tau: f64,
+    /// Points sampled on each surface (at most 10 000 000).
+    #[arg(long, default_value_t = 200_000)]
+    samples: usize,
+    /// Seed of the surface sampler (the same for every surface).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Folder for compare.md, compare.csv and <stem>_distance.ply per mesh (created).
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+}
+
+/// File stems, made distinct by `-2`, `-3`, … where two meshes share one.
+fn distinct_stems(paths: &[PathBuf]) -> Vec<String> {
+    let mut taken: HashSet<String> = HashSet::new();
+    paths
+        .iter()
+        .map(|p| {
+            let stem = p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "mesh".into());
+            let name = (1..).map(|k| if k == 1 { stem.clone() } else { format!("{stem}-{k}") }).find(|n| !taken.contains(n)).unwrap();
+            taken.insert(name.clone());
+            name
+        })
+        .collect()
+}
+
+/// Everything is checked and computed before the first file is written; the files are
+/// written atomically.
+pub fn compare_meshes(args: &CompareArgs) -> Result<()> {
+    let opts = CompareOptions { tau: args.tau, samples: args.samples, seed: args.seed };
+    opts.validate()?;
+    if let Some(out) = args.out.as_deref().filter(|o| o.exists() && !o.is_dir()) {
+        return Err(Error::file(out, "--out: exists and is not a folder; expected a folder (created if missing)"));
+    }
+    let reference = Mesh::load(&args.reference)?;
+    let meshes = args.mesh.iter().map(|p| Mesh::load(p)).collect::<Result<Vec<_>>>()?;
+    let surface = SampledSurface::new(&reference, &opts).map_err(|e| Error::file(&args.reference, e))?;
+    if surface.spacing() > opts.tau / 4.0 {
+        // spacing = ½√(area/N) ≤ τ/4 needs N ≥ 4·area/τ².
+        let needed = (4.0 * surface.area / (opts.tau * opts.tau)).ceil();
+        let advice = if needed <= MAX_SAMPLES as f64 {
+            format!("--samples {needed} brings it to τ/4")
+        } else {
+            format!("--samples {MAX_SAMPLES}, the most, brings it to {:.1} mm", 500.0 * (surface.area / MAX_SAMPLES as f64).sqrt())
+        };
+        eprintln!(
+            "warning: with {} samples on the reference's {:.1} m², a point of it is {:.1} mm from its nearest sample on average, \
+             more than τ/4 = {:.1} mm, and the distances read high by up to that much; {advice}",
+            opts.samples,
+            surface.area,
+            surface.spacing() * 1000.0,
+            opts.tau * 250.0
+        );
+    }
+    let mut rows: Vec<Comparison> = Vec::with_capacity(meshes.len());
+    for (path, mesh) in args.mesh.iter().zip(&meshes) {
+        rows.push(compare_meshes::compare(&surface, &path.display().to_string(), mesh, &opts).map_err(|e| Error::file(path, e))?);
+    }
+    let reference_name = args.reference.display().to_string();
+    let table = compare_meshes::markdown(&reference_name, &surface, &rows, &opts);
+    print!("{table}");
+    if let Some(out) = &args.out {
+        let csv = compare_meshes::csv(&reference_name, &surface, &rows, &opts);
+        write_outputs(out, &table, &csv, &rows, &meshes, &args.mesh, opts.tau)?;
+    }
+    Ok(())
+}
+
+fn write_outputs(out: &Path, table: &str, csv: &str, rows: &[Comparison], meshes: &[Mesh], paths: &[PathBuf], tau: f64) -> Result<()> {
+    let stems = distinct_stems(paths);
+    let legend = format!(
+        "\n`<stem>_distance.ply`: each mesh with its vertices coloured by their distance to the nearest reference sample, \
+         Turbo colour map from 0 m (near black) through blue, green and yellow to τ = {} m (dark red), clamped above.\n\n{}\n",
+        tau,
+        stems.iter().zip(paths).map(|(s, p)| format!("- `{s}_distance.ply`: {}", p.display())).collect::<Vec<_>>().join("\n")
+    );
+    std::fs::create_dir_all(out).map_err(|e| Error::file(out, format!("cannot create the output folder: {e}")))?;
+    mvrefine::files::write_atomically(&out.join("compare.md"), format!("{table}{legend}").as_bytes())?;
+    mvrefine::files::write_atomically(&out.join("compare.csv"), csv.as_bytes())?;
+    for ((row, mesh), stem) in rows.iter().zip(meshes).zip(&stems) {
+        compare_meshes::distance_mesh(mesh, row, tau).write_ply(&out.join(format!("{stem}_distance.ply")))?;
+    }
+    println!("wrote {}: compare.md, compare.csv, {}", out.display(), stems.iter().map(|s| format!("{s}_distance.ply")).collect::<Vec<_>>().join(", "));
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stems_are_distinct() {
+        let p = |s: &str| PathBuf::from(s);
+        assert_eq!(distinct_stems(&[p("a/m.ply"), p("b/m.obj"), p("m-2.ply"), p("c/m.ply")]), ["m", "m-2", "m-2-2", "m-3"]);
+    }
+}
