@@ -16,6 +16,7 @@ pub mod geometry;
 pub mod kernels;
 pub mod model;
 pub mod ops;
+pub mod refine;
 pub mod render;
 pub mod tensor;
 pub mod train;

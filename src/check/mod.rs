@@ -67,6 +67,7 @@ static REGISTRY: &[&[Check]] = &[
     ops::softmax_views::CHECKS,
     ops::losses::CHECKS,
     ops::conv2d::CHECKS,
+    crate::refine::tsdf::CHECKS,
 ];
 
 /// All registered checks, in registry order.

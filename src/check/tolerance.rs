@@ -148,6 +148,18 @@ impl Tolerance {
               extrapolated one-sided differences with a step of 1e-6 (O(h²), f64 rounding 1e-16·L/h); scale = |finite \
               difference| + 1% of the sample's largest (tests/loss.rs measures ≤ 5e-5)",
     };
+    /// The TSDF volume on the device against its f64 reference (refine::tsdf), each
+    /// stored field in quanta of its storage.
+    pub const TSDF: Tolerance = Tolerance {
+        name: "tsdf",
+        abs: 1.0,
+        rel: 0.0,
+        why: "tsdf in quanta of 1/32767, colour of 1/255 (weights compared exactly): both round the running average \
+              to the stored grid after every view, so they differ by one quantum where the f32 value lies within its \
+              few ulp of a rounding midpoint, and never more (an update scales an earlier difference by w/(w+1) < 1); \
+              voxels with a decision within 2e-3 px or 1e-4 m of its threshold, and blocks within 1e-4 m of a segment, \
+              are left out",
+    };
 
     pub const ALL: &'static [Tolerance] = &[
         Tolerance::EXACT,
@@ -169,6 +181,7 @@ impl Tolerance {
         Tolerance::NETWORK_GRADIENT,
         Tolerance::CONSISTENCY,
         Tolerance::LOSS_GRADIENT,
+        Tolerance::TSDF,
     ];
 
     /// Relative step and agreement of the central finite-difference checks of the

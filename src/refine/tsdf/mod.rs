@@ -1,0 +1,278 @@
+//! TSDF fusion of depth views into a sparse, block-hashed volume on the device, and
+//! surface extraction on the host.
+//!
+//! # Algorithm
+//!
+//! [`Volume::integrate`] fuses one [`DepthView`] in two kernel passes
+//! (kernels/refine/):
+//!
+//! 1. **Allocation** (`tsdf_allocate.comp`, one invocation per pixel): for each pixel
+//!    with a surface (d > 0, and z = 1/d ≤ the view's max depth), the ray segment
+//!    between depths max(z − τ, 0) and z + τ is walked block by block (a 3-D DDA), and
+//!    every 8×8×8-voxel block it crosses is inserted into a hash table of packed
+//!    64-bit block keys (open addressing, linear probing, `atomicCompSwap`). A new key
+//!    takes the next index of the block pool from an atomic counter. The host reads
+//!    the counter back: if the pool (or a probe sequence) overflowed, it grows the
+//!    pool and the table (at least doubling; the table is rebuilt from the pool's
+//!    coordinates by `tsdf_rehash.comp`) and runs the allocation of that view again
+//!    (inserting a key that is already there changes nothing).
+//! 2. **Integration** (`tsdf_integrate.comp`, one invocation per voxel of every
+//!    allocated block): the voxel centre (g + 0.5)·voxel_size is taken into the
+//!    camera and projected; the nearest pixel (floor(u + 0.5), floor(v + 0.5)) gives
+//!    z = 1/d and sdf = z − z_voxel (depth along the optical axis, projective).
+//!    Voxels behind the camera, outside the image, on pixels without depth, or with
+//!    sdf < −τ are left alone; otherwise tsdf = min(1, sdf/τ) joins the running
+//!    average t ← (t·w + tsdf)/(w + 1), w ← min(w + 1, max weight), and the pixel's
+//!    colour joins the colour's running average the same way (views without colour
+//!    leave the colour as it is).
+//!
+//! [`Volume::extract_mesh`] downloads the blocks and runs
+//! [`marching_tetrahedra::marching_tetrahedra`] on the host: the zero level set, with
+//! vertex colours, indexed and welded by edge, closed wherever the surface is closed
+//! and observed.
+//!
+//! # Memory
+//!
+//! Everything is proportional to the blocks allocated, never to a bounding box:
+//!
+//! | buffer | layout | bytes |
+//! |---|---|---|
+//! | voxels | `[capacity, 512]` records of two u32: word 0 = tsdf as i16 (round(tsdf·32767)) in bits 0–15, weight u16 in bits 16–31; word 1 = r, g, b as u8 (round(c·255)) in bits 0–23 | 8 per voxel, 4096 per block |
+//! | coordinates | `[capacity, 3]` i32 block coordinates (block b holds voxels 8·b + 0..8 on each axis) | 12 per block |
+//! | hash table | `[2·capacity]` u64 keys (bit 63 set, 21 bits per coordinate), 0 = empty | 16 per block |
+//! | counter | blocks, overflow flag | 16 |
+//!
+//! so **4124 bytes per block of capacity** (8.05 per voxel). The capacity starts at
+//! [`Volume::INITIAL_CAPACITY`] blocks and at least doubles when it is exceeded (to
+//! 1.25× the blocks a view asked for, rounded up to a power of two). The largest pool is
+//! what one storage-buffer binding may hold (`maxStorageBufferRange`: 32768 blocks per
+//! 128 MiB); block coordinates must stay within ±2^20 (segments further out are skipped).
+//! The stored tsdf has a resolution of τ/32767 and the colour of 1/255; as in other
+//! integer-storage TSDFs, once the weight is large an update smaller than half a
+//! quantum times the weight leaves the stored value as it was.
+//!
+//! # Determinism
+//!
+//! The set of blocks and every voxel's value are deterministic: the allocation's
+//! outcome is a set (whatever the order of insertions), and each voxel is read and
+//! written by exactly one invocation per view, with no floating-point atomics. Which
+//! pool index (memory slot) a block gets depends on scheduling, so [`Volume::download`]
+//! sorts blocks by their coordinates, and the mesh is deterministic.
+//!
+//! The f64 reference of allocation and integration is in [`reference`]; its check
+//! (`tsdf` rows of kernel-test) compares the device volume with it.
+
+mod check;
+pub mod integrate;
+pub mod marching_tetrahedra;
+pub mod reference;
+
+use crate::error::{Error, Result};
+use crate::geometry::camera::{check_rigid, mat4_from_rows, Intrinsics, ORTHONORMAL_TOLERANCE};
+use crate::render::mesh::Mesh;
+use crate::tensor::Tensor;
+
+pub(crate) use check::CHECKS;
+
+/// Voxels along each side of a block.
+pub const BLOCK_SIDE: usize = 8;
+/// Voxels in a block.
+pub const BLOCK_VOXELS: usize = BLOCK_SIDE * BLOCK_SIDE * BLOCK_SIDE;
+/// Bytes of one voxel record on the device.
+pub const VOXEL_BYTES: usize = 8;
+/// Device bytes per block of capacity: voxels, coordinates and two hash slots.
+pub const BLOCK_BYTES: usize = BLOCK_VOXELS * VOXEL_BYTES + 12 + 16;
+/// Quantisation of the stored tsdf (i16).
+pub const TSDF_SCALE: f64 = 32767.0;
+/// Quantisation of the stored colour (u8).
+pub const COLOR_SCALE: f64 = 255.0;
+
+/// One depth view to fuse. Pixel (row i, column j) has its centre at (u, v) = (j, i).
+#[derive(Clone, Copy, Debug)]
+pub struct DepthView<'a> {
+    pub width: usize,
+    pub height: usize,
+    /// Inverse depth 1/z (m⁻¹), row-major `[height, width]`; 0 = no surface.
+    pub idepth: &'a [f32],
+    /// Colour in [0, 1], row-major `[height, width]`, if the view has one.
+    pub color: Option<&'a [[f32; 3]]>,
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    /// Camera-to-world pose, metres, row-major 4×4 (OpenCV camera axes).
+    pub world_from_camera: [[f64; 4]; 4],
+    /// Pixels further than this (z > max depth, metres) are ignored.
+    pub max_depth: Option<f64>,
+}
+
+impl DepthView<'_> {
+    /// Checks sizes, intrinsics, the pose and the max depth; the message names the field.
+    pub fn validate(&self) -> Result<()> {
+        let invalid = |m: String| Err(Error::Invalid(format!("tsdf view: {m}")));
+        let k = Intrinsics { fx: self.fx, fy: self.fy, cx: self.cx, cy: self.cy, width: self.width as u32, height: self.height as u32 };
+        if let Err(m) = k.validate() {
+            return invalid(m);
+        }
+        let n = self.width * self.height;
+        if n > u32::MAX as usize / 4 {
+            return invalid(format!("{}×{} pixels are too many", self.width, self.height));
+        }
+        if self.idepth.len() != n {
+            return invalid(format!("idepth has {} values, expected width × height = {n}", self.idepth.len()));
+        }
+        if let Some(c) = self.color {
+            if c.len() != n {
+                return invalid(format!("color has {} pixels, expected width × height = {n}", c.len()));
+            }
+        }
+        let rows: Vec<f64> = self.world_from_camera.iter().flatten().copied().collect();
+        if let Err(m) = check_rigid(&mat4_from_rows(&rows.try_into().expect("16 entries")), ORTHONORMAL_TOLERANCE) {
+            return invalid(format!("world_from_camera: {m}"));
+        }
+        if let Some(m) = self.max_depth {
+            if !(m > 0.0) {
+                return invalid(format!("max_depth must be > 0 (or None), got {m}"));
+            }
+        }
+        Ok(())
+    }
+
+    /// The smallest inverse depth used (1 / max depth in f32, or 0): the device and the
+    /// reference compare each pixel's f32 d with this same f32 value.
+    pub fn min_idepth(&self) -> f32 {
+        self.max_depth.map_or(0.0, |m| (1.0 / m) as f32)
+    }
+}
+
+/// One decoded voxel.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Voxel {
+    /// Truncated signed distance / τ, in [−1, 1] (positive in front of the surface).
+    pub tsdf: f32,
+    /// Observations averaged (0 = never observed), capped at the volume's max weight.
+    pub weight: u32,
+    pub color: [f32; 3],
+}
+
+impl Voxel {
+    /// Decodes the device's 8-byte record (see the module docs).
+    pub fn unpack(words: [u32; 2]) -> Voxel {
+        let q = (words[0] & 0xFFFF) as u16 as i16;
+        let c = |shift: u32| ((words[1] >> shift) & 255) as f32 / COLOR_SCALE as f32;
+        Voxel { tsdf: f32::from(q) / TSDF_SCALE as f32, weight: words[0] >> 16, color: [c(0), c(8), c(16)] }
+    }
+}
+
+/// The allocated blocks of a volume on the host, sorted by block coordinates.
+#[derive(Clone, Debug, Default)]
+pub struct Blocks {
+    pub voxel_size: f32,
+    /// Block coordinates; block b holds the voxels 8·b + (0..8) on each axis.
+    pub coords: Vec<[i32; 3]>,
+    /// `BLOCK_VOXELS` voxels per block, voxel (x, y, z) of a block at x + 8·(y + 8·z).
+    pub voxels: Vec<Voxel>,
+}
+
+impl Blocks {
+    /// The voxels of block `b`.
+    pub fn block(&self, b: usize) -> &[Voxel] {
+        &self.voxels[b * BLOCK_VOXELS..(b + 1) * BLOCK_VOXELS]
+    }
+}
+
+/// A sparse TSDF volume on the device: a hash table of blocks and a pool of 8×8×8
+/// voxel blocks (see the module docs for the layout).
+pub struct Volume {
+    voxel_size: f32,
+    truncation: f32,
+    max_weight: u32,
+    /// Blocks the pool holds.
+    capacity: usize,
+    /// Blocks allocated (≤ capacity).
+    blocks: usize,
+    /// u64 keys as pairs of u32, `[2 · slots]`, slots = 2 · capacity.
+    keys: Tensor,
+    /// `[3 · capacity]` i32.
+    coords: Tensor,
+    /// `[2 · 512 · capacity]`.
+    voxels: Tensor,
+    /// `[4]`: blocks, overflow flag.
+    counter: Tensor,
+}
+
+impl Volume {
+    /// Blocks the pool holds at first (4 MiB).
+    pub const INITIAL_CAPACITY: usize = 1024;
+    /// Default cap of the running average's weight.
+    pub const DEFAULT_MAX_WEIGHT: u32 = 255;
+
+    /// An empty volume of voxels of `voxel_size` metres with truncation `truncation`
+    /// metres (τ ≥ voxel size).
+    pub fn new(ctx: &crate::Context, voxel_size: f32, truncation: f32) -> Result<Volume> {
+        Volume::with_capacity(ctx, voxel_size, truncation, Volume::INITIAL_CAPACITY)
+    }
+
+    pub fn voxel_size(&self) -> f32 {
+        self.voxel_size
+    }
+
+    pub fn truncation(&self) -> f32 {
+        self.truncation
+    }
+
+    pub fn max_weight(&self) -> u32 {
+        self.max_weight
+    }
+
+    /// Caps the running average's weight (1 ..= 65535; default 255): with a cap of W an
+    /// observation moves the average by at least 1/(W + 1) of its difference.
+    pub fn set_max_weight(&mut self, max_weight: u32) -> Result<()> {
+        if !(1..=65535).contains(&max_weight) {
+            return Err(Error::Invalid(format!("--max-weight must be in 1..=65535, got {max_weight}")));
+        }
+        self.max_weight = max_weight;
+        Ok(())
+    }
+
+    /// Blocks allocated so far.
+    pub fn block_count(&self) -> usize {
+        self.blocks
+    }
+
+    /// Blocks the pool holds before it next grows.
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+
+    /// Device memory the volume holds: voxels, coordinates, hash table, counter.
+    pub fn device_bytes(&self) -> u64 {
+        [&self.keys, &self.coords, &self.voxels, &self.counter].iter().map(|t| t.bytes()).sum()
+    }
+
+    /// The allocated blocks, downloaded and sorted by block coordinates.
+    pub fn download(&self) -> Result<Blocks> {
+        let mut out = Blocks { voxel_size: self.voxel_size, ..Blocks::default() };
+        if self.blocks == 0 {
+            return Ok(out);
+        }
+        let coords = self.coords.download_u32()?;
+        let words = self.voxels.download_u32()?;
+        let mut order: Vec<(usize, [i32; 3])> =
+            (0..self.blocks).map(|b| (b, [coords[3 * b] as i32, coords[3 * b + 1] as i32, coords[3 * b + 2] as i32])).collect();
+        order.sort_by_key(|&(_, c)| c);
+        out.coords = order.iter().map(|&(_, c)| c).collect();
+        out.voxels.reserve(self.blocks * BLOCK_VOXELS);
+        for &(b, _) in &order {
+            let w = &words[2 * b * BLOCK_VOXELS..2 * (b + 1) * BLOCK_VOXELS];
+            out.voxels.extend(w.chunks_exact(2).map(|p| Voxel::unpack([p[0], p[1]])));
+        }
+        Ok(out)
+    }
+
+    /// The zero level set of the volume with vertex colours (marching tetrahedra on
+    /// the downloaded blocks, see [`marching_tetrahedra`]).
+    pub fn extract_mesh(&self) -> Result<Mesh> {
+        Ok(marching_tetrahedra::marching_tetrahedra(&self.download()?))
+    }
+}

@@ -1,0 +1,205 @@
+//! TSDF fusion and surface extraction (refine::tsdf) on exact inverse-depth maps, ray
+//! cast on the host, of a plane and of a sphere seen from several poses.
+
+mod common;
+
+use mvrefine::refine::tsdf::marching_tetrahedra::{area, open_edges};
+use mvrefine::refine::tsdf::{DepthView, Volume};
+use mvrefine::Error;
+
+const SIZE: usize = 96;
+const F: f64 = 96.0;
+
+/// A world_from_camera pose at `eye` looking at `target` (OpenCV axes: z forward, y
+/// down, with `up` the world's up direction).
+fn look_at(eye: [f64; 3], target: [f64; 3], up: [f64; 3]) -> [[f64; 4]; 4] {
+    let norm = |v: [f64; 3]| {
+        let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        v.map(|x| x / n)
+    };
+    let cross = |a: [f64; 3], b: [f64; 3]| [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+    let z = norm([target[0] - eye[0], target[1] - eye[1], target[2] - eye[2]]);
+    let x = norm(cross(up.map(|v| -v), z));
+    let y = cross(z, x);
+    std::array::from_fn(|r| if r == 3 { [0.0, 0.0, 0.0, 1.0] } else { [x[r], y[r], z[r], eye[r]] })
+}
+
+/// Inverse depth of each pixel centre's ray: `hit(origin, direction)` gives the ray
+/// parameter s of the first hit along origin + s·direction (direction with camera z = 1,
+/// so that s is the depth z), or None.
+fn cast(pose: &[[f64; 4]; 4], hit: impl Fn([f64; 3], [f64; 3]) -> Option<f64>) -> Vec<f32> {
+    let c = (SIZE as f64 - 1.0) / 2.0;
+    let origin = [pose[0][3], pose[1][3], pose[2][3]];
+    (0..SIZE * SIZE)
+        .map(|px| {
+            let rc = [((px % SIZE) as f64 - c) / F, ((px / SIZE) as f64 - c) / F, 1.0];
+            let dir = std::array::from_fn(|r| pose[r][0] * rc[0] + pose[r][1] * rc[1] + pose[r][2] * rc[2]);
+            hit(origin, dir).map_or(0.0, |s| (1.0 / s) as f32)
+        })
+        .collect()
+}
+
+fn view<'a>(idepth: &'a [f32], color: Option<&'a [[f32; 3]]>, pose: [[f64; 4]; 4]) -> DepthView<'a> {
+    let c = (SIZE as f64 - 1.0) / 2.0;
+    DepthView { width: SIZE, height: SIZE, idepth, color, fx: F, fy: F, cx: c, cy: c, world_from_camera: pose, max_depth: None }
+}
+
+const RADIUS: f64 = 0.4;
+
+fn sphere_hit(o: [f64; 3], d: [f64; 3]) -> Option<f64> {
+    let dot = |a: [f64; 3], b: [f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    let (a, b, c) = (dot(d, d), 2.0 * dot(o, d), dot(o, o) - RADIUS * RADIUS);
+    let disc = b * b - 4.0 * a * c;
+    (disc >= 0.0).then(|| (-b - disc.sqrt()) / (2.0 * a)).filter(|&s| s > 0.0)
+}
+
+/// 14 poses 1.5 m from the sphere's centre: the six axes and the eight diagonals.
+fn sphere_poses() -> Vec<[[f64; 4]; 4]> {
+    let mut eyes: Vec<[f64; 3]> = vec![[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, -1.0]];
+    for s in 0..8 {
+        let k = 1.0 / 3f64.sqrt();
+        eyes.push([if s & 1 == 0 { k } else { -k }, if s & 2 == 0 { k } else { -k }, if s & 4 == 0 { k } else { -k }]);
+    }
+    eyes.iter()
+        .map(|e| {
+            let up = if e[2].abs() > 0.9 { [0.0, 1.0, 0.0] } else { [0.0, 0.0, 1.0] };
+            look_at(e.map(|v| 1.5 * v), [0.0; 3], up)
+        })
+        .collect()
+}
+
+fn fuse_sphere(ctx: &mvrefine::Context, volume: &mut Volume) {
+    let grey = vec![[0.25f32, 0.5, 0.75]; SIZE * SIZE];
+    for pose in sphere_poses() {
+        let idepth = cast(&pose, sphere_hit);
+        volume.integrate(ctx, &view(&idepth, Some(&grey), pose)).unwrap();
+    }
+}
+
+#[test]
+fn a_sphere_fused_from_fourteen_views_gives_a_closed_surface_within_half_a_voxel() {
+    let ctx = common::context();
+    let (voxel, tau) = (0.02f32, 0.06f32);
+    let mut volume = Volume::new(&ctx, voxel, tau).unwrap();
+    fuse_sphere(&ctx, &mut volume);
+    let mesh = volume.extract_mesh().unwrap();
+    common::assert_no_validation_messages(&ctx);
+
+    let blocks = volume.block_count();
+    assert_eq!(volume.device_bytes(), (volume.capacity() * mvrefine::refine::tsdf::BLOCK_BYTES + 16) as u64);
+    let worst = mesh
+        .positions
+        .iter()
+        .map(|p| ((p[0] as f64).powi(2) + (p[1] as f64).powi(2) + (p[2] as f64).powi(2)).sqrt() - RADIUS)
+        .fold(0.0f64, |m, e| m.max(e.abs()));
+    let (area, want_area) = (area(&mesh), 4.0 * std::f64::consts::PI * RADIUS * RADIUS);
+    println!(
+        "sphere: {blocks} blocks ({} KiB), {} vertices, {} triangles, worst |r − R| {worst:.4} m, area {area:.4} m² (4πR² = {want_area:.4})",
+        volume.device_bytes() / 1024,
+        mesh.positions.len(),
+        mesh.triangles.len()
+    );
+    assert!(worst <= 0.5 * f64::from(voxel), "a vertex is {worst} m from the sphere (half a voxel is {})", 0.5 * voxel);
+    let open = open_edges(&mesh);
+    assert!(open.is_empty(), "{} edges not shared by exactly two triangles, e.g. {:?}", open.len(), &open[..open.len().min(5)]);
+    assert!((area / want_area - 1.0).abs() < 0.05, "area {area} against {want_area}");
+    // Vertices lie on the lattice edges crossing the surface: of the order of the
+    // surface's area in voxel faces (×2..8 with the tetrahedra's diagonals).
+    let faces = want_area / f64::from(voxel).powi(2);
+    assert!((mesh.positions.len() as f64) > faces && (mesh.positions.len() as f64) < 8.0 * faces, "{} vertices", mesh.positions.len());
+    // Blocks only near the surface: the shell's volume in blocks, not the bounding box's.
+    let block = 8.0 * f64::from(voxel);
+    let bounding_box = (2.0 * (RADIUS + f64::from(tau)) / block).ceil().powi(3);
+    assert!((blocks as f64) < 0.8 * bounding_box, "{blocks} blocks (bounding box {bounding_box})");
+    for c in &mesh.colors {
+        assert!((c[0] - 0.25).abs() < 0.01 && (c[1] - 0.5).abs() < 0.01 && (c[2] - 0.75).abs() < 0.01, "colour {c:?}");
+    }
+    mesh.validate().unwrap();
+}
+
+#[test]
+fn growing_from_one_block_gives_the_same_volume_and_mesh() {
+    let ctx = common::context();
+    let (voxel, tau) = (0.04f32, 0.1f32);
+    let mut small = Volume::with_capacity(&ctx, voxel, tau, 1).unwrap();
+    let mut large = Volume::with_capacity(&ctx, voxel, tau, 4096).unwrap();
+    fuse_sphere(&ctx, &mut small);
+    fuse_sphere(&ctx, &mut large);
+    common::assert_no_validation_messages(&ctx);
+    assert!(small.capacity() < large.capacity() && small.capacity() >= small.block_count());
+    let (a, b) = (small.download().unwrap(), large.download().unwrap());
+    assert_eq!(a.coords, b.coords);
+    assert!(a.voxels == b.voxels, "the voxels differ");
+    let (ma, mb) = (mvrefine::refine::tsdf::marching_tetrahedra::marching_tetrahedra(&a), large.extract_mesh().unwrap());
+    assert_eq!((ma.positions, ma.triangles), (mb.positions, mb.triangles));
+}
+
+#[test]
+fn a_plane_seen_from_three_poses_is_within_half_a_voxel_with_its_colour() {
+    let ctx = common::context();
+    let voxel = 0.03f32;
+    let mut volume = Volume::new(&ctx, voxel, 3.0 * voxel).unwrap();
+    // The plane z = 2 m, facing cameras near the origin; a wall at z = 5 m beyond the
+    // max depth of 3 m must leave no trace.
+    let poses = [look_at([0.0; 3], [0.0, 0.0, 2.0], [0.0, -1.0, 0.0]), look_at([0.3, 0.1, 0.2], [0.1, 0.2, 2.0], [0.0, -1.0, 0.0]), look_at([-0.2, -0.3, -0.1], [0.2, -0.2, 2.0], [0.1, -1.0, 0.0])];
+    let colour = vec![[0.2f32, 0.6, 0.9]; SIZE * SIZE];
+    for (k, pose) in poses.iter().enumerate() {
+        let plane = |o: [f64; 3], d: [f64; 3]| (d[2] > 0.0).then(|| (2.0 - o[2]) / d[2]);
+        let wall = |o: [f64; 3], d: [f64; 3]| (d[2] > 0.0).then(|| (5.0 - o[2]) / d[2]);
+        // Half of the first view sees the far wall instead.
+        let mut idepth = cast(pose, plane);
+        if k == 0 {
+            let far = cast(pose, wall);
+            for px in 0..SIZE * SIZE {
+                if px % SIZE < SIZE / 4 {
+                    idepth[px] = far[px];
+                }
+            }
+        }
+        let v = DepthView { max_depth: Some(3.0), ..view(&idepth, Some(&colour), *pose) };
+        volume.integrate(&ctx, &v).unwrap();
+    }
+    let mesh = volume.extract_mesh().unwrap();
+    common::assert_no_validation_messages(&ctx);
+    let worst = mesh.positions.iter().map(|p| (f64::from(p[2]) - 2.0).abs()).fold(0.0, f64::max);
+    let patch = area(&mesh);
+    println!("plane: {} blocks, {} vertices, {} triangles, worst |z − 2| {worst:.4} m, area {patch:.3} m²", volume.block_count(), mesh.positions.len(), mesh.triangles.len());
+    assert!(worst <= 0.5 * f64::from(voxel), "a vertex is {worst} m from the plane");
+    // Each view sees about (2 m · 96 / 96)² = 4 m² of the plane; the fused patch is at
+    // least most of one view's and at most their union.
+    assert!(patch > 3.0 && patch < 8.0, "area {patch}");
+    for c in &mesh.colors {
+        assert!((c[0] - 0.2).abs() < 0.01 && (c[1] - 0.6).abs() < 0.01 && (c[2] - 0.9).abs() < 0.01, "colour {c:?}");
+    }
+}
+
+#[test]
+fn bad_options_and_views_are_errors_naming_the_option() {
+    let ctx = common::context();
+    let message = |r: mvrefine::Result<Volume>| match r {
+        Err(Error::Invalid(m)) => m,
+        Err(e) => panic!("expected Error::Invalid, got {e}"),
+        Ok(_) => panic!("expected an error"),
+    };
+    assert!(message(Volume::new(&ctx, 0.0, 0.1)).contains("--voxel must be > 0"));
+    assert!(message(Volume::new(&ctx, f32::NAN, 0.1)).contains("--voxel"));
+    assert!(message(Volume::new(&ctx, -0.01, 0.1)).contains("--voxel"));
+    assert!(message(Volume::new(&ctx, 0.02, 0.01)).contains("--truncation"));
+    assert!(message(Volume::new(&ctx, 0.02, f32::INFINITY)).contains("--truncation"));
+    let mut volume = Volume::new(&ctx, 0.02, 0.06).unwrap();
+    assert!(matches!(volume.set_max_weight(0), Err(Error::Invalid(m)) if m.contains("--max-weight")));
+
+    let pose = look_at([0.0; 3], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]);
+    let idepth = vec![0.5f32; SIZE * SIZE];
+    let short = vec![0.5f32; 10];
+    let err = |v: DepthView<'_>, volume: &mut Volume| volume.integrate(&ctx, &v).unwrap_err().to_string();
+    assert!(err(view(&short, None, pose), &mut volume).contains("idepth has 10 values"));
+    assert!(err(view(&idepth, Some(&[[0.0; 3]; 3]), pose), &mut volume).contains("color has 3 pixels"));
+    assert!(err(DepthView { fx: 0.0, ..view(&idepth, None, pose) }, &mut volume).contains("fx"));
+    assert!(err(DepthView { max_depth: Some(-1.0), ..view(&idepth, None, pose) }, &mut volume).contains("max_depth"));
+    let mut scaled = pose;
+    scaled[0][0] = 2.0;
+    assert!(err(view(&idepth, None, scaled), &mut volume).contains("world_from_camera"));
+    assert_eq!(volume.block_count(), 0);
+    common::assert_no_validation_messages(&ctx);
+}
