@@ -7,8 +7,8 @@ use mvrefine::refine::tsdf::marching_tetrahedra::{area, open_edges};
 use mvrefine::refine::tsdf::{DepthView, Volume};
 use mvrefine::Error;
 
-const SIZE: usize = 96;
-const F: f64 = 96.0;
+const SIZE: usize = 128;
+const F: f64 = 128.0;
 
 /// A world_from_camera pose at `eye` looking at `target` (OpenCV axes: z forward, y
 /// down, with `up` the world's up direction).
@@ -162,6 +162,10 @@ fn a_plane_seen_from_three_poses_is_within_half_a_voxel_with_its_colour() {
     let mesh = volume.extract_mesh().unwrap();
     common::assert_no_validation_messages(&ctx);
     let worst = mesh.positions.iter().map(|p| (f64::from(p[2]) - 2.0).abs()).fold(0.0, f64::max);
+    // No block near the wall: the furthest block ends within τ of the plane's 2 m (the
+    // segments reach z + τ, up to a block's side further along slanted rays).
+    let furthest = volume.download().unwrap().coords.iter().map(|c| c[2]).max().unwrap();
+    assert!(f64::from(furthest + 1) * 8.0 * f64::from(voxel) < 2.6, "a block at z index {furthest}");
     let patch = area(&mesh);
     println!("plane: {} blocks, {} vertices, {} triangles, worst |z − 2| {worst:.4} m, area {patch:.3} m²", volume.block_count(), mesh.positions.len(), mesh.triangles.len());
     assert!(worst <= 0.5 * f64::from(voxel), "a vertex is {worst} m from the plane");
