@@ -13,15 +13,37 @@ const MAX_PROBES: usize = 64;
 /// Times one view may grow the volume before integration gives up.
 const MAX_GROWTHS: usize = 16;
 
+/// The push constants both view kernels start with: the pose rows (world_from_camera
+/// for allocation, camera_from_world for integration), fx fy cx cy, the image size, the
+/// smallest inverse depth and τ.
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct AllocatePush {
+struct ViewPush {
     rows: [[f32; 4]; 3],
     intrinsics: [f32; 4],
     width: u32,
     height: u32,
     min_idepth: f32,
     truncation: f32,
+}
+
+impl ViewPush {
+    fn new(view: &DepthView<'_>, rows: &[[f64; 4]], truncation: f32) -> ViewPush {
+        ViewPush {
+            rows: std::array::from_fn(|r| std::array::from_fn(|c| rows[r][c] as f32)),
+            intrinsics: [view.fx as f32, view.fy as f32, view.cx as f32, view.cy as f32],
+            width: view.width as u32,
+            height: view.height as u32,
+            min_idepth: view.min_idepth(),
+            truncation,
+        }
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct AllocatePush {
+    view: ViewPush,
     inv_block: f32,
     table_mask: u32,
     capacity: u32,
@@ -31,12 +53,7 @@ struct AllocatePush {
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 struct IntegratePush {
-    rows: [[f32; 4]; 3],
-    intrinsics: [f32; 4],
-    width: u32,
-    height: u32,
-    min_idepth: f32,
-    truncation: f32,
+    view: ViewPush,
     voxel_size: f32,
     blocks: u32,
     max_weight: u32,
@@ -60,10 +77,6 @@ pub(crate) fn camera_from_world(m: &[[f64; 4]; 4]) -> [[f64; 4]; 3] {
         out[r][3] = -(0..3).map(|k| m[k][r] * m[k][3]).sum::<f64>();
     }
     out
-}
-
-fn rows_f32(m: &[[f64; 4]]) -> [[f32; 4]; 3] {
-    std::array::from_fn(|r| std::array::from_fn(|c| m[r][c] as f32))
 }
 
 /// The most blocks one pixel's segment can cross: on each axis at most
@@ -146,16 +159,10 @@ impl Volume {
             Some(c) => ctx.tensor_from_f32(&[3 * n], bytemuck::cast_slice(c))?,
             None => ctx.tensor(&[4], DType::F32)?,
         };
-        let intrinsics = [view.fx as f32, view.fy as f32, view.cx as f32, view.cy as f32];
         let mut growths = 0;
         loop {
             let push = AllocatePush {
-                rows: rows_f32(&view.world_from_camera[..3]),
-                intrinsics,
-                width: view.width as u32,
-                height: view.height as u32,
-                min_idepth: view.min_idepth(),
-                truncation: self.truncation,
+                view: ViewPush::new(view, &view.world_from_camera[..3], self.truncation),
                 inv_block: (1.0 / block) as f32,
                 table_mask: (2 * self.capacity - 1) as u32,
                 capacity: self.capacity as u32,
@@ -182,12 +189,7 @@ impl Volume {
         }
         let voxels = self.blocks * BLOCK_VOXELS;
         let push = IntegratePush {
-            rows: rows_f32(&camera_from_world(&view.world_from_camera)),
-            intrinsics,
-            width: view.width as u32,
-            height: view.height as u32,
-            min_idepth: view.min_idepth(),
-            truncation: self.truncation,
+            view: ViewPush::new(view, &camera_from_world(&view.world_from_camera), self.truncation),
             voxel_size: self.voxel_size,
             blocks: self.blocks as u32,
             max_weight: self.max_weight,
