@@ -185,3 +185,59 @@ pub fn area(mesh: &Mesh) -> f64 {
         })
         .sum()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Blocks `coords` with voxel values from `f(global voxel)`, all observed.
+    fn blocks(voxel_size: f32, coords: &[[i32; 3]], mut f: impl FnMut([i32; 3]) -> f32) -> Blocks {
+        let mut out = Blocks { voxel_size, coords: coords.to_vec(), voxels: Vec::new() };
+        for c in coords {
+            for l in 0..BLOCK_VOXELS {
+                let g = [c[0] * 8 + (l % 8) as i32, c[1] * 8 + (l / 8 % 8) as i32, c[2] * 8 + (l / 64) as i32];
+                out.voxels.push(Voxel { tsdf: f(g), weight: 1, color: [0.5; 3] });
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn random_signs_inside_a_positive_border_give_a_closed_mesh() {
+        // Every ambiguous face and cube configuration occurs; the level set is enclosed
+        // by the border, across the two blocks' shared face.
+        let mut s = 12345u64;
+        let b = blocks(0.1, &[[0, 0, 0], [1, 0, 0]], |g| {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            let border = g[0] == 0 || g[0] == 15 || g[1] == 0 || g[1] == 7 || g[2] == 0 || g[2] == 7;
+            if border { 1.0 } else { ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0 }
+        });
+        let mesh = marching_tetrahedra(&b);
+        assert!(mesh.triangles.len() > 1000, "{} triangles", mesh.triangles.len());
+        assert_eq!(open_edges(&mesh), Vec::<(u32, u32)>::new());
+        // Welded: every vertex is used by several triangles.
+        assert!(mesh.positions.len() < mesh.triangles.len());
+        assert_eq!(marching_tetrahedra(&b).positions, mesh.positions, "deterministic");
+    }
+
+    #[test]
+    fn an_exact_sphere_distance_gives_a_closed_sphere_and_an_unobserved_block_opens_it() {
+        let (voxel, r) = (0.05f32, 0.3f32);
+        let coords: Vec<[i32; 3]> = (0..8).map(|c| [-(c & 1), -((c >> 1) & 1), -((c >> 2) & 1)]).collect();
+        let f = |g: [i32; 3]| {
+            let p = g.map(|v| (v as f32 + 0.5) * voxel);
+            ((p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt() - r) / (3.0 * voxel)
+        };
+        let mesh = marching_tetrahedra(&blocks(voxel, &coords, f));
+        assert!(open_edges(&mesh).is_empty());
+        for p in &mesh.positions {
+            let e = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt() - r;
+            assert!(e.abs() < 0.1 * voxel, "vertex {p:?} is {e} m off");
+        }
+        let a = area(&mesh) / (4.0 * std::f64::consts::PI * f64::from(r * r));
+        assert!((a - 1.0).abs() < 0.03, "area ratio {a}");
+        // Without one octant's block the surface is open at its border.
+        let mesh = marching_tetrahedra(&blocks(voxel, &coords[1..], f));
+        assert!(!open_edges(&mesh).is_empty());
+    }
+}
