@@ -107,3 +107,18 @@ fn check(cx: &mut CheckCx<'_>, dims: &[usize]) -> Result<Comparison> {
 
 pub(crate) static CHECKS: &[Check] =
     &[Check { name: "tsdf", shapes: &[&[1, 1, 1, 255], &[2, 7, 13, 255], &[3, 24, 40, 2], &[4, 30, 30, 255]], run: check }];
+
+#[cfg(test)]
+mod tests {
+    use crate::vk::{CacheDir, Context, Options};
+
+    #[test]
+    fn the_device_volume_matches_the_f64_reference() {
+        let ctx = Context::with_options(Options { validate: true, cache_dir: CacheDir::Disabled, ..Options::from_env() }).expect("context");
+        let rows = crate::check::run_where(&ctx, |name| name == "tsdf", None, |row| println!("{}", crate::check::format_row(row)));
+        assert_eq!(rows.len(), super::CHECKS[0].shapes.len());
+        for row in &rows {
+            assert!(row.passed(), "{}", crate::check::format_row(row));
+        }
+    }
+}

@@ -59,6 +59,10 @@
 //! pool index (memory slot) a block gets depends on scheduling, so [`Volume::download`]
 //! sorts blocks by their coordinates, and the mesh is deterministic.
 //!
+//! The hash table needs 64-bit buffer atomics (`shaderInt64` and
+//! `shaderBufferInt64Atomics`, which lavapipe and the desktop GPUs have); on a device
+//! without them integration fails with [`crate::Error::MissingFeature`].
+//!
 //! The f64 reference of allocation and integration is in [`reference`]; its check
 //! (`tsdf` rows of kernel-test) compares the device volume with it.
 
