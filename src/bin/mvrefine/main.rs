@@ -15,6 +15,7 @@ use std::process::ExitCode;
 mod bench;
 mod compare;
 mod demo;
+mod refine;
 
 #[derive(Parser)]
 #[command(name = "mvrefine", version, about = "Corrects 3-D reconstructions from multiple rendered views (Vulkan compute engine)")]
@@ -209,6 +210,10 @@ enum Command {
     /// accuracy, completeness, chamfer, precision, recall and F-score at --tau (docs/refine.md);
     /// with --out also compare.md, compare.csv and each mesh coloured by its distance.
     CompareMeshes(compare::CompareArgs),
+    /// Corrects a low-quality mesh's views along a trajectory and fuses them back:
+    /// views/ (corrected inverse depth), points.ply and mesh.ply (TSDF fusion on the
+    /// device); with --also-uncorrected the same from the uncorrected depths.
+    Refine(refine::RefineArgs),
     /// The paper's Table II here: renders the dataset (or reuses it), trains every
     /// configuration of the config with the same seed, data and steps, evaluates each on
     /// the test split: OUT/table.md, table.csv, curves-RUN.png, runs/, eval/. Resumable.
@@ -273,6 +278,7 @@ fn main() -> ExitCode {
         Command::Experiment { config, out } => experiment(&config, &out),
         Command::Eval { data, split, weights, out, previews } => eval(data, &split, weights, out, previews),
         Command::CompareMeshes(args) => compare::compare_meshes(&args),
+        Command::Refine(args) => refine::refine(&args),
         Command::Init { preset, aggregation, transform, seed, out } => init(&preset, &aggregation, &transform, seed, &out),
         Command::Export { weights, out } => export(&weights, &out),
         Command::Forward { weights, input, out, transform } => forward(&weights, &input, &out, transform.as_deref()),

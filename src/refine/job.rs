@@ -1,0 +1,388 @@
+//! `mvrefine refine`: the low-quality mesh rendered along a trajectory (the rig and
+//! sampling of `render`, no high-quality mesh), each location's views corrected by the
+//! network, and the corrected depths fused back into 3-D:
+//!
+//! - `views/LLLLLL_VIEW.exr`: the corrected inverse depth (`idepth`; 0 where the
+//!   low-quality mesh has no surface, which the network does not invent), the low-quality
+//!   one (`idepth_lq`), colour and camera-frame normal (what fusion reads back on a
+//!   resume), and `views/LLLLLL_VIEW.png` (low-quality above corrected);
+//! - `points.ply`: the corrected depths back-projected, voxel-downsampled
+//!   ([`super::points`]);
+//! - `mesh.ply`: the TSDF fusion of the corrected depths on the device
+//!   ([`super::tsdf`]) and its surface, with vertex colours;
+//! - with `also_uncorrected`, `points_uncorrected.ply` and `mesh_uncorrected.ply` from
+//!   the low-quality depths, as the control;
+//! - `refine.json`: what the run was asked (a folder holding another run is refused).
+//!
+//! Everything is checked before anything is written: the mesh, trajectory, rig and
+//! weights load, the weights' resolution is the rig's, the options are in range, and
+//! the trajectory sees the mesh (one raster pass over every location, no network).
+//! The run resumes by location: a location whose view files all read back is fused
+//! from them instead of being rendered and corrected again.
+
+use super::points::PointCloud;
+use super::tsdf::{DepthView, Volume};
+use crate::data::exr_io::{self, Samples};
+use crate::data::preview;
+use crate::error::{Error, Result};
+use crate::geometry::{sample_views, Rig, Sampling, Trajectory, ViewSample};
+use crate::model::{Batch, Model, Preset};
+use crate::render::raster::{self, GpuMesh, RasterCamera, FEATURES};
+use crate::render::Mesh;
+use crate::tensor::DType;
+use crate::vk::Context;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// The built-in rig of the 48×144 presets (tiny, small): rigs/default-48x144.toml.
+pub const RIG_48X144: &str = include_str!("../../rigs/default-48x144.toml");
+
+const FORMAT: &str = "mvrefine-refine-1";
+
+/// Channels of a refined view file.
+const VIEW_CHANNELS: [(&str, bool); 8] = [
+    ("idepth", false),
+    ("idepth_lq", false),
+    ("R", false),
+    ("G", false),
+    ("B", false),
+    ("normal.X", false),
+    ("normal.Y", false),
+    ("normal.Z", false),
+];
+
+/// What a refine run is asked to do.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RefineOptions {
+    pub mesh: PathBuf,
+    pub trajectory: PathBuf,
+    /// None: the built-in rig of the weights' resolution (Rig::default at 96×288,
+    /// rigs/default-48x144.toml at 48×144).
+    pub rig: Option<PathBuf>,
+    pub weights: PathBuf,
+    /// Travelled metres between locations.
+    pub spacing: f64,
+    /// TSDF voxel and point-cloud voxel, metres.
+    pub voxel: f64,
+    /// TSDF truncation τ, metres (None: 3 voxels).
+    pub truncation: Option<f64>,
+    /// Depths further than this are not fused, metres.
+    pub max_depth: f64,
+    pub near: f64,
+    pub far: f64,
+    pub also_uncorrected: bool,
+    /// Only the first this many locations.
+    pub locations: Option<usize>,
+}
+
+/// What a run did.
+pub struct RefineReport {
+    pub locations: usize,
+    pub views: usize,
+    /// Locations fused from the files of an earlier run (resumed).
+    pub resumed: usize,
+    pub points: usize,
+    pub mesh_vertices: usize,
+    pub mesh_triangles: usize,
+    pub tsdf_blocks: usize,
+    pub tsdf_bytes: u64,
+    /// Seconds spent rendering, correcting and writing the locations done now (not
+    /// the resumed ones), and in all.
+    pub location_seconds: f64,
+    pub seconds: f64,
+    pub written: Vec<PathBuf>,
+}
+
+/// One fused depth source: its point cloud and TSDF volume.
+struct Fusion {
+    cloud: PointCloud,
+    volume: Volume,
+}
+
+impl Fusion {
+    fn new(ctx: &Context, voxel: f64, truncation: f64) -> Result<Fusion> {
+        Ok(Fusion { cloud: PointCloud::new(voxel)?, volume: Volume::new(ctx, voxel as f32, truncation as f32)? })
+    }
+
+    fn add(&mut self, ctx: &Context, view: &DepthView<'_>, normals: &[[f32; 3]]) -> Result<()> {
+        self.cloud.add_view(view, Some(normals))?;
+        self.volume.integrate(ctx, view)
+    }
+}
+
+/// One view's host data: corrected and low-quality inverse depth, colour, normal.
+struct ViewData {
+    idepth: Vec<f32>,
+    idepth_lq: Vec<f32>,
+    color: Vec<[f32; 3]>,
+    normal: Vec<[f32; 3]>,
+}
+
+fn invalid_option(name: &str, message: impl std::fmt::Display) -> Error {
+    Error::Invalid(format!("--{name}: {message}"))
+}
+
+impl RefineOptions {
+    fn truncation(&self) -> f64 {
+        self.truncation.unwrap_or(3.0 * self.voxel)
+    }
+
+    fn check_numbers(&self) -> Result<()> {
+        let positive = |name: &str, v: f64| if v.is_finite() && v > 0.0 { Ok(()) } else { Err(invalid_option(name, format!("must be > 0 and finite, got {v}"))) };
+        positive("spacing", self.spacing)?;
+        positive("voxel", self.voxel)?;
+        positive("truncation", self.truncation())?;
+        positive("max-depth", self.max_depth)?;
+        positive("near", self.near)?;
+        if !(self.far.is_finite() && self.far > self.near) {
+            return Err(invalid_option("far", format!("must be finite and > --near ({}), got {}", self.near, self.far)));
+        }
+        if self.truncation() < self.voxel {
+            return Err(invalid_option("truncation", format!("must be ≥ --voxel ({}), got {}", self.voxel, self.truncation())));
+        }
+        if self.locations == Some(0) {
+            return Err(invalid_option("locations", "expected at least 1"));
+        }
+        Ok(())
+    }
+}
+
+/// The rig a run uses, and checks that it has the weights' resolution.
+fn rig_for(opts: &RefineOptions, preset: Preset) -> Result<Rig> {
+    let (h, w) = preset.image_size();
+    let rig = match &opts.rig {
+        Some(path) => Rig::load(path)?,
+        None if (h, w) == (96, 288) => Rig::default(),
+        None => Rig::from_toml(RIG_48X144).map_err(|m| Error::Invalid(format!("the built-in 48×144 rig: {m}")))?,
+    };
+    if let Some(v) = rig.views.iter().find(|v| (v.intrinsics.height as usize, v.intrinsics.width as usize) != (h, w)) {
+        let what = opts.rig.as_ref().map_or("the built-in rig".to_string(), |p| p.display().to_string());
+        return Err(Error::file(
+            &opts.weights,
+            format!("the weights are of the {preset} preset, for views of {h}×{w}; {what} has view {:?} of {}×{}: pass a rig of the weights' resolution", v.name, v.intrinsics.height, v.intrinsics.width),
+        ));
+    }
+    Ok(rig)
+}
+
+/// Refuses a folder that holds something other than this run; true if it holds this run.
+fn check_out_folder(out: &Path, opts: &RefineOptions) -> Result<bool> {
+    if out.exists() && !out.is_dir() {
+        return Err(Error::file(out, "is not a folder: --out needs a folder for the run"));
+    }
+    let manifest = out.join("refine.json");
+    if manifest.exists() {
+        let text = std::fs::read_to_string(&manifest).map_err(|e| Error::file(&manifest, format!("cannot read: {e}")))?;
+        let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| Error::file(&manifest, format!("not a refine manifest: {e}")))?;
+        if value.get("format").and_then(|f| f.as_str()) != Some(FORMAT) {
+            return Err(Error::file(&manifest, format!("field `format`: expected {FORMAT:?}")));
+        }
+        let theirs: RefineOptions = serde_json::from_value(value["options"].clone()).map_err(|e| Error::file(&manifest, format!("field `options`: {e}")))?;
+        if &theirs != opts {
+            let ours = serde_json::to_value(opts).unwrap_or_default();
+            let fields: Vec<String> = ours.as_object().into_iter().flatten().filter(|(k, v)| value["options"].get(k.as_str()) != Some(v)).map(|(k, _)| k.clone()).collect();
+            return Err(Error::file(out, format!("holds another refine run (its refine.json differs in {}): use another --out, or the same options to resume it", fields.join(", "))));
+        }
+        return Ok(true);
+    }
+    let occupied = std::fs::read_dir(out).map(|mut d| d.next().is_some()).unwrap_or(false);
+    if occupied {
+        return Err(Error::file(out, "is not empty and holds no refine run (no refine.json): use an empty or new folder"));
+    }
+    Ok(false)
+}
+
+fn view_stem(sample: &ViewSample, rig: &Rig) -> String {
+    format!("views/{:06}_{}", sample.location, rig.views[sample.view].name)
+}
+
+/// Renders `samples` (views of one size) from the mesh: features `[n, 8, h, w]` and ids.
+fn render_views(ctx: &Context, mesh: &GpuMesh, rig: &Rig, samples: &[&ViewSample], near: f64, far: f64) -> Result<(crate::Tensor, crate::Tensor)> {
+    let k = rig.views[samples[0].view].intrinsics;
+    let (h, w, n) = (k.height as usize, k.width as usize, samples.len());
+    let (features, ids) = (ctx.tensor(&[n, FEATURES, h, w], DType::F32)?, ctx.tensor(&[n, 1, h, w], DType::U32)?);
+    let mut rec = ctx.recorder()?;
+    for (i, s) in samples.iter().enumerate() {
+        let pose = crate::geometry::camera::mat4_to_rows(&s.world_from_camera);
+        let camera = RasterCamera::from_pose(rig.views[s.view].intrinsics, std::array::from_fn(|r| std::array::from_fn(|c| pose[4 * r + c])), near, far);
+        raster::render(&mut rec, mesh, &camera, &features, &ids, i)?;
+    }
+    rec.submit()?;
+    Ok((features, ids))
+}
+
+/// Refines along the trajectory (see the module docs); `progress(done, total, what)`
+/// reports per location.
+pub fn run(ctx: &Context, opts: &RefineOptions, out: &Path, progress: &mut dyn FnMut(usize, usize, &str)) -> Result<RefineReport> {
+    let started = std::time::Instant::now();
+    // 1. Everything checked before anything is written.
+    opts.check_numbers()?;
+    let resuming = check_out_folder(out, opts)?;
+    if !opts.weights.is_file() {
+        return Err(Error::file(&opts.weights, "no such weights file"));
+    }
+    let model = Model::load(ctx, &opts.weights)?;
+    let rig = rig_for(opts, model.config.preset)?;
+    let mesh = Mesh::load(&opts.mesh)?;
+    let trajectory = Trajectory::load(&opts.trajectory, None)?;
+    let sampling = Sampling { spacing: opts.spacing, perturbations: 0, ..Sampling::default() };
+    let mut samples = sample_views(&trajectory, &rig, &sampling)?;
+    let total_locations = samples.iter().map(|s| s.location + 1).max().unwrap_or(0);
+    let locations = opts.locations.map_or(total_locations, |m| m.min(total_locations));
+    samples.retain(|s| s.location < locations);
+    if samples.is_empty() {
+        return Err(Error::file(&opts.trajectory, "the trajectory gives no location (is it shorter than one --spacing?)"));
+    }
+    let gpu_mesh = GpuMesh::upload(ctx, &mesh.positions, &mesh.colors, &mesh.triangles)?;
+    let by_location: Vec<Vec<&ViewSample>> = (0..locations).map(|l| samples.iter().filter(|s| s.location == l).collect()).collect();
+    if !resuming {
+        let mut seen = false;
+        for (l, views) in by_location.iter().enumerate() {
+            progress(0, locations, &format!("checking location {l}: does the trajectory see the mesh?"));
+            let (_, ids) = render_views(ctx, &gpu_mesh, &rig, views, opts.near, opts.far)?;
+            if ids.download_u32()?.iter().any(|&id| id != 0) {
+                seen = true;
+                break;
+            }
+        }
+        if !seen {
+            return Err(Error::file(&opts.trajectory, format!("no view along the trajectory sees a surface of {} (between --near {} and --far {} m)", opts.mesh.display(), opts.near, opts.far)));
+        }
+    }
+
+    // 2. The run's folder and manifest.
+    std::fs::create_dir_all(out.join("views")).map_err(|e| Error::file(out, format!("cannot create: {e}")))?;
+    let manifest = serde_json::json!({ "format": FORMAT, "options": opts });
+    crate::files::write_atomically(&out.join("refine.json"), serde_json::to_string_pretty(&manifest).unwrap_or_default().as_bytes())?;
+
+    // 3. Per location: correct (or read back), write, fuse.
+    let truncation = opts.truncation();
+    let mut corrected = Fusion::new(ctx, opts.voxel, truncation)?;
+    let mut uncorrected = if opts.also_uncorrected { Some(Fusion::new(ctx, opts.voxel, truncation)?) } else { None };
+    let (mut resumed, mut location_seconds) = (0, 0.0);
+    for (l, views) in by_location.iter().enumerate() {
+        progress(l, locations, &format!("location {l}"));
+        let stems: Vec<String> = views.iter().map(|s| view_stem(s, &rig)).collect();
+        let data = match read_location(out, &stems)? {
+            Some(data) => {
+                resumed += 1;
+                data
+            }
+            None => {
+                let t = std::time::Instant::now();
+                let data = correct_location(ctx, &model, &gpu_mesh, &rig, views, opts)?;
+                write_location(out, &stems, views, &rig, &data)?;
+                location_seconds += t.elapsed().as_secs_f64();
+                data
+            }
+        };
+        for (s, d) in views.iter().zip(&data) {
+            let k = rig.views[s.view].intrinsics;
+            let pose = crate::geometry::camera::mat4_to_rows(&s.world_from_camera);
+            let world_from_camera = std::array::from_fn(|r| std::array::from_fn(|c| pose[4 * r + c]));
+            let view = DepthView { width: k.width as usize, height: k.height as usize, idepth: &d.idepth, color: Some(&d.color), fx: k.fx, fy: k.fy, cx: k.cx, cy: k.cy, world_from_camera, max_depth: Some(opts.max_depth) };
+            corrected.add(ctx, &view, &d.normal)?;
+            if let Some(u) = &mut uncorrected {
+                u.add(ctx, &DepthView { idepth: &d.idepth_lq, ..view }, &d.normal)?;
+            }
+        }
+    }
+    progress(locations, locations, "extracting the surface");
+
+    // 4. The point clouds and meshes.
+    let mut written = Vec::new();
+    let mut write = |fusion: &Fusion, suffix: &str| -> Result<(usize, usize, usize)> {
+        let (points, mesh) = (out.join(format!("points{suffix}.ply")), out.join(format!("mesh{suffix}.ply")));
+        fusion.cloud.write_ply(&points)?;
+        let surface = fusion.volume.extract_mesh()?;
+        if surface.triangles.is_empty() {
+            return Err(Error::Invalid(format!("refine: the fused volume has no surface (is --max-depth {} m below every depth?)", opts.max_depth)));
+        }
+        surface.write_ply(&mesh)?;
+        written.extend([points, mesh]);
+        Ok((fusion.cloud.len(), surface.positions.len(), surface.triangles.len()))
+    };
+    let (points, mesh_vertices, mesh_triangles) = write(&corrected, "")?;
+    if let Some(u) = &uncorrected {
+        write(u, "_uncorrected")?;
+    }
+    Ok(RefineReport {
+        locations,
+        views: samples.len(),
+        resumed,
+        points,
+        mesh_vertices,
+        mesh_triangles,
+        tsdf_blocks: corrected.volume.block_count(),
+        tsdf_bytes: corrected.volume.device_bytes(),
+        location_seconds,
+        seconds: started.elapsed().as_secs_f64(),
+        written,
+    })
+}
+
+/// Renders one location's views and corrects them.
+fn correct_location(ctx: &Context, model: &Model, mesh: &GpuMesh, rig: &Rig, views: &[&ViewSample], opts: &RefineOptions) -> Result<Vec<ViewData>> {
+    let (features, ids) = render_views(ctx, mesh, rig, views, opts.near, opts.far)?;
+    let host = features.download_f32()?;
+    let intrinsics: Vec<[f64; 4]> = views.iter().map(|s| {
+        let k = rig.views[s.view].intrinsics;
+        [k.fx, k.fy, k.cx, k.cy]
+    }).collect();
+    let poses = views.iter().map(|s| {
+        let p = crate::geometry::camera::mat4_to_rows(&s.world_from_camera);
+        std::array::from_fn(|r| std::array::from_fn(|c| p[4 * r + c]))
+    }).collect();
+    let batch = Batch::new(ctx, 1, views.len(), features, ids, intrinsics, poses)?;
+    let d_star = model.predict(ctx, &batch)?;
+    let hw = d_star.len() / views.len();
+    let plane = |v: usize, c: usize| &host[(v * FEATURES + c) * hw..(v * FEATURES + c + 1) * hw];
+    let triple = |v: usize, c: usize| -> Vec<[f32; 3]> { (0..hw).map(|i| [plane(v, c)[i], plane(v, c + 1)[i], plane(v, c + 2)[i]]).collect() };
+    // The network corrects the surfaces the low-quality mesh has: where it has none
+    // (d_lq = 0) its output is not a depth (training never supervises it), so it is kept 0.
+    let corrected = |v: usize| -> Vec<f32> { d_star[v * hw..(v + 1) * hw].iter().zip(plane(v, 0)).map(|(&d, &lq)| if lq > 0.0 { d } else { 0.0 }).collect() };
+    Ok((0..views.len()).map(|v| ViewData { idepth: corrected(v), idepth_lq: plane(v, 0).to_vec(), color: triple(v, 1), normal: triple(v, 4) }).collect())
+}
+
+/// Writes a location's view files (EXR, then the PNG preview).
+fn write_location(out: &Path, stems: &[String], views: &[&ViewSample], rig: &Rig, data: &[ViewData]) -> Result<()> {
+    for ((stem, s), d) in stems.iter().zip(views).zip(data) {
+        let k = rig.views[s.view].intrinsics;
+        let (w, h) = (k.width as usize, k.height as usize);
+        let component = |v: &[[f32; 3]], c: usize| Samples::F32(v.iter().map(|x| x[c]).collect());
+        let channels = vec![
+            ("idepth", Samples::F32(d.idepth.clone())),
+            ("idepth_lq", Samples::F32(d.idepth_lq.clone())),
+            ("R", component(&d.color, 0)),
+            ("G", component(&d.color, 1)),
+            ("B", component(&d.color, 2)),
+            ("normal.X", component(&d.normal, 0)),
+            ("normal.Y", component(&d.normal, 1)),
+            ("normal.Z", component(&d.normal, 2)),
+        ];
+        exr_io::write(&out.join(format!("{stem}.exr")), w, h, channels)?;
+        let top = d.idepth.iter().chain(&d.idepth_lq).cloned().fold(0.0f32, f32::max);
+        let mut rgb = preview::idepth_rgb(&d.idepth_lq, Some(top));
+        rgb.extend(preview::idepth_rgb(&d.idepth, Some(top)));
+        preview::write_png(&out.join(format!("{stem}.png")), w, 2 * h, &rgb)?;
+    }
+    Ok(())
+}
+
+/// A location's views from the files of an earlier run, if every one reads back.
+fn read_location(out: &Path, stems: &[String]) -> Result<Option<Vec<ViewData>>> {
+    let mut data = Vec::new();
+    for stem in stems {
+        let Ok(image) = exr_io::read(&out.join(format!("{stem}.exr")), &VIEW_CHANNELS) else { return Ok(None) };
+        let f = |c: usize| match &image.channels[c] {
+            Samples::F32(v) => v.clone(),
+            Samples::U32(_) => Vec::new(),
+        };
+        let triple = |c: usize| -> Vec<[f32; 3]> {
+            let (x, y, z) = (f(c), f(c + 1), f(c + 2));
+            x.iter().zip(&y).zip(&z).map(|((a, b), c)| [*a, *b, *c]).collect()
+        };
+        data.push(ViewData { idepth: f(0), idepth_lq: f(1), color: triple(2), normal: triple(5) });
+    }
+    Ok(Some(data))
+}

@@ -1,0 +1,131 @@
+//! `mvrefine refine` end to end on a short synthetic street with the shipped weights
+//! (validation layer on, as tools/test runs it): the views, the point clouds and the
+//! meshes are written and read back with a PLY reader, a second run resumes every
+//! location and writes the same files, and bad inputs are errors that leave the files
+//! that were there unchanged.
+
+use mvrefine::data::synth::{self, SynthConfig};
+use mvrefine::render::Mesh;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("mvrefine-refine-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn mvrefine(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_mvrefine")).args(args).output().expect("run mvrefine")
+}
+
+fn text(o: &Output) -> String {
+    format!("{}\n{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+}
+
+/// Every file under `dir` with its bytes, sorted by path.
+fn snapshot(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for entry in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+            let p = entry.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.push((p.clone(), std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+fn ply_vertices(path: &Path) -> usize {
+    let mut f = std::io::BufReader::new(std::fs::File::open(path).unwrap());
+    let ply = ply_rs_bw::parser::Parser::<ply_rs_bw::ply::DefaultElement>::new().read_ply(&mut f).unwrap();
+    ply.payload["vertex"].len()
+}
+
+#[test]
+fn refine_writes_views_points_and_meshes_and_resumes() {
+    let d = dir("run");
+    let scene = synth::write(&SynthConfig { length: 12.0, seed: 4, ..SynthConfig::default() }, &d.join("scene")).unwrap();
+    let out = d.join("refined");
+    let (lq, trajectory, out_s) = (scene.lq.to_str().unwrap(), scene.trajectory.to_str().unwrap(), out.to_str().unwrap());
+    let args = ["refine", "--mesh", lq, "--trajectory", trajectory, "--locations", "2", "--voxel", "0.1", "--also-uncorrected", "--out", out_s];
+    let o = mvrefine(&args);
+    assert!(o.status.success(), "{}", text(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(stdout.contains("refined 2 locations (8 views)") && stdout.contains("2 corrected now"), "{stdout}");
+    assert!(!String::from_utf8_lossy(&o.stderr).contains("vulkan:"), "validation messages: {}", text(&o));
+    for name in ["points.ply", "mesh.ply", "points_uncorrected.ply", "mesh_uncorrected.ply", "refine.json", "views/000000_left.exr", "views/000001_top.png"] {
+        assert!(out.join(name).is_file(), "{name} missing:\n{stdout}");
+    }
+    // Both PLYs read back: the mesh through Mesh::load, the points through ply-rs-bw.
+    let mesh = Mesh::load(&out.join("mesh.ply")).unwrap();
+    assert!(mesh.triangles.len() > 100, "{} triangles", mesh.triangles.len());
+    assert!(ply_vertices(&out.join("points.ply")) > 100 && ply_vertices(&out.join("points_uncorrected.ply")) > 100);
+    // The fused surface lies where the low-quality mesh is (within a few voxels).
+    let (lo, hi) = Mesh::load(&scene.lq).unwrap().bounds();
+    let outside = mesh.positions.iter().filter(|p| (0..3).any(|k| p[k] < lo[k] - 0.5 || p[k] > hi[k] + 0.5)).count();
+    assert!(outside == 0, "{outside} of {} vertices outside the scene's bounds {lo:?}..{hi:?}, e.g. {:?}", mesh.positions.len(), mesh.positions.iter().find(|p| (0..3).any(|k| p[k] < lo[k] - 0.5 || p[k] > hi[k] + 0.5)));
+
+    // Again with the same options: every location resumes from its files, same results.
+    let before = snapshot(&out);
+    let o = mvrefine(&args);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("0 corrected now, 2 resumed"), "{}", text(&o));
+    assert_eq!(snapshot(&out), before, "a resumed run writes the same files");
+
+    // Another run's options into the same folder: refused, nothing changed.
+    let o = mvrefine(&["refine", "--mesh", lq, "--trajectory", trajectory, "--locations", "2", "--voxel", "0.2", "--out", out_s]);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    assert!(text(&o).contains("holds another refine run") && text(&o).contains("voxel"), "{}", text(&o));
+    assert_eq!(snapshot(&out), before);
+    std::fs::remove_dir_all(&d).ok();
+}
+
+#[test]
+fn bad_inputs_are_errors_that_write_nothing() {
+    let d = dir("bad");
+    let scene = synth::write(&SynthConfig { length: 8.0, seed: 5, ..SynthConfig::default() }, &d.join("scene")).unwrap();
+    let (lq, trajectory) = (scene.lq.to_str().unwrap(), scene.trajectory.to_str().unwrap());
+    // A trajectory far away from the mesh sees no surface.
+    let far = d.join("far.txt");
+    std::fs::write(&far, "1 0 0 1000000 0 1 0 0 0 0 1 0\n1 0 0 1000010 0 1 0 0 0 0 1 0\n").unwrap();
+    // Weights of the paper preset (96×288) against the built-in 48×144 rig.
+    let paper = d.join("paper.safetensors");
+    let o = mvrefine(&["init", "--preset", "paper", "--out", paper.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    let rig48 = concat!(env!("CARGO_MANIFEST_DIR"), "/rigs/default-48x144.toml");
+    let existing = d.join("existing");
+    std::fs::create_dir_all(&existing).unwrap();
+    std::fs::write(existing.join("notes.txt"), "mine").unwrap();
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (vec!["--trajectory", far.to_str().unwrap()], "sees a surface"),
+        (vec!["--trajectory", trajectory, "--voxel", "0"], "--voxel"),
+        (vec!["--trajectory", trajectory, "--voxel=-1"], "--voxel"),
+        (vec!["--trajectory", trajectory, "--weights", paper.to_str().unwrap(), "--rig", rig48], "resolution"),
+        (vec!["--trajectory", trajectory, "--near", "5", "--far", "1"], "--far"),
+        (vec!["--trajectory", trajectory, "--locations", "0"], "--locations"),
+        (vec!["--trajectory", trajectory, "--weights", lq], "safetensors"),
+    ];
+    for (extra, expected) in cases {
+        let out = d.join("out");
+        let mut args = vec!["refine", "--mesh", lq, "--out", out.to_str().unwrap()];
+        args.extend(&extra);
+        let o = mvrefine(&args);
+        assert_eq!(o.status.code(), Some(1), "{extra:?}: {}", text(&o));
+        assert!(text(&o).contains(expected), "{extra:?}: expected {expected:?} in\n{}", text(&o));
+        assert!(!text(&o).contains("panicked"), "{}", text(&o));
+        assert!(!out.exists(), "{extra:?}: wrote {}", out.display());
+    }
+    // A folder holding other files is refused and left as it was.
+    let o = mvrefine(&["refine", "--mesh", lq, "--trajectory", trajectory, "--out", existing.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    assert!(text(&o).contains("holds no refine run"), "{}", text(&o));
+    assert_eq!(snapshot(&existing), vec![(existing.join("notes.txt"), b"mine".to_vec())]);
+    std::fs::remove_dir_all(&d).ok();
+}
