@@ -4,12 +4,21 @@
 //   dst[dst_offset + n*dst_stride + i] = src[src_offset + n*src_stride + i].
 // Concat copies each part (block = C_part*H*W, src_stride = block) into its channel slot
 // of the output (dst_stride = C_total*H*W, dst_offset = channel offset*H*W); split does
-// the reverse. Raw 32-bit words: f32 and u32 alike.
+// the reverse. Raw 32-bit words: f32 and u32 alike. The quads variant moves four words
+// an invocation where every block, offset and stride is whole quads (all counted in
+// quads then), as copy.comp's does.
+//! variant words: WORDS
+//! variant quads: QUADS
 #include "common.glsl"
 layout(local_size_x = WG_SIZE) in;
 
-layout(set = 0, binding = 0) readonly buffer Src { uint src[]; };
-layout(set = 0, binding = 1) writeonly buffer Dst { uint dst[]; };
+#if defined(QUADS)
+#define WORD uvec4
+#else
+#define WORD uint
+#endif
+layout(set = 0, binding = 0) readonly buffer Src { WORD src[]; };
+layout(set = 0, binding = 1) writeonly buffer Dst { WORD dst[]; };
 layout(push_constant) uniform Push {
     uint total;  // N * block
     uint block;

@@ -96,15 +96,18 @@ pub(crate) fn copy_blocks(rec: &mut Recorder<'_>, src: &Tensor, dst: &Tensor, b:
     if total > u32::MAX as usize {
         return Err(mismatch(op, "elements copied", "fewer than 2^32", total));
     }
+    // Where every block, offset and stride is whole quads, four words an invocation.
+    let quads = [b.block, b.src_offset, b.src_stride, b.dst_offset, b.dst_stride].iter().all(|v| v % 4 == 0);
+    let (kernel, unit) = if quads { (ids::CONCAT_QUADS, 4) } else { (ids::CONCAT_WORDS, 1) };
     let push = Push {
-        total: total as u32,
-        block: b.block as u32,
-        src_offset: b.src_offset as u32,
-        src_stride: b.src_stride as u32,
-        dst_offset: b.dst_offset as u32,
-        dst_stride: b.dst_stride as u32,
+        total: (total / unit) as u32,
+        block: (b.block / unit) as u32,
+        src_offset: (b.src_offset / unit) as u32,
+        src_stride: (b.src_stride / unit) as u32,
+        dst_offset: (b.dst_offset / unit) as u32,
+        dst_stride: (b.dst_stride / unit) as u32,
     };
-    super::elementwise(rec, ids::CONCAT, &[src, dst], bytemuck::bytes_of(&push), push.total)
+    super::elementwise(rec, kernel, &[src, dst], bytemuck::bytes_of(&push), push.total)
 }
 
 /// Records one block copy per part, between the parts and the stacked tensor.
