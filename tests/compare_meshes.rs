@@ -1,10 +1,13 @@
 //! `mvrefine compare-meshes`: a mesh against itself is 0 m and F-score 1; a plane against
-//! a copy shifted 1 cm along its normal is 1 cm within the sampling error, precision and
-//! recall 0 below the shift and 1 above it; the outputs (markdown, CSV, distance-coloured
-//! PLY with distinct names); every bad input an error naming it, exit code 1, no panic,
-//! nothing written. No Vulkan device is used.
+//! a copy shifted 1 cm along its normal is 1 cm up to rounding (distances are to the
+//! surface, not to its samples), precision and recall 0 below the shift and 1 above it,
+//! and so is a tilted plane of two triangles at 100 samples, where nearest-sample
+//! distances would read several times the shift; the outputs (markdown, CSV,
+//! distance-coloured PLY with distinct names); every bad input an error naming it, exit
+//! code 1, no panic, nothing written. No Vulkan device is used.
 
 use mvrefine::data::preview::turbo;
+use mvrefine::eval::compare_meshes;
 use mvrefine::render::Mesh;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -105,18 +108,16 @@ fn a_shift_of_one_centimetre() {
     square(4, 0.0).write_ply(&hq).unwrap();
     square(4, 0.01).write_ply(&lq).unwrap();
     let samples = 100_000usize;
-    // The distance of a point h above the plane to the nearest of ρ samples per m² is
-    // √(h² + s²) ≤ h + s²/(2h), s the in-plane distance, E[s²] = 1/(πρ): the means and
-    // medians lie in [h, h + 3/(2πρh)) (3×: the border, where the density halves).
+    // The square's triangles are exact in f32 and every point's foot lies inside them:
+    // the distances are the shift up to f64 rounding.
     let h = f64::from(0.01f32);
-    let bound = 3.0 / (2.0 * std::f64::consts::PI * samples as f64 * h);
     for (tau, close) in [("0.02", 1.0), ("0.005", 0.0)] {
         let out = d.join(format!("out-{tau}"));
         ok(&["--reference", s(&hq), "--mesh", s(&lq), "--samples", &samples.to_string(), "--tau", tau, "--out", s(&out)]);
         let row = &read_csv(&out.join("compare.csv"))[0];
         for c in ["accuracy", "completeness", "chamfer", "accuracy_median", "completeness_median"] {
             let v = num(row, c);
-            assert!(v >= h - 1e-9 && v - h < bound, "{c} = {v}, expected {h} + [0, {bound})");
+            assert!((v - h).abs() < 1e-12, "{c} = {v}, expected {h}");
         }
         for c in ["precision", "recall", "fscore"] {
             assert_eq!(num(row, c), close, "{c} at τ = {tau}");
@@ -131,6 +132,39 @@ fn a_shift_of_one_centimetre() {
             assert!(coloured.colors.iter().all(|c| c[1] > c[0].max(c[2]) * 0.5), "{:?}", &coloured.colors[..3]);
         }
     }
+    std::fs::remove_dir_all(&d).ok();
+}
+
+#[test]
+fn a_coarse_tilted_plane_at_a_few_samples() {
+    // Two triangles: a 1 m square tilted 30° about x, and a copy 1 cm along its normal cut
+    // along the other diagonal (the same triangles would get the same samples, each right
+    // above its twin).
+    let (sin, cos) = 30f64.to_radians().sin_cos();
+    let plane = |offset: f64, triangles: Vec<[u32; 3]>| Mesh {
+        positions: [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]].iter().map(|&[x, y]: &[f64; 2]| [x, y * cos - offset * sin, y * sin + offset * cos].map(|v| v as f32)).collect(),
+        colors: vec![[0.5; 3]; 4],
+        triangles,
+    };
+    let d = scratch("coarse");
+    let (hq, lq, out) = (d.join("hq.ply"), d.join("lq.ply"), d.join("out"));
+    plane(0.0, vec![[0, 1, 2], [0, 2, 3]]).write_ply(&hq).unwrap();
+    plane(0.01, vec![[0, 1, 3], [1, 2, 3]]).write_ply(&lq).unwrap();
+    let samples = 100;
+    ok(&["--reference", s(&hq), "--mesh", s(&lq), "--samples", &samples.to_string(), "--tau", "0.02", "--out", s(&out)]);
+    let row = &read_csv(&out.join("compare.csv"))[0];
+    // The vertices are rounded to f32 (6e-8 m at 1 m), so the planes are parallel and 1 cm
+    // apart to about 1e-7 m.
+    for c in ["accuracy", "completeness", "chamfer", "accuracy_median", "completeness_median"] {
+        let v = num(row, c);
+        assert!((v - 0.01).abs() < 3e-7, "{c} = {v}, expected 0.01");
+    }
+    assert_eq!(num(row, "fscore"), 1.0);
+    // Nearest-sample distances on the same 100 + 100 points: about √(h² + s²), s ≈ 5 cm.
+    let [a, r] = [&lq, &hq].map(|m| compare_meshes::sample_surface(&Mesh::load(m).unwrap(), samples, 0).unwrap());
+    let dist = |p: &[f64; 3], q: &[f64; 3]| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt();
+    let by_sample = a.iter().map(|p| r.iter().map(|q| dist(p, q)).fold(f64::INFINITY, f64::min)).sum::<f64>() / samples as f64;
+    assert!(by_sample > 0.03, "nearest-sample accuracy {by_sample}");
     std::fs::remove_dir_all(&d).ok();
 }
 

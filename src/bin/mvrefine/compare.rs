@@ -3,7 +3,7 @@
 //! the table on stdout and, with `--out`, the table as markdown and CSV and each mesh
 //! coloured by its distance to the reference. No Vulkan device is needed.
 
-use mvrefine::eval::compare_meshes::{self, CompareOptions, Comparison, SampledSurface, MAX_SAMPLES};
+use mvrefine::eval::compare_meshes::{self, CompareOptions, Comparison, SampledSurface};
 use mvrefine::render::Mesh;
 use mvrefine::{Error, Result};
 use std::collections::HashSet;
@@ -21,7 +21,8 @@ pub struct CompareArgs {
     /// distance colours.
     #[arg(long, default_value_t = 0.05)]
     tau: f64,
-    /// Points sampled on each surface (at most 10 000 000).
+    /// Points sampled on each surface (at most 10 000 000); distances are to the other
+    /// surface, so N sets only the Monte-Carlo noise, not a bias.
     #[arg(long, default_value_t = 200_000)]
     samples: usize,
     /// Seed of the surface sampler (the same for every surface).
@@ -57,23 +58,6 @@ pub fn compare_meshes(args: &CompareArgs) -> Result<()> {
     let reference = Mesh::load(&args.reference)?;
     let meshes = args.mesh.iter().map(|p| Mesh::load(p)).collect::<Result<Vec<_>>>()?;
     let surface = SampledSurface::new(&reference, &opts).map_err(|e| Error::file(&args.reference, e))?;
-    if surface.spacing() > opts.tau / 4.0 {
-        // spacing = ½√(area/N) ≤ τ/4 needs N ≥ 4·area/τ².
-        let needed = (4.0 * surface.area / (opts.tau * opts.tau)).ceil();
-        let advice = if needed <= MAX_SAMPLES as f64 {
-            format!("--samples {needed} brings it to τ/4")
-        } else {
-            format!("--samples {MAX_SAMPLES}, the most, brings it to {:.1} mm", 500.0 * (surface.area / MAX_SAMPLES as f64).sqrt())
-        };
-        eprintln!(
-            "warning: with {} samples on the reference's {:.1} m², a point of it is {:.1} mm from its nearest sample on average, \
-             more than τ/4 = {:.1} mm, and the distances read high by up to that much; {advice}",
-            opts.samples,
-            surface.area,
-            surface.spacing() * 1000.0,
-            opts.tau * 250.0
-        );
-    }
     let mut rows: Vec<Comparison> = Vec::with_capacity(meshes.len());
     for (path, mesh) in args.mesh.iter().zip(&meshes) {
         rows.push(compare_meshes::compare(&surface, &path.display().to_string(), mesh, &opts).map_err(|e| Error::file(path, e))?);
@@ -91,7 +75,7 @@ pub fn compare_meshes(args: &CompareArgs) -> Result<()> {
 fn write_outputs(out: &Path, table: &str, csv: &str, rows: &[Comparison], meshes: &[Mesh], paths: &[PathBuf], tau: f64) -> Result<()> {
     let stems = distinct_stems(paths);
     let legend = format!(
-        "\n`<stem>_distance.ply`: each mesh with its vertices coloured by their distance to the nearest reference sample, \
+        "\n`<stem>_distance.ply`: each mesh with its vertices coloured by their distance to the reference surface, \
          Turbo colour map from 0 m (near black) through blue, green and yellow to τ = {} m (dark red), clamped above.\n\n{}\n",
         tau,
         stems.iter().zip(paths).map(|(s, p)| format!("- `{s}_distance.ply`: {}", p.display())).collect::<Vec<_>>().join("\n")
