@@ -207,3 +207,72 @@ fn bad_options_and_views_are_errors_naming_the_option() {
     assert_eq!(volume.block_count(), 0);
     common::assert_no_validation_messages(&ctx);
 }
+
+/// Device bytes of a volume from its capacity, table and pages (the layout of the
+/// module docs).
+fn expected_bytes(volume: &Volume) -> u64 {
+    use mvrefine::refine::tsdf::BLOCK_VOXEL_BYTES;
+    let (capacity, slots) = (volume.capacity() as u64, volume.table_slots() as u64);
+    let page = volume.page_blocks().min(volume.capacity()) as u64;
+    volume.page_count() as u64 * page * BLOCK_VOXEL_BYTES as u64 + capacity * (12 + 4) + slots * (8 + 4 + 4) + 16
+}
+
+#[test]
+fn a_pool_of_many_pages_gives_the_same_volume_as_one_page() {
+    let ctx = common::context();
+    let (voxel, tau) = (0.04f32, 0.1f32);
+    // Pages of 4 blocks, from one block: the one page grows by copying, then pages are added.
+    let mut paged = Volume::with_page_blocks(&ctx, voxel, tau, 1, 4).unwrap();
+    let mut single = Volume::with_capacity(&ctx, voxel, tau, 4096).unwrap();
+    fuse_sphere(&ctx, &mut paged);
+    fuse_sphere(&ctx, &mut single);
+    common::assert_no_validation_messages(&ctx);
+    assert_eq!(single.page_count(), 1);
+    assert!(paged.page_count() > 10 && paged.capacity() == 4 * paged.page_count(), "{} pages, capacity {}", paged.page_count(), paged.capacity());
+    assert!(paged.block_count() > 4 * (paged.page_count() - 1) / 2, "{} blocks in {} pages", paged.block_count(), paged.page_count());
+    for v in [&paged, &single] {
+        assert_eq!(v.device_bytes(), expected_bytes(v));
+    }
+    let (a, b) = (paged.download().unwrap(), single.download().unwrap());
+    assert_eq!(a.coords, b.coords);
+    assert!(a.voxels == b.voxels, "the voxels differ");
+    // Starting with several pages.
+    let mut wide = Volume::with_page_blocks(&ctx, voxel, tau, 100, 16).unwrap();
+    assert_eq!((wide.capacity(), wide.page_count()), (112, 7));
+    assert_eq!(wide.device_bytes(), expected_bytes(&wide));
+    fuse_sphere(&ctx, &mut wide);
+    let c = wide.download().unwrap();
+    assert_eq!((&c.coords, &c.voxels), (&b.coords, &b.voxels));
+    assert!(matches!(Volume::with_page_blocks(&ctx, voxel, tau, 1, 12), Err(Error::Invalid(m)) if m.contains("power of two")));
+    common::assert_no_validation_messages(&ctx);
+}
+
+#[test]
+fn a_view_integrates_only_the_blocks_its_truncation_band_reaches() {
+    let ctx = common::context();
+    let (voxel, tau) = (0.04f32, 0.1f32);
+    let mut volume = Volume::new(&ctx, voxel, tau).unwrap();
+    fuse_sphere(&ctx, &mut volume);
+    let before = volume.download().unwrap();
+    // A wall 3 m from a camera 1.5 m from the sphere, the sphere left out of the depth:
+    // every sphere block is in the free space in front of the wall (sdf > τ), which a
+    // view integrated into every allocated block would have set towards +1. Here only
+    // the wall's blocks (new) are integrated.
+    let pose = look_at([0.0, 0.0, -1.5], [0.0; 3], [0.0, 1.0, 0.0]);
+    let wall = |o: [f64; 3], d: [f64; 3]| (d[2] > 0.0).then(|| (1.5 - o[2]) / d[2]);
+    let idepth = cast(&pose, wall);
+    volume.integrate(&ctx, &view(&idepth, None, pose)).unwrap();
+    common::assert_no_validation_messages(&ctx);
+    let after = volume.download().unwrap();
+    assert!(after.coords.len() > before.coords.len() + 50, "{} blocks before, {} after", before.coords.len(), after.coords.len());
+    let mut unchanged = 0;
+    for (b, key) in before.coords.iter().enumerate() {
+        let a = after.coords.binary_search(key).expect("blocks stay");
+        assert!(after.block(a) == before.block(b), "block {key:?} changed");
+        unchanged += 1;
+    }
+    // The wall's blocks were observed.
+    let observed = after.coords.iter().enumerate().filter(|(_, k)| before.coords.binary_search(k).is_err()).filter(|(a, _)| after.block(*a).iter().any(|v| v.weight > 0)).count();
+    println!("{unchanged} sphere blocks unchanged, {observed} wall blocks observed");
+    assert!(observed > 50);
+}

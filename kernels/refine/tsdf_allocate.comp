@@ -9,6 +9,13 @@
 // pool and the table and runs the view again. A probe sequence longer than MAX_PROBES
 // sets counter[1] (the host grows the table). Which pool index a block gets depends
 // on scheduling; the set of blocks does not.
+//
+// The touched list: every slot whose block a segment of this pass crosses (found or
+// inserted) has its stamp exchanged for the pass's stamp; the one invocation that
+// changes it appends the slot to `touched` (counter[2] counts them), so each block
+// the view reaches is listed once, whatever the order. The inserter also records the
+// slot's pool index in `slot_block`; tsdf_touched.comp turns the listed slots into
+// pool indices after this pass (a finder cannot wait for the inserter's write here).
 #include "common.glsl"
 #include "tsdf_common.glsl"
 layout(local_size_x = WG_SIZE) in;
@@ -16,7 +23,10 @@ layout(local_size_x = WG_SIZE) in;
 layout(set = 0, binding = 0) readonly buffer Depth { float idepth[]; };  // [H·W]
 layout(set = 0, binding = 1) buffer Keys { uint64_t keys[]; };           // [slots], 0 = empty
 layout(set = 0, binding = 2) writeonly buffer Coords { int coords[]; };  // [capacity, 3]
-layout(set = 0, binding = 3) buffer Counter { uint counter[]; };         // [blocks, too full, -, -]
+layout(set = 0, binding = 3) buffer Counter { uint counter[]; };         // [blocks, too full, touched, -]
+layout(set = 0, binding = 4) writeonly buffer SlotBlock { uint slot_block[]; };  // [slots]: pool index
+layout(set = 0, binding = 5) buffer Stamps { uint stamps[]; };          // [slots]: last pass that reached it
+layout(set = 0, binding = 6) writeonly buffer Touched { uint touched[]; };  // [capacity]: slots
 layout(push_constant) uniform Push {
     vec4 row0;        // world_from_camera rows (rotation, translation in w)
     vec4 row1;
@@ -30,7 +40,16 @@ layout(push_constant) uniform Push {
     uint table_mask;  // slots − 1 (slots a power of two)
     uint capacity;    // blocks the pool holds
     uint max_steps;   // bound on the blocks one segment crosses
+    uint stamp;       // this pass's stamp (never 0, new for every pass)
 } p;
+
+// Lists the slot once per pass (see the header).
+void touch(uint slot) {
+    if (atomicExchange(stamps[slot], p.stamp) != p.stamp) {
+        uint k = atomicAdd(counter[2], 1u);
+        if (k < p.capacity) touched[k] = slot;
+    }
+}
 
 void insert(ivec3 cell) {
     uint64_t key = block_key(cell);
@@ -39,14 +58,19 @@ void insert(ivec3 cell) {
         uint64_t prev = atomicCompSwap(keys[slot], uint64_t(0u), key);
         if (prev == uint64_t(0u)) {
             uint index = atomicAdd(counter[0], 1u);
+            slot_block[slot] = index;
             if (index < p.capacity) {
                 coords[3u * index] = cell.x;
                 coords[3u * index + 1u] = cell.y;
                 coords[3u * index + 2u] = cell.z;
             }
+            touch(slot);
             return;
         }
-        if (prev == key) return;
+        if (prev == key) {
+            touch(slot);
+            return;
+        }
         slot = (slot + 1u) & p.table_mask;
     }
     atomicOr(counter[1], 1u);

@@ -1,7 +1,10 @@
 #version 450
 // Projective TSDF integration of one view (src/refine/tsdf/integrate.rs), one
-// invocation per voxel of the allocated blocks: each invocation reads and writes only
-// its own voxel, so the result does not depend on scheduling. The voxel centre is
+// invocation per voxel of the blocks list[first .. first + count]: the blocks the
+// view's segments reached that lie in one page of the pool (pool indices page_base ..
+// page_base + page size, the page bound as `Voxels`). The list holds each block once,
+// so each invocation reads and writes only its own voxel and the result does not
+// depend on scheduling. The voxel centre is
 // projected into the view; the nearest pixel (floor(u + 0.5), floor(v + 0.5)) gives z =
 // 1/d; sdf = z − z_voxel along the optical axis. No depth, behind the camera, outside
 // the image or sdf < −τ: the voxel is left as it is. Otherwise tsdf = min(1, sdf/τ)
@@ -17,7 +20,8 @@ layout(local_size_x = WG_SIZE) in;
 layout(set = 0, binding = 0) readonly buffer Depth { float idepth[]; };   // [H·W]
 layout(set = 0, binding = 1) readonly buffer Colour { float colour[]; };  // [H·W, 3] (unused without colour)
 layout(set = 0, binding = 2) readonly buffer Coords { int coords[]; };    // [capacity, 3]
-layout(set = 0, binding = 3) buffer Voxels { uvec2 voxels[]; };           // [capacity, 512]
+layout(set = 0, binding = 3) readonly buffer List { uint list[]; };       // pool indices, grouped by page
+layout(set = 0, binding = 4) buffer Voxels { uvec2 voxels[]; };           // [page blocks, 512]: one page
 layout(push_constant) uniform Push {
     vec4 row0;        // camera_from_world rows (rotation, translation in w)
     vec4 row1;
@@ -28,15 +32,18 @@ layout(push_constant) uniform Push {
     float min_idepth;
     float truncation;
     float voxel_size;
-    uint blocks;
+    uint count;       // blocks of this dispatch
     uint max_weight;
     uint has_colour;
+    uint first;       // their first entry in list
+    uint page_base;   // the pool index of the page's first block
 } p;
 
 void main() {
-    uint v = linear_index();
-    if (v >= p.blocks * uint(BLOCK_VOXELS)) return;
-    uint b = v >> 9, l = v & 511u;
+    uint u = linear_index();
+    if (u >= p.count * uint(BLOCK_VOXELS)) return;
+    uint b = list[p.first + (u >> 9)], l = u & 511u;
+    uint v = (b - p.page_base) * uint(BLOCK_VOXELS) + l;
     ivec3 g = ivec3(coords[3u * b], coords[3u * b + 1u], coords[3u * b + 2u]) * BLOCK_SIDE +
               ivec3(l & 7u, (l >> 3) & 7u, l >> 6);
     vec3 pw = (vec3(g) + 0.5) * p.voxel_size;

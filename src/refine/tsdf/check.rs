@@ -1,10 +1,12 @@
 //! kernel-test's check of the TSDF kernels: random depth and colour views (depths in
 //! [1, 3] m, some pixels without depth, some views with a max depth, some without
-//! colour) from random poses, fused on the device (starting from a pool of 8 blocks, so
-//! that it grows) and by the f64 reference. Compared: the allocated block sets (every
+//! colour) from random poses, fused on the device and by the f64 reference. Compared: the allocated block sets (every
 //! block a segment crosses by more than the margin is allocated, and no block further
-//! than the margin from every segment), and every voxel of the blocks whose
-//! allocating view is unambiguous, in quanta of its stored fields.
+//! than the margin from every segment), and every voxel of the blocks that no view's
+//! segments came within the margin of without crossing them robustly (so that
+//! whether each view integrated into them is not in doubt), in quanta of its stored
+//! fields. The pool starts at 8 blocks in pages of 16, so that it grows by copying its
+//! one page and then by adding pages.
 
 use super::reference::Reference;
 use super::{DepthView, Volume, BLOCK_VOXELS, COLOR_SCALE, TSDF_SCALE};
@@ -58,7 +60,7 @@ fn check(cx: &mut CheckCx<'_>, dims: &[usize]) -> Result<Comparison> {
         let color: Vec<[f32; 3]> = cx.uniform(3 * h * w).chunks_exact(3).map(|c| [0.5 + 0.5 * c[0], 0.5 + 0.5 * c[1], 0.5 + 0.5 * c[2]]).collect();
         inputs.push(Input { pose, idepth, color: (v % 3 != 2).then_some(color), max_depth: (v % 2 == 1).then_some(2.6) });
     }
-    let mut volume = Volume::with_capacity(cx.ctx, voxel, tau, 8)?;
+    let mut volume = Volume::with_page_blocks(cx.ctx, voxel, tau, 8, 16)?;
     volume.set_max_weight(max_weight)?;
     let mut reference = Reference::new(voxel, tau, max_weight);
     for input in &inputs {
@@ -75,7 +77,7 @@ fn check(cx: &mut CheckCx<'_>, dims: &[usize]) -> Result<Comparison> {
     let (mut got, mut want, mut weights_differ, mut observed) = (Vec::new(), Vec::new(), 0usize, 0usize);
     for (b, key) in device.coords.iter().enumerate() {
         let (Some(touch), Some(block)) = (reference.touched.get(key), reference.blocks.get(key)) else { continue };
-        if touch.first_robust != Some(touch.first_loose) {
+        if touch.ambiguous {
             continue;
         }
         for (d, r) in device.block(b).iter().zip(&block.voxels).take(BLOCK_VOXELS) {
@@ -96,8 +98,8 @@ fn check(cx: &mut CheckCx<'_>, dims: &[usize]) -> Result<Comparison> {
     // A check that allocates or observes nothing would prove nothing.
     c.passed &= robust_missing == 0 && stray == 0 && weights_differ == 0 && observed > 0 && volume.block_count() == device.coords.len();
     if dims == [3, 24, 40, 2] {
-        // This shape must have grown the pool from its 8 blocks.
-        c.passed &= volume.capacity() > 8;
+        // This shape must have grown the pool from its 8 blocks, past one page.
+        c.passed &= volume.capacity() > 8 && volume.page_count() > 1;
     }
     if !c.passed {
         log::warn!("tsdf check {dims:?}: {robust_missing} robustly crossed blocks missing, {stray} stray blocks, {weights_differ} weights differ, {observed} observed voxels compared");

@@ -1,5 +1,6 @@
-//! The launches of the TSDF kernels: creating and growing the block pool and hash
-//! table, allocation of a view's blocks (redone after growing), and integration.
+//! The launches of the TSDF kernels: creating and growing the paged block pool and the
+//! hash table, allocation of a view's blocks (redone after growing) with its touched
+//! list, and integration of the touched blocks, page by page.
 
 use super::{DepthView, Volume, BLOCK_SIDE, BLOCK_VOXELS};
 use crate::error::{Error, Result};
@@ -48,6 +49,9 @@ struct AllocatePush {
     table_mask: u32,
     capacity: u32,
     max_steps: u32,
+    stamp: u32,
+    /// The kernel's block is a whole number of vec4s.
+    pad: [u32; 3],
 }
 
 #[repr(C)]
@@ -55,9 +59,18 @@ struct AllocatePush {
 struct IntegratePush {
     view: ViewPush,
     voxel_size: f32,
-    blocks: u32,
+    count: u32,
     max_weight: u32,
     has_colour: u32,
+    first: u32,
+    page_base: u32,
+    pad: [u32; 2],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct TouchedPush {
+    count: u32,
 }
 
 #[repr(C)]
@@ -90,8 +103,24 @@ pub(crate) fn max_steps(view: &DepthView<'_>, truncation: f64, block: f64) -> us
 }
 
 impl Volume {
-    /// As [`Volume::new`], with a pool of `blocks` blocks at first (at least 1).
+    /// As [`Volume::new`], with a pool of `blocks` blocks at first (at least 1) in pages
+    /// of [`Volume::default_page_blocks`].
     pub fn with_capacity(ctx: &Context, voxel_size: f32, truncation: f32, blocks: usize) -> Result<Volume> {
+        Volume::with_page_blocks(ctx, voxel_size, truncation, blocks, Volume::default_page_blocks(ctx))
+    }
+
+    /// Blocks per page by default: [`Volume::MAX_PAGE_BLOCKS`] (128 MiB of voxels), or
+    /// fewer where one storage binding holds less (the largest power of two that fits).
+    pub fn default_page_blocks(ctx: &Context) -> usize {
+        let fit = (ctx.info().max_storage_buffer_range / super::BLOCK_VOXEL_BYTES as u64).max(1);
+        let fit = 1usize << (63 - fit.leading_zeros());
+        fit.min(Volume::MAX_PAGE_BLOCKS)
+    }
+
+    /// As [`Volume::with_capacity`], with pages of `page_blocks` blocks (a power of two
+    /// whose voxels fit one storage binding). Results do not depend on the page size;
+    /// small pages are for tests of the paging.
+    pub fn with_page_blocks(ctx: &Context, voxel_size: f32, truncation: f32, blocks: usize, page_blocks: usize) -> Result<Volume> {
         if !(voxel_size.is_finite() && voxel_size > 0.0) {
             return Err(Error::Invalid(format!("--voxel must be > 0 and finite (metres), got {voxel_size}")));
         }
@@ -100,54 +129,95 @@ impl Volume {
                 "--truncation must be finite and >= --voxel ({voxel_size} m), got {truncation}"
             )));
         }
-        let capacity = blocks.max(1).next_power_of_two();
-        let (keys, coords, voxels) = Volume::buffers(ctx, capacity)?;
-        let counter = ctx.tensor_from_u32(&[4], &[0; 4])?;
-        let mut rec = ctx.recorder()?;
-        fill::fill_u32(&mut rec, &keys, 0)?;
-        fill::fill_u32(&mut rec, &voxels, 0)?;
-        rec.submit()?;
-        Ok(Volume { voxel_size, truncation, max_weight: Volume::DEFAULT_MAX_WEIGHT, capacity, blocks: 0, keys, coords, voxels, counter })
-    }
-
-    /// Uninitialised keys (two slots per block), coordinates and voxels for `capacity` blocks.
-    fn buffers(ctx: &Context, capacity: usize) -> Result<(Tensor, Tensor, Tensor)> {
-        let words = 2 * BLOCK_VOXELS * capacity;
-        if words > u32::MAX as usize {
-            return Err(Error::Invalid(format!("tsdf volume: {capacity} blocks exceed the 2^32 words one tensor holds")));
+        let range = ctx.info().max_storage_buffer_range;
+        if !page_blocks.is_power_of_two() || (page_blocks * super::BLOCK_VOXEL_BYTES) as u64 > range {
+            return Err(Error::Invalid(format!(
+                "tsdf volume: pages of {page_blocks} blocks must be a power of two of at most {} blocks (one storage binding of {range} bytes)",
+                range / super::BLOCK_VOXEL_BYTES as u64
+            )));
         }
-        Ok((ctx.tensor(&[4 * capacity], DType::U32)?, ctx.tensor(&[3 * capacity], DType::U32)?, ctx.tensor(&[words], DType::U32)?))
+        let capacity = capacity_for(blocks, page_blocks);
+        let table = Table::new(ctx, capacity)?;
+        let counter = ctx.tensor_from_u32(&[4], &[0; 4])?;
+        let mut pages = Vec::new();
+        let mut rec = ctx.recorder()?;
+        while pages.len() * page_blocks < capacity {
+            pages.push(new_page(ctx, &mut rec, capacity.min(page_blocks))?);
+        }
+        rec.submit()?;
+        Ok(Volume {
+            voxel_size,
+            truncation,
+            max_weight: Volume::DEFAULT_MAX_WEIGHT,
+            page_blocks,
+            capacity,
+            blocks: 0,
+            stamp: 0,
+            table,
+            coords: ctx.tensor(&[3 * capacity], DType::U32)?,
+            touched: ctx.tensor(&[capacity], DType::U32)?,
+            pages,
+            counter,
+        })
     }
 
-    /// Grows pool and table to hold at least `wanted` blocks (at least doubling): the
-    /// first min(blocks, capacity) blocks are kept (later ones never got a slot) and
-    /// the table is rebuilt from their coordinates.
+    /// Grows the pool to hold at least `wanted` blocks: to at least twice its size while
+    /// it is one partial page (reallocated and copied, at most one page), then by at
+    /// least a quarter in whole new pages (the voxels already there stay where they
+    /// are). The first min(blocks, capacity) blocks are kept (later ones never got a
+    /// slot); the coordinates move to a larger buffer and the table is rebuilt from them.
     fn grow(&mut self, ctx: &Context, wanted: usize) -> Result<()> {
-        let capacity = (2 * self.capacity).max((wanted + wanted / 4).next_power_of_two());
+        let p = self.page_blocks;
+        let target = wanted + wanted / 4;
+        let capacity = if self.capacity < p { capacity_for(target.max(2 * self.capacity), p) } else { capacity_for(target.max(self.capacity + self.capacity / 4), p) };
         let kept = self.blocks.min(self.capacity);
         log::debug!("tsdf: growing the pool from {} to {capacity} blocks ({wanted} wanted, {kept} kept)", self.capacity);
-        let (keys, coords, voxels) = Volume::buffers(ctx, capacity)?;
+        let table = Table::new(ctx, capacity)?;
+        let coords = ctx.tensor(&[3 * capacity], DType::U32)?;
+        let touched = ctx.tensor(&[capacity], DType::U32)?;
         self.counter.upload_u32(&[kept as u32, 0, 0, 0])?;
         let mut rec = ctx.recorder()?;
-        fill::fill_u32(&mut rec, &keys, 0)?;
-        let kept_words = 2 * BLOCK_VOXELS * kept;
-        fill::fill_range_bits(&mut rec, &voxels, kept_words, voxels.numel() - kept_words, 0)?;
+        let mut pages = std::mem::take(&mut self.pages);
+        if self.capacity < p {
+            // The one partial page: a larger copy of it.
+            let page = new_page(ctx, &mut rec, capacity.min(p))?;
+            let kept_words = 2 * BLOCK_VOXELS * kept;
+            if kept > 0 {
+                copy::copy_range(&mut rec, &pages[0], 0, &page, 0, kept_words)?;
+            }
+            pages[0] = page;
+        }
+        while pages.len() * p < capacity {
+            pages.push(new_page(ctx, &mut rec, p)?);
+        }
         if kept > 0 {
             copy::copy_range(&mut rec, &self.coords, 0, &coords, 0, 3 * kept)?;
-            copy::copy_range(&mut rec, &self.voxels, 0, &voxels, 0, kept_words)?;
-            let push = RehashPush { blocks: kept as u32, table_mask: (2 * capacity - 1) as u32 };
-            crate::ops::elementwise(&mut rec, ids::TSDF_REHASH, &[&coords, &keys, &self.counter], bytemuck::bytes_of(&push), push.blocks)?;
+            table.rehash(&mut rec, &coords, &self.counter, kept)?;
         }
         rec.submit()?;
         if self.counter.download_u32()?[1] != 0 {
             return Err(Error::Invalid(format!("tsdf volume: a probe sequence of the rebuilt table exceeds {MAX_PROBES}")));
         }
-        (self.keys, self.coords, self.voxels, self.capacity, self.blocks) = (keys, coords, voxels, capacity, kept);
+        (self.table, self.coords, self.touched, self.pages, self.capacity, self.blocks) = (table, coords, touched, pages, capacity, kept);
         Ok(())
     }
 
+    /// A new stamp for an allocation pass (the table's stamps are cleared when they
+    /// would wrap).
+    fn next_stamp(&mut self, ctx: &Context) -> Result<u32> {
+        if self.stamp == u32::MAX {
+            let mut rec = ctx.recorder()?;
+            fill::fill_u32(&mut rec, &self.table.stamps, 0)?;
+            rec.submit()?;
+            self.stamp = 0;
+        }
+        self.stamp += 1;
+        Ok(self.stamp)
+    }
+
     /// Fuses one view: allocates the blocks its depth lands in (growing the volume
-    /// where needed), then integrates it into every allocated voxel it sees.
+    /// where needed) and lists the blocks its segments reach, then integrates it into
+    /// the voxels of those blocks (one dispatch per page they lie in).
     pub fn integrate(&mut self, ctx: &Context, view: &DepthView<'_>) -> Result<()> {
         view.validate()?;
         let n = view.width * view.height;
@@ -160,43 +230,139 @@ impl Volume {
             None => ctx.tensor(&[4], DType::F32)?,
         };
         let mut growths = 0;
-        loop {
+        let touched = loop {
             let push = AllocatePush {
                 view: ViewPush::new(view, &view.world_from_camera[..3], self.truncation),
                 inv_block: (1.0 / block) as f32,
-                table_mask: (2 * self.capacity - 1) as u32,
+                table_mask: (self.table.slots() - 1) as u32,
                 capacity: self.capacity as u32,
                 max_steps: steps as u32,
+                stamp: self.next_stamp(ctx)?,
+                pad: [0; 3],
             };
             self.counter.upload_u32(&[self.blocks as u32, 0, 0, 0])?;
             let mut rec = ctx.recorder()?;
-            crate::ops::elementwise(&mut rec, ids::TSDF_ALLOCATE, &[&depth, &self.keys, &self.coords, &self.counter], bytemuck::bytes_of(&push), n as u32)?;
+            let t = &self.table;
+            crate::ops::elementwise(
+                &mut rec,
+                ids::TSDF_ALLOCATE,
+                &[&depth, &t.keys, &self.coords, &self.counter, &t.slot_block, &t.stamps, &self.touched],
+                bytemuck::bytes_of(&push),
+                n as u32,
+            )?;
             rec.submit()?;
             let counter = self.counter.download_u32()?;
             let wanted = counter[0] as usize;
             self.blocks = wanted;
             if wanted <= self.capacity && counter[1] == 0 {
-                break;
+                break counter[2] as usize;
             }
             growths += 1;
             if growths > MAX_GROWTHS {
                 return Err(Error::Invalid(format!("tsdf volume: still full after growing {MAX_GROWTHS} times ({wanted} blocks wanted)")));
             }
             self.grow(ctx, wanted.max(self.capacity + 1))?;
-        }
-        if self.blocks == 0 {
+        };
+        if touched == 0 {
             return Ok(());
         }
-        let voxels = self.blocks * BLOCK_VOXELS;
-        let push = IntegratePush {
-            view: ViewPush::new(view, &camera_from_world(&view.world_from_camera), self.truncation),
-            voxel_size: self.voxel_size,
-            blocks: self.blocks as u32,
-            max_weight: self.max_weight,
-            has_colour: u32::from(view.color.is_some()),
-        };
+        // The touched slots' pool indices, sorted on the host: grouped by page (and
+        // in memory order within a page).
+        let list = ctx.tensor(&[touched], DType::U32)?;
         let mut rec = ctx.recorder()?;
-        crate::ops::elementwise(&mut rec, ids::TSDF_INTEGRATE, &[&depth, &colour, &self.coords, &self.voxels], bytemuck::bytes_of(&push), voxels as u32)?;
+        let push = TouchedPush { count: touched as u32 };
+        crate::ops::elementwise(&mut rec, ids::TSDF_TOUCHED, &[&self.touched, &self.table.slot_block, &list], bytemuck::bytes_of(&push), push.count)?;
+        rec.submit()?;
+        let mut indices = list.download_u32()?;
+        indices.sort_unstable();
+        list.upload_u32(&indices)?;
+
+        let view_push = ViewPush::new(view, &camera_from_world(&view.world_from_camera), self.truncation);
+        let mut rec = ctx.recorder()?;
+        let mut first = 0;
+        while first < touched {
+            let page = indices[first] as usize / self.page_blocks;
+            let end = first + indices[first..].partition_point(|&b| (b as usize) / self.page_blocks == page);
+            let push = IntegratePush {
+                view: view_push,
+                voxel_size: self.voxel_size,
+                count: (end - first) as u32,
+                max_weight: self.max_weight,
+                has_colour: u32::from(view.color.is_some()),
+                first: first as u32,
+                page_base: (page * self.page_blocks) as u32,
+                pad: [0; 2],
+            };
+            let voxels = (end - first) * BLOCK_VOXELS;
+            crate::ops::elementwise(&mut rec, ids::TSDF_INTEGRATE, &[&depth, &colour, &self.coords, &list, &self.pages[page]], bytemuck::bytes_of(&push), voxels as u32)?;
+            first = end;
+        }
         rec.submit()
+    }
+}
+
+/// The capacity that holds `blocks` (at least 1): a power of two up to one page, then
+/// whole pages.
+fn capacity_for(blocks: usize, page_blocks: usize) -> usize {
+    let blocks = blocks.max(1);
+    if blocks <= page_blocks {
+        blocks.next_power_of_two()
+    } else {
+        blocks.div_ceil(page_blocks) * page_blocks
+    }
+}
+
+/// A zeroed page of `blocks` blocks' voxels.
+fn new_page(ctx: &Context, rec: &mut crate::vk::Recorder<'_>, blocks: usize) -> Result<Tensor> {
+    let page = ctx.tensor(&[2 * BLOCK_VOXELS * blocks], DType::U32)?;
+    fill::fill_u32(rec, &page, 0)?;
+    Ok(page)
+}
+
+/// The block hash table: `slots` (a power of two ≥ 2 · capacity) 64-bit keys with each
+/// slot's pool index and stamp.
+pub(super) struct Table {
+    /// u64 keys as pairs of u32, `[2 · slots]`; 0 = empty.
+    pub(super) keys: Tensor,
+    /// `[slots]`: the pool index of the slot's block.
+    pub(super) slot_block: Tensor,
+    /// `[slots]`: the stamp of the last allocation pass that reached the slot's block.
+    pub(super) stamps: Tensor,
+}
+
+impl Table {
+    /// An empty table for `capacity` blocks (keys and stamps zeroed in a submission of
+    /// their own).
+    fn new(ctx: &Context, capacity: usize) -> Result<Table> {
+        let slots = (2 * capacity).next_power_of_two();
+        let range = ctx.info().max_storage_buffer_range;
+        if 8 * slots as u64 > range {
+            return Err(Error::Invalid(format!(
+                "tsdf volume: {capacity} blocks need a hash table of {slots} slots ({} MiB), more than one storage binding ({} MiB) holds",
+                (8 * slots) >> 20,
+                range >> 20
+            )));
+        }
+        let table = Table { keys: ctx.tensor(&[2 * slots], DType::U32)?, slot_block: ctx.tensor(&[slots], DType::U32)?, stamps: ctx.tensor(&[slots], DType::U32)? };
+        let mut rec = ctx.recorder()?;
+        fill::fill_u32(&mut rec, &table.keys, 0)?;
+        fill::fill_u32(&mut rec, &table.stamps, 0)?;
+        rec.submit()?;
+        Ok(table)
+    }
+
+    pub(super) fn slots(&self) -> usize {
+        self.slot_block.numel()
+    }
+
+    pub(super) fn tensors(&self) -> [&Tensor; 3] {
+        [&self.keys, &self.slot_block, &self.stamps]
+    }
+
+    /// Inserts the first `blocks` blocks of `coords` (counter[1] set if a probe
+    /// sequence is too long).
+    fn rehash(&self, rec: &mut crate::vk::Recorder<'_>, coords: &Tensor, counter: &Tensor, blocks: usize) -> Result<()> {
+        let push = RehashPush { blocks: blocks as u32, table_mask: (self.slots() - 1) as u32 };
+        crate::ops::elementwise(rec, ids::TSDF_REHASH, &[coords, &self.keys, counter, &self.slot_block], bytemuck::bytes_of(&push), push.blocks)
     }
 }

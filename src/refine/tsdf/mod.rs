@@ -84,8 +84,12 @@ pub const BLOCK_SIDE: usize = 8;
 pub const BLOCK_VOXELS: usize = BLOCK_SIDE * BLOCK_SIDE * BLOCK_SIDE;
 /// Bytes of one voxel record on the device.
 pub const VOXEL_BYTES: usize = 8;
-/// Device bytes per block of capacity: voxels, coordinates and two hash slots.
-pub const BLOCK_BYTES: usize = BLOCK_VOXELS * VOXEL_BYTES + 12 + 16;
+/// Device bytes of one block's voxels (a page holds whole blocks).
+pub const BLOCK_VOXEL_BYTES: usize = BLOCK_VOXELS * VOXEL_BYTES;
+/// Device bytes per block of capacity where the table has two slots a block (capacity a
+/// power of two): voxels, coordinates, a touched-list entry and two hash slots of a
+/// key, a pool index and a stamp.
+pub const BLOCK_BYTES: usize = BLOCK_VOXEL_BYTES + 12 + 4 + 2 * (8 + 4 + 4);
 /// Quantisation of the stored tsdf (i16).
 pub const TSDF_SCALE: f64 = 32767.0;
 /// Quantisation of the stored colour (u8).
@@ -186,22 +190,29 @@ impl Blocks {
 }
 
 /// A sparse TSDF volume on the device: a hash table of blocks and a pool of 8×8×8
-/// voxel blocks (see the module docs for the layout).
+/// voxel blocks in pages (see the module docs for the layout).
 pub struct Volume {
     voxel_size: f32,
     truncation: f32,
     max_weight: u32,
-    /// Blocks the pool holds.
+    /// Blocks a full page holds (a power of two).
+    page_blocks: usize,
+    /// Blocks the pool holds: one page of a power of two ≤ `page_blocks` blocks, or
+    /// whole pages.
     capacity: usize,
     /// Blocks allocated (≤ capacity).
     blocks: usize,
-    /// u64 keys as pairs of u32, `[2 · slots]`, slots = 2 · capacity.
-    keys: Tensor,
+    /// The stamp of the last allocation pass.
+    stamp: u32,
+    table: integrate::Table,
     /// `[3 · capacity]` i32.
     coords: Tensor,
-    /// `[2 · 512 · capacity]`.
-    voxels: Tensor,
-    /// `[4]`: blocks, overflow flag.
+    /// `[capacity]`: the table slots of the blocks the last allocation pass reached.
+    touched: Tensor,
+    /// Page k holds the voxels of blocks k · page_blocks + (0..page_blocks),
+    /// `[2 · 512 · page blocks]` each.
+    pages: Vec<Tensor>,
+    /// `[4]`: blocks, overflow flag, touched blocks.
     counter: Tensor,
 }
 
@@ -210,6 +221,8 @@ impl Volume {
     pub const INITIAL_CAPACITY: usize = 1024;
     /// Default cap of the running average's weight.
     pub const DEFAULT_MAX_WEIGHT: u32 = 255;
+    /// Blocks a page holds at most by default (128 MiB of voxels).
+    pub const MAX_PAGE_BLOCKS: usize = 32768;
 
     /// An empty volume of voxels of `voxel_size` metres with truncation `truncation`
     /// metres (τ ≥ voxel size).
@@ -249,9 +262,27 @@ impl Volume {
         self.capacity
     }
 
-    /// Device memory the volume holds: voxels, coordinates, hash table, counter.
+    /// Blocks a full page of the pool holds.
+    pub fn page_blocks(&self) -> usize {
+        self.page_blocks
+    }
+
+    /// Pages (voxel buffers) of the pool.
+    pub fn page_count(&self) -> usize {
+        self.pages.len()
+    }
+
+    /// Slots of the hash table (a power of two ≥ 2 · capacity).
+    pub fn table_slots(&self) -> usize {
+        self.table.slots()
+    }
+
+    /// Device memory the volume holds: voxel pages, coordinates, touched list, hash
+    /// table (keys, pool indices, stamps), counter. (A view's depth, colour and sorted
+    /// touched list live only while it is integrated.)
     pub fn device_bytes(&self) -> u64 {
-        [&self.keys, &self.coords, &self.voxels, &self.counter].iter().map(|t| t.bytes()).sum()
+        let fixed = [&self.coords, &self.touched, &self.counter].into_iter().chain(self.table.tensors());
+        fixed.chain(&self.pages).map(|t| t.bytes()).sum()
     }
 
     /// The allocated blocks, downloaded and sorted by block coordinates.
@@ -261,14 +292,15 @@ impl Volume {
             return Ok(out);
         }
         let coords = self.coords.download_u32()?;
-        let words = self.voxels.download_u32()?;
+        let pages = self.pages.iter().map(|p| p.download_u32()).collect::<Result<Vec<_>>>()?;
         let mut order: Vec<(usize, [i32; 3])> =
             (0..self.blocks).map(|b| (b, [coords[3 * b] as i32, coords[3 * b + 1] as i32, coords[3 * b + 2] as i32])).collect();
         order.sort_by_key(|&(_, c)| c);
         out.coords = order.iter().map(|&(_, c)| c).collect();
         out.voxels.reserve(self.blocks * BLOCK_VOXELS);
         for &(b, _) in &order {
-            let w = &words[2 * b * BLOCK_VOXELS..2 * (b + 1) * BLOCK_VOXELS];
+            let (page, at) = (b / self.page_blocks, b % self.page_blocks);
+            let w = &pages[page][2 * at * BLOCK_VOXELS..2 * (at + 1) * BLOCK_VOXELS];
             out.voxels.extend(w.chunks_exact(2).map(|p| Voxel::unpack([p[0], p[1]])));
         }
         Ok(out)

@@ -4,16 +4,20 @@
 //! device and reference agree to one quantum.
 //!
 //! Allocation is exact here: a block is allocated by a view when the pixel's segment
-//! meets the closed block (slab test), not by walking it. For the check, the reference
+//! meets the closed block (slab test), not by walking it, and the view is integrated
+//! into exactly the blocks its segments meet (allocated by it or by an earlier view),
+//! as the device integrates its touched list. For the check, the reference
 //! also records which blocks the segments meet within `margin` of the block (the
-//! *loose* set) and which they meet more than `margin` inside it (*robust*); and each
+//! *loose* set) and which they meet more than `margin` inside it (*robust*), and
+//! whether some view's segments came within the margin of a block without meeting it
+//! robustly (so the device may or may not have integrated that view there); and each
 //! voxel records whether any decision of its integration (nearest pixel, the −τ cut,
 //! behind the camera) was within a margin of going the other way. Only what is
 //! unambiguous is compared with the device's f32 result.
 
 use super::integrate::camera_from_world;
 use super::{Blocks, DepthView, Voxel, BLOCK_SIDE, BLOCK_VOXELS, COLOR_SCALE, TSDF_SCALE};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 
 /// Block coordinates must stay within this (the device's `KEY_RANGE`).
 const KEY_RANGE: f64 = 1_048_000.0;
@@ -46,6 +50,8 @@ pub struct RefBlock {
 pub struct Touch {
     pub first_loose: usize,
     pub first_robust: Option<usize>,
+    /// Some view met the block within the margin but not robustly.
+    pub ambiguous: bool,
 }
 
 pub struct Reference {
@@ -110,11 +116,10 @@ impl Reference {
         }
     }
 
-    /// Allocates the view's blocks, then integrates it into every allocated block.
+    /// Allocates the view's blocks, then integrates it into the blocks its segments meet.
     pub fn integrate(&mut self, view: &DepthView<'_>) {
-        self.allocate(view);
+        let keys = self.allocate(view);
         let m = camera_from_world(&view.world_from_camera);
-        let keys: Vec<[i32; 3]> = self.blocks.keys().copied().collect();
         for key in keys {
             for l in 0..BLOCK_VOXELS {
                 let g = [key[0] * 8 + (l % 8) as i32, key[1] * 8 + (l / 8 % 8) as i32, key[2] * 8 + (l / 64) as i32];
@@ -125,10 +130,14 @@ impl Reference {
         self.views += 1;
     }
 
-    fn allocate(&mut self, view: &DepthView<'_>) {
+    /// Allocates the blocks the view's segments meet and returns them (sorted).
+    fn allocate(&mut self, view: &DepthView<'_>) -> BTreeSet<[i32; 3]> {
         let block = self.voxel_size * BLOCK_SIDE as f64;
         let eps = BLOCK_MARGIN_M / block;
         let (min_idepth, pose, tau) = (view.min_idepth(), &view.world_from_camera, self.truncation);
+        // This view's blocks met within the margin (true: robustly), and exactly.
+        let mut loose: BTreeMap<[i32; 3], bool> = BTreeMap::new();
+        let mut met = BTreeSet::new();
         for px in 0..view.width * view.height {
             let d = view.idepth[px];
             if !has_depth(d, min_idepth) {
@@ -153,17 +162,28 @@ impl Reference {
                             continue;
                         }
                         let key = [x, y, zb];
-                        let touch = self.touched.entry(key).or_insert(Touch { first_loose: self.views, first_robust: None });
-                        if touch.first_robust.is_none() && grown(-eps) {
-                            touch.first_robust = Some(self.views);
+                        let robust = loose.entry(key).or_insert(false);
+                        if !*robust && grown(-eps) {
+                            *robust = true;
                         }
-                        if grown(0.0) && !self.blocks.contains_key(&key) {
-                            self.blocks.insert(key, RefBlock { first_view: self.views, voxels: vec![RefVoxel::default(); BLOCK_VOXELS] });
+                        if grown(0.0) {
+                            met.insert(key);
                         }
                     }
                 }
             }
         }
+        for (key, robust) in loose {
+            let touch = self.touched.entry(key).or_insert(Touch { first_loose: self.views, first_robust: None, ambiguous: false });
+            if robust && touch.first_robust.is_none() {
+                touch.first_robust = Some(self.views);
+            }
+            touch.ambiguous |= !robust;
+        }
+        for key in &met {
+            self.blocks.entry(*key).or_insert_with(|| RefBlock { first_view: self.views, voxels: vec![RefVoxel::default(); BLOCK_VOXELS] });
+        }
+        met
     }
 
     /// The reference volume in the device's host form (f32, sorted by coordinates).
