@@ -276,3 +276,98 @@ fn a_view_integrates_only_the_blocks_its_truncation_band_reaches() {
     println!("{unchanged} sphere blocks unchanged, {observed} wall blocks observed");
     assert!(observed > 50);
 }
+
+/// The street of the measurement: ground z = 0, facades y = ±6 m (12 m high), parked
+/// cars (4 × 1.8 × 1.5 m boxes) every 8 m on alternating sides; x along the street.
+fn street_hit(o: [f64; 3], d: [f64; 3]) -> Option<f64> {
+    let mut best = f64::INFINITY;
+    let mut take = |s: f64, ok: bool| {
+        if ok && s > 0.0 && s < best {
+            best = s;
+        }
+    };
+    if d[2] < 0.0 {
+        take(-o[2] / d[2], true);
+    }
+    for y in [6.0, -6.0] {
+        if d[1] != 0.0 {
+            let s = (y - o[1]) / d[1];
+            let z = o[2] + s * d[2];
+            take(s, (0.0..=12.0).contains(&z));
+        }
+    }
+    let x0 = ((o[0] - 20.0) / 8.0).floor() as i64;
+    for k in x0.max(0)..x0.max(0) + 6 {
+        let side = if k % 2 == 0 { 1.0 } else { -1.0 };
+        let lo = [3.0 + 8.0 * k as f64, if side > 0.0 { 3.2 } else { -5.0 }, 0.0];
+        let hi = [lo[0] + 4.0, lo[1] + 1.8, 1.5];
+        let (mut t0, mut t1) = (0.0f64, f64::INFINITY);
+        for a in 0..3 {
+            let (n, f) = ((lo[a] - o[a]) / d[a], (hi[a] - o[a]) / d[a]);
+            t0 = t0.max(n.min(f));
+            t1 = t1.min(n.max(f));
+        }
+        take(t0, t0 <= t1);
+    }
+    best.is_finite().then_some(best)
+}
+
+/// The measurement of the module docs ("Scale"): 200 views of 96×288 along a 100 m
+/// street (0.5 m apart, looking along it, max depth 15 m), voxel 0.02 m, τ 0.06 m.
+/// `cargo test --release --test tsdf -- --ignored --nocapture street`; the validation
+/// layer is off (it would dominate the times) unless `MVREFINE_VALIDATE=1`.
+#[test]
+#[ignore]
+fn street_measurement() {
+    let options = mvrefine::vk::Options { validate: std::env::var("MVREFINE_VALIDATE").is_ok_and(|v| v == "1"), ..common::options() };
+    let ctx = mvrefine::Context::with_options(options).unwrap();
+    let (w, h, f) = (288usize, 96usize, 144.0f64);
+    let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+    let mut volume = Volume::new(&ctx, 0.02, 0.06).unwrap();
+    let grey = vec![[0.5f32; 3]; w * h];
+    let (mut times, mut blocks, mut touched) = (Vec::new(), Vec::new(), Vec::new());
+    for k in 0..200 {
+        let x = 0.5 * k as f64;
+        let pose = look_at([x, 0.0, 1.6], [x + 10.0, 0.0, 1.6], [0.0, 0.0, 1.0]);
+        let origin = [pose[0][3], pose[1][3], pose[2][3]];
+        let idepth: Vec<f32> = (0..w * h)
+            .map(|px| {
+                let rc = [((px % w) as f64 - cx) / f, ((px / w) as f64 - cy) / f, 1.0];
+                let dir = std::array::from_fn(|r| pose[r][0] * rc[0] + pose[r][1] * rc[1] + pose[r][2] * rc[2]);
+                street_hit(origin, dir).map_or(0.0, |s| (1.0 / s) as f32)
+            })
+            .collect();
+        let v = DepthView { width: w, height: h, idepth: &idepth, color: Some(&grey), fx: f, fy: f, cx, cy, world_from_camera: pose, max_depth: Some(15.0) };
+        let start = std::time::Instant::now();
+        volume.integrate(&ctx, &v).unwrap();
+        times.push(start.elapsed().as_secs_f64());
+        blocks.push(volume.block_count());
+        touched.push(volume.touched_blocks() as f64);
+    }
+    assert!(ctx.take_validation_messages().is_empty());
+    let mean = |t: &[f64]| t.iter().sum::<f64>() / t.len() as f64 * 1e3;
+    let bytes = volume.device_bytes();
+    let per_metre = (blocks[199] - blocks[99]) as f64 / 50.0;
+    let marginal = per_metre * mvrefine::refine::tsdf::BLOCK_BYTES as f64;
+    println!("device: {}", ctx.info().name);
+    println!(
+        "street: {} blocks, capacity {} in {} pages, {:.1} MiB on the device ({:.2} MB per metre of path); {per_metre:.0} blocks per metre between 50 and 100 m ({:.2} MB per metre)",
+        volume.block_count(),
+        volume.capacity(),
+        volume.page_count(),
+        bytes as f64 / (1 << 20) as f64,
+        bytes as f64 / 1e6 / 100.0,
+        marginal / 1e6
+    );
+    println!(
+        "integrate: {:.1} ms per view on average; views 0–49 {:.1} ms, 150–199 {:.1} ms; {:.0} blocks touched per view on average ({:.1} M voxels)",
+        mean(&times),
+        mean(&times[..50]),
+        mean(&times[150..]),
+        mean(&touched) / 1e3,
+        mean(&touched) / 1e3 * 512.0 / 1e6
+    );
+    let at_500 = blocks[199] as f64 * mvrefine::refine::tsdf::BLOCK_BYTES as f64 + 400.0 * marginal;
+    println!("500 m: about {:.2} GiB of blocks (+ up to a quarter more capacity)", at_500 / (1u64 << 30) as f64);
+    assert!(volume.block_count() > 0);
+}

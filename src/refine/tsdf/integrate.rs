@@ -153,6 +153,7 @@ impl Volume {
             capacity,
             blocks: 0,
             stamp: 0,
+            touched_blocks: 0,
             table,
             coords: ctx.tensor(&[3 * capacity], DType::U32)?,
             touched: ctx.tensor(&[capacity], DType::U32)?,
@@ -263,6 +264,7 @@ impl Volume {
             }
             self.grow(ctx, wanted.max(self.capacity + 1))?;
         };
+        self.touched_blocks = touched;
         if touched == 0 {
             return Ok(());
         }

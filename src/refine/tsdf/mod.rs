@@ -11,20 +11,40 @@
 //!    between depths max(z − τ, 0) and z + τ is walked block by block (a 3-D DDA), and
 //!    every 8×8×8-voxel block it crosses is inserted into a hash table of packed
 //!    64-bit block keys (open addressing, linear probing, `atomicCompSwap`). A new key
-//!    takes the next index of the block pool from an atomic counter. The host reads
-//!    the counter back: if the pool (or a probe sequence) overflowed, it grows the
-//!    pool and the table (at least doubling; the table is rebuilt from the pool's
-//!    coordinates by `tsdf_rehash.comp`) and runs the allocation of that view again
+//!    takes the next index of the block pool from an atomic counter and records it in
+//!    its slot. The host reads the counter back: if the pool (or a probe sequence)
+//!    overflowed, it grows the pool (see Memory) and rebuilds the table from the pool's
+//!    coordinates (`tsdf_rehash.comp`), and runs the allocation of that view again
 //!    (inserting a key that is already there changes nothing).
-//! 2. **Integration** (`tsdf_integrate.comp`, one invocation per voxel of every
-//!    allocated block): the voxel centre (g + 0.5)·voxel_size is taken into the
-//!    camera and projected; the nearest pixel (floor(u + 0.5), floor(v + 0.5)) gives
-//!    z = 1/d and sdf = z − z_voxel (depth along the optical axis, projective).
-//!    Voxels behind the camera, outside the image, on pixels without depth, or with
-//!    sdf < −τ are left alone; otherwise tsdf = min(1, sdf/τ) joins the running
-//!    average t ← (t·w + tsdf)/(w + 1), w ← min(w + 1, max weight), and the pixel's
-//!    colour joins the colour's running average the same way (views without colour
-//!    leave the colour as it is).
+//!
+//!    The same pass lists the blocks the view reaches, each once: every slot has a u32
+//!    stamp, each allocation pass has a new one, and an invocation whose segment
+//!    crosses a block (found or inserted) exchanges the slot's stamp for the pass's
+//!    (`atomicExchange`); the one invocation that changes it appends the slot to the
+//!    touched list (an atomic counter, read back with the others). `tsdf_touched.comp`
+//!    turns the listed slots into pool indices (the invocation that finds a key cannot
+//!    wait for its inserter's write of the index, so this is a pass of its own); the
+//!    host downloads them (4 bytes a touched block), sorts them, which groups them by
+//!    page, and uploads the sorted list.
+//! 2. **Integration** (`tsdf_integrate.comp`, one dispatch per page that holds touched
+//!    blocks, one invocation per voxel of its touched blocks): the voxel centre
+//!    (g + 0.5)·voxel_size is taken into the camera and projected; the nearest pixel
+//!    (floor(u + 0.5), floor(v + 0.5)) gives z = 1/d and sdf = z − z_voxel (depth along
+//!    the optical axis, projective). Voxels behind the camera, outside the image, on
+//!    pixels without depth, or with sdf < −τ are left alone; otherwise
+//!    tsdf = min(1, sdf/τ) joins the running average t ← (t·w + tsdf)/(w + 1),
+//!    w ← min(w + 1, max weight), and the pixel's colour joins the colour's running
+//!    average the same way (views without colour leave the colour as it is).
+//!
+//! A view's cost is therefore proportional to its pixels and the blocks its truncation
+//! band reaches, not to the volume. As in voxel hashing (Nießner et al. 2013), a view
+//! updates only the blocks its segments [z − τ, z + τ] cross: blocks that earlier views
+//! allocated and that this view sees only as free space in front of its surface (or
+//! whose voxels it would reach through a neighbouring pixel's projection without a
+//! segment crossing the block) keep their values; the free space a view sees is not
+//! carved out of blocks it does not reach. The f64 reference ([`reference`]) integrates
+//! each view into exactly the blocks its segments meet, so the check compares like for
+//! like.
 //!
 //! [`Volume::extract_mesh`] downloads the blocks and runs
 //! [`marching_tetrahedra::marching_tetrahedra`] on the host: the zero level set, with
@@ -37,25 +57,63 @@
 //!
 //! | buffer | layout | bytes |
 //! |---|---|---|
-//! | voxels | `[capacity, 512]` records of two u32: word 0 = tsdf as i16 (round(tsdf·32767)) in bits 0–15, weight u16 in bits 16–31; word 1 = r, g, b as u8 (round(c·255)) in bits 0–23 | 8 per voxel, 4096 per block |
+//! | voxel pages | page k: `[page blocks, 512]` records (blocks k·P + 0..P, P = [`Volume::page_blocks`]) of two u32: word 0 = tsdf as i16 (round(tsdf·32767)) in bits 0–15, weight u16 in bits 16–31; word 1 = r, g, b as u8 (round(c·255)) in bits 0–23 | 8 per voxel, 4096 per block |
 //! | coordinates | `[capacity, 3]` i32 block coordinates (block b holds voxels 8·b + 0..8 on each axis) | 12 per block |
-//! | hash table | `[2·capacity]` u64 keys (bit 63 set, 21 bits per coordinate), 0 = empty | 16 per block |
-//! | counter | blocks, overflow flag | 16 |
+//! | touched list | `[capacity]` u32 table slots of the last allocation pass's blocks | 4 per block |
+//! | hash table | `[slots]` u64 keys (bit 63 set, 21 bits per coordinate, 0 = empty), `[slots]` u32 pool indices, `[slots]` u32 stamps; slots = (2·capacity) rounded up to a power of two | 16 per slot, 32 per block |
+//! | counter | blocks, overflow flag, touched blocks | 16 |
 //!
-//! so **4124 bytes per block of capacity** (8.05 per voxel). The capacity starts at
-//! [`Volume::INITIAL_CAPACITY`] blocks and at least doubles when it is exceeded (to
-//! 1.25× the blocks a view asked for, rounded up to a power of two). The largest pool is
-//! what one storage-buffer binding may hold (`maxStorageBufferRange`: 32768 blocks per
-//! 128 MiB); block coordinates must stay within ±2^20 (segments further out are skipped).
-//! The stored tsdf has a resolution of τ/32767 and the colour of 1/255; as in other
-//! integer-storage TSDFs, once the weight is large an update smaller than half a
+//! so **4144 bytes per block of capacity** (8.09 per voxel) where the capacity is a
+//! power of two, and up to 32 bytes per block more where the table's rounding is up to
+//! 4 slots a block ([`Volume::device_bytes`] is exact). The capacity starts at
+//! [`Volume::INITIAL_CAPACITY`] blocks. While it is below one page, the pool is one
+//! page of a power of two blocks that at least doubles when it is exceeded (to 1.25×
+//! the blocks a view asked for, rounded up to a power of two; its blocks are copied,
+//! at most one page). From one page on, growth adds whole pages, at least a quarter of
+//! the capacity and 1.25× the blocks asked for: the voxels already allocated stay
+//! where they are; the coordinates (12 bytes a block) are copied and the table is
+//! rebuilt from them. A page is at most [`Volume::MAX_PAGE_BLOCKS`] (32768 blocks,
+//! 128 MiB) and at most what one storage binding holds (`maxStorageBufferRange`);
+//! [`Volume::with_page_blocks`] picks smaller pages (tests). The hash table stays one
+//! binding of 8 bytes a slot: with a 128 MiB binding (lavapipe) up to 2^24 slots, so
+//! 8 M blocks (32 GiB of voxels); beyond that device memory runs out first on the
+//! devices here. Block coordinates must stay within ±2^20 (segments further out are
+//! skipped). The stored tsdf has a resolution of τ/32767 and the colour of 1/255; as in
+//! other integer-storage TSDFs, once the weight is large an update smaller than half a
 //! quantum times the weight leaves the stored value as it was.
+//!
+//! # Scale
+//!
+//! `street_measurement` in tests/tsdf.rs (ignored by default; `cargo test --release
+//! --test tsdf -- --ignored --nocapture street`): a synthetic street generated on the
+//! host (ground, facades at ±6 m, 12 m high, parked 4 × 1.8 × 1.5 m boxes every 8 m),
+//! 200 exact-depth views of 96×288 (f = 144 px, 0.5 m apart along the 100 m path,
+//! looking along the street, max depth 15 m, with colour), voxel 0.02 m, τ 0.06 m.
+//! 2026-12-20, lavapipe (llvmpipe, LLVM 15) on 2 CPU cores shared with other work,
+//! validation off, two runs:
+//!
+//! | | |
+//! |---|---|
+//! | blocks | 151 249 (capacity 196 608 in 6 pages of 32 768) |
+//! | device bytes | 779 MiB (8.2 MB per metre of path, the last view's 15 m beyond the path and the spare capacity included) |
+//! | growth along the street (50 → 100 m) | 1406 blocks a metre, 5.8 MB a metre |
+//! | blocks a view reaches | 8861 on average (4.5 M voxels) |
+//! | integrate per view (host-timed, all passes and transfers) | 200 ms (views 0–49: 191, 150–199: 203); 306 ms (322, 303) in a run on a busier machine |
+//!
+//! The time per view stays flat while the volume grows 25-fold; integrating every
+//! allocated block, as before, would have had the last view update 151 k blocks instead
+//! of about 9 k. A 500 m street at this rate: 151 k + 400 × 1406 ≈ 714 k blocks ≈ 2.75 GiB
+//! (plus up to a quarter of spare capacity): it does **not** fit in 2 GiB; about 350 m
+//! of it does (or 500 m with a max depth or voxel that halves the surface seen).
 //!
 //! # Determinism
 //!
 //! The set of blocks and every voxel's value are deterministic: the allocation's
-//! outcome is a set (whatever the order of insertions), and each voxel is read and
-//! written by exactly one invocation per view, with no floating-point atomics. Which
+//! outcome is a set (whatever the order of insertions), so is the touched list (each
+//! block once, sorted on the host), and each voxel is read and written by exactly one
+//! invocation per view, with no floating-point atomics. The page size changes nothing
+//! but where a block's voxels lie (tests/tsdf.rs compares pages of 4 blocks with one
+//! page, bit for bit). Which
 //! pool index (memory slot) a block gets depends on scheduling, so [`Volume::download`]
 //! sorts blocks by their coordinates, and the mesh is deterministic.
 //!
@@ -204,6 +262,8 @@ pub struct Volume {
     blocks: usize,
     /// The stamp of the last allocation pass.
     stamp: u32,
+    /// Blocks the last integrated view reached.
+    touched_blocks: usize,
     table: integrate::Table,
     /// `[3 · capacity]` i32.
     coords: Tensor,
@@ -260,6 +320,11 @@ impl Volume {
     /// Blocks the pool holds before it next grows.
     pub fn capacity(&self) -> usize {
         self.capacity
+    }
+
+    /// Blocks the last [`Volume::integrate`] reached (and integrated).
+    pub fn touched_blocks(&self) -> usize {
+        self.touched_blocks
     }
 
     /// Blocks a full page of the pool holds.
