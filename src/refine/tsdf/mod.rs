@@ -103,8 +103,9 @@
 //! The time per view stays flat while the volume grows 25-fold; integrating every
 //! allocated block, as before, would have had the last view update 151 k blocks instead
 //! of about 9 k. A 500 m street at this rate: 151 k + 400 × 1406 ≈ 714 k blocks ≈ 2.75 GiB
-//! (plus up to a quarter of spare capacity): it does **not** fit in 2 GiB; about 350 m
-//! of it does (or 500 m with a max depth or voxel that halves the surface seen).
+//! (plus up to a quarter of spare capacity): it does **not** fit in 2 GiB. 2 GiB holds
+//! about 518 k blocks, so about 360 m of such a street, less (down to about 290 m)
+//! where the last growth leaves its quarter of spare capacity.
 //!
 //! # Determinism
 //!
