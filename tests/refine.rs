@@ -110,6 +110,7 @@ fn bad_inputs_are_errors_that_write_nothing() {
         (vec!["--trajectory", trajectory, "--weights", paper.to_str().unwrap(), "--rig", rig48], "resolution"),
         (vec!["--trajectory", trajectory, "--near", "5", "--far", "1"], "--far"),
         (vec!["--trajectory", trajectory, "--locations", "0"], "--locations"),
+        (vec!["--trajectory", trajectory, "--min-correction=-1"], "--min-correction"),
         (vec!["--trajectory", trajectory, "--weights", lq], "safetensors"),
     ];
     for (extra, expected) in cases {
@@ -127,5 +128,27 @@ fn bad_inputs_are_errors_that_write_nothing() {
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
     assert!(text(&o).contains("holds no refine run"), "{}", text(&o));
     assert_eq!(snapshot(&existing), vec![(existing.join("notes.txt"), b"mine".to_vec())]);
+    std::fs::remove_dir_all(&d).ok();
+}
+
+#[test]
+fn corrections_below_min_correction_leave_the_low_quality_depth() {
+    use mvrefine::data::exr_io::{self, Samples};
+    let d = dir("gate");
+    let scene = synth::write(&SynthConfig { length: 8.0, seed: 6, ..SynthConfig::default() }, &d.join("scene")).unwrap();
+    let run = |gate: &str, out: &Path| {
+        let o = mvrefine(&["refine", "--mesh", scene.lq.to_str().unwrap(), "--trajectory", scene.trajectory.to_str().unwrap(), "--locations", "1", "--voxel", "0.2", "--min-correction", gate, "--out", out.to_str().unwrap()]);
+        assert!(o.status.success(), "{}", text(&o));
+        let image = exr_io::read(&out.join("views/000000_left.exr"), &[("idepth", false), ("idepth_lq", false)]).unwrap();
+        let [Samples::F32(fused), Samples::F32(lq)] = &image.channels[..] else { panic!("f32 channels") };
+        (fused.clone(), lq.clone())
+    };
+    // A gate above every correction keeps the low-quality depth everywhere…
+    let (fused, lq) = run("1e9", &d.join("all-kept"));
+    assert_eq!(fused, lq);
+    // …and none keeps every correction (0 where the low-quality mesh has no surface).
+    let (fused, lq) = run("0", &d.join("none-kept"));
+    assert!(fused.iter().zip(&lq).all(|(f, l)| *l > 0.0 || *f == 0.0), "no depth where the low-quality mesh has none");
+    assert!(fused.iter().zip(&lq).filter(|(f, l)| f != l).count() > lq.len() / 4, "the network corrects most pixels");
     std::fs::remove_dir_all(&d).ok();
 }

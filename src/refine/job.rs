@@ -71,6 +71,10 @@ pub struct RefineOptions {
     pub near: f64,
     pub far: f64,
     pub also_uncorrected: bool,
+    /// Keep a pixel's correction only where it moves the inverse depth by more than
+    /// this (m⁻¹); elsewhere the low-quality depth stays. 0: every correction.
+    #[serde(default)]
+    pub min_correction: f64,
     /// Only the first this many locations.
     pub locations: Option<usize>,
 }
@@ -139,6 +143,9 @@ impl RefineOptions {
         }
         if self.truncation() < self.voxel {
             return Err(invalid_option("truncation", format!("must be ≥ --voxel ({}), got {}", self.voxel, self.truncation())));
+        }
+        if !(self.min_correction.is_finite() && self.min_correction >= 0.0) {
+            return Err(invalid_option("min-correction", format!("must be ≥ 0 and finite (m⁻¹), got {}", self.min_correction)));
         }
         if self.locations == Some(0) {
             return Err(invalid_option("locations", "expected at least 1"));
@@ -340,7 +347,9 @@ fn correct_location(ctx: &Context, model: &Model, mesh: &GpuMesh, rig: &Rig, vie
     let triple = |v: usize, c: usize| -> Vec<[f32; 3]> { (0..hw).map(|i| [plane(v, c)[i], plane(v, c + 1)[i], plane(v, c + 2)[i]]).collect() };
     // The network corrects the surfaces the low-quality mesh has: where it has none
     // (d_lq = 0) its output is not a depth (training never supervises it), so it is kept 0.
-    let corrected = |v: usize| -> Vec<f32> { d_star[v * hw..(v + 1) * hw].iter().zip(plane(v, 0)).map(|(&d, &lq)| if lq > 0.0 { d } else { 0.0 }).collect() };
+    // A correction smaller than --min-correction is dropped (the low-quality depth stays).
+    let keep = |d: f32, lq: f32| if lq <= 0.0 { 0.0 } else if f64::from((d - lq).abs()) > opts.min_correction { d } else { lq };
+    let corrected = |v: usize| -> Vec<f32> { d_star[v * hw..(v + 1) * hw].iter().zip(plane(v, 0)).map(|(&d, &lq)| keep(d, lq)).collect() };
     Ok((0..views.len()).map(|v| ViewData { idepth: corrected(v), idepth_lq: plane(v, 0).to_vec(), color: triple(v, 1), normal: triple(v, 4) }).collect())
 }
 

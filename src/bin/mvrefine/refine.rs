@@ -42,6 +42,10 @@ pub struct RefineArgs {
     /// mesh_uncorrected.ply, the control.
     #[arg(long)]
     also_uncorrected: bool,
+    /// Keep a pixel's correction only where it moves the inverse depth by more than
+    /// this, m⁻¹ (0: every correction; docs/refine.md measures 0.01).
+    #[arg(long, default_value_t = 0.0)]
+    min_correction: f64,
     /// Only the first this many locations.
     #[arg(long)]
     locations: Option<usize>,
@@ -69,6 +73,7 @@ pub fn refine(args: &RefineArgs) -> Result<()> {
         near: args.near,
         far: args.far,
         also_uncorrected: args.also_uncorrected,
+        min_correction: args.min_correction,
         locations: args.locations,
     };
     let ctx = Context::new()?;
