@@ -87,6 +87,14 @@ def time_torch(nets, inputs, runs, device):
     return times
 
 
+def write_json(path, rows):
+    """Writes the table's rows as JSON where --json asks for it."""
+    if path:
+        with open(path, "w") as f:
+            json.dump(rows, f, indent=1)
+        print(f"wrote {path}")
+
+
 def run_mvrefine(binary, preset, v, aggregations, transforms, runs, workdir):
     """Rows of `mvrefine bench forward --json` by (aggregation, transform label)."""
     out = os.path.join(workdir, f"mvrefine-{v}.json")
@@ -162,10 +170,7 @@ def main():
                     line += f" {mv * 1e3:>11.1f} {1 / mv:>7.2f} {mv_base / mv:>6.3f} {med / mv:>14.3f}"
                 print(line, flush=True)
                 rows.append(row)
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(rows, f, indent=1)
-        print(f"wrote {args.json}")
+    write_json(args.json, rows)
 
 
 if __name__ == "__main__":

@@ -36,7 +36,7 @@ except ImportError as e:  # pragma: no cover
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import mvloss  # noqa: E402
 import mvnet  # noqa: E402
-from bench import configurations, label, make_net  # noqa: E402
+from bench import configurations, label, make_net, write_json  # noqa: E402
 
 TARGET_SCALE = 1.01  # src/check/train_bench.rs: TARGET_SCALE
 
@@ -121,10 +121,7 @@ def main():
                 line += f" {mv * 1e3:>11.1f} {mv / mv_base:>6.3f} {mv_loss[label(a, t)]:>12.6g} {mv / med:>14.3f}"
             print(line, flush=True)
             rows.append(row)
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(rows, f, indent=1)
-        print(f"wrote {args.json}")
+    write_json(args.json, rows)
 
 
 if __name__ == "__main__":
