@@ -4,7 +4,7 @@
 //! and so is a tilted plane of two triangles at 100 samples, where nearest-sample
 //! distances would read several times the shift; the outputs (markdown, CSV,
 //! distance-coloured PLY with distinct names); every bad input an error naming it, exit
-//! code 1, no panic, nothing written. No Vulkan device is used.
+//! code 1, no panic, nothing written. No Vulkan device is used, except by `--seen-from`.
 
 use mvrefine::data::preview::turbo;
 use mvrefine::eval::compare_meshes;
@@ -222,5 +222,35 @@ fn bad_inputs_are_errors_that_write_nothing() {
     assert_eq!(std::fs::read(&file).unwrap(), b"keep");
     let entries = std::fs::read_dir(&d).unwrap().count();
     assert_eq!(entries, 5, "no stray files beside the inputs");
+    std::fs::remove_dir_all(&d).ok();
+}
+
+/// `--seen-from` (the one test here that uses the Vulkan device): on a short synthetic
+/// street, only the reference's samples that the trajectory's test split sees count,
+/// and only the mesh's samples inside its views; the street against itself is still 0.
+#[test]
+fn seen_from_counts_what_the_trajectory_sees() {
+    let d = scratch("seen");
+    let scene = mvrefine::data::synth::write(&mvrefine::data::synth::SynthConfig { length: 10.0, seed: 2, ..Default::default() }, &d.join("scene")).unwrap();
+    let rig = concat!(env!("CARGO_MANIFEST_DIR"), "/rigs/default-48x144.toml");
+    let out = d.join("out");
+    let stdout = ok(&["--reference", s(&scene.hq), "--mesh", s(&scene.hq), "--mesh", s(&scene.lq), "--samples", "20000", "--seen-from", s(&scene.trajectory), "--rig", rig, "--split", "test", "--max-depth", "6", "--out", s(&out)]);
+    assert!(stdout.contains("Only what the 8 views of") && stdout.contains("within 6 m"), "{stdout}");
+    let rows = read_csv(&out.join("compare.csv"));
+    let (own, lq) = (&rows[0], &rows[1]);
+    for c in ["accuracy", "completeness", "chamfer"] {
+        assert_eq!(num(own, c), 0.0, "{c} of {own:?}");
+    }
+    // The test split's 2 locations see a part of the street: fewer than all samples count,
+    // the same reference samples for every mesh.
+    let (counted, reference_counted) = (num(own, "samples_counted"), num(own, "reference_samples_counted"));
+    assert!(reference_counted > 100.0 && reference_counted < counted && counted < 20000.0, "{own:?}");
+    assert_eq!(num(lq, "reference_samples_counted"), reference_counted);
+    assert!(num(lq, "accuracy") > 0.0 && num(lq, "samples_counted") < 20000.0, "{lq:?}");
+    // A split with no location is an error, and nothing is written.
+    let o = mvrefine(&["--reference", s(&scene.hq), "--mesh", s(&scene.lq), "--seen-from", s(&scene.trajectory), "--split", "nowhere", "--out", s(&d.join("none"))]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("unknown split"), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(!d.join("none").exists());
     std::fs::remove_dir_all(&d).ok();
 }

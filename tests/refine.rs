@@ -111,6 +111,9 @@ fn bad_inputs_are_errors_that_write_nothing() {
         (vec!["--trajectory", trajectory, "--near", "5", "--far", "1"], "--far"),
         (vec!["--trajectory", trajectory, "--locations", "0"], "--locations"),
         (vec!["--trajectory", trajectory, "--min-correction=-1"], "--min-correction"),
+        (vec!["--trajectory", trajectory, "--consistency-tolerance", "0"], "--consistency-tolerance"),
+        (vec!["--trajectory", trajectory, "--consistency-window", "0"], "--consistency-window"),
+        (vec!["--trajectory", trajectory, "--split", "nowhere"], "unknown split"),
         (vec!["--trajectory", trajectory, "--weights", lq], "safetensors"),
     ];
     for (extra, expected) in cases {
@@ -132,23 +135,47 @@ fn bad_inputs_are_errors_that_write_nothing() {
 }
 
 #[test]
-fn corrections_below_min_correction_leave_the_low_quality_depth() {
+fn a_gate_above_every_correction_fuses_exactly_the_control() {
     use mvrefine::data::exr_io::{self, Samples};
     let d = dir("gate");
     let scene = synth::write(&SynthConfig { length: 8.0, seed: 6, ..SynthConfig::default() }, &d.join("scene")).unwrap();
     let run = |gate: &str, out: &Path| {
-        let o = mvrefine(&["refine", "--mesh", scene.lq.to_str().unwrap(), "--trajectory", scene.trajectory.to_str().unwrap(), "--locations", "1", "--voxel", "0.2", "--min-correction", gate, "--out", out.to_str().unwrap()]);
+        let o = mvrefine(&["refine", "--mesh", scene.lq.to_str().unwrap(), "--trajectory", scene.trajectory.to_str().unwrap(), "--locations", "2", "--voxel", "0.2", "--min-correction", gate, "--also-uncorrected", "--out", out.to_str().unwrap()]);
         assert!(o.status.success(), "{}", text(&o));
         let image = exr_io::read(&out.join("views/000000_left.exr"), &[("idepth", false), ("idepth_lq", false)]).unwrap();
-        let [Samples::F32(fused), Samples::F32(lq)] = &image.channels[..] else { panic!("f32 channels") };
-        (fused.clone(), lq.clone())
+        let [Samples::F32(corrected), Samples::F32(lq)] = &image.channels[..] else { panic!("f32 channels") };
+        (corrected.clone(), lq.clone())
     };
-    // A gate above every correction keeps the low-quality depth everywhere…
-    let (fused, lq) = run("1e9", &d.join("all-kept"));
-    assert_eq!(fused, lq);
-    // …and none keeps every correction (0 where the low-quality mesh has no surface).
-    let (fused, lq) = run("0", &d.join("none-kept"));
-    assert!(fused.iter().zip(&lq).all(|(f, l)| *l > 0.0 || *f == 0.0), "no depth where the low-quality mesh has none");
-    assert!(fused.iter().zip(&lq).filter(|(f, l)| f != l).count() > lq.len() / 4, "the network corrects most pixels");
+    // The view files hold the network's correction (0 where the low-quality mesh has no
+    // surface), whatever the gate.
+    let (corrected, lq) = run("0", &d.join("every-correction"));
+    assert!(corrected.iter().zip(&lq).all(|(c, l)| *l > 0.0 || *c == 0.0), "no depth where the low-quality mesh has none");
+    assert!(corrected.iter().zip(&lq).filter(|(c, l)| c != l).count() > lq.len() / 4, "the network corrects most pixels");
+    let every = d.join("every-correction");
+    assert_ne!(std::fs::read(every.join("mesh.ply")).unwrap(), std::fs::read(every.join("mesh_uncorrected.ply")).unwrap());
+    // A gate above every correction leaves the low-quality depth everywhere: whatever the
+    // consistency check drops falls back to it, so the fused files are the control's,
+    // byte for byte (the control is what refine makes of a network that corrects nothing).
+    let none = d.join("no-correction");
+    run("1e9", &none);
+    assert_eq!(std::fs::read(none.join("mesh.ply")).unwrap(), std::fs::read(none.join("mesh_uncorrected.ply")).unwrap());
+    assert_eq!(std::fs::read(none.join("points.ply")).unwrap(), std::fs::read(none.join("points_uncorrected.ply")).unwrap());
+    std::fs::remove_dir_all(&d).ok();
+}
+
+#[test]
+fn split_picks_the_locations_of_render_s_split() {
+    let d = dir("split");
+    let scene = synth::write(&SynthConfig { length: 12.0, seed: 4, ..SynthConfig::default() }, &d.join("scene")).unwrap();
+    let out = d.join("test-split");
+    let o = mvrefine(&["refine", "--mesh", scene.lq.to_str().unwrap(), "--trajectory", scene.trajectory.to_str().unwrap(), "--split", "test", "--locations", "1", "--voxel", "0.2", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    let index = |name: String| name[..6].parse::<usize>().unwrap();
+    let locations: std::collections::BTreeSet<usize> = std::fs::read_dir(out.join("views")).unwrap().map(|e| index(e.unwrap().file_name().to_string_lossy().into_owned())).collect();
+    // 12 m at 0.65 m: 18 or 19 locations, the last 10% of them test; the first of those.
+    let total = mvrefine::geometry::Trajectory::load(&scene.trajectory, None).unwrap().resample(0.65).unwrap().len();
+    let first_test = (0..total).find(|&l| mvrefine::data::dataset::Split::of(l, total) == mvrefine::data::dataset::Split::Test).unwrap();
+    assert!(first_test > 0);
+    assert_eq!(locations.into_iter().collect::<Vec<_>>(), vec![first_test]);
     std::fs::remove_dir_all(&d).ok();
 }

@@ -39,6 +39,7 @@
 
 use crate::data::preview::turbo;
 use crate::error::{Error, Result};
+use crate::eval::observed::ObservedRegion;
 use crate::eval::report::{csv_field, md_cell};
 use crate::render::Mesh;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
@@ -317,6 +318,10 @@ pub struct Comparison {
     pub fscore: f64,
     /// Each vertex of the mesh: its distance to the reference surface, metres.
     pub vertex_distances: Vec<f64>,
+    /// The mesh's samples and the reference's that the averages are over: all of them,
+    /// or those of the observed region.
+    pub counted: usize,
+    pub reference_counted: usize,
 }
 
 /// 2PR / (P + R), 0 when P + R is 0.
@@ -340,10 +345,23 @@ fn summary(d: &mut [f64], tau: f64) -> (f64, f64, f64) {
 
 /// Compares `mesh` (called `name`) with the sampled `reference`, sampling `mesh` with
 /// the same options (N and seed) the reference was sampled with.
-pub fn compare(reference: &SampledSurface, name: &str, mesh: &Mesh, opts: &CompareOptions) -> Result<Comparison> {
+///
+/// With a `region`, only what it observes counts ([`super::observed`]): the reference's
+/// samples that its views see, and the mesh's samples inside their frustums.
+pub fn compare(reference: &SampledSurface, name: &str, mesh: &Mesh, opts: &CompareOptions, region: Option<&ObservedRegion>) -> Result<Comparison> {
     let surface = SampledSurface::new(mesh, opts)?;
-    let (accuracy, accuracy_median, precision) = summary(&mut reference.distances(&surface.samples), opts.tau);
-    let (completeness, completeness_median, recall) = summary(&mut surface.distances(&reference.samples), opts.tau);
+    let (samples, reference_samples) = match region {
+        None => (surface.samples.clone(), reference.samples.clone()),
+        Some(r) => (surface.samples.iter().copied().filter(|p| r.in_frustum(p)).collect(), reference.samples.iter().copied().filter(|p| r.sees(p)).collect()),
+    };
+    if reference_samples.is_empty() {
+        return Err(Error::Invalid("no sample of the reference is seen from the trajectory (within --max-depth)".into()));
+    }
+    if samples.is_empty() {
+        return Err(Error::Invalid("no sample of the mesh lies where the trajectory looks (within --max-depth)".into()));
+    }
+    let (accuracy, accuracy_median, precision) = summary(&mut reference.distances(&samples), opts.tau);
+    let (completeness, completeness_median, recall) = summary(&mut surface.distances(&reference_samples), opts.tau);
     let vertices: Vec<[f64; 3]> = mesh.positions.iter().map(|p| p.map(f64::from)).collect();
     Ok(Comparison {
         name: name.to_string(),
@@ -356,6 +374,8 @@ pub fn compare(reference: &SampledSurface, name: &str, mesh: &Mesh, opts: &Compa
         recall,
         fscore: fscore(precision, recall),
         vertex_distances: reference.distances(&vertices),
+        counted: samples.len(),
+        reference_counted: reference_samples.len(),
     })
 }
 
@@ -371,7 +391,7 @@ pub fn distance_mesh(mesh: &Mesh, c: &Comparison, tau: f64) -> Mesh {
 }
 
 /// The table's columns, in the order of [`markdown`] and [`csv`].
-pub const COLUMNS: [&str; 9] = ["mesh", "accuracy", "completeness", "chamfer", "accuracy_median", "completeness_median", "precision", "recall", "fscore"];
+pub const COLUMNS: [&str; 11] = ["mesh", "accuracy", "completeness", "chamfer", "accuracy_median", "completeness_median", "precision", "recall", "fscore", "samples_counted", "reference_samples_counted"];
 
 fn values(c: &Comparison) -> [f64; 8] {
     [c.accuracy, c.completeness, c.chamfer, c.accuracy_median, c.completeness_median, c.precision, c.recall, c.fscore]
@@ -393,7 +413,7 @@ pub fn markdown(name: &str, reference: &SampledSurface, rows: &[Comparison], opt
     for c in rows {
         let v = values(c);
         let cells: Vec<String> = v.iter().enumerate().map(|(k, x)| if k < 5 { format!("{x:.6}") } else { format!("{x:.4}") }).collect();
-        out += &format!("| {} | {} |\n", md_cell(&c.name), cells.join(" | "));
+        out += &format!("| {} | {} | {} | {} |\n", md_cell(&c.name), cells.join(" | "), c.counted, c.reference_counted);
     }
     out
 }
@@ -404,7 +424,7 @@ pub fn csv(name: &str, reference: &SampledSurface, rows: &[Comparison], opts: &C
     let mut out = format!("{},reference,reference_area_m2,tau,samples,seed\n", COLUMNS.join(","));
     for c in rows {
         let v: Vec<String> = values(c).iter().map(|x| x.to_string()).collect();
-        out += &format!("{},{},{},{},{},{},{}\n", csv_field(&c.name), v.join(","), csv_field(name), reference.area, opts.tau, opts.samples, opts.seed);
+        out += &format!("{},{},{},{},{},{},{},{},{}\n", csv_field(&c.name), v.join(","), c.counted, c.reference_counted, csv_field(name), reference.area, opts.tau, opts.samples, opts.seed);
     }
     out
 }
@@ -462,20 +482,20 @@ mod tests {
         let opts = CompareOptions { tau: 0.02, samples: 50_000, seed: 3 };
         let reference = square(0.0);
         let surface = SampledSurface::new(&reference, &opts).unwrap();
-        let same = compare(&surface, "same", &reference, &opts).unwrap();
+        let same = compare(&surface, "same", &reference, &opts, None).unwrap();
         assert_eq!((same.accuracy, same.completeness, same.chamfer), (0.0, 0.0, 0.0));
         assert_eq!((same.precision, same.recall, same.fscore), (1.0, 1.0, 1.0));
         assert!(same.vertex_distances.iter().all(|&d| d == 0.0), "the corners are on the surface: {:?}", same.vertex_distances);
 
         // Exact up to rounding: the foot of every point is inside the square, on its plane.
         let h = f64::from(0.01f32);
-        let shifted = compare(&surface, "shifted", &square(0.01), &opts).unwrap();
+        let shifted = compare(&surface, "shifted", &square(0.01), &opts, None).unwrap();
         for d in [shifted.accuracy, shifted.completeness, shifted.chamfer, shifted.accuracy_median, shifted.completeness_median] {
             assert!((d - h).abs() < 1e-12, "{d} vs {h}");
         }
         assert!(shifted.vertex_distances.iter().all(|&d| (d - h).abs() < 1e-12), "{:?}", shifted.vertex_distances);
         assert_eq!(shifted.fscore, 1.0);
-        let tight = compare(&surface, "shifted", &square(0.01), &CompareOptions { tau: 0.005, ..opts }).unwrap();
+        let tight = compare(&surface, "shifted", &square(0.01), &CompareOptions { tau: 0.005, ..opts }, None).unwrap();
         assert_eq!((tight.precision, tight.recall, tight.fscore), (0.0, 0.0, 0.0));
     }
 
@@ -576,14 +596,14 @@ mod tests {
         let opts = CompareOptions { samples: 100, ..CompareOptions::default() };
         let reference = SampledSurface::new(&square(0.0), &opts).unwrap();
         assert_eq!(reference.area, 1.0);
-        let row = Comparison { name: "a|b,c".into(), accuracy: 0.01, completeness: 0.02, chamfer: 0.015, accuracy_median: 0.01, completeness_median: 0.02, precision: 0.5, recall: 0.25, fscore: fscore(0.5, 0.25), vertex_distances: vec![] };
+        let row = Comparison { name: "a|b,c".into(), accuracy: 0.01, completeness: 0.02, chamfer: 0.015, accuracy_median: 0.01, completeness_median: 0.02, precision: 0.5, recall: 0.25, fscore: fscore(0.5, 0.25), vertex_distances: vec![], counted: 100, reference_counted: 90 };
         let md = markdown("hq.ply", &reference, &[row.clone()], &opts);
         assert!(md.contains("(1.00 m²): 100 samples per surface (seed 0), τ = 0.05 m"), "{md}");
-        assert!(md.contains("| a\\|b,c | 0.010000 | 0.020000 | 0.015000 | 0.010000 | 0.020000 | 0.5000 | 0.2500 | 0.3333 |"), "{md}");
+        assert!(md.contains("| a\\|b,c | 0.010000 | 0.020000 | 0.015000 | 0.010000 | 0.020000 | 0.5000 | 0.2500 | 0.3333 | 100 | 90 |"), "{md}");
         let csv = csv("hq.ply", &reference, &[row], &opts);
         let lines: Vec<&str> = csv.lines().collect();
-        assert_eq!(lines[0], "mesh,accuracy,completeness,chamfer,accuracy_median,completeness_median,precision,recall,fscore,reference,reference_area_m2,tau,samples,seed");
-        assert!(lines[1].starts_with("\"a|b,c\",0.01,0.02,0.015,"), "{csv}");
+        assert_eq!(lines[0], "mesh,accuracy,completeness,chamfer,accuracy_median,completeness_median,precision,recall,fscore,samples_counted,reference_samples_counted,reference,reference_area_m2,tau,samples,seed");
+        assert!(lines[1].starts_with("\"a|b,c\",0.01,0.02,0.015,") && lines[1].contains(",100,90,"), "{csv}");
         assert_eq!(fscore(0.0, 0.0), 0.0);
     }
 }

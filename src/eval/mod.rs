@@ -5,6 +5,7 @@
 //!
 //! - [`compare_meshes`]: a mesh against a reference mesh in 3-D (accuracy, completeness,
 //!   chamfer, precision, recall and F-score over surface samples);
+//! - [`observed`]: the region a trajectory sees, to compare meshes on it;
 //! - [`metrics`]: iMAE, iRMSE, δ thresholds over the valid pixels, and per distance bin;
 //! - [`plot`]: line plots as PNG (no system fonts needed), `curves.png` for the trainer;
 //! - [`run`]: evaluates a dataset split and writes `table.md`, `table.csv`,
@@ -14,6 +15,7 @@ mod canvas;
 pub mod compare_meshes;
 pub mod experiment;
 pub mod metrics;
+pub mod observed;
 pub mod plot;
 mod previews;
 mod report;

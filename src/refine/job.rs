@@ -20,9 +20,11 @@
 //! The run resumes by location: a location whose view files all read back is fused
 //! from them instead of being rendered and corrected again.
 
+use super::consistency::{self, Consistency, Kept};
 use super::points::PointCloud;
 use super::tsdf::{DepthView, Volume};
 use crate::data::exr_io::{self, Samples};
+use crate::data::dataset::Split;
 use crate::data::preview;
 use crate::error::{Error, Result};
 use crate::geometry::{sample_views, Rig, Sampling, Trajectory, ViewSample};
@@ -64,7 +66,7 @@ pub struct RefineOptions {
     pub spacing: f64,
     /// TSDF voxel and point-cloud voxel, metres.
     pub voxel: f64,
-    /// TSDF truncation τ, metres (None: 3 voxels).
+    /// TSDF truncation τ, metres (None: 4 voxels).
     pub truncation: Option<f64>,
     /// Depths further than this are not fused, metres.
     pub max_depth: f64,
@@ -75,8 +77,24 @@ pub struct RefineOptions {
     /// this (m⁻¹); elsewhere the low-quality depth stays. 0: every correction.
     #[serde(default)]
     pub min_correction: f64,
-    /// Only the first this many locations.
+    /// Only the first this many locations (of the split's, with `split`).
     pub locations: Option<usize>,
+    /// Only the locations of this split of the trajectory (`render`'s: the first 80%
+    /// train, the next 10% validation, the last 10% test).
+    #[serde(default)]
+    pub split: Option<Split>,
+    /// The multi-view check a pixel must pass to be fused ([`consistency`]); runs of
+    /// before it had none.
+    #[serde(default = "no_consistency")]
+    pub consistency: Consistency,
+    /// Where the check drops a corrected pixel, fuse its low-quality depth instead (so
+    /// refining never leaves a hole the low-quality mesh did not have).
+    #[serde(default)]
+    pub fallback: bool,
+}
+
+fn no_consistency() -> Consistency {
+    Consistency::OFF
 }
 
 /// What a run did.
@@ -88,6 +106,8 @@ pub struct RefineReport {
     pub points: usize,
     pub mesh_vertices: usize,
     pub mesh_triangles: usize,
+    /// Corrected pixels with a surface, and those the consistency check confirmed.
+    pub kept: Kept,
     pub tsdf_blocks: usize,
     pub tsdf_bytes: u64,
     /// Seconds spent rendering, correcting and writing the locations done now (not
@@ -101,14 +121,18 @@ pub struct RefineReport {
 struct Fusion {
     cloud: PointCloud,
     volume: Volume,
+    kept: Kept,
 }
 
 impl Fusion {
     fn new(ctx: &Context, voxel: f64, truncation: f64) -> Result<Fusion> {
-        Ok(Fusion { cloud: PointCloud::new(voxel)?, volume: Volume::new(ctx, voxel as f32, truncation as f32)? })
+        Ok(Fusion { cloud: PointCloud::new(voxel)?, volume: Volume::new(ctx, voxel as f32, truncation as f32)?, kept: Kept::default() })
     }
 
-    fn add(&mut self, ctx: &Context, view: &DepthView<'_>, normals: &[[f32; 3]]) -> Result<()> {
+    /// Fuses `view` (already checked), counting what the check kept.
+    fn add(&mut self, ctx: &Context, view: &DepthView<'_>, normals: &[[f32; 3]], kept: Kept) -> Result<()> {
+        self.kept.surface += kept.surface;
+        self.kept.kept += kept.kept;
         self.cloud.add_view(view, Some(normals))?;
         self.volume.integrate(ctx, view)
     }
@@ -128,7 +152,7 @@ fn invalid_option(name: &str, message: impl std::fmt::Display) -> Error {
 
 impl RefineOptions {
     fn truncation(&self) -> f64 {
-        self.truncation.unwrap_or(3.0 * self.voxel)
+        self.truncation.unwrap_or(4.0 * self.voxel)
     }
 
     fn check_numbers(&self) -> Result<()> {
@@ -150,7 +174,7 @@ impl RefineOptions {
         if self.locations == Some(0) {
             return Err(invalid_option("locations", "expected at least 1"));
         }
-        Ok(())
+        self.consistency.validate()
     }
 }
 
@@ -204,7 +228,7 @@ fn view_stem(sample: &ViewSample, rig: &Rig) -> String {
 }
 
 /// Renders `samples` (views of one size) from the mesh: features `[n, 8, h, w]` and ids.
-fn render_views(ctx: &Context, mesh: &GpuMesh, rig: &Rig, samples: &[&ViewSample], near: f64, far: f64) -> Result<(crate::Tensor, crate::Tensor)> {
+pub fn render_views(ctx: &Context, mesh: &GpuMesh, rig: &Rig, samples: &[&ViewSample], near: f64, far: f64) -> Result<(crate::Tensor, crate::Tensor)> {
     let k = rig.views[samples[0].view].intrinsics;
     let (h, w, n) = (k.height as usize, k.width as usize, samples.len());
     let (features, ids) = (ctx.tensor(&[n, FEATURES, h, w], DType::F32)?, ctx.tensor(&[n, 1, h, w], DType::U32)?);
@@ -235,17 +259,19 @@ pub fn run(ctx: &Context, opts: &RefineOptions, out: &Path, progress: &mut dyn F
     let sampling = Sampling { spacing: opts.spacing, perturbations: 0, ..Sampling::default() };
     let mut samples = sample_views(&trajectory, &rig, &sampling)?;
     let total_locations = samples.iter().map(|s| s.location + 1).max().unwrap_or(0);
-    let locations = opts.locations.map_or(total_locations, |m| m.min(total_locations));
-    samples.retain(|s| s.location < locations);
+    let mut chosen: Vec<usize> = (0..total_locations).filter(|&l| opts.split.is_none_or(|split| Split::of(l, total_locations) == split)).collect();
+    chosen.truncate(opts.locations.unwrap_or(usize::MAX));
+    samples.retain(|s| chosen.binary_search(&s.location).is_ok());
     if samples.is_empty() {
         return Err(Error::file(&opts.trajectory, "the trajectory gives no location (is it shorter than one --spacing?)"));
     }
+    let locations = chosen.len();
     let gpu_mesh = GpuMesh::upload(ctx, &mesh.positions, &mesh.colors, &mesh.triangles)?;
-    let by_location: Vec<Vec<&ViewSample>> = (0..locations).map(|l| samples.iter().filter(|s| s.location == l).collect()).collect();
+    let by_location: Vec<Vec<&ViewSample>> = chosen.iter().map(|&l| samples.iter().filter(|s| s.location == l).collect()).collect();
     if !resuming {
         let mut seen = false;
-        for (l, views) in by_location.iter().enumerate() {
-            progress(0, locations, &format!("checking location {l}: does the trajectory see the mesh?"));
+        for views in &by_location {
+            progress(0, locations, &format!("checking location {}: does the trajectory see the mesh?", views[0].location));
             let (_, ids) = render_views(ctx, &gpu_mesh, &rig, views, opts.near, opts.far)?;
             if ids.download_u32()?.iter().any(|&id| id != 0) {
                 seen = true;
@@ -262,13 +288,18 @@ pub fn run(ctx: &Context, opts: &RefineOptions, out: &Path, progress: &mut dyn F
     let manifest = serde_json::json!({ "format": FORMAT, "options": opts });
     crate::files::write_atomically(&out.join("refine.json"), serde_json::to_string_pretty(&manifest).unwrap_or_default().as_bytes())?;
 
-    // 3. Per location: correct (or read back), write, fuse.
+    // 3. Per location: correct (or read back) and write; each location is fused once
+    //    the locations within the consistency window after it are there.
     let truncation = opts.truncation();
     let mut corrected = Fusion::new(ctx, opts.voxel, truncation)?;
     let mut uncorrected = if opts.also_uncorrected { Some(Fusion::new(ctx, opts.voxel, truncation)?) } else { None };
     let (mut resumed, mut location_seconds) = (0, 0.0);
-    for (l, views) in by_location.iter().enumerate() {
-        progress(l, locations, &format!("location {l}"));
+    let reach = opts.consistency.window;
+    let mut window: std::collections::VecDeque<(&[&ViewSample], Vec<ViewData>)> = Default::default();
+    let mut fuse_next = 0;
+    for (i, views) in by_location.iter().enumerate() {
+        let l = views[0].location;
+        progress(i, locations, &format!("location {l}"));
         let stems: Vec<String> = views.iter().map(|s| view_stem(s, &rig)).collect();
         let data = match read_location(out, &stems)? {
             Some(data) => {
@@ -283,15 +314,15 @@ pub fn run(ctx: &Context, opts: &RefineOptions, out: &Path, progress: &mut dyn F
                 data
             }
         };
-        for (s, d) in views.iter().zip(&data) {
-            let k = rig.views[s.view].intrinsics;
-            let pose = crate::geometry::camera::mat4_to_rows(&s.world_from_camera);
-            let world_from_camera = std::array::from_fn(|r| std::array::from_fn(|c| pose[4 * r + c]));
-            let view = DepthView { width: k.width as usize, height: k.height as usize, idepth: &d.idepth, color: Some(&d.color), fx: k.fx, fy: k.fy, cx: k.cx, cy: k.cy, world_from_camera, max_depth: Some(opts.max_depth) };
-            corrected.add(ctx, &view, &d.normal)?;
-            if let Some(u) = &mut uncorrected {
-                u.add(ctx, &DepthView { idepth: &d.idepth_lq, ..view }, &d.normal)?;
+        window.push_back((views, data));
+        let last = i + 1 == locations;
+        while fuse_next <= i && (last || chosen[fuse_next] + reach <= l) {
+            let at = chosen[fuse_next];
+            while window.front().is_some_and(|(v, _)| v[0].location + reach < at) {
+                window.pop_front();
             }
+            fuse_location(ctx, &window, at, &rig, opts, &mut corrected, &mut uncorrected)?;
+            fuse_next += 1;
         }
     }
     progress(locations, locations, "extracting the surface");
@@ -320,12 +351,55 @@ pub fn run(ctx: &Context, opts: &RefineOptions, out: &Path, progress: &mut dyn F
         points,
         mesh_vertices,
         mesh_triangles,
+        kept: corrected.kept,
         tsdf_blocks: corrected.volume.block_count(),
         tsdf_bytes: corrected.volume.device_bytes(),
         location_seconds,
         seconds: started.elapsed().as_secs_f64(),
         written,
     })
+}
+
+/// A view's depth as fusion and the consistency check read it.
+fn depth_view<'a>(s: &ViewSample, rig: &Rig, idepth: &'a [f32], color: &'a [[f32; 3]], max_depth: f64) -> DepthView<'a> {
+    let k = rig.views[s.view].intrinsics;
+    let pose = crate::geometry::camera::mat4_to_rows(&s.world_from_camera);
+    let world_from_camera = std::array::from_fn(|r| std::array::from_fn(|c| pose[4 * r + c]));
+    DepthView { width: k.width as usize, height: k.height as usize, idepth, color: Some(color), fx: k.fx, fy: k.fy, cx: k.cx, cy: k.cy, world_from_camera, max_depth: Some(max_depth) }
+}
+
+/// Fuses location `at` of `window` (which holds every location within the consistency
+/// window around it), each view checked against the other locations' views.
+fn fuse_location(ctx: &Context, window: &std::collections::VecDeque<(&[&ViewSample], Vec<ViewData>)>, at: usize, rig: &Rig, opts: &RefineOptions, corrected: &mut Fusion, uncorrected: &mut Option<Fusion>) -> Result<()> {
+    let reach = opts.consistency.window;
+    let near = |l: usize| l != at && l.abs_diff(at) <= reach;
+    // The corrected depth of a view: a correction smaller than --min-correction is
+    // dropped (the low-quality depth stays).
+    let gated: Vec<Vec<Vec<f32>>> = window.iter().map(|(_, d)| d.iter().map(|d| d.idepth.iter().zip(&d.idepth_lq).map(|(&c, &lq)| if f64::from((c - lq).abs()) > opts.min_correction { c } else { lq }).collect()).collect()).collect();
+    let views_of = |lq: bool, wanted: &dyn Fn(usize) -> bool| -> Vec<(usize, DepthView)> {
+        window.iter().zip(&gated).filter(|((v, _), _)| wanted(v[0].location)).flat_map(|((v, d), g)| v.iter().zip(d).zip(g).map(move |((s, d), g)| (s.view, depth_view(s, rig, if lq { &d.idepth_lq } else { g }, &d.color, opts.max_depth)))).collect()
+    };
+    let normals: Vec<&[[f32; 3]]> = window.iter().filter(|(v, _)| v[0].location == at).flat_map(|(_, d)| d.iter().map(|d| d.normal.as_slice())).collect();
+    let corrected_neighbours: Vec<DepthView> = views_of(false, &near).into_iter().map(|(_, v)| v).collect();
+    for ((view, lq_view), normal) in views_of(false, &|l| l == at).iter().zip(views_of(true, &|l| l == at)).zip(&normals) {
+        let (view, lq_view) = (&view.1, &lq_view.1);
+        let (mut idepth, kept) = consistency::filter(view, &corrected_neighbours, &opts.consistency);
+        if opts.fallback {
+            for ((d, &lq), &proposed) in idepth.iter_mut().zip(lq_view.idepth).zip(view.idepth) {
+                if *d == 0.0 && proposed > 0.0 {
+                    *d = lq;
+                }
+            }
+        }
+        corrected.add(ctx, &DepthView { idepth: &idepth, ..*view }, normal, kept)?;
+        // The control is what this fusion makes of a network that corrects nothing: the
+        // check passes the low-quality depth or falls back to it, so it is fused whole.
+        if let Some(u) = uncorrected.as_mut() {
+            let surface = lq_view.idepth.iter().filter(|&&d| d > 0.0).count();
+            u.add(ctx, lq_view, normal, Kept { surface, kept: surface })?;
+        }
+    }
+    Ok(())
 }
 
 /// Renders one location's views and corrects them.
@@ -347,9 +421,7 @@ fn correct_location(ctx: &Context, model: &Model, mesh: &GpuMesh, rig: &Rig, vie
     let triple = |v: usize, c: usize| -> Vec<[f32; 3]> { (0..hw).map(|i| [plane(v, c)[i], plane(v, c + 1)[i], plane(v, c + 2)[i]]).collect() };
     // The network corrects the surfaces the low-quality mesh has: where it has none
     // (d_lq = 0) its output is not a depth (training never supervises it), so it is kept 0.
-    // A correction smaller than --min-correction is dropped (the low-quality depth stays).
-    let keep = |d: f32, lq: f32| if lq <= 0.0 { 0.0 } else if f64::from((d - lq).abs()) > opts.min_correction { d } else { lq };
-    let corrected = |v: usize| -> Vec<f32> { d_star[v * hw..(v + 1) * hw].iter().zip(plane(v, 0)).map(|(&d, &lq)| keep(d, lq)).collect() };
+    let corrected = |v: usize| -> Vec<f32> { d_star[v * hw..(v + 1) * hw].iter().zip(plane(v, 0)).map(|(&d, &lq)| if lq <= 0.0 { 0.0 } else { d }).collect() };
     Ok((0..views.len()).map(|v| ViewData { idepth: corrected(v), idepth_lq: plane(v, 0).to_vec(), color: triple(v, 1), normal: triple(v, 4) }).collect())
 }
 

@@ -2,6 +2,7 @@
 //! low-quality mesh along a trajectory and fuses them back into a point cloud
 //! ([`points`]) and a mesh (TSDF fusion on the device and surface extraction, [`tsdf`]).
 
+pub mod consistency;
 pub mod job;
 pub mod points;
 pub mod tsdf;

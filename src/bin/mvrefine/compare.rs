@@ -1,10 +1,15 @@
 //! `mvrefine compare-meshes`: meshes against a reference mesh in 3-D (accuracy,
 //! completeness, chamfer, precision, recall, F-score; `mvrefine::eval::compare_meshes`),
 //! the table on stdout and, with `--out`, the table as markdown and CSV and each mesh
-//! coloured by its distance to the reference. No Vulkan device is needed.
+//! coloured by its distance to the reference. No Vulkan device is needed, except to render
+//! the observed region of `--seen-from`.
 
 use mvrefine::eval::compare_meshes::{self, CompareOptions, Comparison, SampledSurface};
+use mvrefine::data::dataset::Split;
+use mvrefine::eval::observed::ObservedRegion;
+use mvrefine::geometry::{sample_views, Rig, Sampling, Trajectory};
 use mvrefine::render::Mesh;
+use mvrefine::vk::Context;
 use mvrefine::{Error, Result};
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
@@ -28,6 +33,23 @@ pub struct CompareArgs {
     /// Seed of the surface sampler (the same for every surface).
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Compare only on what this trajectory's views see (KITTI or TUM poses, sampled as
+    /// `render` and `refine` sample them): the reference's samples a view sees, each
+    /// mesh's samples inside a view's frustum (docs/refine.md). Needs a Vulkan device.
+    #[arg(long, value_name = "TRAJECTORY")]
+    seen_from: Option<PathBuf>,
+    /// The rig of --seen-from (default: the built-in 96×288 rig, Rig::default).
+    #[arg(long, value_name = "FILE", requires = "seen_from")]
+    rig: Option<PathBuf>,
+    /// Travelled metres between the locations of --seen-from.
+    #[arg(long, default_value_t = 0.65)]
+    spacing: f64,
+    /// Only the locations of this split of --seen-from (train, validation, test, all).
+    #[arg(long, default_value = "all")]
+    split: String,
+    /// How far the views of --seen-from see, metres (refine's --max-depth).
+    #[arg(long, default_value_t = 20.0)]
+    max_depth: f64,
     /// Folder for compare.md, compare.csv and <stem>_distance.ply per mesh (created).
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
@@ -57,19 +79,48 @@ pub fn compare_meshes(args: &CompareArgs) -> Result<()> {
     }
     let reference = Mesh::load(&args.reference)?;
     let meshes = args.mesh.iter().map(|p| Mesh::load(p)).collect::<Result<Vec<_>>>()?;
+    let region = args.seen_from.as_deref().map(|t| observed_region(args, t, &reference)).transpose()?;
     let surface = SampledSurface::new(&reference, &opts).map_err(|e| Error::file(&args.reference, e))?;
     let mut rows: Vec<Comparison> = Vec::with_capacity(meshes.len());
     for (path, mesh) in args.mesh.iter().zip(&meshes) {
-        rows.push(compare_meshes::compare(&surface, &path.display().to_string(), mesh, &opts).map_err(|e| Error::file(path, e))?);
+        rows.push(compare_meshes::compare(&surface, &path.display().to_string(), mesh, &opts, region.as_ref()).map_err(|e| Error::file(path, e))?);
     }
     let reference_name = args.reference.display().to_string();
-    let table = compare_meshes::markdown(&reference_name, &surface, &rows, &opts);
+    let mut table = compare_meshes::markdown(&reference_name, &surface, &rows, &opts);
+    if let (Some(t), Some(r)) = (&args.seen_from, &region) {
+        table = format!(
+            "Only what the {} views of `{}` (split {}) see within {} m: the reference's samples they see, each mesh's samples inside their frustums (`samples_counted`).\n\n{table}",
+            r.views.len(),
+            t.display(),
+            args.split,
+            args.max_depth
+        );
+    }
     print!("{table}");
     if let Some(out) = &args.out {
         let csv = compare_meshes::csv(&reference_name, &surface, &rows, &opts);
         write_outputs(out, &table, &csv, &rows, &meshes, &args.mesh, opts.tau)?;
     }
     Ok(())
+}
+
+/// The region the views of `trajectory` see of `reference`.
+fn observed_region(args: &CompareArgs, trajectory: &Path, reference: &Mesh) -> Result<ObservedRegion> {
+    let rig = match &args.rig {
+        Some(path) => Rig::load(path)?,
+        None => Rig::default(),
+    };
+    let poses = Trajectory::load(trajectory, None)?;
+    let mut samples = sample_views(&poses, &rig, &Sampling { spacing: args.spacing, perturbations: 0, ..Sampling::default() })?;
+    let locations = samples.iter().map(|s| s.location + 1).max().unwrap_or(0);
+    if let Some(split) = mvrefine::eval::parse_split(&args.split)? {
+        samples.retain(|s| Split::of(s.location, locations) == split);
+    }
+    if samples.is_empty() {
+        return Err(Error::file(trajectory, format!("--seen-from: no location (split {}, spacing {} m)", args.split, args.spacing)));
+    }
+    let ctx = Context::new()?;
+    ObservedRegion::render(&ctx, reference, &rig, &samples, 0.1, args.max_depth)
 }
 
 fn write_outputs(out: &Path, table: &str, csv: &str, rows: &[Comparison], meshes: &[Mesh], paths: &[PathBuf], tau: f64) -> Result<()> {

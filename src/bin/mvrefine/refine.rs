@@ -3,6 +3,7 @@
 
 use super::demo::SHIPPED_WEIGHTS;
 use super::{progress_bar, show_progress};
+use mvrefine::refine::consistency::Consistency;
 use mvrefine::refine::job::{self, RefineOptions};
 use mvrefine::vk::Context;
 use mvrefine::{Error, Result};
@@ -28,11 +29,13 @@ pub struct RefineArgs {
     /// Voxel of the TSDF and of the point cloud's downsampling, metres.
     #[arg(long, default_value_t = 0.02)]
     voxel: f64,
-    /// TSDF truncation distance, metres (default: 3 voxels).
+    /// TSDF truncation distance, metres (default: 4 voxels).
     #[arg(long)]
     truncation: Option<f64>,
-    /// Depths further than this are not fused, metres.
-    #[arg(long, default_value_t = 20.0)]
+    /// Depths further than this are not fused, metres (the network's error is one of
+    /// inverse depth, so its depth error grows with the square of the depth:
+    /// docs/refine.md measures where it pays).
+    #[arg(long, default_value_t = 6.0)]
     max_depth: f64,
     #[arg(long, default_value_t = 0.1)]
     near: f64,
@@ -46,9 +49,31 @@ pub struct RefineArgs {
     /// this, m⁻¹ (0: every correction; docs/refine.md measures 0.01).
     #[arg(long, default_value_t = 0.0)]
     min_correction: f64,
-    /// Only the first this many locations.
+    /// Only the first this many locations (of the split's, with --split).
     #[arg(long)]
     locations: Option<usize>,
+    /// Only this split's locations: train (the first 80% of the trajectory),
+    /// validation (the next 10%), test (the last 10%) or all.
+    #[arg(long, default_value = "all")]
+    split: String,
+    /// Fuse a pixel only where at least this many views of the neighbouring locations
+    /// see its point on their own surface (0: fuse every pixel; docs/refine.md).
+    #[arg(long, default_value_t = 2)]
+    consistent_views: usize,
+    /// Agreement tolerance of that check, a fraction of the depth.
+    #[arg(long, default_value_t = 0.02)]
+    consistency_tolerance: f64,
+    /// Neighbouring locations on each side whose views the check asks.
+    #[arg(long, default_value_t = 4)]
+    consistency_window: usize,
+    /// Views that may see through a pixel's point (it lies in their free space) for it
+    /// to be fused.
+    #[arg(long, default_value_t = 1)]
+    free_space_views: usize,
+    /// Where the check drops a corrected pixel: fuse its low-quality depth (lq), or
+    /// nothing (none).
+    #[arg(long, default_value = "lq", value_parser = ["lq", "none"])]
+    fallback: String,
     /// Folder of the run (created; a run already there with the same options resumes).
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
@@ -75,6 +100,14 @@ pub fn refine(args: &RefineArgs) -> Result<()> {
         also_uncorrected: args.also_uncorrected,
         min_correction: args.min_correction,
         locations: args.locations,
+        split: mvrefine::eval::parse_split(&args.split)?,
+        consistency: Consistency {
+            min_agreeing: args.consistent_views,
+            tolerance: args.consistency_tolerance,
+            max_free_space: args.free_space_views,
+            window: args.consistency_window,
+        },
+        fallback: args.fallback == "lq",
     };
     let ctx = Context::new()?;
     let bar = progress_bar("refining {bar:30} {pos}/{len} locations ({elapsed}, {eta} left) {msg}");
@@ -92,6 +125,11 @@ pub fn refine(args: &RefineArgs) -> Result<()> {
         report.resumed,
         args.out.join("views").display()
     );
+    let share = |k: &mvrefine::refine::consistency::Kept| 100.0 * k.kept as f64 / k.surface.max(1) as f64;
+    if opts.consistency.min_agreeing > 0 {
+        let rest = if opts.fallback { "their low-quality depth fused elsewhere" } else { "nothing fused elsewhere" };
+        println!("consistency: {:.1}% of the corrected pixels confirmed by the neighbouring views ({rest})", share(&report.kept));
+    }
     println!(
         "fused: {} points, a mesh of {} vertices and {} triangles; TSDF {} blocks, {:.1} MiB on the device; {:.1} s in all",
         report.points,
