@@ -48,6 +48,11 @@ fn main() {
     let out_dir = PathBuf::from(std::env::var("OUT_DIR").expect("cargo sets OUT_DIR"));
     let kernel_dir = root.join("kernels");
     println!("cargo:rerun-if-changed=kernels");
+    // The C library's name at run time (tools/install), so that programs linked with
+    // its full path (CMake) load it by name, from their rpath.
+    if std::env::var("CARGO_CFG_TARGET_OS").as_deref() == Ok("linux") {
+        println!("cargo:rustc-cdylib-link-arg=-Wl,-soname,libmvrefine.so");
+    }
 
     let mut sources = Vec::new();
     collect_sources(&kernel_dir, &mut sources);

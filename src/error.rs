@@ -18,7 +18,7 @@ pub enum Error {
     )]
     NoDevice(String),
 
-    #[error("MVREFINE_DEVICE={wanted:?} matches no device; devices seen:\n{seen}")]
+    #[error("the device {wanted:?} (MVREFINE_DEVICE, or the embedding's choice) matches no device; devices seen:\n{seen}")]
     DeviceNotFound { wanted: String, seen: String },
 
     #[error(

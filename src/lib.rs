@@ -5,7 +5,14 @@
 //! [`Recorder`] that collects many kernel dispatches into one submission. Each op in
 //! [`ops`] launches its kernels, and carries its backward and its f64 CPU reference;
 //! [`check`] holds the numeric checks that `kernel-test` and `cargo test` run.
+//!
+//! **The stable API** for embedding is [`api`], re-exported here: [`Engine`], [`Mesh`],
+//! [`Rig`], [`Renderer`], [`Refiner`] and their plain host types ([`Camera`],
+//! [`Intrinsics`], [`Views`], [`Image`]); its C ABI is [`api::ffi`] with
+//! `include/mvrefine.h` (docs/embedding.md). The other modules are the engine's
+//! internals: public for the binaries, tests and benches, and free to change.
 
+pub mod api;
 pub mod autograd;
 pub mod check;
 pub mod data;
@@ -25,3 +32,6 @@ pub mod vk;
 pub use error::{Error, Result};
 pub use tensor::{DType, Shape, Tensor};
 pub use vk::{Context, Options, Recorder};
+pub use api::{Camera, Engine, Image, Refiner, Renderer, Views};
+pub use geometry::{Intrinsics, Rig};
+pub use render::Mesh;

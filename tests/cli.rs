@@ -82,3 +82,15 @@ fn bench_rates_memory_bound_cases_against_the_copies_of_the_same_run() {
     assert_eq!(out.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&out.stderr).contains("no bench case matches"));
 }
+
+#[test]
+fn bench_embed_times_the_rust_api_beside_the_c_abi() {
+    let out = Command::new(env!("CARGO_BIN_EXE_mvrefine")).args(["bench", "embed", "--preset", "tiny", "--runs", "1"]).output().expect("run mvrefine bench embed");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.contains("Rust API ms") && stdout.contains("C ABI ms") && stdout.contains("device:"), "{stdout}");
+    let row = stdout.lines().find(|l| l.starts_with("tiny ")).unwrap_or_else(|| panic!("no tiny row in {stdout}"));
+    let numbers: Vec<f64> = row.trim_end_matches('%').split_whitespace().skip(1).map(|v| v.parse().unwrap()).collect();
+    assert_eq!(numbers.len(), 4, "{row}");
+    assert!(numbers[0] == 4.0 && numbers[1] > 0.0 && numbers[2] > 0.0, "{row}");
+}

@@ -25,7 +25,8 @@ use super::tsdf::{DepthView, Volume};
 use crate::data::exr_io::{self, Samples};
 use crate::data::preview;
 use crate::error::{Error, Result};
-use crate::geometry::{sample_views, Rig, Sampling, Trajectory, ViewSample};
+use crate::geometry::{sample_views, Intrinsics, Rig, Sampling, Trajectory, ViewSample};
+use crate::model::geometry::Pose;
 use crate::model::{Batch, Model, Preset};
 use crate::render::raster::{self, GpuMesh, RasterCamera, FEATURES};
 use crate::render::Mesh;
@@ -205,13 +206,28 @@ fn view_stem(sample: &ViewSample, rig: &Rig) -> String {
 
 /// Renders `samples` (views of one size) from the mesh: features `[n, 8, h, w]` and ids.
 fn render_views(ctx: &Context, mesh: &GpuMesh, rig: &Rig, samples: &[&ViewSample], near: f64, far: f64) -> Result<(crate::Tensor, crate::Tensor)> {
-    let k = rig.views[samples[0].view].intrinsics;
-    let (h, w, n) = (k.height as usize, k.width as usize, samples.len());
+    let cameras: Vec<(Intrinsics, Pose)> = samples.iter().map(|s| (rig.views[s.view].intrinsics, pose_rows(&s.world_from_camera))).collect();
+    render_cameras(ctx, mesh, &cameras, near, far)
+}
+
+/// A pose as the row-major 4×4 the renderer and the network take.
+fn pose_rows(m: &glam::DMat4) -> Pose {
+    let p = crate::geometry::camera::mat4_to_rows(m);
+    std::array::from_fn(|r| std::array::from_fn(|c| p[4 * r + c]))
+}
+
+/// Renders views of one size (intrinsics and world_from_camera each) in one
+/// submission: features `[n, 8, h, w]` and ids `[n, 1, h, w]` on the device.
+pub(crate) fn render_cameras(ctx: &Context, mesh: &GpuMesh, cameras: &[(Intrinsics, Pose)], near: f64, far: f64) -> Result<(crate::Tensor, crate::Tensor)> {
+    let k = cameras.first().ok_or_else(|| Error::Invalid("render: no view to render".into()))?.0;
+    let (h, w, n) = (k.height as usize, k.width as usize, cameras.len());
+    if let Some((i, (other, _))) = cameras.iter().enumerate().find(|(_, (c, _))| (c.width, c.height) != (k.width, k.height)) {
+        return Err(Error::Invalid(format!("render: view {i} is {}×{}, view 0 {h}×{w}: the views of one call share a size", other.height, other.width)));
+    }
     let (features, ids) = (ctx.tensor(&[n, FEATURES, h, w], DType::F32)?, ctx.tensor(&[n, 1, h, w], DType::U32)?);
     let mut rec = ctx.recorder()?;
-    for (i, s) in samples.iter().enumerate() {
-        let pose = crate::geometry::camera::mat4_to_rows(&s.world_from_camera);
-        let camera = RasterCamera::from_pose(rig.views[s.view].intrinsics, std::array::from_fn(|r| std::array::from_fn(|c| pose[4 * r + c])), near, far);
+    for (i, (intrinsics, pose)) in cameras.iter().enumerate() {
+        let camera = RasterCamera::from_pose(*intrinsics, *pose, near, far);
         raster::render(&mut rec, mesh, &camera, &features, &ids, i)?;
     }
     rec.submit()?;
@@ -285,8 +301,7 @@ pub fn run(ctx: &Context, opts: &RefineOptions, out: &Path, progress: &mut dyn F
         };
         for (s, d) in views.iter().zip(&data) {
             let k = rig.views[s.view].intrinsics;
-            let pose = crate::geometry::camera::mat4_to_rows(&s.world_from_camera);
-            let world_from_camera = std::array::from_fn(|r| std::array::from_fn(|c| pose[4 * r + c]));
+            let world_from_camera = pose_rows(&s.world_from_camera);
             let view = DepthView { width: k.width as usize, height: k.height as usize, idepth: &d.idepth, color: Some(&d.color), fx: k.fx, fy: k.fy, cx: k.cx, cy: k.cy, world_from_camera, max_depth: Some(opts.max_depth) };
             corrected.add(ctx, &view, &d.normal)?;
             if let Some(u) = &mut uncorrected {
@@ -332,25 +347,39 @@ pub fn run(ctx: &Context, opts: &RefineOptions, out: &Path, progress: &mut dyn F
 fn correct_location(ctx: &Context, model: &Model, mesh: &GpuMesh, rig: &Rig, views: &[&ViewSample], opts: &RefineOptions) -> Result<Vec<ViewData>> {
     let (features, ids) = render_views(ctx, mesh, rig, views, opts.near, opts.far)?;
     let host = features.download_f32()?;
-    let intrinsics: Vec<[f64; 4]> = views.iter().map(|s| {
-        let k = rig.views[s.view].intrinsics;
-        [k.fx, k.fy, k.cx, k.cy]
-    }).collect();
-    let poses = views.iter().map(|s| {
-        let p = crate::geometry::camera::mat4_to_rows(&s.world_from_camera);
-        std::array::from_fn(|r| std::array::from_fn(|c| p[4 * r + c]))
-    }).collect();
-    let batch = Batch::new(ctx, 1, views.len(), features, ids, intrinsics, poses)?;
-    let d_star = model.predict(ctx, &batch)?;
-    let hw = d_star.len() / views.len();
+    let intrinsics: Vec<Intrinsics> = views.iter().map(|s| rig.views[s.view].intrinsics).collect();
+    let poses = views.iter().map(|s| pose_rows(&s.world_from_camera)).collect();
+    let corrected = correct_views(ctx, model, features, ids, &host, &intrinsics, poses, Keep { fill_holes: false, min_correction: opts.min_correction })?;
+    let hw = host.len() / (views.len() * FEATURES);
     let plane = |v: usize, c: usize| &host[(v * FEATURES + c) * hw..(v * FEATURES + c + 1) * hw];
     let triple = |v: usize, c: usize| -> Vec<[f32; 3]> { (0..hw).map(|i| [plane(v, c)[i], plane(v, c + 1)[i], plane(v, c + 2)[i]]).collect() };
-    // The network corrects the surfaces the low-quality mesh has: where it has none
-    // (d_lq = 0) its output is not a depth (training never supervises it), so it is kept 0.
+    Ok(corrected.into_iter().enumerate().map(|(v, idepth)| ViewData { idepth, idepth_lq: plane(v, 0).to_vec(), color: triple(v, 1), normal: triple(v, 4) }).collect())
+}
+
+/// What [`correct_views`] keeps of the network's d*.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Keep {
+    /// Keep d* where the low-quality mesh has no surface (d_lq = 0) instead of 0.
+    pub fill_holes: bool,
+    /// Keep a pixel's correction only where it moves d_lq by more than this (m⁻¹).
+    pub min_correction: f64,
+}
+
+/// One location's rendered views (`features` and `ids` on the device, `host` the same
+/// features downloaded) corrected in one forward: each view's inverse depth.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn correct_views(ctx: &Context, model: &Model, features: crate::Tensor, ids: crate::Tensor, host: &[f32], intrinsics: &[Intrinsics], poses: Vec<Pose>, rule: Keep) -> Result<Vec<Vec<f32>>> {
+    let n = intrinsics.len();
+    let k = intrinsics.iter().map(|k| [k.fx, k.fy, k.cx, k.cy]).collect();
+    let batch = Batch::new(ctx, 1, n, features, ids, k, poses)?;
+    let d_star = model.predict(ctx, &batch)?;
+    let hw = d_star.len() / n;
+    // `refine` corrects the surfaces the low-quality mesh has: where it has none (d_lq = 0)
+    // the network may fill the hole, but fusion is given no invented depth, so it is kept 0.
     // A correction smaller than --min-correction is dropped (the low-quality depth stays).
-    let keep = |d: f32, lq: f32| if lq <= 0.0 { 0.0 } else if f64::from((d - lq).abs()) > opts.min_correction { d } else { lq };
-    let corrected = |v: usize| -> Vec<f32> { d_star[v * hw..(v + 1) * hw].iter().zip(plane(v, 0)).map(|(&d, &lq)| keep(d, lq)).collect() };
-    Ok((0..views.len()).map(|v| ViewData { idepth: corrected(v), idepth_lq: plane(v, 0).to_vec(), color: triple(v, 1), normal: triple(v, 4) }).collect())
+    let keep = |d: f32, lq: f32| if lq <= 0.0 { if rule.fill_holes { d } else { 0.0 } } else if f64::from((d - lq).abs()) > rule.min_correction { d } else { lq };
+    let lq = |v: usize| &host[v * FEATURES * hw..(v * FEATURES + 1) * hw];
+    Ok((0..n).map(|v| d_star[v * hw..(v + 1) * hw].iter().zip(lq(v)).map(|(&d, &l)| keep(d, l)).collect()).collect())
 }
 
 /// Writes a location's view files (EXR, then the PNG preview).

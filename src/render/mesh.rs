@@ -45,6 +45,29 @@ impl Mesh {
         Ok(mesh)
     }
 
+    /// A mesh from flat host arrays: `positions` x, y, z per vertex (metres), `colors`
+    /// r, g, b in [0, 1] per vertex (None: grey 0.5), `triangles` three vertex indices
+    /// each; checked like a loaded file.
+    pub fn from_slices(positions: &[f32], colors: Option<&[f32]>, triangles: &[u32]) -> Result<Mesh> {
+        let triples = |name: &str, v: &[f32]| -> Result<Vec<[f32; 3]>> {
+            if !v.len().is_multiple_of(3) {
+                return Err(Error::Invalid(format!("mesh: {} {name} values; expected three a vertex", v.len())));
+            }
+            Ok(v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
+        };
+        let positions = triples("position", positions)?;
+        let colors = match colors {
+            Some(c) => triples("colour", c)?,
+            None => vec![DEFAULT_GREY; positions.len()],
+        };
+        if !triangles.len().is_multiple_of(3) {
+            return Err(Error::Invalid(format!("mesh: {} triangle indices; expected three a triangle", triangles.len())));
+        }
+        let mesh = Mesh { positions, colors, triangles: triangles.chunks_exact(3).map(|t| [t[0], t[1], t[2]]).collect() };
+        mesh.validate().map_err(|m| Error::Invalid(format!("mesh: {m}")))?;
+        Ok(mesh)
+    }
+
     /// Checks that the mesh has triangles, one colour per vertex, finite positions,
     /// colours in [0, 1] and indices in range; the message names the vertex or triangle.
     pub fn validate(&self) -> std::result::Result<(), String> {

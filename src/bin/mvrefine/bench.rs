@@ -80,6 +80,20 @@ pub enum BenchMode {
         #[arg(long, value_name = "FILE")]
         json: Option<PathBuf>,
     },
+    /// The per-location latency of an embedding (render a rig's 4 views of a synthetic
+    /// street, correct them in one forward) through the Rust API and through the C ABI,
+    /// alternating runs: medians and the C ABI's overhead (docs/embedding.md).
+    Embed {
+        /// Comma-separated presets (freshly initialised weights).
+        #[arg(long, default_value = "tiny,paper")]
+        preset: String,
+        /// Timed locations per side and preset (after one that creates the pipelines).
+        #[arg(long, default_value_t = 5)]
+        runs: usize,
+        /// Also write the rows as JSON.
+        #[arg(long, value_name = "FILE")]
+        json: Option<PathBuf>,
+    },
 }
 
 
@@ -92,6 +106,10 @@ pub fn bench(mode: Option<BenchMode>, filter: Option<&str>, runs: usize) -> mvre
         Some(BenchMode::TrainStep { preset, locations, views, aggregation, transform, runs, json }) => {
             let opts = mvrefine::check::train_bench::Options { preset: preset.parse()?, locations, views, aggregations: list("aggregation", &aggregation)?, transforms: list("transform", &transform)?, runs };
             bench_train_step(&opts, json.as_deref())
+        }
+        Some(BenchMode::Embed { preset, runs, json }) => {
+            let rows = mvrefine::check::embed_bench::run(&list("preset", &preset)?, runs, &mut |line| println!("{line}"))?;
+            write_json(json.as_deref(), &rows)
         }
         None => bench_ops(filter, runs),
     }

@@ -1,0 +1,467 @@
+//! The C ABI: include/mvrefine.h against src/api/ffi.rs (every prototype, the status
+//! codes, mvr_camera's fields, the exported symbols), bad calls (null handles and
+//! pointers, wrong buffer sizes, a checkpoint of another preset, a device that cannot
+//! be created, calls after destroy: a status and a message each, never a crash), and
+//! the examples built and run: examples/c (its corrected depth the Rust API's bit for
+//! bit), examples/cmake against `tools/install`'s package (where cmake is installed),
+//! examples/python through ctypes (where python3 is).
+
+use mvrefine::api::ffi::*;
+use mvrefine::data::synth::{self, SynthConfig};
+use mvrefine::{Engine, Mesh, Refiner, Renderer, Rig};
+use std::ffi::{c_char, CStr, CString};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::ptr::{null, null_mut};
+
+const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+const WEIGHTS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/weights/tiny-street.safetensors");
+const RIG: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/rigs/default-48x144.toml");
+
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("mvrefine-capi-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Where cargo put the libraries (libmvrefine.so, libmvrefine.a) it built for the tests
+/// (deps/: only a `cargo build --lib` copies them beside the binaries).
+fn lib_dir() -> PathBuf {
+    Path::new(env!("CARGO_BIN_EXE_mvrefine")).parent().unwrap().join("deps")
+}
+
+fn text(o: &Output) -> String {
+    format!("{}\n{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+}
+
+fn run_ok(cmd: &mut Command) -> Output {
+    let o = cmd.output().unwrap_or_else(|e| panic!("{cmd:?}: {e}"));
+    assert!(o.status.success(), "{cmd:?}:\n{}", text(&o));
+    assert!(!String::from_utf8_lossy(&o.stderr).contains("vulkan:"), "validation messages:\n{}", text(&o));
+    o
+}
+
+fn has(tool: &str) -> bool {
+    Command::new(tool).arg("--version").output().is_ok_and(|o| o.status.success())
+}
+
+// ------------------------------------------------------------ the header against the Rust side
+
+/// C type of a Rust FFI type, spaces around `*` removed (`*mut *mut MvrEngine` → `mvr_engine**`).
+fn c_type(rust: &str) -> String {
+    let t = rust.trim();
+    if let Some(rest) = t.strip_prefix("*const ") {
+        return format!("const {}*", c_type(rest));
+    }
+    if let Some(rest) = t.strip_prefix("*mut ") {
+        return format!("{}*", c_type(rest));
+    }
+    if let Some(inner) = t.strip_prefix('[').and_then(|a| a.strip_suffix(']')) {
+        let (element, n) = inner.split_once(';').unwrap();
+        return format!("{}[{}]", c_type(element), n.trim());
+    }
+    match t {
+        "c_char" => "char".into(),
+        "f32" => "float".into(),
+        "f64" => "double".into(),
+        "u32" => "uint32_t".into(),
+        "u64" => "uint64_t".into(),
+        "i32" => "int".into(),
+        "usize" => "size_t".into(),
+        _ => {
+            let name = t.strip_prefix("Mvr").unwrap_or_else(|| panic!("no C name for the Rust type {t}"));
+            format!("mvr{}", snake(name, '_'))
+        }
+    }
+}
+
+/// `NullPointer` → `_null_pointer` (with `sep` before each capital).
+fn snake(camel: &str, sep: char) -> String {
+    camel.chars().flat_map(|c| if c.is_ascii_uppercase() { vec![sep, c.to_ascii_lowercase()] } else { vec![c] }).collect()
+}
+
+/// A C declaration `type name` as (canonical type, name).
+fn c_decl(decl: &str) -> (String, String) {
+    let decl = decl.split_whitespace().collect::<Vec<_>>().join(" ").replace(" *", "*").replace("* ", "*");
+    let (ty, name) = decl.rsplit_once(['*', ' ']).map(|(t, n)| (decl[..t.len() + 1].trim().to_string(), n.to_string())).unwrap();
+    match name.split_once('[') {
+        Some((n, dims)) => (format!("{ty}[{dims}"), n.to_string()),
+        None => (ty, name),
+    }
+}
+
+/// C source without its `/* … */` comments.
+fn without_comments(source: &str) -> String {
+    let mut out = String::new();
+    let mut rest = source;
+    while let Some(start) = rest.find("/*") {
+        out.push_str(&rest[..start]);
+        rest = rest[start..].split_once("*/").map_or("", |(_, after)| after);
+        out.push(' ');
+    }
+    out + rest
+}
+
+#[test]
+fn the_header_declares_what_the_library_exports() {
+    let header = std::fs::read_to_string(format!("{ROOT}/include/mvrefine.h")).unwrap();
+    let rust = std::fs::read_to_string(format!("{ROOT}/src/api/ffi.rs")).unwrap();
+    let flat = |s: &str| s.split_whitespace().collect::<Vec<_>>().join(" ");
+    let header_flat = flat(&without_comments(&header));
+
+    // Prototypes: return type, name, parameter types in order.
+    let mut c_functions = Vec::new();
+    for part in header_flat.split(';') {
+        let Some((head, params)) = part.trim().split_once('(') else { continue };
+        if !head.contains("mvr_") || head.contains("typedef") || !params.ends_with(')') {
+            continue;
+        }
+        let (ret, name) = c_decl(head);
+        let params = params.trim_end_matches(')');
+        let types: Vec<String> = if params.trim() == "void" { vec![] } else { params.split(',').map(|p| c_decl(p).0).collect() };
+        c_functions.push((name, ret, types));
+    }
+    let mut rust_functions = Vec::new();
+    for part in flat(&rust).split("extern \"C\" fn ").skip(1) {
+        let (name, rest) = part.split_once('(').unwrap();
+        let (params, rest) = rest.split_once(')').unwrap();
+        let ret = rest.trim_start().strip_prefix("->").unwrap().split('{').next().unwrap();
+        let types: Vec<String> = params.split(',').filter(|p| !p.trim().is_empty()).map(|p| c_type(p.split_once(':').unwrap().1)).collect();
+        rust_functions.push((name.to_string(), c_type(ret), types));
+    }
+    c_functions.sort();
+    rust_functions.sort();
+    assert!(rust_functions.len() >= 20, "{rust_functions:?}");
+    assert_eq!(c_functions, rust_functions, "include/mvrefine.h and src/api/ffi.rs disagree");
+
+    // The status codes: names and values.
+    let c_status: Vec<(String, u32)> = header_flat.split("typedef enum mvr_status {").nth(1).unwrap().split('}').next().unwrap().split(',').map(|e| {
+        let (n, v) = e.split_once('=').unwrap();
+        (n.trim().trim_start_matches("MVR_").trim_start_matches("ERROR_").to_string(), v.trim().parse().unwrap())
+    }).collect();
+    let enum_body = rust.split("pub enum MvrStatus {").nth(1).unwrap().split('}').next().unwrap();
+    let rust_status: Vec<(String, u32)> = enum_body.lines().map(str::trim).filter(|l| !l.starts_with("///") && l.contains('=')).map(|l| {
+        let (n, v) = l.trim_end_matches(',').split_once('=').unwrap();
+        (snake(n.trim(), '_').trim_start_matches('_').to_uppercase(), v.trim().parse().unwrap())
+    }).collect();
+    assert_eq!(c_status, rust_status);
+
+    // mvr_camera's fields.
+    let c_fields: Vec<(String, String)> = header_flat.split("typedef struct mvr_camera {").nth(1).unwrap().split('}').next().unwrap().split(';').filter(|f| !f.trim().is_empty()).map(c_decl).map(|(t, n)| (n, t)).collect();
+    let struct_body = rust.split("pub struct MvrCamera {").nth(1).unwrap().split('}').next().unwrap();
+    let rust_fields: Vec<(String, String)> = struct_body.lines().filter_map(|l| l.trim().strip_prefix("pub ")).map(|f| {
+        let (n, t) = f.trim_end_matches(',').split_once(':').unwrap();
+        (n.trim().to_string(), c_type(t))
+    }).collect();
+    assert_eq!(c_fields, rust_fields);
+
+    // The shared library exports every function the header declares.
+    if has("nm") {
+        let o = run_ok(Command::new("nm").args(["-D", "--defined-only"]).arg(lib_dir().join("libmvrefine.so")));
+        let symbols = String::from_utf8_lossy(&o.stdout);
+        for (name, _, _) in &c_functions {
+            assert!(symbols.lines().any(|l| l.ends_with(&format!(" {name}"))), "libmvrefine.so does not export {name}");
+        }
+    } else {
+        println!("nm not found: the exported symbols are not checked");
+    }
+}
+
+// ------------------------------------------------------------------------------- bad calls
+
+fn last_error() -> String {
+    // SAFETY: mvr_last_error returns a valid NUL-terminated string.
+    unsafe { CStr::from_ptr(mvr_last_error()) }.to_string_lossy().into_owned()
+}
+
+/// Asserts `status` and that the message contains `needle`.
+fn expect(status: MvrStatus, want: MvrStatus, needle: &str) {
+    let message = last_error();
+    assert_eq!(status, want, "message: {message}");
+    assert!(message.contains(needle), "expected {needle:?} in {message:?}");
+}
+
+fn c(s: &str) -> CString {
+    CString::new(s).unwrap()
+}
+
+fn engine() -> *mut MvrEngine {
+    let mut e = null_mut();
+    // SAFETY: a valid out pointer.
+    assert_eq!(unsafe { mvr_engine_create(null(), &mut e) }, MvrStatus::Ok, "{}", last_error());
+    e
+}
+
+/// A triangle 5 m in front of the origin, as a mesh handle.
+fn triangle() -> *mut MvrMesh {
+    let positions = [-9.0f32, -9.0, 5.0, 9.0, -9.0, 5.0, 0.0, 9.0, 5.0];
+    let mut m = null_mut();
+    // SAFETY: the arrays hold what the counts say.
+    assert_eq!(unsafe { mvr_mesh_create(positions.as_ptr(), 3, null(), [0u32, 1, 2].as_ptr(), 1, &mut m) }, MvrStatus::Ok, "{}", last_error());
+    m
+}
+
+fn camera(width: u32, height: u32) -> MvrCamera {
+    let mut world_from_camera = [0.0; 16];
+    (0..4).for_each(|i| world_from_camera[5 * i] = 1.0);
+    MvrCamera { width, height, fx: 72.0, fy: 72.0, cx: (width as f64 - 1.0) / 2.0, cy: (height as f64 - 1.0) / 2.0, world_from_camera }
+}
+
+#[test]
+fn null_handles_and_pointers_are_refused() {
+    // SAFETY (this whole test): the calls get null where the header allows a pointer.
+    unsafe {
+        expect(mvr_engine_create(null(), null_mut()), MvrStatus::NullPointer, "`out` is null");
+        let mut m = null_mut();
+        expect(mvr_mesh_load(null(), &mut m), MvrStatus::NullPointer, "`path` is null");
+        assert!(m.is_null(), "nothing is written on failure");
+        expect(mvr_mesh_create(null(), 3, null(), [0u32, 1, 2].as_ptr(), 1, &mut m), MvrStatus::NullPointer, "`positions` is null");
+        expect(mvr_renderer_render(null_mut(), &camera(144, 48), 1, null_mut(), 0, null_mut(), 0), MvrStatus::NullPointer, "mvr_renderer handle is null");
+        expect(mvr_refiner_correct(null_mut(), null(), 0, null(), 0, null(), 0, null_mut(), 0), MvrStatus::NullPointer, "mvr_refiner handle is null");
+        expect(mvr_engine_destroy(null_mut()), MvrStatus::NullPointer, "null");
+        expect(mvr_rig_view_count(null(), null_mut()), MvrStatus::NullPointer, "mvr_rig handle is null");
+        let mut rig = null_mut();
+        assert_eq!(mvr_rig_load(c(RIG).as_ptr(), &mut rig), MvrStatus::Ok);
+        expect(mvr_rig_view_count(rig, null_mut()), MvrStatus::NullPointer, "`count` is null");
+        expect(mvr_rig_cameras(rig, null(), null_mut(), 4), MvrStatus::NullPointer, "`world_from_pose` is null");
+        let e = engine();
+        let mesh = triangle();
+        expect(mvr_renderer_create(e, mesh, null_mut()), MvrStatus::NullPointer, "`out` is null");
+        let mut r = null_mut();
+        assert_eq!(mvr_renderer_create(e, mesh, &mut r), MvrStatus::Ok, "{}", last_error());
+        let mut ids = vec![0u32; 48 * 144];
+        expect(mvr_renderer_render(r, &camera(144, 48), 1, null_mut(), 8 * 48 * 144, ids.as_mut_ptr(), ids.len()), MvrStatus::NullPointer, "`features` is null");
+        expect(mvr_refiner_load(e, null(), &mut null_mut()), MvrStatus::NullPointer, "`checkpoint` is null");
+        for status in [mvr_renderer_destroy(r), mvr_mesh_destroy(mesh), mvr_rig_destroy(rig), mvr_engine_destroy(e)] {
+            assert_eq!(status, MvrStatus::Ok);
+        }
+        // A success clears the message.
+        assert_eq!(mvr_rig_load(c(RIG).as_ptr(), &mut rig), MvrStatus::Ok);
+        assert_eq!(last_error(), "");
+        assert_eq!(mvr_rig_destroy(rig), MvrStatus::Ok);
+        assert_eq!(CStr::from_ptr(mvr_version()).to_str().unwrap(), env!("CARGO_PKG_VERSION"));
+    }
+}
+
+#[test]
+fn wrong_buffer_sizes_and_bad_arguments_are_refused() {
+    // SAFETY (this whole test): every buffer holds at least the length passed with it.
+    unsafe {
+        let e = engine();
+        let mesh = triangle();
+        let mut r = null_mut();
+        assert_eq!(mvr_renderer_create(e, mesh, &mut r), MvrStatus::Ok, "{}", last_error());
+        let cams = [camera(144, 48), camera(144, 48)];
+        let n = 2 * 48 * 144;
+        let (mut features, mut ids) = (vec![0f32; 8 * n], vec![0u32; n]);
+        expect(mvr_renderer_render(r, cams.as_ptr(), 2, features.as_mut_ptr(), 8 * n - 1, ids.as_mut_ptr(), n), MvrStatus::BufferSize, &format!("expected {}", 8 * n));
+        expect(mvr_renderer_render(r, cams.as_ptr(), 2, features.as_mut_ptr(), 8 * n, ids.as_mut_ptr(), n / 2), MvrStatus::BufferSize, &format!("expected {n}"));
+        expect(mvr_renderer_render(r, cams.as_ptr(), 0, features.as_mut_ptr(), 8 * n, ids.as_mut_ptr(), n), MvrStatus::InvalidArgument, "at least one camera");
+        let mixed = [camera(144, 48), camera(72, 24)];
+        expect(mvr_renderer_render(r, mixed.as_ptr(), 2, features.as_mut_ptr(), 8 * n, ids.as_mut_ptr(), n), MvrStatus::Mismatch, "one size a call");
+        let mut skewed = camera(144, 48);
+        skewed.world_from_camera[1] = 0.5;
+        expect(mvr_renderer_render(r, &skewed, 1, features.as_mut_ptr(), 8 * n / 2, ids.as_mut_ptr(), n / 2), MvrStatus::InvalidArgument, "world_from_camera");
+        assert_eq!(mvr_renderer_render(r, cams.as_ptr(), 2, features.as_mut_ptr(), 8 * n, ids.as_mut_ptr(), n), MvrStatus::Ok, "{}", last_error());
+        assert!(features[..n / 2].iter().any(|&d| (d - 0.2).abs() < 1e-4), "the triangle at 5 m is seen");
+
+        let mut refiner = null_mut();
+        assert_eq!(mvr_refiner_load(e, c(WEIGHTS).as_ptr(), &mut refiner), MvrStatus::Ok, "{}", last_error());
+        let (mut w, mut h) = (0, 0);
+        assert_eq!(mvr_refiner_image_size(refiner, &mut w, &mut h), MvrStatus::Ok);
+        assert_eq!((w, h), (144, 48));
+        let mut out = vec![0f32; n];
+        expect(mvr_refiner_correct(refiner, cams.as_ptr(), 2, features.as_ptr(), 8 * n, ids.as_ptr(), n, out.as_mut_ptr(), n - 1), MvrStatus::BufferSize, "`idepth` has");
+        expect(mvr_refiner_correct(refiner, cams.as_ptr(), 2, features.as_ptr(), 8 * n + 1, ids.as_ptr(), n, out.as_mut_ptr(), n), MvrStatus::BufferSize, "`features` has");
+        expect(mvr_refiner_correct(refiner, cams.as_ptr(), 2, features.as_ptr(), 8 * n, ids.as_ptr(), 1, out.as_mut_ptr(), n), MvrStatus::BufferSize, "`ids` has");
+        assert_eq!(mvr_refiner_correct(refiner, cams.as_ptr(), 2, features.as_ptr(), 8 * n, ids.as_ptr(), n, out.as_mut_ptr(), n), MvrStatus::Ok, "{}", last_error());
+
+        let mut rig = null_mut();
+        assert_eq!(mvr_rig_load(c(RIG).as_ptr(), &mut rig), MvrStatus::Ok);
+        let mut rig_cams = [MvrCamera::default(); 4];
+        let pose = camera(1, 1).world_from_camera;
+        expect(mvr_rig_cameras(rig, pose.as_ptr(), rig_cams.as_mut_ptr(), 3), MvrStatus::BufferSize, "expected 4");
+        // Files that are not what they should be, and a preset that does not exist.
+        let mut m = null_mut();
+        expect(mvr_mesh_load(c("/nonexistent/mesh.obj").as_ptr(), &mut m), MvrStatus::File, "/nonexistent/mesh.obj");
+        expect(mvr_rig_load(c(WEIGHTS).as_ptr(), &mut null_mut()), MvrStatus::File, "rig");
+        expect(mvr_refiner_load(e, c(RIG).as_ptr(), &mut null_mut()), MvrStatus::File, "default-48x144.toml");
+        expect(mvr_refiner_init(e, c("huge").as_ptr(), 0, &mut null_mut()), MvrStatus::InvalidArgument, "unknown preset");
+        expect(mvr_mesh_create([0f32; 9].as_ptr(), 3, null(), [0u32, 1, 7].as_ptr(), 1, &mut m), MvrStatus::InvalidArgument, "out of range");
+        expect(mvr_mesh_create([0f32, 0.0, f32::NAN].as_ptr(), 1, null(), [0u32, 0, 0].as_ptr(), 1, &mut m), MvrStatus::InvalidArgument, "not finite");
+        let bad_utf8 = [0xffu8 as c_char, 0];
+        expect(mvr_mesh_load(bad_utf8.as_ptr(), &mut m), MvrStatus::InvalidArgument, "not UTF-8");
+        for status in [mvr_rig_destroy(rig), mvr_refiner_destroy(refiner), mvr_renderer_destroy(r), mvr_mesh_destroy(mesh), mvr_engine_destroy(e)] {
+            assert_eq!(status, MvrStatus::Ok);
+        }
+    }
+}
+
+#[test]
+fn a_checkpoint_of_another_preset_is_a_mismatch() {
+    // SAFETY: every buffer holds the length passed with it.
+    unsafe {
+        let e = engine();
+        let mut paper = null_mut();
+        assert_eq!(mvr_refiner_init(e, c("paper").as_ptr(), 0, &mut paper), MvrStatus::Ok, "{}", last_error());
+        let (mut w, mut h) = (0, 0);
+        assert_eq!(mvr_refiner_image_size(paper, &mut w, &mut h), MvrStatus::Ok);
+        assert_eq!((w, h), (288, 96));
+        // Views of the tiny preset's 48×144 given to the paper preset's network.
+        let n = 48 * 144;
+        let (features, ids, mut out) = (vec![0f32; 8 * n], vec![0u32; n], vec![0f32; n]);
+        expect(mvr_refiner_correct(paper, &camera(144, 48), 1, features.as_ptr(), 8 * n, ids.as_ptr(), n, out.as_mut_ptr(), n), MvrStatus::Mismatch, "the checkpoint is of the paper preset");
+        assert_eq!(mvr_refiner_destroy(paper), MvrStatus::Ok);
+        assert_eq!(mvr_engine_destroy(e), MvrStatus::Ok);
+    }
+}
+
+#[test]
+fn a_device_that_cannot_be_created_is_a_device_error() {
+    let mut e = null_mut();
+    // SAFETY: valid strings and out pointer.
+    unsafe {
+        expect(mvr_engine_create(c("no-such-gpu").as_ptr(), &mut e), MvrStatus::Device, "\"no-such-gpu\" (MVREFINE_DEVICE, or the embedding's choice) matches no device");
+        expect(mvr_engine_create(c("99").as_ptr(), &mut e), MvrStatus::Device, "\"99\"");
+    }
+    assert!(e.is_null());
+    // No Vulkan driver at all: a process of its own, since the loader reads the variable once.
+    let o = Command::new(std::env::current_exe().unwrap())
+        .args(["--exact", "no_driver_child", "--nocapture", "--include-ignored"])
+        .env("VK_ICD_FILENAMES", "/nonexistent/icd.json")
+        .env("VK_DRIVER_FILES", "/nonexistent/icd.json")
+        .env("MVREFINE_CAPI_CHILD", "1")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("no driver: status Device"), "{}", text(&o));
+}
+
+/// Run by the test above in a process without a Vulkan driver.
+#[test]
+#[ignore = "run by a_device_that_cannot_be_created_is_a_device_error in a process of its own"]
+fn no_driver_child() {
+    if std::env::var_os("MVREFINE_CAPI_CHILD").is_none() {
+        return;
+    }
+    let mut e = null_mut();
+    // SAFETY: a valid out pointer.
+    let status = unsafe { mvr_engine_create(null(), &mut e) };
+    let message = last_error();
+    assert!(message.contains("mesa-vulkan-drivers"), "{message}");
+    println!("no driver: status {status:?}: {message}");
+    assert_eq!(status, MvrStatus::Device);
+}
+
+#[test]
+fn calls_after_destroy_and_foreign_handles_are_refused() {
+    // SAFETY (this whole test): the handles passed are stale, foreign or garbage on
+    // purpose; the library must not dereference them.
+    unsafe {
+        let mesh = triangle();
+        assert_eq!(mvr_mesh_destroy(mesh), MvrStatus::Ok);
+        expect(mvr_mesh_destroy(mesh), MvrStatus::InvalidHandle, "not a live mvr_mesh");
+        let e = engine();
+        expect(mvr_renderer_create(e, mesh, &mut null_mut()), MvrStatus::InvalidHandle, "not a live mvr_mesh");
+        // A handle of another kind, and numbers that were never handles.
+        let live = triangle();
+        expect(mvr_renderer_create(live as *mut MvrEngine, live, &mut null_mut()), MvrStatus::InvalidHandle, "is an mvr_mesh, not an mvr_engine");
+        expect(mvr_engine_destroy(0x1234 as *mut MvrEngine), MvrStatus::InvalidHandle, "not a live mvr_engine");
+        let mut on_stack = 0u64;
+        expect(mvr_refiner_destroy(&mut on_stack as *mut u64 as *mut MvrRefiner), MvrStatus::InvalidHandle, "not a live mvr_refiner");
+        // A renderer and a refiner used after their engine is destroyed still work (they
+        // hold it); after their own destroy they are refused.
+        let (mut r, mut refiner) = (null_mut(), null_mut());
+        assert_eq!(mvr_renderer_create(e, live, &mut r), MvrStatus::Ok, "{}", last_error());
+        assert_eq!(mvr_refiner_load(e, c(WEIGHTS).as_ptr(), &mut refiner), MvrStatus::Ok, "{}", last_error());
+        assert_eq!(mvr_engine_destroy(e), MvrStatus::Ok);
+        expect(mvr_refiner_load(e, c(WEIGHTS).as_ptr(), &mut null_mut()), MvrStatus::InvalidHandle, "not a live mvr_engine");
+        let n = 48 * 144;
+        let (mut features, mut ids) = (vec![0f32; 8 * n], vec![0u32; n]);
+        assert_eq!(mvr_renderer_render(r, &camera(144, 48), 1, features.as_mut_ptr(), 8 * n, ids.as_mut_ptr(), n), MvrStatus::Ok, "{}", last_error());
+        assert_eq!(mvr_renderer_destroy(r), MvrStatus::Ok);
+        expect(mvr_renderer_render(r, &camera(144, 48), 1, features.as_mut_ptr(), 8 * n, ids.as_mut_ptr(), n), MvrStatus::InvalidHandle, "not a live mvr_renderer");
+        assert_eq!(mvr_refiner_destroy(refiner), MvrStatus::Ok);
+        let mut out = vec![0f32; n];
+        expect(mvr_refiner_correct(refiner, &camera(144, 48), 1, features.as_ptr(), 8 * n, ids.as_ptr(), n, out.as_mut_ptr(), n), MvrStatus::InvalidHandle, "not a live mvr_refiner");
+        assert_eq!(mvr_mesh_destroy(live), MvrStatus::Ok);
+    }
+}
+
+// -------------------------------------------------------------------------------- examples
+
+/// A 10 m street (seed 1) and the Rust API's corrected depth at its first location.
+fn street_and_rust_result(dir: &Path) -> (synth::Written, Vec<u8>) {
+    let scene = synth::write(&SynthConfig { length: 10.0, seed: 1, ..SynthConfig::default() }, &dir.join("scene")).unwrap();
+    let text = std::fs::read_to_string(&scene.trajectory).unwrap();
+    let first: Vec<f64> = text.lines().next().unwrap().split_whitespace().map(|v| v.parse().unwrap()).collect();
+    let pose: [f64; 16] = std::array::from_fn(|i| if i < 12 { first[i] } else if i == 15 { 1.0 } else { 0.0 });
+    let cameras = Rig::load(Path::new(RIG)).unwrap().cameras(&pose);
+    let engine = Engine::new().unwrap();
+    let views = Renderer::new(&engine, &Mesh::load(&scene.lq).unwrap()).unwrap().render(&cameras).unwrap();
+    let corrected = Refiner::load(&engine, WEIGHTS).unwrap().correct(&views).unwrap();
+    assert!(engine.take_validation_messages().is_empty());
+    (scene, corrected.iter().flat_map(|i| i.data.iter().flat_map(|v| v.to_ne_bytes())).collect())
+}
+
+/// The example's arguments after the program: the scene, the rig, the weights, `out`.
+fn example_args(scene: &synth::Written, out: &Path) -> Vec<String> {
+    [scene.lq.as_path(), &scene.hq, &scene.trajectory, Path::new(RIG), Path::new(WEIGHTS), out].iter().map(|p| p.display().to_string()).collect()
+}
+
+/// The two iMAE figures an example printed: before, after.
+fn printed_imae(stdout: &str) -> (f64, f64) {
+    let value = |label: &str| stdout.lines().find_map(|l| l.strip_prefix(label)).unwrap_or_else(|| panic!("no {label:?} in {stdout}")).trim().parse::<f64>().unwrap();
+    (value("iMAE before:"), value("iMAE after:"))
+}
+
+#[test]
+fn the_examples_give_the_rust_apis_bits() {
+    let d = scratch("examples");
+    let (scene, rust) = street_and_rust_result(&d);
+    assert_eq!(rust.len(), 4 * 48 * 144 * 4);
+
+    // examples/c: compiled as C99 with every warning an error, linked to the cdylib.
+    let exe = d.join("correct_views");
+    run_ok(Command::new("cc").args(["-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-O1"]).arg(format!("-I{ROOT}/include")).arg(format!("{ROOT}/examples/c/correct_views.c")).arg("-o").arg(&exe).arg(format!("-L{}", lib_dir().display())).arg("-lmvrefine").arg(format!("-Wl,-rpath,{}", lib_dir().display())).arg("-lm"));
+    let out = d.join("c.f32");
+    let o = run_ok(Command::new(&exe).args(example_args(&scene, &out)));
+    let stdout = String::from_utf8_lossy(&o.stdout).to_string();
+    let (before, after) = printed_imae(&stdout);
+    assert!(stdout.contains("4 views of 144x48") && after < 0.85 * before, "{stdout}");
+    assert!(std::fs::read(&out).unwrap() == rust, "the C example's depth differs from the Rust API's");
+
+    // examples/cmake, against the package tools/install writes (from this build's libraries).
+    if has("cmake") {
+        let prefix = d.join("prefix");
+        run_ok(Command::new(format!("{ROOT}/tools/install")).arg("--prefix").arg(&prefix).arg("--from").arg(lib_dir()));
+        for f in ["lib/libmvrefine.so", "lib/libmvrefine.a", "include/mvrefine.h", "lib/pkgconfig/mvrefine.pc", "lib/cmake/mvrefine/mvrefineConfig.cmake"] {
+            assert!(prefix.join(f).is_file(), "{f} not installed");
+        }
+        let build = d.join("cmake-build");
+        run_ok(Command::new("cmake").arg("-S").arg(format!("{ROOT}/examples/cmake")).arg("-B").arg(&build).arg(format!("-DCMAKE_PREFIX_PATH={}", prefix.display())));
+        run_ok(Command::new("cmake").arg("--build").arg(&build));
+        let out = d.join("cmake.f32");
+        run_ok(Command::new(build.join("correct_views")).args(example_args(&scene, &out)));
+        assert!(std::fs::read(&out).unwrap() == rust, "the CMake build's depth differs from the Rust API's");
+        if has("pkg-config") {
+            let o = run_ok(Command::new("pkg-config").args(["--cflags", "--libs", "mvrefine"]).env("PKG_CONFIG_PATH", prefix.join("lib/pkgconfig")));
+            let flags = String::from_utf8_lossy(&o.stdout).to_string();
+            assert!(flags.contains(&format!("-I{}/include", prefix.display())) && flags.contains("-lmvrefine"), "{flags}");
+        }
+    } else {
+        println!("cmake not found (tools/setup installs it): examples/cmake and tools/install are not checked");
+    }
+
+    // examples/python through ctypes.
+    if has("python3") {
+        let out = d.join("python.f32");
+        let o = run_ok(Command::new("python3").arg(format!("{ROOT}/examples/python/correct_views.py")).arg("--lib").arg(lib_dir().join("libmvrefine.so")).args(&example_args(&scene, &out)[..5]).arg("--out").arg(&out));
+        assert_eq!(printed_imae(&String::from_utf8_lossy(&o.stdout)), (before, after));
+        assert!(std::fs::read(&out).unwrap() == rust, "the Python example's depth differs from the Rust API's");
+    } else {
+        println!("python3 not found: examples/python is not checked");
+    }
+    std::fs::remove_dir_all(&d).ok();
+}
