@@ -442,9 +442,11 @@ fn the_examples_give_the_rust_apis_bits() {
         let build = d.join("cmake-build");
         run_ok(Command::new("cmake").arg("-S").arg(format!("{ROOT}/examples/cmake")).arg("-B").arg(&build).arg(format!("-DCMAKE_PREFIX_PATH={}", prefix.display())));
         run_ok(Command::new("cmake").arg("--build").arg(&build));
-        let out = d.join("cmake.f32");
-        run_ok(Command::new(build.join("correct_views")).args(example_args(&scene, &out)));
-        assert!(std::fs::read(&out).unwrap() == rust, "the CMake build's depth differs from the Rust API's");
+        for variant in ["shared", "static"] {
+            let out = d.join(format!("cmake-{variant}.f32"));
+            run_ok(Command::new(build.join(format!("correct_views_{variant}"))).args(example_args(&scene, &out)));
+            assert!(std::fs::read(&out).unwrap() == rust, "the CMake build's depth ({variant} library) differs from the Rust API's");
+        }
         if has("pkg-config") {
             let o = run_ok(Command::new("pkg-config").args(["--cflags", "--libs", "mvrefine"]).env("PKG_CONFIG_PATH", prefix.join("lib/pkgconfig")));
             let flags = String::from_utf8_lossy(&o.stdout).to_string();
