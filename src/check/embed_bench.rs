@@ -1,7 +1,7 @@
 //! `mvrefine bench embed`: the per-location latency of an embedding — render a rig's
 //! four views of a mesh and correct them in one forward — through the Rust API
 //! ([`crate::api`]) and through the C ABI ([`crate::api::ffi`], called as C calls it:
-//! handles, caller-owned buffers, status codes), the two alternating run by run.
+//! handles, caller-owned buffers, status codes), the two alternating run by run (ABBA).
 //! Each side has an engine of its own (as a C program would), warmed by one run first.
 //! The weights are freshly initialised (the latency does not depend on their values).
 
@@ -125,13 +125,17 @@ pub fn run(presets: &[Preset], runs: usize, line: &mut dyn FnMut(&str)) -> Resul
         rust_location()?;
         c_side.location(&c_cameras, &mut features, &mut ids, &mut idepth)?;
         let (mut rust, mut c) = (Vec::new(), Vec::new());
-        for _ in 0..runs {
+        // Which side goes first alternates too (ABBA): the one after a switch of engine
+        // may pay for caches the other engine took.
+        for i in 0..2 * runs {
             let t = Instant::now();
-            rust_location()?;
-            rust.push(t.elapsed().as_secs_f64() * 1e3);
-            let t = Instant::now();
-            c_side.location(&c_cameras, &mut features, &mut ids, &mut idepth)?;
-            c.push(t.elapsed().as_secs_f64() * 1e3);
+            if (i + i / 2) % 2 == 0 {
+                rust_location()?;
+                rust.push(t.elapsed().as_secs_f64() * 1e3);
+            } else {
+                c_side.location(&c_cameras, &mut features, &mut ids, &mut idepth)?;
+                c.push(t.elapsed().as_secs_f64() * 1e3);
+            }
         }
         let (rust_ms, c_ms) = (median(rust), median(c));
         if rows.is_empty() {
