@@ -47,8 +47,9 @@ pub struct CompareArgs {
     /// Only the locations of this split of --seen-from (train, validation, test, all).
     #[arg(long, default_value = "all")]
     split: String,
-    /// How far the views of --seen-from see, metres (refine's --max-depth).
-    #[arg(long, default_value_t = 20.0)]
+    /// How far the views of --seen-from see, metres (refine's --max-depth, whose
+    /// default this is).
+    #[arg(long, default_value_t = 6.0)]
     max_depth: f64,
     /// Folder for compare.md, compare.csv and <stem>_distance.ply per mesh (created).
     #[arg(long, value_name = "DIR")]
