@@ -371,3 +371,66 @@ fn street_measurement() {
     println!("500 m: about {:.2} GiB of blocks (+ up to a quarter more capacity)", at_500 / (1u64 << 30) as f64);
     assert!(volume.block_count() > 0);
 }
+
+/// 40 views walking 20 m along the street of [`street_hit`] (0.5 m apart, looking
+/// along it).
+fn walk_view<'a>(pose: &[[f64; 4]; 4], idepth: &'a [f32], max_depth: f64) -> DepthView<'a> {
+    DepthView { max_depth: Some(max_depth), ..view(idepth, None, *pose) }
+}
+
+fn street_walk() -> Vec<([[f64; 4]; 4], Vec<f32>)> {
+    (0..40)
+        .map(|k| {
+            let x = 0.5 * k as f64;
+            let pose = look_at([x, 0.0, 1.6], [x + 10.0, 0.0, 1.6], [0.0, 0.0, 1.0]);
+            let idepth = cast(&pose, street_hit);
+            (pose, idepth)
+        })
+        .collect()
+}
+
+#[test]
+fn evicting_the_blocks_no_later_view_reaches_gives_the_same_volume_in_less_memory() {
+    use mvrefine::refine::tsdf::{Blocks, BLOCK_SIDE};
+    let ctx = common::context();
+    let (voxel, truncation, max_depth) = (0.05f32, 0.15f32, 5.0f64);
+    let walk = street_walk();
+    let mut whole = Volume::new(&ctx, voxel, truncation).unwrap();
+    let mut streamed = Volume::new(&ctx, voxel, truncation).unwrap();
+    // A view reaches points within (max depth + τ) × the corner ray's length of its
+    // centre; a block's centre is within half its diagonal of its voxels.
+    let corner = (1.0 + 2.0 * (63.5 / F).powi(2)).sqrt();
+    let block = f64::from(voxel) * BLOCK_SIDE as f64;
+    let reach = (max_depth + f64::from(truncation)) * corner + block * 3f64.sqrt() / 2.0;
+    let (mut evicted, mut most_live) = (Vec::new(), 0);
+    for (k, (pose, idepth)) in walk.iter().enumerate() {
+        whole.integrate(&ctx, &walk_view(pose, idepth, max_depth)).unwrap();
+        streamed.integrate(&ctx, &walk_view(pose, idepth, max_depth)).unwrap();
+        most_live = most_live.max(streamed.block_count());
+        let later: Vec<[f64; 3]> = walk[k + 1..].iter().map(|(p, _)| [p[0][3], p[1][3], p[2][3]]).collect();
+        let unreachable = |c: [i32; 3]| {
+            let centre = c.map(|v| (f64::from(v) + 0.5) * block);
+            later.iter().all(|e| (0..3).map(|a| (centre[a] - e[a]).powi(2)).sum::<f64>().sqrt() > reach)
+        };
+        evicted.push(streamed.evict(&ctx, unreachable).unwrap());
+    }
+    let left_behind: usize = evicted.iter().map(|b| b.coords.len()).sum();
+    assert!(left_behind > whole.block_count() / 4, "the walk leaves {left_behind} of {} blocks behind", whole.block_count());
+    evicted.push(streamed.download().unwrap());
+    let merged = Blocks::merged(evicted).unwrap();
+    let all = whole.download().unwrap();
+    assert_eq!(merged.coords, all.coords);
+    assert!(merged.voxels == all.voxels, "the evicted and the kept voxels are the whole volume's");
+    assert!(most_live < whole.block_count(), "at most {most_live} blocks live against {}", whole.block_count());
+    let (a, b) = (mvrefine::refine::tsdf::marching_tetrahedra::marching_tetrahedra(&merged), whole.extract_mesh().unwrap());
+    assert_eq!((a.positions, a.triangles), (b.positions, b.triangles));
+
+    // A block evicted too early is reached again: merging says so.
+    let mut early = Volume::new(&ctx, voxel, truncation).unwrap();
+    early.integrate(&ctx, &walk_view(&walk[0].0, &walk[0].1, max_depth)).unwrap();
+    let first = early.evict(&ctx, |_| true).unwrap();
+    assert_eq!(early.block_count(), 0);
+    early.integrate(&ctx, &walk_view(&walk[1].0, &walk[1].1, max_depth)).unwrap();
+    let e = Blocks::merged(vec![first, early.download().unwrap()]).unwrap_err().to_string();
+    assert!(e.contains("fused twice"), "{e}");
+}

@@ -22,7 +22,9 @@
 
 use super::consistency::{self, Consistency, Kept};
 use super::points::PointCloud;
-use super::tsdf::{DepthView, Volume};
+use super::tsdf::marching_tetrahedra::marching_tetrahedra;
+use super::tsdf::{Blocks, DepthView, Volume, BLOCK_SIDE};
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use crate::data::exr_io::{self, Samples};
 use crate::data::dataset::Split;
 use crate::data::preview;
@@ -123,11 +125,13 @@ struct Fusion {
     cloud: PointCloud,
     volume: Volume,
     kept: Kept,
+    /// The blocks taken off the device once no later view could reach them.
+    evicted: Vec<Blocks>,
 }
 
 impl Fusion {
     fn new(ctx: &Context, voxel: f64, truncation: f64) -> Result<Fusion> {
-        Ok(Fusion { cloud: PointCloud::new(voxel)?, volume: Volume::new(ctx, voxel as f32, truncation as f32)?, kept: Kept::default() })
+        Ok(Fusion { cloud: PointCloud::new(voxel)?, volume: Volume::new(ctx, voxel as f32, truncation as f32)?, kept: Kept::default(), evicted: Vec::new() })
     }
 
     /// Fuses `view` (already checked), counting what the check kept.
@@ -137,6 +141,42 @@ impl Fusion {
         self.cloud.add_view(view, Some(normals))?;
         self.volume.integrate(ctx, view)
     }
+
+    /// Moves the blocks farther than `reach` from every camera centre still to come off
+    /// the device: the volume's device memory follows the blocks near the trajectory's
+    /// current stretch, not the street's length.
+    fn evict(&mut self, ctx: &Context, later: &ImmutableKdTree<f64, 3>, reach: f64) -> Result<()> {
+        let block = f64::from(self.volume.voxel_size()) * BLOCK_SIDE as f64;
+        let far = |c: [i32; 3]| later.nearest_one::<SquaredEuclidean>(&c.map(|v| (f64::from(v) + 0.5) * block)).distance > reach * reach;
+        let gone = self.volume.evict(ctx, far)?;
+        if !gone.coords.is_empty() {
+            self.evicted.push(gone);
+        }
+        Ok(())
+    }
+
+    /// Every block fused, evicted or still on the device.
+    fn blocks(&self) -> Result<Blocks> {
+        Blocks::merged(self.evicted.iter().cloned().chain([self.volume.download()?]).collect())
+    }
+
+    fn block_count(&self) -> usize {
+        self.volume.block_count() + self.evicted.iter().map(|b| b.coords.len()).sum::<usize>()
+    }
+}
+
+/// Locations fused between two evictions.
+const EVICT_EVERY: usize = 8;
+
+/// How far from its centre a view of `rig` reaches: (max depth + τ) along its longest
+/// pixel ray, plus half a block's diagonal (blocks are judged by their centres).
+fn reach(rig: &Rig, max_depth: f64, truncation: f64, voxel: f64) -> f64 {
+    let longest_ray = rig.views.iter().map(|v| {
+        let k = v.intrinsics;
+        let (u, w) = ((k.cx + 0.5).max(f64::from(k.width) - 0.5 - k.cx), (k.cy + 0.5).max(f64::from(k.height) - 0.5 - k.cy));
+        (1.0 + (u / k.fx).powi(2) + (w / k.fy).powi(2)).sqrt()
+    }).fold(1.0, f64::max);
+    (max_depth + truncation) * longest_ray + 0.5 * 3f64.sqrt() * voxel * BLOCK_SIDE as f64
 }
 
 /// One view's host data: corrected and low-quality inverse depth, colour, normal.
@@ -311,6 +351,7 @@ pub fn run(ctx: &Context, opts: &RefineOptions, out: &Path, progress: &mut dyn F
     let mut uncorrected = if opts.also_uncorrected { Some(Fusion::new(ctx, opts.voxel, truncation)?) } else { None };
     let (mut resumed, mut location_seconds) = (0, 0.0);
     let reach = opts.consistency.window;
+    let reach_of_views = self::reach(&rig, opts.max_depth, truncation, opts.voxel);
     let mut window: std::collections::VecDeque<(&[&ViewSample], Vec<ViewData>)> = Default::default();
     let mut fuse_next = 0;
     for (i, views) in by_location.iter().enumerate() {
@@ -339,6 +380,13 @@ pub fn run(ctx: &Context, opts: &RefineOptions, out: &Path, progress: &mut dyn F
             }
             fuse_location(ctx, &window, at, &rig, opts, &mut corrected, &mut uncorrected)?;
             fuse_next += 1;
+            if fuse_next % EVICT_EVERY == 0 && fuse_next < locations {
+                let later: Vec<[f64; 3]> = samples.iter().filter(|s| s.location > at).map(|s| s.world_from_camera.w_axis.truncate().to_array()).collect();
+                let later = ImmutableKdTree::new_from_slice(&later);
+                for fusion in std::iter::once(&mut corrected).chain(uncorrected.as_mut()) {
+                    fusion.evict(ctx, &later, reach_of_views)?;
+                }
+            }
         }
     }
     progress(locations, locations, "extracting the surface");
@@ -348,7 +396,7 @@ pub fn run(ctx: &Context, opts: &RefineOptions, out: &Path, progress: &mut dyn F
     let mut write = |fusion: &Fusion, suffix: &str| -> Result<(usize, usize, usize)> {
         let (points, mesh) = (out.join(format!("points{suffix}.ply")), out.join(format!("mesh{suffix}.ply")));
         fusion.cloud.write_ply(&points)?;
-        let surface = fusion.volume.extract_mesh()?;
+        let surface = marching_tetrahedra(&fusion.blocks()?);
         if surface.triangles.is_empty() {
             return Err(Error::Invalid(format!("refine: the fused volume has no surface (is --max-depth {} m below every depth?)", opts.max_depth)));
         }
@@ -368,7 +416,7 @@ pub fn run(ctx: &Context, opts: &RefineOptions, out: &Path, progress: &mut dyn F
         mesh_vertices,
         mesh_triangles,
         kept: corrected.kept,
-        tsdf_blocks: corrected.volume.block_count(),
+        tsdf_blocks: corrected.block_count(),
         tsdf_bytes: corrected.volume.device_bytes(),
         location_seconds,
         seconds: started.elapsed().as_secs_f64(),

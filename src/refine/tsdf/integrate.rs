@@ -2,7 +2,7 @@
 //! hash table, allocation of a view's blocks (redone after growing) with its touched
 //! list, and integration of the touched blocks, page by page.
 
-use super::{DepthView, Volume, BLOCK_SIDE, BLOCK_VOXELS};
+use super::{Blocks, DepthView, Volume, Voxel, BLOCK_SIDE, BLOCK_VOXELS};
 use crate::error::{Error, Result};
 use crate::kernels::ids;
 use crate::ops::{copy, fill};
@@ -201,6 +201,56 @@ impl Volume {
         }
         (self.table, self.coords, self.touched, self.pages, self.capacity, self.blocks) = (table, coords, touched, pages, capacity, kept);
         Ok(())
+    }
+
+    /// Takes the blocks `gone` picks (by block coordinates) off the device and returns
+    /// them, decoded and sorted by coordinates; the other blocks stay, compacted to the
+    /// front of the pool in their order, and the table is rebuilt from them. The pool
+    /// keeps its capacity, so the device holds what the most blocks ever live at once
+    /// need. Evict a block only once no later view can reach it: a block reached again
+    /// would be allocated anew and fused apart from its evicted copy.
+    pub fn evict(&mut self, ctx: &Context, gone: impl Fn([i32; 3]) -> bool) -> Result<Blocks> {
+        let mut out = Blocks { voxel_size: self.voxel_size, ..Blocks::default() };
+        if self.blocks == 0 {
+            return Ok(out);
+        }
+        let coords = self.coords.download_u32()?;
+        let pages = self.pages.iter().map(|p| p.download_u32()).collect::<Result<Vec<_>>>()?;
+        let p = self.page_blocks;
+        let words = |b: usize| &pages[b / p][2 * (b % p) * BLOCK_VOXELS..2 * (b % p + 1) * BLOCK_VOXELS];
+        let coord = |b: usize| [coords[3 * b] as i32, coords[3 * b + 1] as i32, coords[3 * b + 2] as i32];
+        let (evicted, kept): (Vec<usize>, Vec<usize>) = (0..self.blocks).partition(|&b| gone(coord(b)));
+        if evicted.is_empty() {
+            return Ok(out);
+        }
+        let mut order: Vec<usize> = evicted;
+        order.sort_by_key(|&b| coord(b));
+        out.coords = order.iter().map(|&b| coord(b)).collect();
+        out.voxels = order.iter().flat_map(|&b| words(b).chunks_exact(2).map(|w| Voxel::unpack([w[0], w[1]]))).collect();
+        // The kept blocks at the front, every other voxel record 0 (never observed), as a
+        // new block expects its voxels.
+        let mut new_coords = vec![0u32; 3 * self.capacity];
+        let mut new_pages: Vec<Vec<u32>> = pages.iter().map(|page| vec![0u32; page.len()]).collect();
+        for (i, &b) in kept.iter().enumerate() {
+            new_coords[3 * i..3 * i + 3].copy_from_slice(&coords[3 * b..3 * b + 3]);
+            new_pages[i / p][2 * (i % p) * BLOCK_VOXELS..2 * (i % p + 1) * BLOCK_VOXELS].copy_from_slice(words(b));
+        }
+        self.coords.upload_u32(&new_coords)?;
+        for (page, data) in self.pages.iter().zip(&new_pages) {
+            page.upload_u32(data)?;
+        }
+        self.counter.upload_u32(&[kept.len() as u32, 0, 0, 0])?;
+        let table = Table::new(ctx, self.capacity)?;
+        if !kept.is_empty() {
+            let mut rec = ctx.recorder()?;
+            table.rehash(&mut rec, &self.coords, &self.counter, kept.len())?;
+            rec.submit()?;
+            if self.counter.download_u32()?[1] != 0 {
+                return Err(Error::Invalid(format!("tsdf volume: a probe sequence of the rebuilt table exceeds {MAX_PROBES}")));
+            }
+        }
+        (self.table, self.blocks) = (table, kept.len());
+        Ok(out)
     }
 
     /// A new stamp for an allocation pass (the table's stamps are cleared when they

@@ -46,6 +46,13 @@
 //! each view into exactly the blocks its segments meet, so the check compares like for
 //! like.
 //!
+//! [`Volume::evict`] takes the blocks a caller names (`refine`: those no later view of
+//! the trajectory can reach) off the device and compacts the rest; the evicted blocks,
+//! merged back with [`Blocks::merged`], give the very volume and mesh an unevicted run
+//! gives (tests/tsdf.rs), while the device holds only the blocks near the trajectory's
+//! current stretch. A block reached again after its eviction would be fused twice; the
+//! merge refuses that.
+//!
 //! [`Volume::extract_mesh`] downloads the blocks and runs
 //! [`marching_tetrahedra::marching_tetrahedra`] on the host: the zero level set, with
 //! vertex colours, indexed and welded by edge, closed wherever the surface is closed
@@ -242,6 +249,19 @@ pub struct Blocks {
 }
 
 impl Blocks {
+    /// Blocks of one volume taken at different times ([`Volume::evict`], then
+    /// [`Volume::download`]) as one, sorted by coordinates; none may appear twice.
+    pub fn merged(parts: Vec<Blocks>) -> Result<Blocks> {
+        let voxel_size = parts.first().map_or(0.0, |b| b.voxel_size);
+        let mut all: Vec<([i32; 3], usize, usize)> = parts.iter().enumerate().flat_map(|(k, b)| b.coords.iter().enumerate().map(move |(i, &c)| (c, k, i))).collect();
+        all.sort_unstable();
+        if let Some(w) = all.windows(2).find(|w| w[0].0 == w[1].0) {
+            return Err(Error::Invalid(format!("tsdf volume: block {:?} was fused twice (reached again after it was evicted)", w[0].0)));
+        }
+        let voxels = all.iter().flat_map(|&(_, k, i)| parts[k].block(i).iter().copied()).collect();
+        Ok(Blocks { voxel_size, coords: all.into_iter().map(|(c, _, _)| c).collect(), voxels })
+    }
+
     /// The voxels of block `b`.
     pub fn block(&self, b: usize) -> &[Voxel] {
         &self.voxels[b * BLOCK_VOXELS..(b + 1) * BLOCK_VOXELS]
