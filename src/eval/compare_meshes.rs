@@ -43,6 +43,7 @@ use crate::eval::observed::ObservedRegion;
 use crate::eval::report::{csv_field, md_cell};
 use crate::render::Mesh;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use std::borrow::Cow;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::num::NonZero;
@@ -343,16 +344,29 @@ fn summary(d: &mut [f64], tau: f64) -> (f64, f64, f64) {
     (mean, median, within)
 }
 
+/// An observed region and the reference's samples it sees, found once for every mesh
+/// compared on it.
+pub struct Scope<'a> {
+    pub region: &'a ObservedRegion,
+    pub reference_samples: Vec<[f64; 3]>,
+}
+
+impl<'a> Scope<'a> {
+    pub fn new(region: &'a ObservedRegion, reference: &SampledSurface) -> Scope<'a> {
+        Scope { region, reference_samples: reference.samples.iter().copied().filter(|p| region.sees(p)).collect() }
+    }
+}
+
 /// Compares `mesh` (called `name`) with the sampled `reference`, sampling `mesh` with
 /// the same options (N and seed) the reference was sampled with.
 ///
-/// With a `region`, only what it observes counts ([`super::observed`]): the reference's
-/// samples that its views see, and the mesh's samples inside their frustums.
-pub fn compare(reference: &SampledSurface, name: &str, mesh: &Mesh, opts: &CompareOptions, region: Option<&ObservedRegion>) -> Result<Comparison> {
+/// With a `scope`, only what its region observes counts ([`super::observed`]): the
+/// reference's samples that its views see, and the mesh's samples inside their frustums.
+pub fn compare(reference: &SampledSurface, name: &str, mesh: &Mesh, opts: &CompareOptions, scope: Option<&Scope>) -> Result<Comparison> {
     let surface = SampledSurface::new(mesh, opts)?;
-    let (samples, reference_samples) = match region {
-        None => (surface.samples.clone(), reference.samples.clone()),
-        Some(r) => (surface.samples.iter().copied().filter(|p| r.in_frustum(p)).collect(), reference.samples.iter().copied().filter(|p| r.sees(p)).collect()),
+    let (samples, reference_samples): (Cow<[[f64; 3]]>, &[[f64; 3]]) = match scope {
+        None => (Cow::Borrowed(&surface.samples), &reference.samples),
+        Some(s) => (Cow::Owned(surface.samples.iter().copied().filter(|p| s.region.in_frustum(p)).collect()), &s.reference_samples),
     };
     if reference_samples.is_empty() {
         return Err(Error::Invalid("no sample of the reference is seen from the trajectory (within --max-depth)".into()));
@@ -361,7 +375,7 @@ pub fn compare(reference: &SampledSurface, name: &str, mesh: &Mesh, opts: &Compa
         return Err(Error::Invalid("no sample of the mesh lies where the trajectory looks (within --max-depth)".into()));
     }
     let (accuracy, accuracy_median, precision) = summary(&mut reference.distances(&samples), opts.tau);
-    let (completeness, completeness_median, recall) = summary(&mut surface.distances(&reference_samples), opts.tau);
+    let (completeness, completeness_median, recall) = summary(&mut surface.distances(reference_samples), opts.tau);
     let vertices: Vec<[f64; 3]> = mesh.positions.iter().map(|p| p.map(f64::from)).collect();
     Ok(Comparison {
         name: name.to_string(),

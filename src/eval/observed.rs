@@ -92,8 +92,7 @@ impl ObservedRegion {
         if !(c.z >= self.near && c.z <= self.max_depth) {
             return None;
         }
-        let (u, v) = ((view.fx * c.x / c.z + view.cx + 0.5).floor(), (view.fy * c.y / c.z + view.cy + 0.5).floor());
-        (u >= 0.0 && v >= 0.0 && u < view.width as f64 && v < view.height as f64).then(|| (v as usize * view.width + u as usize, c.z))
+        crate::geometry::camera::nearest_pixel(view.fx, view.fy, view.cx, view.cy, view.width, view.height, c).map(|pixel| (pixel, c.z))
     }
 
     /// Whether `p` lies inside some view's frustum (near to max depth).

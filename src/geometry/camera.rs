@@ -134,6 +134,14 @@ pub fn check_rotation(r: &DMat3, tolerance: f64) -> std::result::Result<(), Stri
     Ok(())
 }
 
+/// The index (row-major) of the pixel whose centre is nearest to where the camera-frame
+/// point `p` (z > 0) projects, if it falls inside a `width`×`height` image: pixel (row
+/// i, column j) is centred at (u, v) = (j, i), as DESIGN.md has it.
+pub fn nearest_pixel(fx: f64, fy: f64, cx: f64, cy: f64, width: usize, height: usize, p: glam::DVec3) -> Option<usize> {
+    let (u, v) = ((fx * p.x / p.z + cx + 0.5).floor(), (fy * p.y / p.z + cy + 0.5).floor());
+    (u >= 0.0 && v >= 0.0 && u < width as f64 && v < height as f64).then(|| v as usize * width + u as usize)
+}
+
 /// Builds a 4×4 from 16 row-major numbers.
 pub fn mat4_from_rows(v: &[f64; 16]) -> DMat4 {
     DMat4::from_cols_array(v).transpose()

@@ -81,11 +81,7 @@ impl<'a> Posed<'a> {
             return None;
         }
         let v = self.view;
-        let (u, w) = ((v.fx * p.x / p.z + v.cx + 0.5).floor(), (v.fy * p.y / p.z + v.cy + 0.5).floor());
-        if !(u >= 0.0 && w >= 0.0 && u < v.width as f64 && w < v.height as f64) {
-            return None;
-        }
-        let d = v.idepth[w as usize * v.width + u as usize];
+        let d = v.idepth[crate::geometry::camera::nearest_pixel(v.fx, v.fy, v.cx, v.cy, v.width, v.height, p)?];
         (d > 0.0).then(|| (1.0 / f64::from(d), p.z))
     }
 }

@@ -155,9 +155,12 @@ impl Fusion {
         Ok(())
     }
 
-    /// Every block fused, evicted or still on the device.
-    fn blocks(&self) -> Result<Blocks> {
-        Blocks::merged(self.evicted.iter().cloned().chain([self.volume.download()?]).collect())
+    /// Every block fused, evicted or still on the device (the evicted ones move out,
+    /// so that they are not held twice).
+    fn take_blocks(&mut self) -> Result<Blocks> {
+        let mut parts = std::mem::take(&mut self.evicted);
+        parts.push(self.volume.download()?);
+        Blocks::merged(parts)
     }
 
     fn block_count(&self) -> usize {
@@ -353,12 +356,21 @@ pub fn run(ctx: &Context, opts: &RefineOptions, out: &Path, progress: &mut dyn F
     let reach = opts.consistency.window;
     let reach_of_views = self::reach(&rig, opts.max_depth, truncation, opts.voxel);
     let mut window: std::collections::VecDeque<(&[&ViewSample], Vec<ViewData>)> = Default::default();
+    // The corrected depth fusion reads: a correction smaller than --min-correction is
+    // dropped (the low-quality depth stays); gated once, as a location enters the window.
+    let gate = |d: &mut ViewData| {
+        for (c, &lq) in d.idepth.iter_mut().zip(&d.idepth_lq) {
+            if !(f64::from((*c - lq).abs()) > opts.min_correction) {
+                *c = lq;
+            }
+        }
+    };
     let mut fuse_next = 0;
     for (i, views) in by_location.iter().enumerate() {
         let l = views[0].location;
         progress(i, locations, &format!("location {l}"));
         let stems: Vec<String> = views.iter().map(|s| view_stem(s, &rig)).collect();
-        let data = match read_location(out, &stems)? {
+        let mut data = match read_location(out, &stems)? {
             Some(data) => {
                 resumed += 1;
                 data
@@ -371,6 +383,7 @@ pub fn run(ctx: &Context, opts: &RefineOptions, out: &Path, progress: &mut dyn F
                 data
             }
         };
+        data.iter_mut().for_each(gate);
         window.push_back((views, data));
         let last = i + 1 == locations;
         while fuse_next <= i && (last || chosen[fuse_next] + reach <= l) {
@@ -393,10 +406,11 @@ pub fn run(ctx: &Context, opts: &RefineOptions, out: &Path, progress: &mut dyn F
 
     // 4. The point clouds and meshes.
     let mut written = Vec::new();
-    let mut write = |fusion: &Fusion, suffix: &str| -> Result<(usize, usize, usize)> {
+    let tsdf_blocks = corrected.block_count();
+    let mut write = |fusion: &mut Fusion, suffix: &str| -> Result<(usize, usize, usize)> {
         let (points, mesh) = (out.join(format!("points{suffix}.ply")), out.join(format!("mesh{suffix}.ply")));
         fusion.cloud.write_ply(&points)?;
-        let surface = marching_tetrahedra(&fusion.blocks()?);
+        let surface = marching_tetrahedra(&fusion.take_blocks()?);
         if surface.triangles.is_empty() {
             return Err(Error::Invalid(format!("refine: the fused volume has no surface (is --max-depth {} m below every depth?)", opts.max_depth)));
         }
@@ -404,8 +418,8 @@ pub fn run(ctx: &Context, opts: &RefineOptions, out: &Path, progress: &mut dyn F
         written.extend([points, mesh]);
         Ok((fusion.cloud.len(), surface.positions.len(), surface.triangles.len()))
     };
-    let (points, mesh_vertices, mesh_triangles) = write(&corrected, "")?;
-    if let Some(u) = &uncorrected {
+    let (points, mesh_vertices, mesh_triangles) = write(&mut corrected, "")?;
+    if let Some(u) = &mut uncorrected {
         write(u, "_uncorrected")?;
     }
     Ok(RefineReport {
@@ -416,7 +430,7 @@ pub fn run(ctx: &Context, opts: &RefineOptions, out: &Path, progress: &mut dyn F
         mesh_vertices,
         mesh_triangles,
         kept: corrected.kept,
-        tsdf_blocks: corrected.block_count(),
+        tsdf_blocks,
         tsdf_bytes: corrected.volume.device_bytes(),
         location_seconds,
         seconds: started.elapsed().as_secs_f64(),
@@ -436,11 +450,8 @@ fn depth_view<'a>(s: &ViewSample, rig: &Rig, idepth: &'a [f32], color: &'a [[f32
 fn fuse_location(ctx: &Context, window: &std::collections::VecDeque<(&[&ViewSample], Vec<ViewData>)>, at: usize, rig: &Rig, opts: &RefineOptions, corrected: &mut Fusion, uncorrected: &mut Option<Fusion>) -> Result<()> {
     let reach = opts.consistency.window;
     let near = |l: usize| l != at && l.abs_diff(at) <= reach;
-    // The corrected depth of a view: a correction smaller than --min-correction is
-    // dropped (the low-quality depth stays).
-    let gated: Vec<Vec<Vec<f32>>> = window.iter().map(|(_, d)| d.iter().map(|d| d.idepth.iter().zip(&d.idepth_lq).map(|(&c, &lq)| if f64::from((c - lq).abs()) > opts.min_correction { c } else { lq }).collect()).collect()).collect();
     let views_of = |lq: bool, wanted: &dyn Fn(usize) -> bool| -> Vec<(usize, DepthView)> {
-        window.iter().zip(&gated).filter(|((v, _), _)| wanted(v[0].location)).flat_map(|((v, d), g)| v.iter().zip(d).zip(g).map(move |((s, d), g)| (s.view, depth_view(s, rig, if lq { &d.idepth_lq } else { g }, &d.color, opts.max_depth)))).collect()
+        window.iter().filter(|(v, _)| wanted(v[0].location)).flat_map(|(v, d)| v.iter().zip(d).map(move |(s, d)| (s.view, depth_view(s, rig, if lq { &d.idepth_lq } else { &d.idepth }, &d.color, opts.max_depth)))).collect()
     };
     let normals: Vec<&[[f32; 3]]> = window.iter().filter(|(v, _)| v[0].location == at).flat_map(|(_, d)| d.iter().map(|d| d.normal.as_slice())).collect();
     let corrected_neighbours: Vec<DepthView> = views_of(false, &near).into_iter().map(|(_, v)| v).collect();

@@ -4,7 +4,7 @@
 //! coloured by its distance to the reference. No Vulkan device is needed, except to render
 //! the observed region of `--seen-from`.
 
-use mvrefine::eval::compare_meshes::{self, CompareOptions, Comparison, SampledSurface};
+use mvrefine::eval::compare_meshes::{self, CompareOptions, Comparison, SampledSurface, Scope};
 use mvrefine::data::dataset::Split;
 use mvrefine::eval::observed::ObservedRegion;
 use mvrefine::geometry::{sample_views, Rig, Sampling, Trajectory};
@@ -82,9 +82,10 @@ pub fn compare_meshes(args: &CompareArgs) -> Result<()> {
     let meshes = args.mesh.iter().map(|p| Mesh::load(p)).collect::<Result<Vec<_>>>()?;
     let region = args.seen_from.as_deref().map(|t| observed_region(args, t, &reference)).transpose()?;
     let surface = SampledSurface::new(&reference, &opts).map_err(|e| Error::file(&args.reference, e))?;
+    let scope = region.as_ref().map(|r| Scope::new(r, &surface));
     let mut rows: Vec<Comparison> = Vec::with_capacity(meshes.len());
     for (path, mesh) in args.mesh.iter().zip(&meshes) {
-        rows.push(compare_meshes::compare(&surface, &path.display().to_string(), mesh, &opts, region.as_ref()).map_err(|e| Error::file(path, e))?);
+        rows.push(compare_meshes::compare(&surface, &path.display().to_string(), mesh, &opts, scope.as_ref()).map_err(|e| Error::file(path, e))?);
     }
     let reference_name = args.reference.display().to_string();
     let mut table = compare_meshes::markdown(&reference_name, &surface, &rows, &opts);
