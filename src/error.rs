@@ -76,3 +76,39 @@ impl Error {
         Error::File { path: path.as_ref().to_path_buf(), message: message.to_string() }
     }
 }
+
+/// Longest piece of input an error message quotes, in characters.
+pub const QUOTE_LIMIT: usize = 80;
+
+/// `text` quoted for an error message (`{:?}`), cut after [`QUOTE_LIMIT`] characters
+/// so that a huge line of input never fills the message.
+pub fn quote(text: &str) -> String {
+    match text.char_indices().nth(QUOTE_LIMIT) {
+        None => format!("{text:?}"),
+        Some((cut, _)) => format!("{:?}… ({} bytes in all)", &text[..cut], text.len()),
+    }
+}
+
+/// Names from the input for an error message: the first few, each [`quote`]d.
+pub fn quote_list(names: &[&str]) -> String {
+    const SHOWN: usize = 8;
+    let mut s: Vec<String> = names.iter().take(SHOWN).map(|n| quote(n)).collect();
+    if names.len() > SHOWN {
+        s.push(format!("and {} more", names.len() - SHOWN));
+    }
+    s.join(", ")
+}
+
+/// A parser's error message (a TOML or JSON library's, which quote the offending line
+/// or value whole) with every line cut after [`QUOTE_LIMIT`] × 2 characters.
+pub fn shorten(message: impl std::fmt::Display) -> String {
+    let message = message.to_string();
+    let lines: Vec<String> = message
+        .lines()
+        .map(|line| match line.char_indices().nth(2 * QUOTE_LIMIT) {
+            None => line.to_string(),
+            Some((cut, _)) => format!("{}… ({} bytes in all)", &line[..cut], line.len()),
+        })
+        .collect();
+    lines.join("\n")
+}

@@ -7,7 +7,7 @@
 use super::{markdown, EvalOptions, Row};
 use crate::data::dataset::{self, Split};
 use crate::data::synth::{self, SynthConfig};
-use crate::error::{Error, Result};
+use crate::error::{quote, shorten, Error, Result};
 use crate::geometry::{Rig, Sampling};
 use crate::model::ModelConfig;
 use crate::train::config::TrainConfig;
@@ -70,17 +70,17 @@ pub struct RunConfig {
 impl ExperimentConfig {
     pub fn load(path: &Path) -> Result<ExperimentConfig> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::file(path, format!("cannot read: {e}")))?;
-        let config: ExperimentConfig = toml::from_str(&text).map_err(|e| Error::file(path, format!("not an experiment config: {e}")))?;
+        let config: ExperimentConfig = toml::from_str(&text).map_err(|e| Error::file(path, format!("not an experiment config: {}", shorten(e))))?;
         if config.runs.is_empty() {
             return Err(Error::file(path, "no [[run]]: at least one configuration to train is needed"));
         }
         for (i, run) in config.runs.iter().enumerate() {
             let valid = !run.name.is_empty() && run.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
             if !valid || config.runs[..i].iter().any(|r| r.name == run.name) {
-                return Err(Error::file(path, format!("run {i}: field `name` {:?}: expected a unique name of letters, digits, - and _", run.name)));
+                return Err(Error::file(path, format!("run {i}: field `name` {}: expected a unique name of letters, digits, - and _", quote(&run.name))));
             }
-            let train = config.train_config(Path::new("."), run).map_err(|e| Error::file(path, format!("run {:?}: {e}", run.name)))?;
-            train.validate(&format!("{}, run {:?}", path.display(), run.name))?;
+            let train = config.train_config(Path::new("."), run).map_err(|e| Error::file(path, format!("run {}: {e}", quote(&run.name))))?;
+            train.validate(&format!("{}, run {}", path.display(), quote(&run.name)))?;
         }
         Ok(config)
     }

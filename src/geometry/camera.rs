@@ -5,13 +5,17 @@
 //! Poses are `world_from_camera` 4×4 matrices in metres; the relative pose
 //! T_{n,t} = P_n⁻¹·P_t maps points of camera t into camera n.
 
-use crate::error::{Error, Result};
+use crate::error::{quote, Error, Result};
 use glam::{DMat3, DMat4, DVec3, DVec4};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// How far a rotation may be from orthonormal (max |RᵀR − I| entry) before a pose is refused.
 pub const ORTHONORMAL_TOLERANCE: f64 = 1e-4;
+
+/// Largest image width or height, pixels: every buffer a view needs is sized from these,
+/// so a file cannot ask for more than 16384² pixels.
+pub const MAX_IMAGE_SIDE: u32 = 16384;
 
 /// Pinhole intrinsics of one view: focal lengths and principal point in pixels (pixel
 /// centres at integer (u, v) = (j, i)) and the image size.
@@ -53,8 +57,8 @@ impl Intrinsics {
             }
         }
         for (name, v) in [("width", self.width), ("height", self.height)] {
-            if v == 0 {
-                return Err(format!("intrinsics field `{name}`: expected at least 1 pixel, got 0"));
+            if v == 0 || v > MAX_IMAGE_SIDE {
+                return Err(format!("intrinsics field `{name}`: expected 1 to {MAX_IMAGE_SIDE} pixels, got {v}"));
             }
         }
         Ok(())
@@ -180,9 +184,9 @@ fn parse_pose(text: &str) -> std::result::Result<DMat4, String> {
     }
     let mut v = [0.0; 16];
     for (k, w) in words.iter().enumerate() {
-        let x: f64 = w.parse().map_err(|_| format!("pose file: number {} (row {}, column {}): expected a number, got {w:?}", k + 1, k / 4, k % 4))?;
+        let x: f64 = w.parse().map_err(|_| format!("pose file: number {} (row {}, column {}): expected a number, got {}", k + 1, k / 4, k % 4, quote(w)))?;
         if !x.is_finite() {
-            return Err(format!("pose file: number {} (row {}, column {}): expected a finite number, got {w:?}", k + 1, k / 4, k % 4));
+            return Err(format!("pose file: number {} (row {}, column {}): expected a finite number, got {}", k + 1, k / 4, k % 4, quote(w)));
         }
         v[k] = x;
     }

@@ -8,7 +8,7 @@
 //! and `translation` is the camera centre in the vehicle frame, in metres.
 
 use super::camera::{check_rotation, Intrinsics, ORTHONORMAL_TOLERANCE};
-use crate::error::{Error, Result};
+use crate::error::{quote, shorten, Error, Result};
 use glam::{DMat3, DMat4, DVec3};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -82,7 +82,7 @@ impl RigView {
     }
 
     fn validate(&self, index: usize) -> std::result::Result<(), String> {
-        let at = format!("view {} ({:?})", index, self.name);
+        let at = format!("view {} ({})", index, quote(&self.name));
         if self.name.trim().is_empty() {
             return Err(format!("view {index}: field `name`: expected a non-empty name"));
         }
@@ -145,7 +145,7 @@ impl Rig {
 
     /// Parses and checks a rig from TOML text; the message names the field.
     pub fn from_toml(text: &str) -> std::result::Result<Rig, String> {
-        let rig: Rig = toml::from_str(text).map_err(|e| format!("not a valid rig file: {e}"))?;
+        let rig: Rig = toml::from_str(text).map_err(|e| format!("not a valid rig file: {}", shorten(e)))?;
         rig.validate()?;
         Ok(rig)
     }
@@ -159,7 +159,7 @@ impl Rig {
         for (i, v) in self.views.iter().enumerate() {
             v.validate(i)?;
             if let Some(j) = self.views[..i].iter().position(|w| w.name == v.name) {
-                return Err(format!("view {i}: field `name`: {:?} is already the name of view {j}; names must be unique", v.name));
+                return Err(format!("view {i}: field `name`: {} is already the name of view {j}; names must be unique", quote(&v.name)));
             }
         }
         Ok(())

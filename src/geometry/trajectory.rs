@@ -12,7 +12,7 @@
 
 use super::camera::{check_rigid, mat4_from_rows, mat4_to_rows, ORTHONORMAL_TOLERANCE};
 use super::rig::Rig;
-use crate::error::{Error, Result};
+use crate::error::{quote, Error, Result};
 use glam::{DMat3, DMat4, DQuat, DVec3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -35,7 +35,7 @@ impl std::str::FromStr for PoseFormat {
         match s.to_ascii_lowercase().as_str() {
             "kitti" => Ok(PoseFormat::Kitti),
             "tum" => Ok(PoseFormat::Tum),
-            _ => Err(Error::Invalid(format!("pose format: expected `kitti` or `tum`, got {s:?}"))),
+            _ => Err(Error::Invalid(format!("pose format: expected `kitti` or `tum`, got {}", quote(s)))),
         }
     }
 }
@@ -111,7 +111,7 @@ fn parse_numbers(words: &[&str], line: usize, what: &[&str]) -> std::result::Res
         .zip(what)
         .map(|(w, name)| match w.parse::<f64>() {
             Ok(v) if v.is_finite() => Ok(v),
-            _ => Err(format!("line {line}: field `{name}`: expected a finite number, got {w:?}")),
+            _ => Err(format!("line {line}: field `{name}`: expected a finite number, got {}", quote(w))),
         })
         .collect()
 }

@@ -2,7 +2,7 @@
 //! and whether the warped features pass through the feature transform. Kept in every
 //! checkpoint's metadata, so that a checkpoint alone rebuilds its model.
 
-use crate::error::{Error, Result};
+use crate::error::{quote, Error, Result};
 
 /// The network's sizes (MODEL.md): `paper` (96×288), `small` (every width halved,
 /// 48×144), `tiny` (every width quartered, 48×144).
@@ -52,7 +52,7 @@ impl std::str::FromStr for Preset {
     type Err = Error;
 
     fn from_str(s: &str) -> Result<Preset> {
-        Preset::ALL.into_iter().find(|p| p.name() == s.trim()).ok_or_else(|| Error::Invalid(format!("unknown preset {s:?} (known: paper, small, tiny)")))
+        Preset::ALL.into_iter().find(|p| p.name() == s.trim()).ok_or_else(|| Error::Invalid(format!("unknown preset {} (known: paper, small, tiny)", quote(s))))
     }
 }
 
@@ -95,7 +95,7 @@ macro_rules! named_enum {
             fn from_str(s: &str) -> Result<$ty> {
                 $ty::ALL.iter().copied().find(|v| v.name() == s.trim()).ok_or_else(|| {
                     let known: Vec<&str> = $ty::ALL.iter().map(|v| v.name()).collect();
-                    Error::Invalid(format!(concat!("unknown ", $what, " {:?} (known: {})"), s, known.join(", ")))
+                    Error::Invalid(format!(concat!("unknown ", $what, " {} (known: {})"), $crate::error::quote(s), known.join(", ")))
                 })
             }
         }

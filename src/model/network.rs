@@ -120,7 +120,7 @@ impl std::str::FromStr for OutputInit {
         match s {
             "default" => Ok(OutputInit::Default),
             "zero" => Ok(OutputInit::Zero),
-            _ => Err(Error::Invalid(format!("`output_init`: expected `default` or `zero`, got `{s}`"))),
+            _ => Err(Error::Invalid(format!("`output_init`: expected `default` or `zero`, got {}", crate::error::quote(s)))),
         }
     }
 }

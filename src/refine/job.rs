@@ -28,7 +28,7 @@ use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use crate::data::exr_io::{self, Samples};
 use crate::data::dataset::Split;
 use crate::data::preview;
-use crate::error::{Error, Result};
+use crate::error::{shorten, Error, Result};
 use crate::geometry::{sample_views, Intrinsics, Rig, Sampling, Trajectory, ViewSample};
 use crate::model::geometry::Pose;
 use crate::model::{Batch, Model, Preset};
@@ -248,7 +248,7 @@ fn check_out_folder(out: &Path, opts: &RefineOptions) -> Result<bool> {
     let manifest = out.join("refine.json");
     if manifest.exists() {
         let text = std::fs::read_to_string(&manifest).map_err(|e| Error::file(&manifest, format!("cannot read: {e}")))?;
-        let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| Error::file(&manifest, format!("not a refine manifest: {e}")))?;
+        let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| Error::file(&manifest, format!("not a refine manifest: {}", shorten(e))))?;
         if value.get("format").and_then(|f| f.as_str()) != Some(FORMAT) {
             return Err(Error::file(&manifest, format!("field `format`: expected {FORMAT:?}")));
         }

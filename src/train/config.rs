@@ -2,7 +2,7 @@
 //! run (data, model, batch, steps, schedule, seed). Unknown keys are errors.
 
 use super::optimizer::Schedule;
-use crate::error::{Error, Result};
+use crate::error::{shorten, Error, Result};
 use crate::model::{Aggregation, ModelConfig, OutputInit, Preset, Transform};
 use std::path::{Path, PathBuf};
 
@@ -87,7 +87,7 @@ impl TrainConfig {
         if self.steps == 0 {
             return bad("steps", "at least 1", self.steps.to_string());
         }
-        if self.locations == 0 || self.views == 0 || self.locations * self.views > 64 {
+        if self.locations == 0 || self.views == 0 || self.locations.saturating_mul(self.views) > 64 {
             return bad("locations × views", "1 to 64 views in all", format!("{} × {}", self.locations, self.views));
         }
         if self.val_every == 0 || self.checkpoint_every == 0 {
@@ -102,7 +102,7 @@ impl TrainConfig {
 
     pub fn load(path: &Path) -> Result<TrainConfig> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::file(path, format!("cannot read: {e}")))?;
-        let config: TrainConfig = toml::from_str(&text).map_err(|e| Error::file(path, format!("not a training config: {e}")))?;
+        let config: TrainConfig = toml::from_str(&text).map_err(|e| Error::file(path, format!("not a training config: {}", shorten(e))))?;
         config.validate(&path.display().to_string())?;
         Ok(config)
     }
