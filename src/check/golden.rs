@@ -5,7 +5,7 @@
 //! passes when |got − want| ≤ abs + rel·|want|. The ops and their names are in
 //! docs/golden.md; [`GOLDEN_OPS`] maps each name to its runner.
 
-use crate::error::{Error, Result};
+use crate::error::{shorten, Error, Result};
 use crate::ops;
 use crate::vk::Context;
 use std::collections::BTreeMap;
@@ -163,7 +163,7 @@ pub fn run_case(ctx: &Context, folder: &Path) -> Result<CaseReport> {
     let file_error = |path: &Path, message: String| Error::File { path: path.into(), message: format!("golden case {name}: {message}") };
     let json_path = folder.join("case.json");
     let text = std::fs::read_to_string(&json_path).map_err(|e| file_error(&json_path, e.to_string()))?;
-    let spec: serde_json::Value = serde_json::from_str(&text).map_err(|e| file_error(&json_path, format!("not valid JSON: {e}")))?;
+    let spec: serde_json::Value = serde_json::from_str(&text).map_err(|e| file_error(&json_path, format!("not valid JSON: {}", shorten(e))))?;
     let field = |key: &str| spec.get(key);
     let op = field("op").and_then(|v| v.as_str()).ok_or_else(|| file_error(&json_path, "field `op` (a string) is missing".into()))?;
     let runner = GOLDEN_OPS.iter().find(|(n, _)| *n == op).map(|(_, r)| *r).ok_or_else(|| {
@@ -253,11 +253,17 @@ fn compare(case: &GoldenCase, name: &str, got: &Array, want: &Array, abs: f64, r
 /// Reads a C-order `<f4` or `<u4` `.npy` file.
 pub fn read_npy(path: &Path) -> std::result::Result<Array, String> {
     let bytes = std::fs::read(path).map_err(|e| format!("cannot read: {e}"))?;
-    let npy = npyz::NpyFile::new(&bytes[..]).map_err(|e| format!("not a .npy file: {e}"))?;
+    check_npy_header(&bytes)?;
+    let npy = npyz::NpyFile::new(&bytes[..]).map_err(|e| format!("not a .npy file: {}", shorten(e)))?;
     if npy.order() != npyz::Order::C {
         return Err("expected C order (fortran_order False)".into());
     }
     let dims: Vec<usize> = npy.shape().iter().map(|&d| d as usize).collect();
+    // The data must be in the file: 4 bytes an element (both dtypes read are 4 bytes).
+    let elements = dims.iter().try_fold(1usize, |a, &d| a.checked_mul(d)).filter(|&n| n.saturating_mul(4) <= bytes.len());
+    if elements.is_none() {
+        return Err(format!("shape {dims:?} needs more data than the file's {} bytes", bytes.len()));
+    }
     let dtype = match npy.dtype() {
         npyz::DType::Plain(ty) => ty.to_string(),
         other => return Err(format!("dtype {}: expected <f4 (floats) or <u4 (ids)", other.descr())),
@@ -268,4 +274,56 @@ pub fn read_npy(path: &Path) -> std::result::Result<Array, String> {
         other => return Err(format!("dtype {other}: expected <f4 (floats) or <u4 (ids)")),
     };
     Ok(Array { dims, data })
+}
+
+/// Largest `.npy` header read: numpy's own limit.
+const MAX_NPY_HEADER: usize = 10_000;
+/// Deepest bracket nesting of a `.npy` header read: npyz's parser of the header's Python
+/// literal takes time exponential in the nesting (12 `{` take seconds, 16 minutes); a
+/// plain array's header nests 2 deep, a structured dtype's 3 or 4.
+const MAX_NPY_NESTING: usize = 4;
+
+/// Checks a `.npy` header before npyz reads it: at most [`MAX_NPY_HEADER`] bytes, at
+/// most [`MAX_NPY_NESTING`] brackets deep, and sides whose product stays below 2^64 (npyz's
+/// element count and strides would overflow, a panic in debug builds). Headers that cannot be
+/// located are left to npyz to refuse.
+fn check_npy_header(bytes: &[u8]) -> std::result::Result<(), String> {
+    let (len, start) = match bytes {
+        [0x93, b'N', b'U', b'M', b'P', b'Y', 1, _, a, b, ..] => (u16::from_le_bytes([*a, *b]) as usize, 10),
+        [0x93, b'N', b'U', b'M', b'P', b'Y', 2 | 3, _, a, b, c, d, ..] => (u32::from_le_bytes([*a, *b, *c, *d]) as usize, 12),
+        _ => return Ok(()),
+    };
+    if len > MAX_NPY_HEADER {
+        return Err(format!("a header of {len} bytes: expected at most {MAX_NPY_HEADER} (numpy's limit)"));
+    }
+    let header = &bytes[start.min(bytes.len())..(start + len).min(bytes.len())];
+    let (mut depth, mut deepest) = (0usize, 0usize);
+    for &c in header {
+        match c {
+            b'(' | b'[' | b'{' => depth += 1,
+            b')' | b']' | b'}' => depth = depth.saturating_sub(1),
+            _ => {}
+        }
+        deepest = deepest.max(depth);
+    }
+    if deepest > MAX_NPY_NESTING {
+        return Err(format!("the header nests brackets {deepest} deep: expected at most {MAX_NPY_NESTING} (a plain array's header nests 2)"));
+    }
+    let Some(at) = header.windows(5).position(|w| w == b"shape") else { return Ok(()) };
+    let rest = &header[at..];
+    let (Some(open), Some(close)) = (rest.iter().position(|&b| b == b'('), rest.iter().position(|&b| b == b')')) else { return Ok(()) };
+    if close < open {
+        return Ok(());
+    }
+    let dims = String::from_utf8_lossy(&rest[open + 1..close]).into_owned();
+    let mut product = Some(1u64);
+    for d in dims.split(',').map(str::trim).filter(|d| !d.is_empty()) {
+        let Ok(d) = d.parse::<u64>() else { return Ok(()) };
+        // Zero sides too: npyz's strides multiply the sides on either side of one.
+        product = product.and_then(|p| p.checked_mul(d.max(1)));
+    }
+    match product {
+        Some(_) => Ok(()),
+        None => Err(format!("shape ({}): its sides multiply past 2^64", shorten(dims.trim()))),
+    }
 }

@@ -8,8 +8,8 @@
 //! tensors, location-major.
 
 use super::exr_io::{self, Samples};
-use crate::error::{Error, Result};
-use crate::geometry::camera::mat4_to_rows;
+use crate::error::{quote, shorten, Error, Result};
+use crate::geometry::camera::{check_rigid, mat4_from_rows, mat4_to_rows, ORTHONORMAL_TOLERANCE};
 use crate::geometry::{sample_views, Intrinsics, Rig, Sampling, Trajectory};
 use crate::render::raster::{self, GpuMesh, RasterCamera, CHANNEL_NAMES, FEATURES};
 use crate::render::Mesh;
@@ -74,6 +74,44 @@ pub struct Index {
     pub far: f64,
     pub locations: usize,
     pub views: Vec<ViewEntry>,
+}
+
+impl Index {
+    /// Checks what reading the dataset relies on: the format, a valid rig and sampling,
+    /// 0 < near < far, and every view naming a rig view, a location and a perturbation
+    /// that exist, with valid intrinsics, a rigid pose and files inside the dataset folder.
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        if self.format != FORMAT {
+            return Err(format!("field `format`: expected {FORMAT:?}, got {}", quote(&self.format)));
+        }
+        self.rig.validate().map_err(|e| format!("field `rig`: {e}"))?;
+        self.sampling.validate().map_err(|e| format!("field `sampling`: {e}"))?;
+        if !(self.near.is_finite() && self.far.is_finite() && 0.0 < self.near && self.near < self.far) {
+            return Err(format!("fields `near`, `far`: expected 0 < near < far in metres, got {} and {}", self.near, self.far));
+        }
+        for (i, v) in self.views.iter().enumerate() {
+            let at = |m: String| format!("field `views`, entry {i}: {m}");
+            let rig_view = self.rig.views.get(v.view).ok_or_else(|| at(format!("`view` {} is not a view of the rig's {}", v.view, self.rig.views.len())))?;
+            if rig_view.name != v.view_name {
+                return Err(at(format!("`view_name` {} is not rig view {}'s name {}", quote(&v.view_name), v.view, quote(&rig_view.name))));
+            }
+            if v.location >= self.locations {
+                return Err(at(format!("`location` {} is not below `locations` {}", v.location, self.locations)));
+            }
+            if v.perturbation > self.sampling.perturbations {
+                return Err(at(format!("`perturbation` {} exceeds the sampling's {}", v.perturbation, self.sampling.perturbations)));
+            }
+            v.intrinsics.validate().map_err(at)?;
+            check_rigid(&mat4_from_rows(&v.world_from_camera), ORTHONORMAL_TOLERANCE).map_err(|e| at(format!("`world_from_camera`: {e}")))?;
+            for (name, file) in [("lq_file", &v.lq_file), ("hq_file", &v.hq_file)] {
+                let inside = !file.is_empty() && Path::new(file).components().all(|c| matches!(c, std::path::Component::Normal(_)));
+                if !inside {
+                    return Err(at(format!("`{name}` {}: expected a relative path inside the dataset folder", quote(file))));
+                }
+            }
+        }
+        Ok(())
+    }
 }
 
 fn file_error(path: &Path, message: impl std::fmt::Display) -> Error {
@@ -244,10 +282,8 @@ impl Dataset {
     pub fn open(dir: &Path) -> Result<Dataset> {
         let path = dir.join("index.json");
         let text = std::fs::read_to_string(&path).map_err(|e| file_error(&path, format!("cannot read: {e}")))?;
-        let index: Index = serde_json::from_str(&text).map_err(|e| file_error(&path, format!("not a dataset index: {e}")))?;
-        if index.format != FORMAT {
-            return Err(file_error(&path, format!("field `format`: expected {FORMAT:?}, got {:?}", index.format)));
-        }
+        let index: Index = serde_json::from_str(&text).map_err(|e| file_error(&path, format!("not a dataset index: {}", shorten(e))))?;
+        index.validate().map_err(|m| file_error(&path, m))?;
         Ok(Dataset { dir: dir.to_path_buf(), index })
     }
 
@@ -273,8 +309,9 @@ impl Dataset {
         let first = views.first().ok_or_else(|| Error::Invalid("load_batch: no views".into()))?;
         let (w, h) = (first.intrinsics.width as usize, first.intrinsics.height as usize);
         let n = views.len();
-        let hw = h * w;
-        let (mut lq, mut lq_ids, mut hq, mut hq_ids) = (Vec::with_capacity(n * FEATURES * hw), Vec::with_capacity(n * hw), Vec::with_capacity(n * hw), Vec::with_capacity(n * hw));
+        // Sized by the files as they are read, not by the index (whose sizes a broken
+        // file could make huge).
+        let (mut lq, mut lq_ids, mut hq, mut hq_ids) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         let lq_spec = lq_channels();
         for v in &views {
             for (file, spec) in [(&v.lq_file, &lq_spec[..]), (&v.hq_file, &HQ_CHANNELS[..])] {

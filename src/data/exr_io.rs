@@ -3,6 +3,7 @@
 //! name the file and the channel.
 
 use crate::error::{Error, Result};
+use crate::geometry::camera::MAX_IMAGE_SIDE;
 use exr::prelude::*;
 use std::path::Path;
 
@@ -60,6 +61,7 @@ pub struct ExrImage {
 /// have). A missing channel, one of another kind, or an unreadable or truncated file
 /// is an error naming the file and the channel.
 pub fn read(path: &Path, wanted: &[(&str, bool)]) -> Result<ExrImage> {
+    check_sizes(path)?;
     let image = exr::prelude::read()
         .no_deep_data()
         .largest_resolution_level()
@@ -86,6 +88,32 @@ pub fn read(path: &Path, wanted: &[(&str, bool)]) -> Result<ExrImage> {
         });
     }
     Ok(ExrImage { width, height, channels })
+}
+
+/// Largest ratio of decoded sample bytes to file bytes accepted: above any lossless
+/// EXR compression (deflate, the best, stays under 1032:1).
+const MAX_EXPANSION: u64 = 1100;
+
+/// Checks, from the headers alone and before any pixel is allocated, that every layer's
+/// sides are at most [`MAX_IMAGE_SIDE`] and that its samples could come from a file of
+/// this size: a few corrupt header bytes must not make the reader allocate gigabytes.
+fn check_sizes(path: &Path) -> Result<()> {
+    let fail = |m: String| file_error(path, m);
+    let file_len = std::fs::metadata(path).map_err(|e| fail(format!("cannot read: {e}")))?.len();
+    let meta = exr::meta::MetaData::read_from_file(path, false).map_err(|e| fail(format!("not a readable EXR file (truncated or corrupt?): {e}")))?;
+    for header in meta.headers.iter() {
+        let (w, h) = (header.layer_size.width(), header.layer_size.height());
+        if w > MAX_IMAGE_SIDE as usize || h > MAX_IMAGE_SIDE as usize {
+            return Err(fail(format!("layer of {w}x{h} pixels: expected sides of at most {MAX_IMAGE_SIDE}")));
+        }
+        let bytes = (w as u64) * (h as u64) * (header.channels.bytes_per_pixel as u64);
+        if bytes > file_len.max(1).saturating_mul(MAX_EXPANSION) {
+            return Err(fail(format!(
+                "layer of {w}x{h} pixels ({bytes} bytes of samples) cannot come from a file of {file_len} bytes: truncated or corrupt"
+            )));
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -17,7 +17,7 @@
 //! noise and smooth bulges whose size grows with the square of the distance to the
 //! trajectory, holes in far and textureless areas, and floating blobs.
 
-use crate::error::{Error, Result};
+use crate::error::{shorten, Error, Result};
 use crate::geometry::camera::rigid_inverse;
 use crate::geometry::rig::PoseFrame;
 use crate::geometry::trajectory::Trajectory;
@@ -131,6 +131,12 @@ impl Degradation {
                 return Err(format!("degradation field `{name}`: expected {range}, got {v}"));
             }
         }
+        // Counts bound the work and memory of `degrade`, so a typo cannot make it run for ever.
+        for (name, v, hi) in [("smoothing_iterations", self.smoothing_iterations, 1000), ("floating_blobs", self.floating_blobs, 10_000)] {
+            if v > hi {
+                return Err(format!("degradation field `{name}`: expected at most {hi}, got {v}"));
+            }
+        }
         if !(self.hole_full_distance.is_finite() && self.hole_full_distance > self.hole_start_distance) {
             return Err(format!(
                 "degradation field `hole_full_distance`: expected more than hole_start_distance ({}), got {}",
@@ -191,7 +197,7 @@ impl SynthConfig {
     /// Reads a TOML config (any subset of the fields).
     pub fn load(path: &Path) -> Result<SynthConfig> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::file(path, format!("cannot read synth config: {e}")))?;
-        let config: SynthConfig = toml::from_str(&text).map_err(|e| Error::file(path, format!("not a valid synth config: {e}")))?;
+        let config: SynthConfig = toml::from_str(&text).map_err(|e| Error::file(path, format!("not a valid synth config: {}", shorten(e))))?;
         config.validate().map_err(|m| Error::file(path, m))?;
         Ok(config)
     }

@@ -13,11 +13,11 @@
 //! Every check is linear in the size of the mesh; errors name the file and the vertex,
 //! face or line at fault.
 
-use crate::error::{Error, Result};
+use crate::error::{quote, shorten, Error, Result};
 use ply_rs_bw::parser::{Parser, Reader};
 use ply_rs_bw::ply::{Property, PropertyAccess, PropertyAccessResult};
 use std::cell::RefCell;
-use std::io::{BufRead, BufReader};
+use std::io::BufReader;
 use std::path::Path;
 
 /// Colour given to vertices of files that carry none.
@@ -135,14 +135,16 @@ fn index_u32(n: usize) -> Result<u32> {
 // ---------------------------------------------------------------------------------- OBJ
 
 fn load_obj(path: &Path) -> Result<Mesh> {
-    let file = std::fs::File::open(path).map_err(|e| Error::file(path, format!("cannot open: {e}")))?;
-    let mut reader = BufReader::with_capacity(1 << 20, file);
+    let text = std::fs::read(path).map_err(|e| Error::file(path, format!("cannot open: {e}")))?;
+    // tobj turns an index of 0 or beyond ±isize into a huge one and then overflows
+    // (a panic, or wrong vertices in release builds), so indices are checked first.
+    check_obj_indices(&text).map_err(|m| Error::file(path, m))?;
     let options = tobj::LoadOptions { triangulate: true, single_index: false, ignore_points: true, ignore_lines: true };
     let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
     // A material file that is present but malformed is an error; tobj's own parser
     // would panic on a colour line with fewer than three numbers, so those are checked first.
     let mtl_error: RefCell<Option<Error>> = RefCell::new(None);
-    let loaded = tobj::load_obj_buf(&mut reader, &options, |mtl| {
+    let loaded = tobj::load_obj_buf(&mut &text[..], &options, |mtl| {
         let full = dir.join(mtl);
         let text = std::fs::read_to_string(&full).map_err(|_| tobj::LoadError::OpenFileFailed)?;
         if let Err(m) = check_mtl(&text) {
@@ -154,7 +156,7 @@ fn load_obj(path: &Path) -> Result<Mesh> {
     if let Some(e) = mtl_error.into_inner() {
         return Err(e);
     }
-    let (models, materials) = loaded.map_err(|e| Error::file(path, locate_obj_error(path, &e.to_string())))?;
+    let (models, materials) = loaded.map_err(|e| Error::file(path, locate_obj_error(&text, &e.to_string())))?;
     let materials = materials.unwrap_or_else(|e| {
         log::warn!("{}: material library not loaded ({e}); faces without vertex colours are grey", path.display());
         Vec::new()
@@ -178,7 +180,7 @@ fn load_obj(path: &Path) -> Result<Mesh> {
         mesh.triangles.extend(m.indices.chunks_exact(3).map(|t| [t[0] + base, t[1] + base, t[2] + base]));
     }
     if mesh.positions.iter().any(|p| !p.iter().all(|v| v.is_finite())) {
-        return Err(Error::file(path, locate_obj_error(path, "vertex position is not finite")));
+        return Err(Error::file(path, locate_obj_error(&text, "vertex position is not finite")));
     }
     if mesh.triangles.is_empty() {
         return Err(Error::file(path, "no faces with three or more vertices: expected a triangle mesh"));
@@ -186,15 +188,78 @@ fn load_obj(path: &Path) -> Result<Mesh> {
     Ok(mesh)
 }
 
-/// tobj reports only what kind of error it met; this reads the file again (only on the
+/// The lines of an OBJ file (without their `\n` or `\r\n`), or the number of the first
+/// that is not UTF-8.
+fn obj_lines(text: &[u8]) -> impl Iterator<Item = (usize, std::result::Result<&str, ()>)> {
+    text.split(|&b| b == b'\n').enumerate().map(|(n, line)| {
+        let line = line.strip_suffix(b"\r").unwrap_or(line);
+        (n + 1, std::str::from_utf8(line).map_err(|_| ()))
+    })
+}
+
+/// Checks the vertex, texture and normal indices of every face, line and point element
+/// against the elements defined before it (1-based, or negative: relative).
+fn check_obj_indices(text: &[u8]) -> std::result::Result<(), String> {
+    let (mut v, mut vt, mut vn, mut faces) = (0usize, 0usize, 0usize, 0usize);
+    for (line_no, line) in obj_lines(text) {
+        let Ok(line) = line else { continue };
+        let mut words = line.split_whitespace();
+        match words.next() {
+            Some("v") => v += 1,
+            Some("vt") => vt += 1,
+            Some("vn") => vn += 1,
+            Some(key @ ("f" | "l" | "p")) => {
+                faces += usize::from(key == "f");
+                let rest: Vec<&str> = words.collect();
+                if let Some(m) = element_index_error(key, &rest, line_no, faces, [v, vt, vn]) {
+                    return Err(m);
+                }
+            }
+            _ => {}
+        }
+    }
+    Ok(())
+}
+
+/// What is wrong with the indices `rest` of the `key` (f, l or p) element on `line_no`
+/// (`face` is the face count so far), given the counts of v, vt and vn before it.
+fn element_index_error(key: &str, rest: &[&str], line_no: usize, face: usize, counts: [usize; 3]) -> Option<String> {
+    let what = match key {
+        "f" => format!("face {face}"),
+        "l" => "line element".into(),
+        _ => "point element".into(),
+    };
+    if rest.is_empty() {
+        return Some(format!("line {line_no} ({what}): no vertex indices"));
+    }
+    for word in rest {
+        for ((slot, count), name) in word.split('/').zip(counts).zip(["vertex", "texture coordinate", "normal"]) {
+            if slot.is_empty() {
+                continue;
+            }
+            let ok = match slot.parse::<i64>() {
+                Ok(i) if i > 0 => i as u64 <= count as u64,
+                Ok(i) if i < 0 => i.unsigned_abs() <= count as u64,
+                _ => false,
+            };
+            if !ok {
+                return Some(format!(
+                    "line {line_no} ({what}): {name} index {} is out of range: expected 1..={count} (or -1..=-{count}) at that point of the file",
+                    quote(slot)
+                ));
+            }
+        }
+    }
+    None
+}
+
+/// tobj reports only what kind of error it met; this reads the text again (only on the
 /// error path) to say on which line, vertex or face it is.
-fn locate_obj_error(path: &Path, kind: &str) -> String {
-    let Ok(file) = std::fs::File::open(path) else { return format!("not a valid OBJ file: {kind}") };
+fn locate_obj_error(text: &[u8], kind: &str) -> String {
     let (mut v, mut vt, mut vn, mut faces) = (0usize, 0usize, 0usize, 0usize);
     let mut first_coloured: Option<bool> = None;
-    for (n, line) in BufReader::new(file).lines().enumerate() {
-        let Ok(line) = line else { return format!("line {}: not UTF-8 text ({kind})", n + 1) };
-        let line_no = n + 1;
+    for (line_no, line) in obj_lines(text) {
+        let Ok(line) = line else { return format!("line {line_no}: not UTF-8 text ({kind})") };
         let mut words = line.split_whitespace();
         let key = words.next().unwrap_or("");
         let rest: Vec<&str> = words.collect();
@@ -218,7 +283,7 @@ fn locate_obj_error(path: &Path, kind: &str) -> String {
                     _ => {}
                 }
                 match numbers(&[3, 4, 6]) {
-                    None => return format!("line {line_no} (vertex {v}): expected `v x y z [w | r g b]` with numbers, got {line:?}"),
+                    None => return format!("line {line_no} (vertex {v}): expected `v x y z [w | r g b]` with numbers, got {}", quote(&line)),
                     Some(p) if p.iter().any(|x| !x.is_finite()) => return format!("line {line_no} (vertex {v}): position {:?} is not finite", &p[..3]),
                     Some(p) if p.len() == 4 && p[3] == 0.0 => return format!("line {line_no} (vertex {v}): w = 0"),
                     _ => {}
@@ -227,36 +292,19 @@ fn locate_obj_error(path: &Path, kind: &str) -> String {
             "vt" => {
                 vt += 1;
                 if numbers(&[2, 3]).is_none() {
-                    return format!("line {line_no} (texture coordinate {vt}): expected `vt u v [w]` with numbers, got {line:?}");
+                    return format!("line {line_no} (texture coordinate {vt}): expected `vt u v [w]` with numbers, got {}", quote(&line));
                 }
             }
             "vn" => {
                 vn += 1;
                 if numbers(&[3]).is_none() {
-                    return format!("line {line_no} (normal {vn}): expected `vn x y z` with numbers, got {line:?}");
+                    return format!("line {line_no} (normal {vn}): expected `vn x y z` with numbers, got {}", quote(&line));
                 }
             }
             "f" | "l" => {
-                if key == "f" {
-                    faces += 1;
-                }
-                let what = if key == "f" { format!("face {faces}") } else { "line element".into() };
-                if rest.is_empty() {
-                    return format!("line {line_no} ({what}): no vertex indices");
-                }
-                for word in &rest {
-                    let mut parts = word.split('/');
-                    for (slot, count, name) in [(parts.next(), v, "vertex"), (parts.next(), vt, "texture coordinate"), (parts.next(), vn, "normal")] {
-                        let Some(s) = slot.filter(|s| !s.is_empty()) else { continue };
-                        let ok = match s.parse::<i64>() {
-                            Ok(i) if i > 0 => i as usize <= count,
-                            Ok(i) if i < 0 => i.unsigned_abs() as usize <= count,
-                            _ => false,
-                        };
-                        if !ok {
-                            return format!("line {line_no} ({what}): {name} index {s:?} is out of range: expected 1..={count} (or -1..=-{count}) at that point of the file");
-                        }
-                    }
+                faces += usize::from(key == "f");
+                if let Some(m) = element_index_error(key, &rest, line_no, faces, [v, vt, vn]) {
+                    return m;
                 }
             }
             _ => {}
@@ -272,7 +320,7 @@ fn check_mtl(text: &str) -> std::result::Result<(), String> {
         if let Some(key @ ("Ka" | "Kd" | "Ks" | "Ke")) = words.next() {
             let values: Vec<&str> = words.collect();
             if values.len() < 3 || values[..3].iter().any(|w| w.parse::<f32>().is_err()) {
-                return Err(format!("line {}: `{key}` needs three numbers (r g b), got {:?}", n + 1, line.trim()));
+                return Err(format!("line {}: `{key}` needs three numbers (r g b), got {}", n + 1, quote(line.trim())));
             }
         }
     }
@@ -382,11 +430,11 @@ fn load_ply(path: &Path) -> Result<Mesh> {
     let fail = |m: String| Error::file(path, m);
     let file = std::fs::File::open(path).map_err(|e| fail(format!("cannot open: {e}")))?;
     let mut reader = Reader::new(BufReader::with_capacity(1 << 20, file));
-    let header = Parser::<PlySkip>::new().read_header(&mut reader).map_err(|e| fail(format!("not a valid PLY header: {e}")))?;
+    let header = Parser::<PlySkip>::new().read_header(&mut reader).map_err(|e| fail(format!("not a valid PLY header: {}", shorten(e))))?;
     let mut vertices: Option<Vec<PlyVertex>> = None;
     let mut faces: Option<Vec<PlyFace>> = None;
     for (name, element) in &header.elements {
-        let context = |e: ply_rs_bw::parser::ParseError| fail(format!("element `{name}`: malformed or truncated data: {e}"));
+        let context = |e: ply_rs_bw::parser::ParseError| fail(format!("element `{}`: malformed or truncated data: {}", shorten(name), shorten(e)));
         match name.as_str() {
             "vertex" => vertices = Some(Parser::<PlyVertex>::new().read_payload_for_element(&mut reader, element, &header).map_err(context)?),
             "face" => faces = Some(Parser::<PlyFace>::new().read_payload_for_element(&mut reader, element, &header).map_err(context)?),

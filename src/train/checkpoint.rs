@@ -7,7 +7,7 @@
 
 use super::params::{Parameter, Parameters};
 use crate::tensor::Tensor;
-use crate::error::{Error, Result};
+use crate::error::{quote, quote_list, shorten, Error, Result};
 use safetensors::tensor::{Dtype, TensorView};
 use safetensors::SafeTensors;
 use std::collections::HashMap;
@@ -39,9 +39,14 @@ pub fn save_weights(path: &Path, params: &Parameters, step: u64, config: &serde_
 
 /// The tensors of `p` a checkpoint holds: its value, then (with moments) Adam's m and v.
 fn entries(p: &Parameter, moments: bool) -> Vec<(String, &Tensor)> {
-    let mut out = vec![(p.name.clone(), &p.value)];
+    entry_names(&p.name, moments).into_iter().zip([&p.value, &p.m, &p.v]).collect()
+}
+
+/// The names of the tensors a checkpoint holds for the parameter `name`.
+fn entry_names(name: &str, moments: bool) -> Vec<String> {
+    let mut out = vec![name.to_string()];
     if moments {
-        out.extend([(format!("optimizer.m.{}", p.name), &p.m), (format!("optimizer.v.{}", p.name), &p.v)]);
+        out.extend([format!("optimizer.m.{name}"), format!("optimizer.v.{name}")]);
     }
     out
 }
@@ -84,13 +89,13 @@ pub fn read_config(path: &Path) -> Result<serde_json::Value> {
     }
     let mut header = vec![0u8; len as usize];
     file.read_exact(&mut header).map_err(|e| file_error(path, format!("cannot read the header: {e}")))?;
-    let header: serde_json::Value = serde_json::from_slice(&header).map_err(|e| file_error(path, format!("the header is not JSON: {e}")))?;
+    let header: serde_json::Value = serde_json::from_slice(&header).map_err(|e| file_error(path, format!("the header is not JSON: {}", shorten(e))))?;
     let metadata = header.get("__metadata__").ok_or_else(|| file_error(path, "no metadata: not an mvrefine checkpoint"))?;
     if metadata.get("format").and_then(|f| f.as_str()) != Some(FORMAT) {
-        return Err(file_error(path, format!("metadata field `format`: expected {FORMAT:?}, got {:?}", metadata.get("format"))));
+        return Err(file_error(path, format!("metadata field `format`: expected {FORMAT:?}, got {}", metadata.get("format").map_or("none".into(), |f| quote(&f.to_string())))));
     }
     let config = metadata.get("config").and_then(|c| c.as_str()).ok_or_else(|| file_error(path, "metadata field `config` is missing"))?;
-    serde_json::from_str(config).map_err(|e| file_error(path, format!("metadata field `config`: not JSON: {e}")))
+    serde_json::from_str(config).map_err(|e| file_error(path, format!("metadata field `config`: not JSON: {}", shorten(e))))
 }
 
 /// Loads `path` into `params` (values and moments), after checking that it holds
@@ -98,12 +103,27 @@ pub fn read_config(path: &Path) -> Result<serde_json::Value> {
 /// any moment (from [`save_weights`]) leaves the moments as they are (zero after init).
 pub fn load(path: &Path, params: &Parameters) -> Result<CheckpointInfo> {
     let bytes = std::fs::read(path).map_err(|e| file_error(path, format!("cannot read: {e}")))?;
-    let file = SafeTensors::deserialize(&bytes)
+    let shapes: Vec<(String, Vec<usize>)> = params.iter().map(|p| (p.name.clone(), p.value.dims().to_vec())).collect();
+    let (info, data) = read_tensors(path, &bytes, &shapes)?;
+    // Everything is checked before anything is written, so a bad file leaves the model as it was.
+    let moments = data.len() > shapes.len();
+    let tensors = params.iter().flat_map(|p| entries(p, moments));
+    for ((_, tensor), data) in tensors.zip(data) {
+        tensor.upload_f32(&bytemuck::pod_collect_to_vec::<u8, f32>(data))?;
+    }
+    Ok(info)
+}
+
+/// The host side of [`load`]: checks the safetensors `bytes` (read from `path`) against
+/// the parameters' `(name, shape)`s and returns the step, the config and each tensor's
+/// data in [`entries`] order (value, then m and v where the file has moments).
+pub fn read_tensors<'a>(path: &Path, bytes: &'a [u8], shapes: &[(String, Vec<usize>)]) -> Result<(CheckpointInfo, Vec<&'a [u8]>)> {
+    let file = SafeTensors::deserialize(bytes)
         .map_err(|e| file_error(path, format!("not a complete safetensors file (truncated or corrupt?): {e}")))?;
-    let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| file_error(path, format!("unreadable header: {e}")))?;
+    let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| file_error(path, format!("unreadable header: {e}")))?;
     let metadata = header.metadata().clone().unwrap_or_default();
     if metadata.get("format").map(String::as_str) != Some(FORMAT) {
-        return Err(file_error(path, format!("metadata field `format`: expected {FORMAT:?}, got {:?}", metadata.get("format"))));
+        return Err(file_error(path, format!("metadata field `format`: expected {FORMAT:?}, got {}", metadata.get("format").map_or("none".into(), |f| quote(f)))));
     }
     let step = metadata
         .get("step")
@@ -111,32 +131,30 @@ pub fn load(path: &Path, params: &Parameters) -> Result<CheckpointInfo> {
         .ok_or_else(|| file_error(path, "metadata field `step`: expected a non-negative integer"))?;
     let config = metadata
         .get("config")
-        .map(|c| serde_json::from_str(c).map_err(|e| file_error(path, format!("metadata field `config`: not JSON: {e}"))))
+        .map(|c| serde_json::from_str(c).map_err(|e| file_error(path, format!("metadata field `config`: not JSON: {}", shorten(e)))))
         .transpose()?
         .unwrap_or(serde_json::Value::Null);
-
     let moments = file.names().iter().any(|n| n.starts_with("optimizer."));
-    let expected: Vec<(String, &Tensor)> = params.iter().flat_map(|p| entries(p, moments)).collect();
+    let expected: Vec<(String, &[usize])> = shapes
+        .iter()
+        .flat_map(|(name, dims)| entry_names(name, moments).into_iter().map(move |n| (n, &dims[..])))
+        .collect();
     let known: std::collections::HashSet<&str> = expected.iter().map(|(n, _)| n.as_str()).collect();
     let mut unknown: Vec<&str> = file.names().into_iter().filter(|n| !known.contains(n)).collect();
     if !unknown.is_empty() {
         unknown.sort();
-        return Err(file_error(path, format!("tensors the model does not have: {}", unknown.join(", "))));
+        return Err(file_error(path, format!("tensors the model does not have: {}", quote_list(&unknown))));
     }
-    // Check everything before writing anything, so a bad file leaves the model as it was.
-    let mut views = Vec::new();
-    for (name, tensor) in &expected {
+    let mut data = Vec::with_capacity(expected.len());
+    for (name, dims) in &expected {
         let view = file.tensor(name).map_err(|_| file_error(path, format!("tensor `{name}` is missing")))?;
         if view.dtype() != Dtype::F32 {
             return Err(file_error(path, format!("tensor `{name}`: dtype {:?}, expected F32", view.dtype())));
         }
-        if view.shape() != tensor.dims() {
-            return Err(file_error(path, format!("tensor `{name}`: shape {:?}, expected {:?}", view.shape(), tensor.dims())));
+        if view.shape() != *dims {
+            return Err(file_error(path, format!("tensor `{name}`: shape {:?}, expected {dims:?}", view.shape())));
         }
-        views.push((tensor, view));
+        data.push(view.data());
     }
-    for (tensor, view) in views {
-        tensor.upload_f32(&bytemuck::pod_collect_to_vec::<u8, f32>(view.data()))?;
-    }
-    Ok(CheckpointInfo { step, config })
+    Ok((CheckpointInfo { step, config }, data))
 }
