@@ -158,7 +158,36 @@ pub fn run_dir(ctx: &Context, dir: &Path) -> Result<Vec<std::result::Result<Case
     Ok(folders.iter().map(|f| run_case(ctx, f).map_err(|e| e.to_string())).collect())
 }
 
+/// A case folder read and checked: everything [`run_case`] needs before device work.
+pub struct LoadedCase {
+    pub case: GoldenCase,
+    pub runner: GoldenRunner,
+    /// Expected outputs by name (never empty).
+    pub outputs: BTreeMap<String, Array>,
+    /// Expected input gradients by name (`dx` for input `x`).
+    pub expected_grads: BTreeMap<String, Array>,
+    /// Tolerances, finite and non-negative: |got − want| ≤ abs + rel·|want|.
+    pub abs: f64,
+    pub rel: f64,
+}
+
 pub fn run_case(ctx: &Context, folder: &Path) -> Result<CaseReport> {
+    let LoadedCase { case, runner, outputs, expected_grads, abs, rel } = load_case(folder)?;
+    let result = runner(ctx, &case)?;
+    let mut report = CaseReport { name: case.name.clone(), op: case.op.clone(), arrays: Vec::new(), passed: true };
+    for (expected, got, kind) in [(&outputs, &result.outputs, "output"), (&expected_grads, &result.grads, "gradient")] {
+        for (k, want) in expected {
+            let got = got.get(k).ok_or_else(|| case.error(format!("the op produced no {kind} `{k}`")))?;
+            let (index, g, w, ok) = compare(&case, k, got, want, abs, rel)?;
+            report.passed &= ok;
+            report.arrays.push((k.clone(), index, g, w, ok));
+        }
+    }
+    Ok(report)
+}
+
+/// Reads and checks the case in `folder`: its case.json and the arrays it names.
+pub fn load_case(folder: &Path) -> Result<LoadedCase> {
     let name = folder.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     let file_error = |path: &Path, message: String| Error::File { path: path.into(), message: format!("golden case {name}: {message}") };
     let json_path = folder.join("case.json");
@@ -168,17 +197,18 @@ pub fn run_case(ctx: &Context, folder: &Path) -> Result<CaseReport> {
     let op = field("op").and_then(|v| v.as_str()).ok_or_else(|| file_error(&json_path, "field `op` (a string) is missing".into()))?;
     let runner = GOLDEN_OPS.iter().find(|(n, _)| *n == op).map(|(_, r)| *r).ok_or_else(|| {
         let known: Vec<&str> = GOLDEN_OPS.iter().map(|(n, _)| *n).collect();
-        file_error(&json_path, format!("unknown op `{op}`; known: {}", known.join(", ")))
+        file_error(&json_path, format!("unknown op `{}`; known: {}", shorten(op), known.join(", ")))
     })?;
     let files = |key: &str| -> Result<BTreeMap<String, PathBuf>> {
         match field(key) {
             None => Ok(BTreeMap::new()),
             Some(serde_json::Value::Object(m)) => m
                 .iter()
-                .map(|(k, v)| {
-                    v.as_str()
-                        .map(|f| (k.clone(), folder.join(f)))
-                        .ok_or_else(|| file_error(&json_path, format!("`{key}.{k}` must be a file name")))
+                .map(|(k, v)| match v.as_str() {
+                    // Longer names cannot exist (NAME_MAX), and would fill the message.
+                    Some(f) if f.len() > 255 => Err(file_error(&json_path, format!("`{key}.{}`: a file name of {} bytes, expected at most 255", shorten(k), f.len()))),
+                    Some(f) => Ok((k.clone(), folder.join(f))),
+                    None => Err(file_error(&json_path, format!("`{key}.{}` must be a file name", shorten(k)))),
                 })
                 .collect(),
             Some(_) => Err(file_error(&json_path, format!("`{key}` must be an object of name: file"))),
@@ -202,26 +232,18 @@ pub fn run_case(ctx: &Context, folder: &Path) -> Result<CaseReport> {
         } else if inputs.contains_key(base) {
             expected_grads.insert(k, a);
         } else {
-            return Err(file_error(&json_path, format!("gradient `{k}` names neither an output nor an input")));
+            return Err(file_error(&json_path, format!("gradient `{}` names neither an output nor an input", shorten(&k))));
         }
     }
     let tol = field("tol").cloned().unwrap_or_default();
     let rel = tol.get("rel").and_then(|v| v.as_f64()).unwrap_or(1e-4);
     let abs = tol.get("abs").and_then(|v| v.as_f64()).unwrap_or(1e-5);
-    let params = field("params").and_then(|v| v.as_object()).cloned().unwrap_or_default();
-
-    let case = GoldenCase { name: name.clone(), op: op.to_string(), params, inputs, upstream };
-    let result = runner(ctx, &case)?;
-    let mut report = CaseReport { name, op: op.to_string(), arrays: Vec::new(), passed: true };
-    for (expected, got, kind) in [(&outputs, &result.outputs, "output"), (&expected_grads, &result.grads, "gradient")] {
-        for (k, want) in expected {
-            let got = got.get(k).ok_or_else(|| case.error(format!("the op produced no {kind} `{k}`")))?;
-            let (index, g, w, ok) = compare(&case, k, got, want, abs, rel)?;
-            report.passed &= ok;
-            report.arrays.push((k.clone(), index, g, w, ok));
-        }
+    if !(rel.is_finite() && rel >= 0.0 && abs.is_finite() && abs >= 0.0) {
+        return Err(file_error(&json_path, format!("`tol`: expected non-negative `rel` and `abs`, got {rel} and {abs}")));
     }
-    Ok(report)
+    let params = field("params").and_then(|v| v.as_object()).cloned().unwrap_or_default();
+    let case = GoldenCase { name, op: op.to_string(), params, inputs, upstream };
+    Ok(LoadedCase { case, runner, outputs, expected_grads, abs, rel })
 }
 
 /// The worst element of `got` against `want`: (index, got, want, passed).

@@ -23,7 +23,7 @@ use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 /// Cases per target unless `MVREFINE_FUZZ_CASES` says otherwise.
-const DEFAULT_CASES: u32 = 200;
+const DEFAULT_CASES: u32 = 1000;
 /// A case slower than this fails as a hang (debug build, inputs of at most ~100 KiB).
 const CASE_LIMIT: Duration = Duration::from_secs(5);
 /// A case running this long is stuck: the watchdog prints it and aborts the process.
@@ -183,6 +183,7 @@ pub const PARSERS: &[(&str, Parse)] = &[
     ("experiment_config", text::parse_experiment_config),
     ("synth_config", text::parse_synth_config),
     ("dataset_index", text::parse_dataset_index),
+    ("golden_case", text::parse_golden_case),
     ("forward_input", binary::parse_forward_input),
     ("checkpoint", binary::parse_checkpoint),
     ("checkpoint_config", binary::parse_checkpoint_config),

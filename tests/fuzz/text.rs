@@ -1,5 +1,6 @@
 //! Text formats: KITTI and TUM trajectories, the 4×4 pose of render-view, rig TOML,
-//! training, experiment and synth configs, and a dataset's index.json.
+//! training, experiment and synth configs, a dataset's index.json and a golden case's
+//! case.json.
 
 use super::mutate::number_text;
 use super::{fuzz, outcome, put, Invariants, Outcome};
@@ -265,4 +266,38 @@ fn index_seed() -> Vec<u8> {
 #[test]
 fn dataset_index() {
     fuzz("dataset_index", vec![index_seed()], None, parse_dataset_index);
+}
+
+/// The golden case whose arrays the `golden_case` target's case.json names.
+const GOLDEN_SEED_CASE: &str = "tests/golden/elu_7x13";
+
+impl Invariants for mvrefine::check::golden::LoadedCase {
+    /// A known op, expected outputs, gradients that name an output or an input, and
+    /// finite non-negative tolerances.
+    fn check(&self) -> Result<(), String> {
+        let known = mvrefine::check::golden::GOLDEN_OPS.iter().any(|(n, _)| *n == self.case.op);
+        let names = |m: &std::collections::BTreeMap<String, mvrefine::check::golden::Array>, of: &dyn Fn(&str) -> bool| m.keys().all(|k| k.strip_prefix('d').is_some_and(of));
+        let grads_ok = names(&self.case.upstream, &|b| self.outputs.contains_key(b)) && names(&self.expected_grads, &|b| self.case.inputs.contains_key(b));
+        let tol_ok = [self.abs, self.rel].iter().all(|t| t.is_finite() && *t >= 0.0);
+        if !(known && !self.outputs.is_empty() && grads_ok && tol_ok) {
+            return Err(format!("op {:?}, {} outputs, gradients named right: {grads_ok}, tolerances {} {}", self.case.op, self.outputs.len(), self.abs, self.rel));
+        }
+        Ok(())
+    }
+}
+
+/// `kernel-test --golden DIR` on a case folder: `case.json` beside the seed case's arrays.
+pub fn parse_golden_case(dir: &Path, bytes: &[u8]) -> Outcome {
+    let seed = Path::new(env!("CARGO_MANIFEST_DIR")).join(GOLDEN_SEED_CASE);
+    for array in ["x.npy", "y.npy", "dx.npy", "dy.npy"] {
+        put(dir, array, &std::fs::read(seed.join(array)).unwrap());
+    }
+    put(dir, "case.json", bytes);
+    outcome(mvrefine::check::golden::load_case(dir))
+}
+
+#[test]
+fn golden_case() {
+    let seed = std::fs::read(Path::new(env!("CARGO_MANIFEST_DIR")).join(GOLDEN_SEED_CASE).join("case.json")).unwrap();
+    fuzz("golden_case", vec![seed], None, parse_golden_case);
 }
