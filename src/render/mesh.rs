@@ -283,7 +283,7 @@ fn locate_obj_error(text: &[u8], kind: &str) -> String {
                     _ => {}
                 }
                 match numbers(&[3, 4, 6]) {
-                    None => return format!("line {line_no} (vertex {v}): expected `v x y z [w | r g b]` with numbers, got {}", quote(&line)),
+                    None => return format!("line {line_no} (vertex {v}): expected `v x y z [w | r g b]` with numbers, got {}", quote(line)),
                     Some(p) if p.iter().any(|x| !x.is_finite()) => return format!("line {line_no} (vertex {v}): position {:?} is not finite", &p[..3]),
                     Some(p) if p.len() == 4 && p[3] == 0.0 => return format!("line {line_no} (vertex {v}): w = 0"),
                     _ => {}
@@ -292,13 +292,13 @@ fn locate_obj_error(text: &[u8], kind: &str) -> String {
             "vt" => {
                 vt += 1;
                 if numbers(&[2, 3]).is_none() {
-                    return format!("line {line_no} (texture coordinate {vt}): expected `vt u v [w]` with numbers, got {}", quote(&line));
+                    return format!("line {line_no} (texture coordinate {vt}): expected `vt u v [w]` with numbers, got {}", quote(line));
                 }
             }
             "vn" => {
                 vn += 1;
                 if numbers(&[3]).is_none() {
-                    return format!("line {line_no} (normal {vn}): expected `vn x y z` with numbers, got {}", quote(&line));
+                    return format!("line {line_no} (normal {vn}): expected `vn x y z` with numbers, got {}", quote(line));
                 }
             }
             "f" | "l" => {

@@ -70,7 +70,7 @@ impl Invariants for ForwardInput {
     /// finite; K of the pinhole form with positive focal lengths; poses rigid.
     fn check(&self) -> Result<(), String> {
         let (n, hw) = (self.locations * self.views, self.height * self.width);
-        if n == 0 || hw == 0 || self.height % SIZE_MULTIPLE != 0 || self.width % SIZE_MULTIPLE != 0 {
+        if n == 0 || hw == 0 || !self.height.is_multiple_of(SIZE_MULTIPLE) || !self.width.is_multiple_of(SIZE_MULTIPLE) {
             return Err(format!("size {}×{}×{}×{}", self.locations, self.views, self.height, self.width));
         }
         if self.features.len() != n * INPUT_CHANNELS * hw || self.ids.len() != n * hw || self.intrinsics.len() != n || self.poses.len() != n {

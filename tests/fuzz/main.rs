@@ -65,8 +65,8 @@ thread_local! {
     static IN_CASE: Cell<bool> = const { Cell::new(false) };
 }
 
-/// The case now running, for the watchdog: (target, start, input length).
-static RUNNING: Mutex<Vec<(String, Instant, usize)>> = Mutex::new(Vec::new());
+/// The cases now running, for the watchdog: (target, start, input).
+static RUNNING: Mutex<Vec<(String, Instant, Vec<u8>)>> = Mutex::new(Vec::new());
 
 fn install_hooks() {
     static ONCE: std::sync::Once = std::sync::Once::new();
@@ -80,24 +80,34 @@ fn install_hooks() {
         std::thread::spawn(|| loop {
             std::thread::sleep(Duration::from_millis(500));
             let running = RUNNING.lock().unwrap_or_else(|e| e.into_inner());
-            if let Some((target, start, len)) = running.iter().find(|(_, s, _)| s.elapsed() > WATCHDOG_LIMIT) {
-                eprintln!("fuzz target {target}: a case of {len} bytes has run {:?}: a hang; aborting", start.elapsed());
+            if let Some((target, start, input)) = running.iter().find(|(_, s, _)| s.elapsed() > WATCHDOG_LIMIT) {
+                let file = save_failure(target, "hang", input);
+                eprintln!("fuzz target {target}: a case of {} bytes (written to {}) has run {:?}: a hang; aborting", input.len(), file.display(), start.elapsed());
                 std::process::abort();
             }
         });
     });
 }
 
-/// Where the shrunk input of a failing target is written.
-fn failure_dir() -> PathBuf {
-    Path::new(env!("CARGO_TARGET_TMPDIR")).join("fuzz-failures")
+/// Writes the input of a failing case to `$CARGO_TARGET_TMPDIR/fuzz-failures/<target>.<kind>`.
+fn save_failure(target: &str, kind: &str, input: &[u8]) -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("fuzz-failures");
+    let _ = std::fs::create_dir_all(&dir);
+    let file = dir.join(format!("{target}.{kind}"));
+    let _ = std::fs::write(&file, input);
+    file
+}
+
+/// Longest error message accepted: [`MESSAGE_LIMIT`] and room for the file's path.
+pub fn too_long(message: &str) -> bool {
+    message.len() > MESSAGE_LIMIT + 200
 }
 
 /// Runs `parse` on one input under `catch_unwind` and the time limits, and checks the
 /// outcome: no panic, no hang, invariants on `Ok`, a bounded message on `Err`.
 pub fn run_case(target: &str, input: &[u8], parse: &dyn Fn(&[u8]) -> Outcome) -> Result<(), String> {
     let start = Instant::now();
-    RUNNING.lock().unwrap_or_else(|e| e.into_inner()).push((target.to_string(), start, input.len()));
+    RUNNING.lock().unwrap_or_else(|e| e.into_inner()).push((target.to_string(), start, input.to_vec()));
     IN_CASE.with(|c| c.set(true));
     let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| parse(input)));
     IN_CASE.with(|c| c.set(false));
@@ -112,13 +122,14 @@ pub fn run_case(target: &str, input: &[u8], parse: &dyn Fn(&[u8]) -> Outcome) ->
     }
     match outcome {
         Outcome::Parsed(invariants) => invariants.map_err(|e| format!("Ok, but {e}")),
-        Outcome::Refused(m) if m.len() > MESSAGE_LIMIT + 200 => Err(format!("error message of {} bytes: {}…", m.len(), m.chars().take(300).collect::<String>())),
+        Outcome::Refused(m) if too_long(&m) => Err(format!("error message of {} bytes: {}…", m.len(), m.chars().take(300).collect::<String>())),
         Outcome::Refused(_) => Ok(()),
     }
 }
 
 /// Fuzzes `parse` for [`cases`] cases with mutations of `seeds` (each must parse) and,
-/// where given, `structured` inputs (file bytes), half each; a failure is shrunk, written to [`failure_dir`] and reported with its input.
+/// where given, `structured` inputs (file bytes), half each; a failure is shrunk,
+/// written by [`save_failure`] and reported with its input.
 pub fn fuzz(target: &str, seeds: Vec<Vec<u8>>, structured: Option<BoxedStrategy<Vec<u8>>>, parse: Parse) {
     install_hooks();
     let dir = scratch(target);
@@ -146,10 +157,7 @@ pub fn fuzz(target: &str, seeds: Vec<Vec<u8>>, structured: Option<BoxedStrategy<
     if let Err(e) = result {
         match e {
             TestError::Fail(why, input) => {
-                let dir = failure_dir();
-                let _ = std::fs::create_dir_all(&dir);
-                let file = dir.join(format!("{target}.bin"));
-                let _ = std::fs::write(&file, &input);
+                let file = save_failure(target, "bin", &input);
                 panic!("fuzz target {target}: {why}\ninput ({} bytes, written to {}): {}", input.len(), file.display(), show(&input));
             }
             TestError::Abort(why) => panic!("fuzz target {target}: aborted: {why}"),

@@ -86,7 +86,7 @@ pub fn parse_trajectory(dir: &Path, bytes: &[u8]) -> Outcome {
     for format in [None, Some(PoseFormat::Kitti), Some(PoseFormat::Tum)] {
         match outcome(Trajectory::parse(&text, format)) {
             Outcome::Parsed(Err(e)) => return Outcome::Parsed(Err(format!("format {format:?}: {e}"))),
-            Outcome::Refused(m) if m.len() > super::MESSAGE_LIMIT => return Outcome::Refused(m),
+            Outcome::Refused(m) if super::too_long(&m) => return Outcome::Refused(m),
             _ => {}
         }
     }
