@@ -33,6 +33,13 @@ pub enum Error {
     #[error("device memory: {0}")]
     Memory(#[from] gpu_allocator::AllocationError),
 
+    #[error(
+        "device memory: {what} needs {}, but {} of the {} {limit_source} are in use already; \
+         use smaller images, batches or meshes, or a device with more memory",
+        human_bytes(*bytes), human_bytes(*in_use), human_bytes(*limit)
+    )]
+    OutOfDeviceMemory { what: String, bytes: u64, in_use: u64, limit: u64, limit_source: String },
+
     #[error("{op}: {what}: expected {expected}, got {got}")]
     Mismatch { op: String, what: String, expected: String, got: String },
 
@@ -63,6 +70,21 @@ impl<T> VkContext<T> for std::result::Result<T, ash::vk::Result> {
     fn vk(self, call: &'static str) -> Result<T> {
         self.map_err(|result| Error::Vulkan { call, result })
     }
+}
+
+/// `bytes` for people: "8.0 GiB", "512.0 MiB", "640 bytes".
+pub fn human_bytes(bytes: u64) -> String {
+    const UNITS: [&str; 4] = ["KiB", "MiB", "GiB", "TiB"];
+    if bytes < 1024 {
+        return format!("{bytes} bytes");
+    }
+    let mut value = bytes as f64 / 1024.0;
+    let mut unit = 0;
+    while value >= 1024.0 && unit + 1 < UNITS.len() {
+        value /= 1024.0;
+        unit += 1;
+    }
+    format!("{value:.1} {}", UNITS[unit])
 }
 
 /// Shorthand for a [`Error::Mismatch`].

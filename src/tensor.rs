@@ -117,7 +117,12 @@ impl Tensor {
         let bytes = ((shape.numel() * dtype.size()) as u64).next_multiple_of(16);
         let buffer = match shared.pool.take(bytes) {
             Some(b) => b,
-            None => Buffer::new(shared, bytes, MemoryLocation::GpuOnly, "tensor")?,
+            None => Buffer::new(shared, bytes, MemoryLocation::GpuOnly, "tensor").map_err(|e| match e {
+                Error::OutOfDeviceMemory { bytes, in_use, limit, limit_source, .. } => {
+                    Error::OutOfDeviceMemory { what: format!("a {dtype:?} tensor of shape {dims:?}"), bytes, in_use, limit, limit_source }
+                }
+                e => e,
+            })?,
         };
         Ok(Tensor { storage: Arc::new(Storage::new(buffer)), shape, dtype })
     }

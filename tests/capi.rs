@@ -1,7 +1,8 @@
 //! The C ABI: include/mvrefine.h against src/api/ffi.rs (every prototype, the status
 //! codes, mvr_camera's fields, the exported symbols), bad calls (null handles and
 //! pointers, wrong buffer sizes, a checkpoint of another preset, a device that cannot
-//! be created, calls after destroy: a status and a message each, never a crash), and
+//! be created, calls after destroy, the bad-input corpus's meshes, rigs and
+//! checkpoints: a status and a message each, never a crash), and
 //! the examples built and run: examples/c (its corrected depth the Rust API's bit for
 //! bit), examples/cmake against `tools/install`'s package (where cmake is installed),
 //! examples/python through ctypes (where python3 is).
@@ -206,6 +207,53 @@ fn camera(width: u32, height: u32) -> MvrCamera {
     let mut world_from_camera = [0.0; 16];
     (0..4).for_each(|i| world_from_camera[5 * i] = 1.0);
     MvrCamera { width, height, fx: 72.0, fy: 72.0, cx: (width as f64 - 1.0) / 2.0, cy: (height as f64 - 1.0) / 2.0, world_from_camera }
+}
+
+/// The corpus files of `folder` (tests/bad_inputs/) whose name ends with `suffix`.
+fn corpus(folder: &str, suffix: &str) -> Vec<PathBuf> {
+    let dir = Path::new(ROOT).join("tests/bad_inputs").join(folder);
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir).unwrap().flatten().map(|e| e.path()).filter(|p| p.to_string_lossy().ends_with(suffix)).collect();
+    files.sort();
+    files
+}
+
+#[test]
+fn the_bad_input_corpus_through_the_c_abi_gives_statuses_and_messages_never_a_crash() {
+    let e = engine();
+    let mut refused = 0;
+    // SAFETY (this whole test): valid strings and out pointers.
+    unsafe {
+        for path in corpus("obj", ".obj").into_iter().chain(corpus("ply", ".ply")) {
+            let name = path.file_name().unwrap().to_string_lossy().into_owned();
+            let mut mesh = null_mut();
+            let status = mvr_mesh_load(c(path.to_str().unwrap()).as_ptr(), &mut mesh);
+            if name == "face_of_200_vertices.obj" {
+                assert_eq!(status, MvrStatus::Ok, "{}", last_error());
+                assert_eq!(mvr_mesh_destroy(mesh), MvrStatus::Ok);
+                continue;
+            }
+            let message = last_error();
+            assert!(matches!(status, MvrStatus::File | MvrStatus::InvalidArgument), "{name}: {status:?} {message}");
+            assert!(mesh.is_null(), "{name}: a handle for a refused mesh");
+            assert!(message.contains(&name) || message.contains("bad_material.mtl"), "{name}: {message}");
+            refused += 1;
+        }
+        for path in corpus("rig", ".toml") {
+            let mut rig = null_mut();
+            expect(mvr_rig_load(c(path.to_str().unwrap()).as_ptr(), &mut rig), MvrStatus::File, &path.file_name().unwrap().to_string_lossy());
+            refused += 1;
+        }
+        for path in corpus("safetensors", ".safetensors") {
+            let mut refiner = null_mut();
+            let status = mvr_refiner_load(e, c(path.to_str().unwrap()).as_ptr(), &mut refiner);
+            let message = last_error();
+            assert!(matches!(status, MvrStatus::File | MvrStatus::InvalidArgument | MvrStatus::Mismatch), "{}: {status:?} {message}", path.display());
+            assert!(refiner.is_null());
+            refused += 1;
+        }
+        assert_eq!(mvr_engine_destroy(e), MvrStatus::Ok);
+    }
+    println!("{refused} corpus files refused through the C ABI");
 }
 
 #[test]

@@ -94,7 +94,7 @@ fn bad_inputs_are_errors_that_write_nothing() {
     let (lq, trajectory) = (scene.lq.to_str().unwrap(), scene.trajectory.to_str().unwrap());
     // A trajectory far away from the mesh sees no surface.
     let far = d.join("far.txt");
-    std::fs::write(&far, "1 0 0 1000000 0 1 0 0 0 0 1 0\n1 0 0 1000010 0 1 0 0 0 0 1 0\n").unwrap();
+    std::fs::write(&far, "1 0 0 10000 0 1 0 0 0 0 1 0\n1 0 0 10010 0 1 0 0 0 0 1 0\n").unwrap();
     // Weights of the paper preset (96×288) against the built-in 48×144 rig.
     let paper = d.join("paper.safetensors");
     let o = mvrefine(&["init", "--preset", "paper", "--out", paper.to_str().unwrap()]);

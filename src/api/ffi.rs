@@ -43,6 +43,8 @@ pub enum MvrStatus {
     Device = 7,
     /// A bug inside mvrefine (a panic, caught at the boundary).
     Internal = 8,
+    /// What the call needs does not fit the device's memory (or MVREFINE_DEVICE_MEMORY).
+    OutOfMemory = 9,
 }
 
 /// `mvr_camera`: one view's size, intrinsics (pixels) and world_from_camera pose
@@ -131,6 +133,7 @@ impl From<Error> for Failure {
         let status = match &e {
             Error::NoVulkanLoader(_) | Error::NoDevice(_) | Error::DeviceNotFound { .. } | Error::NoValidationLayer | Error::Vulkan { .. } | Error::Memory(_) | Error::MissingFeature { .. } => MvrStatus::Device,
             Error::Mismatch { .. } => MvrStatus::Mismatch,
+            Error::OutOfDeviceMemory { .. } => MvrStatus::OutOfMemory,
             Error::File { .. } => MvrStatus::File,
             Error::TooLargeForBinding { .. } | Error::Invalid(_) => MvrStatus::InvalidArgument,
         };

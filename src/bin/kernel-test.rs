@@ -91,7 +91,7 @@ fn run_golden(ctx: &Context, dir: &std::path::Path) -> ExitCode {
             }
             Err(e) => {
                 failed += 1;
-                println!("FAIL {e}");
+                eprintln!("FAIL {e}");
             }
         }
     }

@@ -38,7 +38,13 @@ pub struct GoldenCase {
     pub inputs: BTreeMap<String, Array>,
     /// Upstream gradients by name (`dy` for output `y`), where the case has `grads`.
     pub upstream: BTreeMap<String, Array>,
+    /// The params the runner asked for: any other param in the case is an error.
+    read_params: std::cell::RefCell<std::collections::BTreeSet<String>>,
 }
+
+/// The largest integer param (a stride, factor, group count…): bounds the arithmetic
+/// done with params from files, so that nothing wraps or overflows.
+pub const MAX_INT_PARAM: u64 = 1 << 16;
 
 /// What a runner computes: outputs by name, and gradients by name (`dx` for input
 /// `x`) where the case gave upstream gradients.
@@ -107,19 +113,36 @@ impl GoldenCase {
     }
 
     pub fn param_f64(&self, name: &str, default: Option<f64>) -> Result<f64> {
+        self.read_params.borrow_mut().insert(name.to_string());
         match self.params.get(name) {
-            Some(v) => v.as_f64().ok_or_else(|| self.error(format!("param `{name}` must be a number, got {v}"))),
+            Some(v) => v.as_f64().filter(|v| v.is_finite()).ok_or_else(|| self.error(format!("param `{name}` must be a finite number, got {v}"))),
             None => default.ok_or_else(|| self.error(format!("param `{name}` is missing"))),
         }
     }
 
+    /// An integer param in 0..=[`MAX_INT_PARAM`].
     pub fn param_usize(&self, name: &str, default: Option<usize>) -> Result<usize> {
+        self.read_params.borrow_mut().insert(name.to_string());
         match self.params.get(name) {
             Some(v) => v
                 .as_u64()
+                .filter(|&v| v <= MAX_INT_PARAM)
                 .map(|v| v as usize)
-                .ok_or_else(|| self.error(format!("param `{name}` must be a non-negative integer, got {v}"))),
+                .ok_or_else(|| self.error(format!("param `{name}` must be an integer from 0 to {MAX_INT_PARAM}, got {v}"))),
             None => default.ok_or_else(|| self.error(format!("param `{name}` is missing"))),
+        }
+    }
+
+    /// Fails on a param the runner did not ask for (a typo would otherwise run the op
+    /// with its default silently).
+    fn check_no_unknown_params(&self) -> Result<()> {
+        let read = self.read_params.borrow();
+        match self.params.keys().find(|k| !read.contains(*k)) {
+            Some(k) => {
+                let known: Vec<&str> = read.iter().map(String::as_str).collect();
+                Err(self.error(format!("unknown param `{k}` for op {} (it reads: {})", self.op, if known.is_empty() { "none".into() } else { known.join(", ") })))
+            }
+            None => Ok(()),
         }
     }
 
@@ -142,9 +165,13 @@ pub struct CaseReport {
     pub passed: bool,
 }
 
-/// Runs every case folder under `dir` (sorted by name). Errors in a case (a missing
+/// Runs every case folder under `dir` (sorted by name), or `dir` alone if it is one. Errors in a case (a missing
 /// file, a shape that does not fit, an unknown op) fail that case, with the reason.
 pub fn run_dir(ctx: &Context, dir: &Path) -> Result<Vec<std::result::Result<CaseReport, String>>> {
+    // A case folder itself: that one case.
+    if dir.join("case.json").is_file() {
+        return Ok(vec![run_case(ctx, dir).map_err(|e| e.to_string())]);
+    }
     let mut folders: Vec<PathBuf> = std::fs::read_dir(dir)
         .map_err(|e| Error::File { path: dir.into(), message: format!("cannot read the golden folder: {e}") })?
         .flatten()
@@ -205,23 +232,49 @@ pub fn run_case(ctx: &Context, folder: &Path) -> Result<CaseReport> {
             return Err(file_error(&json_path, format!("gradient `{k}` names neither an output nor an input")));
         }
     }
-    let tol = field("tol").cloned().unwrap_or_default();
-    let rel = tol.get("rel").and_then(|v| v.as_f64()).unwrap_or(1e-4);
-    let abs = tol.get("abs").and_then(|v| v.as_f64()).unwrap_or(1e-5);
-    let params = field("params").and_then(|v| v.as_object()).cloned().unwrap_or_default();
+    let (rel, abs) = tolerance(field("tol")).map_err(|m| file_error(&json_path, m))?;
+    let params = match field("params") {
+        None => serde_json::Map::new(),
+        Some(serde_json::Value::Object(m)) => m.clone(),
+        Some(other) => return Err(file_error(&json_path, format!("`params` must be an object of name: value, got {other}"))),
+    };
 
-    let case = GoldenCase { name: name.clone(), op: op.to_string(), params, inputs, upstream };
-    let result = runner(ctx, &case)?;
+    let case = GoldenCase { name: name.clone(), op: op.to_string(), params, inputs, upstream, read_params: Default::default() };
+    // The case's failures name its file too.
+    let in_file = |e: Error| match e {
+        Error::File { .. } => e,
+        other => Error::File { path: json_path.clone(), message: other.to_string() },
+    };
+    let result = runner(ctx, &case).map_err(in_file)?;
+    case.check_no_unknown_params().map_err(in_file)?;
     let mut report = CaseReport { name, op: op.to_string(), arrays: Vec::new(), passed: true };
     for (expected, got, kind) in [(&outputs, &result.outputs, "output"), (&expected_grads, &result.grads, "gradient")] {
         for (k, want) in expected {
-            let got = got.get(k).ok_or_else(|| case.error(format!("the op produced no {kind} `{k}`")))?;
-            let (index, g, w, ok) = compare(&case, k, got, want, abs, rel)?;
+            let got = got.get(k).ok_or_else(|| in_file(case.error(format!("the op produced no {kind} `{k}`"))))?;
+            let (index, g, w, ok) = compare(&case, k, got, want, abs, rel).map_err(in_file)?;
             report.passed &= ok;
             report.arrays.push((k.clone(), index, g, w, ok));
         }
     }
     Ok(report)
+}
+
+/// The case's `tol` object: (rel, abs), defaults 1e-4 and 1e-5; only those two keys,
+/// each a finite number ≥ 0.
+fn tolerance(tol: Option<&serde_json::Value>) -> std::result::Result<(f64, f64), String> {
+    let tol = match tol {
+        None => return Ok((1e-4, 1e-5)),
+        Some(serde_json::Value::Object(m)) => m,
+        Some(other) => return Err(format!("`tol` must be an object {{\"rel\": …, \"abs\": …}}, got {other}")),
+    };
+    if let Some(k) = tol.keys().find(|k| !matches!(k.as_str(), "rel" | "abs")) {
+        return Err(format!("`tol.{k}`: unknown key; expected `rel` and `abs`"));
+    }
+    let get = |key: &str, default: f64| match tol.get(key) {
+        None => Ok(default),
+        Some(v) => v.as_f64().filter(|x| x.is_finite() && *x >= 0.0).ok_or_else(|| format!("`tol.{key}` must be a finite number ≥ 0, got {v}")),
+    };
+    Ok((get("rel", 1e-4)?, get("abs", 1e-5)?))
 }
 
 /// The worst element of `got` against `want`: (index, got, want, passed).

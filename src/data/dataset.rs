@@ -10,7 +10,7 @@
 use super::exr_io::{self, Samples};
 use crate::error::{Error, Result};
 use crate::geometry::camera::mat4_to_rows;
-use crate::geometry::{sample_views, Intrinsics, Rig, Sampling, Trajectory};
+use crate::geometry::{sample_views_of_first, Intrinsics, Rig, Sampling, Trajectory};
 use crate::render::raster::{self, GpuMesh, RasterCamera, CHANNEL_NAMES, FEATURES};
 use crate::render::Mesh;
 use crate::tensor::{DType, Tensor};
@@ -76,6 +76,33 @@ pub struct Index {
     pub views: Vec<ViewEntry>,
 }
 
+impl Index {
+    /// Checks what readers rely on: views, valid cameras and clip distances, locations
+    /// in range, and view files inside the dataset folder.
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        raster::check_clip(self.near, self.far).map_err(|e| format!("fields `near`, `far`: {e}"))?;
+        if self.views.is_empty() {
+            return Err("field `views`: expected at least one view".into());
+        }
+        for (i, v) in self.views.iter().enumerate() {
+            let at = |m: String| format!("views[{i}]: {m}");
+            v.intrinsics.validate().map_err(at)?;
+            let pose = crate::geometry::camera::mat4_from_rows(&v.world_from_camera);
+            crate::geometry::camera::check_rigid(&pose, 1e-3).map_err(|e| at(format!("field `world_from_camera`: {e}")))?;
+            if v.location >= self.locations {
+                return Err(at(format!("field `location`: {} is past the index's {} locations", v.location, self.locations)));
+            }
+            for (field, file) in [("lq_file", &v.lq_file), ("hq_file", &v.hq_file)] {
+                let inside = Path::new(file).components().all(|c| matches!(c, std::path::Component::Normal(_)));
+                if !inside {
+                    return Err(at(format!("field `{field}`: {}: expected a path inside the dataset folder", crate::files::excerpt(file))));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
 fn file_error(path: &Path, message: impl std::fmt::Display) -> Error {
     Error::File { path: path.to_path_buf(), message: message.to_string() }
 }
@@ -118,14 +145,19 @@ pub const HQ_CHANNELS: [(&str, bool); 2] = [("idepth", false), ("id", true)];
 
 /// Renders the dataset (see the module docs), calling `progress(done, total)`.
 pub fn render(ctx: &Context, job: &RenderJob<'_>, mut progress: impl FnMut(usize, usize)) -> Result<RenderReport> {
+    // Everything is checked before anything is written.
+    raster::check_clip(job.near, job.far)?;
+    if job.max_locations == Some(0) {
+        return Err(Error::Invalid("--locations 0: expected at least one location to render".into()));
+    }
     let trajectory = Trajectory::load(job.trajectory, None)?;
-    let mut samples = sample_views(&trajectory, &job.rig, &job.sampling)?;
-    let locations_total = samples.iter().map(|s| s.location + 1).max().unwrap_or(0);
-    let locations = job.max_locations.map_or(locations_total, |m| m.min(locations_total));
-    samples.retain(|s| s.location < locations);
+    let samples = sample_views_of_first(&trajectory, &job.rig, &job.sampling, job.max_locations)?;
+    let locations = samples.iter().map(|s| s.location + 1).max().unwrap_or(0);
     if samples.is_empty() {
         return Err(file_error(job.trajectory, "the trajectory gives no view to render (is it shorter than one sample spacing?)"));
     }
+    let (lq_mesh, hq_mesh) = (Mesh::load(job.lq_mesh)?, Mesh::load(job.hq_mesh)?);
+    let _lock = crate::files::FolderLock::acquire(job.out)?;
     std::fs::create_dir_all(job.out.join("views")).map_err(|e| file_error(job.out, format!("cannot create: {e}")))?;
     let views: Vec<ViewEntry> = samples
         .iter()
@@ -166,11 +198,8 @@ pub fn render(ctx: &Context, job: &RenderJob<'_>, mut progress: impl FnMut(usize
     let skipped = index.views.len() - todo.len();
     progress(skipped, index.views.len());
     if !todo.is_empty() {
-        let upload = |path: &Path| -> Result<GpuMesh> {
-            let mesh = Mesh::load(path)?;
-            GpuMesh::upload(ctx, &mesh.positions, &mesh.colors, &mesh.triangles)
-        };
-        let (lq, hq) = (upload(job.lq_mesh)?, upload(job.hq_mesh)?);
+        let upload = |mesh: &Mesh| GpuMesh::upload(ctx, &mesh.positions, &mesh.colors, &mesh.triangles);
+        let (lq, hq) = (upload(&lq_mesh)?, upload(&hq_mesh)?);
         let mut done = skipped;
         for batch in todo.chunks(VIEWS_PER_SUBMISSION) {
             render_batch(ctx, &lq, &hq, batch, job.near, job.far, job.out)?;
@@ -243,11 +272,12 @@ pub struct Batch {
 impl Dataset {
     pub fn open(dir: &Path) -> Result<Dataset> {
         let path = dir.join("index.json");
-        let text = std::fs::read_to_string(&path).map_err(|e| file_error(&path, format!("cannot read: {e}")))?;
+        let text = crate::files::read_text(&path, "dataset index (index.json)")?;
         let index: Index = serde_json::from_str(&text).map_err(|e| file_error(&path, format!("not a dataset index: {e}")))?;
         if index.format != FORMAT {
-            return Err(file_error(&path, format!("field `format`: expected {FORMAT:?}, got {:?}", index.format)));
+            return Err(file_error(&path, format!("field `format`: expected {FORMAT:?}, got {}", crate::files::excerpt(&index.format))));
         }
+        index.validate().map_err(|m| file_error(&path, m))?;
         Ok(Dataset { dir: dir.to_path_buf(), index })
     }
 
@@ -274,14 +304,16 @@ impl Dataset {
         let (w, h) = (first.intrinsics.width as usize, first.intrinsics.height as usize);
         let n = views.len();
         let hw = h * w;
+        ctx.ensure_fits(&format!("a batch of {n} views of {w}x{h}"), (n * (FEATURES + 3) * hw * 4) as u64)?;
         let (mut lq, mut lq_ids, mut hq, mut hq_ids) = (Vec::with_capacity(n * FEATURES * hw), Vec::with_capacity(n * hw), Vec::with_capacity(n * hw), Vec::with_capacity(n * hw));
         let lq_spec = lq_channels();
         for v in &views {
             for (file, spec) in [(&v.lq_file, &lq_spec[..]), (&v.hq_file, &HQ_CHANNELS[..])] {
                 let path = self.dir.join(file);
                 let image = exr_io::read(&path, spec)?;
-                if (image.width, image.height) != (w, h) {
-                    return Err(file_error(&path, format!("size {}x{}, expected {w}x{h} like the batch's first view", image.width, image.height)));
+                let own = (v.intrinsics.width as usize, v.intrinsics.height as usize);
+                if (image.width, image.height) != own || own != (w, h) {
+                    return Err(file_error(&path, format!("size {}x{}, expected {w}x{h} (index.json's intrinsics, the batch's size)", image.width, image.height)));
                 }
                 let is_hq = spec.len() == HQ_CHANNELS.len();
                 for samples in image.channels {

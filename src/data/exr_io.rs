@@ -60,6 +60,12 @@ pub struct ExrImage {
 /// have). A missing channel, one of another kind, or an unreadable or truncated file
 /// is an error naming the file and the channel.
 pub fn read(path: &Path, wanted: &[(&str, bool)]) -> Result<ExrImage> {
+    // The header first: its size is checked before the decoder allocates for it.
+    let meta = exr::meta::MetaData::read_from_file(path, false).map_err(|e| file_error(path, format!("not a readable EXR file (truncated or corrupt?): {e}")))?;
+    let side = crate::geometry::camera::MAX_IMAGE_SIDE as usize;
+    if let Some(h) = meta.headers.iter().find(|h| h.layer_size.width() > side || h.layer_size.height() > side) {
+        return Err(file_error(path, format!("an image of {}x{} pixels: expected at most {side} on a side", h.layer_size.width(), h.layer_size.height())));
+    }
     let image = exr::prelude::read()
         .no_deep_data()
         .largest_resolution_level()
@@ -79,7 +85,12 @@ pub fn read(path: &Path, wanted: &[(&str, bool)]) -> Result<ExrImage> {
             .find(|c| c.name.to_string() == name)
             .ok_or_else(|| file_error(path, format!("missing EXR channel `{name}`")))?;
         channels.push(match (&channel.sample_data, is_u32) {
-            (FlatSamples::F32(v), false) => Samples::F32(v.clone()),
+            (FlatSamples::F32(v), false) => {
+                if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+                    return Err(file_error(path, format!("channel `{name}`: sample {} (row {}, column {}) is {}; expected finite values", i, i / width.max(1), i % width.max(1), v[i])));
+                }
+                Samples::F32(v.clone())
+            }
             (FlatSamples::U32(v), true) => Samples::U32(v.clone()),
             (_, true) => return Err(file_error(path, format!("channel `{name}`: expected u32 samples"))),
             (_, false) => return Err(file_error(path, format!("channel `{name}`: expected f32 samples"))),

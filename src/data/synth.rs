@@ -131,6 +131,12 @@ impl Degradation {
                 return Err(format!("degradation field `{name}`: expected {range}, got {v}"));
             }
         }
+        // Counts bound the work and memory before any is spent.
+        for (name, v, max) in [("floating_blobs", self.floating_blobs, 10_000), ("smoothing_iterations", self.smoothing_iterations, 1000)] {
+            if v > max {
+                return Err(format!("degradation field `{name}`: expected at most {max}, got {v}"));
+            }
+        }
         if !(self.hole_full_distance.is_finite() && self.hole_full_distance > self.hole_start_distance) {
             return Err(format!(
                 "degradation field `hole_full_distance`: expected more than hole_start_distance ({}), got {}",
@@ -146,6 +152,10 @@ impl Degradation {
         Ok(())
     }
 }
+
+/// The bound on length / max_edge² (m⁻¹) that keeps a street's mesh near 27 M
+/// triangles at most.
+pub const MAX_LENGTH_OVER_EDGE_SQUARED: f64 = 2e5;
 
 /// Everything that shapes a synthetic scene. All fields have defaults; a TOML or JSON
 /// config overrides any of them.
@@ -190,7 +200,7 @@ impl Default for SynthConfig {
 impl SynthConfig {
     /// Reads a TOML config (any subset of the fields).
     pub fn load(path: &Path) -> Result<SynthConfig> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::file(path, format!("cannot read synth config: {e}")))?;
+        let text = crate::files::read_text(path, "synth config")?;
         let config: SynthConfig = toml::from_str(&text).map_err(|e| Error::file(path, format!("not a valid synth config: {e}")))?;
         config.validate().map_err(|m| Error::file(path, m))?;
         Ok(config)
@@ -211,6 +221,17 @@ impl SynthConfig {
         }
         if !(self.max_edge.is_finite() && (0.02..=2.0).contains(&self.max_edge)) {
             return Err(format!("field `max_edge`: expected metres in [0.02, 2], got {}", self.max_edge));
+        }
+        // The high-quality mesh has about 140 triangles per metre of road for each
+        // m⁻² of 1/max_edge² (1.1 M for 500 m at 0.25 m); 2e5 bounds it near 27 M.
+        let density = self.length / (self.max_edge * self.max_edge);
+        if density > MAX_LENGTH_OVER_EDGE_SQUARED {
+            return Err(format!(
+                "fields `length` and `max_edge`: {} m at {} m edges would make about {:.0} million triangles; expected length / max_edge² ≤ {MAX_LENGTH_OVER_EDGE_SQUARED:e} (a shorter street or longer edges)",
+                self.length,
+                self.max_edge,
+                density * 140.0 / 1e6
+            ));
         }
         if !(self.camera_height.is_finite() && self.camera_height > 0.0) {
             return Err(format!("field `camera_height`: expected a positive height in metres, got {}", self.camera_height));

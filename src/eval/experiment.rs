@@ -69,7 +69,7 @@ pub struct RunConfig {
 
 impl ExperimentConfig {
     pub fn load(path: &Path) -> Result<ExperimentConfig> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::file(path, format!("cannot read: {e}")))?;
+        let text = crate::files::read_text(path, "experiment config")?;
         let config: ExperimentConfig = toml::from_str(&text).map_err(|e| Error::file(path, format!("not an experiment config: {e}")))?;
         if config.runs.is_empty() {
             return Err(Error::file(path, "no [[run]]: at least one configuration to train is needed"));
@@ -106,7 +106,7 @@ pub enum Progress<'a> {
 pub fn run(ctx: &Context, config_path: &Path, out: &Path, progress: &mut dyn FnMut(Progress<'_>)) -> Result<Vec<Row>> {
     let config = ExperimentConfig::load(config_path)?;
     let base = config_path.parent().unwrap_or(Path::new("."));
-    std::fs::create_dir_all(out).map_err(|e| Error::file(out, format!("cannot create: {e}")))?;
+    let _lock = crate::files::FolderLock::acquire(out)?;
     let out = std::fs::canonicalize(out).map_err(|e| Error::file(out, format!("cannot open: {e}")))?;
     let data = match &config.data.dataset {
         Some(d) => base.join(d),
@@ -115,6 +115,7 @@ pub fn run(ctx: &Context, config_path: &Path, out: &Path, progress: &mut dyn FnM
     let data = std::fs::canonicalize(&data).map_err(|e| Error::file(&data, format!("cannot open the dataset: {e}")))?;
 
     let mut weights = Vec::new();
+    std::fs::create_dir_all(out.join("runs")).map_err(|e| Error::file(&out, format!("cannot create runs/: {e}")))?;
     for run in &config.runs {
         let dir = out.join("runs").join(&run.name);
         let train = config.train_config(&data, run)?;

@@ -26,6 +26,9 @@ pub struct Intrinsics {
     pub height: u32,
 }
 
+/// The largest image width or height, pixels.
+pub const MAX_IMAGE_SIDE: u32 = 16384;
+
 impl Intrinsics {
     /// Intrinsics with square pixels, a horizontal field of view of `hfov_degrees` and
     /// the principal point at the image centre ((width−1)/2, (height−1)/2).
@@ -53,8 +56,8 @@ impl Intrinsics {
             }
         }
         for (name, v) in [("width", self.width), ("height", self.height)] {
-            if v == 0 {
-                return Err(format!("intrinsics field `{name}`: expected at least 1 pixel, got 0"));
+            if v == 0 || v > MAX_IMAGE_SIDE {
+                return Err(format!("intrinsics field `{name}`: expected 1 to {MAX_IMAGE_SIDE} pixels, got {v}"));
             }
         }
         Ok(())
@@ -107,12 +110,29 @@ impl Intrinsics {
     }
 }
 
-/// Checks that `m` is a rigid transform: finite, last row 0 0 0 1, and a rotation block
-/// orthonormal within `tolerance` with determinant +1. The message says which.
+/// The largest coordinate, metres, a mesh vertex or a camera position may have: the
+/// engine renders in f32, whose spacing there is 1/128 m (8 mm); farther out a mesh
+/// would render as a blur of merged vertices, or as nothing.
+pub const MAX_COORDINATE: f64 = 1e5;
+
+/// The message for a position past [`MAX_COORDINATE`].
+pub fn too_far_message(what: &str, value: f64) -> String {
+    format!(
+        "{what} has a coordinate of {value:e} m; beyond ±{MAX_COORDINATE:e} m f32 positions are coarser than 8 mm: \
+         subtract a common offset (e.g. the first pose's position) from the meshes and the poses first"
+    )
+}
+
+/// Checks that `m` is a rigid transform: finite, last row 0 0 0 1, a rotation block
+/// orthonormal within `tolerance` with determinant +1, and a translation within
+/// [`MAX_COORDINATE`]. The message says which.
 pub fn check_rigid(m: &DMat4, tolerance: f64) -> std::result::Result<(), String> {
     let a = m.to_cols_array();
     if let Some(i) = a.iter().position(|v| !v.is_finite()) {
         return Err(format!("entry (row {}, column {}) is not finite: {}", i % 4, i / 4, a[i]));
+    }
+    if let Some(&t) = a[12..15].iter().find(|t| t.abs() > MAX_COORDINATE) {
+        return Err(too_far_message("the translation", t));
     }
     let last = m.row(3);
     if last != DVec4::new(0.0, 0.0, 0.0, 1.0) {
@@ -169,7 +189,7 @@ pub fn relative_pose(world_from_n: &DMat4, world_from_t: &DMat4) -> DMat4 {
 /// finite numbers, the 4×4 matrix row-major, with last row 0 0 0 1 and an orthonormal
 /// rotation (within [`ORTHONORMAL_TOLERANCE`]).
 pub fn read_pose(path: &Path) -> Result<DMat4> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::file(path, format!("cannot read pose file: {e}")))?;
+    let text = crate::files::read_text(path, "pose")?;
     parse_pose(&text).map_err(|m| Error::file(path, m))
 }
 
@@ -180,9 +200,9 @@ fn parse_pose(text: &str) -> std::result::Result<DMat4, String> {
     }
     let mut v = [0.0; 16];
     for (k, w) in words.iter().enumerate() {
-        let x: f64 = w.parse().map_err(|_| format!("pose file: number {} (row {}, column {}): expected a number, got {w:?}", k + 1, k / 4, k % 4))?;
+        let x: f64 = w.parse().map_err(|_| format!("pose file: number {} (row {}, column {}): expected a number, got {}", k + 1, k / 4, k % 4, crate::files::excerpt(w)))?;
         if !x.is_finite() {
-            return Err(format!("pose file: number {} (row {}, column {}): expected a finite number, got {w:?}", k + 1, k / 4, k % 4));
+            return Err(format!("pose file: number {} (row {}, column {}): expected a finite number, got {}", k + 1, k / 4, k % 4, crate::files::excerpt(w)));
         }
         v[k] = x;
     }

@@ -12,4 +12,4 @@ pub mod warp;
 
 pub use camera::{read_pose, relative_pose, write_pose, Intrinsics};
 pub use rig::{PoseFrame, Rig, RigView};
-pub use trajectory::{sample_views, PoseFormat, Sampling, Trajectory, ViewSample};
+pub use trajectory::{sample_views, sample_views_of_first, PoseFormat, Sampling, Trajectory, ViewSample};

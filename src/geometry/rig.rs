@@ -139,7 +139,7 @@ impl Default for Rig {
 impl Rig {
     /// Reads a rig TOML file (format in docs/rig.md), checking every view.
     pub fn load(path: &Path) -> Result<Rig> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::file(path, format!("cannot read rig file: {e}")))?;
+        let text = crate::files::read_text(path, "rig")?;
         Rig::from_toml(&text).map_err(|m| Error::file(path, m))
     }
 

@@ -48,6 +48,14 @@ pub struct Trajectory {
     pub timestamps: Vec<f64>,
 }
 
+/// The most locations one sampling of a trajectory may give (650 km of path at the
+/// paper's 0.65 m spacing): a bound checked before anything is allocated.
+pub const MAX_LOCATIONS: usize = 1_000_000;
+/// The most perturbed copies of a view.
+pub const MAX_PERTURBATIONS: usize = 1000;
+/// The most views one sampling may give.
+pub const MAX_VIEWS: usize = 10_000_000;
+
 /// How a trajectory is sampled into views.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -77,6 +85,9 @@ impl Sampling {
         }
         if !(self.max_translation.is_finite() && self.max_translation >= 0.0) {
             return Err(format!("sampling field `max_translation`: expected metres ≥ 0, got {}", self.max_translation));
+        }
+        if self.perturbations > MAX_PERTURBATIONS {
+            return Err(format!("sampling field `perturbations`: expected at most {MAX_PERTURBATIONS} perturbed copies of each view, got {}", self.perturbations));
         }
         if !(self.max_rotation_degrees.is_finite() && (0.0..=180.0).contains(&self.max_rotation_degrees)) {
             return Err(format!("sampling field `max_rotation_degrees`: expected degrees in [0, 180], got {}", self.max_rotation_degrees));
@@ -111,7 +122,7 @@ fn parse_numbers(words: &[&str], line: usize, what: &[&str]) -> std::result::Res
         .zip(what)
         .map(|(w, name)| match w.parse::<f64>() {
             Ok(v) if v.is_finite() => Ok(v),
-            _ => Err(format!("line {line}: field `{name}`: expected a finite number, got {w:?}")),
+            _ => Err(format!("line {line}: field `{name}`: expected a finite number, got {}", crate::files::excerpt(w))),
         })
         .collect()
 }
@@ -124,7 +135,7 @@ impl Trajectory {
     /// name (a `.kitti` or `.tum` component, e.g. `run.tum.txt`) or else from the number
     /// of numbers on the first pose line (12: KITTI, 8: TUM).
     pub fn load(path: &Path, format: Option<PoseFormat>) -> Result<Trajectory> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::file(path, format!("cannot read trajectory: {e}")))?;
+        let text = crate::files::read_text(path, "trajectory")?;
         let name = path.file_name().map(|n| n.to_string_lossy().to_ascii_lowercase()).unwrap_or_default();
         let parts: Vec<&str> = name.split('.').skip(1).collect();
         let format = format.or_else(|| {
@@ -176,8 +187,9 @@ impl Trajectory {
                         return Err(format!("line {line}: quaternion qx qy qz qw has norm {n}; expected a unit quaternion (within 1e-2)"));
                     }
                     if let Some(&last) = timestamps.last() {
-                        if v[0] < last {
-                            return Err(format!("line {line}: field `timestamp`: {} is before the previous pose's {last}; expected non-decreasing times", v[0]));
+                        if v[0] <= last {
+                            let how = if v[0] == last { "repeats" } else { "is before" };
+                            return Err(format!("line {line}: field `timestamp`: {} {how} the previous pose's {last}; expected increasing times", v[0]));
                         }
                     }
                     timestamps.push(v[0]);
@@ -185,8 +197,10 @@ impl Trajectory {
                 }
             }
         }
-        if poses.is_empty() {
-            return Err("no poses: the file is empty or only comments".into());
+        match poses.len() {
+            0 => return Err("no poses: the file is empty or only comments".into()),
+            1 => return Err("one pose: expected a trajectory of at least two poses to sample views along".into()),
+            _ => {}
         }
         Ok(Trajectory { poses, timestamps })
     }
@@ -217,6 +231,12 @@ impl Trajectory {
         let Some(first) = self.poses.first() else {
             return Err(Error::Invalid("cannot sample an empty trajectory".into()));
         };
+        let length = self.path_length();
+        if length / spacing >= MAX_LOCATIONS as f64 {
+            return Err(Error::Invalid(format!(
+                "sampling spacing: the trajectory's {length:.1} m at {spacing} m a sample would give more than {MAX_LOCATIONS} locations; raise the spacing or cut the trajectory"
+            )));
+        }
         let mut out = vec![*first];
         let mut next = spacing; // distance of the next sample
         let mut travelled = 0.0; // distance at the start of the current segment
@@ -254,11 +274,27 @@ fn orthonormalised(m: &DMat4) -> DMat4 {
 /// [0, `max_rotation_degrees`]. Ordered location-major, then view, then perturbation;
 /// deterministic for a seed.
 pub fn sample_views(trajectory: &Trajectory, rig: &Rig, sampling: &Sampling) -> Result<Vec<ViewSample>> {
+    sample_views_of_first(trajectory, rig, sampling, None)
+}
+
+/// [`sample_views`] of the first `max_locations` locations only (all with `None`); the
+/// count of views is checked against [`MAX_VIEWS`] before any is made.
+pub fn sample_views_of_first(trajectory: &Trajectory, rig: &Rig, sampling: &Sampling, max_locations: Option<usize>) -> Result<Vec<ViewSample>> {
     sampling.validate().map_err(Error::Invalid)?;
     rig.validate().map_err(Error::Invalid)?;
     let pose_from_vehicle = rig.pose_frame.pose_from_vehicle();
-    let locations = trajectory.resample(sampling.spacing)?;
-    let mut out = Vec::with_capacity(locations.len() * rig.views.len() * (1 + sampling.perturbations));
+    let mut locations = trajectory.resample(sampling.spacing)?;
+    locations.truncate(max_locations.unwrap_or(usize::MAX));
+    let views = locations.len().checked_mul(rig.views.len()).and_then(|n| n.checked_mul(1 + sampling.perturbations)).filter(|&n| n <= MAX_VIEWS);
+    let Some(views) = views else {
+        return Err(Error::Invalid(format!(
+            "{} locations × {} rig views × {} copies are more than the {MAX_VIEWS} views one dataset may hold; use fewer locations, views or perturbations",
+            locations.len(),
+            rig.views.len(),
+            1 + sampling.perturbations
+        )));
+    };
+    let mut out = Vec::with_capacity(views);
     let max_angle = sampling.max_rotation_degrees.to_radians();
     for (location, world_from_pose) in locations.iter().enumerate() {
         let world_from_vehicle = *world_from_pose * pose_from_vehicle;

@@ -38,7 +38,7 @@ const RIGID_TOLERANCE: f64 = 1e-3;
 
 impl ForwardInput {
     pub fn read(path: &Path) -> Result<ForwardInput> {
-        let bytes = std::fs::read(path).map_err(|e| file_error(path, format!("cannot read: {e}")))?;
+        let bytes = crate::files::read_bytes(path, "safetensors input")?;
         let file = SafeTensors::deserialize(&bytes).map_err(|e| file_error(path, format!("not a complete safetensors file: {e}")))?;
         let mut unknown: Vec<String> = file.names().into_iter().filter(|n| !NAMES.contains(n)).map(str::to_string).collect();
         if !unknown.is_empty() {

@@ -39,10 +39,13 @@ pub fn output_dims(op: &str, dims: &[usize], r: usize) -> Result<[usize; 4]> {
     if r == 0 {
         return Err(mismatch(op, "factor", "at least 1", r));
     }
-    if c % (r * r) != 0 {
-        return Err(Error::Invalid(format!("{op}: the {c} channels of x (shape {dims:?}) are not divisible by factor² = {}", r * r)));
+    let (Some(r2), Some(ho), Some(wo)) = (r.checked_mul(r), h.checked_mul(r), w.checked_mul(r)) else {
+        return Err(mismatch(op, "factor", "a factor whose output fits in memory", r));
+    };
+    if c % r2 != 0 {
+        return Err(Error::Invalid(format!("{op}: the {c} channels of x (shape {dims:?}) are not divisible by factor² = {r2}")));
     }
-    Ok([n, c / (r * r), h * r, w * r])
+    Ok([n, c / r2, ho, wo])
 }
 
 /// `y = pixel_shuffle(x, r)`.

@@ -260,7 +260,7 @@ fn check_out_folder(out: &Path, opts: &RefineOptions) -> Result<bool> {
         }
         return Ok(true);
     }
-    let occupied = std::fs::read_dir(out).map(|mut d| d.next().is_some()).unwrap_or(false);
+    let occupied = std::fs::read_dir(out).map(|d| d.flatten().any(|e| e.file_name() != crate::files::LOCK_FILE)).unwrap_or(false);
     if occupied {
         return Err(Error::file(out, "is not empty and holds no refine run (no refine.json): use an empty or new folder"));
     }
@@ -343,6 +343,7 @@ pub fn run(ctx: &Context, opts: &RefineOptions, out: &Path, progress: &mut dyn F
     }
 
     // 2. The run's folder and manifest.
+    let _lock = crate::files::FolderLock::acquire(out)?;
     std::fs::create_dir_all(out.join("views")).map_err(|e| Error::file(out, format!("cannot create: {e}")))?;
     let manifest = serde_json::json!({ "format": FORMAT, "options": opts });
     crate::files::write_atomically(&out.join("refine.json"), serde_json::to_string_pretty(&manifest).unwrap_or_default().as_bytes())?;

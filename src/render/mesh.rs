@@ -35,6 +35,9 @@ pub struct Mesh {
 impl Mesh {
     /// Loads an OBJ or PLY file (chosen by the extension, case-insensitive) and checks it.
     pub fn load(path: &Path) -> Result<Mesh> {
+        if path.is_dir() {
+            return Err(Error::file(path, "is a folder; expected a mesh file (.obj or .ply)"));
+        }
         let ext = path.extension().map(|e| e.to_string_lossy().to_ascii_lowercase()).unwrap_or_default();
         let mesh = match ext.as_str() {
             "obj" => load_obj(path)?,
@@ -79,6 +82,11 @@ impl Mesh {
         }
         if let Some(i) = self.positions.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
             return Err(format!("vertex {i}: position {:?} is not finite", self.positions[i]));
+        }
+        let max = crate::geometry::camera::MAX_COORDINATE;
+        if let Some(i) = self.positions.iter().position(|p| p.iter().any(|v| f64::from(v.abs()) > max)) {
+            let far = self.positions[i].iter().copied().fold(0.0f32, |m, v| if v.abs() > m.abs() { v } else { m });
+            return Err(crate::geometry::camera::too_far_message(&format!("vertex {i}"), f64::from(far)));
         }
         if let Some(i) = self.colors.iter().position(|c| !c.iter().all(|v| (0.0..=1.0).contains(v))) {
             return Err(format!("vertex {i}: colour {:?} is outside [0, 1]", self.colors[i]));
@@ -135,8 +143,8 @@ fn index_u32(n: usize) -> Result<u32> {
 // ---------------------------------------------------------------------------------- OBJ
 
 fn load_obj(path: &Path) -> Result<Mesh> {
-    let file = std::fs::File::open(path).map_err(|e| Error::file(path, format!("cannot open: {e}")))?;
-    let mut reader = BufReader::with_capacity(1 << 20, file);
+    let mut filter = ObjFilter::new(crate::files::open(path, "mesh")?);
+    let mut reader = BufReader::with_capacity(1 << 20, &mut filter);
     let options = tobj::LoadOptions { triangulate: true, single_index: false, ignore_points: true, ignore_lines: true };
     let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
     // A material file that is present but malformed is an error; tobj's own parser
@@ -153,6 +161,10 @@ fn load_obj(path: &Path) -> Result<Mesh> {
     });
     if let Some(e) = mtl_error.into_inner() {
         return Err(e);
+    }
+    drop(reader);
+    if let Some(m) = filter.bad_face.take() {
+        return Err(Error::file(path, m));
     }
     let (models, materials) = loaded.map_err(|e| Error::file(path, locate_obj_error(path, &e.to_string())))?;
     let materials = materials.unwrap_or_else(|e| {
@@ -184,6 +196,56 @@ fn load_obj(path: &Path) -> Result<Mesh> {
         return Err(Error::file(path, "no faces with three or more vertices: expected a triangle mesh"));
     }
     Ok(mesh)
+}
+
+/// The OBJ text as tobj should see it: polylines (`l`) become blank lines, since tobj
+/// would take a polyline of three points for a triangle (lines are ignored, as
+/// documented), and a face of fewer than three vertices stops the read with
+/// `bad_face` set (tobj would silently drop it).
+struct ObjFilter<R> {
+    inner: BufReader<R>,
+    line: Vec<u8>,
+    at: usize,
+    line_no: usize,
+    bad_face: Option<String>,
+}
+
+impl<R: std::io::Read> ObjFilter<R> {
+    fn new(inner: R) -> ObjFilter<R> {
+        ObjFilter { inner: BufReader::with_capacity(1 << 20, inner), line: Vec::new(), at: 0, line_no: 0, bad_face: None }
+    }
+}
+
+impl<R: std::io::Read> std::io::Read for ObjFilter<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        if self.at == self.line.len() {
+            self.line.clear();
+            self.at = 0;
+            if self.inner.read_until(b'\n', &mut self.line)? == 0 {
+                return Ok(0);
+            }
+            self.line_no += 1;
+            let mut words = self.line.split(|b| b.is_ascii_whitespace()).filter(|w| !w.is_empty());
+            match words.next() {
+                Some(b"l") => {
+                    self.line.clear();
+                    self.line.push(b'\n');
+                }
+                Some(b"f") => {
+                    let count = words.count();
+                    if count < 3 {
+                        self.bad_face = Some(format!("line {}: a face of {count} vertices; expected 3 or more", self.line_no));
+                        return Err(std::io::Error::other("bad face"));
+                    }
+                }
+                _ => {}
+            }
+        }
+        let n = buf.len().min(self.line.len() - self.at);
+        buf[..n].copy_from_slice(&self.line[self.at..self.at + n]);
+        self.at += n;
+        Ok(n)
+    }
 }
 
 /// tobj reports only what kind of error it met; this reads the file again (only on the
@@ -218,7 +280,7 @@ fn locate_obj_error(path: &Path, kind: &str) -> String {
                     _ => {}
                 }
                 match numbers(&[3, 4, 6]) {
-                    None => return format!("line {line_no} (vertex {v}): expected `v x y z [w | r g b]` with numbers, got {line:?}"),
+                    None => return format!("line {line_no} (vertex {v}): expected `v x y z [w | r g b]` with numbers, got {}", crate::files::excerpt(&line)),
                     Some(p) if p.iter().any(|x| !x.is_finite()) => return format!("line {line_no} (vertex {v}): position {:?} is not finite", &p[..3]),
                     Some(p) if p.len() == 4 && p[3] == 0.0 => return format!("line {line_no} (vertex {v}): w = 0"),
                     _ => {}
@@ -227,13 +289,13 @@ fn locate_obj_error(path: &Path, kind: &str) -> String {
             "vt" => {
                 vt += 1;
                 if numbers(&[2, 3]).is_none() {
-                    return format!("line {line_no} (texture coordinate {vt}): expected `vt u v [w]` with numbers, got {line:?}");
+                    return format!("line {line_no} (texture coordinate {vt}): expected `vt u v [w]` with numbers, got {}", crate::files::excerpt(&line));
                 }
             }
             "vn" => {
                 vn += 1;
                 if numbers(&[3]).is_none() {
-                    return format!("line {line_no} (normal {vn}): expected `vn x y z` with numbers, got {line:?}");
+                    return format!("line {line_no} (normal {vn}): expected `vn x y z` with numbers, got {}", crate::files::excerpt(&line));
                 }
             }
             "f" | "l" => {
@@ -272,7 +334,7 @@ fn check_mtl(text: &str) -> std::result::Result<(), String> {
         if let Some(key @ ("Ka" | "Kd" | "Ks" | "Ke")) = words.next() {
             let values: Vec<&str> = words.collect();
             if values.len() < 3 || values[..3].iter().any(|w| w.parse::<f32>().is_err()) {
-                return Err(format!("line {}: `{key}` needs three numbers (r g b), got {:?}", n + 1, line.trim()));
+                return Err(format!("line {}: `{key}` needs three numbers (r g b), got {}", n + 1, crate::files::excerpt(line.trim())));
             }
         }
     }
@@ -378,15 +440,20 @@ impl PropertyAccess for PlySkip {
     }
 }
 
+/// The first line of a PLY parser error (the rest repeats the input and the grammar).
+fn first_line(e: &impl std::fmt::Display) -> String {
+    e.to_string().lines().next().unwrap_or_default().chars().take(200).collect()
+}
+
 fn load_ply(path: &Path) -> Result<Mesh> {
     let fail = |m: String| Error::file(path, m);
-    let file = std::fs::File::open(path).map_err(|e| fail(format!("cannot open: {e}")))?;
+    let file = crate::files::open(path, "mesh")?;
     let mut reader = Reader::new(BufReader::with_capacity(1 << 20, file));
-    let header = Parser::<PlySkip>::new().read_header(&mut reader).map_err(|e| fail(format!("not a valid PLY header: {e}")))?;
+    let header = Parser::<PlySkip>::new().read_header(&mut reader).map_err(|e| fail(format!("not a valid PLY header: {}", first_line(&e))))?;
     let mut vertices: Option<Vec<PlyVertex>> = None;
     let mut faces: Option<Vec<PlyFace>> = None;
     for (name, element) in &header.elements {
-        let context = |e: ply_rs_bw::parser::ParseError| fail(format!("element `{name}`: malformed or truncated data: {e}"));
+        let context = |e: ply_rs_bw::parser::ParseError| fail(format!("element `{name}`: malformed or truncated data: {}", first_line(&e)));
         match name.as_str() {
             "vertex" => vertices = Some(Parser::<PlyVertex>::new().read_payload_for_element(&mut reader, element, &header).map_err(context)?),
             "face" => faces = Some(Parser::<PlyFace>::new().read_payload_for_element(&mut reader, element, &header).map_err(context)?),
@@ -504,7 +571,7 @@ mod tests {
             let e = err(&d.write(name, text));
             assert!(e.contains(name) && e.contains(want), "{name}: {e}");
         }
-        assert!(err(&d.join("missing.obj")).contains("cannot open"));
+        assert!(err(&d.join("missing.obj")).contains("cannot read the mesh: No such file"));
         assert!(err(&d.write("x.stl", b"solid")).contains("expected a .obj or .ply"));
     }
 

@@ -29,6 +29,14 @@ pub struct RasterCamera {
     pub far: f64,
 }
 
+/// Checks clip distances (`--near`, `--far`): finite, 0 < near < far.
+pub fn check_clip(near: f64, far: f64) -> Result<()> {
+    if !(near > 0.0 && far > near && far.is_finite()) {
+        return Err(Error::Invalid(format!("camera: expected clip distances 0 < near < far (--near, --far), finite, got near {near} far {far}")));
+    }
+    Ok(())
+}
+
 impl RasterCamera {
     /// From a `world_from_camera` pose (row-major 4×4, rigid).
     pub fn from_pose(intrinsics: Intrinsics, world_from_camera: [[f64; 4]; 4], near: f64, far: f64) -> RasterCamera {
@@ -48,10 +56,7 @@ impl RasterCamera {
         if !self.camera_from_world.iter().flatten().all(|v| v.is_finite()) {
             return Err(Error::Invalid(format!("camera: the pose has a NaN or infinite entry: {:?}", self.camera_from_world)));
         }
-        if !(self.near > 0.0 && self.far > self.near && self.far.is_finite()) {
-            return Err(Error::Invalid(format!("camera: expected 0 < near < far, got near {} far {}", self.near, self.far)));
-        }
-        Ok(())
+        check_clip(self.near, self.far)
     }
 
     fn to_camera(&self, w: [f64; 3]) -> [f64; 3] {
@@ -135,6 +140,8 @@ impl GpuMesh {
         if triangles.len() >= u32::MAX as usize {
             return Err(Error::Invalid(format!("mesh: {} triangles; at most 2^32 - 2 can be rendered", triangles.len())));
         }
+        // Corners, colours (9 f32 each) and the id: known before the first chunk goes up.
+        ctx.ensure_fits(&format!("a mesh of {} triangles", triangles.len()), triangles.len() as u64 * 19 * 4)?;
         let mut chunks = Vec::new();
         for (c, part) in triangles.chunks(per_chunk.max(1)).enumerate() {
             let mut xyz = Vec::with_capacity(part.len() * 9);

@@ -70,11 +70,20 @@ fn write(path: &Path, params: &Parameters, step: u64, config: &serde_json::Value
 
 pub use crate::files::write_atomically;
 
+/// A metadata value for a message: a string as it is, cut to 80 characters.
+fn shown(value: Option<&serde_json::Value>) -> String {
+    match value {
+        None => "nothing".into(),
+        Some(serde_json::Value::String(s)) => crate::files::excerpt(s),
+        Some(other) => crate::files::excerpt(&other.to_string()),
+    }
+}
+
 /// The `config` metadata of a checkpoint, read from its header alone (to know which
 /// model to build before loading its tensors).
 pub fn read_config(path: &Path) -> Result<serde_json::Value> {
     use std::io::Read;
-    let mut file = std::fs::File::open(path).map_err(|e| file_error(path, format!("cannot read: {e}")))?;
+    let mut file = crate::files::open(path, "checkpoint")?;
     let mut len = [0u8; 8];
     file.read_exact(&mut len).map_err(|_| file_error(path, "not a safetensors file: shorter than its 8-byte header length"))?;
     let len = u64::from_le_bytes(len);
@@ -87,7 +96,7 @@ pub fn read_config(path: &Path) -> Result<serde_json::Value> {
     let header: serde_json::Value = serde_json::from_slice(&header).map_err(|e| file_error(path, format!("the header is not JSON: {e}")))?;
     let metadata = header.get("__metadata__").ok_or_else(|| file_error(path, "no metadata: not an mvrefine checkpoint"))?;
     if metadata.get("format").and_then(|f| f.as_str()) != Some(FORMAT) {
-        return Err(file_error(path, format!("metadata field `format`: expected {FORMAT:?}, got {:?}", metadata.get("format"))));
+        return Err(file_error(path, format!("metadata field `format`: expected {FORMAT:?}, got {}", shown(metadata.get("format")))));
     }
     let config = metadata.get("config").and_then(|c| c.as_str()).ok_or_else(|| file_error(path, "metadata field `config` is missing"))?;
     serde_json::from_str(config).map_err(|e| file_error(path, format!("metadata field `config`: not JSON: {e}")))
@@ -97,13 +106,13 @@ pub fn read_config(path: &Path) -> Result<serde_json::Value> {
 /// exactly the tensors `params` needs, with the same shapes and dtype. A file without
 /// any moment (from [`save_weights`]) leaves the moments as they are (zero after init).
 pub fn load(path: &Path, params: &Parameters) -> Result<CheckpointInfo> {
-    let bytes = std::fs::read(path).map_err(|e| file_error(path, format!("cannot read: {e}")))?;
+    let bytes = crate::files::read_bytes(path, "checkpoint")?;
     let file = SafeTensors::deserialize(&bytes)
         .map_err(|e| file_error(path, format!("not a complete safetensors file (truncated or corrupt?): {e}")))?;
     let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| file_error(path, format!("unreadable header: {e}")))?;
     let metadata = header.metadata().clone().unwrap_or_default();
     if metadata.get("format").map(String::as_str) != Some(FORMAT) {
-        return Err(file_error(path, format!("metadata field `format`: expected {FORMAT:?}, got {:?}", metadata.get("format"))));
+        return Err(file_error(path, format!("metadata field `format`: expected {FORMAT:?}, got {}", metadata.get("format").map_or("nothing".into(), |f| crate::files::excerpt(f)))));
     }
     let step = metadata
         .get("step")

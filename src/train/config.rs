@@ -101,7 +101,7 @@ impl TrainConfig {
     }
 
     pub fn load(path: &Path) -> Result<TrainConfig> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::file(path, format!("cannot read: {e}")))?;
+        let text = crate::files::read_text(path, "training config")?;
         let config: TrainConfig = toml::from_str(&text).map_err(|e| Error::file(path, format!("not a training config: {e}")))?;
         config.validate(&path.display().to_string())?;
         Ok(config)

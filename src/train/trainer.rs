@@ -83,6 +83,8 @@ pub struct Trainer<'c> {
     /// Points of the curves: (step, training loss) and (step, validation iMAE).
     loss_curve: Vec<(f64, f64)>,
     val_curve: Vec<(f64, f64)>,
+    /// Held while the trainer lives: one process writes into a run at a time.
+    _lock: crate::files::FolderLock,
 }
 
 fn file_error(path: &Path, message: impl std::fmt::Display) -> Error {
@@ -110,7 +112,7 @@ impl<'c> Trainer<'c> {
         if files.config().exists() {
             return Err(file_error(&files.config(), "a run is already here: `mvrefine train --resume` continues it, or choose another --out"));
         }
-        std::fs::create_dir_all(dir).map_err(|e| file_error(dir, format!("cannot create: {e}")))?;
+        crate::files::check_output_dir(dir)?;
         let model = Model::init_with(ctx, config.model()?, config.seed, config.output_init()?)?;
         let trainer = Trainer::with(ctx, files, config, model, 0, None)?;
         trainer.config.save(&trainer.files.config())?;
@@ -163,7 +165,9 @@ impl<'c> Trainer<'c> {
             }
         }
         let optimizer = Optimizer { schedule: config.schedule(), clip_norm: config.clip_norm, step, ..Optimizer::default() };
-        Ok(Trainer { ctx, config, model, optimizer, files, train, val, items, val_items, best_val_imae: best, loss_curve: Vec::new(), val_curve: Vec::new() })
+        // Last of the checks, first of the writes (it creates the folder).
+        let _lock = crate::files::FolderLock::acquire(&files.dir)?;
+        Ok(Trainer { ctx, config, model, optimizer, files, train, val, items, val_items, best_val_imae: best, loss_curve: Vec::new(), val_curve: Vec::new(), _lock })
     }
 
     /// The train items (each a location's first V views), in the dataset's order.

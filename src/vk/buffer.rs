@@ -7,6 +7,7 @@ use crate::kernels::BindingKind;
 use ash::vk;
 use gpu_allocator::vulkan::{Allocation, AllocationCreateDesc, AllocationScheme};
 use gpu_allocator::MemoryLocation;
+use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex};
 
 /// How the last commands touched a buffer, in recording order.
@@ -182,8 +183,16 @@ impl Buffer {
             | vk::BufferUsageFlags::TRANSFER_DST;
         let info = vk::BufferCreateInfo::default().size(driver_bytes(bytes)).usage(usage).sharing_mode(vk::SharingMode::EXCLUSIVE);
         let device = &shared.device;
+        reserve_memory(shared, info.size, name)?;
+        let unreserve = || shared.memory_in_use.fetch_sub(info.size, Ordering::Relaxed);
         // SAFETY: valid create info on a live device.
-        let raw = unsafe { device.create_buffer(&info, None) }.vk("vkCreateBuffer")?;
+        let raw = match unsafe { device.create_buffer(&info, None) } {
+            Ok(raw) => raw,
+            Err(result) => {
+                unreserve();
+                return Err(out_of_memory(shared, result, info.size, name).unwrap_or(Error::Vulkan { call: "vkCreateBuffer", result }));
+            }
+        };
         let requirements = unsafe { device.get_buffer_memory_requirements(raw) };
         let allocated = lock(&shared.allocator).allocate(&AllocationCreateDesc {
             name,
@@ -196,13 +205,18 @@ impl Buffer {
             Ok(a) => a,
             Err(e) => {
                 unsafe { device.destroy_buffer(raw, None) };
-                return Err(e.into());
+                unreserve();
+                return Err(match e {
+                    gpu_allocator::AllocationError::OutOfMemory => out_of_memory(shared, vk::Result::ERROR_OUT_OF_DEVICE_MEMORY, info.size, name).unwrap_or(e.into()),
+                    e => e.into(),
+                });
             }
         };
         // SAFETY: the allocation satisfies the buffer's requirements and lives as long as it.
         if let Err(result) = unsafe { device.bind_buffer_memory(raw, allocation.memory(), allocation.offset()) } {
             let _ = lock(&shared.allocator).free(allocation);
             unsafe { device.destroy_buffer(raw, None) };
+            unreserve();
             return Err(Error::Vulkan { call: "vkBindBufferMemory", result });
         }
         Ok(Arc::new(Buffer {
@@ -265,8 +279,44 @@ impl Buffer {
     }
 }
 
+/// Counts `bytes` against the device memory limit (`Shared::memory_limit`), first
+/// freeing the pool of released buffers if they are what stands in the way; an
+/// [`Error::OutOfDeviceMemory`] naming `name` if it does not fit.
+fn reserve_memory(shared: &Shared, bytes: u64, name: &str) -> Result<()> {
+    let (limit, source) = &shared.memory_limit;
+    let fits = || {
+        let before = shared.memory_in_use.fetch_add(bytes, Ordering::Relaxed);
+        if before.saturating_add(bytes) <= *limit {
+            return true;
+        }
+        shared.memory_in_use.fetch_sub(bytes, Ordering::Relaxed);
+        false
+    };
+    if fits() {
+        return Ok(());
+    }
+    shared.pool.clear();
+    if fits() {
+        return Ok(());
+    }
+    let in_use = shared.memory_in_use.load(Ordering::Relaxed);
+    Err(Error::OutOfDeviceMemory { what: name.to_string(), bytes, in_use, limit: *limit, limit_source: source.clone() })
+}
+
+/// A driver's or the allocator's out-of-memory result as an [`Error::OutOfDeviceMemory`].
+fn out_of_memory(shared: &Shared, result: vk::Result, bytes: u64, name: &str) -> Option<Error> {
+    matches!(result, vk::Result::ERROR_OUT_OF_DEVICE_MEMORY | vk::Result::ERROR_OUT_OF_HOST_MEMORY).then(|| Error::OutOfDeviceMemory {
+        what: name.to_string(),
+        bytes,
+        in_use: shared.memory_in_use.load(Ordering::Relaxed),
+        limit: shared.memory_limit.0,
+        limit_source: format!("{} (the driver refused: {result})", shared.memory_limit.1),
+    })
+}
+
 impl Drop for Buffer {
     fn drop(&mut self) {
+        self.shared.memory_in_use.fetch_sub(self.driver_bytes, Ordering::Relaxed);
         // Submissions hold an Arc to each buffer they use, so the device is done with it.
         if let Some(allocation) = lock(&self.allocation).take() {
             if let Err(e) = lock(&self.shared.allocator).free(allocation) {

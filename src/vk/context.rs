@@ -45,6 +45,10 @@ pub struct Options {
     /// (`MVREFINE_PIPELINE_THREADS`; 0: the recording thread creates them; `None`, the
     /// default: one a core). See `request` in src/vk/pipelines.rs.
     pub pipeline_threads: Option<usize>,
+    /// Caps the device memory the engine allocates (`MVREFINE_DEVICE_MEMORY`, bytes with
+    /// an optional K, M, G or T suffix, e.g. `512M`): the device then acts as a smaller
+    /// one, for tests of the out-of-memory paths. Default: the device's largest heap.
+    pub device_memory: Option<String>,
 }
 
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -79,6 +83,7 @@ impl Options {
                 }
                 parsed
             }),
+            device_memory: std::env::var("MVREFINE_DEVICE_MEMORY").ok().filter(|v| !v.trim().is_empty()),
         }
     }
 
@@ -127,6 +132,10 @@ pub(crate) struct Shared {
     pub next_buffer_id: AtomicU64,
     pub pool: super::pool::BufferPool,
     pub options: Options,
+    /// The most device memory buffers may take, and where that figure comes from.
+    pub memory_limit: (u64, String),
+    /// Bytes of device memory the live buffers take (pooled ones included).
+    pub memory_in_use: AtomicU64,
 }
 
 /// Locks a mutex, recovering the data if a panicking thread poisoned it (the engine's
@@ -316,6 +325,18 @@ impl Context {
         }
     }
 
+    /// Fails with [`Error::OutOfDeviceMemory`] naming `what` if `bytes` more cannot fit
+    /// beside what is in use (the pool of released buffers counts as free): the check
+    /// before work whose size is known up front.
+    pub fn ensure_fits(&self, what: &str, bytes: u64) -> Result<()> {
+        let (limit, source) = &self.shared.memory_limit;
+        let in_use = self.shared.memory_in_use.load(Ordering::Relaxed).saturating_sub(self.shared.pool.pooled_bytes());
+        if in_use.saturating_add(bytes) > *limit {
+            return Err(Error::OutOfDeviceMemory { what: what.to_string(), bytes, in_use, limit: *limit, limit_source: source.clone() });
+        }
+        Ok(())
+    }
+
     /// Frees the buffers of released tensors that wait for reuse.
     pub fn trim_pool(&self) -> Result<()> {
         self.shared.retire(true)?;
@@ -336,6 +357,39 @@ impl Drop for Context {
     }
 }
 
+/// The device memory buffers may take: the largest device-local heap, or less where
+/// `MVREFINE_DEVICE_MEMORY` (`cap`) says so; with a phrase naming where it comes from.
+fn memory_limit(memory: &vk::PhysicalDeviceMemoryProperties, cap: Option<&str>) -> Result<(u64, String)> {
+    let heaps = &memory.memory_heaps[..memory.memory_heap_count as usize];
+    let heap = heaps
+        .iter()
+        .filter(|h| h.flags.contains(vk::MemoryHeapFlags::DEVICE_LOCAL))
+        .chain(heaps.iter())
+        .map(|h| h.size)
+        .max()
+        .unwrap_or(u64::MAX);
+    let Some(cap) = cap else { return Ok((heap, "of the device's memory heap".into())) };
+    let bytes = parse_bytes(cap).ok_or_else(|| {
+        Error::Invalid(format!("MVREFINE_DEVICE_MEMORY={cap:?}: expected a number of bytes, optionally with K, M, G or T (e.g. 512M)"))
+    })?;
+    Ok((bytes.min(heap), format!("that MVREFINE_DEVICE_MEMORY={cap} allows")))
+}
+
+/// `512`, `64K`, `512M`, `2G`, `1T` (binary multiples; a trailing `B` or `iB` is allowed).
+pub(crate) fn parse_bytes(text: &str) -> Option<u64> {
+    let t = text.trim().trim_end_matches("iB").trim_end_matches('B');
+    let (digits, scale) = match t.chars().last()?.to_ascii_uppercase() {
+        'K' => (&t[..t.len() - 1], 1u64 << 10),
+        'M' => (&t[..t.len() - 1], 1 << 20),
+        'G' => (&t[..t.len() - 1], 1 << 30),
+        'T' => (&t[..t.len() - 1], 1 << 40),
+        _ => (t, 1),
+    };
+    let value: f64 = digits.trim().parse().ok().filter(|v: &f64| v.is_finite() && *v > 0.0)?;
+    let bytes = value * scale as f64;
+    (bytes < u64::MAX as f64).then_some(bytes as u64)
+}
+
 impl Shared {
     #[allow(clippy::result_large_err)]
     fn create_device(
@@ -348,6 +402,12 @@ impl Shared {
     ) -> std::result::Result<Shared, (Error, Option<Messenger>)> {
         let Some(family) = info.compute_queue_family else {
             return Err((Error::NoDevice(format!(": {} has no compute queue", info.name)), messenger));
+        };
+        // SAFETY: a plain query of a physical device of `instance`.
+        let memory = unsafe { instance.get_physical_device_memory_properties(physical) };
+        let memory_limit = match memory_limit(&memory, options.device_memory.as_deref()) {
+            Ok(l) => l,
+            Err(e) => return Err((e, messenger)),
         };
         let priorities = [1.0f32];
         let queue_info = [vk::DeviceQueueCreateInfo::default().queue_family_index(family).queue_priorities(&priorities)];
@@ -430,6 +490,8 @@ impl Shared {
             next_buffer_id: AtomicU64::new(1),
             pool: Default::default(),
             options,
+            memory_limit,
+            memory_in_use: AtomicU64::new(0),
         })
     }
 

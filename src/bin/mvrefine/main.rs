@@ -485,8 +485,15 @@ fn numbers(option: &str, text: &str, separator: char, count: usize) -> mvrefine:
 fn render_view(mesh: &Path, intrinsics: &str, size: &str, pose: &Path, near: f64, far: f64, out: &Path, png: Option<&Path>) -> mvrefine::Result<()> {
     let k = numbers("intrinsics", intrinsics, ',', 4)?;
     let wh = numbers("size", size, 'x', 2)?;
-    if wh.iter().any(|&v| v < 1.0 || v.fract() != 0.0 || v > 16384.0) {
-        return Err(Error::Invalid(format!("--size {size:?}: expected whole numbers of pixels, e.g. 288x96")));
+    let side = f64::from(mvrefine::geometry::camera::MAX_IMAGE_SIDE);
+    if wh.iter().any(|&v| v < 1.0 || v.fract() != 0.0 || v > side) {
+        return Err(Error::Invalid(format!("--size {size:?}: expected whole numbers of pixels from 1 to {side}, e.g. 288x96")));
+    }
+    // Everything is checked before anything is written.
+    raster::check_clip(near, far)?;
+    mvrefine::files::check_output_file(out)?;
+    if let Some(png) = png {
+        mvrefine::files::check_output_file(png)?;
     }
     let (w, h) = (wh[0] as u32, wh[1] as u32);
     let world_from_camera = mvrefine::geometry::read_pose(pose)?;
