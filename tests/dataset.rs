@@ -82,6 +82,27 @@ fn a_dataset_renders_resumes_repairs_and_reads_back() {
     let hq = batch.hq_idepth.download_f32().unwrap();
     assert!(hq.iter().all(|d| d.is_finite() && *d >= 0.0) && hq.iter().any(|&d| d > 0.0));
     common::assert_no_validation_messages(&ctx);
+
+    // The index names the id rule. A folder of the former rule (an index without the
+    // field) still reads, but rendering into it is refused before anything is
+    // written; an unknown rule does not read.
+    let index_path = out.join("index.json");
+    let text = std::fs::read_to_string(&index_path).unwrap();
+    let mut json: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(json["ids"], mvrefine::render::ids::RULE);
+    json.as_object_mut().unwrap().remove("ids");
+    let former = serde_json::to_string_pretty(&json).unwrap();
+    std::fs::write(&index_path, &former).unwrap();
+    assert_eq!(Dataset::open(&out).unwrap().index.ids, "hash-1mm");
+    std::fs::remove_file(&damaged).unwrap();
+    let err = dataset::render(&ctx, &job, |_, _| {}).err().expect("no resume into views of the 1 mm rule").to_string();
+    assert!(err.contains("index.json") && err.contains("\"hash-1mm\"") && err.contains("render into a new folder"), "{err}");
+    assert!(!damaged.exists() && std::fs::read_to_string(&index_path).unwrap() == former, "nothing was written");
+    json["ids"] = "hash-9dp".into();
+    std::fs::write(&index_path, serde_json::to_string(&json).unwrap()).unwrap();
+    let err = Dataset::open(&out).err().expect("an unknown rule").to_string();
+    assert!(err.contains("index.json") && err.contains("hash-9dp") && err.contains("render the dataset again"), "{err}");
+    assert!(dataset::render(&ctx, &job, |_, _| {}).is_err());
     let _ = std::fs::remove_dir_all(&dir);
 }
 

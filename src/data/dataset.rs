@@ -4,13 +4,18 @@
 //!
 //! Rendering is resumable: the index is written first, then every view whose two
 //! files are missing or unreadable is rendered (in batches, one submission each) and
-//! written atomically. A reader yields batches of B locations × V views as device
+//! written atomically. The index names the rule of the triangle ids in the files
+//! (`ids`, [`crate::render::ids::RULE`]; an index without the field is of the former
+//! 1 mm rule): resuming into a folder of another rule is refused, since the occlusion
+//! test compares the ids of views that may come from both. Reading a folder of the
+//! former rule is allowed: its views are all of one rule. A reader yields batches of B locations × V views as device
 //! tensors, location-major.
 
 use super::exr_io::{self, Samples};
 use crate::error::{Error, Result};
 use crate::geometry::camera::mat4_to_rows;
 use crate::geometry::{sample_views, Intrinsics, Rig, Sampling, Trajectory};
+use crate::render::ids;
 use crate::render::raster::{self, GpuMesh, RasterCamera, CHANNEL_NAMES, FEATURES};
 use crate::render::Mesh;
 use crate::tensor::{DType, Tensor};
@@ -65,6 +70,10 @@ pub struct ViewEntry {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Index {
     pub format: String,
+    /// The rule of the triangle ids in the view files ([`ids::RULE`] or, for an index
+    /// written before the field, [`ids::RULE_1MM`]).
+    #[serde(default = "former_id_rule")]
+    pub ids: String,
     pub lq_mesh: PathBuf,
     pub hq_mesh: PathBuf,
     pub trajectory: PathBuf,
@@ -74,6 +83,10 @@ pub struct Index {
     pub far: f64,
     pub locations: usize,
     pub views: Vec<ViewEntry>,
+}
+
+fn former_id_rule() -> String {
+    ids::RULE_1MM.into()
 }
 
 fn file_error(path: &Path, message: impl std::fmt::Display) -> Error {
@@ -145,8 +158,11 @@ pub fn render(ctx: &Context, job: &RenderJob<'_>, mut progress: impl FnMut(usize
             }
         })
         .collect();
+    let index_path = job.out.join("index.json");
+    refuse_another_id_rule(&index_path)?;
     let index = Index {
         format: FORMAT.into(),
+        ids: ids::RULE.into(),
         lq_mesh: job.lq_mesh.to_path_buf(),
         hq_mesh: job.hq_mesh.to_path_buf(),
         trajectory: job.trajectory.to_path_buf(),
@@ -157,7 +173,6 @@ pub fn render(ctx: &Context, job: &RenderJob<'_>, mut progress: impl FnMut(usize
         locations,
         views,
     };
-    let index_path = job.out.join("index.json");
     let json = serde_json::to_string_pretty(&index).map_err(|e| file_error(&index_path, e))?;
     crate::files::write_atomically(&index_path, json.as_bytes())?;
 
@@ -179,6 +194,31 @@ pub fn render(ctx: &Context, job: &RenderJob<'_>, mut progress: impl FnMut(usize
         }
     }
     Ok(RenderReport { rendered: todo.len(), skipped, index: index_path })
+}
+
+/// A folder whose index names another id rule (or none: the former rule) holds views
+/// this version must not resume into.
+fn refuse_another_id_rule(index_path: &Path) -> Result<()> {
+    let text = match std::fs::read_to_string(index_path) {
+        Ok(text) => text,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(file_error(index_path, format!("cannot read: {e}"))),
+    };
+    let json: serde_json::Value = serde_json::from_str(&text).map_err(|e| file_error(index_path, format!("not a dataset index: {e}")))?;
+    let rule = match json.get("ids") {
+        None => ids::RULE_1MM,
+        Some(v) => v.as_str().ok_or_else(|| file_error(index_path, format!("field `ids`: expected a string, got {v}")))?,
+    };
+    if rule != ids::RULE {
+        return Err(file_error(
+            index_path,
+            format!(
+                "the views in this folder have triangle ids of rule {rule:?}; this version renders ids of rule {:?}, and views of two rules must not be mixed in one dataset: render into a new folder (or delete this one and render again)",
+                ids::RULE
+            ),
+        ));
+    }
+    Ok(())
 }
 
 fn view_complete(dir: &Path, v: &ViewEntry) -> bool {
@@ -247,6 +287,9 @@ impl Dataset {
         let index: Index = serde_json::from_str(&text).map_err(|e| file_error(&path, format!("not a dataset index: {e}")))?;
         if index.format != FORMAT {
             return Err(file_error(&path, format!("field `format`: expected {FORMAT:?}, got {:?}", index.format)));
+        }
+        if index.ids != ids::RULE && index.ids != ids::RULE_1MM {
+            return Err(file_error(&path, format!("field `ids`: unknown triangle id rule {:?} (this version knows {:?} and {:?}): render the dataset again with this version", index.ids, ids::RULE, ids::RULE_1MM)));
         }
         Ok(Dataset { dir: dir.to_path_buf(), index })
     }
