@@ -27,10 +27,10 @@
 //!   after a 6-decimal OBJ round trip; this rule none).
 //! * **Distinct triangles get distinct ids**, up to the hash: coordinates more than
 //!   1 µm apart always quantise apart (rounding is monotone and moves a value by at
-//!   most half a unit), so distinct vertices of any mesh whose edges are longer than
-//!   √3 µm (an object scan with 0.1 mm edges, or a street far from its origin where
-//!   consecutive f32 are further apart than 1 µm) have distinct quantised positions.
-//!   Two different triangles then share an id only through the 32-bit hash: about
+//!   most half a unit), so vertices more than √3 µm apart have distinct quantised
+//!   positions: those of an object scan with 0.1 mm edges, and from 16 m on every
+//!   two different f32 (their spacing there exceeds 1 µm). Two different triangles
+//!   of such a mesh share an id only through the 32-bit hash: about
 //!   n² / 2³³ pairs of n triangles, a few pixels' worth in a dense mesh. The former
 //!   1 mm grid gave triangles with sub-millimetre edges the ids of their neighbours:
 //!   on a 0.2 m patch of 871 k triangles with 0.3 mm edges (tests/ids.rs) the ids
