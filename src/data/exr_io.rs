@@ -41,7 +41,9 @@ pub fn write(path: &Path, width: usize, height: usize, channels: Vec<(&str, Samp
     }
     let layer = Layer::new((width, height), LayerAttributes::default(), Encoding::FAST_LOSSLESS, AnyChannels::sort(list));
     let tmp = crate::files::temporary_beside(path);
-    let written = Image::from_layer(layer).write().to_file(&tmp).map_err(|e| e.to_string()).and_then(|()| std::fs::rename(&tmp, path).map_err(|e| e.to_string()));
+    // One thread: the parallel encoder writes blocks in the order they finish, so the
+    // same image would not always give the same bytes.
+    let written = Image::from_layer(layer).write().non_parallel().to_file(&tmp).map_err(|e| e.to_string()).and_then(|()| std::fs::rename(&tmp, path).map_err(|e| e.to_string()));
     written.map_err(|e| {
         let _ = std::fs::remove_file(&tmp);
         file_error(path, format!("cannot write: {e}"))

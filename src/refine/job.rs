@@ -513,7 +513,7 @@ pub(crate) fn correct_views(ctx: &Context, model: &Model, features: crate::Tenso
     Ok((0..n).map(|v| d_star[v * hw..(v + 1) * hw].iter().zip(lq(v)).map(|(&d, &l)| keep(d, l)).collect()).collect())
 }
 
-/// Writes a location's view files (EXR, then the PNG preview).
+/// Writes a location's view files (the PNG preview, then the EXR).
 fn write_location(out: &Path, stems: &[String], views: &[&ViewSample], rig: &Rig, data: &[ViewData]) -> Result<()> {
     for ((stem, s), d) in stems.iter().zip(views).zip(data) {
         let k = rig.views[s.view].intrinsics;
@@ -529,11 +529,12 @@ fn write_location(out: &Path, stems: &[String], views: &[&ViewSample], rig: &Rig
             ("normal.Y", component(&d.normal, 1)),
             ("normal.Z", component(&d.normal, 2)),
         ];
-        exr_io::write(&out.join(format!("{stem}.exr")), w, h, channels)?;
         let top = d.idepth.iter().chain(&d.idepth_lq).cloned().fold(0.0f32, f32::max);
         let mut rgb = preview::idepth_rgb(&d.idepth_lq, Some(top));
         rgb.extend(preview::idepth_rgb(&d.idepth, Some(top)));
         preview::write_png(&out.join(format!("{stem}.png")), w, 2 * h, &rgb)?;
+        // The EXR last: a resume takes a view whose EXR reads back as done.
+        exr_io::write(&out.join(format!("{stem}.exr")), w, h, channels)?;
     }
     Ok(())
 }
