@@ -33,6 +33,13 @@ pub enum Error {
     #[error("device memory: {0}")]
     Memory(#[from] gpu_allocator::AllocationError),
 
+    #[error(
+        "device memory: {what} needs {}, but {} of the {} {limit_source} are in use already; \
+         use smaller images, batches or meshes, or a device with more memory",
+        human_bytes(*bytes), human_bytes(*in_use), human_bytes(*limit)
+    )]
+    OutOfDeviceMemory { what: String, bytes: u64, in_use: u64, limit: u64, limit_source: String },
+
     #[error("{op}: {what}: expected {expected}, got {got}")]
     Mismatch { op: String, what: String, expected: String, got: String },
 
@@ -65,6 +72,21 @@ impl<T> VkContext<T> for std::result::Result<T, ash::vk::Result> {
     }
 }
 
+/// `bytes` for people: "8.0 GiB", "512.0 MiB", "640 bytes".
+pub fn human_bytes(bytes: u64) -> String {
+    const UNITS: [&str; 4] = ["KiB", "MiB", "GiB", "TiB"];
+    if bytes < 1024 {
+        return format!("{bytes} bytes");
+    }
+    let mut value = bytes as f64 / 1024.0;
+    let mut unit = 0;
+    while value >= 1024.0 && unit + 1 < UNITS.len() {
+        value /= 1024.0;
+        unit += 1;
+    }
+    format!("{value:.1} {}", UNITS[unit])
+}
+
 /// Shorthand for a [`Error::Mismatch`].
 pub(crate) fn mismatch(op: &str, what: &str, expected: impl ToString, got: impl ToString) -> Error {
     Error::Mismatch { op: op.into(), what: what.into(), expected: expected.to_string(), got: got.to_string() }
@@ -77,35 +99,15 @@ impl Error {
     }
 }
 
-/// Longest piece of input an error message quotes, in characters.
-pub const QUOTE_LIMIT: usize = 80;
-
-/// `text` quoted for an error message (`{:?}`), cut after [`QUOTE_LIMIT`] characters
-/// so that a huge line of input never fills the message.
-pub fn quote(text: &str) -> String {
-    match text.char_indices().nth(QUOTE_LIMIT) {
-        None => format!("{text:?}"),
-        Some((cut, _)) => format!("{:?}… ({} bytes in all)", &text[..cut], text.len()),
-    }
-}
-
-/// Names from the input for an error message: the first few, each [`quote`]d.
-pub fn quote_list(names: &[&str]) -> String {
-    const SHOWN: usize = 8;
-    let mut s: Vec<String> = names.iter().take(SHOWN).map(|n| quote(n)).collect();
-    if names.len() > SHOWN {
-        s.push(format!("and {} more", names.len() - SHOWN));
-    }
-    s.join(", ")
-}
-
-/// A parser's error message (a TOML or JSON library's, which quote the offending line
-/// or value whole) with every line cut after [`QUOTE_LIMIT`] × 2 characters.
+/// A parser's error message (a TOML, JSON or PLY library's, which quote the offending
+/// line or value whole) with every line cut after 160 characters (input itself is
+/// quoted with [`crate::files::excerpt`]).
 pub fn shorten(message: impl std::fmt::Display) -> String {
+    const MAX: usize = 160;
     let message = message.to_string();
     let lines: Vec<String> = message
         .lines()
-        .map(|line| match line.char_indices().nth(2 * QUOTE_LIMIT) {
+        .map(|line| match line.char_indices().nth(MAX) {
             None => line.to_string(),
             Some((cut, _)) => format!("{}… ({} bytes in all)", &line[..cut], line.len()),
         })

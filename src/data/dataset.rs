@@ -4,13 +4,19 @@
 //!
 //! Rendering is resumable: the index is written first, then every view whose two
 //! files are missing or unreadable is rendered (in batches, one submission each) and
-//! written atomically. A reader yields batches of B locations × V views as device
+//! written atomically. The index names the rule of the triangle ids in the files
+//! (`ids`, [`crate::render::ids::RULE`]; an index without the field is of the former
+//! 1 mm rule): resuming into a folder of another rule is refused, since the occlusion
+//! test compares the ids of views that may come from both. Reading a folder of the
+//! former rule is allowed: its views are all of one rule. A reader yields batches of B locations × V views as device
 //! tensors, location-major.
 
 use super::exr_io::{self, Samples};
-use crate::error::{quote, shorten, Error, Result};
-use crate::geometry::camera::{check_rigid, mat4_from_rows, mat4_to_rows, ORTHONORMAL_TOLERANCE};
-use crate::geometry::{sample_views, Intrinsics, Rig, Sampling, Trajectory};
+use crate::error::{shorten, Error, Result};
+use crate::files::excerpt;
+use crate::geometry::camera::mat4_to_rows;
+use crate::geometry::{sample_views_of_first, Intrinsics, Rig, Sampling, Trajectory};
+use crate::render::ids;
 use crate::render::raster::{self, GpuMesh, RasterCamera, CHANNEL_NAMES, FEATURES};
 use crate::render::Mesh;
 use crate::tensor::{DType, Tensor};
@@ -65,6 +71,10 @@ pub struct ViewEntry {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Index {
     pub format: String,
+    /// The rule of the triangle ids in the view files ([`ids::RULE`] or, for an index
+    /// written before the field, [`ids::RULE_1MM`]).
+    #[serde(default = "former_id_rule")]
+    pub ids: String,
     pub lq_mesh: PathBuf,
     pub hq_mesh: PathBuf,
     pub trajectory: PathBuf,
@@ -77,41 +87,44 @@ pub struct Index {
 }
 
 impl Index {
-    /// Checks what reading the dataset relies on: the format, a valid rig and sampling,
-    /// 0 < near < far, and every view naming a rig view, a location and a perturbation
-    /// that exist, with valid intrinsics, a rigid pose and files inside the dataset folder.
+    /// Checks what readers rely on: a valid rig and sampling, views, valid cameras and
+    /// clip distances, each view naming a rig view, a location and a perturbation that
+    /// exist, and view files inside the dataset folder.
     pub fn validate(&self) -> std::result::Result<(), String> {
-        if self.format != FORMAT {
-            return Err(format!("field `format`: expected {FORMAT:?}, got {}", quote(&self.format)));
-        }
+        raster::check_clip(self.near, self.far).map_err(|e| format!("fields `near`, `far`: {e}"))?;
         self.rig.validate().map_err(|e| format!("field `rig`: {e}"))?;
         self.sampling.validate().map_err(|e| format!("field `sampling`: {e}"))?;
-        if !(self.near.is_finite() && self.far.is_finite() && 0.0 < self.near && self.near < self.far) {
-            return Err(format!("fields `near`, `far`: expected 0 < near < far in metres, got {} and {}", self.near, self.far));
+        if self.views.is_empty() {
+            return Err("field `views`: expected at least one view".into());
         }
         for (i, v) in self.views.iter().enumerate() {
-            let at = |m: String| format!("field `views`, entry {i}: {m}");
-            let rig_view = self.rig.views.get(v.view).ok_or_else(|| at(format!("`view` {} is not a view of the rig's {}", v.view, self.rig.views.len())))?;
+            let at = |m: String| format!("views[{i}]: {m}");
+            v.intrinsics.validate().map_err(at)?;
+            let pose = crate::geometry::camera::mat4_from_rows(&v.world_from_camera);
+            crate::geometry::camera::check_rigid(&pose, 1e-3).map_err(|e| at(format!("field `world_from_camera`: {e}")))?;
+            let rig_view = self.rig.views.get(v.view).ok_or_else(|| at(format!("field `view`: {} is not a view of the rig's {}", v.view, self.rig.views.len())))?;
             if rig_view.name != v.view_name {
-                return Err(at(format!("`view_name` {} is not rig view {}'s name {}", quote(&v.view_name), v.view, quote(&rig_view.name))));
+                return Err(at(format!("field `view_name`: {} is not rig view {}'s name {}", excerpt(&v.view_name), v.view, excerpt(&rig_view.name))));
             }
             if v.location >= self.locations {
-                return Err(at(format!("`location` {} is not below `locations` {}", v.location, self.locations)));
+                return Err(at(format!("field `location`: {} is past the index's {} locations", v.location, self.locations)));
             }
             if v.perturbation > self.sampling.perturbations {
-                return Err(at(format!("`perturbation` {} exceeds the sampling's {}", v.perturbation, self.sampling.perturbations)));
+                return Err(at(format!("field `perturbation`: {} exceeds the sampling's {}", v.perturbation, self.sampling.perturbations)));
             }
-            v.intrinsics.validate().map_err(at)?;
-            check_rigid(&mat4_from_rows(&v.world_from_camera), ORTHONORMAL_TOLERANCE).map_err(|e| at(format!("`world_from_camera`: {e}")))?;
-            for (name, file) in [("lq_file", &v.lq_file), ("hq_file", &v.hq_file)] {
+            for (field, file) in [("lq_file", &v.lq_file), ("hq_file", &v.hq_file)] {
                 let inside = !file.is_empty() && Path::new(file).components().all(|c| matches!(c, std::path::Component::Normal(_)));
                 if !inside {
-                    return Err(at(format!("`{name}` {}: expected a relative path inside the dataset folder", quote(file))));
+                    return Err(at(format!("field `{field}`: {}: expected a path inside the dataset folder", excerpt(file))));
                 }
             }
         }
         Ok(())
     }
+}
+
+fn former_id_rule() -> String {
+    ids::RULE_1MM.into()
 }
 
 fn file_error(path: &Path, message: impl std::fmt::Display) -> Error {
@@ -156,14 +169,21 @@ pub const HQ_CHANNELS: [(&str, bool); 2] = [("idepth", false), ("id", true)];
 
 /// Renders the dataset (see the module docs), calling `progress(done, total)`.
 pub fn render(ctx: &Context, job: &RenderJob<'_>, mut progress: impl FnMut(usize, usize)) -> Result<RenderReport> {
+    // Everything is checked before anything is written.
+    raster::check_clip(job.near, job.far)?;
+    if job.max_locations == Some(0) {
+        return Err(Error::Invalid("--locations 0: expected at least one location to render".into()));
+    }
     let trajectory = Trajectory::load(job.trajectory, None)?;
-    let mut samples = sample_views(&trajectory, &job.rig, &job.sampling)?;
-    let locations_total = samples.iter().map(|s| s.location + 1).max().unwrap_or(0);
-    let locations = job.max_locations.map_or(locations_total, |m| m.min(locations_total));
-    samples.retain(|s| s.location < locations);
+    let samples = sample_views_of_first(&trajectory, &job.rig, &job.sampling, job.max_locations)?;
+    let locations = samples.iter().map(|s| s.location + 1).max().unwrap_or(0);
     if samples.is_empty() {
         return Err(file_error(job.trajectory, "the trajectory gives no view to render (is it shorter than one sample spacing?)"));
     }
+    let (lq_mesh, hq_mesh) = (Mesh::load(job.lq_mesh)?, Mesh::load(job.hq_mesh)?);
+    let index_path = job.out.join("index.json");
+    refuse_another_id_rule(&index_path)?;
+    let _lock = crate::files::FolderLock::acquire(job.out)?;
     std::fs::create_dir_all(job.out.join("views")).map_err(|e| file_error(job.out, format!("cannot create: {e}")))?;
     let views: Vec<ViewEntry> = samples
         .iter()
@@ -185,6 +205,7 @@ pub fn render(ctx: &Context, job: &RenderJob<'_>, mut progress: impl FnMut(usize
         .collect();
     let index = Index {
         format: FORMAT.into(),
+        ids: ids::RULE.into(),
         lq_mesh: job.lq_mesh.to_path_buf(),
         hq_mesh: job.hq_mesh.to_path_buf(),
         trajectory: job.trajectory.to_path_buf(),
@@ -195,7 +216,6 @@ pub fn render(ctx: &Context, job: &RenderJob<'_>, mut progress: impl FnMut(usize
         locations,
         views,
     };
-    let index_path = job.out.join("index.json");
     let json = serde_json::to_string_pretty(&index).map_err(|e| file_error(&index_path, e))?;
     crate::files::write_atomically(&index_path, json.as_bytes())?;
 
@@ -204,11 +224,8 @@ pub fn render(ctx: &Context, job: &RenderJob<'_>, mut progress: impl FnMut(usize
     let skipped = index.views.len() - todo.len();
     progress(skipped, index.views.len());
     if !todo.is_empty() {
-        let upload = |path: &Path| -> Result<GpuMesh> {
-            let mesh = Mesh::load(path)?;
-            GpuMesh::upload(ctx, &mesh.positions, &mesh.colors, &mesh.triangles)
-        };
-        let (lq, hq) = (upload(job.lq_mesh)?, upload(job.hq_mesh)?);
+        let upload = |mesh: &Mesh| GpuMesh::upload(ctx, &mesh.positions, &mesh.colors, &mesh.triangles);
+        let (lq, hq) = (upload(&lq_mesh)?, upload(&hq_mesh)?);
         let mut done = skipped;
         for batch in todo.chunks(VIEWS_PER_SUBMISSION) {
             render_batch(ctx, &lq, &hq, batch, job.near, job.far, job.out)?;
@@ -217,6 +234,31 @@ pub fn render(ctx: &Context, job: &RenderJob<'_>, mut progress: impl FnMut(usize
         }
     }
     Ok(RenderReport { rendered: todo.len(), skipped, index: index_path })
+}
+
+/// A folder whose index names another id rule (or none: the former rule) holds views
+/// this version must not resume into.
+fn refuse_another_id_rule(index_path: &Path) -> Result<()> {
+    let text = match std::fs::read_to_string(index_path) {
+        Ok(text) => text,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(file_error(index_path, format!("cannot read: {e}"))),
+    };
+    let json: serde_json::Value = serde_json::from_str(&text).map_err(|e| file_error(index_path, format!("not a dataset index: {}", shorten(e))))?;
+    let rule = match json.get("ids") {
+        None => ids::RULE_1MM,
+        Some(v) => v.as_str().ok_or_else(|| file_error(index_path, format!("field `ids`: expected a string, got {v}")))?,
+    };
+    if rule != ids::RULE {
+        return Err(file_error(
+            index_path,
+            format!(
+                "the views in this folder have triangle ids of rule {rule:?}; this version renders ids of rule {:?}, and views of two rules must not be mixed in one dataset: render into a new folder (or delete this one and render again)",
+                ids::RULE
+            ),
+        ));
+    }
+    Ok(())
 }
 
 fn view_complete(dir: &Path, v: &ViewEntry) -> bool {
@@ -281,8 +323,14 @@ pub struct Batch {
 impl Dataset {
     pub fn open(dir: &Path) -> Result<Dataset> {
         let path = dir.join("index.json");
-        let text = std::fs::read_to_string(&path).map_err(|e| file_error(&path, format!("cannot read: {e}")))?;
+        let text = crate::files::read_text(&path, "dataset index (index.json)")?;
         let index: Index = serde_json::from_str(&text).map_err(|e| file_error(&path, format!("not a dataset index: {}", shorten(e))))?;
+        if index.format != FORMAT {
+            return Err(file_error(&path, format!("field `format`: expected {FORMAT:?}, got {}", excerpt(&index.format))));
+        }
+        if index.ids != ids::RULE && index.ids != ids::RULE_1MM {
+            return Err(file_error(&path, format!("field `ids`: unknown triangle id rule {:?} (this version knows {:?} and {:?}): render the dataset again with this version", index.ids, ids::RULE, ids::RULE_1MM)));
+        }
         index.validate().map_err(|m| file_error(&path, m))?;
         Ok(Dataset { dir: dir.to_path_buf(), index })
     }
@@ -309,16 +357,19 @@ impl Dataset {
         let first = views.first().ok_or_else(|| Error::Invalid("load_batch: no views".into()))?;
         let (w, h) = (first.intrinsics.width as usize, first.intrinsics.height as usize);
         let n = views.len();
-        // Sized by the files as they are read, not by the index (whose sizes a broken
-        // file could make huge).
+        // Refused before any file is read if it cannot fit; the host buffers grow with the
+        // files as they are read, not sized by the index (whose sizes a broken file could
+        // make huge).
+        ctx.ensure_fits(&format!("a batch of {n} views of {w}x{h}"), (n * (FEATURES + 3) * h * w * 4) as u64)?;
         let (mut lq, mut lq_ids, mut hq, mut hq_ids) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         let lq_spec = lq_channels();
         for v in &views {
             for (file, spec) in [(&v.lq_file, &lq_spec[..]), (&v.hq_file, &HQ_CHANNELS[..])] {
                 let path = self.dir.join(file);
                 let image = exr_io::read(&path, spec)?;
-                if (image.width, image.height) != (w, h) {
-                    return Err(file_error(&path, format!("size {}x{}, expected {w}x{h} like the batch's first view", image.width, image.height)));
+                let own = (v.intrinsics.width as usize, v.intrinsics.height as usize);
+                if (image.width, image.height) != own || own != (w, h) {
+                    return Err(file_error(&path, format!("size {}x{}, expected {w}x{h} (index.json's intrinsics, the batch's size)", image.width, image.height)));
                 }
                 let is_hq = spec.len() == HQ_CHANNELS.len();
                 for samples in image.channels {

@@ -3,7 +3,6 @@
 //! name the file and the channel.
 
 use crate::error::{Error, Result};
-use crate::geometry::camera::MAX_IMAGE_SIDE;
 use exr::prelude::*;
 use std::path::Path;
 
@@ -42,7 +41,9 @@ pub fn write(path: &Path, width: usize, height: usize, channels: Vec<(&str, Samp
     }
     let layer = Layer::new((width, height), LayerAttributes::default(), Encoding::FAST_LOSSLESS, AnyChannels::sort(list));
     let tmp = crate::files::temporary_beside(path);
-    let written = Image::from_layer(layer).write().to_file(&tmp).map_err(|e| e.to_string()).and_then(|()| std::fs::rename(&tmp, path).map_err(|e| e.to_string()));
+    // One thread: the parallel encoder writes blocks in the order they finish, so the
+    // same image would not always give the same bytes.
+    let written = Image::from_layer(layer).write().non_parallel().to_file(&tmp).map_err(|e| e.to_string()).and_then(|()| std::fs::rename(&tmp, path).map_err(|e| e.to_string()));
     written.map_err(|e| {
         let _ = std::fs::remove_file(&tmp);
         file_error(path, format!("cannot write: {e}"))
@@ -61,7 +62,22 @@ pub struct ExrImage {
 /// have). A missing channel, one of another kind, or an unreadable or truncated file
 /// is an error naming the file and the channel.
 pub fn read(path: &Path, wanted: &[(&str, bool)]) -> Result<ExrImage> {
-    check_sizes(path)?;
+    // The header first: its sizes are checked before the decoder allocates for them.
+    let file_len = std::fs::metadata(path).map_err(|e| file_error(path, format!("cannot read: {e}")))?.len();
+    let meta = exr::meta::MetaData::read_from_file(path, false).map_err(|e| file_error(path, format!("not a readable EXR file (truncated or corrupt?): {e}")))?;
+    let side = crate::geometry::camera::MAX_IMAGE_SIDE as usize;
+    if let Some(h) = meta.headers.iter().find(|h| h.layer_size.width() > side || h.layer_size.height() > side) {
+        return Err(file_error(path, format!("an image of {}x{} pixels: expected at most {side} on a side", h.layer_size.width(), h.layer_size.height())));
+    }
+    // A few corrupt header bytes must not make the reader allocate gigabytes either: the
+    // samples must fit what a file of this size could hold.
+    for header in meta.headers.iter() {
+        let (w, h) = (header.layer_size.width(), header.layer_size.height());
+        let bytes = (w as u64) * (h as u64) * (header.channels.bytes_per_pixel as u64);
+        if bytes > file_len.max(1).saturating_mul(MAX_EXPANSION) {
+            return Err(file_error(path, format!("an image of {w}x{h} pixels ({bytes} bytes of samples) cannot come from a file of {file_len} bytes: truncated or corrupt")));
+        }
+    }
     let image = exr::prelude::read()
         .no_deep_data()
         .largest_resolution_level()
@@ -81,7 +97,12 @@ pub fn read(path: &Path, wanted: &[(&str, bool)]) -> Result<ExrImage> {
             .find(|c| c.name.to_string() == name)
             .ok_or_else(|| file_error(path, format!("missing EXR channel `{name}`")))?;
         channels.push(match (&channel.sample_data, is_u32) {
-            (FlatSamples::F32(v), false) => Samples::F32(v.clone()),
+            (FlatSamples::F32(v), false) => {
+                if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+                    return Err(file_error(path, format!("channel `{name}`: sample {} (row {}, column {}) is {}; expected finite values", i, i / width.max(1), i % width.max(1), v[i])));
+                }
+                Samples::F32(v.clone())
+            }
             (FlatSamples::U32(v), true) => Samples::U32(v.clone()),
             (_, true) => return Err(file_error(path, format!("channel `{name}`: expected u32 samples"))),
             (_, false) => return Err(file_error(path, format!("channel `{name}`: expected f32 samples"))),
@@ -93,28 +114,6 @@ pub fn read(path: &Path, wanted: &[(&str, bool)]) -> Result<ExrImage> {
 /// Largest ratio of decoded sample bytes to file bytes accepted: above any lossless
 /// EXR compression (deflate, the best, stays under 1032:1).
 const MAX_EXPANSION: u64 = 1100;
-
-/// Checks, from the headers alone and before any pixel is allocated, that every layer's
-/// sides are at most [`MAX_IMAGE_SIDE`] and that its samples could come from a file of
-/// this size: a few corrupt header bytes must not make the reader allocate gigabytes.
-fn check_sizes(path: &Path) -> Result<()> {
-    let fail = |m: String| file_error(path, m);
-    let file_len = std::fs::metadata(path).map_err(|e| fail(format!("cannot read: {e}")))?.len();
-    let meta = exr::meta::MetaData::read_from_file(path, false).map_err(|e| fail(format!("not a readable EXR file (truncated or corrupt?): {e}")))?;
-    for header in meta.headers.iter() {
-        let (w, h) = (header.layer_size.width(), header.layer_size.height());
-        if w > MAX_IMAGE_SIDE as usize || h > MAX_IMAGE_SIDE as usize {
-            return Err(fail(format!("layer of {w}x{h} pixels: expected sides of at most {MAX_IMAGE_SIDE}")));
-        }
-        let bytes = (w as u64) * (h as u64) * (header.channels.bytes_per_pixel as u64);
-        if bytes > file_len.max(1).saturating_mul(MAX_EXPANSION) {
-            return Err(fail(format!(
-                "layer of {w}x{h} pixels ({bytes} bytes of samples) cannot come from a file of {file_len} bytes: truncated or corrupt"
-            )));
-        }
-    }
-    Ok(())
-}
 
 #[cfg(test)]
 mod tests {

@@ -7,7 +7,8 @@
 use super::{markdown, EvalOptions, Row};
 use crate::data::dataset::{self, Split};
 use crate::data::synth::{self, SynthConfig};
-use crate::error::{quote, shorten, Error, Result};
+use crate::error::{shorten, Error, Result};
+use crate::files::excerpt;
 use crate::geometry::{Rig, Sampling};
 use crate::model::ModelConfig;
 use crate::train::config::TrainConfig;
@@ -69,7 +70,7 @@ pub struct RunConfig {
 
 impl ExperimentConfig {
     pub fn load(path: &Path) -> Result<ExperimentConfig> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::file(path, format!("cannot read: {e}")))?;
+        let text = crate::files::read_text(path, "experiment config")?;
         let config: ExperimentConfig = toml::from_str(&text).map_err(|e| Error::file(path, format!("not an experiment config: {}", shorten(e))))?;
         if config.runs.is_empty() {
             return Err(Error::file(path, "no [[run]]: at least one configuration to train is needed"));
@@ -77,10 +78,10 @@ impl ExperimentConfig {
         for (i, run) in config.runs.iter().enumerate() {
             let valid = !run.name.is_empty() && run.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
             if !valid || config.runs[..i].iter().any(|r| r.name == run.name) {
-                return Err(Error::file(path, format!("run {i}: field `name` {}: expected a unique name of letters, digits, - and _", quote(&run.name))));
+                return Err(Error::file(path, format!("run {i}: field `name` {}: expected a unique name of letters, digits, - and _", excerpt(&run.name))));
             }
-            let train = config.train_config(Path::new("."), run).map_err(|e| Error::file(path, format!("run {}: {e}", quote(&run.name))))?;
-            train.validate(&format!("{}, run {}", path.display(), quote(&run.name)))?;
+            let train = config.train_config(Path::new("."), run).map_err(|e| Error::file(path, format!("run {}: {e}", excerpt(&run.name))))?;
+            train.validate(&format!("{}, run {}", path.display(), excerpt(&run.name)))?;
         }
         Ok(config)
     }
@@ -106,7 +107,7 @@ pub enum Progress<'a> {
 pub fn run(ctx: &Context, config_path: &Path, out: &Path, progress: &mut dyn FnMut(Progress<'_>)) -> Result<Vec<Row>> {
     let config = ExperimentConfig::load(config_path)?;
     let base = config_path.parent().unwrap_or(Path::new("."));
-    std::fs::create_dir_all(out).map_err(|e| Error::file(out, format!("cannot create: {e}")))?;
+    let _lock = crate::files::FolderLock::acquire(out)?;
     let out = std::fs::canonicalize(out).map_err(|e| Error::file(out, format!("cannot open: {e}")))?;
     let data = match &config.data.dataset {
         Some(d) => base.join(d),
@@ -115,6 +116,7 @@ pub fn run(ctx: &Context, config_path: &Path, out: &Path, progress: &mut dyn FnM
     let data = std::fs::canonicalize(&data).map_err(|e| Error::file(&data, format!("cannot open the dataset: {e}")))?;
 
     let mut weights = Vec::new();
+    std::fs::create_dir_all(out.join("runs")).map_err(|e| Error::file(&out, format!("cannot create runs/: {e}")))?;
     for run in &config.runs {
         let dir = out.join("runs").join(&run.name);
         let train = config.train_config(&data, run)?;

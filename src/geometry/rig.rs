@@ -8,7 +8,8 @@
 //! and `translation` is the camera centre in the vehicle frame, in metres.
 
 use super::camera::{check_rotation, Intrinsics, ORTHONORMAL_TOLERANCE};
-use crate::error::{quote, shorten, Error, Result};
+use crate::error::{shorten, Error, Result};
+use crate::files::excerpt;
 use glam::{DMat3, DMat4, DVec3};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -82,7 +83,7 @@ impl RigView {
     }
 
     fn validate(&self, index: usize) -> std::result::Result<(), String> {
-        let at = format!("view {} ({})", index, quote(&self.name));
+        let at = format!("view {} ({})", index, excerpt(&self.name));
         if self.name.trim().is_empty() {
             return Err(format!("view {index}: field `name`: expected a non-empty name"));
         }
@@ -139,7 +140,7 @@ impl Default for Rig {
 impl Rig {
     /// Reads a rig TOML file (format in docs/rig.md), checking every view.
     pub fn load(path: &Path) -> Result<Rig> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::file(path, format!("cannot read rig file: {e}")))?;
+        let text = crate::files::read_text(path, "rig")?;
         Rig::from_toml(&text).map_err(|m| Error::file(path, m))
     }
 
@@ -159,7 +160,7 @@ impl Rig {
         for (i, v) in self.views.iter().enumerate() {
             v.validate(i)?;
             if let Some(j) = self.views[..i].iter().position(|w| w.name == v.name) {
-                return Err(format!("view {i}: field `name`: {} is already the name of view {j}; names must be unique", quote(&v.name)));
+                return Err(format!("view {i}: field `name`: {} is already the name of view {j}; names must be unique", excerpt(&v.name)));
             }
         }
         Ok(())

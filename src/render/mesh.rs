@@ -13,11 +13,11 @@
 //! Every check is linear in the size of the mesh; errors name the file and the vertex,
 //! face or line at fault.
 
-use crate::error::{quote, shorten, Error, Result};
+use crate::error::{shorten, Error, Result};
 use ply_rs_bw::parser::{Parser, Reader};
 use ply_rs_bw::ply::{Property, PropertyAccess, PropertyAccessResult};
 use std::cell::RefCell;
-use std::io::BufReader;
+use std::io::{BufRead, BufReader};
 use std::path::Path;
 
 /// Colour given to vertices of files that carry none.
@@ -35,6 +35,9 @@ pub struct Mesh {
 impl Mesh {
     /// Loads an OBJ or PLY file (chosen by the extension, case-insensitive) and checks it.
     pub fn load(path: &Path) -> Result<Mesh> {
+        if path.is_dir() {
+            return Err(Error::file(path, "is a folder; expected a mesh file (.obj or .ply)"));
+        }
         let ext = path.extension().map(|e| e.to_string_lossy().to_ascii_lowercase()).unwrap_or_default();
         let mesh = match ext.as_str() {
             "obj" => load_obj(path)?,
@@ -79,6 +82,11 @@ impl Mesh {
         }
         if let Some(i) = self.positions.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
             return Err(format!("vertex {i}: position {:?} is not finite", self.positions[i]));
+        }
+        let max = crate::geometry::camera::MAX_COORDINATE;
+        if let Some(i) = self.positions.iter().position(|p| p.iter().any(|v| f64::from(v.abs()) > max)) {
+            let far = self.positions[i].iter().copied().fold(0.0f32, |m, v| if v.abs() > m.abs() { v } else { m });
+            return Err(crate::geometry::camera::too_far_message(&format!("vertex {i}"), f64::from(far)));
         }
         if let Some(i) = self.colors.iter().position(|c| !c.iter().all(|v| (0.0..=1.0).contains(v))) {
             return Err(format!("vertex {i}: colour {:?} is outside [0, 1]", self.colors[i]));
@@ -135,16 +143,14 @@ fn index_u32(n: usize) -> Result<u32> {
 // ---------------------------------------------------------------------------------- OBJ
 
 fn load_obj(path: &Path) -> Result<Mesh> {
-    let text = std::fs::read(path).map_err(|e| Error::file(path, format!("cannot open: {e}")))?;
-    // tobj turns an index of 0 or beyond ±isize into a huge one and then overflows
-    // (a panic, or wrong vertices in release builds), so indices are checked first.
-    check_obj_indices(&text).map_err(|m| Error::file(path, m))?;
+    let mut filter = ObjFilter::new(crate::files::open(path, "mesh")?);
+    let mut reader = BufReader::with_capacity(1 << 20, &mut filter);
     let options = tobj::LoadOptions { triangulate: true, single_index: false, ignore_points: true, ignore_lines: true };
     let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
     // A material file that is present but malformed is an error; tobj's own parser
     // would panic on a colour line with fewer than three numbers, so those are checked first.
     let mtl_error: RefCell<Option<Error>> = RefCell::new(None);
-    let loaded = tobj::load_obj_buf(&mut &text[..], &options, |mtl| {
+    let loaded = tobj::load_obj_buf(&mut reader, &options, |mtl| {
         let full = dir.join(mtl);
         let text = std::fs::read_to_string(&full).map_err(|_| tobj::LoadError::OpenFileFailed)?;
         if let Err(m) = check_mtl(&text) {
@@ -156,7 +162,11 @@ fn load_obj(path: &Path) -> Result<Mesh> {
     if let Some(e) = mtl_error.into_inner() {
         return Err(e);
     }
-    let (models, materials) = loaded.map_err(|e| Error::file(path, locate_obj_error(&text, &e.to_string())))?;
+    drop(reader);
+    if let Some(m) = filter.bad_face.take() {
+        return Err(Error::file(path, m));
+    }
+    let (models, materials) = loaded.map_err(|e| Error::file(path, locate_obj_error(path, &e.to_string())))?;
     let materials = materials.unwrap_or_else(|e| {
         log::warn!("{}: material library not loaded ({e}); faces without vertex colours are grey", path.display());
         Vec::new()
@@ -180,45 +190,12 @@ fn load_obj(path: &Path) -> Result<Mesh> {
         mesh.triangles.extend(m.indices.chunks_exact(3).map(|t| [t[0] + base, t[1] + base, t[2] + base]));
     }
     if mesh.positions.iter().any(|p| !p.iter().all(|v| v.is_finite())) {
-        return Err(Error::file(path, locate_obj_error(&text, "vertex position is not finite")));
+        return Err(Error::file(path, locate_obj_error(path, "vertex position is not finite")));
     }
     if mesh.triangles.is_empty() {
         return Err(Error::file(path, "no faces with three or more vertices: expected a triangle mesh"));
     }
     Ok(mesh)
-}
-
-/// The lines of an OBJ file (without their `\n` or `\r\n`), or the number of the first
-/// that is not UTF-8.
-fn obj_lines(text: &[u8]) -> impl Iterator<Item = (usize, std::result::Result<&str, ()>)> {
-    text.split(|&b| b == b'\n').enumerate().map(|(n, line)| {
-        let line = line.strip_suffix(b"\r").unwrap_or(line);
-        (n + 1, std::str::from_utf8(line).map_err(|_| ()))
-    })
-}
-
-/// Checks the vertex, texture and normal indices of every face, line and point element
-/// against the elements defined before it (1-based, or negative: relative).
-fn check_obj_indices(text: &[u8]) -> std::result::Result<(), String> {
-    let (mut v, mut vt, mut vn, mut faces) = (0usize, 0usize, 0usize, 0usize);
-    for (line_no, line) in obj_lines(text) {
-        let Ok(line) = line else { continue };
-        let mut words = line.split_whitespace();
-        match words.next() {
-            Some("v") => v += 1,
-            Some("vt") => vt += 1,
-            Some("vn") => vn += 1,
-            Some(key @ ("f" | "l" | "p")) => {
-                faces += usize::from(key == "f");
-                let rest: Vec<&str> = words.collect();
-                if let Some(m) = element_index_error(key, &rest, line_no, faces, [v, vt, vn]) {
-                    return Err(m);
-                }
-            }
-            _ => {}
-        }
-    }
-    Ok(())
 }
 
 /// What is wrong with the indices `rest` of the `key` (f, l or p) element on `line_no`
@@ -245,7 +222,7 @@ fn element_index_error(key: &str, rest: &[&str], line_no: usize, face: usize, co
             if !ok {
                 return Some(format!(
                     "line {line_no} ({what}): {name} index {} is out of range: expected 1..={count} (or -1..=-{count}) at that point of the file",
-                    quote(slot)
+                    crate::files::excerpt(slot)
                 ));
             }
         }
@@ -253,13 +230,91 @@ fn element_index_error(key: &str, rest: &[&str], line_no: usize, face: usize, co
     None
 }
 
-/// tobj reports only what kind of error it met; this reads the text again (only on the
+/// The OBJ text as tobj should see it: polylines (`l`) become blank lines, since tobj
+/// would take a polyline of three points for a triangle (lines are ignored, as
+/// documented); a face of fewer than three vertices (tobj would silently drop it) or an
+/// element whose indices are out of range (tobj turns an index of 0 or beyond ±isize
+/// into a huge one and then overflows: a panic, or wrong vertices in release builds)
+/// stops the read with `bad_face` set.
+struct ObjFilter<R> {
+    inner: BufReader<R>,
+    line: Vec<u8>,
+    at: usize,
+    line_no: usize,
+    /// The v, vt and vn lines so far, and the faces.
+    counts: [usize; 3],
+    faces: usize,
+    bad_face: Option<String>,
+}
+
+impl<R: std::io::Read> ObjFilter<R> {
+    fn new(inner: R) -> ObjFilter<R> {
+        ObjFilter { inner: BufReader::with_capacity(1 << 20, inner), line: Vec::new(), at: 0, line_no: 0, counts: [0; 3], faces: 0, bad_face: None }
+    }
+
+    /// Checks the indices of the `key` (f, l or p) element on the current line.
+    fn check_indices(&mut self, key: &str) -> std::io::Result<()> {
+        // A line that is not UTF-8 is tobj's to refuse.
+        let Ok(line) = std::str::from_utf8(&self.line) else { return Ok(()) };
+        let rest: Vec<&str> = line.split_whitespace().skip(1).collect();
+        match element_index_error(key, &rest, self.line_no, self.faces, self.counts) {
+            Some(m) => {
+                self.bad_face = Some(m);
+                Err(std::io::Error::other("bad element"))
+            }
+            None => Ok(()),
+        }
+    }
+}
+
+impl<R: std::io::Read> std::io::Read for ObjFilter<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        if self.at == self.line.len() {
+            self.line.clear();
+            self.at = 0;
+            if self.inner.read_until(b'\n', &mut self.line)? == 0 {
+                return Ok(0);
+            }
+            self.line_no += 1;
+            let mut words = self.line.split(|b| b.is_ascii_whitespace()).filter(|w| !w.is_empty());
+            match words.next() {
+                Some(b"v") => self.counts[0] += 1,
+                Some(b"vt") => self.counts[1] += 1,
+                Some(b"vn") => self.counts[2] += 1,
+                Some(b"l") => {
+                    self.check_indices("l")?;
+                    self.line.clear();
+                    self.line.push(b'\n');
+                }
+                Some(b"f") => {
+                    self.faces += 1;
+                    let count = words.count();
+                    if count < 3 {
+                        self.bad_face = Some(format!("line {}: a face of {count} vertices; expected 3 or more", self.line_no));
+                        return Err(std::io::Error::other("bad face"));
+                    }
+                    self.check_indices("f")?;
+                }
+                Some(b"p") => self.check_indices("p")?,
+                _ => {}
+            }
+        }
+        let n = buf.len().min(self.line.len() - self.at);
+        buf[..n].copy_from_slice(&self.line[self.at..self.at + n]);
+        self.at += n;
+        Ok(n)
+    }
+}
+
+/// tobj reports only what kind of error it met; this reads the file again (only on the
 /// error path) to say on which line, vertex or face it is.
-fn locate_obj_error(text: &[u8], kind: &str) -> String {
+fn locate_obj_error(path: &Path, kind: &str) -> String {
+    let Ok(file) = std::fs::File::open(path) else { return format!("not a valid OBJ file: {kind}") };
     let (mut v, mut vt, mut vn, mut faces) = (0usize, 0usize, 0usize, 0usize);
     let mut first_coloured: Option<bool> = None;
-    for (line_no, line) in obj_lines(text) {
-        let Ok(line) = line else { return format!("line {line_no}: not UTF-8 text ({kind})") };
+    for (n, line) in BufReader::new(file).lines().enumerate() {
+        let Ok(line) = line else { return format!("line {}: not UTF-8 text ({kind})", n + 1) };
+        let line_no = n + 1;
         let mut words = line.split_whitespace();
         let key = words.next().unwrap_or("");
         let rest: Vec<&str> = words.collect();
@@ -283,7 +338,7 @@ fn locate_obj_error(text: &[u8], kind: &str) -> String {
                     _ => {}
                 }
                 match numbers(&[3, 4, 6]) {
-                    None => return format!("line {line_no} (vertex {v}): expected `v x y z [w | r g b]` with numbers, got {}", quote(line)),
+                    None => return format!("line {line_no} (vertex {v}): expected `v x y z [w | r g b]` with numbers, got {}", crate::files::excerpt(&line)),
                     Some(p) if p.iter().any(|x| !x.is_finite()) => return format!("line {line_no} (vertex {v}): position {:?} is not finite", &p[..3]),
                     Some(p) if p.len() == 4 && p[3] == 0.0 => return format!("line {line_no} (vertex {v}): w = 0"),
                     _ => {}
@@ -292,13 +347,13 @@ fn locate_obj_error(text: &[u8], kind: &str) -> String {
             "vt" => {
                 vt += 1;
                 if numbers(&[2, 3]).is_none() {
-                    return format!("line {line_no} (texture coordinate {vt}): expected `vt u v [w]` with numbers, got {}", quote(line));
+                    return format!("line {line_no} (texture coordinate {vt}): expected `vt u v [w]` with numbers, got {}", crate::files::excerpt(&line));
                 }
             }
             "vn" => {
                 vn += 1;
                 if numbers(&[3]).is_none() {
-                    return format!("line {line_no} (normal {vn}): expected `vn x y z` with numbers, got {}", quote(line));
+                    return format!("line {line_no} (normal {vn}): expected `vn x y z` with numbers, got {}", crate::files::excerpt(&line));
                 }
             }
             "f" | "l" => {
@@ -320,7 +375,7 @@ fn check_mtl(text: &str) -> std::result::Result<(), String> {
         if let Some(key @ ("Ka" | "Kd" | "Ks" | "Ke")) = words.next() {
             let values: Vec<&str> = words.collect();
             if values.len() < 3 || values[..3].iter().any(|w| w.parse::<f32>().is_err()) {
-                return Err(format!("line {}: `{key}` needs three numbers (r g b), got {}", n + 1, quote(line.trim())));
+                return Err(format!("line {}: `{key}` needs three numbers (r g b), got {}", n + 1, crate::files::excerpt(line.trim())));
             }
         }
     }
@@ -428,13 +483,15 @@ impl PropertyAccess for PlySkip {
 
 fn load_ply(path: &Path) -> Result<Mesh> {
     let fail = |m: String| Error::file(path, m);
-    let file = std::fs::File::open(path).map_err(|e| fail(format!("cannot open: {e}")))?;
+    // The first line of a PLY parser error (the rest repeats the input and the grammar), cut.
+    let first_line = |e: ply_rs_bw::parser::ParseError| shorten(e.to_string().lines().next().unwrap_or_default());
+    let file = crate::files::open(path, "mesh")?;
     let mut reader = Reader::new(BufReader::with_capacity(1 << 20, file));
-    let header = Parser::<PlySkip>::new().read_header(&mut reader).map_err(|e| fail(format!("not a valid PLY header: {}", shorten(e))))?;
+    let header = Parser::<PlySkip>::new().read_header(&mut reader).map_err(|e| fail(format!("not a valid PLY header: {}", first_line(e))))?;
     let mut vertices: Option<Vec<PlyVertex>> = None;
     let mut faces: Option<Vec<PlyFace>> = None;
     for (name, element) in &header.elements {
-        let context = |e: ply_rs_bw::parser::ParseError| fail(format!("element `{}`: malformed or truncated data: {}", shorten(name), shorten(e)));
+        let context = |e: ply_rs_bw::parser::ParseError| fail(format!("element `{}`: malformed or truncated data: {}", shorten(name), first_line(e)));
         match name.as_str() {
             "vertex" => vertices = Some(Parser::<PlyVertex>::new().read_payload_for_element(&mut reader, element, &header).map_err(context)?),
             "face" => faces = Some(Parser::<PlyFace>::new().read_payload_for_element(&mut reader, element, &header).map_err(context)?),
@@ -552,7 +609,7 @@ mod tests {
             let e = err(&d.write(name, text));
             assert!(e.contains(name) && e.contains(want), "{name}: {e}");
         }
-        assert!(err(&d.join("missing.obj")).contains("cannot open"));
+        assert!(err(&d.join("missing.obj")).contains("cannot read the mesh: No such file"));
         assert!(err(&d.write("x.stl", b"solid")).contains("expected a .obj or .ply"));
     }
 

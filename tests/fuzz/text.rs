@@ -250,6 +250,7 @@ fn index_seed() -> Vec<u8> {
         .collect();
     let index = Index {
         format: mvrefine::data::dataset::FORMAT.into(),
+        ids: mvrefine::render::ids::RULE.into(),
         lq_mesh: "lq.ply".into(),
         hq_mesh: "hq.ply".into(),
         trajectory: "poses.kitti.txt".into(),
