@@ -42,6 +42,14 @@ fn kill_when(mut child: Child, ready: impl Fn() -> bool) -> bool {
     true
 }
 
+/// Starts `args`, SIGKILLs it once `ready()` holds, and runs `args` again to the end;
+/// whether the kill came before the first run finished.
+fn kill_and_rerun(args: &[String], ready: impl Fn() -> bool) -> bool {
+    let killed = kill_when(spawn(&as_strs(args)), ready);
+    run(&as_strs(args));
+    killed
+}
+
 /// Deterministic kill points in `1..=max` (a seeded LCG), sorted.
 fn kill_points(seed: u64, count: usize, max: usize) -> Vec<usize> {
     let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
@@ -214,8 +222,7 @@ fn refine_killed_at_seeded_moments_resumes_to_the_uninterrupted_meshes() {
     for (k, point) in kill_points(3, 2, views).into_iter().enumerate() {
         let out = scratch.path().join(format!("killed-{k}"));
         let dir = out.join("views");
-        let killed = kill_when(spawn(&as_strs(&refine_args(&out))), || count_files(&dir, ".exr") >= point);
-        run(&as_strs(&refine_args(&out)));
+        let killed = kill_and_rerun(&refine_args(&out), || count_files(&dir, ".exr") >= point);
         assert_same_files(&files(&out), &expected, &format!("refine killed after {point} of {views} view files, then resumed"));
         survived += usize::from(killed);
     }
@@ -249,8 +256,7 @@ fn experiment_killed_while_rendering_and_while_training_resumes_to_the_same_tabl
     let mut survived = 0;
     for (k, (when, ready)) in moments.iter().enumerate() {
         let out = scratch.path().join(format!("killed-{k}"));
-        let killed = kill_when(spawn(&as_strs(&args(&out))), || ready(&out));
-        run(&as_strs(&args(&out)));
+        let killed = kill_and_rerun(&args(&out), || ready(&out));
         assert_eq!(table(&out), expected, "killed {when}");
         survived += usize::from(killed);
     }

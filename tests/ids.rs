@@ -30,14 +30,7 @@ fn patch() -> (Vec<[f32; 3]>, Vec<[f32; 3]>, Vec<[u32; 3]>) {
         }
     }
     let colors = (0..positions.len()).map(|k| [0.5, (k % 7) as f32 / 7.0, (k % 11) as f32 / 11.0]).collect();
-    let mut triangles = Vec::with_capacity((2 * n * n) as usize);
-    for i in 0..n {
-        for j in 0..n {
-            let a = i * (n + 1) + j;
-            triangles.push([a, a + 1, a + n + 1]);
-            triangles.push([a + 1, a + n + 2, a + n + 1]);
-        }
-    }
+    let triangles = common::grid_triangles(n, n);
     (positions, colors, triangles)
 }
 

@@ -126,14 +126,7 @@ fn a_mesh_of_five_million_triangles_renders_in_chunks() {
         }
     }
     let colors = vec![[0.5f32; 3]; positions.len()];
-    let mut triangles = Vec::with_capacity((2 * nx * ny) as usize);
-    for i in 0..ny {
-        for j in 0..nx {
-            let a = i * (nx + 1) + j;
-            triangles.push([a, a + 1, a + nx + 1]);
-            triangles.push([a + 1, a + nx + 2, a + nx + 1]);
-        }
-    }
+    let triangles = common::grid_triangles(nx, ny);
     assert!(triangles.len() >= 5_000_000);
     let mesh = GpuMesh::upload(&ctx, &positions, &colors, &triangles).unwrap();
     assert!(mesh.chunk_count() >= 2, "5 M triangles do not fit one 128 MiB binding: {} chunk(s)", mesh.chunk_count());

@@ -37,3 +37,17 @@ pub fn uniform(n: usize, seed: u64) -> Vec<f32> {
         })
         .collect()
 }
+
+/// The two triangles of every cell of an `nx` × `ny` grid whose (nx + 1)·(ny + 1)
+/// vertices are numbered row by row.
+pub fn grid_triangles(nx: u32, ny: u32) -> Vec<[u32; 3]> {
+    let mut triangles = Vec::with_capacity((2 * nx * ny) as usize);
+    for i in 0..ny {
+        for j in 0..nx {
+            let a = i * (nx + 1) + j;
+            triangles.push([a, a + 1, a + nx + 1]);
+            triangles.push([a + 1, a + nx + 2, a + nx + 1]);
+        }
+    }
+    triangles
+}
