@@ -151,7 +151,7 @@ fn render_killed_at_seeded_moments_resumes_to_the_uninterrupted_dataset() {
         assert_same_files(&files(&out), &expected, &format!("render killed after {point} of {views} view files, then resumed"));
         survived += usize::from(killed);
     }
-    println!("render: {survived} kill points survived ({views} view files)");
+    println!("render: {survived} kill points survived (after {:?} of {views} view files)", kill_points(1, 3, views - 1));
     assert!(survived >= 2, "the renders finished before most kill points");
 }
 
@@ -198,7 +198,7 @@ fn train_killed_at_seeded_moments_resumes_bit_for_bit() {
         }
         survived += usize::from(killed);
     }
-    println!("train: {survived} kill points survived");
+    println!("train: {survived} kill points survived (after steps {:?} of 6)", kill_points(2, 2, 6));
     assert!(survived >= 1);
 }
 
@@ -226,7 +226,7 @@ fn refine_killed_at_seeded_moments_resumes_to_the_uninterrupted_meshes() {
         assert_same_files(&files(&out), &expected, &format!("refine killed after {point} of {views} view files, then resumed"));
         survived += usize::from(killed);
     }
-    println!("refine: {survived} kill points survived ({views} view files)");
+    println!("refine: {survived} kill points survived (after {:?} of {views} view files)", kill_points(3, 2, views));
     assert!(survived >= 1);
 }
 
