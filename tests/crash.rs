@@ -142,7 +142,7 @@ fn render_killed_at_seeded_moments_resumes_to_the_uninterrupted_dataset() {
     let expected = files(&whole);
     let views = count_files(&whole.join("views"), ".exr");
     let mut survived = 0;
-    for (k, point) in kill_points(1, 3, views - 1).into_iter().enumerate() {
+    for (k, point) in kill_points(6, 3, views - 1).into_iter().enumerate() {
         let out = scratch.path().join(format!("killed-{k}"));
         let dir = out.join("views");
         let killed = kill_when(spawn(&as_strs(&render_args(&out))), || count_files(&dir, ".exr") >= point);
@@ -151,7 +151,7 @@ fn render_killed_at_seeded_moments_resumes_to_the_uninterrupted_dataset() {
         assert_same_files(&files(&out), &expected, &format!("render killed after {point} of {views} view files, then resumed"));
         survived += usize::from(killed);
     }
-    println!("render: {survived} kill points survived (after {:?} of {views} view files)", kill_points(1, 3, views - 1));
+    println!("render: {survived} kill points survived (after {:?} of {views} view files)", kill_points(6, 3, views - 1));
     assert!(survived >= 2, "the renders finished before most kill points");
 }
 
@@ -186,7 +186,7 @@ fn train_killed_at_seeded_moments_resumes_bit_for_bit() {
     run(&as_strs(&train_args(&data, &whole)));
     let mut survived = 0;
     // Kill points in rows of metrics.csv (the header, then a row a step).
-    for (k, point) in kill_points(2, 2, 6).into_iter().enumerate() {
+    for (k, point) in kill_points(1, 2, 6).into_iter().enumerate() {
         let out = scratch.path().join(format!("killed-{k}"));
         let killed = kill_when(spawn(&as_strs(&train_args(&data, &out))), || metrics_rows(&out).len() > point);
         run(&["train", "--resume", s(&out)]);
@@ -198,7 +198,7 @@ fn train_killed_at_seeded_moments_resumes_bit_for_bit() {
         }
         survived += usize::from(killed);
     }
-    println!("train: {survived} kill points survived (after steps {:?} of 6)", kill_points(2, 2, 6));
+    println!("train: {survived} kill points survived (after steps {:?} of 6)", kill_points(1, 2, 6));
     assert!(survived >= 1);
 }
 
