@@ -74,6 +74,9 @@ impl Trace {
             mib(rss_end),
             mib(rss_max)
         );
+        if last > self.samples[warm].0 {
+            println!("  host RSS after warm-up: {:.1} KiB an iteration", (rss_end as f64 - rss0 as f64) / 1024.0 / (last - self.samples[warm].0) as f64);
+        }
         assert!(device_max <= device0, "{}: device memory grew from {device0} to {device_max} bytes", self.what);
         assert!(rss_max <= rss0 + (16 << 20), "{}: host memory grew from {:.1} to {:.1} MiB", self.what, mib(rss0), mib(rss_max));
     }
@@ -82,6 +85,9 @@ impl Trace {
 #[test]
 fn device_and_host_memory_stay_flat_over_training_and_forward_passes() {
     let (steps, forwards) = if long() { (2000, 10_000) } else { (20, 60) };
+    // MVREFINE_SOAK_STEPS / MVREFINE_SOAK_FORWARDS: other counts, to look at one part.
+    let count = |name: &str, default: usize| std::env::var(name).ok().and_then(|v| v.parse().ok()).unwrap_or(default);
+    let (steps, forwards) = (count("MVREFINE_SOAK_STEPS", steps).max(4), count("MVREFINE_SOAK_FORWARDS", forwards).max(4));
     let scratch = ScratchDir::new("soak").unwrap();
     let data = dataset(scratch.path());
     let ctx = common::context();
