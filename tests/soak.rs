@@ -3,6 +3,14 @@
 //! short run (20 steps, 60 forwards) that still has to
 //! be flat after its warm-up; `MVREFINE_SOAK=1` runs the 2 000 steps and
 //! 10 000 forwards (`cargo test --release --test soak -- --nocapture` prints the figures).
+//!
+//! The memory is traced without the validation layer: the Khronos layer (1.3.239,
+//! Debian bookworm) keeps about 100 KiB of its own state per training submission that
+//! it never frees (heaptrack: allocations inside libVkLayer_khronos_validation.so,
+//! reached from `Recorder::submit`), while mvrefine itself stays flat
+//! (docs/reliability.md, "Soak").
+//! The same loops then run a few iterations with the layer on, so that a validation
+//! message still fails the test.
 
 mod common;
 
@@ -90,44 +98,60 @@ fn device_and_host_memory_stay_flat_over_training_and_forward_passes() {
     let (steps, forwards) = (count("MVREFINE_SOAK_STEPS", steps).max(4), count("MVREFINE_SOAK_FORWARDS", forwards).max(4));
     let scratch = ScratchDir::new("soak").unwrap();
     let data = dataset(scratch.path());
-    let ctx = common::context();
 
-    let mut config = TrainConfig::new(data.clone(), ModelConfig::new(Preset::Tiny, Aggregation::Attention, Transform::Fused), steps as u64);
+    let mut unvalidated = common::options();
+    unvalidated.validate = false;
+    let ctx = Context::with_options(unvalidated).unwrap();
+    soak(&ctx, &data, &scratch.path().join("run"), steps, forwards, true);
+    drop(ctx);
+
+    let ctx = common::context();
+    soak(&ctx, &data, &scratch.path().join("validated-run"), 4, 4, false);
+    common::assert_no_validation_messages(&ctx);
+}
+
+/// `steps` training steps, then `forwards` forward passes; with `trace`, asserts that
+/// memory stays flat over each.
+fn soak(ctx: &Context, data: &Path, run: &Path, steps: usize, forwards: usize, trace_memory: bool) {
+    let mut config = TrainConfig::new(data.to_path_buf(), ModelConfig::new(Preset::Tiny, Aggregation::Attention, Transform::Fused), steps as u64);
     let every = (steps as u64 / 10).max(1);
     (config.locations, config.views, config.val_every, config.checkpoint_every) = (1, 2, every, every);
-    let mut trainer = Trainer::start(&ctx, &scratch.path().join("run"), config).unwrap();
+    let mut trainer = Trainer::start(ctx, run, config).unwrap();
     let mut trace = Trace { what: "training", samples: Vec::new() };
     let mut step = 0;
     trainer
         .run(&mut |r, _| {
             step = r.step as usize;
             if step % (steps / 40).max(1) == 0 {
-                trace.sample(&ctx, step);
+                trace.sample(ctx, step);
             }
         })
         .unwrap();
     drop(trainer);
-    trace.assert_flat();
+    if trace_memory {
+        trace.assert_flat();
+    }
 
-    let model = Model::load(&ctx, Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/weights/tiny-street.safetensors"))).unwrap();
-    let dataset = Dataset::open(&data).unwrap();
+    let model = Model::load(ctx, Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/weights/tiny-street.safetensors"))).unwrap();
+    let dataset = Dataset::open(data).unwrap();
     let mut item = dataset.items(mvrefine::data::dataset::Split::Train).into_iter().next().unwrap();
     item.truncate(2);
-    let loaded = dataset.load_batch(&ctx, &[item]).unwrap();
-    let batch = Batch::from_dataset(&ctx, &loaded, 1).unwrap();
+    let loaded = dataset.load_batch(ctx, &[item]).unwrap();
+    let batch = Batch::from_dataset(ctx, &loaded, 1).unwrap();
     let mut trace = Trace { what: "forward", samples: Vec::new() };
     let mut first = None;
     for i in 1..=forwards {
-        let mut step = Step::inference(&ctx, &model.params).unwrap();
+        let mut step = Step::inference(ctx, &model.params).unwrap();
         let output = model.forward(&mut step, &batch).unwrap();
         step.submit().unwrap();
         let d = output.idepth.value().download_f32().unwrap();
         // The same input gives the same output every time.
         assert_eq!(*first.get_or_insert_with(|| d.clone()), d, "forward {i}");
         if i % (forwards / 40).max(1) == 0 {
-            trace.sample(&ctx, i);
+            trace.sample(ctx, i);
         }
     }
-    trace.assert_flat();
-    common::assert_no_validation_messages(&ctx);
+    if trace_memory {
+        trace.assert_flat();
+    }
 }
