@@ -15,6 +15,7 @@
 pub mod api;
 pub mod autograd;
 pub mod check;
+pub mod cluster;
 pub mod data;
 pub mod error;
 pub mod eval;

@@ -12,6 +12,7 @@
 //! tensors, location-major.
 
 use super::exr_io::{self, Samples};
+use crate::cluster::Cluster;
 use crate::error::{shorten, Error, Result};
 use crate::files::excerpt;
 use crate::geometry::camera::mat4_to_rows;
@@ -168,7 +169,17 @@ pub fn lq_channels() -> Vec<(&'static str, bool)> {
 pub const HQ_CHANNELS: [(&str, bool); 2] = [("idepth", false), ("id", true)];
 
 /// Renders the dataset (see the module docs), calling `progress(done, total)`.
-pub fn render(ctx: &Context, job: &RenderJob<'_>, mut progress: impl FnMut(usize, usize)) -> Result<RenderReport> {
+pub fn render(ctx: &Context, job: &RenderJob<'_>, progress: impl FnMut(usize, usize)) -> Result<RenderReport> {
+    render_sharded(ctx, job, &Cluster::single(), progress)
+}
+
+/// [`render`] as one rank of a job: every rank checks the inputs and samples the same
+/// views; rank 0 alone writes `index.json` (and holds the folder's lock), then each
+/// rank renders the views of its locations (round robin), and every rank returns once
+/// all are written. The files are those of a one-process run, since each view's files
+/// depend on that view alone. `progress` counts this rank's views; the report, every
+/// rank's.
+pub fn render_sharded(ctx: &Context, job: &RenderJob<'_>, cluster: &Cluster, mut progress: impl FnMut(usize, usize)) -> Result<RenderReport> {
     // Everything is checked before anything is written.
     raster::check_clip(job.near, job.far)?;
     if job.max_locations == Some(0) {
@@ -182,9 +193,14 @@ pub fn render(ctx: &Context, job: &RenderJob<'_>, mut progress: impl FnMut(usize
     }
     let (lq_mesh, hq_mesh) = (Mesh::load(job.lq_mesh)?, Mesh::load(job.hq_mesh)?);
     let index_path = job.out.join("index.json");
-    refuse_another_id_rule(&index_path)?;
-    let _lock = crate::files::FolderLock::acquire(job.out)?;
-    std::fs::create_dir_all(job.out.join("views")).map_err(|e| file_error(job.out, format!("cannot create: {e}")))?;
+    let _lock = if cluster.is_root() {
+        refuse_another_id_rule(&index_path)?;
+        let lock = crate::files::FolderLock::acquire(job.out)?;
+        std::fs::create_dir_all(job.out.join("views")).map_err(|e| file_error(job.out, format!("cannot create: {e}")))?;
+        Some(lock)
+    } else {
+        None
+    };
     let views: Vec<ViewEntry> = samples
         .iter()
         .map(|s| {
@@ -216,13 +232,18 @@ pub fn render(ctx: &Context, job: &RenderJob<'_>, mut progress: impl FnMut(usize
         locations,
         views,
     };
-    let json = serde_json::to_string_pretty(&index).map_err(|e| file_error(&index_path, e))?;
-    crate::files::write_atomically(&index_path, json.as_bytes())?;
+    if cluster.is_root() {
+        let json = serde_json::to_string_pretty(&index).map_err(|e| file_error(&index_path, e))?;
+        crate::files::write_atomically(&index_path, json.as_bytes())?;
+    }
+    // The other ranks write views only once rank 0 has checked the folder and written the index.
+    cluster.barrier();
 
     // Resume: a view is done when both its files read back.
-    let todo: Vec<&ViewEntry> = index.views.iter().filter(|v| !view_complete(job.out, v)).collect();
-    let skipped = index.views.len() - todo.len();
-    progress(skipped, index.views.len());
+    let mine: Vec<&ViewEntry> = index.views.iter().filter(|v| cluster.owns_location(v.location)).collect();
+    let todo: Vec<&ViewEntry> = mine.iter().copied().filter(|v| !view_complete(job.out, v)).collect();
+    let skipped = mine.len() - todo.len();
+    progress(skipped, mine.len());
     if !todo.is_empty() {
         let upload = |mesh: &Mesh| GpuMesh::upload(ctx, &mesh.positions, &mesh.colors, &mesh.triangles);
         let (lq, hq) = (upload(&lq_mesh)?, upload(&hq_mesh)?);
@@ -230,10 +251,14 @@ pub fn render(ctx: &Context, job: &RenderJob<'_>, mut progress: impl FnMut(usize
         for batch in todo.chunks(VIEWS_PER_SUBMISSION) {
             render_batch(ctx, &lq, &hq, batch, job.near, job.far, job.out)?;
             done += batch.len();
-            progress(done, index.views.len());
+            progress(done, mine.len());
         }
     }
-    Ok(RenderReport { rendered: todo.len(), skipped, index: index_path })
+    let mut counts = [todo.len() as f64, skipped as f64];
+    cluster.sum_f64(&mut counts);
+    // Rank 0 (and its lock) stays until every rank's views are written.
+    cluster.barrier();
+    Ok(RenderReport { rendered: counts[0] as usize, skipped: counts[1] as usize, index: index_path })
 }
 
 /// A folder whose index names another id rule (or none: the former rule) holds views

@@ -30,6 +30,20 @@ pub struct Step<'c> {
     vars: ParamVars,
 }
 
+/// A [`Step`] whose recording so far is submitted: its tape, without a recorder.
+pub struct PausedStep<'c> {
+    ctx: &'c Context,
+    tape: Tape,
+    vars: ParamVars,
+}
+
+impl<'c> PausedStep<'c> {
+    /// Goes on recording the step, on its tape, into a new submission.
+    pub fn resume(self) -> Result<Step<'c>> {
+        Ok(Step { ctx: self.ctx, rec: self.ctx.recorder()?, tape: self.tape, vars: self.vars })
+    }
+}
+
 impl<'c> Step<'c> {
     /// A step that records for backward: every parameter requires its gradient.
     pub fn training(ctx: &'c Context, params: &Parameters) -> Result<Step<'c>> {
@@ -173,6 +187,15 @@ impl<'c> Step<'c> {
     /// returns the clipping's `[norm, factor]` tensor.
     pub fn optimize(&mut self, optimizer: &mut crate::train::Optimizer, params: &Parameters, grads: &Gradients) -> Result<Tensor> {
         optimizer.record_step(&mut self.rec, params, &self.vars, grads)
+    }
+
+    /// Submits what is recorded so far and keeps the tape: values computed so far can
+    /// then be downloaded (and, say, reduced over MPI ranks) before
+    /// [`PausedStep::resume`] records the rest of the step.
+    pub fn pause(self) -> Result<PausedStep<'c>> {
+        let Step { ctx, rec, tape, vars } = self;
+        rec.submit()?;
+        Ok(PausedStep { ctx, tape, vars })
     }
 
     /// Submits everything recorded and waits for it.

@@ -190,24 +190,59 @@ impl Backward for LossBackward {
     }
 }
 
-fn loss_var(tape: &mut Tape, rec: &mut Recorder<'_>, kind: LossKind, pred: &Var, target: &Tensor, mask: &Tensor) -> Result<Var> {
+/// Records the berHu loss of `pred − target` over `mask` with the threshold `c` given
+/// instead of computed from this batch: the loss of one rank's part of a batch whose
+/// c is the maximum over every rank's (src/train/trainer/distributed.rs). Given the c
+/// that [`berhu`] computes, the same loss, bit for bit.
+pub fn berhu_with_threshold(rec: &mut Recorder<'_>, inputs: Masked<'_>, c: f32) -> Result<LossOutput> {
+    let Masked { pred, target, mask } = inputs;
+    expect_inputs("berhu", pred, Some(target), mask)?;
+    let out = new_output(rec)?;
+    // stats = [c, c]; the mean's finish then writes the count into stats[1].
+    super::fill::fill(rec, &out.stats, c)?;
+    let (partial, groups) = partial_pass(rec, ids::LOSS_PARTIAL_BERHU, &[pred, target, mask, &out.stats], element_push(pred))?;
+    finish_mean(rec, &partial, groups, &out)?;
+    Ok(out)
+}
+
+/// A loss on the tape and its forward's `stats [c, count]` (for a caller that needs the
+/// pixel count or the berHu threshold, as data-parallel training does).
+pub struct TapedLoss {
+    pub loss: Var,
+    pub stats: Tensor,
+}
+
+fn loss_var(tape: &mut Tape, rec: &mut Recorder<'_>, kind: LossKind, pred: &Var, target: &Tensor, mask: &Tensor, threshold: Option<f32>) -> Result<TapedLoss> {
     let inputs = Masked { pred: pred.value(), target, mask };
-    let forward = match kind {
-        LossKind::Berhu => berhu(rec, inputs)?,
-        LossKind::Gradient => gradient_loss(rec, inputs)?,
+    let forward = match (kind, threshold) {
+        (LossKind::Berhu, None) => berhu(rec, inputs)?,
+        (LossKind::Berhu, Some(c)) => berhu_with_threshold(rec, inputs, c)?,
+        (LossKind::Gradient, _) => gradient_loss(rec, inputs)?,
     };
-    let loss = forward.loss.clone();
-    Ok(tape.record(&[pred], loss, || LossBackward { kind, pred: pred.value().clone(), target: target.clone(), mask: mask.clone(), forward }))
+    let (loss, stats) = (forward.loss.clone(), forward.stats.clone());
+    let loss = tape.record(&[pred], loss, || LossBackward { kind, pred: pred.value().clone(), target: target.clone(), mask: mask.clone(), forward });
+    Ok(TapedLoss { loss, stats })
 }
 
 /// The berHu loss of `pred − target` over `mask` on the tape (target and mask are data).
 pub fn berhu_var(tape: &mut Tape, rec: &mut Recorder<'_>, pred: &Var, target: &Tensor, mask: &Tensor) -> Result<Var> {
-    loss_var(tape, rec, LossKind::Berhu, pred, target, mask)
+    Ok(berhu_var_with(tape, rec, pred, target, mask, None)?.loss)
+}
+
+/// [`berhu_var`] with its stats, and with the threshold c given where `threshold` is
+/// `Some` ([`berhu_with_threshold`]).
+pub fn berhu_var_with(tape: &mut Tape, rec: &mut Recorder<'_>, pred: &Var, target: &Tensor, mask: &Tensor, threshold: Option<f32>) -> Result<TapedLoss> {
+    loss_var(tape, rec, LossKind::Berhu, pred, target, mask, threshold)
 }
 
 /// The Sobel gradient loss on the tape.
 pub fn gradient_loss_var(tape: &mut Tape, rec: &mut Recorder<'_>, pred: &Var, target: &Tensor, mask: &Tensor) -> Result<Var> {
-    loss_var(tape, rec, LossKind::Gradient, pred, target, mask)
+    Ok(gradient_loss_var_with(tape, rec, pred, target, mask)?.loss)
+}
+
+/// [`gradient_loss_var`] with its stats.
+pub fn gradient_loss_var_with(tape: &mut Tape, rec: &mut Recorder<'_>, pred: &Var, target: &Tensor, mask: &Tensor) -> Result<TapedLoss> {
+    loss_var(tape, rec, LossKind::Gradient, pred, target, mask, None)
 }
 
 /// Records the Sobel gradient loss of `pred` against `target` (`[N, C, H, W]`, each
@@ -284,9 +319,14 @@ impl Backward for MeanBackward {
 /// The mean of `map` over `mask` on the tape (the mask is data): the geometric
 /// consistency loss's mean over its own pixel set.
 pub fn masked_mean_var(tape: &mut Tape, rec: &mut Recorder<'_>, map: &Var, mask: &Tensor) -> Result<Var> {
+    Ok(masked_mean_var_with(tape, rec, map, mask)?.loss)
+}
+
+/// [`masked_mean_var`] with its stats.
+pub fn masked_mean_var_with(tape: &mut Tape, rec: &mut Recorder<'_>, map: &Var, mask: &Tensor) -> Result<TapedLoss> {
     let forward = masked_mean(rec, map.value(), mask)?;
-    let loss = forward.loss.clone();
-    Ok(tape.record(&[map], loss, || MeanBackward { mask: mask.clone(), forward }))
+    let (loss, stats) = (forward.loss.clone(), forward.stats.clone());
+    Ok(TapedLoss { loss: tape.record(&[map], loss, || MeanBackward { mask: mask.clone(), forward }), stats })
 }
 
 // ---- f64 references. Each forward returns (loss, Σ|terms| / count), the check's scale.

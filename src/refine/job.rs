@@ -25,6 +25,7 @@ use super::points::PointCloud;
 use super::tsdf::marching_tetrahedra::marching_tetrahedra;
 use super::tsdf::{Blocks, DepthView, Volume, BLOCK_SIDE};
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use crate::cluster::Cluster;
 use crate::data::exr_io::{self, Samples};
 use crate::data::dataset::Split;
 use crate::data::preview;
@@ -304,6 +305,17 @@ pub(crate) fn render_cameras(ctx: &Context, mesh: &GpuMesh, cameras: &[(Intrinsi
 /// Refines along the trajectory (see the module docs); `progress(done, total, what)`
 /// reports per location.
 pub fn run(ctx: &Context, opts: &RefineOptions, out: &Path, progress: &mut dyn FnMut(usize, usize, &str)) -> Result<RefineReport> {
+    let report = run_on(ctx, &Cluster::single(), opts, out, progress)?;
+    report.ok_or_else(|| Error::Invalid("refine: a job of one process has no other rank to report".into()))
+}
+
+/// [`run`] as one rank of `cluster`. With several ranks, every rank checks the inputs;
+/// rank 0 writes the manifest (and holds the folder's lock); each rank corrects the
+/// locations of its share (every `size`-th one) and writes their view files; then rank 0
+/// fuses every location from the files, in order, exactly as a resumed one-process run
+/// does, so the outputs are a one-process run's. Rank 0 returns the report; the other
+/// ranks `None`.
+pub fn run_on(ctx: &Context, cluster: &Cluster, opts: &RefineOptions, out: &Path, progress: &mut dyn FnMut(usize, usize, &str)) -> Result<Option<RefineReport>> {
     let started = std::time::Instant::now();
     // 1. Everything checked before anything is written.
     opts.check_numbers()?;
@@ -343,17 +355,49 @@ pub fn run(ctx: &Context, opts: &RefineOptions, out: &Path, progress: &mut dyn F
     }
 
     // 2. The run's folder and manifest.
-    let _lock = crate::files::FolderLock::acquire(out)?;
-    std::fs::create_dir_all(out.join("views")).map_err(|e| Error::file(out, format!("cannot create: {e}")))?;
-    let manifest = serde_json::json!({ "format": FORMAT, "options": opts });
-    crate::files::write_atomically(&out.join("refine.json"), serde_json::to_string_pretty(&manifest).unwrap_or_default().as_bytes())?;
+    let _lock = if cluster.is_root() {
+        let lock = crate::files::FolderLock::acquire(out)?;
+        std::fs::create_dir_all(out.join("views")).map_err(|e| Error::file(out, format!("cannot create: {e}")))?;
+        let manifest = serde_json::json!({ "format": FORMAT, "options": opts });
+        crate::files::write_atomically(&out.join("refine.json"), serde_json::to_string_pretty(&manifest).unwrap_or_default().as_bytes())?;
+        Some(lock)
+    } else {
+        None
+    };
+
+    // 2b. Over several ranks: each corrects its share of the locations into view files.
+    let (mut resumed, mut location_seconds) = (0, 0.0);
+    let sharded = cluster.size() > 1;
+    if sharded {
+        cluster.barrier();
+        let mine: Vec<&Vec<&ViewSample>> = by_location.iter().enumerate().filter(|(i, _)| cluster.owns_location(*i)).map(|(_, v)| v).collect();
+        for (k, views) in mine.iter().enumerate() {
+            progress(k, mine.len(), &format!("location {} (this rank's share)", views[0].location));
+            let stems: Vec<String> = views.iter().map(|s| view_stem(s, &rig)).collect();
+            if read_location(out, &stems)?.is_some() {
+                resumed += 1;
+                continue;
+            }
+            let t = std::time::Instant::now();
+            let data = correct_location(ctx, &model, &gpu_mesh, &rig, views, opts)?;
+            write_location(out, &stems, views, &rig, &data)?;
+            location_seconds += t.elapsed().as_secs_f64();
+        }
+        let mut counts = [resumed as f64, location_seconds];
+        cluster.sum_f64(&mut counts);
+        (resumed, location_seconds) = (counts[0] as usize, counts[1]);
+        // Every view file is written before rank 0 fuses them.
+        cluster.barrier();
+        if !cluster.is_root() {
+            return Ok(None);
+        }
+    }
 
     // 3. Per location: correct (or read back) and write; each location is fused once
     //    the locations within the consistency window after it are there.
     let truncation = opts.truncation();
     let mut corrected = Fusion::new(ctx, opts.voxel, truncation)?;
     let mut uncorrected = if opts.also_uncorrected { Some(Fusion::new(ctx, opts.voxel, truncation)?) } else { None };
-    let (mut resumed, mut location_seconds) = (0, 0.0);
     let reach = opts.consistency.window;
     let reach_of_views = self::reach(&rig, opts.max_depth, truncation, opts.voxel);
     let mut window: std::collections::VecDeque<(&[&ViewSample], Vec<ViewData>)> = Default::default();
@@ -373,7 +417,8 @@ pub fn run(ctx: &Context, opts: &RefineOptions, out: &Path, progress: &mut dyn F
         let stems: Vec<String> = views.iter().map(|s| view_stem(s, &rig)).collect();
         let mut data = match read_location(out, &stems)? {
             Some(data) => {
-                resumed += 1;
+                // Over several ranks, every location is read back; resumed counts those there before.
+                resumed += usize::from(!sharded);
                 data
             }
             None => {
@@ -423,7 +468,7 @@ pub fn run(ctx: &Context, opts: &RefineOptions, out: &Path, progress: &mut dyn F
     if let Some(u) = &mut uncorrected {
         write(u, "_uncorrected")?;
     }
-    Ok(RefineReport {
+    Ok(Some(RefineReport {
         locations,
         views: samples.len(),
         resumed,
@@ -436,7 +481,7 @@ pub fn run(ctx: &Context, opts: &RefineOptions, out: &Path, progress: &mut dyn F
         location_seconds,
         seconds: started.elapsed().as_secs_f64(),
         written,
-    })
+    }))
 }
 
 /// A view's depth as fusion and the consistency check read it.

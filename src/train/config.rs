@@ -43,6 +43,9 @@ fn zero_output() -> String {
     "zero".into()
 }
 
+/// The most views one device trains on in a step (one rank's share of a batch).
+pub const MAX_VIEWS_PER_RANK: usize = 64;
+
 impl TrainConfig {
     /// MODEL.md's training for `data`: batches of 4 × 4, the schedule, clipping at 80.
     pub fn new(data: PathBuf, model: ModelConfig, steps: u64) -> TrainConfig {
@@ -81,14 +84,22 @@ impl TrainConfig {
 
     /// Checks every field; `what` names the source in messages.
     pub fn validate(&self, what: &str) -> Result<()> {
+        self.validate_for(what, 1)
+    }
+
+    /// [`validate`](Self::validate) for a job of `ranks` data-parallel ranks: the cap of
+    /// [`MAX_VIEWS_PER_RANK`] (one device's batch) applies to the largest rank's share.
+    pub fn validate_for(&self, what: &str, ranks: usize) -> Result<()> {
         let bad = |field: &str, expected: &str, got: String| Err(Error::Invalid(format!("{what}: field `{field}`: expected {expected}, got {got}")));
         self.model().map_err(|e| Error::Invalid(format!("{what}: {e}")))?;
         self.output_init().map_err(|e| Error::Invalid(format!("{what}: field {e}")))?;
         if self.steps == 0 {
             return bad("steps", "at least 1", self.steps.to_string());
         }
-        if self.locations == 0 || self.views == 0 || self.locations.saturating_mul(self.views) > 64 {
-            return bad("locations × views", "1 to 64 views in all", format!("{} × {}", self.locations, self.views));
+        let largest_share = self.locations.div_ceil(ranks.max(1));
+        if self.locations == 0 || self.views == 0 || largest_share.saturating_mul(self.views) > MAX_VIEWS_PER_RANK {
+            let expected = if ranks > 1 { format!("1 to {MAX_VIEWS_PER_RANK} views a rank ({ranks} ranks share the locations)") } else { format!("1 to {MAX_VIEWS_PER_RANK} views in all") };
+            return bad("locations × views", &expected, format!("{} × {}", self.locations, self.views));
         }
         if self.val_every == 0 || self.checkpoint_every == 0 {
             return bad("val_every / checkpoint_every", "at least 1", format!("{} / {}", self.val_every, self.checkpoint_every));
@@ -101,14 +112,35 @@ impl TrainConfig {
     }
 
     pub fn load(path: &Path) -> Result<TrainConfig> {
+        TrainConfig::load_for(path, 1)
+    }
+
+    /// [`load`](Self::load) for a job of `ranks` data-parallel ranks ([`validate_for`](Self::validate_for)).
+    pub fn load_for(path: &Path, ranks: usize) -> Result<TrainConfig> {
         let text = crate::files::read_text(path, "training config")?;
         let config: TrainConfig = toml::from_str(&text).map_err(|e| Error::file(path, format!("not a training config: {}", shorten(e))))?;
-        config.validate(&path.display().to_string())?;
+        config.validate_for(&path.display().to_string(), ranks)?;
         Ok(config)
     }
 
     pub fn save(&self, path: &Path) -> Result<()> {
         let text = toml::to_string(self).map_err(|e| Error::file(path, format!("cannot serialise: {e}")))?;
         crate::files::write_atomically(path, format!("# mvrefine training run: `mvrefine train --resume {}` continues it\n{text}", path.parent().unwrap_or(Path::new(".")).display()).as_bytes())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_views_cap_applies_to_a_ranks_share() {
+        let mut config = TrainConfig::new(PathBuf::from("views"), ModelConfig::new(Preset::Tiny, Aggregation::Attention, Transform::Fused), 10);
+        (config.locations, config.views) = (64, 4);
+        let err = config.validate("train").unwrap_err().to_string();
+        assert!(err.contains("1 to 64 views in all"), "{err}");
+        assert!(config.validate_for("train", 4).is_ok(), "16 locations of 4 views a rank");
+        let err = config.validate_for("train", 3).unwrap_err().to_string();
+        assert!(err.contains("views a rank (3 ranks"), "22 locations of 4 views on the largest rank: {err}");
     }
 }

@@ -41,6 +41,7 @@ use crate::error::{mismatch, Result};
 use crate::model::geometry::{LocationGeometry, LocationViews};
 use crate::model::network::location_views;
 use crate::model::{self, Step};
+use crate::ops::losses::TapedLoss;
 use crate::ops::{binary, concat, fill, losses, reduce, relu, scale};
 use crate::tensor::{DType, Tensor};
 use crate::train::Parameters;
@@ -106,6 +107,24 @@ pub struct LossParts {
 /// Records the whole training loss of `batch` given the forward's `output` (see the
 /// module's documentation for every term).
 pub fn record(step: &mut Step<'_>, params: &Parameters, batch: &model::Batch, output: &model::Output, targets: &Targets) -> Result<LossParts> {
+    let terms = record_terms(step, params, batch, output, targets, None)?;
+    let parts = [terms.data.loss, terms.gradient.loss, terms.consistency.loss, terms.regulariser];
+    weighted_total(step, parts, [1.0, GRADIENT_WEIGHT, CONSISTENCY_WEIGHT, REGULARISER_WEIGHT])
+}
+
+/// The four terms of the loss, each with its forward's `stats [c, count]` (the
+/// regulariser, a plain sum, has none).
+pub struct LossTerms {
+    pub data: TapedLoss,
+    pub gradient: TapedLoss,
+    /// With one view per location, a constant zero whose stats are `[0, 0]`.
+    pub consistency: TapedLoss,
+    pub regulariser: Var,
+}
+
+/// Records the four terms of the loss; the berHu threshold `c` is computed from this
+/// batch, or given (`threshold`: the maximum over every rank's part of a batch).
+pub fn record_terms(step: &mut Step<'_>, params: &Parameters, batch: &model::Batch, output: &model::Output, targets: &Targets, threshold: Option<f32>) -> Result<LossTerms> {
     let op = "loss";
     let (b, v) = (batch.locations, batch.views);
     let &[n, _, h, w] = batch.features.dims() else {
@@ -124,16 +143,31 @@ pub fn record(step: &mut Step<'_>, params: &Parameters, batch: &model::Batch, ou
         return Err(mismatch(op, "V (targets.valid)", format!("u32 {dims:?}"), format!("{} {}", targets.valid.dtype(), targets.valid.shape())));
     }
     step.rec.set_phase("loss");
-    let data = losses::berhu_var(&mut step.tape, &mut step.rec, &output.delta, &targets.delta, &targets.valid)?;
-    let gradient = losses::gradient_loss_var(&mut step.tape, &mut step.rec, &output.delta, &targets.delta, &targets.valid)?;
-    let consistency = if v > 1 { consistency(step, batch, output)? } else { zero(step)? };
+    let data = losses::berhu_var_with(&mut step.tape, &mut step.rec, &output.delta, &targets.delta, &targets.valid, threshold)?;
+    let gradient = losses::gradient_loss_var_with(&mut step.tape, &mut step.rec, &output.delta, &targets.delta, &targets.valid)?;
+    let consistency = if v > 1 {
+        consistency(step, batch, output)?
+    } else {
+        let stats = step.rec.tensor(&[2], DType::F32)?;
+        fill::fill(&mut step.rec, &stats, 0.0)?;
+        TapedLoss { loss: zero(step)?, stats }
+    };
     let regulariser = regulariser(step, params)?;
+    step.rec.set_phase("");
+    Ok(LossTerms { data, gradient, consistency, regulariser })
+}
 
-    let weighted = |step: &mut Step<'_>, x: &Var, alpha: f32| scale::scale_var(&mut step.tape, &mut step.rec, x, alpha);
-    let g = weighted(step, &gradient, GRADIENT_WEIGHT)?;
-    let c = weighted(step, &consistency, CONSISTENCY_WEIGHT)?;
-    let r = weighted(step, &regulariser, REGULARISER_WEIGHT)?;
-    let total = step.add(&data, &g)?;
+/// `((w₀·data + w₁·gradient) + w₂·consistency) + w₃·regulariser`, each product and sum
+/// one f32 operation (a weight of exactly 1 is no operation at all).
+pub fn weighted_total(step: &mut Step<'_>, parts: [Var; 4], weights: [f32; 4]) -> Result<LossParts> {
+    step.rec.set_phase("loss");
+    let [data, gradient, consistency, regulariser] = parts;
+    let weighted = |step: &mut Step<'_>, x: &Var, alpha: f32| if alpha == 1.0 { Ok(x.clone()) } else { scale::scale_var(&mut step.tape, &mut step.rec, x, alpha) };
+    let d = weighted(step, &data, weights[0])?;
+    let g = weighted(step, &gradient, weights[1])?;
+    let c = weighted(step, &consistency, weights[2])?;
+    let r = weighted(step, &regulariser, weights[3])?;
+    let total = step.add(&d, &g)?;
     let total = step.add(&total, &c)?;
     let total = step.add(&total, &r)?;
     step.rec.set_phase("");
@@ -163,7 +197,7 @@ fn regulariser(step: &mut Step<'_>, params: &Parameters) -> Result<Var> {
 
 
 /// The geometric-consistency loss of every ordered pair of every location (V ≥ 2).
-fn consistency(step: &mut Step<'_>, batch: &model::Batch, output: &model::Output) -> Result<Var> {
+fn consistency(step: &mut Step<'_>, batch: &model::Batch, output: &model::Output) -> Result<TapedLoss> {
     let (b, v) = (batch.locations, batch.views);
     if batch.pairs.len() != b {
         return Err(mismatch("loss", "the batch's pairs", format!("one set per location ({b}; made by Batch::new)"), batch.pairs.len()));
@@ -207,7 +241,7 @@ fn consistency(step: &mut Step<'_>, batch: &model::Batch, output: &model::Output
         concat::concat(&mut step.rec, &flat.iter().collect::<Vec<_>>())?.reshape(map.value().dims())?
     };
     // 1.0 / 0.0 read as a non-zero / zero u32 mask (products of non-negative 1.0 and 0.0: never −0.0).
-    losses::masked_mean_var(&mut step.tape, &mut step.rec, &map, &set.bitcast(DType::U32))
+    losses::masked_mean_var_with(&mut step.tape, &mut step.rec, &map, &set.bitcast(DType::U32))
 }
 
 /// |x| = relu(x) + relu(−x) (subgradient 0 at 0).

@@ -2,7 +2,7 @@
 //! then Adam on every parameter with the scheduled learning rate. Recorded into the
 //! same submission as the forward and backward passes.
 
-use super::params::{ParamVars, Parameters};
+use super::params::{ParamVars, Parameter, Parameters};
 use crate::autograd::Gradients;
 use crate::error::{mismatch, Result};
 use crate::ops::optim::{self, Adam};
@@ -59,6 +59,12 @@ impl Optimizer {
                 pairs.push((p, g));
             }
         }
+        self.record_step_on(rec, &pairs)
+    }
+
+    /// Records one step over `(parameter, its gradient)` pairs (gradients that are not a
+    /// tape's: e.g. averaged over MPI ranks); returns the clipping's `[norm, factor]`.
+    pub fn record_step_on(&mut self, rec: &mut Recorder<'_>, pairs: &[(&Parameter, &Tensor)]) -> Result<Tensor> {
         let all: Vec<&Tensor> = pairs.iter().map(|(_, g)| *g).collect();
         let clip = optim::clip_factor(rec, &all, self.clip_norm)?;
         self.step += 1;

@@ -253,7 +253,12 @@ impl Context {
             }
         };
         let infos: Vec<DeviceInfo> = devices.iter().map(|(_, i)| i.clone()).collect();
-        let chosen = match device_info::choose(&infos, options.device.as_deref()) {
+        // A rank of an MPI job picks by its local rank unless MVREFINE_DEVICE names one.
+        let choice = match (&options.device, crate::cluster::local_rank()) {
+            (None, Some(local_rank)) => device_info::choose_for_rank(&infos, local_rank),
+            _ => device_info::choose(&infos, options.device.as_deref()),
+        };
+        let chosen = match choice {
             Ok(i) => i,
             Err(seen) => {
                 destroy_instance(&instance, &messenger);

@@ -231,6 +231,18 @@ pub(crate) fn choose(devices: &[DeviceInfo], wanted: Option<&str>) -> Result<usi
         .ok_or_else(|| devices.iter().map(|d| format!("  {}\n", d.summary())).collect())
 }
 
+/// As [`choose`], where no device is named and this process is rank `local_rank` of
+/// its job on this machine: the usable devices in order of preference, one per local
+/// rank in turn (so that ranks on a machine of several GPUs use one each).
+pub(crate) fn choose_for_rank(devices: &[DeviceInfo], local_rank: usize) -> Result<usize, String> {
+    let mut usable: Vec<usize> = (0..devices.len()).filter(|&i| devices[i].usable()).collect();
+    usable.sort_by_key(|&i| (devices[i].preference(), devices[i].index));
+    if usable.is_empty() {
+        return choose(devices, None);
+    }
+    Ok(usable[local_rank % usable.len()])
+}
+
 pub(crate) fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }

@@ -63,7 +63,7 @@ pub fn demo(opts: &DemoOptions) -> Result<()> {
     let locations = opts.locations.or(if opts.train.is_some() { None } else { Some(8) });
     let sampling = Sampling { perturbations: 0, ..Sampling::default() };
     let views_dir = opts.out.join("views");
-    let report = render(&written.lq, &written.hq, &written.trajectory, rig, sampling, 0.1, 200.0, locations, &views_dir)?;
+    let report = render(&mvrefine::cluster::Cluster::single(), &written.lq, &written.hq, &written.trajectory, rig, sampling, 0.1, 200.0, locations, &views_dir)?;
     let data = Dataset::open(&views_dir)?;
     println!("2. rendered {} views of {} locations at 48×144: {}", report.rendered + report.skipped, data.index.locations, report.index.display());
 

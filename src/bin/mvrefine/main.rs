@@ -2,6 +2,7 @@
 
 use clap::{Parser, Subcommand};
 use bench::BenchMode;
+use mvrefine::cluster::Cluster;
 use mvrefine::data::{dataset, exr_io, preview};
 use mvrefine::geometry::{Rig, Sampling};
 use mvrefine::render::raster::{self, GpuMesh, RasterCamera, CHANNEL_NAMES, FEATURES};
@@ -244,7 +245,37 @@ enum Command {
 fn main() -> ExitCode {
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
     let cli = Cli::parse();
-    let result = match cli.command {
+    let cluster = match Cluster::from_env() {
+        Ok(cluster) => cluster,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let result = run(cli.command, &cluster);
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) if cluster.size() > 1 => {
+            // Ends every rank: the others would wait for this one's part of a collective.
+            eprintln!("error: {}: {e}", cluster.describe());
+            cluster.abort(1)
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// The commands that run as several ranks of an MPI job (docs/cluster.md).
+const SHARDED: &str = "train, render and refine";
+
+fn run(command: Command, cluster: &Cluster) -> mvrefine::Result<()> {
+    let sharded = matches!(command, Command::Train { .. } | Command::Render { .. } | Command::Refine(_));
+    if cluster.size() > 1 && !sharded {
+        return Err(Error::Invalid(format!("only {SHARDED} run over several MPI ranks; run this command as one process (without mpirun)")));
+    }
+    match command {
         Command::Info => info(),
         Command::Bench { mode, filter, runs } => bench::bench(mode, filter.as_deref(), runs),
         Command::Synth { out, seed, length, config } => synth(&out, seed, length, config.as_deref()),
@@ -254,11 +285,11 @@ fn main() -> ExitCode {
         Command::Render { lq, hq, trajectory, rig, spacing, perturbations, near, far, locations, out } => {
             let sampling = Sampling { spacing, perturbations, ..Sampling::default() };
             let rig = rig.as_deref().map(Rig::load).transpose().map(Option::unwrap_or_default);
-            rig.and_then(|rig| render(&lq, &hq, &trajectory, rig, sampling, near, far, locations, &out)).map(|_| ())
+            rig.and_then(|rig| render(cluster, &lq, &hq, &trajectory, rig, sampling, near, far, locations, &out)).map(|_| ())
         }
         Command::Demo { out, locations, weights, train, steps } => demo::demo(&demo::DemoOptions { out, locations, weights, train: train.then_some(steps) }),
         Command::Train { data, val_data, preset, aggregation, transform, steps, batch, val_every, checkpoint_every, seed, out, resume } => match resume {
-            Some(run) => train(None, &run),
+            Some(run) => train(cluster, None, &run),
             None => (|| {
                 let model = mvrefine::model::ModelConfig::new(preset.parse()?, aggregation.parse()?, transform.parse()?);
                 // Absolute, so that `--resume` works from any folder.
@@ -272,23 +303,16 @@ fn main() -> ExitCode {
                 }
                 (config.locations, config.views) = (lv[0] as usize, lv[1] as usize);
                 (config.val_data, config.val_every, config.checkpoint_every, config.seed) = (val_data, val_every, checkpoint_every, seed);
-                train(Some(config), &out.unwrap_or_default())
+                train(cluster, Some(config), &out.unwrap_or_default())
             })(),
         },
         Command::Experiment { config, out } => experiment(&config, &out),
         Command::Eval { data, split, weights, out, previews } => eval(data, &split, weights, out, previews),
         Command::CompareMeshes(args) => compare::compare_meshes(&args),
-        Command::Refine(args) => refine::refine(&args),
+        Command::Refine(args) => refine::refine(cluster, &args),
         Command::Init { preset, aggregation, transform, seed, out } => init(&preset, &aggregation, &transform, seed, &out),
         Command::Export { weights, out } => export(&weights, &out),
         Command::Forward { weights, input, out, transform } => forward(&weights, &input, &out, transform.as_deref()),
-    };
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e}");
-            ExitCode::FAILURE
-        }
     }
 }
 
@@ -331,15 +355,20 @@ pub(crate) fn show_progress(bar: &indicatif::ProgressBar, done: usize, total: us
     bar.set_message(what.to_string());
 }
 
-fn train(config: Option<mvrefine::train::config::TrainConfig>, run: &Path) -> mvrefine::Result<()> {
+fn train(cluster: &Cluster, config: Option<mvrefine::train::config::TrainConfig>, run: &Path) -> mvrefine::Result<()> {
     use mvrefine::train::trainer::Trainer;
     let ctx = Context::new()?;
     let mut trainer = match config {
-        Some(config) => Trainer::start(&ctx, run, config)?,
-        None => Trainer::resume(&ctx, run)?,
+        Some(config) => Trainer::start_on(&ctx, Some(cluster), run, config)?,
+        None => Trainer::resume_on(&ctx, Some(cluster), run)?,
     };
+    if !cluster.is_root() {
+        // Rank 0 speaks for the job.
+        return trainer.run(&mut |_, _| {});
+    }
     let (first, total) = (trainer.optimizer.step, trainer.config.steps);
-    println!("training {} on {} ({} × {} views a batch), steps {}..{total}, run {}", trainer.model.config, trainer.config.data.display(), trainer.config.locations, trainer.config.views, first + 1, run.display());
+    let ranks = if cluster.size() > 1 { format!(", over {} ranks", cluster.size()) } else { String::new() };
+    println!("training {} on {} ({} × {} views a batch{ranks}), steps {}..{total}, run {}", trainer.model.config, trainer.config.data.display(), trainer.config.locations, trainer.config.views, first + 1, run.display());
     let bar = progress_bar("{bar:30} step {pos}/{len} {msg} ({per_sec}, {eta} left)");
     bar.set_length(total);
     bar.set_position(first);
@@ -525,19 +554,23 @@ fn render_view(mesh: &Path, intrinsics: &str, size: &str, pose: &Path, near: f64
 }
 
 #[allow(clippy::too_many_arguments)]
-fn render(lq: &Path, hq: &Path, trajectory: &Path, rig: Rig, sampling: Sampling, near: f64, far: f64, locations: Option<usize>, out: &Path) -> mvrefine::Result<dataset::RenderReport> {
+fn render(cluster: &Cluster, lq: &Path, hq: &Path, trajectory: &Path, rig: Rig, sampling: Sampling, near: f64, far: f64, locations: Option<usize>, out: &Path) -> mvrefine::Result<dataset::RenderReport> {
     let ctx = Context::new()?;
     let job = dataset::RenderJob { lq_mesh: lq, hq_mesh: hq, trajectory, rig, sampling, near, far, max_locations: locations, out };
-    let bar = indicatif::ProgressBar::new(0);
-    if let Ok(style) = indicatif::ProgressStyle::with_template("rendering {bar:40} {pos}/{len} views ({elapsed}, {eta} left)") {
+    // Rank 0 shows its own share's progress and speaks for the job.
+    let bar = if cluster.is_root() { indicatif::ProgressBar::new(0) } else { indicatif::ProgressBar::hidden() };
+    let what = if cluster.size() > 1 { format!("rendering (rank 0's share of {} ranks)", cluster.size()) } else { "rendering".into() };
+    if let Ok(style) = indicatif::ProgressStyle::with_template(&format!("{what} {{bar:40}} {{pos}}/{{len}} views ({{elapsed}}, {{eta}} left)")) {
         bar.set_style(style);
     }
-    let report = dataset::render(&ctx, &job, |done, total| {
+    let report = dataset::render_sharded(&ctx, &job, cluster, |done, total| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
     })?;
     bar.finish();
-    println!("{} views rendered, {} already there; index: {}", report.rendered, report.skipped, report.index.display());
+    if cluster.is_root() {
+        println!("{} views rendered, {} already there; index: {}", report.rendered, report.skipped, report.index.display());
+    }
     Ok(report)
 }
 

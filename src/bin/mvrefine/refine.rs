@@ -85,7 +85,7 @@ fn absolute(path: &Path) -> Result<PathBuf> {
     std::fs::canonicalize(path).map_err(|e| Error::file(path, format!("cannot open: {e}")))
 }
 
-pub fn refine(args: &RefineArgs) -> Result<()> {
+pub fn refine(cluster: &mvrefine::cluster::Cluster, args: &RefineArgs) -> Result<()> {
     let opts = RefineOptions {
         mesh: absolute(&args.mesh)?,
         trajectory: absolute(&args.trajectory)?,
@@ -110,9 +110,11 @@ pub fn refine(args: &RefineArgs) -> Result<()> {
         fallback: args.fallback == "lq",
     };
     let ctx = Context::new()?;
-    let bar = progress_bar("refining {bar:30} {pos}/{len} locations ({elapsed}, {eta} left) {msg}");
-    let report = job::run(&ctx, &opts, &args.out, &mut |done, total, what| show_progress(&bar, done, total, what))?;
+    let bar = if cluster.is_root() { progress_bar("refining {bar:30} {pos}/{len} locations ({elapsed}, {eta} left) {msg}") } else { indicatif::ProgressBar::hidden() };
+    let report = job::run_on(&ctx, cluster, &opts, &args.out, &mut |done, total, what| show_progress(&bar, done, total, what))?;
     bar.finish_and_clear();
+    // Rank 0 speaks for the job.
+    let Some(report) = report else { return Ok(()) };
     let fresh = report.locations - report.resumed;
     println!(
         "refined {} locations ({} views) of {} with {}: {} corrected now{}, {} resumed from {}",

@@ -13,8 +13,15 @@
 //! function of the seed and the step (each epoch a seeded shuffle of the train items),
 //! and a checkpoint holds the weights, Adam's moments, the step and the best
 //! validation iMAE — there is no other state.
+//!
+//! As ranks of an MPI job ([`Trainer::start_on`], `mpirun -np N mvrefine train`),
+//! every rank takes its share of each global batch and the gradients are averaged
+//! ([`distributed`]); rank 0 alone validates and writes the run's files.
+
+mod distributed;
 
 use super::config::TrainConfig;
+use crate::cluster::Cluster;
 use super::loss::{self, Targets};
 use super::optimizer::Optimizer;
 use crate::data::dataset::{Dataset, Split, ViewEntry};
@@ -83,8 +90,10 @@ pub struct Trainer<'c> {
     /// Points of the curves: (step, training loss) and (step, validation iMAE).
     loss_curve: Vec<(f64, f64)>,
     val_curve: Vec<(f64, f64)>,
-    /// Held while the trainer lives: one process writes into a run at a time.
-    _lock: crate::files::FolderLock,
+    /// The job's ranks, for data-parallel training (`None`: this process alone).
+    cluster: Option<&'c Cluster>,
+    /// Held while the trainer lives: one process writes into a run at a time (rank 0's).
+    _lock: Option<crate::files::FolderLock>,
 }
 
 fn file_error(path: &Path, message: impl std::fmt::Display) -> Error {
@@ -107,26 +116,43 @@ fn items_of(data: &Dataset, split: Split, views: usize, first_only: bool) -> Res
 impl<'c> Trainer<'c> {
     /// A new run in `dir` (created; it must not hold a run already).
     pub fn start(ctx: &'c Context, dir: &Path, config: TrainConfig) -> Result<Trainer<'c>> {
-        config.validate("train")?;
+        Trainer::start_on(ctx, None, dir, config)
+    }
+
+    /// [`start`](Self::start) as one rank of `cluster`: every rank builds the same model
+    /// from the seed; rank 0 alone checks and writes the run folder.
+    pub fn start_on(ctx: &'c Context, cluster: Option<&'c Cluster>, dir: &Path, config: TrainConfig) -> Result<Trainer<'c>> {
+        config.validate_for("train", cluster.map_or(1, Cluster::size))?;
         let files = RunFiles { dir: dir.to_path_buf() };
-        if files.config().exists() {
+        let root = cluster.is_none_or(Cluster::is_root);
+        if root && files.config().exists() {
             return Err(file_error(&files.config(), "a run is already here: `mvrefine train --resume` continues it, or choose another --out"));
         }
-        crate::files::check_output_dir(dir)?;
+        if root {
+            crate::files::check_output_dir(dir)?;
+        }
         let model = Model::init_with(ctx, config.model()?, config.seed, config.output_init()?)?;
-        let trainer = Trainer::with(ctx, files, config, model, 0, None)?;
-        trainer.config.save(&trainer.files.config())?;
-        crate::files::write_atomically(&trainer.files.metrics(), format!("{CSV_HEADER}\n").as_bytes())?;
+        let trainer = Trainer::with(ctx, cluster, files, config, model, 0, None)?;
+        if root {
+            trainer.config.save(&trainer.files.config())?;
+            crate::files::write_atomically(&trainer.files.metrics(), format!("{CSV_HEADER}\n").as_bytes())?;
+        }
         Ok(trainer)
     }
 
     /// Continues the run in `dir` from its last checkpoint (from the start if it has none).
     pub fn resume(ctx: &'c Context, dir: &Path) -> Result<Trainer<'c>> {
+        Trainer::resume_on(ctx, None, dir)
+    }
+
+    /// [`resume`](Self::resume) as one rank of `cluster`: every rank reads the config and
+    /// the last checkpoint; rank 0 alone rewrites the metrics.
+    pub fn resume_on(ctx: &'c Context, cluster: Option<&'c Cluster>, dir: &Path) -> Result<Trainer<'c>> {
         let files = RunFiles { dir: dir.to_path_buf() };
         if !files.config().exists() {
             return Err(file_error(dir, "not a training run: no config.toml (start one with `mvrefine train --data … --out`)"));
         }
-        let config = TrainConfig::load(&files.config())?;
+        let config = TrainConfig::load_for(&files.config(), cluster.map_or(1, Cluster::size))?;
         let (model, step, best) = if files.last().exists() {
             let (model, info) = Model::load_with_info(ctx, &files.last())?;
             if model.config != config.model()? {
@@ -137,12 +163,19 @@ impl<'c> Trainer<'c> {
         } else {
             (Model::init_with(ctx, config.model()?, config.seed, config.output_init()?)?, 0, None)
         };
-        let mut trainer = Trainer::with(ctx, files, config, model, step, best)?;
-        trainer.truncate_metrics(step)?;
+        let mut trainer = Trainer::with(ctx, cluster, files, config, model, step, best)?;
+        if trainer.is_root() {
+            trainer.truncate_metrics(step)?;
+        }
         Ok(trainer)
     }
 
-    fn with(ctx: &'c Context, files: RunFiles, config: TrainConfig, model: Model, step: u64, best: Option<f64>) -> Result<Trainer<'c>> {
+    /// Whether this process writes the run's files: rank 0, or the only process.
+    pub fn is_root(&self) -> bool {
+        self.cluster.is_none_or(Cluster::is_root)
+    }
+
+    fn with(ctx: &'c Context, cluster: Option<&'c Cluster>, files: RunFiles, config: TrainConfig, model: Model, step: u64, best: Option<f64>) -> Result<Trainer<'c>> {
         let train = Dataset::open(&config.data)?;
         let val = Dataset::open(config.val_data.as_deref().unwrap_or(&config.data))?;
         let items = items_of(&train, Split::Train, config.views, false)?;
@@ -166,8 +199,8 @@ impl<'c> Trainer<'c> {
         }
         let optimizer = Optimizer { schedule: config.schedule(), clip_norm: config.clip_norm, step, ..Optimizer::default() };
         // Last of the checks, first of the writes (it creates the folder).
-        let _lock = crate::files::FolderLock::acquire(&files.dir)?;
-        Ok(Trainer { ctx, config, model, optimizer, files, train, val, items, val_items, best_val_imae: best, loss_curve: Vec::new(), val_curve: Vec::new(), _lock })
+        let _lock = if cluster.is_none_or(Cluster::is_root) { Some(crate::files::FolderLock::acquire(&files.dir)?) } else { None };
+        Ok(Trainer { ctx, config, model, optimizer, files, train, val, items, val_items, best_val_imae: best, loss_curve: Vec::new(), val_curve: Vec::new(), cluster, _lock })
     }
 
     /// The train items (each a location's first V views), in the dataset's order.
@@ -196,7 +229,10 @@ impl<'c> Trainer<'c> {
     pub fn step(&mut self) -> Result<StepReport> {
         let items: Vec<Vec<ViewEntry>> = self.batch_items(self.optimizer.step + 1).into_iter().cloned().collect();
         let refs: Vec<Vec<&ViewEntry>> = items.iter().map(|item| item.iter().collect()).collect();
-        self.step_on(&refs)
+        match self.cluster.filter(|c| c.size() > 1) {
+            Some(cluster) => self.step_distributed(cluster, &refs),
+            None => self.step_on(&refs),
+        }
     }
 
     /// One training step on the batch of `items` (locations of the train dataset): one
@@ -214,17 +250,16 @@ impl<'c> Trainer<'c> {
         let clip = s.optimize(&mut self.optimizer, &self.model.params, &grads)?;
         s.submit()?;
         let scalar = |v: &crate::autograd::Var| -> Result<f32> { Ok(v.value().download_f32()?[0]) };
-        let report = StepReport {
-            step,
-            total: scalar(&parts.total)?,
-            data: scalar(&parts.data)?,
-            gradient: scalar(&parts.gradient)?,
-            consistency: scalar(&parts.consistency)?,
-            regulariser: scalar(&parts.regulariser)?,
-            lr: self.optimizer.schedule.lr(step),
-            grad_norm: clip.download_f32()?[0],
-            seconds: started.elapsed().as_secs_f64(),
-        };
+        let total = scalar(&parts.total)?;
+        let parts = [scalar(&parts.data)?, scalar(&parts.gradient)?, scalar(&parts.consistency)?, scalar(&parts.regulariser)?];
+        self.report(step, total, parts, clip.download_f32()?[0], started)
+    }
+
+    /// The report of step `step` from its scalars (`parts`: data, gradient,
+    /// consistency, regulariser); an error if the loss is not finite.
+    fn report(&self, step: u64, total: f32, parts: [f32; 4], grad_norm: f32, started: std::time::Instant) -> Result<StepReport> {
+        let [data, gradient, consistency, regulariser] = parts;
+        let report = StepReport { step, total, data, gradient, consistency, regulariser, lr: self.optimizer.schedule.lr(step), grad_norm, seconds: started.elapsed().as_secs_f64() };
         if !report.total.is_finite() {
             return Err(Error::Invalid(format!("train: step {step}: the loss is {} (the last checkpoint is intact)", report.total)));
         }
@@ -298,6 +333,11 @@ impl<'c> Trainer<'c> {
         while self.optimizer.step < last.min(self.config.steps) {
             let r = self.step()?;
             let step = r.step;
+            if !self.is_root() {
+                // Rank 0 alone validates and writes; the others go on to the next step.
+                report(&r, None);
+                continue;
+            }
             let val = if step % self.config.val_every == 0 || step == self.config.steps { Some(self.validate()?) } else { None };
             self.append_metrics(&r, val.as_ref())?;
             self.loss_curve.push((step as f64, f64::from(r.total)));
