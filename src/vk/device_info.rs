@@ -232,15 +232,17 @@ pub(crate) fn choose(devices: &[DeviceInfo], wanted: Option<&str>) -> Result<usi
 }
 
 /// As [`choose`], where no device is named and this process is rank `local_rank` of
-/// its job on this machine: the usable devices in order of preference, one per local
-/// rank in turn (so that ranks on a machine of several GPUs use one each).
+/// its job on this machine: the usable devices of the most preferred kind present (the
+/// discrete GPUs, say, never the CPU beside them), one per local rank in turn, so that
+/// ranks on a machine of several GPUs use one each.
 pub(crate) fn choose_for_rank(devices: &[DeviceInfo], local_rank: usize) -> Result<usize, String> {
-    let mut usable: Vec<usize> = (0..devices.len()).filter(|&i| devices[i].usable()).collect();
-    usable.sort_by_key(|&i| (devices[i].preference(), devices[i].index));
-    if usable.is_empty() {
+    let usable: Vec<usize> = (0..devices.len()).filter(|&i| devices[i].usable()).collect();
+    let Some(best) = usable.iter().map(|&i| devices[i].preference()).min() else {
         return choose(devices, None);
-    }
-    Ok(usable[local_rank % usable.len()])
+    };
+    let mut chosen: Vec<usize> = usable.into_iter().filter(|&i| devices[i].preference() == best).collect();
+    chosen.sort_by_key(|&i| devices[i].index);
+    Ok(chosen[local_rank % chosen.len()])
 }
 
 pub(crate) fn hex(bytes: &[u8]) -> String {
@@ -318,6 +320,19 @@ pub(crate) mod tests {
         assert!(choose(&devices, Some("7")).is_err());
         let err = choose(&devices, Some("radeon")).unwrap_err();
         assert!(err.contains("NVIDIA H100"), "the error lists the devices seen: {err}");
+    }
+
+    #[test]
+    fn local_ranks_take_the_preferred_devices_in_turn() {
+        let devices = vec![
+            device(0, "llvmpipe", vk::PhysicalDeviceType::CPU),
+            device(1, "NVIDIA H100 a", vk::PhysicalDeviceType::DISCRETE_GPU),
+            device(2, "NVIDIA H100 b", vk::PhysicalDeviceType::DISCRETE_GPU),
+        ];
+        let picks: Vec<usize> = (0..5).map(|r| choose_for_rank(&devices, r).unwrap()).collect();
+        assert_eq!(picks, [1, 2, 1, 2, 1], "the GPUs in turn, never the CPU beside them");
+        assert_eq!(choose_for_rank(&devices[..1], 3), Ok(0), "one device: every rank shares it");
+        assert!(choose_for_rank(&[], 0).is_err());
     }
 
     #[test]
