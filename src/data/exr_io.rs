@@ -63,8 +63,11 @@ pub struct ExrImage {
 /// is an error naming the file and the channel.
 pub fn read(path: &Path, wanted: &[(&str, bool)]) -> Result<ExrImage> {
     // The header first: its sizes are checked before the decoder allocates for them.
-    let file_len = std::fs::metadata(path).map_err(|e| file_error(path, format!("cannot read: {e}")))?.len();
-    let meta = exr::meta::MetaData::read_from_file(path, false).map_err(|e| file_error(path, format!("not a readable EXR file (truncated or corrupt?): {e}")))?;
+    // One read of the file, then both passes from memory (view files are small).
+    let bytes = std::fs::read(path).map_err(|e| file_error(path, format!("cannot read: {e}")))?;
+    let file_len = bytes.len() as u64;
+    let meta = exr::meta::MetaData::read_from_buffered(std::io::Cursor::new(&bytes[..]), false)
+        .map_err(|e| file_error(path, format!("not a readable EXR file (truncated or corrupt?): {e}")))?;
     let side = crate::geometry::camera::MAX_IMAGE_SIDE as usize;
     if let Some(h) = meta.headers.iter().find(|h| h.layer_size.width() > side || h.layer_size.height() > side) {
         return Err(file_error(path, format!("an image of {}x{} pixels: expected at most {side} on a side", h.layer_size.width(), h.layer_size.height())));
@@ -84,7 +87,7 @@ pub fn read(path: &Path, wanted: &[(&str, bool)]) -> Result<ExrImage> {
         .all_channels()
         .first_valid_layer()
         .all_attributes()
-        .from_file(path)
+        .from_buffered(std::io::Cursor::new(&bytes[..]))
         .map_err(|e| file_error(path, format!("not a readable EXR file (truncated or corrupt?): {e}")))?;
     let layer = &image.layer_data;
     let (width, height) = (layer.size.width(), layer.size.height());

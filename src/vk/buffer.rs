@@ -283,10 +283,10 @@ impl Buffer {
 /// freeing the pool of released buffers if they are what stands in the way; an
 /// [`Error::OutOfDeviceMemory`] naming `name` if it does not fit.
 fn reserve_memory(shared: &Shared, bytes: u64, name: &str) -> Result<()> {
-    let (limit, source) = &shared.memory_limit;
+    let limit = shared.memory_limit.0;
     let fits = || {
         let before = shared.memory_in_use.fetch_add(bytes, Ordering::Relaxed);
-        if before.saturating_add(bytes) <= *limit {
+        if before.saturating_add(bytes) <= limit {
             return true;
         }
         shared.memory_in_use.fetch_sub(bytes, Ordering::Relaxed);
@@ -299,19 +299,13 @@ fn reserve_memory(shared: &Shared, bytes: u64, name: &str) -> Result<()> {
     if fits() {
         return Ok(());
     }
-    let in_use = shared.memory_in_use.load(Ordering::Relaxed);
-    Err(Error::OutOfDeviceMemory { what: name.to_string(), bytes, in_use, limit: *limit, limit_source: source.clone() })
+    Err(shared.out_of_memory(name, bytes, shared.memory_in_use.load(Ordering::Relaxed), None))
 }
 
 /// A driver's or the allocator's out-of-memory result as an [`Error::OutOfDeviceMemory`].
 fn out_of_memory(shared: &Shared, result: vk::Result, bytes: u64, name: &str) -> Option<Error> {
-    matches!(result, vk::Result::ERROR_OUT_OF_DEVICE_MEMORY | vk::Result::ERROR_OUT_OF_HOST_MEMORY).then(|| Error::OutOfDeviceMemory {
-        what: name.to_string(),
-        bytes,
-        in_use: shared.memory_in_use.load(Ordering::Relaxed),
-        limit: shared.memory_limit.0,
-        limit_source: format!("{} (the driver refused: {result})", shared.memory_limit.1),
-    })
+    matches!(result, vk::Result::ERROR_OUT_OF_DEVICE_MEMORY | vk::Result::ERROR_OUT_OF_HOST_MEMORY)
+        .then(|| shared.out_of_memory(name, bytes, shared.memory_in_use.load(Ordering::Relaxed), Some(result)))
 }
 
 impl Drop for Buffer {

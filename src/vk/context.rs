@@ -334,10 +334,9 @@ impl Context {
     /// beside what is in use (the pool of released buffers counts as free): the check
     /// before work whose size is known up front.
     pub fn ensure_fits(&self, what: &str, bytes: u64) -> Result<()> {
-        let (limit, source) = &self.shared.memory_limit;
         let in_use = self.shared.memory_in_use.load(Ordering::Relaxed).saturating_sub(self.shared.pool.pooled_bytes());
-        if in_use.saturating_add(bytes) > *limit {
-            return Err(Error::OutOfDeviceMemory { what: what.to_string(), bytes, in_use, limit: *limit, limit_source: source.clone() });
+        if in_use.saturating_add(bytes) > self.shared.memory_limit.0 {
+            return Err(self.shared.out_of_memory(what, bytes, in_use, None));
         }
         Ok(())
     }
@@ -501,6 +500,17 @@ impl Shared {
     }
 
     /// Retires finished submissions; with `wait`, waits for all of them first.
+    /// [`Error::OutOfDeviceMemory`]: `what` needed `bytes` beside `in_use`, against this
+    /// device's limit (`refused`: the driver's result, where it said no first).
+    pub(crate) fn out_of_memory(&self, what: &str, bytes: u64, in_use: u64, refused: Option<vk::Result>) -> Error {
+        let (limit, source) = &self.memory_limit;
+        let limit_source = match refused {
+            Some(result) => format!("{source} (the driver refused: {result})"),
+            None => source.clone(),
+        };
+        Error::OutOfDeviceMemory { what: what.to_string(), bytes, in_use, limit: *limit, limit_source }
+    }
+
     pub fn retire(&self, wait: bool) -> Result<()> {
         let mut in_flight = lock(&self.in_flight);
         let mut first_error = None;
