@@ -25,17 +25,20 @@ pub struct Cluster {
 /// MPI's mpirun; MPICH's Hydra and srun's PMI): `None` when not launched by one.
 /// (Not Slurm's `SLURM_NTASKS`: a batch script sees it without being a rank.)
 fn launched_as() -> Option<(usize, usize)> {
-    let var = |name: &str| std::env::var(name).ok().and_then(|v| v.trim().parse::<usize>().ok());
     [("OMPI_COMM_WORLD_RANK", "OMPI_COMM_WORLD_SIZE"), ("PMI_RANK", "PMI_SIZE")]
         .iter()
-        .find_map(|(rank, size)| Some((var(rank)?, var(size)?)))
+        .find_map(|(rank, size)| Some((env_count(rank)?, env_count(size)?)))
+}
+
+/// The environment variable `name` as a count, where it is one.
+fn env_count(name: &str) -> Option<usize> {
+    std::env::var(name).ok().and_then(|v| v.trim().parse::<usize>().ok())
 }
 
 /// The rank of this process among those of its job on the same machine, where a
 /// launcher says so: it picks the Vulkan device (`MVREFINE_DEVICE` still wins).
 pub fn local_rank() -> Option<usize> {
-    let var = |name: &str| std::env::var(name).ok().and_then(|v| v.trim().parse::<usize>().ok());
-    ["OMPI_COMM_WORLD_LOCAL_RANK", "MPI_LOCALRANKID", "SLURM_LOCALID"].iter().find_map(|name| var(name))
+    ["OMPI_COMM_WORLD_LOCAL_RANK", "MPI_LOCALRANKID", "SLURM_LOCALID"].iter().find_map(|name| env_count(name))
 }
 
 impl Cluster {
