@@ -13,8 +13,12 @@
 //! which produces the kernels `<stem>_add` and `<stem>_mul`. A file without variant
 //! lines produces one kernel named after its stem.
 //!
-//! A `uniform samplerBuffer` is bound as an R32_SFLOAT view of its tensor, or as an
-//! R32G32B32A32_SFLOAT view (four floats a texel) where its name ends in `4`.
+//! A `uniform textureBuffer` is bound as an R32_SFLOAT view of its tensor, or as an
+//! R32G32B32A32_SFLOAT view (four floats a texel) where its name ends in `4`. Kernels
+//! declare texel buffers samplerless (`GL_EXT_samplerless_texture_functions`), not as
+//! `samplerBuffer`: that compiles to a sampled image of Dim Buffer, which SPIR-V 1.6
+//! deprecates, and the validation layer warns about it on Vulkan 1.3+ devices (Mesa 25's
+//! lavapipe).
 
 extern crate shaderc_static; // links glslang + SPIRV-Tools (see tools/shaderc-static)
 
@@ -276,7 +280,7 @@ fn reflect_spirq(rel: &str, kernel: &str, words: &[u32]) -> Result<Reflection, S
                 let (kind, access) = match desc_ty {
                     DescriptorType::StorageBuffer(access) => ("StorageBuffer", *access),
                     DescriptorType::UniformBuffer() => ("UniformBuffer", AccessType::ReadOnly),
-                    // `uniform samplerBuffer` (naga's front end refuses these modules, so
+                    // `uniform textureBuffer` (naga's front end refuses these modules, so
                     // they always come here); a name ending in 4 reads four floats a texel.
                     DescriptorType::UniformTexelBuffer() if name.ends_with('4') => ("UniformTexelBuffer4", AccessType::ReadOnly),
                     DescriptorType::UniformTexelBuffer() => ("UniformTexelBuffer", AccessType::ReadOnly),

@@ -1,4 +1,5 @@
 #version 450
+#extension GL_EXT_samplerless_texture_functions : require  // textureBuffer, not samplerBuffer (build.rs)
 // scale: y[i] = alpha * x[i];  axpy: y[i] += alpha * x[i]. x is read through a texel
 // view (on lavapipe a gather; a storage-buffer load is a loop over the lanes).
 //! variant scale: SCALE
@@ -6,7 +7,7 @@
 #include "common.glsl"
 layout(local_size_x = WG_SIZE) in;
 
-layout(set = 0, binding = 0) uniform samplerBuffer X;
+layout(set = 0, binding = 0) uniform textureBuffer X;
 #if defined(ACCUMULATE)
 layout(set = 0, binding = 1) buffer Y { float y[]; };
 #else

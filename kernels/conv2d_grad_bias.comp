@@ -1,4 +1,5 @@
 #version 450
+#extension GL_EXT_samplerless_texture_functions : require  // textureBuffer, not samplerBuffer (build.rs)
 // conv2d backward to the bias: dbias[o] = Σ_{b, oy, ox} dy[b, o, oy, ox]. One workgroup
 // per output channel: strided sums, then a pairwise reduction in shared memory
 // (deterministic, no atomics). dy is read through a texel view: on lavapipe a
@@ -7,7 +8,7 @@
 #include "conv2d.glsl"
 layout(local_size_x = CONV_WG) in;
 
-layout(set = 0, binding = 0) uniform samplerBuffer DY;
+layout(set = 0, binding = 0) uniform textureBuffer DY;
 layout(set = 0, binding = 1) writeonly buffer DB { float dbias[]; };
 
 shared float partial[CONV_WG];

@@ -1,4 +1,5 @@
 #version 450
+#extension GL_EXT_samplerless_texture_functions : require  // textureBuffer, not samplerBuffer (build.rs)
 // conv2d backward to the weight with output channels on subgroup lanes (the layout of
 // conv2d_sg.comp): dweight[o, ci, ky, kx] = Σ_{b, oy, ox} dy[b, o, oy, ox] ·
 // x[b, g·cin_g + ci, oy·stride − padding + ky·dilation, ox·stride − padding + kx·dilation].
@@ -41,10 +42,10 @@ layout(constant_id = 5) const uint DY_QUADS = 0;
 layout(local_size_x = CONV_WG) in;
 
 // Texel buffers: on lavapipe a scattered storage-buffer load runs lane by lane.
-layout(set = 0, binding = 0) uniform samplerBuffer X;
-layout(set = 0, binding = 1) uniform samplerBuffer DY;
+layout(set = 0, binding = 0) uniform textureBuffer X;
+layout(set = 0, binding = 1) uniform textureBuffer DY;
 layout(set = 0, binding = 2) writeonly buffer Partial { float partial[]; };
-layout(set = 0, binding = 3) uniform samplerBuffer DY4;
+layout(set = 0, binding = 3) uniform textureBuffer DY4;
 
 #define REP8(M, A, B, Q0) M(A, B, Q0) M(A, B, Q0 + 1) M(A, B, Q0 + 2) M(A, B, Q0 + 3) M(A, B, Q0 + 4) M(A, B, Q0 + 5) M(A, B, Q0 + 6) M(A, B, Q0 + 7)
 #if PX == 8

@@ -1,4 +1,5 @@
 #version 450
+#extension GL_EXT_samplerless_texture_functions : require  // textureBuffer, not samplerBuffer (build.rs)
 // conv2d forward (as conv2d.comp) with output channels on subgroup lanes. The subgroup
 // is split into clusters of LANES invocations with consecutive subgroup invocation ids;
 // a cluster computes LANES·CPL output channels of one group (lane l: channels
@@ -58,8 +59,8 @@ layout(local_size_x = CONV_WG) in;
 
 // Inputs and weights are read through texel buffers: on lavapipe a scattered
 // storage-buffer load runs lane by lane, a texel fetch is one gather.
-layout(set = 0, binding = 0) uniform samplerBuffer X;
-layout(set = 0, binding = 1) uniform samplerBuffer Wt;
+layout(set = 0, binding = 0) uniform textureBuffer X;
+layout(set = 0, binding = 1) uniform textureBuffer Wt;
 #define x(I) texelFetch(X, int(I)).x
 #define weight(I) texelFetch(Wt, int(I)).x
 layout(set = 0, binding = 2) writeonly buffer Y { float y[]; };

@@ -1,4 +1,5 @@
 #version 450
+#extension GL_EXT_samplerless_texture_functions : require  // textureBuffer, not samplerBuffer (build.rs)
 // conv2d forward for kernels up to 3×3 without dilation, as conv2d_sg.comp (output
 // channels on subgroup lanes, input windows broadcast with subgroupShuffle) but a
 // cluster computes OUT_ROWS output rows × PX pixels × LANES·CPL channels, and holds a
@@ -64,13 +65,13 @@ layout(local_size_x = CONV_WG) in;
 
 #ifdef QUADS
 layout(constant_id = 6) const uint X_SHIFT = 0;
-layout(set = 0, binding = 0) uniform samplerBuffer X4;
+layout(set = 0, binding = 0) uniform textureBuffer X4;
 #define WINDOW_T vec4
 #else
-layout(set = 0, binding = 0) uniform samplerBuffer X;
+layout(set = 0, binding = 0) uniform textureBuffer X;
 #define WINDOW_T float
 #endif
-layout(set = 0, binding = 1) uniform samplerBuffer Wt;
+layout(set = 0, binding = 1) uniform textureBuffer Wt;
 layout(set = 0, binding = 2) writeonly buffer Y { float y[]; };
 #ifdef HAS_BIAS
 layout(set = 0, binding = 3) readonly buffer B { float bias[]; };

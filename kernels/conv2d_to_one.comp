@@ -1,4 +1,5 @@
 #version 450
+#extension GL_EXT_samplerless_texture_functions : require  // textureBuffer, not samplerBuffer (build.rs)
 // conv2d forward to one output channel (C_out = 1, stride 1, no dilation or groups; a
 // 1×1 kernel, or a 3×3 one padded by 1): y[b, 0, y, x] = bias + Σ_{ci, ky, kx}
 // w[0, ci, ky, kx] · x[b, ci, y + ky − pad, x + kx − pad].
@@ -17,7 +18,7 @@ layout(constant_id = 1) const uint ROWS = 1;
 #define ROWS_MAX 4
 layout(local_size_x = CONV_WG) in;
 
-layout(set = 0, binding = 0) uniform samplerBuffer X4;
+layout(set = 0, binding = 0) uniform textureBuffer X4;
 // The weights as a uniform buffer: lavapipe reads a storage buffer one lane at a time
 // (a loop over the lanes, each value bounds-checked), a uniform buffer with one gather.
 // 1024 quads, the 16 KiB every device allows (src/ops/conv2d.rs: TO_ONE_WEIGHTS_MAX).

@@ -1,4 +1,5 @@
 #version 450
+#extension GL_EXT_samplerless_texture_functions : require  // textureBuffer, not samplerBuffer (build.rs)
 // conv2d backward to the weight of a 1×1 conv to one output channel (stride 1, no
 // padding or groups; h·w % 4 == 0): dweight[0, c] = Σ_{b, pixel} dy[b, 0, pixel] ·
 // x[b, c, pixel]. A workgroup takes CB input channels and one chunk of the images'
@@ -11,8 +12,8 @@
 #define CB 8
 layout(local_size_x = CONV_WG) in;
 
-layout(set = 0, binding = 0) uniform samplerBuffer X4;
-layout(set = 0, binding = 1) uniform samplerBuffer DY4;
+layout(set = 0, binding = 0) uniform textureBuffer X4;
+layout(set = 0, binding = 1) uniform textureBuffer DY4;
 layout(set = 0, binding = 2) writeonly buffer Partial { float partial[]; };
 
 shared float sums[CONV_WG * CB];

@@ -1,4 +1,5 @@
 #version 450
+#extension GL_EXT_samplerless_texture_functions : require  // textureBuffer, not samplerBuffer (build.rs)
 // Winograd input transform (kernels/include/conv2d_winograd.glsl): each invocation
 // takes four consecutive tiles of one channel of one image (the four lanes of a vec4),
 // reads their WIN×WIN windows (zero outside the image) and writes V = Bᵀ d B as WIN²
@@ -8,7 +9,7 @@
 #include "conv2d_winograd.glsl"
 layout(local_size_x = WG_SIZE) in;
 
-layout(set = 0, binding = 0) uniform samplerBuffer X;
+layout(set = 0, binding = 0) uniform textureBuffer X;
 layout(set = 0, binding = 1) writeonly buffer V { vec4 v_out[]; };
 
 // O = Bᵀ I along a column or row x of I (F: COL_AT or ROW_AT).

@@ -1,4 +1,5 @@
 #version 450
+#extension GL_EXT_samplerless_texture_functions : require  // textureBuffer, not samplerBuffer (build.rs)
 // Winograd output transform (kernels/include/conv2d_winograd.glsl): each invocation
 // takes four consecutive tiles of one output channel of one image (the four lanes of a
 // vec4), reads their WIN² products M as quads and writes each tile's TILE×TILE outputs
@@ -10,7 +11,7 @@
 #include "conv2d_winograd.glsl"
 layout(local_size_x = WG_SIZE) in;
 
-layout(set = 0, binding = 0) uniform samplerBuffer M4;
+layout(set = 0, binding = 0) uniform textureBuffer M4;
 layout(set = 0, binding = 1) writeonly buffer Y { float y[]; };
 #ifdef HAS_BIAS
 layout(set = 0, binding = 2) readonly buffer B { float bias[]; };

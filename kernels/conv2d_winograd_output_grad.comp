@@ -1,4 +1,5 @@
 #version 450
+#extension GL_EXT_samplerless_texture_functions : require  // textureBuffer, not samplerBuffer (build.rs)
 // Adjoint of the Winograd output transform (kernels/include/conv2d_winograd.glsl), for
 // the grad weight: each invocation takes four consecutive tiles of one channel of dy of
 // one image (the four lanes of a vec4), reads their TILE×TILE values (zero outside the
@@ -9,7 +10,7 @@
 #include "conv2d_winograd.glsl"
 layout(local_size_x = WG_SIZE) in;
 
-layout(set = 0, binding = 0) uniform samplerBuffer DY;
+layout(set = 0, binding = 0) uniform textureBuffer DY;
 layout(set = 0, binding = 1) writeonly buffer DM { vec4 dm_out[]; };
 
 // O = A I along a column or row x of I (F: COL_AT or ROW_AT): TILE values in, WIN out.

@@ -1,4 +1,5 @@
 #version 450
+#extension GL_EXT_samplerless_texture_functions : require  // textureBuffer, not samplerBuffer (build.rs)
 // Winograd weight transform (kernels/include/conv2d_winograd.glsl): U = G w Gᵀ for
 // each 3×3 weight w[o, ci] of the forward conv, written as the 1×1 conv's weight
 // U[ξ][o][ci]. TRANSPOSED (the grad input, a conv of dy with the flipped weight and
@@ -13,7 +14,7 @@
 #include "conv2d_winograd.glsl"
 layout(local_size_x = WG_SIZE) in;
 
-layout(set = 0, binding = 0) uniform samplerBuffer W;
+layout(set = 0, binding = 0) uniform textureBuffer W;
 layout(set = 0, binding = 1) writeonly buffer U { vec4 u4[]; };
 
 // O = G I along a column or row x of I (F: COL_AT or ROW_AT), I of 3 values.

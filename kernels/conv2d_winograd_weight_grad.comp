@@ -1,4 +1,5 @@
 #version 450
+#extension GL_EXT_samplerless_texture_functions : require  // textureBuffer, not samplerBuffer (build.rs)
 // Adjoint of the Winograd weight transform (kernels/include/conv2d_winograd.glsl), for
 // the grad weight: dw = Gᵀ dU G for each 3×3 weight w[o, ci] of the forward conv, from
 // the gradient dU[ξ][o][ci] of its transformed weight (U's layout: the products' 1×1
@@ -9,7 +10,7 @@
 #include "conv2d_winograd.glsl"
 layout(local_size_x = WG_SIZE) in;
 
-layout(set = 0, binding = 0) uniform samplerBuffer DU4;
+layout(set = 0, binding = 0) uniform textureBuffer DU4;
 layout(set = 0, binding = 1) writeonly buffer DW { float dw[]; };
 
 // O = Gᵀ I along a column or row x of I (F: COL_AT or ROW_AT): WIN values in, 3 out.

@@ -1,4 +1,5 @@
 #version 450
+#extension GL_EXT_samplerless_texture_functions : require  // textureBuffer, not samplerBuffer (build.rs)
 // Group norm forward.
 //   stats: one workgroup per (n, g) computes the mean of the group's
 //          (C/groups)*H*W contiguous values, then the mean of squared deviations
@@ -11,13 +12,13 @@
 layout(local_size_x = WG_SIZE) in;
 #include "group_norm.glsl"
 
-layout(set = 0, binding = 0) uniform samplerBuffer x;
+layout(set = 0, binding = 0) uniform textureBuffer x;
 #if defined(STATS)
 layout(set = 0, binding = 1) writeonly buffer Stats { float stats[]; };
 #elif defined(APPLY)
-layout(set = 0, binding = 1) uniform samplerBuffer stats;
-layout(set = 0, binding = 2) uniform samplerBuffer gamma;
-layout(set = 0, binding = 3) uniform samplerBuffer beta;
+layout(set = 0, binding = 1) uniform textureBuffer stats;
+layout(set = 0, binding = 2) uniform textureBuffer gamma;
+layout(set = 0, binding = 3) uniform textureBuffer beta;
 layout(set = 0, binding = 4) writeonly buffer Y { float y[]; };
 #else
 #error "group_norm.comp needs STATS or APPLY"

@@ -1,4 +1,5 @@
 #version 450
+#extension GL_EXT_samplerless_texture_functions : require  // textureBuffer, not samplerBuffer (build.rs)
 // A block's tail in one pass (MODEL.md's blocks): y = ELU(GN_a(a) + s) with α = 1,
 //   plain:    s = 0
 //   residual: s = r              (Residual: ELU(x + GN(conv(…))))
@@ -35,20 +36,20 @@ layout(local_size_x = WG_SIZE) in;
 #define B b
 #define Y_ELEMENT float
 #endif
-layout(set = 0, binding = 0) uniform samplerBuffer A;
-layout(set = 0, binding = 1) uniform samplerBuffer stats_a;
-layout(set = 0, binding = 2) uniform samplerBuffer gamma_a;
-layout(set = 0, binding = 3) uniform samplerBuffer beta_a;
+layout(set = 0, binding = 0) uniform textureBuffer A;
+layout(set = 0, binding = 1) uniform textureBuffer stats_a;
+layout(set = 0, binding = 2) uniform textureBuffer gamma_a;
+layout(set = 0, binding = 3) uniform textureBuffer beta_a;
 #if defined(PLAIN)
 layout(set = 0, binding = 4) writeonly buffer Y { Y_ELEMENT y[]; };
 #elif defined(RESIDUAL)
-layout(set = 0, binding = 4) uniform samplerBuffer R;
+layout(set = 0, binding = 4) uniform textureBuffer R;
 layout(set = 0, binding = 5) writeonly buffer Y { Y_ELEMENT y[]; };
 #elif defined(NORMED)
-layout(set = 0, binding = 4) uniform samplerBuffer B;
-layout(set = 0, binding = 5) uniform samplerBuffer stats_b;
-layout(set = 0, binding = 6) uniform samplerBuffer gamma_b;
-layout(set = 0, binding = 7) uniform samplerBuffer beta_b;
+layout(set = 0, binding = 4) uniform textureBuffer B;
+layout(set = 0, binding = 5) uniform textureBuffer stats_b;
+layout(set = 0, binding = 6) uniform textureBuffer gamma_b;
+layout(set = 0, binding = 7) uniform textureBuffer beta_b;
 layout(set = 0, binding = 8) writeonly buffer Y { Y_ELEMENT y[]; };
 #else
 #error "norm_elu.comp needs PLAIN, RESIDUAL or NORMED"

@@ -1,4 +1,5 @@
 #version 450
+#extension GL_EXT_samplerless_texture_functions : require  // textureBuffer, not samplerBuffer (build.rs)
 // Pixel shuffle backward (the inverse permutation, a pixel unshuffle), one
 // invocation per element of dx:
 //   dx[n, c*r*r + i*r + j, h, w] = dy[n, c, h*r + i, w*r + j]
@@ -8,7 +9,7 @@
 layout(constant_id = 0) const uint R = 2;
 layout(local_size_x = WG_SIZE) in;
 
-layout(set = 0, binding = 0) uniform samplerBuffer dy;  // a gather on lavapipe, not a per-lane loop
+layout(set = 0, binding = 0) uniform textureBuffer dy;  // a gather on lavapipe, not a per-lane loop
 layout(set = 0, binding = 1) writeonly buffer Dx { float dx[]; };
 // Heights and widths of dy (H*r, W*r) and of dx (H, W).
 layout(push_constant) uniform Push { uint total; uint out_height; uint out_width; uint in_height; uint in_width; } p;

@@ -1,4 +1,5 @@
 #version 450
+#extension GL_EXT_samplerless_texture_functions : require  // textureBuffer, not samplerBuffer (build.rs)
 // Subsampling by a stride s (src/ops/subsample.rs), one invocation per output element:
 //   forward:  y[n, c, i, j] = x[n, c, s·i, s·j]       (y [N, C, ⌈H/s⌉, ⌈W/s⌉])
 //   backward: dx[n, c, h, w] = dy[n, c, h/s, w/s] where s divides h and w, else 0.
@@ -9,7 +10,7 @@
 #include "common.glsl"
 layout(local_size_x = WG_SIZE) in;
 
-layout(set = 0, binding = 0) uniform samplerBuffer SRC;
+layout(set = 0, binding = 0) uniform textureBuffer SRC;
 layout(set = 0, binding = 1) writeonly buffer Dst { float dst[]; };
 // Sizes of the full-resolution side (h, w) and of the subsampled one (ho, wo).
 layout(push_constant) uniform Push { uint total; uint stride; uint h; uint w; uint ho; uint wo; } p;

@@ -1,4 +1,5 @@
 #version 450
+#extension GL_EXT_samplerless_texture_functions : require  // textureBuffer, not samplerBuffer (build.rs)
 // The second pass of the chunked weight gradients (dynamic filter, conv2d):
 //   out[n, e] = sum over chunks c, in order, of partial[n, c, e],
 // deterministic (the chunks' partial sums are added in a fixed order). The partial
@@ -6,7 +7,7 @@
 #include "common.glsl"
 layout(local_size_x = WG_SIZE) in;
 
-layout(set = 0, binding = 0) uniform samplerBuffer Partial;
+layout(set = 0, binding = 0) uniform textureBuffer Partial;
 layout(set = 0, binding = 1) writeonly buffer Out { float out_sum[]; };
 layout(push_constant) uniform Push { uint total; uint per_item; uint chunks; } p;
 

@@ -68,6 +68,16 @@ pub fn read_text(path: &Path, what: &str) -> Result<String> {
 
 /// `text` quoted for an error message, cut to its first 80 characters: an error never
 /// repeats a huge input line.
+/// How files that ship (checkpoint metadata, tables) name a folder they were made from:
+/// an absolute path by its last component, which names no machine; anything else as it is.
+pub fn shipped_name(path: &str) -> String {
+    let p = Path::new(path);
+    match p.file_name() {
+        Some(name) if p.is_absolute() => name.to_string_lossy().into_owned(),
+        _ => path.to_string(),
+    }
+}
+
 pub fn excerpt(text: &str) -> String {
     const MAX: usize = 80;
     match text.char_indices().nth(MAX) {
@@ -204,6 +214,13 @@ impl Drop for ScratchDir {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn shipped_names_name_no_machine() {
+        assert_eq!(shipped_name("/work/results/table2/data/views"), "views");
+        assert_eq!(shipped_name("data/views"), "data/views");
+        assert_eq!(shipped_name("views"), "views");
+    }
 
     #[test]
     fn writes_and_replaces_atomically() {

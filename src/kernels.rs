@@ -16,11 +16,11 @@ impl KernelId {
 pub enum BindingKind {
     StorageBuffer,
     UniformBuffer,
-    /// `uniform samplerBuffer`: an f32 tensor read with `texelFetch` through an
+    /// `uniform textureBuffer`: an f32 tensor read with `texelFetch` through an
     /// R32_SFLOAT buffer view (on lavapipe much faster than scattered storage-buffer
     /// loads: they become a gather instead of a per-lane loop).
     UniformTexelBuffer,
-    /// `uniform samplerBuffer` whose name ends in `4`: read through an
+    /// `uniform textureBuffer` whose name ends in `4`: read through an
     /// R32G32B32A32_SFLOAT view, four consecutive floats a texel (one fetch reads four
     /// values; where a kernel uses it, the quads it reads are aligned).
     UniformTexelBuffer4,

@@ -80,6 +80,17 @@ fn export_writes_the_weights_alone_and_they_forward_the_same_bits() {
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     }
     assert_eq!(read_f32(&a, "idepth"), read_f32(&b, "idepth"));
+    // A checkpoint whose data is an absolute path (the shipped weights of 2026-12-20):
+    // the export names the dataset by its folder's name alone.
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/tiny-street.safetensors");
+    let renamed = d.join("renamed.safetensors");
+    let o = mvrefine(&["export", "--weights", shipped.to_str().unwrap(), "--out", renamed.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let bytes = std::fs::read(&renamed).unwrap();
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let config: serde_json::Value = serde_json::from_str(&header.metadata().as_ref().unwrap()["config"]).unwrap();
+    let data = config["train"]["data"].as_str().unwrap();
+    assert!(!data.is_empty() && !Path::new(data).is_absolute() && !data.contains('/'), "train.data {data:?}");
     // Not a checkpoint: an error naming the file, nothing written.
     let bad = d.join("bad.safetensors");
     let o = mvrefine(&["export", "--weights", input.to_str().unwrap(), "--out", bad.to_str().unwrap()]);
@@ -225,6 +236,17 @@ fn the_python_script_writes_a_forward_input_from_a_rendered_dataset() {
     std::fs::remove_dir_all(&d).ok();
 }
 
+/// The rows of a benchmark's `--json` file, after checking that it names the device
+/// and its driver with the version (lavapipe's speed differs by Mesa release).
+fn bench_rows(json: &Path) -> Vec<serde_json::Value> {
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(json).unwrap()).unwrap();
+    let device = &report["device"];
+    assert!(!device["name"].as_str().unwrap().is_empty(), "{report}");
+    let driver = device["driver"].as_str().unwrap();
+    assert!(driver.chars().any(|c| c.is_ascii_digit()), "the driver's version: {driver}");
+    report["rows"].as_array().unwrap().clone()
+}
+
 #[test]
 fn bench_train_step_times_every_configuration_from_the_same_weights() {
     let d = dir("bench-train");
@@ -232,8 +254,7 @@ fn bench_train_step_times_every_configuration_from_the_same_weights() {
     let o = mvrefine(&["bench", "train-step", "--preset", "tiny", "--locations", "1", "--views", "2", "--aggregation", "none,attention", "--transform", "fused", "--runs", "1", "--json", json.to_str().unwrap()]);
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
-    let rows: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    let rows = rows.as_array().unwrap();
+    let rows = bench_rows(&json);
     assert_eq!(rows.len(), 2, "{stdout}");
     for (row, aggregation) in rows.iter().zip(["none", "attention"]) {
         assert_eq!(row["aggregation"].as_str(), Some(aggregation));
@@ -255,8 +276,7 @@ fn bench_forward_prints_every_configuration_with_its_ratio_and_split() {
     let o = mvrefine(&["bench", "forward", "--preset", "tiny", "--views", "1,2", "--aggregation", "none,average", "--transform", "fused", "--runs", "1", "--json", json.to_str().unwrap()]);
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
-    let rows: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    let rows = rows.as_array().unwrap();
+    let rows = bench_rows(&json);
     // Per V: the baseline, then average + fused.
     assert_eq!(rows.len(), 4, "{stdout}");
     for (row, (v, aggregation)) in rows.iter().zip([(1, "none"), (1, "average"), (2, "none"), (2, "average")]) {

@@ -4,7 +4,6 @@
 
 mod common;
 
-use mvrefine::data::dataset::ViewEntry;
 use mvrefine::model::{Aggregation, ModelConfig, Preset, Transform};
 use mvrefine::train::config::TrainConfig;
 use mvrefine::train::trainer::Trainer;
@@ -57,9 +56,8 @@ fn a_short_run_lowers_the_loss_on_a_fixed_batch() {
     // A larger learning rate than MODEL.md's 1e-4 start, so that 20 steps show it.
     (c.lr_start, c.lr_end) = (1e-3, 1e-3);
     let mut trainer = Trainer::start(&ctx, &run, c).unwrap();
-    let item: Vec<ViewEntry> = trainer.train_items()[0].clone();
-    let refs = vec![item.iter().collect::<Vec<_>>()];
-    let losses: Vec<f32> = (0..20).map(|_| trainer.step_on(&refs).unwrap().total).collect();
+    let item = vec![trainer.train_items()[0].clone()];
+    let losses: Vec<f32> = (0..20).map(|_| trainer.step_on(&item).unwrap().total).collect();
     println!("losses: {losses:?}");
     assert!(losses.iter().all(|l| l.is_finite()));
     assert!(losses[19] < 0.8 * losses[0], "20 steps on one batch: {} → {}", losses[0], losses[19]);
@@ -183,9 +181,9 @@ fn bad_inputs_are_clear_errors_and_leave_files_unchanged() {
     let victim = index["views"][0]["lq_file"].as_str().unwrap().to_string();
     std::fs::remove_file(broken.join(&victim)).unwrap();
     let mut c = config(1);
-    c.data = broken.clone();
+    c.data = Some(broken.clone());
     let mut t = Trainer::start(&ctx, &scratch("broken"), c).unwrap();
-    let item: Vec<ViewEntry> = t.train_items()[0].clone();
-    let err = t.step_on(&[item.iter().collect()]).expect_err("a missing view file is an error");
+    let item = vec![t.train_items()[0].clone()];
+    let err = t.step_on(&item).expect_err("a missing view file is an error");
     assert!(err.to_string().contains(&victim), "{err}");
 }

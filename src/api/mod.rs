@@ -92,6 +92,11 @@ impl Engine {
         self.context().info().name.clone()
     }
 
+    /// The chosen device's driver and its version (`llvmpipe Mesa 25.0.7 (LLVM 15.0.6)`).
+    pub fn driver(&self) -> String {
+        self.context().info().driver_line()
+    }
+
     /// Validation-layer messages (warnings and errors) since the last call, where
     /// `MVREFINE_VALIDATE=1` enabled the layer: the tests fail on any.
     pub fn take_validation_messages(&self) -> Vec<String> {

@@ -7,6 +7,32 @@ use crate::error::Result;
 use crate::ops;
 use crate::vk::{Context, Recorder};
 
+/// The device a benchmark ran on, as its header and JSON name it.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct BenchDevice {
+    pub name: String,
+    /// Driver name and version (`llvmpipe Mesa 25.0.7 (LLVM 15.0.6)`).
+    pub driver: String,
+}
+
+impl BenchDevice {
+    pub fn of(info: &crate::vk::DeviceInfo) -> BenchDevice {
+        BenchDevice { name: info.name.clone(), driver: info.driver_line() }
+    }
+
+    /// `device: NAME (DRIVER)`, the first line of every benchmark.
+    pub fn header(&self) -> String {
+        format!("device: {} ({})", self.name, self.driver)
+    }
+}
+
+/// What `--json` writes: the device beside the rows.
+#[derive(serde::Serialize)]
+pub struct BenchReport<'a, R: serde::Serialize> {
+    pub device: &'a BenchDevice,
+    pub rows: &'a [R],
+}
+
 /// How much work one run does, for GFLOP/s or GB/s.
 #[derive(Clone, Copy, Debug)]
 pub enum Work {

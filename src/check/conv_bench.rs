@@ -288,10 +288,9 @@ pub fn report(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usi
     let set_count = usize::from(opts.passes.contains(&Pass::Forward)) + usize::from(backward);
     let total = if opts.startup_only { 0 } else { groups.iter().map(|(_, cases)| cases.len()).sum::<usize>() } + set_count;
     print(&format!(
-        "device: {} ({}); preset {}, {VIEWS} views: {} convs ({with_bias} with bias), {forward_gflop:.2} GFLOP per forward \
+        "{}; preset {}, {VIEWS} views: {} convs ({with_bias} with bias), {forward_gflop:.2} GFLOP per forward \
          (a direct conv's; Winograd rows' rates are effective); median of {runs} runs (record, submit, wait)",
-        ctx.info().name,
-        ctx.info().driver_info,
+        crate::check::bench::BenchDevice::of(ctx.info()).header(),
         opts.preset,
         convs.len()
     ));

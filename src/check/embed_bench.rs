@@ -8,6 +8,7 @@
 use crate::api::ffi::{self, MvrCamera, MvrEngine, MvrMesh, MvrRefiner, MvrRenderer, MvrStatus};
 use crate::api::{Camera, Engine, Refiner, Renderer};
 use crate::data::synth::{self, SynthConfig};
+use crate::check::bench::BenchDevice;
 use crate::error::{Error, Result};
 use crate::geometry::Rig;
 use crate::model::Preset;
@@ -90,16 +91,15 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-/// The rig of a preset's image size: the paper's default at 96×288, rigs/default-48x144.toml else.
+/// The built-in rig of a preset's image size.
 fn rig_for(preset: Preset) -> Result<Rig> {
-    match preset.image_size() {
-        (96, 288) => Ok(Rig::default()),
-        _ => Rig::from_toml(crate::refine::job::RIG_48X144).map_err(|m| Error::Invalid(format!("the built-in 48×144 rig: {m}"))),
-    }
+    let (h, w) = preset.image_size();
+    Rig::built_in(h, w).ok_or_else(|| Error::Invalid(format!("no built-in rig of {h}×{w} views")))
 }
 
-/// Measures each preset (`runs` timed locations a side), calling `line` with each row's text.
-pub fn run(presets: &[Preset], runs: usize, line: &mut dyn FnMut(&str)) -> Result<Vec<Row>> {
+/// Measures each preset (`runs` timed locations a side), calling `line` with each row's
+/// text; returns the device with the rows.
+pub fn run(presets: &[Preset], runs: usize, line: &mut dyn FnMut(&str)) -> Result<(BenchDevice, Vec<Row>)> {
     if runs == 0 {
         return Err(Error::Invalid("--runs: expected at least 1".into()));
     }
@@ -107,14 +107,17 @@ pub fn run(presets: &[Preset], runs: usize, line: &mut dyn FnMut(&str)) -> Resul
     let scene = synth::generate(&SynthConfig { length: 10.0, seed: 1, ..SynthConfig::default() })?;
     let pose = crate::geometry::camera::mat4_to_rows(&scene.trajectory.poses[scene.trajectory.poses.len() / 3]);
     let mut rows: Vec<Row> = Vec::new();
+    let mut device = None;
     for &preset in presets {
         let cameras: Vec<Camera> = rig_for(preset)?.cameras(&pose);
         let c_cameras: Vec<MvrCamera> = cameras.iter().map(MvrCamera::from).collect();
         let (h, w) = preset.image_size();
         let n = cameras.len();
         let engine = Engine::new()?;
-        if rows.is_empty() {
-            line(&format!("device: {}; median of {runs} locations a side, alternating", engine.device_name()));
+        if device.is_none() {
+            let named = BenchDevice { name: engine.device_name(), driver: engine.driver() };
+            line(&format!("{}; median of {runs} locations a side, alternating", named.header()));
+            device = Some(named);
         }
         let renderer = Renderer::new(&engine, &scene.lq)?;
         let refiner = Refiner::initialised(&engine, preset.name(), 0)?;
@@ -145,5 +148,6 @@ pub fn run(presets: &[Preset], runs: usize, line: &mut dyn FnMut(&str)) -> Resul
         line(&format!("{:<8} {:>5} {:>14.2} {:>14.2} {:>9.1}%", row.preset, row.views, row.rust_ms, row.c_ms, 100.0 * row.overhead));
         rows.push(row);
     }
-    Ok(rows)
+    let device = device.ok_or_else(|| Error::Invalid("--preset: expected at least one preset".into()))?;
+    Ok((device, rows))
 }

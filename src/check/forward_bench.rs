@@ -7,6 +7,7 @@
 //! and decoder from timestamps (in separate runs: timestamps cost time), and from the
 //! same timestamps the share of the device time outside the convolutions.
 
+use crate::check::bench::BenchDevice;
 use crate::error::{Error, Result};
 use crate::model::{sample, Aggregation, Batch, Model, ModelConfig, Preset, Step, Transform};
 use crate::vk::Context;
@@ -87,7 +88,7 @@ pub fn run(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usize,
     let total = opts.views.len() * configs.len() * (opts.runs + 2);
     let mut done = 0;
     let mut rows = Vec::new();
-    print(&format!("device: {} ({}); {} preset at {h}×{w}, one location; median of {} runs, the modes of each V alternating", ctx.info().name, ctx.info().driver_info, opts.preset, opts.runs));
+    print(&format!("{}; {} preset at {h}×{w}, one location; median of {} runs, the modes of each V alternating", BenchDevice::of(ctx.info()).header(), opts.preset, opts.runs));
     print(&format!("{:>2} {:<10} {:<8} {:>10} {:>8} {:>8} {:>10} {:>6} {:>9}  split (device ms: encoder / geometry / aggregation / decoder)", "V", "aggregation", "transform", "median ms", "Hz", "ratio", "peak MiB", "disp.", "non-conv"));
     for &v in &opts.views {
         let batch = sample::wall(1, v, h, w).upload(ctx)?;

@@ -6,6 +6,7 @@
 //! timing only: d_hq = 1.01·d_lq (the pixel set V is the wall's, as a dataset's would be).
 //! `tools/torch-bench/bench.py --train` times the same step in PyTorch.
 
+use crate::check::bench::BenchDevice;
 use crate::error::{Error, Result};
 use crate::model::{sample, Aggregation, Preset, Step, Transform};
 use crate::train::loss::{self, Targets};
@@ -59,7 +60,7 @@ pub fn run(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usize,
     let targets = Targets::new(ctx, &d_lq, &d_hq, [b * v, 1, h, w])?;
     let mut models = configs.iter().map(|&c| crate::model::Model::init(ctx, c, 0).map(|m| (m, Optimizer::default()))).collect::<Result<Vec<_>>>()?;
 
-    print(&format!("device: {} ({}); {} preset at {h}×{w}, {b} locations × {v} views a step; median of {} steps, the configurations alternating", ctx.info().name, ctx.info().driver_info, opts.preset, opts.runs));
+    print(&format!("{}; {} preset at {h}×{w}, {b} locations × {v} views a step; median of {} steps, the configurations alternating", BenchDevice::of(ctx.info()).header(), opts.preset, opts.runs));
     print(&format!("{:<10} {:<8} {:>10} {:>10} {:>8} {:>6} {:>12}", "aggregation", "transform", "first ms", "median ms", "ratio", "disp.", "first loss"));
     let total = configs.len() * (opts.runs + 1);
     let mut done = 0;

@@ -26,6 +26,9 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 pub const FORMAT: &str = "mvrefine-dataset-1";
+/// `mvrefine render`'s clip distances (metres) unless told otherwise.
+pub const DEFAULT_NEAR: f64 = 0.1;
+pub const DEFAULT_FAR: f64 = 1000.0;
 /// Views rendered per submission.
 const VIEWS_PER_SUBMISSION: usize = 16;
 

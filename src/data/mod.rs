@@ -3,4 +3,5 @@
 pub mod dataset;
 pub mod exr_io;
 pub mod preview;
+pub mod scene;
 pub mod synth;

@@ -127,7 +127,7 @@ fn candidate(path: &Path, size: (usize, usize), data: &Path) -> Result<Candidate
     let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| path.display().to_string());
     let model = format!("{stem} ({}, {}, {})", config.preset, config.aggregation, config.transform);
     let train = match meta.get("train").and_then(|t| t.get("data")) {
-        Some(serde_json::Value::String(s)) if !s.is_empty() => s.clone(),
+        Some(serde_json::Value::String(s)) if !s.is_empty() => crate::files::shipped_name(s),
         Some(v) if !v.is_null() => v.to_string(),
         _ => "-".to_string(),
     };

@@ -99,6 +99,9 @@ impl RigView {
     }
 }
 
+/// The built-in rig of the 48×144 presets (tiny, small): rigs/default-48x144.toml.
+pub const RIG_48X144: &str = include_str!("../../rigs/default-48x144.toml");
+
 /// The rig: the frame the trajectory's poses describe, and the views.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -178,6 +181,16 @@ impl Rig {
              #           in the vehicle frame); translation: camera centre in the vehicle frame, metres.\n\
              # intrinsics: pixels, pixel centres at (u, v) = (column, row).\n\n{body}"
         ))
+    }
+
+    /// The built-in rig of views of `height`×`width`: the paper's at 96×288, the
+    /// 48×144 presets' (rigs/default-48x144.toml) at 48×144; `None` for other sizes.
+    pub fn built_in(height: usize, width: usize) -> Option<Rig> {
+        match (height, width) {
+            (h, w) if (h, w) == (DEFAULT_HEIGHT as usize, DEFAULT_WIDTH as usize) => Some(Rig::default()),
+            (48, 144) => Some(Rig::from_toml(RIG_48X144).expect("rigs/default-48x144.toml is a valid rig")),
+            _ => None,
+        }
     }
 
     /// Index of the view called `name`.

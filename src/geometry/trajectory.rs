@@ -252,16 +252,47 @@ impl Trajectory {
             if len <= 0.0 {
                 continue;
             }
-            let (qa, qb) = (rotation_of(&a), rotation_of(&b));
             while next <= travelled + len {
-                let f = (next - travelled) / len;
-                out.push(DMat4::from_rotation_translation(qa.slerp(qb, f), pa.lerp(pb, f)));
+                out.push(interpolate(&a, &b, (next - travelled) / len));
                 next = spacing * (out.len() as f64);
             }
             travelled += len;
         }
         Ok(out)
     }
+
+    /// The pose `distance` metres along the path from the first pose (clamped to the
+    /// path), interpolated as [`resample`](Self::resample) does.
+    pub fn pose_at(&self, distance: f64) -> Result<DMat4> {
+        let Some(first) = self.poses.first() else {
+            return Err(Error::Invalid("cannot take a pose of an empty trajectory".into()));
+        };
+        let mut travelled = 0.0;
+        for w in self.poses.windows(2) {
+            let len = (w[1].w_axis - w[0].w_axis).truncate().length();
+            if len > 0.0 && distance <= travelled + len {
+                return Ok(interpolate(&w[0], &w[1], ((distance - travelled) / len).max(0.0)));
+            }
+            travelled += len;
+        }
+        Ok(*self.poses.last().unwrap_or(first))
+    }
+}
+
+/// The pose a fraction `f` of the way from `a` to `b`: position linear, rotation by slerp.
+fn interpolate(a: &DMat4, b: &DMat4, f: f64) -> DMat4 {
+    let (pa, pb) = (a.w_axis.truncate(), b.w_axis.truncate());
+    DMat4::from_rotation_translation(rotation_of(a).slerp(rotation_of(b), f), pa.lerp(pb, f))
+}
+
+/// A random pose perturbation of `sampling`'s magnitudes: [δR | δt] with δt uniform in a
+/// ball of radius `max_translation` and δR a rotation about a uniform axis by an angle
+/// uniform in [0, `max_rotation_degrees`]; applied on the right of world_from_camera.
+pub fn perturbation(rng: &mut impl Rng, sampling: &Sampling) -> DMat4 {
+    let t = DVec3::from_array(UnitBall.sample(rng)) * sampling.max_translation;
+    let axis = DVec3::from_array(UnitSphere.sample(rng));
+    let angle = sampling.max_rotation_degrees.to_radians() * rng.random::<f64>();
+    DMat4::from_rotation_translation(DQuat::from_axis_angle(axis, angle), t)
 }
 
 fn rotation_of(m: &DMat4) -> DQuat {
@@ -300,7 +331,6 @@ pub fn sample_views_of_first(trajectory: &Trajectory, rig: &Rig, sampling: &Samp
         )));
     };
     let mut out = Vec::with_capacity(views);
-    let max_angle = sampling.max_rotation_degrees.to_radians();
     for (location, world_from_pose) in locations.iter().enumerate() {
         let world_from_vehicle = *world_from_pose * pose_from_vehicle;
         for (view, rig_view) in rig.views.iter().enumerate() {
@@ -309,10 +339,7 @@ pub fn sample_views_of_first(trajectory: &Trajectory, rig: &Rig, sampling: &Samp
             let mut rng = ChaCha8Rng::seed_from_u64(sampling.seed);
             rng.set_stream(((location as u64) << 16) | view as u64);
             for perturbation in 1..=sampling.perturbations {
-                let t = DVec3::from_array(UnitBall.sample(&mut rng)) * sampling.max_translation;
-                let axis = DVec3::from_array(UnitSphere.sample(&mut rng));
-                let angle = max_angle * rng.random::<f64>();
-                let delta = DMat4::from_rotation_translation(DQuat::from_axis_angle(axis, angle), t);
+                let delta = self::perturbation(&mut rng, sampling);
                 out.push(ViewSample { location, view, perturbation, world_from_camera: world_from_camera * delta });
             }
         }

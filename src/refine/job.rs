@@ -40,9 +40,6 @@ use crate::vk::Context;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-/// The built-in rig of the 48×144 presets (tiny, small): rigs/default-48x144.toml.
-pub const RIG_48X144: &str = include_str!("../../rigs/default-48x144.toml");
-
 const FORMAT: &str = "mvrefine-refine-1";
 
 /// Channels of a refined view file.
@@ -228,8 +225,7 @@ fn rig_for(opts: &RefineOptions, preset: Preset) -> Result<Rig> {
     let (h, w) = preset.image_size();
     let rig = match &opts.rig {
         Some(path) => Rig::load(path)?,
-        None if (h, w) == (96, 288) => Rig::default(),
-        None => Rig::from_toml(RIG_48X144).map_err(|m| Error::Invalid(format!("the built-in 48×144 rig: {m}")))?,
+        None => Rig::built_in(h, w).ok_or_else(|| Error::Invalid(format!("no built-in rig of {h}×{w} views: pass --rig")))?,
     };
     if let Some(v) = rig.views.iter().find(|v| (v.intrinsics.height as usize, v.intrinsics.width as usize) != (h, w)) {
         let what = opts.rig.as_ref().map_or("the built-in rig".to_string(), |p| p.display().to_string());

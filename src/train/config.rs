@@ -3,14 +3,16 @@
 
 use super::optimizer::Schedule;
 use crate::error::{shorten, Error, Result};
+use crate::geometry::{Rig, Sampling};
 use crate::model::{Aggregation, ModelConfig, OutputInit, Preset, Transform};
 use std::path::{Path, PathBuf};
 
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainConfig {
-    /// A `mvrefine render` dataset; batches come from its train split.
-    pub data: PathBuf,
+    /// A `mvrefine render` dataset; batches come from its train split (`None`: `scenes`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub data: Option<PathBuf>,
     /// Validation views: this dataset's validation split [default: `data`'s].
     pub val_data: Option<PathBuf>,
     pub preset: String,
@@ -37,6 +39,17 @@ pub struct TrainConfig {
     pub lr_steps: u64,
     /// Global gradient-norm clipping threshold.
     pub clip_norm: f32,
+    /// Scene folders (as `mvrefine synth` writes them) whose views every batch renders
+    /// on the fly, instead of `data` (crate::data::scene).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub scenes: Vec<PathBuf>,
+    /// The rig of the on-the-fly views [default: the preset's built-in rig].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rig: Option<Rig>,
+    /// Spacing of the locations (the splits) and magnitudes of the perturbations of the
+    /// on-the-fly views [default: `render`'s].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sampling: Option<Sampling>,
 }
 
 fn zero_output() -> String {
@@ -49,9 +62,15 @@ pub const MAX_VIEWS_PER_RANK: usize = 64;
 impl TrainConfig {
     /// MODEL.md's training for `data`: batches of 4 × 4, the schedule, clipping at 80.
     pub fn new(data: PathBuf, model: ModelConfig, steps: u64) -> TrainConfig {
+        TrainConfig { data: Some(data), ..TrainConfig::on_the_fly(Vec::new(), model, steps) }
+    }
+
+    /// [`new`](Self::new) with views rendered on the fly from `scenes` (the preset's
+    /// built-in rig, `render`'s sampling).
+    pub fn on_the_fly(scenes: Vec<PathBuf>, model: ModelConfig, steps: u64) -> TrainConfig {
         let schedule = Schedule::default();
         TrainConfig {
-            data,
+            data: None,
             val_data: None,
             preset: model.preset.name().into(),
             aggregation: model.aggregation.name().into(),
@@ -67,7 +86,34 @@ impl TrainConfig {
             lr_end: schedule.end,
             lr_steps: schedule.steps,
             clip_norm: 80.0,
+            scenes,
+            rig: None,
+            sampling: None,
         }
+    }
+
+    /// What the run trains on, as checkpoints name it: the dataset's or the scenes'
+    /// folder names (never a path of the machine that made it).
+    pub fn data_name(&self) -> String {
+        let name = |p: &Path| p.file_name().map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into_owned());
+        match &self.data {
+            Some(dir) => name(dir),
+            None => self.scenes.iter().map(|d| name(d)).collect::<Vec<_>>().join(","),
+        }
+    }
+
+    /// The rig of the on-the-fly views: the configured one, else the built-in rig of
+    /// the preset's `height`×`width`.
+    pub fn scene_rig(&self, height: usize, width: usize) -> Result<Rig> {
+        match &self.rig {
+            Some(rig) => Ok(rig.clone()),
+            None => Rig::built_in(height, width).ok_or_else(|| Error::Invalid(format!("train: no built-in rig of {height}×{width} views: pass --rig"))),
+        }
+    }
+
+    /// The sampling of the on-the-fly views (`render`'s by default).
+    pub fn scene_sampling(&self) -> Sampling {
+        self.sampling.clone().unwrap_or_default()
     }
 
     pub fn model(&self) -> Result<ModelConfig> {
@@ -92,6 +138,15 @@ impl TrainConfig {
     pub fn validate_for(&self, what: &str, ranks: usize) -> Result<()> {
         let bad = |field: &str, expected: &str, got: String| Err(Error::Invalid(format!("{what}: field `{field}`: expected {expected}, got {got}")));
         self.model().map_err(|e| Error::Invalid(format!("{what}: {e}")))?;
+        if self.data.is_some() == !self.scenes.is_empty() {
+            return bad("data / scenes", "a rendered dataset (`data`) or scene folders (`scenes`), one of the two", format!("{} and {} scenes", self.data.as_ref().map_or("no dataset".into(), |d| d.display().to_string()), self.scenes.len()));
+        }
+        if let Some(rig) = &self.rig {
+            rig.validate().map_err(|m| Error::Invalid(format!("{what}: field `rig`: {m}")))?;
+        }
+        if let Some(sampling) = &self.sampling {
+            sampling.validate().map_err(|m| Error::Invalid(format!("{what}: field `sampling`: {m}")))?;
+        }
         self.output_init().map_err(|e| Error::Invalid(format!("{what}: field {e}")))?;
         if self.steps == 0 {
             return bad("steps", "at least 1", self.steps.to_string());

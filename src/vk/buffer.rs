@@ -231,7 +231,7 @@ impl Buffer {
         }))
     }
 
-    /// The buffer's texel view of one or four f32 a texel (`uniform samplerBuffer`
+    /// The buffer's texel view of one or four f32 a texel (`uniform textureBuffer`
     /// bindings), created once; the recorder checks the size against
     /// `maxTexelBufferElements` first.
     pub fn texel_view(&self, texel: TexelFloats) -> Result<vk::BufferView> {

@@ -140,6 +140,12 @@ impl DeviceInfo {
         format!("{}.{}.{}", vk::api_version_major(v), vk::api_version_minor(v), vk::api_version_patch(v))
     }
 
+    /// The driver and its version, e.g. `llvmpipe Mesa 25.0.7 (LLVM 15.0.6)`: what every
+    /// benchmark's header and JSON name, since lavapipe's speed differs by Mesa release.
+    pub fn driver_line(&self) -> String {
+        format!("{} {}", self.driver_name, self.driver_info)
+    }
+
     /// One line: index, name, type, API version, driver.
     pub fn summary(&self) -> String {
         format!(
@@ -158,6 +164,7 @@ impl DeviceInfo {
     pub fn limits_report(&self) -> String {
         let yes_no = |b: bool| if b { "yes" } else { "no" };
         let mut s = String::new();
+        let _ = writeln!(s, "  driver                     {}", self.driver_line());
         let _ = writeln!(s, "  subgroup size              {}", self.subgroup_size);
         let _ = writeln!(s, "  subgroup operations        {}", subgroup_ops_names(self.subgroup_operations));
         let _ = writeln!(s, "  shared memory              {} KiB", self.max_shared_memory_bytes / 1024);

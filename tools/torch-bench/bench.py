@@ -101,7 +101,7 @@ def run_mvrefine(binary, preset, v, aggregations, transforms, runs, workdir):
     cmd = [binary, "bench", "forward", "--preset", preset, "--views", str(v), "--aggregation", ",".join(aggregations), "--transform", ",".join(transforms), "--runs", str(runs), "--json", out]
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     with open(out) as f:
-        rows = json.load(f)
+        rows = json.load(f)["rows"]
     return {(r["aggregation"], r["transform"]): r for r in rows}
 
 

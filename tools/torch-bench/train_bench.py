@@ -47,7 +47,7 @@ def run_mvrefine(binary, args, workdir):
            "--aggregation", args.aggregation, "--transform", args.transform, "--runs", str(args.runs), "--json", out]
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     with open(out) as f:
-        return {(r["aggregation"], r["transform"]): r for r in json.load(f)}
+        return {(r["aggregation"], r["transform"]): r for r in json.load(f)["rows"]}
 
 
 def main():

@@ -3,6 +3,7 @@
 
 use super::{list, progress_bar, show_progress};
 use clap::Subcommand;
+use mvrefine::check::bench::{BenchDevice, BenchReport};
 use mvrefine::vk::{self, Context};
 use mvrefine::Error;
 use std::path::{Path, PathBuf};
@@ -108,8 +109,8 @@ pub fn bench(mode: Option<BenchMode>, filter: Option<&str>, runs: usize) -> mvre
             bench_train_step(&opts, json.as_deref())
         }
         Some(BenchMode::Embed { preset, runs, json }) => {
-            let rows = mvrefine::check::embed_bench::run(&list("preset", &preset)?, runs, &mut |line| println!("{line}"))?;
-            write_json(json.as_deref(), &rows)
+            let (device, rows) = mvrefine::check::embed_bench::run(&list("preset", &preset)?, runs, &mut |line| println!("{line}"))?;
+            write_json(json.as_deref(), &device, &rows)
         }
         None => bench_ops(filter, runs),
     }
@@ -118,7 +119,7 @@ pub fn bench(mode: Option<BenchMode>, filter: Option<&str>, runs: usize) -> mvre
 fn bench_ops(filter: Option<&str>, runs: usize) -> mvrefine::Result<()> {
     use mvrefine::check::bench::{is_copy, measure, Measured, Work};
     let ctx = Context::new()?;
-    println!("device: {} ({}); median of {runs} runs each (record, submit, wait)", ctx.info().name, ctx.info().driver_info);
+    println!("{}; median of {runs} runs each (record, submit, wait)", BenchDevice::of(ctx.info()).header());
     println!("{:<40} {:>12} {:>16} {:>9} {:>9}  kernels", "case", "median ms", "rate", "of kernel", "of driver");
     let row = |m: &Measured, shares: Option<(f64, f64)>| {
         let (rate, unit) = m.rate();
@@ -181,7 +182,7 @@ fn bench_forward(preset: &str, views: &str, aggregation: &str, transform: &str, 
     let rows = forward_bench::run(&ctx, &opts, &mut progress, &mut |line| bar.suspend(|| println!("{line}")))?;
     bar.finish_and_clear();
     println!("the paper (Titan V): 11.3 Hz with 4 views aggregated against 12.6 Hz for the baseline, a ratio of 0.897");
-    write_json(json, &rows)
+    write_json(json, &BenchDevice::of(ctx.info()), &rows)
 }
 
 fn bench_train_step(opts: &mvrefine::check::train_bench::Options, json: Option<&Path>) -> mvrefine::Result<()> {
@@ -190,13 +191,13 @@ fn bench_train_step(opts: &mvrefine::check::train_bench::Options, json: Option<&
     let mut progress = |done: usize, total: usize, what: &str| show_progress(&bar, done, total, what);
     let rows = mvrefine::check::train_bench::run(&ctx, opts, &mut progress, &mut |line| bar.suspend(|| println!("{line}")))?;
     bar.finish_and_clear();
-    write_json(json, &rows)
+    write_json(json, &BenchDevice::of(ctx.info()), &rows)
 }
 
-/// Writes the rows as JSON where `--json` asks for it (atomically).
-fn write_json(path: Option<&Path>, rows: &impl serde::Serialize) -> mvrefine::Result<()> {
+/// Writes the device and the rows as JSON where `--json` asks for it (atomically).
+fn write_json<R: serde::Serialize>(path: Option<&Path>, device: &BenchDevice, rows: &[R]) -> mvrefine::Result<()> {
     if let Some(path) = path {
-        let text = serde_json::to_string_pretty(rows).map_err(|e| Error::Invalid(format!("cannot write JSON: {e}")))?;
+        let text = serde_json::to_string_pretty(&BenchReport { device, rows }).map_err(|e| Error::Invalid(format!("cannot write JSON: {e}")))?;
         mvrefine::files::write_atomically(path, text.as_bytes())?;
         println!("wrote {}", path.display());
     }

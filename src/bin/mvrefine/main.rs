@@ -83,9 +83,9 @@ enum Command {
         /// Perturbed copies of each view.
         #[arg(long, default_value_t = 3)]
         perturbations: usize,
-        #[arg(long, default_value_t = 0.1)]
+        #[arg(long, default_value_t = dataset::DEFAULT_NEAR)]
         near: f64,
-        #[arg(long, default_value_t = 1000.0)]
+        #[arg(long, default_value_t = dataset::DEFAULT_FAR)]
         far: f64,
         /// Only the first N locations.
         #[arg(long)]
@@ -159,8 +159,17 @@ enum Command {
     /// `--resume RUN` continues a run from its last checkpoint, bit for bit.
     Train {
         /// A `mvrefine render` dataset (its train split; validation from its validation split).
-        #[arg(long, value_name = "DIR", required_unless_present = "resume")]
+        #[arg(long, value_name = "DIR", required_unless_present_any = ["resume", "scene"], conflicts_with = "scene")]
         data: Option<PathBuf>,
+        /// Render every batch's views on the fly from this scene folder (`lq.obj`/`.ply`,
+        /// `hq.*`, a trajectory: as `mvrefine synth` writes it) at poses drawn along the
+        /// train split of its trajectory, freshly perturbed every step; repeat for several
+        /// scenes. Validation: the unperturbed views of the validation split (or --val-data).
+        #[arg(long, value_name = "DIR", conflicts_with = "resume")]
+        scene: Vec<PathBuf>,
+        /// The rig of the --scene views [default: the preset's built-in rig].
+        #[arg(long, value_name = "R.toml", requires = "scene")]
+        rig: Option<PathBuf>,
         /// Validation views from this dataset's validation split instead.
         #[arg(long, value_name = "DIR", conflicts_with = "resume")]
         val_data: Option<PathBuf>,
@@ -288,15 +297,19 @@ fn run(command: Command, cluster: &Cluster) -> mvrefine::Result<()> {
             rig.and_then(|rig| render(cluster, &lq, &hq, &trajectory, rig, sampling, near, far, locations, &out)).map(|_| ())
         }
         Command::Demo { out, locations, weights, train, steps } => demo::demo(&demo::DemoOptions { out, locations, weights, train: train.then_some(steps) }),
-        Command::Train { data, val_data, preset, aggregation, transform, steps, batch, val_every, checkpoint_every, seed, out, resume } => match resume {
+        Command::Train { data, scene, rig, val_data, preset, aggregation, transform, steps, batch, val_every, checkpoint_every, seed, out, resume } => match resume {
             Some(run) => train(cluster, None, &run),
             None => (|| {
+                use mvrefine::train::config::TrainConfig;
                 let model = mvrefine::model::ModelConfig::new(preset.parse()?, aggregation.parse()?, transform.parse()?);
                 // Absolute, so that `--resume` works from any folder.
-                let data = data.unwrap_or_default();
-                let data = std::fs::canonicalize(&data).map_err(|e| Error::File { path: data.clone(), message: format!("cannot open the dataset: {e}") })?;
-                let mut config = mvrefine::train::config::TrainConfig::new(data, model, steps);
-                let val_data = val_data.map(|d| std::fs::canonicalize(&d).map_err(|e| Error::File { path: d.clone(), message: format!("cannot open the dataset: {e}") })).transpose()?;
+                let absolute = |d: &PathBuf, what: &str| std::fs::canonicalize(d).map_err(|e| Error::File { path: d.clone(), message: format!("cannot open the {what}: {e}") });
+                let mut config = match data {
+                    Some(data) => TrainConfig::new(absolute(&data, "dataset")?, model, steps),
+                    None => TrainConfig::on_the_fly(scene.iter().map(|d| absolute(d, "scene folder")).collect::<mvrefine::Result<_>>()?, model, steps),
+                };
+                config.rig = rig.as_deref().map(Rig::load).transpose()?;
+                let val_data = val_data.map(|d| absolute(&d, "dataset")).transpose()?;
                 let lv = numbers("batch", &batch, 'x', 2)?;
                 if lv.iter().any(|&v| v < 1.0 || v.fract() != 0.0) {
                     return Err(Error::Invalid(format!("--batch {batch:?}: expected LOCATIONSxVIEWS, e.g. 4x4")));
@@ -368,15 +381,19 @@ fn train(cluster: &Cluster, config: Option<mvrefine::train::config::TrainConfig>
     }
     let (first, total) = (trainer.optimizer.step, trainer.config.steps);
     let ranks = if cluster.size() > 1 { format!(", over {} ranks", cluster.size()) } else { String::new() };
-    println!("training {} on {} ({} × {} views a batch{ranks}), steps {}..{total}, run {}", trainer.model.config, trainer.config.data.display(), trainer.config.locations, trainer.config.views, first + 1, run.display());
+    let data = match &trainer.config.data {
+        Some(dir) => dir.display().to_string(),
+        None => format!("views rendered on the fly from {}", trainer.config.scenes.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", ")),
+    };
+    println!("training {} on {data} ({} × {} views a batch{ranks}), steps {}..{total}, run {}", trainer.model.config, trainer.config.locations, trainer.config.views, first + 1, run.display());
     let bar = progress_bar("{bar:30} step {pos}/{len} {msg} ({per_sec}, {eta} left)");
     bar.set_length(total);
     bar.set_position(first);
     trainer.run(&mut |r, val| {
         bar.set_position(r.step);
         bar.set_message(format!(
-            "loss {:.4} (data {:.4}, grad {:.4}, gc {:.4}, L2 {:.1}) lr {:.2e} |g| {:.3}",
-            r.total, r.data, r.gradient, r.consistency, r.regulariser, r.lr, r.grad_norm
+            "loss {:.4} (data {:.4}, grad {:.4}, gc {:.4}, L2 {:.1}) lr {:.2e} |g| {:.3}, views {:.0} ms of {:.2} s",
+            r.total, r.data, r.gradient, r.consistency, r.regulariser, r.lr, r.grad_norm, 1e3 * r.data_seconds, r.seconds
         ));
         if let Some(m) = val {
             bar.suspend(|| println!("step {}: validation iMAE {:.5} iRMSE {:.5} δ<1.05 {:.4}", r.step, m.imae(), m.irmse(), m.thacc(0)));
@@ -432,7 +449,14 @@ fn export(weights: &Path, out: &Path) -> mvrefine::Result<()> {
     use mvrefine::model::Model;
     let ctx = Context::new()?;
     let (model, info) = Model::load_with_info(&ctx, weights)?;
-    model.export(out, info.step, info.config.get("train").cloned().unwrap_or_default())?;
+    let mut train = info.config.get("train").cloned().unwrap_or_default();
+    // Shipped weights name their data by its folder's name, not a path of this machine.
+    if let Some(data) = train.get_mut("data") {
+        if let Some(name) = data.as_str().map(mvrefine::files::shipped_name) {
+            *data = name.into();
+        }
+    }
+    model.export(out, info.step, train)?;
     println!("wrote {} ({}, step {}; {} parameters, no optimiser moments)", out.display(), model.config, info.step, model.params.count());
     Ok(())
 }

@@ -21,7 +21,7 @@
 
 use super::{StepReport, Trainer};
 use crate::cluster::Cluster;
-use crate::data::dataset::ViewEntry;
+use crate::data::scene::Item;
 use crate::error::Result;
 use crate::model::step::PausedStep;
 use crate::model::{Batch, Output, Step};
@@ -40,16 +40,19 @@ struct FirstPart<'c> {
     threshold: f32,
     /// Pixels of the data, gradient and consistency terms in this rank's share.
     counts: [f64; 3],
+    /// Seconds spent reading or rendering this rank's views.
+    data_seconds: f64,
 }
 
 impl<'c> Trainer<'c> {
-    pub(super) fn step_distributed(&mut self, cluster: &Cluster, items: &[Vec<&ViewEntry>]) -> Result<StepReport> {
+    pub(super) fn step_distributed(&mut self, cluster: &Cluster, items: &[Item]) -> Result<StepReport> {
         let started = std::time::Instant::now();
         let step = self.optimizer.step + 1;
         let mine = &items[cluster.share(items.len())];
         let ranks_with_items = cluster.size().min(items.len());
 
         let first = if mine.is_empty() { None } else { Some(self.first_part(mine)?) };
+        let data_seconds = first.as_ref().map_or(0.0, |f| f.data_seconds);
         let mut threshold = [first.as_ref().map_or(0.0, |f| f.threshold)];
         cluster.max_f32(&mut threshold);
         let mut counts = first.as_ref().map_or([0.0; 3], |f| f.counts);
@@ -90,12 +93,14 @@ impl<'c> Trainer<'c> {
         let (data, gradient, consistency, regulariser) = (tail[0], tail[1], tail[2], tail[3]);
         // The device's order of operations in the total (loss::weighted_total).
         let total = ((data + GRADIENT_WEIGHT * gradient) + CONSISTENCY_WEIGHT * consistency) + REGULARISER_WEIGHT * regulariser;
-        self.report(step, total, [data, gradient, consistency, regulariser], clip.download_f32()?[0], started)
+        self.report(step, total, [data, gradient, consistency, regulariser], clip.download_f32()?[0], started, data_seconds)
     }
 
     /// Part 1: this rank's forward and loss terms, submitted; its threshold and counts.
-    fn first_part(&self, mine: &[Vec<&ViewEntry>]) -> Result<FirstPart<'c>> {
-        let data = self.train.load_batch(self.ctx, mine)?;
+    fn first_part(&self, mine: &[Item]) -> Result<FirstPart<'c>> {
+        let started = std::time::Instant::now();
+        let data = self.train.load(self.ctx, mine)?;
+        let data_seconds = started.elapsed().as_secs_f64();
         let batch = Batch::from_dataset(self.ctx, &data, mine.len())?;
         let targets = Targets::from_dataset(self.ctx, &data)?;
         let mut step = Step::training(self.ctx, &self.model.params)?;
@@ -103,7 +108,7 @@ impl<'c> Trainer<'c> {
         let terms = loss::record_terms(&mut step, &self.model.params, &batch, &output, &targets, None)?;
         let step = step.pause()?;
         let (d, g, c) = (terms.data.stats.download_f32()?, terms.gradient.stats.download_f32()?, terms.consistency.stats.download_f32()?);
-        Ok(FirstPart { step, output, targets, terms, threshold: d[0], counts: [f64::from(d[1]), f64::from(g[1]), f64::from(c[1])] })
+        Ok(FirstPart { step, output, targets, terms, threshold: d[0], counts: [f64::from(d[1]), f64::from(g[1]), f64::from(c[1])], data_seconds })
     }
 
     /// Part 2: berHu with the batch's threshold, the weighted total and its backward;

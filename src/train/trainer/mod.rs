@@ -1,4 +1,5 @@
-//! `mvrefine train`: the training loop of MODEL.md on a rendered dataset, one
+//! `mvrefine train`: the training loop of MODEL.md on a rendered dataset or on views
+//! rendered on the fly from scene folders ([`data`]), one
 //! submission per step (forward, the whole loss, backward, clipping, Adam; only the
 //! loss parts and the gradient norm come back), with validation, checkpoints and
 //! resuming.
@@ -9,28 +10,28 @@
 //! `best.safetensors` (best validation iMAE). Checkpoints are written to a temporary
 //! file and renamed, so the last complete one survives a `kill -9` at any moment.
 //!
-//! Resuming is bitwise identical to an uninterrupted run: the data order is a pure
-//! function of the seed and the step (each epoch a seeded shuffle of the train items),
-//! and a checkpoint holds the weights, Adam's moments, the step and the best
+//! Resuming is bitwise identical to an uninterrupted run: the batch of a step is a pure
+//! function of the seed and the step (each epoch a seeded shuffle of a dataset's train
+//! items, or the poses and perturbations drawn for the step), and a checkpoint holds the weights, Adam's moments, the step and the best
 //! validation iMAE — there is no other state.
 //!
 //! As ranks of an MPI job ([`Trainer::start_on`], `mpirun -np N mvrefine train`),
 //! every rank takes its share of each global batch and the gradients are averaged
 //! ([`distributed`]); rank 0 alone validates and writes the run's files.
 
+pub mod data;
 mod distributed;
 
 use super::config::TrainConfig;
 use crate::cluster::Cluster;
 use super::loss::{self, Targets};
 use super::optimizer::Optimizer;
-use crate::data::dataset::{Dataset, Split, ViewEntry};
+use crate::data::scene::{Item, Scenes};
+use data::TrainData;
 use crate::error::{Error, Result};
 use crate::eval::metrics::{Metrics, THRESHOLDS};
 use crate::model::{Batch, Model, Step};
 use crate::vk::Context;
-use rand::seq::SliceRandom;
-use rand::SeedableRng;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -70,6 +71,8 @@ pub struct StepReport {
     /// Of the unclipped gradients.
     pub grad_norm: f32,
     pub seconds: f64,
+    /// Of `seconds`, the time spent reading or rendering the batch's views.
+    pub data_seconds: f64,
 }
 
 const CSV_HEADER: &str = "step,total,data,gradient,consistency,regulariser,lr,grad_norm,seconds,val_imae,val_irmse,val_thacc1.05,val_thacc1.15,val_thacc1.25,val_thacc1.56,val_thacc1.95";
@@ -80,11 +83,10 @@ pub struct Trainer<'c> {
     pub model: Model,
     pub optimizer: Optimizer,
     pub files: RunFiles,
-    train: Dataset,
-    val: Dataset,
-    /// Train items (a location's first V views, every perturbation), in index order.
-    items: Vec<Vec<ViewEntry>>,
-    val_items: Vec<Vec<ViewEntry>>,
+    train: TrainData,
+    /// Validation views from another dataset (`None`: `train`'s validation split).
+    val: Option<TrainData>,
+    val_items: Vec<Item>,
     /// Best validation iMAE so far (kept in the checkpoints).
     pub best_val_imae: Option<f64>,
     /// Points of the curves: (step, training loss) and (step, validation iMAE).
@@ -98,19 +100,6 @@ pub struct Trainer<'c> {
 
 fn file_error(path: &Path, message: impl std::fmt::Display) -> Error {
     Error::file(path, message)
-}
-
-/// The first `views` views of every item of `split` (perturbation 0 only if `first_only`).
-fn items_of(data: &Dataset, split: Split, views: usize, first_only: bool) -> Result<Vec<Vec<ViewEntry>>> {
-    let index = data.dir.join("index.json");
-    let mut out = Vec::new();
-    for item in data.items(split).into_iter().filter(|g| !first_only || g[0].perturbation == 0) {
-        if item.len() < views {
-            return Err(file_error(&index, format!("location {} has {} views, the run asks for {views} (field `views`)", item[0].location, item.len())));
-        }
-        out.push(item[..views].iter().map(|v| (*v).clone()).collect());
-    }
-    Ok(out)
 }
 
 impl<'c> Trainer<'c> {
@@ -176,71 +165,70 @@ impl<'c> Trainer<'c> {
     }
 
     fn with(ctx: &'c Context, cluster: Option<&'c Cluster>, files: RunFiles, config: TrainConfig, model: Model, step: u64, best: Option<f64>) -> Result<Trainer<'c>> {
-        let train = Dataset::open(&config.data)?;
-        let val = Dataset::open(config.val_data.as_deref().unwrap_or(&config.data))?;
-        let items = items_of(&train, Split::Train, config.views, false)?;
-        let val_items = items_of(&val, Split::Validation, config.views, true)?;
-        if items.len() < config.locations {
-            return Err(file_error(&train.dir.join("index.json"), format!("{} train items, fewer than a batch of {} locations", items.len(), config.locations)));
-        }
         let (h, w) = model.config.preset.image_size();
-        for (set, list) in [(&train, &items), (&val, &val_items)] {
-            if let Some(v) = list.first().map(|item| &item[0]) {
-                if (v.intrinsics.height as usize, v.intrinsics.width as usize) != (h, w) {
+        let train = match (&config.data, config.scenes.is_empty()) {
+            (Some(dir), true) => TrainData::rendered(dir, config.views, config.locations)?,
+            (None, false) => TrainData::OnTheFly(Scenes::open(ctx, &config.scenes, config.scene_rig(h, w)?, config.scene_sampling())?),
+            _ => return Err(Error::Invalid("train: expected either a dataset (--data) or scene folders (--scene), not both".into())),
+        };
+        let val = config.val_data.as_deref().map(|dir| TrainData::rendered(dir, config.views, 0)).transpose()?;
+        let val_items = val.as_ref().unwrap_or(&train).validation_items(config.views)?;
+        let train_items = train.batch_items(config.seed, 1, 1, config.views);
+        for (source, items) in [(&train, &train_items), (val.as_ref().unwrap_or(&train), &val_items)] {
+            match source.image_size(items) {
+                Some(size) if size != (h, w) => {
+                    let what = if matches!(source, TrainData::OnTheFly(_)) { "the rig's views are" } else { "views of the dataset are" };
                     return Err(file_error(
-                        &set.dir.join("index.json"),
+                        source.source(),
                         format!(
-                            "views of {}×{}, but the {} preset runs at {h}×{w}: render the dataset with a rig of that size (rigs/default-48x144.toml for tiny and small; the default rig for paper)",
-                            v.intrinsics.height, v.intrinsics.width, model.config.preset
+                            "{what} {}×{}, but the {} preset runs at {h}×{w}: use a rig of that size (rigs/default-48x144.toml for tiny and small; the default rig for paper)",
+                            size.0, size.1, model.config.preset
                         ),
                     ));
                 }
+                _ => {}
             }
         }
         let optimizer = Optimizer { schedule: config.schedule(), clip_norm: config.clip_norm, step, ..Optimizer::default() };
         // Last of the checks, first of the writes (it creates the folder).
         let _lock = if cluster.is_none_or(Cluster::is_root) { Some(crate::files::FolderLock::acquire(&files.dir)?) } else { None };
-        Ok(Trainer { ctx, config, model, optimizer, files, train, val, items, val_items, best_val_imae: best, loss_curve: Vec::new(), val_curve: Vec::new(), cluster, _lock })
+        Ok(Trainer { ctx, config, model, optimizer, files, train, val, val_items, best_val_imae: best, loss_curve: Vec::new(), val_curve: Vec::new(), cluster, _lock })
     }
 
-    /// The train items (each a location's first V views), in the dataset's order.
-    pub fn train_items(&self) -> &[Vec<ViewEntry>] {
-        &self.items
+    /// The train items of a rendered dataset (each a location's first V views), in the
+    /// dataset's order; none for on-the-fly data.
+    pub fn train_items(&self) -> &[Item] {
+        match &self.train {
+            TrainData::Rendered { items, .. } => items,
+            TrainData::OnTheFly(_) => &[],
+        }
     }
 
-    /// The items of the batch of step `step` (counting from 1): positions
-    /// (step−1)·B .. step·B of the endless sequence of seeded per-epoch shuffles.
-    pub fn batch_items(&self, step: u64) -> Vec<&Vec<ViewEntry>> {
-        let len = self.items.len() as u64;
-        let b = self.config.locations as u64;
-        (0..b)
-            .map(|i| {
-                let position = (step - 1) * b + i;
-                let epoch = position / len;
-                let mut order: Vec<usize> = (0..self.items.len()).collect();
-                let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(self.config.seed ^ epoch.wrapping_mul(0x9E37_79B9_7F4A_7C15));
-                order.shuffle(&mut rng);
-                &self.items[order[(position % len) as usize]]
-            })
-            .collect()
+    /// The items of the batch of step `step` (counting from 1).
+    pub fn batch_items(&self, step: u64) -> Vec<Item> {
+        self.train.batch_items(self.config.seed, step, self.config.locations, self.config.views)
+    }
+
+    /// The views of the batch of step `step`, as device tensors: read, or rendered.
+    pub fn batch(&self, step: u64) -> Result<crate::data::dataset::Batch> {
+        self.train.load(self.ctx, &self.batch_items(step))
     }
 
     /// One training step (the next one) on its batch.
     pub fn step(&mut self) -> Result<StepReport> {
-        let items: Vec<Vec<ViewEntry>> = self.batch_items(self.optimizer.step + 1).into_iter().cloned().collect();
-        let refs: Vec<Vec<&ViewEntry>> = items.iter().map(|item| item.iter().collect()).collect();
+        let items = self.batch_items(self.optimizer.step + 1);
         match self.cluster.filter(|c| c.size() > 1) {
-            Some(cluster) => self.step_distributed(cluster, &refs),
-            None => self.step_on(&refs),
+            Some(cluster) => self.step_distributed(cluster, &items),
+            None => self.step_on(&items),
         }
     }
 
-    /// One training step on the batch of `items` (locations of the train dataset): one
-    /// submission, the scalars back.
-    pub fn step_on(&mut self, items: &[Vec<&ViewEntry>]) -> Result<StepReport> {
+    /// One training step on the batch of `items`: one submission, the scalars back.
+    pub fn step_on(&mut self, items: &[Item]) -> Result<StepReport> {
         let started = std::time::Instant::now();
         let step = self.optimizer.step + 1;
-        let data = self.train.load_batch(self.ctx, items)?;
+        let data = self.train.load(self.ctx, items)?;
+        let data_seconds = started.elapsed().as_secs_f64();
         let batch = Batch::from_dataset(self.ctx, &data, items.len())?;
         let targets = Targets::from_dataset(self.ctx, &data)?;
         let mut s = Step::training(self.ctx, &self.model.params)?;
@@ -252,14 +240,15 @@ impl<'c> Trainer<'c> {
         let scalar = |v: &crate::autograd::Var| -> Result<f32> { Ok(v.value().download_f32()?[0]) };
         let total = scalar(&parts.total)?;
         let parts = [scalar(&parts.data)?, scalar(&parts.gradient)?, scalar(&parts.consistency)?, scalar(&parts.regulariser)?];
-        self.report(step, total, parts, clip.download_f32()?[0], started)
+        self.report(step, total, parts, clip.download_f32()?[0], started, data_seconds)
     }
 
     /// The report of step `step` from its scalars (`parts`: data, gradient,
     /// consistency, regulariser); an error if the loss is not finite.
-    fn report(&self, step: u64, total: f32, parts: [f32; 4], grad_norm: f32, started: std::time::Instant) -> Result<StepReport> {
+    fn report(&self, step: u64, total: f32, parts: [f32; 4], grad_norm: f32, started: std::time::Instant, data_seconds: f64) -> Result<StepReport> {
         let [data, gradient, consistency, regulariser] = parts;
-        let report = StepReport { step, total, data, gradient, consistency, regulariser, lr: self.optimizer.schedule.lr(step), grad_norm, seconds: started.elapsed().as_secs_f64() };
+        let seconds = started.elapsed().as_secs_f64();
+        let report = StepReport { step, total, data, gradient, consistency, regulariser, lr: self.optimizer.schedule.lr(step), grad_norm, seconds, data_seconds };
         if !report.total.is_finite() {
             return Err(Error::Invalid(format!("train: step {step}: the loss is {} (the last checkpoint is intact)", report.total)));
         }
@@ -269,9 +258,9 @@ impl<'c> Trainer<'c> {
     /// The metrics of the current weights on the validation split (one location at a time).
     pub fn validate(&self) -> Result<Metrics> {
         let mut metrics = Metrics::default();
+        let source = self.val.as_ref().unwrap_or(&self.train);
         for item in &self.val_items {
-            let refs: Vec<&ViewEntry> = item.iter().collect();
-            let data = self.val.load_batch(self.ctx, &[refs])?;
+            let data = source.load(self.ctx, std::slice::from_ref(item))?;
             let batch = Batch::from_dataset(self.ctx, &data, 1)?;
             metrics.add(&self.model.predict(self.ctx, &batch)?, &data.hq_idepth.download_f32()?);
         }
@@ -280,7 +269,7 @@ impl<'c> Trainer<'c> {
 
     /// Writes `path` with the weights, moments, step and the run's state.
     fn checkpoint(&self, path: &Path) -> Result<()> {
-        let train = serde_json::json!({ "data": self.config.data.display().to_string(), "best_val_imae": self.best_val_imae });
+        let train = serde_json::json!({ "data": self.config.data_name(), "best_val_imae": self.best_val_imae });
         self.model.save_with(path, self.optimizer.step, train)
     }
 
