@@ -217,18 +217,30 @@ fn corpus(folder: &str, suffix: &str) -> Vec<PathBuf> {
     files
 }
 
+/// The names of the corpus files that must load (their case's error is "OK": valid
+/// oddities and untidy real-world meshes).
+fn corpus_files_that_load() -> std::collections::HashSet<String> {
+    let text = std::fs::read_to_string(Path::new(ROOT).join("tests/bad_inputs/cases.toml")).unwrap();
+    let manifest: toml::Table = toml::from_str(&text).unwrap();
+    let cases = manifest["case"].as_array().unwrap();
+    let ok = cases.iter().filter(|c| c.get("error").and_then(|e| e.as_str()) == Some("OK"));
+    ok.filter_map(|c| Some(Path::new(c.get("file")?.as_str()?).file_name()?.to_string_lossy().into_owned())).collect()
+}
+
 #[test]
 fn the_bad_input_corpus_through_the_c_abi_gives_statuses_and_messages_never_a_crash() {
     let e = engine();
     let mut refused = 0;
+    let loads = corpus_files_that_load();
+    assert!(loads.contains("face_of_200_vertices.obj"), "{loads:?}");
     // SAFETY (this whole test): valid strings and out pointers.
     unsafe {
         for path in corpus("obj", ".obj").into_iter().chain(corpus("ply", ".ply")) {
             let name = path.file_name().unwrap().to_string_lossy().into_owned();
             let mut mesh = null_mut();
             let status = mvr_mesh_load(c(path.to_str().unwrap()).as_ptr(), &mut mesh);
-            if name == "face_of_200_vertices.obj" {
-                assert_eq!(status, MvrStatus::Ok, "{}", last_error());
+            if loads.contains(&name) {
+                assert_eq!(status, MvrStatus::Ok, "{name}: {}", last_error());
                 assert_eq!(mvr_mesh_destroy(mesh), MvrStatus::Ok);
                 continue;
             }

@@ -201,8 +201,8 @@ fn bad_inputs_are_errors_that_write_nothing() {
     run(small(base(&missing, &lq)), &["missing.obj"]);
     run(small(base(&hq, &missing)), &["missing.obj"]);
     run(small(base(&hq, &garbage)), &["garbage.ply", "header"]);
-    run(small(base(&hq, &flat)), &["flat.ply", "degenerate"]);
-    run(small(base(&flat, &lq)), &["flat.ply", "degenerate"]);
+    run(small(base(&hq, &flat)), &["flat.ply", "no usable triangles"]);
+    run(small(base(&flat, &lq)), &["flat.ply", "no usable triangles"]);
     for tau in ["0", "-1", "nan", "inf"] {
         let mut a = small(base(&hq, &lq));
         a.push(format!("--tau={tau}"));

@@ -191,7 +191,9 @@ pub fn render_sharded(ctx: &Context, job: &RenderJob<'_>, cluster: &Cluster, mut
     if samples.is_empty() {
         return Err(file_error(job.trajectory, "the trajectory gives no view to render (is it shorter than one sample spacing?)"));
     }
-    let (lq_mesh, hq_mesh) = (Mesh::load(job.lq_mesh)?, Mesh::load(job.hq_mesh)?);
+    let lq_mesh = Mesh::load_logging(job.lq_mesh, cluster.is_root())?;
+    // One mesh for both (a test of the pipeline): read, and its warnings said, once.
+    let hq_mesh = if job.hq_mesh == job.lq_mesh { lq_mesh.clone() } else { Mesh::load_logging(job.hq_mesh, cluster.is_root())? };
     let index_path = job.out.join("index.json");
     let _lock = if cluster.is_root() {
         refuse_another_id_rule(&index_path)?;

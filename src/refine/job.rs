@@ -325,7 +325,7 @@ pub fn run_on(ctx: &Context, cluster: &Cluster, opts: &RefineOptions, out: &Path
     }
     let model = Model::load(ctx, &opts.weights)?;
     let rig = rig_for(opts, model.config.preset)?;
-    let mesh = Mesh::load(&opts.mesh)?;
+    let mesh = Mesh::load_logging(&opts.mesh, cluster.is_root())?;
     let trajectory = Trajectory::load(&opts.trajectory, None)?;
     let sampling = Sampling { spacing: opts.spacing, perturbations: 0, ..Sampling::default() };
     let mut samples = sample_views(&trajectory, &rig, &sampling)?;

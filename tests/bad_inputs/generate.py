@@ -70,13 +70,15 @@ case("obj/nan_vertex.obj", "v 0 0 4\nv nan 0 4\nv 0 1 4\nf 1 2 3\n", RENDER_VIEW
 case("obj/inf_vertex.obj", "v 0 0 4\nv 1 inf 4\nv 0 1 4\nf 1 2 3\n", RENDER_VIEW, "not finite")
 case("obj/index_out_of_range.obj", TRI + "f 1 2 9\n", RENDER_VIEW, "out of range")
 case("obj/negative_index_out_of_range.obj", TRI + "f -1 -2 -9\n", RENDER_VIEW, "out of range")
-case("obj/face_of_2_vertices.obj", TRI + "f 1 2\nf 1 2 3\n", RENDER_VIEW, "a face of 2 vertices")
+case("obj/face_of_2_vertices.obj", TRI + "f 1 2\nf 1 2 3\n", RENDER_VIEW, "OK",
+     note="refused whole until issue 34: real exports have such faces; skipped and counted")
 ring = "".join(f"v {__import__('math').cos(k * 0.0314159):.6f} {__import__('math').sin(k * 0.0314159):.6f} 4\n" for k in range(200))
 case("obj/face_of_200_vertices.obj", ring + "f " + " ".join(str(k + 1) for k in range(200)) + "\n", RENDER_VIEW, "OK",
      note="valid: a 200-gon is fan-triangulated and renders")
-case("obj/empty.obj", "", RENDER_VIEW, "no faces")
+case("obj/empty.obj", "", RENDER_VIEW, "no usable triangles: the file has no faces")
 case("obj/truncated.obj", "v 0 0 4\nv 1 0 4\nv 0 1", RENDER_VIEW, "line 3")
-case("obj/lines_only.obj", TRI + "l 1 2 3\n", RENDER_VIEW, "no faces", note="a polyline of three points is not a triangle")
+case("obj/lines_only.obj", TRI + "l 1 2 3\n", RENDER_VIEW, "no usable triangles: the file has no faces (ignored 1 line (l) and point (p) element)",
+     note="a polyline of three points is not a triangle")
 case("obj/far_coordinates.obj", "v 1e9 0 4\nv 1e9 1 4\nv 1e9 0 5\nf 1 2 3\n", RENDER_VIEW, "coarser than 8 mm")
 case("obj/not_utf8.obj", b"v 0 0 4\n\xff\xfe\x00v 1 0 4\nf 1 2 3\n", RENDER_VIEW, "not UTF-8")
 case("obj/huge_line.obj", "v 0 0 4 " + "9" * 60000 + "x\n" + TRI + "f 1 2 3\n", RENDER_VIEW, "bytes in all",

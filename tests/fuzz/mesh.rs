@@ -7,9 +7,19 @@ use mvrefine::Mesh;
 use proptest::prelude::*;
 
 impl Invariants for Mesh {
-    /// Triangles, one colour per vertex, finite positions, colours in [0, 1], indices in range.
+    /// Triangles, one colour per vertex, finite positions, colours in [0, 1], indices in
+    /// range; and, loaded, every triangle of three distinct vertices and non-zero area.
     fn check(&self) -> Result<(), String> {
-        self.validate()
+        self.validate()?;
+        for (k, t) in self.triangles.iter().enumerate() {
+            let [a, b, c] = t.map(|i| self.positions[i as usize].map(f64::from));
+            let (u, v) = ([b[0] - a[0], b[1] - a[1], b[2] - a[2]], [c[0] - a[0], c[1] - a[1], c[2] - a[2]]);
+            let cross = [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]];
+            if t[0] == t[1] || t[1] == t[2] || t[0] == t[2] || cross == [0.0; 3] {
+                return Err(format!("triangle {k} {t:?} repeats a vertex or has zero area"));
+            }
+        }
+        Ok(())
     }
 }
 
