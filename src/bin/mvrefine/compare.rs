@@ -78,8 +78,8 @@ pub fn compare_meshes(args: &CompareArgs) -> Result<()> {
     if let Some(out) = args.out.as_deref().filter(|o| o.exists() && !o.is_dir()) {
         return Err(Error::file(out, "--out: exists and is not a folder; expected a folder (created if missing)"));
     }
-    let reference = Mesh::load(&args.reference)?;
-    let meshes = args.mesh.iter().map(|p| Mesh::load(p)).collect::<Result<Vec<_>>>()?;
+    let reference = crate::load_mesh(&args.reference)?;
+    let meshes = args.mesh.iter().map(|p| crate::load_mesh(p)).collect::<Result<Vec<_>>>()?;
     let region = args.seen_from.as_deref().map(|t| observed_region(args, t, &reference)).transpose()?;
     let surface = SampledSurface::new(&reference, &opts).map_err(|e| Error::file(&args.reference, e))?;
     let scope = region.as_ref().map(|r| Scope::new(r, &surface));

@@ -242,8 +242,43 @@ enum Command {
     },
 }
 
+/// Loads a mesh and prints what loading it skipped, `warning: FILE: MESSAGE` a line.
+fn load_mesh(path: &Path) -> mvrefine::Result<Mesh> {
+    let (mesh, warnings) = Mesh::load_with_warnings(path)?;
+    for w in warnings {
+        eprintln!("warning: {}: {w}", path.display());
+    }
+    Ok(mesh)
+}
+
+/// env_logger, with warnings printed as `warning: MESSAGE`, like the errors: those of
+/// the library (a mesh `render` or `refine` loads, the pipeline cache) read as the
+/// command's own.
+struct CliLogger(env_logger::Logger);
+
+impl log::Log for CliLogger {
+    fn enabled(&self, metadata: &log::Metadata) -> bool {
+        self.0.enabled(metadata)
+    }
+
+    fn log(&self, record: &log::Record) {
+        if record.level() == log::Level::Warn && self.0.matches(record) {
+            eprintln!("warning: {}", record.args());
+        } else {
+            self.0.log(record);
+        }
+    }
+
+    fn flush(&self) {
+        self.0.flush();
+    }
+}
+
 fn main() -> ExitCode {
-    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
+    let logger = env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).build();
+    log::set_max_level(logger.filter());
+    // Fails only if a logger is set already, and then that one logs.
+    let _ = log::set_boxed_logger(Box::new(CliLogger(logger)));
     let cli = Cli::parse();
     let cluster = match Cluster::from_env() {
         Ok(cluster) => cluster,
@@ -529,7 +564,7 @@ fn render_view(mesh: &Path, intrinsics: &str, size: &str, pose: &Path, near: f64
     let rows = mvrefine::geometry::camera::mat4_to_rows(&world_from_camera);
     let intrinsics = mvrefine::geometry::Intrinsics { fx: k[0], fy: k[1], cx: k[2], cy: k[3], width: w, height: h };
     let cam = RasterCamera::from_pose(intrinsics, std::array::from_fn(|r| std::array::from_fn(|c| rows[4 * r + c])), near, far);
-    let mesh = Mesh::load(mesh)?;
+    let mesh = load_mesh(mesh)?;
     let ctx = Context::new()?;
     let gpu = GpuMesh::upload(&ctx, &mesh.positions, &mesh.colors, &mesh.triangles)?;
     let (hu, wu) = (h as usize, w as usize);
