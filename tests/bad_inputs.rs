@@ -2,7 +2,8 @@
 //! says how): each damaged or hostile file goes through the command that reads it,
 //! which must fail with exit code 1 and a message naming the file and what was wrong,
 //! without a panic or a hang, leaving its output folder exactly as it was and the
-//! input file unchanged. A case whose error is "OK" is a valid oddity that must work.
+//! input file unchanged. A case whose error is "OK" is a valid oddity that must work,
+//! printing each of its `warnings` on one `warning:` line and no other about its file.
 //! `MVREFINE_CORPUS_SHOW=1` prints every message (with `--nocapture`).
 
 use mvrefine::files::ScratchDir;
@@ -26,6 +27,10 @@ struct Case {
     /// The file the error must name, where not the case's own.
     #[serde(default)]
     names: Option<String>,
+    /// With error "OK": fragments of the warnings the command must print, each on
+    /// exactly one `warning:` line (naming the case's file where it has one).
+    #[serde(default)]
+    warnings: Vec<String>,
     #[serde(default)]
     #[allow(dead_code)]
     note: Option<String>,
@@ -212,7 +217,13 @@ fn check(case: &Case, dataset: &Path) -> Result<(), String> {
         return Err("the corpus changed: a command wrote into its input's folder".into());
     }
     if case.error == "OK" {
-        return if code == Some(0) { Ok(()) } else { Err(format!("a valid input failed: {}", said())) };
+        if code != Some(0) {
+            return Err(format!("a valid input failed: {}", said()));
+        }
+        return check_warnings(case, named.as_deref(), &stderr).map_err(|e| format!("{e}: {}", said()));
+    }
+    if !case.warnings.is_empty() {
+        return Err("`warnings` belong to a case whose error is \"OK\"".into());
     }
     if code != Some(1) {
         return Err(format!("expected exit code 1: {}", said()));
@@ -233,6 +244,27 @@ fn check(case: &Case, dataset: &Path) -> Result<(), String> {
     if after != before {
         let changed: Vec<String> = after.keys().chain(before.keys()).filter(|k| after.get(*k) != before.get(*k)).map(|k| k.display().to_string()).collect();
         return Err(format!("the failed command left its output folder changed ({}): {}", changed.join(", "), said()));
+    }
+    Ok(())
+}
+
+/// A valid input's warnings: each of the case's on exactly one `warning:` line, which
+/// names `named` (the case's file) where given; without any, no warning names `named`.
+fn check_warnings(case: &Case, named: Option<&str>, stderr: &str) -> Result<(), String> {
+    let lines: Vec<&str> = stderr.lines().filter(|l| l.starts_with("warning: ")).collect();
+    for want in &case.warnings {
+        let hits: Vec<&&str> = lines.iter().filter(|l| l.contains(want.as_str())).collect();
+        if hits.len() != 1 {
+            return Err(format!("expected one warning line saying {want:?}, got {}", hits.len()));
+        }
+        if let Some(name) = named.filter(|n| !hits[0].contains(n)) {
+            return Err(format!("the warning {:?} does not name {name:?}", hits[0]));
+        }
+    }
+    if let Some(name) = named.filter(|_| case.warnings.is_empty()) {
+        if let Some(line) = lines.iter().find(|l| l.contains(name)) {
+            return Err(format!("a valid input without warnings warned: {line:?}"));
+        }
     }
     Ok(())
 }

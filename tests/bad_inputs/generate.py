@@ -24,22 +24,25 @@ RENDER = ["mvrefine", "render", "--lq", "{good}/box.obj", "--hq", "{good}/box.ob
 EVAL = ["mvrefine", "eval", "--data", "{out}/data", "--split", "all", "--weights", "{weights}"]
 
 
-def case(name, content, command, error, setup=None, note="", names=""):
-    """`content`: bytes or str, or None for a command-line case with no file."""
+def case(name, content, command, error, setup=None, note="", names="", warnings=()):
+    """`content`: bytes or str, or None for a command-line case with no file.
+    `warnings`: with error "OK", fragments of the warnings the command must print."""
+    assert not warnings or error == "OK", name
     path = None
     if content is not None:
         path = os.path.join(HERE, name)
         os.makedirs(os.path.dirname(path), exist_ok=True)
         with open(path, "wb") as f:
             f.write(content.encode() if isinstance(content, str) else content)
-    CASES.append({"name": name, "file": name if content is not None else "", "command": command, "error": error, "setup": setup or "", "note": note, "names": names})
+    CASES.append({"name": name, "file": name if content is not None else "", "command": command, "error": error, "setup": setup or "", "note": note, "names": names,
+                  "warnings": list(warnings)})
 
 
 def existing(name, command, error, setup=None, note="", names=""):
     """A case whose file is already in the corpus and is not written here (fuzz/: what
     the fuzzers found, kept byte for byte)."""
     assert os.path.isfile(os.path.join(HERE, name)), name
-    CASES.append({"name": name, "file": name, "command": command, "error": error, "setup": setup or "", "note": note, "names": names})
+    CASES.append({"name": name, "file": name, "command": command, "error": error, "setup": setup or "", "note": note, "names": names, "warnings": []})
 
 
 def replace(command, old, new):
@@ -70,7 +73,7 @@ case("obj/nan_vertex.obj", "v 0 0 4\nv nan 0 4\nv 0 1 4\nf 1 2 3\n", RENDER_VIEW
 case("obj/inf_vertex.obj", "v 0 0 4\nv 1 inf 4\nv 0 1 4\nf 1 2 3\n", RENDER_VIEW, "not finite")
 case("obj/index_out_of_range.obj", TRI + "f 1 2 9\n", RENDER_VIEW, "out of range")
 case("obj/negative_index_out_of_range.obj", TRI + "f -1 -2 -9\n", RENDER_VIEW, "out of range")
-case("obj/face_of_2_vertices.obj", TRI + "f 1 2\nf 1 2 3\n", RENDER_VIEW, "OK",
+case("obj/face_of_2_vertices.obj", TRI + "f 1 2\nf 1 2 3\n", RENDER_VIEW, "OK", warnings=["skipped 1 face of fewer than 3 vertices"],
      note="refused whole until issue 34: real exports have such faces; skipped and counted")
 ring = "".join(f"v {__import__('math').cos(k * 0.0314159):.6f} {__import__('math').sin(k * 0.0314159):.6f} 4\n" for k in range(200))
 case("obj/face_of_200_vertices.obj", ring + "f " + " ".join(str(k + 1) for k in range(200)) + "\n", RENDER_VIEW, "OK",
@@ -89,6 +92,37 @@ case("obj/bad_material.obj", "mtllib bad_material.mtl\n" + TRI + "usemtl red\nf 
      note="the OBJ is fine; its material file is not, and the error names that")
 case("obj/bad_material.mtl", "newmtl red\nKd 1 0\n", RENDER_VIEW[:3] + ["{dir}/bad_material.obj"] + RENDER_VIEW[4:], "bad_material.mtl",
      note="read through obj/bad_material.obj")
+
+# Untidy real-world OBJ: each loads (render-view succeeds) and says what it skipped.
+def grid(n, z=4):
+    """An n × n grid of vertices 1 m apart at depth z, and its quads as `f` lines."""
+    v = "".join(f"v {x - n // 2} {y - n // 2} {z}\n" for y in range(n) for x in range(n))
+    f = "".join(f"f {y * n + x + 1} {y * n + x + 2} {(y + 1) * n + x + 2} {(y + 1) * n + x + 1}\n" for y in range(n - 1) for x in range(n - 1))
+    return v, f
+GV, GF = grid(5)
+HALF = GF.index("\n", len(GF) // 2) + 1  # the quads' first half, whole lines
+case("obj/faces_of_2_vertices_among_good.obj", GV + GF[:HALF] + "f 1 2\nf 7 8\nf 3 4\nf 9\nf 10 15\n" + GF[HALF:], RENDER_VIEW, "OK",
+     warnings=["skipped 5 faces of fewer than 3 vertices"], note="as a widely distributed building model has 201 of them among 124 990 faces")
+case("obj/repeated_vertex.obj", GV + GF + "f 1 2 2 7\nf 1 1 2\nf 3 4 9 3\nf 5 5 5\n", RENDER_VIEW, "OK",
+     warnings=["skipped 2 faces that repeat a vertex (fewer than 3 distinct vertices)", "kept 2 faces that repeat a vertex, without the repeats"],
+     note="a triangle written as a quad (1 2 2 7) keeps its three distinct vertices")
+case("obj/zero_area_face.obj", GV + GF + "f 1 2 3\nv 0 0 4\nf 26 13 1\nf 7 8 9 14\n", RENDER_VIEW, "OK",
+     warnings=["skipped 3 zero-area triangles"], note="1 2 3 and 7 8 9 lie on a row of the grid (the quad keeps its half 7 9 14); vertex 26 is where vertex 13 is")
+case("obj/lines_and_points.obj", GV + "l 1 2 3 4 5\np 1 25\n" + GF + "l 21 22\n", RENDER_VIEW, "OK", warnings=["ignored 3 line (l) and point (p) elements"])
+case("obj/unknown_statements.obj", "# Exported by a modeller\no building\ng walls\ns 1\nmg 0\n" + GV + "vp 0.5 0.5\ncstype bezier\ndeg 3\n" + GF + "s off\nbevel off\n",
+     RENDER_VIEW, "OK", warnings=['ignored 4 unknown statements (first: line 31: "vp 0.5 0.5")'], note="o, g, s and mg mean nothing for a triangle mesh and pass without a word")
+case("obj/missing_mtl.obj", "mtllib building.mtl\n" + GV + "usemtl brick\n" + GF, RENDER_VIEW, "OK",
+     warnings=["material library building.mtl not found: faces without vertex colours are grey"])
+case("obj/vertex_colours_and_negative_indices.obj",
+     "".join(f"v {x} {y} 4 {(x + 2) / 4:.2f} {(y + 2) / 4:.2f} 0.5\n" for y in range(-2, 3) for x in range(-2, 3)) + "f -25 -24 -19 -20\nvt 0 0\nvn 0 0 -1\nf -1/-1/-1 -2/1/1 -7//-1\n",
+     RENDER_VIEW, "OK", note="used as such tools use them: colours from v lines, indices counted back from the last vertex; nothing to warn about")
+case("obj/bom_crlf_and_comments.obj", ("\ufeff# made on Windows\n" + GV.replace("\n", " # a vertex\n") + GF).replace("\n", "\r\n"), RENDER_VIEW, "OK",
+     note="a byte-order mark, CRLF line ends and comments after statements")
+case("obj/only_degenerate_faces.obj", GV + "f 1 2\nf 1 2 3\nf 4 4 5\n", RENDER_VIEW,
+     "no usable triangles: 0 of 3 faces had 3 distinct vertices and non-zero area (skipped 1 face of fewer than 3 vertices; skipped 1 face that repeats a vertex",
+     note="nothing to render is still an error")
+case("obj/nan_colour.obj", "v 0 0 4 nan 0 0\nv 1 0 4 0 0 0\nv 0 1 4 0 0 0\nf 1 2 3\n", RENDER_VIEW, "line 1 (vertex 1): colour [NaN, 0.0, 0.0] is outside [0, 1]")
+case("obj/index_not_a_number.obj", GV + GF + "f 1 2 x7\n", RENDER_VIEW, 'line 42 (face 17): vertex index "x7" is not a whole number')
 
 # ------------------------------------------------------------------ PLY
 HEAD = "ply\nformat {fmt} 1.0\nelement vertex {nv}\nproperty float x\nproperty float y\nproperty float z\nelement face {nf}\nproperty list uchar int vertex_indices\nend_header\n"
@@ -118,6 +152,57 @@ case("ply/list_of_200_truncated.ply", ply_binary(V3, [])[:-0 or None].replace(b"
      note="a face claims 200 indices and the file ends after 3")
 case("ply/red_out_of_range.ply", "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nproperty float red\nproperty float green\nproperty float blue\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 4 2 0 0\n1 0 4 0 0 0\n0 1 4 0 0 0\n3 0 1 2\n", RENDER_VIEW, "colour")
 case("ply/point_cloud.ply", "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 4\n1 0 4\n0 1 4\n", RENDER_VIEW, "point cloud")
+
+# Untidy real-world PLY: each loads and says what it skipped (extra properties, either
+# byte order and any integer list types are simply read).
+PACK = {"char": "b", "int8": "b", "uchar": "B", "uint8": "B", "short": "h", "int16": "h", "ushort": "H", "uint16": "H",
+        "int": "i", "int32": "i", "uint": "I", "uint32": "I", "float": "f", "float32": "f", "double": "d", "float64": "d"}
+def ply(fmt, elements):
+    """`elements`: (name, properties, rows); a property is "TYPE NAME" or "list COUNT ITEM NAME",
+    a row one value per property (a Python list for a list property)."""
+    head = f"ply\nformat {fmt} 1.0\ncomment written by tests/bad_inputs/generate.py\n"
+    body = b""
+    order = ">" if fmt == "binary_big_endian" else "<"
+    for name, props, rows in elements:
+        head += f"element {name} {len(rows)}\n" + "".join(f"property {p}\n" for p in props)
+        for row in rows:
+            if fmt == "ascii":
+                body += (" ".join(f"{len(v)} " + " ".join(map(str, v)) if isinstance(v, list) else str(v) for v in row) + "\n").encode()
+                continue
+            for p, v in zip(props, row):
+                t = p.split()
+                if t[0] == "list":
+                    body += struct.pack(order + PACK[t[1]], len(v)) + struct.pack(order + PACK[t[2]] * len(v), *v)
+                else:
+                    body += struct.pack(order + PACK[t[0]], v)
+    return (head + "end_header\n").encode() + body
+GRID = [(x - 2, y - 2, 4) for y in range(5) for x in range(5)]
+QUADS = [[y * 5 + x, y * 5 + x + 1, (y + 1) * 5 + x + 1, (y + 1) * 5 + x] for y in range(4) for x in range(4)]
+XYZ = ["float x", "float y", "float z"]
+def faces(props, rows):
+    return ("face", props, rows)
+case("ply/binary_big_endian.ply", ply("binary_big_endian", [
+        ("vertex", ["double x", "double y", "double z", "float nx", "float ny", "float nz", "uchar red", "uchar green", "uchar blue", "float confidence"],
+         [(*p, 0, 0, -1, 40 * k % 256, 128, 200, 0.9) for k, p in enumerate(GRID)]),
+        faces(["list uchar int vertex_indices", "uchar flags"], [(q, 1) for q in QUADS])]), RENDER_VIEW, "OK",
+     note="extra vertex and face properties are ignored without a word")
+case("ply/list_ushort_uint.ply", ply("binary_little_endian", [("vertex", XYZ, GRID), faces(["list ushort uint vertex_indices"], [(q,) for q in QUADS])]), RENDER_VIEW, "OK")
+case("ply/list_int8_uint16_big_endian.ply", ply("binary_big_endian", [("vertex", ["float32 x", "float32 y", "float32 z"], GRID),
+                                                                   faces(["list int8 uint16 vertex_indices"], [(q,) for q in QUADS])]), RENDER_VIEW, "OK",
+     note="the sized aliases of the types")
+STRIPS = [sum(([(y + 1) * 5 + x, y * 5 + x] for x in range(5)), []) for y in range(4)]
+case("ply/tristrips.ply", ply("binary_little_endian", [("vertex", XYZ, GRID), ("tristrips", ["list int int vertex_indices"], [(sum((s + [-1] for s in STRIPS), [])[:-1],)])]),
+     RENDER_VIEW, "OK", note="one list of four strips over the grid's rows, -1 between them; every other triangle turned over")
+case("ply/extra_elements.ply", ply("ascii", [("vertex", XYZ + ["float s", "float t", "uchar alpha"], [(*p, 0.5, 0.5, 255) for p in GRID]),
+                                             ("edge", ["int vertex1", "int vertex2"], [(0, 1), (1, 2)]), faces(["list uchar int vertex_indices"], [(q,) for q in QUADS]),
+                                             ("material", ["float shine"], [(0.5,)])]), RENDER_VIEW, "OK",
+     warnings=['ignored elements other than vertex, face and tristrips: "edge" (2), "material" (1)'])
+case("ply/untidy_faces.ply", ply("binary_little_endian", [("vertex", XYZ, GRID), faces(["list uchar int vertex_indices"], [(q,) for q in QUADS] + [([0, 1],), ([2],), ([0, 0, 1],), ([5, 6, 6, 11],), ([0, 1, 2],)])]),
+     RENDER_VIEW, "OK", warnings=["skipped 2 faces of fewer than 3 vertices", "skipped 1 face that repeats a vertex (fewer than 3 distinct vertices)",
+                                  "kept 1 face that repeats a vertex, without the repeats", "skipped 1 zero-area triangle"])
+case("ply/only_degenerate_faces.ply", ply_ascii(GRID, [(0, 1), (0, 1, 2), (3, 3, 4)]), RENDER_VIEW, "no usable triangles: 0 of 3 faces had 3 distinct vertices and non-zero area")
+case("ply/face_list_of_floats.ply", ply("ascii", [("vertex", XYZ, GRID), faces(["list uchar float vertex_indices"], [([0.0, 1.0, 6.0],)])]), RENDER_VIEW,
+     "element `face`: property `vertex_indices` is `list uchar float`; expected a list of integers")
 
 # ------------------------------------------------------------------ pose files (render-view --pose)
 POSE_CMD = replace(replace(RENDER_VIEW, "{file}", "{good}/box.obj"), "{good}/pose.txt", "{file}")
@@ -310,6 +395,10 @@ case("cli/render_bad_mesh_writes_nothing", None, replace(RENDER, "{good}/box.obj
      note="render used to write index.json and views/ before it had read the meshes")
 case("cli/demo_zero_locations", None, ["mvrefine", "demo", "--locations", "0", "--out", "{out}/demo"], "--locations 0")
 case("cli/compare_bad_mesh", None, ["mvrefine", "compare-meshes", "--reference", "{good}/box.obj", "--mesh", "{here}/obj/index_out_of_range.obj"], "out of range")
+case("cli/render_untidy_mesh_warns_once", None, with_args(replace(RENDER, "{good}/box.obj", "{here}/obj/face_of_2_vertices.obj"), "--locations", "1"), "OK",
+     warnings=["face_of_2_vertices.obj: skipped 1 face of fewer than 3 vertices"], note="the same file as --lq and --hq: its warning once")
+case("cli/compare_untidy_meshes", None, ["mvrefine", "compare-meshes", "--reference", "{here}/obj/zero_area_face.obj", "--mesh", "{here}/ply/untidy_faces.ply", "--samples", "2000"], "OK",
+     warnings=["zero_area_face.obj: skipped 3 zero-area triangles", "untidy_faces.ply: skipped 2 faces of fewer than 3 vertices"])
 GOOD_REFINE = replace(REFINE, "{file}", "{weights}")
 case("cli/refine_one_pose_trajectory", None, replace(GOOD_REFINE, "{good}/trajectory.kitti.txt", "{here}/trajectory/one_pose.kitti.txt"), "one pose")
 case("cli/refine_bad_mesh", None, replace(GOOD_REFINE, "{good}/box.obj", "{here}/ply/header_2e31_vertices.ply"), "header_2e31_vertices.ply")
@@ -390,7 +479,8 @@ def toml_string(s):
 with open(os.path.join(HERE, "cases.toml"), "w") as f:
     f.write("# The bad-input corpus: every case's file (relative to this folder; none for a\n"
             "# command-line case), the command that reads it, and a fragment its error must\n"
-            "# contain (\"OK\": a valid input that must succeed). Written by generate.py;\n"
+            "# contain (\"OK\": a valid input that must succeed, printing the `warnings`\n"
+            "# listed and no other about its file). Written by generate.py;\n"
             "# run by tests/bad_inputs.rs. Placeholders: README.md.\n")
     for c in CASES:
         f.write("\n[[case]]\n")
@@ -403,6 +493,8 @@ with open(os.path.join(HERE, "cases.toml"), "w") as f:
             f.write(f"setup = {toml_string(c['setup'])}\n")
         if c["names"]:
             f.write(f"names = {toml_string(c['names'])}\n")
+        if c["warnings"]:
+            f.write("warnings = [" + ", ".join(toml_string(w) for w in c["warnings"]) + "]\n")
         if c["note"]:
             f.write(f"note = {toml_string(c['note'])}\n")
 print(f"{len(CASES)} cases, {sum(1 for c in CASES if c['file'])} with a file")
