@@ -6,14 +6,54 @@ use crate::error::{Error, Result};
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-/// The temporary name `path` is written under before the rename (for writers that
-/// need a file of their own, like the EXR encoder, which seeks).
-pub fn temporary_beside(path: &Path) -> PathBuf {
+/// The temporary name `path` is written under before the rename.
+fn temporary_beside(path: &Path) -> PathBuf {
     path.with_file_name(format!(
         ".{}.tmp{}",
         path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
         std::process::id()
     ))
+}
+
+/// Whether `e` is a full disk: no space left on the device (ENOSPC) or the user's disk
+/// quota used up (EDQUOT), also where another error wraps it.
+fn is_full_disk(e: &std::io::Error) -> bool {
+    const ENOSPC: i32 = 28;
+    matches!(e.kind(), std::io::ErrorKind::StorageFull | std::io::ErrorKind::QuotaExceeded)
+        || e.raw_os_error() == Some(ENOSPC)
+        || e.get_ref().and_then(|inner| inner.downcast_ref::<std::io::Error>()).is_some_and(is_full_disk)
+}
+
+/// The error of a write to `path` that failed with `e`, `doing` what ("cannot write",
+/// "cannot append to", "cannot create the folder"). A full disk is said in plain words,
+/// with what to do: the writes are atomic, so nothing complete was lost and the command
+/// goes on from there when run again. Every writer maps its I/O errors through here.
+pub fn write_error(path: &Path, doing: &str, e: &std::io::Error) -> Error {
+    if is_full_disk(e) {
+        let quota = if e.kind() == std::io::ErrorKind::QuotaExceeded { " (the disk quota is used up)" } else { "" };
+        return Error::file(
+            path,
+            format!("{doing}: no space left on device{quota}; the files written before are complete: free some space and run the command again to go on (a training run: `mvrefine train --resume`)"),
+        );
+    }
+    Error::file(path, format!("{doing}: {e}"))
+}
+
+/// Creates the folder `dir` and its parents; an error names it ([`write_error`]).
+pub fn create_dir_all(dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| write_error(dir, "cannot create the folder", &e))
+}
+
+/// Appends `line` and a newline to `path` (which exists) in one write. If the write fails
+/// part-way (a full disk), the file is cut back to its length before: it never ends in
+/// half a line.
+pub fn append_line(path: &Path, line: &str) -> Result<()> {
+    let mut file = std::fs::OpenOptions::new().append(true).open(path).map_err(|e| write_error(path, "cannot append to", &e))?;
+    let before = file.metadata().map_err(|e| write_error(path, "cannot append to", &e))?.len();
+    file.write_all(format!("{line}\n").as_bytes()).map_err(|e| {
+        let _ = file.set_len(before);
+        write_error(path, "cannot append to", &e)
+    })
 }
 
 /// Writes `bytes` to `path` atomically (temporary file, sync, rename).
@@ -36,7 +76,7 @@ pub fn write_atomically_with(path: &Path, fill: impl FnOnce(&mut dyn Write) -> s
     })();
     result.map_err(|e| {
         let _ = std::fs::remove_file(&tmp);
-        Error::file(path, format!("cannot write: {e}"))
+        write_error(path, "cannot write", &e)
     })
 }
 
@@ -66,8 +106,6 @@ pub fn read_text(path: &Path, what: &str) -> Result<String> {
     })
 }
 
-/// `text` quoted for an error message, cut to its first 80 characters: an error never
-/// repeats a huge input line.
 /// How files that ship (checkpoint metadata, tables) name a folder they were made from:
 /// an absolute path by its last component, which names no machine; anything else as it is.
 pub fn shipped_name(path: &str) -> String {
@@ -78,6 +116,8 @@ pub fn shipped_name(path: &str) -> String {
     }
 }
 
+/// `text` quoted for an error message, cut to its first 80 characters: an error never
+/// repeats a huge input line.
 pub fn excerpt(text: &str) -> String {
     const MAX: usize = 80;
     match text.char_indices().nth(MAX) {
@@ -140,14 +180,14 @@ impl FolderLock {
     /// Creates `dir` if missing and locks it, or fails naming the folder.
     pub fn acquire(dir: &Path) -> Result<FolderLock> {
         check_output_dir(dir)?;
-        std::fs::create_dir_all(dir).map_err(|e| Error::file(dir, format!("cannot create the output folder: {e}")))?;
+        create_dir_all(dir)?;
         let path = dir.join(LOCK_FILE);
         let file = std::fs::OpenOptions::new()
             .create(true)
             .truncate(false)
             .write(true)
             .open(&path)
-            .map_err(|e| Error::file(&path, format!("cannot create the lock file: {e}")))?;
+            .map_err(|e| write_error(&path, "cannot create the lock file", &e))?;
         match fs4::fs_std::FileExt::try_lock_exclusive(&file) {
             Ok(true) => {
                 // No other process writes here now: temporaries are what killed runs left.
@@ -189,7 +229,7 @@ impl ScratchDir {
         let n = COUNT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let path = std::env::temp_dir().join(format!("mvrefine-{tag}-{}-{n}", std::process::id()));
         let _ = std::fs::remove_dir_all(&path);
-        std::fs::create_dir_all(&path).map_err(|e| Error::file(&path, format!("cannot create a scratch folder: {e}")))?;
+        create_dir_all(&path)?;
         Ok(ScratchDir { path })
     }
 
@@ -200,7 +240,7 @@ impl ScratchDir {
     /// Writes `bytes` to the file `name` inside the folder and returns its path.
     pub fn write(&self, name: &str, bytes: impl AsRef<[u8]>) -> Result<PathBuf> {
         let p = self.path.join(name);
-        std::fs::write(&p, bytes).map_err(|e| Error::file(&p, format!("cannot write: {e}")))?;
+        std::fs::write(&p, bytes).map_err(|e| write_error(&p, "cannot write", &e))?;
         Ok(p)
     }
 }
@@ -220,6 +260,32 @@ mod tests {
         assert_eq!(shipped_name("/work/results/table2/data/views"), "views");
         assert_eq!(shipped_name("data/views"), "data/views");
         assert_eq!(shipped_name("views"), "views");
+    }
+
+    #[test]
+    fn a_full_disk_is_said_plainly_and_names_the_file() {
+        let enospc = || std::io::Error::from_raw_os_error(28);
+        for e in [enospc(), std::io::Error::other(enospc()), std::io::Error::from(std::io::ErrorKind::StorageFull)] {
+            let message = write_error(Path::new("run/last.safetensors"), "cannot write", &e).to_string();
+            assert!(message.starts_with("run/last.safetensors: cannot write: no space left on device;"), "{message}");
+        }
+        let other = write_error(Path::new("a.txt"), "cannot write", &std::io::Error::from(std::io::ErrorKind::PermissionDenied)).to_string();
+        assert!(other.starts_with("a.txt: cannot write: ") && !other.contains("no space"), "{other}");
+        // The OS's own: /dev/full fails every write with ENOSPC.
+        if Path::new("/dev/full").exists() {
+            let e = append_line(Path::new("/dev/full"), "1,2,3").unwrap_err().to_string();
+            assert!(e.starts_with("/dev/full: cannot append to: no space left on device"), "{e}");
+        }
+    }
+
+    #[test]
+    fn lines_are_appended_whole() {
+        let scratch = ScratchDir::new("append").unwrap();
+        let path = scratch.write("m.csv", "step,loss\n").unwrap();
+        append_line(&path, "1,0.5").unwrap();
+        append_line(&path, "2,0.25").unwrap();
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), "step,loss\n1,0.5\n2,0.25\n");
+        assert!(append_line(&scratch.path().join("missing.csv"), "1").unwrap_err().to_string().contains("missing.csv: cannot append to"));
     }
 
     #[test]

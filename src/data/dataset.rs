@@ -201,7 +201,7 @@ pub fn render_sharded(ctx: &Context, job: &RenderJob<'_>, cluster: &Cluster, mut
     let _lock = if cluster.is_root() {
         refuse_another_id_rule(&index_path)?;
         let lock = crate::files::FolderLock::acquire(job.out)?;
-        std::fs::create_dir_all(job.out.join("views")).map_err(|e| file_error(job.out, format!("cannot create: {e}")))?;
+        crate::files::create_dir_all(&job.out.join("views"))?;
         Some(lock)
     } else {
         None

@@ -1,5 +1,5 @@
 //! Views as OpenEXR files: one layer of named channels, f32 features and u32 ids,
-//! written atomically (temporary file, then rename) and read back with checks that
+//! written atomically (temporary file, synced, renamed) and read back with checks that
 //! name the file and the channel.
 
 use crate::error::{Error, Result};
@@ -40,14 +40,13 @@ pub fn write(path: &Path, width: usize, height: usize, channels: Vec<(&str, Samp
         list.push(AnyChannel::new(name, flat));
     }
     let layer = Layer::new((width, height), LayerAttributes::default(), Encoding::FAST_LOSSLESS, AnyChannels::sort(list));
-    let tmp = crate::files::temporary_beside(path);
-    // One thread: the parallel encoder writes blocks in the order they finish, so the
-    // same image would not always give the same bytes.
-    let written = Image::from_layer(layer).write().non_parallel().to_file(&tmp).map_err(|e| e.to_string()).and_then(|()| std::fs::rename(&tmp, path).map_err(|e| e.to_string()));
-    written.map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        file_error(path, format!("cannot write: {e}"))
-    })
+    // Encoded in memory (the encoder seeks; a view is at most a few MB), then written
+    // like every other file: temporary, synced, renamed. One thread: the parallel encoder
+    // writes blocks in the order they finish, so the same image would not always give
+    // the same bytes.
+    let mut bytes = std::io::Cursor::new(Vec::new());
+    Image::from_layer(layer).write().non_parallel().to_buffered(&mut bytes).map_err(|e| file_error(path, format!("cannot encode the EXR: {e}")))?;
+    crate::files::write_atomically(path, bytes.get_ref())
 }
 
 /// A file read by [`read`]: its size and the channels asked for, in the order asked.

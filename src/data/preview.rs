@@ -46,8 +46,17 @@ pub fn write_png(path: &Path, width: usize, height: usize, rgb: &[u8]) -> Result
         let mut encoder = png::Encoder::new(w, width as u32, height as u32);
         encoder.set_color(png::ColorType::Rgb);
         encoder.set_depth(png::BitDepth::Eight);
-        let mut writer = encoder.write_header().map_err(std::io::Error::other)?;
-        writer.write_image_data(rgb).map_err(std::io::Error::other)?;
-        writer.finish().map_err(std::io::Error::other)
+        let mut writer = encoder.write_header().map_err(io_error)?;
+        writer.write_image_data(rgb).map_err(io_error)?;
+        writer.finish().map_err(io_error)
     })
+}
+
+/// The encoder's error as I/O: the file's own error as it is (so that a full disk is
+/// said as such), anything else wrapped.
+fn io_error(e: png::EncodingError) -> std::io::Error {
+    match e {
+        png::EncodingError::IoError(e) => e,
+        other => std::io::Error::other(other),
+    }
 }

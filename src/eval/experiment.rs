@@ -156,7 +156,7 @@ pub fn run(ctx: &Context, config_path: &Path, out: &Path, progress: &mut dyn FnM
 
     let mut weights = Vec::new();
     let mut timings = Vec::new();
-    std::fs::create_dir_all(out.join("runs")).map_err(|e| Error::file(&out, format!("cannot create runs/: {e}")))?;
+    crate::files::create_dir_all(&out.join("runs"))?;
     for run in &config.runs {
         let dir = out.join("runs").join(&run.name);
         let train = config.train_config(&data, &scenes, &rig, run)?;
@@ -176,10 +176,13 @@ pub fn run(ctx: &Context, config_path: &Path, out: &Path, progress: &mut dyn FnM
         }
         // Evaluated under the run's name (the table's Model column is the file's stem).
         let named = out.join("weights").join(format!("{}.safetensors", run.name));
-        std::fs::create_dir_all(out.join("weights")).map_err(|e| Error::file(&out, format!("cannot create weights/: {e}")))?;
+        crate::files::create_dir_all(&out.join("weights"))?;
         let _ = std::fs::remove_file(&named);
         let best = trainer.files.best();
-        std::fs::hard_link(&best, &named).or_else(|_| std::fs::copy(&best, &named).map(|_| ())).map_err(|e| Error::file(&named, format!("cannot link {}: {e}", best.display())))?;
+        // A link where the file system has them (no space needed), else an atomic copy.
+        if std::fs::hard_link(&best, &named).is_err() {
+            crate::files::write_atomically(&named, &crate::files::read_bytes(&best, "checkpoint")?)?;
+        }
         weights.push(named);
     }
     crate::files::write_atomically(&out.join("runs.md"), runs_markdown(&timings, &ctx.info().driver_line(), &ctx.info().name).as_bytes())?;

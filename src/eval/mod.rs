@@ -233,7 +233,7 @@ fn write_outputs(out: &Path, rows: &[Row], previews: &[PreviewView], model: &str
     }
     let dirs = if previews.is_empty() { vec![out.to_path_buf()] } else { vec![out.to_path_buf(), out.join("previews")] };
     for dir in dirs {
-        std::fs::create_dir_all(&dir).map_err(|e| Error::file(&dir, format!("cannot create the output folder: {e}")))?;
+        crate::files::create_dir_all(&dir)?;
     }
     for (path, bytes) in files {
         crate::files::write_atomically(&path, &bytes)?;

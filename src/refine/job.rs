@@ -353,7 +353,7 @@ pub fn run_on(ctx: &Context, cluster: &Cluster, opts: &RefineOptions, out: &Path
     // 2. The run's folder and manifest.
     let _lock = if cluster.is_root() {
         let lock = crate::files::FolderLock::acquire(out)?;
-        std::fs::create_dir_all(out.join("views")).map_err(|e| Error::file(out, format!("cannot create: {e}")))?;
+        crate::files::create_dir_all(&out.join("views"))?;
         let manifest = serde_json::json!({ "format": FORMAT, "options": opts });
         crate::files::write_atomically(&out.join("refine.json"), serde_json::to_string_pretty(&manifest).unwrap_or_default().as_bytes())?;
         Some(lock)

@@ -133,7 +133,7 @@ fn write_outputs(out: &Path, table: &str, csv: &str, rows: &[Comparison], meshes
         tau,
         stems.iter().zip(paths).map(|(s, p)| format!("- `{s}_distance.ply`: {}", p.display())).collect::<Vec<_>>().join("\n")
     );
-    std::fs::create_dir_all(out).map_err(|e| Error::file(out, format!("cannot create the output folder: {e}")))?;
+    mvrefine::files::create_dir_all(out)?;
     mvrefine::files::write_atomically(&out.join("compare.md"), format!("{table}{legend}").as_bytes())?;
     mvrefine::files::write_atomically(&out.join("compare.csv"), csv.as_bytes())?;
     for ((row, mesh), stem) in rows.iter().zip(meshes).zip(&stems) {

@@ -123,7 +123,7 @@ fn write_previews(ctx: &Context, data: &Dataset, weights: &Path, split: Option<S
     locations.sort_unstable();
     locations.dedup();
     let chosen = [locations[0], locations[locations.len() / 2]];
-    std::fs::create_dir_all(dir).map_err(|e| Error::file(dir, format!("cannot create: {e}")))?;
+    mvrefine::files::create_dir_all(dir)?;
     let mut written = Vec::new();
     for (k, &location) in chosen.iter().enumerate() {
         if k == 1 && chosen[0] == chosen[1] {

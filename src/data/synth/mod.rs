@@ -321,7 +321,7 @@ pub fn generate(config: &SynthConfig) -> Result<Scene> {
 /// synth.json (the configuration and what was written), creating `dir` if needed.
 pub fn write(config: &SynthConfig, dir: &Path) -> Result<Written> {
     let scene = generate(config)?;
-    std::fs::create_dir_all(dir).map_err(|e| Error::file(dir, format!("cannot create the output folder: {e}")))?;
+    crate::files::create_dir_all(dir)?;
     let written = Written {
         hq: dir.join("hq.obj"),
         lq: dir.join("lq.obj"),

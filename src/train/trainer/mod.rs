@@ -32,7 +32,6 @@ use crate::error::{Error, Result};
 use crate::eval::metrics::{Metrics, THRESHOLDS};
 use crate::model::{Batch, Model, Step};
 use crate::vk::Context;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// The files of a run folder.
@@ -274,12 +273,14 @@ impl<'c> Trainer<'c> {
     }
 
     /// Keeps the rows of metrics.csv up to `step` (those of steps after the checkpoint
-    /// are run again), dropping a half-written last line.
+    /// are run again), dropping a half-written last line: one without its newline, or
+    /// with fewer fields.
     fn truncate_metrics(&mut self, step: u64) -> Result<()> {
         let path = self.files.metrics();
         let text = std::fs::read_to_string(&path).unwrap_or_default();
+        let complete = &text[..text.rfind('\n').map_or(0, |end| end + 1)];
         let mut kept = vec![CSV_HEADER.to_string()];
-        for line in text.lines().skip(1) {
+        for line in complete.lines().skip(1) {
             let fields: Vec<&str> = line.split(',').collect();
             let Some(s) = fields.first().and_then(|f| f.parse::<u64>().ok()) else { continue };
             if fields.len() == CSV_HEADER.split(',').count() && s <= step {
@@ -307,8 +308,7 @@ impl<'c> Trainer<'c> {
             }
             None => line += &",".repeat(2 + THRESHOLDS.len()),
         }
-        let mut file = std::fs::OpenOptions::new().append(true).open(&path).map_err(|e| file_error(&path, format!("cannot append: {e}")))?;
-        writeln!(file, "{line}").map_err(|e| file_error(&path, format!("cannot append: {e}")))
+        crate::files::append_line(&path, &line)
     }
 
     /// Trains up to the configured number of steps; `report` sees every step (and the
