@@ -4,8 +4,10 @@
 //! one output folder: the second is refused with a message while the first runs. Two
 //! processes sharing one pipeline-cache folder, and a damaged cache, change nothing.
 
+mod common;
+
+use common::{assert_same_files, checkpoint, files, metrics_rows};
 use mvrefine::files::ScratchDir;
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::sync::OnceLock;
@@ -61,32 +63,6 @@ fn kill_points(seed: u64, count: usize, max: usize) -> Vec<usize> {
         .collect();
     points.sort_unstable();
     points
-}
-
-/// Every file under `dir` but the hidden ones (the lock, temporaries), with its bytes.
-fn files(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
-    let mut out = BTreeMap::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
-            let (path, name) = (e.path(), e.file_name().to_string_lossy().into_owned());
-            if name.starts_with('.') {
-                continue;
-            }
-            if path.is_dir() {
-                stack.push(path);
-            } else {
-                out.insert(path.strip_prefix(dir).unwrap().to_path_buf(), std::fs::read(&path).unwrap());
-            }
-        }
-    }
-    out
-}
-
-/// Fails naming the files that differ between two [`files`] snapshots.
-fn assert_same_files(got: &BTreeMap<PathBuf, Vec<u8>>, expected: &BTreeMap<PathBuf, Vec<u8>>, context: &str) {
-    let differ: Vec<String> = got.keys().chain(expected.keys()).filter(|k| got.get(*k) != expected.get(*k)).map(|k| k.display().to_string()).collect::<std::collections::BTreeSet<_>>().into_iter().collect();
-    assert!(differ.is_empty(), "{context}: these files differ from the uninterrupted run's (or exist in one only): {differ:?}");
 }
 
 fn count_files(dir: &Path, suffix: &str) -> usize {
@@ -160,21 +136,6 @@ fn train_args(data: &Path, out: &Path) -> Vec<String> {
         .iter()
         .map(|a| a.to_string())
         .collect()
-}
-
-/// A checkpoint's metadata and its tensors' bytes, by name.
-fn checkpoint(path: &Path) -> (BTreeMap<String, String>, BTreeMap<String, Vec<u8>>) {
-    let bytes = std::fs::read(path).unwrap();
-    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
-    let metadata = header.metadata().clone().unwrap_or_default().into_iter().collect();
-    let file = safetensors::SafeTensors::deserialize(&bytes).unwrap();
-    (metadata, file.tensors().into_iter().map(|(n, t)| (n, t.data().to_vec())).collect())
-}
-
-fn metrics_rows(run: &Path) -> Vec<String> {
-    // Without the time column, the only one that differs between runs.
-    let text = std::fs::read_to_string(run.join("metrics.csv")).unwrap_or_default();
-    text.lines().map(|l| l.split(',').enumerate().filter(|(i, _)| *i != 8).map(|(_, f)| f).collect::<Vec<_>>().join(",")).collect()
 }
 
 #[test]

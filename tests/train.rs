@@ -4,6 +4,7 @@
 
 mod common;
 
+use common::metrics_rows;
 use mvrefine::model::{Aggregation, ModelConfig, Preset, Transform};
 use mvrefine::train::config::TrainConfig;
 use mvrefine::train::trainer::Trainer;
@@ -71,12 +72,6 @@ fn tensors(path: &Path) -> Vec<(String, Vec<u8>)> {
     let mut out: Vec<(String, Vec<u8>)> = file.tensors().into_iter().map(|(n, t)| (n, t.data().to_vec())).collect();
     out.sort();
     out
-}
-
-/// metrics.csv without the time column (the only one that differs between runs).
-fn metrics_rows(run: &Path) -> Vec<String> {
-    let text = std::fs::read_to_string(run.join("metrics.csv")).unwrap_or_default();
-    text.lines().map(|l| l.split(',').enumerate().filter(|(i, _)| *i != 8).map(|(_, f)| f).collect::<Vec<_>>().join(",")).collect()
 }
 
 #[test]

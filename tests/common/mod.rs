@@ -4,6 +4,8 @@
 #![allow(dead_code)]
 
 use mvrefine::vk::{CacheDir, Context, Options};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
 
 /// Options from the environment, with validation forced on: a validation message
 /// fails the test that caused it. The caches (pipelines, specialized kernels) go to a
@@ -50,4 +52,46 @@ pub fn grid_triangles(nx: u32, ny: u32) -> Vec<[u32; 3]> {
         }
     }
     triangles
+}
+
+/// Every file under `dir` but the hidden ones (the lock, temporaries), with its bytes.
+pub fn files(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+            let (path, name) = (e.path(), e.file_name().to_string_lossy().into_owned());
+            if name.starts_with('.') {
+                continue;
+            }
+            if path.is_dir() {
+                stack.push(path);
+            } else {
+                out.insert(path.strip_prefix(dir).unwrap().to_path_buf(), std::fs::read(&path).unwrap());
+            }
+        }
+    }
+    out
+}
+
+/// Fails naming the files that differ between two [`files`] snapshots.
+pub fn assert_same_files(got: &BTreeMap<PathBuf, Vec<u8>>, expected: &BTreeMap<PathBuf, Vec<u8>>, context: &str) {
+    let differ: Vec<String> = got.keys().chain(expected.keys()).filter(|k| got.get(*k) != expected.get(*k)).map(|k| k.display().to_string()).collect::<std::collections::BTreeSet<_>>().into_iter().collect();
+    assert!(differ.is_empty(), "{context}: these files differ from the uninterrupted run's (or exist in one only): {differ:?}");
+}
+
+/// A checkpoint's metadata and its tensors' bytes, by name (the metadata's order in the
+/// file varies from process to process).
+pub fn checkpoint(path: &Path) -> (BTreeMap<String, String>, BTreeMap<String, Vec<u8>>) {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let metadata = header.metadata().clone().unwrap_or_default().into_iter().collect();
+    let file = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    (metadata, file.tensors().into_iter().map(|(n, t)| (n, t.data().to_vec())).collect())
+}
+
+/// A run's metrics.csv without the time column, the only one that differs between runs.
+pub fn metrics_rows(run: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(run.join("metrics.csv")).unwrap_or_default();
+    text.lines().map(|l| l.split(',').enumerate().filter(|(i, _)| *i != 8).map(|(_, f)| f).collect::<Vec<_>>().join(",")).collect()
 }
