@@ -96,6 +96,31 @@ pub fn read_bytes(path: &Path, what: &str) -> Result<Vec<u8>> {
     Ok(bytes)
 }
 
+/// Reads the file `path` (a `what`) that another file names (a material library, a
+/// dataset's view): only a regular file, and no more than its size, so that a name that
+/// leads to a device or a pipe (`/dev/zero`, through a link) neither hangs nor exhausts
+/// memory. Errors as [`open`].
+pub fn read_regular(path: &Path, what: &str) -> Result<Vec<u8>> {
+    let file = open(path, what)?;
+    let size = file.metadata().map_err(|e| Error::file(path, format!("cannot read the {what}: {e}")))?;
+    if !size.is_file() {
+        return Err(Error::file(path, format!("is not a regular file (a device, a pipe or a socket); expected a {what} file")));
+    }
+    let mut bytes = Vec::new();
+    std::io::Read::read_to_end(&mut std::io::Read::take(file, size.len()), &mut bytes).map_err(|e| Error::file(path, format!("cannot read the {what}: {e}")))?;
+    Ok(bytes)
+}
+
+/// Whether `name`, a path that a file gives for another beside it (a material library,
+/// a dataset's view file, a golden case's array), stays inside that file's folder:
+/// relative, without `..`. A file from elsewhere must not point mvrefine at other files
+/// of the machine.
+pub fn is_inside(name: &str) -> bool {
+    use std::path::Component;
+    let components = || Path::new(name).components();
+    components().all(|c| matches!(c, Component::Normal(_) | Component::CurDir)) && components().any(|c| matches!(c, Component::Normal(_)))
+}
+
 /// Reads the text file `path` (a `what`) whole; errors as [`open`], and names the first
 /// byte that is not UTF-8.
 pub fn read_text(path: &Path, what: &str) -> Result<String> {
@@ -286,6 +311,24 @@ mod tests {
         append_line(&path, "2,0.25").unwrap();
         assert_eq!(std::fs::read_to_string(&path).unwrap(), "step,loss\n1,0.5\n2,0.25\n");
         assert!(append_line(&scratch.path().join("missing.csv"), "1").unwrap_err().to_string().contains("missing.csv: cannot append to"));
+    }
+
+    #[test]
+    fn paths_inside_a_folder() {
+        for inside in ["a.mtl", "./a.mtl", "sub/a.mtl", "views/000000_left_p0.lq.exr"] {
+            assert!(is_inside(inside), "{inside}");
+        }
+        for outside in ["", ".", "/etc/passwd", "../a.mtl", "sub/../../a.mtl", "sub/..", "/dev/zero"] {
+            assert!(!is_inside(outside), "{outside}");
+        }
+    }
+
+    #[test]
+    fn only_regular_files_are_read_as_named_files() {
+        let e = read_regular(Path::new("/dev/zero"), "material library").unwrap_err().to_string();
+        assert!(e.contains("/dev/zero: is not a regular file"), "{e}");
+        let scratch = ScratchDir::new("regular").unwrap();
+        assert_eq!(read_regular(&scratch.write("a.mtl", "newmtl a\n").unwrap(), "material library").unwrap(), b"newmtl a\n");
     }
 
     #[test]

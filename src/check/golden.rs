@@ -242,6 +242,10 @@ pub fn load_case(folder: &Path) -> Result<LoadedCase> {
                 .map(|(k, v)| match v.as_str() {
                     // Longer names cannot exist (NAME_MAX), and would fill the message.
                     Some(f) if f.len() > 255 => Err(file_error(&json_path, format!("`{key}.{}`: a file name of {} bytes, expected at most 255", shorten(k), f.len()))),
+                    // A case from elsewhere reads only the arrays of its own folder.
+                    Some(f) if !crate::files::is_inside(f) => {
+                        Err(file_error(&json_path, format!("`{key}.{}`: {}: expected a file inside the case's folder (relative, without `..`)", shorten(k), excerpt(f))))
+                    }
                     Some(f) => Ok((k.clone(), folder.join(f))),
                     None => Err(file_error(&json_path, format!("`{key}.{}` must be a file name", shorten(k)))),
                 })

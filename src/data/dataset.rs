@@ -117,8 +117,7 @@ impl Index {
                 return Err(at(format!("field `perturbation`: {} exceeds the sampling's {}", v.perturbation, self.sampling.perturbations)));
             }
             for (field, file) in [("lq_file", &v.lq_file), ("hq_file", &v.hq_file)] {
-                let inside = !file.is_empty() && Path::new(file).components().all(|c| matches!(c, std::path::Component::Normal(_)));
-                if !inside {
+                if !crate::files::is_inside(file) {
                     return Err(at(format!("field `{field}`: {}: expected a path inside the dataset folder", excerpt(file))));
                 }
             }

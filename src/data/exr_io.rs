@@ -63,7 +63,7 @@ pub struct ExrImage {
 pub fn read(path: &Path, wanted: &[(&str, bool)]) -> Result<ExrImage> {
     // The header first: its sizes are checked before the decoder allocates for them.
     // One read of the file, then both passes from memory (view files are small).
-    let bytes = std::fs::read(path).map_err(|e| file_error(path, format!("cannot read: {e}")))?;
+    let bytes = crate::files::read_regular(path, "EXR view")?;
     let file_len = bytes.len() as u64;
     let meta = exr::meta::MetaData::read_from_buffered(std::io::Cursor::new(&bytes[..]), false)
         .map_err(|e| file_error(path, format!("not a readable EXR file (truncated or corrupt?): {e}")))?;

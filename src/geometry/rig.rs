@@ -87,6 +87,13 @@ impl RigView {
         if self.name.trim().is_empty() {
             return Err(format!("view {index}: field `name`: expected a non-empty name"));
         }
+        // The name is part of the view files' names (`views/000001_NAME_p0.lq.exr`): a rig
+        // from elsewhere must not lead a write out of the folder, nor name a file the
+        // file system refuses.
+        let plain = self.name.len() <= MAX_NAME && self.name.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'));
+        if !plain {
+            return Err(format!("{at}: field `name`: expected 1 to {MAX_NAME} letters, digits, '-', '_' and '.' (it names the view's files)"));
+        }
         if let Some(v) = self.rotation.iter().flatten().find(|v| !v.is_finite()) {
             return Err(format!("{at}: field `rotation`: expected finite numbers, got {v}"));
         }
@@ -98,6 +105,9 @@ impl RigView {
         self.intrinsics.validate().map_err(|e| format!("{at}: {e}"))
     }
 }
+
+/// The longest name of a rig view (its files' names add 20 characters; file systems take 255).
+pub const MAX_NAME: usize = 64;
 
 /// The built-in rig of the 48×144 presets (tiny, small): rigs/default-48x144.toml.
 pub const RIG_48X144: &str = include_str!("../../rigs/default-48x144.toml");

@@ -221,7 +221,8 @@ impl Invariants for Dataset {
             rigid(&mvrefine::geometry::camera::mat4_from_rows(&v.world_from_camera), &format!("view {k}'s pose"))?;
             for f in [&v.lq_file, &v.hq_file] {
                 let p = Path::new(f);
-                if f.is_empty() || p.is_absolute() || p.components().any(|c| !matches!(c, std::path::Component::Normal(_))) {
+                let named = p.components().any(|c| matches!(c, std::path::Component::Normal(_)));
+                if !named || p.is_absolute() || p.components().any(|c| !matches!(c, std::path::Component::Normal(_) | std::path::Component::CurDir)) {
                     return Err(format!("view {k}: file {f:?} outside the dataset"));
                 }
             }

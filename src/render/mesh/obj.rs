@@ -77,8 +77,10 @@ struct Obj {
     /// The `usemtl` in force: a key, or [`NO_MATERIAL`].
     material: u32,
     libraries: Vec<String>,
-    /// Material libraries not found, and those found but not read (with the first reason).
+    /// Material libraries not found, those outside the OBJ's folder (not read), and those
+    /// found but not read (with the first reason).
     missing_libraries: Vec<String>,
+    outside_libraries: Vec<String>,
     unread_libraries: (Vec<String>, Option<String>),
     /// The `usemtl` in force if no library defines its material; the faces under such
     /// statements, and the first.
@@ -256,21 +258,32 @@ impl Obj {
     }
 
     /// `mtllib a.mtl [b.mtl …]` (one name with spaces if a file has it whole). Beside
-    /// the OBJ; a missing one is a warning, a malformed one an error naming it.
+    /// the OBJ or below it; a missing one is a warning, and so is one elsewhere (an
+    /// absolute path or `..`: a mesh from elsewhere must not make mvrefine read other
+    /// files); a malformed one is an error naming it.
     fn material_library(&mut self, rest: &str) -> Result<()> {
-        let names: Vec<&str> = if self.dir().join(rest).is_file() { vec![rest] } else { rest.split_ascii_whitespace().collect() };
+        let whole = crate::files::is_inside(rest) && self.dir().join(rest).is_file();
+        let names: Vec<&str> = if whole { vec![rest] } else { rest.split_ascii_whitespace().collect() };
         for name in names {
             if self.libraries.iter().any(|l| l == name) {
                 continue;
             }
             self.libraries.push(name.to_string());
+            if !crate::files::is_inside(name) {
+                self.outside_libraries.push(name.to_string());
+                continue;
+            }
             let path = self.dir().join(name);
-            let text = match std::fs::read(&path) {
-                Ok(bytes) => String::from_utf8_lossy(&bytes).into_owned(),
+            let bytes = match std::fs::metadata(&path) {
                 Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
                     self.missing_libraries.push(name.to_string());
                     continue;
                 }
+                // A regular file, read up to its size: never a device or a pipe.
+                _ => crate::files::read_regular(&path, "material library"),
+            };
+            let text = match bytes {
+                Ok(bytes) => String::from_utf8_lossy(&bytes).into_owned(),
                 Err(e) => {
                     self.unread(name, e.to_string());
                     continue;
@@ -328,10 +341,13 @@ impl Obj {
             if !self.missing_libraries.is_empty() {
                 warnings.push(libraries(&self.missing_libraries, "not found"));
             }
+            if !self.outside_libraries.is_empty() {
+                warnings.push(libraries(&self.outside_libraries, "not read (expected a path inside the mesh's folder: relative, without `..`)"));
+            }
             if let (names, Some(reason)) = &self.unread_libraries {
                 warnings.push(libraries(names, &format!("not read ({reason})")));
             }
-            let all_read = self.missing_libraries.is_empty() && self.unread_libraries.0.is_empty();
+            let all_read = self.missing_libraries.is_empty() && self.outside_libraries.is_empty() && self.unread_libraries.0.is_empty();
             if let (n @ 1.., Some(first)) = &self.undefined_material {
                 if all_read {
                     warnings.push(format!("no material library defines the material of {} (first: {first}): grey instead", count(*n, "face")));
@@ -512,6 +528,28 @@ mod tests {
         d.write("m.mtl", b"newmtl red\nKd 1 0 0\n");
         let (m, warnings) = loaded(&d, "c.obj", format!("mtllib m.mtl gone.mtl\n{TRI}usemtl red\nf 1 2 3\n").as_bytes());
         assert_eq!((m.colors[0], warnings), ([1.0, 0.0, 0.0], vec!["material library gone.mtl not found: faces without vertex colours are grey".to_string()]));
+    }
+
+    #[test]
+    fn material_libraries_outside_the_folder_or_not_files_are_not_read() {
+        let d = Dir::new("outside");
+        // A real library one folder up and one below: only the one below is read.
+        std::fs::create_dir(d.join("sub")).unwrap();
+        d.write("sub/m.mtl", b"newmtl red\nKd 1 0 0\n");
+        std::fs::create_dir(d.join("mesh")).unwrap();
+        d.write("m.mtl", b"newmtl red\nKd 1 0 0\n");
+        let (m, warnings) = loaded(&d, "mesh/up.obj", format!("mtllib ../m.mtl\n{TRI}usemtl red\nf 1 2 3\n").as_bytes());
+        assert_eq!(m.colors, vec![DEFAULT_GREY; 3]);
+        assert_eq!(warnings, ["material library ../m.mtl not read (expected a path inside the mesh's folder: relative, without `..`): faces without vertex colours are grey"]);
+        let (m, warnings) = loaded(&d, "below.obj", format!("mtllib ./sub/m.mtl\n{TRI}usemtl red\nf 1 2 3\n").as_bytes());
+        assert_eq!((m.colors[0], warnings), ([1.0, 0.0, 0.0], Vec::<String>::new()));
+        let absolute = d.join("m.mtl").display().to_string();
+        let (_, warnings) = loaded(&d, "abs.obj", format!("mtllib {absolute}\n{TRI}usemtl red\nf 1 2 3\n").as_bytes());
+        assert!(warnings.len() == 1 && warnings[0].contains("not read (expected a path inside the mesh's folder"), "{warnings:?}");
+        // A link beside the mesh to a device is not read (it would never end).
+        std::os::unix::fs::symlink("/dev/zero", d.join("zero.mtl")).unwrap();
+        let (_, warnings) = loaded(&d, "zero.obj", format!("mtllib zero.mtl\n{TRI}usemtl red\nf 1 2 3\n").as_bytes());
+        assert!(warnings.len() == 1 && warnings[0].contains("zero.mtl not read") && warnings[0].contains("not a regular file"), "{warnings:?}");
     }
 
     #[test]
