@@ -319,3 +319,31 @@ fn the_corpus_has_forty_files_across_every_format_and_each_is_a_case() {
     }
     assert!(listed.len() >= 40, "{} files", listed.len());
 }
+
+/// A file from elsewhere cannot make mvrefine run anything: the engine starts no process
+/// and loads no library at all, so a name in a file (obj/mtllib_shell_command.obj's
+/// material library `$(touch …)`) is only ever a path to read.
+#[test]
+fn the_engine_starts_no_process_and_loads_no_library() {
+    let mut found = Vec::new();
+    let mut stack = vec![Path::new(env!("CARGO_MANIFEST_DIR")).join("src")];
+    while let Some(dir) = stack.pop() {
+        for entry in std::fs::read_dir(&dir).unwrap().flatten() {
+            let path = entry.path();
+            if path.is_dir() {
+                stack.push(path);
+                continue;
+            }
+            if path.extension().is_none_or(|e| e != "rs") {
+                continue;
+            }
+            let text = std::fs::read_to_string(&path).unwrap();
+            for (n, line) in text.lines().enumerate() {
+                if ["process::Command", "Command::new", "libloading", "dlopen"].iter().any(|w| line.contains(w)) {
+                    found.push(format!("{}:{}: {}", path.display(), n + 1, line.trim()));
+                }
+            }
+        }
+    }
+    assert!(found.is_empty(), "the engine must start no process and load no library (docs/reliability.md, \"Untrusted files\"):\n{}", found.join("\n"));
+}

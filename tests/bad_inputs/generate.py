@@ -124,6 +124,18 @@ case("obj/only_degenerate_faces.obj", GV + "f 1 2\nf 1 2 3\nf 4 4 5\n", RENDER_V
 case("obj/nan_colour.obj", "v 0 0 4 nan 0 0\nv 1 0 4 0 0 0\nv 0 1 4 0 0 0\nf 1 2 3\n", RENDER_VIEW, "line 1 (vertex 1): colour [NaN, 0.0, 0.0] is outside [0, 1]")
 case("obj/index_not_a_number.obj", GV + GF + "f 1 2 x7\n", RENDER_VIEW, 'line 42 (face 17): vertex index "x7" is not a whole number')
 
+# Untrusted files (docs/reliability.md): a material library is read only from the mesh's
+# folder, only a regular file, and its name is only ever a path.
+case("obj/mtllib_outside_the_folder.obj", "mtllib ../../../../../../etc/passwd\n" + GV + "usemtl brick\n" + GF, RENDER_VIEW, "OK",
+     warnings=["material library ../../../../../../etc/passwd not read (expected a path inside the mesh's folder: relative, without `..`)"],
+     note="a mesh from elsewhere must not make mvrefine read other files, nor quote them in an error")
+case("obj/mtllib_a_device.obj", "mtllib /dev/zero\n" + GV + "usemtl brick\n" + GF, RENDER_VIEW, "OK",
+     warnings=["material library /dev/zero not read (expected a path inside the mesh's folder"], note="read whole before, it never ended")
+case("obj/mtllib_a_folder.obj", "mtllib folder.obj\n" + GV + "usemtl brick\n" + GF, RENDER_VIEW, "OK",
+     warnings=["material library folder.obj not read (", "is a folder; expected a material library file"], note="obj/folder.obj/ is a folder: only a regular file is read")
+case("obj/mtllib_shell_command.obj", "mtllib $(touch${IFS}pwned)`touch${IFS}pwned`.mtl\n" + GV + "usemtl brick\n" + GF, RENDER_VIEW, "OK",
+     warnings=["material library $(touch${IFS}pwned)`touch${IFS}pwned`.mtl not found"], note="a name is a name: mvrefine runs nothing")
+
 # ------------------------------------------------------------------ PLY
 HEAD = "ply\nformat {fmt} 1.0\nelement vertex {nv}\nproperty float x\nproperty float y\nproperty float z\nelement face {nf}\nproperty list uchar int vertex_indices\nend_header\n"
 def ply_ascii(vertices, faces, nv=None, nf=None):
@@ -242,6 +254,8 @@ case("rig/duplicate_names.toml", RIG + rig_view() + rig_view(), RIG_CMD, "must b
 case("rig/unknown_field.toml", RIG + rig_view() + "colour = 3\n", RIG_CMD, "unknown field")
 case("rig/no_views.toml", RIG, RIG_CMD, "view")
 case("rig/nan_translation.toml", RIG + rig_view(translation="[0, nan, 0]"), RIG_CMD, "translation")
+case("rig/name_with_a_path.toml", RIG + rig_view(name="../../../../tmp/escape"), RIG_CMD, "it names the view's files",
+     note="view files are named after the rig's views (views/000000_NAME_p0.lq.exr): a name must not lead a write out of --out")
 
 # ------------------------------------------------------------------ dataset index.json (eval --data)
 VIEW_ENTRY = {"location": 0, "view": 0, "view_name": "front", "perturbation": 0, "split": "train",
@@ -267,6 +281,12 @@ case("index/near_beyond_far.json", index(near=300.0), EVAL, "near", setup=IDX)
 case("index/no_views.json", index(views=[]), EVAL, "at least one view", setup=IDX)
 case("index/pose_not_rigid.json", index(view={"world_from_camera": [2, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]}), EVAL, "world_from_camera", setup=IDX)
 case("index/zero_width.json", index(view={"intrinsics": dict(VIEW_ENTRY["intrinsics"], width=0)}), EVAL, "width", setup=IDX)
+case("index/absolute_view_file.json", index(view={"lq_file": "/dev/zero"}), EVAL, "expected a path inside the dataset folder", setup=IDX)
+ESCAPE = "a/../../../../tmp/escape"
+case("index/view_name_with_a_path.json",
+     index(rig={"pose_frame": "camera", "view": [{"name": ESCAPE, "rotation": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "translation": [0, 0, 0], "intrinsics": VIEW_ENTRY["intrinsics"]}]},
+           view={"view_name": ESCAPE}),
+     EVAL, "it names the view's files", setup=IDX, note="eval names its previews after the views (previews/000000_NAME.png)")
 
 # ------------------------------------------------------------------ safetensors
 def safetensors(tensors, metadata=None, header_len=None, extra=b""):
@@ -327,6 +347,18 @@ def truncated_weights():
     return blob[: 8 + n + 4096]
 case("safetensors/refine_weights_truncated.safetensors", truncated_weights(), REFINE, "truncated")
 case("safetensors/export_weights_truncated.safetensors", truncated_weights(), EXPORT, "truncated")
+def huge_shape_weights():
+    """The shipped weights with their first tensor's shape set to 2^32 × 2^32 (its data as it was)."""
+    blob = open(os.path.join(HERE, "..", "..", "weights", "tiny-street.safetensors"), "rb").read()
+    (n,) = struct.unpack("<Q", blob[:8])
+    header = json.loads(blob[8 : 8 + n])
+    first = next(k for k in header if k != "__metadata__")
+    header[first]["shape"] = [2**32, 2**32]
+    text = json.dumps(header).encode()
+    text += b" " * (-len(text) % 8)
+    return struct.pack("<Q", len(text)) + text + blob[8 + n :]
+case("safetensors/checkpoint_shape_2e64.safetensors", huge_shape_weights(), EXPORT, "not a complete safetensors file",
+     note="a shape is checked against the bytes present and the model's before anything is allocated")
 
 # ------------------------------------------------------------------ configs
 EXPERIMENT = ["mvrefine", "experiment", "--config", "{file}", "--out", "{out}/exp"]
@@ -337,6 +369,8 @@ case("config/experiment_no_runs.toml", "[data]\nlength = 5.0\n" + TRAIN, EXPERIM
 case("config/experiment_duplicate_runs.toml", "[data]\nlength = 5.0\n" + TRAIN + RUNS + RUNS, EXPERIMENT, "baseline")
 case("config/experiment_zero_steps.toml", "[data]\nlength = 5.0\n" + TRAIN.replace("steps = 2", "steps = 0") + RUNS, EXPERIMENT, "steps")
 case("config/experiment_not_toml.toml", "[data\nlength = ", EXPERIMENT, "experiment")
+case("config/experiment_run_name_with_a_path.toml", "[data]\nlength = 5.0\n" + TRAIN + RUNS.replace('"baseline"', '"../../../../tmp/escape"'), EXPERIMENT,
+     "expected a unique name of letters, digits, - and _", note="runs are written to runs/NAME: a name must not lead a write out of --out")
 TRAIN_RESUME = ["mvrefine", "train", "--resume", "{out}/run"]
 RUN = ('data = "/nonexistent"\npreset = "tiny"\naggregation = "none"\ntransform = "off"\nsteps = 10\nlocations = 1\nviews = 1\nval_every = 5\n'
        'checkpoint_every = 5\nseed = 0\noutput_init = "zero"\nlr_start = 0.0001\nlr_end = 0.000005\nlr_steps = 120000\nclip_norm = 80.0\n')
@@ -344,6 +378,8 @@ case("config/train_unknown_field.toml", RUN + "foo = 1\n", TRAIN_RESUME, "unknow
 case("config/train_bad_preset.toml", RUN.replace('"tiny"', '"huge"'), TRAIN_RESUME, "huge", setup="run:config.toml")
 case("config/train_zero_views.toml", RUN.replace("views = 1", "views = 0"), TRAIN_RESUME, "views", setup="run:config.toml")
 case("config/train_nan_lr.toml", RUN.replace("lr_start = 0.0001", "lr_start = nan"), TRAIN_RESUME, "lr_start", setup="run:config.toml")
+case("config/train_data_elsewhere.toml", RUN.replace('data = "/nonexistent"', 'data = "/"'), TRAIN_RESUME, "index.json", setup="run:config.toml", names="index.json",
+     note="a run reads the data its config names, wherever that is (the config is the user's); it writes only into the run's folder, here nothing")
 SYNTH = ["mvrefine", "synth", "--config", "{file}", "--out", "{out}/street"]
 case("config/synth_1e8_blobs.toml", "[degradation]\nfloating_blobs = 100000000\n", SYNTH, "floating_blobs")
 case("config/synth_unknown_field.toml", "lenght = 30.0\n", SYNTH, "unknown field")
@@ -371,6 +407,8 @@ golden("tolerance_not_a_number", {"op": "pixel_shuffle", "params": {"factor": 2}
 golden("truncated_npy", {"op": "pixel_shuffle", "params": {"factor": 2}, "inputs": {"x": "x.npy"}, "outputs": {"y": "y.npy"}},
        {"x.npy": npy([1, 4, 2, 2], [0.5] * 16)[:-9], "y.npy": X["y.npy"]}, "x.npy")
 golden("unknown_op", {"op": "warp_drive", "inputs": {"x": "x.npy"}, "outputs": {"y": "y.npy"}}, X, "unknown op")
+golden("array_outside_the_case", {"op": "pixel_shuffle", "params": {"factor": 2}, "inputs": {"x": "../shape_mismatch/x.npy"}, "outputs": {"y": "y.npy"}},
+       {"y.npy": X["y.npy"]}, "expected a file inside the case's folder")
 golden("shape_mismatch", {"op": "pixel_shuffle", "params": {"factor": 2}, "inputs": {"x": "x.npy"}, "outputs": {"y": "y.npy"}},
        {"x.npy": X["x.npy"], "y.npy": npy([1, 1, 3, 3], [0.5] * 9)}, "shape_mismatch")
 
