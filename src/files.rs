@@ -61,10 +61,11 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
     write_atomically_with(path, |w| w.write_all(bytes))
 }
 
-/// Streams into `path` atomically: `fill` writes through a buffered writer into a
-/// temporary file beside `path`, which is synced and renamed over `path` once `fill`
-/// succeeds. On any failure the temporary file is removed and `path` is untouched.
-pub fn write_atomically_with(path: &Path, fill: impl FnOnce(&mut dyn Write) -> std::io::Result<()>) -> Result<()> {
+/// Streams into `path` atomically: `fill` writes through a buffered writer (which seeks
+/// too, for the EXR encoder) into a temporary file beside `path`, which is synced and
+/// renamed over `path` once `fill` succeeds. On any failure the temporary file is
+/// removed and `path` is untouched.
+pub fn write_atomically_with(path: &Path, fill: impl FnOnce(&mut BufWriter<std::fs::File>) -> std::io::Result<()>) -> Result<()> {
     let tmp = temporary_beside(path);
     let result = (|| -> std::io::Result<()> {
         let file = std::fs::File::create(&tmp)?;

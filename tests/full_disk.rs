@@ -346,7 +346,8 @@ fn refine_into_a_full_disk_keeps_its_views_and_resumes_to_the_same_meshes() {
     let o = run(&args(&out));
     assert!(String::from_utf8_lossy(&o.stdout).contains("0 corrected now, 3 resumed"), "refine: {}", String::from_utf8_lossy(&o.stdout));
     assert_same_files(&files(&out), &expected, "refine resumed once space was back");
-    println!("full disk: refine: ran: the fusion's save filled the disk at {} ({} PLY files complete); resumed to the same files", named.strip_prefix(&out).unwrap().display(), count(&left, ".ply"));
+    let plys: Vec<String> = left.keys().filter(|f| f.extension().is_some_and(|e| e == "ply")).map(|f| f.display().to_string()).collect();
+    println!("full disk: refine: ran: the fusion's save filled the disk at {} (complete before it: {plys:?}); resumed to the same files", named.strip_prefix(&out).unwrap().display());
 }
 
 #[test]

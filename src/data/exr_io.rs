@@ -40,13 +40,19 @@ pub fn write(path: &Path, width: usize, height: usize, channels: Vec<(&str, Samp
         list.push(AnyChannel::new(name, flat));
     }
     let layer = Layer::new((width, height), LayerAttributes::default(), Encoding::FAST_LOSSLESS, AnyChannels::sort(list));
-    // Encoded in memory (the encoder seeks; a view is at most a few MB), then written
-    // like every other file: temporary, synced, renamed. One thread: the parallel encoder
-    // writes blocks in the order they finish, so the same image would not always give
-    // the same bytes.
-    let mut bytes = std::io::Cursor::new(Vec::new());
-    Image::from_layer(layer).write().non_parallel().to_buffered(&mut bytes).map_err(|e| file_error(path, format!("cannot encode the EXR: {e}")))?;
-    crate::files::write_atomically(path, bytes.get_ref())
+    // Written like every other file: temporary, synced, renamed. One thread: the parallel
+    // encoder writes blocks in the order they finish, so the same image would not always
+    // give the same bytes.
+    crate::files::write_atomically_with(path, |w| Image::from_layer(layer).write().non_parallel().to_buffered(w).map_err(io_error))
+}
+
+/// The encoder's error as I/O: the file's own error as it is (so that a full disk is
+/// said as such), anything else wrapped.
+fn io_error(e: exr::error::Error) -> std::io::Error {
+    match e {
+        exr::error::Error::Io(e) => e,
+        other => std::io::Error::other(other),
+    }
 }
 
 /// A file read by [`read`]: its size and the channels asked for, in the order asked.

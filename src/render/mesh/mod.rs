@@ -34,6 +34,7 @@
 
 use crate::error::{Error, Result};
 use std::path::Path;
+use std::io::Write;
 
 mod obj;
 mod ply;
