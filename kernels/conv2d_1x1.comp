@@ -19,9 +19,6 @@
 //! variant bias: HAS_BIAS
 //! variant nobias: NO_BIAS
 //! variant t: TRANSPOSED
-//! variant s_bias: HAS_BIAS STORAGE
-//! variant s_nobias: NO_BIAS STORAGE
-//! variant s_t: TRANSPOSED STORAGE
 #extension GL_KHR_shader_subgroup_basic : require
 #extension GL_KHR_shader_subgroup_shuffle : require
 #include "conv2d.glsl"
@@ -32,8 +29,8 @@ layout(constant_id = 0) const uint SUBGROUP_IS_CLUSTER = 0;
 layout(constant_id = 1) const uint STRIDE = 1;
 layout(local_size_x = CONV_WG) in;
 
-TEXELS4(0, X4)
-TEXELS4(1, W4)
+layout(set = 0, binding = 0) uniform textureBuffer X4;
+layout(set = 0, binding = 1) uniform textureBuffer W4;
 layout(set = 0, binding = 2) writeonly buffer Y { vec4 y4[]; };
 #ifdef HAS_BIAS
 layout(set = 0, binding = 3) readonly buffer B { float bias[]; };
@@ -57,8 +54,8 @@ layout(set = 0, binding = 3) readonly buffer B { float bias[]; };
 #define FMA4(J, Q) acc##J[Q] += WEIGHT(J, 0) * xv0 + WEIGHT(J, 1) * xv1 + WEIGHT(J, 2) * xv2 + WEIGHT(J, 3) * xv3;
 #define BCAST(S, Q) float xv##S = subgroupShuffle(xq##S[(Q) % 4], first + (Q) / 4);
 #define STEP(U, Q) { BCAST(0, Q) BCAST(1, Q) BCAST(2, Q) BCAST(3, Q) FOR_J(FMA4, Q) }
-#define INPUT(S, U) vec4 xq##S = FETCH4(X4, xquad + (S) * plane_quads); \
-        if (gather) { vec4 next = FETCH4(X4, xquad + (S) * plane_quads + 1); xq##S = vec4(xq##S.xz, next.xz); } \
+#define INPUT(S, U) vec4 xq##S = texelFetch(X4, int(xquad + (S) * plane_quads)); \
+        if (gather) { vec4 next = texelFetch(X4, int(xquad + (S) * plane_quads + 1)); xq##S = vec4(xq##S.xz, next.xz); } \
         xq##S = pix_in ? xq##S : vec4(0.0);
 
 void main() {
@@ -117,7 +114,7 @@ void main() {
     for (uint q = 0; q < p.cin_g / 4; ++q) {
         // Forward: channel I's weights of input channels 4q..4q+3 (rows of cin_g/4
         // quads); transposed: input channel 4q+I's weights of the lane's channels.
-#define LOADW(I, U) vec4 wq##I = FETCH4(W4, wquad + I * wstep);
+#define LOADW(I, U) vec4 wq##I = texelFetch(W4, int(wquad + I * wstep));
         FOR_J(LOADW, 0)
         FOR_J(INPUT, 0)
         REP_PX(STEP, 0)

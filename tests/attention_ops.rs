@@ -15,12 +15,14 @@ fn wrong_shapes_and_dtypes_are_errors_naming_the_op_and_field() {
     let mut rec = ctx.recorder().unwrap();
 
     let (f, x) = (t(&[2, 3, 5, 9]), t(&[2, 4, 5, 9]));
-    let err = dynamic_filter::forward(&mut rec, &f, &x, &t(&[2, 3, 3])).unwrap_err();
+    let err = dynamic_filter::forward(&mut rec, &f, &x, &t(&[2, 3, 3]), None).unwrap_err();
     assert!(err.to_string().contains("dynamic_filter") && err.to_string().contains("shape of w"), "{err}");
-    let err = dynamic_filter::forward(&mut rec, &f, &t(&[2, 3, 5, 9]), &t(&[2, 3, 7])).unwrap_err();
+    let err = dynamic_filter::forward(&mut rec, &f, &t(&[2, 3, 5, 9]), &t(&[2, 3, 7]), None).unwrap_err();
     assert!(err.to_string().contains("shape of x"), "{err}");
-    let err = dynamic_filter::forward(&mut rec, &t(&[2, 3, 45]), &x, &t(&[2, 3, 7])).unwrap_err();
+    let err = dynamic_filter::forward(&mut rec, &t(&[2, 3, 45]), &x, &t(&[2, 3, 7]), None).unwrap_err();
     assert!(err.to_string().contains("shape of f"), "{err}");
+    let err = dynamic_filter::forward(&mut rec, &f, &x, &t(&[2, 3, 7]), Some(&t(&[2, 4]))).unwrap_err();
+    assert!(err.to_string().contains("shape of b"), "{err}");
 
     let (scores, mask) = (t(&[6, 1, 5, 9]), ids(&[6, 1, 5, 9]));
     let err = softmax_views::forward(&mut rec, &scores, &mask, 4).unwrap_err();
@@ -57,6 +59,6 @@ fn a_filter_too_large_for_one_binding_is_an_error_not_a_truncation() {
     let x = ctx.tensor(&[n, 4, h, w], DType::F32).unwrap();
     let wt = ctx.tensor(&[n, d, d + 4], DType::F32).unwrap();
     let mut rec = ctx.recorder().unwrap();
-    let err = dynamic_filter::forward(&mut rec, &f, &x, &wt).unwrap_err();
+    let err = dynamic_filter::forward(&mut rec, &f, &x, &wt, None).unwrap_err();
     assert!(matches!(err, Error::TooLargeForBinding { .. }), "{err}");
 }

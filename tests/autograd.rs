@@ -579,13 +579,17 @@ fn dynamic_filter_on_the_tape_matches_finite_differences() {
     use mvrefine::ops::dynamic_filter::{self, FilterDims};
     let ctx = common::context();
     let dims = FilterDims { n: 2, d: 3, h: 2, w: 5 };
-    let inputs = [input(&[2, 3, 2, 5], 51), input(&[2, 4, 2, 5], 52), input(&[2, 3, 7], 53)];
+    let inputs = [input(&[2, 3, 2, 5], 51), input(&[2, 4, 2, 5], 52), input(&[2, 3, 7], 53), input(&[2, 3], 54)];
+    // Without a bias and with one (the fused transform's β).
     check_gradients(
         &ctx,
         "dynamic_filter",
         &inputs,
-        |tape, rec, v| Ok(vec![dynamic_filter::dynamic_filter_var(tape, rec, &v[0], &v[1], &v[2])?]),
-        |d| vec![dynamic_filter::Reference { dims, f: &d[0], x: &d[1], w: &d[2] }.forward()],
+        |tape, rec, v| Ok(vec![dynamic_filter::dynamic_filter_var(tape, rec, &v[0], &v[1], &v[2], None)?, dynamic_filter::dynamic_filter_var(tape, rec, &v[0], &v[1], &v[2], Some(&v[3]))?]),
+        |d| {
+            let plain = dynamic_filter::Reference { dims, f: &d[0], x: &d[1], w: &d[2], b: None };
+            vec![plain.forward(), dynamic_filter::Reference { b: Some(&d[3]), ..plain }.forward()]
+        },
     );
 }
 
@@ -721,28 +725,27 @@ fn the_networks_products_share_an_operand_and_match_finite_differences() {
 }
 
 #[test]
-fn plane_bias_scale_back_and_relu_on_the_tape_match_finite_differences() {
-    use mvrefine::ops::{normalize, plane_bias, relu};
+fn scale_back_and_relu_on_the_tape_match_finite_differences() {
+    use mvrefine::ops::{normalize, relu};
     let ctx = common::context();
-    let (n, c, h, w) = (2, 3, 2, 5);
-    let inputs = [input(&[n, c, h, w], 91), input(&[n, c], 92), input(&[n, 1, h, w], 93), input(&[n, 1, h, w], 94)];
+    let (n, h, w) = (2, 2, 5);
+    let inputs = [input(&[n, 1, h, w], 93), input(&[n, 1, h, w], 94)];
     let std = [0.7, 1.3];
     let stats = ctx.tensor_from_f32(&[n, 2], &[0.1, std[0] as f32, -0.2, std[1] as f32]).unwrap();
-    // y = x + b per plane; d* = relu(d_lq + std·Δ̂).
+    // d* = relu(d_lq + std·Δ̂).
     check_gradients(
         &ctx,
-        "plane_bias/scale_back/relu",
+        "scale_back/relu",
         &inputs,
         |tape, rec, v| {
-            let y = plane_bias::plane_bias_var(tape, rec, &v[0], &v[1])?;
-            let delta = normalize::scale_back_var(tape, rec, &v[3], &stats)?;
-            let sum = binary::add_var(tape, rec, &v[2], &delta)?;
-            Ok(vec![y, relu::relu_var(tape, rec, &sum)?])
+            let delta = normalize::scale_back_var(tape, rec, &v[1], &stats)?;
+            let sum = binary::add_var(tape, rec, &v[0], &delta)?;
+            Ok(vec![relu::relu_var(tape, rec, &sum)?])
         },
         |d| {
-            let delta = normalize::reference_scale_back(&d[3], &[f64::from(std[0] as f32), f64::from(std[1] as f32)]);
-            let pre: Vec<f64> = d[2].iter().zip(&delta).map(|(a, b)| a + b).collect();
-            vec![plane_bias::reference(&d[0], &d[1], h * w), pre.iter().map(|&v| relu::reference(v)).collect()]
+            let delta = normalize::reference_scale_back(&d[1], &[f64::from(std[0] as f32), f64::from(std[1] as f32)]);
+            let pre: Vec<f64> = d[0].iter().zip(&delta).map(|(a, b)| a + b).collect();
+            vec![pre.iter().map(|&v| relu::reference(v)).collect()]
         },
     );
 }

@@ -24,6 +24,8 @@ fn mpirun() -> Option<PathBuf> {
 fn mpi(args: &[&str]) -> Command {
     let mut c = Command::new(mpirun().expect("mpirun"));
     c.args(["-np", "2", "--oversubscribe", EXE]).args(args);
+    // Ranks waiting in a collective yield the core (two ranks share two cores here).
+    c.env("OMPI_MCA_mpi_yield_when_idle", "1");
     c.env("OMPI_ALLOW_RUN_AS_ROOT", "1").env("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1").env("XDG_RUNTIME_DIR", std::env::var("XDG_RUNTIME_DIR").unwrap_or("/tmp".into()));
     c
 }
@@ -163,8 +165,14 @@ fn training_over_two_ranks_gives_the_losses_of_one_process_and_resumes() {
         assert!(started.elapsed() < Duration::from_secs(600), "never reached the first checkpoint");
         std::thread::sleep(Duration::from_millis(20));
     }
+    // The ranks first (mpirun's children hold the run's lock), then the job's group;
+    // the resume starts once they are gone.
+    let ranks = ranks_of(&child);
+    ranks.iter().for_each(|p| kill_process(p));
     kill_group(&child);
     let _ = child.wait();
+    wait_until_gone(&ranks);
+    wait_for_the_lock(&killed, &ranks);
     ok(mpi(&["train", "--resume", s(&killed)]).output().unwrap(), "mpirun train --resume");
     assert_same_losses(&losses(&single), &losses(&killed));
 }
@@ -173,8 +181,48 @@ fn losses_if_any(run: &Path) -> usize {
     std::fs::read_to_string(run.join("metrics.csv")).map(|t| t.lines().count().saturating_sub(1)).unwrap_or(0)
 }
 
+/// The pids of the ranks mpirun `child` started.
+fn ranks_of(child: &std::process::Child) -> Vec<String> {
+    let out = Command::new("pgrep").args(["-P", &child.id().to_string(), "mvrefine"]).output().unwrap().stdout;
+    String::from_utf8(out).unwrap().split_whitespace().map(String::from).collect()
+}
+
+/// Waits (at most a minute) until each of `pids` has exited (gone, or a zombie).
+fn wait_until_gone(pids: &[String]) {
+    let alive = |p: &String| std::fs::read_to_string(format!("/proc/{p}/stat")).is_ok_and(|s| !s.rsplit(')').next().unwrap_or("").trim_start().starts_with('Z'));
+    let started = Instant::now();
+    while pids.iter().any(alive) {
+        assert!(started.elapsed() < Duration::from_secs(60), "ranks {pids:?} still running a minute after SIGKILL");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Waits (at most a minute) until `run`'s folder lock is free: the killed job let go.
+fn wait_for_the_lock(run: &Path, ranks: &[String]) {
+    let started = Instant::now();
+    while let Err(e) = mvrefine::files::FolderLock::acquire(run) {
+        let locks = std::fs::read_to_string("/proc/locks").unwrap_or_default();
+        assert!(started.elapsed() < Duration::from_secs(60), "{e} a minute after the job (ranks {ranks:?}) was killed; /proc/locks:\n{locks}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// SIGKILL to the child's process group, by the system call: Debian 12's procps `kill`
+/// reads `kill -KILL -12345` as `kill(-1, SIGKILL)`, which ends every process (CI's
+/// run, the tester's shell).
 fn kill_group(child: &std::process::Child) {
-    let _ = Command::new("kill").args(["-KILL", &format!("-{}", child.id())]).status();
+    let pgid = libc::pid_t::try_from(child.id()).expect("a pid");
+    assert!(pgid > 1);
+    // SAFETY: kill(2) with a negative pid signals that process group only.
+    unsafe { libc::kill(-pgid, libc::SIGKILL) };
+}
+
+/// SIGKILL to one process, by the system call (see kill_group).
+fn kill_process(pid: &str) {
+    let pid: libc::pid_t = pid.parse().expect("a pid");
+    assert!(pid > 1);
+    // SAFETY: kill(2) with a positive pid signals that process only.
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGKILL) }, 0, "kill {pid}");
 }
 
 
@@ -207,13 +255,12 @@ fn a_failing_or_killed_rank_ends_the_job_with_a_message() {
         assert!(started.elapsed() < Duration::from_secs(600) && child.try_wait().unwrap().is_none(), "training never started");
         std::thread::sleep(Duration::from_millis(20));
     }
-    let ranks = String::from_utf8(Command::new("pgrep").args(["-P", &child.id().to_string(), "mvrefine"]).output().unwrap().stdout).unwrap();
-    let pids: Vec<&str> = ranks.split_whitespace().collect();
-    assert_eq!(pids.len(), 2, "the ranks of the job: {ranks:?}");
+    let pids = ranks_of(&child);
+    assert_eq!(pids.len(), 2, "the ranks of the job: {pids:?}");
     let killed_at = Instant::now();
     // The higher pid was started second: rank 1 (either way, one rank dies).
     let victim = pids.iter().max_by_key(|p| p.parse::<u32>().unwrap()).unwrap();
-    Command::new("kill").args(["-KILL", victim]).status().unwrap();
+    kill_process(victim);
     loop {
         if child.try_wait().unwrap().is_some() {
             break;

@@ -145,7 +145,7 @@ fn profiling_reports_every_kernel_that_ran() {
     rec.submit().unwrap();
     ctx.wait_idle().unwrap();
     let report = ctx.profile_report().expect("lavapipe has timestamps");
-    let elu_row = report.lines().find(|l| l.starts_with("elu ")).unwrap_or_else(|| panic!("{report}"));
+    let elu_row = report.lines().find(|l| l.starts_with("elu_plain ")).unwrap_or_else(|| panic!("{report}"));
     assert!(elu_row.split_whitespace().nth(1) == Some("3"), "three elu calls: {report}");
     assert!(report.contains("reduce_sum") && report.contains("share"), "{report}");
     common::assert_no_validation_messages(&ctx);

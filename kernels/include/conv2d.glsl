@@ -14,22 +14,6 @@ layout(push_constant) uniform Push {
     uint cin_g; uint cout_g; uint groups; uint chunks;   // chunks: conv2d_grad_weight_sg.comp's
 } p;
 
-// Inputs the kernels read through texel views (one gather a fetch on Mesa 22.3's
-// lavapipe, where a lane-varying storage load runs lane by lane) or, in their STORAGE
-// variants, through storage buffers (Mesa 25's gallivm gathers those too, and its texel
-// fetches go through a function call). TEXELS4 reads four floats an element.
-#ifdef STORAGE
-#define TEXELS(B, NAME) layout(set = 0, binding = B) readonly buffer NAME##_buffer { float NAME[]; };
-#define TEXELS4(B, NAME) layout(set = 0, binding = B) readonly buffer NAME##_buffer { vec4 NAME[]; };
-#define FETCH(NAME, I) NAME[I]
-#define FETCH4(NAME, I) NAME[I]
-#else
-#define TEXELS(B, NAME) layout(set = 0, binding = B) uniform textureBuffer NAME;
-#define TEXELS4(B, NAME) layout(set = 0, binding = B) uniform textureBuffer NAME;
-#define FETCH(NAME, I) texelFetch(NAME, int(I)).x
-#define FETCH4(NAME, I) texelFetch(NAME, int(I))
-#endif
-
 uint workgroup_index() {
     return gl_WorkGroupID.y * gl_NumWorkGroups.x + gl_WorkGroupID.x;
 }

@@ -62,7 +62,6 @@ static REGISTRY: &[&[Check]] = &[
     ops::pixel_shuffle::CHECKS,
     ops::subsample::CHECKS,
     ops::concat::CHECKS,
-    ops::plane_bias::CHECKS,
     ops::linear::CHECKS,
     ops::normalize::CHECKS,
     ops::dynamic_filter::CHECKS,

@@ -4,7 +4,11 @@
 //! - average: `out_t = (F_t + Σ_n m_{t,n}·G_{t,n}) / (1 + Σ_n m_{t,n})`, as the weighted
 //!   sum over the candidates with the masked softmax of zero scores as weights;
 //! - attention: the scorer `a` on `[F_t; G_{t,n}]` per candidate, the masked softmax
-//!   over {t} ∪ N, and the weighted sum.
+//!   over {t} ∪ N, and the weighted sum. The scorer's first conv is linear in its input,
+//!   so `conv1([F_t; G]) = conv1_t(F_t) + conv1_g(G)` with its weight split by input
+//!   channels: the target's half runs once per target, the candidate's half once over all
+//!   candidates stacked (5/8 of the multiply-adds at V = 4), and the later layers run on
+//!   the stack too (one dispatch each instead of one a candidate).
 //!
 //! Candidate 0 of each target is the target itself (G_{t,t} = F_t); candidates
 //! 1..V−1 are the groups of [`LocationGeometry::candidates`].
@@ -41,24 +45,25 @@ pub fn aggregate(step: &mut Step<'_>, config: &ModelConfig, stage: &Stage, geome
             step.data(w)
         }
         _ => {
-            let mut scores = Vec::with_capacity(v);
-            for g in &candidates {
-                let pair = step.concat(&[f, g])?;
-                scores.push(score(step, stage.name, &pair)?);
-            }
-            let refs: Vec<&Var> = scores.iter().collect();
-            let scores = step.concat_batch(&refs)?;
+            let scores = scores(step, stage.name, f, &stacked)?;
             step.softmax_views(&scores, &scale.keep, v)?
         }
     };
     step.weighted_sum_views(&weights, &stacked, v)
 }
 
-/// The attention scorer `conv3x3(2C→32) → ELU → conv1x1(32→32) → ELU → conv1x1(32→1)`.
-fn score(step: &mut Step<'_>, stage: &str, pair: &Var) -> Result<Var> {
+/// The attention scorer `conv3x3(2C→32) → ELU → conv1x1(32→32) → ELU → conv1x1(32→1)` of
+/// `[F_t; G]` for every candidate G of `stacked` (candidate-major, the targets `f`
+/// within each): `[V·V, 1, H, W]` in the same order.
+fn scores(step: &mut Step<'_>, stage: &str, f: &Var, stacked: &Var) -> Result<Var> {
     let p = arch::scorer_prefix(stage);
-    let h = step.conv(pair, &format!("{p}.conv1"), Conv2dParams::same(3, 1), true)?;
-    let h = step.elu(&h)?;
+    let c = f.value().dims()[1];
+    let conv1 = step.param(&format!("{p}.conv1.weight"))?;
+    let halves = step.split(&conv1, &[c, c])?;
+    let bias = step.param(&format!("{p}.conv1.bias"))?;
+    let target = step.conv_with(f, &halves[0], Some(&bias), Conv2dParams::same(3, 1))?;
+    let candidate = step.conv_with(stacked, &halves[1], None, Conv2dParams::same(3, 1))?;
+    let h = step.elu_add_repeated(&candidate, &target)?;
     let h = step.conv(&h, &format!("{p}.conv2"), Conv2dParams::same(1, 1), true)?;
     let h = step.elu(&h)?;
     step.conv(&h, &format!("{p}.conv3"), Conv2dParams::same(1, 1), true)

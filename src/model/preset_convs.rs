@@ -8,16 +8,23 @@
 //! - encoder, decoder and output convs run per view: N = views;
 //! - the attention scorer `a` runs once per target t and source n ∈ {t} ∪ others
 //!   (`E_{t,n} = a([F_t; G_{t,n}])` for the views·(views − 1) ordered pairs t ≠ n, and
-//!   `E_{t,t} = a([F_t; F_t])` for each view): N = views² (16);
-//! - the feature transform's P_in and P_out run on the warped maps `F_{t←n}` of the
-//!   ordered pairs t ≠ n only (`G_{t,t} = F_t`): N = views·(views − 1) (12).
+//!   `E_{t,t} = a([F_t; F_t])` for each view), its first conv split by input channels:
+//!   the target's half once per view (N = views), the candidate's half and the later
+//!   layers over all candidates (N = views², 16; model::aggregation);
+//! - the feature transform runs on the warped maps `F_{t←n}` of the ordered pairs t ≠ n
+//!   only (`G_{t,t} = F_t`), as the fused mode evaluates it (model::transform): up to 64
+//!   channels one dynamic filter per candidate group, a 1×1 conv of `views` groups
+//!   (N = views − 1); wider, P_in and P_out (N = views·(views − 1), 12) around the
+//!   dynamic filter of the 32-channel maps.
 //!
-//! The full model is counted: attention aggregation with the feature transform, at the
-//! five aggregated scales S0..S3 and E, each conv evaluated as written in MODEL.md (not
-//! through the composed matrices). Order: the encoder (S0, S1, S2, S3, E), the
-//! aggregation of each scale (S0..S3, E), the decoder (U3..U0) and the output layers.
+//! The full model is counted: attention aggregation with the fused feature transform, at
+//! the five aggregated scales S0..S3 and E, each conv as the network runs it. Order: the
+//! encoder (S0, S1, S2, S3, E), the aggregation of each scale (S0..S3, E), the decoder
+//! (U3..U0) and the output layers.
 
+use super::arch::{AGGREGATION_WIDTH, POINT_CHANNELS};
 use super::config::Preset;
+use super::transform::FUSED_MAX_CHANNELS;
 use crate::error::Result;
 use crate::ops::conv2d::{Conv2dParams, Conv2dShape};
 
@@ -35,36 +42,27 @@ pub struct PresetConv {
 
 /// Input channels of the network (MODEL.md: d_lq, r, g, b, nx, ny, nz, area).
 const INPUT_CHANNELS: usize = 8;
-/// Hidden width of the attention scorer and of the feature transform's P_in (fixed by
-/// W's 32×36), the same in every preset.
-const AGGREGATION_WIDTH: usize = 32;
 
 /// Every conv of one forward of `views` views at `preset`'s sizes, in network order,
 /// each layer once (see the module's doc for the batches).
 pub fn forward_convs(preset: Preset, views: usize) -> Result<Vec<PresetConv>> {
     let mut out = Vec::new();
-    let mut add = |layer: String, n: usize, ci: usize, co: usize, k: usize, stride: usize, (h, w): (usize, usize), bias: bool| -> Result<()> {
-        if n > 0 {
-            let shape = Conv2dShape::new("preset conv", &[n, ci, h, w], &[co, ci, k, k], Conv2dParams::same(k, stride))?;
-            out.push(PresetConv { layer, shape, bias });
-        }
-        Ok(())
-    };
+    let mut add = |layer: String, n: usize, groups: usize, ci: usize, co: usize, k: usize, stride: usize, hw: (usize, usize), bias: bool| push(&mut out, layer, n, groups, ci, co, k, stride, hw, bias);
     let c = |width: usize| width / preset.width_divisor();
     let mut hw = preset.image_size();
-    let residual = |add: &mut dyn FnMut(String, usize, usize, usize, usize, usize, (usize, usize), bool) -> Result<()>, name: String, ch: usize, hw| {
-        add(format!("{name}.conv1"), views, ch, ch, 3, 1, hw, false)?;
-        add(format!("{name}.conv2"), views, ch, ch, 3, 1, hw, false)
+    let residual = |add: &mut dyn FnMut(String, usize, usize, usize, usize, usize, usize, (usize, usize), bool) -> Result<()>, name: String, ch: usize, hw| {
+        add(format!("{name}.conv1"), views, 1, ch, ch, 3, 1, hw, false)?;
+        add(format!("{name}.conv2"), views, 1, ch, ch, 3, 1, hw, false)
     };
 
     // Encoder: Projection(k, s, ci→co), then its Residuals; (name, channels, size) per scale.
     let mut scales = Vec::new();
     let mut ci = INPUT_CHANNELS;
     for (name, k, s, co, residuals) in [("S0", 7, 1, c(16), 1), ("S1", 3, 2, c(32), 2), ("S2", 3, 2, c(64), 2), ("S3", 3, 2, c(128), 2), ("E", 3, 2, c(256), 5)] {
-        add(format!("{name}.proj.conv{k}x{k}/s{s}"), views, ci, co, k, s, hw, false)?;
+        add(format!("{name}.proj.conv{k}x{k}/s{s}"), views, 1, ci, co, k, s, hw, false)?;
         let out_hw = (hw.0 / s, hw.1 / s);
-        add(format!("{name}.proj.conv3x3"), views, co, co, 3, 1, out_hw, false)?;
-        add(format!("{name}.proj.shortcut1x1/s{s}"), views, ci, co, 1, s, hw, false)?;
+        add(format!("{name}.proj.conv3x3"), views, 1, co, co, 3, 1, out_hw, false)?;
+        add(format!("{name}.proj.shortcut1x1/s{s}"), views, 1, ci, co, 1, s, hw, false)?;
         hw = out_hw;
         for r in 1..=residuals {
             residual(&mut add, format!("{name}.res{r}"), co, hw)?;
@@ -73,33 +71,54 @@ pub fn forward_convs(preset: Preset, views: usize) -> Result<Vec<PresetConv>> {
         ci = co;
     }
 
-    // Aggregation at every scale: the scorer on [F_t; G_{t,n}] (views² evaluations), the
-    // feature transform's P_in and P_out on the warped maps of the ordered pairs.
-    let (scored, pairs) = (views * views, views * views.saturating_sub(1));
-    let a = AGGREGATION_WIDTH;
-    for &(name, ch, hw) in &scales {
-        add(format!("agg.{name}.scorer.conv3x3"), scored, 2 * ch, a, 3, 1, hw, true)?;
-        add(format!("agg.{name}.scorer.conv1x1a"), scored, a, a, 1, 1, hw, true)?;
-        add(format!("agg.{name}.scorer.conv1x1b"), scored, a, 1, 1, 1, hw, true)?;
-        add(format!("agg.{name}.ft.P_in"), pairs, ch, a, 1, 1, hw, true)?;
-        add(format!("agg.{name}.ft.P_out"), pairs, a, ch, 1, 1, hw, true)?;
+    // Aggregation at every scale (none of one view): the scorer of [F_t; G_{t,n}] (its
+    // first conv in halves), the feature transform of the ordered pairs' warped maps.
+    if views > 1 {
+        let (scored, pairs, groups) = (views * views, views * (views - 1), views - 1);
+        let (a, x) = (AGGREGATION_WIDTH, POINT_CHANNELS);
+        for &(name, ch, hw) in &scales {
+            let layer = |l: &str| format!("agg.{name}.{l}");
+            add(layer("scorer.conv3x3_target"), views, 1, ch, a, 3, 1, hw, true)?;
+            add(layer("scorer.conv3x3_candidates"), scored, 1, ch, a, 3, 1, hw, false)?;
+            add(layer("scorer.conv1x1a"), scored, 1, a, a, 1, 1, hw, true)?;
+            add(layer("scorer.conv1x1b"), scored, 1, a, 1, 1, 1, hw, true)?;
+            if ch <= FUSED_MAX_CHANNELS {
+                add(layer("ft.filter"), groups, views, views * (ch + x), views * ch, 1, 1, hw, true)?;
+            } else {
+                add(layer("ft.P_in"), pairs, 1, ch, a, 1, 1, hw, true)?;
+                add(layer("ft.filter"), groups, views, views * (a + x), views * a, 1, 1, hw, false)?;
+                add(layer("ft.P_out"), pairs, 1, a, ch, 1, 1, hw, true)?;
+            }
+        }
     }
 
     // Decoder: UpProjection(ci→co) (3x3 to 4·co, pixel shuffle, 3x3; shortcut 1x1 to
     // 4·co), then the concatenation with the aggregated skip.
     for (name, co, skip) in [("U3", c(256), 3), ("U2", c(128), 2), ("U1", c(64), 1), ("U0", c(32), 0)] {
-        add(format!("{name}.up.conv3x3"), views, ci, 4 * co, 3, 1, hw, false)?;
+        add(format!("{name}.up.conv3x3"), views, 1, ci, 4 * co, 3, 1, hw, false)?;
         let up = (2 * hw.0, 2 * hw.1);
-        add(format!("{name}.up.conv3x3_post"), views, co, co, 3, 1, up, false)?;
-        add(format!("{name}.up.shortcut1x1"), views, ci, 4 * co, 1, 1, hw, false)?;
+        add(format!("{name}.up.conv3x3_post"), views, 1, co, co, 3, 1, up, false)?;
+        add(format!("{name}.up.shortcut1x1"), views, 1, ci, 4 * co, 1, 1, hw, false)?;
         hw = up;
         ci = co + scales[skip].1;
     }
     for r in 1..=2 {
         residual(&mut add, format!("out.res{r}"), ci, hw)?;
     }
-    add("out.conv3x3".into(), views, ci, 1, 3, 1, hw, true)?;
+    add("out.conv3x3".into(), views, 1, ci, 1, 3, 1, hw, true)?;
     Ok(out)
+}
+
+/// Adds a conv of `groups` groups to `out` (`same` padding for its k and stride), unless
+/// its batch `n` is 0.
+#[allow(clippy::too_many_arguments)]
+fn push(out: &mut Vec<PresetConv>, layer: String, n: usize, groups: usize, ci: usize, co: usize, k: usize, stride: usize, (h, w): (usize, usize), bias: bool) -> Result<()> {
+    if n > 0 {
+        let params = Conv2dParams { groups, ..Conv2dParams::same(k, stride) };
+        let shape = Conv2dShape::new("preset conv", &[n, ci, h, w], &[co, ci / groups, k, k], params)?;
+        out.push(PresetConv { layer, shape, bias });
+    }
+    Ok(())
 }
 
 /// The distinct convs of a list: (shape, bias where `by_bias`, else whether any has
@@ -159,18 +178,21 @@ mod tests {
     #[test]
     fn the_paper_preset_costs_what_model_md_says() {
         let convs = forward_convs(Preset::Paper, VIEWS).unwrap();
-        // Encoder 3 + 2 (S0) + 3 + 4 ×3 (S1..S3) + 3 + 10 (E), aggregation 5 × 5,
-        // decoder 4 × 3, output 4 + 1.
-        assert_eq!(convs.len(), 5 + 3 * 7 + 13 + 25 + 12 + 5);
+        // Encoder 3 + 2 (S0) + 3 + 4 ×3 (S1..S3) + 3 + 10 (E), aggregation 5 × 4 (the
+        // scorer) + 3 × 1 + 2 × 3 (the transform: fused up to 64 channels, literal at S3
+        // and E), decoder 4 × 3, output 4 + 1.
+        assert_eq!(convs.len(), 5 + 3 * 7 + 13 + 29 + 12 + 5);
         let per_view: Vec<PresetConv> = convs.iter().filter(|c| !c.layer.starts_with("agg.")).cloned().collect();
         assert!(per_view.iter().all(|c| c.shape.n == VIEWS));
         // MODEL.md: about 16.6 GFLOP per view, convolutions only (the per-view network).
         let g = gflop(&per_view) / VIEWS as f64;
         assert!((g - 16.6).abs() < 0.1, "{g} GFLOP per view");
         let batch = |layer: &str| convs.iter().find(|c| c.layer == layer).map(|c| c.shape.n);
-        assert_eq!(batch("agg.S0.scorer.conv3x3"), Some(16));
-        assert_eq!(batch("agg.E.ft.P_out"), Some(12));
-        assert_eq!(forward_convs(Preset::Tiny, 1).unwrap().iter().filter(|c| c.layer.contains(".ft.")).count(), 0);
+        assert_eq!((batch("agg.S0.scorer.conv3x3_target"), batch("agg.S0.scorer.conv3x3_candidates")), (Some(4), Some(16)));
+        assert_eq!((batch("agg.S2.ft.filter"), batch("agg.E.ft.P_out")), (Some(3), Some(12)));
+        let filter = convs.iter().find(|c| c.layer == "agg.S0.ft.filter").unwrap().shape;
+        assert_eq!((filter.c_in, filter.c_out, filter.params.groups), (4 * 20, 4 * 16, 4), "[F_t←n; x_n] of 4 targets, one group each");
+        assert_eq!(forward_convs(Preset::Tiny, 1).unwrap().iter().filter(|c| c.layer.starts_with("agg.")).count(), 0);
     }
 
     #[test]

@@ -346,7 +346,7 @@ impl<'a> Views<'a> {
         let (p_in, p_out) = arch::projection_prefixes(stage.name);
         let f = self.p.conv(&p_in, &warped, 1, true);
         let dims = dynamic_filter::FilterDims { n: 1, d: AGGREGATION_WIDTH, h: hs, w: ws };
-        let y = dynamic_filter::Reference { dims, f: &f.data, x: &point, w: &self.filters[&(t, n)] }.forward();
+        let y = dynamic_filter::Reference { dims, f: &f.data, x: &point, w: &self.filters[&(t, n)], b: None }.forward();
         self.p.conv(&p_out, &RefTensor::new(f.dims.clone(), y), 1, true)
     }
 }

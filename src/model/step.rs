@@ -9,7 +9,7 @@ use crate::ops::conv2d::{self, Conv2dParams};
 use crate::ops::group_norm::{self, GroupNormParams};
 use crate::ops::linear::{self, Dims, Strides};
 use crate::ops::norm_elu::{self, SkipVar};
-use crate::ops::{binary, concat, dynamic_filter, elu, normalize, pixel_shuffle, plane_bias, relu, softmax_views};
+use crate::ops::{binary, concat, dynamic_filter, elu, normalize, pixel_shuffle, relu, softmax_views};
 
 /// What a block adds to its last group norm before the ELU ([`Step::norm_elu`]).
 pub enum BlockSkip<'v> {
@@ -84,6 +84,17 @@ impl<'c> Step<'c> {
         conv2d::conv2d_var(&mut self.tape, &mut self.rec, x, &weight, bias.as_ref(), params)
     }
 
+    /// A conv with the weight (and bias) `weight`, `bias` given as variables: a part of a
+    /// parameter, or one computed on the tape.
+    pub fn conv_with(&mut self, x: &Var, weight: &Var, bias: Option<&Var>, params: Conv2dParams) -> Result<Var> {
+        conv2d::conv2d_var(&mut self.tape, &mut self.rec, x, weight, bias, params)
+    }
+
+    /// `ELU(a + b)` with `b` repeated along `a` (ops::elu::add_repeated).
+    pub fn elu_add_repeated(&mut self, a: &Var, b: &Var) -> Result<Var> {
+        elu::add_repeated_var(&mut self.tape, &mut self.rec, a, b, elu::DEFAULT_ALPHA)
+    }
+
     /// Group norm with `{prefix}.weight` (γ) and `{prefix}.bias` (β).
     pub fn group_norm(&mut self, x: &Var, prefix: &str, groups: usize) -> Result<Var> {
         let (gamma, beta) = (self.param(&format!("{prefix}.weight"))?, self.param(&format!("{prefix}.bias"))?);
@@ -152,12 +163,9 @@ impl<'c> Step<'c> {
         concat::split_batch_var(&mut self.tape, &mut self.rec, x, counts)
     }
 
-    pub fn dynamic_filter(&mut self, f: &Var, x: &Var, w: &Var) -> Result<Var> {
-        dynamic_filter::dynamic_filter_var(&mut self.tape, &mut self.rec, f, x, w)
-    }
-
-    pub fn plane_bias(&mut self, x: &Var, bias: &Var) -> Result<Var> {
-        plane_bias::plane_bias_var(&mut self.tape, &mut self.rec, x, bias)
+    /// `W·[f; x] + bias` per pair (ops::dynamic_filter).
+    pub fn dynamic_filter(&mut self, f: &Var, x: &Var, w: &Var, bias: Option<&Var>) -> Result<Var> {
+        dynamic_filter::dynamic_filter_var(&mut self.tape, &mut self.rec, f, x, w, bias)
     }
 
     /// The masked softmax over `views` candidates (`keep`: u32, non-zero = kept).

@@ -5,8 +5,12 @@
 //! - literal: as written — P_in (1×1 conv), the dynamic 1×1 filter, P_out (1×1 conv);
 //! - fused: the composed matrices `M_f = P_out·W_f·P_in` (C×C), `M_x = P_out·W_x`
 //!   (C×4) and the bias `β = P_out·W_f·b_in + b_out`, so that
-//!   `G = [M_f | M_x]·[F_{t←n}; x_n] + β`: one dynamic filter on the warped maps and
-//!   no 32-channel intermediates, from the same parameters (W = [W_f | W_x]).
+//!   `G = [M_f | M_x]·[F_{t←n}; x_n] + β`: one dynamic filter (with β as its bias) on the
+//!   warped maps and no 32-channel intermediates, from the same parameters (W = [W_f | W_x]).
+//!   That is C·(C+4) multiply-adds a pixel against 2·32·C + 32·36 for the literal form,
+//!   fewer up to C = 64; at the wider scales (S3, E: 128 and 256 channels) the fused mode
+//!   evaluates the literal form, which there also saves composing M_f (the same function,
+//!   [`FUSED_MAX_CHANNELS`]).
 
 use super::arch::{self, AGGREGATION_WIDTH, MLP_LAYERS, POINT_CHANNELS};
 use super::config::Transform;
@@ -16,6 +20,9 @@ use crate::error::Result;
 use crate::ops::conv2d::Conv2dParams;
 use crate::ops::linear::{Dims, Strides};
 use crate::tensor::Tensor;
+
+/// The widest maps the fused mode composes the transform for (see the module docs).
+pub const FUSED_MAX_CHANNELS: usize = 64;
 
 /// W_{t,n} for the targets of one candidate group: `[V, 32, 36]` from their `[V, 12]`
 /// pose entries.
@@ -36,17 +43,18 @@ pub fn filters(step: &mut Step<'_>, pose_entries: &Tensor) -> Result<Var> {
 pub fn apply(step: &mut Step<'_>, how: Transform, stage: &str, warped: &Var, xn: &Tensor, w: &Var) -> Result<Var> {
     let (p_in, p_out) = arch::projection_prefixes(stage);
     let xn = step.data(xn.clone());
+    let channels = warped.value().dims()[1];
+    let how = if how == Transform::Fused && channels > FUSED_MAX_CHANNELS { Transform::Literal } else { how };
     match how {
         Transform::Off => Ok(warped.clone()),
         Transform::Literal => {
             let f = step.conv(warped, &p_in, Conv2dParams::same(1, 1), true)?;
-            let y = step.dynamic_filter(&f, &xn, w)?;
+            let y = step.dynamic_filter(&f, &xn, w, None)?;
             step.conv(&y, &p_out, Conv2dParams::same(1, 1), true)
         }
         Transform::Fused => {
-            let (filter, bias) = composed(step, &p_in, &p_out, warped.value().dims()[1], w)?;
-            let y = step.dynamic_filter(warped, &xn, &filter)?;
-            step.plane_bias(&y, &bias)
+            let (filter, bias) = composed(step, &p_in, &p_out, channels, w)?;
+            step.dynamic_filter(warped, &xn, &filter, Some(&bias))
         }
     }
 }

@@ -1,5 +1,10 @@
 //! ELU, `y = x` for x > 0 and `α(eˣ − 1)` otherwise, and its backward from the saved
 //! input, `dx = dy` for x > 0 and `dy·α·eˣ` otherwise.
+//!
+//! Also fused with the add before it where one operand repeats along the other,
+//! `y = ELU(a + b)` with `b` repeated along `a` (the attention scorer's candidate half
+//! plus its target half, ops::binary::add_repeated): one pass instead of two, and the
+//! backward sums `a + b` again instead of keeping it.
 
 use crate::check::{self, bench, golden, shapes, Check, CheckCx, Comparison, Tolerance};
 use crate::autograd::{Backward, Tape, Var};
@@ -16,7 +21,7 @@ pub fn forward_into(rec: &mut Recorder<'_>, x: &Tensor, alpha: f32, y: &Tensor) 
     x.expect_dtype("elu", DType::F32)?;
     x.expect_same("elu", y)?;
     let n = super::count(x);
-    super::elementwise(rec, ids::ELU, &[x, y], bytemuck::bytes_of(&CountAndScalar { n, value: alpha }), n)
+    super::elementwise(rec, ids::ELU_PLAIN, &[x, y], bytemuck::bytes_of(&CountAndScalar { n, value: alpha }), n)
 }
 
 pub fn forward(rec: &mut Recorder<'_>, x: &Tensor, alpha: f32) -> Result<Tensor> {
@@ -31,7 +36,7 @@ pub fn backward_into(rec: &mut Recorder<'_>, x: &Tensor, dy: &Tensor, alpha: f32
     x.expect_same("elu_backward", dy)?;
     x.expect_same("elu_backward", dx)?;
     let n = super::count(x);
-    super::elementwise(rec, ids::ELU_BACKWARD, &[x, dy, dx], bytemuck::bytes_of(&CountAndScalar { n, value: alpha }), n)
+    super::elementwise(rec, ids::ELU_BACKWARD_PLAIN, &[x, dy, dx], bytemuck::bytes_of(&CountAndScalar { n, value: alpha }), n)
 }
 
 pub fn backward(rec: &mut Recorder<'_>, x: &Tensor, dy: &Tensor, alpha: f32) -> Result<Tensor> {
@@ -55,6 +60,63 @@ impl Backward for EluBackward {
 pub fn elu_var(tape: &mut Tape, rec: &mut Recorder<'_>, x: &Var, alpha: f32) -> Result<Var> {
     let y = forward(rec, x.value(), alpha)?;
     Ok(tape.record(&[x], y, || EluBackward { x: x.value().clone(), alpha }))
+}
+
+/// The repeats of `b` along `a` (an error naming the op unless `a` holds whole ones).
+fn repeats(op: &str, a: &Tensor, b: &Tensor) -> Result<u64> {
+    a.expect_dtype(op, DType::F32)?;
+    b.expect_dtype(op, DType::F32)?;
+    let m = b.numel();
+    if m == 0 || !a.numel().is_multiple_of(m) {
+        return Err(crate::error::mismatch(op, "elements of a", format!("a multiple of b's {m}"), a.numel()));
+    }
+    Ok((a.numel() / m) as u64)
+}
+
+/// `y = ELU(a + b)` with `b` repeated along `a`.
+pub fn add_repeated_into(rec: &mut Recorder<'_>, a: &Tensor, b: &Tensor, alpha: f32, y: &Tensor) -> Result<()> {
+    let repeats = repeats("elu_add_repeated", a, b)?;
+    a.expect_same("elu_add_repeated", y)?;
+    let n = super::count(b);
+    super::planewise(rec, ids::ELU_ADD_REPEATED, &[a, b, y], bytemuck::bytes_of(&CountAndScalar { n, value: alpha }), repeats, n)
+}
+
+/// `d(a + b)` (= `da`) of `y = ELU(a + b)` from the inputs and `dy`.
+pub fn add_repeated_backward_into(rec: &mut Recorder<'_>, a: &Tensor, b: &Tensor, dy: &Tensor, alpha: f32, dx: &Tensor) -> Result<()> {
+    let repeats = repeats("elu_add_repeated_backward", a, b)?;
+    a.expect_same("elu_add_repeated_backward", dy)?;
+    a.expect_same("elu_add_repeated_backward", dx)?;
+    let n = super::count(b);
+    super::planewise(rec, ids::ELU_BACKWARD_ADD_REPEATED, &[a, b, dy, dx], bytemuck::bytes_of(&CountAndScalar { n, value: alpha }), repeats, n)
+}
+
+/// Backward of the fused add: `da = ELU'(a + b)·dy`, `db` its sum over the repeats (in order).
+struct AddRepeatedBackward {
+    a: Tensor,
+    b: Tensor,
+    alpha: f32,
+}
+
+impl Backward for AddRepeatedBackward {
+    fn backward(&self, rec: &mut Recorder<'_>, dy: &Tensor, needs: &[bool]) -> Result<Vec<Option<Tensor>>> {
+        let da = rec.tensor(self.a.dims(), DType::F32)?;
+        add_repeated_backward_into(rec, &self.a, &self.b, dy, self.alpha, &da)?;
+        let db = if needs[1] {
+            let db = rec.tensor(self.b.dims(), DType::F32)?;
+            super::sum_chunks(rec, &da, &db, db.numel(), self.a.numel() / self.b.numel())?;
+            Some(db)
+        } else {
+            None
+        };
+        Ok(vec![needs[0].then_some(da), db])
+    }
+}
+
+/// `ELU(a + b)` with `b` repeated along `a`, on the tape.
+pub fn add_repeated_var(tape: &mut Tape, rec: &mut Recorder<'_>, a: &Var, b: &Var, alpha: f32) -> Result<Var> {
+    let y = rec.tensor(a.value().dims(), DType::F32)?;
+    add_repeated_into(rec, a.value(), b.value(), alpha, &y)?;
+    Ok(tape.record(&[a, b], y, || AddRepeatedBackward { a: a.value().clone(), b: b.value().clone(), alpha }))
 }
 
 pub fn reference(x: f64, alpha: f64) -> f64 {
@@ -118,9 +180,46 @@ pub(crate) fn golden(ctx: &crate::vk::Context, case: &golden::GoldenCase) -> Res
     Ok(result)
 }
 
+/// `ELU(a + b)` with `b` (the shape's rest) repeated along a `[K, …]`, forward and
+/// backward (`da`, and `db` in the normalised measure of its sum over the repeats)
+/// against the reference, whose derivative the plain backward's check ties to
+/// central differences.
+pub(crate) fn check_add_repeated(cx: &mut CheckCx<'_>, dims: &[usize]) -> Result<Comparison> {
+    let n = dims.iter().product::<usize>();
+    let m = n / dims[0];
+    let (a_data, b_data, dy_data) = (cx.uniform(n), cx.uniform(m), cx.uniform(n));
+    let alpha = f64::from(DEFAULT_ALPHA);
+    let a = cx.ctx.tensor_from_f32(dims, &a_data)?;
+    let b = cx.ctx.tensor_from_f32(&dims[1..], &b_data)?;
+    let dy = cx.ctx.tensor_from_f32(dims, &dy_data)?;
+    let mut rec = cx.ctx.recorder()?;
+    let y = rec.tensor(dims, DType::F32)?;
+    add_repeated_into(&mut rec, &a, &b, DEFAULT_ALPHA, &y)?;
+    let grads = AddRepeatedBackward { a: a.clone(), b: b.clone(), alpha: DEFAULT_ALPHA }.backward(&mut rec, &dy, &[true, true])?;
+    rec.submit()?;
+    // The sum a + b is one f32 rounding: its reference is that rounding, in f64.
+    let pre: Vec<f64> = (0..n).map(|i| f64::from(a_data[i] + b_data[i % m])).collect();
+    let da: Vec<f64> = pre.iter().zip(&dy_data).map(|(&x, &g)| reference_backward(x, g.into(), alpha)).collect();
+    let mut want: Vec<f64> = pre.iter().map(|&x| reference(x, alpha)).collect();
+    let mut scale: Vec<f64> = want.iter().map(|v| v.abs()).collect();
+    want.extend(&da);
+    scale.extend(da.iter().map(|v| v.abs()));
+    for j in 0..m {
+        let terms = (0..n / m).map(|k| da[k * m + j]);
+        want.push(terms.clone().sum());
+        scale.push(terms.map(f64::abs).sum());
+    }
+    let mut got = y.download_f32()?;
+    for g in grads.iter().flatten() {
+        got.extend(g.download_f32()?);
+    }
+    Ok(cx.compare(&got, &want, Some(&scale), Tolerance::EXP))
+}
+
 pub(crate) static CHECKS: &[Check] = &[
     Check { name: "elu", shapes: shapes::ELEMENTWISE, run: check_forward },
     Check { name: "elu_backward", shapes: shapes::ELEMENTWISE, run: check_backward },
+    Check { name: "elu_add_repeated", shapes: &[&[1, 7, 13], &[3, 5, 9, 11], &[4, 128, 96, 288]], run: check_add_repeated },
 ];
 
 /// A network-sized feature map: 4 views × 16 channels at 96×288 (S0 of the paper preset).

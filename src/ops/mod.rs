@@ -15,7 +15,6 @@ pub mod norm_elu;
 pub mod normalize;
 pub mod optim;
 pub mod pixel_shuffle;
-pub mod plane_bias;
 pub mod reduce;
 pub mod relu;
 pub mod scale;

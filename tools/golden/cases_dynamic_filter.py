@@ -1,4 +1,5 @@
-"""Golden cases of `dynamic_filter` (f [N,D,H,W], x [N,4,H,W], w [N,D,D+4] -> y; dy -> df, dx, dw)."""
+"""Golden cases of `dynamic_filter` (f [N,D,H,W], x [N,4,H,W], w [N,D,D+4], optionally
+b [N,D] -> y; dy -> df, dx, dw, and db with a bias)."""
 import numpy as np
 
 
@@ -26,3 +27,24 @@ def cases(rng):
             "grads": {"dy": dy, "df": din[:, :d], "dx": din[:, d:], "dw": dw},
             "tol": {"rel": 1e-4, "abs": 1e-4},
         }
+    # With a bias (the fused transform's beta), drawn after the cases above so that
+    # their files stay as they were.
+    n, d, h, w_ = 2, 8, 6, 10
+    f, x, w, b, dy = (rng.uniform(-1, 1, s).astype(np.float32) for s in ((n, d, h, w_), (n, 4, h, w_), (n, d, d + 4), (n, d), (n, d, h, w_)))
+    f64, x64, w64, b64, dy64 = (a.astype(np.float64) for a in (f, x, w, b, dy))
+    din = np.einsum("nij,nihw->njhw", w64, dy64)
+    yield {
+        "name": "dynamic_filter_bias_d8_6x10",
+        "op": "dynamic_filter",
+        "params": {},
+        "inputs": {"f": f, "x": x, "w": w, "b": b},
+        "outputs": {"y": dynamic_filter(f64, x64, w64) + b64[:, :, None, None]},
+        "grads": {
+            "dy": dy,
+            "df": din[:, :d],
+            "dx": din[:, d:],
+            "dw": np.einsum("nihw,njhw->nij", dy64, np.concatenate([f64, x64], axis=1)),
+            "db": dy64.sum(axis=(2, 3)),
+        },
+        "tol": {"rel": 1e-4, "abs": 1e-4},
+    }

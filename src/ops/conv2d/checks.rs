@@ -73,149 +73,139 @@ pub(super) static SHAPES: &[&[usize]] = &[
 /// for one image in a chunk's 8 MiB: three chunks.
 static WINOGRAD_CHUNK_SHAPES: &[&[usize]] = &[&[3, 32, 66, 256, 32, 3, 1, 1, 1, 1, 1]];
 
-/// Every distinct conv of the `paper`, `small` and `tiny` presets (/work/shared/MODEL.md),
-/// one view, padding k/2, no dilation or groups; where several layers share a shape the
-/// comment names them all (bias = 1 where any of them has a bias). Derived from
-/// MODEL.md's tables: the encoder stages S0..S3 and E (Projection: its k×k/stride conv,
-/// its 3x3 and its 1x1/stride shortcut; Residual: 3x3), the decoder's UpProjections
-/// (3x3 Ci→4Co before the pixel shuffle, 3x3 Co→Co after it, 1x1 Ci→4Co shortcut),
-/// the output Residuals and the output conv3x3(→1, bias), and at each aggregated scale
-/// (S0..S3, E, with C channels) the attention scorer 3x3(2C→32), 1x1(32→32),
-/// 1x1(32→1) and the feature transform's P_in 1x1(C→32) and P_out 1x1(32→C), all with
-/// bias. The scorer's width 32 is not scaled by the preset (P_in's 32 is fixed by W's
-/// 32×36). `shapes_cover_the_presets` below re-derives this list from the tables.
+/// Every distinct conv of the `paper`, `small` and `tiny` presets as the network runs
+/// them (model::preset_convs: MODEL.md's tables, the aggregation's scorer with its first
+/// conv in halves and the fused transform's grouped filters), one view (one image of
+/// the groups), padding k/2; where several layers share a shape the comment names them
+/// all (bias = 1 where any of them has a bias). `shapes_cover_the_presets` below
+/// re-derives this list (`MVREFINE_PRINT_SHAPES=1` prints it in this form).
 pub static PRESET_SHAPES: &[&[usize]] = &[
-    &[1, 8, 96, 288, 16, 7, 1, 3, 1, 1, 0], // paper: S0 Proj 7x7/s1
-    &[1, 16, 96, 288, 16, 3, 1, 1, 1, 1, 0], // paper: S0 Proj 3x3, S0 Residual 3x3
-    &[1, 8, 96, 288, 16, 1, 1, 0, 1, 1, 0], // paper: S0 Proj shortcut 1x1/s1
-    &[1, 16, 96, 288, 32, 3, 2, 1, 1, 1, 0], // paper: S1 Proj 3x3/s2
-    &[1, 32, 48, 144, 32, 3, 1, 1, 1, 1, 0], // paper: S1 Proj 3x3, S1 Residual 3x3
-    &[1, 16, 96, 288, 32, 1, 2, 0, 1, 1, 0], // paper: S1 Proj shortcut 1x1/s2
-    &[1, 32, 48, 144, 64, 3, 2, 1, 1, 1, 0], // paper: S2 Proj 3x3/s2
-    &[1, 64, 24, 72, 64, 3, 1, 1, 1, 1, 0], // paper: S2 Proj 3x3, S2 Residual 3x3
-    &[1, 32, 48, 144, 64, 1, 2, 0, 1, 1, 0], // paper: S2 Proj shortcut 1x1/s2
-    &[1, 64, 24, 72, 128, 3, 2, 1, 1, 1, 0], // paper: S3 Proj 3x3/s2
-    &[1, 128, 12, 36, 128, 3, 1, 1, 1, 1, 0], // paper: S3 Proj 3x3, S3 Residual 3x3
-    &[1, 64, 24, 72, 128, 1, 2, 0, 1, 1, 0], // paper: S3 Proj shortcut 1x1/s2
-    &[1, 128, 12, 36, 256, 3, 2, 1, 1, 1, 0], // paper: E Proj 3x3/s2
-    &[1, 256, 6, 18, 256, 3, 1, 1, 1, 1, 0], // paper: E Proj 3x3, E Residual 3x3
-    &[1, 128, 12, 36, 256, 1, 2, 0, 1, 1, 0], // paper: E Proj shortcut 1x1/s2
-    &[1, 256, 6, 18, 1024, 3, 1, 1, 1, 1, 0], // paper: U3 UpProj 3x3 pre-shuffle
-    &[1, 256, 12, 36, 256, 3, 1, 1, 1, 1, 0], // paper: U3 UpProj 3x3 post-shuffle
-    &[1, 256, 6, 18, 1024, 1, 1, 0, 1, 1, 0], // paper: U3 UpProj shortcut 1x1
-    &[1, 384, 12, 36, 512, 3, 1, 1, 1, 1, 0], // paper: U2 UpProj 3x3 pre-shuffle
-    &[1, 128, 24, 72, 128, 3, 1, 1, 1, 1, 0], // paper: U2 UpProj 3x3 post-shuffle
-    &[1, 384, 12, 36, 512, 1, 1, 0, 1, 1, 0], // paper: U2 UpProj shortcut 1x1
-    &[1, 192, 24, 72, 256, 3, 1, 1, 1, 1, 0], // paper: U1 UpProj 3x3 pre-shuffle
-    &[1, 64, 48, 144, 64, 3, 1, 1, 1, 1, 0], // paper: U1 UpProj 3x3 post-shuffle
-    &[1, 192, 24, 72, 256, 1, 1, 0, 1, 1, 0], // paper: U1 UpProj shortcut 1x1
-    &[1, 96, 48, 144, 128, 3, 1, 1, 1, 1, 0], // paper: U0 UpProj 3x3 pre-shuffle
-    &[1, 32, 96, 288, 32, 3, 1, 1, 1, 1, 1], // paper: U0 UpProj 3x3 post-shuffle, S0 scorer 3x3
-    &[1, 96, 48, 144, 128, 1, 1, 0, 1, 1, 0], // paper: U0 UpProj shortcut 1x1
-    &[1, 48, 96, 288, 48, 3, 1, 1, 1, 1, 0], // paper: out Residual 3x3
-    &[1, 48, 96, 288, 1, 3, 1, 1, 1, 1, 1], // paper: out 3x3
-    &[1, 32, 96, 288, 32, 1, 1, 0, 1, 1, 1], // paper: S0 scorer 1x1
-    &[1, 32, 96, 288, 1, 1, 1, 0, 1, 1, 1], // paper: S0 scorer 1x1->1
-    &[1, 16, 96, 288, 32, 1, 1, 0, 1, 1, 1], // paper: S0 FT P_in
-    &[1, 32, 96, 288, 16, 1, 1, 0, 1, 1, 1], // paper: S0 FT P_out
-    &[1, 64, 48, 144, 32, 3, 1, 1, 1, 1, 1], // paper: S1 scorer 3x3
-    &[1, 32, 48, 144, 32, 1, 1, 0, 1, 1, 1], // paper: S1 scorer 1x1, S1 FT P_in, S1 FT P_out; small: S0 scorer 1x1; tiny: S0 scorer 1x1
-    &[1, 32, 48, 144, 1, 1, 1, 0, 1, 1, 1], // paper: S1 scorer 1x1->1; small: S0 scorer 1x1->1; tiny: S0 scorer 1x1->1
-    &[1, 128, 24, 72, 32, 3, 1, 1, 1, 1, 1], // paper: S2 scorer 3x3
-    &[1, 32, 24, 72, 32, 1, 1, 0, 1, 1, 1], // paper: S2 scorer 1x1; small: S1 scorer 1x1; tiny: S1 scorer 1x1
-    &[1, 32, 24, 72, 1, 1, 1, 0, 1, 1, 1], // paper: S2 scorer 1x1->1; small: S1 scorer 1x1->1; tiny: S1 scorer 1x1->1
-    &[1, 64, 24, 72, 32, 1, 1, 0, 1, 1, 1], // paper: S2 FT P_in
-    &[1, 32, 24, 72, 64, 1, 1, 0, 1, 1, 1], // paper: S2 FT P_out
-    &[1, 256, 12, 36, 32, 3, 1, 1, 1, 1, 1], // paper: S3 scorer 3x3
-    &[1, 32, 12, 36, 32, 1, 1, 0, 1, 1, 1], // paper: S3 scorer 1x1; small: S2 scorer 1x1, S2 FT P_in, S2 FT P_out; tiny: S2 scorer 1x1
-    &[1, 32, 12, 36, 1, 1, 1, 0, 1, 1, 1], // paper: S3 scorer 1x1->1; small: S2 scorer 1x1->1; tiny: S2 scorer 1x1->1
-    &[1, 128, 12, 36, 32, 1, 1, 0, 1, 1, 1], // paper: S3 FT P_in
-    &[1, 32, 12, 36, 128, 1, 1, 0, 1, 1, 1], // paper: S3 FT P_out
-    &[1, 512, 6, 18, 32, 3, 1, 1, 1, 1, 1], // paper: E scorer 3x3
-    &[1, 32, 6, 18, 32, 1, 1, 0, 1, 1, 1], // paper: E scorer 1x1; small: S3 scorer 1x1; tiny: S3 scorer 1x1, S3 FT P_in, S3 FT P_out
-    &[1, 32, 6, 18, 1, 1, 1, 0, 1, 1, 1], // paper: E scorer 1x1->1; small: S3 scorer 1x1->1; tiny: S3 scorer 1x1->1
-    &[1, 256, 6, 18, 32, 1, 1, 0, 1, 1, 1], // paper: E FT P_in
-    &[1, 32, 6, 18, 256, 1, 1, 0, 1, 1, 1], // paper: E FT P_out
-    &[1, 8, 48, 144, 8, 7, 1, 3, 1, 1, 0], // small: S0 Proj 7x7/s1
-    &[1, 8, 48, 144, 8, 3, 1, 1, 1, 1, 0], // small: S0 Proj 3x3, S0 Residual 3x3; tiny: U0 UpProj 3x3 post-shuffle
-    &[1, 8, 48, 144, 8, 1, 1, 0, 1, 1, 0], // small: S0 Proj shortcut 1x1/s1
-    &[1, 8, 48, 144, 16, 3, 2, 1, 1, 1, 0], // small: S1 Proj 3x3/s2
-    &[1, 16, 24, 72, 16, 3, 1, 1, 1, 1, 0], // small: S1 Proj 3x3, S1 Residual 3x3; tiny: U1 UpProj 3x3 post-shuffle
-    &[1, 8, 48, 144, 16, 1, 2, 0, 1, 1, 0], // small: S1 Proj shortcut 1x1/s2
-    &[1, 16, 24, 72, 32, 3, 2, 1, 1, 1, 0], // small: S2 Proj 3x3/s2
-    &[1, 32, 12, 36, 32, 3, 1, 1, 1, 1, 1], // small: S2 Proj 3x3, S2 Residual 3x3; tiny: U2 UpProj 3x3 post-shuffle, S2 scorer 3x3
-    &[1, 16, 24, 72, 32, 1, 2, 0, 1, 1, 0], // small: S2 Proj shortcut 1x1/s2
-    &[1, 32, 12, 36, 64, 3, 2, 1, 1, 1, 0], // small: S3 Proj 3x3/s2
-    &[1, 64, 6, 18, 64, 3, 1, 1, 1, 1, 0], // small: S3 Proj 3x3, S3 Residual 3x3; tiny: U3 UpProj 3x3 post-shuffle
-    &[1, 32, 12, 36, 64, 1, 2, 0, 1, 1, 0], // small: S3 Proj shortcut 1x1/s2
-    &[1, 64, 6, 18, 128, 3, 2, 1, 1, 1, 0], // small: E Proj 3x3/s2
-    &[1, 128, 3, 9, 128, 3, 1, 1, 1, 1, 0], // small: E Proj 3x3, E Residual 3x3
-    &[1, 64, 6, 18, 128, 1, 2, 0, 1, 1, 0], // small: E Proj shortcut 1x1/s2
-    &[1, 128, 3, 9, 512, 3, 1, 1, 1, 1, 0], // small: U3 UpProj 3x3 pre-shuffle
-    &[1, 128, 6, 18, 128, 3, 1, 1, 1, 1, 0], // small: U3 UpProj 3x3 post-shuffle
-    &[1, 128, 3, 9, 512, 1, 1, 0, 1, 1, 0], // small: U3 UpProj shortcut 1x1
-    &[1, 192, 6, 18, 256, 3, 1, 1, 1, 1, 0], // small: U2 UpProj 3x3 pre-shuffle
-    &[1, 64, 12, 36, 64, 3, 1, 1, 1, 1, 0], // small: U2 UpProj 3x3 post-shuffle
-    &[1, 192, 6, 18, 256, 1, 1, 0, 1, 1, 0], // small: U2 UpProj shortcut 1x1
-    &[1, 96, 12, 36, 128, 3, 1, 1, 1, 1, 0], // small: U1 UpProj 3x3 pre-shuffle
-    &[1, 32, 24, 72, 32, 3, 1, 1, 1, 1, 1], // small: U1 UpProj 3x3 post-shuffle, S1 scorer 3x3
-    &[1, 96, 12, 36, 128, 1, 1, 0, 1, 1, 0], // small: U1 UpProj shortcut 1x1
-    &[1, 48, 24, 72, 64, 3, 1, 1, 1, 1, 0], // small: U0 UpProj 3x3 pre-shuffle
-    &[1, 16, 48, 144, 16, 3, 1, 1, 1, 1, 0], // small: U0 UpProj 3x3 post-shuffle
-    &[1, 48, 24, 72, 64, 1, 1, 0, 1, 1, 0], // small: U0 UpProj shortcut 1x1
-    &[1, 24, 48, 144, 24, 3, 1, 1, 1, 1, 0], // small: out Residual 3x3
-    &[1, 24, 48, 144, 1, 3, 1, 1, 1, 1, 1], // small: out 3x3
-    &[1, 16, 48, 144, 32, 3, 1, 1, 1, 1, 1], // small: S0 scorer 3x3
-    &[1, 8, 48, 144, 32, 1, 1, 0, 1, 1, 1], // small: S0 FT P_in
-    &[1, 32, 48, 144, 8, 1, 1, 0, 1, 1, 1], // small: S0 FT P_out
-    &[1, 16, 24, 72, 32, 1, 1, 0, 1, 1, 1], // small: S1 FT P_in
-    &[1, 32, 24, 72, 16, 1, 1, 0, 1, 1, 1], // small: S1 FT P_out
-    &[1, 64, 12, 36, 32, 3, 1, 1, 1, 1, 1], // small: S2 scorer 3x3
-    &[1, 128, 6, 18, 32, 3, 1, 1, 1, 1, 1], // small: S3 scorer 3x3
-    &[1, 64, 6, 18, 32, 1, 1, 0, 1, 1, 1], // small: S3 FT P_in
-    &[1, 32, 6, 18, 64, 1, 1, 0, 1, 1, 1], // small: S3 FT P_out
-    &[1, 256, 3, 9, 32, 3, 1, 1, 1, 1, 1], // small: E scorer 3x3
-    &[1, 32, 3, 9, 32, 1, 1, 0, 1, 1, 1], // small: E scorer 1x1; tiny: E scorer 1x1
-    &[1, 32, 3, 9, 1, 1, 1, 0, 1, 1, 1], // small: E scorer 1x1->1; tiny: E scorer 1x1->1
-    &[1, 128, 3, 9, 32, 1, 1, 0, 1, 1, 1], // small: E FT P_in
-    &[1, 32, 3, 9, 128, 1, 1, 0, 1, 1, 1], // small: E FT P_out
-    &[1, 8, 48, 144, 4, 7, 1, 3, 1, 1, 0], // tiny: S0 Proj 7x7/s1
-    &[1, 4, 48, 144, 4, 3, 1, 1, 1, 1, 0], // tiny: S0 Proj 3x3, S0 Residual 3x3
-    &[1, 8, 48, 144, 4, 1, 1, 0, 1, 1, 0], // tiny: S0 Proj shortcut 1x1/s1
-    &[1, 4, 48, 144, 8, 3, 2, 1, 1, 1, 0], // tiny: S1 Proj 3x3/s2
-    &[1, 8, 24, 72, 8, 3, 1, 1, 1, 1, 0], // tiny: S1 Proj 3x3, S1 Residual 3x3
-    &[1, 4, 48, 144, 8, 1, 2, 0, 1, 1, 0], // tiny: S1 Proj shortcut 1x1/s2
-    &[1, 8, 24, 72, 16, 3, 2, 1, 1, 1, 0], // tiny: S2 Proj 3x3/s2
-    &[1, 16, 12, 36, 16, 3, 1, 1, 1, 1, 0], // tiny: S2 Proj 3x3, S2 Residual 3x3
-    &[1, 8, 24, 72, 16, 1, 2, 0, 1, 1, 0], // tiny: S2 Proj shortcut 1x1/s2
-    &[1, 16, 12, 36, 32, 3, 2, 1, 1, 1, 0], // tiny: S3 Proj 3x3/s2
-    &[1, 32, 6, 18, 32, 3, 1, 1, 1, 1, 0], // tiny: S3 Proj 3x3, S3 Residual 3x3
-    &[1, 16, 12, 36, 32, 1, 2, 0, 1, 1, 0], // tiny: S3 Proj shortcut 1x1/s2
-    &[1, 32, 6, 18, 64, 3, 2, 1, 1, 1, 0], // tiny: E Proj 3x3/s2
-    &[1, 64, 3, 9, 64, 3, 1, 1, 1, 1, 0], // tiny: E Proj 3x3, E Residual 3x3
-    &[1, 32, 6, 18, 64, 1, 2, 0, 1, 1, 0], // tiny: E Proj shortcut 1x1/s2
-    &[1, 64, 3, 9, 256, 3, 1, 1, 1, 1, 0], // tiny: U3 UpProj 3x3 pre-shuffle
-    &[1, 64, 3, 9, 256, 1, 1, 0, 1, 1, 0], // tiny: U3 UpProj shortcut 1x1
-    &[1, 96, 6, 18, 128, 3, 1, 1, 1, 1, 0], // tiny: U2 UpProj 3x3 pre-shuffle
-    &[1, 96, 6, 18, 128, 1, 1, 0, 1, 1, 0], // tiny: U2 UpProj shortcut 1x1
-    &[1, 48, 12, 36, 64, 3, 1, 1, 1, 1, 0], // tiny: U1 UpProj 3x3 pre-shuffle
-    &[1, 48, 12, 36, 64, 1, 1, 0, 1, 1, 0], // tiny: U1 UpProj shortcut 1x1
-    &[1, 24, 24, 72, 32, 3, 1, 1, 1, 1, 0], // tiny: U0 UpProj 3x3 pre-shuffle
-    &[1, 24, 24, 72, 32, 1, 1, 0, 1, 1, 0], // tiny: U0 UpProj shortcut 1x1
-    &[1, 12, 48, 144, 12, 3, 1, 1, 1, 1, 0], // tiny: out Residual 3x3
-    &[1, 12, 48, 144, 1, 3, 1, 1, 1, 1, 1], // tiny: out 3x3
-    &[1, 8, 48, 144, 32, 3, 1, 1, 1, 1, 1], // tiny: S0 scorer 3x3
-    &[1, 4, 48, 144, 32, 1, 1, 0, 1, 1, 1], // tiny: S0 FT P_in
-    &[1, 32, 48, 144, 4, 1, 1, 0, 1, 1, 1], // tiny: S0 FT P_out
-    &[1, 16, 24, 72, 32, 3, 1, 1, 1, 1, 1], // tiny: S1 scorer 3x3
-    &[1, 8, 24, 72, 32, 1, 1, 0, 1, 1, 1], // tiny: S1 FT P_in
-    &[1, 32, 24, 72, 8, 1, 1, 0, 1, 1, 1], // tiny: S1 FT P_out
-    &[1, 16, 12, 36, 32, 1, 1, 0, 1, 1, 1], // tiny: S2 FT P_in
-    &[1, 32, 12, 36, 16, 1, 1, 0, 1, 1, 1], // tiny: S2 FT P_out
-    &[1, 64, 6, 18, 32, 3, 1, 1, 1, 1, 1], // tiny: S3 scorer 3x3
-    &[1, 128, 3, 9, 32, 3, 1, 1, 1, 1, 1], // tiny: E scorer 3x3
-    &[1, 64, 3, 9, 32, 1, 1, 0, 1, 1, 1], // tiny: E FT P_in
-    &[1, 32, 3, 9, 64, 1, 1, 0, 1, 1, 1], // tiny: E FT P_out
+    &[1, 8, 96, 288, 16, 7, 1, 3, 1, 1, 0], // paper: S0.proj.conv7x7/s1
+    &[1, 16, 96, 288, 16, 3, 1, 1, 1, 1, 0], // paper: S0.proj.conv3x3 S0.res1.conv1 S0.res1.conv2
+    &[1, 8, 96, 288, 16, 1, 1, 0, 1, 1, 0], // paper: S0.proj.shortcut1x1/s1
+    &[1, 16, 96, 288, 32, 3, 2, 1, 1, 1, 0], // paper: S1.proj.conv3x3/s2
+    &[1, 32, 48, 144, 32, 3, 1, 1, 1, 1, 1], // paper: S1.proj.conv3x3 S1.res1-2.conv1 S1.res1-2.conv2 agg.S1.scorer.conv3x3_target agg.S1.scorer.conv3x3_candidates
+    &[1, 16, 96, 288, 32, 1, 2, 0, 1, 1, 0], // paper: S1.proj.shortcut1x1/s2
+    &[1, 32, 48, 144, 64, 3, 2, 1, 1, 1, 0], // paper: S2.proj.conv3x3/s2
+    &[1, 64, 24, 72, 64, 3, 1, 1, 1, 1, 0], // paper: S2.proj.conv3x3 S2.res1-2.conv1 S2.res1-2.conv2
+    &[1, 32, 48, 144, 64, 1, 2, 0, 1, 1, 0], // paper: S2.proj.shortcut1x1/s2
+    &[1, 64, 24, 72, 128, 3, 2, 1, 1, 1, 0], // paper: S3.proj.conv3x3/s2
+    &[1, 128, 12, 36, 128, 3, 1, 1, 1, 1, 0], // paper: S3.proj.conv3x3 S3.res1-2.conv1 S3.res1-2.conv2
+    &[1, 64, 24, 72, 128, 1, 2, 0, 1, 1, 0], // paper: S3.proj.shortcut1x1/s2
+    &[1, 128, 12, 36, 256, 3, 2, 1, 1, 1, 0], // paper: E.proj.conv3x3/s2
+    &[1, 256, 6, 18, 256, 3, 1, 1, 1, 1, 0], // paper: E.proj.conv3x3 E.res1-5.conv1 E.res1-5.conv2
+    &[1, 128, 12, 36, 256, 1, 2, 0, 1, 1, 0], // paper: E.proj.shortcut1x1/s2
+    &[1, 16, 96, 288, 32, 3, 1, 1, 1, 1, 1], // paper: agg.S0.scorer.conv3x3_target agg.S0.scorer.conv3x3_candidates
+    &[1, 32, 96, 288, 32, 1, 1, 0, 1, 1, 1], // paper: agg.S0.scorer.conv1x1a
+    &[1, 32, 96, 288, 1, 1, 1, 0, 1, 1, 1], // paper: agg.S0.scorer.conv1x1b
+    &[1, 80, 96, 288, 64, 1, 1, 0, 1, 4, 1], // paper: agg.S0.ft.filter
+    &[1, 32, 48, 144, 32, 1, 1, 0, 1, 1, 1], // paper: agg.S1.scorer.conv1x1a; small: agg.S0.scorer.conv1x1a; tiny: agg.S0.scorer.conv1x1a
+    &[1, 32, 48, 144, 1, 1, 1, 0, 1, 1, 1], // paper: agg.S1.scorer.conv1x1b; small: agg.S0.scorer.conv1x1b; tiny: agg.S0.scorer.conv1x1b
+    &[1, 144, 48, 144, 128, 1, 1, 0, 1, 4, 1], // paper: agg.S1.ft.filter
+    &[1, 64, 24, 72, 32, 3, 1, 1, 1, 1, 1], // paper: agg.S2.scorer.conv3x3_target agg.S2.scorer.conv3x3_candidates
+    &[1, 32, 24, 72, 32, 1, 1, 0, 1, 1, 1], // paper: agg.S2.scorer.conv1x1a; small: agg.S1.scorer.conv1x1a; tiny: agg.S1.scorer.conv1x1a
+    &[1, 32, 24, 72, 1, 1, 1, 0, 1, 1, 1], // paper: agg.S2.scorer.conv1x1b; small: agg.S1.scorer.conv1x1b; tiny: agg.S1.scorer.conv1x1b
+    &[1, 272, 24, 72, 256, 1, 1, 0, 1, 4, 1], // paper: agg.S2.ft.filter
+    &[1, 128, 12, 36, 32, 3, 1, 1, 1, 1, 1], // paper: agg.S3.scorer.conv3x3_target agg.S3.scorer.conv3x3_candidates
+    &[1, 32, 12, 36, 32, 1, 1, 0, 1, 1, 1], // paper: agg.S3.scorer.conv1x1a; small: agg.S2.scorer.conv1x1a; tiny: agg.S2.scorer.conv1x1a
+    &[1, 32, 12, 36, 1, 1, 1, 0, 1, 1, 1], // paper: agg.S3.scorer.conv1x1b; small: agg.S2.scorer.conv1x1b; tiny: agg.S2.scorer.conv1x1b
+    &[1, 128, 12, 36, 32, 1, 1, 0, 1, 1, 1], // paper: agg.S3.ft.P_in
+    &[1, 144, 12, 36, 128, 1, 1, 0, 1, 4, 1], // paper: agg.S3.ft.filter; small: agg.S2.ft.filter
+    &[1, 32, 12, 36, 128, 1, 1, 0, 1, 1, 1], // paper: agg.S3.ft.P_out
+    &[1, 256, 6, 18, 32, 3, 1, 1, 1, 1, 1], // paper: agg.E.scorer.conv3x3_target agg.E.scorer.conv3x3_candidates
+    &[1, 32, 6, 18, 32, 1, 1, 0, 1, 1, 1], // paper: agg.E.scorer.conv1x1a; small: agg.S3.scorer.conv1x1a; tiny: agg.S3.scorer.conv1x1a
+    &[1, 32, 6, 18, 1, 1, 1, 0, 1, 1, 1], // paper: agg.E.scorer.conv1x1b; small: agg.S3.scorer.conv1x1b; tiny: agg.S3.scorer.conv1x1b
+    &[1, 256, 6, 18, 32, 1, 1, 0, 1, 1, 1], // paper: agg.E.ft.P_in
+    &[1, 144, 6, 18, 128, 1, 1, 0, 1, 4, 1], // paper: agg.E.ft.filter; tiny: agg.S3.ft.filter
+    &[1, 32, 6, 18, 256, 1, 1, 0, 1, 1, 1], // paper: agg.E.ft.P_out
+    &[1, 256, 6, 18, 1024, 3, 1, 1, 1, 1, 0], // paper: U3.up.conv3x3
+    &[1, 256, 12, 36, 256, 3, 1, 1, 1, 1, 0], // paper: U3.up.conv3x3_post
+    &[1, 256, 6, 18, 1024, 1, 1, 0, 1, 1, 0], // paper: U3.up.shortcut1x1
+    &[1, 384, 12, 36, 512, 3, 1, 1, 1, 1, 0], // paper: U2.up.conv3x3
+    &[1, 128, 24, 72, 128, 3, 1, 1, 1, 1, 0], // paper: U2.up.conv3x3_post
+    &[1, 384, 12, 36, 512, 1, 1, 0, 1, 1, 0], // paper: U2.up.shortcut1x1
+    &[1, 192, 24, 72, 256, 3, 1, 1, 1, 1, 0], // paper: U1.up.conv3x3
+    &[1, 64, 48, 144, 64, 3, 1, 1, 1, 1, 0], // paper: U1.up.conv3x3_post
+    &[1, 192, 24, 72, 256, 1, 1, 0, 1, 1, 0], // paper: U1.up.shortcut1x1
+    &[1, 96, 48, 144, 128, 3, 1, 1, 1, 1, 0], // paper: U0.up.conv3x3
+    &[1, 32, 96, 288, 32, 3, 1, 1, 1, 1, 0], // paper: U0.up.conv3x3_post
+    &[1, 96, 48, 144, 128, 1, 1, 0, 1, 1, 0], // paper: U0.up.shortcut1x1
+    &[1, 48, 96, 288, 48, 3, 1, 1, 1, 1, 0], // paper: out.res1-2.conv1 out.res1-2.conv2
+    &[1, 48, 96, 288, 1, 3, 1, 1, 1, 1, 1], // paper: out.conv3x3
+    &[1, 8, 48, 144, 8, 7, 1, 3, 1, 1, 0], // small: S0.proj.conv7x7/s1
+    &[1, 8, 48, 144, 8, 3, 1, 1, 1, 1, 0], // small: S0.proj.conv3x3 S0.res1.conv1 S0.res1.conv2; tiny: U0.up.conv3x3_post
+    &[1, 8, 48, 144, 8, 1, 1, 0, 1, 1, 0], // small: S0.proj.shortcut1x1/s1
+    &[1, 8, 48, 144, 16, 3, 2, 1, 1, 1, 0], // small: S1.proj.conv3x3/s2
+    &[1, 16, 24, 72, 16, 3, 1, 1, 1, 1, 0], // small: S1.proj.conv3x3 S1.res1-2.conv1 S1.res1-2.conv2; tiny: U1.up.conv3x3_post
+    &[1, 8, 48, 144, 16, 1, 2, 0, 1, 1, 0], // small: S1.proj.shortcut1x1/s2
+    &[1, 16, 24, 72, 32, 3, 2, 1, 1, 1, 0], // small: S2.proj.conv3x3/s2
+    &[1, 32, 12, 36, 32, 3, 1, 1, 1, 1, 1], // small: S2.proj.conv3x3 S2.res1-2.conv1 S2.res1-2.conv2 agg.S2.scorer.conv3x3_target agg.S2.scorer.conv3x3_candidates; tiny: U2.up.conv3x3_post
+    &[1, 16, 24, 72, 32, 1, 2, 0, 1, 1, 0], // small: S2.proj.shortcut1x1/s2
+    &[1, 32, 12, 36, 64, 3, 2, 1, 1, 1, 0], // small: S3.proj.conv3x3/s2
+    &[1, 64, 6, 18, 64, 3, 1, 1, 1, 1, 0], // small: S3.proj.conv3x3 S3.res1-2.conv1 S3.res1-2.conv2; tiny: U3.up.conv3x3_post
+    &[1, 32, 12, 36, 64, 1, 2, 0, 1, 1, 0], // small: S3.proj.shortcut1x1/s2
+    &[1, 64, 6, 18, 128, 3, 2, 1, 1, 1, 0], // small: E.proj.conv3x3/s2
+    &[1, 128, 3, 9, 128, 3, 1, 1, 1, 1, 0], // small: E.proj.conv3x3 E.res1-5.conv1 E.res1-5.conv2
+    &[1, 64, 6, 18, 128, 1, 2, 0, 1, 1, 0], // small: E.proj.shortcut1x1/s2
+    &[1, 8, 48, 144, 32, 3, 1, 1, 1, 1, 1], // small: agg.S0.scorer.conv3x3_target agg.S0.scorer.conv3x3_candidates
+    &[1, 48, 48, 144, 32, 1, 1, 0, 1, 4, 1], // small: agg.S0.ft.filter
+    &[1, 16, 24, 72, 32, 3, 1, 1, 1, 1, 1], // small: agg.S1.scorer.conv3x3_target agg.S1.scorer.conv3x3_candidates
+    &[1, 80, 24, 72, 64, 1, 1, 0, 1, 4, 1], // small: agg.S1.ft.filter
+    &[1, 64, 6, 18, 32, 3, 1, 1, 1, 1, 1], // small: agg.S3.scorer.conv3x3_target agg.S3.scorer.conv3x3_candidates
+    &[1, 272, 6, 18, 256, 1, 1, 0, 1, 4, 1], // small: agg.S3.ft.filter
+    &[1, 128, 3, 9, 32, 3, 1, 1, 1, 1, 1], // small: agg.E.scorer.conv3x3_target agg.E.scorer.conv3x3_candidates
+    &[1, 32, 3, 9, 32, 1, 1, 0, 1, 1, 1], // small: agg.E.scorer.conv1x1a; tiny: agg.E.scorer.conv1x1a
+    &[1, 32, 3, 9, 1, 1, 1, 0, 1, 1, 1], // small: agg.E.scorer.conv1x1b; tiny: agg.E.scorer.conv1x1b
+    &[1, 128, 3, 9, 32, 1, 1, 0, 1, 1, 1], // small: agg.E.ft.P_in
+    &[1, 144, 3, 9, 128, 1, 1, 0, 1, 4, 0], // small: agg.E.ft.filter
+    &[1, 32, 3, 9, 128, 1, 1, 0, 1, 1, 1], // small: agg.E.ft.P_out
+    &[1, 128, 3, 9, 512, 3, 1, 1, 1, 1, 0], // small: U3.up.conv3x3
+    &[1, 128, 6, 18, 128, 3, 1, 1, 1, 1, 0], // small: U3.up.conv3x3_post
+    &[1, 128, 3, 9, 512, 1, 1, 0, 1, 1, 0], // small: U3.up.shortcut1x1
+    &[1, 192, 6, 18, 256, 3, 1, 1, 1, 1, 0], // small: U2.up.conv3x3
+    &[1, 64, 12, 36, 64, 3, 1, 1, 1, 1, 0], // small: U2.up.conv3x3_post
+    &[1, 192, 6, 18, 256, 1, 1, 0, 1, 1, 0], // small: U2.up.shortcut1x1
+    &[1, 96, 12, 36, 128, 3, 1, 1, 1, 1, 0], // small: U1.up.conv3x3
+    &[1, 32, 24, 72, 32, 3, 1, 1, 1, 1, 0], // small: U1.up.conv3x3_post
+    &[1, 96, 12, 36, 128, 1, 1, 0, 1, 1, 0], // small: U1.up.shortcut1x1
+    &[1, 48, 24, 72, 64, 3, 1, 1, 1, 1, 0], // small: U0.up.conv3x3
+    &[1, 16, 48, 144, 16, 3, 1, 1, 1, 1, 0], // small: U0.up.conv3x3_post
+    &[1, 48, 24, 72, 64, 1, 1, 0, 1, 1, 0], // small: U0.up.shortcut1x1
+    &[1, 24, 48, 144, 24, 3, 1, 1, 1, 1, 0], // small: out.res1-2.conv1 out.res1-2.conv2
+    &[1, 24, 48, 144, 1, 3, 1, 1, 1, 1, 1], // small: out.conv3x3
+    &[1, 8, 48, 144, 4, 7, 1, 3, 1, 1, 0], // tiny: S0.proj.conv7x7/s1
+    &[1, 4, 48, 144, 4, 3, 1, 1, 1, 1, 0], // tiny: S0.proj.conv3x3 S0.res1.conv1 S0.res1.conv2
+    &[1, 8, 48, 144, 4, 1, 1, 0, 1, 1, 0], // tiny: S0.proj.shortcut1x1/s1
+    &[1, 4, 48, 144, 8, 3, 2, 1, 1, 1, 0], // tiny: S1.proj.conv3x3/s2
+    &[1, 8, 24, 72, 8, 3, 1, 1, 1, 1, 0], // tiny: S1.proj.conv3x3 S1.res1-2.conv1 S1.res1-2.conv2
+    &[1, 4, 48, 144, 8, 1, 2, 0, 1, 1, 0], // tiny: S1.proj.shortcut1x1/s2
+    &[1, 8, 24, 72, 16, 3, 2, 1, 1, 1, 0], // tiny: S2.proj.conv3x3/s2
+    &[1, 16, 12, 36, 16, 3, 1, 1, 1, 1, 0], // tiny: S2.proj.conv3x3 S2.res1-2.conv1 S2.res1-2.conv2
+    &[1, 8, 24, 72, 16, 1, 2, 0, 1, 1, 0], // tiny: S2.proj.shortcut1x1/s2
+    &[1, 16, 12, 36, 32, 3, 2, 1, 1, 1, 0], // tiny: S3.proj.conv3x3/s2
+    &[1, 32, 6, 18, 32, 3, 1, 1, 1, 1, 1], // tiny: S3.proj.conv3x3 S3.res1-2.conv1 S3.res1-2.conv2 agg.S3.scorer.conv3x3_target agg.S3.scorer.conv3x3_candidates
+    &[1, 16, 12, 36, 32, 1, 2, 0, 1, 1, 0], // tiny: S3.proj.shortcut1x1/s2
+    &[1, 32, 6, 18, 64, 3, 2, 1, 1, 1, 0], // tiny: E.proj.conv3x3/s2
+    &[1, 64, 3, 9, 64, 3, 1, 1, 1, 1, 0], // tiny: E.proj.conv3x3 E.res1-5.conv1 E.res1-5.conv2
+    &[1, 32, 6, 18, 64, 1, 2, 0, 1, 1, 0], // tiny: E.proj.shortcut1x1/s2
+    &[1, 4, 48, 144, 32, 3, 1, 1, 1, 1, 1], // tiny: agg.S0.scorer.conv3x3_target agg.S0.scorer.conv3x3_candidates
+    &[1, 32, 48, 144, 16, 1, 1, 0, 1, 4, 1], // tiny: agg.S0.ft.filter
+    &[1, 8, 24, 72, 32, 3, 1, 1, 1, 1, 1], // tiny: agg.S1.scorer.conv3x3_target agg.S1.scorer.conv3x3_candidates
+    &[1, 48, 24, 72, 32, 1, 1, 0, 1, 4, 1], // tiny: agg.S1.ft.filter
+    &[1, 16, 12, 36, 32, 3, 1, 1, 1, 1, 1], // tiny: agg.S2.scorer.conv3x3_target agg.S2.scorer.conv3x3_candidates
+    &[1, 80, 12, 36, 64, 1, 1, 0, 1, 4, 1], // tiny: agg.S2.ft.filter
+    &[1, 64, 3, 9, 32, 3, 1, 1, 1, 1, 1], // tiny: agg.E.scorer.conv3x3_target agg.E.scorer.conv3x3_candidates
+    &[1, 272, 3, 9, 256, 1, 1, 0, 1, 4, 1], // tiny: agg.E.ft.filter
+    &[1, 64, 3, 9, 256, 3, 1, 1, 1, 1, 0], // tiny: U3.up.conv3x3
+    &[1, 64, 3, 9, 256, 1, 1, 0, 1, 1, 0], // tiny: U3.up.shortcut1x1
+    &[1, 96, 6, 18, 128, 3, 1, 1, 1, 1, 0], // tiny: U2.up.conv3x3
+    &[1, 96, 6, 18, 128, 1, 1, 0, 1, 1, 0], // tiny: U2.up.shortcut1x1
+    &[1, 48, 12, 36, 64, 3, 1, 1, 1, 1, 0], // tiny: U1.up.conv3x3
+    &[1, 48, 12, 36, 64, 1, 1, 0, 1, 1, 0], // tiny: U1.up.shortcut1x1
+    &[1, 24, 24, 72, 32, 3, 1, 1, 1, 1, 0], // tiny: U0.up.conv3x3
+    &[1, 24, 24, 72, 32, 1, 1, 0, 1, 1, 0], // tiny: U0.up.shortcut1x1
+    &[1, 12, 48, 144, 12, 3, 1, 1, 1, 1, 0], // tiny: out.res1-2.conv1 out.res1-2.conv2
+    &[1, 12, 48, 144, 1, 3, 1, 1, 1, 1, 1], // tiny: out.conv3x3
 ];
 
 pub(super) fn decode(spec: &[usize]) -> Result<(Conv2dShape, bool)> {
@@ -561,20 +551,39 @@ fn bench_grad_bias(ctx: &crate::vk::Context, shape: usize) -> Result<(bench::Wor
 mod tests {
     use super::*;
 
+    /// Re-derives PRESET_SHAPES; `MVREFINE_PRINT_SHAPES=1` prints it as the table's source.
     #[test]
     fn shapes_cover_the_presets() {
-        let mut derived: Vec<[usize; 11]> = Vec::new();
+        let mut derived: Vec<([usize; 11], Vec<(String, Vec<String>)>)> = Vec::new();
         for preset in crate::model::Preset::ALL {
             for c in crate::model::preset_convs::forward_convs(preset, 4).unwrap() {
                 let (s, p) = (c.shape, c.shape.params);
                 let conv = [1, s.c_in, s.h, s.w, s.c_out, s.kh, p.stride, p.padding, p.dilation, p.groups, c.bias as usize];
                 // Shapes equal but for the bias are one entry, with a bias if any has one.
-                match derived.iter_mut().find(|d| d[..10] == conv[..10]) {
-                    Some(d) => d[10] |= conv[10],
-                    None => derived.push(conv),
+                let at = match derived.iter().position(|(d, _)| d[..10] == conv[..10]) {
+                    Some(i) => {
+                        derived[i].0[10] |= conv[10];
+                        i
+                    }
+                    None => {
+                        derived.push((conv, Vec::new()));
+                        derived.len() - 1
+                    }
+                };
+                let names = &mut derived[at].1;
+                match names.iter_mut().find(|(p, _)| *p == preset.name()) {
+                    Some((_, layers)) => layers.push(c.layer),
+                    None => names.push((preset.name().to_string(), vec![c.layer])),
                 }
             }
         }
+        if std::env::var_os("MVREFINE_PRINT_SHAPES").is_some() {
+            for (d, names) in &derived {
+                let who: Vec<String> = names.iter().map(|(p, layers)| format!("{p}: {}", crate::model::preset_convs::layer_summary(layers))).collect();
+                println!("SHAPE     &{d:?}, // {}", who.join("; "));
+            }
+        }
+        let derived: Vec<[usize; 11]> = derived.into_iter().map(|(d, _)| d).collect();
         let mut table: Vec<Vec<usize>> = PRESET_SHAPES.iter().map(|s| s.to_vec()).collect();
         let mut derived: Vec<Vec<usize>> = derived.iter().map(|d| d.to_vec()).collect();
         table.sort();

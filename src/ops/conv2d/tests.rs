@@ -247,10 +247,14 @@ fn preset_plans_record_the_kernels_recorded_before_the_split() {
                     }
                 }
                 let s = conv.shape;
-                let shape = format!("{}x{}x{}x{}->{} k{} s{}", s.n, s.c_in, s.h, s.w, s.c_out, s.kh, s.params.stride);
+                let groups = if s.params.groups > 1 { format!(" g{}", s.params.groups) } else { String::new() };
+                let shape = format!("{}x{}x{}x{}->{} k{} s{}{groups}", s.n, s.c_in, s.h, s.w, s.c_out, s.kh, s.params.stride);
                 got.push(format!("{preset} {} {shape} bias={bias}: {}", pass.name(), kernels.join(" ")));
             }
         }
+    }
+    if std::env::var_os("MVREFINE_PRINT_PLANS").is_some() {
+        got.iter().for_each(|line| println!("PLAN {line}"));
     }
     for (got, want) in got.iter().zip(&want) {
         assert_eq!(got, want);
