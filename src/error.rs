@@ -92,7 +92,34 @@ pub(crate) fn mismatch(op: &str, what: &str, expected: impl ToString, got: impl 
     Error::Mismatch { op: op.into(), what: what.into(), expected: expected.to_string(), got: got.to_string() }
 }
 
+/// What kind of failure an [`Error`] is, for the embeddings that map it to their own
+/// error types (the C ABI's status codes, the Python module's exception classes).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ErrorKind {
+    /// No Vulkan loader, driver or matching device; a device that cannot be created.
+    Device,
+    /// Inputs that do not fit each other, e.g. views of another size than the checkpoint's.
+    Mismatch,
+    /// What the call needs does not fit the device's memory (or MVREFINE_DEVICE_MEMORY).
+    OutOfMemory,
+    /// A file cannot be read or is not what was expected.
+    File,
+    /// An argument is out of range or malformed.
+    InvalidArgument,
+}
+
 impl Error {
+    /// The kind of failure this is.
+    pub fn kind(&self) -> ErrorKind {
+        match self {
+            Error::NoVulkanLoader(_) | Error::NoDevice(_) | Error::DeviceNotFound { .. } | Error::NoValidationLayer | Error::Vulkan { .. } | Error::Memory(_) | Error::MissingFeature { .. } => ErrorKind::Device,
+            Error::Mismatch { .. } => ErrorKind::Mismatch,
+            Error::OutOfDeviceMemory { .. } => ErrorKind::OutOfMemory,
+            Error::File { .. } => ErrorKind::File,
+            Error::TooLargeForBinding { .. } | Error::Invalid(_) => ErrorKind::InvalidArgument,
+        }
+    }
+
     /// An [`Error::File`] for `path` with `message` (what was wrong, and what was expected).
     pub fn file(path: impl AsRef<std::path::Path>, message: impl std::fmt::Display) -> Error {
         Error::File { path: path.as_ref().to_path_buf(), message: message.to_string() }

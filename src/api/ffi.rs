@@ -11,8 +11,8 @@
 //! - Buffers are the caller's; each comes with its length in elements, checked.
 //! - No panic unwinds into C: every body runs in `catch_unwind` (`MVR_ERROR_INTERNAL`).
 
-use super::{Camera, Engine, Refiner, Renderer, Views};
-use crate::error::Error;
+use super::{Camera, Engine, Refiner, Renderer};
+use crate::error::{Error, ErrorKind};
 use crate::geometry::{Intrinsics, Rig};
 use crate::render::raster::FEATURES;
 use crate::render::Mesh;
@@ -130,12 +130,12 @@ fn fail(status: MvrStatus, message: impl Into<String>) -> Failure {
 
 impl From<Error> for Failure {
     fn from(e: Error) -> Failure {
-        let status = match &e {
-            Error::NoVulkanLoader(_) | Error::NoDevice(_) | Error::DeviceNotFound { .. } | Error::NoValidationLayer | Error::Vulkan { .. } | Error::Memory(_) | Error::MissingFeature { .. } => MvrStatus::Device,
-            Error::Mismatch { .. } => MvrStatus::Mismatch,
-            Error::OutOfDeviceMemory { .. } => MvrStatus::OutOfMemory,
-            Error::File { .. } => MvrStatus::File,
-            Error::TooLargeForBinding { .. } | Error::Invalid(_) => MvrStatus::InvalidArgument,
+        let status = match e.kind() {
+            ErrorKind::Device => MvrStatus::Device,
+            ErrorKind::Mismatch => MvrStatus::Mismatch,
+            ErrorKind::OutOfMemory => MvrStatus::OutOfMemory,
+            ErrorKind::File => MvrStatus::File,
+            ErrorKind::InvalidArgument => MvrStatus::InvalidArgument,
         };
         fail(status, e.to_string())
     }
@@ -471,8 +471,7 @@ pub unsafe extern "C" fn mvr_refiner_correct(refiner: *mut MvrRefiner, cameras_i
         expect(features_len, count.saturating_mul(FEATURES * h * w), "features", "count × 8 channels × height × width")?;
         expect(ids_len, count.saturating_mul(h * w), "ids", "count × height × width")?;
         let out = out_slice(idepth, idepth_len, count.saturating_mul(h * w), "idepth", "count × height × width")?;
-        let views = Views { cameras, features: slice(features, features_len, "features")?.to_vec(), ids: slice(ids, ids_len, "ids")?.to_vec() };
-        let corrected = refiner.correct(&views);
+        let corrected = refiner.correct_parts(&cameras, slice(features, features_len, "features")?, slice(ids, ids_len, "ids")?);
         report_validation(&refiner.engine);
         for (o, image) in out.chunks_exact_mut(h * w).zip(corrected?) {
             o.copy_from_slice(&image.data);

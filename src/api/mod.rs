@@ -192,19 +192,19 @@ impl Views {
         let (h, w) = self.size();
         &self.features[v * FEATURES * h * w..(v * FEATURES + 1) * h * w]
     }
+}
 
-    /// Checks the cameras and that the buffers hold their views.
-    fn check(&self) -> Result<(usize, usize)> {
-        let (h, w) = check_cameras(&self.cameras)?;
-        let n = self.cameras.len();
-        if self.features.len() != n * FEATURES * h * w {
-            return Err(mismatch("views", "length of features", format!("{n} views × {FEATURES} channels × {h}×{w} = {}", n * FEATURES * h * w), self.features.len()));
-        }
-        if self.ids.len() != n * h * w {
-            return Err(mismatch("views", "length of ids", format!("{n} views × {h}×{w} = {}", n * h * w), self.ids.len()));
-        }
-        Ok((h, w))
+/// Checks the cameras and that the buffers hold their views (the layout of [`Views`]).
+fn check_views(cameras: &[Camera], features: &[f32], ids: &[u32]) -> Result<(usize, usize)> {
+    let (h, w) = check_cameras(cameras)?;
+    let n = cameras.len();
+    if features.len() != n * FEATURES * h * w {
+        return Err(mismatch("views", "length of features", format!("{n} views × {FEATURES} channels × {h}×{w} = {}", n * FEATURES * h * w), features.len()));
     }
+    if ids.len() != n * h * w {
+        return Err(mismatch("views", "length of ids", format!("{n} views × {h}×{w} = {}", n * h * w), ids.len()));
+    }
+    Ok((h, w))
 }
 
 /// A mesh on an engine's device, ready to render from any cameras.
@@ -292,19 +292,26 @@ impl Refiner {
     /// network's size) in one forward: each view's inverse depth d* =
     /// max(d_lq + Δ*, 0) ([`set_fill_holes`](Self::set_fill_holes) says what holes get).
     pub fn correct(&self, views: &Views) -> Result<Vec<Image>> {
-        let (h, w) = views.check()?;
+        self.correct_parts(&views.cameras, &views.features, &views.ids)
+    }
+
+    /// [`correct`](Self::correct) on borrowed buffers in the layout of [`Views`]'s
+    /// fields: what the C ABI and the Python module call, without copying the caller's
+    /// arrays.
+    pub fn correct_parts(&self, cameras: &[Camera], features: &[f32], ids: &[u32]) -> Result<Vec<Image>> {
+        let (h, w) = check_views(cameras, features, ids)?;
         let (mh, mw) = self.image_size();
         if (h, w) != (mh, mw) {
             return Err(mismatch("refiner", "view size", format!("{mh}×{mw}: the checkpoint is of the {} preset", self.model.config.preset), format!("{h}×{w}")));
         }
-        let n = views.len();
-        let intrinsics: Vec<Intrinsics> = views.cameras.iter().map(|c| c.intrinsics).collect();
-        let poses = views.cameras.iter().map(Camera::pose).collect();
+        let n = cameras.len();
+        let intrinsics: Vec<Intrinsics> = cameras.iter().map(|c| c.intrinsics).collect();
+        let poses = cameras.iter().map(Camera::pose).collect();
         let ctx = self.engine.context();
-        let features = ctx.tensor_from_f32(&[n, FEATURES, h, w], &views.features)?;
-        let ids = ctx.tensor_from_u32(&[n, 1, h, w], &views.ids)?;
+        let features_tensor = ctx.tensor_from_f32(&[n, FEATURES, h, w], features)?;
+        let ids = ctx.tensor_from_u32(&[n, 1, h, w], ids)?;
         let keep = crate::refine::job::Keep { fill_holes: self.fill_holes.load(Ordering::Relaxed) };
-        let corrected = crate::refine::job::correct_views(&ctx, &self.model, features, ids, &views.features, &intrinsics, poses, keep)?;
+        let corrected = crate::refine::job::correct_views(&ctx, &self.model, features_tensor, ids, features, &intrinsics, poses, keep)?;
         Ok(corrected.into_iter().map(|data| Image { width: w as u32, height: h as u32, data }).collect())
     }
 }

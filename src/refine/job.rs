@@ -527,8 +527,15 @@ fn correct_location(ctx: &Context, model: &Model, mesh: &GpuMesh, rig: &Rig, vie
     let corrected = correct_views(ctx, model, features, ids, &host, &intrinsics, poses, Keep { fill_holes: false })?;
     let hw = host.len() / (views.len() * FEATURES);
     let plane = |v: usize, c: usize| &host[(v * FEATURES + c) * hw..(v * FEATURES + c + 1) * hw];
-    let triple = |v: usize, c: usize| -> Vec<[f32; 3]> { (0..hw).map(|i| [plane(v, c)[i], plane(v, c + 1)[i], plane(v, c + 2)[i]]).collect() };
-    Ok(corrected.into_iter().enumerate().map(|(v, idepth)| ViewData { idepth, idepth_lq: plane(v, 0).to_vec(), color: triple(v, 1), normal: triple(v, 4) }).collect())
+    Ok(corrected.into_iter().enumerate().map(|(v, idepth)| ViewData { idepth, idepth_lq: plane(v, 0).to_vec(), color: feature_triples(&host, hw, v, 1), normal: feature_triples(&host, hw, v, 4) }).collect())
+}
+
+/// Feature channels `c, c + 1, c + 2` of view `v` (of `hw` pixels) per pixel: a view's
+/// colour (c = 1) or camera-frame normal (c = 4).
+pub fn feature_triples(features: &[f32], hw: usize, v: usize, c: usize) -> Vec<[f32; 3]> {
+    let plane = |c: usize| &features[(v * FEATURES + c) * hw..(v * FEATURES + c + 1) * hw];
+    let (a, b, d) = (plane(c), plane(c + 1), plane(c + 2));
+    (0..hw).map(|i| [a[i], b[i], d[i]]).collect()
 }
 
 /// What [`correct_views`] keeps of the network's d*.
