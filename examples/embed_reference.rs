@@ -1,6 +1,6 @@
 //! One location through the Rust API, its arrays written raw: what the Python module's
 //! tests (python/tests/) compare their outputs with byte for byte, and the Rust side of
-//! the Python module's per-call overhead (python/bench_overhead.py, docs/embedding.md).
+//! the Python module's per-call overhead (tools/python-overhead.py, docs/embedding.md).
 //!
 //!     embed_reference --mesh LQ --trajectory T --rig R --weights W --out DIR [--line N] [--runs K]
 //!

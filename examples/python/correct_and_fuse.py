@@ -67,8 +67,8 @@ except mvrefine.Error as e:
 print(f"wrote {args.out}: {len(cloud)} points")
 try:
     import open3d as o3d
-except ImportError:
-    print("open3d is not installed: not read back")
+except ImportError as e:  # not installed, or a library it needs missing (libusb-1.0-0)
+    print(f"open3d does not import ({e}): not read back")
 else:
     back = o3d.io.read_point_cloud(str(args.out))
     print(f"open3d read {len(back.points)} points, normals {back.has_normals()}, colours {back.has_colors()}")

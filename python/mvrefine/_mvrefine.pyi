@@ -1,6 +1,7 @@
 """Type stubs of the extension mvrefine._mvrefine (python/src/): what mvrefine re-exports."""
 
 from os import PathLike
+from pathlib import Path
 from typing import ClassVar, Optional, Sequence, Union
 
 import numpy as np
@@ -164,5 +165,5 @@ class PointCloud:
 def load_trajectory(path: _Path, spacing: Optional[float] = None) -> _F64:
     """A KITTI or TUM trajectory's poses, float64 (N, 4, 4); every spacing metres if given."""
 
-def synth(out: _Path, seed: int = 1, length: float = 30.0) -> dict[str, str]:
+def synth(out: _Path, seed: int = 1, length: float = 30.0) -> dict[str, Path]:
     """A synthetic street written into out: paths hq, lq, trajectory."""

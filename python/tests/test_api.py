@@ -4,9 +4,13 @@ as from files (Open3D's dtypes included), no copies where the layout allows, two
 refiners used from two threads at once with the GIL released, and the point cloud
 written as PLY."""
 
+import re
 import struct
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -95,19 +99,19 @@ def test_two_refiners_on_two_engines_run_at_once_from_two_threads(street, locati
 
     calls, results, errors = [], [], []
 
-    def work(renderer, refiner):
+    def work(worker, renderer, refiner):
         try:
             for _ in range(2):
                 start = time.perf_counter()
                 result = refiner.correct(renderer.render(location))
-                calls.append((start, time.perf_counter()))
+                calls.append((worker, start, time.perf_counter()))
                 results.append(result.tobytes())
         except Exception as e:  # reported below, on the test's thread
             errors.append(e)
 
     counter = threading.Thread(target=count)
     counter.start()
-    threads = [threading.Thread(target=work, args=w) for w in workers]
+    threads = [threading.Thread(target=work, args=(i, *w)) for i, w in enumerate(workers)]
     for t in threads:
         t.start()
     for t in threads:
@@ -117,13 +121,12 @@ def test_two_refiners_on_two_engines_run_at_once_from_two_threads(street, locati
     assert errors == []
     assert len(results) == 4 and all(r == lone for r in results)
     ticks = np.array(ticks)
-    for start, end in calls:
+    for _, start, end in calls:
         middle = (start + 0.3 * (end - start), end - 0.3 * (end - start))
         assert end - start > 0.02, "the call is long enough to tell"
         assert np.any((ticks > middle[0]) & (ticks < middle[1])), f"no Python ran during the middle of a {end - start:.3f} s call"
-    # The two threads' calls overlapped in time: they ran at once.
-    first, second = sorted(calls)[:2]
-    assert second[0] < first[1]
+    # A call of one thread overlapped a call of the other: they ran at once.
+    assert any(a[1] < b[2] and b[1] < a[2] for a in calls for b in calls if a[0] == 0 and b[0] == 1), calls
     for e in engines:
         assert e.take_validation_messages() == []
 
@@ -161,3 +164,40 @@ def test_the_point_cloud_is_written_as_a_ply(engine, refiner, street, location, 
         mvrefine.PointCloud(0.0)
     with pytest.raises(mvrefine.FileError):
         cloud.write_ply(tmp_path / "no-such-folder" / "points.ply")
+
+
+def test_the_example_corrects_a_trajectory_and_writes_a_ply(street, tmp_path):
+    """examples/python/correct_and_fuse.py on the street's first two locations: the
+    PLY it writes parses, holds the points it printed, and Open3D reads it where
+    Open3D is installed."""
+    out = tmp_path / "points.ply"
+    example = Path(__file__).resolve().parents[2] / "examples" / "python" / "correct_and_fuse.py"
+    done = subprocess.run([sys.executable, str(example), "--mesh", street["lq"], "--trajectory", street["trajectory"],
+                           "--locations", "2", "--voxel", "0.05", "--out", str(out)], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    printed = int(re.search(r"wrote .*: (\d+) points", done.stdout).group(1))
+    assert printed > 1000 and len(read_ply(out)["x"]) == printed, done.stdout
+    assert "location 1:" in done.stdout and "location 2:" not in done.stdout
+    try:
+        import open3d  # noqa: F401
+    except ImportError:
+        assert "open3d does not import" in done.stdout
+    else:
+        assert f"open3d read {printed} points, normals True, colours True" in done.stdout, done.stdout
+    bad = subprocess.run([sys.executable, str(example), "--mesh", str(tmp_path / "missing.obj"), "--trajectory", street["trajectory"],
+                          "--out", str(out)], capture_output=True, text=True)
+    assert bad.returncode == 1 and "missing.obj" in bad.stderr, bad.stderr
+
+
+def test_the_overhead_bench_prints_its_rows(rust):
+    """tools/python-overhead.py at one run a round (the numbers of docs/embedding.md
+    come from longer runs): its table's rows, each a number a side."""
+    from conftest import embed_reference_binary
+
+    bench = Path(__file__).resolve().parents[2] / "tools" / "python-overhead.py"
+    done = subprocess.run([sys.executable, str(bench), "--reference", str(embed_reference_binary()), "--runs", "1", "--rounds", "2"],
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    for call in ["render (4 views, 48×144)", "correct (4 views, tiny)"]:
+        assert re.search(rf"\| {re.escape(call)} \| \d+\.\d+ \| \d+\.\d+ \| [+-]\d+\.\d+ ms", done.stdout), done.stdout
+    assert re.search(r"Views\(\) of one location's arrays .*: \d+\.\d µs", done.stdout), done.stdout

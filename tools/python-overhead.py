@@ -5,7 +5,7 @@ shipped tiny weights, timed call by call from Python (mvrefine) and from Rust
 (examples/embed_reference.rs, the same calls on the same inputs), in alternating
 rounds (ABBA), medians of each round's runs.
 
-    python/bench_overhead.py --reference target/release/examples/embed_reference [--runs 21] [--rounds 4]
+    tools/python-overhead.py --reference target/release/examples/embed_reference [--runs 21] [--rounds 4]
 """
 
 import argparse
@@ -14,6 +14,8 @@ import subprocess
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 import mvrefine
 
@@ -44,6 +46,14 @@ def python_round(street, runs):
     return median_ms(runs, lambda: renderer.render(cameras)), median_ms(runs, lambda: refiner.correct(views))
 
 
+def checks_us(street, runs=2001):
+    """What the module does around a call without the device: wrapping one location's
+    arrays in Views (the dtype, shape and layout checks), in µs."""
+    cameras = mvrefine.Rig.load(RIG).cameras(mvrefine.load_trajectory(street["trajectory"])[0])
+    features, ids = np.zeros((4, 8, 48, 144), np.float32), np.zeros((4, 48, 144), np.uint32)
+    return median_ms(runs, lambda: mvrefine.Views(cameras, features, ids)) * 1e3
+
+
 def rust_round(reference, street, runs, out):
     command = [str(reference), "--mesh", street["lq"], "--trajectory", street["trajectory"], "--rig", str(RIG),
                "--weights", str(WEIGHTS), "--out", str(out), "--runs", str(runs)]
@@ -65,6 +75,7 @@ def main():
             order = ["rust", "python"] if r % 2 == 0 else ["python", "rust"]
             for side in order:
                 rows[side].append(rust_round(a.reference, street, a.runs, Path(tmp) / "rust") if side == "rust" else python_round(street, a.runs))
+        wrapping = checks_us(street)
     print(f"device: {mvrefine.Engine().driver}; {a.rounds} rounds of {a.runs} runs a side, ABBA")
     print("| call | Rust API ms | Python ms | overhead |")
     print("|---|---|---|---|")
@@ -72,6 +83,7 @@ def main():
         rust = statistics.median(r[i] for r in rows["rust"])
         python = statistics.median(r[i] for r in rows["python"])
         print(f"| {call} | {rust:.3f} | {python:.3f} | {python - rust:+.3f} ms ({(python / rust - 1) * 100:+.1f}%) |")
+    print(f"Views() of one location's arrays (the checks alone, no device): {wrapping:.1f} µs")
     for side in ["rust", "python"]:
         print(f"{side} rounds (render, correct): " + ", ".join(f"({x:.2f}, {y:.2f})" for x, y in rows[side]))
 
