@@ -11,6 +11,8 @@ _Path = Union[str, PathLike[str]]
 _F32 = npt.NDArray[np.float32]
 _F64 = npt.NDArray[np.float64]
 _U32 = npt.NDArray[np.uint32]
+_Floats = npt.NDArray[Union[np.float32, np.float64]]
+_Indices = npt.NDArray[Union[np.uint32, np.int32, np.int64]]
 
 __version__: str
 FEATURE_CHANNELS: int
@@ -60,7 +62,7 @@ class Mesh:
     triangles uint32 (M, 3) (int32/int64 taken if none is negative), colors float32 or
     float64 (N, 3) in [0, 1] or None (grey)."""
 
-    def __init__(self, vertices: npt.ArrayLike, triangles: npt.ArrayLike, colors: Optional[npt.ArrayLike] = None) -> None: ...
+    def __init__(self, vertices: _Floats, triangles: _Indices, colors: Optional[_Floats] = None) -> None: ...
     @staticmethod
     def load(path: _Path) -> Mesh:
         """Reads an OBJ or PLY file."""

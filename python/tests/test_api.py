@@ -201,3 +201,21 @@ def test_the_overhead_bench_prints_its_rows(rust):
     for call in ["render (4 views, 48×144)", "correct (4 views, tiny)"]:
         assert re.search(rf"\| {re.escape(call)} \| \d+\.\d+ \| \d+\.\d+ \| [+-]\d+\.\d+ ms", done.stdout), done.stdout
     assert re.search(r"Views\(\) of one location's arrays .*: \d+\.\d µs", done.stdout), done.stdout
+
+
+def test_an_open3d_mesh_goes_in_as_it_is(engine):
+    """An Open3D TriangleMesh's arrays (float64 vertices and colours, int32 triangles),
+    straight from np.asarray: the mesh the float32 copies make."""
+    o3d = pytest.importorskip("open3d", reason="open3d does not import (pip install open3d-cpu; on Debian also libusb-1.0-0)")
+    box = o3d.geometry.TriangleMesh.create_box(2.0, 1.0, 0.5)
+    box.translate([-1.0, -0.5, 4.0])
+    box.paint_uniform_color([0.25, 0.5, 0.75])
+    vertices, triangles, colors = np.asarray(box.vertices), np.asarray(box.triangles), np.asarray(box.vertex_colors)
+    assert vertices.dtype == np.float64 and triangles.dtype == np.int32
+    mesh = mvrefine.Mesh(vertices, triangles, colors)
+    same = mvrefine.Mesh(vertices.astype(np.float32), triangles.astype(np.uint32), colors.astype(np.float32))
+    np.testing.assert_array_equal(mesh.vertices, same.vertices)
+    np.testing.assert_array_equal(mesh.triangles, same.triangles)
+    views = mvrefine.Renderer(engine, mesh).render(cameras(1))
+    assert views.features.tobytes() == mvrefine.Renderer(engine, same).render(cameras(1)).features.tobytes()
+    assert np.allclose(views.idepth[views.ids > 0], 1 / 4.0) and np.allclose(views.features[0, 1:4][:, views.ids[0] > 0].T, [0.25, 0.5, 0.75])
