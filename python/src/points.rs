@@ -18,6 +18,9 @@ use std::sync::Mutex;
 /// occupied voxel keeps the mean of its points. ``write_ply(path)`` writes a binary
 /// PLY (x, y, z, normals, colours), as ``mvrefine refine``'s ``points.ply``; Open3D
 /// reads it with ``o3d.io.read_point_cloud``.
+/// A float32 (N, 3) array: one point's position, colour or normal a row.
+type Rows<'py> = Bound<'py, PyArrayDyn<f32>>;
+
 #[pyclass(module = "mvrefine", frozen)]
 pub struct PointCloud {
     inner: Mutex<Cloud>,
@@ -68,7 +71,7 @@ impl PointCloud {
     }
 
     /// The points, sorted by voxel: positions, colours and normals, each float32 (N, 3).
-    fn points<'py>(&self, py: Python<'py>) -> (Bound<'py, PyArrayDyn<f32>>, Bound<'py, PyArrayDyn<f32>>, Bound<'py, PyArrayDyn<f32>>) {
+    fn points<'py>(&self, py: Python<'py>) -> (Rows<'py>, Rows<'py>, Rows<'py>) {
         let p = self.inner().points();
         let n = p.positions.len();
         let array = |v: Vec<[f32; 3]>| from_vec(py, &[n, 3], v.into_flattened());
