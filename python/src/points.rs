@@ -12,15 +12,15 @@ use pyo3::prelude::*;
 use std::path::PathBuf;
 use std::sync::Mutex;
 
+/// A float32 (N, 3) array: one point's position, colour or normal a row.
+type Rows<'py> = Bound<'py, PyArrayDyn<f32>>;
+
 /// A voxel-downsampled point cloud with colours and normals: ``PointCloud(voxel=0.02)``
 /// (metres). ``add(views, idepth)`` back-projects every pixel with a surface (d > 0,
 /// within ``max_depth`` metres) to the world, with the view's colour and normal; each
 /// occupied voxel keeps the mean of its points. ``write_ply(path)`` writes a binary
 /// PLY (x, y, z, normals, colours), as ``mvrefine refine``'s ``points.ply``; Open3D
 /// reads it with ``o3d.io.read_point_cloud``.
-/// A float32 (N, 3) array: one point's position, colour or normal a row.
-type Rows<'py> = Bound<'py, PyArrayDyn<f32>>;
-
 #[pyclass(module = "mvrefine", frozen)]
 pub struct PointCloud {
     inner: Mutex<Cloud>,
