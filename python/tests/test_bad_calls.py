@@ -133,6 +133,10 @@ def test_wrong_shapes_dtypes_and_bad_arguments_are_refused(engine, refiner):
         mvrefine.Rig.load(WEIGHTS)
     with pytest.raises(mvrefine.FileError, match="default-48x144.toml"):
         mvrefine.Refiner(engine, RIG)
+    # A name that is not UTF-8 (the C ABI's MVR_ERROR_INVALID_ARGUMENT) is a path like
+    # any other here: Python passes its bytes (os.fsencode), and the file is not there.
+    with pytest.raises(mvrefine.FileError, match="cannot read the mesh"):
+        mvrefine.Mesh.load("\udcff.obj")
     with pytest.raises(mvrefine.InvalidArgumentError, match="unknown preset"):
         mvrefine.Refiner.initialised(engine, "huge")
     with pytest.raises(mvrefine.InvalidArgumentError, match="out of range"):
@@ -177,3 +181,15 @@ def test_renderers_and_refiners_outlive_their_engine_and_mesh():
     views = renderer.render(cameras(1))
     assert refiner.correct(views).shape == (1, 48, 144)
     assert renderer.engine.take_validation_messages() == []
+
+
+def test_what_does_not_fit_the_device_memory_is_an_out_of_memory_error():
+    """Under MVREFINE_DEVICE_MEMORY's cap (a process of its own: an engine reads it when
+    made): the checkpoint's weights do not fit 1 MiB; nothing is half-made."""
+    child = ("import mvrefine\nengine = mvrefine.Engine()\ntry:\n    mvrefine.Refiner(engine, %r)\n"
+             "except mvrefine.OutOfMemoryError as e:\n    print('refused:', e.kind, e)\n"
+             "print('validation:', engine.take_validation_messages())\n") % str(WEIGHTS)
+    done = subprocess.run([sys.executable, "-c", child], capture_output=True, text=True, env=dict(os.environ, MVREFINE_DEVICE_MEMORY="1M"))
+    assert done.returncode == 0, done.stderr
+    assert "refused: out_of_memory device memory:" in done.stdout and "MVREFINE_DEVICE_MEMORY=1M" in done.stdout, done.stdout
+    assert "validation: []" in done.stdout, done.stdout
