@@ -67,6 +67,22 @@ fn a_location_of_the_street_is_rendered_and_corrected() {
             assert_eq!(*s, if *lq > 0.0 { *f } else { 0.0 });
         }
     }
+    // The relative dead zone: d_lq wherever the correction is under 5% of it.
+    refiner.set_fill_holes(true);
+    refiner.set_dead_zone(0.05).unwrap();
+    let mut kept = 0;
+    for (v, (zoned, plain)) in refiner.correct(&views).unwrap().iter().zip(&corrected).enumerate() {
+        for ((z, p), lq) in zoned.data.iter().zip(&plain.data).zip(views.idepth(v)) {
+            let small = *lq > 0.0 && f64::from((p - lq).abs()) < 0.05 * f64::from(*lq);
+            kept += usize::from(small && p != lq);
+            assert_eq!(*z, if small { *lq } else { *p });
+        }
+    }
+    assert!(kept > 0, "some corrections are small");
+    let err = refiner.set_dead_zone(-0.1).unwrap_err().to_string();
+    assert!(err.contains("refiner: dead zone: expected a fraction of the inverse depth in [0, 1)"), "{err}");
+    refiner.set_dead_zone(0.0).unwrap();
+    assert_eq!(refiner.correct(&views).unwrap(), corrected, "0: off");
 
     // The same mesh from slices renders the same views.
     let mesh = Mesh::load(&scene.lq).unwrap();

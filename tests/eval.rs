@@ -138,12 +138,64 @@ fn png_size(path: &Path) -> (u32, u32) {
     (reader.info().width, reader.info().height)
 }
 
+/// d* of each view of `locations` from the test's own forward of `weights`.
+fn own_forward(ctx: &Context, data: &Dataset, locations: &[Vec<ViewEntry>], weights: &Path) -> Vec<Vec<f32>> {
+    let model = Model::load(ctx, weights).unwrap();
+    let mut pred = Vec::new();
+    for g in locations {
+        let loaded = data.load_batch(ctx, &[g.iter().collect()]).unwrap();
+        let batch = Batch::from_dataset(ctx, &loaded, 1).unwrap();
+        let mut step = Step::inference(ctx, &model.params).unwrap();
+        let output = model.forward(&mut step, &batch).unwrap();
+        step.submit().unwrap();
+        let d = output.idepth.value().download_f32().unwrap();
+        pred.extend(d.chunks(48 * 144).map(<[f32]>::to_vec));
+    }
+    pred
+}
+
+#[test]
+fn dead_zone_rows_keep_d_lq_where_the_correction_is_small() {
+    let f = fixture();
+    let ctx = common::context();
+    let opts = |dead_zones: Vec<f64>| EvalOptions { data: f.views.clone(), split: Some(Split::Test), weights: vec![f.baseline.clone()], out: None, previews: 0, dead_zones };
+    let rows = eval::run(&ctx, &opts(vec![0.0, 0.05]), &mut |_, _, _| {}).unwrap();
+    let names: Vec<&str> = rows.iter().map(|r| r.model.as_str()).collect();
+    assert_eq!(names, ["uncorrected", "base (tiny, none, off)", "base (tiny, none, off), dead zone 0.05"]);
+    let locations = test_locations(&f.views);
+    let hq: Vec<Vec<f32>> = locations.iter().flatten().map(|v| idepth(&f.views.join(&v.hq_file))).collect();
+    let lq: Vec<Vec<f32>> = locations.iter().flatten().map(|v| idepth(&f.views.join(&v.lq_file))).collect();
+    let pred = own_forward(&ctx, &Dataset::open(&f.views).unwrap(), &locations, &f.baseline);
+    assert_row(&rows[1], expected(&pred.iter().cloned().zip(hq.iter().cloned()).collect::<Vec<_>>()));
+    // The rule written out here: d_lq where |d* − d_lq| < 0.05 · d_lq and d_lq > 0.
+    let (mut kept, mut changed) = (0, 0);
+    let zoned: Vec<Vec<f32>> = pred
+        .iter()
+        .zip(&lq)
+        .map(|(p, l)| {
+            p.iter()
+                .zip(l)
+                .map(|(&d, &l)| {
+                    let small = l > 0.0 && f64::from((d - l).abs()) < 0.05 * f64::from(l);
+                    (kept, changed) = (kept + usize::from(small), changed + usize::from(!small && d != l));
+                    if small { l } else { d }
+                })
+                .collect()
+        })
+        .collect();
+    assert!(kept > 0 && changed > 0, "both kinds of pixel occur: {kept} kept, {changed} corrected");
+    assert_row(&rows[2], expected(&zoned.into_iter().zip(hq).collect::<Vec<_>>()));
+    let err = eval::run(&ctx, &opts(vec![0.0, 1.5]), &mut |_, _, _| {}).unwrap_err().to_string();
+    assert!(err.contains("--dead-zone 1.5: dead zone: expected a fraction of the inverse depth in [0, 1)"), "{err}");
+    common::assert_no_validation_messages(&ctx);
+}
+
 #[test]
 fn rows_match_the_formulas_on_the_same_views_and_the_files_parse() {
     let f = fixture();
     let ctx = common::context();
     let out = f.dir.join("out");
-    let opts = EvalOptions { data: f.views.clone(), split: Some(Split::Test), weights: vec![f.attention.clone(), f.baseline.clone()], out: Some(out.clone()), previews: 3 };
+    let opts = EvalOptions { data: f.views.clone(), split: Some(Split::Test), weights: vec![f.attention.clone(), f.baseline.clone()], out: Some(out.clone()), previews: 3, dead_zones: Vec::new() };
     let mut calls = Vec::new();
     let rows = eval::run(&ctx, &opts, &mut |done, total, what| calls.push((done, total, what.to_string()))).unwrap();
     assert_eq!(calls.first().map(|c| (c.0, c.1)), Some((0, 2)), "{calls:?}");
@@ -160,23 +212,13 @@ fn rows_match_the_formulas_on_the_same_views_and_the_files_parse() {
     assert_row(&rows[0], expected(&lq.iter().cloned().zip(hq.iter().cloned()).collect::<Vec<_>>()));
     let data = Dataset::open(&f.views).unwrap();
     for (row, weights) in rows[1..].iter().zip([&f.attention, &f.baseline]) {
-        let model = Model::load(&ctx, weights).unwrap();
-        let mut pred = Vec::new();
-        for g in &locations {
-            let loaded = data.load_batch(&ctx, &[g.iter().collect()]).unwrap();
-            let batch = Batch::from_dataset(&ctx, &loaded, 1).unwrap();
-            let mut step = Step::inference(&ctx, &model.params).unwrap();
-            let output = model.forward(&mut step, &batch).unwrap();
-            step.submit().unwrap();
-            let d = output.idepth.value().download_f32().unwrap();
-            pred.extend(d.chunks(48 * 144).map(<[f32]>::to_vec));
-        }
+        let pred = own_forward(&ctx, &data, &locations, weights);
         assert_ne!(pred, lq, "{}: the network changes d_lq", row.model);
         assert_row(row, expected(&pred.into_iter().zip(hq.iter().cloned()).collect::<Vec<_>>()));
     }
     assert!(rows[0].metrics.count() > 4 * 48 * 144 / 2, "most pixels see the street");
     // `all` (split None): every location of the dataset, perturbation 0.
-    let all = eval::run(&ctx, &EvalOptions { data: f.views.clone(), split: None, weights: vec![], out: None, previews: 0 }, &mut |_, _, _| {}).unwrap();
+    let all = eval::run(&ctx, &EvalOptions { data: f.views.clone(), split: None, weights: vec![], out: None, previews: 0, dead_zones: Vec::new() }, &mut |_, _, _| {}).unwrap();
     assert_eq!(all[0].test, "views (all)");
     let every: Vec<(Vec<f32>, Vec<f32>)> = data.index.views.iter().filter(|v| v.perturbation == 0).map(|v| (idepth(&f.views.join(&v.lq_file)), idepth(&f.views.join(&v.hq_file)))).collect();
     assert!(every.len() > lq.len());
@@ -279,7 +321,7 @@ fn bad_inputs_are_errors_naming_the_file_and_outputs_stay_as_they_were() {
     std::fs::write(out.join("table.md"), "old table").unwrap();
     std::fs::write(out.join("table.csv"), "old csv").unwrap();
     let run = |data: &Path, split: Split, weights: Vec<PathBuf>| -> String {
-        let opts = EvalOptions { data: data.to_path_buf(), split: Some(split), weights, out: Some(out.clone()), previews: 2 };
+        let opts = EvalOptions { data: data.to_path_buf(), split: Some(split), weights, out: Some(out.clone()), previews: 2, dead_zones: Vec::new() };
         let err = eval::run(&ctx, &opts, &mut |_, _, _| {}).expect_err("an error").to_string();
         assert_eq!(std::fs::read_to_string(out.join("table.md")).unwrap(), "old table", "{err}");
         assert_eq!(std::fs::read_to_string(out.join("table.csv")).unwrap(), "old csv", "{err}");

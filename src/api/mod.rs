@@ -54,7 +54,7 @@ use crate::render::raster::{GpuMesh, FEATURES};
 use crate::render::Mesh;
 use crate::vk::{Context, Options};
 use std::path::Path;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 
 /// Clip distances of [`Renderer`] unless set (the command line's `--near`, `--far`).
@@ -248,6 +248,8 @@ pub struct Refiner {
     model: Model,
     /// See [`Refiner::set_fill_holes`].
     fill_holes: AtomicBool,
+    /// See [`Refiner::set_dead_zone`]: τ's f64 bits.
+    dead_zone: AtomicU64,
 }
 
 impl Refiner {
@@ -258,7 +260,7 @@ impl Refiner {
             return Err(Error::file(path, "no such checkpoint file"));
         }
         let model = Model::load(&engine.context(), path)?;
-        Ok(Refiner { engine: engine.clone(), model, fill_holes: AtomicBool::new(true) })
+        Ok(Refiner { engine: engine.clone(), model, fill_holes: AtomicBool::new(true), dead_zone: AtomicU64::new(0) })
     }
 
     /// Freshly initialised weights of a preset (`paper`, `small`, `tiny`) with attention
@@ -266,7 +268,7 @@ impl Refiner {
     pub fn initialised(engine: &Engine, preset: &str, seed: u64) -> Result<Refiner> {
         let config = ModelConfig::new(preset.parse::<Preset>()?, Aggregation::Attention, Transform::Fused);
         let model = Model::init(&engine.context(), config, seed)?;
-        Ok(Refiner { engine: engine.clone(), model, fill_holes: AtomicBool::new(true) })
+        Ok(Refiner { engine: engine.clone(), model, fill_holes: AtomicBool::new(true), dead_zone: AtomicU64::new(0) })
     }
 
     /// Height and width of the views the network takes.
@@ -288,6 +290,15 @@ impl Refiner {
         self.fill_holes.store(fill, Ordering::Relaxed);
     }
 
+    /// The relative dead zone τ (0, the default: off): where the network would change a
+    /// pixel's inverse depth by less than τ of it, the low-quality value is kept (as
+    /// `--dead-zone` of `mvrefine eval`, `forward` and `refine`). τ in [0, 1).
+    pub fn set_dead_zone(&self, tau: f64) -> Result<()> {
+        crate::model::dead_zone::validate(tau).map_err(|m| Error::Invalid(format!("refiner: {m}")))?;
+        self.dead_zone.store(tau.to_bits(), Ordering::Relaxed);
+        Ok(())
+    }
+
     /// Corrects one location's views (rendered by [`Renderer::render`], of the
     /// network's size) in one forward: each view's inverse depth d* =
     /// max(d_lq + Δ*, 0) ([`set_fill_holes`](Self::set_fill_holes) says what holes get).
@@ -303,7 +314,7 @@ impl Refiner {
         let ctx = self.engine.context();
         let features = ctx.tensor_from_f32(&[n, FEATURES, h, w], &views.features)?;
         let ids = ctx.tensor_from_u32(&[n, 1, h, w], &views.ids)?;
-        let keep = crate::refine::job::Keep { fill_holes: self.fill_holes.load(Ordering::Relaxed) };
+        let keep = crate::refine::job::Keep { fill_holes: self.fill_holes.load(Ordering::Relaxed), dead_zone: f64::from_bits(self.dead_zone.load(Ordering::Relaxed)) };
         let corrected = crate::refine::job::correct_views(&ctx, &self.model, features, ids, &views.features, &intrinsics, poses, keep)?;
         Ok(corrected.into_iter().map(|data| Image { width: w as u32, height: h as u32, data }).collect())
     }

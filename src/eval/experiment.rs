@@ -186,7 +186,7 @@ pub fn run(ctx: &Context, config_path: &Path, out: &Path, progress: &mut dyn FnM
         weights.push(named);
     }
     crate::files::write_atomically(&out.join("runs.md"), runs_markdown(&timings, &ctx.info().driver_line(), &ctx.info().name).as_bytes())?;
-    let opts = EvalOptions { data, split: Some(Split::Test), weights, out: Some(out.join("eval")), previews: 4 };
+    let opts = EvalOptions { data, split: Some(Split::Test), weights, out: Some(out.join("eval")), previews: 4, dead_zones: Vec::new() };
     let rows = super::run(ctx, &opts, &mut |done, total, _| progress(Progress::Evaluating(done, total)))?;
     crate::files::write_atomically(&out.join("table.md"), markdown(&rows).as_bytes())?;
     crate::files::write_atomically(&out.join("table.csv"), super::csv(&rows).as_bytes())?;

@@ -47,6 +47,9 @@ pub struct EvalOptions {
     /// How many views (the first ones evaluated) get an error preview, for the first
     /// weights file (none without weights: there is no d* to show).
     pub previews: usize,
+    /// Relative dead zones τ on d* ([`crate::model::dead_zone`]): one row per weights
+    /// file and τ, from the same forward; 0 is the plain row; empty: `[0]`.
+    pub dead_zones: Vec<f64>,
 }
 
 /// One line of the table: who was evaluated on what, and its metrics.
@@ -180,8 +183,14 @@ pub fn run(ctx: &Context, opts: &EvalOptions, progress: &mut dyn FnMut(usize, us
     let folder = std::fs::canonicalize(&opts.data).ok().and_then(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()));
     let test = format!("{} ({})", folder.unwrap_or_else(|| opts.data.display().to_string()), selection_name(opts.split));
     let row = |model: &str, train: &str| Row { model: model.into(), train: train.into(), test: test.clone(), metrics: Metrics::default(), distance: DistanceMetrics::new(DISTANCE_BIN_METRES) };
+    let zones = if opts.dead_zones.is_empty() { vec![0.0] } else { opts.dead_zones.clone() };
+    for &tau in &zones {
+        crate::model::dead_zone::validate(tau).map_err(|m| Error::Invalid(format!("--dead-zone {tau}: {m}")))?;
+    }
     let mut rows = vec![row("uncorrected", "-")];
-    rows.extend(candidates.iter().map(|c| row(&c.model, &c.train)));
+    for c in &candidates {
+        rows.extend(zones.iter().map(|&tau| row(&if tau == 0.0 { c.model.clone() } else { format!("{}, dead zone {tau}", c.model) }, &c.train)));
+    }
 
     let (h, w) = size;
     let hw = h * w;
@@ -200,10 +209,17 @@ pub fn run(ctx: &Context, opts: &EvalOptions, progress: &mut dyn FnMut(usize, us
         let batch = Batch::from_dataset(ctx, &loaded, 1)?;
         for (m, model) in models.iter().enumerate() {
             let pred = model.predict(ctx, &batch)?;
+            for (z, &tau) in zones.iter().enumerate() {
+                let row = &mut rows[1 + m * zones.len() + z];
+                for v in 0..item.len() {
+                    let mut p = pred[v * hw..(v + 1) * hw].to_vec();
+                    crate::model::dead_zone::apply(&mut p, d_lq(v), tau);
+                    row.metrics.add(&p, d_hq(v));
+                    row.distance.add(&p, d_hq(v));
+                }
+            }
             for v in 0..item.len() {
                 let p = &pred[v * hw..(v + 1) * hw];
-                rows[m + 1].metrics.add(p, d_hq(v));
-                rows[m + 1].distance.add(p, d_hq(v));
                 if m == 0 && previews.len() < opts.previews {
                     let e = &loaded.views[v];
                     previews.push(PreviewView { name: format!("{:06}_{}", e.location, e.view_name), width: w, height: h, pred: p.to_vec(), lq: d_lq(v).to_vec(), hq: d_hq(v).to_vec() });

@@ -5,6 +5,7 @@
 //! - [`arch`]: the architecture as data, every parameter's name, shape and init;
 //! - [`network`]: the [`Model`] (init, checkpoints, the forward of a [`Batch`]);
 //! - [`blocks`], [`aggregation`], [`transform`], [`geometry`]: its parts;
+//! - [`dead_zone`]: the relative dead zone on d* (a correction too small is not applied);
 //! - [`preset_convs`]: every conv of a preset's forward (for the conv benches and checks);
 //! - [`step`]: the recorder, tape and parameter variables of one forward;
 //! - [`reference`]: the same network in f64 on the CPU, for the tests.
@@ -12,6 +13,7 @@ pub mod aggregation;
 pub mod arch;
 pub mod blocks;
 pub mod config;
+pub mod dead_zone;
 pub mod geometry;
 pub mod io;
 pub mod network;

@@ -78,6 +78,10 @@ pub struct RefineOptions {
     /// this (m⁻¹); elsewhere the low-quality depth stays. 0: every correction.
     #[serde(default)]
     pub min_correction: f64,
+    /// The relative dead zone τ on d* ([`crate::model::dead_zone`]): a correction
+    /// smaller than τ of the low-quality inverse depth is not applied. 0: off.
+    #[serde(default)]
+    pub dead_zone: f64,
     /// Only the first this many locations (of the split's, with `split`).
     pub locations: Option<usize>,
     /// Only the locations of this split of the trajectory (`render`'s: the first 80%
@@ -213,6 +217,7 @@ impl RefineOptions {
         if !(self.min_correction.is_finite() && self.min_correction >= 0.0) {
             return Err(invalid_option("min-correction", format!("must be ≥ 0 and finite (m⁻¹), got {}", self.min_correction)));
         }
+        crate::model::dead_zone::validate(self.dead_zone).map_err(|m| invalid_option("dead-zone", m))?;
         if self.locations == Some(0) {
             return Err(invalid_option("locations", "expected at least 1"));
         }
@@ -524,7 +529,7 @@ fn correct_location(ctx: &Context, model: &Model, mesh: &GpuMesh, rig: &Rig, vie
     let host = features.download_f32()?;
     let intrinsics: Vec<Intrinsics> = views.iter().map(|s| rig.views[s.view].intrinsics).collect();
     let poses = views.iter().map(|s| pose_rows(&s.world_from_camera)).collect();
-    let corrected = correct_views(ctx, model, features, ids, &host, &intrinsics, poses, Keep { fill_holes: false })?;
+    let corrected = correct_views(ctx, model, features, ids, &host, &intrinsics, poses, Keep { fill_holes: false, dead_zone: opts.dead_zone })?;
     let hw = host.len() / (views.len() * FEATURES);
     let plane = |v: usize, c: usize| &host[(v * FEATURES + c) * hw..(v * FEATURES + c + 1) * hw];
     let triple = |v: usize, c: usize| -> Vec<[f32; 3]> { (0..hw).map(|i| [plane(v, c)[i], plane(v, c + 1)[i], plane(v, c + 2)[i]]).collect() };
@@ -536,6 +541,8 @@ fn correct_location(ctx: &Context, model: &Model, mesh: &GpuMesh, rig: &Rig, vie
 pub(crate) struct Keep {
     /// Keep d* where the low-quality mesh has no surface (d_lq = 0) instead of 0.
     pub fill_holes: bool,
+    /// The relative dead zone τ on d* (0: off), checked by the caller.
+    pub dead_zone: f64,
 }
 
 /// One location's rendered views (`features` and `ids` on the device, `host` the same
@@ -551,7 +558,12 @@ pub(crate) fn correct_views(ctx: &Context, model: &Model, features: crate::Tenso
     // the network may fill the hole, but fusion is given no invented depth, so it is kept 0.
     let keep = |d: f32, lq: f32| if lq > 0.0 || rule.fill_holes { d } else { 0.0 };
     let lq = |v: usize| &host[v * FEATURES * hw..(v * FEATURES + 1) * hw];
-    Ok((0..n).map(|v| d_star[v * hw..(v + 1) * hw].iter().zip(lq(v)).map(|(&d, &l)| keep(d, l)).collect()).collect())
+    let view = |v: usize| {
+        let mut d: Vec<f32> = d_star[v * hw..(v + 1) * hw].iter().zip(lq(v)).map(|(&d, &l)| keep(d, l)).collect();
+        crate::model::dead_zone::apply(&mut d, lq(v), rule.dead_zone);
+        d
+    };
+    Ok((0..n).map(view).collect())
 }
 
 /// Writes a location's view files (the PNG preview, then the EXR).

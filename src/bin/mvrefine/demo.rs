@@ -75,7 +75,7 @@ pub fn demo(opts: &DemoOptions) -> Result<()> {
     };
     let eval_dir = opts.out.join("eval");
     let bar = progress_bar("correcting {bar:30} {pos}/{len} locations ({elapsed}) {msg}");
-    let evaluation = EvalOptions { data: views_dir.clone(), split, weights: vec![weights.clone()], out: Some(eval_dir.clone()), previews: 8 };
+    let evaluation = EvalOptions { data: views_dir.clone(), split, weights: vec![weights.clone()], out: Some(eval_dir.clone()), previews: 8, dead_zones: Vec::new() };
     let rows = eval::run(&ctx, &evaluation, &mut |done, total, what| show_progress(&bar, done, total, what))?;
     bar.finish_and_clear();
     println!("3. corrected with {} ({}), on {} ({}):", weights.display(), rows[1].model, views_dir.display(), split.map(eval::split_name).unwrap_or("every location"));

@@ -15,6 +15,7 @@ use std::process::ExitCode;
 
 mod bench;
 mod compare;
+mod degrade;
 mod demo;
 mod refine;
 
@@ -153,6 +154,10 @@ enum Command {
         /// Evaluate the feature transform another way (literal or fused: same weights).
         #[arg(long)]
         transform: Option<String>,
+        /// Keep d_lq (and Δ* = 0) where d* differs from it by less than this fraction
+        /// of it: the relative dead zone (0: off; docs/weights.md).
+        #[arg(long, default_value_t = 0.0)]
+        dead_zone: f64,
     },
     /// Trains a model on a rendered dataset (MODEL.md's loss, Adam, schedule, clipping):
     /// RUN/config.toml, metrics.csv, curves.png, last.safetensors, best.safetensors.
@@ -215,11 +220,18 @@ enum Command {
         /// Views with an error preview (for the first weights file).
         #[arg(long, default_value_t = 8)]
         previews: usize,
+        /// Relative dead zones τ on d*, comma-separated: one row per weights file and τ
+        /// (0: the plain row; docs/weights.md).
+        #[arg(long, default_value = "0")]
+        dead_zone: String,
     },
     /// Meshes against a reference mesh in 3-D, on points sampled on both surfaces:
     /// accuracy, completeness, chamfer, precision, recall and F-score at --tau (docs/refine.md);
     /// with --out also compare.md, compare.csv and each mesh coloured by its distance.
     CompareMeshes(compare::CompareArgs),
+    /// Degrades any mesh by a recipe independent of synth's (decimation, range noise
+    /// along the trajectory's viewing rays, bulges, holes, a range limit; docs/degrade.md).
+    Degrade(degrade::DegradeArgs),
     /// Corrects a low-quality mesh's views along a trajectory and fuses them back:
     /// views/ (corrected inverse depth), points.ply and mesh.ply (TSDF fusion on the
     /// device); with --also-uncorrected the same from the uncorrected depths.
@@ -355,12 +367,13 @@ fn run(command: Command, cluster: &Cluster) -> mvrefine::Result<()> {
             })(),
         },
         Command::Experiment { config, out } => experiment(&config, &out),
-        Command::Eval { data, split, weights, out, previews } => eval(data, &split, weights, out, previews),
+        Command::Eval { data, split, weights, out, previews, dead_zone } => eval(data, &split, weights, out, previews, &dead_zone),
         Command::CompareMeshes(args) => compare::compare_meshes(&args),
+        Command::Degrade(args) => degrade::degrade(&args),
         Command::Refine(args) => refine::refine(cluster, &args),
         Command::Init { preset, aggregation, transform, seed, out } => init(&preset, &aggregation, &transform, seed, &out),
         Command::Export { weights, out } => export(&weights, &out),
-        Command::Forward { weights, input, out, transform } => forward(&weights, &input, &out, transform.as_deref()),
+        Command::Forward { weights, input, out, transform, dead_zone } => forward(&weights, &input, &out, transform.as_deref(), dead_zone),
     }
 }
 
@@ -456,9 +469,10 @@ fn experiment(config: &Path, out: &Path) -> mvrefine::Result<()> {
     Ok(())
 }
 
-fn eval(data: PathBuf, split: &str, weights: Vec<PathBuf>, out: Option<PathBuf>, previews: usize) -> mvrefine::Result<()> {
+fn eval(data: PathBuf, split: &str, weights: Vec<PathBuf>, out: Option<PathBuf>, previews: usize, dead_zone: &str) -> mvrefine::Result<()> {
     use mvrefine::eval::{self, EvalOptions};
-    let opts = EvalOptions { data, split: eval::parse_split(split)?, weights, out, previews };
+    let dead_zones = numbers("dead-zone", dead_zone, ',', dead_zone.split(',').count())?;
+    let opts = EvalOptions { data, split: eval::parse_split(split)?, weights, out, previews, dead_zones };
     let ctx = Context::new()?;
     let bar = progress_bar("{bar:30} {pos}/{len} ({elapsed}, {eta} left) {msg}");
     let rows = eval::run(&ctx, &opts, &mut |done, total, what| show_progress(&bar, done, total, what))?;
@@ -496,8 +510,9 @@ fn export(weights: &Path, out: &Path) -> mvrefine::Result<()> {
     Ok(())
 }
 
-fn forward(weights: &Path, input: &Path, out: &Path, transform: Option<&str>) -> mvrefine::Result<()> {
-    use mvrefine::model::{io::ForwardInput, Model, Step};
+fn forward(weights: &Path, input: &Path, out: &Path, transform: Option<&str>, dead_zone: f64) -> mvrefine::Result<()> {
+    use mvrefine::model::{dead_zone as zone, io::ForwardInput, Model, Step};
+    zone::validate(dead_zone).map_err(|m| Error::Invalid(format!("--dead-zone {dead_zone}: {m}")))?;
     let started = std::time::Instant::now();
     let data = ForwardInput::read(input)?;
     let ctx = Context::new()?;
@@ -516,7 +531,19 @@ fn forward(weights: &Path, input: &Path, out: &Path, transform: Option<&str>) ->
     let mut step = Step::inference(&ctx, &model.params)?;
     let output = model.forward(&mut step, &batch)?;
     step.submit()?;
-    let (delta, idepth) = (output.delta.value().download_f32()?, output.idepth.value().download_f32()?);
+    let (mut delta, mut idepth) = (output.delta.value().download_f32()?, output.idepth.value().download_f32()?);
+    // Per view: d_lq is feature channel 0; where the dead zone keeps it, Δ* is 0.
+    let hw = data.height * data.width;
+    for (v, (d, dl)) in idepth.chunks_mut(hw).zip(delta.chunks_mut(hw)).enumerate() {
+        let d_lq = &data.features[v * FEATURES * hw..(v * FEATURES + 1) * hw];
+        let before = d.to_vec();
+        zone::apply(d, d_lq, dead_zone);
+        for ((after, was), delta) in d.iter().zip(&before).zip(dl.iter_mut()) {
+            if after != was {
+                *delta = 0.0;
+            }
+        }
+    }
     mvrefine::model::io::write_output(out, [data.locations, data.views, 1, data.height, data.width], &delta, &idepth)?;
     println!(
         "wrote {} ({} locations × {} views of {}×{}, {}; {:.2} s)",

@@ -49,6 +49,10 @@ pub struct RefineArgs {
     /// this, m⁻¹ (0: every correction; docs/refine.md measures 0.01).
     #[arg(long, default_value_t = 0.0)]
     min_correction: f64,
+    /// Keep the low-quality depth where the network would change the inverse depth by
+    /// less than this fraction of it (the relative dead zone; 0: off; docs/weights.md).
+    #[arg(long, default_value_t = 0.0)]
+    dead_zone: f64,
     /// Only the first this many locations (of the split's, with --split).
     #[arg(long)]
     locations: Option<usize>,
@@ -99,6 +103,7 @@ pub fn refine(cluster: &mvrefine::cluster::Cluster, args: &RefineArgs) -> Result
         far: args.far,
         also_uncorrected: args.also_uncorrected,
         min_correction: args.min_correction,
+        dead_zone: args.dead_zone,
         locations: args.locations,
         split: mvrefine::eval::parse_split(&args.split)?,
         consistency: Consistency {

@@ -204,32 +204,7 @@ pub fn degrade(hq: &Mesh, viewpoints: &[DVec3], params: &Degradation, seed: u64)
         blobs.blobby_sphere(centre, radius, 0.3, m, (radius / 2.0).max(0.05), blob_seed);
     }
     lq.append(&blobs.mesh)?;
-    drop_unused_vertices(&mut lq);
+    lq.drop_unused_vertices();
     lq.validate().map_err(|m| Error::Invalid(format!("degraded mesh: {m}")))?;
     Ok(lq)
-}
-
-/// Removes vertices no triangle uses (left behind by holes), keeping the order of the rest.
-fn drop_unused_vertices(mesh: &mut Mesh) {
-    let mut new_index = vec![u32::MAX; mesh.positions.len()];
-    for t in &mesh.triangles {
-        for &v in t {
-            new_index[v as usize] = 0;
-        }
-    }
-    let mut next = 0u32;
-    let (mut positions, mut colors) = (Vec::new(), Vec::new());
-    for (i, slot) in new_index.iter_mut().enumerate() {
-        if *slot == 0 {
-            *slot = next;
-            next += 1;
-            positions.push(mesh.positions[i]);
-            colors.push(mesh.colors[i]);
-        }
-    }
-    for t in &mut mesh.triangles {
-        *t = t.map(|v| new_index[v as usize]);
-    }
-    mesh.positions = positions;
-    mesh.colors = colors;
 }

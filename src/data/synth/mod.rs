@@ -125,18 +125,7 @@ impl Degradation {
             ("hole_textureless_fraction", self.hole_textureless_fraction, 0.0, true, 1.0),
             ("textureless_std", self.textureless_std, 0.0, true, 1.0),
         ];
-        for (name, v, lo, closed, hi) in ranges {
-            let above = if closed { v >= lo } else { v > lo };
-            if !(v.is_finite() && above && v <= hi) {
-                let range = match (closed, hi.is_finite()) {
-                    (false, false) => "a positive number".to_string(),
-                    (false, true) => format!("a number in (0, {hi}]"),
-                    (true, false) => "a number ≥ 0".to_string(),
-                    (true, true) => format!("a number in [{lo}, {hi}]"),
-                };
-                return Err(format!("degradation field `{name}`: expected {range}, got {v}"));
-            }
-        }
+        super::check_ranges("degradation field", &ranges)?;
         // Counts bound the work and memory before any is spent.
         for (name, v, max) in [("floating_blobs", self.floating_blobs, 10_000), ("smoothing_iterations", self.smoothing_iterations, 1000)] {
             if v > max {

@@ -158,6 +158,32 @@ impl Mesh {
         Ok(())
     }
 
+    /// Removes vertices no triangle uses (left behind by dropped triangles), keeping the
+    /// order of the rest.
+    pub fn drop_unused_vertices(&mut self) {
+        let mut new_index = vec![u32::MAX; self.positions.len()];
+        for t in &self.triangles {
+            for &v in t {
+                new_index[v as usize] = 0;
+            }
+        }
+        let mut next = 0u32;
+        let (mut positions, mut colors) = (Vec::new(), Vec::new());
+        for (i, slot) in new_index.iter_mut().enumerate() {
+            if *slot == 0 {
+                *slot = next;
+                next += 1;
+                positions.push(self.positions[i]);
+                colors.push(self.colors[i]);
+            }
+        }
+        for t in &mut self.triangles {
+            *t = t.map(|v| new_index[v as usize]);
+        }
+        self.positions = positions;
+        self.colors = colors;
+    }
+
     /// Writes the mesh as OBJ, atomically: `v x y z r g b` lines (vertex colours, read by
     /// MeshLab, Blender and tobj) then `f a b c` lines (1-based).
     pub fn write_obj(&self, path: &Path) -> Result<()> {
