@@ -59,6 +59,22 @@ fn init_then_forward_writes_what_the_library_computes() {
     assert_eq!(delta, want.delta.value().download_f32().unwrap());
     assert_eq!(idepth, want.idepth.value().download_f32().unwrap());
     assert!(idepth.iter().all(|&d| d >= 0.0), "d* = max(d_lq + Δ*, 0)");
+
+    // --dead-zone: d_lq (feature 0 of each view) and Δ* = 0 where d* moves it by less than 5%.
+    let zoned = d.join("zoned.safetensors");
+    let o = mvrefine(&["forward", "--weights", weights.to_str().unwrap(), "--input", input.to_str().unwrap(), "--out", zoned.to_str().unwrap(), "--dead-zone", "0.05"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (zdelta, zidepth) = (read_f32(&zoned, "delta").1, read_f32(&zoned, "idepth").1);
+    let features = ForwardInput::read(&input).unwrap().features;
+    let hw = 48 * 144;
+    let mut kept = 0;
+    for i in 0..idepth.len() {
+        let lq = features[(i / hw) * 8 * hw + i % hw];
+        let small = lq > 0.0 && f64::from((idepth[i] - lq).abs()) < 0.05 * f64::from(lq);
+        kept += usize::from(small && idepth[i] != lq);
+        assert_eq!((zidepth[i], zdelta[i]), if small && idepth[i] != lq { (lq, 0.0) } else { (idepth[i], delta[i]) }, "pixel {i}");
+    }
+    assert!(kept > 0, "some corrections fall in the dead zone");
     std::fs::remove_dir_all(&d).ok();
 }
 
