@@ -57,14 +57,29 @@ pub fn aggregate(step: &mut Step<'_>, config: &ModelConfig, stage: &Stage, geome
 /// within each): `[V·V, 1, H, W]` in the same order.
 fn scores(step: &mut Step<'_>, stage: &str, f: &Var, stacked: &Var) -> Result<Var> {
     let p = arch::scorer_prefix(stage);
-    let c = f.value().dims()[1];
+    let &[views, c, h, w] = f.value().dims() else { unreachable!("stage maps are NCHW") };
     let conv1 = step.param(&format!("{p}.conv1.weight"))?;
     let halves = step.split(&conv1, &[c, c])?;
     let bias = step.param(&format!("{p}.conv1.bias"))?;
     let target = step.conv_with(f, &halves[0], Some(&bias), Conv2dParams::same(3, 1))?;
-    let candidate = step.conv_with(stacked, &halves[1], None, Conv2dParams::same(3, 1))?;
-    let h = step.elu_add_repeated(&candidate, &target)?;
-    let h = step.conv(&h, &format!("{p}.conv2"), Conv2dParams::same(1, 1), true)?;
-    let h = step.elu(&h)?;
-    step.conv(&h, &format!("{p}.conv3"), Conv2dParams::same(1, 1), true)
+    // The scorer's hidden maps of all candidates at once outgrow one binding at many
+    // views (8 views at 96×288: 226 MB): run it on as many candidates as fit.
+    let candidates = stacked.value().dims()[0] / views;
+    let hidden_bytes = (views * arch::AGGREGATION_WIDTH * h * w * 4) as u64;
+    let fit = (step.ctx.info().max_storage_buffer_range / hidden_bytes).max(1) as usize;
+    let chunks: Vec<usize> = (0..candidates).step_by(fit).map(|k| fit.min(candidates - k) * views).collect();
+    let parts = if chunks.len() == 1 { vec![stacked.clone()] } else { step.split_batch(stacked, &chunks)? };
+    let mut scores = Vec::with_capacity(parts.len());
+    for part in &parts {
+        let candidate = step.conv_with(part, &halves[1], None, Conv2dParams::same(3, 1))?;
+        let h = step.elu_add_repeated(&candidate, &target)?;
+        let h = step.conv(&h, &format!("{p}.conv2"), Conv2dParams::same(1, 1), true)?;
+        let h = step.elu(&h)?;
+        scores.push(step.conv(&h, &format!("{p}.conv3"), Conv2dParams::same(1, 1), true)?);
+    }
+    if scores.len() == 1 {
+        return Ok(scores.pop().expect("one part"));
+    }
+    let refs: Vec<&Var> = scores.iter().collect();
+    step.concat_batch(&refs)
 }
