@@ -20,10 +20,10 @@
 //! The run resumes by location: a location whose view files all read back is fused
 //! from them instead of being rendered and corrected again.
 
-use super::consistency::{self, Consistency, Kept};
+use super::consistency::{Consistency, Kept};
+use super::fusion::{self, FuseRule, FusionView, Tsdf, Window};
 use super::points::PointCloud;
 use super::tsdf::marching_tetrahedra::marching_tetrahedra;
-use super::tsdf::{Blocks, DepthView, Volume, BLOCK_SIDE};
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use crate::cluster::Cluster;
 use crate::data::exr_io::{self, Samples};
@@ -121,64 +121,34 @@ pub struct RefineReport {
 /// One fused depth source: its point cloud and TSDF volume.
 struct Fusion {
     cloud: PointCloud,
-    volume: Volume,
-    kept: Kept,
-    /// The blocks taken off the device once no later view could reach them.
-    evicted: Vec<Blocks>,
+    tsdf: Tsdf,
 }
 
 impl Fusion {
     fn new(ctx: &Context, voxel: f64, truncation: f64) -> Result<Fusion> {
-        Ok(Fusion { cloud: PointCloud::new(voxel)?, volume: Volume::new(ctx, voxel as f32, truncation as f32)?, kept: Kept::default(), evicted: Vec::new() })
+        Ok(Fusion { cloud: PointCloud::new(voxel)?, tsdf: Tsdf::new(ctx, voxel, truncation)? })
     }
 
-    /// Fuses `view` (already checked), counting what the check kept.
-    fn add(&mut self, ctx: &Context, view: &DepthView<'_>, normals: &[[f32; 3]], kept: Kept) -> Result<()> {
-        self.kept.surface += kept.surface;
-        self.kept.kept += kept.kept;
-        self.cloud.add_view(view, Some(normals))?;
-        self.volume.integrate(ctx, view)
+    /// Fuses a location's views with `depths` (already checked), counting what the
+    /// check kept.
+    fn add(&mut self, ctx: &Context, views: &[FusionView], depths: &[Vec<f32>], normals: &[Vec<[f32; 3]>], kept: Kept, max_depth: f64, reach: f64) -> Result<()> {
+        for ((view, depth), normal) in views.iter().zip(depths).zip(normals) {
+            self.cloud.add_view(&view.depth(depth, max_depth), Some(normal))?;
+        }
+        self.tsdf.fuse(ctx, views, depths, kept, max_depth, reach)
     }
 
     /// Moves the blocks farther than `reach` from every camera centre still to come off
     /// the device: the volume's device memory follows the blocks near the trajectory's
     /// current stretch, not the street's length.
     fn evict(&mut self, ctx: &Context, later: &ImmutableKdTree<f64, 3>, reach: f64) -> Result<()> {
-        let block = f64::from(self.volume.voxel_size()) * BLOCK_SIDE as f64;
-        let far = |c: [i32; 3]| later.nearest_one::<SquaredEuclidean>(&c.map(|v| (f64::from(v) + 0.5) * block)).distance > reach * reach;
-        let gone = self.volume.evict(ctx, far)?;
-        if !gone.coords.is_empty() {
-            self.evicted.push(gone);
-        }
-        Ok(())
-    }
-
-    /// Every block fused, evicted or still on the device (the evicted ones move out,
-    /// so that they are not held twice).
-    fn take_blocks(&mut self) -> Result<Blocks> {
-        let mut parts = std::mem::take(&mut self.evicted);
-        parts.push(self.volume.download()?);
-        Blocks::merged(parts)
-    }
-
-    fn block_count(&self) -> usize {
-        self.volume.block_count() + self.evicted.iter().map(|b| b.coords.len()).sum::<usize>()
+        let side = self.tsdf.block_side();
+        self.tsdf.evict(ctx, |c| later.nearest_one::<SquaredEuclidean>(&fusion::block_centre(c, side)).distance > reach * reach)
     }
 }
 
 /// Locations fused between two evictions.
 const EVICT_EVERY: usize = 8;
-
-/// How far from its centre a view of `rig` reaches: (max depth + τ) along its longest
-/// pixel ray, plus half a block's diagonal (blocks are judged by their centres).
-fn reach(rig: &Rig, max_depth: f64, truncation: f64, voxel: f64) -> f64 {
-    let longest_ray = rig.views.iter().map(|v| {
-        let k = v.intrinsics;
-        let (u, w) = ((k.cx + 0.5).max(f64::from(k.width) - 0.5 - k.cx), (k.cy + 0.5).max(f64::from(k.height) - 0.5 - k.cy));
-        (1.0 + (u / k.fx).powi(2) + (w / k.fy).powi(2)).sqrt()
-    }).fold(1.0, f64::max);
-    (max_depth + truncation) * longest_ray + 0.5 * 3f64.sqrt() * voxel * BLOCK_SIDE as f64
-}
 
 /// One view's host data: corrected and low-quality inverse depth, colour, normal.
 struct ViewData {
@@ -394,9 +364,9 @@ pub fn run_on(ctx: &Context, cluster: &Cluster, opts: &RefineOptions, out: &Path
     let truncation = opts.truncation();
     let mut corrected = Fusion::new(ctx, opts.voxel, truncation)?;
     let mut uncorrected = if opts.also_uncorrected { Some(Fusion::new(ctx, opts.voxel, truncation)?) } else { None };
-    let reach = opts.consistency.window;
-    let reach_of_views = self::reach(&rig, opts.max_depth, truncation, opts.voxel);
-    let mut window: std::collections::VecDeque<(&[&ViewSample], Vec<ViewData>)> = Default::default();
+    let reach_of_views = fusion::reach(rig.views.iter().map(|v| v.intrinsics), opts.max_depth, truncation, opts.voxel);
+    let rule = FuseRule { consistency: opts.consistency, fallback: opts.fallback, max_depth: opts.max_depth };
+    let mut window: Window<Vec<Vec<[f32; 3]>>> = Window::new(rule);
     // The corrected depth fusion reads: a correction smaller than --min-correction is
     // dropped (the low-quality depth stays); gated once, as a location enters the window.
     let gate = |d: &mut ViewData| {
@@ -406,7 +376,6 @@ pub fn run_on(ctx: &Context, cluster: &Cluster, opts: &RefineOptions, out: &Path
             }
         }
     };
-    let mut fuse_next = 0;
     for (i, views) in by_location.iter().enumerate() {
         let l = views[0].location;
         progress(i, locations, &format!("location {l}"));
@@ -426,17 +395,28 @@ pub fn run_on(ctx: &Context, cluster: &Cluster, opts: &RefineOptions, out: &Path
             }
         };
         data.iter_mut().for_each(gate);
-        window.push_back((views, data));
-        let last = i + 1 == locations;
-        while fuse_next <= i && (last || chosen[fuse_next] + reach <= l) {
-            let at = chosen[fuse_next];
-            while window.front().is_some_and(|(v, _)| v[0].location + reach < at) {
-                window.pop_front();
+        let (fusion_views, normals) = data.into_iter().zip(views.iter()).map(|(d, s)| {
+            let k = rig.views[s.view].intrinsics;
+            (FusionView { intrinsics: k, world_from_camera: pose_rows(&s.world_from_camera), idepth: d.idepth, fallback: Some(d.idepth_lq), color: Some(d.color) }, d.normal)
+        }).unzip();
+        window.push(fusion_views, normals);
+        while let Some(at) = window.next_ready(i + 1 == locations) {
+            let checked = window.checked(at);
+            let entry = window.location(at);
+            let kept = checked.iter().fold(Kept::default(), |k, (_, c)| Kept { surface: k.surface + c.surface, kept: k.kept + c.kept });
+            let depths: Vec<Vec<f32>> = checked.into_iter().map(|(d, _)| d).collect();
+            corrected.add(ctx, &entry.views, &depths, &entry.extra, kept, opts.max_depth, reach_of_views)?;
+            // The control is what this fusion makes of a network that corrects nothing: the
+            // check passes the low-quality depth or falls back to it, so it is fused whole.
+            if let Some(u) = uncorrected.as_mut() {
+                let lq: Vec<Vec<f32>> = entry.views.iter().map(|v| v.fallback.clone().unwrap_or_default()).collect();
+                let surface = lq.iter().flatten().filter(|&&d| d > 0.0).count();
+                u.add(ctx, &entry.views, &lq, &entry.extra, Kept { surface, kept: surface }, opts.max_depth, reach_of_views)?;
             }
-            fuse_location(ctx, &window, at, &rig, opts, &mut corrected, &mut uncorrected)?;
-            fuse_next += 1;
-            if fuse_next % EVICT_EVERY == 0 && fuse_next < locations {
-                let later: Vec<[f64; 3]> = samples.iter().filter(|s| s.location > at).map(|s| s.world_from_camera.w_axis.truncate().to_array()).collect();
+            window.mark_fused(at);
+            let fused = window.fused();
+            if fused % EVICT_EVERY == 0 && fused < locations {
+                let later: Vec<[f64; 3]> = samples.iter().filter(|s| s.location > chosen[at]).map(|s| s.world_from_camera.w_axis.truncate().to_array()).collect();
                 let later = ImmutableKdTree::new_from_slice(&later);
                 for fusion in std::iter::once(&mut corrected).chain(uncorrected.as_mut()) {
                     fusion.evict(ctx, &later, reach_of_views)?;
@@ -448,11 +428,11 @@ pub fn run_on(ctx: &Context, cluster: &Cluster, opts: &RefineOptions, out: &Path
 
     // 4. The point clouds and meshes.
     let mut written = Vec::new();
-    let tsdf_blocks = corrected.block_count();
+    let tsdf_blocks = corrected.tsdf.block_count();
     let mut write = |fusion: &mut Fusion, suffix: &str| -> Result<(usize, usize, usize)> {
         let (points, mesh) = (out.join(format!("points{suffix}.ply")), out.join(format!("mesh{suffix}.ply")));
         fusion.cloud.write_ply(&points)?;
-        let surface = marching_tetrahedra(&fusion.take_blocks()?);
+        let surface = marching_tetrahedra(&fusion.tsdf.blocks(|_| true)?);
         if surface.triangles.is_empty() {
             return Err(Error::Invalid(format!("refine: the fused volume has no surface (is --max-depth {} m below every depth?)", opts.max_depth)));
         }
@@ -471,51 +451,13 @@ pub fn run_on(ctx: &Context, cluster: &Cluster, opts: &RefineOptions, out: &Path
         points,
         mesh_vertices,
         mesh_triangles,
-        kept: corrected.kept,
+        kept: corrected.tsdf.kept,
         tsdf_blocks,
-        tsdf_bytes: corrected.volume.device_bytes(),
+        tsdf_bytes: corrected.tsdf.volume.device_bytes(),
         location_seconds,
         seconds: started.elapsed().as_secs_f64(),
         written,
     }))
-}
-
-/// A view's depth as fusion and the consistency check read it.
-fn depth_view<'a>(s: &ViewSample, rig: &Rig, idepth: &'a [f32], color: &'a [[f32; 3]], max_depth: f64) -> DepthView<'a> {
-    let k = rig.views[s.view].intrinsics;
-    let world_from_camera = pose_rows(&s.world_from_camera);
-    DepthView { width: k.width as usize, height: k.height as usize, idepth, color: Some(color), fx: k.fx, fy: k.fy, cx: k.cx, cy: k.cy, world_from_camera, max_depth: Some(max_depth) }
-}
-
-/// Fuses location `at` of `window` (which holds every location within the consistency
-/// window around it), each view checked against the other locations' views.
-fn fuse_location(ctx: &Context, window: &std::collections::VecDeque<(&[&ViewSample], Vec<ViewData>)>, at: usize, rig: &Rig, opts: &RefineOptions, corrected: &mut Fusion, uncorrected: &mut Option<Fusion>) -> Result<()> {
-    let reach = opts.consistency.window;
-    let near = |l: usize| l != at && l.abs_diff(at) <= reach;
-    let views_of = |lq: bool, wanted: &dyn Fn(usize) -> bool| -> Vec<(usize, DepthView)> {
-        window.iter().filter(|(v, _)| wanted(v[0].location)).flat_map(|(v, d)| v.iter().zip(d).map(move |(s, d)| (s.view, depth_view(s, rig, if lq { &d.idepth_lq } else { &d.idepth }, &d.color, opts.max_depth)))).collect()
-    };
-    let normals: Vec<&[[f32; 3]]> = window.iter().filter(|(v, _)| v[0].location == at).flat_map(|(_, d)| d.iter().map(|d| d.normal.as_slice())).collect();
-    let corrected_neighbours: Vec<DepthView> = views_of(false, &near).into_iter().map(|(_, v)| v).collect();
-    for ((view, lq_view), normal) in views_of(false, &|l| l == at).iter().zip(views_of(true, &|l| l == at)).zip(&normals) {
-        let (view, lq_view) = (&view.1, &lq_view.1);
-        let (mut idepth, kept) = consistency::filter(view, &corrected_neighbours, &opts.consistency);
-        if opts.fallback {
-            for ((d, &lq), &proposed) in idepth.iter_mut().zip(lq_view.idepth).zip(view.idepth) {
-                if *d == 0.0 && proposed > 0.0 {
-                    *d = lq;
-                }
-            }
-        }
-        corrected.add(ctx, &DepthView { idepth: &idepth, ..*view }, normal, kept)?;
-        // The control is what this fusion makes of a network that corrects nothing: the
-        // check passes the low-quality depth or falls back to it, so it is fused whole.
-        if let Some(u) = uncorrected.as_mut() {
-            let surface = lq_view.idepth.iter().filter(|&&d| d > 0.0).count();
-            u.add(ctx, lq_view, normal, Kept { surface, kept: surface })?;
-        }
-    }
-    Ok(())
 }
 
 /// Renders one location's views and corrects them.

@@ -3,6 +3,7 @@
 //! ([`points`]) and a mesh (TSDF fusion on the device and surface extraction, [`tsdf`]).
 
 pub mod consistency;
+pub mod fusion;
 pub mod job;
 pub mod points;
 pub mod tsdf;

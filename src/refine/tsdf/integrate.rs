@@ -2,7 +2,7 @@
 //! hash table, allocation of a view's blocks (redone after growing) with its touched
 //! list, and integration of the touched blocks, page by page.
 
-use super::{Blocks, DepthView, Volume, Voxel, BLOCK_SIDE, BLOCK_VOXELS};
+use super::{Blocks, DepthView, PackedBlocks, Volume, BLOCK_SIDE, BLOCK_VOXELS, BLOCK_WORDS};
 use crate::error::{Error, Result};
 use crate::kernels::ids;
 use crate::ops::{copy, fill};
@@ -167,6 +167,8 @@ impl Volume {
     /// least a quarter in whole new pages (the voxels already there stay where they
     /// are). The first min(blocks, capacity) blocks are kept (later ones never got a
     /// slot); the coordinates move to a larger buffer and the table is rebuilt from them.
+    /// Everything new is allocated before anything changes: where the device is full
+    /// the volume stays as it was.
     fn grow(&mut self, ctx: &Context, wanted: usize) -> Result<()> {
         let p = self.page_blocks;
         let target = wanted + wanted / 4;
@@ -178,18 +180,14 @@ impl Volume {
         let touched = ctx.tensor(&[capacity], DType::U32)?;
         self.counter.upload_u32(&[kept as u32, 0, 0, 0])?;
         let mut rec = ctx.recorder()?;
-        let mut pages = std::mem::take(&mut self.pages);
-        if self.capacity < p {
-            // The one partial page: a larger copy of it.
-            let page = new_page(ctx, &mut rec, capacity.min(p))?;
-            let kept_words = 2 * BLOCK_VOXELS * kept;
-            if kept > 0 {
-                copy::copy_range(&mut rec, &pages[0], 0, &page, 0, kept_words)?;
-            }
-            pages[0] = page;
+        // The one partial page: a larger copy of it replaces it.
+        let first = if self.capacity < p { Some(new_page(ctx, &mut rec, capacity.min(p))?) } else { None };
+        let mut added = Vec::new();
+        while (self.pages.len() + added.len()) * p < capacity {
+            added.push(new_page(ctx, &mut rec, p)?);
         }
-        while pages.len() * p < capacity {
-            pages.push(new_page(ctx, &mut rec, p)?);
+        if let (Some(page), true) = (&first, kept > 0) {
+            copy::copy_range(&mut rec, &self.pages[0], 0, page, 0, BLOCK_WORDS * kept)?;
         }
         if kept > 0 {
             copy::copy_range(&mut rec, &self.coords, 0, &coords, 0, 3 * kept)?;
@@ -199,7 +197,11 @@ impl Volume {
         if self.counter.download_u32()?[1] != 0 {
             return Err(Error::Invalid(format!("tsdf volume: a probe sequence of the rebuilt table exceeds {MAX_PROBES}")));
         }
-        (self.table, self.coords, self.touched, self.pages, self.capacity, self.blocks) = (table, coords, touched, pages, capacity, kept);
+        if let Some(page) = first {
+            self.pages[0] = page;
+        }
+        self.pages.extend(added);
+        (self.table, self.coords, self.touched, self.capacity, self.blocks) = (table, coords, touched, capacity, kept);
         Ok(())
     }
 
@@ -207,50 +209,95 @@ impl Volume {
     /// them, decoded and sorted by coordinates; the other blocks stay, compacted to the
     /// front of the pool in their order, and the table is rebuilt from them. The pool
     /// keeps its capacity, so the device holds what the most blocks ever live at once
-    /// need. Evict a block only once no later view can reach it: a block reached again
-    /// would be allocated anew and fused apart from its evicted copy.
+    /// need. Evict a block only once no later view can reach it, or
+    /// [`restore`](Self::restore) it before a view reaches it again: a block reached
+    /// again would be allocated anew and fused apart from its evicted copy.
     pub fn evict(&mut self, ctx: &Context, gone: impl Fn([i32; 3]) -> bool) -> Result<Blocks> {
-        let mut out = Blocks { voxel_size: self.voxel_size, ..Blocks::default() };
-        if self.blocks == 0 {
+        Ok(self.evict_packed(ctx, gone)?.decode(self.voxel_size))
+    }
+
+    /// [`evict`](Self::evict) with the blocks as the device stores them, in pool order.
+    pub fn evict_packed(&mut self, ctx: &Context, gone: impl Fn([i32; 3]) -> bool) -> Result<PackedBlocks> {
+        let mut kept = self.download_packed()?;
+        let out = kept.split_off(gone);
+        if out.is_empty() {
             return Ok(out);
         }
-        let coords = self.coords.download_u32()?;
-        let pages = self.pages.iter().map(|p| p.download_u32()).collect::<Result<Vec<_>>>()?;
-        let p = self.page_blocks;
-        let words = |b: usize| &pages[b / p][2 * (b % p) * BLOCK_VOXELS..2 * (b % p + 1) * BLOCK_VOXELS];
-        let coord = |b: usize| [coords[3 * b] as i32, coords[3 * b + 1] as i32, coords[3 * b + 2] as i32];
-        let (evicted, kept): (Vec<usize>, Vec<usize>) = (0..self.blocks).partition(|&b| gone(coord(b)));
-        if evicted.is_empty() {
-            return Ok(out);
-        }
-        let mut order: Vec<usize> = evicted;
-        order.sort_by_key(|&b| coord(b));
-        out.coords = order.iter().map(|&b| coord(b)).collect();
-        out.voxels = order.iter().flat_map(|&b| words(b).chunks_exact(2).map(|w| Voxel::unpack([w[0], w[1]]))).collect();
-        // The kept blocks at the front, every other voxel record 0 (never observed), as a
-        // new block expects its voxels.
-        let mut new_coords = vec![0u32; 3 * self.capacity];
-        let mut new_pages: Vec<Vec<u32>> = pages.iter().map(|page| vec![0u32; page.len()]).collect();
-        for (i, &b) in kept.iter().enumerate() {
-            new_coords[3 * i..3 * i + 3].copy_from_slice(&coords[3 * b..3 * b + 3]);
-            new_pages[i / p][2 * (i % p) * BLOCK_VOXELS..2 * (i % p + 1) * BLOCK_VOXELS].copy_from_slice(words(b));
-        }
-        self.coords.upload_u32(&new_coords)?;
-        for (page, data) in self.pages.iter().zip(&new_pages) {
-            page.upload_u32(data)?;
-        }
-        self.counter.upload_u32(&[kept.len() as u32, 0, 0, 0])?;
+        // The new table first: where it does not fit, nothing has changed.
         let table = Table::new(ctx, self.capacity)?;
-        if !kept.is_empty() {
+        self.store(ctx, table, &kept)?;
+        Ok(out)
+    }
+
+    /// Puts blocks taken off the device ([`evict_packed`](Self::evict_packed), or a
+    /// saved volume's) back, after the blocks there (growing the pool where needed).
+    /// None may be on the device already. Where the device is full the volume stays as
+    /// it was.
+    pub fn restore(&mut self, ctx: &Context, blocks: &PackedBlocks) -> Result<()> {
+        if blocks.is_empty() {
+            return Ok(());
+        }
+        let before = self.blocks;
+        let mut all = self.download_packed()?;
+        all.append(blocks.clone());
+        let result = (|| {
+            if all.len() > self.capacity {
+                self.grow(ctx, all.len())?;
+            }
+            let table = Table::new(ctx, self.capacity)?;
+            self.store(ctx, table, &all)
+        })();
+        if result.is_err() {
+            self.roll_back(ctx, before)?;
+        }
+        result
+    }
+
+    /// Makes `blocks` the volume's blocks, at the front of the pool in their order
+    /// (every other voxel record 0, never observed, as a new block expects its voxels),
+    /// with `table` rebuilt from them.
+    fn store(&mut self, ctx: &Context, table: Table, blocks: &PackedBlocks) -> Result<()> {
+        let p = self.page_blocks;
+        let mut coords = vec![0u32; 3 * self.capacity];
+        for (i, c) in blocks.coords.iter().enumerate() {
+            coords[3 * i..3 * i + 3].copy_from_slice(&c.map(|v| v as u32));
+        }
+        self.coords.upload_u32(&coords)?;
+        for (k, page) in self.pages.iter().enumerate() {
+            let mut data = vec![0u32; page.numel()];
+            let first = (k * p).min(blocks.len());
+            let last = ((k + 1) * p).min(blocks.len());
+            data[..(last - first) * BLOCK_WORDS].copy_from_slice(&blocks.words[first * BLOCK_WORDS..last * BLOCK_WORDS]);
+            page.upload_u32(&data)?;
+        }
+        self.counter.upload_u32(&[blocks.len() as u32, 0, 0, 0])?;
+        if !blocks.is_empty() {
             let mut rec = ctx.recorder()?;
-            table.rehash(&mut rec, &self.coords, &self.counter, kept.len())?;
+            table.rehash(&mut rec, &self.coords, &self.counter, blocks.len())?;
             rec.submit()?;
             if self.counter.download_u32()?[1] != 0 {
                 return Err(Error::Invalid(format!("tsdf volume: a probe sequence of the rebuilt table exceeds {MAX_PROBES}")));
             }
         }
-        (self.table, self.blocks) = (table, kept.len());
-        Ok(out)
+        (self.table, self.blocks) = (table, blocks.len());
+        Ok(())
+    }
+
+    /// Forgets the blocks allocated after the first `blocks` (whose voxels no view has
+    /// integrated yet: they are still 0) and rebuilds the table from the first ones in
+    /// place, allocating nothing: the volume of before a failed call.
+    fn roll_back(&mut self, ctx: &Context, blocks: usize) -> Result<()> {
+        let mut rec = ctx.recorder()?;
+        fill::fill_u32(&mut rec, &self.table.keys, 0)?;
+        rec.submit()?;
+        self.counter.upload_u32(&[blocks as u32, 0, 0, 0])?;
+        if blocks > 0 {
+            let mut rec = ctx.recorder()?;
+            self.table.rehash(&mut rec, &self.coords, &self.counter, blocks)?;
+            rec.submit()?;
+        }
+        self.blocks = blocks;
+        Ok(())
     }
 
     /// A new stamp for an allocation pass (the table's stamps are cleared when they
@@ -270,11 +317,41 @@ impl Volume {
     /// where needed) and lists the blocks its segments reach, then integrates it into
     /// the voxels of those blocks (one dispatch per page they lie in).
     pub fn integrate(&mut self, ctx: &Context, view: &DepthView<'_>) -> Result<()> {
-        view.validate()?;
+        self.integrate_all(ctx, std::slice::from_ref(view))
+    }
+
+    /// Fuses `views` in order, as [`integrate`](Self::integrate) of each would, all or
+    /// none: every view's blocks are allocated (and listed) first, and only then
+    /// integrated, so a view that does not fit the device leaves the volume as it was.
+    pub fn integrate_all(&mut self, ctx: &Context, views: &[DepthView<'_>]) -> Result<()> {
+        let block = f64::from(self.voxel_size) * BLOCK_SIDE as f64;
+        for view in views {
+            view.validate()?;
+            let steps = max_steps(view, f64::from(self.truncation), block);
+            crate::ops::loop_budget("tsdf_allocate", || format!("truncation {} m over blocks of {block} m", self.truncation), (steps + 1) * (MAX_PROBES + 1))?;
+        }
+        let before = self.blocks;
+        let prepared = (|| views.iter().map(|view| self.allocate(ctx, view)).collect::<Result<Vec<_>>>())();
+        let prepared = match prepared {
+            Ok(p) => p,
+            Err(e) => {
+                self.roll_back(ctx, before)?;
+                return Err(e);
+            }
+        };
+        for (view, prepared) in views.iter().zip(&prepared) {
+            self.integrate_touched(ctx, view, prepared)?;
+        }
+        self.touched_blocks = prepared.last().map_or(0, |p| p.indices.len());
+        Ok(())
+    }
+
+    /// The allocation pass of one view (growing the pool where needed) and its sorted
+    /// list of touched blocks, with the view's depth and colour on the device.
+    fn allocate(&mut self, ctx: &Context, view: &DepthView<'_>) -> Result<Prepared> {
         let n = view.width * view.height;
         let block = f64::from(self.voxel_size) * BLOCK_SIDE as f64;
         let steps = max_steps(view, f64::from(self.truncation), block);
-        crate::ops::loop_budget("tsdf_allocate", || format!("truncation {} m over blocks of {block} m", self.truncation), (steps + 1) * (MAX_PROBES + 1))?;
         let depth = ctx.tensor_from_f32(&[n], view.idepth)?;
         let colour = match view.color {
             Some(c) => ctx.tensor_from_f32(&[3 * n], bytemuck::cast_slice(c))?,
@@ -314,9 +391,8 @@ impl Volume {
             }
             self.grow(ctx, wanted.max(self.capacity + 1))?;
         };
-        self.touched_blocks = touched;
         if touched == 0 {
-            return Ok(());
+            return Ok(Prepared { depth, colour, list: None, indices: Vec::new() });
         }
         // The touched slots' pool indices, sorted on the host: grouped by page (and
         // in memory order within a page).
@@ -328,7 +404,14 @@ impl Volume {
         let mut indices = list.download_u32()?;
         indices.sort_unstable();
         list.upload_u32(&indices)?;
+        Ok(Prepared { depth, colour, list: Some(list), indices })
+    }
 
+    /// The integration pass of one allocated view: one dispatch per page its touched
+    /// blocks lie in (pool indices stay where they are when the pool grows).
+    fn integrate_touched(&self, ctx: &Context, view: &DepthView<'_>, prepared: &Prepared) -> Result<()> {
+        let Some(list) = &prepared.list else { return Ok(()) };
+        let (indices, touched) = (&prepared.indices, prepared.indices.len());
         let view_push = ViewPush::new(view, &camera_from_world(&view.world_from_camera), self.truncation);
         let mut rec = ctx.recorder()?;
         let mut first = 0;
@@ -346,11 +429,20 @@ impl Volume {
                 pad: [0; 2],
             };
             let voxels = (end - first) * BLOCK_VOXELS;
-            crate::ops::elementwise(&mut rec, ids::TSDF_INTEGRATE, &[&depth, &colour, &self.coords, &list, &self.pages[page]], bytemuck::bytes_of(&push), voxels as u32)?;
+            crate::ops::elementwise(&mut rec, ids::TSDF_INTEGRATE, &[&prepared.depth, &prepared.colour, &self.coords, list, &self.pages[page]], bytemuck::bytes_of(&push), voxels as u32)?;
             first = end;
         }
         rec.submit()
     }
+}
+
+/// One view allocated and ready to integrate: its depth and colour on the device and
+/// its touched blocks' pool indices, sorted (on the device too, where there are any).
+struct Prepared {
+    depth: Tensor,
+    colour: Tensor,
+    list: Option<Tensor>,
+    indices: Vec<u32>,
 }
 
 /// The capacity that holds `blocks` (at least 1): a power of two up to one page, then

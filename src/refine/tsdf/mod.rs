@@ -268,6 +268,68 @@ impl Blocks {
     }
 }
 
+/// Blocks as the device stores them (two u32 words a voxel, see the module docs), in
+/// no particular order: what [`Volume::evict_packed`] takes off the device and
+/// [`Volume::restore`] puts back, at the device's 4 KiB a block.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PackedBlocks {
+    pub coords: Vec<[i32; 3]>,
+    /// `2 · BLOCK_VOXELS` words a block, block b's at `2 · BLOCK_VOXELS · b`.
+    pub words: Vec<u32>,
+}
+
+/// Words of one packed block.
+pub const BLOCK_WORDS: usize = 2 * BLOCK_VOXELS;
+
+impl PackedBlocks {
+    pub fn len(&self) -> usize {
+        self.coords.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.coords.is_empty()
+    }
+
+    /// Host bytes the blocks' coordinates and voxels take.
+    pub fn bytes(&self) -> u64 {
+        (self.coords.len() * 12 + self.words.len() * 4) as u64
+    }
+
+    pub fn block_words(&self, b: usize) -> &[u32] {
+        &self.words[b * BLOCK_WORDS..(b + 1) * BLOCK_WORDS]
+    }
+
+    pub fn push(&mut self, coord: [i32; 3], words: &[u32]) {
+        self.coords.push(coord);
+        self.words.extend_from_slice(words);
+    }
+
+    pub fn append(&mut self, other: PackedBlocks) {
+        self.coords.extend(other.coords);
+        self.words.extend(other.words);
+    }
+
+    /// Moves the blocks `pick` chooses out, into blocks of their own (the rest keep
+    /// their order).
+    pub fn split_off(&mut self, pick: impl Fn([i32; 3]) -> bool) -> PackedBlocks {
+        let (mut out, mut kept) = (PackedBlocks::default(), PackedBlocks::default());
+        for (b, &c) in self.coords.iter().enumerate() {
+            if pick(c) { &mut out } else { &mut kept }.push(c, self.block_words(b));
+        }
+        *self = kept;
+        out
+    }
+
+    /// The blocks decoded and sorted by coordinates.
+    pub fn decode(&self, voxel_size: f32) -> Blocks {
+        let mut order: Vec<usize> = (0..self.len()).collect();
+        order.sort_by_key(|&b| self.coords[b]);
+        let coords = order.iter().map(|&b| self.coords[b]).collect();
+        let voxels = order.iter().flat_map(|&b| self.block_words(b).chunks_exact(2).map(|w| Voxel::unpack([w[0], w[1]]))).collect();
+        Blocks { voxel_size, coords, voxels }
+    }
+}
+
 /// A sparse TSDF volume on the device: a hash table of blocks and a pool of 8×8×8
 /// voxel blocks in pages (see the module docs for the layout).
 pub struct Volume {
@@ -373,21 +435,22 @@ impl Volume {
 
     /// The allocated blocks, downloaded and sorted by block coordinates.
     pub fn download(&self) -> Result<Blocks> {
-        let mut out = Blocks { voxel_size: self.voxel_size, ..Blocks::default() };
+        Ok(self.download_packed()?.decode(self.voxel_size))
+    }
+
+    /// The allocated blocks as the device stores them, in pool order.
+    pub fn download_packed(&self) -> Result<PackedBlocks> {
+        let mut out = PackedBlocks::default();
         if self.blocks == 0 {
             return Ok(out);
         }
         let coords = self.coords.download_u32()?;
         let pages = self.pages.iter().map(|p| p.download_u32()).collect::<Result<Vec<_>>>()?;
-        let mut order: Vec<(usize, [i32; 3])> =
-            (0..self.blocks).map(|b| (b, [coords[3 * b] as i32, coords[3 * b + 1] as i32, coords[3 * b + 2] as i32])).collect();
-        order.sort_by_key(|&(_, c)| c);
-        out.coords = order.iter().map(|&(_, c)| c).collect();
-        out.voxels.reserve(self.blocks * BLOCK_VOXELS);
-        for &(b, _) in &order {
+        out.coords = (0..self.blocks).map(|b| [coords[3 * b] as i32, coords[3 * b + 1] as i32, coords[3 * b + 2] as i32]).collect();
+        out.words.reserve(self.blocks * BLOCK_WORDS);
+        for b in 0..self.blocks {
             let (page, at) = (b / self.page_blocks, b % self.page_blocks);
-            let w = &pages[page][2 * at * BLOCK_VOXELS..2 * (at + 1) * BLOCK_VOXELS];
-            out.voxels.extend(w.chunks_exact(2).map(|p| Voxel::unpack([p[0], p[1]])));
+            out.words.extend_from_slice(&pages[page][at * BLOCK_WORDS..(at + 1) * BLOCK_WORDS]);
         }
         Ok(out)
     }
