@@ -48,6 +48,7 @@ typedef struct mvr_mesh mvr_mesh;
 typedef struct mvr_rig mvr_rig;
 typedef struct mvr_renderer mvr_renderer;
 typedef struct mvr_refiner mvr_refiner;
+typedef struct mvr_map mvr_map;
 
 /* One view: its size, intrinsics (pixels) and pose. */
 typedef struct mvr_camera {
@@ -117,6 +118,71 @@ mvr_status mvr_refiner_correct(mvr_refiner *refiner, const mvr_camera *cameras, 
                                const uint32_t *ids, size_t ids_len,
                                float *idepth, size_t idepth_len);
 mvr_status mvr_refiner_destroy(mvr_refiner *refiner);
+
+/* A map: locations streamed in, fused with `mvrefine refine`'s consistency rule into
+   its device TSDF (blocks far from the recent views move to the host and come back when
+   a view nears them again); the mesh near a pose or of everything on request. The
+   fields are refine's options of the same names; mvr_map_options_default gives refine's
+   defaults (voxel 0.02, truncation 0 = four voxels, max_depth 6, consistent_views 2,
+   consistency_tolerance 0.02, consistency_window 4, free_space_views 1, fallback 1). */
+typedef struct mvr_map_options {
+    double voxel;                  /* metres */
+    double truncation;             /* metres; 0: four voxels */
+    double max_depth;              /* depths further are not fused, metres */
+    uint32_t consistent_views;     /* views of other locations that must agree (0: no check) */
+    double consistency_tolerance;  /* a fraction of the depth */
+    uint32_t consistency_window;   /* locations on each side a location is checked against */
+    uint32_t free_space_views;     /* views that may see through a pixel's point */
+    int fallback;                  /* != 0: where the check drops a pixel, fuse the features' d_lq */
+} mvr_map_options;
+
+/* What a map holds: locations added and fused (a location is fused once
+   consistency_window more came, or at mvr_map_finish), blocks of 8^3 voxels on the
+   device and on the host, their memory in bytes (host: evicted blocks and the views
+   the window keeps), pixels with a surface checked and those fused as proposed. */
+typedef struct mvr_map_stats {
+    size_t locations;
+    size_t fused;
+    size_t device_blocks;
+    size_t host_blocks;
+    uint64_t device_bytes;
+    uint64_t host_bytes;
+    size_t surface_pixels;
+    size_t kept_pixels;
+} mvr_map_stats;
+
+mvr_status mvr_map_options_default(mvr_map_options *out);
+/* options: NULL for the defaults. */
+mvr_status mvr_map_create(mvr_engine *engine, const mvr_map_options *options, mvr_map **out);
+/* A file mvr_map_save wrote; adding locations to it continues as if it had never stopped. */
+mvr_status mvr_map_load(mvr_engine *engine, const char *path, mvr_map **out);
+/* One location: count cameras of one size h x w, idepth count * h * w inverse depths
+   (finite, >= 0; 0: no surface), e.g. mvr_refiner_correct's, or raw depth; features NULL
+   or the views' count * MVR_FEATURES * h * w rendered features (colour, and d_lq as the
+   fallback). A failed call leaves the map as it was. */
+mvr_status mvr_map_add(mvr_map *map, const mvr_camera *cameras, size_t count,
+                       const float *idepth, size_t idepth_len,
+                       const float *features, size_t features_len);
+/* Fuses the locations still waiting for later neighbours (the end of a trajectory). */
+mvr_status mvr_map_finish(mvr_map *map);
+/* The surface (a new mesh handle) of the blocks within radius metres of the camera
+   centre of world_from_camera (16 doubles, row-major, rigid), or of everything where
+   world_from_camera is NULL (radius unused). Read it with mvr_mesh_size and
+   mvr_mesh_copy, write it with mvr_mesh_write_ply, render it with a renderer. */
+mvr_status mvr_map_mesh(const mvr_map *map, const double *world_from_camera, double radius, mvr_mesh **out);
+/* Written atomically: a process killed meanwhile leaves the previous file intact. */
+mvr_status mvr_map_save(const mvr_map *map, const char *path);
+mvr_status mvr_map_get_stats(const mvr_map *map, mvr_map_stats *out);
+mvr_status mvr_map_destroy(mvr_map *map);
+
+/* A mesh's size, then its arrays into the caller's buffers: positions 3 * vertex_count
+   floats, colors NULL or 3 * vertex_count floats in [0, 1], triangles 3 * triangle_count
+   vertex indices. */
+mvr_status mvr_mesh_size(const mvr_mesh *mesh, size_t *vertex_count, size_t *triangle_count);
+mvr_status mvr_mesh_copy(const mvr_mesh *mesh, float *positions, size_t positions_len,
+                         float *colors, size_t colors_len, uint32_t *triangles, size_t triangles_len);
+/* Binary PLY with vertex colours, written atomically. */
+mvr_status mvr_mesh_write_ply(const mvr_mesh *mesh, const char *path);
 
 #ifdef __cplusplus
 }

@@ -33,6 +33,6 @@ pub mod vk;
 pub use error::{Error, Result};
 pub use tensor::{DType, Shape, Tensor};
 pub use vk::{Context, Options, Recorder};
-pub use api::{Camera, Engine, Image, Refiner, Renderer, Views};
+pub use api::{Camera, Engine, Image, Map, MapOptions, MapStats, Refiner, Renderer, Views};
 pub use geometry::{Intrinsics, Rig};
 pub use render::Mesh;

@@ -148,14 +148,16 @@ fn the_header_declares_what_the_library_exports() {
     }).collect();
     assert_eq!(c_status, rust_status);
 
-    // mvr_camera's fields.
-    let c_fields: Vec<(String, String)> = header_flat.split("typedef struct mvr_camera {").nth(1).unwrap().split('}').next().unwrap().split(';').filter(|f| !f.trim().is_empty()).map(c_decl).map(|(t, n)| (n, t)).collect();
-    let struct_body = rust.split("pub struct MvrCamera {").nth(1).unwrap().split('}').next().unwrap();
-    let rust_fields: Vec<(String, String)> = struct_body.lines().filter_map(|l| l.trim().strip_prefix("pub ")).map(|f| {
-        let (n, t) = f.trim_end_matches(',').split_once(':').unwrap();
-        (n.trim().to_string(), c_type(t))
-    }).collect();
-    assert_eq!(c_fields, rust_fields);
+    // The structs' fields.
+    for (c_name, rust_name) in [("mvr_camera", "MvrCamera"), ("mvr_map_options", "MvrMapOptions"), ("mvr_map_stats", "MvrMapStats")] {
+        let c_fields: Vec<(String, String)> = header_flat.split(&format!("typedef struct {c_name} {{")).nth(1).unwrap().split('}').next().unwrap().split(';').filter(|f| !f.trim().is_empty()).map(c_decl).map(|(t, n)| (n, t)).collect();
+        let struct_body = rust.split(&format!("pub struct {rust_name} {{")).nth(1).unwrap().split('}').next().unwrap();
+        let rust_fields: Vec<(String, String)> = struct_body.lines().filter_map(|l| l.trim().strip_prefix("pub ")).map(|f| {
+            let (n, t) = f.trim_end_matches(',').split_once(':').unwrap();
+            (n.trim().to_string(), c_type(t))
+        }).collect();
+        assert_eq!(c_fields, rust_fields, "{c_name}");
+    }
 
     // The shared library exports every function the header declares.
     if has("nm") {
@@ -507,6 +509,9 @@ fn the_examples_give_the_rust_apis_bits() {
             run_ok(Command::new(build.join(format!("correct_views_{variant}"))).args(example_args(&scene, &out)));
             assert!(std::fs::read(&out).unwrap() == rust, "the CMake build's depth ({variant} library) differs from the Rust API's");
         }
+        let online = [scene.lq.as_path(), &scene.trajectory, Path::new(RIG), Path::new(WEIGHTS), &d.join("cmake-online.ply")];
+        let o = run_ok(Command::new(build.join("online_map")).env("LD_LIBRARY_PATH", prefix.join("lib")).args(online).args(["--locations", "3"]));
+        assert!(String::from_utf8_lossy(&o.stdout).contains("map after 3 locations: 3 fused") && d.join("cmake-online.ply").is_file(), "{}", text(&o));
         if has("pkg-config") {
             let o = run_ok(Command::new("pkg-config").args(["--cflags", "--libs", "mvrefine"]).env("PKG_CONFIG_PATH", prefix.join("lib/pkgconfig")));
             let flags = String::from_utf8_lossy(&o.stdout).to_string();
@@ -525,5 +530,213 @@ fn the_examples_give_the_rust_apis_bits() {
     } else {
         println!("python3 not found: examples/python is not checked");
     }
+    std::fs::remove_dir_all(&d).ok();
+}
+
+// ---------------------------------------------------------------------------------- the map
+
+/// A camera `x` metres along the world's x looking at the wall z = 5, and that wall's
+/// inverse depth (0.2) on `rows` × `columns` pixels of its 48×144 view (0 elsewhere).
+fn wall(x: f64, rows: usize, columns: usize) -> (MvrCamera, Vec<f32>) {
+    let mut c = camera(144, 48);
+    c.world_from_camera[3] = x;
+    (c, (0..48 * 144).map(|p| if p / 144 < rows && p % 144 < columns { 0.2 } else { 0.0 }).collect())
+}
+
+/// A map without the consistency check (each location fused as it comes).
+fn unchecked_map(e: *mut MvrEngine) -> *mut MvrMap {
+    let mut options = MvrMapOptions::default();
+    let mut map = null_mut();
+    // SAFETY: valid out pointers and options.
+    unsafe {
+        assert_eq!(mvr_map_options_default(&mut options), MvrStatus::Ok);
+        (options.consistent_views, options.consistency_window) = (0, 0);
+        assert_eq!(mvr_map_create(e, &options, &mut map), MvrStatus::Ok, "{}", last_error());
+    }
+    map
+}
+
+/// The map's file, saved.
+fn map_bytes(map: *const MvrMap, path: &Path) -> Vec<u8> {
+    // SAFETY: a live map and a valid string.
+    assert_eq!(unsafe { mvr_map_save(map, c(path.to_str().unwrap()).as_ptr()) }, MvrStatus::Ok, "{}", last_error());
+    std::fs::read(path).unwrap()
+}
+
+#[test]
+fn the_map_through_the_c_abi_fuses_meshes_saves_and_refuses_bad_calls() {
+    let d = scratch("map");
+    let e = engine();
+    let n = 48 * 144;
+    // SAFETY (this whole test): buffers of the lengths passed (or wrong lengths on
+    // purpose, which must be refused before anything is read), valid strings.
+    unsafe {
+        let mut options = MvrMapOptions::default();
+        assert_eq!(mvr_map_options_default(&mut options), MvrStatus::Ok);
+        assert_eq!((options.voxel, options.max_depth, options.consistent_views, options.consistency_window, options.fallback), (0.02, 6.0, 2, 4, 1));
+        let map = unchecked_map(e);
+        for x in [0.0, 0.1, 0.2] {
+            let (cam, idepth) = wall(x, 48, 144);
+            assert_eq!(mvr_map_add(map, &cam, 1, idepth.as_ptr(), n, null(), 0), MvrStatus::Ok, "{}", last_error());
+        }
+        let mut stats = MvrMapStats::default();
+        assert_eq!(mvr_map_get_stats(map, &mut stats), MvrStatus::Ok);
+        assert_eq!((stats.locations, stats.fused), (3, 3));
+        assert!(stats.device_blocks > 0 && stats.device_bytes > 0);
+
+        // Bad calls: each refused, the map's file as it was.
+        let file = d.join("map.safetensors");
+        let before = map_bytes(map, &file);
+        let (cam, idepth) = wall(0.3, 48, 144);
+        let mut nan = idepth.clone();
+        nan[144 + 2] = f32::NAN;
+        let mut scaled = cam;
+        scaled.world_from_camera[0] = 2.0;
+        let features = vec![0f32; 8 * n];
+        let mut mesh = null_mut();
+        expect(mvr_map_add(map, &cam, 1, idepth.as_ptr(), n - 1, null(), 0), MvrStatus::BufferSize, "`idepth` has 6911 elements; expected 6912");
+        expect(mvr_map_add(map, &cam, 1, idepth.as_ptr(), n, features.as_ptr(), n), MvrStatus::BufferSize, "`features` has 6912 elements; expected 55296");
+        expect(mvr_map_add(map, &scaled, 1, idepth.as_ptr(), n, null(), 0), MvrStatus::InvalidArgument, "world_from_camera");
+        expect(mvr_map_add(map, &cam, 1, nan.as_ptr(), n, null(), 0), MvrStatus::InvalidArgument, "idepth of view 0 at pixel (row 1, column 2) is NaN");
+        expect(mvr_map_add(map, &cam, 0, idepth.as_ptr(), n, null(), 0), MvrStatus::InvalidArgument, "at least one camera");
+        expect(mvr_map_add(null_mut(), &cam, 1, idepth.as_ptr(), n, null(), 0), MvrStatus::NullPointer, "mvr_map handle is null");
+        expect(mvr_map_add(e as *mut MvrMap, &cam, 1, idepth.as_ptr(), n, null(), 0), MvrStatus::InvalidHandle, "not an mvr_map");
+        expect(mvr_map_mesh(map, scaled.world_from_camera.as_ptr(), 1.0, &mut mesh), MvrStatus::InvalidArgument, "world_from_camera");
+        expect(mvr_map_mesh(map, cam.world_from_camera.as_ptr(), f64::NAN, &mut mesh), MvrStatus::InvalidArgument, "radius");
+        assert!(mesh.is_null());
+        assert!(map_bytes(map, &file) == before, "a refused call changed the map");
+
+        // The mesh: its size, then its arrays; the wall at z = 5 within half a voxel.
+        assert_eq!(mvr_map_mesh(map, null(), 0.0, &mut mesh), MvrStatus::Ok, "{}", last_error());
+        let (mut vertices, mut triangles) = (0, 0);
+        assert_eq!(mvr_mesh_size(mesh, &mut vertices, &mut triangles), MvrStatus::Ok);
+        assert!(vertices > 100 && triangles > 100, "{vertices} {triangles}");
+        let (mut positions, mut indices) = (vec![0f32; 3 * vertices], vec![0u32; 3 * triangles]);
+        expect(mvr_mesh_copy(mesh, positions.as_mut_ptr(), 3 * vertices - 3, null_mut(), 0, indices.as_mut_ptr(), 3 * triangles), MvrStatus::BufferSize, &format!("expected {}", 3 * vertices));
+        assert_eq!(mvr_mesh_copy(mesh, positions.as_mut_ptr(), 3 * vertices, null_mut(), 0, indices.as_mut_ptr(), 3 * triangles), MvrStatus::Ok);
+        assert!(positions.chunks(3).all(|p| (p[2] - 5.0).abs() <= 0.01), "a vertex off the wall");
+        assert!(indices.iter().all(|&i| (i as usize) < vertices));
+        let ply = d.join("wall.ply");
+        assert_eq!(mvr_mesh_write_ply(mesh, c(ply.to_str().unwrap()).as_ptr()), MvrStatus::Ok, "{}", last_error());
+        let written = std::fs::read(&ply).unwrap();
+        assert!(String::from_utf8_lossy(&written[..written.len().min(500)]).contains(&format!("element face {triangles}\n")), "wall.ply does not hold the mesh");
+        let mut near = null_mut();
+        assert_eq!(mvr_map_mesh(map, cam.world_from_camera.as_ptr(), 5.5, &mut near), MvrStatus::Ok, "{}", last_error());
+        let (mut near_vertices, mut near_triangles) = (0, 0);
+        assert_eq!(mvr_mesh_size(near, &mut near_vertices, &mut near_triangles), MvrStatus::Ok);
+        assert!(near_triangles > 0 && near_triangles < triangles, "{near_triangles} of {triangles}");
+        assert_eq!(mvr_mesh_destroy(near), MvrStatus::Ok);
+        assert_eq!(mvr_mesh_destroy(mesh), MvrStatus::Ok);
+
+        // Saved and loaded; bad files refused with the file's name.
+        let mut loaded = null_mut();
+        assert_eq!(mvr_map_load(e, c(file.to_str().unwrap()).as_ptr(), &mut loaded), MvrStatus::Ok, "{}", last_error());
+        assert_eq!(mvr_map_get_stats(loaded, &mut stats), MvrStatus::Ok);
+        assert_eq!((stats.locations, stats.device_blocks), (3, 0));
+        let truncated = d.join("truncated.safetensors");
+        std::fs::write(&truncated, &before[..before.len() / 3]).unwrap();
+        let mut refused = null_mut();
+        expect(mvr_map_load(e, c(truncated.to_str().unwrap()).as_ptr(), &mut refused), MvrStatus::File, truncated.to_str().unwrap());
+        expect(mvr_map_load(e, c(d.join("none").to_str().unwrap()).as_ptr(), &mut refused), MvrStatus::File, "none");
+        assert!(refused.is_null());
+        assert_eq!(mvr_map_destroy(loaded), MvrStatus::Ok);
+        assert_eq!(mvr_map_destroy(map), MvrStatus::Ok);
+        expect(mvr_map_finish(map), MvrStatus::InvalidHandle, "not a live mvr_map");
+        assert_eq!(mvr_engine_destroy(e), MvrStatus::Ok);
+    }
+
+    // A full device: a process of its own, since the engine reads MVREFINE_DEVICE_MEMORY.
+    let o = Command::new(std::env::current_exe().unwrap())
+        .args(["--exact", "full_device_map_child", "--nocapture", "--include-ignored"])
+        .env("MVREFINE_DEVICE_MEMORY", "8M")
+        .env("MVREFINE_CAPI_CHILD", d.as_os_str())
+        .output()
+        .unwrap();
+    assert!(o.status.success() && text(&o).contains("full device: status OutOfMemory"), "{}", text(&o));
+}
+
+/// Run by the test above with the device memory capped at 8 MiB.
+#[test]
+#[ignore = "run by the_map_through_the_c_abi_fuses_meshes_saves_and_refuses_bad_calls in a process of its own"]
+fn full_device_map_child() {
+    let Some(d) = std::env::var_os("MVREFINE_CAPI_CHILD").map(PathBuf::from) else { return };
+    let e = engine();
+    let map = unchecked_map(e);
+    let n = 48 * 144;
+    let (cam, patch) = wall(0.0, 12, 12);
+    let (_, whole) = wall(0.0, 48, 144);
+    // SAFETY: buffers of the lengths passed.
+    unsafe {
+        assert_eq!(mvr_map_add(map, &cam, 1, patch.as_ptr(), n, null(), 0), MvrStatus::Ok, "{}", last_error());
+        let before = map_bytes(map, &d.join("capped.safetensors"));
+        let status = mvr_map_add(map, &cam, 1, whole.as_ptr(), n, null(), 0);
+        let message = last_error();
+        println!("full device: status {status:?}: {message}");
+        assert_eq!(status, MvrStatus::OutOfMemory);
+        assert!(message.contains("MVREFINE_DEVICE_MEMORY"), "{message}");
+        assert!(map_bytes(map, &d.join("capped.safetensors")) == before, "the failed call changed the map");
+        assert_eq!(mvr_map_add(map, &cam, 1, patch.as_ptr(), n, null(), 0), MvrStatus::Ok, "{}", last_error());
+        assert_eq!(mvr_map_destroy(map), MvrStatus::Ok);
+        assert_eq!(mvr_engine_destroy(e), MvrStatus::Ok);
+    }
+}
+
+/// The locations `online_map.c` takes from a KITTI file: the first pose, then each pose
+/// at least `spacing` metres from the last one taken.
+fn keyframes(trajectory: &Path, spacing: f64) -> Vec<[f64; 16]> {
+    let mut taken: Vec<[f64; 16]> = Vec::new();
+    for line in std::fs::read_to_string(trajectory).unwrap().lines().filter(|l| !l.trim().is_empty()) {
+        let v: Vec<f64> = line.split_whitespace().map(|x| x.parse().unwrap()).collect();
+        let pose: [f64; 16] = std::array::from_fn(|i| if i < 12 { v[i] } else if i == 15 { 1.0 } else { 0.0 });
+        let far = taken.last().is_none_or(|l| (0..3).map(|a| (pose[4 * a + 3] - l[4 * a + 3]).powi(2)).sum::<f64>() >= spacing * spacing);
+        if far {
+            taken.push(pose);
+        }
+    }
+    taken
+}
+
+#[test]
+fn the_online_map_example_streams_a_street_and_resumes_where_it_stopped() {
+    let d = scratch("online");
+    let scene = synth::write(&SynthConfig { length: 6.0, seed: 1, ..SynthConfig::default() }, &d.join("scene")).unwrap();
+    let exe = d.join("online_map");
+    run_ok(Command::new("cc").args(["-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-O1"]).arg(format!("-I{ROOT}/include")).arg(format!("{ROOT}/examples/c/online_map.c")).arg("-o").arg(&exe).arg(format!("-L{}", lib_dir().display())).arg("-lmvrefine").arg(format!("-Wl,-rpath,{}", lib_dir().display())));
+    let args = |out: &str| -> Vec<String> { [scene.lq.as_path(), &scene.trajectory, Path::new(RIG), Path::new(WEIGHTS), &d.join(out)].iter().map(|p| p.display().to_string()).collect() };
+    // This build's library, not a `cargo build --lib` copy that cargo's LD_LIBRARY_PATH
+    // (target/debug) would put before the rpath.
+    let example = || {
+        let mut c = Command::new(&exe);
+        c.env("LD_LIBRARY_PATH", lib_dir());
+        c
+    };
+    let o = run_ok(example().args(args("whole.ply")).args(["--timings", "--stats-at", "2,4"]));
+    let stdout = String::from_utf8_lossy(&o.stdout).to_string();
+    let poses = keyframes(&scene.trajectory, 0.65);
+    assert!(stdout.contains(&format!("map after {} locations: {} fused", poses.len(), poses.len())) && stdout.contains("map after 4 locations: 0 fused"), "{stdout}");
+    assert!(stdout.contains("location 0: render") && stdout.contains("median of"), "{stdout}");
+    let whole = std::fs::read(d.join("whole.ply")).unwrap();
+
+    // Stopped after 5 locations, then resumed from the saved map: the same mesh.
+    let map = d.join("map.safetensors");
+    run_ok(example().args(args("first.ply")).args(["--locations", "5", "--map", map.to_str().unwrap()]));
+    let o = run_ok(example().args(args("resumed.ply")).args(["--map", map.to_str().unwrap()]));
+    assert!(std::fs::read(d.join("resumed.ply")).unwrap() == whole, "the resumed run's mesh differs:\n{}", String::from_utf8_lossy(&o.stdout));
+
+    // The Rust API over the same poses: the same file.
+    let engine = Engine::new().unwrap();
+    let rig = Rig::load(Path::new(RIG)).unwrap();
+    let renderer = Renderer::new(&engine, &Mesh::load(&scene.lq).unwrap()).unwrap();
+    let refiner = Refiner::load(&engine, WEIGHTS).unwrap();
+    refiner.set_fill_holes(false);
+    let fused = mvrefine::Map::new(&engine, mvrefine::MapOptions::default()).unwrap();
+    for pose in &poses {
+        let views = renderer.render(&rig.cameras(pose)).unwrap();
+        fused.add_corrected(&views, &refiner.correct(&views).unwrap()).unwrap();
+    }
+    fused.finish().unwrap();
+    fused.mesh().unwrap().write_ply(&d.join("rust.ply")).unwrap();
+    assert!(std::fs::read(d.join("rust.ply")).unwrap() == whole, "the C example's mesh is not the Rust API's");
+    assert!(engine.take_validation_messages().is_empty());
     std::fs::remove_dir_all(&d).ok();
 }

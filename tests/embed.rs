@@ -116,6 +116,7 @@ fn the_types_are_send_and_sync_and_threads_get_the_bits_of_a_lone_call() {
     assert_send_sync::<Refiner>();
     assert_send_sync::<Views>();
     assert_send_sync::<Image>();
+    assert_send_sync::<mvrefine::Map>();
 
     let (dir, scene) = street("threads");
     let cams = cameras(&scene.trajectory);

@@ -344,3 +344,12 @@ fn the_warp_on_the_tape_gives_the_gradients_of_its_backward_kernels() {
     close(grads.get(&depth).unwrap().download_f32().unwrap(), ddepth.download_f32().unwrap(), "ddepth");
     common::assert_no_validation_messages(&ctx);
 }
+
+#[test]
+fn the_shipped_96x288_rig_is_the_default_rig() {
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/rigs/default-96x288.toml")).unwrap();
+    let default = mvrefine::Rig::default().to_toml().unwrap();
+    assert!(text.ends_with(&default), "rigs/default-96x288.toml must end with Rig::default().to_toml():\n{default}");
+    let loaded = mvrefine::Rig::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/rigs/default-96x288.toml"))).unwrap();
+    assert_eq!(loaded.to_toml().unwrap(), default);
+}

@@ -434,3 +434,38 @@ fn evicting_the_blocks_no_later_view_reaches_gives_the_same_volume_in_less_memor
     let e = Blocks::merged(vec![first, early.download().unwrap()]).unwrap_err().to_string();
     assert!(e.contains("fused twice"), "{e}");
 }
+
+#[test]
+fn blocks_taken_off_the_device_come_back_before_a_view_reaches_them_again() {
+    use mvrefine::refine::consistency::Kept;
+    use mvrefine::refine::fusion::{reach, FusionView, Tsdf};
+    let ctx = common::context();
+    let (voxel, truncation, max_depth) = (0.05, 0.15, 5.0);
+    let walk = street_walk();
+    let c = (SIZE as f64 - 1.0) / 2.0;
+    let k = mvrefine::Intrinsics { fx: F, fy: F, cx: c, cy: c, width: SIZE as u32, height: SIZE as u32 };
+    let reach = reach([k], max_depth, truncation, voxel);
+    // Along the street and back: the way back reaches again every block the way there
+    // made, which by then is on the host (everything is evicted after every view).
+    let mut whole = Volume::new(&ctx, voxel as f32, truncation as f32).unwrap();
+    let mut tsdf = Tsdf::new(&ctx, voxel, truncation).unwrap();
+    let (mut returned, mut most_on_device) = (0, 0);
+    for (pose, idepth) in walk.iter().chain(walk.iter().rev()) {
+        whole.integrate(&ctx, &walk_view(pose, idepth, max_depth)).unwrap();
+        let view = FusionView { intrinsics: k, world_from_camera: *pose, idepth: idepth.clone(), fallback: None, color: None };
+        let on_host = tsdf.host.len();
+        tsdf.fuse(&ctx, std::slice::from_ref(&view), std::slice::from_ref(idepth), Kept::default(), max_depth, reach).unwrap();
+        returned += on_host - tsdf.host.len();
+        most_on_device = most_on_device.max(tsdf.volume.block_count());
+        let (x, side) = (view.centre(), tsdf.block_side());
+        // Evicted unless near this view: the next view brings back what it reaches.
+        let far = |b: [i32; 3]| mvrefine::refine::fusion::distance2(mvrefine::refine::fusion::block_centre(b, side), x) > reach * reach;
+        tsdf.evict(&ctx, far).unwrap();
+    }
+    assert!(returned > whole.block_count() / 4, "{returned} blocks came back of {}", whole.block_count());
+    assert!(most_on_device < whole.block_count(), "{most_on_device} of {} blocks on the device", whole.block_count());
+    let (merged, all) = (tsdf.blocks(|_| true).unwrap(), whole.download().unwrap());
+    assert_eq!(merged.coords, all.coords);
+    assert!(merged.voxels == all.voxels, "the blocks that went to the host and back are not the volume's that never evicted");
+    common::assert_no_validation_messages(&ctx);
+}

@@ -11,7 +11,7 @@
 //! - Buffers are the caller's; each comes with its length in elements, checked.
 //! - No panic unwinds into C: every body runs in `catch_unwind` (`MVR_ERROR_INTERNAL`).
 
-use super::{Camera, Engine, Refiner, Renderer, Views};
+use super::{Camera, Engine, Map, MapOptions, MapStats, Refiner, Renderer, Views};
 use crate::error::Error;
 use crate::geometry::{Intrinsics, Rig};
 use crate::render::raster::FEATURES;
@@ -74,6 +74,71 @@ impl From<&Camera> for MvrCamera {
     }
 }
 
+/// `mvr_map_options`: [`MapOptions`] (`fallback` an int: 0 off, else on).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct MvrMapOptions {
+    pub voxel: f64,
+    pub truncation: f64,
+    pub max_depth: f64,
+    pub consistent_views: u32,
+    pub consistency_tolerance: f64,
+    pub consistency_window: u32,
+    pub free_space_views: u32,
+    pub fallback: i32,
+}
+
+impl From<&MvrMapOptions> for MapOptions {
+    fn from(o: &MvrMapOptions) -> MapOptions {
+        MapOptions {
+            voxel: o.voxel,
+            truncation: o.truncation,
+            max_depth: o.max_depth,
+            consistent_views: o.consistent_views,
+            consistency_tolerance: o.consistency_tolerance,
+            consistency_window: o.consistency_window,
+            free_space_views: o.free_space_views,
+            fallback: o.fallback != 0,
+        }
+    }
+}
+
+impl From<&MapOptions> for MvrMapOptions {
+    fn from(o: &MapOptions) -> MvrMapOptions {
+        MvrMapOptions {
+            voxel: o.voxel,
+            truncation: o.truncation,
+            max_depth: o.max_depth,
+            consistent_views: o.consistent_views,
+            consistency_tolerance: o.consistency_tolerance,
+            consistency_window: o.consistency_window,
+            free_space_views: o.free_space_views,
+            fallback: i32::from(o.fallback),
+        }
+    }
+}
+
+/// `mvr_map_stats`: [`MapStats`].
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct MvrMapStats {
+    pub locations: usize,
+    pub fused: usize,
+    pub device_blocks: usize,
+    pub host_blocks: usize,
+    pub device_bytes: u64,
+    pub host_bytes: u64,
+    pub surface_pixels: usize,
+    pub kept_pixels: usize,
+}
+
+impl From<MapStats> for MvrMapStats {
+    fn from(s: MapStats) -> MvrMapStats {
+        let MapStats { locations, fused, device_blocks, host_blocks, device_bytes, host_bytes, surface_pixels, kept_pixels } = s;
+        MvrMapStats { locations, fused, device_blocks, host_blocks, device_bytes, host_bytes, surface_pixels, kept_pixels }
+    }
+}
+
 macro_rules! opaque {
     ($($name:ident),*) => {$(
         /// An opaque handle type of the header.
@@ -83,7 +148,7 @@ macro_rules! opaque {
         }
     )*};
 }
-opaque!(MvrEngine, MvrMesh, MvrRig, MvrRenderer, MvrRefiner);
+opaque!(MvrEngine, MvrMesh, MvrRig, MvrRenderer, MvrRefiner, MvrMap);
 
 /// A live object behind a handle.
 #[derive(Clone)]
@@ -93,6 +158,7 @@ enum Object {
     Rig(Arc<Rig>),
     Renderer(Arc<Renderer>),
     Refiner(Arc<Refiner>),
+    Map(Arc<Map>),
 }
 
 impl Object {
@@ -103,6 +169,7 @@ impl Object {
             Object::Rig(_) => "mvr_rig",
             Object::Renderer(_) => "mvr_renderer",
             Object::Refiner(_) => "mvr_refiner",
+            Object::Map(_) => "mvr_map",
         }
     }
 }
@@ -202,6 +269,15 @@ macro_rules! lookup_as {
     };
 }
 
+/// An object `make` makes on the device of `engine` (a handle), with the validation
+/// layer's messages printed.
+fn made_on(engine: *mut MvrEngine, make: impl FnOnce(&Engine) -> Outcome<Object>) -> Outcome<Object> {
+    let engine = lookup_as!(engine, Engine, "mvr_engine");
+    let made = make(&engine);
+    report_validation(&engine);
+    made
+}
+
 fn non_null<T>(p: *const T, name: &str) -> Outcome<*const T> {
     if p.is_null() { Err(fail(MvrStatus::NullPointer, format!("`{name}` is null"))) } else { Ok(p) }
 }
@@ -224,6 +300,11 @@ fn slice<'a, T>(p: *const T, len: usize, name: &str) -> Outcome<&'a [T]> {
     }
     // SAFETY: non-null, and by the header's contract `len` readable elements.
     Ok(unsafe { std::slice::from_raw_parts(non_null(p, name)?, len) })
+}
+
+/// Checks that a caller's input array holds exactly `expected` elements.
+fn expect_len(len: usize, expected: usize, name: &str, what: &str) -> Outcome {
+    if len == expected { Ok(()) } else { Err(fail(MvrStatus::BufferSize, format!("`{name}` has {len} elements; expected {expected} ({what})"))) }
 }
 
 /// A caller's output array, which must hold exactly `expected` elements.
@@ -365,11 +446,8 @@ pub unsafe extern "C" fn mvr_rig_destroy(rig: *mut MvrRig) -> MvrStatus {
 pub unsafe extern "C" fn mvr_renderer_create(engine: *mut MvrEngine, mesh: *const MvrMesh, out: *mut *mut MvrRenderer) -> MvrStatus {
     run(|| {
         register(out, || {
-            let engine = lookup_as!(engine, Engine, "mvr_engine");
             let mesh = lookup_as!(mesh, Mesh, "mvr_mesh");
-            let renderer = Renderer::new(&engine, &mesh);
-            report_validation(&engine);
-            Ok(Object::Renderer(Arc::new(renderer?)))
+            made_on(engine, |e| Ok(Object::Renderer(Arc::new(Renderer::new(e, &mesh)?))))
         })
     })
 }
@@ -407,12 +485,7 @@ pub unsafe extern "C" fn mvr_renderer_destroy(renderer: *mut MvrRenderer) -> Mvr
 #[no_mangle]
 pub unsafe extern "C" fn mvr_refiner_load(engine: *mut MvrEngine, checkpoint: *const c_char, out: *mut *mut MvrRefiner) -> MvrStatus {
     run(|| {
-        register(out, || {
-            let engine = lookup_as!(engine, Engine, "mvr_engine");
-            let refiner = Refiner::load(&engine, string(checkpoint, "checkpoint")?);
-            report_validation(&engine);
-            Ok(Object::Refiner(Arc::new(refiner?)))
-        })
+        register(out, || made_on(engine, |e| Ok(Object::Refiner(Arc::new(Refiner::load(e, string(checkpoint, "checkpoint")?)?)))))
     })
 }
 
@@ -422,12 +495,7 @@ pub unsafe extern "C" fn mvr_refiner_load(engine: *mut MvrEngine, checkpoint: *c
 #[no_mangle]
 pub unsafe extern "C" fn mvr_refiner_init(engine: *mut MvrEngine, preset: *const c_char, seed: u64, out: *mut *mut MvrRefiner) -> MvrStatus {
     run(|| {
-        register(out, || {
-            let engine = lookup_as!(engine, Engine, "mvr_engine");
-            let refiner = Refiner::initialised(&engine, string(preset, "preset")?, seed);
-            report_validation(&engine);
-            Ok(Object::Refiner(Arc::new(refiner?)))
-        })
+        register(out, || made_on(engine, |e| Ok(Object::Refiner(Arc::new(Refiner::initialised(e, string(preset, "preset")?, seed)?)))))
     })
 }
 
@@ -465,11 +533,8 @@ pub unsafe extern "C" fn mvr_refiner_correct(refiner: *mut MvrRefiner, cameras_i
         let refiner = lookup_as!(refiner, Refiner, "mvr_refiner");
         let cameras = cameras(cameras_in, count)?;
         let (h, w) = super::check_cameras(&cameras)?;
-        let expect = |len: usize, expected: usize, name: &str, what: &str| {
-            if len == expected { Ok(()) } else { Err(fail(MvrStatus::BufferSize, format!("`{name}` has {len} elements; expected {expected} ({what})"))) }
-        };
-        expect(features_len, count.saturating_mul(FEATURES * h * w), "features", "count × 8 channels × height × width")?;
-        expect(ids_len, count.saturating_mul(h * w), "ids", "count × height × width")?;
+        expect_len(features_len, count.saturating_mul(FEATURES * h * w), "features", "count × 8 channels × height × width")?;
+        expect_len(ids_len, count.saturating_mul(h * w), "ids", "count × height × width")?;
         let out = out_slice(idepth, idepth_len, count.saturating_mul(h * w), "idepth", "count × height × width")?;
         let views = Views { cameras, features: slice(features, features_len, "features")?.to_vec(), ids: slice(ids, ids_len, "ids")?.to_vec() };
         let corrected = refiner.correct(&views);
@@ -486,6 +551,163 @@ pub unsafe extern "C" fn mvr_refiner_correct(refiner: *mut MvrRefiner, cameras_i
 #[no_mangle]
 pub unsafe extern "C" fn mvr_refiner_destroy(refiner: *mut MvrRefiner) -> MvrStatus {
     destroy(refiner, "mvr_refiner")
+}
+
+/// # Safety
+/// `out` points at an mvr_map_options.
+#[no_mangle]
+pub unsafe extern "C" fn mvr_map_options_default(out: *mut MvrMapOptions) -> MvrStatus {
+    run(|| {
+        // SAFETY: checked non-null; the caller's struct.
+        unsafe { *non_null_mut(out, "out")? = MvrMapOptions::from(&MapOptions::default()) };
+        Ok(())
+    })
+}
+
+/// # Safety
+/// `engine` is a handle or null; `options` null (the defaults) or an mvr_map_options;
+/// `out` points at a handle variable.
+#[no_mangle]
+pub unsafe extern "C" fn mvr_map_create(engine: *mut MvrEngine, options: *const MvrMapOptions, out: *mut *mut MvrMap) -> MvrStatus {
+    run(|| {
+        // SAFETY: non-null, by the header's contract an mvr_map_options.
+        let options = if options.is_null() { MapOptions::default() } else { MapOptions::from(unsafe { &*options }) };
+        register(out, || made_on(engine, |e| Ok(Object::Map(Arc::new(Map::new(e, options)?)))))
+    })
+}
+
+/// # Safety
+/// `engine` is a handle or null; `path` a NUL-terminated string; `out` points at a
+/// handle variable.
+#[no_mangle]
+pub unsafe extern "C" fn mvr_map_load(engine: *mut MvrEngine, path: *const c_char, out: *mut *mut MvrMap) -> MvrStatus {
+    run(|| {
+        register(out, || made_on(engine, |e| Ok(Object::Map(Arc::new(Map::load(e, string(path, "path")?.as_ref())?)))))
+    })
+}
+
+/// # Safety
+/// `cameras` holds `count` cameras; `idepth` holds `idepth_len` floats (count·h·w);
+/// `features` is null or holds `features_len` floats (count·8·h·w).
+#[no_mangle]
+pub unsafe extern "C" fn mvr_map_add(map: *mut MvrMap, cameras_in: *const MvrCamera, count: usize, idepth: *const f32, idepth_len: usize, features: *const f32, features_len: usize) -> MvrStatus {
+    run(|| {
+        let map = lookup_as!(map, Map, "mvr_map");
+        let cameras = cameras(cameras_in, count)?;
+        let (h, w) = super::check_cameras(&cameras)?;
+        expect_len(idepth_len, count.saturating_mul(h * w), "idepth", "count × height × width")?;
+        let features = if features.is_null() {
+            None
+        } else {
+            expect_len(features_len, count.saturating_mul(FEATURES * h * w), "features", "count × 8 channels × height × width")?;
+            Some(slice(features, features_len, "features")?)
+        };
+        let added = map.add(&cameras, slice(idepth, idepth_len, "idepth")?, features);
+        report_validation(&map.engine);
+        Ok(added?)
+    })
+}
+
+/// # Safety
+/// `map` is a handle or null.
+#[no_mangle]
+pub unsafe extern "C" fn mvr_map_finish(map: *mut MvrMap) -> MvrStatus {
+    run(|| {
+        let map = lookup_as!(map, Map, "mvr_map");
+        let finished = map.finish();
+        report_validation(&map.engine);
+        Ok(finished?)
+    })
+}
+
+/// # Safety
+/// `world_from_camera` is null (everything) or holds 16 doubles; `out` points at a
+/// handle variable.
+#[no_mangle]
+pub unsafe extern "C" fn mvr_map_mesh(map: *const MvrMap, world_from_camera: *const f64, radius: f64, out: *mut *mut MvrMesh) -> MvrStatus {
+    run(|| {
+        register(out, || {
+            let map = lookup_as!(map, Map, "mvr_map");
+            let mesh = if world_from_camera.is_null() {
+                map.mesh()
+            } else {
+                map.mesh_near(&slice(world_from_camera, 16, "world_from_camera")?.try_into().expect("16 elements"), radius)
+            };
+            report_validation(&map.engine);
+            Ok(Object::Mesh(Arc::new(mesh?)))
+        })
+    })
+}
+
+/// # Safety
+/// `map` is a handle or null; `path` a NUL-terminated string.
+#[no_mangle]
+pub unsafe extern "C" fn mvr_map_save(map: *const MvrMap, path: *const c_char) -> MvrStatus {
+    run(|| {
+        let map = lookup_as!(map, Map, "mvr_map");
+        let saved = map.save(string(path, "path")?.as_ref());
+        report_validation(&map.engine);
+        Ok(saved?)
+    })
+}
+
+/// # Safety
+/// `map` is a handle or null; `out` points at an mvr_map_stats.
+#[no_mangle]
+pub unsafe extern "C" fn mvr_map_get_stats(map: *const MvrMap, out: *mut MvrMapStats) -> MvrStatus {
+    run(|| {
+        let map = lookup_as!(map, Map, "mvr_map");
+        // SAFETY: checked non-null; the caller's struct.
+        unsafe { *non_null_mut(out, "out")? = MvrMapStats::from(map.stats()) };
+        Ok(())
+    })
+}
+
+/// # Safety
+/// `map` is a handle or null.
+#[no_mangle]
+pub unsafe extern "C" fn mvr_map_destroy(map: *mut MvrMap) -> MvrStatus {
+    destroy(map, "mvr_map")
+}
+
+/// # Safety
+/// `mesh` is a handle or null; the counts point at size_t.
+#[no_mangle]
+pub unsafe extern "C" fn mvr_mesh_size(mesh: *const MvrMesh, vertex_count: *mut usize, triangle_count: *mut usize) -> MvrStatus {
+    run(|| {
+        let mesh = lookup_as!(mesh, Mesh, "mvr_mesh");
+        let (v, t) = (non_null_mut(vertex_count, "vertex_count")?, non_null_mut(triangle_count, "triangle_count")?);
+        // SAFETY: checked non-null; the caller's size_t.
+        unsafe { (*v, *t) = (mesh.positions.len(), mesh.triangles.len()) };
+        Ok(())
+    })
+}
+
+/// # Safety
+/// `positions` holds `positions_len` floats (3 a vertex), `colors` is null or holds
+/// `colors_len` (3 a vertex), `triangles` holds `triangles_len` indices (3 a triangle).
+#[no_mangle]
+pub unsafe extern "C" fn mvr_mesh_copy(mesh: *const MvrMesh, positions: *mut f32, positions_len: usize, colors: *mut f32, colors_len: usize, triangles: *mut u32, triangles_len: usize) -> MvrStatus {
+    run(|| {
+        let mesh = lookup_as!(mesh, Mesh, "mvr_mesh");
+        let (nv, nt) = (mesh.positions.len(), mesh.triangles.len());
+        let positions = out_slice(positions, positions_len, 3 * nv, "positions", "3 × mvr_mesh_size's vertex_count")?;
+        let colors = if colors.is_null() { None } else { Some(out_slice(colors, colors_len, 3 * nv, "colors", "3 × mvr_mesh_size's vertex_count")?) };
+        let triangles = out_slice(triangles, triangles_len, 3 * nt, "triangles", "3 × mvr_mesh_size's triangle_count")?;
+        positions.copy_from_slice(mesh.positions.as_flattened());
+        if let Some(c) = colors {
+            c.copy_from_slice(mesh.colors.as_flattened());
+        }
+        triangles.copy_from_slice(mesh.triangles.as_flattened());
+        Ok(())
+    })
+}
+
+/// # Safety
+/// `mesh` is a handle or null; `path` a NUL-terminated string.
+#[no_mangle]
+pub unsafe extern "C" fn mvr_mesh_write_ply(mesh: *const MvrMesh, path: *const c_char) -> MvrStatus {
+    run(|| Ok(lookup_as!(mesh, Mesh, "mvr_mesh").write_ply(string(path, "path")?.as_ref())?))
 }
 
 #[cfg(test)]

@@ -9,6 +9,8 @@
 //!   [`Camera`]s (intrinsics and a `world_from_camera` pose).
 //! - [`Refiner`]: a network from a checkpoint; corrects one location's views in one
 //!   forward, giving each view's inverse depth as an [`Image`].
+//! - [`Map`]: `mvrefine refine`'s fusion online: locations added one at a time, the
+//!   mesh near a pose or of everything on request, saved and loaded.
 //!
 //! Conventions (DESIGN.md): OpenCV camera axes, pixel (row i, column j) centred at
 //! (u, v) = (j, i), poses `world_from_camera` as row-major 4×4 in metres, inverse depth
@@ -45,6 +47,10 @@
 //! ```
 
 pub mod ffi;
+mod map;
+mod map_file;
+
+pub use map::{Map, MapOptions, MapStats};
 
 use crate::error::{mismatch, Error, Result};
 use crate::geometry::Intrinsics;
