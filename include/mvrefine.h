@@ -20,6 +20,7 @@
 #ifndef MVREFINE_H
 #define MVREFINE_H
 
+#include <stdbool.h>
 #include <stddef.h>
 #include <stdint.h>
 
@@ -124,7 +125,7 @@ mvr_status mvr_refiner_destroy(mvr_refiner *refiner);
    a view nears them again); the mesh near a pose or of everything on request. The
    fields are refine's options of the same names; mvr_map_options_default gives refine's
    defaults (voxel 0.02, truncation 0 = four voxels, max_depth 6, consistent_views 2,
-   consistency_tolerance 0.02, consistency_window 4, free_space_views 1, fallback 1). */
+   consistency_tolerance 0.02, consistency_window 4, free_space_views 1, fallback true). */
 typedef struct mvr_map_options {
     double voxel;                  /* metres */
     double truncation;             /* metres; 0: four voxels */
@@ -133,7 +134,7 @@ typedef struct mvr_map_options {
     double consistency_tolerance;  /* a fraction of the depth */
     uint32_t consistency_window;   /* locations on each side a location is checked against */
     uint32_t free_space_views;     /* views that may see through a pixel's point */
-    int fallback;                  /* != 0: where the check drops a pixel, fuse the features' d_lq */
+    bool fallback;                 /* where the check drops a pixel, fuse the features' d_lq */
 } mvr_map_options;
 
 /* What a map holds: locations added and fused (a location is fused once

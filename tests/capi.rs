@@ -70,6 +70,7 @@ fn c_type(rust: &str) -> String {
         "u64" => "uint64_t".into(),
         "i32" => "int".into(),
         "usize" => "size_t".into(),
+        "bool" => "bool".into(),
         _ => {
             let name = t.strip_prefix("Mvr").unwrap_or_else(|| panic!("no C name for the Rust type {t}"));
             format!("mvr{}", snake(name, '_'))
@@ -149,9 +150,12 @@ fn the_header_declares_what_the_library_exports() {
     assert_eq!(c_status, rust_status);
 
     // The structs' fields.
-    for (c_name, rust_name) in [("mvr_camera", "MvrCamera"), ("mvr_map_options", "MvrMapOptions"), ("mvr_map_stats", "MvrMapStats")] {
+    // The map's structs are the Rust API's (src/api/map.rs), aliased in ffi.rs.
+    let map_rust = std::fs::read_to_string(format!("{ROOT}/src/api/map.rs")).unwrap();
+    assert!(rust.contains("pub type MvrMapOptions = MapOptions;") && rust.contains("pub type MvrMapStats = MapStats;"));
+    for (c_name, source, rust_name) in [("mvr_camera", &rust, "MvrCamera"), ("mvr_map_options", &map_rust, "MapOptions"), ("mvr_map_stats", &map_rust, "MapStats")] {
         let c_fields: Vec<(String, String)> = header_flat.split(&format!("typedef struct {c_name} {{")).nth(1).unwrap().split('}').next().unwrap().split(';').filter(|f| !f.trim().is_empty()).map(c_decl).map(|(t, n)| (n, t)).collect();
-        let struct_body = rust.split(&format!("pub struct {rust_name} {{")).nth(1).unwrap().split('}').next().unwrap();
+        let struct_body = source.split(&format!("pub struct {rust_name} {{")).nth(1).unwrap().split('}').next().unwrap();
         let rust_fields: Vec<(String, String)> = struct_body.lines().filter_map(|l| l.trim().strip_prefix("pub ")).map(|f| {
             let (n, t) = f.trim_end_matches(',').split_once(':').unwrap();
             (n.trim().to_string(), c_type(t))
@@ -573,7 +577,7 @@ fn the_map_through_the_c_abi_fuses_meshes_saves_and_refuses_bad_calls() {
     unsafe {
         let mut options = MvrMapOptions::default();
         assert_eq!(mvr_map_options_default(&mut options), MvrStatus::Ok);
-        assert_eq!((options.voxel, options.max_depth, options.consistent_views, options.consistency_window, options.fallback), (0.02, 6.0, 2, 4, 1));
+        assert_eq!((options.voxel, options.max_depth, options.consistent_views, options.consistency_window, options.fallback), (0.02, 6.0, 2, 4, true));
         let map = unchecked_map(e);
         for x in [0.0, 0.1, 0.2] {
             let (cam, idepth) = wall(x, 48, 144);

@@ -74,70 +74,9 @@ impl From<&Camera> for MvrCamera {
     }
 }
 
-/// `mvr_map_options`: [`MapOptions`] (`fallback` an int: 0 off, else on).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct MvrMapOptions {
-    pub voxel: f64,
-    pub truncation: f64,
-    pub max_depth: f64,
-    pub consistent_views: u32,
-    pub consistency_tolerance: f64,
-    pub consistency_window: u32,
-    pub free_space_views: u32,
-    pub fallback: i32,
-}
-
-impl From<&MvrMapOptions> for MapOptions {
-    fn from(o: &MvrMapOptions) -> MapOptions {
-        MapOptions {
-            voxel: o.voxel,
-            truncation: o.truncation,
-            max_depth: o.max_depth,
-            consistent_views: o.consistent_views,
-            consistency_tolerance: o.consistency_tolerance,
-            consistency_window: o.consistency_window,
-            free_space_views: o.free_space_views,
-            fallback: o.fallback != 0,
-        }
-    }
-}
-
-impl From<&MapOptions> for MvrMapOptions {
-    fn from(o: &MapOptions) -> MvrMapOptions {
-        MvrMapOptions {
-            voxel: o.voxel,
-            truncation: o.truncation,
-            max_depth: o.max_depth,
-            consistent_views: o.consistent_views,
-            consistency_tolerance: o.consistency_tolerance,
-            consistency_window: o.consistency_window,
-            free_space_views: o.free_space_views,
-            fallback: i32::from(o.fallback),
-        }
-    }
-}
-
-/// `mvr_map_stats`: [`MapStats`].
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct MvrMapStats {
-    pub locations: usize,
-    pub fused: usize,
-    pub device_blocks: usize,
-    pub host_blocks: usize,
-    pub device_bytes: u64,
-    pub host_bytes: u64,
-    pub surface_pixels: usize,
-    pub kept_pixels: usize,
-}
-
-impl From<MapStats> for MvrMapStats {
-    fn from(s: MapStats) -> MvrMapStats {
-        let MapStats { locations, fused, device_blocks, host_blocks, device_bytes, host_bytes, surface_pixels, kept_pixels } = s;
-        MvrMapStats { locations, fused, device_blocks, host_blocks, device_bytes, host_bytes, surface_pixels, kept_pixels }
-    }
-}
+/// `mvr_map_options` and `mvr_map_stats` are the Rust API's structs, laid out for C.
+pub type MvrMapOptions = MapOptions;
+pub type MvrMapStats = MapStats;
 
 macro_rules! opaque {
     ($($name:ident),*) => {$(
@@ -559,7 +498,7 @@ pub unsafe extern "C" fn mvr_refiner_destroy(refiner: *mut MvrRefiner) -> MvrSta
 pub unsafe extern "C" fn mvr_map_options_default(out: *mut MvrMapOptions) -> MvrStatus {
     run(|| {
         // SAFETY: checked non-null; the caller's struct.
-        unsafe { *non_null_mut(out, "out")? = MvrMapOptions::from(&MapOptions::default()) };
+        unsafe { *non_null_mut(out, "out")? = MapOptions::default() };
         Ok(())
     })
 }
@@ -571,7 +510,7 @@ pub unsafe extern "C" fn mvr_map_options_default(out: *mut MvrMapOptions) -> Mvr
 pub unsafe extern "C" fn mvr_map_create(engine: *mut MvrEngine, options: *const MvrMapOptions, out: *mut *mut MvrMap) -> MvrStatus {
     run(|| {
         // SAFETY: non-null, by the header's contract an mvr_map_options.
-        let options = if options.is_null() { MapOptions::default() } else { MapOptions::from(unsafe { &*options }) };
+        let options = if options.is_null() { MapOptions::default() } else { unsafe { *options } };
         register(out, || made_on(engine, |e| Ok(Object::Map(Arc::new(Map::new(e, options)?)))))
     })
 }
@@ -658,7 +597,7 @@ pub unsafe extern "C" fn mvr_map_get_stats(map: *const MvrMap, out: *mut MvrMapS
     run(|| {
         let map = lookup_as!(map, Map, "mvr_map");
         // SAFETY: checked non-null; the caller's struct.
-        unsafe { *non_null_mut(out, "out")? = MvrMapStats::from(map.stats()) };
+        unsafe { *non_null_mut(out, "out")? = map.stats() };
         Ok(())
     })
 }

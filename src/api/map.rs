@@ -16,7 +16,8 @@ use serde::{Deserialize, Serialize};
 use std::sync::{Mutex, MutexGuard};
 
 /// How a [`Map`] fuses: `mvrefine refine`'s options of the same names, and its
-/// defaults ([`MapOptions::default`]).
+/// defaults ([`MapOptions::default`]). Laid out for C: `mvr_map_options`.
+#[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct MapOptions {
     /// TSDF voxel, metres (`--voxel`, 0.02).
@@ -69,7 +70,8 @@ impl MapOptions {
     }
 }
 
-/// What a [`Map`] holds, for watching its memory.
+/// What a [`Map`] holds, for watching its memory. Laid out for C: `mvr_map_stats`.
+#[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct MapStats {
     /// Locations added, and of those fused (the rest wait for their later neighbours).

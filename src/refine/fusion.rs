@@ -213,10 +213,8 @@ impl Tsdf {
 
     /// The blocks `pick` chooses, from the device and the host, decoded and sorted.
     pub fn blocks(&self, pick: impl Fn([i32; 3]) -> bool) -> Result<Blocks> {
-        let mut device = self.volume.download_packed()?;
-        let mut host = self.host.clone();
-        let (device, host) = (device.split_off(&pick), host.split_off(&pick));
-        Blocks::merged(vec![device.decode(self.volume.voxel_size()), host.decode(self.volume.voxel_size())])
+        let (device, voxel) = (self.volume.download_packed()?.picked(&pick), self.volume.voxel_size());
+        Blocks::merged(vec![device.decode(voxel), self.host.picked(&pick).decode(voxel)])
     }
 
     /// Every block as the device stores them (device ones first): what a saved map holds.

@@ -312,11 +312,17 @@ impl PackedBlocks {
     /// Moves the blocks `pick` chooses out, into blocks of their own (the rest keep
     /// their order).
     pub fn split_off(&mut self, pick: impl Fn([i32; 3]) -> bool) -> PackedBlocks {
-        let (mut out, mut kept) = (PackedBlocks::default(), PackedBlocks::default());
-        for (b, &c) in self.coords.iter().enumerate() {
-            if pick(c) { &mut out } else { &mut kept }.push(c, self.block_words(b));
+        let out = self.picked(&pick);
+        *self = self.picked(|c| !pick(c));
+        out
+    }
+
+    /// A copy of the blocks `pick` chooses, in their order.
+    pub fn picked(&self, pick: impl Fn([i32; 3]) -> bool) -> PackedBlocks {
+        let mut out = PackedBlocks::default();
+        for (b, &c) in self.coords.iter().enumerate().filter(|(_, &c)| pick(c)) {
+            out.push(c, self.block_words(b));
         }
-        *self = kept;
         out
     }
 
