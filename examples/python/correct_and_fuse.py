@@ -1,16 +1,16 @@
 #!/usr/bin/env python3
-"""Correct a trajectory's views of a mesh and fuse them into a point cloud, with the
+"""Correct a trajectory's views of a mesh and fuse them into a new mesh, with the
 mvrefine module (`pip install ./python` or `tools/setup --python`). Cells (`# %%`) run
 one by one in an editor or notebook, or the whole script from the shell:
 
     correct_and_fuse.py --mesh LQ --trajectory T [--rig R] [--weights W] [--spacing 0.65]
-                        [--locations N] [--voxel 0.02] [--max-depth 6] --out points.ply
+                        [--locations N] [--voxel 0.02] [--max-depth 6] --out mesh.ply
 
 The rig's views are rendered at a location every `--spacing` metres along the
 trajectory, corrected by the network (holes kept empty, as `mvrefine refine` does
-before fusing), back-projected into the world and voxel-downsampled; the PLY (binary,
-points with normals and colours) opens in Open3D (`o3d.io.read_point_cloud`), which
-reads it back here if it is installed.
+before fusing) and fused into a `mvrefine.Map` (refine's TSDF and consistency check,
+one location at a time); its mesh's PLY (binary, vertex colours) opens in Open3D
+(`o3d.io.read_triangle_mesh`), which reads it back here if it is installed.
 """
 
 # %% Arguments (in a notebook: set `args` by hand instead)
@@ -33,7 +33,7 @@ p.add_argument("--spacing", type=float, default=0.65, help="metres between locat
 p.add_argument("--locations", type=int, help="only the first N locations")
 p.add_argument("--voxel", type=float, default=0.02, help="metres")
 p.add_argument("--max-depth", type=float, default=6.0, help="metres: farther pixels are left out")
-p.add_argument("--out", required=True, help="the point cloud to write (.ply)")
+p.add_argument("--out", required=True, help="the mesh to write (.ply)")
 args = p.parse_args()
 
 # %% The engine, the mesh on its device, the network, the rig and the locations
@@ -42,33 +42,36 @@ try:
     renderer = mvrefine.Renderer(engine, mvrefine.Mesh.load(args.mesh))
     refiner = mvrefine.Refiner(engine, args.weights)
     rig = mvrefine.Rig.load(args.rig)
+    fused = mvrefine.Map(engine, voxel=args.voxel, max_depth=args.max_depth)
     poses = mvrefine.load_trajectory(args.trajectory, spacing=args.spacing)[: args.locations]
 except mvrefine.Error as e:
     sys.exit(f"correct_and_fuse.py: {e}")
 refiner.set_fill_holes(False)  # no depth where the mesh has none, as refine fuses
 print(f"{engine.device_name}: {len(poses)} locations of {len(rig)} views ({refiner.describe()})")
 
-# %% Correct each location's views and fuse them
-cloud = mvrefine.PointCloud(args.voxel)
+# %% Correct each location's views and fuse them (a location is fused once the
+# map's consistency window of later ones has come, the last few at finish())
 start = time.perf_counter()
 for i, pose in enumerate(poses):
     views = renderer.render(rig.cameras(pose))
     idepth = refiner.correct(views)  # float32 (V, H, W), m⁻¹
-    cloud.add(views, idepth, max_depth=args.max_depth)
+    fused.add_corrected(views, idepth)
     changed = np.abs(idepth - views.idepth)[views.idepth > 0]
-    print(f"location {i}: mean correction {changed.mean() if changed.size else 0:.4f} m⁻¹, {len(cloud)} points so far")
+    print(f"location {i}: mean correction {changed.mean() if changed.size else 0:.4f} m⁻¹, {fused.stats()['fused']} fused so far")
+fused.finish()
 print(f"{time.perf_counter() - start:.2f} s for {len(poses)} locations")
 
 # %% Write the PLY, and read it back with Open3D where it is installed
 try:
-    cloud.write_ply(args.out)
+    mesh = fused.mesh()
+    mesh.write_ply(args.out)
 except mvrefine.Error as e:
     sys.exit(f"correct_and_fuse.py: {e}")
-print(f"wrote {args.out}: {len(cloud)} points")
+print(f"wrote {args.out}: {mesh.vertex_count} vertices, {mesh.triangle_count} triangles")
 try:
     import open3d as o3d
 except ImportError as e:  # not installed, or a library it needs missing (libusb-1.0-0)
     print(f"open3d does not import ({e}): not read back")
 else:
-    back = o3d.io.read_point_cloud(str(args.out))
-    print(f"open3d read {len(back.points)} points, normals {back.has_normals()}, colours {back.has_colors()}")
+    back = o3d.io.read_triangle_mesh(str(args.out))
+    print(f"open3d read {len(back.vertices)} vertices, {len(back.triangles)} triangles, colours {back.has_vertex_colors()}")

@@ -1,5 +1,5 @@
 """mvrefine from Python: render a mesh's views, correct their inverse depth with the
-network, fuse them back into points (docs/embedding.md, "Python").
+network, fuse them into a mesh (a Map) or points (docs/embedding.md, "Python").
 
     import numpy as np, mvrefine
     engine = mvrefine.Engine()
@@ -8,6 +8,9 @@ network, fuse them back into points (docs/embedding.md, "Python").
     rig = mvrefine.Rig.load("rigs/default-48x144.toml")
     views = renderer.render(rig.cameras(world_from_pose))   # features, ids: numpy
     idepth = refiner.correct(views)                         # float32 (V, H, W)
+    fused = mvrefine.Map(engine, voxel=0.02)                # online fusion
+    fused.add_corrected(views, idepth); fused.finish()
+    fused.mesh().write_ply("fused.ply")                     # or .vertices, .triangles
 
 Arrays are float32 (uint32 for ids), C-contiguous, and checked: a wrong dtype, shape
 or layout is a ShapeError naming the argument. Every failure is a mvrefine.Error
@@ -26,6 +29,7 @@ from ._mvrefine import (
     FileError,
     InternalError,
     InvalidArgumentError,
+    Map,
     Mesh,
     MismatchError,
     OutOfMemoryError,
@@ -51,6 +55,7 @@ __all__ = [
     "FileError",
     "InternalError",
     "InvalidArgumentError",
+    "Map",
     "Mesh",
     "MismatchError",
     "OutOfMemoryError",

@@ -79,6 +79,8 @@ class Mesh:
     def colors(self) -> _F32: ...
     @property
     def triangles(self) -> _U32: ...
+    def write_ply(self, path: _Path) -> None:
+        """Binary PLY with vertex colours, written to a temporary renamed over path."""
 
 class Camera:
     """A pinhole camera (pixels; OpenCV axes) and its pose world_from_camera (4×4, metres)."""
@@ -163,6 +165,45 @@ class PointCloud:
     def points(self) -> tuple[_F32, _F32, _F32]:
         """Positions, colours, normals: float32 (N, 3) each."""
     def write_ply(self, path: _Path) -> None: ...
+
+class Map:
+    """Online fusion: refine's device TSDF with eviction and its consistency window.
+    Options (refine's, by keyword, refine's defaults): voxel, truncation, max_depth,
+    consistent_views, consistency_tolerance, consistency_window, free_space_views,
+    fallback."""
+
+    def __init__(
+        self,
+        engine: Engine,
+        *,
+        voxel: Optional[float] = None,
+        truncation: Optional[float] = None,
+        max_depth: Optional[float] = None,
+        consistent_views: Optional[int] = None,
+        consistency_tolerance: Optional[float] = None,
+        consistency_window: Optional[int] = None,
+        free_space_views: Optional[int] = None,
+        fallback: Optional[bool] = None,
+    ) -> None: ...
+    @staticmethod
+    def load(engine: Engine, path: _Path) -> Map:
+        """A map save() wrote; its blocks start on the host."""
+    def save(self, path: _Path) -> None: ...
+    @property
+    def options(self) -> dict[str, Union[float, int, bool]]:
+        """The options by name, as Map() takes them."""
+    def add(self, cameras: Sequence[Camera], idepth: _F32, features: Optional[_F32] = None) -> None:
+        """One location: idepth float32 (V, H, W); features float32 (V, 8, H, W) or None."""
+    def add_corrected(self, views: Views, corrected: _F32) -> None:
+        """add() of rendered views and Refiner.correct's float32 (V, H, W)."""
+    def finish(self) -> None:
+        """Fuses the locations still waiting for later neighbours."""
+    def mesh(self) -> Mesh:
+        """The surface of everything fused so far, with vertex colours."""
+    def mesh_near(self, world_from_camera: npt.ArrayLike, radius: float) -> Mesh:
+        """The surface of the blocks within radius metres of the pose's camera centre."""
+    def stats(self) -> dict[str, int]:
+        """locations, fused, device_blocks, host_blocks, device_bytes, host_bytes, surface_pixels, kept_pixels."""
 
 def load_trajectory(path: _Path, spacing: Optional[float] = None) -> _F64:
     """A KITTI or TUM trajectory's poses, float64 (N, 4, 4); every spacing metres if given."""

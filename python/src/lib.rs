@@ -1,9 +1,8 @@
 //! The `mvrefine` Python module: the embedding API of `src/api/` (Engine, Mesh, Rig,
-//! Renderer, Refiner) with numpy arrays in and out, built by maturin as
+//! Renderer, Refiner, Map) with numpy arrays in and out, built by maturin as
 //! `mvrefine._mvrefine` and re-exported by `python/mvrefine/__init__.py`.
 //!
-//! One file a class (or two close ones): a new class, such as the fusion map, is one
-//! more file and one more `add_class` line below. The helpers every class shares:
+//! One file a class (or two close ones): a new class is one more file and one more `add_class` line below. The helpers every class shares:
 //! [`errors`] (the exception classes, and [`errors::on_device`], which releases the
 //! GIL around device work) and [`arrays`] (numpy arguments checked: dtype, shape,
 //! C-contiguity, with the argument's name in the message).
@@ -13,6 +12,7 @@ mod camera;
 mod data;
 mod engine;
 mod errors;
+mod map;
 mod mesh;
 mod points;
 mod refine;
@@ -35,6 +35,7 @@ fn _mvrefine(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<render::Renderer>()?;
     m.add_class::<refine::Refiner>()?;
     m.add_class::<points::PointCloud>()?;
+    m.add_class::<map::Map>()?;
     m.add_function(wrap_pyfunction!(data::load_trajectory, m)?)?;
     m.add_function(wrap_pyfunction!(data::synth, m)?)?;
     Ok(())

@@ -58,6 +58,13 @@ fn indices(array: &Bound<'_, PyAny>) -> PyResult<Vec<u32>> {
     Ok(borrow::<u32>("Mesh()", "triangles", array, &axes)?.as_slice().expect("contiguous, checked").to_vec())
 }
 
+impl Mesh {
+    /// A mesh the engine made (a map's surface).
+    pub fn of(mesh: mvrefine::Mesh) -> Mesh {
+        Mesh { inner: Arc::new(mesh), warnings: Vec::new() }
+    }
+}
+
 #[pymethods]
 impl Mesh {
     #[new]
@@ -68,7 +75,7 @@ impl Mesh {
         let colors = colors.map(|c| floats("colors", c, Some(n))).transpose()?;
         let triangles = indices(triangles)?;
         let mesh = mvrefine::Mesh::from_slices(&positions, colors.as_deref(), &triangles).map_err(crate::errors::to_py)?;
-        Ok(Mesh { inner: Arc::new(mesh), warnings: Vec::new() })
+        Ok(Mesh::of(mesh))
     }
 
     /// Reads an OBJ or PLY file (by its extension).
@@ -110,6 +117,13 @@ impl Mesh {
     #[getter]
     fn triangles<'py>(&self, py: Python<'py>) -> Bound<'py, PyArrayDyn<u32>> {
         from_vec(py, &[self.inner.triangles.len(), 3], self.inner.triangles.as_flattened().to_vec())
+    }
+
+    /// Writes the mesh as a binary PLY file with vertex colours (a temporary renamed
+    /// over ``path``: a process killed meanwhile leaves the previous file), the GIL
+    /// released meanwhile. Open3D's ``read_triangle_mesh`` reads it.
+    fn write_ply(&self, py: Python<'_>, path: PathBuf) -> PyResult<()> {
+        on_device(py, || self.inner.write_ply(&path))
     }
 
     fn __repr__(&self) -> String {

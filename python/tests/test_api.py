@@ -133,14 +133,16 @@ def test_two_refiners_on_two_engines_run_at_once_from_two_threads(street, locati
 
 def read_ply(path):
     """A binary little-endian PLY's vertex properties (a plain parser: its header, then
-    the records), as a dict of name → array."""
+    the vertex records; a mesh's faces after them are left), as a dict of name → array."""
     data = path.read_bytes()
     header, body = data.split(b"end_header\n", 1)
     lines = header.decode().splitlines()
     assert lines[0] == "ply" and "format binary_little_endian 1.0" in lines, lines
     count = next(int(l.split()[2]) for l in lines if l.startswith("element vertex"))
     sizes = {"float": "f", "float32": "f", "uchar": "B", "uint8": "B", "double": "d"}
-    props = [(l.split()[2], sizes[l.split()[1]]) for l in lines if l.startswith("property")]
+    vertex_lines = lines[lines.index(next(l for l in lines if l.startswith("element vertex"))) + 1:]
+    vertex_lines = vertex_lines[: next((i for i, l in enumerate(vertex_lines) if not l.startswith("property")), len(vertex_lines))]
+    props = [(l.split()[2], sizes[l.split()[1]]) for l in vertex_lines]
     fmt = "<" + "".join(t for _, t in props)
     records = list(struct.iter_unpack(fmt, body[: count * struct.calcsize(fmt)]))
     assert len(records) == count
@@ -168,22 +170,22 @@ def test_the_point_cloud_is_written_as_a_ply(engine, refiner, street, location, 
 
 def test_the_example_corrects_a_trajectory_and_writes_a_ply(street, tmp_path):
     """examples/python/correct_and_fuse.py on the street's first two locations: the
-    PLY it writes parses, holds the points it printed, and Open3D reads it where
+    mesh PLY it writes parses, holds the vertices it printed, and Open3D reads it where
     Open3D is installed."""
-    out = tmp_path / "points.ply"
+    out = tmp_path / "mesh.ply"
     example = Path(__file__).resolve().parents[2] / "examples" / "python" / "correct_and_fuse.py"
     done = subprocess.run([sys.executable, str(example), "--mesh", street["lq"], "--trajectory", street["trajectory"],
                            "--locations", "2", "--voxel", "0.05", "--out", str(out)], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
-    printed = int(re.search(r"wrote .*: (\d+) points", done.stdout).group(1))
-    assert printed > 1000 and len(read_ply(out)["x"]) == printed, done.stdout
+    vertices, triangles = (int(n) for n in re.search(r"wrote .*: (\d+) vertices, (\d+) triangles", done.stdout).groups())
+    assert triangles > 1000 and len(read_ply(out)["x"]) == vertices, done.stdout
     assert "location 1:" in done.stdout and "location 2:" not in done.stdout
     try:
         import open3d  # noqa: F401
     except ImportError:
         assert "open3d does not import" in done.stdout
     else:
-        assert f"open3d read {printed} points, normals True, colours True" in done.stdout, done.stdout
+        assert f"open3d read {vertices} vertices, {triangles} triangles, colours True" in done.stdout, done.stdout
     bad = subprocess.run([sys.executable, str(example), "--mesh", str(tmp_path / "missing.obj"), "--trajectory", street["trajectory"],
                           "--out", str(out)], capture_output=True, text=True)
     assert bad.returncode == 1 and "missing.obj" in bad.stderr, bad.stderr
