@@ -13,6 +13,15 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use std::path::PathBuf;
 
+/// A dict of the named fields of `value` (MapOptions', MapStats'), keyed by field name.
+macro_rules! fields {
+    ($py:expr, $value:expr; $($field:ident),*) => {{
+        let dict = PyDict::new($py);
+        $(dict.set_item(stringify!($field), $value.$field)?;)*
+        Ok(dict)
+    }};
+}
+
 /// A growing map: ``mvrefine refine``'s device TSDF, with eviction of the blocks no
 /// view reaches to the host, and its consistency check over neighbouring locations.
 ///
@@ -64,16 +73,7 @@ impl Map {
     #[getter]
     fn options<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let o = self.inner.options();
-        let d = PyDict::new(py);
-        d.set_item("voxel", o.voxel)?;
-        d.set_item("truncation", o.truncation)?;
-        d.set_item("max_depth", o.max_depth)?;
-        d.set_item("consistent_views", o.consistent_views)?;
-        d.set_item("consistency_tolerance", o.consistency_tolerance)?;
-        d.set_item("consistency_window", o.consistency_window)?;
-        d.set_item("free_space_views", o.free_space_views)?;
-        d.set_item("fallback", o.fallback)?;
-        Ok(d)
+        fields!(py, o; voxel, truncation, max_depth, consistent_views, consistency_tolerance, consistency_window, free_space_views, fallback)
     }
 
     /// Adds one location: its views' ``cameras`` (a list, one size H×W), their inverse
@@ -129,16 +129,7 @@ impl Map {
     /// ``host_bytes``, ``surface_pixels`` the checks saw and ``kept_pixels`` fused.
     fn stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let s = self.inner.stats();
-        let d = PyDict::new(py);
-        d.set_item("locations", s.locations)?;
-        d.set_item("fused", s.fused)?;
-        d.set_item("device_blocks", s.device_blocks)?;
-        d.set_item("host_blocks", s.host_blocks)?;
-        d.set_item("device_bytes", s.device_bytes)?;
-        d.set_item("host_bytes", s.host_bytes)?;
-        d.set_item("surface_pixels", s.surface_pixels)?;
-        d.set_item("kept_pixels", s.kept_pixels)?;
-        Ok(d)
+        fields!(py, s; locations, fused, device_blocks, host_blocks, device_bytes, host_bytes, surface_pixels, kept_pixels)
     }
 
     fn __repr__(&self) -> String {
