@@ -195,15 +195,7 @@ fn refine_killed_at_seeded_moments_resumes_to_the_uninterrupted_meshes() {
 fn experiment_killed_while_rendering_and_while_training_resumes_to_the_same_table() {
     let scratch = ScratchDir::new("crash-experiment").unwrap();
     let config = scratch.path().join("tiny.toml");
-    std::fs::write(
-        &config,
-        format!(
-            "[data]\nlength = 5.0\nseed = 2\nrig = {:?}\nperturbations = 0\n\n[train]\npreset = \"tiny\"\nsteps = 4\nlocations = 1\nviews = 2\nval_every = 2\ncheckpoint_every = 2\nseed = 0\n\n\
-             [[run]]\nname = \"baseline\"\naggregation = \"none\"\ntransform = \"off\"\n",
-            rig()
-        ),
-    )
-    .unwrap();
+    std::fs::write(&config, common::tiny_experiment_config(&rig())).unwrap();
     let args = |out: &Path| vec!["experiment".to_string(), "--config".into(), s(&config).into(), "--out".into(), s(out).into()];
     let whole = scratch.path().join("whole");
     run(&as_strs(&args(&whole)));

@@ -287,15 +287,7 @@ fn train_into_a_full_disk_keeps_its_checkpoints_and_resumes_bit_for_bit() {
 fn experiment_into_a_full_disk_resumes_to_the_same_table() {
     let Some(scratch) = scratch_or_skip("experiment") else { return };
     let config = scratch.path().join("tiny.toml");
-    std::fs::write(
-        &config,
-        format!(
-            "[data]\nlength = 5.0\nseed = 2\nrig = {:?}\nperturbations = 0\n\n[train]\npreset = \"tiny\"\nsteps = 4\nlocations = 1\nviews = 2\nval_every = 2\ncheckpoint_every = 2\nseed = 0\n\n\
-             [[run]]\nname = \"baseline\"\naggregation = \"none\"\ntransform = \"off\"\n",
-            rig()
-        ),
-    )
-    .unwrap();
+    std::fs::write(&config, common::tiny_experiment_config(&rig())).unwrap();
     let whole = scratch.path().join("whole");
     run(&["experiment", "--config", s(&config), "--out", s(&whole)]);
     // The table names the run's dataset folder, the one thing that differs.

@@ -95,3 +95,12 @@ pub fn metrics_rows(run: &Path) -> Vec<String> {
     let text = std::fs::read_to_string(run.join("metrics.csv")).unwrap_or_default();
     text.lines().map(|l| l.split(',').enumerate().filter(|(i, _)| *i != 8).map(|(_, f)| f).collect::<Vec<_>>().join(",")).collect()
 }
+
+/// A one-run experiment (the baseline, tiny preset, 4 steps on a 5 m street rendered
+/// through `rig`): what the kill and full-disk tests interrupt and resume.
+pub fn tiny_experiment_config(rig: &str) -> String {
+    format!(
+        "[data]\nlength = 5.0\nseed = 2\nrig = {rig:?}\nperturbations = 0\n\n[train]\npreset = \"tiny\"\nsteps = 4\nlocations = 1\nviews = 2\nval_every = 2\ncheckpoint_every = 2\nseed = 0\n\n\
+         [[run]]\nname = \"baseline\"\naggregation = \"none\"\ntransform = \"off\"\n"
+    )
+}
