@@ -20,11 +20,27 @@ use std::time::Duration;
 const WEIGHTS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/weights/tiny-street.safetensors");
 const RIG: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/rigs/default-48x144.toml");
 
+/// A scratch folder of this process under the build's tmp folder. The street lives in
+/// a static that is never dropped, so the folders stay behind: those of processes that
+/// have ended are removed first.
 fn scratch(name: &str) -> PathBuf {
-    let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("map-{}-{name}", std::process::id()));
+    static SWEPT: std::sync::Once = std::sync::Once::new();
+    let tmp = Path::new(env!("CARGO_TARGET_TMPDIR"));
+    SWEPT.call_once(|| remove_folders_of_ended_runs(tmp));
+    let d = tmp.join(format!("map-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
     d
+}
+
+fn remove_folders_of_ended_runs(tmp: &Path) {
+    for entry in std::fs::read_dir(tmp).into_iter().flatten().flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let pid = name.strip_prefix("map-").and_then(|rest| rest.split('-').next()).and_then(|p| p.parse::<u32>().ok());
+        if pid.is_some_and(|pid| pid != std::process::id() && !Path::new(&format!("/proc/{pid}")).exists()) {
+            let _ = std::fs::remove_dir_all(entry.path());
+        }
+    }
 }
 
 fn engine() -> Engine {
