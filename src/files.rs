@@ -283,7 +283,7 @@ mod tests {
 
     #[test]
     fn shipped_names_name_no_machine() {
-        assert_eq!(shipped_name("/work/results/table2/data/views"), "views");
+        assert_eq!(shipped_name("/srv/runs/table2/data/views"), "views");
         assert_eq!(shipped_name("data/views"), "data/views");
         assert_eq!(shipped_name("views"), "views");
     }
