@@ -4,7 +4,7 @@
 //! several threads, each giving the bits of a lone call. Validation layer on (tools/test).
 
 use mvrefine::data::synth::{self, SynthConfig};
-use mvrefine::eval::metrics::Metrics;
+use mvrefine::metrics::Metrics;
 use mvrefine::{Camera, Engine, Image, Mesh, Refiner, Renderer, Rig, Views};
 use std::path::{Path, PathBuf};
 

@@ -290,13 +290,13 @@ fn curves_and_line_plots_are_png_files() {
     let dir = mvrefine::files::ScratchDir::new("eval-plots").unwrap();
     let curves = dir.path().join("curves.png");
     let loss: Vec<(f64, f64)> = (0..50).map(|s| (s as f64 * 10.0, 2.0 / (1.0 + s as f64))).collect();
-    eval::plot::curves_plot(&curves, &loss, &[(100.0, 0.03), (200.0, 0.025), (300.0, 0.024)]).unwrap();
+    mvrefine::plot::curves_plot(&curves, &loss, &[(100.0, 0.03), (200.0, 0.025), (300.0, 0.024)]).unwrap();
     assert_eq!(png_size(&curves), (900, 1060));
     let line = dir.path().join("line.png");
-    eval::plot::line_plot(&line, "t", "x", "y", &[("a", vec![(0.0, 1.0), (1.0, 3.0)]), ("b", vec![])], false).unwrap();
+    mvrefine::plot::line_plot(&line, "t", "x", "y", &[("a", vec![(0.0, 1.0), (1.0, 3.0)]), ("b", vec![])], false).unwrap();
     assert_eq!(png_size(&line), (900, 560));
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 2, "no temporary files left");
-    let err = eval::plot::line_plot(&dir.path().join("no/such/dir.png"), "t", "x", "y", &[], false).unwrap_err().to_string();
+    let err = mvrefine::plot::line_plot(&dir.path().join("no/such/dir.png"), "t", "x", "y", &[], false).unwrap_err().to_string();
     assert!(err.contains("no/such/dir.png"), "{err}");
 }
 

@@ -46,6 +46,9 @@
 //! # }
 //! ```
 
+// `mvrefine bench embed`: times this API against its C ABI; not part of the stable API.
+#[doc(hidden)]
+pub mod embed_bench;
 pub mod ffi;
 mod map;
 mod map_file;
@@ -79,13 +82,13 @@ impl Engine {
     /// one, over a virtual one, over a CPU device; the other `MVREFINE_*` variables
     /// (validation, cache folder, ...) apply as documented in the README.
     pub fn new() -> Result<Engine> {
-        Engine::with_options(Options::from_env())
+        Engine::with_options(crate::cluster::device_options())
     }
 
     /// The device `device` names (an index of `mvrefine info` or a case-insensitive
     /// name substring), the rest of the options from the environment.
     pub fn with_device(device: &str) -> Result<Engine> {
-        Engine::with_options(Options { device: Some(device.to_string()), ..Options::from_env() })
+        Engine::with_options(Options { device: Some(device.to_string()), ..crate::cluster::device_options() })
     }
 
     /// The engine on a context made with `options` (the unstable engine's own options).
@@ -243,7 +246,7 @@ impl Renderer {
         check_cameras(cameras)?;
         let list: Vec<(Intrinsics, Pose)> = cameras.iter().map(|c| (c.intrinsics, c.pose())).collect();
         let ctx = self.engine.context();
-        let (features, ids) = crate::refine::job::render_cameras(&ctx, &self.mesh, &list, self.near, self.far)?;
+        let (features, ids) = crate::render::views::render_cameras(&ctx, &self.mesh, &list, self.near, self.far)?;
         Ok(Views { cameras: cameras.to_vec(), features: features.download_f32()?, ids: ids.download_u32()? })
     }
 }

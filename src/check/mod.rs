@@ -4,7 +4,6 @@
 
 pub mod bench;
 pub mod conv_bench;
-pub mod embed_bench;
 pub mod forward_bench;
 pub mod golden;
 pub mod train_bench;

@@ -41,6 +41,12 @@ pub fn local_rank() -> Option<usize> {
     ["OMPI_COMM_WORLD_LOCAL_RANK", "MPI_LOCALRANKID", "SLURM_LOCALID"].iter().find_map(|name| env_count(name))
 }
 
+/// The device options of the environment ([`vk::Options::from_env`]) with this
+/// process's local rank, so that the ranks of a job on one node spread over its devices.
+pub fn device_options() -> crate::vk::Options {
+    crate::vk::Options { local_rank: local_rank(), ..crate::vk::Options::from_env() }
+}
+
 impl Cluster {
     /// A job of one process.
     pub fn single() -> Cluster {

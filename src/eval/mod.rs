@@ -6,26 +6,24 @@
 //! - [`compare_meshes`]: a mesh against a reference mesh in 3-D (accuracy, completeness,
 //!   chamfer, precision, recall and F-score over surface samples);
 //! - [`observed`]: the region a trajectory sees, to compare meshes on it;
-//! - [`metrics`]: iMAE, iRMSE, δ thresholds over the valid pixels, and per distance bin;
-//! - [`plot`]: line plots as PNG (no system fonts needed), `curves.png` for the trainer;
+//! - [`crate::metrics`] (iMAE, iRMSE, δ thresholds) and [`crate::plot`] (line plots as
+//!   PNG) sit below both this module and `train`, which shares them;
 //! - [`run`]: evaluates a dataset split and writes `table.md`, `table.csv`,
 //!   `distance.csv`, `distance.png` and `previews/*.png`.
 
-mod canvas;
 pub mod compare_meshes;
 pub mod experiment;
-pub mod metrics;
 pub mod observed;
-pub mod plot;
 mod previews;
 mod report;
 
-pub use metrics::{DistanceMetrics, Metrics, THRESHOLDS};
+pub use crate::metrics::{DistanceMetrics, Metrics, THRESHOLDS};
 pub use report::{csv, distance_csv, markdown, COLUMNS};
 
 use crate::data::dataset::{Dataset, Split, ViewEntry};
 use crate::error::{Error, Result};
 use crate::model::{Batch, Model, ModelConfig, Preset};
+use crate::plot;
 use crate::train::checkpoint;
 use crate::vk::Context;
 use previews::PreviewView;

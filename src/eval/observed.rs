@@ -64,7 +64,7 @@ impl ObservedRegion {
             if at.is_empty() {
                 continue;
             }
-            let (features, _) = crate::refine::job::render_views(ctx, &mesh, rig, &at, near, max_depth * 2.0)?;
+            let (features, _) = crate::render::views::render_views(ctx, &mesh, rig, &at, near, max_depth * 2.0)?;
             let host = features.download_f32()?;
             for (i, s) in at.iter().enumerate() {
                 let k = rig.views[s.view].intrinsics;

@@ -3,8 +3,8 @@
 //! Pixels with no high-quality surface (outside V) are grey; the colour bar under the
 //! panels states the scale.
 
-use super::canvas::Canvas;
-use super::plot::encode_png;
+use crate::plot::canvas::Canvas;
+use crate::plot::encode_png;
 use crate::data::preview::idepth_rgb;
 use crate::error::{Error, Result};
 

@@ -1,7 +1,7 @@
 //! The evaluation's tables: the paper's columns (Table II) as markdown for reading and
 //! CSV for tools, and the errors binned by distance as CSV.
 
-use super::metrics::Metrics;
+use crate::metrics::Metrics;
 use super::Row;
 
 /// The paper's columns, in its order and spelling.
@@ -72,7 +72,7 @@ pub fn distance_series(rows: &[Row]) -> Vec<(&str, Vec<(f64, f64)>)> {
 
 #[cfg(test)]
 mod tests {
-    use super::super::metrics::DistanceMetrics;
+    use crate::metrics::DistanceMetrics;
     use super::*;
 
     #[test]

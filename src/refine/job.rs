@@ -33,9 +33,9 @@ use crate::error::{shorten, Error, Result};
 use crate::geometry::{sample_views, Intrinsics, Rig, Sampling, Trajectory, ViewSample};
 use crate::model::geometry::Pose;
 use crate::model::{Batch, Model, Preset};
-use crate::render::raster::{self, GpuMesh, RasterCamera, FEATURES};
+use crate::render::raster::{GpuMesh, FEATURES};
+use crate::render::views::{pose_rows, render_views};
 use crate::render::Mesh;
-use crate::tensor::DType;
 use crate::vk::Context;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -241,36 +241,6 @@ fn check_out_folder(out: &Path, opts: &RefineOptions) -> Result<bool> {
 
 fn view_stem(sample: &ViewSample, rig: &Rig) -> String {
     format!("views/{:06}_{}", sample.location, rig.views[sample.view].name)
-}
-
-/// Renders `samples` (views of one size) from the mesh: features `[n, 8, h, w]` and ids.
-pub fn render_views(ctx: &Context, mesh: &GpuMesh, rig: &Rig, samples: &[&ViewSample], near: f64, far: f64) -> Result<(crate::Tensor, crate::Tensor)> {
-    let cameras: Vec<(Intrinsics, Pose)> = samples.iter().map(|s| (rig.views[s.view].intrinsics, pose_rows(&s.world_from_camera))).collect();
-    render_cameras(ctx, mesh, &cameras, near, far)
-}
-
-/// A pose as the row-major 4×4 the renderer and the network take.
-fn pose_rows(m: &glam::DMat4) -> Pose {
-    let p = crate::geometry::camera::mat4_to_rows(m);
-    std::array::from_fn(|r| std::array::from_fn(|c| p[4 * r + c]))
-}
-
-/// Renders views of one size (intrinsics and world_from_camera each) in one
-/// submission: features `[n, 8, h, w]` and ids `[n, 1, h, w]` on the device.
-pub(crate) fn render_cameras(ctx: &Context, mesh: &GpuMesh, cameras: &[(Intrinsics, Pose)], near: f64, far: f64) -> Result<(crate::Tensor, crate::Tensor)> {
-    let k = cameras.first().ok_or_else(|| Error::Invalid("render: no view to render".into()))?.0;
-    let (h, w, n) = (k.height as usize, k.width as usize, cameras.len());
-    if let Some((i, (other, _))) = cameras.iter().enumerate().find(|(_, (c, _))| (c.width, c.height) != (k.width, k.height)) {
-        return Err(Error::Invalid(format!("render: view {i} is {}×{}, view 0 {h}×{w}: the views of one call share a size", other.height, other.width)));
-    }
-    let (features, ids) = (ctx.tensor(&[n, FEATURES, h, w], DType::F32)?, ctx.tensor(&[n, 1, h, w], DType::U32)?);
-    let mut rec = ctx.recorder()?;
-    for (i, (intrinsics, pose)) in cameras.iter().enumerate() {
-        let camera = RasterCamera::from_pose(*intrinsics, *pose, near, far);
-        raster::render(&mut rec, mesh, &camera, &features, &ids, i)?;
-    }
-    rec.submit()?;
-    Ok((features, ids))
 }
 
 /// Refines along the trajectory (see the module docs); `progress(done, total, what)`

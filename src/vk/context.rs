@@ -49,6 +49,10 @@ pub struct Options {
     /// an optional K, M, G or T suffix, e.g. `512M`): the device then acts as a smaller
     /// one, for tests of the out-of-memory paths. Default: the device's largest heap.
     pub device_memory: Option<String>,
+    /// This process's rank among the ranks of an MPI job on its node: with no
+    /// `device`, it picks the device (rank i takes device i mod n). The caller reads it
+    /// from its launcher (`cluster::local_rank`); `from_env` leaves it unset.
+    pub local_rank: Option<usize>,
 }
 
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -84,6 +88,7 @@ impl Options {
                 parsed
             }),
             device_memory: std::env::var("MVREFINE_DEVICE_MEMORY").ok().filter(|v| !v.trim().is_empty()),
+            local_rank: None,
         }
     }
 
@@ -254,7 +259,7 @@ impl Context {
         };
         let infos: Vec<DeviceInfo> = devices.iter().map(|(_, i)| i.clone()).collect();
         // A rank of an MPI job picks by its local rank unless MVREFINE_DEVICE names one.
-        let choice = match (&options.device, crate::cluster::local_rank()) {
+        let choice = match (&options.device, options.local_rank) {
             (None, Some(local_rank)) => device_info::choose_for_rank(&infos, local_rank),
             _ => device_info::choose(&infos, options.device.as_deref()),
         };

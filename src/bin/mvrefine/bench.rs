@@ -109,7 +109,7 @@ pub fn bench(mode: Option<BenchMode>, filter: Option<&str>, runs: usize) -> mvre
             bench_train_step(&opts, json.as_deref())
         }
         Some(BenchMode::Embed { preset, runs, json }) => {
-            let (device, rows) = mvrefine::check::embed_bench::run(&list("preset", &preset)?, runs, &mut |line| println!("{line}"))?;
+            let (device, rows) = mvrefine::api::embed_bench::run(&list("preset", &preset)?, runs, &mut |line| println!("{line}"))?;
             write_json(json.as_deref(), &device, &rows)
         }
         None => bench_ops(filter, runs),
@@ -118,7 +118,7 @@ pub fn bench(mode: Option<BenchMode>, filter: Option<&str>, runs: usize) -> mvre
 
 fn bench_ops(filter: Option<&str>, runs: usize) -> mvrefine::Result<()> {
     use mvrefine::check::bench::{is_copy, measure, Measured, Work};
-    let ctx = Context::new()?;
+    let ctx = super::device_context()?;
     println!("{}; median of {runs} runs each (record, submit, wait)", BenchDevice::of(ctx.info()).header());
     println!("{:<40} {:>12} {:>16} {:>9} {:>9}  kernels", "case", "median ms", "rate", "of kernel", "of driver");
     let row = |m: &Measured, shares: Option<(f64, f64)>| {
@@ -154,7 +154,7 @@ fn bench_convs(preset: &str, runs: usize, pass: &str, startup_only: bool, plans:
     use mvrefine::check::conv_bench::{self, Pass};
     let (preset, passes) = (preset.parse()?, Pass::parse_list(pass)?);
     let started = std::time::Instant::now();
-    let ctx = Context::new()?;
+    let ctx = super::device_context()?;
     if plans {
         conv_bench::plan_lines(ctx.info(), preset, &passes)?.iter().for_each(|line| println!("{line}"));
         return Ok(());
@@ -186,7 +186,7 @@ fn bench_forward(preset: &str, views: &str, aggregation: &str, transform: &str, 
 }
 
 fn bench_train_step(opts: &mvrefine::check::train_bench::Options, json: Option<&Path>) -> mvrefine::Result<()> {
-    let ctx = Context::new()?;
+    let ctx = super::device_context()?;
     let bar = progress_bar("{bar:30} {pos}/{len} ({elapsed}, {eta} left) {msg}");
     let mut progress = |done: usize, total: usize, what: &str| show_progress(&bar, done, total, what);
     let rows = mvrefine::check::train_bench::run(&ctx, opts, &mut progress, &mut |line| bar.suspend(|| println!("{line}")))?;

@@ -9,7 +9,6 @@ use mvrefine::data::dataset::Split;
 use mvrefine::eval::observed::ObservedRegion;
 use mvrefine::geometry::{sample_views, Rig, Sampling, Trajectory};
 use mvrefine::render::Mesh;
-use mvrefine::vk::Context;
 use mvrefine::{Error, Result};
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
@@ -121,7 +120,7 @@ fn observed_region(args: &CompareArgs, trajectory: &Path, reference: &Mesh) -> R
     if samples.is_empty() {
         return Err(Error::file(trajectory, format!("--seen-from: no location (split {}, spacing {} m)", args.split, args.spacing)));
     }
-    let ctx = Context::new()?;
+    let ctx = super::device_context()?;
     ObservedRegion::render(&ctx, reference, &rig, &samples, 0.1, args.max_depth)
 }
 

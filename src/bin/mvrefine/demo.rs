@@ -67,7 +67,7 @@ pub fn demo(opts: &DemoOptions) -> Result<()> {
     let data = Dataset::open(&views_dir)?;
     println!("2. rendered {} views of {} locations at 48×144: {}", report.rendered + report.skipped, data.index.locations, report.index.display());
 
-    let ctx = Context::new()?;
+    let ctx = super::device_context()?;
     let (weights, split) = match (weights, opts.train) {
         (Some(w), _) => (w, None),
         (None, Some(steps)) => (train(&ctx, &data, steps, &opts.out.join("train"))?, Some(Split::Test)),

@@ -295,6 +295,12 @@ impl log::Log for CliLogger {
     }
 }
 
+/// The device context of every command: the environment's options, and under an MPI
+/// launcher the rank's device.
+fn device_context() -> mvrefine::Result<Context> {
+    Context::with_options(mvrefine::cluster::device_options())
+}
+
 fn main() -> ExitCode {
     let logger = env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).build();
     log::set_max_level(logger.filter());
@@ -383,7 +389,7 @@ fn info() -> mvrefine::Result<()> {
     for d in &devices {
         println!("  {}", d.summary());
     }
-    let ctx = Context::new()?;
+    let ctx = device_context()?;
     let chosen = ctx.info();
     println!("\nchosen: [{}] {} (set MVREFINE_DEVICE=<index or name> to choose another)", chosen.index, chosen.name);
     println!("{}", chosen.limits_report());
@@ -418,7 +424,7 @@ pub(crate) fn show_progress(bar: &indicatif::ProgressBar, done: usize, total: us
 
 fn train(cluster: &Cluster, config: Option<mvrefine::train::config::TrainConfig>, run: &Path) -> mvrefine::Result<()> {
     use mvrefine::train::trainer::Trainer;
-    let ctx = Context::new()?;
+    let ctx = device_context()?;
     let mut trainer = match config {
         Some(config) => Trainer::start_on(&ctx, Some(cluster), run, config)?,
         None => Trainer::resume_on(&ctx, Some(cluster), run)?,
@@ -455,7 +461,7 @@ fn train(cluster: &Cluster, config: Option<mvrefine::train::config::TrainConfig>
 
 fn experiment(config: &Path, out: &Path) -> mvrefine::Result<()> {
     use mvrefine::eval::experiment::{self, Progress};
-    let ctx = Context::new()?;
+    let ctx = device_context()?;
     let bar = progress_bar("{bar:30} {pos}/{len} ({elapsed}, {eta} left) {msg}");
     let rows = experiment::run(&ctx, config, out, &mut |p| match p {
         Progress::Rendering(done, total) => show_progress(&bar, done, total, "rendering"),
@@ -473,7 +479,7 @@ fn eval(data: PathBuf, split: &str, weights: Vec<PathBuf>, out: Option<PathBuf>,
     use mvrefine::eval::{self, EvalOptions};
     let dead_zones = numbers("dead-zone", dead_zone, ',', dead_zone.split(',').count())?;
     let opts = EvalOptions { data, split: eval::parse_split(split)?, weights, out, previews, dead_zones };
-    let ctx = Context::new()?;
+    let ctx = device_context()?;
     let bar = progress_bar("{bar:30} {pos}/{len} ({elapsed}, {eta} left) {msg}");
     let rows = eval::run(&ctx, &opts, &mut |done, total, what| show_progress(&bar, done, total, what))?;
     bar.finish_and_clear();
@@ -487,7 +493,7 @@ fn eval(data: PathBuf, split: &str, weights: Vec<PathBuf>, out: Option<PathBuf>,
 fn init(preset: &str, aggregation: &str, transform: &str, seed: u64, out: &Path) -> mvrefine::Result<()> {
     use mvrefine::model::{Model, ModelConfig};
     let config = ModelConfig::new(preset.parse()?, aggregation.parse()?, transform.parse()?);
-    let ctx = Context::new()?;
+    let ctx = device_context()?;
     let model = Model::init(&ctx, config, seed)?;
     model.save(out, 0)?;
     println!("wrote {} ({config}; {} tensors, {} parameters, seed {seed})", out.display(), model.params.len(), model.params.count());
@@ -496,7 +502,7 @@ fn init(preset: &str, aggregation: &str, transform: &str, seed: u64, out: &Path)
 
 fn export(weights: &Path, out: &Path) -> mvrefine::Result<()> {
     use mvrefine::model::Model;
-    let ctx = Context::new()?;
+    let ctx = device_context()?;
     let (model, info) = Model::load_with_info(&ctx, weights)?;
     let mut train = info.config.get("train").cloned().unwrap_or_default();
     // Shipped weights name their data by its folder's name, not a path of this machine.
@@ -515,7 +521,7 @@ fn forward(weights: &Path, input: &Path, out: &Path, transform: Option<&str>, de
     zone::validate(dead_zone).map_err(|m| Error::Invalid(format!("--dead-zone {dead_zone}: {m}")))?;
     let started = std::time::Instant::now();
     let data = ForwardInput::read(input)?;
-    let ctx = Context::new()?;
+    let ctx = device_context()?;
     let mut model = Model::load(&ctx, weights)?;
     if let Some(t) = transform {
         model.config = model.config.with_transform(t.parse()?)?;
@@ -616,7 +622,7 @@ fn render_view(mesh: &Path, intrinsics: &str, size: &str, pose: &Path, near: f64
     let intrinsics = mvrefine::geometry::Intrinsics { fx: k[0], fy: k[1], cx: k[2], cy: k[3], width: w, height: h };
     let cam = RasterCamera::from_pose(intrinsics, std::array::from_fn(|r| std::array::from_fn(|c| rows[4 * r + c])), near, far);
     let mesh = load_mesh(mesh)?;
-    let ctx = Context::new()?;
+    let ctx = device_context()?;
     let gpu = GpuMesh::upload(&ctx, &mesh.positions, &mesh.colors, &mesh.triangles)?;
     let (hu, wu) = (h as usize, w as usize);
     let features = ctx.tensor(&[1, FEATURES, hu, wu], DType::F32)?;
@@ -641,7 +647,7 @@ fn render_view(mesh: &Path, intrinsics: &str, size: &str, pose: &Path, near: f64
 
 #[allow(clippy::too_many_arguments)]
 fn render(cluster: &Cluster, lq: &Path, hq: &Path, trajectory: &Path, rig: Rig, sampling: Sampling, near: f64, far: f64, locations: Option<usize>, out: &Path) -> mvrefine::Result<dataset::RenderReport> {
-    let ctx = Context::new()?;
+    let ctx = device_context()?;
     let job = dataset::RenderJob { lq_mesh: lq, hq_mesh: hq, trajectory, rig, sampling, near, far, max_locations: locations, out };
     // Rank 0 shows its own share's progress and speaks for the job.
     let bar = if cluster.is_root() { indicatif::ProgressBar::new(0) } else { indicatif::ProgressBar::hidden() };

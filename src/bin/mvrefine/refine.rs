@@ -5,7 +5,6 @@ use super::demo::SHIPPED_WEIGHTS;
 use super::{progress_bar, show_progress};
 use mvrefine::refine::consistency::Consistency;
 use mvrefine::refine::job::{self, RefineOptions};
-use mvrefine::vk::Context;
 use mvrefine::{Error, Result};
 use std::path::{Path, PathBuf};
 
@@ -114,7 +113,7 @@ pub fn refine(cluster: &mvrefine::cluster::Cluster, args: &RefineArgs) -> Result
         },
         fallback: args.fallback == "lq",
     };
-    let ctx = Context::new()?;
+    let ctx = super::device_context()?;
     let bar = if cluster.is_root() { progress_bar("refining {bar:30} {pos}/{len} locations ({elapsed}, {eta} left) {msg}") } else { indicatif::ProgressBar::hidden() };
     let report = job::run_on(&ctx, cluster, &opts, &args.out, &mut |done, total, what| show_progress(&bar, done, total, what))?;
     bar.finish_and_clear();

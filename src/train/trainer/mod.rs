@@ -29,7 +29,7 @@ use super::optimizer::Optimizer;
 use crate::data::scene::{Item, Scenes};
 use data::TrainData;
 use crate::error::{Error, Result};
-use crate::eval::metrics::{Metrics, THRESHOLDS};
+use crate::metrics::{Metrics, THRESHOLDS};
 use crate::model::{Batch, Model, Step};
 use crate::vk::Context;
 use std::path::{Path, PathBuf};
@@ -336,7 +336,7 @@ impl<'c> Trainer<'c> {
                     self.best_val_imae = Some(m.imae());
                     self.checkpoint(&self.files.best())?;
                 }
-                crate::eval::plot::curves_plot(&self.files.curves(), &self.loss_curve, &self.val_curve)?;
+                crate::plot::curves_plot(&self.files.curves(), &self.loss_curve, &self.val_curve)?;
             }
             if step % self.config.checkpoint_every == 0 || step == self.config.steps {
                 self.checkpoint(&self.files.last())?;

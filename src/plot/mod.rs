@@ -2,7 +2,9 @@
 //! text from a built-in font: no system fonts needed), encoded with `png` and written
 //! atomically.
 
-use super::canvas::Canvas;
+pub mod canvas;
+
+use canvas::Canvas;
 use crate::error::{Error, Result};
 use plotters::coord::ranged1d::{AsRangedCoord, Ranged, ValueFormatter};
 use plotters::coord::Shift;

@@ -5,8 +5,8 @@
 //! Each side has an engine of its own (as a C program would), warmed by one run first.
 //! The weights are freshly initialised (the latency does not depend on their values).
 
-use crate::api::ffi::{self, MvrCamera, MvrEngine, MvrMesh, MvrRefiner, MvrRenderer, MvrStatus};
-use crate::api::{Camera, Engine, Refiner, Renderer};
+use super::ffi::{self, MvrCamera, MvrEngine, MvrMesh, MvrRefiner, MvrRenderer, MvrStatus};
+use super::{Camera, Engine, Refiner, Renderer};
 use crate::data::synth::{self, SynthConfig};
 use crate::check::bench::BenchDevice;
 use crate::error::{Error, Result};

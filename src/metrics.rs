@@ -107,7 +107,7 @@ pub struct DistanceBin<'a> {
 }
 
 impl DistanceMetrics {
-    /// Bins of `width` metres (the evaluation uses [`super::DISTANCE_BIN_METRES`]).
+    /// Bins of `width` metres (the evaluation uses [`crate::eval::DISTANCE_BIN_METRES`]).
     ///
     /// Panics unless `width` is finite and positive.
     pub fn new(width: f64) -> DistanceMetrics {
