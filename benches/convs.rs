@@ -40,7 +40,7 @@ fn bench_convs(c: &mut Criterion) {
     for pass in Pass::ALL {
         for (conv, _) in distinct(&convs, pass == Pass::Forward) {
             let bias = pass == Pass::Forward && conv.bias;
-            add(format!("{}/{}", pass.name(), case_name(&conv.shape, bias)), 2.0 * conv.shape.macs(), &|| prepare(&ctx, &conv, pass));
+            add(format!("{}/{}", pass.name(), case_name(&conv.shape, bias)), 2.0 * conv.shape.macs(), &|| prepare(&ctx, conv.shape, conv.bias, pass));
         }
     }
     let forward: f64 = convs.iter().map(|c| 2.0 * c.shape.macs()).sum();

@@ -72,14 +72,13 @@ impl<'c> Pool<'c> {
 
 /// Records one run of `pass` of `conv` (with its bias in the forward), on tensors
 /// prepared here.
-pub fn prepare(ctx: &Context, conv: &PresetConv, pass: Pass) -> Result<(Work, RecordRun)> {
-    let s = conv.shape;
+pub fn prepare(ctx: &Context, s: Conv2dShape, bias: bool, pass: Pass) -> Result<(Work, RecordRun)> {
     let params = s.params;
     let weight = input(ctx, &s.weight_dims())?;
     let run: RecordRun = match pass {
         Pass::Forward => {
             let x = input(ctx, &s.x_dims())?;
-            let bias = if conv.bias { Some(input(ctx, &[s.c_out])?) } else { None };
+            let bias = if bias { Some(input(ctx, &[s.c_out])?) } else { None };
             let y = ctx.tensor(&s.y_dims(), DType::F32)?;
             Box::new(move |rec| conv2d::forward_into(rec, &x, &weight, bias.as_ref(), params, &y))
         }
@@ -309,7 +308,7 @@ pub fn report(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usi
             for (conv, layers) in cases {
                 progress(done, total, &format!("{} {}", pass.name(), shape_label(&conv.shape)));
                 done += 1;
-                let (_, mut run) = prepare(ctx, conv, *pass)?;
+                let (_, mut run) = prepare(ctx, conv.shape, conv.bias, *pass)?;
                 let t = time_runs(ctx, runs, &mut run)?;
                 let (gflop, count) = (2e-9 * conv.shape.macs(), layers.len() as f64);
                 add(&mut first, t.first_seconds, t.first_host_seconds);

@@ -531,7 +531,7 @@ pub(crate) static BENCHES: &[bench::OpBench] = &[
 /// cases ([`crate::check::conv_bench::prepare`]).
 fn bench_case(ctx: &crate::vk::Context, shape: usize, pass: Pass) -> Result<(bench::Work, bench::RecordRun)> {
     let s = bench_shape(shape)?;
-    crate::check::conv_bench::prepare(ctx, &crate::model::preset_convs::PresetConv { layer: String::new(), shape: s, bias: false }, pass)
+    crate::check::conv_bench::prepare(ctx, s, false, pass)
 }
 
 fn bench_shape(shape: usize) -> Result<Conv2dShape> {
