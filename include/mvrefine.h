@@ -40,7 +40,7 @@ typedef enum mvr_status {
     MVR_ERROR_FILE = 5,             /* a file cannot be read or is not what was expected */
     MVR_ERROR_MISMATCH = 6,         /* inputs that do not fit, e.g. views of another size than the checkpoint's */
     MVR_ERROR_DEVICE = 7,           /* no Vulkan loader, driver or matching device */
-    MVR_ERROR_INTERNAL = 8,         /* a bug inside mvrefine (caught at the boundary) */
+    MVR_ERROR_INTERNAL = 8,         /* a bug inside mvrefine: a fault no input should cause, or a panic caught at the boundary */
     MVR_ERROR_OUT_OF_MEMORY = 9     /* what the call needs does not fit the device's memory */
 } mvr_status;
 

@@ -2,7 +2,7 @@
 //! buffer. Upload and download check shape and dtype and go through staging buffers
 //! where the device's memory is not host-visible.
 
-use crate::error::{mismatch, Error, Result};
+use crate::error::{bad_argument, mismatch, Error, Result};
 use crate::vk::buffer::Buffer;
 use crate::vk::pool::Storage;
 use crate::vk::context::{Context, Shared};
@@ -40,12 +40,12 @@ impl Shape {
     /// Fails on an empty shape, more than 4 dimensions, or a zero dimension.
     pub fn new(dims: &[usize]) -> Result<Shape> {
         if dims.is_empty() || dims.len() > 4 || dims.contains(&0) {
-            return Err(Error::Invalid(format!("shape {dims:?}: expected 1 to 4 dimensions, none of them 0")));
+            return Err(bad_argument("shape", "1 to 4 dimensions, none of them 0", dims));
         }
         dims.iter()
             .try_fold(1usize, |acc, &d| acc.checked_mul(d))
             .filter(|&n| n <= u32::MAX as usize)
-            .ok_or_else(|| Error::Invalid(format!("shape {dims:?}: more than 2^32 elements")))?;
+            .ok_or_else(|| bad_argument("shape", "at most 2^32 elements", dims))?;
         Ok(Shape(dims.to_vec()))
     }
 
@@ -212,7 +212,7 @@ impl Tensor {
         }
         let shared = &self.buffer().shared;
         if shared.recording.load(std::sync::atomic::Ordering::Acquire) {
-            return Err(Error::Invalid("upload while a Recorder is open: submit it first, so commands see data in order".into()));
+            return Err(Error::Internal("upload while a Recorder is open: submit it first, so commands see data in order".into()));
         }
         // The device may still read the old contents.
         shared.retire(true)?;
@@ -230,7 +230,7 @@ impl Tensor {
     fn download_bytes(&self) -> Result<Vec<u8>> {
         let shared = &self.buffer().shared;
         if shared.recording.load(std::sync::atomic::Ordering::Acquire) {
-            return Err(Error::Invalid("download while a Recorder is open: submit it first".into()));
+            return Err(Error::Internal("download while a Recorder is open: submit it first".into()));
         }
         let len = self.bytes() as usize;
         if self.buffer().host_coherent() && !shared.options.force_staging {

@@ -27,7 +27,7 @@ fn wrong_shapes_and_dtypes_are_errors_naming_the_op_and_field() {
     let (scores, mask) = (t(&[6, 1, 5, 9]), ids(&[6, 1, 5, 9]));
     let err = softmax_views::forward(&mut rec, &scores, &mask, 4).unwrap_err();
     assert!(err.to_string().contains("softmax_views") && err.to_string().contains("V = 4"), "{err}");
-    assert!(matches!(softmax_views::forward(&mut rec, &scores, &mask, 0), Err(Error::Invalid(_))));
+    assert!(matches!(softmax_views::forward(&mut rec, &scores, &mask, 0), Err(Error::Argument { .. })));
     let err = softmax_views::forward(&mut rec, &scores, &t(&[6, 1, 5, 9]), 3).unwrap_err();
     assert!(err.to_string().contains("mask") && err.to_string().contains("dtype"), "{err}");
     let err = softmax_views::weighted_sum(&mut rec, &t(&[6, 2, 5, 9]), &t(&[6, 8, 5, 9]), 3).unwrap_err();

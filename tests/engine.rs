@@ -5,6 +5,7 @@ mod common;
 
 use mvrefine::ops::{binary, conv2d, elu, fill, reduce, scale};
 use mvrefine::vk::{CacheDir, Context, Options, PipelineStats, Specialize};
+use mvrefine::error::{ErrorKind, Value};
 use mvrefine::{DType, Error};
 
 #[test]
@@ -28,6 +29,41 @@ fn shape_and_dtype_mismatches_are_errors() {
     assert!(ctx.tensor(&[1, 2, 3, 4, 5], DType::F32).is_err());
     assert!(a.reshape(&[7]).is_err());
     assert_eq!(a.reshape(&[6]).unwrap().dims(), &[6]);
+    common::assert_no_validation_messages(&ctx);
+}
+
+/// Misusing the engine's internals (what a bug in mvrefine would do) is an internal
+/// error, told apart from bad input by its kind.
+#[test]
+fn internal_faults_are_internal_errors() {
+    let ctx = common::context();
+    let a = ctx.tensor_from_f32(&[2, 3], &[1.0; 6]).unwrap();
+    let rec = ctx.recorder().unwrap();
+    for err in [a.upload_f32(&[2.0; 6]).unwrap_err(), a.download_f32().unwrap_err(), ctx.recorder().err().unwrap()] {
+        assert!(matches!(err, Error::Internal(_)), "{err}");
+        assert_eq!(err.kind(), ErrorKind::Internal);
+        assert!(err.to_string().starts_with("internal error (a bug in mvrefine): "), "{err}");
+    }
+    drop(rec);
+    assert_eq!(a.download_f32().unwrap(), vec![1.0; 6]);
+    common::assert_no_validation_messages(&ctx);
+}
+
+/// A shape mismatch carries the shapes as values, not only as words.
+#[test]
+fn a_mismatch_carries_its_shapes() {
+    let ctx = common::context();
+    let a = ctx.tensor_from_f32(&[2, 3], &[1.0; 6]).unwrap();
+    let b = ctx.tensor_from_f32(&[3, 2], &[1.0; 6]).unwrap();
+    let mut rec = ctx.recorder().unwrap();
+    let err = binary::add(&mut rec, &a, &b).unwrap_err();
+    let Error::Mismatch { expected, got, .. } = &err else { panic!("expected a mismatch, got {err}") };
+    assert_eq!((expected, got), (&Value::Shape(vec![2, 3]), &Value::Shape(vec![3, 2])), "{err}");
+    assert_eq!(err.kind(), ErrorKind::Mismatch);
+    drop(rec);
+    let err = ctx.tensor(&[0, 3], DType::F32).unwrap_err();
+    assert!(matches!(&err, Error::Argument { got: Value::Shape(dims), .. } if dims == &[0, 3]), "{err}");
+    assert_eq!(err.to_string(), "shape: expected 1 to 4 dimensions, none of them 0, got [0, 3]");
     common::assert_no_validation_messages(&ctx);
 }
 

@@ -181,17 +181,17 @@ fn a_plane_seen_from_three_poses_is_within_half_a_voxel_with_its_colour() {
 fn bad_options_and_views_are_errors_naming_the_option() {
     let ctx = common::context();
     let message = |r: mvrefine::Result<Volume>| match r {
-        Err(Error::Invalid(m)) => m,
-        Err(e) => panic!("expected Error::Invalid, got {e}"),
+        Err(e @ Error::Argument { .. }) => e.to_string(),
+        Err(e) => panic!("expected Error::Argument, got {e}"),
         Ok(_) => panic!("expected an error"),
     };
-    assert!(message(Volume::new(&ctx, 0.0, 0.1)).contains("--voxel must be > 0"));
+    assert!(message(Volume::new(&ctx, 0.0, 0.1)).contains("--voxel: expected > 0"));
     assert!(message(Volume::new(&ctx, f32::NAN, 0.1)).contains("--voxel"));
     assert!(message(Volume::new(&ctx, -0.01, 0.1)).contains("--voxel"));
     assert!(message(Volume::new(&ctx, 0.02, 0.01)).contains("--truncation"));
     assert!(message(Volume::new(&ctx, 0.02, f32::INFINITY)).contains("--truncation"));
     let mut volume = Volume::new(&ctx, 0.02, 0.06).unwrap();
-    assert!(matches!(volume.set_max_weight(0), Err(Error::Invalid(m)) if m.contains("--max-weight")));
+    assert!(matches!(volume.set_max_weight(0), Err(Error::Argument { what, .. }) if what == "--max-weight"));
 
     let pose = look_at([0.0; 3], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]);
     let idepth = vec![0.5f32; SIZE * SIZE];
@@ -243,7 +243,7 @@ fn a_pool_of_many_pages_gives_the_same_volume_as_one_page() {
     fuse_sphere(&ctx, &mut wide);
     let c = wide.download().unwrap();
     assert_eq!((&c.coords, &c.voxels), (&b.coords, &b.voxels));
-    assert!(matches!(Volume::with_page_blocks(&ctx, voxel, tau, 1, 12), Err(Error::Invalid(m)) if m.contains("power of two")));
+    assert!(matches!(Volume::with_page_blocks(&ctx, voxel, tau, 1, 12), Err(Error::InvalidArgument(m)) if m.contains("power of two")));
     common::assert_no_validation_messages(&ctx);
 }
 

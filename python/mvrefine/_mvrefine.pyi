@@ -44,7 +44,7 @@ class ShapeError(Error):
     """A numpy array of the wrong dtype, shape or layout (``shape``)."""
 
 class InternalError(Error):
-    """A bug inside mvrefine: a panic, caught (``internal``)."""
+    """A bug inside mvrefine: a fault no input should cause, or a panic, caught (``internal``)."""
 
 class Engine:
     """One Vulkan device: ``Engine()`` as the command line chooses it, ``Engine("llvmpipe")`` by name or index."""

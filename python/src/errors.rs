@@ -14,7 +14,7 @@ create_exception!(mvrefine, OutOfMemoryError, Error, "What the call needs does n
 create_exception!(mvrefine, FileError, Error, "A file that cannot be read or is not what was expected; the message names it (MVR_ERROR_FILE).");
 create_exception!(mvrefine, InvalidArgumentError, Error, "An argument out of range or malformed: a camera, a preset name, a mesh (MVR_ERROR_INVALID_ARGUMENT).");
 create_exception!(mvrefine, ShapeError, Error, "A numpy array of the wrong dtype, shape or layout; the message names the argument, the expected and the given (MVR_ERROR_BUFFER_SIZE).");
-create_exception!(mvrefine, InternalError, Error, "A bug inside mvrefine: a panic, caught at the boundary (MVR_ERROR_INTERNAL).");
+create_exception!(mvrefine, InternalError, Error, "A bug inside mvrefine: a fault no input should cause, or a panic caught at the boundary (MVR_ERROR_INTERNAL).");
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();
@@ -44,6 +44,7 @@ pub fn to_py(e: mvrefine::Error) -> PyErr {
         ErrorKind::OutOfMemory => OutOfMemoryError::new_err(message),
         ErrorKind::File => FileError::new_err(message),
         ErrorKind::InvalidArgument => InvalidArgumentError::new_err(message),
+        ErrorKind::Internal => InternalError::new_err(message),
     }
 }
 

@@ -9,7 +9,8 @@
 //! - Every function returns an [`MvrStatus`]; a failure leaves its message for
 //!   `mvr_last_error()` on the calling thread.
 //! - Buffers are the caller's; each comes with its length in elements, checked.
-//! - No panic unwinds into C: every body runs in `catch_unwind` (`MVR_ERROR_INTERNAL`).
+//! - No panic unwinds into C: every body runs in `catch_unwind` (`MVR_ERROR_INTERNAL`,
+//!   which an internal fault the engine detects returns too).
 
 use super::{Camera, Engine, Map, MapOptions, MapStats, Refiner, Renderer};
 use crate::error::{Error, ErrorKind};
@@ -41,7 +42,8 @@ pub enum MvrStatus {
     Mismatch = 6,
     /// No Vulkan loader, driver or matching device; a device that cannot be created.
     Device = 7,
-    /// A bug inside mvrefine (a panic, caught at the boundary).
+    /// A bug inside mvrefine: a fault it detected ([`Error::Internal`]), or a panic
+    /// caught at the boundary.
     Internal = 8,
     /// What the call needs does not fit the device's memory (or MVREFINE_DEVICE_MEMORY).
     OutOfMemory = 9,
@@ -142,6 +144,7 @@ impl From<Error> for Failure {
             ErrorKind::OutOfMemory => MvrStatus::OutOfMemory,
             ErrorKind::File => MvrStatus::File,
             ErrorKind::InvalidArgument => MvrStatus::InvalidArgument,
+            ErrorKind::Internal => MvrStatus::Internal,
         };
         fail(status, e.to_string())
     }
@@ -659,5 +662,24 @@ mod tests {
         let message = unsafe { CStr::from_ptr(mvr_last_error()) }.to_string_lossy().into_owned();
         assert!(message.contains("a bug") && message.contains("internal error"), "{message}");
         assert_eq!(run(|| Ok(())), MvrStatus::Ok);
+    }
+
+    /// An internal fault the engine detects (here an upload while a recording is open,
+    /// which no C call can cause) is MVR_ERROR_INTERNAL, not an invalid argument.
+    #[test]
+    fn an_internal_fault_is_the_internal_status() {
+        let ctx = crate::vk::Context::with_options(crate::vk::Options::from_env()).unwrap();
+        let status = run(|| {
+            let t = ctx.tensor_from_f32(&[2], &[0.0; 2])?;
+            let _open = ctx.recorder()?;
+            t.upload_f32(&[1.0; 2])?;
+            Ok(())
+        });
+        assert_eq!(status, MvrStatus::Internal);
+        // SAFETY: mvr_last_error returns a valid NUL-terminated string.
+        let message = unsafe { CStr::from_ptr(mvr_last_error()) }.to_string_lossy().into_owned();
+        assert!(message.starts_with("internal error") && message.contains("upload while a Recorder is open"), "{message}");
+        let messages = ctx.take_validation_messages();
+        assert!(messages.is_empty(), "validation messages:\n{}", messages.join("\n"));
     }
 }

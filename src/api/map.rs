@@ -60,13 +60,13 @@ impl MapOptions {
 
     /// Checks every field; the message names it.
     pub fn validate(&self) -> Result<()> {
-        let positive = |name: &str, v: f64| if v.is_finite() && v > 0.0 { Ok(()) } else { Err(Error::Invalid(format!("map options: `{name}` must be > 0 and finite, got {v}"))) };
+        let positive = |name: &str, v: f64| if v.is_finite() && v > 0.0 { Ok(()) } else { Err(Error::InvalidArgument(format!("map options: `{name}` must be > 0 and finite, got {v}"))) };
         positive("voxel", self.voxel)?;
         positive("max_depth", self.max_depth)?;
         if !(self.truncation == 0.0 || self.truncation.is_finite() && self.truncation >= self.voxel) {
-            return Err(Error::Invalid(format!("map options: `truncation` must be 0 (four voxels) or ≥ `voxel` ({} m) and finite, got {}", self.voxel, self.truncation)));
+            return Err(Error::InvalidArgument(format!("map options: `truncation` must be 0 (four voxels) or ≥ `voxel` ({} m) and finite, got {}", self.voxel, self.truncation)));
         }
-        self.rule().consistency.validate().map_err(|e| Error::Invalid(format!("map options: {e}")))
+        self.rule().consistency.validate().map_err(|e| Error::InvalidArgument(format!("map options: {e}")))
     }
 }
 
@@ -169,9 +169,9 @@ impl Map {
     /// camera centre of `world_from_camera` (row-major 4×4, rigid).
     pub fn mesh_near(&self, world_from_camera: &[f64; 16], radius: f64) -> Result<Mesh> {
         let m = crate::geometry::camera::mat4_from_rows(world_from_camera);
-        crate::geometry::camera::check_rigid(&m, crate::geometry::camera::ORTHONORMAL_TOLERANCE).map_err(|e| Error::Invalid(format!("mesh near a pose: world_from_camera: {e}")))?;
+        crate::geometry::camera::check_rigid(&m, crate::geometry::camera::ORTHONORMAL_TOLERANCE).map_err(|e| Error::InvalidArgument(format!("mesh near a pose: world_from_camera: {e}")))?;
         if !(radius.is_finite() && radius > 0.0) {
-            return Err(Error::Invalid(format!("mesh near a pose: radius must be > 0 and finite (metres), got {radius}")));
+            return Err(Error::InvalidArgument(format!("mesh near a pose: radius must be > 0 and finite (metres), got {radius}")));
         }
         let centre = [world_from_camera[3], world_from_camera[7], world_from_camera[11]];
         let state = self.state();
@@ -243,7 +243,7 @@ fn location_views(cameras: &[Camera], idepth: &[f32], features: Option<&[f32]>) 
     // `what` of view v, one plane of h×w values, each `ok`.
     let check = |what: &str, v: usize, values: &[f32], ok: fn(f32) -> bool, expected: &str| -> Result<()> {
         match values.iter().position(|&d| !ok(d)) {
-            Some(i) => Err(Error::Invalid(format!("map: {what} of view {v} at pixel (row {}, column {}) is {}: expected {expected}", i / w, i % w, values[i]))),
+            Some(i) => Err(Error::InvalidArgument(format!("map: {what} of view {v} at pixel (row {}, column {}) is {}: expected {expected}", i / w, i % w, values[i]))),
             None => Ok(()),
         }
     };

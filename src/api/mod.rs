@@ -138,15 +138,15 @@ impl Camera {
     }
 
     fn check(&self, i: usize) -> Result<()> {
-        self.intrinsics.validate().map_err(|e| Error::Invalid(format!("camera {i}: {e}")))?;
+        self.intrinsics.validate().map_err(|e| Error::InvalidArgument(format!("camera {i}: {e}")))?;
         let m = crate::geometry::camera::mat4_from_rows(&self.world_from_camera);
-        crate::geometry::camera::check_rigid(&m, 1e-4).map_err(|e| Error::Invalid(format!("camera {i}: world_from_camera: {e}")))
+        crate::geometry::camera::check_rigid(&m, 1e-4).map_err(|e| Error::InvalidArgument(format!("camera {i}: world_from_camera: {e}")))
     }
 }
 
 /// Checks that `cameras` are at least one, valid, and of one size: that size (h, w).
 fn check_cameras(cameras: &[Camera]) -> Result<(usize, usize)> {
-    let first = cameras.first().ok_or_else(|| Error::Invalid("no camera given: expected at least one".into()))?;
+    let first = cameras.first().ok_or_else(|| Error::InvalidArgument("no camera given: expected at least one".into()))?;
     for (i, c) in cameras.iter().enumerate() {
         c.check(i)?;
         if (c.intrinsics.width, c.intrinsics.height) != (first.intrinsics.width, first.intrinsics.height) {
@@ -224,7 +224,7 @@ pub struct Renderer {
 impl Renderer {
     /// Uploads `mesh` to the engine's device.
     pub fn new(engine: &Engine, mesh: &Mesh) -> Result<Renderer> {
-        mesh.validate().map_err(|m| Error::Invalid(format!("mesh: {m}")))?;
+        mesh.validate().map_err(|m| Error::InvalidArgument(format!("mesh: {m}")))?;
         let gpu = GpuMesh::upload(&engine.context(), &mesh.positions, &mesh.colors, &mesh.triangles)?;
         Ok(Renderer { engine: engine.clone(), mesh: gpu, near: DEFAULT_NEAR, far: DEFAULT_FAR })
     }
@@ -232,7 +232,7 @@ impl Renderer {
     /// Sets the clip distances (metres, 0 < near < far): surfaces outside are not drawn.
     pub fn set_clip(&mut self, near: f64, far: f64) -> Result<()> {
         if !(near > 0.0 && far > near && far.is_finite()) {
-            return Err(Error::Invalid(format!("clip distances: expected 0 < near < far, finite, got near {near} far {far}")));
+            return Err(Error::InvalidArgument(format!("clip distances: expected 0 < near < far, finite, got near {near} far {far}")));
         }
         (self.near, self.far) = (near, far);
         Ok(())
@@ -300,7 +300,7 @@ impl Refiner {
     /// pixel's inverse depth by less than τ of it, the low-quality value is kept (as
     /// `--dead-zone` of `mvrefine eval`, `forward` and `refine`). τ in [0, 1).
     pub fn set_dead_zone(&self, tau: f64) -> Result<()> {
-        crate::model::dead_zone::validate(tau).map_err(|m| Error::Invalid(format!("refiner: {m}")))?;
+        crate::model::dead_zone::validate(tau).map_err(|m| Error::InvalidArgument(format!("refiner: {m}")))?;
         self.dead_zone.store(tau.to_bits(), Ordering::Relaxed);
         Ok(())
     }

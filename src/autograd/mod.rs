@@ -13,7 +13,7 @@
 //! pool as soon as their last handle is dropped. Each op's backward lives in the op's
 //! own module, next to its forward (`ops::elu::elu`, `ops::binary::add`, ...).
 
-use crate::error::{Error, Result};
+use crate::error::{mismatch, Error, Result, Value};
 use crate::ops;
 use crate::tensor::{DType, Tensor};
 use crate::vk::Recorder;
@@ -175,13 +175,13 @@ impl Tape {
     /// are released once the gradients are recorded.
     pub fn backward(self, rec: &mut Recorder<'_>, loss: &Var) -> Result<Gradients> {
         if loss.value.numel() != 1 || loss.value.dtype() != DType::F32 {
-            return Err(Error::Invalid(format!("backward: the loss must be one f32 value, got {:?}", loss.value)));
+            return Err(mismatch("backward", "the loss", "one f32 value", Value::tensor(&loss.value)));
         }
         if !loss.requires_grad {
-            return Err(Error::Invalid("backward: the loss does not depend on anything that requires gradients".into()));
+            return Err(Error::InvalidArgument("backward: the loss does not depend on anything that requires gradients".into()));
         }
         if loss.tape != self.id {
-            return Err(Error::Invalid("backward: the loss was recorded on another tape".into()));
+            return Err(Error::Internal("backward: the loss was recorded on another tape".into()));
         }
         let mut grads = Gradients { tape: self.id, by_id: HashMap::new() };
         let seed = rec.tensor(loss.value.dims(), DType::F32)?;
@@ -196,7 +196,7 @@ impl Tape {
                 _ => continue,
             };
             if input_grads.len() != node.inputs.len() {
-                return Err(Error::Invalid(format!(
+                return Err(Error::Internal(format!(
                     "backward: an op returned {} gradients for {} inputs",
                     input_grads.len(),
                     node.inputs.len()

@@ -32,7 +32,7 @@ impl Pass {
         let mut passes = Vec::new();
         for name in s.split(',').map(str::trim) {
             let pass = Pass::ALL.into_iter().find(|p| p.name() == name).ok_or_else(|| {
-                Error::Invalid(format!("--pass {s:?}: `{name}` is not one of forward, grad-input, grad-weight (or all)"))
+                Error::InvalidArgument(format!("--pass {s:?}: `{name}` is not one of forward, grad-input, grad-weight (or all)"))
             })?;
             if !passes.contains(&pass) {
                 passes.push(pass);

@@ -43,7 +43,7 @@ fn check(status: MvrStatus) -> Result<()> {
     }
     // SAFETY: mvr_last_error returns a valid NUL-terminated string.
     let message = unsafe { std::ffi::CStr::from_ptr(ffi::mvr_last_error()) }.to_string_lossy().into_owned();
-    Err(Error::Invalid(format!("C ABI: status {status:?}: {message}")))
+    Err(Error::InvalidArgument(format!("C ABI: status {status:?}: {message}")))
 }
 
 impl CSide {
@@ -94,14 +94,14 @@ fn median(mut v: Vec<f64>) -> f64 {
 /// The built-in rig of a preset's image size.
 fn rig_for(preset: Preset) -> Result<Rig> {
     let (h, w) = preset.image_size();
-    Rig::built_in(h, w).ok_or_else(|| Error::Invalid(format!("no built-in rig of {h}×{w} views")))
+    Rig::built_in(h, w).ok_or_else(|| Error::InvalidArgument(format!("no built-in rig of {h}×{w} views")))
 }
 
 /// Measures each preset (`runs` timed locations a side), calling `line` with each row's
 /// text; returns the device with the rows.
 pub fn run(presets: &[Preset], runs: usize, line: &mut dyn FnMut(&str)) -> Result<(BenchDevice, Vec<Row>)> {
     if runs == 0 {
-        return Err(Error::Invalid("--runs: expected at least 1".into()));
+        return Err(Error::InvalidArgument("--runs: expected at least 1".into()));
     }
     // A 10 m street (seed 1); the location a third of the way along.
     let scene = synth::generate(&SynthConfig { length: 10.0, seed: 1, ..SynthConfig::default() })?;
@@ -148,6 +148,6 @@ pub fn run(presets: &[Preset], runs: usize, line: &mut dyn FnMut(&str)) -> Resul
         line(&format!("{:<8} {:>5} {:>14.2} {:>14.2} {:>9.1}%", row.preset, row.views, row.rust_ms, row.c_ms, 100.0 * row.overhead));
         rows.push(row);
     }
-    let device = device.ok_or_else(|| Error::Invalid("--preset: expected at least one preset".into()))?;
+    let device = device.ok_or_else(|| Error::InvalidArgument("--preset: expected at least one preset".into()))?;
     Ok((device, rows))
 }

@@ -81,7 +81,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 /// Runs the benchmark; `progress(done, total, what)` and `print(line)` report as it goes.
 pub fn run(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usize, &str), print: &mut dyn FnMut(&str)) -> Result<Vec<Row>> {
     if opts.views.contains(&0) || opts.runs == 0 {
-        return Err(Error::Invalid("bench forward: --views and --runs must be positive".into()));
+        return Err(Error::InvalidArgument("bench forward: --views and --runs must be positive".into()));
     }
     let (h, w) = opts.preset.image_size();
     let configs = configurations(opts.preset, &opts.aggregations, &opts.transforms);

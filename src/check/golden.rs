@@ -72,7 +72,7 @@ pub static GOLDEN_OPS: &[(&str, GoldenRunner)] = &[
 
 impl GoldenCase {
     fn error(&self, message: impl std::fmt::Display) -> Error {
-        Error::Invalid(format!("golden case {}: {message}", self.name))
+        Error::InvalidArgument(format!("golden case {}: {message}", self.name))
     }
 
     /// The f32 input `name` with its shape; an error naming the case if missing.
@@ -174,14 +174,14 @@ pub fn run_dir(ctx: &Context, dir: &Path) -> Result<Vec<std::result::Result<Case
         return Ok(vec![run_case(ctx, dir).map_err(|e| e.to_string())]);
     }
     let mut folders: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map_err(|e| Error::File { path: dir.into(), message: format!("cannot read the golden folder: {e}") })?
+        .map_err(|e| Error::file(dir, format!("cannot read the golden folder: {e}")))?
         .flatten()
         .map(|e| e.path())
         .filter(|p| p.join("case.json").is_file())
         .collect();
     folders.sort();
     if folders.is_empty() {
-        return Err(Error::File { path: dir.into(), message: "no case folders (with a case.json) inside".into() });
+        return Err(Error::file(dir, "no case folders (with a case.json) inside"));
     }
     Ok(folders.iter().map(|f| run_case(ctx, f).map_err(|e| e.to_string())).collect())
 }
@@ -205,7 +205,7 @@ pub fn run_case(ctx: &Context, folder: &Path) -> Result<CaseReport> {
     let json_path = folder.join("case.json");
     let in_file = |e: Error| match e {
         Error::File { .. } => e,
-        other => Error::File { path: json_path.clone(), message: other.to_string() },
+        other => Error::file(&json_path, other),
     };
     let result = runner(ctx, &case).map_err(in_file)?;
     case.check_no_unknown_params().map_err(in_file)?;
@@ -224,7 +224,7 @@ pub fn run_case(ctx: &Context, folder: &Path) -> Result<CaseReport> {
 /// Reads and checks the case in `folder`: its case.json and the arrays it names.
 pub fn load_case(folder: &Path) -> Result<LoadedCase> {
     let name = folder.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let file_error = |path: &Path, message: String| Error::File { path: path.into(), message: format!("golden case {name}: {message}") };
+    let file_error = |path: &Path, message: String| Error::file(path, format!("golden case {name}: {message}"));
     let json_path = folder.join("case.json");
     let text = std::fs::read_to_string(&json_path).map_err(|e| file_error(&json_path, e.to_string()))?;
     let spec: serde_json::Value = serde_json::from_str(&text).map_err(|e| file_error(&json_path, format!("not valid JSON: {}", shorten(e))))?;

@@ -146,7 +146,7 @@ pub fn finite_difference_elementwise(op: &str, x: &[f64], dy: &[f64], want: &[f6
         }
         let numeric = dy[i] * (f(x[i] + h) - f(x[i] - h)) / (2.0 * h);
         if (numeric - want[i]).abs() > Tolerance::FINITE_DIFFERENCE_AGREEMENT * (1.0 + want[i].abs()) {
-            return Err(Error::Invalid(format!(
+            return Err(Error::Internal(format!(
                 "{op}: the f64 reference backward disagrees with central differences at element {i} (x = {}): {} vs {numeric}",
                 x[i], want[i]
             )));
@@ -172,7 +172,7 @@ pub fn finite_difference(op: &str, x: &[f64], want: &[f64], loss: impl Fn(&[f64]
         probe[i] = x[i];
         let numeric = (up - down) / (2.0 * h);
         if (numeric - want[i]).abs() > Tolerance::FINITE_DIFFERENCE_AGREEMENT * (1.0 + largest) {
-            return Err(Error::Invalid(format!(
+            return Err(Error::Internal(format!(
                 "{op}: the f64 reference gradient disagrees with central differences at element {i}: {} vs {numeric}",
                 want[i]
             )));

@@ -46,7 +46,7 @@ pub const TARGET_SCALE: f32 = 1.01;
 /// Runs the benchmark; `progress(done, total, what)` and `print(line)` report as it goes.
 pub fn run(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usize, &str), print: &mut dyn FnMut(&str)) -> Result<Vec<Row>> {
     if opts.locations == 0 || opts.views == 0 || opts.runs == 0 {
-        return Err(Error::Invalid("bench train-step: --locations, --views and --runs must be positive".into()));
+        return Err(Error::InvalidArgument("bench train-step: --locations, --views and --runs must be positive".into()));
     }
     let (h, w) = opts.preset.image_size();
     let (b, v) = (opts.locations, opts.views);

@@ -63,7 +63,7 @@ impl Cluster {
             return Ok(Cluster { rank: world.rank(), size: world.size(), world: Some(world) });
         }
         match launched {
-            Some((rank, size)) if size > 1 => Err(Error::Invalid(format!(
+            Some((rank, size)) if size > 1 => Err(Error::InvalidArgument(format!(
                 "started as rank {rank} of {size} by an MPI launcher, but this mvrefine was built without MPI: build it with `cargo build --release --features mpi` (tools/setup --mpi installs Open MPI; docs/cluster.md)"
             ))),
             _ => Ok(Cluster::single()),

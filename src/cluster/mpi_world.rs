@@ -12,7 +12,7 @@ pub struct World {
 
 impl World {
     pub fn initialize() -> Result<World> {
-        let universe = mpi::initialize().ok_or_else(|| Error::Invalid("MPI could not be initialized (or was initialized already)".into()))?;
+        let universe = mpi::initialize().ok_or_else(|| Error::InvalidArgument("MPI could not be initialized (or was initialized already)".into()))?;
         let world = universe.world();
         Ok(World { _universe: universe, world })
     }

@@ -131,7 +131,7 @@ fn former_id_rule() -> String {
 }
 
 fn file_error(path: &Path, message: impl std::fmt::Display) -> Error {
-    Error::File { path: path.to_path_buf(), message: message.to_string() }
+    Error::file(path, message)
 }
 
 /// What [`render`] is asked to do.
@@ -185,7 +185,7 @@ pub fn render_sharded(ctx: &Context, job: &RenderJob<'_>, cluster: &Cluster, mut
     // Everything is checked before anything is written.
     raster::check_clip(job.near, job.far)?;
     if job.max_locations == Some(0) {
-        return Err(Error::Invalid("--locations 0: expected at least one location to render".into()));
+        return Err(Error::InvalidArgument("--locations 0: expected at least one location to render".into()));
     }
     let trajectory = Trajectory::load(job.trajectory, None)?;
     let samples = sample_views_of_first(&trajectory, &job.rig, &job.sampling, job.max_locations)?;
@@ -383,7 +383,7 @@ impl Dataset {
     /// Reads the views of `items` (each a location's V views) into device tensors.
     pub fn load_batch(&self, ctx: &Context, items: &[Vec<&ViewEntry>]) -> Result<Batch> {
         let views: Vec<ViewEntry> = items.iter().flatten().map(|v| (*v).clone()).collect();
-        let first = views.first().ok_or_else(|| Error::Invalid("load_batch: no views".into()))?;
+        let first = views.first().ok_or_else(|| Error::InvalidArgument("load_batch: no views".into()))?;
         let (w, h) = (first.intrinsics.width as usize, first.intrinsics.height as usize);
         let n = views.len();
         // Refused before any file is read if it cannot fit; the host buffers grow with the

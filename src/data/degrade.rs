@@ -133,13 +133,13 @@ const HOLE_STREAM: u64 = 0x401e5;
 /// Degrades `hq` as seen from `cameras` (the trajectory's camera positions) by `recipe`
 /// (module docs), deterministically for `seed`.
 pub fn degrade(hq: &Mesh, cameras: &[DVec3], recipe: &Recipe, seed: u64) -> Result<(Mesh, Summary)> {
-    recipe.validate().map_err(Error::Invalid)?;
-    hq.validate().map_err(|m| Error::Invalid(format!("mesh to degrade: {m}")))?;
+    recipe.validate().map_err(Error::InvalidArgument)?;
+    hq.validate().map_err(|m| Error::InvalidArgument(format!("mesh to degrade: {m}")))?;
     if cameras.is_empty() {
-        return Err(Error::Invalid("degrade: expected at least one camera position (the trajectory has no poses)".into()));
+        return Err(Error::InvalidArgument("degrade: expected at least one camera position (the trajectory has no poses)".into()));
     }
     if let Some(i) = cameras.iter().position(|c| !c.is_finite()) {
-        return Err(Error::Invalid(format!("degrade: camera position {i} is not finite: {}", cameras[i])));
+        return Err(Error::InvalidArgument(format!("degrade: camera position {i} is not finite: {}", cameras[i])));
     }
     let mut summary = Summary { input_triangles: hq.triangles.len(), ..Summary::default() };
     let mut mesh = decimate(hq, recipe.keep_fraction, recipe.decimation_error);
@@ -158,7 +158,7 @@ pub fn degrade(hq: &Mesh, cameras: &[DVec3], recipe: &Recipe, seed: u64) -> Resu
     });
     summary.in_range_triangles = mesh.triangles.len();
     if mesh.triangles.is_empty() {
-        return Err(Error::Invalid(format!("degrade: no triangle lies within max_range = {} m of a camera: the trajectory does not see the mesh", recipe.max_range)));
+        return Err(Error::InvalidArgument(format!("degrade: no triangle lies within max_range = {} m of a camera: the trajectory does not see the mesh", recipe.max_range)));
     }
 
     // Bulge and hole centres on the surface in range, before it moves.
@@ -202,10 +202,10 @@ pub fn degrade(hq: &Mesh, cameras: &[DVec3], recipe: &Recipe, seed: u64) -> Resu
     });
     summary.output_triangles = mesh.triangles.len();
     if mesh.triangles.is_empty() {
-        return Err(Error::Invalid("degrade: the holes removed every triangle: use fewer or smaller holes".into()));
+        return Err(Error::InvalidArgument("degrade: the holes removed every triangle: use fewer or smaller holes".into()));
     }
     mesh.drop_unused_vertices();
-    mesh.validate().map_err(|m| Error::Invalid(format!("degraded mesh: {m}")))?;
+    mesh.validate().map_err(|m| Error::InvalidArgument(format!("degraded mesh: {m}")))?;
     Ok((mesh, summary))
 }
 

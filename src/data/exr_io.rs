@@ -23,7 +23,7 @@ impl Samples {
 }
 
 fn file_error(path: &Path, message: impl std::fmt::Display) -> Error {
-    Error::File { path: path.to_path_buf(), message: message.to_string() }
+    Error::file(path, message)
 }
 
 /// Writes `channels` (name, samples of `width × height`) to `path`.

@@ -40,7 +40,7 @@ pub fn error_rgb(error: &[f32], valid: &[bool], scale: f32) -> Vec<u8> {
 /// Writes an 8-bit RGB PNG, atomically.
 pub fn write_png(path: &Path, width: usize, height: usize, rgb: &[u8]) -> Result<()> {
     if rgb.len() != width * height * 3 {
-        return Err(Error::File { path: path.to_path_buf(), message: format!("{} bytes for a {width}x{height} RGB image", rgb.len()) });
+        return Err(Error::file(path, format!("{} bytes for a {width}x{height} RGB image", rgb.len())));
     }
     crate::files::write_atomically_with(path, |w| {
         let mut encoder = png::Encoder::new(w, width as u32, height as u32);

@@ -93,13 +93,13 @@ impl Scenes {
     /// train and validation locations, and that its views see both meshes.
     pub fn open(ctx: &Context, dirs: &[PathBuf], rig: Rig, sampling: Sampling) -> Result<Scenes> {
         if dirs.is_empty() {
-            return Err(Error::Invalid("--scene: expected at least one scene folder".into()));
+            return Err(Error::InvalidArgument("--scene: expected at least one scene folder".into()));
         }
-        rig.validate().map_err(|m| Error::Invalid(format!("rig: {m}")))?;
-        sampling.validate().map_err(Error::Invalid)?;
+        rig.validate().map_err(|m| Error::InvalidArgument(format!("rig: {m}")))?;
+        sampling.validate().map_err(Error::InvalidArgument)?;
         let size = (rig.views[0].intrinsics.height, rig.views[0].intrinsics.width);
         if let Some(v) = rig.views.iter().find(|v| (v.intrinsics.height, v.intrinsics.width) != size) {
-            return Err(Error::Invalid(format!("rig: view {:?} is {}×{}, the first view {}×{}: the views of a batch share a size", v.name, v.intrinsics.height, v.intrinsics.width, size.0, size.1)));
+            return Err(Error::InvalidArgument(format!("rig: view {:?} is {}×{}, the first view {}×{}: the views of a batch share a size", v.name, v.intrinsics.height, v.intrinsics.width, size.0, size.1)));
         }
         let scenes = dirs.iter().map(|dir| Scene::open(ctx, dir, &sampling)).collect::<Result<Vec<_>>>()?;
         let scenes = Scenes { scenes, rig, sampling };
@@ -221,7 +221,7 @@ impl Scenes {
         let views: Vec<(usize, &ViewEntry)> = items.iter().flat_map(|item| item.views.iter().map(move |v| (item.scene, v))).collect();
         let n = views.len();
         if n == 0 {
-            return Err(Error::Invalid("render: no views".into()));
+            return Err(Error::InvalidArgument("render: no views".into()));
         }
         let (h, w) = self.image_size();
         let tensors = |channels: usize, dtype: DType| ctx.tensor(&[n, channels, h, w], dtype);

@@ -38,7 +38,7 @@
 //! needs to grow with the area.
 
 use crate::data::preview::turbo;
-use crate::error::{Error, Result};
+use crate::error::{bad_argument, Error, Result};
 use crate::eval::observed::ObservedRegion;
 use crate::eval::report::{csv_field, md_cell};
 use crate::render::Mesh;
@@ -74,10 +74,10 @@ impl CompareOptions {
     /// the message names the command-line option.
     pub fn validate(&self) -> Result<()> {
         if !(self.tau.is_finite() && self.tau > 0.0) {
-            return Err(Error::Invalid(format!("--tau {}: expected a distance in metres greater than 0", self.tau)));
+            return Err(bad_argument("--tau", "a distance in metres greater than 0", self.tau.to_string()));
         }
         if self.samples == 0 || self.samples > MAX_SAMPLES {
-            return Err(Error::Invalid(format!("--samples {}: expected 1 to {MAX_SAMPLES} points per surface", self.samples)));
+            return Err(bad_argument("--samples", format!("1 to {MAX_SAMPLES} points per surface"), self.samples));
         }
         Ok(())
     }
@@ -96,7 +96,7 @@ fn sample_with_triangles(mesh: &Mesh, n: usize, seed: u64) -> Result<(Vec<[f64; 
     let cumulative = cumulative_areas(mesh);
     let total = cumulative.last().copied().unwrap_or(0.0);
     if !(total > 0.0 && total.is_finite()) {
-        return Err(Error::Invalid(format!("the mesh's surface area is {total} m²: every one of its {} triangles is degenerate, there is nothing to sample", mesh.triangles.len())));
+        return Err(Error::InvalidArgument(format!("the mesh's surface area is {total} m²: every one of its {} triangles is degenerate, there is nothing to sample", mesh.triangles.len())));
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let (mut points, mut owners) = (Vec::with_capacity(n), Vec::with_capacity(n));
@@ -369,10 +369,10 @@ pub fn compare(reference: &SampledSurface, name: &str, mesh: &Mesh, opts: &Compa
         Some(s) => (Cow::Owned(surface.samples.iter().copied().filter(|p| s.region.in_frustum(p)).collect()), &s.reference_samples),
     };
     if reference_samples.is_empty() {
-        return Err(Error::Invalid("no sample of the reference is seen from the trajectory (within --max-depth)".into()));
+        return Err(Error::InvalidArgument("no sample of the reference is seen from the trajectory (within --max-depth)".into()));
     }
     if samples.is_empty() {
-        return Err(Error::Invalid("no sample of the mesh lies where the trajectory looks (within --max-depth)".into()));
+        return Err(Error::InvalidArgument("no sample of the mesh lies where the trajectory looks (within --max-depth)".into()));
     }
     let (accuracy, accuracy_median, precision) = summary(&mut reference.distances(&samples), opts.tau);
     let (completeness, completeness_median, recall) = summary(&mut surface.distances(reference_samples), opts.tau);

@@ -200,7 +200,7 @@ fn first_street(data: &DataConfig, out: &Path) -> (PathBuf, SynthConfig) {
 
 /// Writes a street into `dir` unless it is there.
 fn write_street(config: &SynthConfig, dir: &Path) -> Result<()> {
-    config.validate().map_err(Error::Invalid)?;
+    config.validate().map_err(Error::InvalidArgument)?;
     if !dir.join("synth.json").exists() {
         synth::write(config, dir)?;
     }

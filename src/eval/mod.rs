@@ -90,7 +90,7 @@ pub fn parse_split(text: &str) -> Result<Option<Split>> {
         .into_iter()
         .find(|&s| split_name(s) == text.trim())
         .map(Some)
-        .ok_or_else(|| Error::Invalid(format!("unknown split {text:?} (known: train, validation, test, all)")))
+        .ok_or_else(|| Error::InvalidArgument(format!("unknown split {text:?} (known: train, validation, test, all)")))
 }
 
 /// A checkpoint to evaluate: its config read from the header alone (so a wrong size
@@ -105,7 +105,7 @@ struct Candidate {
 fn candidate(path: &Path, size: (usize, usize), data: &Path) -> Result<Candidate> {
     let meta = checkpoint::read_config(path)?;
     let model_json = meta.get("model").ok_or_else(|| Error::file(path, "metadata field `config.model` is missing: not a model checkpoint"))?;
-    let config = ModelConfig::from_json(model_json, &path.display().to_string())?;
+    let config = ModelConfig::from_json(model_json, path)?;
     let wanted = config.preset.image_size();
     if wanted != size {
         let rig = match config.preset {
@@ -185,7 +185,7 @@ pub fn run(ctx: &Context, opts: &EvalOptions, progress: &mut dyn FnMut(usize, us
     let row = |model: &str, train: &str| Row { model: model.into(), train: train.into(), test: test.clone(), metrics: Metrics::default(), distance: DistanceMetrics::new(DISTANCE_BIN_METRES) };
     let zones = if opts.dead_zones.is_empty() { vec![0.0] } else { opts.dead_zones.clone() };
     for &tau in &zones {
-        crate::model::dead_zone::validate(tau).map_err(|m| Error::Invalid(format!("--dead-zone {tau}: {m}")))?;
+        crate::model::dead_zone::validate(tau).map_err(|m| Error::InvalidArgument(format!("--dead-zone {tau}: {m}")))?;
     }
     let mut rows = vec![row("uncorrected", "-")];
     for c in &candidates {

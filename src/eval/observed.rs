@@ -16,7 +16,7 @@
 //!   judged on all it puts where the views look, including surfaces behind the
 //!   reference's (which a visibility test against the reference would excuse).
 
-use crate::error::{Error, Result};
+use crate::error::{bad_argument, Result};
 use crate::geometry::{Rig, ViewSample};
 use crate::render::raster::GpuMesh;
 use crate::render::Mesh;
@@ -54,7 +54,7 @@ impl ObservedRegion {
     /// views a submission.
     pub fn render(ctx: &Context, reference: &Mesh, rig: &Rig, samples: &[ViewSample], near: f64, max_depth: f64) -> Result<ObservedRegion> {
         if !(near.is_finite() && near > 0.0 && max_depth.is_finite() && max_depth > near) {
-            return Err(Error::Invalid(format!("--max-depth: must be finite and above the near plane ({near} m), got {max_depth}")));
+            return Err(bad_argument("--max-depth", format!("finite and above the near plane ({near} m)"), max_depth.to_string()));
         }
         let mesh = GpuMesh::upload(ctx, &reference.positions, &reference.colors, &reference.triangles)?;
         let mut views = Vec::with_capacity(samples.len());

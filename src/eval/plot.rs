@@ -146,10 +146,10 @@ fn render(size: (u32, u32), draw: impl FnOnce(&DrawingArea<Canvas<'_>, Shift>) -
     let mut rgb = vec![255u8; size.0 as usize * size.1 as usize * 3];
     {
         let root = Canvas::new(&mut rgb, size).into_drawing_area();
-        draw(&root).map_err(|m| Error::Invalid(format!("cannot draw the plot: {m}")))?;
-        root.present().map_err(|m| Error::Invalid(format!("cannot draw the plot: {m}")))?;
+        draw(&root).map_err(|m| Error::Internal(format!("cannot draw the plot: {m}")))?;
+        root.present().map_err(|m| Error::Internal(format!("cannot draw the plot: {m}")))?;
     }
-    encode_png(size.0, size.1, &rgb).map_err(|e| Error::Invalid(format!("cannot encode the plot as PNG: {e}")))
+    encode_png(size.0, size.1, &rgb).map_err(|e| Error::Internal(format!("cannot encode the plot as PNG: {e}")))
 }
 
 /// An 8-bit RGB image as PNG bytes (to be written atomically by the caller).

@@ -71,7 +71,7 @@ pub(crate) fn error_preview_png(view: &PreviewView, model: &str) -> Result<Vec<u
     let (w, h) = (view.width, view.height);
     let hw = w * h;
     if w == 0 || view.pred.len() != hw || view.lq.len() != hw || view.hq.len() != hw {
-        return Err(Error::Invalid(format!("preview {}: images of {} / {} / {} pixels for {w}×{h}", view.name, view.pred.len(), view.lq.len(), view.hq.len())));
+        return Err(Error::Internal(format!("preview {}: images of {} / {} / {} pixels for {w}×{h}", view.name, view.pred.len(), view.lq.len(), view.hq.len())));
     }
     let scale = scale_of(view);
     // Small views are enlarged so the captions fit and the pixels are visible.
@@ -104,7 +104,7 @@ pub(crate) fn error_preview_png(view: &PreviewView, model: &str) -> Result<Vec<u
     canvas.text("|d_lq − d_hq|: uncorrected", 17.0, ((MARGIN + pw + GAP) as i32, caption), (0, 0, 0));
     canvas.text("0", 16.0, (MARGIN as i32, below), (0, 0, 0));
     canvas.text(&format!("colour scale 0 to {scale:.4} 1/m (and above); grey: no high-quality surface"), 16.0, ((MARGIN + bar_width / 5) as i32, below), (0, 0, 0));
-    encode_png(width as u32, height as u32, &rgb).map_err(|e| Error::Invalid(format!("preview {}: cannot encode PNG: {e}", view.name)))
+    encode_png(width as u32, height as u32, &rgb).map_err(|e| Error::Internal(format!("preview {}: cannot encode PNG: {e}", view.name)))
 }
 
 #[cfg(test)]

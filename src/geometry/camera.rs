@@ -5,7 +5,7 @@
 //! Poses are `world_from_camera` 4×4 matrices in metres; the relative pose
 //! T_{n,t} = P_n⁻¹·P_t maps points of camera t into camera n.
 
-use crate::error::{Error, Result};
+use crate::error::{bad_argument, Error, Result};
 use glam::{DMat3, DMat4, DVec3, DVec4};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -34,11 +34,11 @@ impl Intrinsics {
     /// the principal point at the image centre ((width−1)/2, (height−1)/2).
     pub fn from_horizontal_fov(width: u32, height: u32, hfov_degrees: f64) -> Result<Intrinsics> {
         if !(hfov_degrees > 0.0 && hfov_degrees < 180.0) {
-            return Err(Error::Invalid(format!("horizontal field of view: expected degrees in (0, 180), got {hfov_degrees}")));
+            return Err(bad_argument("horizontal field of view", "degrees in (0, 180)", hfov_degrees.to_string()));
         }
         let f = width as f64 / 2.0 / (hfov_degrees.to_radians() / 2.0).tan();
         let k = Intrinsics { fx: f, fy: f, cx: (width as f64 - 1.0) / 2.0, cy: (height as f64 - 1.0) / 2.0, width, height };
-        k.validate().map_err(Error::Invalid)?;
+        k.validate().map_err(Error::InvalidArgument)?;
         Ok(k)
     }
 
@@ -83,7 +83,7 @@ impl Intrinsics {
     /// deep that the stride exceeds 2^31.
     pub fn at_level(&self, level: u32) -> Result<Intrinsics> {
         if level > 31 {
-            return Err(Error::Invalid(format!("pyramid level: expected at most 31, got {level}")));
+            return Err(bad_argument("pyramid level", "at most 31", level));
         }
         let stride = 1u64 << level;
         let scale = 1.0 / stride as f64;

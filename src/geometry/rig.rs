@@ -59,7 +59,7 @@ impl RigView {
     /// and whose image "down" is as close as possible to `down` (OpenCV: x = down × z, y = z × x).
     pub fn looking(name: &str, translation: DVec3, forward: DVec3, down: DVec3, intrinsics: Intrinsics) -> Result<RigView> {
         let view = RigView::looking_unchecked(name, translation, forward, down, intrinsics);
-        view.validate(0).map_err(|e| Error::Invalid(format!("{e} (is `down` parallel to `forward`?)")))?;
+        view.validate(0).map_err(|e| Error::InvalidArgument(format!("{e} (is `down` parallel to `forward`?)")))?;
         Ok(view)
     }
 
@@ -182,7 +182,7 @@ impl Rig {
     /// The rig as TOML, with a comment header explaining the fields; [`Rig::from_toml`]
     /// reads it back identically.
     pub fn to_toml(&self) -> Result<String> {
-        let body = toml::to_string(self).map_err(|e| Error::Invalid(format!("cannot write the rig as TOML: {e}")))?;
+        let body = toml::to_string(self).map_err(|e| Error::Internal(format!("cannot write the rig as TOML: {e}")))?;
         Ok(format!(
             "# mvrefine view rig (docs/rig.md).\n\
              # pose_frame: \"camera\" = trajectory poses use OpenCV camera axes (KITTI/TUM ground truth),\n\

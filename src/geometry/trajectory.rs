@@ -12,7 +12,7 @@
 
 use super::camera::{check_rigid, mat4_from_rows, mat4_to_rows, too_far_message, MAX_COORDINATE, ORTHONORMAL_TOLERANCE};
 use super::rig::Rig;
-use crate::error::{Error, Result};
+use crate::error::{bad_argument, Error, Result};
 use crate::files::excerpt;
 use glam::{DMat3, DMat4, DQuat, DVec3};
 use rand::{Rng, SeedableRng};
@@ -36,7 +36,7 @@ impl std::str::FromStr for PoseFormat {
         match s.to_ascii_lowercase().as_str() {
             "kitti" => Ok(PoseFormat::Kitti),
             "tum" => Ok(PoseFormat::Tum),
-            _ => Err(Error::Invalid(format!("pose format: expected `kitti` or `tum`, got {}", excerpt(s)))),
+            _ => Err(bad_argument("pose format", "`kitti` or `tum`", excerpt(s))),
         }
     }
 }
@@ -231,14 +231,14 @@ impl Trajectory {
     /// first pose, and samples stop at the end of the path.
     pub fn resample(&self, spacing: f64) -> Result<Vec<DMat4>> {
         if !(spacing.is_finite() && spacing > 0.0) {
-            return Err(Error::Invalid(format!("sampling spacing: expected a positive distance in metres, got {spacing}")));
+            return Err(bad_argument("sampling spacing", "a positive distance in metres", spacing.to_string()));
         }
         let Some(first) = self.poses.first() else {
-            return Err(Error::Invalid("cannot sample an empty trajectory".into()));
+            return Err(Error::InvalidArgument("cannot sample an empty trajectory".into()));
         };
         let length = self.path_length();
         if length / spacing >= MAX_LOCATIONS as f64 {
-            return Err(Error::Invalid(format!(
+            return Err(Error::InvalidArgument(format!(
                 "sampling spacing: the trajectory's {length:.1} m at {spacing} m a sample would give more than {MAX_LOCATIONS} locations; raise the spacing or cut the trajectory"
             )));
         }
@@ -265,7 +265,7 @@ impl Trajectory {
     /// path), interpolated as [`resample`](Self::resample) does.
     pub fn pose_at(&self, distance: f64) -> Result<DMat4> {
         let Some(first) = self.poses.first() else {
-            return Err(Error::Invalid("cannot take a pose of an empty trajectory".into()));
+            return Err(Error::InvalidArgument("cannot take a pose of an empty trajectory".into()));
         };
         let mut travelled = 0.0;
         for w in self.poses.windows(2) {
@@ -316,14 +316,14 @@ pub fn sample_views(trajectory: &Trajectory, rig: &Rig, sampling: &Sampling) -> 
 /// [`sample_views`] of the first `max_locations` locations only (all with `None`); the
 /// count of views is checked against [`MAX_VIEWS`] before any is made.
 pub fn sample_views_of_first(trajectory: &Trajectory, rig: &Rig, sampling: &Sampling, max_locations: Option<usize>) -> Result<Vec<ViewSample>> {
-    sampling.validate().map_err(Error::Invalid)?;
-    rig.validate().map_err(Error::Invalid)?;
+    sampling.validate().map_err(Error::InvalidArgument)?;
+    rig.validate().map_err(Error::InvalidArgument)?;
     let pose_from_vehicle = rig.pose_frame.pose_from_vehicle();
     let mut locations = trajectory.resample(sampling.spacing)?;
     locations.truncate(max_locations.unwrap_or(usize::MAX));
     let views = locations.len().checked_mul(rig.views.len()).and_then(|n| n.checked_mul(1 + sampling.perturbations)).filter(|&n| n <= MAX_VIEWS);
     let Some(views) = views else {
-        return Err(Error::Invalid(format!(
+        return Err(Error::InvalidArgument(format!(
             "{} locations × {} rig views × {} copies are more than the {MAX_VIEWS} views one dataset may hold; use fewer locations, views or perturbations",
             locations.len(),
             rig.views.len(),

@@ -78,7 +78,7 @@ impl Pairs {
         let flat: Vec<u32> = table.iter().flat_map(|&(t, n)| [t as u32, n as u32]).collect();
         let floats: Vec<f32> = geometry.iter().flat_map(PairGeometry::floats).collect();
         if floats.iter().any(|v| !v.is_finite()) {
-            return Err(Error::Invalid("pairs: the geometry has a NaN or infinite value".into()));
+            return Err(Error::InvalidArgument("pairs: the geometry has a NaN or infinite value".into()));
         }
         Ok(Pairs { gpu_table: ctx.tensor_from_u32(&[table.len(), 2], &flat)?, gpu_geometry: ctx.tensor_from_f32(&[table.len(), 24], &floats)?, table, geometry })
     }
@@ -273,7 +273,7 @@ pub fn backward_depth(
 ) -> Result<Tensor> {
     let (n, c, h, w) = dims_of("warp_backward_depth", src, idepth)?;
     let per_target = pairs.per_target(n).ok_or_else(|| {
-        Error::Invalid(format!("warp_backward_depth: the pairs must be target-major with the same number for each of the {n} views"))
+        Error::Internal(format!("warp_backward_depth: the pairs must be target-major with the same number for each of the {n} views"))
     })?;
     // One invocation gathers over its target's pairs and, through the position, over the
     // four taps of every channel: the pairs are split into ranges that fit llvmpipe's
@@ -659,7 +659,7 @@ fn check_backward_depth(cx: &mut CheckCx<'_>, dims: &[usize]) -> Result<Comparis
             let numeric = (loss(d + h) - loss(d - h)) / (2.0 * h);
             let analytic = want[t * hw + px];
             if (numeric - analytic).abs() > 1e-4 * (1.0 + analytic.abs()) {
-                return Err(Error::Invalid(format!("warp_backward_depth: reference {analytic} vs finite differences {numeric} at view {t} pixel {px}")));
+                return Err(Error::Internal(format!("warp_backward_depth: reference {analytic} vs finite differences {numeric} at view {t} pixel {px}")));
             }
         }
     }
@@ -700,7 +700,7 @@ pub(crate) fn golden(ctx: &Context, case: &golden::GoldenCase) -> Result<golden:
     // One target and one source: both are view 0 of their own batch.
     let (src_t, d_t) = (ctx.tensor_from_f32(src_dims, src)?, ctx.tensor_from_f32(d_dims, d)?);
     if src_dims.len() != 4 || src_dims[0] != 1 {
-        return Err(Error::Invalid(format!("golden case {}: `src` must be [1, C, H, W], got {src_dims:?}", case.name)));
+        return Err(mismatch(&format!("golden case {}", case.name), "shape of `src`", "[1, C, H, W]", src_dims));
     }
     case.expect_dims("idepth_t", d_dims, &[1, 1, src_dims[2], src_dims[3]])?;
     let mut rec = ctx.recorder()?;

@@ -53,7 +53,7 @@ impl std::str::FromStr for Preset {
     type Err = Error;
 
     fn from_str(s: &str) -> Result<Preset> {
-        Preset::ALL.into_iter().find(|p| p.name() == s.trim()).ok_or_else(|| Error::Invalid(format!("unknown preset {} (known: paper, small, tiny)", excerpt(s))))
+        Preset::ALL.into_iter().find(|p| p.name() == s.trim()).ok_or_else(|| Error::InvalidArgument(format!("unknown preset {} (known: paper, small, tiny)", excerpt(s))))
     }
 }
 
@@ -96,7 +96,7 @@ macro_rules! named_enum {
             fn from_str(s: &str) -> Result<$ty> {
                 $ty::ALL.iter().copied().find(|v| v.name() == s.trim()).ok_or_else(|| {
                     let known: Vec<&str> = $ty::ALL.iter().map(|v| v.name()).collect();
-                    Error::Invalid(format!(concat!("unknown ", $what, " {} (known: {})"), $crate::files::excerpt(s), known.join(", ")))
+                    Error::InvalidArgument(format!(concat!("unknown ", $what, " {} (known: {})"), $crate::files::excerpt(s), known.join(", ")))
                 })
             }
         }
@@ -129,7 +129,7 @@ impl ModelConfig {
     pub fn with_transform(self, transform: Transform) -> Result<ModelConfig> {
         let same_parameters = (self.transform == Transform::Off) == (transform == Transform::Off) || self.aggregation == Aggregation::None;
         if !same_parameters {
-            return Err(Error::Invalid(format!("--transform {transform}: the weights were made with transform {}, which has other parameters", self.transform)));
+            return Err(Error::InvalidArgument(format!("--transform {transform}: the weights were made with transform {}, which has other parameters", self.transform)));
         }
         Ok(ModelConfig { transform, ..self })
     }
@@ -139,12 +139,12 @@ impl ModelConfig {
         serde_json::json!({ "preset": self.preset.name(), "aggregation": self.aggregation.name(), "transform": self.transform.name() })
     }
 
-    /// From a checkpoint's metadata; `what` names the file in errors.
-    pub fn from_json(value: &serde_json::Value, what: &str) -> Result<ModelConfig> {
+    /// From the metadata of the checkpoint at `path` (named in errors).
+    pub fn from_json(value: &serde_json::Value, path: &std::path::Path) -> Result<ModelConfig> {
         let field = |name: &str| -> Result<&str> {
-            value.get(name).and_then(|v| v.as_str()).ok_or_else(|| Error::Invalid(format!("{what}: metadata field `config.model.{name}` is missing or not a string")))
+            value.get(name).and_then(|v| v.as_str()).ok_or_else(|| Error::file_field(path, format!("config.model.{name}"), "missing from the metadata, or not a string"))
         };
-        let wrap = |e: Error| Error::Invalid(format!("{what}: metadata field `config.model`: {e}"));
+        let wrap = |e: Error| Error::file_field(path, "config.model", e);
         Ok(ModelConfig {
             preset: field("preset")?.parse().map_err(wrap)?,
             aggregation: field("aggregation")?.parse().map_err(wrap)?,

@@ -30,7 +30,7 @@ pub struct ForwardInput {
 const NAMES: [&str; 4] = ["features", "ids", "K", "poses"];
 
 fn file_error(path: &Path, message: impl std::fmt::Display) -> Error {
-    Error::File { path: path.to_path_buf(), message: message.to_string() }
+    Error::file(path, message)
 }
 
 /// Largest deviation from a rotation's orthonormality accepted in a pose (f32 input).

@@ -10,7 +10,7 @@ use super::geometry::{LocationGeometry, LocationPairs, LocationViews, Pose};
 use super::step::Step;
 use super::transform;
 use crate::autograd::Var;
-use crate::error::{mismatch, Error, Result};
+use crate::error::{bad_argument, mismatch, Error, Result};
 use crate::ops::conv2d::Conv2dParams;
 use crate::ops::{concat, copy, normalize};
 use crate::tensor::{DType, Tensor};
@@ -74,7 +74,7 @@ impl Batch {
     fn check_tensors(&self) -> Result<()> {
         let n = self.locations * self.views;
         if n == 0 {
-            return Err(Error::Invalid("batch: at least one location of at least one view is needed".into()));
+            return Err(Error::InvalidArgument("batch: at least one location of at least one view is needed".into()));
         }
         let &[fn_, c, h, w] = self.features.dims() else {
             return Err(mismatch("batch", "shape of features", "[B·V, 8, H, W]", self.features.shape()));
@@ -120,7 +120,7 @@ impl std::str::FromStr for OutputInit {
         match s {
             "default" => Ok(OutputInit::Default),
             "zero" => Ok(OutputInit::Zero),
-            _ => Err(Error::Invalid(format!("`output_init`: expected `default` or `zero`, got {}", crate::files::excerpt(s)))),
+            _ => Err(bad_argument("`output_init`", "`default` or `zero`", crate::files::excerpt(s))),
         }
     }
 }
@@ -169,10 +169,9 @@ impl Model {
 
     /// [`Model::load`], with the checkpoint's step and config metadata.
     pub fn load_with_info(ctx: &Context, path: &Path) -> Result<(Model, checkpoint::CheckpointInfo)> {
-        let what = path.display().to_string();
         let config = checkpoint::read_config(path)?;
-        let model_config = config.get("model").ok_or_else(|| Error::File { path: path.to_path_buf(), message: "metadata field `config.model` is missing: not a model checkpoint".into() })?;
-        let config = ModelConfig::from_json(model_config, &what)?;
+        let model_config = config.get("model").ok_or_else(|| Error::file(path, "metadata field `config.model` is missing: not a model checkpoint"))?;
+        let config = ModelConfig::from_json(model_config, path)?;
         let model = Model::init(ctx, config, 0)?;
         let info = checkpoint::load(path, &model.params)?;
         Ok((model, info))

@@ -64,7 +64,7 @@ impl<'c> Step<'c> {
 
     /// The variable of parameter `name`.
     pub fn param(&self, name: &str) -> Result<Var> {
-        self.vars.get(name).cloned().ok_or_else(|| Error::Invalid(format!("the model has no parameter `{name}`")))
+        self.vars.get(name).cloned().ok_or_else(|| Error::Internal(format!("the model has no parameter `{name}`")))
     }
 
     /// The parameters' variables by name (what the optimiser takes).

@@ -18,7 +18,7 @@
 
 use crate::check::{self, bench, golden, Check, CheckCx, Comparison, Tolerance};
 use crate::autograd::{Backward, Tape, Var};
-use crate::error::{mismatch, Error, Result};
+use crate::error::{mismatch, Result};
 use crate::kernels::ids;
 use crate::tensor::{DType, Tensor};
 use crate::vk::Recorder;
@@ -87,14 +87,10 @@ pub(crate) fn validate(op: &str, x: &Tensor, params: GroupNormParams, per_channe
         return Err(mismatch(op, "shape of x", "[N, C, H, W]", x.shape()));
     };
     if params.groups == 0 || c % params.groups != 0 {
-        return Err(Error::Invalid(format!(
-            "{op}: groups = {} must divide the {c} channels of x (shape {})",
-            params.groups,
-            x.shape()
-        )));
+        return Err(mismatch(op, "groups", format!("a number that divides the {c} channels of x (shape {})", x.shape()), params.groups));
     }
     if !(params.eps.is_finite() && params.eps > 0.0) {
-        return Err(mismatch(op, "eps", "a positive finite number", params.eps));
+        return Err(mismatch(op, "eps", "a positive finite number", params.eps.to_string()));
     }
     for (name, t) in per_channel {
         t.expect_dtype(op, DType::F32)?;

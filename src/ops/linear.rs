@@ -100,7 +100,7 @@ pub fn matmul_strided(
         t.expect_dtype(op, DType::F32)?;
     }
     if d.batches == 0 || d.m == 0 || d.n == 0 || d.k == 0 {
-        return Err(Error::Invalid(format!("{op}: sizes must be positive, got {d:?}")));
+        return Err(Error::InvalidArgument(format!("{op}: sizes must be positive, got {d:?}")));
     }
     for (name, t, s, rows, cols) in [("A", a, sa, d.m, d.k), ("B", b, sb, d.k, d.n)] {
         let last = s.at(d.batches - 1, rows - 1, cols - 1);
@@ -403,7 +403,7 @@ impl Backward for MatmulBackward {
 pub fn matmul_var(tape: &mut Tape, rec: &mut Recorder<'_>, d: Dims, a: &Var, sa: Strides, b: &Var, sb: Strides, bias: Option<&Var>) -> Result<Var> {
     let op = "matmul";
     if d.batches == 0 || d.m == 0 || d.n == 0 || d.k == 0 {
-        return Err(Error::Invalid(format!("{op}: sizes must be positive, got {d:?}")));
+        return Err(Error::InvalidArgument(format!("{op}: sizes must be positive, got {d:?}")));
     }
     let la = Layout::of(op, "A", sa, d.m, d.k, d.batches)?;
     let lb = Layout::of(op, "B", sb, d.k, d.n, d.batches)?;

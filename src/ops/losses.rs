@@ -91,10 +91,10 @@ fn expect_scalars(op: &str, stats: &Tensor, dloss: &Tensor) -> Result<()> {
     stats.expect_dtype(&format!("{op} (stats)"), DType::F32)?;
     dloss.expect_dtype(&format!("{op} (dloss)"), DType::F32)?;
     if stats.numel() != 2 {
-        return Err(mismatch(op, "elements of stats (from the forward)", 2, stats.numel()));
+        return Err(mismatch(op, "elements of stats (from the forward)", 2usize, stats.numel()));
     }
     if dloss.numel() != 1 {
-        return Err(mismatch(op, "elements of dloss (the gradient of a scalar)", 1, dloss.numel()));
+        return Err(mismatch(op, "elements of dloss (the gradient of a scalar)", 1usize, dloss.numel()));
     }
     Ok(())
 }

@@ -87,7 +87,7 @@ pub const LOOP_ITERATIONS_MAX: usize = 60_000;
 pub(crate) fn loop_budget(op: &str, what: impl FnOnce() -> String, iterations: usize) -> Result<()> {
     if iterations > LOOP_ITERATIONS_MAX {
         let what = what();
-        return Err(crate::error::Error::Invalid(format!(
+        return Err(crate::error::Error::InvalidArgument(format!(
             "{op}: {what} needs {iterations} loop iterations in one invocation; at most {LOOP_ITERATIONS_MAX} are supported \
              (llvmpipe silently ends an invocation's loops after 65535 in all)"
         )));

@@ -43,7 +43,7 @@ pub fn output_dims(op: &str, dims: &[usize], r: usize) -> Result<[usize; 4]> {
         return Err(mismatch(op, "factor", "a factor whose output fits in memory", r));
     };
     if c % r2 != 0 {
-        return Err(Error::Invalid(format!("{op}: the {c} channels of x (shape {dims:?}) are not divisible by factor² = {r2}")));
+        return Err(mismatch(op, &format!("channels of x (shape {dims:?})"), format!("a multiple of factor² = {r2}"), c));
     }
     Ok([n, c / r2, ho, wo])
 }
@@ -84,7 +84,7 @@ pub fn backward(rec: &mut Recorder<'_>, dy: &Tensor, r: usize) -> Result<Tensor>
         return Err(mismatch("pixel_shuffle_backward", "shape of dy", "[N, C, H·r, W·r]", dy.shape()));
     };
     if r == 0 || h % r != 0 || w % r != 0 {
-        return Err(Error::Invalid(format!("pixel_shuffle_backward: dy of shape {} is not the output of a pixel shuffle by {r}", dy.shape())));
+        return Err(mismatch("pixel_shuffle_backward", "shape of dy", format!("the output of a pixel shuffle by {r}: [N, C, H·{r}, W·{r}]"), dy.shape()));
     }
     let dx = rec.tensor(&[n, c * r * r, h / r, w / r], DType::F32)?;
     backward_into(rec, dy, r, &dx)?;
@@ -159,7 +159,7 @@ fn check(cx: &mut CheckCx<'_>, dims: &[usize], r: usize, backward_pass: bool) ->
         let back = forward(&mut rec, &dx, r)?;
         rec.submit()?;
         if back.download_f32()? != data {
-            return Err(Error::Invalid("pixel_shuffle_backward: shuffling dx does not give dy back".into()));
+            return Err(Error::Internal("pixel_shuffle_backward: shuffling dx does not give dy back".into()));
         }
         (dx.download_f32()?, want)
     } else {

@@ -64,7 +64,7 @@ fn sum_passes(rec: &mut Recorder<'_>, mut current: Tensor, items: u32) -> Result
 /// partial sums, then sum passes.
 pub fn sum_of_squares(rec: &mut Recorder<'_>, tensors: &[&Tensor]) -> Result<Tensor> {
     if tensors.is_empty() {
-        return Err(crate::Error::Invalid("sum_of_squares: expected at least one tensor".into()));
+        return Err(crate::Error::Internal("sum_of_squares: expected at least one tensor".into()));
     }
     let counts: Vec<usize> = tensors.iter().map(|t| groups_for(t.numel(), DEFAULT_ITEMS)).collect();
     let partials = rec.tensor(&[counts.iter().sum()], DType::F32)?;

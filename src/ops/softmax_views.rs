@@ -17,7 +17,7 @@
 
 use crate::autograd::{Backward, Tape, Var};
 use crate::check::{self, bench, golden, Check, CheckCx, Comparison, Tolerance};
-use crate::error::{mismatch, Error, Result};
+use crate::error::{bad_argument, mismatch, Result};
 use crate::kernels::ids;
 use crate::tensor::{DType, Tensor};
 use crate::vk::Recorder;
@@ -91,7 +91,7 @@ fn softmax_phases(rec: &mut Recorder<'_>, phases: &[(crate::kernels::KernelId, &
 /// The number of maps per view, N, of a `[V·N, C, H, W]` tensor.
 fn maps_per_view(op: &str, name: &str, t: &Tensor, views: usize) -> Result<usize> {
     if views == 0 {
-        return Err(Error::Invalid(format!("{op}: views must be at least 1")));
+        return Err(bad_argument(format!("{op}: views"), "at least 1", views));
     }
     let expected = || mismatch(op, &format!("shape of {name}"), format!("[V·N, C, H, W] with V = {views} dividing V·N"), t.shape());
     match *t.dims() {
@@ -500,7 +500,7 @@ pub(crate) fn golden(ctx: &crate::vk::Context, case: &golden::GoldenCase) -> Res
     let (mask_dims, mask_data) = case.input_u32("mask")?;
     case.expect_dims("mask", mask_dims, x_dims)?;
     let &[views, n, c, h, w] = x_dims else {
-        return Err(Error::Invalid(format!("golden case {}: `x` has shape {x_dims:?}, expected [V, N, 1, H, W]", case.name)));
+        return Err(mismatch(&format!("golden case {}", case.name), "shape of `x`", "[V, N, 1, H, W]", x_dims));
     };
     let dims = [views * n, c, h, w];
     let x = ctx.tensor_from_f32(&dims, x_data)?;

@@ -16,7 +16,7 @@
 //! The check runs on the host in f64 (one projection per pixel and neighbour view).
 
 use super::tsdf::DepthView;
-use crate::error::{Error, Result};
+use crate::error::{bad_argument, Error, Result};
 use glam::{DMat4, DVec3};
 use serde::{Deserialize, Serialize};
 
@@ -41,10 +41,10 @@ impl Consistency {
 
     pub fn validate(&self) -> Result<()> {
         if !(self.tolerance.is_finite() && self.tolerance > 0.0 && self.tolerance < 1.0) {
-            return Err(Error::Invalid(format!("--consistency-tolerance: must be in (0, 1) (a fraction of the depth), got {}", self.tolerance)));
+            return Err(bad_argument("--consistency-tolerance", "a value in (0, 1) (a fraction of the depth)", self.tolerance.to_string()));
         }
         if self.min_agreeing > 0 && self.window == 0 {
-            return Err(Error::Invalid("--consistency-window: must be ≥ 1 location when --consistent-views is above 0".into()));
+            return Err(Error::InvalidArgument("--consistency-window: must be ≥ 1 location when --consistent-views is above 0".into()));
         }
         Ok(())
     }

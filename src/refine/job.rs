@@ -29,7 +29,7 @@ use crate::cluster::Cluster;
 use crate::data::exr_io::{self, Samples};
 use crate::data::dataset::Split;
 use crate::data::preview;
-use crate::error::{shorten, Error, Result};
+use crate::error::{mismatch, shorten, Error, Result};
 use crate::geometry::{sample_views, Intrinsics, Rig, Sampling, Trajectory, ViewSample};
 use crate::model::geometry::Pose;
 use crate::model::{Batch, Model, Preset};
@@ -163,7 +163,7 @@ struct ViewData {
 }
 
 fn invalid_option(name: &str, message: impl std::fmt::Display) -> Error {
-    Error::Invalid(format!("--{name}: {message}"))
+    Error::InvalidArgument(format!("--{name}: {message}"))
 }
 
 impl RefineOptions {
@@ -200,7 +200,7 @@ fn rig_for(opts: &RefineOptions, preset: Preset) -> Result<Rig> {
     let (h, w) = preset.image_size();
     let rig = match &opts.rig {
         Some(path) => Rig::load(path)?,
-        None => Rig::built_in(h, w).ok_or_else(|| Error::Invalid(format!("no built-in rig of {h}×{w} views: pass --rig")))?,
+        None => Rig::built_in(h, w).ok_or_else(|| Error::InvalidArgument(format!("no built-in rig of {h}×{w} views: pass --rig")))?,
     };
     if let Some(v) = rig.views.iter().find(|v| (v.intrinsics.height as usize, v.intrinsics.width as usize) != (h, w)) {
         let what = opts.rig.as_ref().map_or("the built-in rig".to_string(), |p| p.display().to_string());
@@ -258,10 +258,10 @@ fn pose_rows(m: &glam::DMat4) -> Pose {
 /// Renders views of one size (intrinsics and world_from_camera each) in one
 /// submission: features `[n, 8, h, w]` and ids `[n, 1, h, w]` on the device.
 pub(crate) fn render_cameras(ctx: &Context, mesh: &GpuMesh, cameras: &[(Intrinsics, Pose)], near: f64, far: f64) -> Result<(crate::Tensor, crate::Tensor)> {
-    let k = cameras.first().ok_or_else(|| Error::Invalid("render: no view to render".into()))?.0;
+    let k = cameras.first().ok_or_else(|| Error::InvalidArgument("render: no view to render".into()))?.0;
     let (h, w, n) = (k.height as usize, k.width as usize, cameras.len());
     if let Some((i, (other, _))) = cameras.iter().enumerate().find(|(_, (c, _))| (c.width, c.height) != (k.width, k.height)) {
-        return Err(Error::Invalid(format!("render: view {i} is {}×{}, view 0 {h}×{w}: the views of one call share a size", other.height, other.width)));
+        return Err(mismatch("render", &format!("size of view {i}"), format!("{h}×{w}, view 0's (the views of one call share a size)"), format!("{}×{}", other.height, other.width)));
     }
     let (features, ids) = (ctx.tensor(&[n, FEATURES, h, w], DType::F32)?, ctx.tensor(&[n, 1, h, w], DType::U32)?);
     let mut rec = ctx.recorder()?;
@@ -277,7 +277,7 @@ pub(crate) fn render_cameras(ctx: &Context, mesh: &GpuMesh, cameras: &[(Intrinsi
 /// reports per location.
 pub fn run(ctx: &Context, opts: &RefineOptions, out: &Path, progress: &mut dyn FnMut(usize, usize, &str)) -> Result<RefineReport> {
     let report = run_on(ctx, &Cluster::single(), opts, out, progress)?;
-    report.ok_or_else(|| Error::Invalid("refine: a job of one process has no other rank to report".into()))
+    report.ok_or_else(|| Error::Internal("refine: a job of one process has no other rank to report".into()))
 }
 
 /// [`run`] as one rank of `cluster`. With several ranks, every rank checks the inputs;
@@ -439,7 +439,7 @@ pub fn run_on(ctx: &Context, cluster: &Cluster, opts: &RefineOptions, out: &Path
         fusion.cloud.write_ply(&points)?;
         let surface = marching_tetrahedra(&fusion.tsdf.blocks(|_| true)?);
         if surface.triangles.is_empty() {
-            return Err(Error::Invalid(format!("refine: the fused volume has no surface (is --max-depth {} m below every depth?)", opts.max_depth)));
+            return Err(Error::InvalidArgument(format!("refine: the fused volume has no surface (is --max-depth {} m below every depth?)", opts.max_depth)));
         }
         surface.write_ply(&mesh)?;
         written.extend([points, mesh]);

@@ -6,7 +6,7 @@
 //! the views.
 
 use super::tsdf::DepthView;
-use crate::error::{Error, Result};
+use crate::error::{bad_argument, mismatch, Result};
 use std::collections::HashMap;
 use std::path::Path;
 
@@ -35,7 +35,7 @@ impl PointCloud {
     /// An empty cloud downsampled at `voxel` metres.
     pub fn new(voxel: f64) -> Result<PointCloud> {
         if !(voxel.is_finite() && voxel > 0.0) {
-            return Err(Error::Invalid(format!("--voxel must be > 0 and finite (metres), got {voxel}")));
+            return Err(bad_argument("--voxel", "> 0 and finite (metres)", voxel.to_string()));
         }
         Ok(PointCloud { voxel, cells: HashMap::new() })
     }
@@ -54,7 +54,7 @@ impl PointCloud {
     pub fn add_view(&mut self, view: &DepthView<'_>, normals: Option<&[[f32; 3]]>) -> Result<()> {
         view.validate()?;
         if normals.is_some_and(|n| n.len() != view.idepth.len()) {
-            return Err(Error::Invalid(format!("point cloud: {} normals for {} pixels", normals.map_or(0, <[_]>::len), view.idepth.len())));
+            return Err(mismatch("point cloud", "number of normals", format!("one a pixel, {}", view.idepth.len()), normals.map_or(0, <[_]>::len)));
         }
         let p = &view.world_from_camera;
         let max_depth = view.max_depth.unwrap_or(f64::INFINITY);

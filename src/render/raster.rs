@@ -6,7 +6,7 @@
 
 use super::ids::triangle_id;
 use crate::check::{Check, CheckCx, Comparison, Tolerance};
-use crate::error::{mismatch, Error, Result};
+use crate::error::{bad_argument, mismatch, Error, Result};
 use crate::geometry::Intrinsics;
 use crate::kernels::{ids, KernelId};
 use crate::ops::fill::fill_range_bits;
@@ -32,7 +32,7 @@ pub struct RasterCamera {
 /// Checks clip distances (`--near`, `--far`): finite, 0 < near < far.
 pub fn check_clip(near: f64, far: f64) -> Result<()> {
     if !(near > 0.0 && far > near && far.is_finite()) {
-        return Err(Error::Invalid(format!("camera: expected clip distances 0 < near < far (--near, --far), finite, got near {near} far {far}")));
+        return Err(Error::InvalidArgument(format!("camera: expected clip distances 0 < near < far (--near, --far), finite, got near {near} far {far}")));
     }
     Ok(())
 }
@@ -52,9 +52,9 @@ impl RasterCamera {
     }
 
     fn validate(&self) -> Result<()> {
-        self.intrinsics.validate().map_err(|e| Error::Invalid(format!("camera: {e}")))?;
+        self.intrinsics.validate().map_err(|e| Error::InvalidArgument(format!("camera: {e}")))?;
         if !self.camera_from_world.iter().flatten().all(|v| v.is_finite()) {
-            return Err(Error::Invalid(format!("camera: the pose has a NaN or infinite entry: {:?}", self.camera_from_world)));
+            return Err(Error::InvalidArgument(format!("camera: the pose has a NaN or infinite entry: {:?}", self.camera_from_world)));
         }
         check_clip(self.near, self.far)
     }
@@ -135,10 +135,10 @@ impl GpuMesh {
             return Err(mismatch("mesh", "number of colours", positions.len(), colors.len()));
         }
         if triangles.is_empty() {
-            return Err(Error::Invalid("mesh: no triangles to render".into()));
+            return Err(Error::InvalidArgument("mesh: no triangles to render".into()));
         }
         if triangles.len() >= u32::MAX as usize {
-            return Err(Error::Invalid(format!("mesh: {} triangles; at most 2^32 - 2 can be rendered", triangles.len())));
+            return Err(bad_argument("mesh: number of triangles", "at most 2^32 - 2 (what can be rendered)", triangles.len()));
         }
         // Corners, colours (9 f32 each) and the id: known before the first chunk goes up.
         ctx.ensure_fits(&format!("a mesh of {} triangles", triangles.len()), triangles.len() as u64 * 19 * 4)?;
@@ -151,7 +151,7 @@ impl GpuMesh {
                 let mut corners = [[0.0f32; 3]; 3];
                 for (corner, &index) in corners.iter_mut().zip(t) {
                     let v = *positions.get(index as usize).ok_or_else(|| {
-                        Error::Invalid(format!("mesh: triangle {} uses vertex {index}, but there are {}", c * per_chunk + k, positions.len()))
+                        Error::InvalidArgument(format!("mesh: triangle {} uses vertex {index}, but there are {}", c * per_chunk + k, positions.len()))
                     })?;
                     *corner = v;
                     xyz.extend(v);

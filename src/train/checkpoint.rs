@@ -24,7 +24,7 @@ pub struct CheckpointInfo {
 }
 
 fn file_error(path: &Path, message: impl std::fmt::Display) -> Error {
-    Error::File { path: path.to_path_buf(), message: message.to_string() }
+    Error::file(path, message)
 }
 
 /// Writes `params` (values and moments), `step` and `config` to `path` atomically.

@@ -2,7 +2,7 @@
 //! run (data, model, batch, steps, schedule, seed). Unknown keys are errors.
 
 use super::optimizer::Schedule;
-use crate::error::{shorten, Error, Result};
+use crate::error::{bad_argument, shorten, Error, Result};
 use crate::geometry::{Rig, Sampling};
 use crate::model::{Aggregation, ModelConfig, OutputInit, Preset, Transform};
 use std::path::{Path, PathBuf};
@@ -107,7 +107,7 @@ impl TrainConfig {
     pub fn scene_rig(&self, height: usize, width: usize) -> Result<Rig> {
         match &self.rig {
             Some(rig) => Ok(rig.clone()),
-            None => Rig::built_in(height, width).ok_or_else(|| Error::Invalid(format!("train: no built-in rig of {height}×{width} views: pass --rig"))),
+            None => Rig::built_in(height, width).ok_or_else(|| Error::InvalidArgument(format!("train: no built-in rig of {height}×{width} views: pass --rig"))),
         }
     }
 
@@ -136,18 +136,18 @@ impl TrainConfig {
     /// [`validate`](Self::validate) for a job of `ranks` data-parallel ranks: the cap of
     /// [`MAX_VIEWS_PER_RANK`] (one device's batch) applies to the largest rank's share.
     pub fn validate_for(&self, what: &str, ranks: usize) -> Result<()> {
-        let bad = |field: &str, expected: &str, got: String| Err(Error::Invalid(format!("{what}: field `{field}`: expected {expected}, got {got}")));
-        self.model().map_err(|e| Error::Invalid(format!("{what}: {e}")))?;
+        let bad = |field: &str, expected: &str, got: String| Err(bad_argument(format!("{what}: field `{field}`"), expected, got));
+        self.model().map_err(|e| Error::InvalidArgument(format!("{what}: {e}")))?;
         if self.data.is_some() == !self.scenes.is_empty() {
             return bad("data / scenes", "a rendered dataset (`data`) or scene folders (`scenes`), one of the two", format!("{} and {} scenes", self.data.as_ref().map_or("no dataset".into(), |d| d.display().to_string()), self.scenes.len()));
         }
         if let Some(rig) = &self.rig {
-            rig.validate().map_err(|m| Error::Invalid(format!("{what}: field `rig`: {m}")))?;
+            rig.validate().map_err(|m| Error::InvalidArgument(format!("{what}: field `rig`: {m}")))?;
         }
         if let Some(sampling) = &self.sampling {
-            sampling.validate().map_err(|m| Error::Invalid(format!("{what}: field `sampling`: {m}")))?;
+            sampling.validate().map_err(|m| Error::InvalidArgument(format!("{what}: field `sampling`: {m}")))?;
         }
-        self.output_init().map_err(|e| Error::Invalid(format!("{what}: field {e}")))?;
+        self.output_init().map_err(|e| Error::InvalidArgument(format!("{what}: field {e}")))?;
         if self.steps == 0 {
             return bad("steps", "at least 1", self.steps.to_string());
         }

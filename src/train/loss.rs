@@ -220,7 +220,7 @@ fn consistency(step: &mut Step<'_>, batch: &model::Batch, output: &model::Output
                 &built
             }
         };
-        let masks = &geometry.scales.first().ok_or_else(|| mismatch("loss", "scales of the location's geometry", "at least scale 0", 0))?.masks;
+        let masks = &geometry.scales.first().ok_or_else(|| mismatch("loss", "scales of the location's geometry", "at least scale 0", 0usize))?.masks;
         if geometry.candidates.len() != v - 1 || masks.len() != v - 1 {
             return Err(mismatch("loss", "candidates of the location's geometry", v - 1, format!("{} pairs groups, {} masks", geometry.candidates.len(), masks.len())));
         }

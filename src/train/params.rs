@@ -31,10 +31,10 @@ impl Parameters {
     pub fn add(&mut self, ctx: &Context, name: &str, dims: &[usize], init: &[f32], regularised: bool) -> Result<&Parameter> {
         let valid = !name.is_empty() && name.split('.').all(|part| !part.is_empty() && part.chars().all(|c| c.is_ascii_alphanumeric() || c == '_'));
         if !valid {
-            return Err(Error::Invalid(format!("parameter name {name:?}: expected dot-separated parts of letters, digits and _")));
+            return Err(Error::Internal(format!("parameter name {name:?}: expected dot-separated parts of letters, digits and _")));
         }
         if self.get(name).is_some() {
-            return Err(Error::Invalid(format!("parameter {name} is defined twice")));
+            return Err(Error::Internal(format!("parameter {name} is defined twice")));
         }
         let zeros = vec![0.0; init.len()];
         self.list.push(Parameter {

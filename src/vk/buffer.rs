@@ -174,7 +174,7 @@ pub(crate) struct Buffer {
 impl Buffer {
     pub fn new(shared: &Arc<Shared>, bytes: u64, location: MemoryLocation, name: &str) -> Result<Arc<Buffer>> {
         if bytes == 0 {
-            return Err(Error::Invalid(format!("{name}: a buffer of 0 bytes cannot be created")));
+            return Err(Error::Internal(format!("{name}: a buffer of 0 bytes cannot be created")));
         }
         let usage = vk::BufferUsageFlags::STORAGE_BUFFER
             | vk::BufferUsageFlags::UNIFORM_BUFFER
@@ -261,9 +261,9 @@ impl Buffer {
     /// device is not using the buffer.
     pub fn write_mapped(&self, data: &[u8]) -> Result<()> {
         let mut guard = lock(&self.allocation);
-        let slice = guard.as_mut().and_then(|a| a.mapped_slice_mut()).ok_or_else(|| Error::Invalid("buffer is not host-visible".into()))?;
+        let slice = guard.as_mut().and_then(|a| a.mapped_slice_mut()).ok_or_else(|| Error::Internal("buffer is not host-visible".into()))?;
         if data.len() > slice.len() {
-            return Err(Error::Invalid(format!("writing {} bytes into a buffer of {}", data.len(), slice.len())));
+            return Err(Error::Internal(format!("writing {} bytes into a buffer of {}", data.len(), slice.len())));
         }
         slice[..data.len()].copy_from_slice(data);
         // Host writes before the next submission need no barrier: submission makes them visible.
@@ -274,8 +274,8 @@ impl Buffer {
     /// Reads `len` bytes from the start of the mapped memory; the device must be done with it.
     pub fn read_mapped(&self, len: usize) -> Result<Vec<u8>> {
         let guard = lock(&self.allocation);
-        let slice = guard.as_ref().and_then(|a| a.mapped_slice()).ok_or_else(|| Error::Invalid("buffer is not host-visible".into()))?;
-        slice.get(..len).map(<[u8]>::to_vec).ok_or_else(|| Error::Invalid(format!("reading {len} bytes from a buffer of {}", slice.len())))
+        let slice = guard.as_ref().and_then(|a| a.mapped_slice()).ok_or_else(|| Error::Internal("buffer is not host-visible".into()))?;
+        slice.get(..len).map(<[u8]>::to_vec).ok_or_else(|| Error::Internal(format!("reading {len} bytes from a buffer of {}", slice.len())))
     }
 }
 

@@ -374,7 +374,7 @@ fn memory_limit(memory: &vk::PhysicalDeviceMemoryProperties, cap: Option<&str>) 
         .unwrap_or(u64::MAX);
     let Some(cap) = cap else { return Ok((heap, "of the device's memory heap".into())) };
     let bytes = parse_bytes(cap).ok_or_else(|| {
-        Error::Invalid(format!("MVREFINE_DEVICE_MEMORY={cap:?}: expected a number of bytes, optionally with K, M, G or T (e.g. 512M)"))
+        Error::InvalidArgument(format!("MVREFINE_DEVICE_MEMORY={cap:?}: expected a number of bytes, optionally with K, M, G or T (e.g. 512M)"))
     })?;
     Ok((bytes.min(heap), format!("that MVREFINE_DEVICE_MEMORY={cap} allows")))
 }

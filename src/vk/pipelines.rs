@@ -48,7 +48,7 @@ impl Pipeline {
         match &*creation {
             Creation::Ready(p) => Ok(*p),
             Creation::CallFailed { call, result } => Err(Error::Vulkan { call, result: *result }),
-            Creation::Failed(message) => Err(Error::Invalid(message.clone())),
+            Creation::Failed(message) => Err(Error::Internal(message.clone())),
             Creation::Pending => unreachable!("waited above"),
         }
     }
@@ -195,7 +195,7 @@ impl Pipelines {
     fn create(&self, device: &ash::Device, kernel: KernelId, spec: &[u32], layout: vk::PipelineLayout) -> Result<vk::Pipeline> {
         let info = kernel.info();
         let words = ash::util::read_spv(&mut std::io::Cursor::new(info.spirv))
-            .map_err(|e| Error::Invalid(format!("kernel {}: embedded SPIR-V is malformed: {e}", info.name)))?;
+            .map_err(|e| Error::Internal(format!("kernel {}: embedded SPIR-V is malformed: {e}", info.name)))?;
         let specialized = self.specialized_words(info, &words, spec);
         let module_info = vk::ShaderModuleCreateInfo::default().code(specialized.as_deref().unwrap_or(&words));
         let started = Instant::now();

@@ -77,7 +77,7 @@ impl Context {
 impl<'c> Recorder<'c> {
     pub(crate) fn new(shared: &'c Arc<Shared>) -> Result<Recorder<'c>> {
         if shared.recording.compare_exchange(false, true, Ordering::AcqRel, Ordering::Acquire).is_err() {
-            return Err(Error::Invalid("a Recorder is already open on this context; submit or drop it first".into()));
+            return Err(Error::Internal("a Recorder is already open on this context; submit or drop it first".into()));
         }
         Ok(Recorder {
             shared,

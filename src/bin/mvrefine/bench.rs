@@ -135,7 +135,7 @@ fn bench_ops(filter: Option<&str>, runs: usize) -> mvrefine::Result<()> {
     let selected = |name: &str| !is_copy(name) && filter.is_none_or(|f| name.contains(f));
     let measured = measure(&ctx, &selected, runs, |m| row(m, shares(m)))?;
     if measured.is_empty() && !filter.is_some_and(|f| copies.iter().any(|m| m.name.contains(f))) {
-        return Err(Error::Invalid(format!("no bench case matches {:?}", filter.unwrap_or_default())));
+        return Err(Error::InvalidArgument(format!("no bench case matches {:?}", filter.unwrap_or_default())));
     }
     let all: Vec<(f64, f64)> = measured.iter().filter_map(shares).collect();
     if !all.is_empty() {
@@ -171,7 +171,7 @@ fn bench_forward(preset: &str, views: &str, aggregation: &str, transform: &str, 
     use mvrefine::check::forward_bench;
     let views = views
         .split(',')
-        .map(|v| v.trim().parse::<usize>().ok().filter(|&v| (1..=64).contains(&v)).ok_or_else(|| Error::Invalid(format!("--views {views:?}: expected numbers from 1 to 64, comma-separated"))))
+        .map(|v| v.trim().parse::<usize>().ok().filter(|&v| (1..=64).contains(&v)).ok_or_else(|| Error::InvalidArgument(format!("--views {views:?}: expected numbers from 1 to 64, comma-separated"))))
         .collect::<mvrefine::Result<Vec<_>>>()?;
     let opts = forward_bench::Options { preset: preset.parse()?, views, aggregations: list("aggregation", aggregation)?, transforms: list("transform", transform)?, runs };
     let mut options = vk::Options::from_env();
@@ -197,7 +197,7 @@ fn bench_train_step(opts: &mvrefine::check::train_bench::Options, json: Option<&
 /// Writes the device and the rows as JSON where `--json` asks for it (atomically).
 fn write_json<R: serde::Serialize>(path: Option<&Path>, device: &BenchDevice, rows: &[R]) -> mvrefine::Result<()> {
     if let Some(path) = path {
-        let text = serde_json::to_string_pretty(&BenchReport { device, rows }).map_err(|e| Error::Invalid(format!("cannot write JSON: {e}")))?;
+        let text = serde_json::to_string_pretty(&BenchReport { device, rows }).map_err(|e| Error::Internal(format!("cannot write JSON: {e}")))?;
         mvrefine::files::write_atomically(path, text.as_bytes())?;
         println!("wrote {}", path.display());
     }

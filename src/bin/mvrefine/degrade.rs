@@ -69,7 +69,7 @@ pub fn degrade(args: &DegradeArgs) -> Result<()> {
     }
     recipe.bulges = args.bulges.unwrap_or(recipe.bulges);
     recipe.holes = args.holes.unwrap_or(recipe.holes);
-    recipe.validate().map_err(|m| Error::Invalid(format!("{m} (the field of --config or its option, --keep-fraction for keep_fraction)")))?;
+    recipe.validate().map_err(|m| Error::InvalidArgument(format!("{m} (the field of --config or its option, --keep-fraction for keep_fraction)")))?;
     let format = args.out.extension().map(|e| e.to_string_lossy().to_ascii_lowercase());
     if !matches!(format.as_deref(), Some("ply" | "obj")) {
         return Err(Error::file(&args.out, "--out: expected a file name ending in .ply or .obj"));
@@ -80,7 +80,7 @@ pub fn degrade(args: &DegradeArgs) -> Result<()> {
     let hq = super::load_mesh(&args.mesh)?;
     let started = std::time::Instant::now();
     let (lq, s) = degrade::degrade(&hq, &cameras, &recipe, args.seed).map_err(|e| match e {
-        Error::Invalid(m) => Error::file(&args.mesh, m),
+        Error::InvalidArgument(m) => Error::file(&args.mesh, m),
         other => other,
     })?;
     if format.as_deref() == Some("ply") {

@@ -39,10 +39,10 @@ pub struct DemoOptions {
 pub fn demo(opts: &DemoOptions) -> Result<()> {
     let started = std::time::Instant::now();
     if opts.locations == Some(0) {
-        return Err(Error::Invalid("--locations 0: expected at least 1 location".into()));
+        return Err(Error::InvalidArgument("--locations 0: expected at least 1 location".into()));
     }
     let weights = match (&opts.weights, opts.train) {
-        (Some(_), Some(_)) => return Err(Error::Invalid("--weights and --train exclude each other: --train trains its own".into())),
+        (Some(_), Some(_)) => return Err(Error::InvalidArgument("--weights and --train exclude each other: --train trains its own".into())),
         (Some(w), None) => Some(w.clone()),
         (None, None) => Some(PathBuf::from(SHIPPED_WEIGHTS)),
         (None, Some(_)) => None,
@@ -52,7 +52,7 @@ pub fn demo(opts: &DemoOptions) -> Result<()> {
             return Err(Error::file(w, "no such weights file: pass --weights W, or --train to train a tiny model here"));
         }
     }
-    let rig = Rig::from_toml(TINY_RIG).map_err(|m| Error::Invalid(format!("the built-in 48×144 rig: {m}")))?;
+    let rig = Rig::from_toml(TINY_RIG).map_err(|m| Error::InvalidArgument(format!("the built-in 48×144 rig: {m}")))?;
 
     // The shipped weights were trained on the street of seed 0: the demo corrects
     // another one (seed 1), which they have never seen. `--train` trains on seed 1's

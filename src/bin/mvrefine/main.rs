@@ -329,7 +329,7 @@ const SHARDED: &str = "train, render and refine";
 fn run(command: Command, cluster: &Cluster) -> mvrefine::Result<()> {
     let sharded = matches!(command, Command::Train { .. } | Command::Render { .. } | Command::Refine(_));
     if cluster.size() > 1 && !sharded {
-        return Err(Error::Invalid(format!("only {SHARDED} run over several MPI ranks; run this command as one process (without mpirun)")));
+        return Err(Error::InvalidArgument(format!("only {SHARDED} run over several MPI ranks; run this command as one process (without mpirun)")));
     }
     match command {
         Command::Info => info(),
@@ -350,7 +350,7 @@ fn run(command: Command, cluster: &Cluster) -> mvrefine::Result<()> {
                 use mvrefine::train::config::TrainConfig;
                 let model = mvrefine::model::ModelConfig::new(preset.parse()?, aggregation.parse()?, transform.parse()?);
                 // Absolute, so that `--resume` works from any folder.
-                let absolute = |d: &PathBuf, what: &str| std::fs::canonicalize(d).map_err(|e| Error::File { path: d.clone(), message: format!("cannot open the {what}: {e}") });
+                let absolute = |d: &PathBuf, what: &str| std::fs::canonicalize(d).map_err(|e| Error::file(d, format!("cannot open the {what}: {e}")));
                 let mut config = match data {
                     Some(data) => TrainConfig::new(absolute(&data, "dataset")?, model, steps),
                     None => TrainConfig::on_the_fly(scene.iter().map(|d| absolute(d, "scene folder")).collect::<mvrefine::Result<_>>()?, model, steps),
@@ -359,7 +359,7 @@ fn run(command: Command, cluster: &Cluster) -> mvrefine::Result<()> {
                 let val_data = val_data.map(|d| absolute(&d, "dataset")).transpose()?;
                 let lv = numbers("batch", &batch, 'x', 2)?;
                 if lv.iter().any(|&v| v < 1.0 || v.fract() != 0.0) {
-                    return Err(Error::Invalid(format!("--batch {batch:?}: expected LOCATIONSxVIEWS, e.g. 4x4")));
+                    return Err(Error::InvalidArgument(format!("--batch {batch:?}: expected LOCATIONSxVIEWS, e.g. 4x4")));
                 }
                 (config.locations, config.views) = (lv[0] as usize, lv[1] as usize);
                 (config.val_data, config.val_every, config.checkpoint_every, config.seed) = (val_data, val_every, checkpoint_every, seed);
@@ -512,7 +512,7 @@ fn export(weights: &Path, out: &Path) -> mvrefine::Result<()> {
 
 fn forward(weights: &Path, input: &Path, out: &Path, transform: Option<&str>, dead_zone: f64) -> mvrefine::Result<()> {
     use mvrefine::model::{dead_zone as zone, io::ForwardInput, Model, Step};
-    zone::validate(dead_zone).map_err(|m| Error::Invalid(format!("--dead-zone {dead_zone}: {m}")))?;
+    zone::validate(dead_zone).map_err(|m| Error::InvalidArgument(format!("--dead-zone {dead_zone}: {m}")))?;
     let started = std::time::Instant::now();
     let data = ForwardInput::read(input)?;
     let ctx = Context::new()?;
@@ -522,10 +522,7 @@ fn forward(weights: &Path, input: &Path, out: &Path, transform: Option<&str>, de
     }
     let (ph, pw) = model.config.preset.image_size();
     if (data.height, data.width) != (ph, pw) {
-        return Err(Error::File {
-            path: input.to_path_buf(),
-            message: format!("tensor `features`: views of {}×{}, but the weights are of the {} preset, which runs at {ph}×{pw}", data.height, data.width, model.config.preset),
-        });
+        return Err(Error::file(input, format!("tensor `features`: views of {}×{}, but the weights are of the {} preset, which runs at {ph}×{pw}", data.height, data.width, model.config.preset)));
     }
     let batch = data.upload(&ctx)?;
     let mut step = Step::inference(&ctx, &model.params)?;
@@ -560,7 +557,7 @@ fn forward(weights: &Path, input: &Path, out: &Path, transform: Option<&str>, de
 
 /// A comma-separated list of values of `T`, naming the option on error.
 pub(crate) fn list<T: std::str::FromStr<Err = Error>>(option: &str, text: &str) -> mvrefine::Result<Vec<T>> {
-    text.split(',').map(|p| p.trim().parse::<T>().map_err(|e| Error::Invalid(format!("--{option}: {e}")))).collect()
+    text.split(',').map(|p| p.trim().parse::<T>().map_err(|e| Error::InvalidArgument(format!("--{option}: {e}")))).collect()
 }
 
 fn synth(out: &std::path::Path, seed: Option<u64>, length: Option<f64>, config: Option<&std::path::Path>) -> mvrefine::Result<()> {
@@ -575,7 +572,7 @@ fn synth(out: &std::path::Path, seed: Option<u64>, length: Option<f64>, config: 
     if let Some(length) = length {
         cfg.length = length;
     }
-    cfg.validate().map_err(mvrefine::Error::Invalid)?;
+    cfg.validate().map_err(mvrefine::Error::InvalidArgument)?;
     let started = std::time::Instant::now();
     let w = synth::write(&cfg, out)?;
     println!("synthetic street, {} m, seed {} ({:.1} s):", cfg.length, cfg.seed, started.elapsed().as_secs_f64());
@@ -592,7 +589,7 @@ fn numbers(option: &str, text: &str, separator: char, count: usize) -> mvrefine:
     let values: Option<Vec<f64>> = parts.iter().map(|p| p.parse::<f64>().ok().filter(|v| v.is_finite())).collect();
     match values {
         Some(v) if v.len() == count => Ok(v),
-        _ => Err(Error::Invalid(format!("--{option} {text:?}: expected {count} numbers separated by '{separator}'"))),
+        _ => Err(Error::InvalidArgument(format!("--{option} {text:?}: expected {count} numbers separated by '{separator}'"))),
     }
 }
 
@@ -602,7 +599,7 @@ fn render_view(mesh: &Path, intrinsics: &str, size: &str, pose: &Path, near: f64
     let wh = numbers("size", size, 'x', 2)?;
     let side = f64::from(mvrefine::geometry::camera::MAX_IMAGE_SIDE);
     if wh.iter().any(|&v| v < 1.0 || v.fract() != 0.0 || v > side) {
-        return Err(Error::Invalid(format!("--size {size:?}: expected whole numbers of pixels from 1 to {side}, e.g. 288x96")));
+        return Err(Error::InvalidArgument(format!("--size {size:?}: expected whole numbers of pixels from 1 to {side}, e.g. 288x96")));
     }
     // Everything is checked before anything is written.
     raster::check_clip(near, far)?;

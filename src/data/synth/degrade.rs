@@ -76,13 +76,13 @@ impl PointGrid {
 /// Derives a low-quality mesh from `hq` the way stereo reconstructions fail, seen from
 /// `viewpoints` (the trajectory's positions); see [`Degradation`] for each step.
 pub fn degrade(hq: &Mesh, viewpoints: &[DVec3], params: &Degradation, seed: u64) -> Result<Mesh> {
-    params.validate().map_err(Error::Invalid)?;
-    hq.validate().map_err(|m| Error::Invalid(format!("mesh to degrade: {m}")))?;
+    params.validate().map_err(Error::InvalidArgument)?;
+    hq.validate().map_err(|m| Error::InvalidArgument(format!("mesh to degrade: {m}")))?;
     if viewpoints.is_empty() {
-        return Err(Error::Invalid("degrade: expected at least one viewpoint".into()));
+        return Err(Error::InvalidArgument("degrade: expected at least one viewpoint".into()));
     }
     if let Some(i) = viewpoints.iter().position(|v| !v.is_finite()) {
-        return Err(Error::Invalid(format!("degrade: viewpoint {i} is not finite: {}", viewpoints[i])));
+        return Err(Error::InvalidArgument(format!("degrade: viewpoint {i} is not finite: {}", viewpoints[i])));
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_10e5);
 
@@ -205,6 +205,6 @@ pub fn degrade(hq: &Mesh, viewpoints: &[DVec3], params: &Degradation, seed: u64)
     }
     lq.append(&blobs.mesh)?;
     lq.drop_unused_vertices();
-    lq.validate().map_err(|m| Error::Invalid(format!("degraded mesh: {m}")))?;
+    lq.validate().map_err(|m| Error::InvalidArgument(format!("degraded mesh: {m}")))?;
     Ok(lq)
 }

@@ -291,10 +291,10 @@ fn value_noise(seed: u64, p: DVec3) -> f64 {
 
 /// Generates the scene for `config`.
 pub fn generate(config: &SynthConfig) -> Result<Scene> {
-    config.validate().map_err(Error::Invalid)?;
+    config.validate().map_err(Error::InvalidArgument)?;
     let road = Road { straight: config.length * config.straight_fraction, radius: config.curve_radius, max_turn: config.max_turn_degrees.to_radians() };
     let hq = street(config, &road);
-    hq.validate().map_err(|m| Error::Invalid(format!("synthetic high-quality mesh: {m}")))?;
+    hq.validate().map_err(|m| Error::InvalidArgument(format!("synthetic high-quality mesh: {m}")))?;
 
     let vehicle_from_pose = rigid_inverse(&PoseFrame::Camera.pose_from_vehicle());
     let count = (config.length / config.pose_spacing).floor() as usize + 1;
@@ -330,7 +330,7 @@ pub fn write(config: &SynthConfig, dir: &Path) -> Result<Written> {
         "world_frame": "x along the start of the road, y left, z up; road surface at z = 0",
         "written": written,
     });
-    let text = serde_json::to_string_pretty(&json).map_err(|e| Error::Invalid(format!("cannot write synth.json: {e}")))?;
+    let text = serde_json::to_string_pretty(&json).map_err(|e| Error::Internal(format!("cannot write synth.json: {e}")))?;
     crate::files::write_atomically(&written.parameters, text.as_bytes())?;
     Ok(written)
 }

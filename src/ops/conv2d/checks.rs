@@ -3,7 +3,7 @@
 
 use super::*;
 use crate::check::{self, bench, golden, Check, CheckCx, Comparison, Tolerance};
-use crate::error::{Error, Result};
+use crate::error::{mismatch, Error, Result};
 use crate::check::conv_bench::Pass;
 use crate::tensor::DType;
 
@@ -210,7 +210,7 @@ pub static PRESET_SHAPES: &[&[usize]] = &[
 
 pub(super) fn decode(spec: &[usize]) -> Result<(Conv2dShape, bool)> {
     let &[n, c_in, h, w, c_out, k, stride, padding, dilation, groups, bias] = spec else {
-        return Err(Error::Invalid(format!("conv2d check: shape {spec:?} is not [N, C_in, H, W, C_out, k, stride, padding, dilation, groups, bias]")));
+        return Err(mismatch("conv2d check", "shape", "[N, C_in, H, W, C_out, k, stride, padding, dilation, groups, bias]", spec));
     };
     let params = Conv2dParams { stride, padding, dilation, groups };
     Ok((Conv2dShape::new("conv2d check", &[n, c_in, h, w], &[c_out, c_in / groups.max(1), k, k], params)?, bias != 0))
@@ -445,7 +445,7 @@ pub(crate) static CHECKS: &[Check] = &[
 pub(crate) fn golden(ctx: &crate::vk::Context, case: &golden::GoldenCase) -> Result<golden::GoldenResult> {
     const PARAMS: [&str; 4] = ["stride", "padding", "dilation", "groups"];
     if let Some(unknown) = case.params.keys().find(|k| !PARAMS.contains(&k.as_str())) {
-        return Err(Error::Invalid(format!("golden case {}: unknown param `{unknown}` of conv2d (known: {})", case.name, PARAMS.join(", "))));
+        return Err(Error::InvalidArgument(format!("golden case {}: unknown param `{unknown}` of conv2d (known: {})", case.name, PARAMS.join(", "))));
     }
     let params = Conv2dParams {
         stride: case.param_usize("stride", Some(1))?,

@@ -517,7 +517,7 @@ pub(super) fn flattened_pointwise(s: &Conv2dShape) -> Option<Conv2dShape> {
 /// buffers pass 128 MiB.
 pub(super) fn chunk_bounds_fit(op: &str, units: usize, chunks: usize) -> Result<()> {
     if (units as u64) * (chunks as u64 + 1) > u64::from(u32::MAX) {
-        return Err(Error::Invalid(format!("{op}: {units} tiles of the output in {chunks} chunks overflow the kernel's 32-bit indices; split the batch")));
+        return Err(Error::InvalidArgument(format!("{op}: {units} tiles of the output in {chunks} chunks overflow the kernel's 32-bit indices; split the batch")));
     }
     Ok(())
 }

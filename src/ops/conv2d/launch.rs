@@ -14,7 +14,7 @@ fn record(rec: &mut Recorder<'_>, launch: &KernelLaunch, bindings: &[&Tensor]) -
 }
 
 fn not_of_this_pass(plan: &ConvPlan) -> Error {
-    Error::Invalid(format!("conv2d {}: the plan {plan} is not one of this pass", plan.pass.name()))
+    Error::Internal(format!("conv2d {}: the plan {plan} is not one of this pass", plan.pass.name()))
 }
 
 /// `y = conv2d(x, weight) + bias` as `plan` says.

@@ -89,7 +89,7 @@ pub struct Conv2dShape {
 const MAX_EXTENT: usize = 1 << 30;
 
 fn dims4(op: &str, what: &str, dims: &[usize]) -> Result<[usize; 4]> {
-    dims.try_into().map_err(|_| mismatch(op, &format!("rank of {what}"), 4, format!("{} (shape {dims:?})", dims.len())))
+    dims.try_into().map_err(|_| mismatch(op, &format!("rank of {what}"), 4usize, format!("{} (shape {dims:?})", dims.len())))
 }
 
 impl Conv2dShape {
@@ -126,7 +126,7 @@ impl Conv2dShape {
             return Err(mismatch(op, "dilated kernel size", format!("below {MAX_EXTENT}"), format!("{kh}x{kw} dilated by {dilation}")));
         };
         if span_h > h + 2 * padding || span_w > w + 2 * padding {
-            return Err(Error::Invalid(format!(
+            return Err(Error::InvalidArgument(format!(
                 "{op}: the kernel {kh}x{kw} (dilation {dilation}, spanning {span_h}x{span_w}) is larger than the padded input \
                  {}x{} (input {h}x{w}, padding {padding}): the output would be empty",
                 h + 2 * padding,

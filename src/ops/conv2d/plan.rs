@@ -151,7 +151,7 @@ impl std::fmt::Display for ConvPlan {
 /// The plan for `key`, made for it alone.
 pub fn plan(key: &PlanKey) -> Result<ConvPlan> {
     let (class, s) = (&key.class, &key.shape);
-    let wrong = |forced: Variant| Error::Invalid(format!("conv2d {}: {forced} is no variant of this pass", key.pass.name()));
+    let wrong = |forced: Variant| Error::InvalidArgument(format!("conv2d {}: {forced} is no variant of this pass", key.pass.name()));
     match (key.pass, key.forced) {
         (Pass::Forward, None) => forward(class, s, key.bias, None),
         (Pass::Forward, Some(Variant::Forward(v))) => forward(class, s, key.bias, Some(v)),
@@ -206,13 +206,13 @@ pub(super) fn forward(class: &DeviceClass, s: &Conv2dShape, bias: bool, forced: 
         }
         ForwardVariant::Rows { px, cpl } => {
             let Some(((Some(kernels), _), quads)) = rows_kernels_for(s, px, cpl) else {
-                return Err(Error::Invalid(format!("{op}: no two-row forward tile {px}x{cpl}")));
+                return Err(Error::Internal(format!("{op}: no two-row forward tile {px}x{cpl}")));
             };
             let tiles = s.n * s.params.groups * s.cout_g().div_ceil(SG_LANES * cpl) * s.ho.div_ceil(ROWS_OUT) * s.wo.div_ceil(px);
             (pick(kernels), rows_spec(class, s, 1, quads), tiles * SG_LANES)
         }
         ForwardVariant::Subgroup { px, cpl } => {
-            let (with_bias, without) = subgroup_kernels(px, cpl).ok_or_else(|| Error::Invalid(format!("{op}: no subgroup tile {px}x{cpl}")))?;
+            let (with_bias, without) = subgroup_kernels(px, cpl).ok_or_else(|| Error::Internal(format!("{op}: no subgroup tile {px}x{cpl}")))?;
             let p = &s.params;
             let spec = [s.kh, s.kw, p.stride, p.dilation, class.cluster_is_subgroup(), 1, 0].map(|v| v as u32).to_vec();
             let tiles = s.n * p.groups * s.cout_g().div_ceil(SG_LANES * cpl) * s.ho * s.wo.div_ceil(px);
@@ -262,7 +262,7 @@ pub(super) fn grad_input(class: &DeviceClass, s: &Conv2dShape, forced: Option<Fo
             }
             ForwardVariant::Rows { px, cpl } => {
                 let Some(((_, kernel), quads)) = rows_kernels_for(&t, px, cpl) else {
-                    return Err(Error::Invalid(format!("{op}: no two-row tile {px}x{cpl}")));
+                    return Err(Error::Internal(format!("{op}: no two-row tile {px}x{cpl}")));
                 };
                 let tiles = t.n * t.params.groups * t.cout_g().div_ceil(SG_LANES * cpl) * t.ho.div_ceil(ROWS_OUT) * t.wo.div_ceil(px);
                 return transposed_launch(kernel, rows_spec(class, &t, s.params.stride, quads), tiles * SG_LANES);
@@ -336,7 +336,7 @@ fn subgroup_grad_weight(class: &DeviceClass, s: &Conv2dShape, px: usize, cpl: us
     let op = "conv2d_grad_weight";
     let tiling = GradWeightTiling::new(&class.policy, s, px, cpl);
     chunk_bounds_fit(op, s.n * s.ho * s.wo.div_ceil(px), tiling.chunks)?;
-    let kernel = grad_weight_kernel(px, cpl).ok_or_else(|| Error::Invalid(format!("{op}: no subgroup tile {px}x{cpl}")))?;
+    let kernel = grad_weight_kernel(px, cpl).ok_or_else(|| Error::Internal(format!("{op}: no subgroup tile {px}x{cpl}")))?;
     let p = &s.params;
     // dy read four pixels a fetch where its rows are whole quads.
     let dy_quads = s.wo.is_multiple_of(4);
@@ -359,7 +359,7 @@ fn plain_grad_weight(class: &DeviceClass, s: &Conv2dShape) -> Result<Route> {
     let shared_bytes = GRAD_WEIGHT_OC_BLOCK * cis * rows * s.kw * wg * 4;
     let limit = class.max_shared_memory_bytes as usize;
     if shared_bytes > limit {
-        return Err(Error::Invalid(format!(
+        return Err(Error::InvalidArgument(format!(
             "{op}: a kernel {} wide needs {shared_bytes} bytes of workgroup memory, more than the device's {limit}",
             s.kw
         )));

@@ -130,7 +130,7 @@ fn expect_fits(op: &str, class: &DeviceClass, s: &Conv2dShape, tile: usize) -> R
     if fits(class, s, tile) {
         return Ok(());
     }
-    Err(Error::Invalid(format!("{op} winograd: the shape {:?} → {:?} does not fit the Winograd kernels with {tile}×{tile} tiles", s.x_dims(), s.y_dims())))
+    Err(Error::InvalidArgument(format!("{op} winograd: the shape {:?} → {:?} does not fit the Winograd kernels with {tile}×{tile} tiles", s.x_dims(), s.y_dims())))
 }
 
 /// Most bytes of transformed tiles (input or products) a chunk of images takes, unless
@@ -254,7 +254,7 @@ pub(super) fn plan_grad_weight(class: &DeviceClass, s: &Conv2dShape, tile: usize
 /// the forward conv's.
 pub(super) fn launch_conv(rec: &mut Recorder<'_>, plan: &WinogradPlan, [x, weight, y]: [&Tensor; 3], bias: Option<&Tensor>) -> Result<()> {
     let WinogradSteps::Conv { weight: weight_transform, weights, input, output } = plan.steps else {
-        return Err(Error::Invalid("conv2d winograd: a grad-weight plan recorded as a conv".into()));
+        return Err(Error::Internal("conv2d winograd: a grad-weight plan recorded as a conv".into()));
     };
     let (s, m_shape, images) = (&plan.conv, &plan.product, plan.images);
     let push = |n0: usize, shape: &Conv2dShape| transform_push(shape, n0, images, plan.tiles);
@@ -276,7 +276,7 @@ pub(super) fn launch_conv(rec: &mut Recorder<'_>, plan: &WinogradPlan, [x, weigh
 /// Records a grad-weight plan: `dweight` from the forward's input `x` and `dy`.
 pub(super) fn launch_grad_weight(rec: &mut Recorder<'_>, plan: &WinogradPlan, x: &Tensor, dy: &Tensor, dweight: &Tensor) -> Result<()> {
     let WinogradSteps::GradWeight { input, output_grad, weight_grad } = plan.steps else {
-        return Err(Error::Invalid("conv2d_grad_weight winograd: a conv plan recorded as a grad weight".into()));
+        return Err(Error::Internal("conv2d_grad_weight winograd: a conv plan recorded as a grad weight".into()));
     };
     let (s, m_shape, images) = (&plan.conv, &plan.product, plan.images);
     let push = |n0: usize| transform_push(s, n0, images, plan.tiles);

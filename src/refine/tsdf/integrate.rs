@@ -3,7 +3,7 @@
 //! list, and integration of the touched blocks, page by page.
 
 use super::{Blocks, DepthView, PackedBlocks, Volume, BLOCK_SIDE, BLOCK_VOXELS, BLOCK_WORDS};
-use crate::error::{Error, Result};
+use crate::error::{bad_argument, Error, Result};
 use crate::kernels::ids;
 use crate::ops::{copy, fill};
 use crate::tensor::{DType, Tensor};
@@ -122,16 +122,14 @@ impl Volume {
     /// small pages are for tests of the paging.
     pub fn with_page_blocks(ctx: &Context, voxel_size: f32, truncation: f32, blocks: usize, page_blocks: usize) -> Result<Volume> {
         if !(voxel_size.is_finite() && voxel_size > 0.0) {
-            return Err(Error::Invalid(format!("--voxel must be > 0 and finite (metres), got {voxel_size}")));
+            return Err(bad_argument("--voxel", "> 0 and finite (metres)", voxel_size.to_string()));
         }
         if !(truncation.is_finite() && truncation >= voxel_size) {
-            return Err(Error::Invalid(format!(
-                "--truncation must be finite and >= --voxel ({voxel_size} m), got {truncation}"
-            )));
+            return Err(bad_argument("--truncation", format!("finite and >= --voxel ({voxel_size} m)"), truncation.to_string()));
         }
         let range = ctx.info().max_storage_buffer_range;
         if !page_blocks.is_power_of_two() || (page_blocks * super::BLOCK_VOXEL_BYTES) as u64 > range {
-            return Err(Error::Invalid(format!(
+            return Err(Error::InvalidArgument(format!(
                 "tsdf volume: pages of {page_blocks} blocks must be a power of two of at most {} blocks (one storage binding of {range} bytes)",
                 range / super::BLOCK_VOXEL_BYTES as u64
             )));
@@ -195,7 +193,7 @@ impl Volume {
         }
         rec.submit()?;
         if self.counter.download_u32()?[1] != 0 {
-            return Err(Error::Invalid(format!("tsdf volume: a probe sequence of the rebuilt table exceeds {MAX_PROBES}")));
+            return Err(Error::Internal(format!("tsdf volume: a probe sequence of the rebuilt table exceeds {MAX_PROBES}")));
         }
         if let Some(page) = first {
             self.pages[0] = page;
@@ -276,7 +274,7 @@ impl Volume {
             table.rehash(&mut rec, &self.coords, &self.counter, blocks.len())?;
             rec.submit()?;
             if self.counter.download_u32()?[1] != 0 {
-                return Err(Error::Invalid(format!("tsdf volume: a probe sequence of the rebuilt table exceeds {MAX_PROBES}")));
+                return Err(Error::Internal(format!("tsdf volume: a probe sequence of the rebuilt table exceeds {MAX_PROBES}")));
             }
         }
         (self.table, self.blocks) = (table, blocks.len());
@@ -387,7 +385,7 @@ impl Volume {
             }
             growths += 1;
             if growths > MAX_GROWTHS {
-                return Err(Error::Invalid(format!("tsdf volume: still full after growing {MAX_GROWTHS} times ({wanted} blocks wanted)")));
+                return Err(Error::Internal(format!("tsdf volume: still full after growing {MAX_GROWTHS} times ({wanted} blocks wanted)")));
             }
             self.grow(ctx, wanted.max(self.capacity + 1))?;
         };
@@ -481,7 +479,7 @@ impl Table {
         let slots = (2 * capacity).next_power_of_two();
         let range = ctx.info().max_storage_buffer_range;
         if 8 * slots as u64 > range {
-            return Err(Error::Invalid(format!(
+            return Err(Error::InvalidArgument(format!(
                 "tsdf volume: {capacity} blocks need a hash table of {slots} slots ({} MiB), more than one storage binding ({} MiB) holds",
                 (8 * slots) >> 20,
                 range >> 20

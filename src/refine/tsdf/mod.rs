@@ -137,7 +137,7 @@ pub mod integrate;
 pub mod marching_tetrahedra;
 pub mod reference;
 
-use crate::error::{Error, Result};
+use crate::error::{bad_argument, Error, Result};
 use crate::geometry::camera::{check_rigid, mat4_from_rows, Intrinsics, ORTHONORMAL_TOLERANCE};
 use crate::render::mesh::Mesh;
 use crate::tensor::Tensor;
@@ -183,7 +183,7 @@ pub struct DepthView<'a> {
 impl DepthView<'_> {
     /// Checks sizes, intrinsics, the pose and the max depth; the message names the field.
     pub fn validate(&self) -> Result<()> {
-        let invalid = |m: String| Err(Error::Invalid(format!("tsdf view: {m}")));
+        let invalid = |m: String| Err(Error::InvalidArgument(format!("tsdf view: {m}")));
         let k = Intrinsics { fx: self.fx, fy: self.fy, cx: self.cx, cy: self.cy, width: self.width as u32, height: self.height as u32 };
         if let Err(m) = k.validate() {
             return invalid(m);
@@ -256,7 +256,7 @@ impl Blocks {
         let mut all: Vec<([i32; 3], usize, usize)> = parts.iter().enumerate().flat_map(|(k, b)| b.coords.iter().enumerate().map(move |(i, &c)| (c, k, i))).collect();
         all.sort_unstable();
         if let Some(w) = all.windows(2).find(|w| w[0].0 == w[1].0) {
-            return Err(Error::Invalid(format!("tsdf volume: block {:?} was fused twice (reached again after it was evicted)", w[0].0)));
+            return Err(Error::Internal(format!("tsdf volume: block {:?} was fused twice (reached again after it was evicted)", w[0].0)));
         }
         let voxels = all.iter().flat_map(|&(_, k, i)| parts[k].block(i).iter().copied()).collect();
         Ok(Blocks { voxel_size, coords: all.into_iter().map(|(c, _, _)| c).collect(), voxels })
@@ -395,7 +395,7 @@ impl Volume {
     /// observation moves the average by at least 1/(W + 1) of its difference.
     pub fn set_max_weight(&mut self, max_weight: u32) -> Result<()> {
         if !(1..=65535).contains(&max_weight) {
-            return Err(Error::Invalid(format!("--max-weight must be in 1..=65535, got {max_weight}")));
+            return Err(bad_argument("--max-weight", "1..=65535", max_weight.to_string()));
         }
         self.max_weight = max_weight;
         Ok(())

@@ -32,7 +32,7 @@
 //! library that is present but malformed, and a file with no usable triangle at all.
 //! Every check is linear in the size of the mesh.
 
-use crate::error::{Error, Result};
+use crate::error::{bad_argument, Error, Result};
 use std::path::Path;
 use std::io::Write;
 
@@ -92,7 +92,7 @@ impl Mesh {
     pub fn from_slices(positions: &[f32], colors: Option<&[f32]>, triangles: &[u32]) -> Result<Mesh> {
         let triples = |name: &str, v: &[f32]| -> Result<Vec<[f32; 3]>> {
             if !v.len().is_multiple_of(3) {
-                return Err(Error::Invalid(format!("mesh: {} {name} values; expected three a vertex", v.len())));
+                return Err(bad_argument(format!("mesh: number of {name} values"), "a multiple of 3 (three a vertex)", v.len()));
             }
             Ok(v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
         };
@@ -102,10 +102,10 @@ impl Mesh {
             None => vec![DEFAULT_GREY; positions.len()],
         };
         if !triangles.len().is_multiple_of(3) {
-            return Err(Error::Invalid(format!("mesh: {} triangle indices; expected three a triangle", triangles.len())));
+            return Err(bad_argument("mesh: number of triangle indices", "a multiple of 3 (three a triangle)", triangles.len()));
         }
         let mesh = Mesh { positions, colors, triangles: triangles.chunks_exact(3).map(|t| [t[0], t[1], t[2]]).collect() };
-        mesh.validate().map_err(|m| Error::Invalid(format!("mesh: {m}")))?;
+        mesh.validate().map_err(|m| Error::InvalidArgument(format!("mesh: {m}")))?;
         Ok(mesh)
     }
 
@@ -201,7 +201,7 @@ impl Mesh {
 }
 
 fn index_u32(n: usize) -> Result<u32> {
-    u32::try_from(n).map_err(|_| Error::Invalid(format!("{n} vertices exceed the 2^32 a mesh can index")))
+    u32::try_from(n).map_err(|_| Error::InvalidArgument(format!("{n} vertices exceed the 2^32 a mesh can index")))
 }
 
 /// `n` and the noun, plural unless n is 1: "1 face", "3 faces".

@@ -168,7 +168,7 @@ impl<'c> Trainer<'c> {
         let train = match (&config.data, config.scenes.is_empty()) {
             (Some(dir), true) => TrainData::rendered(dir, config.views, config.locations)?,
             (None, false) => TrainData::OnTheFly(Scenes::open(ctx, &config.scenes, config.scene_rig(h, w)?, config.scene_sampling())?),
-            _ => return Err(Error::Invalid("train: expected either a dataset (--data) or scene folders (--scene), not both".into())),
+            _ => return Err(Error::InvalidArgument("train: expected either a dataset (--data) or scene folders (--scene), not both".into())),
         };
         let val = config.val_data.as_deref().map(|dir| TrainData::rendered(dir, config.views, 0)).transpose()?;
         let val_items = val.as_ref().unwrap_or(&train).validation_items(config.views)?;
@@ -249,7 +249,7 @@ impl<'c> Trainer<'c> {
         let seconds = started.elapsed().as_secs_f64();
         let report = StepReport { step, total, data, gradient, consistency, regulariser, lr: self.optimizer.schedule.lr(step), grad_norm, seconds, data_seconds };
         if !report.total.is_finite() {
-            return Err(Error::Invalid(format!("train: step {step}: the loss is {} (the last checkpoint is intact)", report.total)));
+            return Err(Error::InvalidArgument(format!("train: step {step}: the loss is {} (the last checkpoint is intact)", report.total)));
         }
         Ok(report)
     }
