@@ -12,7 +12,8 @@ fn err<T>(r: mvrefine::Result<T>) -> String {
 }
 
 use mvrefine::ops::{concat, group_norm, linear, normalize, pixel_shuffle};
-use mvrefine::DType;
+use mvrefine::error::Value;
+use mvrefine::{DType, Error};
 
 #[test]
 fn impossible_params_and_shapes_are_clear_errors() {
@@ -21,10 +22,12 @@ fn impossible_params_and_shapes_are_clear_errors() {
     let (x, gamma, beta) = (t(&[2, 6, 4, 5]), t(&[6]), t(&[6]));
     let mut rec = ctx.recorder().unwrap();
 
-    let e = err(group_norm::forward(&mut rec, &x, &gamma, &beta, group_norm::GroupNormParams::new(4)));
-    assert!(e.contains("group_norm") && e.contains("groups = 4") && e.contains("6 channels"), "{e}");
-    let e = err(group_norm::forward(&mut rec, &x, &gamma, &beta, group_norm::GroupNormParams::new(0)));
-    assert!(e.contains("groups = 0"), "{e}");
+    for groups in [4, 0] {
+        let e = group_norm::forward(&mut rec, &x, &gamma, &beta, group_norm::GroupNormParams::new(groups)).err().expect("must be an error");
+        let Error::Mismatch { op, what, got, .. } = &e else { panic!("expected a mismatch, got {e}") };
+        assert_eq!((op.as_str(), what.as_str(), got), ("group_norm", "groups", &Value::Count(groups as u64)), "{e}");
+        assert!(e.to_string().contains("6 channels"), "{e}");
+    }
     let e = err(group_norm::forward(&mut rec, &x, &gamma, &beta, group_norm::GroupNormParams { groups: 3, eps: 0.0 }));
     assert!(e.contains("eps"), "{e}");
     let e = err(group_norm::forward(&mut rec, &x, &t(&[5]), &beta, group_norm::GroupNormParams::new(3)));

@@ -28,7 +28,7 @@ struct Push {
 /// Checks that `parts` stack into `[N, ΣC, H, W]`; returns that shape.
 fn stacked_dims(op: &str, parts: &[&Tensor]) -> Result<[usize; 4]> {
     let Some(first) = parts.first() else {
-        return Err(mismatch(op, "number of parts", "at least 1", 0usize));
+        return Err(mismatch(op, "number of parts", "at least one part", 0usize));
     };
     let mut channels = 0;
     for (k, part) in parts.iter().enumerate() {
@@ -222,7 +222,7 @@ pub fn split_var(tape: &mut Tape, rec: &mut Recorder<'_>, x: &Var, channels: &[u
 pub fn concat_batch_var(tape: &mut Tape, rec: &mut Recorder<'_>, parts: &[&Var]) -> Result<Var> {
     let op = "concat_batch";
     let Some(first) = parts.first() else {
-        return Err(mismatch(op, "number of parts", "at least 1", 0usize));
+        return Err(mismatch(op, "number of parts", "at least one part", 0usize));
     };
     let &[_, c, h, w] = first.value().dims() else {
         return Err(mismatch(op, "shape of part 0", "[N, C, H, W]", first.value().shape()));
