@@ -52,7 +52,7 @@ pub fn demo(opts: &DemoOptions) -> Result<()> {
             return Err(Error::file(w, "no such weights file: pass --weights W, or --train to train a tiny model here"));
         }
     }
-    let rig = Rig::from_toml(TINY_RIG).map_err(|m| Error::InvalidArgument(format!("the built-in 48×144 rig: {m}")))?;
+    let rig = Rig::from_toml(TINY_RIG).map_err(|m| Error::Internal(format!("the built-in 48×144 rig: {m}")))?;
 
     // The shipped weights were trained on the street of seed 0: the demo corrects
     // another one (seed 1), which they have never seen. `--train` trains on seed 1's
