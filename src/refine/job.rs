@@ -163,7 +163,7 @@ struct ViewData {
 }
 
 fn invalid_option(name: &str, message: impl std::fmt::Display) -> Error {
-    Error::Invalid(format!("--{name}: {message}"))
+    Error::InvalidArgument(format!("--{name}: {message}"))
 }
 
 impl RefineOptions {
@@ -200,7 +200,7 @@ fn rig_for(opts: &RefineOptions, preset: Preset) -> Result<Rig> {
     let (h, w) = preset.image_size();
     let rig = match &opts.rig {
         Some(path) => Rig::load(path)?,
-        None => Rig::built_in(h, w).ok_or_else(|| Error::Invalid(format!("no built-in rig of {h}×{w} views: pass --rig")))?,
+        None => Rig::built_in(h, w).ok_or_else(|| Error::InvalidArgument(format!("no built-in rig of {h}×{w} views: pass --rig")))?,
     };
     if let Some(v) = rig.views.iter().find(|v| (v.intrinsics.height as usize, v.intrinsics.width as usize) != (h, w)) {
         let what = opts.rig.as_ref().map_or("the built-in rig".to_string(), |p| p.display().to_string());
@@ -247,7 +247,7 @@ fn view_stem(sample: &ViewSample, rig: &Rig) -> String {
 /// reports per location.
 pub fn run(ctx: &Context, opts: &RefineOptions, out: &Path, progress: &mut dyn FnMut(usize, usize, &str)) -> Result<RefineReport> {
     let report = run_on(ctx, &Cluster::single(), opts, out, progress)?;
-    report.ok_or_else(|| Error::Invalid("refine: a job of one process has no other rank to report".into()))
+    report.ok_or_else(|| Error::Internal("refine: a job of one process has no other rank to report".into()))
 }
 
 /// [`run`] as one rank of `cluster`. With several ranks, every rank checks the inputs;
@@ -409,7 +409,7 @@ pub fn run_on(ctx: &Context, cluster: &Cluster, opts: &RefineOptions, out: &Path
         fusion.cloud.write_ply(&points)?;
         let surface = marching_tetrahedra(&fusion.tsdf.blocks(|_| true)?);
         if surface.triangles.is_empty() {
-            return Err(Error::Invalid(format!("refine: the fused volume has no surface (is --max-depth {} m below every depth?)", opts.max_depth)));
+            return Err(Error::InvalidArgument(format!("refine: the fused volume has no surface (is --max-depth {} m below every depth?)", opts.max_depth)));
         }
         surface.write_ply(&mesh)?;
         written.extend([points, mesh]);

@@ -2,7 +2,7 @@
 //! API's renderer and `eval`'s observed-view check all render before they correct.
 
 use super::raster::{self, GpuMesh, RasterCamera, FEATURES};
-use crate::error::{Error, Result};
+use crate::error::{mismatch, Error, Result};
 use crate::geometry::{Intrinsics, Rig, ViewSample};
 use crate::tensor::{DType, Tensor};
 use crate::vk::Context;
@@ -22,10 +22,10 @@ pub fn pose_rows(m: &glam::DMat4) -> [[f64; 4]; 4] {
 /// Renders views of one size (intrinsics and world_from_camera each) in one
 /// submission: features `[n, 8, h, w]` and ids `[n, 1, h, w]` on the device.
 pub fn render_cameras(ctx: &Context, mesh: &GpuMesh, cameras: &[(Intrinsics, [[f64; 4]; 4])], near: f64, far: f64) -> Result<(Tensor, Tensor)> {
-    let k = cameras.first().ok_or_else(|| Error::Invalid("render: no view to render".into()))?.0;
+    let k = cameras.first().ok_or_else(|| Error::InvalidArgument("render: no view to render".into()))?.0;
     let (h, w, n) = (k.height as usize, k.width as usize, cameras.len());
     if let Some((i, (other, _))) = cameras.iter().enumerate().find(|(_, (c, _))| (c.width, c.height) != (k.width, k.height)) {
-        return Err(Error::Invalid(format!("render: view {i} is {}×{}, view 0 {h}×{w}: the views of one call share a size", other.height, other.width)));
+        return Err(mismatch("render", &format!("size of view {i}"), format!("{h}×{w}, view 0's (the views of one call share a size)"), format!("{}×{}", other.height, other.width)));
     }
     let (features, ids) = (ctx.tensor(&[n, FEATURES, h, w], DType::F32)?, ctx.tensor(&[n, 1, h, w], DType::U32)?);
     let mut rec = ctx.recorder()?;
