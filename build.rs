@@ -1,7 +1,10 @@
 //! Compiles every `kernels/**/*.comp` to SPIR-V with shaderc, reflects each module with
 //! naga, and writes `$OUT_DIR/kernels.rs`: the kernel table (SPIR-V embedded, bindings,
 //! push-constant size, workgroup size, specialization constants) that drives
-//! pipeline-layout creation at run time.
+//! pipeline-layout creation at run time, and one `layouts::KERNEL` constant a kernel:
+//! its push block's members (name, offset, size, type), workgroup size and
+//! specialization constants, against which the Rust push structs are checked at compile
+//! time (src/kernels/layout.rs).
 //!
 //! A kernel file may declare variants, each compiled with its own defines:
 //!
@@ -38,11 +41,21 @@ struct Binding {
     name: String,
 }
 
+/// One member of a push-constant block, its type spelled as the Rust type that mirrors
+/// it (`u32`, `f32`, `[f32; 4]`).
+struct PushMember {
+    name: String,
+    offset: u32,
+    size: u32,
+    ty: String,
+}
+
 struct Reflection {
     /// Which reflector read the module: naga where it accepts it, else spirq.
     reflector: &'static str,
     bindings: Vec<Binding>,
     push_constant_size: u32,
+    push_members: Vec<PushMember>,
     workgroup_size: [u32; 3],
     spec_constants: Vec<(u32, String)>,
 }
@@ -65,6 +78,7 @@ fn main() {
     let compiler = shaderc::Compiler::new().unwrap_or_else(|e| fail(&format!("cannot start shaderc: {e}")));
     let mut table = String::new();
     let mut ids = String::new();
+    let mut layouts = String::new();
     let mut index = 0usize;
     for path in &sources {
         println!("cargo:rerun-if-changed={}", path.display());
@@ -78,7 +92,8 @@ fn main() {
             let spv_name = format!("{}.spv", variant.name);
             std::fs::write(out_dir.join(&spv_name), bytemuck_words(&words))
                 .unwrap_or_else(|e| fail(&format!("cannot write {spv_name}: {e}")));
-            write_entry(&mut table, &rel, &variant.name, &spv_name, &reflection, &capabilities(&words));
+            write_entry(&mut table, &variant.name, &spv_name, &capabilities(&words));
+            write_layout(&mut layouts, &rel, &variant.name, &reflection);
             let _ = writeln!(ids, "    pub const {}: KernelId = KernelId({index});", variant.name.to_uppercase());
             index += 1;
         }
@@ -88,7 +103,10 @@ fn main() {
          pub static KERNELS: &[KernelInfo] = &[\n{table}];\n\n\
          /// One constant per kernel, indexing [`KERNELS`].\n\
          #[allow(dead_code)]\n\
-         pub mod ids {{\n    use super::KernelId;\n{ids}}}\n"
+         pub mod ids {{\n    use super::KernelId;\n{ids}}}\n\n\
+         /// One constant per kernel: what reflection found in it, usable in constant\n\
+         /// expressions (the push structs' compile-time checks).\n\
+         pub mod layouts {{\n    use super::{{BindingInfo, BindingKind, KernelLayout, PushMember}};\n{layouts}}}\n"
     );
     std::fs::write(out_dir.join("kernels.rs"), generated).unwrap_or_else(|e| fail(&format!("cannot write kernels.rs: {e}")));
 }
@@ -222,6 +240,7 @@ fn reflect_naga(rel: &str, kernel: &str, words: &[u32]) -> Result<Reflection, St
     }
     let mut bindings = Vec::new();
     let mut push_constant_size = 0;
+    let mut push_members = Vec::new();
     for (handle, var) in module.global_variables.iter() {
         // Anonymous GLSL blocks leave the variable unnamed; the block's type name is used.
         let name = [var.name.clone(), module.types[var.ty].name.clone()]
@@ -245,6 +264,7 @@ fn reflect_naga(rel: &str, kernel: &str, words: &[u32]) -> Result<Reflection, St
             }
             (naga::AddressSpace::Immediate, _) => {
                 push_constant_size = module.types[var.ty].inner.size(module.to_ctx());
+                push_members = naga_push_members(&module, var.ty).map_err(|e| format!("push-constant block: {e}"))?;
             }
             (naga::AddressSpace::Handle, Some(_)) => {
                 fail(&format!("{rel} ({kernel}): image or sampler binding `{name}` is not supported by the engine yet"));
@@ -259,7 +279,45 @@ fn reflect_naga(rel: &str, kernel: &str, words: &[u32]) -> Result<Reflection, St
         .filter_map(|(_, o)| o.id.map(|id| (u32::from(id), o.name.clone().unwrap_or_default())))
         .collect();
     spec_constants.sort();
-    Ok(Reflection { reflector: "naga", bindings, push_constant_size, workgroup_size: entry.workgroup_size, spec_constants })
+    Ok(Reflection { reflector: "naga", bindings, push_constant_size, push_members, workgroup_size: entry.workgroup_size, spec_constants })
+}
+
+fn naga_push_members(module: &naga::Module, block: naga::Handle<naga::Type>) -> Result<Vec<PushMember>, String> {
+    let naga::TypeInner::Struct { members, .. } = &module.types[block].inner else {
+        return Err("not a block".into());
+    };
+    members
+        .iter()
+        .map(|m| {
+            let name = m.name.clone().ok_or("a member without a name")?;
+            let size = module.types[m.ty].inner.size(module.to_ctx());
+            let ty = naga_rust_type(module, m.ty).map_err(|e| format!("member `{name}`: {e}"))?;
+            Ok(PushMember { name, offset: m.offset, size, ty })
+        })
+        .collect()
+}
+
+/// The Rust type that mirrors a push-block member of GLSL type `ty`.
+fn naga_rust_type(module: &naga::Module, ty: naga::Handle<naga::Type>) -> Result<String, String> {
+    use naga::TypeInner as T;
+    let scalar = |s: naga::Scalar| rust_scalar(matches!(s.kind, naga::ScalarKind::Float), matches!(s.kind, naga::ScalarKind::Sint), s.width as u32 * 8, &format!("{s:?}"));
+    match &module.types[ty].inner {
+        T::Scalar(s) => scalar(*s),
+        T::Vector { size, scalar: s } => Ok(format!("[{}; {}]", scalar(*s)?, *size as u8)),
+        T::Matrix { columns, rows, scalar: s } => Ok(format!("[[{}; {}]; {}]", scalar(*s)?, *rows as u8, *columns as u8)),
+        T::Array { base, size: naga::ArraySize::Constant(n), .. } => Ok(format!("[{}; {n}]", naga_rust_type(module, *base)?)),
+        other => Err(format!("type {other:?} has no Rust mirror the engine supports")),
+    }
+}
+
+/// `u32`, `i32` or `f32` (or their other widths) for a scalar; `what` names it in the error.
+fn rust_scalar(float: bool, signed: bool, bits: u32, what: &str) -> Result<String, String> {
+    match (float, signed, bits) {
+        (true, _, 16 | 32 | 64) => Ok(format!("f{bits}")),
+        (false, true, 8 | 16 | 32 | 64) => Ok(format!("i{bits}")),
+        (false, false, 8 | 16 | 32 | 64) => Ok(format!("u{bits}")),
+        _ => Err(format!("scalar {what} has no Rust mirror")),
+    }
 }
 
 fn reflect_spirq(rel: &str, kernel: &str, words: &[u32]) -> Result<Reflection, String> {
@@ -269,6 +327,7 @@ fn reflect_spirq(rel: &str, kernel: &str, words: &[u32]) -> Result<Reflection, S
     let entry = entries.iter().find(|e| e.name == "main").ok_or("no `main` entry point")?;
     let mut bindings = Vec::new();
     let mut push_constant_size = 0;
+    let mut push_members = Vec::new();
     let mut spec_constants = Vec::new();
     for var in &entry.vars {
         match var {
@@ -292,6 +351,7 @@ fn reflect_spirq(rel: &str, kernel: &str, words: &[u32]) -> Result<Reflection, S
             }
             Variable::PushConstant { ty, .. } => {
                 push_constant_size = ty.nbyte().ok_or("push-constant block of unknown size")? as u32;
+                push_members = spirq_push_members(ty).map_err(|e| format!("push-constant block: {e}"))?;
             }
             Variable::SpecConstant { name, spec_id, .. } => spec_constants.push((*spec_id, name.clone().unwrap_or_default())),
             _ => {}
@@ -312,7 +372,41 @@ fn reflect_spirq(rel: &str, kernel: &str, words: &[u32]) -> Result<Reflection, S
     }
     bindings.sort_by_key(|b| b.binding);
     spec_constants.sort();
-    Ok(Reflection { reflector: "spirq", bindings, push_constant_size, workgroup_size, spec_constants })
+    Ok(Reflection { reflector: "spirq", bindings, push_constant_size, push_members, workgroup_size, spec_constants })
+}
+
+fn spirq_push_members(block: &spirq::ty::Type) -> Result<Vec<PushMember>, String> {
+    let spirq::ty::Type::Struct(block) = block else { return Err("not a block".into()) };
+    block
+        .members
+        .iter()
+        .map(|m| {
+            let name = m.name.clone().ok_or("a member without a name")?;
+            let offset = m.offset.ok_or_else(|| format!("member `{name}` without an offset"))? as u32;
+            let size = m.ty.nbyte().ok_or_else(|| format!("member `{name}` of unknown size"))? as u32;
+            let ty = spirq_rust_type(&m.ty).map_err(|e| format!("member `{name}`: {e}"))?;
+            Ok(PushMember { name, offset, size, ty })
+        })
+        .collect()
+}
+
+fn spirq_rust_type(ty: &spirq::ty::Type) -> Result<String, String> {
+    use spirq::ty::{ScalarType, Type};
+    let scalar = |s: &ScalarType| match s {
+        ScalarType::Integer { bits, is_signed } => rust_scalar(false, *is_signed, *bits, &format!("{s:?}")),
+        ScalarType::Float { bits } => rust_scalar(true, false, *bits, &format!("{s:?}")),
+        other => Err(format!("scalar {other:?} has no Rust mirror")),
+    };
+    match ty {
+        Type::Scalar(s) => scalar(s),
+        Type::Vector(v) => Ok(format!("[{}; {}]", scalar(&v.scalar_ty)?, v.nscalar)),
+        Type::Matrix(m) => Ok(format!("[[{}; {}]; {}]", scalar(&m.vector_ty.scalar_ty)?, m.vector_ty.nscalar, m.nvector)),
+        Type::Array(a) => match a.nelement {
+            Some(n) => Ok(format!("[{}; {n}]", spirq_rust_type(&a.element_ty)?)),
+            None => Err("a runtime-sized array".into()),
+        },
+        other => Err(format!("type {other:?} has no Rust mirror the engine supports")),
+    }
 }
 
 /// The `OpCapability` operands of a module: which device features it needs.
@@ -330,7 +424,21 @@ fn capabilities(words: &[u32]) -> Vec<u32> {
     caps
 }
 
-fn write_entry(table: &mut String, rel: &str, name: &str, spv_name: &str, r: &Reflection, capabilities: &[u32]) {
+/// The kernel's entry of `KERNELS`; what reflection found comes from its `layouts`
+/// constant (written by [`write_layout`]), so that both read one set of numbers.
+fn write_entry(table: &mut String, name: &str, spv_name: &str, capabilities: &[u32]) {
+    let layout = format!("layouts::{}", name.to_uppercase());
+    let _ = writeln!(
+        table,
+        "    KernelInfo {{ name: {layout}.name, source: {layout}.source, reflector: {layout}.reflector, \
+         spirv: include_bytes!(concat!(env!(\"OUT_DIR\"), \"/{spv_name}\")), \
+         bindings: {layout}.bindings, push_constant_size: {layout}.push_size, push_members: {layout}.push_members, \
+         workgroup_size: {layout}.workgroup_size, spec_constants: {layout}.spec_constants, \
+         capabilities: &{capabilities:?} }},"
+    );
+}
+
+fn write_layout(layouts: &mut String, rel: &str, name: &str, r: &Reflection) {
     let bindings: String = r
         .bindings
         .iter()
@@ -341,14 +449,21 @@ fn write_entry(table: &mut String, rel: &str, name: &str, spv_name: &str, r: &Re
             )
         })
         .collect();
+    let members: String = r
+        .push_members
+        .iter()
+        .map(|m| format!("PushMember {{ name: {:?}, offset: {}, size: {}, ty: {:?} }}, ", m.name, m.offset, m.size, m.ty))
+        .collect();
     let specs: String = r.spec_constants.iter().map(|(id, n)| format!("({id}, {n:?}), ")).collect();
     let _ = writeln!(
-        table,
-        "    KernelInfo {{ name: {name:?}, source: {rel:?}, reflector: {:?}, \
-         spirv: include_bytes!(concat!(env!(\"OUT_DIR\"), \"/{spv_name}\")), \
-         bindings: &[{bindings}], push_constant_size: {}, workgroup_size: {:?}, spec_constants: &[{specs}], \
-         capabilities: &{capabilities:?} }},",
-        r.reflector, r.push_constant_size, r.workgroup_size
+        layouts,
+        "    pub const {}: KernelLayout = KernelLayout {{ name: {name:?}, source: {rel:?}, reflector: {:?}, \
+         bindings: &[{bindings}], push_size: {}, push_members: &[{members}], workgroup_size: {:?}, \
+         spec_constants: &[{specs}] }};",
+        name.to_uppercase(),
+        r.reflector,
+        r.push_constant_size,
+        r.workgroup_size
     );
 }
 

@@ -55,7 +55,8 @@ fn a_tensor_past_the_uniform_buffer_range_is_rejected_naming_that_range() {
     // conv2d_to_one.comp reads its weights (binding 1) from a uniform buffer.
     let kernel = mvrefine::kernels::ids::CONV2D_TO_ONE_NOBIAS;
     let push = vec![0u8; kernel.info().push_constant_size as usize];
-    let err = rec.dispatch_specialized(kernel, &[1, 1], &[&x, &weights, &y], &push, [1, 1, 1]).unwrap_err();
+    let spec = kernel.specialize(&[("K", 1), ("ROWS", 1)]).unwrap();
+    let err = rec.dispatch_specialized(kernel, &spec, &[&x, &weights, &y], &push, [1, 1, 1]).unwrap_err();
     assert!(matches!(err, Error::TooLargeForBinding { .. }), "{err}");
     assert!(err.to_string().contains(&format!("maximum uniform-buffer range of {limit} bytes")), "{err}");
     drop(rec);
@@ -283,7 +284,7 @@ fn an_unknown_device_is_a_clear_error_listing_the_devices() {
 
 #[test]
 fn the_kernel_table_comes_from_reflection() {
-    use mvrefine::kernels::{ids, KERNELS};
+    use mvrefine::kernels::{ids, PushMember, KERNELS};
     let add = ids::BINARY_ADD.info();
     assert_eq!(add.bindings.len(), 3);
     assert!(add.bindings[0].reads && !add.bindings[0].writes);
@@ -295,6 +296,39 @@ fn the_kernel_table_comes_from_reflection() {
     let reduce = ids::REDUCE_SUM_PLAIN.info();
     assert_eq!(reduce.spec_constants, &[(0, "ITEMS")], "specialization constants are reflected");
     assert!(KERNELS.iter().all(|k| k.spirv.len() > 20 && k.spirv[..4] == [0x03, 0x02, 0x23, 0x07]), "embedded SPIR-V");
+    // Push blocks member by member, from naga (binary) and from spirq (sum_chunks reads a texel buffer).
+    let member = |name, offset, ty| PushMember { name, offset, size: 4, ty };
+    assert_eq!(add.push_members, &[member("n", 0, "u32")]);
+    assert_eq!(ids::SUM_CHUNKS.info().reflector, "spirq");
+    assert_eq!(ids::SUM_CHUNKS.info().push_members, &[member("total", 0, "u32"), member("per_item", 4, "u32"), member("chunks", 8, "u32")]);
+    let raster = ids::RASTER_DEPTH32.info();
+    assert_eq!(raster.push_members[0], PushMember { name: "camera_from_world_row0", offset: 0, size: 16, ty: "[f32; 4]" });
+    assert_eq!(raster.push_constant_size, 112, "a block of vec4s is a whole number of them");
+}
+
+#[test]
+fn specialization_constants_are_given_by_name_and_checked() {
+    use mvrefine::kernels::ids;
+    let spec = ids::REDUCE_SUM_PLAIN.specialize(&[("ITEMS", 8)]).unwrap();
+    assert_eq!((spec.values(), spec.kernel()), (&[8][..], Some(ids::REDUCE_SUM_PLAIN)));
+    // In the reflected order, whatever order they are given in.
+    let rows = ids::CONV2D_TO_ONE_NOBIAS.specialize(&[("ROWS", 2), ("K", 3)]).unwrap();
+    assert_eq!(rows.values(), &[3, 2]);
+    let unknown = ids::REDUCE_SUM_PLAIN.specialize(&[("ITEMZ", 8)]).unwrap_err().to_string();
+    assert_eq!(unknown, "reduce_sum_plain: specialization constant: expected one of [ITEMS], got ITEMZ");
+    let missing = ids::CONV2D_TO_ONE_NOBIAS.specialize(&[("K", 3)]).unwrap_err().to_string();
+    assert_eq!(missing, "conv2d_to_one_nobias: specialization constants: expected a value for each of [K, ROWS], got none for ROWS");
+    let twice = ids::REDUCE_SUM_PLAIN.specialize(&[("ITEMS", 8), ("ITEMS", 4)]).unwrap_err().to_string();
+    assert_eq!(twice, "reduce_sum_plain: specialization constant ITEMS: expected one value, got several");
+    // Values made for one kernel are refused by another.
+    let ctx = common::context();
+    let (x, y) = (ctx.tensor(&[1024], DType::F32).unwrap(), ctx.tensor(&[1], DType::F32).unwrap());
+    let mut rec = ctx.recorder().unwrap();
+    let push = [0u8; 8];
+    let err = rec.dispatch_specialized(ids::REDUCE_SUM_SQUARES, &spec, &[&x, &y], &push, [1, 1, 1]).unwrap_err().to_string();
+    assert_eq!(err, "reduce_sum_squares: specialization constants: expected 1 made for it, got 1 made for reduce_sum_plain");
+    drop(rec);
+    common::assert_no_validation_messages(&ctx);
 }
 
 #[test]

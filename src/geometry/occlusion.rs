@@ -11,14 +11,15 @@ use crate::kernels::ids;
 use crate::tensor::{DType, Tensor};
 use crate::vk::{Context, Recorder};
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Push {
-    height: u32,
-    width: u32,
-    full_height: u32,
-    full_width: u32,
-    scale: f32,
+crate::push_constants! {
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    struct Push for OCCLUSION {
+        height: u32,
+        width: u32,
+        full_height: u32,
+        full_width: u32,
+        scale: f32,
+    }
 }
 
 /// The mask [P, 1, H, W] (1.0 = seen) at scale `scale`, from the targets' inverse
@@ -39,7 +40,7 @@ pub fn mask(rec: &mut Recorder<'_>, pairs: &Pairs, idepth: &Tensor, ids_t: &Tens
     }
     let out = rec.tensor(&[pairs.len(), 1, d[2], d[3]], DType::F32)?;
     let push = Push { height: d[2] as u32, width: d[3] as u32, full_height: f[2] as u32, full_width: f[3] as u32, scale: 1.0 / (1u32 << scale) as f32 };
-    rec.dispatch(ids::OCCLUSION, &[pairs.geometry_tensor(), pairs.table_tensor(), idepth, ids_t, ids_full, &out], bytemuck::bytes_of(&push), [(d[2] * d[3]).div_ceil(64) as u32, pairs.len() as u32, 1])?;
+    rec.dispatch(ids::OCCLUSION, &[pairs.geometry_tensor(), pairs.table_tensor(), idepth, ids_t, ids_full, &out], bytemuck::bytes_of(&push), [(d[2] * d[3]).div_ceil(crate::ops::workgroup_width(ids::OCCLUSION) as usize) as u32, pairs.len() as u32, 1])?;
     Ok(out)
 }
 

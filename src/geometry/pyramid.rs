@@ -8,15 +8,16 @@ use crate::kernels::ids;
 use crate::tensor::Tensor;
 use crate::vk::Recorder;
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Push {
-    planes: u32,
-    height: u32,
-    width: u32,
-    out_height: u32,
-    out_width: u32,
-    stride: u32,
+crate::push_constants! {
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    struct Push for SUBSAMPLE {
+        planes: u32,
+        height: u32,
+        width: u32,
+        out_height: u32,
+        out_width: u32,
+        stride: u32,
+    }
 }
 
 /// Size of level `scale` of an `h × w` image.
@@ -36,7 +37,7 @@ pub fn subsample(rec: &mut Recorder<'_>, x: &Tensor, scale: u32) -> Result<Tenso
     let push = Push { planes: planes as u32, height: d[2] as u32, width: d[3] as u32, out_height: oh as u32, out_width: ow as u32, stride: 1 << scale };
     let max_y = rec.device_info().max_workgroup_count[1] as usize;
     let (y, z) = if planes <= max_y { (planes, 1) } else { (max_y, planes.div_ceil(max_y)) };
-    rec.dispatch(ids::SUBSAMPLE, &[x, &out], bytemuck::bytes_of(&push), [(oh * ow).div_ceil(64) as u32, y as u32, z as u32])?;
+    rec.dispatch(ids::SUBSAMPLE, &[x, &out], bytemuck::bytes_of(&push), [(oh * ow).div_ceil(crate::ops::workgroup_width(ids::SUBSAMPLE) as usize) as u32, y as u32, z as u32])?;
     Ok(out)
 }
 

@@ -8,7 +8,7 @@
 
 use crate::check::{self, golden, Check, CheckCx, Comparison, Tolerance};
 use crate::error::{mismatch, Error, Result};
-use crate::kernels::ids;
+use crate::kernels::{ids, KernelId};
 use crate::tensor::{DType, Tensor};
 use crate::vk::{Context, Recorder};
 
@@ -142,23 +142,25 @@ pub struct Warped {
     pub valid: Tensor,
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Push {
-    channels: u32,
-    height: u32,
-    width: u32,
-    scale: f32,
+crate::push_constants! {
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    struct Push {
+        channels: u32,
+        height: u32,
+        width: u32,
+        scale: f32,
+    }
 }
 
-/// The push constants of the forward and the source gradient: channels [c_begin, c_end)
-/// of a dispatch.
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct ChannelPush {
-    base: Push,
-    c_begin: u32,
-    c_end: u32,
+crate::push_constants! {
+    /// The push constants of the forward and the source gradient: channels [c_begin, c_end)
+    /// of a dispatch.
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    struct ChannelPush for WARP, WARP_BACKWARD_SRC_ATOMIC_FLOAT, WARP_BACKWARD_SRC_CAS {
+        base: Push,
+        c_begin: u32,
+        c_end: u32,
+    }
 }
 
 /// Most channels one forward or source-gradient dispatch handles: an invocation loops
@@ -168,7 +170,7 @@ struct ChannelPush {
 const CHANNEL_RANGE: usize = 4096;
 
 /// Records `kernel` once per range of [`CHANNEL_RANGE`] of the `base.channels`.
-fn by_channel_ranges(rec: &mut Recorder<'_>, kernel: crate::kernels::KernelId, bindings: &[&Tensor], base: Push, groups: [u32; 3]) -> Result<()> {
+fn by_channel_ranges(rec: &mut Recorder<'_>, kernel: KernelId, bindings: &[&Tensor], base: Push, groups: [u32; 3]) -> Result<()> {
     let c = base.channels as usize;
     for begin in (0..c.max(1)).step_by(CHANNEL_RANGE) {
         let push = ChannelPush { base, c_begin: begin as u32, c_end: (begin + CHANNEL_RANGE).min(c) as u32 };
@@ -195,8 +197,9 @@ fn scale_factor(scale: u32) -> Result<f32> {
     Ok(1.0 / (1u32 << scale) as f32)
 }
 
-fn grid(pixels: usize, planes: usize) -> [u32; 3] {
-    [pixels.div_ceil(64) as u32, planes as u32, 1]
+/// `kernel`'s workgroups over `pixels` pixels (x) of `planes` planes (y).
+fn grid(kernel: KernelId, pixels: usize, planes: usize) -> [u32; 3] {
+    [pixels.div_ceil(crate::ops::workgroup_width(kernel) as usize) as u32, planes as u32, 1]
 }
 
 /// Warps every pair's source map into its target at pyramid scale `scale` (the
@@ -212,7 +215,7 @@ pub fn warp(rec: &mut Recorder<'_>, pairs: &Pairs, src: &Tensor, idepth: &Tensor
         valid: rec.tensor(&[p, 1, h, w], DType::F32)?,
     };
     let push = Push { channels: c as u32, height: h as u32, width: w as u32, scale: scale_factor(scale)? };
-    by_channel_ranges(rec, ids::WARP, &[&pairs.gpu_geometry, &pairs.gpu_table, src, idepth, &out.warped, &out.reproj, &out.xn, &out.valid], push, grid(h * w, p))?;
+    by_channel_ranges(rec, ids::WARP, &[&pairs.gpu_geometry, &pairs.gpu_table, src, idepth, &out.warped, &out.reproj, &out.xn, &out.valid], push, grid(ids::WARP, h * w, p))?;
     Ok(out)
 }
 
@@ -243,20 +246,21 @@ pub fn backward_src(rec: &mut Recorder<'_>, pairs: &Pairs, src_dims: &[usize], i
         Scatter::CompareAndSwap => ids::WARP_BACKWARD_SRC_CAS,
     };
     let push = Push { channels: c as u32, height: h as u32, width: w as u32, scale: scale_factor(scale)? };
-    by_channel_ranges(rec, kernel, &[&pairs.gpu_geometry, &pairs.gpu_table, idepth, dwarped, &dsrc], push, grid(h * w, pairs.len()))?;
+    by_channel_ranges(rec, kernel, &[&pairs.gpu_geometry, &pairs.gpu_table, idepth, dwarped, &dsrc], push, grid(kernel, h * w, pairs.len()))?;
     Ok(dsrc)
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct DepthPush {
-    base: Push,
-    per_target: u32,
-    through_reproj: u32,
-    through_position: u32,
-    k_begin: u32,
-    k_end: u32,
-    resume: u32,
+crate::push_constants! {
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    struct DepthPush for WARP_BACKWARD_DEPTH {
+        base: Push,
+        per_target: u32,
+        through_reproj: u32,
+        through_position: u32,
+        k_begin: u32,
+        k_end: u32,
+        resume: u32,
+    }
 }
 
 /// The gradient of the targets' inverse depth [N, 1, H, W], through the reprojected
@@ -323,7 +327,7 @@ pub fn backward_depth(
             ids::WARP_BACKWARD_DEPTH,
             &[&pairs.gpu_geometry, &pairs.gpu_table, src, idepth, dwarped_t, dreproj_t, &didepth],
             bytemuck::bytes_of(&range),
-            grid(h * w, n),
+            grid(ids::WARP_BACKWARD_DEPTH, h * w, n),
         )?;
     }
     Ok(didepth)

@@ -43,7 +43,7 @@ pub fn binary_into(rec: &mut Recorder<'_>, op: BinaryOp, a: &Tensor, b: &Tensor,
     a.expect_same(op.name(), b)?;
     a.expect_same(op.name(), out)?;
     let n = super::count(a);
-    super::elementwise(rec, op.kernel(), &[a, b, out], bytemuck::bytes_of(&n), n)
+    super::elementwise(rec, op.kernel(), &[a, b, out], bytemuck::bytes_of(&super::Count { n }), n)
 }
 
 pub fn add(rec: &mut Recorder<'_>, a: &Tensor, b: &Tensor) -> Result<Tensor> {

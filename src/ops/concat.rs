@@ -14,15 +14,16 @@ use crate::kernels::ids;
 use crate::tensor::{DType, Tensor};
 use crate::vk::Recorder;
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Push {
-    total: u32,
-    block: u32,
-    src_offset: u32,
-    src_stride: u32,
-    dst_offset: u32,
-    dst_stride: u32,
+crate::push_constants! {
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    struct Push for CONCAT_QUADS, CONCAT_WORDS {
+        total: u32,
+        block: u32,
+        src_offset: u32,
+        src_stride: u32,
+        dst_offset: u32,
+        dst_stride: u32,
+    }
 }
 
 /// Checks that `parts` stack into `[N, ΣC, H, W]`; returns that shape.

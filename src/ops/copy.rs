@@ -6,12 +6,13 @@ use crate::kernels::ids;
 use crate::tensor::Tensor;
 use crate::vk::Recorder;
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Push {
-    n: u32,
-    src_offset: u32,
-    dst_offset: u32,
+crate::push_constants! {
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    struct Push for COPY_QUADS, COPY_WORDS {
+        n: u32,
+        src_offset: u32,
+        dst_offset: u32,
+    }
 }
 
 /// `dst = src`: same element count and dtype (shapes may differ).

@@ -21,7 +21,7 @@ pub fn forward_into(rec: &mut Recorder<'_>, x: &Tensor, alpha: f32, y: &Tensor) 
     x.expect_dtype("elu", DType::F32)?;
     x.expect_same("elu", y)?;
     let n = super::count(x);
-    super::elementwise(rec, ids::ELU_PLAIN, &[x, y], bytemuck::bytes_of(&CountAndScalar { n, value: alpha }), n)
+    super::elementwise(rec, ids::ELU_PLAIN, &[x, y], bytemuck::bytes_of(&CountAndScalar { n, alpha }), n)
 }
 
 pub fn forward(rec: &mut Recorder<'_>, x: &Tensor, alpha: f32) -> Result<Tensor> {
@@ -36,7 +36,7 @@ pub fn backward_into(rec: &mut Recorder<'_>, x: &Tensor, dy: &Tensor, alpha: f32
     x.expect_same("elu_backward", dy)?;
     x.expect_same("elu_backward", dx)?;
     let n = super::count(x);
-    super::elementwise(rec, ids::ELU_BACKWARD_PLAIN, &[x, dy, dx], bytemuck::bytes_of(&CountAndScalar { n, value: alpha }), n)
+    super::elementwise(rec, ids::ELU_BACKWARD_PLAIN, &[x, dy, dx], bytemuck::bytes_of(&CountAndScalar { n, alpha }), n)
 }
 
 pub fn backward(rec: &mut Recorder<'_>, x: &Tensor, dy: &Tensor, alpha: f32) -> Result<Tensor> {
@@ -78,7 +78,7 @@ pub fn add_repeated_into(rec: &mut Recorder<'_>, a: &Tensor, b: &Tensor, alpha: 
     let repeats = repeats("elu_add_repeated", a, b)?;
     a.expect_same("elu_add_repeated", y)?;
     let n = super::count(b);
-    super::planewise(rec, ids::ELU_ADD_REPEATED, &[a, b, y], bytemuck::bytes_of(&CountAndScalar { n, value: alpha }), repeats, n)
+    super::planewise(rec, ids::ELU_ADD_REPEATED, &[a, b, y], bytemuck::bytes_of(&CountAndScalar { n, alpha }), repeats, n)
 }
 
 /// `d(a + b)` (= `da`) of `y = ELU(a + b)` from the inputs and `dy`.
@@ -87,7 +87,7 @@ pub fn add_repeated_backward_into(rec: &mut Recorder<'_>, a: &Tensor, b: &Tensor
     a.expect_same("elu_add_repeated_backward", dy)?;
     a.expect_same("elu_add_repeated_backward", dx)?;
     let n = super::count(b);
-    super::planewise(rec, ids::ELU_BACKWARD_ADD_REPEATED, &[a, b, dy, dx], bytemuck::bytes_of(&CountAndScalar { n, value: alpha }), repeats, n)
+    super::planewise(rec, ids::ELU_BACKWARD_ADD_REPEATED, &[a, b, dy, dx], bytemuck::bytes_of(&CountAndScalar { n, alpha }), repeats, n)
 }
 
 /// Backward of the fused add: `da = ELU'(a + b)·dy`, `db` its sum over the repeats (in order).

@@ -6,12 +6,13 @@ use crate::kernels::ids;
 use crate::tensor::{DType, Tensor};
 use crate::vk::Recorder;
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Push {
-    n: u32,
-    value_bits: u32,
-    offset: u32,
+crate::push_constants! {
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    struct Push for FILL {
+        n: u32,
+        value_bits: u32,
+        offset: u32,
+    }
 }
 
 /// `t[i] = value` for an f32 tensor.

@@ -53,20 +53,26 @@ pub struct GroupNormGrads {
     pub dbeta: Tensor,
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-pub(crate) struct Push {
-    pub(crate) total: u32,
-    pub(crate) hw: u32,
-    pub(crate) channels: u32,
-    group_channels: u32,
-    groups: u32,
-    pub(crate) views: u32,
-    eps: f32,
-    range_begin: u32,
-    range_end: u32,
-    resume: u32,
-    last: u32,
+crate::push_constants! {
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    pub(crate) struct Push for
+        GROUP_NORM_STATS, GROUP_NORM_APPLY, GROUP_NORM_BACKWARD_REDUCE,
+        GROUP_NORM_BACKWARD_REDUCE_SERIAL, GROUP_NORM_BACKWARD_FINISH, GROUP_NORM_BACKWARD_APPLY,
+        NORM_ELU_PLAIN, NORM_ELU_PLAIN_QUADS, NORM_ELU_RESIDUAL, NORM_ELU_RESIDUAL_QUADS,
+        NORM_ELU_NORMED, NORM_ELU_NORMED_QUADS
+    {
+        pub(crate) total: u32,
+        pub(crate) hw: u32,
+        pub(crate) channels: u32,
+        group_channels: u32,
+        groups: u32,
+        pub(crate) views: u32,
+        eps: f32,
+        range_begin: u32,
+        range_end: u32,
+        resume: u32,
+        last: u32,
+    }
 }
 
 /// Most views (and channels of a group) one backward finish dispatch adds: an

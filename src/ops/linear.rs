@@ -57,21 +57,22 @@ pub struct Dims {
     pub k: usize,
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Push {
-    m: u32,
-    n: u32,
-    k: u32,
-    a_batch: u32,
-    a_row: u32,
-    a_col: u32,
-    b_batch: u32,
-    b_row: u32,
-    b_col: u32,
-    k_begin: u32,
-    k_end: u32,
-    resume: u32,
+crate::push_constants! {
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    struct Push for MATMUL_BIAS, MATMUL_BIAS_M32, MATMUL_PLAIN, MATMUL_PLAIN_M32 {
+        m: u32,
+        n: u32,
+        k: u32,
+        a_batch: u32,
+        a_row: u32,
+        a_col: u32,
+        b_batch: u32,
+        b_row: u32,
+        b_col: u32,
+        k_begin: u32,
+        k_end: u32,
+        resume: u32,
+    }
 }
 
 /// Most of K one `matmul` dispatch covers: llvmpipe ends every loop of an invocation
@@ -208,11 +209,28 @@ pub fn backward_into(rec: &mut Recorder<'_>, x: &Tensor, weight: &Tensor, dy: &T
     Ok(())
 }
 
+crate::push_constants! {
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    struct BiasPush for LINEAR_BACKWARD_BIAS {
+        rows: u32,
+        columns: u32,
+        row_begin: u32,
+        row_end: u32,
+        resume: u32,
+    }
+}
+
 /// `db[j] = Σ_b dy[b, j]` over `rows` rows of `columns` (`linear_backward_bias`, in
 /// ranges of [`BIAS_ROW_RANGE`] rows, in order): the bias gradients.
 fn column_sums_into(rec: &mut Recorder<'_>, dy: &Tensor, rows: usize, columns: usize, db: &Tensor) -> Result<()> {
     for begin in (0..rows).step_by(BIAS_ROW_RANGE) {
-        let push = [rows as u32, columns as u32, begin as u32, (begin + BIAS_ROW_RANGE).min(rows) as u32, u32::from(begin > 0)];
+        let push = BiasPush {
+            rows: rows as u32,
+            columns: columns as u32,
+            row_begin: begin as u32,
+            row_end: (begin + BIAS_ROW_RANGE).min(rows) as u32,
+            resume: u32::from(begin > 0),
+        };
         super::elementwise(rec, ids::LINEAR_BACKWARD_BIAS, &[dy, db], bytemuck::bytes_of(&push), columns as u32)?;
     }
     Ok(())

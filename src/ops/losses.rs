@@ -50,19 +50,24 @@ pub struct Masked<'a> {
     pub mask: &'a Tensor,
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct PlanePush {
-    n: u32,
-    h: u32,
-    w: u32,
+crate::push_constants! {
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    struct PlanePush for
+        LOSS_PARTIAL_BERHU, LOSS_PARTIAL_BERHU_MAX, LOSS_PARTIAL_MEAN, LOSS_PARTIAL_SOBEL,
+        SOBEL_LOSS_BACKWARD_SIGNS, SOBEL_LOSS_BACKWARD_GATHER
+    {
+        n: u32,
+        h: u32,
+        w: u32,
+    }
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct FinishPush {
-    groups: u32,
-    factor: f32,
+crate::push_constants! {
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    struct FinishPush for LOSS_FINISH_MAX, LOSS_FINISH_MEAN {
+        groups: u32,
+        factor: f32,
+    }
 }
 
 /// Checks that `pred` and `target` are f32 of one shape and `mask` u32 of that shape.
@@ -153,7 +158,7 @@ pub fn berhu_backward_into(rec: &mut Recorder<'_>, inputs: Masked<'_>, forward: 
     expect_backward("berhu_backward", inputs, forward, dloss, dpred)?;
     let Masked { pred, target, mask } = inputs;
     let n = super::count(pred);
-    super::elementwise(rec, ids::LOSS_BACKWARD_BERHU, &[pred, target, mask, &forward.stats, dloss, dpred], bytemuck::bytes_of(&n), n)
+    super::elementwise(rec, ids::LOSS_BACKWARD_BERHU, &[pred, target, mask, &forward.stats, dloss, dpred], bytemuck::bytes_of(&super::Count { n }), n)
 }
 
 pub fn berhu_backward(rec: &mut Recorder<'_>, inputs: Masked<'_>, forward: &LossOutput, dloss: &Tensor) -> Result<Tensor> {
@@ -295,7 +300,7 @@ pub fn masked_mean_backward_into(rec: &mut Recorder<'_>, mask: &Tensor, forward:
         return Err(mismatch(op, "shape of dmap", mask.shape(), dmap.shape()));
     }
     let n = super::count(mask);
-    super::elementwise(rec, ids::LOSS_BACKWARD_MEAN, &[mask, &forward.stats, dloss, dmap], bytemuck::bytes_of(&n), n)
+    super::elementwise(rec, ids::LOSS_BACKWARD_MEAN, &[mask, &forward.stats, dloss, dmap], bytemuck::bytes_of(&super::Count { n }), n)
 }
 
 pub fn masked_mean_backward(rec: &mut Recorder<'_>, mask: &Tensor, forward: &LossOutput, dloss: &Tensor) -> Result<Tensor> {

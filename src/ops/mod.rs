@@ -26,8 +26,11 @@ use crate::kernels::KernelId;
 use crate::tensor::Tensor;
 use crate::vk::Recorder;
 
-/// Workgroup size of the element-wise kernels (`WG_SIZE` in kernels/include/common.glsl).
-pub const ELEMENTWISE_WORKGROUP: u32 = 256;
+/// The workgroup width of a kernel dispatched over one axis (reflected from its
+/// `local_size_x`, `WG_SIZE` in kernels/include/common.glsl for the element-wise ones).
+pub(crate) fn workgroup_width(kernel: KernelId) -> u32 {
+    kernel.info().workgroup_size[0]
+}
 
 /// The 2-D grid of workgroups that covers `groups` workgroups (the kernels linearise
 /// it, see `linear_index` in common.glsl), staying within the device's per-axis limit.
@@ -57,12 +60,13 @@ pub(crate) fn count(t: &Tensor) -> u32 {
     t.numel() as u32
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct ChunkSumPush {
-    total: u32,
-    per_item: u32,
-    chunks: u32,
+crate::push_constants! {
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    struct ChunkSumPush for SUM_CHUNKS {
+        total: u32,
+        per_item: u32,
+        chunks: u32,
+    }
 }
 
 /// `out[n, e] = Σ_c partial[n, c, e]` over `chunks` chunks in order (kernels/sum_chunks.comp),
@@ -97,19 +101,19 @@ pub(crate) fn loop_budget(op: &str, what: impl FnOnce() -> String, iterations: u
 
 /// Records an element-wise kernel over `n` elements.
 pub(crate) fn elementwise(rec: &mut Recorder<'_>, kernel: KernelId, bindings: &[&Tensor], push: &[u8], n: u32) -> Result<()> {
-    let groups = grid(rec, u64::from(n).div_ceil(u64::from(ELEMENTWISE_WORKGROUP)))?;
+    let groups = grid(rec, u64::from(n).div_ceil(u64::from(workgroup_width(kernel))))?;
     rec.dispatch(kernel, bindings, push, groups)
 }
 
 /// Dispatches `kernel` over `planes` planes of `plane_len` elements (the (n, c) planes
-/// of an NCHW tensor): workgroups `[ceil(plane_len / 256), planes split over y and z]`,
+/// of an NCHW tensor): workgroups `[ceil(plane_len / width), planes split over y and z]`,
 /// read by `plane_index()` and `plane_element()` of common.glsl. Everything that is the
 /// same across a plane (its channel, its group's statistics, γ, β) is then computed
 /// once per workgroup, not divided out of a linear index per element: on lavapipe an
 /// integer division per element costs more than the loads.
 pub(crate) fn planewise(rec: &mut Recorder<'_>, kernel: KernelId, bindings: &[&Tensor], push: &[u8], planes: u64, plane_len: u32) -> Result<()> {
     let limits = rec.device_info().max_workgroup_count;
-    let x = plane_len.div_ceil(ELEMENTWISE_WORKGROUP).max(1);
+    let x = plane_len.div_ceil(workgroup_width(kernel)).max(1);
     let planes = planes.max(1);
     let z = planes.div_ceil(u64::from(limits[1]));
     if x > limits[0] || z > u64::from(limits[2]) {
@@ -119,10 +123,24 @@ pub(crate) fn planewise(rec: &mut Recorder<'_>, kernel: KernelId, bindings: &[&T
     rec.dispatch(kernel, bindings, push, [x, y as u32, z as u32])
 }
 
-/// Push constants of the kernels that take a length and one f32.
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-pub(crate) struct CountAndScalar {
-    pub n: u32,
-    pub value: f32,
+crate::push_constants! {
+    /// Push constants of the kernels that take only a length.
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    pub(crate) struct Count for
+        RELU, RELU_BACKWARD, BINARY_ADD, BINARY_MUL, LOSS_BACKWARD_BERHU, LOSS_BACKWARD_MEAN, NORM_ELU_BACKWARD
+    {
+        pub n: u32,
+    }
+}
+
+crate::push_constants! {
+    /// Push constants of the kernels that take a length and one f32.
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    pub(crate) struct CountAndScalar for
+        ELU_PLAIN, ELU_BACKWARD_PLAIN, ELU_ADD_REPEATED, ELU_BACKWARD_ADD_REPEATED, AXPY_SCALE,
+        AXPY_ACCUMULATE
+    {
+        pub n: u32,
+        pub alpha: f32,
+    }
 }

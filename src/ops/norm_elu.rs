@@ -88,7 +88,7 @@ pub fn backward_elu(rec: &mut Recorder<'_>, y: &Tensor, dy: &Tensor) -> Result<T
     y.expect_same("norm_elu_backward", dy)?;
     let dv = rec.tensor(y.dims(), DType::F32)?;
     let n = super::count(y);
-    super::elementwise(rec, ids::NORM_ELU_BACKWARD, &[y, dy, &dv], bytemuck::bytes_of(&n), n)?;
+    super::elementwise(rec, ids::NORM_ELU_BACKWARD, &[y, dy, &dv], bytemuck::bytes_of(&super::Count { n }), n)?;
     Ok(dv)
 }
 

@@ -26,14 +26,15 @@ use crate::vk::Recorder;
 /// The lower clamp of each view's std (MODEL.md).
 pub const MIN_STD: f32 = 1e-6;
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Push {
-    total: u32,
-    hw: u32,
-    channels: u32,
-    views: u32,
-    min_std: f32,
+crate::push_constants! {
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    struct Push for NORMALIZE_STATS, NORMALIZE_APPLY {
+        total: u32,
+        hw: u32,
+        channels: u32,
+        views: u32,
+        min_std: f32,
+    }
 }
 
 fn nchw(op: &str, what: &str, t: &Tensor) -> Result<[usize; 4]> {
@@ -74,12 +75,20 @@ pub fn normalize_input(rec: &mut Recorder<'_>, x: &Tensor) -> Result<(Tensor, Te
     Ok((out, stats))
 }
 
+crate::push_constants! {
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    struct ScaleBackPush for NORMALIZE_SCALE_BACK {
+        total: u32,
+        per_view: u32,
+    }
+}
+
 fn scale_by_std(rec: &mut Recorder<'_>, op: &str, x: &Tensor, stats: &Tensor, out: &Tensor) -> Result<()> {
     let [n, ..] = nchw(op, "input", x)?;
     x.expect_same(op, out)?;
     expect_stats(op, stats, n)?;
-    let push = [x.numel() as u32, (x.numel() / n) as u32];
-    super::elementwise(rec, ids::NORMALIZE_SCALE_BACK, &[x, stats, out], bytemuck::bytes_of(&push), push[0])
+    let push = ScaleBackPush { total: x.numel() as u32, per_view: (x.numel() / n) as u32 };
+    super::elementwise(rec, ids::NORMALIZE_SCALE_BACK, &[x, stats, out], bytemuck::bytes_of(&push), push.total)
 }
 
 /// `Δ* = std·Δ̂` per view, for `delta_hat` `[N, C, H, W]` (C = 1 for the network) and

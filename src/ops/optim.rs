@@ -22,16 +22,17 @@ impl Default for Adam {
     }
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct AdamPush {
-    n: u32,
-    lr: f32,
-    beta1: f32,
-    beta2: f32,
-    eps: f32,
-    bias_correction1: f32,
-    bias_correction2: f32,
+crate::push_constants! {
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    struct AdamPush for ADAM {
+        n: u32,
+        lr: f32,
+        beta1: f32,
+        beta2: f32,
+        eps: f32,
+        bias_correction1: f32,
+        bias_correction2: f32,
+    }
 }
 
 /// The output of [`clip_factor`]: `[norm, factor]` on the device.
@@ -72,16 +73,24 @@ pub fn adam_step(rec: &mut Recorder<'_>, adam: Adam, lr: f32, step: u64, param: 
 pub fn clip_factor(rec: &mut Recorder<'_>, grads: &[&Tensor], max_norm: f32) -> Result<Tensor> {
     let sum_squares = super::reduce::sum_of_squares(rec, grads)?;
     let out = rec.tensor(&[2], DType::F32)?;
-    rec.dispatch(ids::CLIP_FACTOR, &[&sum_squares, &out], bytemuck::bytes_of(&max_norm), [1, 1, 1])?;
+    rec.dispatch(ids::CLIP_FACTOR, &[&sum_squares, &out], bytemuck::bytes_of(&ClipPush { max_norm }), [1, 1, 1])?;
     Ok(out)
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct FactorPush {
-    n: u32,
-    index: u32,
-    alpha: f32,
+crate::push_constants! {
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    struct ClipPush for CLIP_FACTOR {
+        max_norm: f32,
+    }
+}
+
+crate::push_constants! {
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    struct FactorPush for SCALE_BY_FACTOR_BROADCAST, SCALE_BY_FACTOR_INPLACE, SCALE_BY_FACTOR_INTO {
+        n: u32,
+        index: u32,
+        alpha: f32,
+    }
 }
 
 fn factor_push(op: &str, n: &Tensor, factor: &Tensor, index: usize, alpha: f32) -> Result<FactorPush> {

@@ -10,14 +10,15 @@ use crate::kernels::ids;
 use crate::tensor::{DType, Tensor};
 use crate::vk::Recorder;
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Push {
-    total: u32,
-    out_height: u32,
-    out_width: u32,
-    in_height: u32,
-    in_width: u32,
+crate::push_constants! {
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    struct Push for PIXEL_SHUFFLE, PIXEL_SHUFFLE_BACKWARD {
+        total: u32,
+        out_height: u32,
+        out_width: u32,
+        in_height: u32,
+        in_width: u32,
+    }
 }
 
 /// Records `kernel` (the forward or backward gather, factor `r` as its specialization
@@ -27,8 +28,8 @@ fn gather(rec: &mut Recorder<'_>, kernel: crate::kernels::KernelId, r: usize, sh
     let total = bindings[1].numel() as u32;
     let (h, w) = (shuffled[2], shuffled[3]);
     let push = Push { total, out_height: h as u32, out_width: w as u32, in_height: (h / r) as u32, in_width: (w / r) as u32 };
-    let groups = super::grid(rec, u64::from(total).div_ceil(u64::from(super::ELEMENTWISE_WORKGROUP)))?;
-    rec.dispatch_specialized(kernel, &[r as u32], &bindings, bytemuck::bytes_of(&push), groups)
+    let groups = super::grid(rec, u64::from(total).div_ceil(u64::from(super::workgroup_width(kernel))))?;
+    rec.dispatch_specialized(kernel, &kernel.specialize(&[("R", r as u32)])?, &bindings, bytemuck::bytes_of(&push), groups)
 }
 
 /// The output shape of a pixel shuffle of `dims` (`[N, C·r², H, W]`) by `r`.

@@ -9,28 +9,29 @@ use crate::tensor::{DType, Tensor};
 use crate::vk::Recorder;
 
 /// Values each invocation of `reduce_sum` adds before the workgroup's tree (its
-/// specialization constant ITEMS); a workgroup sums 256 × ITEMS elements.
+/// specialization constant ITEMS); a workgroup sums its width × ITEMS elements.
 pub const DEFAULT_ITEMS: u32 = 4;
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Push {
-    n: u32,
-    dst_offset: u32,
+crate::push_constants! {
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    struct Push for REDUCE_SUM_PLAIN, REDUCE_SUM_SQUARES {
+        n: u32,
+        dst_offset: u32,
+    }
 }
 
-/// Workgroups one pass over `n` elements needs.
-fn groups_for(n: usize, items: u32) -> usize {
-    n.div_ceil(super::ELEMENTWISE_WORKGROUP as usize * items as usize)
+/// Workgroups one pass of `kernel` over `n` elements needs.
+fn groups_for(kernel: KernelId, n: usize, items: u32) -> usize {
+    n.div_ceil(super::workgroup_width(kernel) as usize * items as usize)
 }
 
 /// One pass: the per-workgroup sums (or sums of squares) of `src` into
-/// `dst[dst_offset..dst_offset + groups_for(n)]`.
+/// `dst[dst_offset..dst_offset + groups_for(kernel, n, items)]`.
 fn pass(rec: &mut Recorder<'_>, kernel: KernelId, src: &Tensor, dst: &Tensor, dst_offset: usize, items: u32) -> Result<()> {
     let n = src.numel();
-    let grid = super::grid(rec, groups_for(n, items) as u64)?;
+    let grid = super::grid(rec, groups_for(kernel, n, items) as u64)?;
     let push = Push { n: n as u32, dst_offset: dst_offset as u32 };
-    rec.dispatch_specialized(kernel, &[items], &[src, dst], bytemuck::bytes_of(&push), grid)
+    rec.dispatch_specialized(kernel, &kernel.specialize(&[("ITEMS", items)])?, &[src, dst], bytemuck::bytes_of(&push), grid)
 }
 
 /// Records the sum of `x` into a new one-element tensor.
@@ -49,7 +50,7 @@ pub fn sum_with_items(rec: &mut Recorder<'_>, x: &Tensor, items: u32) -> Result<
 /// Sums (at least one pass, so the result is a new tensor) until one value is left.
 fn sum_passes(rec: &mut Recorder<'_>, mut current: Tensor, items: u32) -> Result<Tensor> {
     loop {
-        let groups = groups_for(current.numel(), items);
+        let groups = groups_for(ids::REDUCE_SUM_PLAIN, current.numel(), items);
         let partial = rec.tensor(&[groups], DType::F32)?;
         pass(rec, ids::REDUCE_SUM_PLAIN, &current, &partial, 0, items)?;
         if groups == 1 {
@@ -66,7 +67,7 @@ pub fn sum_of_squares(rec: &mut Recorder<'_>, tensors: &[&Tensor]) -> Result<Ten
     if tensors.is_empty() {
         return Err(crate::Error::Invalid("sum_of_squares: expected at least one tensor".into()));
     }
-    let counts: Vec<usize> = tensors.iter().map(|t| groups_for(t.numel(), DEFAULT_ITEMS)).collect();
+    let counts: Vec<usize> = tensors.iter().map(|t| groups_for(ids::REDUCE_SUM_SQUARES, t.numel(), DEFAULT_ITEMS)).collect();
     let partials = rec.tensor(&[counts.iter().sum()], DType::F32)?;
     let mut offset = 0;
     for (t, count) in tensors.iter().zip(&counts) {

@@ -13,7 +13,7 @@ pub fn forward_into(rec: &mut Recorder<'_>, x: &Tensor, y: &Tensor) -> Result<()
     x.expect_dtype("relu", DType::F32)?;
     x.expect_same("relu", y)?;
     let n = super::count(x);
-    super::elementwise(rec, ids::RELU, &[x, y], bytemuck::bytes_of(&n), n)
+    super::elementwise(rec, ids::RELU, &[x, y], bytemuck::bytes_of(&super::Count { n }), n)
 }
 
 pub fn forward(rec: &mut Recorder<'_>, x: &Tensor) -> Result<Tensor> {
@@ -28,7 +28,7 @@ pub fn backward_into(rec: &mut Recorder<'_>, x: &Tensor, dy: &Tensor, dx: &Tenso
     x.expect_same("relu_backward", dy)?;
     x.expect_same("relu_backward", dx)?;
     let n = super::count(x);
-    super::elementwise(rec, ids::RELU_BACKWARD, &[x, dy, dx], bytemuck::bytes_of(&n), n)
+    super::elementwise(rec, ids::RELU_BACKWARD, &[x, dy, dx], bytemuck::bytes_of(&super::Count { n }), n)
 }
 
 pub fn backward(rec: &mut Recorder<'_>, x: &Tensor, dy: &Tensor) -> Result<Tensor> {

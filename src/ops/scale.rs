@@ -14,7 +14,7 @@ pub fn scale_into(rec: &mut Recorder<'_>, x: &Tensor, alpha: f32, y: &Tensor) ->
     x.expect_dtype("scale", DType::F32)?;
     x.expect_same("scale", y)?;
     let n = super::count(x);
-    super::elementwise(rec, ids::AXPY_SCALE, &[x, y], bytemuck::bytes_of(&CountAndScalar { n, value: alpha }), n)
+    super::elementwise(rec, ids::AXPY_SCALE, &[x, y], bytemuck::bytes_of(&CountAndScalar { n, alpha }), n)
 }
 
 /// `y += alpha · x`.
@@ -22,7 +22,7 @@ pub fn axpy(rec: &mut Recorder<'_>, alpha: f32, x: &Tensor, y: &Tensor) -> Resul
     x.expect_dtype("axpy", DType::F32)?;
     x.expect_same("axpy", y)?;
     let n = super::count(x);
-    super::elementwise(rec, ids::AXPY_ACCUMULATE, &[x, y], bytemuck::bytes_of(&CountAndScalar { n, value: alpha }), n)
+    super::elementwise(rec, ids::AXPY_ACCUMULATE, &[x, y], bytemuck::bytes_of(&CountAndScalar { n, alpha }), n)
 }
 
 /// `alpha · x` into a new tensor.

@@ -22,25 +22,29 @@ use crate::kernels::ids;
 use crate::tensor::{DType, Tensor};
 use crate::vk::Recorder;
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct SoftmaxPush {
-    views: u32,
-    m: u32,
+crate::push_constants! {
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    struct SoftmaxPush for SOFTMAX_VIEWS, SOFTMAX_VIEWS_BACKWARD {
+        views: u32,
+        m: u32,
+    }
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct WeightedSumPush {
-    views: u32,
-    total: u32,
-    chw: u32,
-    hw: u32,
-    nhw: u32,
-    /// The range of views (the sum) or channels (the weights' gradient) a dispatch adds.
-    begin: u32,
-    end: u32,
-    resume: u32,
+crate::push_constants! {
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    struct WeightedSumPush for
+        WEIGHTED_SUM_VIEWS, WEIGHTED_SUM_VIEWS_GRAD_MAPS, WEIGHTED_SUM_VIEWS_GRAD_WEIGHTS
+    {
+        views: u32,
+        total: u32,
+        chw: u32,
+        hw: u32,
+        nhw: u32,
+        /// The range of views (the sum) or channels (the weights' gradient) a dispatch adds.
+        begin: u32,
+        end: u32,
+        resume: u32,
+    }
 }
 
 /// Most views (channels) one weighted-sum (weights' gradient) dispatch adds, and one
@@ -67,14 +71,18 @@ fn fits_one_dispatch(views: usize, loops: usize) -> bool {
     loops * (views + 1) <= super::LOOP_ITERATIONS_MAX
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct RangePush {
-    views: u32,
-    m: u32,
-    begin: u32,
-    end: u32,
-    resume: u32,
+crate::push_constants! {
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    struct RangePush for
+        SOFTMAX_VIEWS_RANGES_MAX, SOFTMAX_VIEWS_RANGES_SUM, SOFTMAX_VIEWS_RANGES_WRITE,
+        SOFTMAX_VIEWS_BACKWARD_RANGES_DOT, SOFTMAX_VIEWS_BACKWARD_RANGES_WRITE
+    {
+        views: u32,
+        m: u32,
+        begin: u32,
+        end: u32,
+        resume: u32,
+    }
 }
 
 /// Records each of `phases` (kernel, bindings) over the views in ranges of `SUM_RANGE`.

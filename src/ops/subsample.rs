@@ -9,15 +9,16 @@ use crate::kernels::{ids, KernelId};
 use crate::tensor::{DType, Tensor};
 use crate::vk::Recorder;
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Push {
-    total: u32,
-    stride: u32,
-    h: u32,
-    w: u32,
-    ho: u32,
-    wo: u32,
+crate::push_constants! {
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    struct Push for SUBSAMPLE_FORWARD, SUBSAMPLE_BACKWARD {
+        total: u32,
+        stride: u32,
+        h: u32,
+        w: u32,
+        ho: u32,
+        wo: u32,
+    }
 }
 
 /// The subsampled shape of `dims` (`[N, C, H, W]`) by `stride`.

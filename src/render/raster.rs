@@ -65,25 +65,28 @@ impl RasterCamera {
     }
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Push {
-    camera_from_world: [[f32; 4]; 3],
-    fx: f32,
-    fy: f32,
-    cx: f32,
-    cy: f32,
-    width: u32,
-    height: u32,
-    near: f32,
-    far: f32,
-    count: u32,
-    base: u32,
-    view: u32,
-    block_rows: u32,
-    block_cols: u32,
-    block_base: u32,
-    _pad: [u32; 2],
+crate::push_constants! {
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    struct Push for RASTER_ATOMIC64, RASTER_DEPTH32, RASTER_INDEX32, RESOLVE_ATOMIC64, RESOLVE_INDEX32 {
+        camera_from_world_row0: [f32; 4],
+        camera_from_world_row1: [f32; 4],
+        camera_from_world_row2: [f32; 4],
+        fx: f32,
+        fy: f32,
+        cx: f32,
+        cy: f32,
+        width: u32,
+        height: u32,
+        near_z: f32,
+        far_z: f32,
+        count: u32,
+        base: u32,
+        view: u32,
+        block_rows: u32,
+        block_cols: u32,
+        block_base: u32,
+        _pad: [u32; 2],
+    }
 }
 
 /// Most loop iterations the visibility kernel may spend on one of a triangle's (at
@@ -219,16 +222,19 @@ pub fn render_with(
     }
     let hw = h * w;
     let m = &camera.camera_from_world;
+    let row = |i: usize| std::array::from_fn(|j| m[i][j] as f32);
     let mut push = Push {
-        camera_from_world: std::array::from_fn(|i| std::array::from_fn(|j| m[i][j] as f32)),
+        camera_from_world_row0: row(0),
+        camera_from_world_row1: row(1),
+        camera_from_world_row2: row(2),
         fx: k.fx as f32,
         fy: k.fy as f32,
         cx: k.cx as f32,
         cy: k.cy as f32,
         width: k.width,
         height: k.height,
-        near: camera.near as f32,
-        far: camera.far as f32,
+        near_z: camera.near as f32,
+        far_z: camera.far as f32,
         count: 0,
         base: 0,
         view: view as u32,
@@ -242,7 +248,7 @@ pub fn render_with(
     // Clear the view (0 = background) and the visibility buffer (all ones = empty).
     fill_range_bits(rec, features, view * FEATURES * hw, FEATURES * hw, 0)?;
     fill_range_bits(rec, ids_out, view * hw, hw, 0)?;
-    let groups = |rec: &Recorder<'_>, n: u32| crate::ops::grid(rec, u64::from(n).div_ceil(64));
+    let groups = |rec: &Recorder<'_>, kernel: KernelId, n: u32| crate::ops::grid(rec, u64::from(n).div_ceil(u64::from(crate::ops::workgroup_width(kernel))));
     // The resolve passes (one block: every invocation is one pixel) and the visibility
     // passes (`blocks` blocks of each triangle, at most max_z a dispatch).
     let mut dispatch = |rec: &mut Recorder<'_>, kernel: KernelId, chunk: &Chunk, bindings: &[&Tensor], n: u32, blocks: usize| -> Result<()> {
@@ -250,7 +256,7 @@ pub fn render_with(
         push.base = chunk.base;
         push.block_rows = block_rows as u32;
         push.block_cols = block_cols as u32;
-        let [x, y, _] = groups(rec, n)?;
+        let [x, y, _] = groups(rec, kernel, n)?;
         for base in (0..blocks).step_by(max_z) {
             push.block_base = base as u32;
             rec.dispatch(kernel, bindings, bytemuck::bytes_of(&push), [x, y, (blocks - base).min(max_z) as u32])?;

@@ -8,7 +8,7 @@ use super::buffer::{Access, AccessState, Buffer, Hazard, TexelFloats};
 use super::context::{lock, Context, Shared};
 use super::pipelines::{descriptor_type, Pipeline};
 use crate::error::{mismatch, Error, Result, VkContext};
-use crate::kernels::{BindingKind, KernelId};
+use crate::kernels::{BindingKind, KernelId, Specialization};
 use crate::tensor::{DType, Tensor};
 use ash::vk;
 use std::collections::HashMap;
@@ -117,15 +117,15 @@ impl<'c> Recorder<'c> {
     /// Records `kernel` over `groups` workgroups with `bindings` (in binding order) and
     /// `push` as its push constants.
     pub fn dispatch(&mut self, kernel: KernelId, bindings: &[&Tensor], push: &[u8], groups: [u32; 3]) -> Result<()> {
-        self.dispatch_specialized(kernel, &[], bindings, push, groups)
+        self.dispatch_specialized(kernel, &Specialization::default(), bindings, push, groups)
     }
 
     /// As [`dispatch`](Self::dispatch), with values for the kernel's specialization
-    /// constants (in the order of `KernelInfo::spec_constants`).
+    /// constants (made for it by name, [`KernelId::specialize`]).
     pub fn dispatch_specialized(
         &mut self,
         kernel: KernelId,
-        spec: &[u32],
+        spec: &Specialization,
         bindings: &[&Tensor],
         push: &[u8],
         groups: [u32; 3],
@@ -138,8 +138,9 @@ impl<'c> Recorder<'c> {
         if push.len() != info.push_constant_size as usize {
             return Err(mismatch(info.name, "push-constant bytes", info.push_constant_size, push.len()));
         }
-        if spec.len() != info.spec_constants.len() {
-            return Err(mismatch(info.name, "specialization constants", info.spec_constants.len(), spec.len()));
+        if spec.values().len() != info.spec_constants.len() || spec.kernel().is_some_and(|k| k != kernel) {
+            let made_for = spec.kernel().map_or("no kernel", |k| k.info().name);
+            return Err(mismatch(info.name, "specialization constants", format!("{} made for it", info.spec_constants.len()), format!("{} made for {made_for}", spec.values().len())));
         }
         for (axis, (&g, &max)) in groups.iter().zip(&limits.max_workgroup_count).enumerate() {
             if g == 0 || g > max {
@@ -162,7 +163,7 @@ impl<'c> Recorder<'c> {
                 return Err(Error::TooLargeForBinding { op: info.name.into(), bytes: tensor.bytes(), limit, range });
             }
         }
-        let pipeline = super::pipelines::request(self.shared, kernel, spec)?;
+        let pipeline = super::pipelines::request(self.shared, kernel, spec.values())?;
 
         // One access per distinct buffer (a buffer bound twice is read and written).
         let mut accesses: Vec<(&Arc<Buffer>, Access)> = Vec::new();

@@ -107,15 +107,22 @@ fn rows_kernels(px: usize, cpl: usize, quads: bool) -> Option<RowsKernels> {
 /// ([`rows_kernels_for`]) `X_SHIFT`, the first float a window reads within its quad
 /// (tiles start at multiples of 16 columns; with `upsample` 2 the window's real floats
 /// start at column (16·i − padding − parity)/2).
-pub(super) fn rows_spec(class: &DeviceClass, s: &Conv2dShape, upsample: usize, quads: bool) -> Vec<u32> {
+pub(super) fn rows_spec(class: &DeviceClass, s: &Conv2dShape, upsample: usize, quads: bool) -> Vec<(&'static str, usize)> {
     let p = &s.params;
     let parity = if upsample == 2 { p.padding % 2 } else { 0 };
-    let mut spec = vec![s.kh, s.kw, p.stride, class.cluster_is_subgroup(), upsample, parity];
+    let mut spec = vec![
+        ("KH", s.kh),
+        ("KW", s.kw),
+        ("STRIDE", p.stride),
+        ("SUBGROUP_IS_CLUSTER", class.cluster_is_subgroup()),
+        ("UPSAMPLE", upsample),
+        ("PARITY", parity),
+    ];
     if quads {
         let skipped = if upsample == 2 { (p.padding + parity) / 2 } else { p.padding };
-        spec.push((4 - skipped % 4) % 4);
+        spec.push(("X_SHIFT", (4 - skipped % 4) % 4));
     }
-    spec.into_iter().map(|v| v as u32).collect()
+    spec
 }
 
 /// The two-row tile's kernels for conv `s` (forward or transposed) and whether they read

@@ -186,28 +186,45 @@ impl Conv2dShape {
     }
 }
 
-/// Push constants of every conv2d kernel (`Push` in kernels/include/conv2d.glsl).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
-struct ConvPush {
-    n: u32,
-    c_in: u32,
-    h: u32,
-    w: u32,
-    c_out: u32,
-    ho: u32,
-    wo: u32,
-    kh: u32,
-    kw: u32,
-    stride: u32,
-    padding: u32,
-    dilation: u32,
-    cin_g: u32,
-    cout_g: u32,
-    groups: u32,
-    /// Chunks of output rows of the subgroup grad-weight kernel (a push constant, not a
-    /// specialization constant, so that it makes no new pipelines); 1 elsewhere.
-    chunks: u32,
+crate::push_constants! {
+    /// Push constants of every conv2d kernel (`Push` in kernels/include/conv2d.glsl).
+    #[derive(Clone, Copy, Debug, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+    struct ConvPush for
+        CONV2D_BIAS, CONV2D_NOBIAS, CONV2D_1X1_BIAS, CONV2D_1X1_NOBIAS, CONV2D_1X1_T, CONV2D_GRAD_BIAS,
+        CONV2D_GRAD_INPUT, CONV2D_GRAD_WEIGHT, CONV2D_TO_ONE_BIAS, CONV2D_TO_ONE_NOBIAS,
+        CONV2D_TO_ONE_GRAD_WEIGHT, CONV2D_GRAD_WEIGHT_SG_P8C1, CONV2D_GRAD_WEIGHT_SG_P8C2,
+        CONV2D_GRAD_WEIGHT_SG_P8C4, CONV2D_GRAD_WEIGHT_SG_P32C1, CONV2D_GRAD_WEIGHT_SG_P32C2,
+        CONV2D_GRAD_WEIGHT_SG_P32C4, CONV2D_SG_P8C2_BIAS, CONV2D_SG_P8C2_NOBIAS, CONV2D_SG_P8C4_BIAS,
+        CONV2D_SG_P8C4_NOBIAS, CONV2D_SG_P32C1_BIAS, CONV2D_SG_P32C1_NOBIAS, CONV2D_SG_P32C2_BIAS,
+        CONV2D_SG_P32C2_NOBIAS, CONV2D_SG_P32C4_BIAS, CONV2D_SG_P32C4_NOBIAS, CONV2D_SG_T8C2,
+        CONV2D_SG_T8C4, CONV2D_SG_T32C1, CONV2D_SG_T32C2, CONV2D_SG_T32C4, CONV2D_SG_ROWS_P16C2_BIAS,
+        CONV2D_SG_ROWS_P16C2_NOBIAS, CONV2D_SG_ROWS_P16C3_BIAS, CONV2D_SG_ROWS_P16C3_NOBIAS,
+        CONV2D_SG_ROWS_P16C4_BIAS, CONV2D_SG_ROWS_P16C4_NOBIAS, CONV2D_SG_ROWS_Q16C2_BIAS,
+        CONV2D_SG_ROWS_Q16C2_NOBIAS, CONV2D_SG_ROWS_Q16C3_BIAS, CONV2D_SG_ROWS_Q16C3_NOBIAS,
+        CONV2D_SG_ROWS_Q16C4_BIAS, CONV2D_SG_ROWS_Q16C4_NOBIAS, CONV2D_SG_ROWS_T16C2,
+        CONV2D_SG_ROWS_T16C3, CONV2D_SG_ROWS_T16C4, CONV2D_SG_ROWS_T32C2, CONV2D_SG_ROWS_T32C3,
+        CONV2D_SG_ROWS_T32C4, CONV2D_SG_ROWS_TQ16C2, CONV2D_SG_ROWS_TQ16C3, CONV2D_SG_ROWS_TQ16C4,
+        CONV2D_SG_ROWS_TQ32C2, CONV2D_SG_ROWS_TQ32C3, CONV2D_SG_ROWS_TQ32C4
+    {
+        n: u32,
+        c_in: u32,
+        h: u32,
+        w: u32,
+        c_out: u32,
+        ho: u32,
+        wo: u32,
+        kh: u32,
+        kw: u32,
+        stride: u32,
+        padding: u32,
+        dilation: u32,
+        cin_g: u32,
+        cout_g: u32,
+        groups: u32,
+        /// Chunks of output rows of the subgroup grad-weight kernel (a push constant, not a
+        /// specialization constant, so that it makes no new pipelines); 1 elsewhere.
+        chunks: u32,
+    }
 }
 
 fn expect_dims(op: &str, what: &str, t: &Tensor, want: &[usize]) -> Result<()> {

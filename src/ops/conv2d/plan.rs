@@ -10,7 +10,7 @@ use super::policy::{DeviceClass, SG_LANES};
 use super::winograd::{self, WinogradPlan};
 use super::{Conv2dShape, ConvPush, CH_BLOCK, GRAD_WEIGHT_MAX_BLOCK, GRAD_WEIGHT_OC_BLOCK, PX_BLOCK};
 use crate::error::{Error, Result};
-use crate::kernels::{ids, KernelId};
+use crate::kernels::{ids, KernelId, Specialization};
 use crate::ops::{loop_budget, LOOP_ITERATIONS_MAX};
 use std::collections::HashMap;
 use std::sync::{Arc, LazyLock, Mutex, PoisonError};
@@ -95,7 +95,7 @@ pub enum Route {
 #[derive(Clone, Debug, PartialEq)]
 pub struct KernelLaunch {
     pub kernel: KernelId,
-    pub spec: Vec<u32>,
+    pub spec: Specialization,
     pub workgroups: usize,
     pub(super) push: ConvPush,
     /// The conv the kernel runs: the transposed conv of a grad input, a 1×1 grad weight
@@ -104,25 +104,28 @@ pub struct KernelLaunch {
 }
 
 impl KernelLaunch {
-    fn new(kernel: KernelId, spec: Vec<u32>, runs: &Conv2dShape, push: ConvPush, invocations: usize) -> KernelLaunch {
+    /// `spec`: the kernel's specialization constants by name.
+    fn new(kernel: KernelId, spec: &[(&str, usize)], runs: &Conv2dShape, push: ConvPush, invocations: usize) -> Result<KernelLaunch> {
         let workgroups = invocations.div_ceil(kernel.info().workgroup_size[0] as usize);
-        KernelLaunch { kernel, spec, workgroups, push, runs: *runs }
+        let spec: Vec<(&str, u32)> = spec.iter().map(|&(name, value)| (name, value as u32)).collect();
+        Ok(KernelLaunch { kernel, spec: kernel.specialize(&spec)?, workgroups, push, runs: *runs })
     }
 }
 
 impl ConvPlan {
     /// The kernels the plan records with their specialization constants, in recording
     /// order, each loop over chunks of images once.
-    pub fn kernels(&self) -> Vec<(KernelId, Vec<u32>)> {
+    pub fn kernels(&self) -> Vec<(KernelId, Specialization)> {
+        let none = Specialization::default;
         match &self.route {
             Route::Kernel(l) => vec![(l.kernel, l.spec.clone())],
-            Route::Chunked { launch, .. } => vec![(launch.kernel, launch.spec.clone()), (ids::SUM_CHUNKS, Vec::new())],
+            Route::Chunked { launch, .. } => vec![(launch.kernel, launch.spec.clone()), (ids::SUM_CHUNKS, none())],
             Route::Subsampled { inner, .. } if self.pass == Pass::GradInput => {
                 let mut kernels = inner.kernels();
-                kernels.push((ids::SUBSAMPLE_BACKWARD, Vec::new()));
+                kernels.push((ids::SUBSAMPLE_BACKWARD, none()));
                 kernels
             }
-            Route::Subsampled { inner, .. } => [vec![(ids::SUBSAMPLE_FORWARD, Vec::new())], inner.kernels()].concat(),
+            Route::Subsampled { inner, .. } => [vec![(ids::SUBSAMPLE_FORWARD, none())], inner.kernels()].concat(),
             Route::Winograd(w) => w.kernels(),
         }
     }
@@ -214,22 +217,30 @@ pub(super) fn forward(class: &DeviceClass, s: &Conv2dShape, bias: bool, forced: 
         ForwardVariant::Subgroup { px, cpl } => {
             let (with_bias, without) = subgroup_kernels(px, cpl).ok_or_else(|| Error::Invalid(format!("{op}: no subgroup tile {px}x{cpl}")))?;
             let p = &s.params;
-            let spec = [s.kh, s.kw, p.stride, p.dilation, class.cluster_is_subgroup(), 1, 0].map(|v| v as u32).to_vec();
+            let spec = vec![
+                ("KH", s.kh),
+                ("KW", s.kw),
+                ("STRIDE", p.stride),
+                ("DILATION", p.dilation),
+                ("SUBGROUP_IS_CLUSTER", class.cluster_is_subgroup()),
+                ("UPSAMPLE", 1),
+                ("PARITY", 0),
+            ];
             let tiles = s.n * p.groups * s.cout_g().div_ceil(SG_LANES * cpl) * s.ho * s.wo.div_ceil(px);
             (pick([with_bias, without]), spec, tiles * SG_LANES)
         }
         ForwardVariant::Pointwise => {
-            let spec = vec![class.cluster_is_subgroup() as u32, s.params.stride as u32];
+            let spec = vec![("SUBGROUP_IS_CLUSTER", class.cluster_is_subgroup()), ("STRIDE", s.params.stride)];
             (pick([ids::CONV2D_1X1_BIAS, ids::CONV2D_1X1_NOBIAS]), spec, pointwise_tiles(s, s.ho * s.wo) * SG_LANES)
         }
         ForwardVariant::ToOne => {
             let rows = if s.kh == 1 { 1 } else { TO_ONE_ROWS };
             let quads = if s.kh == 1 { s.h * s.w / 4 } else { s.h.div_ceil(rows) * s.w / 4 };
-            (pick([ids::CONV2D_TO_ONE_BIAS, ids::CONV2D_TO_ONE_NOBIAS]), vec![s.kh as u32, rows as u32], s.n * quads)
+            (pick([ids::CONV2D_TO_ONE_BIAS, ids::CONV2D_TO_ONE_NOBIAS]), vec![("K", s.kh), ("ROWS", rows)], s.n * quads)
         }
         ForwardVariant::Winograd { .. } => unreachable!("planned above"),
     };
-    Ok(plan(Route::Kernel(KernelLaunch::new(kernel, spec, s, s.push(), invocations))))
+    Ok(plan(Route::Kernel(KernelLaunch::new(kernel, &spec, s, s.push(), invocations)?)))
 }
 
 /// The grad input: as the transposed conv where it has one and a variant other than
@@ -251,21 +262,22 @@ pub(super) fn grad_input(class: &DeviceClass, s: &Conv2dShape, forced: Option<Fo
             let what = || format!("C_out/groups = {} with a {}x{} kernel ({variant})", s.cout_g(), s.kh, s.kw);
             loop_budget(op, what, reduction_loops(&t, t.cin_g(), variant))?;
         }
-        let transposed_launch = |kernel, spec, invocations| Ok(plan(variant, Route::Kernel(KernelLaunch::new(kernel, spec, &t, t.push(), invocations))));
+        let transposed_launch =
+            |kernel, spec: &[_], invocations| Ok(plan(variant, Route::Kernel(KernelLaunch::new(kernel, spec, &t, t.push(), invocations)?)));
         match variant {
             ForwardVariant::Winograd { tile } => return Ok(plan(variant, Route::Winograd(winograd::plan_conv(class, &t, Some(s), false, tile)?))),
             ForwardVariant::Pointwise => {
                 // Tiles over dy's pixels (at stride 1 also dx's); at stride 2 (`STRIDE`) the
                 // kernel writes them to dx's even rows and columns, zeros between.
-                let spec = vec![class.cluster_is_subgroup() as u32, s.params.stride as u32];
-                return transposed_launch(ids::CONV2D_1X1_T, spec, pointwise_tiles(&t, t.h * t.w) * SG_LANES);
+                let spec = [("SUBGROUP_IS_CLUSTER", class.cluster_is_subgroup()), ("STRIDE", s.params.stride)];
+                return transposed_launch(ids::CONV2D_1X1_T, &spec, pointwise_tiles(&t, t.h * t.w) * SG_LANES);
             }
             ForwardVariant::Rows { px, cpl } => {
                 let Some(((_, kernel), quads)) = rows_kernels_for(&t, px, cpl) else {
                     return Err(Error::Invalid(format!("{op}: no two-row tile {px}x{cpl}")));
                 };
                 let tiles = t.n * t.params.groups * t.cout_g().div_ceil(SG_LANES * cpl) * t.ho.div_ceil(ROWS_OUT) * t.wo.div_ceil(px);
-                return transposed_launch(kernel, rows_spec(class, &t, s.params.stride, quads), tiles * SG_LANES);
+                return transposed_launch(kernel, &rows_spec(class, &t, s.params.stride, quads), tiles * SG_LANES);
             }
             ForwardVariant::Subgroup { px, cpl } => {
                 let kernel = match (px, cpl) {
@@ -275,9 +287,18 @@ pub(super) fn grad_input(class: &DeviceClass, s: &Conv2dShape, forced: Option<Fo
                     (32, 2) => ids::CONV2D_SG_T32C2,
                     _ => ids::CONV2D_SG_T32C4,
                 };
-                let spec = [t.kh, t.kw, 1, t.params.dilation, class.cluster_is_subgroup(), s.params.stride, t.params.padding % 2].map(|v| v as u32).to_vec();
+                // The transposed conv of a strided one: stride 1 over dy upsampled by the stride.
+                let spec = [
+                    ("KH", t.kh),
+                    ("KW", t.kw),
+                    ("STRIDE", 1),
+                    ("DILATION", t.params.dilation),
+                    ("SUBGROUP_IS_CLUSTER", class.cluster_is_subgroup()),
+                    ("UPSAMPLE", s.params.stride),
+                    ("PARITY", t.params.padding % 2),
+                ];
                 let tiles = t.n * t.params.groups * t.cout_g().div_ceil(SG_LANES * cpl) * t.ho * t.wo.div_ceil(px);
-                return transposed_launch(kernel, spec, tiles * SG_LANES);
+                return transposed_launch(kernel, &spec, tiles * SG_LANES);
             }
             ForwardVariant::Plain | ForwardVariant::ToOne => {}
         }
@@ -286,7 +307,7 @@ pub(super) fn grad_input(class: &DeviceClass, s: &Conv2dShape, forced: Option<Fo
     loop_budget(op, what, reduction_loops(s, s.cout_g(), ForwardVariant::Plain))?;
     let blocks = s.n * s.params.groups * s.cin_g().div_ceil(CH_BLOCK) * s.h * s.w.div_ceil(PX_BLOCK);
     // The stride is a specialization constant of the kernel.
-    let launch = KernelLaunch::new(ids::CONV2D_GRAD_INPUT, vec![s.params.stride as u32], s, s.push(), blocks);
+    let launch = KernelLaunch::new(ids::CONV2D_GRAD_INPUT, &[("STRIDE", s.params.stride)], s, s.push(), blocks)?;
     Ok(plan(ForwardVariant::Plain, Route::Kernel(launch)))
 }
 
@@ -328,7 +349,7 @@ fn to_one_grad_weight(class: &DeviceClass, s: &Conv2dShape) -> Result<Route> {
     loop_budget(op, || format!("N·h·w = {} pixels ({})", 4 * quads, GradWeightVariant::ToOne), quads.div_ceil(chunks * wg) + 10)?;
     chunk_bounds_fit(op, quads, chunks)?;
     let push = ConvPush { chunks: chunks as u32, ..s.push() };
-    Ok(chunked(KernelLaunch::new(kernel, Vec::new(), s, push, cblocks * chunks * wg), chunks))
+    Ok(chunked(KernelLaunch::new(kernel, &[], s, push, cblocks * chunks * wg)?, chunks))
 }
 
 /// conv2d_grad_weight_sg.comp with tiles of `px` pixels × 8·`cpl` output channels.
@@ -340,9 +361,16 @@ fn subgroup_grad_weight(class: &DeviceClass, s: &Conv2dShape, px: usize, cpl: us
     let p = &s.params;
     // dy read four pixels a fetch where its rows are whole quads.
     let dy_quads = s.wo.is_multiple_of(4);
-    let spec = [s.kw, p.stride, p.dilation, class.cluster_is_subgroup(), tiling.rows, usize::from(dy_quads)].map(|v| v as u32).to_vec();
+    let spec = [
+        ("KW", s.kw),
+        ("STRIDE", p.stride),
+        ("DILATION", p.dilation),
+        ("SUBGROUP_IS_CLUSTER", class.cluster_is_subgroup()),
+        ("ROWS", tiling.rows),
+        ("DY_QUADS", usize::from(dy_quads)),
+    ];
     let push = ConvPush { chunks: tiling.chunks as u32, ..s.push() };
-    Ok(chunked(KernelLaunch::new(kernel, spec, s, push, tiling.clusters(s) * SG_LANES), tiling.chunks))
+    Ok(chunked(KernelLaunch::new(kernel, &spec, s, push, tiling.clusters(s) * SG_LANES)?, tiling.chunks))
 }
 
 /// conv2d_grad_weight.comp: a block per (block of output channels, `cis` input channels
@@ -366,7 +394,7 @@ fn plain_grad_weight(class: &DeviceClass, s: &Conv2dShape) -> Result<Route> {
     }
     let positions = (s.n * s.ho * s.wo).div_ceil(split);
     loop_budget(op, || format!("N·ho·wo = {} output positions", s.n * s.ho * s.wo), positions * (cis * (rows * (s.kw + 1) + 1) + 2) + 1)?;
-    let spec = [s.params.stride, s.kw, rows, split, cis].map(|v| v as u32).to_vec();
+    let spec = [("STRIDE", s.params.stride), ("KW", s.kw), ("ROWS", rows), ("SPLIT", split), ("CIS", cis)];
     // `split` invocations a block: the kernel's workgroups take wg / split blocks each.
-    Ok(Route::Kernel(KernelLaunch::new(ids::CONV2D_GRAD_WEIGHT, spec, s, s.push(), blocks * split)))
+    Ok(Route::Kernel(KernelLaunch::new(ids::CONV2D_GRAD_WEIGHT, &spec, s, s.push(), blocks * split)?))
 }

@@ -20,7 +20,7 @@ use super::plan::{self, ConvPlan};
 use super::policy::DeviceClass;
 use super::{launch, Conv2dParams, Conv2dShape, ForwardVariant};
 use crate::error::{Error, Result};
-use crate::kernels::{ids, KernelId};
+use crate::kernels::{ids, KernelId, Specialization};
 use crate::ops::scale::axpy;
 use crate::tensor::{DType, Tensor};
 use crate::vk::Recorder;
@@ -45,25 +45,33 @@ pub(super) fn best_tile(s: &Conv2dShape) -> usize {
     TILES.into_iter().min_by_key(|&tile| work(tile)).unwrap_or(2)
 }
 
-/// Push constants of the three transform kernels (`Push` in
-/// kernels/include/conv2d_winograd.glsl).
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Push {
-    n0: u32,
-    images: u32,
-    c_in: u32,
-    h: u32,
-    w: u32,
-    padding: u32,
-    c_out: u32,
-    ho: u32,
-    wo: u32,
-    tiles_w: u32,
-    tiles: u32,
-    tiles_padded: u32,
-    cin_g: u32,
-    cout_g: u32,
+crate::push_constants! {
+    /// Push constants of the three transform kernels (`Push` in
+    /// kernels/include/conv2d_winograd.glsl).
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    struct Push for
+        CONV2D_WINOGRAD_INPUT_F2, CONV2D_WINOGRAD_INPUT_F4, CONV2D_WINOGRAD_OUTPUT_BIAS_F2,
+        CONV2D_WINOGRAD_OUTPUT_BIAS_F4, CONV2D_WINOGRAD_OUTPUT_NOBIAS_F2,
+        CONV2D_WINOGRAD_OUTPUT_NOBIAS_F4, CONV2D_WINOGRAD_OUTPUT_GRAD_F2, CONV2D_WINOGRAD_OUTPUT_GRAD_F4,
+        CONV2D_WINOGRAD_WEIGHT_FORWARD_F2, CONV2D_WINOGRAD_WEIGHT_FORWARD_F4,
+        CONV2D_WINOGRAD_WEIGHT_T_F2, CONV2D_WINOGRAD_WEIGHT_T_F4, CONV2D_WINOGRAD_WEIGHT_GRAD_F2,
+        CONV2D_WINOGRAD_WEIGHT_GRAD_F4
+    {
+        n0: u32,
+        images: u32,
+        c_in: u32,
+        h: u32,
+        w: u32,
+        padding: u32,
+        c_out: u32,
+        ho: u32,
+        wo: u32,
+        tiles_w: u32,
+        tiles: u32,
+        tiles_padded: u32,
+        cin_g: u32,
+        cout_g: u32,
+    }
 }
 
 /// The transform kernels' push constants for conv `shape`, a chunk of `images` images
@@ -185,8 +193,8 @@ impl WinogradPlan {
 
     /// The kernels it records (each loop over chunks once) with their specialization
     /// constants (the transforms have none).
-    pub(super) fn kernels(&self) -> Vec<(KernelId, Vec<u32>)> {
-        let plain = |kernel: KernelId| (kernel, Vec::new());
+    pub(super) fn kernels(&self) -> Vec<(KernelId, Specialization)> {
+        let plain = |kernel: KernelId| (kernel, Specialization::default());
         match self.steps {
             WinogradSteps::Conv { weight, input, output, .. } => [vec![plain(weight), plain(input)], self.products.kernels(), vec![plain(output)]].concat(),
             WinogradSteps::GradWeight { input, output_grad, weight_grad } => {
@@ -299,6 +307,6 @@ pub(super) fn launch_grad_weight(rec: &mut Recorder<'_>, plan: &WinogradPlan, x:
 }
 
 fn dispatch(rec: &mut Recorder<'_>, kernel: KernelId, bindings: &[&Tensor], push: &Push, invocations: usize) -> Result<()> {
-    let groups = crate::ops::grid(rec, invocations.div_ceil(crate::ops::ELEMENTWISE_WORKGROUP as usize) as u64)?;
+    let groups = crate::ops::grid(rec, invocations.div_ceil(crate::ops::workgroup_width(kernel) as usize) as u64)?;
     rec.dispatch(kernel, bindings, bytemuck::bytes_of(push), groups)
 }

@@ -14,24 +14,30 @@ const MAX_PROBES: usize = 64;
 /// Times one view may grow the volume before integration gives up.
 const MAX_GROWTHS: usize = 16;
 
-/// The push constants both view kernels start with: the pose rows (world_from_camera
-/// for allocation, camera_from_world for integration), fx fy cx cy, the image size, the
-/// smallest inverse depth and τ.
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct ViewPush {
-    rows: [[f32; 4]; 3],
-    intrinsics: [f32; 4],
-    width: u32,
-    height: u32,
-    min_idepth: f32,
-    truncation: f32,
+crate::push_constants! {
+    /// The push constants both view kernels start with: the pose rows (world_from_camera
+    /// for allocation, camera_from_world for integration), fx fy cx cy, the image size, the
+    /// smallest inverse depth and τ.
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    struct ViewPush {
+        row0: [f32; 4],
+        row1: [f32; 4],
+        row2: [f32; 4],
+        intrinsics: [f32; 4],
+        width: u32,
+        height: u32,
+        min_idepth: f32,
+        truncation: f32,
+    }
 }
 
 impl ViewPush {
     fn new(view: &DepthView<'_>, rows: &[[f64; 4]], truncation: f32) -> ViewPush {
+        let row = |r: usize| std::array::from_fn(|c| rows[r][c] as f32);
         ViewPush {
-            rows: std::array::from_fn(|r| std::array::from_fn(|c| rows[r][c] as f32)),
+            row0: row(0),
+            row1: row(1),
+            row2: row(2),
             intrinsics: [view.fx as f32, view.fy as f32, view.cx as f32, view.cy as f32],
             width: view.width as u32,
             height: view.height as u32,
@@ -41,43 +47,47 @@ impl ViewPush {
     }
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct AllocatePush {
-    view: ViewPush,
-    inv_block: f32,
-    table_mask: u32,
-    capacity: u32,
-    max_steps: u32,
-    stamp: u32,
-    /// The kernel's block is a whole number of vec4s.
-    pad: [u32; 3],
+crate::push_constants! {
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    struct AllocatePush for TSDF_ALLOCATE {
+        view: ViewPush,
+        inv_block: f32,
+        table_mask: u32,
+        capacity: u32,
+        max_steps: u32,
+        stamp: u32,
+        /// The kernel's block is a whole number of vec4s.
+        _padding: [u32; 3],
+    }
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct IntegratePush {
-    view: ViewPush,
-    voxel_size: f32,
-    count: u32,
-    max_weight: u32,
-    has_colour: u32,
-    first: u32,
-    page_base: u32,
-    pad: [u32; 2],
+crate::push_constants! {
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    struct IntegratePush for TSDF_INTEGRATE {
+        view: ViewPush,
+        voxel_size: f32,
+        count: u32,
+        max_weight: u32,
+        has_colour: u32,
+        first: u32,
+        page_base: u32,
+        _padding: [u32; 2],
+    }
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct TouchedPush {
-    count: u32,
+crate::push_constants! {
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    struct TouchedPush for TSDF_TOUCHED {
+        count: u32,
+    }
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct RehashPush {
-    blocks: u32,
-    table_mask: u32,
+crate::push_constants! {
+    #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+    struct RehashPush for TSDF_REHASH {
+        blocks: u32,
+        table_mask: u32,
+    }
 }
 
 /// The camera_from_world rows of a world_from_camera pose (rigid inverse in f64).
@@ -366,7 +376,7 @@ impl Volume {
                 capacity: self.capacity as u32,
                 max_steps: steps as u32,
                 stamp: self.next_stamp(ctx)?,
-                pad: [0; 3],
+                _padding: [0; 3],
             };
             self.counter.upload_u32(&[self.blocks as u32, 0, 0, 0])?;
             let mut rec = ctx.recorder()?;
@@ -426,7 +436,7 @@ impl Volume {
                 has_colour: u32::from(view.color.is_some()),
                 first: first as u32,
                 page_base: (page * self.page_blocks) as u32,
-                pad: [0; 2],
+                _padding: [0; 2],
             };
             let voxels = (end - first) * BLOCK_VOXELS;
             crate::ops::elementwise(&mut rec, ids::TSDF_INTEGRATE, &[&prepared.depth, &prepared.colour, &self.coords, list, &self.pages[page]], bytemuck::bytes_of(&push), voxels as u32)?;
