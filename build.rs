@@ -424,17 +424,14 @@ fn capabilities(words: &[u32]) -> Vec<u32> {
     caps
 }
 
-/// The kernel's entry of `KERNELS`; what reflection found comes from its `layouts`
-/// constant (written by [`write_layout`]), so that both read one set of numbers.
+/// The kernel's entry of `KERNELS`: its layout constant (written by [`write_layout`])
+/// with the SPIR-V and its capabilities.
 fn write_entry(table: &mut String, name: &str, spv_name: &str, capabilities: &[u32]) {
-    let layout = format!("layouts::{}", name.to_uppercase());
     let _ = writeln!(
         table,
-        "    KernelInfo {{ name: {layout}.name, source: {layout}.source, reflector: {layout}.reflector, \
-         spirv: include_bytes!(concat!(env!(\"OUT_DIR\"), \"/{spv_name}\")), \
-         bindings: {layout}.bindings, push_constant_size: {layout}.push_size, push_members: {layout}.push_members, \
-         workgroup_size: {layout}.workgroup_size, spec_constants: {layout}.spec_constants, \
-         capabilities: &{capabilities:?} }},"
+        "    KernelInfo {{ layout: layouts::{}, spirv: include_bytes!(concat!(env!(\"OUT_DIR\"), \"/{spv_name}\")), \
+         capabilities: &{capabilities:?} }},",
+        name.to_uppercase()
     );
 }
 
@@ -458,7 +455,7 @@ fn write_layout(layouts: &mut String, rel: &str, name: &str, r: &Reflection) {
     let _ = writeln!(
         layouts,
         "    pub const {}: KernelLayout = KernelLayout {{ name: {name:?}, source: {rel:?}, reflector: {:?}, \
-         bindings: &[{bindings}], push_size: {}, push_members: &[{members}], workgroup_size: {:?}, \
+         bindings: &[{bindings}], push_constant_size: {}, push_members: &[{members}], workgroup_size: {:?}, \
          spec_constants: &[{specs}] }};",
         name.to_uppercase(),
         r.reflector,

@@ -93,36 +93,39 @@ pub struct BindingInfo {
     pub name: &'static str,
 }
 
+/// A compiled kernel: its SPIR-V and what reflection found in it (its [`KernelLayout`],
+/// which the fields of a `KernelInfo` read through).
 #[derive(Debug)]
 pub struct KernelInfo {
+    pub layout: KernelLayout,
+    pub spirv: &'static [u8],
+    /// SPIR-V capabilities the module declares (checked against the device before a
+    /// pipeline is created).
+    pub capabilities: &'static [u32],
+}
+
+impl std::ops::Deref for KernelInfo {
+    type Target = KernelLayout;
+
+    fn deref(&self) -> &KernelLayout {
+        &self.layout
+    }
+}
+
+/// What reflection found in one kernel, also a constant of its own (`layouts::KERNEL`),
+/// which the push structs' compile-time checks read.
+#[derive(Debug)]
+pub struct KernelLayout {
     pub name: &'static str,
     pub source: &'static str,
     /// `naga`, or `spirq` for modules naga's SPIR-V front end does not accept.
     pub reflector: &'static str,
-    pub spirv: &'static [u8],
     pub bindings: &'static [BindingInfo],
     pub push_constant_size: u32,
     /// The push block's members in order (checked against the Rust push structs).
     pub push_members: &'static [PushMember],
     pub workgroup_size: [u32; 3],
     /// (constant id, name) of each specialization constant.
-    pub spec_constants: &'static [(u32, &'static str)],
-    /// SPIR-V capabilities the module declares (checked against the device before a
-    /// pipeline is created).
-    pub capabilities: &'static [u32],
-}
-
-/// What reflection found in one kernel, as a constant (`layouts::KERNEL`): the push
-/// structs' compile-time checks read it; [`KERNELS`] is made from these.
-#[derive(Debug)]
-pub struct KernelLayout {
-    pub name: &'static str,
-    pub source: &'static str,
-    pub reflector: &'static str,
-    pub bindings: &'static [BindingInfo],
-    pub push_size: u32,
-    pub push_members: &'static [PushMember],
-    pub workgroup_size: [u32; 3],
     pub spec_constants: &'static [(u32, &'static str)],
 }
 

@@ -162,7 +162,7 @@ macro_rules! push_constants {
                 let kernel = &$crate::kernels::layouts::$kernel;
                 $crate::kernels::layout::expect_push_layout(
                     kernel.name,
-                    kernel.push_size,
+                    kernel.push_constant_size,
                     kernel.push_members,
                     stringify!($name),
                     ::core::mem::size_of::<$name>(),
@@ -218,41 +218,33 @@ mod tests {
             .map(|e| e.downcast_ref::<String>().cloned().or_else(|| e.downcast_ref::<&str>().map(|s| s.to_string())).unwrap_or_default())
     }
 
+    fn fails_with(fields: &[RustField], size: usize, message: &str) {
+        assert_eq!(failure(fields, size).as_deref(), Some(message));
+    }
+
     #[test]
-    fn the_shaders_layout_passes_also_as_a_part_and_padding() {
+    fn the_shaders_layout_passes_also_through_a_part_and_padding_counts_in_the_size() {
         let fields = [field("total", 0, "u32"), field("per_item", 4, "u32"), field("chunks", 8, "u32")];
         assert_eq!(failure(&fields, 12), None);
         const PART: &[PushMember] = &[member("per_item", 0, "u32"), member("chunks", 4, "u32")];
         let with_part = [field("total", 0, "u32"), RustField { member: PushMember { size: 8, ..member("counts", 4, "Counts") }, part: Some(PART) }];
         assert_eq!(failure(&with_part, 12), None);
         let padded = [fields[0], fields[1], fields[2], field("_padding", 12, "u32")];
-        assert_eq!(failure(&padded, 16).as_deref(), Some("kernel sum_chunks: push struct ChunkSumPush is 16 bytes; the shader's push block is 12"));
+        fails_with(&padded, 16, "kernel sum_chunks: push struct ChunkSumPush is 16 bytes; the shader's push block is 12");
     }
 
     #[test]
     fn two_members_swapped_fail_naming_kernel_struct_and_member() {
         let swapped = [field("per_item", 0, "u32"), field("total", 4, "u32"), field("chunks", 8, "u32")];
-        assert_eq!(
-            failure(&swapped, 12).as_deref(),
-            Some("kernel sum_chunks: push struct ChunkSumPush has `per_item` as member 0; the shader's push block has `total` there")
-        );
+        fails_with(&swapped, 12, "kernel sum_chunks: push struct ChunkSumPush has `per_item` as member 0; the shader's push block has `total` there");
     }
 
     #[test]
     fn a_retyped_missing_or_extra_member_fails() {
         let retyped = [field("total", 0, "u32"), field("per_item", 4, "f32"), field("chunks", 8, "u32")];
-        assert_eq!(
-            failure(&retyped, 12).as_deref(),
-            Some("kernel sum_chunks: push struct ChunkSumPush has member `per_item` of type f32 (4 bytes); the shader's push block has u32 (4 bytes)")
-        );
-        assert_eq!(
-            failure(&[field("total", 0, "u32"), field("per_item", 4, "u32")], 8).as_deref(),
-            Some("kernel sum_chunks: the shader's push block has member `chunks`, which push struct ChunkSumPush does not (it has 2 members)")
-        );
+        fails_with(&retyped, 12, "kernel sum_chunks: push struct ChunkSumPush has member `per_item` of type f32 (4 bytes); the shader's push block has u32 (4 bytes)");
+        fails_with(&[field("total", 0, "u32"), field("per_item", 4, "u32")], 8, "kernel sum_chunks: the shader's push block has member `chunks`, which push struct ChunkSumPush does not (it has 2 members)");
         let extra = [field("total", 0, "u32"), field("per_item", 4, "u32"), field("chunks", 8, "u32"), field("more", 12, "u32")];
-        assert_eq!(
-            failure(&extra, 16).as_deref(),
-            Some("kernel sum_chunks: push struct ChunkSumPush has member `more`, which the shader's push block does not (it has 3 members)")
-        );
+        fails_with(&extra, 16, "kernel sum_chunks: push struct ChunkSumPush has member `more`, which the shader's push block does not (it has 3 members)");
     }
 }
