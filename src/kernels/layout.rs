@@ -102,7 +102,7 @@ const fn expect_member(kernel: &str, reflected: &[PushMember], rust_name: &str, 
     if want.size != got.size || !str_eq(want.ty, got.ty) {
         const_panic::concat_panic!(
             "kernel ", {}: kernel, ": push struct ", {}: rust_name, " has member `", {}: got.name, "` of type ", {}: got.ty, " (", got.size,
-            " bytes); the shader's push block has ", want.ty, " (", want.size, " bytes)"
+            " bytes); the shader's push block has ", {}: want.ty, " (", want.size, " bytes)"
         );
     }
 }
