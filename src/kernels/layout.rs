@@ -126,11 +126,12 @@ const fn str_eq(a: &str, b: &str) -> bool {
 /// Declares a `#[repr(C)]` push-constant struct and checks it, at compile time, against
 /// the push block of each kernel named after `for` (constants of `kernels::layouts`):
 ///
-/// ```ignore
-/// push_constants! {
-///     #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+/// ```
+/// mvrefine::push_constants! {
+///     #[derive(Clone, Copy)]
 ///     struct ChunkSumPush for SUM_CHUNKS { total: u32, per_item: u32, chunks: u32 }
 /// }
+/// # let _ = ChunkSumPush { total: 1, per_item: 1, chunks: 1 };
 /// ```
 ///
 /// Without `for`, it declares a part: a struct that push structs hold as a field, its
