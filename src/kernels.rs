@@ -27,7 +27,7 @@ impl KernelId {
         let info = self.info();
         let known = || info.spec_constants.iter().map(|(_, n)| *n).collect::<Vec<_>>().join(", ");
         if let Some((unknown, _)) = named.iter().find(|(name, _)| !info.spec_constants.iter().any(|(_, n)| n == name)) {
-            return Err(mismatch(info.name, "specialization constant", format!("one of [{}]", known()), unknown));
+            return Err(mismatch(info.name, "specialization constant", format!("one of [{}]", known()), *unknown));
         }
         let values = info
             .spec_constants
