@@ -101,7 +101,9 @@ fn streaming_a_street_gives_refine_s_mesh() {
     let d = scratch("refine");
     let o = Command::new(env!("CARGO_BIN_EXE_mvrefine"))
         .args(["refine", "--mesh"]).arg(&street().lq).arg("--trajectory").arg(&street().trajectory)
-        .args(["--rig", RIG, "--weights", WEIGHTS, "--out"]).arg(d.join("run"))
+        // The map's options (MapOptions::default()): refine's own defaults match the
+        // voxel to the views and simplify the mesh.
+        .args(["--rig", RIG, "--weights", WEIGHTS, "--voxel", "0.02", "--simplify", "0", "--out"]).arg(d.join("run"))
         .env("MVREFINE_CACHE_DIR", Path::new(env!("CARGO_TARGET_TMPDIR")).join("test-cache"))
         .output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));

@@ -115,6 +115,11 @@ fn bad_inputs_are_errors_that_write_nothing() {
         (vec!["--trajectory", trajectory, "--consistency-window", "0"], "--consistency-window"),
         (vec!["--trajectory", trajectory, "--split", "nowhere"], "unknown split"),
         (vec!["--trajectory", trajectory, "--weights", lq], "safetensors"),
+        (vec!["--trajectory", trajectory, "--simplify=-0.01"], "--simplify"),
+        // The voxel matched to the views: nothing within --max-depth to match it to, or
+        // a truncation below it.
+        (vec!["--trajectory", trajectory, "--max-depth", "0.05"], "pass --voxel"),
+        (vec!["--trajectory", trajectory, "--truncation", "0.001"], "--truncation"),
     ];
     for (extra, expected) in cases {
         let out = d.join("out");

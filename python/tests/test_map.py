@@ -80,7 +80,8 @@ def test_streaming_a_street_gives_refine_s_mesh(engine, short_street, locations,
         pytest.skip("no mvrefine binary: `cargo build` (tools/test builds it), or name it in MVREFINE_BIN")
     run = tmp_path / "run"
     done = subprocess.run([str(binary), "refine", "--mesh", short_street["lq"], "--trajectory", short_street["trajectory"],
-                           "--rig", str(RIG), "--weights", str(WEIGHTS), "--out", str(run)],
+                           # the map's default options: refine's own match the voxel to the views and simplify
+                           "--rig", str(RIG), "--weights", str(WEIGHTS), "--voxel", "0.02", "--simplify", "0", "--out", str(run)],
                           capture_output=True, text=True, env={**os.environ, "MVREFINE_CACHE_DIR": str(tmp_path / "cache")})
     assert done.returncode == 0, done.stderr
     n = len(locations)

@@ -22,7 +22,7 @@
 //! parameters leaves the others' draws as they were.
 
 use crate::error::{shorten, Error, Result};
-use crate::render::mesh::Mesh;
+use crate::render::mesh::{spans_area, Mesh};
 use glam::DVec3;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rand::{Rng, SeedableRng};
@@ -142,7 +142,7 @@ pub fn degrade(hq: &Mesh, cameras: &[DVec3], recipe: &Recipe, seed: u64) -> Resu
         return Err(Error::Invalid(format!("degrade: camera position {i} is not finite: {}", cameras[i])));
     }
     let mut summary = Summary { input_triangles: hq.triangles.len(), ..Summary::default() };
-    let mut mesh = decimate(hq, recipe.keep_fraction, recipe.decimation_error);
+    let mut mesh = hq.simplified(recipe.keep_fraction, recipe.decimation_error);
     summary.decimated_triangles = mesh.triangles.len();
 
     let points: Vec<[f64; 3]> = cameras.iter().map(|c| c.to_array()).collect();
@@ -198,7 +198,7 @@ pub fn degrade(hq: &Mesh, cameras: &[DVec3], recipe: &Recipe, seed: u64) -> Resu
     let positions = &mesh.positions;
     mesh.triangles.retain(|t| {
         let c = centroid(&snapshot, t);
-        !holes.iter().any(|&(centre, r)| c.distance_squared(centre) < r * r) && has_area(t.map(|i| glam::Vec3::from_array(positions[i as usize])))
+        !holes.iter().any(|&(centre, r)| c.distance_squared(centre) < r * r) && spans_area(t.map(|i| positions[i as usize]))
     });
     summary.output_triangles = mesh.triangles.len();
     if mesh.triangles.is_empty() {
@@ -207,30 +207,6 @@ pub fn degrade(hq: &Mesh, cameras: &[DVec3], recipe: &Recipe, seed: u64) -> Resu
     mesh.drop_unused_vertices();
     mesh.validate().map_err(|m| Error::Invalid(format!("degraded mesh: {m}")))?;
     Ok((mesh, summary))
-}
-
-/// `hq` with vertices at the same position welded (the simplifier collapses edges of a
-/// connected surface), then simplified to `keep_fraction` of its triangles where the
-/// error stays within `error` metres (meshoptimizer's quadric simplifier, absolute error).
-fn decimate(hq: &Mesh, keep_fraction: f64, error: f64) -> Mesh {
-    let indices: Vec<u32> = hq.triangles.iter().flatten().copied().collect();
-    let (count, remap) = meshopt::generate_vertex_remap(&hq.positions, Some(&indices));
-    let positions = meshopt::remap_vertex_buffer(&hq.positions, count, &remap);
-    let colors = meshopt::remap_vertex_buffer(&hq.colors, count, &remap);
-    let indices = meshopt::remap_index_buffer(Some(&indices), count, &remap);
-    let indices = if keep_fraction < 1.0 {
-        let target = ((indices.len() / 3) as f64 * keep_fraction).round() as usize * 3;
-        meshopt::simplify_decoder(&indices, &positions, target, error as f32, meshopt::SimplifyOptions::ErrorAbsolute, None)
-    } else {
-        indices
-    };
-    let triangles = indices.chunks_exact(3).map(|t| [t[0], t[1], t[2]]).collect();
-    Mesh { positions, colors, triangles }
-}
-
-/// Whether a triangle's f32 corners span an area (the mesh loaders' test).
-fn has_area([a, b, c]: [glam::Vec3; 3]) -> bool {
-    (b - a).cross(c - a) != glam::Vec3::ZERO
 }
 
 /// Area-weighted vertex normals (zero for a vertex of no triangle or of zero area).

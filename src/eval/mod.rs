@@ -14,6 +14,7 @@
 mod canvas;
 pub mod compare_meshes;
 pub mod experiment;
+pub mod mesh_pictures;
 pub mod metrics;
 pub mod observed;
 pub mod plot;

@@ -9,7 +9,10 @@
 //! - `points.ply`: the corrected depths back-projected, voxel-downsampled
 //!   ([`super::points`]);
 //! - `mesh.ply`: the TSDF fusion of the corrected depths on the device
-//!   ([`super::tsdf`]) and its surface, with vertex colours;
+//!   ([`super::tsdf`]) at a voxel matched to the views' pixel footprint
+//!   ([`footprint_voxel`]) and its surface, with vertex colours, simplified within
+//!   `simplify` metres; `mesh-view-K.png`, pictures of it from a few locations
+//!   ([`crate::eval::mesh_pictures`]);
 //! - with `also_uncorrected`, `points_uncorrected.ply` and `mesh_uncorrected.ply` from
 //!   the low-quality depths, as the control;
 //! - `refine.json`: what the run was asked (a folder holding another run is refused).
@@ -29,6 +32,7 @@ use crate::cluster::Cluster;
 use crate::data::exr_io::{self, Samples};
 use crate::data::dataset::Split;
 use crate::data::preview;
+use crate::eval::mesh_pictures::{pictures_along, render_pictures, write_rendered, Colouring};
 use crate::error::{shorten, Error, Result};
 use crate::geometry::{sample_views, Intrinsics, Rig, Sampling, Trajectory, ViewSample};
 use crate::model::geometry::Pose;
@@ -65,8 +69,9 @@ pub struct RefineOptions {
     pub weights: PathBuf,
     /// Travelled metres between locations.
     pub spacing: f64,
-    /// TSDF voxel and point-cloud voxel, metres.
-    pub voxel: f64,
+    /// TSDF voxel and point-cloud voxel, metres (None: matched to the views' pixel
+    /// footprint where they are fused, [`footprint_voxel`]).
+    pub voxel: Option<f64>,
     /// TSDF truncation τ, metres (None: 4 voxels).
     pub truncation: Option<f64>,
     /// Depths further than this are not fused, metres.
@@ -96,6 +101,11 @@ pub struct RefineOptions {
     /// refining never leaves a hole the low-quality mesh did not have).
     #[serde(default)]
     pub fallback: bool,
+    /// The meshes are simplified where the surface moves by at most this, metres
+    /// (meshoptimizer's edge collapse, [`Mesh::simplified`]); 0: as marching
+    /// tetrahedra made them (runs of before did not simplify).
+    #[serde(default)]
+    pub simplify: f64,
 }
 
 fn no_consistency() -> Consistency {
@@ -114,6 +124,11 @@ pub struct RefineReport {
     /// Corrected pixels with a surface, and those the consistency check confirmed.
     pub kept: Kept,
     pub tsdf_blocks: usize,
+    /// The TSDF voxel (metres) and why it was chosen, for the log.
+    pub voxel: f64,
+    pub voxel_reason: String,
+    /// Triangles of the corrected mesh before simplification (`mesh_triangles` after).
+    pub unsimplified_triangles: usize,
     pub tsdf_bytes: u64,
     /// Seconds spent rendering, correcting and writing the locations done now (not
     /// the resumed ones), and in all.
@@ -167,22 +182,25 @@ fn invalid_option(name: &str, message: impl std::fmt::Display) -> Error {
 }
 
 impl RefineOptions {
-    fn truncation(&self) -> f64 {
-        self.truncation.unwrap_or(4.0 * self.voxel)
+    fn truncation(&self, voxel: f64) -> f64 {
+        self.truncation.unwrap_or(4.0 * voxel)
     }
 
     fn check_numbers(&self) -> Result<()> {
         let positive = |name: &str, v: f64| if v.is_finite() && v > 0.0 { Ok(()) } else { Err(invalid_option(name, format!("must be > 0 and finite, got {v}"))) };
         positive("spacing", self.spacing)?;
-        positive("voxel", self.voxel)?;
-        positive("truncation", self.truncation())?;
+        self.voxel.map_or(Ok(()), |v| positive("voxel", v))?;
+        self.truncation.map_or(Ok(()), |t| positive("truncation", t))?;
         positive("max-depth", self.max_depth)?;
         positive("near", self.near)?;
         if !(self.far.is_finite() && self.far > self.near) {
             return Err(invalid_option("far", format!("must be finite and > --near ({}), got {}", self.near, self.far)));
         }
-        if self.truncation() < self.voxel {
-            return Err(invalid_option("truncation", format!("must be ≥ --voxel ({}), got {}", self.voxel, self.truncation())));
+        if let Some(voxel) = self.voxel {
+            self.check_truncation(voxel)?;
+        }
+        if !(self.simplify.is_finite() && self.simplify >= 0.0) {
+            return Err(invalid_option("simplify", format!("must be ≥ 0 and finite (metres; 0: off), got {}", self.simplify)));
         }
         if !(self.min_correction.is_finite() && self.min_correction >= 0.0) {
             return Err(invalid_option("min-correction", format!("must be ≥ 0 and finite (m⁻¹), got {}", self.min_correction)));
@@ -193,6 +211,57 @@ impl RefineOptions {
         }
         self.consistency.validate()
     }
+
+    /// An explicit truncation must be at least the voxel (checked again once the
+    /// voxel is matched to the views).
+    fn check_truncation(&self, voxel: f64) -> Result<()> {
+        match self.truncation {
+            Some(t) if t < voxel => Err(invalid_option("truncation", format!("must be ≥ the voxel ({voxel} m), got {t}"))),
+            _ => Ok(()),
+        }
+    }
+}
+
+/// Locations, evenly spaced, whose low-quality views [`footprint_voxel`] measures.
+const FOOTPRINT_LOCATIONS: usize = 16;
+
+/// The voxel as a fraction of the median pixel footprint: a surface sampled every
+/// footprint needs a lattice of half that to be resolved (Nyquist); on the demo street
+/// a whole footprint's voxel (6 cm) lost 0.01 of F-score at τ = 5 cm (docs/refine.md).
+const FOOTPRINT_FRACTION: f64 = 0.5;
+
+/// The TSDF voxel matched to what the views resolve where they are fused: half the
+/// median, over the surface pixels within `--max-depth` of the low-quality views of up
+/// to [`FOOTPRINT_LOCATIONS`] evenly spaced locations, of a pixel's footprint there (its
+/// depth over the focal length), to the millimetre. A finer voxel adds triangles, not
+/// detail: a 48×144 view's pixel is 7–14 cm wide at 5–10 m. Returns the voxel and why.
+fn footprint_voxel(ctx: &Context, mesh: &GpuMesh, rig: &Rig, by_location: &[Vec<&ViewSample>], opts: &RefineOptions) -> Result<(f64, String)> {
+    let picks = FOOTPRINT_LOCATIONS.min(by_location.len());
+    let mut footprints = Vec::new();
+    for views in (0..picks).map(|k| &by_location[k * by_location.len() / picks]) {
+        let (features, _) = render_views(ctx, mesh, rig, views, opts.near, opts.far)?;
+        let host = features.download_f32()?;
+        let hw = host.len() / (views.len() * FEATURES);
+        for (v, sample) in views.iter().enumerate() {
+            let k = rig.views[sample.view].intrinsics;
+            let focal = (k.fx * k.fy).sqrt();
+            let fused = host[v * FEATURES * hw..(v * FEATURES + 1) * hw].iter().map(|&d| f64::from(d)).filter(|&d| d > 0.0 && 1.0 / d <= opts.max_depth);
+            footprints.extend(fused.map(|d| 1.0 / (d * focal)));
+        }
+    }
+    if footprints.is_empty() {
+        return Err(Error::file(&opts.trajectory, format!("no low-quality surface within --max-depth {} m in the views of {picks} locations, to match the voxel to: pass --voxel", opts.max_depth)));
+    }
+    let middle = footprints.len() / 2;
+    let median = *footprints.select_nth_unstable_by(middle, f64::total_cmp).1;
+    let voxel = (FOOTPRINT_FRACTION * median * 1000.0).round().max(1.0) / 1000.0;
+    let why = format!(
+        "voxel {voxel} m: half the median pixel footprint ({median:.3} m: depth / focal length) of the {} surface pixels within --max-depth {} m in the low-quality views of {picks} of the {} locations (--voxel overrides)",
+        footprints.len(),
+        opts.max_depth,
+        by_location.len()
+    );
+    Ok((voxel, why))
 }
 
 /// The rig a run uses, and checks that it has the weights' resolution.
@@ -250,7 +319,7 @@ pub fn render_views(ctx: &Context, mesh: &GpuMesh, rig: &Rig, samples: &[&ViewSa
 }
 
 /// A pose as the row-major 4×4 the renderer and the network take.
-fn pose_rows(m: &glam::DMat4) -> Pose {
+pub(crate) fn pose_rows(m: &glam::DMat4) -> Pose {
     let p = crate::geometry::camera::mat4_to_rows(m);
     std::array::from_fn(|r| std::array::from_fn(|c| p[4 * r + c]))
 }
@@ -324,6 +393,13 @@ pub fn run_on(ctx: &Context, cluster: &Cluster, opts: &RefineOptions, out: &Path
             return Err(Error::file(&opts.trajectory, format!("no view along the trajectory sees a surface of {} (between --near {} and --far {} m)", opts.mesh.display(), opts.near, opts.far)));
         }
     }
+    // Measured on every run (also a resumed one, which must fuse at the same voxel):
+    // the low-quality views do not change.
+    let (voxel, voxel_reason) = match opts.voxel {
+        Some(v) => (v, format!("voxel {v} m: --voxel")),
+        None => footprint_voxel(ctx, &gpu_mesh, &rig, &by_location, opts)?,
+    };
+    opts.check_truncation(voxel)?;
 
     // 2. The run's folder and manifest.
     let _lock = if cluster.is_root() {
@@ -366,10 +442,10 @@ pub fn run_on(ctx: &Context, cluster: &Cluster, opts: &RefineOptions, out: &Path
 
     // 3. Per location: correct (or read back) and write; each location is fused once
     //    the locations within the consistency window after it are there.
-    let truncation = opts.truncation();
-    let mut corrected = Fusion::new(ctx, opts.voxel, truncation)?;
-    let mut uncorrected = if opts.also_uncorrected { Some(Fusion::new(ctx, opts.voxel, truncation)?) } else { None };
-    let reach_of_views = fusion::reach(rig.views.iter().map(|v| v.intrinsics), opts.max_depth, truncation, opts.voxel);
+    let truncation = opts.truncation(voxel);
+    let mut corrected = Fusion::new(ctx, voxel, truncation)?;
+    let mut uncorrected = if opts.also_uncorrected { Some(Fusion::new(ctx, voxel, truncation)?) } else { None };
+    let reach_of_views = fusion::reach(rig.views.iter().map(|v| v.intrinsics), opts.max_depth, truncation, voxel);
     let rule = FuseRule { consistency: opts.consistency, fallback: opts.fallback, max_depth: opts.max_depth };
     let mut window: Window<Vec<Vec<[f32; 3]>>> = Window::new(rule);
     // The corrected depth fusion reads: a correction smaller than --min-correction is
@@ -434,18 +510,25 @@ pub fn run_on(ctx: &Context, cluster: &Cluster, opts: &RefineOptions, out: &Path
     // 4. The point clouds and meshes.
     let mut written = Vec::new();
     let tsdf_blocks = corrected.tsdf.block_count();
-    let mut write = |fusion: &mut Fusion, suffix: &str| -> Result<(usize, usize, usize)> {
+    let pictures = pictures_along(&samples, &rig);
+    let mut write = |fusion: &mut Fusion, suffix: &str| -> Result<(usize, usize, Mesh)> {
         let (points, mesh) = (out.join(format!("points{suffix}.ply")), out.join(format!("mesh{suffix}.ply")));
         fusion.cloud.write_ply(&points)?;
         let surface = marching_tetrahedra(&fusion.tsdf.blocks(|_| true)?);
         if surface.triangles.is_empty() {
             return Err(Error::Invalid(format!("refine: the fused volume has no surface (is --max-depth {} m below every depth?)", opts.max_depth)));
         }
+        let extracted = surface.triangles.len();
+        // A post step on the finished surface, whichever way it was extracted.
+        let surface = if opts.simplify > 0.0 { surface.simplified(0.0, opts.simplify).without_degenerate_triangles() } else { surface };
         surface.write_ply(&mesh)?;
+        let stem = format!("mesh{suffix}");
+        let views = write_rendered(&render_pictures(ctx, &surface, &pictures, &Colouring::Shaded, &format!("{stem}.ply"), (opts.near, opts.far))?, out, &stem)?;
         written.extend([points, mesh]);
-        Ok((fusion.cloud.len(), surface.positions.len(), surface.triangles.len()))
+        written.extend(views);
+        Ok((fusion.cloud.len(), extracted, surface))
     };
-    let (points, mesh_vertices, mesh_triangles) = write(&mut corrected, "")?;
+    let (points, unsimplified_triangles, surface) = write(&mut corrected, "")?;
     if let Some(u) = &mut uncorrected {
         write(u, "_uncorrected")?;
     }
@@ -454,10 +537,13 @@ pub fn run_on(ctx: &Context, cluster: &Cluster, opts: &RefineOptions, out: &Path
         views: samples.len(),
         resumed,
         points,
-        mesh_vertices,
-        mesh_triangles,
+        mesh_vertices: surface.positions.len(),
+        mesh_triangles: surface.triangles.len(),
         kept: corrected.tsdf.kept,
         tsdf_blocks,
+        voxel,
+        voxel_reason,
+        unsimplified_triangles,
         tsdf_bytes: corrected.tsdf.volume.device_bytes(),
         location_seconds,
         seconds: started.elapsed().as_secs_f64(),

@@ -1,13 +1,16 @@
 //! `mvrefine compare-meshes`: meshes against a reference mesh in 3-D (accuracy,
 //! completeness, chamfer, precision, recall, F-score; `mvrefine::eval::compare_meshes`),
 //! the table on stdout and, with `--out`, the table as markdown and CSV and each mesh
-//! coloured by its distance to the reference. No Vulkan device is needed, except to render
-//! the observed region of `--seen-from`.
+//! coloured by its distance to the reference, as PLY and, with a trajectory
+//! (`--seen-from` or `--pictures-from`), as PNG pictures from a few of its locations
+//! (`mvrefine::eval::mesh_pictures`). No Vulkan device is needed, except to render the
+//! observed region and the pictures.
 
 use mvrefine::eval::compare_meshes::{self, CompareOptions, Comparison, SampledSurface, Scope};
 use mvrefine::data::dataset::Split;
 use mvrefine::eval::observed::ObservedRegion;
-use mvrefine::geometry::{sample_views, Rig, Sampling, Trajectory};
+use mvrefine::eval::mesh_pictures::{pictures_along, render_pictures, write_rendered, Colouring, Picture, Rendered};
+use mvrefine::geometry::{sample_views, Rig, Sampling, Trajectory, ViewSample};
 use mvrefine::render::Mesh;
 use mvrefine::vk::Context;
 use mvrefine::{Error, Result};
@@ -38,8 +41,13 @@ pub struct CompareArgs {
     /// mesh's samples inside a view's frustum (docs/refine.md). Needs a Vulkan device.
     #[arg(long, value_name = "TRAJECTORY")]
     seen_from: Option<PathBuf>,
-    /// The rig of --seen-from (default: the built-in 96×288 rig, Rig::default).
-    #[arg(long, value_name = "FILE", requires = "seen_from")]
+    /// With --out: pictures of each mesh coloured by its distance from a few locations
+    /// of this trajectory (default: --seen-from's), `<stem>_distance-view-K.png`.
+    #[arg(long, value_name = "TRAJECTORY")]
+    pictures_from: Option<PathBuf>,
+    /// The rig of --seen-from and --pictures-from (default: the built-in 96×288 rig,
+    /// Rig::default).
+    #[arg(long, value_name = "FILE")]
     rig: Option<PathBuf>,
     /// Travelled metres between the locations of --seen-from.
     #[arg(long, default_value_t = 0.65)]
@@ -78,9 +86,21 @@ pub fn compare_meshes(args: &CompareArgs) -> Result<()> {
     if let Some(out) = args.out.as_deref().filter(|o| o.exists() && !o.is_dir()) {
         return Err(Error::file(out, "--out: exists and is not a folder; expected a folder (created if missing)"));
     }
+    if args.rig.is_some() && args.seen_from.is_none() && args.pictures_from.is_none() {
+        return Err(Error::Invalid("--rig: is the rig of --seen-from or --pictures-from; pass one of them".into()));
+    }
+    if args.pictures_from.is_some() && args.out.is_none() {
+        return Err(Error::Invalid("--pictures-from: the pictures are written into --out; pass --out DIR".into()));
+    }
     let reference = crate::load_mesh(&args.reference)?;
     let meshes = args.mesh.iter().map(|p| crate::load_mesh(p)).collect::<Result<Vec<_>>>()?;
-    let region = args.seen_from.as_deref().map(|t| observed_region(args, t, &reference)).transpose()?;
+    let ctx = if args.seen_from.is_some() || args.pictures_from.is_some() { Some(Context::new()?) } else { None };
+    let region = args.seen_from.as_deref().zip(ctx.as_ref()).map(|(t, ctx)| observed_region(ctx, args, t, &reference)).transpose()?;
+    let pictures_from = args.pictures_from.as_deref().or(args.seen_from.as_deref());
+    let pictures = match (pictures_from, &args.out) {
+        (Some(t), Some(_)) => pictures_along(&trajectory_samples(args, t, "--pictures-from")?, &rig_of(args)?),
+        _ => Vec::new(),
+    };
     let surface = SampledSurface::new(&reference, &opts).map_err(|e| Error::file(&args.reference, e))?;
     let scope = region.as_ref().map(|r| Scope::new(r, &surface));
     let mut rows: Vec<Comparison> = Vec::with_capacity(meshes.len());
@@ -101,31 +121,53 @@ pub fn compare_meshes(args: &CompareArgs) -> Result<()> {
     print!("{table}");
     if let Some(out) = &args.out {
         let csv = compare_meshes::csv(&reference_name, &surface, &rows, &opts);
-        write_outputs(out, &table, &csv, &rows, &meshes, &args.mesh, opts.tau)?;
+        let rendered = match &ctx {
+            Some(ctx) if !pictures.is_empty() => Some(rows.iter().zip(&meshes).zip(distinct_stems(&args.mesh)).map(|((row, mesh), stem)| {
+                let colouring = Colouring::Distance { vertex_distances: &row.vertex_distances, tau: opts.tau };
+                render_pictures(ctx, mesh, &pictures, &colouring, &format!("{stem}, coloured by the distance to the reference"), PICTURE_CLIP)
+            }).collect::<Result<Vec<_>>>()?),
+            _ => None,
+        };
+        write_outputs(out, &table, &csv, &rows, &meshes, &args.mesh, opts.tau, rendered.as_deref().map(|r| (r, pictures.as_slice())))?;
     }
     Ok(())
 }
 
-/// The region the views of `trajectory` see of `reference`.
-fn observed_region(args: &CompareArgs, trajectory: &Path, reference: &Mesh) -> Result<ObservedRegion> {
-    let rig = match &args.rig {
-        Some(path) => Rig::load(path)?,
-        None => Rig::default(),
-    };
+fn rig_of(args: &CompareArgs) -> Result<Rig> {
+    match &args.rig {
+        Some(path) => Rig::load(path),
+        None => Ok(Rig::default()),
+    }
+}
+
+/// The views along `trajectory` (of the option `what`), sampled as `refine` samples
+/// them, of the split asked for.
+fn trajectory_samples(args: &CompareArgs, trajectory: &Path, what: &str) -> Result<Vec<ViewSample>> {
     let poses = Trajectory::load(trajectory, None)?;
-    let mut samples = sample_views(&poses, &rig, &Sampling { spacing: args.spacing, perturbations: 0, ..Sampling::default() })?;
+    let mut samples = sample_views(&poses, &rig_of(args)?, &Sampling { spacing: args.spacing, perturbations: 0, ..Sampling::default() })?;
     let locations = samples.iter().map(|s| s.location + 1).max().unwrap_or(0);
     if let Some(split) = mvrefine::eval::parse_split(&args.split)? {
         samples.retain(|s| Split::of(s.location, locations) == split);
     }
     if samples.is_empty() {
-        return Err(Error::file(trajectory, format!("--seen-from: no location (split {}, spacing {} m)", args.split, args.spacing)));
+        return Err(Error::file(trajectory, format!("{what}: no location (split {}, spacing {} m)", args.split, args.spacing)));
     }
-    let ctx = Context::new()?;
-    ObservedRegion::render(&ctx, reference, &rig, &samples, 0.1, args.max_depth)
+    Ok(samples)
 }
 
-fn write_outputs(out: &Path, table: &str, csv: &str, rows: &[Comparison], meshes: &[Mesh], paths: &[PathBuf], tau: f64) -> Result<()> {
+/// The region the views of `trajectory` see of `reference`.
+fn observed_region(ctx: &Context, args: &CompareArgs, trajectory: &Path, reference: &Mesh) -> Result<ObservedRegion> {
+    let samples = trajectory_samples(args, trajectory, "--seen-from")?;
+    ObservedRegion::render(ctx, reference, &rig_of(args)?, &samples, 0.1, args.max_depth)
+}
+
+/// Near and far clip of the pictures, metres.
+const PICTURE_CLIP: (f64, f64) = (0.1, 200.0);
+
+/// The tables, each mesh coloured by its distance and its pictures (rendered before
+/// anything is written, one list a mesh), if any.
+#[allow(clippy::too_many_arguments)]
+fn write_outputs(out: &Path, table: &str, csv: &str, rows: &[Comparison], meshes: &[Mesh], paths: &[PathBuf], tau: f64, pictured: Option<(&[Vec<Rendered>], &[Picture])>) -> Result<()> {
     let stems = distinct_stems(paths);
     let legend = format!(
         "\n`<stem>_distance.ply`: each mesh with its vertices coloured by their distance to the reference surface, \
@@ -133,13 +175,29 @@ fn write_outputs(out: &Path, table: &str, csv: &str, rows: &[Comparison], meshes
         tau,
         stems.iter().zip(paths).map(|(s, p)| format!("- `{s}_distance.ply`: {}", p.display())).collect::<Vec<_>>().join("\n")
     );
+    let legend = match pictured {
+        Some((_, pictures)) => format!(
+            "{legend}\n`<stem>_distance-view-K.png`: each mesh in the same colours, rendered from {} locations of the trajectory ({}), the colour bar in metres.\n",
+            pictures.len(),
+            pictures.iter().map(|p| p.location.to_string()).collect::<Vec<_>>().join(", ")
+        ),
+        None => legend,
+    };
     mvrefine::files::create_dir_all(out)?;
     mvrefine::files::write_atomically(&out.join("compare.md"), format!("{table}{legend}").as_bytes())?;
     mvrefine::files::write_atomically(&out.join("compare.csv"), csv.as_bytes())?;
-    for ((row, mesh), stem) in rows.iter().zip(meshes).zip(&stems) {
+    let mut pngs = Vec::new();
+    for (k, ((row, mesh), stem)) in rows.iter().zip(meshes).zip(&stems).enumerate() {
         compare_meshes::distance_mesh(mesh, row, tau).write_ply(&out.join(format!("{stem}_distance.ply")))?;
+        if let Some((rendered, _)) = pictured {
+            pngs.extend(write_rendered(&rendered[k], out, &format!("{stem}_distance"))?);
+        }
     }
     println!("wrote {}: compare.md, compare.csv, {}", out.display(), stems.iter().map(|s| format!("{s}_distance.ply")).collect::<Vec<_>>().join(", "));
+    if !pngs.is_empty() {
+        let names: Vec<String> = pngs.iter().filter_map(|p| p.file_name()).map(|n| n.to_string_lossy().into_owned()).collect();
+        println!("pictures (coloured by the distance to the reference, 0 to τ = {tau} m): {}", names.join(", "));
+    }
     Ok(())
 }
 

@@ -26,9 +26,10 @@ pub struct RefineArgs {
     /// Travelled metres between locations.
     #[arg(long, default_value_t = 0.65)]
     spacing: f64,
-    /// Voxel of the TSDF and of the point cloud's downsampling, metres.
-    #[arg(long, default_value_t = 0.02)]
-    voxel: f64,
+    /// Voxel of the TSDF and of the point cloud's downsampling, metres (default: the
+    /// median pixel footprint of the views within --max-depth; docs/refine.md).
+    #[arg(long)]
+    voxel: Option<f64>,
     /// TSDF truncation distance, metres (default: 4 voxels).
     #[arg(long)]
     truncation: Option<f64>,
@@ -78,6 +79,10 @@ pub struct RefineArgs {
     /// nothing (none).
     #[arg(long, default_value = "lq", value_parser = ["lq", "none"])]
     fallback: String,
+    /// Simplify the meshes where the surface moves by at most this, metres
+    /// (meshoptimizer's edge collapse; 0: off).
+    #[arg(long, default_value_t = 0.01)]
+    simplify: f64,
     /// Folder of the run (created; a run already there with the same options resumes).
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
@@ -113,6 +118,7 @@ pub fn refine(cluster: &mvrefine::cluster::Cluster, args: &RefineArgs) -> Result
             window: args.consistency_window,
         },
         fallback: args.fallback == "lq",
+        simplify: args.simplify,
     };
     let ctx = Context::new()?;
     let bar = if cluster.is_root() { progress_bar("refining {bar:30} {pos}/{len} locations ({elapsed}, {eta} left) {msg}") } else { indicatif::ProgressBar::hidden() };
@@ -137,8 +143,10 @@ pub fn refine(cluster: &mvrefine::cluster::Cluster, args: &RefineArgs) -> Result
         let rest = if opts.fallback { "their low-quality depth fused elsewhere" } else { "nothing fused elsewhere" };
         println!("consistency: {:.1}% of the corrected pixels confirmed by the neighbouring views ({rest})", share(&report.kept));
     }
+    println!("{}", report.voxel_reason);
+    let simplified = if opts.simplify > 0.0 { format!(" (simplified within {} m from {})", opts.simplify, report.unsimplified_triangles) } else { String::new() };
     println!(
-        "fused: {} points, a mesh of {} vertices and {} triangles; TSDF {} blocks, {:.1} MiB on the device; {:.1} s in all",
+        "fused: {} points, a mesh of {} vertices and {} triangles{simplified}; TSDF {} blocks, {:.1} MiB on the device; {:.1} s in all",
         report.points,
         report.mesh_vertices,
         report.mesh_triangles,

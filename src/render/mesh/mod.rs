@@ -39,6 +39,14 @@ use std::io::Write;
 mod obj;
 mod ply;
 
+/// Whether a triangle's corners span an area: the cross product of two edges is not
+/// exactly 0 in f64 (the loaders' test; collinear or coincident corners, which an edge
+/// collapse can leave, would be skipped with a warning by every reader of the file).
+pub fn spans_area(corners: [[f32; 3]; 3]) -> bool {
+    let [a, b, c] = corners.map(|p| glam::DVec3::from_array(p.map(f64::from)));
+    (b - a).cross(c - a) != glam::DVec3::ZERO
+}
+
 /// Colour given to vertices of files that carry none.
 pub const DEFAULT_GREY: [f32; 3] = [0.5, 0.5, 0.5];
 
@@ -184,6 +192,37 @@ impl Mesh {
         self.colors = colors;
     }
 
+    /// The mesh with vertices at the same position welded (the simplifier collapses
+    /// edges of a connected surface), then simplified to `keep_fraction` of its
+    /// triangles (0: as few as the error allows; 1 or more: welded only) where the
+    /// surface moves by at most `error` metres (meshoptimizer's quadric edge collapse,
+    /// absolute error). Collapses can leave zero-area triangles and unused vertices:
+    /// [`Mesh::without_degenerate_triangles`] drops them.
+    pub fn simplified(&self, keep_fraction: f64, error: f64) -> Mesh {
+        let indices: Vec<u32> = self.triangles.iter().flatten().copied().collect();
+        let (count, remap) = meshopt::generate_vertex_remap(&self.positions, Some(&indices));
+        let positions = meshopt::remap_vertex_buffer(&self.positions, count, &remap);
+        let colors = meshopt::remap_vertex_buffer(&self.colors, count, &remap);
+        let indices = meshopt::remap_index_buffer(Some(&indices), count, &remap);
+        let indices = if keep_fraction < 1.0 {
+            let target = ((indices.len() / 3) as f64 * keep_fraction).round() as usize * 3;
+            meshopt::simplify_decoder(&indices, &positions, target, error as f32, meshopt::SimplifyOptions::ErrorAbsolute, None)
+        } else {
+            indices
+        };
+        let triangles = indices.chunks_exact(3).map(|t| [t[0], t[1], t[2]]).collect();
+        Mesh { positions, colors, triangles }
+    }
+
+    /// The mesh without triangles of zero area ([`spans_area`]) and the vertices no
+    /// triangle uses any more.
+    pub fn without_degenerate_triangles(mut self) -> Mesh {
+        let positions = &self.positions;
+        self.triangles.retain(|t| spans_area(t.map(|i| positions[i as usize])));
+        self.drop_unused_vertices();
+        self
+    }
+
     /// Writes the mesh as OBJ, atomically: `v x y z r g b` lines (vertex colours, read by
     /// MeshLab, Blender and tobj) then `f a b c` lines (1-based).
     pub fn write_obj(&self, path: &Path) -> Result<()> {
@@ -259,13 +298,10 @@ impl Triangles {
 
     /// Keeps a triangle of three distinct vertices unless its area is exactly zero.
     fn triangle(&mut self, t: [u32; 3]) {
-        let [a, b, c] = t.map(|i| self.mesh.positions[i as usize].map(f64::from));
-        let (u, v) = ([b[0] - a[0], b[1] - a[1], b[2] - a[2]], [c[0] - a[0], c[1] - a[1], c[2] - a[2]]);
-        let cross = [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]];
-        if cross == [0.0; 3] {
-            self.zero_area += 1;
-        } else {
+        if spans_area(t.map(|i| self.mesh.positions[i as usize])) {
             self.mesh.triangles.push(t);
+        } else {
+            self.zero_area += 1;
         }
     }
 
