@@ -136,6 +136,19 @@ pub fn render_pictures(ctx: &Context, mesh: &Mesh, pictures: &[Picture], colouri
     Ok(rendered)
 }
 
+/// [`render_pictures`], or none, with a warning, where the mesh does not fit the device
+/// beside what it holds (a street of hundreds of millions of triangles at `--simplify
+/// 0`): pictures are not worth failing the run that made the mesh.
+pub fn render_if_it_fits(ctx: &Context, mesh: &Mesh, pictures: &[Picture], colouring: &Colouring, title: &str, clip: (f64, f64)) -> Result<Vec<Rendered>> {
+    match render_pictures(ctx, mesh, pictures, colouring, title, clip) {
+        Err(e @ Error::OutOfDeviceMemory { .. }) => {
+            log::warn!("{title}: no pictures drawn: {e}");
+            Ok(Vec::new())
+        }
+        other => other,
+    }
+}
+
 /// Writes the pictures as `<stem>-view-K.png` into `dir`, each atomically; returns the
 /// paths written.
 pub fn write_rendered(rendered: &[Rendered], dir: &Path, stem: &str) -> Result<Vec<PathBuf>> {

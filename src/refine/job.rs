@@ -32,7 +32,7 @@ use crate::cluster::Cluster;
 use crate::data::exr_io::{self, Samples};
 use crate::data::dataset::Split;
 use crate::data::preview;
-use crate::eval::mesh_pictures::{pictures_along, render_pictures, write_rendered, Colouring};
+use crate::eval::mesh_pictures::{pictures_along, render_if_it_fits, write_rendered, Colouring};
 use crate::error::{shorten, Error, Result};
 use crate::geometry::{sample_views, Intrinsics, Rig, Sampling, Trajectory, ViewSample};
 use crate::model::geometry::Pose;
@@ -523,7 +523,7 @@ pub fn run_on(ctx: &Context, cluster: &Cluster, opts: &RefineOptions, out: &Path
         let surface = if opts.simplify > 0.0 { surface.simplified(0.0, opts.simplify).without_degenerate_triangles() } else { surface };
         surface.write_ply(&mesh)?;
         let stem = format!("mesh{suffix}");
-        let views = write_rendered(&render_pictures(ctx, &surface, &pictures, &Colouring::Shaded, &format!("{stem}.ply"), (opts.near, opts.far))?, out, &stem)?;
+        let views = write_rendered(&render_if_it_fits(ctx, &surface, &pictures, &Colouring::Shaded, &format!("{stem}.ply"), (opts.near, opts.far))?, out, &stem)?;
         written.extend([points, mesh]);
         written.extend(views);
         Ok((fusion.cloud.len(), extracted, surface))

@@ -9,7 +9,7 @@
 use mvrefine::eval::compare_meshes::{self, CompareOptions, Comparison, SampledSurface, Scope};
 use mvrefine::data::dataset::Split;
 use mvrefine::eval::observed::ObservedRegion;
-use mvrefine::eval::mesh_pictures::{pictures_along, render_pictures, write_rendered, Colouring, Picture, Rendered};
+use mvrefine::eval::mesh_pictures::{pictures_along, render_if_it_fits, write_rendered, Colouring, Picture, Rendered};
 use mvrefine::geometry::{sample_views, Rig, Sampling, Trajectory, ViewSample};
 use mvrefine::render::Mesh;
 use mvrefine::vk::Context;
@@ -124,7 +124,7 @@ pub fn compare_meshes(args: &CompareArgs) -> Result<()> {
         let rendered = match &ctx {
             Some(ctx) if !pictures.is_empty() => Some(rows.iter().zip(&meshes).zip(distinct_stems(&args.mesh)).map(|((row, mesh), stem)| {
                 let colouring = Colouring::Distance { vertex_distances: &row.vertex_distances, tau: opts.tau };
-                render_pictures(ctx, mesh, &pictures, &colouring, &format!("{stem}, coloured by the distance to the reference"), PICTURE_CLIP)
+                render_if_it_fits(ctx, mesh, &pictures, &colouring, &format!("{stem}, coloured by the distance to the reference"), PICTURE_CLIP)
             }).collect::<Result<Vec<_>>>()?),
             _ => None,
         };
@@ -169,6 +169,8 @@ const PICTURE_CLIP: (f64, f64) = (0.1, 200.0);
 #[allow(clippy::too_many_arguments)]
 fn write_outputs(out: &Path, table: &str, csv: &str, rows: &[Comparison], meshes: &[Mesh], paths: &[PathBuf], tau: f64, pictured: Option<(&[Vec<Rendered>], &[Picture])>) -> Result<()> {
     let stems = distinct_stems(paths);
+    // The legend names the pictures where some were drawn (not where none fitted).
+    let pictured = pictured.filter(|(rendered, _)| rendered.iter().any(|r| !r.is_empty()));
     let legend = format!(
         "\n`<stem>_distance.ply`: each mesh with its vertices coloured by their distance to the reference surface, \
          Turbo colour map from 0 m (near black) through blue, green and yellow to τ = {} m (dark red), clamped above.\n\n{}\n",

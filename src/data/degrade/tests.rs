@@ -92,7 +92,7 @@ fn range_noise_is_along_the_rays_and_grows_with_distance() {
     let cams: Vec<DVec3> = cameras().iter().map(|c| *c + DVec3::new(0.013, 0.0, 0.0)).collect();
     let (lq, _) = degrade(&hq, &cams, &recipe, 3).unwrap();
     // Welded but not decimated: the vertices in the order the noise saw them.
-    let reference = decimate(&hq, 1.0, 0.0);
+    let reference = hq.simplified(1.0, 0.0);
     assert_eq!(lq.positions.len(), reference.positions.len());
     let mut normalised = [Vec::new(), Vec::new()];
     let mut raw = [0.0f64, 0.0];
@@ -120,7 +120,7 @@ fn bulges_are_smooth_bounded_and_along_the_normal() {
     let hq = wall(5.0, 0.0, 40.0, 0.25);
     let recipe = Recipe { bulges: 4, bulge_radius: 1.0, bulge_amplitude: 0.1, ..off() };
     let (lq, _) = degrade(&hq, &cameras(), &recipe, 7).unwrap();
-    let reference = decimate(&hq, 1.0, 0.0);
+    let reference = hq.simplified(1.0, 0.0);
     let moved: Vec<DVec3> = (0..lq.positions.len()).map(|i| pos(&lq, i) - pos(&reference, i)).collect();
     // The wall's normal is ±y: nothing moves along x or z.
     assert!(moved.iter().all(|m| m.x.abs() < 1e-5 && m.z.abs() < 1e-5));
@@ -184,8 +184,7 @@ fn deterministic_for_a_seed_and_different_for_another() {
     let a = degrade(&hq, &cameras(), &recipe, 5).unwrap();
     assert_eq!(a, degrade(&hq, &cameras(), &recipe, 5).unwrap());
     assert_ne!(a.0, degrade(&hq, &cameras(), &recipe, 6).unwrap().0);
-    let corner = |t: &[u32; 3], k: usize| glam::Vec3::from_array(a.0.positions[t[k] as usize]);
-    assert!(a.0.triangles.iter().all(|t| has_area([corner(t, 0), corner(t, 1), corner(t, 2)])), "no zero-area triangle is written");
+    assert!(a.0.triangles.iter().all(|t| spans_area(t.map(|i| a.0.positions[i as usize]))), "no zero-area triangle is written");
     assert!(a.1.decimated_triangles < a.1.input_triangles && a.1.in_range_triangles < a.1.decimated_triangles && a.1.output_triangles < a.1.in_range_triangles, "{:?}", a.1);
 }
 
