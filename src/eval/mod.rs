@@ -13,6 +13,7 @@
 
 pub mod compare_meshes;
 pub mod experiment;
+pub mod mesh_pictures;
 pub mod observed;
 mod previews;
 mod report;
