@@ -7,9 +7,15 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 /// The temporary name `path` is written under before the rename.
-fn temporary_beside(path: &Path) -> PathBuf {
+fn temporary_for(path: &Path) -> PathBuf {
+    temporary_beside(path, "tmp")
+}
+
+/// A hidden temporary name beside `path` for this process, `tag` telling it apart from
+/// others of the same target (a streamed file's parts).
+pub fn temporary_beside(path: &Path, tag: &str) -> PathBuf {
     path.with_file_name(format!(
-        ".{}.tmp{}",
+        ".{}.{tag}{}",
         path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
         std::process::id()
     ))
@@ -66,7 +72,7 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
 /// renamed over `path` once `fill` succeeds. On any failure the temporary file is
 /// removed and `path` is untouched.
 pub fn write_atomically_with(path: &Path, fill: impl FnOnce(&mut BufWriter<std::fs::File>) -> std::io::Result<()>) -> Result<()> {
-    let tmp = temporary_beside(path);
+    let tmp = temporary_for(path);
     let result = (|| -> std::io::Result<()> {
         let file = std::fs::File::create(&tmp)?;
         let mut writer = BufWriter::with_capacity(1 << 20, file);

@@ -469,3 +469,112 @@ fn blocks_taken_off_the_device_come_back_before_a_view_reaches_them_again() {
     assert!(merged.voxels == all.voxels, "the blocks that went to the host and back are not the volume's that never evicted");
     common::assert_no_validation_messages(&ctx);
 }
+
+/// A mesh's vertices as sortable bits (position, colour byte) and its triangles as the
+/// sorted triples of those: the same for two meshes that are the same surface, whatever
+/// the order of their vertices and triangles.
+fn surface_set(mesh: &mvrefine::render::Mesh) -> (Vec<([u32; 3], [u8; 3])>, Vec<[([u32; 3], [u8; 3]); 3]>) {
+    let vertex = |i: u32| (mesh.positions[i as usize].map(f32::to_bits), mesh.colors[i as usize].map(|c| (c.clamp(0.0, 1.0) * 255.0).round() as u8));
+    let mut vertices: Vec<_> = (0..mesh.positions.len() as u32).map(vertex).collect();
+    let mut triangles: Vec<_> = mesh.triangles.iter().map(|t| t.map(vertex)).collect();
+    vertices.sort_unstable();
+    triangles.sort_unstable();
+    (vertices, triangles)
+}
+
+#[test]
+fn a_surface_meshed_as_its_blocks_leave_the_device_is_the_whole_volume_s() {
+    use mvrefine::refine::consistency::Kept;
+    use mvrefine::refine::fusion::{block_centre, distance2, reach, FusionView, Tsdf};
+    let ctx = common::context();
+    let (voxel, truncation, max_depth) = (0.05, 0.15, 5.0);
+    let walk = street_walk();
+    let c = (SIZE as f64 - 1.0) / 2.0;
+    let k = mvrefine::Intrinsics { fx: F, fy: F, cx: c, cy: c, width: SIZE as u32, height: SIZE as u32 };
+    let reach = reach([k], max_depth, truncation, voxel);
+    let dir = mvrefine::files::ScratchDir::new("tsdf-stream").unwrap();
+    let path = dir.path().join("mesh.ply");
+    let mut whole = Volume::new(&ctx, voxel as f32, truncation as f32).unwrap();
+    let mut tsdf = Tsdf::streaming(&ctx, voxel, truncation, &path).unwrap();
+    let side = tsdf.block_side();
+    for (i, (pose, idepth)) in walk.iter().enumerate() {
+        whole.integrate(&ctx, &walk_view(pose, idepth, max_depth)).unwrap();
+        let view = FusionView { intrinsics: k, world_from_camera: *pose, idepth: idepth.clone(), fallback: None, color: None };
+        tsdf.fuse(&ctx, std::slice::from_ref(&view), std::slice::from_ref(idepth), Kept::default(), max_depth, reach).unwrap();
+        // refine's rule, every third view: the blocks no later camera reaches are final.
+        let later: Vec<[f64; 3]> = walk[i + 1..].iter().map(|(p, _)| [p[0][3], p[1][3], p[2][3]]).collect();
+        if i % 3 == 2 {
+            tsdf.evict(&ctx, |b| later.iter().all(|&x| distance2(block_centre(b, side), x) > reach * reach)).unwrap();
+        }
+    }
+    let on_device = tsdf.volume.block_count();
+    assert!(!path.exists(), "the file is written at the end");
+    let streamed = tsdf.finish_surface().unwrap().expect("a streaming volume");
+    assert_eq!(tsdf.block_count(), whole.block_count());
+    let left = whole.block_count() - on_device;
+    assert!(left > whole.block_count() / 4, "the walk streams {left} of {} blocks", whole.block_count());
+    assert!(streamed.most_held < left / 2, "the host held {} of the {left} blocks streamed at once", streamed.most_held);
+    let reference = whole.extract_mesh().unwrap();
+    let mesh = mvrefine::render::Mesh::load(&path).unwrap();
+    assert!(reference.triangles.len() > 10_000, "{} triangles", reference.triangles.len());
+    assert_eq!((streamed.vertices, streamed.triangles), (reference.positions.len(), reference.triangles.len()));
+    assert_eq!((mesh.positions.len(), mesh.triangles.len()), (reference.positions.len(), reference.triangles.len()), "welded as the whole volume's mesh is");
+    assert!(surface_set(&mesh) == surface_set(&reference), "the streamed surface is not the whole volume's");
+    // Only the file: the temporary vertex and face files are gone.
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+
+    // Evicting blocks a later view reaches again is an error, and writes nothing.
+    let early_path = dir.path().join("early.ply");
+    let mut early = Tsdf::streaming(&ctx, voxel, truncation, &early_path).unwrap();
+    for (pose, idepth) in &walk[..2] {
+        let view = FusionView { intrinsics: k, world_from_camera: *pose, idepth: idepth.clone(), fallback: None, color: None };
+        let _ = early.fuse(&ctx, std::slice::from_ref(&view), std::slice::from_ref(idepth), Kept::default(), max_depth, reach);
+        let evicted = early.evict(&ctx, |_| true);
+        if let Err(e) = evicted {
+            assert!(e.to_string().contains("fused twice"), "{e}");
+            drop(early);
+            assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1, "no file and no temporary of the failed stream");
+            common::assert_no_validation_messages(&ctx);
+            return;
+        }
+    }
+    panic!("the second view's blocks, evicted again, were taken twice without an error");
+}
+
+#[test]
+fn a_streamed_ply_is_the_file_write_ply_writes_and_a_dropped_one_leaves_none() {
+    use mvrefine::refine::tsdf::marching_tetrahedra::MeshSink;
+    use mvrefine::render::ply_write::PlyStream;
+    let dir = mvrefine::files::ScratchDir::new("ply-stream").unwrap();
+    let mesh = mvrefine::render::Mesh {
+        positions: (0..6).map(|i| [i as f32 * 0.5, -(i as f32), 1e3 + i as f32]).collect(),
+        colors: (0..6).map(|i| [i as f32 / 5.0, 0.25, 1.0 - i as f32 / 5.0]).collect(),
+        triangles: vec![[0, 1, 2], [2, 3, 4], [4, 5, 0], [1, 3, 5]],
+    };
+    let (whole, streamed) = (dir.path().join("whole.ply"), dir.path().join("streamed.ply"));
+    mesh.write_ply(&whole).unwrap();
+    let mut stream = PlyStream::mesh(&streamed).unwrap();
+    // Interleaved, as the mesher gives them: each triangle after its vertices.
+    for (i, (p, c)) in mesh.positions.iter().zip(&mesh.colors).enumerate() {
+        assert_eq!(stream.vertex(*p, *c).unwrap(), i as u32);
+        if i == 2 {
+            stream.triangle(mesh.triangles[0]).unwrap();
+        }
+    }
+    let e = stream.triangle([0, 1, 6]).unwrap_err().to_string();
+    assert!(e.contains("streamed.ply") && e.contains("vertex 6 of 6"), "{e}");
+    let e = stream.vertex([0.0, f32::NAN, 0.0], [0.0; 3]).unwrap_err().to_string();
+    assert!(e.contains("streamed.ply") && e.contains("is not finite"), "{e}");
+    for t in &mesh.triangles[1..] {
+        stream.triangle(*t).unwrap();
+    }
+    stream.finish().unwrap();
+    assert_eq!(std::fs::read(&streamed).unwrap(), std::fs::read(&whole).unwrap());
+
+    // Dropped before it finishes: the previous file stays as it was, no temporary left.
+    let mut stream = PlyStream::mesh(&streamed).unwrap();
+    stream.vertex([1.0; 3], [0.5; 3]).unwrap();
+    drop(stream);
+    assert_eq!(std::fs::read(&streamed).unwrap(), std::fs::read(&whole).unwrap());
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 2);
+}

@@ -7,12 +7,14 @@
 //! near the current stretch and the result is that of a volume that never evicted.
 
 use super::consistency::{self, Consistency, Kept};
+use super::tsdf::stream::SurfaceStream;
 use super::tsdf::{Blocks, DepthView, PackedBlocks, Volume, BLOCK_SIDE};
 use crate::error::Result;
 use crate::geometry::Intrinsics;
 use crate::model::geometry::Pose;
 use crate::vk::Context;
 use std::collections::VecDeque;
+use std::path::Path;
 
 /// One view to fuse: its camera, the inverse depth proposed for it and, where the
 /// rule falls back, the depth to fuse where the check drops a proposed pixel.
@@ -162,18 +164,42 @@ pub fn reach(intrinsics: impl IntoIterator<Item = Intrinsics>, max_depth: f64, t
     (max_depth + truncation) * longest_ray + 0.5 * 3f64.sqrt() * voxel * BLOCK_SIDE as f64
 }
 
-/// A TSDF volume on the device with the blocks it evicted on the host.
+/// A TSDF volume on the device with the blocks it evicted: on the host, or, where its
+/// surface is streamed ([`Tsdf::streaming`]), meshed into a file as they become final.
 pub struct Tsdf {
     pub volume: Volume,
-    /// Blocks off the device, packed as the device stores them.
+    /// Blocks off the device, packed as the device stores them (none where streamed).
     pub host: PackedBlocks,
+    /// Where evicted blocks go instead of `host`: their surface, into a file.
+    surface: Option<SurfaceStream>,
+    /// Blocks evicted into the streamed surface.
+    streamed: usize,
     /// What the checks of the locations fused kept.
     pub kept: Kept,
 }
 
 impl Tsdf {
     pub fn new(ctx: &Context, voxel: f64, truncation: f64) -> Result<Tsdf> {
-        Ok(Tsdf { volume: Volume::new(ctx, voxel as f32, truncation as f32)?, host: PackedBlocks::default(), kept: Kept::default() })
+        Ok(Tsdf { volume: Volume::new(ctx, voxel as f32, truncation as f32)?, host: PackedBlocks::default(), surface: None, streamed: 0, kept: Kept::default() })
+    }
+
+    /// A volume whose evicted blocks are meshed as they leave, into the PLY file `mesh`
+    /// ([`SurfaceStream`]): [`evict`](Self::evict)'s `far` must then be final (no view
+    /// still to come reaches those blocks, allocated or not), and
+    /// [`finish_surface`](Self::finish_surface) writes the file. The host holds only the
+    /// blocks along the border of what is meshed.
+    pub fn streaming(ctx: &Context, voxel: f64, truncation: f64, mesh: &Path) -> Result<Tsdf> {
+        let surface = Some(SurfaceStream::create(mesh, voxel as f32)?);
+        Ok(Tsdf { surface, ..Tsdf::new(ctx, voxel, truncation)? })
+    }
+
+    /// Of a streaming volume: meshes the blocks still on the device and writes the
+    /// file (not where the surface is empty). None where the volume does not stream.
+    pub fn finish_surface(&mut self) -> Result<Option<Streamed>> {
+        let Some(surface) = self.surface.take() else { return Ok(None) };
+        let most_held = surface.most_held();
+        let (vertices, triangles) = surface.finish(self.volume.download_packed()?)?;
+        Ok(Some(Streamed { vertices, triangles, most_held }))
     }
 
     /// Side of a block, metres.
@@ -204,11 +230,19 @@ impl Tsdf {
         Ok(())
     }
 
-    /// Moves the device blocks `far` picks to the host.
+    /// Moves the device blocks `far` picks to the host, or into the streamed surface.
     pub fn evict(&mut self, ctx: &Context, far: impl Fn([i32; 3]) -> bool) -> Result<()> {
-        let gone = self.volume.evict_packed(ctx, far)?;
-        self.host.append(gone);
-        Ok(())
+        let gone = self.volume.evict_packed(ctx, &far)?;
+        match &mut self.surface {
+            Some(surface) => {
+                self.streamed += gone.len();
+                surface.take(gone, far)
+            }
+            None => {
+                self.host.append(gone);
+                Ok(())
+            }
+        }
     }
 
     /// The blocks `pick` chooses, from the device and the host, decoded and sorted.
@@ -224,10 +258,19 @@ impl Tsdf {
         Ok(all)
     }
 
-    /// Blocks fused, on the device and on the host.
+    /// Blocks fused, on the device, on the host and streamed.
     pub fn block_count(&self) -> usize {
-        self.volume.block_count() + self.host.len()
+        self.volume.block_count() + self.host.len() + self.streamed
     }
+}
+
+/// What a streamed surface came to ([`Tsdf::finish_surface`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Streamed {
+    pub vertices: usize,
+    pub triangles: usize,
+    /// The most evicted blocks held on the host at once, waiting for their neighbours.
+    pub most_held: usize,
 }
 
 /// The centre of block `c` of blocks of `side` metres (world, metres).

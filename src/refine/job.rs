@@ -23,7 +23,6 @@
 use super::consistency::{Consistency, Kept};
 use super::fusion::{self, FuseRule, FusionView, Tsdf, Window};
 use super::points::PointCloud;
-use super::tsdf::marching_tetrahedra::marching_tetrahedra;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use crate::cluster::Cluster;
 use crate::data::exr_io::{self, Samples};
@@ -34,6 +33,7 @@ use crate::geometry::{sample_views, Intrinsics, Rig, Sampling, Trajectory, ViewS
 use crate::model::geometry::Pose;
 use crate::model::{Batch, Model, Preset};
 use crate::render::raster::{self, GpuMesh, RasterCamera, FEATURES};
+use crate::render::ply_write::PlyStream;
 use crate::render::Mesh;
 use crate::tensor::DType;
 use crate::vk::Context;
@@ -115,6 +115,9 @@ pub struct RefineReport {
     pub kept: Kept,
     pub tsdf_blocks: usize,
     pub tsdf_bytes: u64,
+    /// The most device memory the engine held (allocator blocks) after a location's
+    /// fusion or at the end, bytes.
+    pub device_peak_bytes: u64,
     /// Seconds spent rendering, correcting and writing the locations done now (not
     /// the resumed ones), and in all.
     pub location_seconds: f64,
@@ -122,15 +125,18 @@ pub struct RefineReport {
     pub written: Vec<PathBuf>,
 }
 
-/// One fused depth source: its point cloud and TSDF volume.
+/// One fused depth source: its point cloud and TSDF volume, and the point cloud's file.
 struct Fusion {
     cloud: PointCloud,
+    points: PlyStream,
     tsdf: Tsdf,
 }
 
 impl Fusion {
-    fn new(ctx: &Context, voxel: f64, truncation: f64) -> Result<Fusion> {
-        Ok(Fusion { cloud: PointCloud::new(voxel)?, tsdf: Tsdf::new(ctx, voxel, truncation)? })
+    /// A fusion whose points and surface stream into `points` and `mesh` as the blocks
+    /// they lie in become final.
+    fn new(ctx: &Context, voxel: f64, truncation: f64, points: &Path, mesh: &Path) -> Result<Fusion> {
+        Ok(Fusion { cloud: PointCloud::new(voxel)?, points: PlyStream::point_cloud(points)?, tsdf: Tsdf::streaming(ctx, voxel, truncation, mesh)? })
     }
 
     /// Fuses a location's views with `depths` (already checked), counting what the
@@ -143,11 +149,18 @@ impl Fusion {
     }
 
     /// Moves the blocks farther than `reach` from every camera centre still to come off
-    /// the device: the volume's device memory follows the blocks near the trajectory's
-    /// current stretch, not the street's length.
+    /// the device, into the streamed surface: the volume's device memory follows the
+    /// blocks near the trajectory's current stretch, not the street's length, and the
+    /// host holds only those of them still waiting for their neighbours. No later view
+    /// reaches them, nor any block (allocated or not) farther than `reach`, so they are
+    /// final.
+    /// The points of those blocks are final too (a later view's points are nearer its
+    /// camera than `reach`), and go to the file with them.
     fn evict(&mut self, ctx: &Context, later: &ImmutableKdTree<f64, 3>, reach: f64) -> Result<()> {
         let side = self.tsdf.block_side();
-        self.tsdf.evict(ctx, |c| later.nearest_one::<SquaredEuclidean>(&fusion::block_centre(c, side)).distance > reach * reach)
+        let far = |c: [i32; 3]| later.nearest_one::<SquaredEuclidean>(&fusion::block_centre(c, side)).distance > reach * reach;
+        self.cloud.take_points(far).write_to(&mut self.points)?;
+        self.tsdf.evict(ctx, far)
     }
 }
 
@@ -367,11 +380,14 @@ pub fn run_on(ctx: &Context, cluster: &Cluster, opts: &RefineOptions, out: &Path
     // 3. Per location: correct (or read back) and write; each location is fused once
     //    the locations within the consistency window after it are there.
     let truncation = opts.truncation();
-    let mut corrected = Fusion::new(ctx, opts.voxel, truncation)?;
-    let mut uncorrected = if opts.also_uncorrected { Some(Fusion::new(ctx, opts.voxel, truncation)?) } else { None };
+    let (points_path, mesh_path) = (|suffix: &str| out.join(format!("points{suffix}.ply")), |suffix: &str| out.join(format!("mesh{suffix}.ply")));
+    let fusion = |suffix: &str| Fusion::new(ctx, opts.voxel, truncation, &points_path(suffix), &mesh_path(suffix));
+    let mut corrected = fusion("")?;
+    let mut uncorrected = if opts.also_uncorrected { Some(fusion("_uncorrected")?) } else { None };
     let reach_of_views = fusion::reach(rig.views.iter().map(|v| v.intrinsics), opts.max_depth, truncation, opts.voxel);
     let rule = FuseRule { consistency: opts.consistency, fallback: opts.fallback, max_depth: opts.max_depth };
     let mut window: Window<Vec<Vec<[f32; 3]>>> = Window::new(rule);
+    let mut device_peak = 0;
     // The corrected depth fusion reads: a correction smaller than --min-correction is
     // dropped (the low-quality depth stays); gated once, as a location enters the window.
     let gate = |d: &mut ViewData| {
@@ -419,6 +435,7 @@ pub fn run_on(ctx: &Context, cluster: &Cluster, opts: &RefineOptions, out: &Path
                 u.add(ctx, &entry.views, &lq, &entry.extra, Kept { surface, kept: surface }, opts.max_depth, reach_of_views)?;
             }
             window.mark_fused(at);
+            device_peak = device_peak.max(ctx.memory().block_bytes);
             let fused = window.fused();
             if fused % EVICT_EVERY == 0 && fused < locations {
                 let later: Vec<[f64; 3]> = samples.iter().filter(|s| s.location > chosen[at]).map(|s| s.world_from_camera.w_axis.truncate().to_array()).collect();
@@ -434,19 +451,19 @@ pub fn run_on(ctx: &Context, cluster: &Cluster, opts: &RefineOptions, out: &Path
     // 4. The point clouds and meshes.
     let mut written = Vec::new();
     let tsdf_blocks = corrected.tsdf.block_count();
-    let mut write = |fusion: &mut Fusion, suffix: &str| -> Result<(usize, usize, usize)> {
-        let (points, mesh) = (out.join(format!("points{suffix}.ply")), out.join(format!("mesh{suffix}.ply")));
-        fusion.cloud.write_ply(&points)?;
-        let surface = marching_tetrahedra(&fusion.tsdf.blocks(|_| true)?);
-        if surface.triangles.is_empty() {
+    let mut write = |mut fusion: Fusion, suffix: &str| -> Result<(usize, usize, usize)> {
+        fusion.cloud.take_points(|_| true).write_to(&mut fusion.points)?;
+        fusion.points.finish()?;
+        let surface = fusion.tsdf.finish_surface()?.expect("refine's volumes stream their surface");
+        if surface.triangles == 0 {
             return Err(Error::Invalid(format!("refine: the fused volume has no surface (is --max-depth {} m below every depth?)", opts.max_depth)));
         }
-        surface.write_ply(&mesh)?;
-        written.extend([points, mesh]);
-        Ok((fusion.cloud.len(), surface.positions.len(), surface.triangles.len()))
+        written.extend([points_path(suffix), mesh_path(suffix)]);
+        Ok((fusion.cloud.len(), surface.vertices, surface.triangles))
     };
-    let (points, mesh_vertices, mesh_triangles) = write(&mut corrected, "")?;
-    if let Some(u) = &mut uncorrected {
+    let (kept, tsdf_bytes) = (corrected.tsdf.kept, corrected.tsdf.volume.device_bytes());
+    let (points, mesh_vertices, mesh_triangles) = write(corrected, "")?;
+    if let Some(u) = uncorrected {
         write(u, "_uncorrected")?;
     }
     Ok(Some(RefineReport {
@@ -456,9 +473,10 @@ pub fn run_on(ctx: &Context, cluster: &Cluster, opts: &RefineOptions, out: &Path
         points,
         mesh_vertices,
         mesh_triangles,
-        kept: corrected.tsdf.kept,
+        kept,
         tsdf_blocks,
-        tsdf_bytes: corrected.tsdf.volume.device_bytes(),
+        tsdf_bytes,
+        device_peak_bytes: device_peak.max(ctx.memory().block_bytes),
         location_seconds,
         seconds: started.elapsed().as_secs_f64(),
         written,

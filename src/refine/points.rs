@@ -3,12 +3,14 @@
 //! its normal (the rendered camera-frame normal rotated into the world), then
 //! voxel-downsampled: one point per occupied voxel, the mean of the points that fell
 //! in it (the normal re-normalised). Memory grows with the occupied voxels, not with
-//! the views.
+//! the views; `refine` takes the voxels no later view reaches out as it goes
+//! ([`PointCloud::take_points`]) and streams them to the file, so the host holds those
+//! near the trajectory's current stretch.
 
-use super::tsdf::DepthView;
+use super::tsdf::{DepthView, BLOCK_SIDE};
 use crate::error::{Error, Result};
+use crate::render::ply_write::PlyStream;
 use std::collections::HashMap;
-use std::path::Path;
 
 #[derive(Clone, Copy, Default)]
 struct Cell {
@@ -21,10 +23,16 @@ struct Cell {
 /// A voxel-downsampled point cloud with colours and normals.
 pub struct PointCloud {
     voxel: f64,
-    cells: HashMap<[i64; 3], Cell>,
+    /// The occupied voxels by the block of 8×8×8 voxels they lie in (the TSDF's blocks
+    /// at the same voxel size: block b holds the voxels 8·b + (0..8) on each axis), so
+    /// that a block's points leave together.
+    blocks: HashMap<[i64; 3], HashMap<[i64; 3], Cell>>,
+    /// Occupied voxels held, and taken out.
+    held: usize,
+    taken: usize,
 }
 
-/// The points of a cloud, sorted by voxel (deterministic whatever the order of views).
+/// Points of a cloud, sorted by voxel (deterministic whatever the order of views).
 pub struct Points {
     pub positions: Vec<[f32; 3]>,
     pub colors: Vec<[f32; 3]>,
@@ -37,16 +45,16 @@ impl PointCloud {
         if !(voxel.is_finite() && voxel > 0.0) {
             return Err(Error::Invalid(format!("--voxel must be > 0 and finite (metres), got {voxel}")));
         }
-        Ok(PointCloud { voxel, cells: HashMap::new() })
+        Ok(PointCloud { voxel, blocks: HashMap::new(), held: 0, taken: 0 })
     }
 
-    /// Occupied voxels so far.
+    /// Occupied voxels so far (held and taken out).
     pub fn len(&self) -> usize {
-        self.cells.len()
+        self.held + self.taken
     }
 
     pub fn is_empty(&self) -> bool {
-        self.cells.is_empty()
+        self.len() == 0
     }
 
     /// Adds the surface points of `view`; `normals` are camera-frame unit normals per
@@ -70,7 +78,11 @@ impl PointCloud {
                 continue;
             }
             let key = world.map(|x| (x / self.voxel).floor() as i64);
-            let cell = self.cells.entry(key).or_default();
+            let block = self.blocks.entry(key.map(|k| k.div_euclid(BLOCK_SIDE as i64))).or_default();
+            let cell = block.entry(key).or_insert_with(|| {
+                self.held += 1;
+                Cell::default()
+            });
             let color = view.color.map_or([0.5; 3], |c| c[i]);
             let n = normals.map_or([0.0; 3], |n| n[i]);
             for k in 0..3 {
@@ -83,13 +95,15 @@ impl PointCloud {
         Ok(())
     }
 
-    /// The downsampled points.
-    pub fn points(&self) -> Points {
-        let mut keys: Vec<&[i64; 3]> = self.cells.keys().collect();
-        keys.sort_unstable();
-        let mut out = Points { positions: Vec::with_capacity(keys.len()), colors: Vec::with_capacity(keys.len()), normals: Vec::with_capacity(keys.len()) };
-        for key in keys {
-            let cell = &self.cells[key];
+    /// Takes out the points of the blocks `pick` chooses (by block coordinates, as the
+    /// TSDF's), sorted by voxel.
+    pub fn take_points(&mut self, pick: impl Fn([i32; 3]) -> bool) -> Points {
+        let chosen: Vec<[i64; 3]> = self.blocks.keys().filter(|b| pick(b.map(|v| v as i32))).copied().collect();
+        let mut cells: Vec<([i64; 3], Cell)> = chosen.iter().flat_map(|b| self.blocks.remove(b).unwrap_or_default()).collect();
+        cells.sort_unstable_by_key(|&(key, _)| key);
+        (self.held, self.taken) = (self.held - cells.len(), self.taken + cells.len());
+        let mut out = Points { positions: Vec::with_capacity(cells.len()), colors: Vec::with_capacity(cells.len()), normals: Vec::with_capacity(cells.len()) };
+        for (_, cell) in cells {
             let mean = |v: [f64; 3]| v.map(|x| (x / cell.count as f64) as f32);
             let length = cell.normal.iter().map(|x| x * x).sum::<f64>().sqrt();
             out.positions.push(mean(cell.position));
@@ -98,11 +112,15 @@ impl PointCloud {
         }
         out
     }
+}
 
-    /// Writes the points as a binary PLY with normals and colours (atomically).
-    pub fn write_ply(&self, path: &Path) -> Result<()> {
-        let p = self.points();
-        crate::render::write_point_cloud_ply(path, &p.positions, &p.colors, Some(&p.normals))
+impl Points {
+    /// Appends the points to a point-cloud stream.
+    pub fn write_to(&self, out: &mut PlyStream) -> Result<()> {
+        for ((p, n), c) in self.positions.iter().zip(&self.normals).zip(&self.colors) {
+            out.point(*p, *n, *c)?;
+        }
+        Ok(())
     }
 }
 
@@ -126,12 +144,13 @@ mod tests {
         let mut cloud = PointCloud::new(0.5).unwrap();
         cloud.add_view(&view(&idepth, &color, pose), Some(&normals)).unwrap();
         cloud.add_view(&view(&idepth, &color, pose), Some(&normals)).unwrap();
-        let p = cloud.points();
+        let p = cloud.take_points(|_| true);
         assert_eq!(p.positions.len(), 1);
         // u = 0, v = 0: x = 2·(0 − 1.5)/2 = −1.5, y = 2·(0 − 0.5)/2 = −0.5.
         assert_eq!(p.positions[0], [-0.5, 1.5, 5.0]);
         assert_eq!(p.colors[0], [0.2, 0.4, 0.6]);
         assert_eq!(p.normals[0], [0.0, 0.0, -1.0]);
+        assert_eq!((cloud.len(), cloud.take_points(|_| true).positions.len()), (1, 0), "taken out, still counted");
         assert!(PointCloud::new(0.0).is_err() && PointCloud::new(f64::NAN).is_err());
     }
 }

@@ -15,8 +15,8 @@ use super::Mesh;
 use crate::error::{Error, Result};
 use ply_rs_bw::ply::{Addable, ElementDef, Encoding, Header, PropertyAccess, PropertyDef, PropertyType, ScalarType};
 use ply_rs_bw::writer::Writer;
-use std::io::Write;
-use std::path::Path;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
 
 /// One vertex as the writer asks for it, property by property.
 struct OutVertex {
@@ -121,6 +121,26 @@ fn write_body(w: &mut dyn Write, header: &Header, positions: &[[f32; 3]], colors
     w.flush()
 }
 
+/// The header of a mesh of `vertices` and `triangles`.
+fn mesh_header(vertices: usize, triangles: usize) -> Header {
+    header(
+        vec![vertex_element(vertices, false), face_element(triangles)],
+        format!("mvrefine mesh: {vertices} vertices, {triangles} triangles"),
+    )
+}
+
+fn face_element(count: usize) -> ElementDef {
+    element("face", count, &[("vertex_indices", PropertyType::List(ScalarType::UChar, ScalarType::Int))])
+}
+
+/// The error of a mesh of `vertices` that PLY's `int` indices cannot number, if so.
+fn check_index_range(path: &Path, vertices: usize) -> Result<()> {
+    if i32::try_from(vertices).is_err() {
+        return Err(Error::file(path, format!("not written: {vertices} vertices exceed the 2^31 − 1 that PLY int indices reach")));
+    }
+    Ok(())
+}
+
 impl Mesh {
     /// Writes the mesh as binary little-endian PLY, atomically: `float x y z`,
     /// `uchar red green blue` per vertex, `list uchar int vertex_indices` per triangle.
@@ -128,14 +148,149 @@ impl Mesh {
     /// 2^31 − 1 vertices.
     pub fn write_ply(&self, path: &Path) -> Result<()> {
         self.validate().map_err(|m| Error::file(path, format!("not written: {m}")))?;
-        if i32::try_from(self.positions.len()).is_err() {
-            return Err(Error::file(path, format!("not written: {} vertices exceed the 2^31 − 1 that PLY int indices reach", self.positions.len())));
-        }
-        let h = header(
-            vec![vertex_element(self.positions.len(), false), element("face", self.triangles.len(), &[("vertex_indices", PropertyType::List(ScalarType::UChar, ScalarType::Int))])],
-            format!("mvrefine mesh: {} vertices, {} triangles", self.positions.len(), self.triangles.len()),
-        );
+        check_index_range(path, self.positions.len())?;
+        let h = mesh_header(self.positions.len(), self.triangles.len());
         crate::files::write_atomically_with(path, |w| write_body(w, &h, &self.positions, &self.colors, None, &self.triangles))
+    }
+}
+
+/// A temporary file that one element's records are appended to, removed when dropped.
+struct Spool {
+    path: PathBuf,
+    writer: BufWriter<std::fs::File>,
+}
+
+impl Spool {
+    fn create(path: PathBuf) -> Result<Spool> {
+        let file = std::fs::File::create(&path).map_err(|e| crate::files::write_error(&path, "cannot write", &e))?;
+        Ok(Spool { writer: BufWriter::with_capacity(1 << 20, file), path })
+    }
+}
+
+impl Drop for Spool {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
+/// A mesh or a point cloud written as it is made, in the format of [`Mesh::write_ply`]
+/// or [`write_point_cloud_ply`] (with normals): vertices (and triangles) are appended to
+/// temporary files beside the target, so the host holds none of them, and
+/// [`finish`](Self::finish) writes the header, which needs their counts, then the
+/// files' bytes into the target, atomically. Dropped unfinished, it removes its
+/// temporary files and leaves the target as it was. Values are checked as they come: a
+/// triangle's vertices must have been given before it, positions and normals finite.
+pub struct PlyStream {
+    path: PathBuf,
+    vertices: Spool,
+    /// None: a point cloud.
+    faces: Option<Spool>,
+    vertex_count: usize,
+    triangle_count: usize,
+    /// The elements' properties (the counts are filled in at the end).
+    header: Header,
+}
+
+impl PlyStream {
+    /// A mesh into `path` (which is written only at [`finish`](Self::finish)).
+    pub fn mesh(path: &Path) -> Result<PlyStream> {
+        PlyStream::create(path, Some(Spool::create(crate::files::temporary_beside(path, "faces"))?))
+    }
+
+    /// A point cloud with normals into `path` ([`point`](Self::point)).
+    pub fn point_cloud(path: &Path) -> Result<PlyStream> {
+        PlyStream::create(path, None)
+    }
+
+    fn create(path: &Path, faces: Option<Spool>) -> Result<PlyStream> {
+        let vertices = Spool::create(crate::files::temporary_beside(path, "vertices"))?;
+        let mut stream = PlyStream { path: path.to_path_buf(), vertices, faces, vertex_count: 0, triangle_count: 0, header: Header::new() };
+        stream.header = stream.header_now();
+        Ok(stream)
+    }
+
+    /// The header of what was given so far.
+    fn header_now(&self) -> Header {
+        match self.faces {
+            Some(_) => mesh_header(self.vertex_count, self.triangle_count),
+            None => header(vec![vertex_element(self.vertex_count, true)], format!("mvrefine point cloud: {} points", self.vertex_count)),
+        }
+    }
+
+    pub fn vertex_count(&self) -> usize {
+        self.vertex_count
+    }
+
+    pub fn triangle_count(&self) -> usize {
+        self.triangle_count
+    }
+
+    fn io_error(&self, e: &std::io::Error) -> Error {
+        crate::files::write_error(&self.path, "cannot write", e)
+    }
+
+    fn write_vertex(&mut self, position: [f32; 3], normal: [f32; 3], color: [f32; 3]) -> Result<u32> {
+        check_index_range(&self.path, self.vertex_count + 1)?;
+        for (what, v) in [("position", position), ("normal", normal)] {
+            if !v.iter().all(|x| x.is_finite()) {
+                return Err(Error::file(&self.path, format!("not written: point {}: {what} {v:?} is not finite", self.vertex_count)));
+            }
+        }
+        let v = OutVertex { position, normal, color: color.map(color_byte) };
+        let written = Writer::<OutVertex>::new().write_little_endian_element(&mut self.vertices.writer, &v, &self.header.elements["vertex"]);
+        written.map_err(|e| self.io_error(&e))?;
+        self.vertex_count += 1;
+        Ok(self.vertex_count as u32 - 1)
+    }
+
+    /// Appends a point of a point cloud: position, unit normal, colour in [0, 1].
+    pub fn point(&mut self, position: [f32; 3], normal: [f32; 3], color: [f32; 3]) -> Result<()> {
+        if self.faces.is_some() {
+            return Err(Error::file(&self.path, "not written: a point given to a mesh (its vertices have no normals)"));
+        }
+        self.write_vertex(position, normal, color).map(|_| ())
+    }
+
+    /// Writes the header and the spooled vertices (and triangles) into the target
+    /// (atomically), and removes the temporary files.
+    pub fn finish(mut self) -> Result<()> {
+        let mut flushed = self.vertices.writer.flush();
+        if let Some(f) = &mut self.faces {
+            flushed = flushed.and_then(|()| f.writer.flush());
+        }
+        flushed.map_err(|e| self.io_error(&e))?;
+        let h = self.header_now();
+        let spools: Vec<&PathBuf> = std::iter::once(&self.vertices.path).chain(self.faces.as_ref().map(|f| &f.path)).collect();
+        crate::files::write_atomically_with(&self.path, |w| {
+            Writer::<OutVertex>::new().write_header(w, &h)?;
+            for spool in spools {
+                std::io::copy(&mut std::fs::File::open(spool)?, w)?;
+            }
+            w.flush()
+        })
+    }
+}
+
+impl crate::refine::tsdf::marching_tetrahedra::MeshSink for PlyStream {
+    fn vertex(&mut self, position: [f32; 3], color: [f32; 3]) -> Result<u32> {
+        if self.faces.is_none() {
+            return Err(Error::file(&self.path, "not written: a mesh vertex given to a point cloud"));
+        }
+        self.write_vertex(position, [0.0; 3], color)
+    }
+
+    fn triangle(&mut self, t: [u32; 3]) -> Result<()> {
+        if let Some(i) = t.iter().find(|&&i| i as usize >= self.vertex_count) {
+            return Err(Error::file(&self.path, format!("not written: triangle {} names vertex {i} of {} given", self.triangle_count, self.vertex_count)));
+        }
+        let (faces, def) = match &mut self.faces {
+            Some(f) => (&mut f.writer, &self.header.elements["face"]),
+            None => return Err(Error::file(&self.path, "not written: a triangle given to a point cloud")),
+        };
+        let written = Writer::<OutFace>::new().write_little_endian_element(faces, &OutFace(t.map(|i| i as i32)), def);
+        written.map_err(|e| crate::files::write_error(&self.path, "cannot write", &e))?;
+        self.triangle_count += 1;
+        Ok(())
     }
 }
 

@@ -138,12 +138,13 @@ pub fn refine(cluster: &mvrefine::cluster::Cluster, args: &RefineArgs) -> Result
         println!("consistency: {:.1}% of the corrected pixels confirmed by the neighbouring views ({rest})", share(&report.kept));
     }
     println!(
-        "fused: {} points, a mesh of {} vertices and {} triangles; TSDF {} blocks, {:.1} MiB on the device; {:.1} s in all",
+        "fused: {} points, a mesh of {} vertices and {} triangles; TSDF {} blocks, {:.1} MiB on the device (the engine's peak {:.1} MiB); {:.1} s in all",
         report.points,
         report.mesh_vertices,
         report.mesh_triangles,
         report.tsdf_blocks,
         report.tsdf_bytes as f64 / (1 << 20) as f64,
+        report.device_peak_bytes as f64 / (1 << 20) as f64,
         report.seconds
     );
     for path in &report.written {

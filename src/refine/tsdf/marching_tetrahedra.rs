@@ -16,6 +16,7 @@
 //! blocks (sorted by coordinates), so it is deterministic.
 
 use super::{Blocks, Voxel, BLOCK_SIDE, BLOCK_VOXELS};
+use crate::error::Result;
 use crate::render::mesh::Mesh;
 use std::collections::HashMap;
 
@@ -30,52 +31,102 @@ fn corner_offset(c: usize) -> [i32; 3] {
 /// A lattice edge between two voxels (global voxel coordinates, smaller first).
 type EdgeKey = ([i32; 3], [i32; 3]);
 
-struct Builder {
-    voxel_size: f32,
-    mesh: Mesh,
-    vertices: HashMap<EdgeKey, u32>,
+/// Where [`Mesher`] puts the surface: vertices (each given once, numbered in order from
+/// 0) and triangles of those numbers.
+pub trait MeshSink {
+    /// Appends a vertex and returns its number.
+    fn vertex(&mut self, position: [f32; 3], color: [f32; 3]) -> Result<u32>;
+    fn triangle(&mut self, t: [u32; 3]) -> Result<()>;
 }
 
-impl Builder {
+impl MeshSink for Mesh {
+    fn vertex(&mut self, position: [f32; 3], color: [f32; 3]) -> Result<u32> {
+        self.positions.push(position);
+        self.colors.push(color);
+        Ok(self.positions.len() as u32 - 1)
+    }
+
+    fn triangle(&mut self, t: [u32; 3]) -> Result<()> {
+        self.triangles.push(t);
+        Ok(())
+    }
+}
+
+/// A vertex already given to the sink: its number, and its position (which orients the
+/// triangles that use it).
+#[derive(Clone, Copy)]
+struct Welded {
+    index: u32,
+    position: [f32; 3],
+}
+
+/// Marching tetrahedra block by block ([`Mesher::mesh_block`]), welding vertices by the
+/// lattice edge they lie on. The welded vertices are kept by the block of their edge's
+/// smaller end, so that a caller that meshes a volume in pieces can let go of those no
+/// cube still to be meshed can reach ([`Mesher::forget`]).
+pub struct Mesher {
+    voxel_size: f32,
+    vertices: HashMap<[i32; 3], HashMap<EdgeKey, Welded>>,
+}
+
+/// The block of voxel `g` (global voxel coordinates).
+fn block_of(g: [i32; 3]) -> [i32; 3] {
+    g.map(|v| v.div_euclid(BLOCK_SIDE as i32))
+}
+
+impl Mesher {
+    pub fn new(voxel_size: f32) -> Mesher {
+        Mesher { voxel_size, vertices: HashMap::new() }
+    }
+
     fn centre(&self, g: [i32; 3]) -> [f32; 3] {
         g.map(|v| (v as f32 + 0.5) * self.voxel_size)
     }
 
+    /// Lets go of the vertices on edges whose smaller end is in block `coord`: the
+    /// cubes that contain such an edge are owned by that block and its neighbours at
+    /// −x, −y, −z and their diagonals, and the caller has meshed them all (or knows
+    /// they hold no surface).
+    pub fn forget(&mut self, coord: [i32; 3]) {
+        self.vertices.remove(&coord);
+    }
+
     /// The vertex on the edge between voxels `a` and `b` (values of opposite signs).
-    fn vertex(&mut self, (ga, va): ([i32; 3], &Voxel), (gb, vb): ([i32; 3], &Voxel)) -> u32 {
-        let key = if ga < gb { (ga, gb) } else { (gb, ga) };
-        if let Some(&i) = self.vertices.get(&key) {
-            return i;
-        }
-        // Interpolated from the smaller end, so that both tetrahedra sharing the edge
-        // compute the same bits.
+    fn vertex(&mut self, sink: &mut dyn MeshSink, (ga, va): ([i32; 3], &Voxel), (gb, vb): ([i32; 3], &Voxel)) -> Result<Welded> {
+        // Interpolated from the smaller end, so that every tetrahedron sharing the edge
+        // computes the same bits.
         let ((ga, va), (gb, vb)) = if ga < gb { ((ga, va), (gb, vb)) } else { ((gb, vb), (ga, va)) };
+        let key = (ga, gb);
+        if let Some(&w) = self.vertices.get(&block_of(ga)).and_then(|m| m.get(&key)) {
+            return Ok(w);
+        }
         let t = va.tsdf / (va.tsdf - vb.tsdf);
         let (pa, pb) = (self.centre(ga), self.centre(gb));
         let lerp = |a: f32, b: f32| a + t * (b - a);
-        let index = self.mesh.positions.len() as u32;
-        self.mesh.positions.push(std::array::from_fn(|k| lerp(pa[k], pb[k])));
-        self.mesh.colors.push(std::array::from_fn(|k| lerp(va.color[k], vb.color[k]).clamp(0.0, 1.0)));
-        self.vertices.insert(key, index);
-        index
+        let position = std::array::from_fn(|k| lerp(pa[k], pb[k]));
+        let index = sink.vertex(position, std::array::from_fn(|k| lerp(va.color[k], vb.color[k]).clamp(0.0, 1.0)))?;
+        let w = Welded { index, position };
+        self.vertices.entry(block_of(ga)).or_default().insert(key, w);
+        Ok(w)
     }
 
     /// A triangle facing along `outward`.
-    fn triangle(&mut self, mut t: [u32; 3], outward: [f32; 3]) {
-        let p = t.map(|i| self.mesh.positions[i as usize]);
+    fn triangle(sink: &mut dyn MeshSink, v: [Welded; 3], outward: [f32; 3]) -> Result<()> {
+        let p = v.map(|w| w.position);
+        let mut t = v.map(|w| w.index);
         let (e1, e2) = (sub(p[1], p[0]), sub(p[2], p[0]));
         let n = [e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]];
         if n[0] * outward[0] + n[1] * outward[1] + n[2] * outward[2] < 0.0 {
             t.swap(1, 2);
         }
-        self.mesh.triangles.push(t);
+        sink.triangle(t)
     }
 
     /// The level set within one tetrahedron of corners (global coordinates, voxel).
-    fn tetrahedron(&mut self, corners: [([i32; 3], &Voxel); 4]) {
+    fn tetrahedron(&mut self, sink: &mut dyn MeshSink, corners: [([i32; 3], &Voxel); 4]) -> Result<()> {
         let (inside, outside): (Vec<_>, Vec<_>) = corners.iter().copied().partition(|(_, v)| v.tsdf < 0.0);
         if inside.is_empty() || outside.is_empty() {
-            return;
+            return Ok(());
         }
         let mean = |s: &[([i32; 3], &Voxel)]| -> [f32; 3] {
             let mut m = [0.0; 3];
@@ -90,36 +141,26 @@ impl Builder {
         match (inside.len(), outside.len()) {
             (1, 3) | (3, 1) => {
                 let (lone, rest) = if inside.len() == 1 { (inside[0], &outside) } else { (outside[0], &inside) };
-                let t = [self.vertex(lone, rest[0]), self.vertex(lone, rest[1]), self.vertex(lone, rest[2])];
-                self.triangle(t, outward);
+                let t = [self.vertex(sink, lone, rest[0])?, self.vertex(sink, lone, rest[1])?, self.vertex(sink, lone, rest[2])?];
+                Self::triangle(sink, t, outward)
             }
             _ => {
                 let (a, b, c, d) = (inside[0], inside[1], outside[0], outside[1]);
-                let q = [self.vertex(a, c), self.vertex(a, d), self.vertex(b, d), self.vertex(b, c)];
-                self.triangle([q[0], q[1], q[2]], outward);
-                self.triangle([q[0], q[2], q[3]], outward);
+                let q = [self.vertex(sink, a, c)?, self.vertex(sink, a, d)?, self.vertex(sink, b, d)?, self.vertex(sink, b, c)?];
+                Self::triangle(sink, [q[0], q[1], q[2]], outward)?;
+                Self::triangle(sink, [q[0], q[2], q[3]], outward)
             }
         }
     }
-}
 
-fn sub(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-/// The zero level set of `blocks` as an indexed mesh with vertex colours (may be
-/// empty: no triangles where nothing crosses zero).
-pub fn marching_tetrahedra(blocks: &Blocks) -> Mesh {
-    let index: HashMap<[i32; 3], usize> = blocks.coords.iter().enumerate().map(|(b, &c)| (c, b)).collect();
-    let mut builder = Builder { voxel_size: blocks.voxel_size, mesh: Mesh { positions: Vec::new(), colors: Vec::new(), triangles: Vec::new() }, vertices: HashMap::new() };
-    let side = BLOCK_SIDE as i32;
-    for (b, &coord) in blocks.coords.iter().enumerate() {
+    /// The cubes block `coord` owns (those whose lowest corner is one of its voxels),
+    /// into `sink`. `block(c)` gives the voxels of block c where it is allocated: this
+    /// block's and those of its neighbours at +x, +y, +z and their diagonals are read.
+    pub fn mesh_block<'a>(&mut self, coord: [i32; 3], block: impl Fn([i32; 3]) -> Option<&'a [Voxel]>, sink: &mut dyn MeshSink) -> Result<()> {
+        let side = BLOCK_SIDE as i32;
         // The block and its neighbours at +x, +y, +z and the diagonals, by corner offset.
-        let neighbours: [Option<&[Voxel]>; 8] = std::array::from_fn(|n| {
-            let o = corner_offset(n);
-            index.get(&[coord[0] + o[0], coord[1] + o[1], coord[2] + o[2]]).map(|&nb| blocks.block(nb))
-        });
-        let own = blocks.block(b);
+        let neighbours: [Option<&[Voxel]>; 8] = std::array::from_fn(|n| block(add(coord, corner_offset(n))));
+        let Some(own) = neighbours[0] else { return Ok(()) };
         for l in 0..BLOCK_VOXELS {
             let local = [(l % BLOCK_SIDE) as i32, (l / BLOCK_SIDE % BLOCK_SIDE) as i32, (l / (BLOCK_SIDE * BLOCK_SIDE)) as i32];
             if own[l].weight == 0 {
@@ -128,8 +169,7 @@ pub fn marching_tetrahedra(blocks: &Blocks) -> Mesh {
             let mut corners: [([i32; 3], &Voxel); 8] = [([0; 3], &own[l]); 8];
             let mut observed = true;
             for (c, corner) in corners.iter_mut().enumerate() {
-                let o = corner_offset(c);
-                let at = [local[0] + o[0], local[1] + o[1], local[2] + o[2]];
+                let at = add(local, corner_offset(c));
                 let which = usize::from(at[0] == side) | usize::from(at[1] == side) << 1 | usize::from(at[2] == side) << 2;
                 let Some(block) = neighbours[which] else {
                     observed = false;
@@ -151,11 +191,31 @@ pub fn marching_tetrahedra(blocks: &Blocks) -> Mesh {
                 continue;
             }
             for tet in TETRAHEDRA {
-                builder.tetrahedron(tet.map(|c| corners[c]));
+                self.tetrahedron(sink, tet.map(|c| corners[c]))?;
             }
         }
+        Ok(())
     }
-    builder.mesh
+}
+
+fn add(a: [i32; 3], b: [i32; 3]) -> [i32; 3] {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+
+fn sub(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+/// The zero level set of `blocks` as an indexed mesh with vertex colours (may be
+/// empty: no triangles where nothing crosses zero).
+pub fn marching_tetrahedra(blocks: &Blocks) -> Mesh {
+    let index: HashMap<[i32; 3], usize> = blocks.coords.iter().enumerate().map(|(b, &c)| (c, b)).collect();
+    let mut mesh = Mesh { positions: Vec::new(), colors: Vec::new(), triangles: Vec::new() };
+    let mut mesher = Mesher::new(blocks.voxel_size);
+    for &coord in &blocks.coords {
+        mesher.mesh_block(coord, |c| index.get(&c).map(|&b| blocks.block(b)), &mut mesh).expect("a mesh in memory takes every vertex");
+    }
+    mesh
 }
 
 /// Edges (vertex pairs) of `mesh` not shared by exactly two triangles: empty for a

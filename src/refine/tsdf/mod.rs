@@ -53,6 +53,11 @@
 //! current stretch. A block reached again after its eviction would be fused twice; the
 //! merge refuses that.
 //!
+//! [`stream::SurfaceStream`] meshes evicted blocks as they leave, once every block
+//! their cubes read is final, straight into a PLY file (`refine`'s `mesh.ply`): the
+//! same surface as the whole volume's, while the host holds only the blocks along the
+//! border of what is meshed.
+//!
 //! [`Volume::extract_mesh`] downloads the blocks and runs
 //! [`marching_tetrahedra::marching_tetrahedra`] on the host: the zero level set, with
 //! vertex colours, indexed and welded by edge, closed wherever the surface is closed
@@ -136,6 +141,7 @@ mod check;
 pub mod integrate;
 pub mod marching_tetrahedra;
 pub mod reference;
+pub mod stream;
 
 use crate::error::{Error, Result};
 use crate::geometry::camera::{check_rigid, mat4_from_rows, Intrinsics, ORTHONORMAL_TOLERANCE};
