@@ -435,16 +435,28 @@ fn evicting_the_blocks_no_later_view_reaches_gives_the_same_volume_in_less_memor
     assert!(e.contains("fused twice"), "{e}");
 }
 
-#[test]
-fn blocks_taken_off_the_device_come_back_before_a_view_reaches_them_again() {
-    use mvrefine::refine::consistency::Kept;
-    use mvrefine::refine::fusion::{reach, FusionView, Tsdf};
-    let ctx = common::context();
+/// The camera of [`street_walk`]'s views and the settings the walk's fusion tests use:
+/// (intrinsics, voxel, truncation, max depth, reach).
+fn walk_fusion() -> (mvrefine::Intrinsics, f64, f64, f64, f64) {
     let (voxel, truncation, max_depth) = (0.05, 0.15, 5.0);
-    let walk = street_walk();
     let c = (SIZE as f64 - 1.0) / 2.0;
     let k = mvrefine::Intrinsics { fx: F, fy: F, cx: c, cy: c, width: SIZE as u32, height: SIZE as u32 };
-    let reach = reach([k], max_depth, truncation, voxel);
+    (k, voxel, truncation, max_depth, mvrefine::refine::fusion::reach([k], max_depth, truncation, voxel))
+}
+
+/// Fuses one view of the walk into `tsdf` as refine does (no check, no colour).
+fn fuse_walk_view(ctx: &mvrefine::Context, tsdf: &mut mvrefine::refine::fusion::Tsdf, pose: &[[f64; 4]; 4], idepth: &[f32]) -> mvrefine::Result<()> {
+    let (k, _, _, max_depth, reach) = walk_fusion();
+    let view = mvrefine::refine::fusion::FusionView { intrinsics: k, world_from_camera: *pose, idepth: idepth.to_vec(), fallback: None, color: None };
+    tsdf.fuse(ctx, std::slice::from_ref(&view), &[idepth.to_vec()], mvrefine::refine::consistency::Kept::default(), max_depth, reach)
+}
+
+#[test]
+fn blocks_taken_off_the_device_come_back_before_a_view_reaches_them_again() {
+    use mvrefine::refine::fusion::Tsdf;
+    let ctx = common::context();
+    let (_, voxel, truncation, max_depth, reach) = walk_fusion();
+    let walk = street_walk();
     // Along the street and back: the way back reaches again every block the way there
     // made, which by then is on the host (everything is evicted after every view).
     let mut whole = Volume::new(&ctx, voxel as f32, truncation as f32).unwrap();
@@ -452,12 +464,11 @@ fn blocks_taken_off_the_device_come_back_before_a_view_reaches_them_again() {
     let (mut returned, mut most_on_device) = (0, 0);
     for (pose, idepth) in walk.iter().chain(walk.iter().rev()) {
         whole.integrate(&ctx, &walk_view(pose, idepth, max_depth)).unwrap();
-        let view = FusionView { intrinsics: k, world_from_camera: *pose, idepth: idepth.clone(), fallback: None, color: None };
         let on_host = tsdf.host.len();
-        tsdf.fuse(&ctx, std::slice::from_ref(&view), std::slice::from_ref(idepth), Kept::default(), max_depth, reach).unwrap();
+        fuse_walk_view(&ctx, &mut tsdf, pose, idepth).unwrap();
         returned += on_host - tsdf.host.len();
         most_on_device = most_on_device.max(tsdf.volume.block_count());
-        let (x, side) = (view.centre(), tsdf.block_side());
+        let (x, side) = ([pose[0][3], pose[1][3], pose[2][3]], tsdf.block_side());
         // Evicted unless near this view: the next view brings back what it reaches.
         let far = |b: [i32; 3]| mvrefine::refine::fusion::distance2(mvrefine::refine::fusion::block_centre(b, side), x) > reach * reach;
         tsdf.evict(&ctx, far).unwrap();
@@ -484,14 +495,10 @@ fn surface_set(mesh: &mvrefine::render::Mesh) -> (Vec<([u32; 3], [u8; 3])>, Vec<
 
 #[test]
 fn a_surface_meshed_as_its_blocks_leave_the_device_is_the_whole_volume_s() {
-    use mvrefine::refine::consistency::Kept;
-    use mvrefine::refine::fusion::{block_centre, distance2, reach, FusionView, Tsdf};
+    use mvrefine::refine::fusion::{block_centre, distance2, Tsdf};
     let ctx = common::context();
-    let (voxel, truncation, max_depth) = (0.05, 0.15, 5.0);
+    let (_, voxel, truncation, max_depth, reach) = walk_fusion();
     let walk = street_walk();
-    let c = (SIZE as f64 - 1.0) / 2.0;
-    let k = mvrefine::Intrinsics { fx: F, fy: F, cx: c, cy: c, width: SIZE as u32, height: SIZE as u32 };
-    let reach = reach([k], max_depth, truncation, voxel);
     let dir = mvrefine::files::ScratchDir::new("tsdf-stream").unwrap();
     let path = dir.path().join("mesh.ply");
     let mut whole = Volume::new(&ctx, voxel as f32, truncation as f32).unwrap();
@@ -499,8 +506,7 @@ fn a_surface_meshed_as_its_blocks_leave_the_device_is_the_whole_volume_s() {
     let side = tsdf.block_side();
     for (i, (pose, idepth)) in walk.iter().enumerate() {
         whole.integrate(&ctx, &walk_view(pose, idepth, max_depth)).unwrap();
-        let view = FusionView { intrinsics: k, world_from_camera: *pose, idepth: idepth.clone(), fallback: None, color: None };
-        tsdf.fuse(&ctx, std::slice::from_ref(&view), std::slice::from_ref(idepth), Kept::default(), max_depth, reach).unwrap();
+        fuse_walk_view(&ctx, &mut tsdf, pose, idepth).unwrap();
         // refine's rule, every third view: the blocks no later camera reaches are final.
         let later: Vec<[f64; 3]> = walk[i + 1..].iter().map(|(p, _)| [p[0][3], p[1][3], p[2][3]]).collect();
         if i % 3 == 2 {
@@ -527,8 +533,7 @@ fn a_surface_meshed_as_its_blocks_leave_the_device_is_the_whole_volume_s() {
     let early_path = dir.path().join("early.ply");
     let mut early = Tsdf::streaming(&ctx, voxel, truncation, &early_path).unwrap();
     for (pose, idepth) in &walk[..2] {
-        let view = FusionView { intrinsics: k, world_from_camera: *pose, idepth: idepth.clone(), fallback: None, color: None };
-        let _ = early.fuse(&ctx, std::slice::from_ref(&view), std::slice::from_ref(idepth), Kept::default(), max_depth, reach);
+        fuse_walk_view(&ctx, &mut early, pose, idepth).unwrap();
         let evicted = early.evict(&ctx, |_| true);
         if let Err(e) = evicted {
             assert!(e.to_string().contains("fused twice"), "{e}");
@@ -577,4 +582,34 @@ fn a_streamed_ply_is_the_file_write_ply_writes_and_a_dropped_one_leaves_none() {
     drop(stream);
     assert_eq!(std::fs::read(&streamed).unwrap(), std::fs::read(&whole).unwrap());
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 2);
+}
+
+#[test]
+fn points_taken_out_as_their_blocks_become_final_are_the_whole_cloud_s() {
+    use mvrefine::refine::fusion::{block_centre, distance2};
+    use mvrefine::refine::points::{PointCloud, Points};
+    let (_, voxel, _, max_depth, reach) = walk_fusion();
+    let side = voxel * mvrefine::refine::tsdf::BLOCK_SIDE as f64;
+    let walk = street_walk();
+    let (mut whole, mut streamed) = (PointCloud::new(voxel).unwrap(), PointCloud::new(voxel).unwrap());
+    let mut rounds = Vec::new();
+    for (i, (pose, idepth)) in walk.iter().enumerate() {
+        whole.add_view(&walk_view(pose, idepth, max_depth), None).unwrap();
+        streamed.add_view(&walk_view(pose, idepth, max_depth), None).unwrap();
+        let later: Vec<[f64; 3]> = walk[i + 1..].iter().map(|(p, _)| [p[0][3], p[1][3], p[2][3]]).collect();
+        if i % 3 == 2 {
+            rounds.push(streamed.take_points(|b| later.iter().all(|&x| distance2(block_centre(b, side), x) > reach * reach)));
+        }
+    }
+    rounds.push(streamed.take_points(|_| true));
+    let sorted = |p: &[Points]| {
+        let mut v: Vec<([u32; 3], [u32; 3], [u32; 3])> = p.iter().flat_map(|p| (0..p.positions.len()).map(|i| (p.positions[i].map(f32::to_bits), p.normals[i].map(f32::to_bits), p.colors[i].map(f32::to_bits)))).collect();
+        v.sort_unstable();
+        v
+    };
+    let early: usize = rounds[..rounds.len() - 1].iter().map(|p| p.positions.len()).sum();
+    assert!(early > whole.len() / 4, "{early} of {} points taken out before the end", whole.len());
+    assert_eq!((streamed.len(), whole.len()), (whole.len(), sorted(&rounds).len()));
+    // A point taken out early and reached again would be there twice, or averaged apart.
+    assert!(sorted(&rounds) == sorted(&[whole.take_points(|_| true)]), "the points taken out along the way are not the whole cloud's");
 }
