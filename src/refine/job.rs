@@ -10,6 +10,10 @@
 //!   ([`super::points`]);
 //! - `mesh.ply`: the TSDF fusion of the corrected depths on the device
 //!   ([`super::tsdf`]) and its surface, with vertex colours;
+//!   both files are streamed: the points and surface of the blocks no later view
+//!   reaches are written as those blocks leave the device ([`super::tsdf::stream`]),
+//!   into temporary files that become the PLY files at the end, so the host memory
+//!   does not grow with the trajectory's length;
 //! - with `also_uncorrected`, `points_uncorrected.ply` and `mesh_uncorrected.ply` from
 //!   the low-quality depths, as the control;
 //! - `refine.json`: what the run was asked (a folder holding another run is refused).
@@ -153,9 +157,8 @@ impl Fusion {
     /// blocks near the trajectory's current stretch, not the street's length, and the
     /// host holds only those of them still waiting for their neighbours. No later view
     /// reaches them, nor any block (allocated or not) farther than `reach`, so they are
-    /// final.
-    /// The points of those blocks are final too (a later view's points are nearer its
-    /// camera than `reach`), and go to the file with them.
+    /// final; so are their points (a later view's points are nearer its camera than
+    /// `reach`), which go to the point cloud's file with them.
     fn evict(&mut self, ctx: &Context, later: &ImmutableKdTree<f64, 3>, reach: f64) -> Result<()> {
         let side = self.tsdf.block_side();
         let far = |c: [i32; 3]| later.nearest_one::<SquaredEuclidean>(&fusion::block_centre(c, side)).distance > reach * reach;
@@ -381,9 +384,9 @@ pub fn run_on(ctx: &Context, cluster: &Cluster, opts: &RefineOptions, out: &Path
     //    the locations within the consistency window after it are there.
     let truncation = opts.truncation();
     let (points_path, mesh_path) = (|suffix: &str| out.join(format!("points{suffix}.ply")), |suffix: &str| out.join(format!("mesh{suffix}.ply")));
-    let fusion = |suffix: &str| Fusion::new(ctx, opts.voxel, truncation, &points_path(suffix), &mesh_path(suffix));
-    let mut corrected = fusion("")?;
-    let mut uncorrected = if opts.also_uncorrected { Some(fusion("_uncorrected")?) } else { None };
+    let new_fusion = |suffix: &str| Fusion::new(ctx, opts.voxel, truncation, &points_path(suffix), &mesh_path(suffix));
+    let mut corrected = new_fusion("")?;
+    let mut uncorrected = if opts.also_uncorrected { Some(new_fusion("_uncorrected")?) } else { None };
     let reach_of_views = fusion::reach(rig.views.iter().map(|v| v.intrinsics), opts.max_depth, truncation, opts.voxel);
     let rule = FuseRule { consistency: opts.consistency, fallback: opts.fallback, max_depth: opts.max_depth };
     let mut window: Window<Vec<Vec<[f32; 3]>>> = Window::new(rule);
