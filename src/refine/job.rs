@@ -10,9 +10,13 @@
 //!   ([`super::points`]);
 //! - `mesh.ply`: the TSDF fusion of the corrected depths on the device
 //!   ([`super::tsdf`]) at a voxel matched to the views' pixel footprint
-//!   ([`footprint_voxel`]) and its surface, with vertex colours, simplified within
-//!   `simplify` metres; `mesh-view-K.png`, pictures of it from a few locations
-//!   ([`crate::eval::mesh_pictures`]);
+//!   ([`footprint_voxel`]) and its surface, with vertex colours; both files are
+//!   streamed: the points and surface of the blocks no later view reaches are written
+//!   as those blocks leave the device ([`super::tsdf::stream`]), into temporary files
+//!   that become the PLY files at the end, so the host memory does not grow with the
+//!   trajectory's length; then the surface is simplified within `simplify` metres and
+//!   drawn from a few locations (`mesh-view-K.png`, [`crate::eval::mesh_pictures`]),
+//!   both of which read it back whole (skipped past [`POST_STEP_TRIANGLES`]);
 //! - with `also_uncorrected`, `points_uncorrected.ply` and `mesh_uncorrected.ply` from
 //!   the low-quality depths, as the control;
 //! - `refine.json`: what the run was asked (a folder holding another run is refused).
@@ -26,7 +30,6 @@
 use super::consistency::{Consistency, Kept};
 use super::fusion::{self, FuseRule, FusionView, Tsdf, Window};
 use super::points::PointCloud;
-use super::tsdf::marching_tetrahedra::marching_tetrahedra;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use crate::cluster::Cluster;
 use crate::data::exr_io::{self, Samples};
@@ -37,6 +40,7 @@ use crate::error::{shorten, Error, Result};
 use crate::geometry::{sample_views, Intrinsics, Rig, Sampling, Trajectory, ViewSample};
 use crate::model::geometry::Pose;
 use crate::model::{Batch, Model, Preset};
+use crate::render::ply_write::PlyStream;
 use crate::render::raster::{GpuMesh, FEATURES};
 use crate::render::views::{pose_rows, render_views};
 use crate::render::Mesh;
@@ -130,6 +134,9 @@ pub struct RefineReport {
     /// Triangles of the corrected mesh before simplification (`mesh_triangles` after).
     pub unsimplified_triangles: usize,
     pub tsdf_bytes: u64,
+    /// The most device memory the engine held (allocator blocks) after a location's
+    /// fusion or at the end, bytes.
+    pub device_peak_bytes: u64,
     /// Seconds spent rendering, correcting and writing the locations done now (not
     /// the resumed ones), and in all.
     pub location_seconds: f64,
@@ -137,15 +144,18 @@ pub struct RefineReport {
     pub written: Vec<PathBuf>,
 }
 
-/// One fused depth source: its point cloud and TSDF volume.
+/// One fused depth source: its point cloud and TSDF volume, and the point cloud's file.
 struct Fusion {
     cloud: PointCloud,
+    points: PlyStream,
     tsdf: Tsdf,
 }
 
 impl Fusion {
-    fn new(ctx: &Context, voxel: f64, truncation: f64) -> Result<Fusion> {
-        Ok(Fusion { cloud: PointCloud::new(voxel)?, tsdf: Tsdf::new(ctx, voxel, truncation)? })
+    /// A fusion whose points and surface stream into `points` and `mesh` as the blocks
+    /// they lie in become final.
+    fn new(ctx: &Context, voxel: f64, truncation: f64, points: &Path, mesh: &Path) -> Result<Fusion> {
+        Ok(Fusion { cloud: PointCloud::new(voxel)?, points: PlyStream::point_cloud(points)?, tsdf: Tsdf::streaming(ctx, voxel, truncation, mesh)? })
     }
 
     /// Fuses a location's views with `depths` (already checked), counting what the
@@ -158,11 +168,17 @@ impl Fusion {
     }
 
     /// Moves the blocks farther than `reach` from every camera centre still to come off
-    /// the device: the volume's device memory follows the blocks near the trajectory's
-    /// current stretch, not the street's length.
+    /// the device, into the streamed surface: the volume's device memory follows the
+    /// blocks near the trajectory's current stretch, not the street's length, and the
+    /// host holds only those of them still waiting for their neighbours. No later view
+    /// reaches them, nor any block (allocated or not) farther than `reach`, so they are
+    /// final; so are their points (a later view's points are nearer its camera than
+    /// `reach`), which go to the point cloud's file with them.
     fn evict(&mut self, ctx: &Context, later: &ImmutableKdTree<f64, 3>, reach: f64) -> Result<()> {
         let side = self.tsdf.block_side();
-        self.tsdf.evict(ctx, |c| later.nearest_one::<SquaredEuclidean>(&fusion::block_centre(c, side)).distance > reach * reach)
+        let far = |c: [i32; 3]| later.nearest_one::<SquaredEuclidean>(&fusion::block_centre(c, side)).distance > reach * reach;
+        self.cloud.take_points(far).write_to(&mut self.points)?;
+        self.tsdf.evict(ctx, far)
     }
 }
 
@@ -413,11 +429,14 @@ pub fn run_on(ctx: &Context, cluster: &Cluster, opts: &RefineOptions, out: &Path
     // 3. Per location: correct (or read back) and write; each location is fused once
     //    the locations within the consistency window after it are there.
     let truncation = opts.truncation(voxel);
-    let mut corrected = Fusion::new(ctx, voxel, truncation)?;
-    let mut uncorrected = if opts.also_uncorrected { Some(Fusion::new(ctx, voxel, truncation)?) } else { None };
+    let (points_path, mesh_path) = (|suffix: &str| out.join(format!("points{suffix}.ply")), |suffix: &str| out.join(format!("mesh{suffix}.ply")));
+    let new_fusion = |suffix: &str| Fusion::new(ctx, voxel, truncation, &points_path(suffix), &mesh_path(suffix));
+    let mut corrected = new_fusion("")?;
+    let mut uncorrected = if opts.also_uncorrected { Some(new_fusion("_uncorrected")?) } else { None };
     let reach_of_views = fusion::reach(rig.views.iter().map(|v| v.intrinsics), opts.max_depth, truncation, voxel);
     let rule = FuseRule { consistency: opts.consistency, fallback: opts.fallback, max_depth: opts.max_depth };
     let mut window: Window<Vec<Vec<[f32; 3]>>> = Window::new(rule);
+    let mut device_peak = 0;
     // The corrected depth fusion reads: a correction smaller than --min-correction is
     // dropped (the low-quality depth stays); gated once, as a location enters the window.
     let gate = |d: &mut ViewData| {
@@ -465,6 +484,7 @@ pub fn run_on(ctx: &Context, cluster: &Cluster, opts: &RefineOptions, out: &Path
                 u.add(ctx, &entry.views, &lq, &entry.extra, Kept { surface, kept: surface }, opts.max_depth, reach_of_views)?;
             }
             window.mark_fused(at);
+            device_peak = device_peak.max(ctx.memory().block_bytes);
             let fused = window.fused();
             if fused % EVICT_EVERY == 0 && fused < locations {
                 let later: Vec<[f64; 3]> = samples.iter().filter(|s| s.location > chosen[at]).map(|s| s.world_from_camera.w_axis.truncate().to_array()).collect();
@@ -481,25 +501,37 @@ pub fn run_on(ctx: &Context, cluster: &Cluster, opts: &RefineOptions, out: &Path
     let mut written = Vec::new();
     let tsdf_blocks = corrected.tsdf.block_count();
     let pictures = pictures_along(&samples, &rig);
-    let mut write = |fusion: &mut Fusion, suffix: &str| -> Result<(usize, usize, Mesh)> {
-        let (points, mesh) = (out.join(format!("points{suffix}.ply")), out.join(format!("mesh{suffix}.ply")));
-        fusion.cloud.write_ply(&points)?;
-        let surface = marching_tetrahedra(&fusion.tsdf.blocks(|_| true)?);
-        if surface.triangles.is_empty() {
+    // (points, vertices, triangles, triangles before the simplification)
+    let mut write = |mut fusion: Fusion, suffix: &str| -> Result<(usize, usize, usize, usize)> {
+        fusion.cloud.take_points(|_| true).write_to(&mut fusion.points)?;
+        fusion.points.finish()?;
+        let streamed = fusion.tsdf.finish_surface()?.ok_or_else(|| Error::Internal("refine: its volume streams no surface".into()))?;
+        if streamed.triangles == 0 {
             return Err(Error::InvalidArgument(format!("refine: the fused volume has no surface (is --max-depth {} m below every depth?)", opts.max_depth)));
         }
-        let extracted = surface.triangles.len();
-        // A post step on the finished surface, whichever way it was extracted.
-        let surface = if opts.simplify > 0.0 { surface.simplified(0.0, opts.simplify).without_degenerate_triangles() } else { surface };
-        surface.write_ply(&mesh)?;
-        let stem = format!("mesh{suffix}");
+        let (mesh, stem) = (mesh_path(suffix), format!("mesh{suffix}"));
+        written.extend([points_path(suffix), mesh.clone()]);
+        if streamed.triangles > POST_STEP_TRIANGLES {
+            log::warn!("{stem}.ply: {} triangles, neither simplified nor pictured: both hold the whole surface on the host (at most {POST_STEP_TRIANGLES} triangles); a coarser --voxel makes fewer", streamed.triangles);
+            return Ok((fusion.cloud.len(), streamed.vertices, streamed.triangles, streamed.triangles));
+        }
+        // Post steps on the finished surface, read back from its file.
+        let surface = Mesh::load_logging(&mesh, false)?;
+        let surface = if opts.simplify > 0.0 {
+            let simplified = surface.simplified(0.0, opts.simplify).without_degenerate_triangles();
+            simplified.write_ply(&mesh)?;
+            simplified
+        } else {
+            surface
+        };
         let views = write_rendered(&render_if_it_fits(ctx, &surface, &pictures, &Colouring::Shaded, &format!("{stem}.ply"), (opts.near, opts.far))?, out, &stem)?;
-        written.extend([points, mesh]);
         written.extend(views);
-        Ok((fusion.cloud.len(), extracted, surface))
+        let (vertices, triangles) = if opts.simplify > 0.0 { (surface.positions.len(), surface.triangles.len()) } else { (streamed.vertices, streamed.triangles) };
+        Ok((fusion.cloud.len(), vertices, triangles, streamed.triangles))
     };
-    let (points, unsimplified_triangles, surface) = write(&mut corrected, "")?;
-    if let Some(u) = &mut uncorrected {
+    let (kept, tsdf_bytes) = (corrected.tsdf.kept, corrected.tsdf.volume.device_bytes());
+    let (points, mesh_vertices, mesh_triangles, unsimplified_triangles) = write(corrected, "")?;
+    if let Some(u) = uncorrected {
         write(u, "_uncorrected")?;
     }
     Ok(Some(RefineReport {
@@ -507,19 +539,25 @@ pub fn run_on(ctx: &Context, cluster: &Cluster, opts: &RefineOptions, out: &Path
         views: samples.len(),
         resumed,
         points,
-        mesh_vertices: surface.positions.len(),
-        mesh_triangles: surface.triangles.len(),
-        kept: corrected.tsdf.kept,
+        mesh_vertices,
+        mesh_triangles,
+        kept,
         tsdf_blocks,
         voxel,
         voxel_reason,
         unsimplified_triangles,
-        tsdf_bytes: corrected.tsdf.volume.device_bytes(),
+        tsdf_bytes,
+        device_peak_bytes: device_peak.max(ctx.memory().block_bytes),
         location_seconds,
         seconds: started.elapsed().as_secs_f64(),
         written,
     }))
 }
+
+/// The most triangles of a refined surface that is read back whole to be simplified and
+/// pictured (about 50 bytes a triangle on the host with meshoptimizer's own arrays, so
+/// 1.5 GB at most): a longer street's surface at a fine voxel stays as it was streamed.
+pub const POST_STEP_TRIANGLES: usize = 30_000_000;
 
 /// Renders one location's views and corrects them.
 fn correct_location(ctx: &Context, model: &Model, mesh: &GpuMesh, rig: &Rig, views: &[&ViewSample], opts: &RefineOptions) -> Result<Vec<ViewData>> {
