@@ -4,9 +4,11 @@
 //!
 //! `y = (x − μ_{n,g}) / sqrt(σ²_{n,g} + eps) · γ_c + β_c`, with the population variance.
 //!
-//! The forward records two kernels: `group_norm_stats` (one workgroup per (n, g): the
-//! mean, then the mean of squared deviations from it, in f32 with the blocked
-//! workgroup sums of `kernels/include/stats.glsl`) and `group_norm_apply`
+//! The forward records two kernels: `group_norm_stats` (one workgroup per (n, g), one
+//! pass over x: the sums of x − K and of its square together, in f32 with the blocked
+//! workgroup sums of `kernels/include/stats.glsl`, shifted by K, the mean of the
+//! group's first 256 values (or quads), so that E[d²] − E[d]² keeps its bits; four values
+//! a fetch where the groups hold whole quads) and `group_norm_apply`
 //! (element-wise). The statistics, `(μ, 1/sqrt(σ² + eps))` per (n, g), are an output of
 //! the forward that the backward reads, so it needs neither a second reduction over
 //! `x` nor `y`. The backward gives `dx`, `dγ` and `dβ` in three deterministic passes
@@ -143,7 +145,10 @@ pub fn forward_into(
 /// `stats` (`[N, groups, 2]`), for `push` from [`validate`].
 pub(crate) fn record_stats(rec: &mut Recorder<'_>, x: &Tensor, push: &Push, stats: &Tensor) -> Result<()> {
     let grid = super::grid(rec, push.views_groups())?;
-    rec.dispatch(ids::GROUP_NORM_STATS, &[x, stats], bytemuck::bytes_of(push), grid)
+    // Four values a fetch where every group holds whole quads (then every group starts
+    // on one too).
+    let kernel = if (push.group_channels * push.hw) % 4 == 0 { ids::GROUP_NORM_STATS_QUADS } else { ids::GROUP_NORM_STATS };
+    rec.dispatch(kernel, &[x, stats], bytemuck::bytes_of(push), grid)
 }
 
 /// The allocating form of [`forward_into`]: `(y, stats)`.
@@ -364,10 +369,11 @@ pub fn backward_scale(x: &[f64], l: Layout, gamma: &[f64], dy: &[f64], eps: f64)
 
 /// Shapes `[N, C, H, W]`, with groups by the tiny preset's rule min(8, C/2) (8 for the
 /// paper preset's shapes, as there): one channel, odd sides,
-/// one pixel, 3 groups of 2, the tiny preset's S0 (4 channels, 2 groups), and the
+/// one pixel, 3 groups of 2, groups of two quads (the smallest the statistics' quads
+/// variant takes), the tiny preset's S0 (4 channels, 2 groups), and the
 /// paper preset's S0 (16 channels at 96×288) and E (256 channels at 6×18) for 4 views.
 const SHAPES: &[&[usize]] =
-    &[&[1, 1, 7, 13], &[2, 6, 7, 13], &[3, 4, 1, 1], &[1, 16, 5, 3], &[4, 4, 48, 144], &[4, 16, 96, 288], &[4, 256, 6, 18]];
+    &[&[1, 1, 7, 13], &[2, 6, 7, 13], &[3, 4, 1, 1], &[1, 16, 5, 3], &[2, 8, 2, 2], &[4, 4, 48, 144], &[4, 16, 96, 288], &[4, 256, 6, 18]];
 
 /// Backward: the small shapes are also checked against central differences.
 const BACKWARD_SHAPES: &[&[usize]] = &[&[1, 1, 7, 13], &[2, 6, 7, 13], &[3, 4, 1, 1], &[2, 8, 3, 5], &[4, 16, 96, 288], &[4, 256, 6, 18]];
@@ -383,15 +389,24 @@ struct Inputs {
     params: GroupNormParams,
 }
 
-fn inputs(cx: &mut CheckCx<'_>, dims: &[usize]) -> Inputs {
+/// A mean of x far from 0 against its spread (U(−1, 1) shifted by this): the one-pass
+/// statistics' variance E[d²] − E[d]² must keep its bits there too (the statistics are
+/// compared within NORM of 1/std).
+const OFFSET_MEAN: f32 = 3.0;
+
+/// Shapes of the offset check: a small one, and the paper preset's S0 and E for 4 views.
+const OFFSET_SHAPES: &[&[usize]] = &[&[2, 6, 7, 13], &[4, 16, 96, 288], &[4, 256, 6, 18]];
+
+fn inputs(cx: &mut CheckCx<'_>, dims: &[usize], offset: f32) -> Inputs {
     let n = dims.iter().product::<usize>();
     // Groups as the tiny preset picks them (model::arch::gn_groups): min(8, C/2), at least 1.
     let params = GroupNormParams::new(8.min(dims[1] / 2).max(1));
-    Inputs { x: cx.uniform(n), gamma: cx.uniform(dims[1]), beta: cx.uniform(dims[1]), layout: Layout::new(dims, params.groups), params }
+    let x = cx.uniform(n).into_iter().map(|v| v + offset).collect();
+    Inputs { x, gamma: cx.uniform(dims[1]), beta: cx.uniform(dims[1]), layout: Layout::new(dims, params.groups), params }
 }
 
-pub(crate) fn check_forward(cx: &mut CheckCx<'_>, dims: &[usize]) -> Result<Comparison> {
-    let inp = inputs(cx, dims);
+pub(crate) fn check_forward(cx: &mut CheckCx<'_>, dims: &[usize], offset: f32) -> Result<Comparison> {
+    let inp = inputs(cx, dims, offset);
     let (x, gamma, beta) = (check::to_f64(&inp.x), check::to_f64(&inp.gamma), check::to_f64(&inp.beta));
     let eps = f64::from(inp.params.eps);
     let xt = cx.ctx.tensor_from_f32(dims, &inp.x)?;
@@ -414,7 +429,7 @@ pub(crate) fn check_forward(cx: &mut CheckCx<'_>, dims: &[usize]) -> Result<Comp
 }
 
 pub(crate) fn check_backward(cx: &mut CheckCx<'_>, dims: &[usize]) -> Result<Comparison> {
-    let inp = inputs(cx, dims);
+    let inp = inputs(cx, dims, 0.0);
     let dy_data = cx.uniform(inp.x.len());
     let (x, gamma, beta, dy) = (check::to_f64(&inp.x), check::to_f64(&inp.gamma), check::to_f64(&inp.beta), check::to_f64(&dy_data));
     let (l, eps) = (inp.layout, f64::from(inp.params.eps));
@@ -443,7 +458,8 @@ pub(crate) fn check_backward(cx: &mut CheckCx<'_>, dims: &[usize]) -> Result<Com
 }
 
 pub(crate) static CHECKS: &[Check] = &[
-    Check { name: "group_norm", shapes: SHAPES, run: check_forward },
+    Check { name: "group_norm", shapes: SHAPES, run: |cx, d| check_forward(cx, d, 0.0) },
+    Check { name: "group_norm[mean 3]", shapes: OFFSET_SHAPES, run: |cx, d| check_forward(cx, d, OFFSET_MEAN) },
     Check { name: "group_norm_backward", shapes: BACKWARD_SHAPES, run: check_backward },
 ];
 
