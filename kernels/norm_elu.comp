@@ -13,28 +13,46 @@
 // consecutive values: one vec4 texel read per tensor and one vec4 store, where the
 // scalar variants store one value per invocation (on lavapipe every store runs lane by
 // lane).
+// The shuffled variants read a (plain) or b (normed) before its pixel shuffle by 2: the
+// UpProjection's convs to 4·C channels at H/2 × W/2, [N, 4C, H/2, W/2], whose shuffle
+// (y[n, c, h, w] = x[n, 4c + 2(h%2) + w%2, h/2, w/2]) is then no pass of its own. The
+// group's values are the same set either way (the 4·group_channels pre-shuffle
+// channels of a group are contiguous), so its statistics come from the unshuffled
+// tensor too. With quads (W a multiple of 4), a quad's four values are two pairs of
+// neighbours in two pre-shuffle channels.
 //! variant plain: PLAIN
 //! variant residual: RESIDUAL
 //! variant normed: NORMED
 //! variant plain_quads: PLAIN QUADS
 //! variant residual_quads: RESIDUAL QUADS
 //! variant normed_quads: NORMED QUADS
+//! variant plain_shuffled: PLAIN SHUFFLED_A
+//! variant normed_shuffled: NORMED SHUFFLED_B
+//! variant plain_shuffled_quads: PLAIN SHUFFLED_A QUADS
+//! variant normed_shuffled_quads: NORMED SHUFFLED_B QUADS
 #include "common.glsl"
 layout(local_size_x = WG_SIZE) in;
 #include "group_norm.glsl"
 
+// A shuffled input is read value by value: bound as a scalar texel buffer.
 #if defined(QUADS)
 #define T vec4
-#define A a4
 #define R r4
-#define B b4
 #define Y_ELEMENT vec4
 #else
 #define T float
-#define A a
 #define R r
-#define B b
 #define Y_ELEMENT float
+#endif
+#if defined(QUADS) && !defined(SHUFFLED_A)
+#define A a4
+#else
+#define A a
+#endif
+#if defined(QUADS) && !defined(SHUFFLED_B)
+#define B b4
+#else
+#define B b
 #endif
 layout(set = 0, binding = 0) uniform textureBuffer A;
 layout(set = 0, binding = 1) uniform textureBuffer stats_a;
@@ -62,6 +80,21 @@ layout(set = 0, binding = 8) writeonly buffer Y { Y_ELEMENT y[]; };
 #define load_t(t, i) texelFetch(t, int(i)).x
 #endif
 
+#if defined(SHUFFLED_A) || defined(SHUFFLED_B)
+// The index in the pre-shuffle tensor of value e of output plane `plane`.
+uint shuffled_index(uint plane, uint e) {
+    uint oh = e / p.width;
+    uint ow = e - oh * p.width;
+    return (plane * 4 + (oh & 1) * 2 + (ow & 1)) * (p.hw / 4) + (oh >> 1) * (p.width / 2) + (ow >> 1);
+}
+#if defined(QUADS)
+// Values e..e+3 (ow even): (c0, w), (c1, w), (c0, w + 1), (c1, w + 1), c1 = c0 + 1.
+#define load_shuffled(t, s) vec4(load(t, s), load(t, (s) + p.hw / 4), load(t, (s) + 1), load(t, (s) + p.hw / 4 + 1))
+#else
+#define load_shuffled(t, s) load(t, s)
+#endif
+#endif
+
 void main() {
     uint plane = plane_index();  // n * C + c
     uint j = plane_element();    // a value, or with QUADS a quad, of the plane
@@ -74,11 +107,26 @@ void main() {
     uint c = plane % p.channels;
     uint group = (plane / p.channels) * p.groups + c / p.group_channels;
     uint i = plane * plane_len + j;
-    T v = (load_t(A, i) - load(stats_a, 2 * group)) * load(stats_a, 2 * group + 1) * load(gamma_a, c) + load(beta_a, c);
+#if defined(QUADS)
+    uint e = j * 4;  // the quad's first value in the plane
+#else
+    uint e = j;
+#endif
+#if defined(SHUFFLED_A)
+    T a_value = load_shuffled(A, shuffled_index(plane, e));
+#else
+    T a_value = load_t(A, i);
+#endif
+#if defined(SHUFFLED_B)
+    T b_value = load_shuffled(B, shuffled_index(plane, e));
+#elif defined(NORMED)
+    T b_value = load_t(B, i);
+#endif
+    T v = (a_value - load(stats_a, 2 * group)) * load(stats_a, 2 * group + 1) * load(gamma_a, c) + load(beta_a, c);
 #if defined(RESIDUAL)
     v = load_t(R, i) + v;
 #elif defined(NORMED)
-    v = v + ((load_t(B, i) - load(stats_b, 2 * group)) * load(stats_b, 2 * group + 1) * load(gamma_b, c) + load(beta_b, c));
+    v = v + ((b_value - load(stats_b, 2 * group)) * load(stats_b, 2 * group + 1) * load(gamma_b, c) + load(beta_b, c));
 #endif
 #if defined(QUADS)
     y[i] = mix(1.0 * (exp(v) - 1.0), v, greaterThan(v, vec4(0.0)));

@@ -1,5 +1,6 @@
-//! Impossible parameters and shapes of group norm, pixel shuffle, concat, linear and
-//! the input normalisation are clear errors naming the op and the field, not panics.
+//! Impossible parameters and shapes of group norm (and its ELU tail), pixel shuffle,
+//! concat, linear and the input normalisation are clear errors naming the op and the
+//! field, not panics.
 
 mod common;
 
@@ -11,6 +12,7 @@ fn err<T>(r: mvrefine::Result<T>) -> String {
     }
 }
 
+use mvrefine::ops::norm_elu::{self, Normed, Shuffled, Skip};
 use mvrefine::ops::{concat, group_norm, linear, normalize, pixel_shuffle};
 use mvrefine::DType;
 
@@ -34,6 +36,17 @@ fn impossible_params_and_shapes_are_clear_errors() {
     let stats = t(&[2, 2, 2]);
     let e = err(group_norm::backward(&mut rec, &x, &stats, &gamma, &x, group_norm::GroupNormParams::new(3)));
     assert!(e.contains("stats") && e.contains("[2, 3, 2]"), "{e}");
+
+    // A norm_elu input given before its pixel shuffle: only `a` with no skip or `b` of a
+    // normed skip, and only with channels the shuffle divides.
+    let params = group_norm::GroupNormParams::new(3);
+    let head = Normed { x: &x, gamma: &gamma, beta: &beta };
+    let e = err(norm_elu::forward(&mut rec, head, Skip::Residual(&x), params, Shuffled::A));
+    assert!(e.contains("norm_elu") && e.contains("Shuffled::A") && e.contains("residual"), "{e}");
+    let e = err(norm_elu::forward(&mut rec, head, Skip::None, params, Shuffled::B));
+    assert!(e.contains("Shuffled::B") && e.contains("no skip"), "{e}");
+    let e = err(norm_elu::forward(&mut rec, head, Skip::None, params, Shuffled::A));
+    assert!(e.contains("norm_elu") && e.contains("factor² = 4"), "{e}");
 
     let e = err(pixel_shuffle::forward(&mut rec, &x, 2));
     assert!(e.contains("pixel_shuffle") && e.contains("factor² = 4"), "{e}");

@@ -13,4 +13,5 @@ layout(push_constant) uniform Push {
     // in [range_begin, range_end) are added, with `resume` to the previous range's sums
     // (ab holds them undivided until the `last` range): the loop limit, common.glsl.
     uint range_begin, range_end, resume, last;
+    uint width;           // W (norm_elu's shuffled variants: the output's)
 } p;

@@ -6,9 +6,11 @@ use super::step::{BlockSkip, Step};
 use crate::autograd::Var;
 use crate::error::Result;
 use crate::ops::conv2d::Conv2dParams;
+use crate::ops::norm_elu::Shuffled;
 
 /// The block's output for `x` (`[N, cin, H, W]`). Each GN is followed by its ELU (and
-/// the residual or shortcut sum) in one pass ([`Step::norm_elu`]).
+/// the residual or shortcut sum) in one pass ([`Step::norm_elu`]); the UpProjection's
+/// pixel shuffles are read by those passes, not passes of their own.
 pub fn forward(step: &mut Step<'_>, block: &Block, x: &Var) -> Result<Var> {
     let (p, g) = (&block.name, block.groups);
     let (kernel, stride, shuffle) = match block.kind {
@@ -16,18 +18,13 @@ pub fn forward(step: &mut Step<'_>, block: &Block, x: &Var) -> Result<Var> {
         BlockKind::Projection { kernel, stride } => (kernel, stride, false),
         BlockKind::UpProjection => (3, 1, true),
     };
-    let h = conv_shuffled(step, x, &format!("{p}.conv1"), Conv2dParams::same(kernel, stride), shuffle)?;
-    let h = step.norm_elu(&h, &format!("{p}.gn1"), g, BlockSkip::None)?;
+    let h = step.conv(x, &format!("{p}.conv1"), Conv2dParams::same(kernel, stride), false)?;
+    let h = step.norm_elu(&h, &format!("{p}.gn1"), g, BlockSkip::None, if shuffle { Shuffled::A } else { Shuffled::Neither })?;
     let main = step.conv(&h, &format!("{p}.conv2"), Conv2dParams::same(3, 1), false)?;
     if block.kind == BlockKind::Residual {
-        return step.norm_elu(&main, &format!("{p}.gn2"), g, BlockSkip::Residual(x));
+        return step.norm_elu(&main, &format!("{p}.gn2"), g, BlockSkip::Residual(x), Shuffled::Neither);
     }
-    let shortcut = conv_shuffled(step, x, &format!("{p}.shortcut.conv"), Conv2dParams::same(1, stride), shuffle)?;
-    step.norm_elu(&main, &format!("{p}.gn2"), g, BlockSkip::Normed(&shortcut, &format!("{p}.shortcut.gn")))
-}
-
-/// `conv(x)`, with a pixel shuffle by 2 after it where `shuffle`.
-fn conv_shuffled(step: &mut Step<'_>, x: &Var, conv: &str, params: Conv2dParams, shuffle: bool) -> Result<Var> {
-    let y = step.conv(x, conv, params, false)?;
-    if shuffle { step.pixel_shuffle(&y) } else { Ok(y) }
+    let shortcut = step.conv(x, &format!("{p}.shortcut.conv"), Conv2dParams::same(1, stride), false)?;
+    let shuffled = if shuffle { Shuffled::B } else { Shuffled::Neither };
+    step.norm_elu(&main, &format!("{p}.gn2"), g, BlockSkip::Normed(&shortcut, &format!("{p}.shortcut.gn")), shuffled)
 }

@@ -8,8 +8,8 @@ use crate::error::{Error, Result};
 use crate::ops::conv2d::{self, Conv2dParams};
 use crate::ops::group_norm::{self, GroupNormParams};
 use crate::ops::linear::{self, Dims, Strides};
-use crate::ops::norm_elu::{self, SkipVar};
-use crate::ops::{binary, concat, dynamic_filter, elu, normalize, pixel_shuffle, relu, softmax_views};
+use crate::ops::norm_elu::{self, Shuffled, SkipVar};
+use crate::ops::{binary, concat, dynamic_filter, elu, normalize, relu, softmax_views};
 
 /// What a block adds to its last group norm before the ELU ([`Step::norm_elu`]).
 pub enum BlockSkip<'v> {
@@ -102,18 +102,20 @@ impl<'c> Step<'c> {
     }
 
     /// `ELU(GN(a) + skip)` in one pass: GN with `{prefix}.weight` and `{prefix}.bias`;
-    /// the skip nothing, a residual, or a second group norm `(b, its prefix)`.
-    pub fn norm_elu(&mut self, a: &Var, prefix: &str, groups: usize, skip: BlockSkip<'_>) -> Result<Var> {
+    /// the skip nothing, a residual, or a second group norm `(b, its prefix)`; `shuffled`
+    /// names the input given before its pixel shuffle by 2 (ops::norm_elu::Shuffled).
+    pub fn norm_elu(&mut self, a: &Var, prefix: &str, groups: usize, skip: BlockSkip<'_>, shuffled: Shuffled) -> Result<Var> {
         let (gamma, beta) = (self.param(&format!("{prefix}.weight"))?, self.param(&format!("{prefix}.bias"))?);
         let params = GroupNormParams::new(groups);
-        match skip {
-            BlockSkip::None => norm_elu::norm_elu_var(&mut self.tape, &mut self.rec, (a, &gamma, &beta), SkipVar::None, params),
-            BlockSkip::Residual(r) => norm_elu::norm_elu_var(&mut self.tape, &mut self.rec, (a, &gamma, &beta), SkipVar::Residual(r), params),
+        let skip = match skip {
+            BlockSkip::None => SkipVar::None,
+            BlockSkip::Residual(r) => SkipVar::Residual(r),
             BlockSkip::Normed(b, b_prefix) => {
                 let (gb, bb) = (self.param(&format!("{b_prefix}.weight"))?, self.param(&format!("{b_prefix}.bias"))?);
-                norm_elu::norm_elu_var(&mut self.tape, &mut self.rec, (a, &gamma, &beta), SkipVar::Normed(b, &gb, &bb), params)
+                return norm_elu::norm_elu_var(&mut self.tape, &mut self.rec, (a, &gamma, &beta), SkipVar::Normed(b, &gb, &bb), params, shuffled);
             }
-        }
+        };
+        norm_elu::norm_elu_var(&mut self.tape, &mut self.rec, (a, &gamma, &beta), skip, params, shuffled)
     }
 
     /// ELU with α = 1, the network's only activation.
@@ -123,10 +125,6 @@ impl<'c> Step<'c> {
 
     pub fn add(&mut self, a: &Var, b: &Var) -> Result<Var> {
         binary::add_var(&mut self.tape, &mut self.rec, a, b)
-    }
-
-    pub fn pixel_shuffle(&mut self, x: &Var) -> Result<Var> {
-        pixel_shuffle::pixel_shuffle_var(&mut self.tape, &mut self.rec, x, 2)
     }
 
     /// Linear layer `{prefix}.weight` [out, in], `{prefix}.bias` [out] on `x` [B, in].

@@ -69,6 +69,8 @@ pub(crate) struct Push {
     range_end: u32,
     resume: u32,
     last: u32,
+    /// W (norm_elu's shuffled variants read their input through the shuffle by it).
+    pub(crate) width: u32,
 }
 
 /// Most views (and channels of a group) one backward finish dispatch adds: an
@@ -116,6 +118,7 @@ pub(crate) fn validate(op: &str, x: &Tensor, params: GroupNormParams, per_channe
         range_end: 0,
         resume: 0,
         last: 0,
+        width: w as u32,
     })
 }
 

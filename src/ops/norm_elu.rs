@@ -11,17 +11,36 @@
 //! y > 0 and y + 1 = eᵛ otherwise (`norm_elu_backward`), and the group norms'
 //! backwards take the gradient at the sum from there; `dr` is that gradient itself.
 //!
+//! [`Shuffled`]: `a` (no skip) or `b` (a normed skip) may be given before its pixel
+//! shuffle by 2 (the UpProjection's convs to 4·C channels): the kernel reads it through
+//! the shuffle's index, so the shuffle is no pass of its own in the forward; the
+//! backward shuffles the saved input for its group norm's backward and unshuffles the
+//! gradient (the two passes the shuffle's own forward and backward were).
+//!
 //! Precision: [`Tolerance::NORM`], with the group norms' error scales
 //! ([`group_norm::forward_scale`], [`group_norm::backward_scale`]).
 
 use crate::autograd::{Backward, Tape, Var};
 use crate::check::{self, bench, Check, CheckCx, Comparison, Tolerance};
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::kernels::ids;
 use crate::tensor::{DType, Tensor};
 use crate::vk::Recorder;
 
 use super::group_norm::{self, GroupNormParams, Layout};
+use super::pixel_shuffle;
+
+/// The shuffle factor of [`Shuffled`] inputs.
+const SHUFFLE: usize = 2;
+
+/// Which input, if any, is given before its pixel shuffle by 2 (`[N, 4C, H/2, W/2]` for
+/// a `y` of `[N, C, H, W]`): `a` with no skip, or `b` of a normed skip.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Shuffled {
+    Neither,
+    A,
+    B,
+}
 
 /// A group norm's input and affine parameters.
 #[derive(Clone, Copy)]
@@ -46,23 +65,45 @@ pub struct NormElu {
     pub stats_b: Option<Tensor>,
 }
 
-pub fn forward(rec: &mut Recorder<'_>, a: Normed<'_>, skip: Skip<'_>, params: GroupNormParams) -> Result<NormElu> {
+/// `x` as the group norm sees it: itself, or where `shuffled`, its pixel shuffle's
+/// shape over the same memory (the statistics' groups are the same values either way).
+fn normed_view(op: &str, x: &Tensor, shuffled: bool) -> Result<Tensor> {
+    if !shuffled {
+        return Ok(x.clone());
+    }
+    x.reshape(&pixel_shuffle::output_dims(op, x.dims(), SHUFFLE)?)
+}
+
+pub fn forward(rec: &mut Recorder<'_>, a: Normed<'_>, skip: Skip<'_>, params: GroupNormParams, shuffled: Shuffled) -> Result<NormElu> {
     let op = "norm_elu";
-    let push = group_norm::validate(op, a.x, params, &[("gamma", a.gamma), ("beta", a.beta)])?;
-    let stats_dims = group_norm::stats_dims(a.x, params);
+    let (skip_name, takes) = match skip {
+        Skip::None => ("no skip", Shuffled::A),
+        Skip::Residual(_) => ("a residual skip", Shuffled::Neither),
+        Skip::Normed(_) => ("a normed skip", Shuffled::B),
+    };
+    if shuffled != Shuffled::Neither && shuffled != takes {
+        return Err(Error::Invalid(format!(
+            "norm_elu: Shuffled::{shuffled:?} with {skip_name}: the input given before its pixel shuffle is `a` with no skip or `b` of a normed skip"
+        )));
+    }
+    let a_view = normed_view(op, a.x, shuffled == Shuffled::A)?;
+    let push = group_norm::validate(op, &a_view, params, &[("gamma", a.gamma), ("beta", a.beta)])?;
+    let stats_dims = group_norm::stats_dims(&a_view, params);
     let stats_a = rec.tensor(&stats_dims, DType::F32)?;
-    group_norm::record_stats(rec, a.x, &push, &stats_a)?;
-    let y = rec.tensor(a.x.dims(), DType::F32)?;
+    group_norm::record_stats(rec, &a_view, &push, &stats_a)?;
+    let y = rec.tensor(a_view.dims(), DType::F32)?;
     let head = [a.x, &stats_a, a.gamma, a.beta];
     let push_bytes = bytemuck::bytes_of(&push);
     let planes = u64::from(push.views) * u64::from(push.channels);
-    // Four values an invocation where a plane holds whole quads.
-    let quads = push.hw % 4 == 0;
+    // Four values an invocation where a plane holds whole quads (and, read through a
+    // shuffle, a quad's pairs of neighbours lie in one row of the unshuffled input).
+    let quads = push.hw % 4 == 0 && (shuffled == Shuffled::Neither || push.width % 4 == 0);
     let plane_len = if quads { push.hw / 4 } else { push.hw };
     let kernel = |scalar, quad| if quads { quad } else { scalar };
     let stats_b = match skip {
         Skip::None => {
-            super::planewise(rec, kernel(ids::NORM_ELU_PLAIN, ids::NORM_ELU_PLAIN_QUADS), &[&head[..], &[&y]].concat(), push_bytes, planes, plane_len)?;
+            let id = if shuffled == Shuffled::A { kernel(ids::NORM_ELU_PLAIN_SHUFFLED, ids::NORM_ELU_PLAIN_SHUFFLED_QUADS) } else { kernel(ids::NORM_ELU_PLAIN, ids::NORM_ELU_PLAIN_QUADS) };
+            super::planewise(rec, id, &[&head[..], &[&y]].concat(), push_bytes, planes, plane_len)?;
             None
         }
         Skip::Residual(r) => {
@@ -71,11 +112,13 @@ pub fn forward(rec: &mut Recorder<'_>, a: Normed<'_>, skip: Skip<'_>, params: Gr
             None
         }
         Skip::Normed(b) => {
-            group_norm::validate(op, b.x, params, &[("gamma of b", b.gamma), ("beta of b", b.beta)])?;
-            a.x.expect_same(op, b.x)?;
+            let b_view = normed_view(op, b.x, shuffled == Shuffled::B)?;
+            group_norm::validate(op, &b_view, params, &[("gamma of b", b.gamma), ("beta of b", b.beta)])?;
+            a_view.expect_same(op, &b_view)?;
             let stats_b = rec.tensor(&stats_dims, DType::F32)?;
-            group_norm::record_stats(rec, b.x, &push, &stats_b)?;
-            super::planewise(rec, kernel(ids::NORM_ELU_NORMED, ids::NORM_ELU_NORMED_QUADS), &[&head[..], &[b.x, &stats_b, b.gamma, b.beta, &y]].concat(), push_bytes, planes, plane_len)?;
+            group_norm::record_stats(rec, &b_view, &push, &stats_b)?;
+            let id = if shuffled == Shuffled::B { kernel(ids::NORM_ELU_NORMED_SHUFFLED, ids::NORM_ELU_NORMED_SHUFFLED_QUADS) } else { kernel(ids::NORM_ELU_NORMED, ids::NORM_ELU_NORMED_QUADS) };
+            super::planewise(rec, id, &[&head[..], &[b.x, &stats_b, b.gamma, b.beta, &y]].concat(), push_bytes, planes, plane_len)?;
             Some(stats_b)
         }
     };
@@ -99,6 +142,7 @@ struct NormEluBackward {
     skip: SavedSkip,
     y: Tensor,
     params: GroupNormParams,
+    shuffled: Shuffled,
 }
 
 enum SavedSkip {
@@ -107,17 +151,29 @@ enum SavedSkip {
     Normed { b: Tensor, gamma: Tensor, stats: Tensor },
 }
 
+/// The group norm's backward for its input `x` as given: where `shuffled`, `x` is
+/// shuffled for it and the gradient unshuffled back to `x`'s shape.
+fn group_norm_backward(rec: &mut Recorder<'_>, x: &Tensor, stats: &Tensor, gamma: &Tensor, dv: &Tensor, params: GroupNormParams, shuffled: bool) -> Result<group_norm::GroupNormGrads> {
+    if !shuffled {
+        return group_norm::backward(rec, x, stats, gamma, dv, params);
+    }
+    let x_shuffled = pixel_shuffle::forward(rec, x, SHUFFLE)?;
+    let mut grads = group_norm::backward(rec, &x_shuffled, stats, gamma, dv, params)?;
+    grads.dx = pixel_shuffle::backward(rec, &grads.dx, SHUFFLE)?;
+    Ok(grads)
+}
+
 impl Backward for NormEluBackward {
     /// Inputs `[a, γ_a, β_a]`, then `[r]` or `[b, γ_b, β_b]`.
     fn backward(&self, rec: &mut Recorder<'_>, dy: &Tensor, needs: &[bool]) -> Result<Vec<Option<Tensor>>> {
         let dv = backward_elu(rec, &self.y, dy)?;
-        let ga = group_norm::backward(rec, &self.a.0, &self.stats_a, &self.a.1, &dv, self.params)?;
+        let ga = group_norm_backward(rec, &self.a.0, &self.stats_a, &self.a.1, &dv, self.params, self.shuffled == Shuffled::A)?;
         let mut grads = vec![Some(ga.dx), Some(ga.dgamma), Some(ga.dbeta)];
         match &self.skip {
             SavedSkip::None => {}
             SavedSkip::Residual => grads.push(Some(dv)),
             SavedSkip::Normed { b, gamma, stats } => {
-                let gb = group_norm::backward(rec, b, stats, gamma, &dv, self.params)?;
+                let gb = group_norm_backward(rec, b, stats, gamma, &dv, self.params, self.shuffled == Shuffled::B)?;
                 grads.extend([Some(gb.dx), Some(gb.dgamma), Some(gb.dbeta)]);
             }
         }
@@ -133,20 +189,20 @@ pub enum SkipVar<'v> {
     Normed(&'v Var, &'v Var, &'v Var),
 }
 
-/// `ELU(GN(a; γ, β) + skip)` on the tape.
-pub fn norm_elu_var(tape: &mut Tape, rec: &mut Recorder<'_>, a: (&Var, &Var, &Var), skip: SkipVar<'_>, params: GroupNormParams) -> Result<Var> {
+/// `ELU(GN(a; γ, β) + skip)` on the tape, `shuffled` as in [`forward`].
+pub fn norm_elu_var(tape: &mut Tape, rec: &mut Recorder<'_>, a: (&Var, &Var, &Var), skip: SkipVar<'_>, params: GroupNormParams, shuffled: Shuffled) -> Result<Var> {
     let head = Normed { x: a.0.value(), gamma: a.1.value(), beta: a.2.value() };
     let (out, inputs, saved) = match skip {
-        SkipVar::None => (forward(rec, head, Skip::None, params)?, vec![a.0, a.1, a.2], SavedSkip::None),
-        SkipVar::Residual(r) => (forward(rec, head, Skip::Residual(r.value()), params)?, vec![a.0, a.1, a.2, r], SavedSkip::Residual),
+        SkipVar::None => (forward(rec, head, Skip::None, params, shuffled)?, vec![a.0, a.1, a.2], SavedSkip::None),
+        SkipVar::Residual(r) => (forward(rec, head, Skip::Residual(r.value()), params, shuffled)?, vec![a.0, a.1, a.2, r], SavedSkip::Residual),
         SkipVar::Normed(b, gamma, beta) => {
-            let out = forward(rec, head, Skip::Normed(Normed { x: b.value(), gamma: gamma.value(), beta: beta.value() }), params)?;
+            let out = forward(rec, head, Skip::Normed(Normed { x: b.value(), gamma: gamma.value(), beta: beta.value() }), params, shuffled)?;
             let stats = out.stats_b.clone().expect("a normed skip has statistics");
             (out, vec![a.0, a.1, a.2, b, gamma, beta], SavedSkip::Normed { b: b.value().clone(), gamma: gamma.value().clone(), stats })
         }
     };
     let NormElu { y, stats_a, .. } = out;
-    let saved = NormEluBackward { a: (a.0.value().clone(), a.1.value().clone()), stats_a, skip: saved, y: y.clone(), params };
+    let saved = NormEluBackward { a: (a.0.value().clone(), a.1.value().clone()), stats_a, skip: saved, y: y.clone(), params, shuffled };
     Ok(tape.record(&inputs, y, || saved))
 }
 
@@ -232,6 +288,11 @@ const BACKWARD_SHAPES: &[&[usize]] = &[&[1, 1, 7, 13], &[2, 6, 7, 13], &[3, 4, 1
 
 const FINITE_DIFFERENCE_MAX: usize = 1024;
 
+/// Shapes of `y` for a shuffled input (forward and backward; the small ones also by
+/// finite differences): W not a multiple of 4 (scalar), quads, and the paper preset's
+/// u3 and u0 outputs for 4 views (256 channels at 12×36, 32 at 96×288).
+const SHUFFLED_SHAPES: &[&[usize]] = &[&[1, 2, 2, 6], &[2, 6, 4, 8], &[1, 16, 6, 4], &[4, 256, 12, 36], &[4, 32, 96, 288]];
+
 #[derive(Clone, Copy, PartialEq)]
 enum Kind {
     Plain,
@@ -239,15 +300,55 @@ enum Kind {
     Normed,
 }
 
-/// Random a, γ_a, β_a and the skip's inputs (`r`, or `b`, γ_b, β_b).
+/// Random a, γ_a, β_a and the skip's inputs (`r`, or `b`, γ_b, β_b); a shuffled input's
+/// values are those before its shuffle.
 struct Inputs {
     head: [Vec<f32>; 3],
     skip: Vec<Vec<f32>>,
     layout: Layout,
     params: GroupNormParams,
+    shuffled: Shuffled,
 }
 
-fn inputs(cx: &mut CheckCx<'_>, dims: &[usize], kind: Kind) -> Inputs {
+impl Inputs {
+    /// Where the shuffled input is among `[a, γ_a, β_a, skip…]` (and, the parts being
+    /// those lengths, in the concatenated gradients).
+    fn shuffled_part(&self) -> Option<usize> {
+        match self.shuffled {
+            Shuffled::Neither => None,
+            Shuffled::A => Some(0),
+            Shuffled::B => Some(3),
+        }
+    }
+}
+
+/// The shape of a shuffled input for `y` of `dims`.
+fn unshuffled_dims(dims: &[usize]) -> [usize; 4] {
+    [dims[0], dims[1] * SHUFFLE * SHUFFLE, dims[2] / SHUFFLE, dims[3] / SHUFFLE]
+}
+
+/// The reference's inputs from the device's, in f64: the shuffled one shuffled.
+fn reference_parts(inp: &Inputs, parts: &[&[f64]], dims: &[usize]) -> Vec<Vec<f64>> {
+    let mut out: Vec<Vec<f64>> = parts.iter().map(|p| p.to_vec()).collect();
+    if let Some(k) = inp.shuffled_part() {
+        out[k] = pixel_shuffle::reference(&out[k], &unshuffled_dims(dims), SHUFFLE);
+    }
+    out
+}
+
+/// Per-input values in the reference's order (the shuffled input's after its shuffle),
+/// back to the device's: that input's part unshuffled.
+fn device_order(inp: &Inputs, mut values: Vec<f64>, dims: &[usize]) -> Vec<f64> {
+    if let Some(k) = inp.shuffled_part() {
+        let (n, c) = (inp.head[0].len(), dims[1]);
+        let begin = if k == 0 { 0 } else { n + 2 * c };
+        let part = pixel_shuffle::reference_backward(&values[begin..begin + n], &unshuffled_dims(dims), SHUFFLE);
+        values[begin..begin + n].copy_from_slice(&part);
+    }
+    values
+}
+
+fn inputs(cx: &mut CheckCx<'_>, dims: &[usize], kind: Kind, shuffled: Shuffled) -> Inputs {
     let (n, c) = (dims.iter().product::<usize>(), dims[1]);
     let params = GroupNormParams::new(8.min(c / 2).max(1));
     let head = [cx.uniform(n), cx.uniform(c), cx.uniform(c)];
@@ -256,7 +357,7 @@ fn inputs(cx: &mut CheckCx<'_>, dims: &[usize], kind: Kind) -> Inputs {
         Kind::Residual => vec![cx.uniform(n)],
         Kind::Normed => vec![cx.uniform(n), cx.uniform(c), cx.uniform(c)],
     };
-    Inputs { head, skip, layout: Layout::new(dims, params.groups), params }
+    Inputs { head, skip, layout: Layout::new(dims, params.groups), params, shuffled }
 }
 
 fn ref_skip<'d>(skip: &'d [Vec<f64>]) -> RefSkip<'d> {
@@ -271,10 +372,14 @@ fn ref_skip<'d>(skip: &'d [Vec<f64>]) -> RefSkip<'d> {
 /// The device's `y` (and with `dy`, its gradients in [`reference_backward`]'s order,
 /// through the backward the tape records).
 fn run_device(cx: &mut CheckCx<'_>, dims: &[usize], inp: &Inputs, dy: Option<&[f32]>) -> Result<Vec<f32>> {
-    let per_channel = [dims[1]];
-    let upload = |data: &[f32]| cx.ctx.tensor_from_f32(if data.len() == dims[1] { &per_channel[..] } else { dims }, data);
-    let head: Vec<Tensor> = inp.head.iter().map(|d| upload(d)).collect::<Result<_>>()?;
-    let skip: Vec<Tensor> = inp.skip.iter().map(|d| upload(d)).collect::<Result<_>>()?;
+    let (per_channel, unshuffled) = ([dims[1]], unshuffled_dims(dims));
+    let shuffled_part = inp.shuffled_part();
+    let upload = |k: usize, data: &[f32]| {
+        let shape = if data.len() == dims[1] { &per_channel[..] } else if shuffled_part == Some(k) { &unshuffled[..] } else { dims };
+        cx.ctx.tensor_from_f32(shape, data)
+    };
+    let head: Vec<Tensor> = inp.head.iter().enumerate().map(|(k, d)| upload(k, d)).collect::<Result<_>>()?;
+    let skip: Vec<Tensor> = inp.skip.iter().enumerate().map(|(k, d)| upload(3 + k, d)).collect::<Result<_>>()?;
     let dy = dy.map(|d| cx.ctx.tensor_from_f32(dims, d)).transpose()?;
     let mut rec = cx.ctx.recorder()?;
     fn normed(t: &[Tensor]) -> Normed<'_> {
@@ -285,7 +390,7 @@ fn run_device(cx: &mut CheckCx<'_>, dims: &[usize], inp: &Inputs, dy: Option<&[f
         [r] => Skip::Residual(r),
         b => Skip::Normed(normed(b)),
     };
-    let out = forward(&mut rec, normed(&head), skip_op, inp.params)?;
+    let out = forward(&mut rec, normed(&head), skip_op, inp.params, inp.shuffled)?;
     let Some(dy) = dy else {
         rec.submit()?;
         return out.y.download_f32();
@@ -296,7 +401,7 @@ fn run_device(cx: &mut CheckCx<'_>, dims: &[usize], inp: &Inputs, dy: Option<&[f
         (b, Some(stats)) => SavedSkip::Normed { b: b[0].clone(), gamma: b[1].clone(), stats: stats.clone() },
         (_, None) => unreachable!("a normed skip has statistics"),
     };
-    let node = NormEluBackward { a: (head[0].clone(), head[1].clone()), stats_a: out.stats_a, skip: saved, y: out.y, params: inp.params };
+    let node = NormEluBackward { a: (head[0].clone(), head[1].clone()), stats_a: out.stats_a, skip: saved, y: out.y, params: inp.params, shuffled: inp.shuffled };
     let grads = node.backward(&mut rec, &dy, &vec![true; head.len() + skip.len()])?;
     rec.submit()?;
     let mut got = Vec::new();
@@ -306,10 +411,17 @@ fn run_device(cx: &mut CheckCx<'_>, dims: &[usize], inp: &Inputs, dy: Option<&[f
     Ok(got)
 }
 
-fn check_forward(cx: &mut CheckCx<'_>, dims: &[usize], kind: Kind) -> Result<Comparison> {
-    let inp = inputs(cx, dims, kind);
-    let [a, g, b] = inp.head.each_ref().map(|v| check::to_f64(v));
-    let skip: Vec<Vec<f64>> = inp.skip.iter().map(|v| check::to_f64(v)).collect();
+/// The inputs in f64 as the reference takes them: `[a, γ_a, β_a]` and the skip's.
+fn reference_inputs(inp: &Inputs, dims: &[usize]) -> ([Vec<f64>; 3], Vec<Vec<f64>>) {
+    let raw: Vec<Vec<f64>> = inp.head.iter().chain(&inp.skip).map(|v| check::to_f64(v)).collect();
+    let mut parts = reference_parts(inp, &raw.iter().map(|v| &v[..]).collect::<Vec<_>>(), dims).into_iter();
+    let head = [(); 3].map(|_| parts.next().expect("three head inputs"));
+    (head, parts.collect())
+}
+
+fn check_forward(cx: &mut CheckCx<'_>, dims: &[usize], kind: Kind, shuffled: Shuffled) -> Result<Comparison> {
+    let inp = inputs(cx, dims, kind, shuffled);
+    let ([a, g, b], skip) = reference_inputs(&inp, dims);
     let (l, eps) = (inp.layout, f64::from(inp.params.eps));
     let want = reference(&a, l, &g, &b, &ref_skip(&skip), eps);
     let scale = forward_scale(&a, l, &g, &b, &ref_skip(&skip), eps);
@@ -317,43 +429,48 @@ fn check_forward(cx: &mut CheckCx<'_>, dims: &[usize], kind: Kind) -> Result<Com
     Ok(cx.compare(&got, &want, Some(&scale), Tolerance::NORM))
 }
 
-fn check_backward(cx: &mut CheckCx<'_>, dims: &[usize], kind: Kind) -> Result<Comparison> {
-    let inp = inputs(cx, dims, kind);
+fn check_backward(cx: &mut CheckCx<'_>, dims: &[usize], kind: Kind, shuffled: Shuffled) -> Result<Comparison> {
+    let inp = inputs(cx, dims, kind, shuffled);
     let dy_data = cx.uniform(inp.head[0].len());
-    let [a, g, b] = inp.head.each_ref().map(|v| check::to_f64(v));
-    let skip: Vec<Vec<f64>> = inp.skip.iter().map(|v| check::to_f64(v)).collect();
+    let ([a, g, b], skip) = reference_inputs(&inp, dims);
     let dy = check::to_f64(&dy_data);
     let (l, eps) = (inp.layout, f64::from(inp.params.eps));
-    let want = reference_backward(&a, l, &g, &b, &ref_skip(&skip), &dy, eps);
+    let want = device_order(&inp, reference_backward(&a, l, &g, &b, &ref_skip(&skip), &dy, eps), dims);
     if a.len() <= FINITE_DIFFERENCE_MAX {
-        // Loss Σ dy·y as a function of every input, concatenated in `want`'s order.
-        let parts: Vec<&Vec<f64>> = [&a, &g, &b].into_iter().chain(&skip).collect();
-        let lens: Vec<usize> = parts.iter().map(|p| p.len()).collect();
-        let point: Vec<f64> = parts.iter().flat_map(|p| p.iter().copied()).collect();
+        // Loss Σ dy·y as a function of every input as the device takes it (a shuffled
+        // one before its shuffle), concatenated in `want`'s order.
+        let raw: Vec<Vec<f64>> = inp.head.iter().chain(&inp.skip).map(|v| check::to_f64(v)).collect();
+        let lens: Vec<usize> = raw.iter().map(|p| p.len()).collect();
+        let point: Vec<f64> = raw.concat();
         check::finite_difference("norm_elu_backward", &point, &want, |p| {
             let mut split = Vec::new();
             let mut rest = p;
             for &n in &lens {
                 let (head, tail) = rest.split_at(n);
-                split.push(head.to_vec());
+                split.push(head);
                 rest = tail;
             }
+            let split = reference_parts(&inp, &split, dims);
             let y = reference(&split[0], l, &split[1], &split[2], &ref_skip(&split[3..]), eps);
             y.iter().zip(&dy).map(|(y, d)| y * d).sum()
         })?;
     }
-    let scale = backward_scale(&a, l, &g, &b, &ref_skip(&skip), &dy, eps);
+    let scale = device_order(&inp, backward_scale(&a, l, &g, &b, &ref_skip(&skip), &dy, eps), dims);
     let got = run_device(cx, dims, &inp, Some(&dy_data))?;
     Ok(cx.compare(&got, &want, Some(&scale), Tolerance::NORM))
 }
 
 pub(crate) static CHECKS: &[Check] = &[
-    Check { name: "norm_elu", shapes: SHAPES, run: |cx, d| check_forward(cx, d, Kind::Plain) },
-    Check { name: "norm_elu_residual", shapes: SHAPES, run: |cx, d| check_forward(cx, d, Kind::Residual) },
-    Check { name: "norm_elu_normed", shapes: SHAPES, run: |cx, d| check_forward(cx, d, Kind::Normed) },
-    Check { name: "norm_elu_backward", shapes: BACKWARD_SHAPES, run: |cx, d| check_backward(cx, d, Kind::Plain) },
-    Check { name: "norm_elu_residual_backward", shapes: BACKWARD_SHAPES, run: |cx, d| check_backward(cx, d, Kind::Residual) },
-    Check { name: "norm_elu_normed_backward", shapes: BACKWARD_SHAPES, run: |cx, d| check_backward(cx, d, Kind::Normed) },
+    Check { name: "norm_elu", shapes: SHAPES, run: |cx, d| check_forward(cx, d, Kind::Plain, Shuffled::Neither) },
+    Check { name: "norm_elu_residual", shapes: SHAPES, run: |cx, d| check_forward(cx, d, Kind::Residual, Shuffled::Neither) },
+    Check { name: "norm_elu_normed", shapes: SHAPES, run: |cx, d| check_forward(cx, d, Kind::Normed, Shuffled::Neither) },
+    Check { name: "norm_elu_shuffled", shapes: SHUFFLED_SHAPES, run: |cx, d| check_forward(cx, d, Kind::Plain, Shuffled::A) },
+    Check { name: "norm_elu_normed_shuffled", shapes: SHUFFLED_SHAPES, run: |cx, d| check_forward(cx, d, Kind::Normed, Shuffled::B) },
+    Check { name: "norm_elu_backward", shapes: BACKWARD_SHAPES, run: |cx, d| check_backward(cx, d, Kind::Plain, Shuffled::Neither) },
+    Check { name: "norm_elu_residual_backward", shapes: BACKWARD_SHAPES, run: |cx, d| check_backward(cx, d, Kind::Residual, Shuffled::Neither) },
+    Check { name: "norm_elu_normed_backward", shapes: BACKWARD_SHAPES, run: |cx, d| check_backward(cx, d, Kind::Normed, Shuffled::Neither) },
+    Check { name: "norm_elu_shuffled_backward", shapes: SHUFFLED_SHAPES, run: |cx, d| check_backward(cx, d, Kind::Plain, Shuffled::A) },
+    Check { name: "norm_elu_normed_shuffled_backward", shapes: SHUFFLED_SHAPES, run: |cx, d| check_backward(cx, d, Kind::Normed, Shuffled::B) },
 ];
 
 // ---------------------------------------------------------------- benches
@@ -383,7 +500,7 @@ fn bench_case(ctx: &crate::vk::Context, kind: Kind) -> Result<(bench::Work, benc
             Kind::Residual => Skip::Residual(&b),
             Kind::Normed => Skip::Normed(Normed { x: &b, gamma: &gamma, beta: &beta }),
         };
-        forward(rec, head, skip, params).map(|_| ())
+        forward(rec, head, skip, params, Shuffled::Neither).map(|_| ())
     });
     Ok((bench::Work::Bytes(tensors * 4.0 * n as f64), run))
 }
