@@ -150,7 +150,7 @@ pub(crate) fn record_stats(rec: &mut Recorder<'_>, x: &Tensor, push: &Push, stat
     let grid = super::grid(rec, push.views_groups())?;
     // Four values a fetch where every group holds whole quads (then every group starts
     // on one too).
-    let kernel = if (push.group_channels * push.hw) % 4 == 0 { ids::GROUP_NORM_STATS_QUADS } else { ids::GROUP_NORM_STATS };
+    let kernel = if (push.group_channels * push.hw).is_multiple_of(4) { ids::GROUP_NORM_STATS_QUADS } else { ids::GROUP_NORM_STATS };
     rec.dispatch(kernel, &[x, stats], bytemuck::bytes_of(push), grid)
 }
 
