@@ -555,9 +555,11 @@ pub fn run_on(ctx: &Context, cluster: &Cluster, opts: &RefineOptions, out: &Path
 }
 
 /// The most triangles of a refined surface that is read back whole to be simplified and
-/// pictured (about 50 bytes a triangle on the host with meshoptimizer's own arrays, so
-/// 1.5 GB at most): a longer street's surface at a fine voxel stays as it was streamed.
-pub const POST_STEP_TRIANGLES: usize = 30_000_000;
+/// pictured: reading it back costs about 100 bytes a triangle on the host (measured: a
+/// 22 M-triangle surface took refine's peak RSS from 1.0 to 3.1 GB), so this keeps the
+/// post steps within ≈1.2 GB; a longer street's surface at a fine voxel stays as it was
+/// streamed (the demo street's is 3.9 M at the default voxel, 10.8 M at 2 cm).
+pub const POST_STEP_TRIANGLES: usize = 12_000_000;
 
 /// Renders one location's views and corrects them.
 fn correct_location(ctx: &Context, model: &Model, mesh: &GpuMesh, rig: &Rig, views: &[&ViewSample], opts: &RefineOptions) -> Result<Vec<ViewData>> {
