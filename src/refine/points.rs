@@ -11,6 +11,7 @@ use super::tsdf::{DepthView, BLOCK_SIDE};
 use crate::error::{bad_argument, mismatch, Result};
 use crate::render::ply_write::PlyStream;
 use std::collections::HashMap;
+use std::path::Path;
 
 #[derive(Clone, Copy, Default)]
 struct Cell {
@@ -95,6 +96,20 @@ impl PointCloud {
         Ok(())
     }
 
+    /// Every point still held (none taken out), sorted by voxel: the cloud of the Python
+    /// module's `PointCloud`, which never streams.
+    pub fn points(&self) -> Points {
+        let mut cells: Vec<(&[i64; 3], &Cell)> = self.blocks.values().flatten().collect();
+        cells.sort_unstable_by_key(|&(key, _)| *key);
+        Points::averaged(cells.into_iter().map(|(_, cell)| cell))
+    }
+
+    /// [`PointCloud::points`] as a PLY file, written atomically.
+    pub fn write_ply(&self, path: &Path) -> Result<()> {
+        let p = self.points();
+        crate::render::write_point_cloud_ply(path, &p.positions, &p.colors, Some(&p.normals))
+    }
+
     /// Takes out the points of the blocks `pick` chooses (by block coordinates, as the
     /// TSDF's), sorted by voxel.
     pub fn take_points(&mut self, pick: impl Fn([i32; 3]) -> bool) -> Points {
@@ -102,8 +117,15 @@ impl PointCloud {
         let mut cells: Vec<([i64; 3], Cell)> = chosen.iter().flat_map(|b| self.blocks.remove(b).unwrap_or_default()).collect();
         cells.sort_unstable_by_key(|&(key, _)| key);
         (self.held, self.taken) = (self.held - cells.len(), self.taken + cells.len());
+        Points::averaged(cells.iter().map(|(_, cell)| cell))
+    }
+}
+
+impl Points {
+    /// Each voxel's point: the means of what fell in it, its normal made unit.
+    fn averaged<'a>(cells: impl ExactSizeIterator<Item = &'a Cell>) -> Points {
         let mut out = Points { positions: Vec::with_capacity(cells.len()), colors: Vec::with_capacity(cells.len()), normals: Vec::with_capacity(cells.len()) };
-        for (_, cell) in cells {
+        for cell in cells {
             let mean = |v: [f64; 3]| v.map(|x| (x / cell.count as f64) as f32);
             let length = cell.normal.iter().map(|x| x * x).sum::<f64>().sqrt();
             out.positions.push(mean(cell.position));
@@ -112,9 +134,7 @@ impl PointCloud {
         }
         out
     }
-}
 
-impl Points {
     /// Appends the points to a point-cloud stream.
     pub fn write_to(&self, out: &mut PlyStream) -> Result<()> {
         for ((p, n), c) in self.positions.iter().zip(&self.normals).zip(&self.colors) {
@@ -144,8 +164,10 @@ mod tests {
         let mut cloud = PointCloud::new(0.5).unwrap();
         cloud.add_view(&view(&idepth, &color, pose), Some(&normals)).unwrap();
         cloud.add_view(&view(&idepth, &color, pose), Some(&normals)).unwrap();
+        let held = cloud.points();
         let p = cloud.take_points(|_| true);
         assert_eq!(p.positions.len(), 1);
+        assert_eq!((held.positions, held.colors, held.normals), (p.positions.clone(), p.colors.clone(), p.normals.clone()), "what is held is what is taken");
         // u = 0, v = 0: x = 2·(0 − 1.5)/2 = −1.5, y = 2·(0 − 0.5)/2 = −0.5.
         assert_eq!(p.positions[0], [-0.5, 1.5, 5.0]);
         assert_eq!(p.colors[0], [0.2, 0.4, 0.6]);
