@@ -166,6 +166,16 @@ impl TrainConfig {
         Ok(())
     }
 
+    /// The config with `map` applied to its dataset and scene folders.
+    fn with_folders(&self, map: impl Fn(&Path) -> PathBuf) -> TrainConfig {
+        TrainConfig {
+            data: self.data.as_deref().map(&map),
+            val_data: self.val_data.as_deref().map(&map),
+            scenes: self.scenes.iter().map(|p| map(p)).collect(),
+            ..self.clone()
+        }
+    }
+
     pub fn load(path: &Path) -> Result<TrainConfig> {
         TrainConfig::load_for(path, 1)
     }
@@ -174,13 +184,24 @@ impl TrainConfig {
     pub fn load_for(path: &Path, ranks: usize) -> Result<TrainConfig> {
         let text = crate::files::read_text(path, "training config")?;
         let config: TrainConfig = toml::from_str(&text).map_err(|e| Error::file(path, format!("not a training config: {}", shorten(e))))?;
+        let run = path.parent().unwrap_or(Path::new("."));
+        let resolve = |p: &Path| match p.is_relative() {
+            true => std::fs::canonicalize(run.join(p)).unwrap_or_else(|_| run.join(p)),
+            false => p.to_path_buf(),
+        };
+        let config = config.with_folders(resolve);
         config.validate_for(&path.display().to_string(), ranks)?;
         Ok(config)
     }
 
+    /// Writes the config with its folders relative to the config's own folder (the
+    /// run's), so that the file names no path of the machine that made it and the run
+    /// folder moves with its data; [`load`](Self::load) resolves them against it.
     pub fn save(&self, path: &Path) -> Result<()> {
-        let text = toml::to_string(self).map_err(|e| Error::file(path, format!("cannot serialise: {e}")))?;
-        crate::files::write_atomically(path, format!("# mvrefine training run: `mvrefine train --resume {}` continues it\n{text}", path.parent().unwrap_or(Path::new(".")).display()).as_bytes())
+        let run = std::path::absolute(path.parent().unwrap_or(Path::new("."))).map_err(|e| Error::file(path, format!("cannot resolve its folder: {e}")))?;
+        let relative = |p: &Path| std::path::absolute(p).ok().and_then(|p| pathdiff::diff_paths(p, &run)).unwrap_or_else(|| p.to_path_buf());
+        let text = toml::to_string(&self.with_folders(relative)).map_err(|e| Error::file(path, format!("cannot serialise: {e}")))?;
+        crate::files::write_atomically(path, format!("# mvrefine training run: `mvrefine train --resume DIR`, DIR this file's folder, continues it\n{text}").as_bytes())
     }
 }
 
@@ -197,5 +218,28 @@ mod tests {
         assert!(config.validate_for("train", 4).is_ok(), "16 locations of 4 views a rank");
         let err = config.validate_for("train", 3).unwrap_err().to_string();
         assert!(err.contains("views a rank (3 ranks"), "22 locations of 4 views on the largest rank: {err}");
+    }
+
+    #[test]
+    fn folders_are_saved_relative_to_the_run_and_loaded_against_it() {
+        let root = std::env::temp_dir().join(format!("mvrefine-config-{}", std::process::id()));
+        let (run, views) = (root.join("runs/a"), root.join("views"));
+        std::fs::create_dir_all(&run).unwrap();
+        let mut config = TrainConfig::new(views.clone(), ModelConfig::new(Preset::Tiny, Aggregation::None, Transform::Off), 10);
+        config.val_data = Some(root.join("runs/a/val"));
+        config.save(&run.join("config.toml")).unwrap();
+        let text = std::fs::read_to_string(run.join("config.toml")).unwrap();
+        assert!(text.contains("data = \"../../views\"") && text.contains("val_data = \"val\""), "{text}");
+        assert!(!text.contains(&*root.to_string_lossy()), "no machine path: {text}");
+        let loaded = TrainConfig::load(&run.join("config.toml")).unwrap();
+        assert_eq!(loaded.data.as_deref(), Some(run.join("../../views").as_path()));
+        assert_eq!(loaded.val_data, Some(run.join("val")));
+        std::fs::create_dir(&views).unwrap();
+        let loaded = TrainConfig::load(&run.join("config.toml")).unwrap();
+        assert_eq!(loaded.data, Some(views.canonicalize().unwrap()), "an existing folder comes back canonical");
+        // Configs written before name absolute folders: those load as they are.
+        std::fs::write(run.join("config.toml"), text.replace("\"../../views\"", &format!("{:?}", views.display().to_string()))).unwrap();
+        assert_eq!(TrainConfig::load(&run.join("config.toml")).unwrap().data, Some(views));
+        std::fs::remove_dir_all(&root).unwrap();
     }
 }
