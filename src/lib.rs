@@ -24,6 +24,7 @@ pub mod geometry;
 pub mod kernels;
 pub mod metrics;
 pub mod model;
+pub mod nn;
 pub mod ops;
 pub mod plot;
 pub mod refine;

@@ -5,7 +5,8 @@ mod common;
 
 use mvrefine::autograd::{Tape, Var};
 use mvrefine::ops::{binary, elu, reduce, scale};
-use mvrefine::train::{checkpoint, Optimizer, Parameters, Schedule};
+use mvrefine::nn::checkpoint::{self, SavedMoments};
+use mvrefine::nn::{Optimizer, Parameters, Schedule};
 use mvrefine::{Context, Recorder, Result};
 
 use common::uniform;
@@ -162,15 +163,18 @@ impl Regression {
     }
 }
 
-fn optimizer() -> Optimizer {
-    Optimizer { schedule: Schedule { start: 3e-2, end: 1e-3, steps: 300 }, ..Optimizer::default() }
+/// A fresh optimiser of `params` with a schedule fast enough for the regression.
+fn optimizer(ctx: &Context, params: &Parameters) -> Optimizer {
+    let mut opt = Optimizer::new(ctx, params).unwrap();
+    opt.schedule = Schedule { start: 3e-2, end: 1e-3, steps: 300 };
+    opt
 }
 
 #[test]
 fn two_hundred_adam_steps_reduce_the_loss_tenfold_with_flat_memory() {
     let ctx = common::context();
     let model = Regression::new(&ctx);
-    let mut opt = optimizer();
+    let mut opt = optimizer(&ctx, &model.params);
     let (first, norm) = model.step(&ctx, &mut opt);
     assert!(norm > 0.0);
     let mut memory_after_warm_up = 0;
@@ -202,20 +206,21 @@ fn resuming_from_a_checkpoint_gives_bitwise_the_same_losses() {
     let config = serde_json::json!({"model": "regression", "n": 64});
 
     let straight = Regression::new(&ctx);
-    let mut opt = optimizer();
+    let mut opt = optimizer(&ctx, &straight.params);
     let mut losses = Vec::new();
     for step in 1..=10 {
         losses.push(straight.step(&ctx, &mut opt).0.to_bits());
         if step == 5 {
-            checkpoint::save(&path, &straight.params, opt.step, &config).unwrap();
+            checkpoint::save(&path, &straight.params, SavedMoments::Of(opt.moments()), opt.step, &config).unwrap();
         }
     }
 
     let resumed = Regression::new(&ctx);
-    let info = checkpoint::load(&path, &resumed.params).unwrap();
+    let mut opt = optimizer(&ctx, &resumed.params);
+    let info = checkpoint::load(&path, &resumed.params, Some(opt.moments())).unwrap();
     assert_eq!(info.step, 5);
     assert_eq!(info.config, config);
-    let mut opt = Optimizer { step: info.step, ..optimizer() };
+    opt.step = info.step;
     let again: Vec<u32> = (6..=10).map(|_| resumed.step(&ctx, &mut opt).0.to_bits()).collect();
     assert_eq!(again, losses[5..], "losses after resuming differ from the uninterrupted run");
     let _ = std::fs::remove_dir_all(&dir);
@@ -228,37 +233,37 @@ fn truncated_or_mismatched_checkpoints_are_rejected_clearly() {
     std::fs::create_dir_all(&dir).unwrap();
     let model = Regression::new(&ctx);
     let good = dir.join("good.safetensors");
-    checkpoint::save(&good, &model.params, 1, &serde_json::Value::Null).unwrap();
+    checkpoint::save(&good, &model.params, SavedMoments::Zero, 1, &serde_json::Value::Null).unwrap();
     let bytes = std::fs::read(&good).unwrap();
 
     let truncated = dir.join("truncated.safetensors");
     std::fs::write(&truncated, &bytes[..bytes.len() - 100]).unwrap();
-    let err = checkpoint::load(&truncated, &model.params).unwrap_err().to_string();
+    let err = checkpoint::load(&truncated, &model.params, None).unwrap_err().to_string();
     assert!(err.contains("truncated.safetensors") && err.contains("truncated"), "{err}");
 
     let mut other = Parameters::new();
     other.add(&ctx, "layer.weight", &[32], &[0.0; 32], true).unwrap();
     other.add(&ctx, "layer.bias", &[64], &[0.0; 64], false).unwrap();
-    let err = checkpoint::load(&good, &other).unwrap_err().to_string();
+    let err = checkpoint::load(&good, &other, None).unwrap_err().to_string();
     assert!(err.contains("layer.weight") && err.contains("[64]") && err.contains("[32]"), "{err}");
     let before = other.get("layer.bias").unwrap().value.download_f32().unwrap();
     assert_eq!(before, vec![0.0; 64], "a rejected checkpoint changes nothing");
 
     let mut missing = Parameters::new();
     missing.add(&ctx, "layer.weight", &[64], &[0.0; 64], true).unwrap();
-    let err = checkpoint::load(&good, &missing).unwrap_err().to_string();
+    let err = checkpoint::load(&good, &missing, None).unwrap_err().to_string();
     assert!(err.contains("does not have") && err.contains("layer.bias"), "{err}");
 
     let mut extra = Parameters::new();
     extra.add(&ctx, "layer.weight", &[64], &[0.0; 64], true).unwrap();
     extra.add(&ctx, "layer.bias", &[64], &[0.0; 64], false).unwrap();
     extra.add(&ctx, "head.weight", &[2], &[0.0; 2], true).unwrap();
-    let err = checkpoint::load(&good, &extra).unwrap_err().to_string();
+    let err = checkpoint::load(&good, &extra, None).unwrap_err().to_string();
     assert!(err.contains("`head.weight` is missing"), "{err}");
 
     let not_safetensors = dir.join("garbage.safetensors");
     std::fs::write(&not_safetensors, b"hello").unwrap();
-    assert!(checkpoint::load(&not_safetensors, &model.params).is_err());
+    assert!(checkpoint::load(&not_safetensors, &model.params, None).is_err());
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -269,7 +274,7 @@ fn checkpoints_load_in_python_safetensors_under_the_same_names() {
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("model.safetensors");
     let model = Regression::new(&ctx);
-    checkpoint::save(&path, &model.params, 7, &serde_json::json!({"preset": "test"})).unwrap();
+    checkpoint::save(&path, &model.params, SavedMoments::Zero, 7, &serde_json::json!({"preset": "test"})).unwrap();
     let tool = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/check_checkpoint.py");
     let run = std::process::Command::new("python3")
         .arg(&tool)

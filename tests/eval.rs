@@ -11,7 +11,8 @@ use mvrefine::data::{exr_io, synth};
 use mvrefine::eval::{self, EvalOptions, Row, THRESHOLDS};
 use mvrefine::geometry::{Rig, Sampling};
 use mvrefine::model::{Aggregation, Batch, Model, ModelConfig, Preset, Step, Transform};
-use mvrefine::train::{checkpoint, Parameters};
+use mvrefine::nn::checkpoint::{self, SavedMoments};
+use mvrefine::nn::Parameters;
 use mvrefine::Context;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
@@ -54,7 +55,7 @@ fn fixture() -> &'static Fixture {
         let attention = dir.join("attn.safetensors");
         let model = Model::init(&ctx, ModelConfig::new(Preset::Tiny, Aggregation::Attention, Transform::Fused), 1).unwrap();
         let config = serde_json::json!({ "model": model.config.to_json(), "train": { "data": "street (train)" } });
-        checkpoint::save(&attention, &model.params, 7, &config).unwrap();
+        checkpoint::save(&attention, &model.params, SavedMoments::Zero, 7, &config).unwrap();
         let baseline = dir.join("base.safetensors");
         Model::init(&ctx, ModelConfig::new(Preset::Tiny, Aggregation::None, Transform::Off), 2).unwrap().save(&baseline, 0).unwrap();
         common::assert_no_validation_messages(&ctx);
@@ -347,7 +348,7 @@ fn bad_inputs_are_errors_naming_the_file_and_outputs_stay_as_they_were() {
     // Weights of the paper preset on 48×144 views: refused from the header, before
     // the tensors (this checkpoint has none) are read.
     let paper = f.dir.join("paper.safetensors");
-    checkpoint::save(&paper, &Parameters::new(), 0, &serde_json::json!({ "model": ModelConfig::new(Preset::Paper, Aggregation::Average, Transform::Off).to_json() })).unwrap();
+    checkpoint::save(&paper, &Parameters::new(), SavedMoments::Zero, 0, &serde_json::json!({ "model": ModelConfig::new(Preset::Paper, Aggregation::Average, Transform::Off).to_json() })).unwrap();
     has(&run(&f.views, Split::Test, vec![f.baseline.clone(), paper.clone()]), &["paper.safetensors", "paper preset", "96×288", "48×144", "render the dataset with a rig of 96×288"]);
     // Tiny weights on views of the default rig (96×288): the rig file to use is named.
     has(&run(&f.dir.join("views-96x288"), Split::Train, vec![f.attention.clone()]), &["attn.safetensors", "tiny preset", "48×144", "96×288", "rigs/default-48x144.toml"]);

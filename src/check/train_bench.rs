@@ -10,7 +10,7 @@ use crate::check::bench::BenchDevice;
 use crate::error::{Error, Result};
 use crate::model::{sample, Aggregation, Preset, Step, Transform};
 use crate::train::loss::{self, Targets};
-use crate::train::Optimizer;
+use crate::nn::Optimizer;
 use crate::vk::Context;
 
 pub struct Options {
@@ -58,7 +58,7 @@ pub fn run(ctx: &Context, opts: &Options, progress: &mut dyn FnMut(usize, usize,
     let d_lq: Vec<f32> = (0..b * v).flat_map(|i| input.features[i * channels * hw..i * channels * hw + hw].iter().copied()).collect();
     let d_hq: Vec<f32> = d_lq.iter().map(|&d| TARGET_SCALE * d).collect();
     let targets = Targets::new(ctx, &d_lq, &d_hq, [b * v, 1, h, w])?;
-    let mut models = configs.iter().map(|&c| crate::model::Model::init(ctx, c, 0).map(|m| (m, Optimizer::default()))).collect::<Result<Vec<_>>>()?;
+    let mut models = configs.iter().map(|&c| crate::model::Model::init(ctx, c, 0).and_then(|m| Optimizer::new(ctx, &m.params).map(|o| (m, o)))).collect::<Result<Vec<_>>>()?;
 
     print(&format!("{}; {} preset at {h}×{w}, {b} locations × {v} views a step; median of {} steps, the configurations alternating", BenchDevice::of(ctx.info()).header(), opts.preset, opts.runs));
     print(&format!("{:<10} {:<8} {:>10} {:>10} {:>8} {:>6} {:>12}", "aggregation", "transform", "first ms", "median ms", "ratio", "disp.", "first loss"));

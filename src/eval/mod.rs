@@ -25,7 +25,7 @@ use crate::data::dataset::{Dataset, Split, ViewEntry};
 use crate::error::{Error, Result};
 use crate::model::{Batch, Model, ModelConfig, Preset};
 use crate::plot;
-use crate::train::checkpoint;
+use crate::nn::checkpoint;
 use crate::vk::Context;
 use previews::PreviewView;
 use std::path::{Path, PathBuf};

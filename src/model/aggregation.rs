@@ -16,11 +16,11 @@
 use super::arch::{self, Stage};
 use super::config::{Aggregation, ModelConfig};
 use super::geometry::LocationGeometry;
-use super::step::Step;
 use super::transform;
 use crate::autograd::Var;
 use crate::error::Result;
 use crate::geometry::warp;
+use crate::nn::Step;
 use crate::ops::conv2d::Conv2dParams;
 
 /// `out` `[V, C, H_s, W_s]` for the stage output `f` of one location's V views.
@@ -56,11 +56,10 @@ pub fn aggregate(step: &mut Step<'_>, config: &ModelConfig, stage: &Stage, geome
 /// `[F_t; G]` for every candidate G of `stacked` (candidate-major, the targets `f`
 /// within each): `[V·V, 1, H, W]` in the same order.
 fn scores(step: &mut Step<'_>, stage: &str, f: &Var, stacked: &Var) -> Result<Var> {
-    let p = arch::scorer_prefix(stage);
+    let p = arch::scorer(stage);
     let &[views, c, h, w] = f.value().dims() else { unreachable!("stage maps are NCHW") };
-    let conv1 = step.param(&format!("{p}.conv1.weight"))?;
+    let (conv1, bias) = step.weight_and_bias(&p.conv1)?;
     let halves = step.split(&conv1, &[c, c])?;
-    let bias = step.param(&format!("{p}.conv1.bias"))?;
     let target = step.conv_with(f, &halves[0], Some(&bias), Conv2dParams::same(3, 1))?;
     // The scorer's hidden maps of all candidates at once outgrow one binding at many
     // views (8 views at 96×288: 226 MB): run it on as many candidates as fit.
@@ -73,9 +72,9 @@ fn scores(step: &mut Step<'_>, stage: &str, f: &Var, stacked: &Var) -> Result<Va
     for part in &parts {
         let candidate = step.conv_with(part, &halves[1], None, Conv2dParams::same(3, 1))?;
         let h = step.elu_add_repeated(&candidate, &target)?;
-        let h = step.conv(&h, &format!("{p}.conv2"), Conv2dParams::same(1, 1), true)?;
+        let h = step.conv(&h, &p.conv2, Conv2dParams::same(1, 1), true)?;
         let h = step.elu(&h)?;
-        scores.push(step.conv(&h, &format!("{p}.conv3"), Conv2dParams::same(1, 1), true)?);
+        scores.push(step.conv(&h, &p.conv3, Conv2dParams::same(1, 1), true)?);
     }
     if scores.len() == 1 {
         return Ok(scores.pop().expect("one part"));

@@ -5,6 +5,7 @@
 //! shapes cannot drift apart.
 
 use super::config::{ModelConfig, Preset};
+use crate::nn::ParamPath;
 
 /// Input channels per view: d_lq, r, g, b, nx, ny, nz, area.
 pub const INPUT_CHANNELS: usize = 8;
@@ -36,7 +37,7 @@ pub enum BlockKind {
 #[derive(Clone, Debug, PartialEq)]
 pub struct Block {
     /// Dotted prefix of its parameters, e.g. `encoder.s1.res2`.
-    pub name: String,
+    pub path: ParamPath,
     pub kind: BlockKind,
     pub cin: usize,
     pub cout: usize,
@@ -74,6 +75,61 @@ pub struct Architecture {
     pub out_channels: usize,
 }
 
+/// The paths of one block's convs and norms: every name of a block is made here, and
+/// the declaration ([`Module`]), the device forward ([`super::blocks`]) and the f64
+/// reference read it. The shortcut's exist in Projection and UpProjection blocks only.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BlockParams {
+    pub conv1: ParamPath,
+    pub gn1: ParamPath,
+    pub conv2: ParamPath,
+    pub gn2: ParamPath,
+    pub shortcut_conv: ParamPath,
+    pub shortcut_gn: ParamPath,
+}
+
+impl Block {
+    pub fn params(&self) -> BlockParams {
+        let p = &self.path;
+        BlockParams { conv1: p.pp("conv1"), gn1: p.pp("gn1"), conv2: p.pp("conv2"), gn2: p.pp("gn2"), shortcut_conv: p.pp("shortcut").pp("conv"), shortcut_gn: p.pp("shortcut").pp("gn") }
+    }
+}
+
+/// The attention scorer's three convs at a stage: `aggregation.{s}.scorer.conv{1,2,3}`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ScorerParams {
+    pub conv1: ParamPath,
+    pub conv2: ParamPath,
+    pub conv3: ParamPath,
+}
+
+pub fn scorer(stage: &str) -> ScorerParams {
+    let p = ParamPath::root().pp("aggregation").pp(stage).pp("scorer");
+    ScorerParams { conv1: p.pp("conv1"), conv2: p.pp("conv2"), conv3: p.pp("conv3") }
+}
+
+/// The feature transform's 1×1 convs at a stage: `transform.{s}.p_in`, `transform.{s}.p_out`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ProjectionParams {
+    pub p_in: ParamPath,
+    pub p_out: ParamPath,
+}
+
+pub fn projection(stage: &str) -> ProjectionParams {
+    let p = ParamPath::root().pp("transform").pp(stage);
+    ProjectionParams { p_in: p.pp("p_in"), p_out: p.pp("p_out") }
+}
+
+/// `transform.mlp.{i}` for layer i in 0..4.
+pub fn mlp_layer(layer: usize) -> ParamPath {
+    ParamPath::root().pp("transform").pp("mlp").pp(layer)
+}
+
+/// The final conv3x3 (→ Δ̂, with bias): `decoder.out.conv`.
+pub fn output_conv() -> ParamPath {
+    ParamPath::root().pp("decoder").pp("out").pp("conv")
+}
+
 /// Group norm groups for `channels` at `preset`: 8, or min(8, C/2) in `tiny`.
 pub fn gn_groups(preset: Preset, channels: usize) -> usize {
     match preset {
@@ -85,30 +141,29 @@ pub fn gn_groups(preset: Preset, channels: usize) -> usize {
 impl Architecture {
     pub fn new(preset: Preset) -> Architecture {
         let c = |width: usize| width / preset.width_divisor();
-        let block = |name: String, kind: BlockKind, cin: usize, cout: usize| Block { name, kind, cin, cout, groups: gn_groups(preset, cout) };
+        let block = |path: ParamPath, kind: BlockKind, cin: usize, cout: usize| Block { path, kind, cin, cout, groups: gn_groups(preset, cout) };
+        let (encoder, decoder) = (ParamPath::root().pp("encoder"), ParamPath::root().pp("decoder"));
         let mut stages = Vec::new();
         let mut cin = INPUT_CHANNELS;
         let table = [("s0", 7, 1, c(16), 1), ("s1", 3, 2, c(32), 2), ("s2", 3, 2, c(64), 2), ("s3", 3, 2, c(128), 2), ("e", 3, 2, c(256), 5)];
         for (scale, (name, kernel, stride, cout, residuals)) in table.into_iter().enumerate() {
-            let mut blocks = vec![block(format!("encoder.{name}.proj"), BlockKind::Projection { kernel, stride }, cin, cout)];
+            let stage = encoder.pp(name);
+            let mut blocks = vec![block(stage.pp("proj"), BlockKind::Projection { kernel, stride }, cin, cout)];
             for r in 1..=residuals {
-                blocks.push(block(format!("encoder.{name}.res{r}"), BlockKind::Residual, cout, cout));
+                blocks.push(block(stage.pp(format!("res{r}")), BlockKind::Residual, cout, cout));
             }
             stages.push(Stage { name, scale: scale as u32, channels: cout, blocks });
             cin = cout;
         }
         let mut ups = Vec::new();
         for (name, cout, skip) in [("u3", c(256), 3), ("u2", c(128), 2), ("u1", c(64), 1), ("u0", c(32), 0)] {
-            ups.push(Up { block: block(format!("decoder.{name}.up"), BlockKind::UpProjection, cin, cout), skip });
+            ups.push(Up { block: block(decoder.pp(name).pp("up"), BlockKind::UpProjection, cin, cout), skip });
             cin = cout + stages[skip].channels;
         }
-        let out_blocks = (1..=2).map(|r| block(format!("decoder.out.res{r}"), BlockKind::Residual, cin, cin)).collect();
+        let out_blocks = (1..=2).map(|r| block(decoder.pp("out").pp(format!("res{r}")), BlockKind::Residual, cin, cin)).collect();
         Architecture { preset, stages, ups, out_blocks, out_channels: cin }
     }
 }
-
-/// The final conv3x3 (→ Δ̂, with bias).
-pub const OUTPUT_CONV: &str = "decoder.out.conv";
 
 /// How a parameter is initialised (PyTorch's defaults, MODEL.md's MLP exception).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -153,44 +208,44 @@ impl Declare<'_> {
         (self.0)(ParamSpec { name, dims, init, regularised });
     }
 
-    /// `{prefix}.weight` [co, ci, k, k] and, if `bias`, `{prefix}.bias` [co].
-    pub fn conv(&mut self, prefix: &str, ci: usize, co: usize, k: usize, bias: bool) {
+    /// `{path}.weight` [co, ci, k, k] and, if `bias`, `{path}.bias` [co].
+    pub fn conv(&mut self, path: &ParamPath, ci: usize, co: usize, k: usize, bias: bool) {
         let fan_in = ci * k * k;
-        self.push(format!("{prefix}.weight"), vec![co, ci, k, k], Init::KaimingUniform { fan_in }, true);
+        self.push(path.weight(), vec![co, ci, k, k], Init::KaimingUniform { fan_in }, true);
         if bias {
-            self.push(format!("{prefix}.bias"), vec![co], Init::Bias { fan_in }, false);
+            self.push(path.bias(), vec![co], Init::Bias { fan_in }, false);
         }
     }
 
-    /// Group norm γ (`{prefix}.weight`) and β (`{prefix}.bias`) of `c` channels.
-    pub fn norm(&mut self, prefix: &str, c: usize) {
-        self.push(format!("{prefix}.weight"), vec![c], Init::Ones, false);
-        self.push(format!("{prefix}.bias"), vec![c], Init::Zeros, false);
+    /// Group norm γ (`{path}.weight`) and β (`{path}.bias`) of `c` channels.
+    pub fn norm(&mut self, path: &ParamPath, c: usize) {
+        self.push(path.weight(), vec![c], Init::Ones, false);
+        self.push(path.bias(), vec![c], Init::Zeros, false);
     }
 
-    /// A linear layer `{prefix}.weight` [out, in], `{prefix}.bias` [out].
-    pub fn linear(&mut self, prefix: &str, fan_in: usize, out: usize, weight: Init, bias: Init) {
-        self.push(format!("{prefix}.weight"), vec![out, fan_in], weight, true);
-        self.push(format!("{prefix}.bias"), vec![out], bias, false);
+    /// A linear layer `{path}.weight` [out, in], `{path}.bias` [out].
+    pub fn linear(&mut self, path: &ParamPath, fan_in: usize, out: usize, weight: Init, bias: Init) {
+        self.push(path.weight(), vec![out, fan_in], weight, true);
+        self.push(path.bias(), vec![out], bias, false);
     }
 }
 
 impl Module for Block {
     fn visit(&self, d: &mut Declare<'_>) {
-        let p = &self.name;
+        let p = self.params();
         // The first conv: k×k (Projection), 3×3 to 4·C_out (UpProjection), 3×3 (Residual).
         let (k1, c1) = match self.kind {
             BlockKind::Residual => (3, self.cout),
             BlockKind::Projection { kernel, .. } => (kernel, self.cout),
             BlockKind::UpProjection => (3, 4 * self.cout),
         };
-        d.conv(&format!("{p}.conv1"), self.cin, c1, k1, false);
-        d.norm(&format!("{p}.gn1"), self.cout);
-        d.conv(&format!("{p}.conv2"), self.cout, self.cout, 3, false);
-        d.norm(&format!("{p}.gn2"), self.cout);
+        d.conv(&p.conv1, self.cin, c1, k1, false);
+        d.norm(&p.gn1, self.cout);
+        d.conv(&p.conv2, self.cout, self.cout, 3, false);
+        d.norm(&p.gn2, self.cout);
         if self.kind != BlockKind::Residual {
-            d.conv(&format!("{p}.shortcut.conv"), self.cin, c1, 1, false);
-            d.norm(&format!("{p}.shortcut.gn"), self.cout);
+            d.conv(&p.shortcut_conv, self.cin, c1, 1, false);
+            d.norm(&p.shortcut_gn, self.cout);
         }
     }
 }
@@ -204,14 +259,14 @@ impl Module for ModelConfig {
         for b in blocks {
             b.visit(d);
         }
-        d.conv(OUTPUT_CONV, arch.out_channels, 1, 3, true);
+        d.conv(&output_conv(), arch.out_channels, 1, 3, true);
         let a = AGGREGATION_WIDTH;
         if self.aggregation == super::config::Aggregation::Attention {
             for stage in &arch.stages {
-                let p = scorer_prefix(stage.name);
-                d.conv(&format!("{p}.conv1"), 2 * stage.channels, a, 3, true);
-                d.conv(&format!("{p}.conv2"), a, a, 1, true);
-                d.conv(&format!("{p}.conv3"), a, 1, 1, true);
+                let p = scorer(stage.name);
+                d.conv(&p.conv1, 2 * stage.channels, a, 3, true);
+                d.conv(&p.conv2, a, a, 1, true);
+                d.conv(&p.conv3, a, 1, 1, true);
             }
         }
         if self.has_transform() {
@@ -219,33 +274,18 @@ impl Module for ModelConfig {
             for layer in 0..MLP_LAYERS {
                 let (fan_in, out) = (widths[layer], widths[layer + 1]);
                 if layer + 1 == MLP_LAYERS {
-                    d.linear(&mlp_prefix(layer), fan_in, out, Init::ScaledKaimingUniform { fan_in, scale: 0.01 }, Init::IdentityFilter);
+                    d.linear(&mlp_layer(layer), fan_in, out, Init::ScaledKaimingUniform { fan_in, scale: 0.01 }, Init::IdentityFilter);
                 } else {
-                    d.linear(&mlp_prefix(layer), fan_in, out, Init::KaimingUniform { fan_in }, Init::Bias { fan_in });
+                    d.linear(&mlp_layer(layer), fan_in, out, Init::KaimingUniform { fan_in }, Init::Bias { fan_in });
                 }
             }
             for stage in &arch.stages {
-                let (p_in, p_out) = projection_prefixes(stage.name);
-                d.conv(&p_in, stage.channels, a, 1, true);
-                d.conv(&p_out, a, stage.channels, 1, true);
+                let p = projection(stage.name);
+                d.conv(&p.p_in, stage.channels, a, 1, true);
+                d.conv(&p.p_out, a, stage.channels, 1, true);
             }
         }
     }
-}
-
-/// Names of the attention scorer's three convs at a scale: `aggregation.{s}.scorer.conv{1,2,3}`.
-pub fn scorer_prefix(stage: &str) -> String {
-    format!("aggregation.{stage}.scorer")
-}
-
-/// `transform.{s}.p_in` and `transform.{s}.p_out`.
-pub fn projection_prefixes(stage: &str) -> (String, String) {
-    (format!("transform.{stage}.p_in"), format!("transform.{stage}.p_out"))
-}
-
-/// `transform.mlp.{i}` for layer i in 0..4.
-pub fn mlp_prefix(layer: usize) -> String {
-    format!("transform.mlp.{layer}")
 }
 
 /// Widths of the MLP's layers: 12, 128, 128, 128, 1152 (= 32·36).
@@ -310,7 +350,7 @@ mod tests {
             assert_eq!(names.len(), specs.len());
             let arch = Architecture::new(preset);
             for b in arch.stages.iter().flat_map(|s| &s.blocks).chain(arch.ups.iter().map(|u| &u.block)).chain(&arch.out_blocks) {
-                assert_eq!(b.cout % b.groups, 0, "{} of {preset}", b.name);
+                assert_eq!(b.cout % b.groups, 0, "{} of {preset}", b.path);
             }
         }
     }

@@ -7,8 +7,10 @@
 //! - [`blocks`], [`aggregation`], [`transform`], [`geometry`]: its parts;
 //! - [`dead_zone`]: the relative dead zone on d* (a correction too small is not applied);
 //! - [`preset_convs`]: every conv of a preset's forward (for the conv benches and checks);
-//! - [`step`]: the recorder, tape and parameter variables of one forward;
 //! - [`reference`]: the same network in f64 on the CPU, for the tests.
+//!
+//! It builds on [`crate::nn`]: the parameters (named by the paths [`arch`] gives each
+//! block and layer), the [`Step`] a forward is recorded into, checkpoints.
 pub mod aggregation;
 pub mod arch;
 pub mod blocks;
@@ -20,9 +22,9 @@ pub mod network;
 pub mod preset_convs;
 pub mod sample;
 pub mod reference;
-pub mod step;
 pub mod transform;
 
 pub use config::{Aggregation, ModelConfig, Preset, Transform};
 pub use network::{Batch, Model, Output, OutputInit};
-pub use step::Step;
+/// The step a model's forward is recorded into ([`crate::nn::Step`]).
+pub use crate::nn::Step;

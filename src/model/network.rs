@@ -1,20 +1,21 @@
 //! The whole network on the device: per-view input normalisation, the encoder, the
 //! aggregation of every location's views at S0..S3 and E, the decoder and the output,
-//! recorded into one [`Step`].
+//! recorded into one [`Step`]; its parameters, checkpoints and optimiser are
+//! [`crate::nn`]'s.
 
 use super::aggregation;
 use super::arch::{self, Architecture, Init, INPUT_CHANNELS, SIZE_MULTIPLE};
 use super::blocks;
 use super::config::ModelConfig;
 use super::geometry::{LocationGeometry, LocationPairs, LocationViews, Pose};
-use super::step::Step;
 use super::transform;
 use crate::autograd::Var;
 use crate::error::{bad_argument, mismatch, Error, Result};
 use crate::ops::conv2d::Conv2dParams;
 use crate::ops::{concat, copy, normalize};
 use crate::tensor::{DType, Tensor};
-use crate::train::{checkpoint, Parameters};
+use crate::nn::checkpoint::{self, CheckpointInfo, SavedMoments};
+use crate::nn::{Optimizer, Parameters, Step};
 use crate::vk::Context;
 use rand::{Rng, SeedableRng};
 use std::path::Path;
@@ -156,7 +157,7 @@ impl Model {
                     (0..n).map(|e| if e % cols == e / cols { 1.0 } else { 0.0 }).collect()
                 }
             };
-            let values = if output == OutputInit::Zero && spec.name.starts_with(arch::OUTPUT_CONV) { vec![0.0; n] } else { values };
+            let values = if output == OutputInit::Zero && arch::output_conv().contains(&spec.name) { vec![0.0; n] } else { values };
             params.add(ctx, &spec.name, &spec.dims, &values, spec.regularised)?;
         }
         Ok(Model { config, arch: Architecture::new(config.preset), params })
@@ -167,30 +168,43 @@ impl Model {
         Model::load_with_info(ctx, path).map(|(model, _)| model)
     }
 
-    /// [`Model::load`], with the checkpoint's step and config metadata.
-    pub fn load_with_info(ctx: &Context, path: &Path) -> Result<(Model, checkpoint::CheckpointInfo)> {
-        let config = checkpoint::read_config(path)?;
-        let model_config = config.get("model").ok_or_else(|| Error::file(path, "metadata field `config.model` is missing: not a model checkpoint"))?;
-        let config = ModelConfig::from_json(model_config, path)?;
-        let model = Model::init(ctx, config, 0)?;
-        let info = checkpoint::load(path, &model.params)?;
+    /// [`Model::load`], with the checkpoint's step and config metadata (Adam's moments,
+    /// if the file has them, are not read).
+    pub fn load_with_info(ctx: &Context, path: &Path) -> Result<(Model, CheckpointInfo)> {
+        let model = Model::of_checkpoint(ctx, path)?;
+        let info = checkpoint::load(path, &model.params, None)?;
         Ok((model, info))
     }
 
-    /// Writes the weights (and Adam's moments, and `step`) atomically.
+    /// The model of a checkpoint and an optimiser (at the checkpoint's step) with the
+    /// checkpoint's Adam moments (zero where the file has the weights alone), to go on
+    /// training.
+    pub fn load_for_training(ctx: &Context, path: &Path) -> Result<(Model, Optimizer, CheckpointInfo)> {
+        let model = Model::of_checkpoint(ctx, path)?;
+        let mut optimizer = Optimizer::new(ctx, &model.params)?;
+        let info = checkpoint::load(path, &model.params, Some(optimizer.moments()))?;
+        optimizer.step = info.step;
+        Ok((model, optimizer, info))
+    }
+
+    /// The model of a checkpoint's `config.model` metadata, its weights not yet read.
+    fn of_checkpoint(ctx: &Context, path: &Path) -> Result<Model> {
+        let config = checkpoint::read_config(path)?;
+        let model_config = config.get("model").ok_or_else(|| Error::file(path, "metadata field `config.model` is missing: not a model checkpoint"))?;
+        Model::init(ctx, ModelConfig::from_json(model_config, path)?, 0)
+    }
+
+    /// Writes the weights with zero Adam moments (a fresh optimiser's) and `step`
+    /// atomically: a checkpoint that training starts from as from these weights.
     pub fn save(&self, path: &Path, step: u64) -> Result<()> {
-        self.save_with(path, step, serde_json::Value::Null)
+        self.save_with(path, step, serde_json::Value::Null, SavedMoments::Zero)
     }
 
-    /// [`Model::save`] with a training run's state under `config.train` (if not null).
-    pub fn save_with(&self, path: &Path, step: u64, train: serde_json::Value) -> Result<()> {
-        checkpoint::save(path, &self.params, step, &self.metadata(train))
-    }
-
-    /// The weights alone (no Adam moments), with `step` and a run's state under
-    /// `config.train` (if not null): what is shipped, a third of a checkpoint's size.
-    pub fn export(&self, path: &Path, step: u64, train: serde_json::Value) -> Result<()> {
-        checkpoint::save_weights(path, &self.params, step, &self.metadata(train))
+    /// Writes the weights, `moments`, `step` and a training run's state under
+    /// `config.train` (if not null) atomically. With [`SavedMoments::None`], the weights
+    /// alone: what is shipped, a third of a checkpoint's size.
+    pub fn save_with(&self, path: &Path, step: u64, train: serde_json::Value, moments: SavedMoments<'_>) -> Result<()> {
+        checkpoint::save(path, &self.params, moments, step, &self.metadata(train))
     }
 
     /// A checkpoint's `config` metadata: the model, and the run's state if not null.
@@ -270,7 +284,7 @@ impl Model {
         for block in &self.arch.out_blocks {
             y = blocks::forward(step, block, &y)?;
         }
-        let delta_hat = step.conv(&y, "decoder.out.conv", Conv2dParams::same(3, 1), true)?;
+        let delta_hat = step.conv(&y, &arch::output_conv(), Conv2dParams::same(3, 1), true)?;
         let delta = step.scale_back(&delta_hat, &stats)?;
         let d_lq = step.data(d_lq);
         let sum = step.add(&d_lq, &delta)?;

@@ -15,6 +15,7 @@ use std::collections::HashMap;
 use super::arch::{self, Architecture, Block, BlockKind, Stage, AGGREGATION_WIDTH, INPUT_CHANNELS, MLP_LAYERS, POINT_CHANNELS, SIZE_MULTIPLE};
 use super::config::{Aggregation, ModelConfig};
 use crate::geometry::warp::{self, PairGeometry};
+use crate::nn::ParamPath;
 use crate::ops::{dynamic_filter, elu, group_norm, linear, normalize, pixel_shuffle, softmax_views};
 
 /// A dense f64 tensor, row-major (NCHW for feature maps).
@@ -99,7 +100,7 @@ pub fn forward(config: &ModelConfig, params: &RefParams, inputs: &RefInputs) -> 
     for block in &arch.out_blocks {
         x = p.block(block, &x);
     }
-    let delta_hat = p.conv("decoder.out.conv", &x, 1, true);
+    let delta_hat = p.conv(&arch::output_conv(), &x, 1, true);
 
     let hw = h * w;
     let delta: Vec<f64> = delta_hat.data.iter().enumerate().map(|(i, v)| stds[i / hw] * v).collect();
@@ -181,36 +182,41 @@ impl Params<'_> {
         self.0.get(name).unwrap_or_else(|| panic!("reference: parameter {name} is missing"))
     }
 
-    /// The conv `{prefix}.weight` (and `{prefix}.bias` where `bias`) on x, padding k/2.
-    fn conv(&self, prefix: &str, x: &RefTensor, stride: usize, bias: bool) -> RefTensor {
-        let b = bias.then(|| self.get(&format!("{prefix}.bias")).data.as_slice());
-        conv2d(x, self.get(&format!("{prefix}.weight")), b, stride)
+    /// `{path}.weight` and `{path}.bias`.
+    fn weight_and_bias(&self, path: &ParamPath) -> (&RefTensor, &RefTensor) {
+        (self.get(&path.weight()), self.get(&path.bias()))
     }
 
-    /// The group norm `{prefix}.{weight,bias}` with the default eps (the device's f32 eps).
-    fn norm(&self, prefix: &str, x: &RefTensor, groups: usize) -> RefTensor {
-        let (gamma, beta) = (self.get(&format!("{prefix}.weight")), self.get(&format!("{prefix}.bias")));
+    /// The conv `{path}.weight` (and `{path}.bias` where `bias`) on x, padding k/2.
+    fn conv(&self, path: &ParamPath, x: &RefTensor, stride: usize, bias: bool) -> RefTensor {
+        let b = bias.then(|| self.get(&path.bias()).data.as_slice());
+        conv2d(x, self.get(&path.weight()), b, stride)
+    }
+
+    /// The group norm `{path}.{weight,bias}` with the default eps (the device's f32 eps).
+    fn norm(&self, path: &ParamPath, x: &RefTensor, groups: usize) -> RefTensor {
+        let (gamma, beta) = self.weight_and_bias(path);
         let layout = group_norm::Layout::new(&x.dims, groups);
         RefTensor::new(x.dims.clone(), group_norm::reference(&x.data, layout, &gamma.data, &beta.data, f64::from(group_norm::DEFAULT_EPS)))
     }
 
     /// One block of MODEL.md's "Blocks"; convs without bias.
     fn block(&self, b: &Block, x: &RefTensor) -> RefTensor {
-        let (p, g) = (&b.name, b.groups);
-        let second = |y: &RefTensor| self.norm(&format!("{p}.gn2"), &self.conv(&format!("{p}.conv2"), &elu(y), 1, false), g);
+        let (p, g) = (b.params(), b.groups);
+        let second = |y: &RefTensor| self.norm(&p.gn2, &self.conv(&p.conv2, &elu(y), 1, false), g);
         let (main, shortcut) = match b.kind {
             BlockKind::Residual => {
-                let y = self.norm(&format!("{p}.gn1"), &self.conv(&format!("{p}.conv1"), x, 1, false), g);
+                let y = self.norm(&p.gn1, &self.conv(&p.conv1, x, 1, false), g);
                 (second(&y), x.clone())
             }
             BlockKind::Projection { stride, .. } => {
-                let y = self.norm(&format!("{p}.gn1"), &self.conv(&format!("{p}.conv1"), x, stride, false), g);
-                (second(&y), self.norm(&format!("{p}.shortcut.gn"), &self.conv(&format!("{p}.shortcut.conv"), x, stride, false), g))
+                let y = self.norm(&p.gn1, &self.conv(&p.conv1, x, stride, false), g);
+                (second(&y), self.norm(&p.shortcut_gn, &self.conv(&p.shortcut_conv, x, stride, false), g))
             }
             BlockKind::UpProjection => {
-                let y = self.norm(&format!("{p}.gn1"), &pixel_shuffle2(&self.conv(&format!("{p}.conv1"), x, 1, false)), g);
-                let shortcut = pixel_shuffle2(&self.conv(&format!("{p}.shortcut.conv"), x, 1, false));
-                (second(&y), self.norm(&format!("{p}.shortcut.gn"), &shortcut, g))
+                let y = self.norm(&p.gn1, &pixel_shuffle2(&self.conv(&p.conv1, x, 1, false)), g);
+                let shortcut = pixel_shuffle2(&self.conv(&p.shortcut_conv, x, 1, false));
+                (second(&y), self.norm(&p.shortcut_gn, &shortcut, g))
             }
         };
         elu(&add(&main, &shortcut))
@@ -221,8 +227,7 @@ impl Params<'_> {
         let r = warp::relative(pt, pn);
         let mut v: Vec<f64> = (0..3).flat_map(|i| r[i][..3].to_vec()).chain((0..3).map(|i| r[i][3])).collect();
         for layer in 0..MLP_LAYERS {
-            let prefix = arch::mlp_prefix(layer);
-            let (weight, bias) = (self.get(&format!("{prefix}.weight")), self.get(&format!("{prefix}.bias")));
+            let (weight, bias) = self.weight_and_bias(&arch::mlp_layer(layer));
             let outputs: Vec<usize> = (0..weight.dims[0]).collect();
             v = linear::reference(&v, &weight.data, Some(&bias.data), 1, v.len(), &outputs).0;
             if layer + 1 < MLP_LAYERS {
@@ -234,10 +239,10 @@ impl Params<'_> {
 
     /// The attention scorer a([F_t; G]) at a stage: one score per pixel.
     fn score(&self, stage: &str, ft: &RefTensor, g: &RefTensor) -> Vec<f64> {
-        let p = arch::scorer_prefix(stage);
-        let y = elu(&self.conv(&format!("{p}.conv1"), &concat(ft, g), 1, true));
-        let y = elu(&self.conv(&format!("{p}.conv2"), &y, 1, true));
-        self.conv(&format!("{p}.conv3"), &y, 1, true).data
+        let p = arch::scorer(stage);
+        let y = elu(&self.conv(&p.conv1, &concat(ft, g), 1, true));
+        let y = elu(&self.conv(&p.conv2, &y, 1, true));
+        self.conv(&p.conv3, &y, 1, true).data
     }
 }
 
@@ -343,7 +348,7 @@ impl<'a> Views<'a> {
         if !self.config.has_transform() {
             return warped;
         }
-        let (p_in, p_out) = arch::projection_prefixes(stage.name);
+        let arch::ProjectionParams { p_in, p_out } = arch::projection(stage.name);
         let f = self.p.conv(&p_in, &warped, 1, true);
         let dims = dynamic_filter::FilterDims { n: 1, d: AGGREGATION_WIDTH, h: hs, w: ws };
         let y = dynamic_filter::Reference { dims, f: &f.data, x: &point, w: &self.filters[&(t, n)], b: None }.forward();
@@ -489,7 +494,7 @@ mod tests {
         .into_iter()
         .map(|(name, dims, data)| (name.to_string(), RefTensor::new(dims, data)))
         .collect();
-        let block = Block { name: "r".into(), kind: BlockKind::Residual, cin: 2, cout: 2, groups: 2 };
+        let block = Block { path: ParamPath::root().pp("r"), kind: BlockKind::Residual, cin: 2, cout: 2, groups: 2 };
         let got = Params(&params).block(&block, &RefTensor::new(vec![1, 2, 2, 2], x.to_vec()));
 
         let eps = f64::from(group_norm::DEFAULT_EPS);

@@ -14,7 +14,7 @@
 
 use super::arch::{self, AGGREGATION_WIDTH, MLP_LAYERS, POINT_CHANNELS};
 use super::config::Transform;
-use super::step::Step;
+use crate::nn::{ParamPath, Step};
 use crate::autograd::Var;
 use crate::error::Result;
 use crate::ops::conv2d::Conv2dParams;
@@ -29,7 +29,7 @@ pub const FUSED_MAX_CHANNELS: usize = 64;
 pub fn filters(step: &mut Step<'_>, pose_entries: &Tensor) -> Result<Var> {
     let mut h = step.data(pose_entries.clone());
     for layer in 0..MLP_LAYERS {
-        h = step.linear(&h, &arch::mlp_prefix(layer))?;
+        h = step.linear(&h, &arch::mlp_layer(layer))?;
         if layer + 1 < MLP_LAYERS {
             h = step.elu(&h)?;
         }
@@ -41,7 +41,7 @@ pub fn filters(step: &mut Step<'_>, pose_entries: &Tensor) -> Result<Var> {
 /// G for one candidate group at stage `stage`: `warped` `[V, C, H, W]` (F_{t←n}),
 /// `xn` `[V, 4, H, W]`, `w` the group's `[V, 32, 36]` filters.
 pub fn apply(step: &mut Step<'_>, how: Transform, stage: &str, warped: &Var, xn: &Tensor, w: &Var) -> Result<Var> {
-    let (p_in, p_out) = arch::projection_prefixes(stage);
+    let arch::ProjectionParams { p_in, p_out } = arch::projection(stage);
     let xn = step.data(xn.clone());
     let channels = warped.value().dims()[1];
     let how = if how == Transform::Fused && channels > FUSED_MAX_CHANNELS { Transform::Literal } else { how };
@@ -60,13 +60,11 @@ pub fn apply(step: &mut Step<'_>, how: Transform, stage: &str, warped: &Var, xn:
 }
 
 /// The fused form's `[M_f | M_x]` `[V, C, C+4]` and `β` `[V, C]`.
-fn composed(step: &mut Step<'_>, p_in: &str, p_out: &str, c: usize, w: &Var) -> Result<(Var, Var)> {
+fn composed(step: &mut Step<'_>, p_in: &ParamPath, p_out: &ParamPath, c: usize, w: &Var) -> Result<(Var, Var)> {
     let (a, k) = (AGGREGATION_WIDTH, AGGREGATION_WIDTH + POINT_CHANNELS);
     let pairs = w.value().dims()[0];
-    let w_in = step.param(&format!("{p_in}.weight"))?; // [32, C, 1, 1]
-    let b_in = step.param(&format!("{p_in}.bias"))?; // [32]
-    let w_out = step.param(&format!("{p_out}.weight"))?; // [C, 32, 1, 1]
-    let b_out = step.param(&format!("{p_out}.bias"))?; // [C]
+    let (w_in, b_in) = step.weight_and_bias(p_in)?; // [32, C, 1, 1], [32]
+    let (w_out, b_out) = step.weight_and_bias(p_out)?; // [C, 32, 1, 1], [C]
     let broadcast = |rows: usize, cols: usize| Strides { batch: 0, ..Strides::row_major(rows, cols) };
 
     // W = [W_f | W_x]: its columns as two tensors [V, 32, 32] and [V, 32, 4].

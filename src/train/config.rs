@@ -1,7 +1,7 @@
 //! A training run's configuration, `RUN/config.toml`: everything needed to repeat the
 //! run (data, model, batch, steps, schedule, seed). Unknown keys are errors.
 
-use super::optimizer::Schedule;
+use crate::nn::Schedule;
 use crate::error::{bad_argument, shorten, Error, Result};
 use crate::geometry::{Rig, Sampling};
 use crate::model::{Aggregation, ModelConfig, OutputInit, Preset, Transform};

@@ -41,10 +41,10 @@ use crate::error::{mismatch, Result};
 use crate::model::geometry::{LocationGeometry, LocationViews};
 use crate::model::network::location_views;
 use crate::model::{self, Step};
+use crate::nn::Parameters;
 use crate::ops::losses::TapedLoss;
 use crate::ops::{binary, concat, fill, losses, reduce, relu, scale};
 use crate::tensor::{DType, Tensor};
-use crate::train::Parameters;
 use crate::vk::Context;
 
 /// Weight of the Sobel gradient loss in the total.

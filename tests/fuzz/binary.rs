@@ -7,7 +7,7 @@ use mvrefine::check::golden::{read_npy, Array, ArrayData};
 use mvrefine::data::exr_io::{self, ExrImage, Samples};
 use mvrefine::model::arch::{INPUT_CHANNELS, SIZE_MULTIPLE};
 use mvrefine::model::io::{check_rigid, ForwardInput};
-use mvrefine::train::checkpoint;
+use mvrefine::nn::checkpoint;
 use proptest::prelude::*;
 use safetensors::tensor::{Dtype, TensorView};
 use std::collections::HashMap;

@@ -511,7 +511,7 @@ fn export(weights: &Path, out: &Path) -> mvrefine::Result<()> {
             *data = name.into();
         }
     }
-    model.export(out, info.step, train)?;
+    model.save_with(out, info.step, train, mvrefine::nn::checkpoint::SavedMoments::None)?;
     println!("wrote {} ({}, step {}; {} parameters, no optimiser moments)", out.display(), model.config, info.step, model.params.count());
     Ok(())
 }

@@ -23,12 +23,11 @@ use super::{StepReport, Trainer};
 use crate::cluster::Cluster;
 use crate::data::scene::Item;
 use crate::error::Result;
-use crate::model::step::PausedStep;
-use crate::model::{Batch, Output, Step};
+use crate::model::{Batch, Output};
+use crate::nn::{Parameter, PausedStep, Step};
 use crate::ops::losses;
 use crate::tensor::Tensor;
 use crate::train::loss::{self, LossTerms, Targets, CONSISTENCY_WEIGHT, GRADIENT_WEIGHT, REGULARISER_WEIGHT};
-use crate::train::Parameter;
 
 /// This rank's step after part 1.
 struct FirstPart<'c> {

@@ -25,12 +25,13 @@ mod distributed;
 use super::config::TrainConfig;
 use crate::cluster::Cluster;
 use super::loss::{self, Targets};
-use super::optimizer::Optimizer;
 use crate::data::scene::{Item, Scenes};
 use data::TrainData;
 use crate::error::{Error, Result};
 use crate::metrics::{Metrics, THRESHOLDS};
-use crate::model::{Batch, Model, Step};
+use crate::model::{Batch, Model};
+use crate::nn::checkpoint::SavedMoments;
+use crate::nn::{Optimizer, Step};
 use crate::vk::Context;
 use std::path::{Path, PathBuf};
 
@@ -120,7 +121,8 @@ impl<'c> Trainer<'c> {
             crate::files::check_output_dir(dir)?;
         }
         let model = Model::init_with(ctx, config.model()?, config.seed, config.output_init()?)?;
-        let trainer = Trainer::with(ctx, cluster, files, config, model, 0, None)?;
+        let optimizer = Optimizer::new(ctx, &model.params)?;
+        let trainer = Trainer::with(ctx, cluster, files, config, model, optimizer, None)?;
         if root {
             trainer.config.save(&trainer.files.config())?;
             crate::files::write_atomically(&trainer.files.metrics(), format!("{CSV_HEADER}\n").as_bytes())?;
@@ -141,17 +143,20 @@ impl<'c> Trainer<'c> {
             return Err(file_error(dir, "not a training run: no config.toml (start one with `mvrefine train --data … --out`)"));
         }
         let config = TrainConfig::load_for(&files.config(), cluster.map_or(1, Cluster::size))?;
-        let (model, step, best) = if files.last().exists() {
-            let (model, info) = Model::load_with_info(ctx, &files.last())?;
+        let (model, optimizer, best) = if files.last().exists() {
+            let (model, optimizer, info) = Model::load_for_training(ctx, &files.last())?;
             if model.config != config.model()? {
                 return Err(file_error(&files.last(), format!("holds a {} model, config.toml a {}", model.config, config.model()?)));
             }
             let best = info.config.get("train").and_then(|t| t.get("best_val_imae")).and_then(|v| v.as_f64());
-            (model, info.step, best)
+            (model, optimizer, best)
         } else {
-            (Model::init_with(ctx, config.model()?, config.seed, config.output_init()?)?, 0, None)
+            let model = Model::init_with(ctx, config.model()?, config.seed, config.output_init()?)?;
+            let optimizer = Optimizer::new(ctx, &model.params)?;
+            (model, optimizer, None)
         };
-        let mut trainer = Trainer::with(ctx, cluster, files, config, model, step, best)?;
+        let step = optimizer.step;
+        let mut trainer = Trainer::with(ctx, cluster, files, config, model, optimizer, best)?;
         if trainer.is_root() {
             trainer.truncate_metrics(step)?;
         }
@@ -163,7 +168,9 @@ impl<'c> Trainer<'c> {
         self.cluster.is_none_or(Cluster::is_root)
     }
 
-    fn with(ctx: &'c Context, cluster: Option<&'c Cluster>, files: RunFiles, config: TrainConfig, model: Model, step: u64, best: Option<f64>) -> Result<Trainer<'c>> {
+    /// The trainer of `model`, `optimizer` (at its step, with its moments) and `config`
+    /// (which sets the optimiser's schedule and clipping).
+    fn with(ctx: &'c Context, cluster: Option<&'c Cluster>, files: RunFiles, config: TrainConfig, model: Model, mut optimizer: Optimizer, best: Option<f64>) -> Result<Trainer<'c>> {
         let (h, w) = model.config.preset.image_size();
         let train = match (&config.data, config.scenes.is_empty()) {
             (Some(dir), true) => TrainData::rendered(dir, config.views, config.locations)?,
@@ -188,7 +195,7 @@ impl<'c> Trainer<'c> {
                 _ => {}
             }
         }
-        let optimizer = Optimizer { schedule: config.schedule(), clip_norm: config.clip_norm, step, ..Optimizer::default() };
+        (optimizer.schedule, optimizer.clip_norm) = (config.schedule(), config.clip_norm);
         // Last of the checks, first of the writes (it creates the folder).
         let _lock = if cluster.is_none_or(Cluster::is_root) { Some(crate::files::FolderLock::acquire(&files.dir)?) } else { None };
         Ok(Trainer { ctx, config, model, optimizer, files, train, val, val_items, best_val_imae: best, loss_curve: Vec::new(), val_curve: Vec::new(), cluster, _lock })
@@ -269,7 +276,7 @@ impl<'c> Trainer<'c> {
     /// Writes `path` with the weights, moments, step and the run's state.
     fn checkpoint(&self, path: &Path) -> Result<()> {
         let train = serde_json::json!({ "data": self.config.data_name(), "best_val_imae": self.best_val_imae });
-        self.model.save_with(path, self.optimizer.step, train)
+        self.model.save_with(path, self.optimizer.step, train, SavedMoments::Of(self.optimizer.moments()))
     }
 
     /// Keeps the rows of metrics.csv up to `step` (those of steps after the checkpoint

@@ -1,8 +1,11 @@
-//! One forward (and, when training, backward) of the network: the recorder that
+//! One forward (and, when training, backward) of a network: the recorder that
 //! collects its dispatches into one submission, the tape, and the parameters' variables
-//! by name. Model code calls the layers on the step instead of threading
-//! `(tape, rec)` through every call.
+//! by name. Model code calls the layers on the step, naming each layer's parameters by
+//! its [`ParamPath`], instead of threading `(tape, rec)` through every call.
 
+use super::optim::Optimizer;
+use super::params::{ParamVars, Parameters};
+use super::path::ParamPath;
 use crate::autograd::{Gradients, Tape, Var};
 use crate::error::{Error, Result};
 use crate::ops::conv2d::{self, Conv2dParams};
@@ -15,11 +18,10 @@ use crate::ops::{binary, concat, dynamic_filter, elu, normalize, relu, softmax_v
 pub enum BlockSkip<'v> {
     None,
     Residual(&'v Var),
-    /// A second tensor and the prefix of its group norm's parameters.
-    Normed(&'v Var, &'v str),
+    /// A second tensor and the path of its group norm's parameters.
+    Normed(&'v Var, &'v ParamPath),
 }
 use crate::tensor::Tensor;
-use crate::train::{ParamVars, Parameters};
 use crate::vk::{Context, Recorder};
 
 pub struct Step<'c> {
@@ -67,6 +69,11 @@ impl<'c> Step<'c> {
         self.vars.get(name).cloned().ok_or_else(|| Error::Internal(format!("the model has no parameter `{name}`")))
     }
 
+    /// The variables of `{path}.weight` and `{path}.bias`.
+    pub fn weight_and_bias(&self, path: &ParamPath) -> Result<(Var, Var)> {
+        Ok((self.param(&path.weight())?, self.param(&path.bias())?))
+    }
+
     /// The parameters' variables by name (what the optimiser takes).
     pub fn param_vars(&self) -> &ParamVars {
         &self.vars
@@ -77,10 +84,10 @@ impl<'c> Step<'c> {
         self.tape.leaf(t, false)
     }
 
-    /// Conv `{prefix}.weight` (and `{prefix}.bias` if `bias`).
-    pub fn conv(&mut self, x: &Var, prefix: &str, params: Conv2dParams, bias: bool) -> Result<Var> {
-        let weight = self.param(&format!("{prefix}.weight"))?;
-        let bias = if bias { Some(self.param(&format!("{prefix}.bias"))?) } else { None };
+    /// Conv `{path}.weight` (and `{path}.bias` if `bias`).
+    pub fn conv(&mut self, x: &Var, path: &ParamPath, params: Conv2dParams, bias: bool) -> Result<Var> {
+        let weight = self.param(&path.weight())?;
+        let bias = if bias { Some(self.param(&path.bias())?) } else { None };
         conv2d::conv2d_var(&mut self.tape, &mut self.rec, x, &weight, bias.as_ref(), params)
     }
 
@@ -95,23 +102,23 @@ impl<'c> Step<'c> {
         elu::add_repeated_var(&mut self.tape, &mut self.rec, a, b, elu::DEFAULT_ALPHA)
     }
 
-    /// Group norm with `{prefix}.weight` (γ) and `{prefix}.bias` (β).
-    pub fn group_norm(&mut self, x: &Var, prefix: &str, groups: usize) -> Result<Var> {
-        let (gamma, beta) = (self.param(&format!("{prefix}.weight"))?, self.param(&format!("{prefix}.bias"))?);
+    /// Group norm with `{path}.weight` (γ) and `{path}.bias` (β).
+    pub fn group_norm(&mut self, x: &Var, path: &ParamPath, groups: usize) -> Result<Var> {
+        let (gamma, beta) = self.weight_and_bias(path)?;
         group_norm::group_norm_var(&mut self.tape, &mut self.rec, x, &gamma, &beta, GroupNormParams::new(groups))
     }
 
-    /// `ELU(GN(a) + skip)` in one pass: GN with `{prefix}.weight` and `{prefix}.bias`;
-    /// the skip nothing, a residual, or a second group norm `(b, its prefix)`; `shuffled`
+    /// `ELU(GN(a) + skip)` in one pass: GN with `{path}.weight` and `{path}.bias`;
+    /// the skip nothing, a residual, or a second group norm `(b, its path)`; `shuffled`
     /// names the input given before its pixel shuffle by 2 (ops::norm_elu::Shuffled).
-    pub fn norm_elu(&mut self, a: &Var, prefix: &str, groups: usize, skip: BlockSkip<'_>, shuffled: Shuffled) -> Result<Var> {
-        let (gamma, beta) = (self.param(&format!("{prefix}.weight"))?, self.param(&format!("{prefix}.bias"))?);
+    pub fn norm_elu(&mut self, a: &Var, path: &ParamPath, groups: usize, skip: BlockSkip<'_>, shuffled: Shuffled) -> Result<Var> {
+        let (gamma, beta) = self.weight_and_bias(path)?;
         let params = GroupNormParams::new(groups);
         let skip = match skip {
             BlockSkip::None => SkipVar::None,
             BlockSkip::Residual(r) => SkipVar::Residual(r),
-            BlockSkip::Normed(b, b_prefix) => {
-                let (gb, bb) = (self.param(&format!("{b_prefix}.weight"))?, self.param(&format!("{b_prefix}.bias"))?);
+            BlockSkip::Normed(b, b_path) => {
+                let (gb, bb) = self.weight_and_bias(b_path)?;
                 return norm_elu::norm_elu_var(&mut self.tape, &mut self.rec, (a, &gamma, &beta), SkipVar::Normed(b, &gb, &bb), params, shuffled);
             }
         };
@@ -127,9 +134,9 @@ impl<'c> Step<'c> {
         binary::add_var(&mut self.tape, &mut self.rec, a, b)
     }
 
-    /// Linear layer `{prefix}.weight` [out, in], `{prefix}.bias` [out] on `x` [B, in].
-    pub fn linear(&mut self, x: &Var, prefix: &str) -> Result<Var> {
-        let (weight, bias) = (self.param(&format!("{prefix}.weight"))?, self.param(&format!("{prefix}.bias"))?);
+    /// Linear layer `{path}.weight` [out, in], `{path}.bias` [out] on `x` [B, in].
+    pub fn linear(&mut self, x: &Var, path: &ParamPath) -> Result<Var> {
+        let (weight, bias) = self.weight_and_bias(path)?;
         linear::linear_var(&mut self.tape, &mut self.rec, x, &weight, Some(&bias))
     }
 
@@ -191,7 +198,7 @@ impl<'c> Step<'c> {
 
     /// Records the optimiser's step on the gradients of this step's parameters;
     /// returns the clipping's `[norm, factor]` tensor.
-    pub fn optimize(&mut self, optimizer: &mut crate::train::Optimizer, params: &Parameters, grads: &Gradients) -> Result<Tensor> {
+    pub fn optimize(&mut self, optimizer: &mut Optimizer, params: &Parameters, grads: &Gradients) -> Result<Tensor> {
         optimizer.record_step(&mut self.rec, params, &self.vars, grads)
     }
 

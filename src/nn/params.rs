@@ -1,5 +1,7 @@
-//! Parameters: named tensors with their Adam moments. Names follow the module
-//! hierarchy with dots (`encoder.s0.proj.conv1.weight`), the names checkpoints use.
+//! Parameters: named tensors. Names follow the module hierarchy with dots
+//! (`encoder.s0.proj.conv1.weight`, built with [`super::ParamPath`]), the names
+//! checkpoints use. The optimiser's state (Adam's moments) is the optimiser's
+//! ([`super::optim::Moments`]), not the parameters'.
 
 use crate::autograd::{Tape, Var};
 use crate::error::{Error, Result};
@@ -10,9 +12,6 @@ use std::collections::HashMap;
 pub struct Parameter {
     pub name: String,
     pub value: Tensor,
-    /// Adam's first and second moments.
-    pub m: Tensor,
-    pub v: Tensor,
     /// Part of the L2 regulariser (conv and linear weights; not biases or GN parameters).
     pub regularised: bool,
 }
@@ -27,7 +26,7 @@ impl Parameters {
         Parameters::default()
     }
 
-    /// Adds a parameter with initial values `init` and zero moments.
+    /// Adds a parameter with initial values `init`.
     pub fn add(&mut self, ctx: &Context, name: &str, dims: &[usize], init: &[f32], regularised: bool) -> Result<&Parameter> {
         let valid = !name.is_empty() && name.split('.').all(|part| !part.is_empty() && part.chars().all(|c| c.is_ascii_alphanumeric() || c == '_'));
         if !valid {
@@ -36,14 +35,7 @@ impl Parameters {
         if self.get(name).is_some() {
             return Err(Error::Internal(format!("parameter {name} is defined twice")));
         }
-        let zeros = vec![0.0; init.len()];
-        self.list.push(Parameter {
-            name: name.to_string(),
-            value: ctx.tensor_from_f32(dims, init)?,
-            m: ctx.tensor_from_f32(dims, &zeros)?,
-            v: ctx.tensor_from_f32(dims, &zeros)?,
-            regularised,
-        });
+        self.list.push(Parameter { name: name.to_string(), value: ctx.tensor_from_f32(dims, init)?, regularised });
         Ok(&self.list[self.list.len() - 1])
     }
 

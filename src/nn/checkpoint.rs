@@ -1,12 +1,13 @@
-//! Checkpoints as safetensors files: every parameter under its dotted name (so the
-//! weights load in Python's `safetensors` under the same names), Adam's moments under
-//! `optimizer.m.<name>` and `optimizer.v.<name>`, and in the metadata the step and the
-//! training config as JSON. Written to a temporary file, then renamed, so a crash
-//! never leaves a half-written checkpoint; on load, names, shapes and dtypes are
-//! checked against the model's parameters.
+//! Checkpoints as safetensors files (format `mvrefine-checkpoint-1`): every parameter
+//! under its dotted name (so the weights load in Python's `safetensors` under the same
+//! names), the optimiser's Adam moments (if saved) under `optimizer.m.<name>` and
+//! `optimizer.v.<name>`, and in the metadata the step and the training config as JSON.
+//! Written to a temporary file, then renamed, so a crash never leaves a half-written
+//! checkpoint; on load, names, shapes and dtypes are checked against the model's
+//! parameters.
 
-use super::params::{Parameter, Parameters};
-use crate::tensor::Tensor;
+use super::optim::Moments;
+use super::params::Parameters;
 use crate::error::{shorten, Error, Result};
 use crate::files::excerpt_list;
 use safetensors::tensor::{Dtype, TensorView};
@@ -23,24 +24,22 @@ pub struct CheckpointInfo {
     pub config: serde_json::Value,
 }
 
+/// Which Adam moments a checkpoint holds beside the weights.
+#[derive(Clone, Copy)]
+pub enum SavedMoments<'a> {
+    /// None: the weights alone, a third of the size, for shipping and inference
+    /// ([`load`] then leaves the optimiser's moments as they are: training would
+    /// restart Adam's estimates).
+    None,
+    /// Zero moments, a fresh optimiser's (what `mvrefine init` writes: a checkpoint that
+    /// training resumes as a fresh start).
+    Zero,
+    /// An optimiser's moments.
+    Of(&'a Moments),
+}
+
 fn file_error(path: &Path, message: impl std::fmt::Display) -> Error {
     Error::file(path, message)
-}
-
-/// Writes `params` (values and moments), `step` and `config` to `path` atomically.
-pub fn save(path: &Path, params: &Parameters, step: u64, config: &serde_json::Value) -> Result<()> {
-    write(path, params, step, config, true)
-}
-
-/// [`save`] without Adam's moments: a third of the size, for shipping and inference
-/// ([`load`] reads it with zero moments; training would restart Adam's estimates).
-pub fn save_weights(path: &Path, params: &Parameters, step: u64, config: &serde_json::Value) -> Result<()> {
-    write(path, params, step, config, false)
-}
-
-/// The tensors of `p` a checkpoint holds: its value, then (with moments) Adam's m and v.
-fn entries(p: &Parameter, moments: bool) -> Vec<(String, &Tensor)> {
-    entry_names(&p.name, moments).into_iter().zip([&p.value, &p.m, &p.v]).collect()
 }
 
 /// The names of the tensors a checkpoint holds for the parameter `name`.
@@ -52,12 +51,25 @@ fn entry_names(name: &str, moments: bool) -> Vec<String> {
     out
 }
 
-fn write(path: &Path, params: &Parameters, step: u64, config: &serde_json::Value, moments: bool) -> Result<()> {
+/// Writes `params` (and `moments`), `step` and `config` to `path` atomically.
+pub fn save(path: &Path, params: &Parameters, moments: SavedMoments<'_>, step: u64, config: &serde_json::Value) -> Result<()> {
     let mut owned: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
     for p in params.iter() {
-        for (name, tensor) in entries(p, moments) {
-            owned.push((name, tensor.dims().to_vec(), bytemuck::cast_slice(&tensor.download_f32()?).to_vec()));
-        }
+        let value: Vec<u8> = bytemuck::cast_slice(&p.value.download_f32()?).to_vec();
+        // Each parameter's value, then (with moments) Adam's m and v.
+        let data = match moments {
+            SavedMoments::None => vec![value],
+            SavedMoments::Zero => {
+                let zeros = vec![0u8; value.len()];
+                vec![value, zeros.clone(), zeros]
+            }
+            SavedMoments::Of(moments) => {
+                let moment = moments.get(&p.name).ok_or_else(|| Error::Internal(format!("checkpoint: the optimizer has no moments for parameter {}", p.name)))?;
+                vec![value, bytemuck::cast_slice(&moment.m.download_f32()?).to_vec(), bytemuck::cast_slice(&moment.v.download_f32()?).to_vec()]
+            }
+        };
+        let names = entry_names(&p.name, data.len() > 1);
+        owned.extend(names.into_iter().zip(data).map(|(name, bytes)| (name, p.value.dims().to_vec(), bytes)));
     }
     let views = owned
         .iter()
@@ -108,25 +120,35 @@ pub fn read_config(path: &Path) -> Result<serde_json::Value> {
     serde_json::from_str(config).map_err(|e| file_error(path, format!("metadata field `config`: not JSON: {}", shorten(e))))
 }
 
-/// Loads `path` into `params` (values and moments), after checking that it holds
-/// exactly the tensors `params` needs, with the same shapes and dtype. A file without
-/// any moment (from [`save_weights`]) leaves the moments as they are (zero after init).
-pub fn load(path: &Path, params: &Parameters) -> Result<CheckpointInfo> {
+/// Loads `path` into `params` and, where the file has moments and `moments` is given,
+/// into `moments`, after checking that it holds exactly the tensors `params` needs,
+/// with the same shapes and dtype. A file without any moment (saved with
+/// [`SavedMoments::None`]) leaves `moments` as they are (zero for a new optimiser).
+pub fn load(path: &Path, params: &Parameters, moments: Option<&Moments>) -> Result<CheckpointInfo> {
     let bytes = crate::files::read_bytes(path, "checkpoint")?;
     let shapes: Vec<(String, Vec<usize>)> = params.iter().map(|p| (p.name.clone(), p.value.dims().to_vec())).collect();
     let (info, data) = read_tensors(path, &bytes, &shapes)?;
+    let with_moments = data.len() > shapes.len();
     // Everything is checked before anything is written, so a bad file leaves the model as it was.
-    let moments = data.len() > shapes.len();
-    let tensors = params.iter().flat_map(|p| entries(p, moments));
-    for ((_, tensor), data) in tensors.zip(data) {
-        tensor.upload_f32(&bytemuck::pod_collect_to_vec::<u8, f32>(data))?;
+    let mut targets = Vec::with_capacity(data.len());
+    for p in params.iter() {
+        targets.push(Some(&p.value));
+        if with_moments {
+            let moment = moments.map(|m| m.get(&p.name).ok_or_else(|| Error::Internal(format!("checkpoint: the optimizer has no moments for parameter {}", p.name)))).transpose()?;
+            targets.extend([moment.map(|m| &m.m), moment.map(|m| &m.v)]);
+        }
+    }
+    for (tensor, data) in targets.into_iter().zip(data) {
+        if let Some(tensor) = tensor {
+            tensor.upload_f32(&bytemuck::pod_collect_to_vec::<u8, f32>(data))?;
+        }
     }
     Ok(info)
 }
 
 /// The host side of [`load`]: checks the safetensors `bytes` (read from `path`) against
 /// the parameters' `(name, shape)`s and returns the step, the config and each tensor's
-/// data in [`entries`] order (value, then m and v where the file has moments).
+/// data in the parameters' order (each value, then m and v where the file has moments).
 pub fn read_tensors<'a>(path: &Path, bytes: &'a [u8], shapes: &[(String, Vec<usize>)]) -> Result<(CheckpointInfo, Vec<&'a [u8]>)> {
     let file = SafeTensors::deserialize(bytes)
         .map_err(|e| file_error(path, format!("not a complete safetensors file (truncated or corrupt?): {e}")))?;

@@ -1,13 +1,15 @@
 //! One optimiser step on the device: the global gradient norm and clipping factor,
 //! then Adam on every parameter with the scheduled learning rate. Recorded into the
-//! same submission as the forward and backward passes.
+//! same submission as the forward and backward passes. The optimiser owns Adam's
+//! moments ([`Moments`], by parameter name, as candle's `VarAdamW`); checkpoints
+//! save and restore them beside the weights ([`super::checkpoint`]).
 
 use super::params::{ParamVars, Parameter, Parameters};
 use crate::autograd::Gradients;
-use crate::error::{mismatch, Result};
+use crate::error::{mismatch, Error, Result};
 use crate::ops::optim::{self, Adam};
 use crate::tensor::Tensor;
-use crate::vk::Recorder;
+use crate::vk::{Context, Recorder};
 
 /// Linear learning rate from `start` to `end` over `steps` steps, then `end` (the floor).
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -32,6 +34,38 @@ impl Schedule {
     }
 }
 
+/// Adam's first and second moments of one parameter.
+pub struct Moment {
+    pub name: String,
+    pub m: Tensor,
+    pub v: Tensor,
+}
+
+/// Adam's moments of every parameter, in the parameters' order, found by name.
+pub struct Moments {
+    list: Vec<Moment>,
+}
+
+impl Moments {
+    /// Zero moments, of the shape of each of `params`.
+    pub fn zeros(ctx: &Context, params: &Parameters) -> Result<Moments> {
+        let mut list = Vec::with_capacity(params.len());
+        for p in params.iter() {
+            let (dims, zeros) = (p.value.dims(), vec![0.0; p.value.numel()]);
+            list.push(Moment { name: p.name.clone(), m: ctx.tensor_from_f32(dims, &zeros)?, v: ctx.tensor_from_f32(dims, &zeros)? });
+        }
+        Ok(Moments { list })
+    }
+
+    pub fn get(&self, name: &str) -> Option<&Moment> {
+        self.list.iter().find(|m| m.name == name)
+    }
+
+    pub fn iter(&self) -> impl Iterator<Item = &Moment> {
+        self.list.iter()
+    }
+}
+
 pub struct Optimizer {
     pub adam: Adam,
     pub schedule: Schedule,
@@ -39,15 +73,20 @@ pub struct Optimizer {
     pub clip_norm: f32,
     /// Steps taken so far.
     pub step: u64,
-}
-
-impl Default for Optimizer {
-    fn default() -> Optimizer {
-        Optimizer { adam: Adam::default(), schedule: Schedule::default(), clip_norm: 80.0, step: 0 }
-    }
+    moments: Moments,
 }
 
 impl Optimizer {
+    /// MODEL.md's Adam, schedule and clipping at step 0, with zero moments for `params`.
+    pub fn new(ctx: &Context, params: &Parameters) -> Result<Optimizer> {
+        Ok(Optimizer { adam: Adam::default(), schedule: Schedule::default(), clip_norm: 80.0, step: 0, moments: Moments::zeros(ctx, params)? })
+    }
+
+    /// The moments, by parameter name (what a checkpoint saves and loads into).
+    pub fn moments(&self) -> &Moments {
+        &self.moments
+    }
+
     /// Records one step over the parameters whose gradients `grads` holds (`vars`: the
     /// parameters' variables by name). Returns the `[norm, factor]` tensor of the
     /// clipping (the norm is of the unclipped gradients).
@@ -65,12 +104,16 @@ impl Optimizer {
     /// Records one step over `(parameter, its gradient)` pairs (gradients that are not a
     /// tape's: e.g. averaged over MPI ranks); returns the clipping's `[norm, factor]`.
     pub fn record_step_on(&mut self, rec: &mut Recorder<'_>, pairs: &[(&Parameter, &Tensor)]) -> Result<Tensor> {
+        let moments = pairs
+            .iter()
+            .map(|(p, _)| self.moments.get(&p.name).ok_or_else(|| Error::Internal(format!("optimizer: no moments for parameter {} (made for other parameters)", p.name))))
+            .collect::<Result<Vec<_>>>()?;
         let all: Vec<&Tensor> = pairs.iter().map(|(_, g)| *g).collect();
         let clip = optim::clip_factor(rec, &all, self.clip_norm)?;
         self.step += 1;
         let lr = self.schedule.lr(self.step);
-        for (p, g) in pairs {
-            optim::adam_step(rec, self.adam, lr, self.step, &p.value, g, &p.m, &p.v, &clip)?;
+        for ((p, g), moment) in pairs.iter().zip(moments) {
+            optim::adam_step(rec, self.adam, lr, self.step, &p.value, g, &moment.m, &moment.v, &clip)?;
         }
         Ok(clip)
     }
