@@ -7,8 +7,8 @@
 //! `-- forward-set`; `--quick` for a short run.
 
 use criterion::{criterion_group, criterion_main, Criterion, SamplingMode, Throughput};
-use mvrefine::check::bench::{run_once, RecordRun, Work};
-use mvrefine::check::conv_bench::{prepare, prepare_backward_set, prepare_forward_set, Pass};
+use mvrefine::dev::harness::bench::{run_once, RecordRun, Work};
+use mvrefine::dev::conv_bench::{prepare, prepare_backward_set, prepare_forward_set, Pass};
 use mvrefine::ops::conv2d::Conv2dShape;
 use mvrefine::model::preset_convs::{distinct, forward_convs, VIEWS};
 use mvrefine::model::Preset;

@@ -1,11 +1,12 @@
-//! Every op at the network's shapes, from the registry in `mvrefine::check::bench`:
+//! Every op at the network's shapes, from `mvrefine::dev::registry::benches`:
 //! median time per run, as GFLOP/s (reported by criterion as elements/s, one element
 //! per flop) or GB/s. Each iteration records one run, submits it and waits.
 //!
 //! Run: `cargo bench --bench ops [-- FILTER]`.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use mvrefine::check::bench::{benches, Work};
+use mvrefine::dev::harness::bench::Work;
+use mvrefine::dev::registry::benches;
 use mvrefine::Context;
 use std::time::Duration;
 

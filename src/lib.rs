@@ -4,7 +4,8 @@
 //! The engine: a [`Context`] on one Vulkan device, [`Tensor`]s in device memory, and a
 //! [`Recorder`] that collects many kernel dispatches into one submission. Each op in
 //! [`ops`] launches its kernels, and carries its backward and its f64 CPU reference;
-//! [`check`] holds the numeric checks that `kernel-test` and `cargo test` run.
+//! with the `dev` feature, `dev` holds the numeric checks, benches and golden runner
+//! that `kernel-test`, `mvrefine bench` and `cargo test` run.
 //!
 //! **The stable API** for embedding is [`api`], re-exported here: [`Engine`], [`Mesh`],
 //! [`Rig`], [`Renderer`], [`Refiner`] and their plain host types ([`Camera`],
@@ -14,9 +15,10 @@
 
 pub mod api;
 pub mod autograd;
-pub mod check;
 pub mod cluster;
 pub mod data;
+#[cfg(feature = "dev")]
+pub mod dev;
 pub mod error;
 pub mod eval;
 pub mod files;

@@ -161,9 +161,9 @@ fn staging_buffers_and_descriptor_pools_give_the_same_results() {
     let ctx = Context::with_options(options).unwrap();
     // Every kernel, without the long tail of network-sized conv shapes (the staging and
     // descriptor paths do not depend on the shape).
-    let rows = mvrefine::check::run_where(&ctx, |name| !name.contains("[presets]"), None, |_| {});
+    let rows = mvrefine::dev::registry::run_where(&ctx, |name| !name.contains("[presets]"), None, |_| {});
     assert!(rows.len() > 300);
-    let failed: Vec<String> = rows.iter().filter(|r| !r.passed()).map(mvrefine::check::format_row).collect();
+    let failed: Vec<String> = rows.iter().filter(|r| !r.passed()).map(mvrefine::dev::harness::format_row).collect();
     assert!(failed.is_empty(), "{}", failed.join("\n"));
     common::assert_no_validation_messages(&ctx);
 }

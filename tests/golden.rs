@@ -2,14 +2,14 @@
 
 mod common;
 
-use mvrefine::check::golden;
+use mvrefine::dev::registry::run_golden_dir;
 use std::path::Path;
 
 #[test]
 fn the_shipped_golden_cases_pass() {
     let ctx = common::context();
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden");
-    let cases = golden::run_dir(&ctx, &dir).unwrap();
+    let cases = run_golden_dir(&ctx, &dir).unwrap();
     assert!(!cases.is_empty());
     for case in &cases {
         let report = case.as_ref().unwrap_or_else(|e| panic!("{e}"));
@@ -29,7 +29,7 @@ fn broken_case(name: &str, edit: impl FnOnce(&Path)) -> String {
         std::fs::copy(f.path(), case.join(f.file_name())).unwrap();
     }
     edit(&case);
-    let result = golden::run_dir(&ctx, &dir).unwrap();
+    let result = run_golden_dir(&ctx, &dir).unwrap();
     let _ = std::fs::remove_dir_all(&dir);
     result.into_iter().next().unwrap().expect_err("a broken case must fail")
 }

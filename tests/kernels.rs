@@ -2,15 +2,16 @@
 
 mod common;
 
-use mvrefine::check;
+use mvrefine::dev::harness::{format_row, header};
+use mvrefine::dev::registry;
 
 #[test]
 fn every_registered_kernel_check_passes_with_validation_on() {
     let ctx = common::context();
-    println!("{}", check::header());
-    let rows = check::run(&ctx, None, None, |row| println!("{}", check::format_row(row)));
+    println!("{}", header());
+    let rows = registry::run(&ctx, None, None, |row| println!("{}", format_row(row)));
     assert!(rows.len() >= 6 * 4, "the registry covers at least 6 kernels at several shapes, got {} rows", rows.len());
-    let failed: Vec<String> = rows.iter().filter(|r| !r.passed()).map(check::format_row).collect();
+    let failed: Vec<String> = rows.iter().filter(|r| !r.passed()).map(format_row).collect();
     assert!(failed.is_empty(), "failing checks:\n{}", failed.join("\n"));
     common::assert_no_validation_messages(&ctx);
 }
@@ -18,7 +19,7 @@ fn every_registered_kernel_check_passes_with_validation_on() {
 #[test]
 fn a_perturbed_kernel_result_fails_its_check_and_only_its_check() {
     let ctx = common::context();
-    let rows = check::run(&ctx, Some("elu"), Some("elu"), |_| {});
+    let rows = registry::run(&ctx, Some("elu"), Some("elu"), |_| {});
     let elu: Vec<_> = rows.iter().filter(|r| r.check == "elu").collect();
     assert!(!elu.is_empty());
     assert!(elu.iter().all(|r| !r.passed()), "every perturbed elu row must fail");

@@ -7,7 +7,7 @@
 mod common;
 
 use common::uniform as values;
-use mvrefine::check::Tolerance;
+use mvrefine::dev::harness::Tolerance;
 use mvrefine::ops::linear::{self, Dims, Strides};
 
 fn f64s(v: &[f32]) -> Vec<f64> {

@@ -8,7 +8,7 @@
 
 mod common;
 
-use mvrefine::check::Tolerance;
+use mvrefine::dev::harness::Tolerance;
 use mvrefine::geometry::warp::{self, PairGeometry};
 use mvrefine::model::geometry::{LocationGeometry, LocationViews};
 use mvrefine::model::io::ForwardInput;

@@ -7,7 +7,7 @@
 mod common;
 
 use mvrefine::autograd::Var;
-use mvrefine::check::Tolerance;
+use mvrefine::dev::harness::Tolerance;
 use mvrefine::model::io::ForwardInput;
 use mvrefine::model::reference::{self, RefInputs, RefParams, RefTensor};
 use mvrefine::model::{sample, Aggregation, Model, ModelConfig, OutputInit, Preset, Step, Transform};

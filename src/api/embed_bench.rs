@@ -8,7 +8,7 @@
 use super::ffi::{self, MvrCamera, MvrEngine, MvrMesh, MvrRefiner, MvrRenderer, MvrStatus};
 use super::{Camera, Engine, Refiner, Renderer};
 use crate::data::synth::{self, SynthConfig};
-use crate::check::bench::BenchDevice;
+use crate::dev::harness::bench::BenchDevice;
 use crate::error::{Error, Result};
 use crate::geometry::Rig;
 use crate::model::Preset;

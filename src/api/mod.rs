@@ -48,6 +48,7 @@
 
 // `mvrefine bench embed`: times this API against its C ABI; not part of the stable API.
 #[doc(hidden)]
+#[cfg(feature = "dev")]
 pub mod embed_bench;
 pub mod ffi;
 mod map;

@@ -2,7 +2,8 @@
 //! device result against the f64 CPU reference. Exits non-zero if any check fails.
 
 use clap::Parser;
-use mvrefine::check;
+use mvrefine::dev::harness::{format_row, header};
+use mvrefine::dev::registry;
 use mvrefine::vk::Context;
 use std::process::ExitCode;
 use std::time::Instant;
@@ -29,7 +30,7 @@ fn main() -> ExitCode {
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
     let args = Args::parse();
     if args.list {
-        for c in check::checks() {
+        for c in registry::checks() {
             println!("{:<18} shapes {:?}", c.name, c.shapes);
         }
         return ExitCode::SUCCESS;
@@ -51,8 +52,8 @@ fn main() -> ExitCode {
         Some(f) => println!("pipeline cache: {} ({} bytes loaded)", f.display(), stats.loaded_bytes),
         None => println!("pipeline cache: off"),
     }
-    println!("{}", check::header());
-    let rows = check::run(&ctx, args.filter.as_deref(), args.perturb.as_deref(), |row| println!("{}", check::format_row(row)));
+    println!("{}", header());
+    let rows = registry::run(&ctx, args.filter.as_deref(), args.perturb.as_deref(), |row| println!("{}", format_row(row)));
     let failed = rows.iter().filter(|r| !r.passed()).count();
     let stats = ctx.pipeline_stats();
     println!(
@@ -71,7 +72,7 @@ fn main() -> ExitCode {
 }
 
 fn run_golden(ctx: &Context, dir: &std::path::Path) -> ExitCode {
-    let cases = match check::golden::run_dir(ctx, dir) {
+    let cases = match registry::run_golden_dir(ctx, dir) {
         Ok(c) => c,
         Err(e) => {
             eprintln!("error: {e}");

@@ -170,6 +170,7 @@ pub fn layer_summary(layers: &[String]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::ops::conv2d;
 
     fn gflop(convs: &[PresetConv]) -> f64 {
         convs.iter().map(|c| 2.0 * c.shape.macs()).sum::<f64>() * 1e-9
@@ -201,5 +202,94 @@ mod tests {
         assert_eq!(layer_summary(&names), "E.proj.conv3x3 E.res1-3.conv1 E.res1.conv2 S1.res2.conv2");
         assert_eq!("small".parse::<Preset>().ok(), Some(Preset::Small));
         assert!("huge".parse::<Preset>().is_err());
+    }
+
+    /// Re-derives `ops::conv2d::checks::PRESET_SHAPES` (kernel-test's conv rows at the
+    /// presets' shapes); `MVREFINE_PRINT_SHAPES=1` prints it as the table's source.
+    #[cfg(feature = "dev")]
+    #[test]
+    fn shapes_cover_the_presets() {
+        let mut derived: Vec<([usize; 11], Vec<(String, Vec<String>)>)> = Vec::new();
+        for preset in Preset::ALL {
+            for c in forward_convs(preset, 4).unwrap() {
+                let (s, p) = (c.shape, c.shape.params);
+                let conv = [1, s.c_in, s.h, s.w, s.c_out, s.kh, p.stride, p.padding, p.dilation, p.groups, c.bias as usize];
+                // Shapes equal but for the bias are one entry, with a bias if any has one.
+                let at = match derived.iter().position(|(d, _)| d[..10] == conv[..10]) {
+                    Some(i) => {
+                        derived[i].0[10] |= conv[10];
+                        i
+                    }
+                    None => {
+                        derived.push((conv, Vec::new()));
+                        derived.len() - 1
+                    }
+                };
+                let names = &mut derived[at].1;
+                match names.iter_mut().find(|(p, _)| *p == preset.name()) {
+                    Some((_, layers)) => layers.push(c.layer),
+                    None => names.push((preset.name().to_string(), vec![c.layer])),
+                }
+            }
+        }
+        if std::env::var_os("MVREFINE_PRINT_SHAPES").is_some() {
+            for (d, names) in &derived {
+                let who: Vec<String> = names.iter().map(|(p, layers)| format!("{p}: {}", layer_summary(layers))).collect();
+                println!("SHAPE     &{d:?}, // {}", who.join("; "));
+            }
+        }
+        let derived: Vec<[usize; 11]> = derived.into_iter().map(|(d, _)| d).collect();
+        let mut table: Vec<Vec<usize>> = crate::ops::conv2d::checks::PRESET_SHAPES.iter().map(|s| s.to_vec()).collect();
+        let mut derived: Vec<Vec<usize>> = derived.iter().map(|d| d.to_vec()).collect();
+        table.sort();
+        derived.sort();
+        assert_eq!(table, derived, "PRESET_SHAPES differs from the convs of MODEL.md's presets");
+    }
+
+    /// The paper preset's convs of one forward, whose plans ops::conv2d's tests check.
+    fn paper() -> Vec<Conv2dShape> {
+        forward_convs(Preset::Paper, VIEWS).unwrap().iter().map(|c| c.shape).collect()
+    }
+
+    #[test]
+    fn forward_variants_are_usable_at_every_subgroup_size() {
+        let presets: Vec<Conv2dShape> = Preset::ALL.iter().flat_map(|&p| forward_convs(p, VIEWS).unwrap()).map(|c| c.shape).collect();
+        conv2d::tests::forward_variants_are_usable_at_every_subgroup_size(&presets);
+    }
+
+    #[test]
+    fn paper_convs_to_one_channel_take_the_to_one_kernel_forward() {
+        conv2d::tests::paper_convs_to_one_channel_take_the_to_one_kernel_forward(&paper());
+    }
+
+    #[test]
+    fn stride_1_pointwise_grad_weights_run_over_flattened_images() {
+        conv2d::tests::stride_1_pointwise_grad_weights_run_over_flattened_images(&paper());
+    }
+
+    #[test]
+    fn paper_pointwise_convs_take_the_1x1_kernel_where_it_reads_them() {
+        conv2d::tests::paper_pointwise_convs_take_the_1x1_kernel_where_it_reads_them(&paper());
+    }
+
+    #[test]
+    fn paper_3x3_convs_take_winograd_where_it_pays_and_fits() {
+        conv2d::tests::paper_3x3_convs_take_winograd_where_it_pays_and_fits(&paper());
+    }
+
+    #[test]
+    fn paper_grad_weights_take_winograd_where_it_pays() {
+        conv2d::tests::paper_grad_weights_take_winograd_where_it_pays(&paper());
+    }
+
+    #[test]
+    fn preset_plans_record_the_kernels_recorded_before_the_split() {
+        let mut convs = Vec::new();
+        for preset in Preset::ALL {
+            for (conv, _) in distinct(&forward_convs(preset, VIEWS).unwrap(), true) {
+                convs.push((preset.to_string(), conv.shape, conv.bias));
+            }
+        }
+        conv2d::tests::preset_plans_record_the_kernels_recorded_before_the_split(&convs);
     }
 }

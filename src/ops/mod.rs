@@ -1,5 +1,6 @@
 //! One module per op: the launch of its kernels, its backward where it has one, its
-//! f64 CPU reference, and the numeric check that kernel-test registers.
+//! f64 CPU reference, and (with the `dev` feature) its `checks` module: kernel-test's
+//! rows, golden runner and benches, listed in its `checks::DEV` (crate::dev::registry).
 
 pub mod binary;
 pub mod concat;

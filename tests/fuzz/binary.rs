@@ -3,7 +3,7 @@
 
 use super::{fuzz, outcome, put, scratch, Invariants, Outcome};
 use std::path::Path;
-use mvrefine::check::golden::{read_npy, Array, ArrayData};
+use mvrefine::dev::harness::golden::{read_npy, Array, ArrayData};
 use mvrefine::data::exr_io::{self, ExrImage, Samples};
 use mvrefine::model::arch::{INPUT_CHANNELS, SIZE_MULTIPLE};
 use mvrefine::model::io::{check_rigid, ForwardInput};

@@ -273,12 +273,12 @@ fn dataset_index() {
 /// The golden case whose arrays the `golden_case` target's case.json names.
 const GOLDEN_SEED_CASE: &str = "tests/golden/elu_7x13";
 
-impl Invariants for mvrefine::check::golden::LoadedCase {
+impl Invariants for mvrefine::dev::harness::golden::LoadedCase {
     /// A known op, expected outputs, gradients that name an output or an input, and
     /// finite non-negative tolerances.
     fn check(&self) -> Result<(), String> {
-        let known = mvrefine::check::golden::GOLDEN_OPS.iter().any(|(n, _)| *n == self.case.op);
-        let names = |m: &std::collections::BTreeMap<String, mvrefine::check::golden::Array>, of: &dyn Fn(&str) -> bool| m.keys().all(|k| k.strip_prefix('d').is_some_and(of));
+        let known = mvrefine::dev::registry::golden_ops().iter().any(|(n, _)| *n == self.case.op);
+        let names = |m: &std::collections::BTreeMap<String, mvrefine::dev::harness::golden::Array>, of: &dyn Fn(&str) -> bool| m.keys().all(|k| k.strip_prefix('d').is_some_and(of));
         let grads_ok = names(&self.case.upstream, &|b| self.outputs.contains_key(b)) && names(&self.expected_grads, &|b| self.case.inputs.contains_key(b));
         let tol_ok = [self.abs, self.rel].iter().all(|t| t.is_finite() && *t >= 0.0);
         if !(known && !self.outputs.is_empty() && grads_ok && tol_ok) {
@@ -295,7 +295,7 @@ pub fn parse_golden_case(dir: &Path, bytes: &[u8]) -> Outcome {
         put(dir, array, &std::fs::read(seed.join(array)).unwrap());
     }
     put(dir, "case.json", bytes);
-    outcome(mvrefine::check::golden::load_case(dir))
+    outcome(mvrefine::dev::registry::load_golden_case(dir))
 }
 
 #[test]

@@ -8,7 +8,7 @@ the rate ratios.
         [--runs 5] [--rounds 2] [--threads 2] [--sampler gather|grid_sample]
         [--mvrefine PATH_TO_MVREFINE] [--json FILE]
 
-As `mvrefine bench forward` (src/check/forward_bench.rs): one location of V views of
+As `mvrefine bench forward` (src/dev/forward_bench.rs): one location of V views of
 `sample::wall` at the preset's size (mvnet.wall, its numpy port), per V the baseline
 (`none`) first and then every aggregation × transform, the configurations of one V
 alternating run by run, the median of --runs timed runs after one warm-up, the rate

@@ -7,7 +7,7 @@ the step-time ratios.
         [--aggregation none,average,attention] [--transform fused] [--runs 3]
         [--rounds 2] [--threads 2] [--mvrefine PATH_TO_MVREFINE] [--json FILE]
 
-As `mvrefine bench train-step` (src/check/train_bench.rs): a batch of --locations ×
+As `mvrefine bench train-step` (src/dev/train_bench.rs): a batch of --locations ×
 --views views of `sample::wall` (mvnet.wall), the targets d_hq = 1.01·d_lq (timing
 only), per configuration one first step and then --runs timed steps, the
 configurations alternating step by step. With --mvrefine BINARY the weights are
@@ -38,7 +38,7 @@ import mvloss  # noqa: E402
 import mvnet  # noqa: E402
 from bench import configurations, label, make_net, write_json  # noqa: E402
 
-TARGET_SCALE = 1.01  # src/check/train_bench.rs: TARGET_SCALE
+TARGET_SCALE = 1.01  # src/dev/train_bench.rs: TARGET_SCALE
 
 
 def run_mvrefine(binary, args, workdir):

@@ -1,9 +1,9 @@
 //! `mvrefine bench`: the ops at the network's shapes (rated against the copy bandwidth
 //! of the same run), and its modes: the convs, the whole forward, the training step.
 
-use super::{list, progress_bar, show_progress};
+use super::{progress_bar, show_progress};
 use clap::Subcommand;
-use mvrefine::check::bench::{BenchDevice, BenchReport};
+use mvrefine::dev::harness::bench::{BenchDevice, BenchReport};
 use mvrefine::vk::{self, Context};
 use mvrefine::Error;
 use std::path::{Path, PathBuf};
@@ -105,7 +105,7 @@ pub fn bench(mode: Option<BenchMode>, filter: Option<&str>, runs: usize) -> mvre
         Some(BenchMode::Convs { preset, runs, pass, startup, plans }) => bench_convs(&preset, runs, &pass, startup, plans),
         Some(BenchMode::Forward { preset, views, aggregation, transform, runs, json }) => bench_forward(&preset, &views, &aggregation, &transform, runs, json.as_deref()),
         Some(BenchMode::TrainStep { preset, locations, views, aggregation, transform, runs, json }) => {
-            let opts = mvrefine::check::train_bench::Options { preset: preset.parse()?, locations, views, aggregations: list("aggregation", &aggregation)?, transforms: list("transform", &transform)?, runs };
+            let opts = mvrefine::dev::train_bench::Options { preset: preset.parse()?, locations, views, aggregations: list("aggregation", &aggregation)?, transforms: list("transform", &transform)?, runs };
             bench_train_step(&opts, json.as_deref())
         }
         Some(BenchMode::Embed { preset, runs, json }) => {
@@ -117,7 +117,8 @@ pub fn bench(mode: Option<BenchMode>, filter: Option<&str>, runs: usize) -> mvre
 }
 
 fn bench_ops(filter: Option<&str>, runs: usize) -> mvrefine::Result<()> {
-    use mvrefine::check::bench::{is_copy, measure, Measured, Work};
+    use mvrefine::dev::harness::bench::{is_copy, measure, Measured, Work};
+    use mvrefine::dev::registry::benches;
     let ctx = super::device_context()?;
     println!("{}; median of {runs} runs each (record, submit, wait)", BenchDevice::of(ctx.info()).header());
     println!("{:<40} {:>12} {:>16} {:>9} {:>9}  kernels", "case", "median ms", "rate", "of kernel", "of driver");
@@ -128,12 +129,12 @@ fn bench_ops(filter: Option<&str>, runs: usize) -> mvrefine::Result<()> {
     };
     // The copy bandwidths first, in the same run: the yardsticks of the memory-bound
     // cases (the copy kernel, and the driver's vkCmdCopyBuffer).
-    let copies = measure(&ctx, &|name| is_copy(name), runs, |m| row(m, None))?;
+    let copies = measure(&ctx, benches().filter(|c| is_copy(c.name)), runs, |m| row(m, None))?;
     let copy_rate = |driver: bool| copies.iter().filter(|m| m.name.starts_with("copy_buffer/") == driver).map(|m| m.rate().0).fold(0.0, f64::max);
     let (kernel_rate, driver_rate) = (copy_rate(false), copy_rate(true));
     let shares = |m: &Measured| matches!(m.work, Work::Bytes(_)).then(|| (m.rate().0 / kernel_rate, m.rate().0 / driver_rate));
     let selected = |name: &str| !is_copy(name) && filter.is_none_or(|f| name.contains(f));
-    let measured = measure(&ctx, &selected, runs, |m| row(m, shares(m)))?;
+    let measured = measure(&ctx, benches().filter(|c| selected(c.name)), runs, |m| row(m, shares(m)))?;
     if measured.is_empty() && !filter.is_some_and(|f| copies.iter().any(|m| m.name.contains(f))) {
         return Err(Error::InvalidArgument(format!("no bench case matches {:?}", filter.unwrap_or_default())));
     }
@@ -151,7 +152,7 @@ fn bench_ops(filter: Option<&str>, runs: usize) -> mvrefine::Result<()> {
 }
 
 fn bench_convs(preset: &str, runs: usize, pass: &str, startup_only: bool, plans: bool) -> mvrefine::Result<()> {
-    use mvrefine::check::conv_bench::{self, Pass};
+    use mvrefine::dev::conv_bench::{self, Pass};
     let (preset, passes) = (preset.parse()?, Pass::parse_list(pass)?);
     let started = std::time::Instant::now();
     let ctx = super::device_context()?;
@@ -168,7 +169,7 @@ fn bench_convs(preset: &str, runs: usize, pass: &str, startup_only: bool, plans:
 }
 
 fn bench_forward(preset: &str, views: &str, aggregation: &str, transform: &str, runs: usize, json: Option<&Path>) -> mvrefine::Result<()> {
-    use mvrefine::check::forward_bench;
+    use mvrefine::dev::forward_bench;
     let views = views
         .split(',')
         .map(|v| v.trim().parse::<usize>().ok().filter(|&v| (1..=64).contains(&v)).ok_or_else(|| Error::InvalidArgument(format!("--views {views:?}: expected numbers from 1 to 64, comma-separated"))))
@@ -185,11 +186,11 @@ fn bench_forward(preset: &str, views: &str, aggregation: &str, transform: &str, 
     write_json(json, &BenchDevice::of(ctx.info()), &rows)
 }
 
-fn bench_train_step(opts: &mvrefine::check::train_bench::Options, json: Option<&Path>) -> mvrefine::Result<()> {
+fn bench_train_step(opts: &mvrefine::dev::train_bench::Options, json: Option<&Path>) -> mvrefine::Result<()> {
     let ctx = super::device_context()?;
     let bar = progress_bar("{bar:30} {pos}/{len} ({elapsed}, {eta} left) {msg}");
     let mut progress = |done: usize, total: usize, what: &str| show_progress(&bar, done, total, what);
-    let rows = mvrefine::check::train_bench::run(&ctx, opts, &mut progress, &mut |line| bar.suspend(|| println!("{line}")))?;
+    let rows = mvrefine::dev::train_bench::run(&ctx, opts, &mut progress, &mut |line| bar.suspend(|| println!("{line}")))?;
     bar.finish_and_clear();
     write_json(json, &BenchDevice::of(ctx.info()), &rows)
 }
@@ -202,4 +203,9 @@ fn write_json<R: serde::Serialize>(path: Option<&Path>, device: &BenchDevice, ro
         println!("wrote {}", path.display());
     }
     Ok(())
+}
+
+/// A comma-separated list of values of `T`, naming the option on error.
+fn list<T: std::str::FromStr<Err = Error>>(option: &str, text: &str) -> mvrefine::Result<Vec<T>> {
+    text.split(',').map(|p| p.trim().parse::<T>().map_err(|e| Error::InvalidArgument(format!("--{option}: {e}")))).collect()
 }

@@ -1,6 +1,7 @@
 //! The mvrefine command line.
 
 use clap::{Parser, Subcommand};
+#[cfg(feature = "dev")]
 use bench::BenchMode;
 use mvrefine::cluster::Cluster;
 use mvrefine::data::{dataset, exr_io, preview};
@@ -13,6 +14,7 @@ use std::path::Path;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+#[cfg(feature = "dev")]
 mod bench;
 mod compare;
 mod degrade;
@@ -31,6 +33,7 @@ enum Command {
     /// Lists every Vulkan device, the one chosen, and the limits and features the engine uses.
     Info,
     /// Times the ops at the network's shapes: median of several runs, GFLOP/s or GB/s.
+    #[cfg(feature = "dev")]
     Bench {
         #[command(subcommand)]
         mode: Option<BenchMode>,
@@ -39,6 +42,12 @@ enum Command {
         /// Timed runs per case.
         #[arg(long, default_value_t = 5)]
         runs: usize,
+    },
+    /// Times the ops at the network's shapes (in builds with `--features dev` only).
+    #[cfg(not(feature = "dev"))]
+    Bench {
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true, hide = true)]
+        args: Vec<String>,
     },
     /// Renders one view of a mesh into an EXR file (channels idepth, R, G, B, normal.X,
     /// normal.Y, normal.Z, area as f32 and id as u32), with an optional PNG preview.
@@ -339,7 +348,13 @@ fn run(command: Command, cluster: &Cluster) -> mvrefine::Result<()> {
     }
     match command {
         Command::Info => info(),
+        #[cfg(feature = "dev")]
         Command::Bench { mode, filter, runs } => bench::bench(mode, filter.as_deref(), runs),
+        // The benchmarks live in the `dev` feature, out of the shipped library.
+        #[cfg(not(feature = "dev"))]
+        Command::Bench { .. } => Err(Error::InvalidArgument(
+            "`mvrefine bench` is not in this build: the benchmarks need the `dev` feature (cargo build --release --features dev)".into(),
+        )),
         Command::Synth { out, seed, length, config } => synth(&out, seed, length, config.as_deref()),
         Command::RenderView { mesh, intrinsics, size, pose, near, far, out, png } => {
             render_view(&mesh, &intrinsics, &size, &pose, near, far, &out, png.as_deref())
@@ -559,11 +574,6 @@ fn forward(weights: &Path, input: &Path, out: &Path, transform: Option<&str>, de
         started.elapsed().as_secs_f64()
     );
     Ok(())
-}
-
-/// A comma-separated list of values of `T`, naming the option on error.
-pub(crate) fn list<T: std::str::FromStr<Err = Error>>(option: &str, text: &str) -> mvrefine::Result<Vec<T>> {
-    text.split(',').map(|p| p.trim().parse::<T>().map_err(|e| Error::InvalidArgument(format!("--{option}: {e}")))).collect()
 }
 
 fn synth(out: &std::path::Path, seed: Option<u64>, length: Option<f64>, config: Option<&std::path::Path>) -> mvrefine::Result<()> {

@@ -2,6 +2,7 @@
 //! cases and benches.
 
 use super::*;
+use crate::dev::harness::{self, bench, golden, Check, CheckCx, Comparison, OpDev, Tolerance};
 
 /// A check scene: V views of one location, their maps and inverse depths (a few
 /// background zeros), at scale `s` of a full-resolution `full_h × full_w` rig.
@@ -55,7 +56,7 @@ fn check_forward(cx: &mut CheckCx<'_>, dims: &[usize]) -> Result<Comparison> {
     let mut rec = cx.ctx.recorder()?;
     let out = warp(&mut rec, &pairs, &src, &idepth, s.scale)?;
     rec.submit()?;
-    let (src64, d64) = (check::to_f64(&s.src), check::to_f64(&s.idepth));
+    let (src64, d64) = (harness::to_f64(&s.src), harness::to_f64(&s.idepth));
     let batch = Batch { src: &src64, idepth: &d64, c: s.c, h: s.h, w: s.w };
     let want = reference(&batch, &s.table, &s.geometry, s.factor());
     // The mask flips where p_n lies on the border in f32 but not in f64: those
@@ -79,12 +80,12 @@ fn check_forward(cx: &mut CheckCx<'_>, dims: &[usize]) -> Result<Comparison> {
 fn check_backward_src(cx: &mut CheckCx<'_>, dims: &[usize], scatter: Scatter) -> Result<Comparison> {
     let s = scene(cx, dims);
     let dwarped = cx.uniform(s.table.len() * s.c * s.h * s.w);
-    let (src64, d64, dw64) = (check::to_f64(&s.src), check::to_f64(&s.idepth), check::to_f64(&dwarped));
+    let (src64, d64, dw64) = (harness::to_f64(&s.src), harness::to_f64(&s.idepth), harness::to_f64(&dwarped));
     let batch = Batch { src: &src64, idepth: &d64, c: s.c, h: s.h, w: s.w };
     let (want, magnitude) = reference_backward_src(&batch, &s.table, &s.geometry, &dw64, s.factor(), s.views);
     if s.h * s.w <= 128 {
         // The warp is linear in src: finite differences of Σ dwarped·warped.
-        check::finite_difference("warp_backward_src", &src64, &want, |src| {
+        harness::finite_difference("warp_backward_src", &src64, &want, |src| {
             let b = Batch { src, idepth: &d64, c: s.c, h: s.h, w: s.w };
             reference(&b, &s.table, &s.geometry, s.factor())[0].iter().zip(&dw64).map(|(a, b)| a * b).sum()
         })?;
@@ -104,7 +105,7 @@ fn check_backward_depth(cx: &mut CheckCx<'_>, dims: &[usize]) -> Result<Comparis
     let s = scene(cx, dims);
     let p = s.table.len();
     let (dwarped, dreproj) = (cx.uniform(p * s.c * s.h * s.w), cx.uniform(p * s.h * s.w));
-    let (src64, d64, dw64, dr64) = (check::to_f64(&s.src), check::to_f64(&s.idepth), check::to_f64(&dwarped), check::to_f64(&dreproj));
+    let (src64, d64, dw64, dr64) = (harness::to_f64(&s.src), harness::to_f64(&s.idepth), harness::to_f64(&dwarped), harness::to_f64(&dreproj));
     let batch = Batch { src: &src64, idepth: &d64, c: s.c, h: s.h, w: s.w };
     let (want, magnitude, kinks) = reference_backward_depth(&batch, &s.table, &s.geometry, &dw64, &dr64, s.factor(), s.views, 1e-3);
     // Central differences of each pixel's local loss, away from the kinks.
@@ -140,7 +141,7 @@ fn check_backward_depth(cx: &mut CheckCx<'_>, dims: &[usize]) -> Result<Comparis
 const SCENES: &[&[usize]] = &[&[2, 1, 7, 13, 0], &[3, 3, 16, 24, 0], &[3, 2, 24, 40, 1], &[4, 16, 96, 288, 2], &[4, 32, 96, 288, 0]];
 const SMALL_SCENES: &[&[usize]] = &[&[2, 1, 7, 13, 0], &[3, 3, 16, 24, 0], &[3, 2, 24, 40, 1], &[4, 8, 96, 288, 1]];
 
-pub(crate) static CHECKS: &[Check] = &[
+static CHECKS: &[Check] = &[
     Check { name: "warp", shapes: SCENES, run: check_forward },
     Check { name: "warp_backward_src_atomic_float", shapes: SMALL_SCENES, run: |cx, d| check_backward_src(cx, d, Scatter::FloatAtomics) },
     Check { name: "warp_backward_src_cas", shapes: SMALL_SCENES, run: |cx, d| check_backward_src(cx, d, Scatter::CompareAndSwap) },
@@ -149,7 +150,7 @@ pub(crate) static CHECKS: &[Check] = &[
 
 /// Golden op `inverse_depth_warp` (scale; src [1,C,H,W], idepth_t [1,1,H,W], K [3,3],
 /// T_nt [4,4] → warped, reproj, valid).
-pub(crate) fn golden(ctx: &Context, case: &golden::GoldenCase) -> Result<golden::GoldenResult> {
+fn golden(ctx: &Context, case: &golden::GoldenCase) -> Result<golden::GoldenResult> {
     let scale = case.param_usize("scale", Some(0))? as u32;
     let (src_dims, src) = case.input_f32("src")?;
     let (d_dims, d) = case.input_f32("idepth_t")?;
@@ -184,13 +185,12 @@ pub(crate) fn golden_geometry(case: &golden::GoldenCase) -> Result<PairGeometry>
 /// MODEL.md's aggregation: all 12 ordered pairs of a 4-view location, a 64-channel map
 /// at each of the 5 scales of a 96×288 view (forward warps, and with `backward`, the
 /// backward to the source and to the depth).
-pub(crate) static BENCHES: &[crate::check::bench::OpBench] = &[
-    crate::check::bench::OpBench { name: "warp/12pairs_64ch_5scales", prepare: |ctx| bench_case(ctx, false) },
-    crate::check::bench::OpBench { name: "warp_backward/12pairs_64ch_5scales", prepare: |ctx| bench_case(ctx, true) },
+static BENCHES: &[bench::OpBench] = &[
+    bench::OpBench { name: "warp/12pairs_64ch_5scales", prepare: |ctx| bench_case(ctx, false) },
+    bench::OpBench { name: "warp_backward/12pairs_64ch_5scales", prepare: |ctx| bench_case(ctx, true) },
 ];
 
-fn bench_case(ctx: &Context, backward: bool) -> Result<(crate::check::bench::Work, crate::check::bench::RecordRun)> {
-    use crate::check::bench;
+fn bench_case(ctx: &Context, backward: bool) -> Result<(bench::Work, bench::RecordRun)> {
     let (views, c, h, w) = (4usize, 64usize, 96usize, 288usize);
     let k = [144.0, 144.0, 143.5, 47.5];
     let poses: Vec<[[f64; 4]; 4]> = (0..views)
@@ -226,3 +226,39 @@ fn bench_case(ctx: &Context, backward: bool) -> Result<(crate::check::bench::Wor
     Ok((bench::Work::Bytes(bytes), run))
 }
 
+/// Random poses of `views` cameras looking roughly the same way, a few decimetres apart.
+fn random_poses(cx: &mut CheckCx<'_>, views: usize) -> Vec<[[f64; 4]; 4]> {
+    (0..views)
+        .map(|_| {
+            let a = cx.uniform(6);
+            let (rx, ry, rz) = (0.06 * f64::from(a[0]), 0.06 * f64::from(a[1]), 0.06 * f64::from(a[2]));
+            let (cx_, sx, cy_, sy, cz, sz) = (rx.cos(), rx.sin(), ry.cos(), ry.sin(), rz.cos(), rz.sin());
+            // R = Rz · Ry · Rx
+            let r = [
+                [cz * cy_, cz * sy * sx - sz * cx_, cz * sy * cx_ + sz * sx],
+                [sz * cy_, sz * sy * sx + cz * cx_, sz * sy * cx_ - cz * sx],
+                [-sy, cy_ * sx, cy_ * cx_],
+            ];
+            let t = [0.3 * f64::from(a[3]), 0.2 * f64::from(a[4]), 0.3 * f64::from(a[5])];
+            [[r[0][0], r[0][1], r[0][2], t[0]], [r[1][0], r[1][1], r[1][2], t[1]], [r[2][0], r[2][1], r[2][2], t[2]], [0.0, 0.0, 0.0, 1.0]]
+        })
+        .collect()
+}
+
+/// The local loss of target pixel `px` of view `t`: Σ over its pairs of
+/// dwarped·warped + dreproj·reproj, as a function of its inverse depth.
+fn pixel_loss(batch: &Batch<'_>, table: &[(usize, usize)], geometry: &[PairGeometry], dwarped: &[f64], dreproj: &[f64], t: usize, px: usize, d: f64, scale: f64) -> f64 {
+    let (c, hw) = (batch.c, batch.h * batch.w);
+    table
+        .iter()
+        .zip(geometry)
+        .enumerate()
+        .filter(|(_, (&(tt, _), _))| tt == t)
+        .map(|(q, (&(_, n), g))| {
+            let (warped, reproj, _, _) = batch.pixel(g, n, px / batch.w, px % batch.w, d, scale);
+            warped.iter().enumerate().map(|(ch, v)| v * dwarped[(q * c + ch) * hw + px]).sum::<f64>() + reproj * dreproj[q * hw + px]
+        })
+        .sum()
+}
+
+pub(crate) static DEV: OpDev = OpDev { checks: CHECKS, benches: BENCHES, goldens: &[("inverse_depth_warp", golden)] };

@@ -6,16 +6,15 @@
 //! the target's inverse depth (through d̃ and through the sampling position, each
 //! optional).
 
-use crate::check::{self, golden, Check, CheckCx, Comparison, Tolerance};
 use crate::error::{mismatch, Error, Result};
 use crate::kernels::{ids, KernelId};
 use crate::tensor::{DType, Tensor};
 use crate::vk::{Context, Recorder};
 
-mod checks;
+#[cfg(feature = "dev")]
+pub(crate) mod checks;
 mod reference;
 
-pub(crate) use checks::*;
 pub use reference::*;
 
 /// The geometry of one ordered pair, at full resolution.

@@ -133,21 +133,6 @@ pub fn reference_backward_src(batch: &Batch<'_>, table: &[(usize, usize)], geome
     (dsrc, magnitude)
 }
 
-/// The local loss of target pixel `px` of view `t`: Σ over its pairs of
-/// dwarped·warped + dreproj·reproj, as a function of its inverse depth.
-pub(super) fn pixel_loss(batch: &Batch<'_>, table: &[(usize, usize)], geometry: &[PairGeometry], dwarped: &[f64], dreproj: &[f64], t: usize, px: usize, d: f64, scale: f64) -> f64 {
-    let (c, hw) = (batch.c, batch.h * batch.w);
-    table
-        .iter()
-        .zip(geometry)
-        .enumerate()
-        .filter(|(_, (&(tt, _), _))| tt == t)
-        .map(|(q, (&(_, n), g))| {
-            let (warped, reproj, _, _) = batch.pixel(g, n, px / batch.w, px % batch.w, d, scale);
-            warped.iter().enumerate().map(|(ch, v)| v * dwarped[(q * c + ch) * hw + px]).sum::<f64>() + reproj * dreproj[q * hw + px]
-        })
-        .sum()
-}
 
 /// The f64 reference of [`backward_depth`] with both paths, from the analytic
 /// derivatives, with the sum of |terms| of each element; `kinks[i]` marks pixels whose sampling position is within `margin`
@@ -184,25 +169,6 @@ pub fn reference_backward_depth(batch: &Batch<'_>, table: &[(usize, usize)], geo
         magnitude[v.t * hw + px] += size;
     });
     (grad, magnitude, kinks)
-}
-
-/// Random poses of `views` cameras looking roughly the same way, a few decimetres apart.
-pub(crate) fn random_poses(cx: &mut CheckCx<'_>, views: usize) -> Vec<[[f64; 4]; 4]> {
-    (0..views)
-        .map(|_| {
-            let a = cx.uniform(6);
-            let (rx, ry, rz) = (0.06 * f64::from(a[0]), 0.06 * f64::from(a[1]), 0.06 * f64::from(a[2]));
-            let (cx_, sx, cy_, sy, cz, sz) = (rx.cos(), rx.sin(), ry.cos(), ry.sin(), rz.cos(), rz.sin());
-            // R = Rz · Ry · Rx
-            let r = [
-                [cz * cy_, cz * sy * sx - sz * cx_, cz * sy * cx_ + sz * sx],
-                [sz * cy_, sz * sy * sx + cz * cx_, sz * sy * cx_ - cz * sx],
-                [-sy, cy_ * sx, cy_ * cx_],
-            ];
-            let t = [0.3 * f64::from(a[3]), 0.2 * f64::from(a[4]), 0.3 * f64::from(a[5])];
-            [[r[0][0], r[0][1], r[0][2], t[0]], [r[1][0], r[1][1], r[1][2], t[1]], [r[2][0], r[2][1], r[2][2], t[2]], [0.0, 0.0, 0.0, 1.0]]
-        })
-        .collect()
 }
 
 /// T_{n,t} = P_n⁻¹ · P_t for rigid poses.

@@ -2,9 +2,8 @@
 //! and the `mvrefine bench` cases.
 
 use super::*;
-use crate::check::{self, bench, golden, Check, CheckCx, Comparison, Tolerance};
+use crate::dev::harness::{self, bench, golden, Check, CheckCx, Comparison, OpDev, Tolerance};
 use crate::error::{mismatch, Error, Result};
-use crate::check::conv_bench::Pass;
 use crate::tensor::DType;
 
 /// Odd shapes: one channel, 7×13 images, one view and two, groups 2, depthwise (and a
@@ -77,8 +76,8 @@ static WINOGRAD_CHUNK_SHAPES: &[&[usize]] = &[&[3, 32, 66, 256, 32, 3, 1, 1, 1, 
 /// them (model::preset_convs: MODEL.md's tables, the aggregation's scorer with its first
 /// conv in halves and the fused transform's grouped filters), one view (one image of
 /// the groups), padding k/2; where several layers share a shape the comment names them
-/// all (bias = 1 where any of them has a bias). `shapes_cover_the_presets` below
-/// re-derives this list (`MVREFINE_PRINT_SHAPES=1` prints it in this form).
+/// all (bias = 1 where any of them has a bias). `shapes_cover_the_presets` (in
+/// model::preset_convs) re-derives this list (`MVREFINE_PRINT_SHAPES=1` prints it in this form).
 pub static PRESET_SHAPES: &[&[usize]] = &[
     &[1, 8, 96, 288, 16, 7, 1, 3, 1, 1, 0], // paper: S0.proj.conv7x7/s1
     &[1, 16, 96, 288, 16, 3, 1, 1, 1, 1, 0], // paper: S0.proj.conv3x3 S0.res1.conv1 S0.res1.conv2
@@ -253,7 +252,7 @@ fn sample(len: usize, cost: f64) -> Vec<usize> {
         return (0..len).collect();
     }
     let count = ((REFERENCE_BUDGET / cost.max(1.0)) as usize).clamp(MIN_SAMPLE, MAX_SAMPLE).min(len);
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(check::SEED ^ len as u64);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(harness::SEED ^ len as u64);
     let mut indices = rand::seq::index::sample(&mut rng, len, count).into_vec();
     indices.sort_unstable();
     indices
@@ -281,7 +280,7 @@ fn finite_difference(
     if 2.0 * param.len() as f64 * s.macs() > FINITE_DIFFERENCE_BUDGET {
         return Ok(());
     }
-    check::finite_difference(op, param, &want(), |p| forward(p).iter().zip(dy).map(|(y, d)| y * d).sum())
+    harness::finite_difference(op, param, &want(), |p| forward(p).iter().zip(dy).map(|(y, d)| y * d).sum())
 }
 
 fn check_forward(cx: &mut CheckCx<'_>, spec: &[usize]) -> Result<Comparison> {
@@ -299,7 +298,7 @@ fn check_forward_variant(cx: &mut CheckCx<'_>, spec: &[usize], variant: Option<F
     let y = rec.tensor(&s.y_dims(), DType::F32)?;
     forward_into_variant(&mut rec, &x, &weight, bias.as_ref(), s.params, &y, variant)?;
     rec.submit()?;
-    let (x64, w64, b64) = (check::to_f64(&inp.x), check::to_f64(&inp.weight), inp.bias.as_deref().map(check::to_f64));
+    let (x64, w64, b64) = (harness::to_f64(&inp.x), harness::to_f64(&inp.weight), inp.bias.as_deref().map(harness::to_f64));
     Ok(compare_sampled(cx, &y.download_f32()?, s.cin_g() * s.kh * s.kw, |i| reference_forward_at(&s, &x64, &w64, b64.as_deref(), i)))
 }
 
@@ -328,7 +327,7 @@ fn check_grad_input_tile(cx: &mut CheckCx<'_>, spec: &[usize], tile: usize) -> R
 fn check_grad_input_variant(cx: &mut CheckCx<'_>, spec: &[usize], variant: Option<ForwardVariant>) -> Result<Comparison> {
     let (s, has_bias) = decode(spec)?;
     let inp = Inputs::new(cx, &s, has_bias);
-    let (x64, w64, dy64) = (check::to_f64(&inp.x), check::to_f64(&inp.weight), check::to_f64(&inp.dy));
+    let (x64, w64, dy64) = (harness::to_f64(&inp.x), harness::to_f64(&inp.weight), harness::to_f64(&inp.dy));
     let want = || reference_grad_input(&s, &dy64, &w64);
     finite_difference("conv2d_grad_input", &s, &dy64, &x64, want, |x| reference_forward(&s, x, &w64, None))?;
     let dy = cx.ctx.tensor_from_f32(&s.y_dims(), &inp.dy)?;
@@ -352,7 +351,7 @@ fn check_grad_weight_tile(cx: &mut CheckCx<'_>, spec: &[usize], tile: usize) -> 
 fn check_grad_weight_variant(cx: &mut CheckCx<'_>, spec: &[usize], variant: Option<GradWeightVariant>) -> Result<Comparison> {
     let (s, has_bias) = decode(spec)?;
     let inp = Inputs::new(cx, &s, has_bias);
-    let (x64, w64, dy64) = (check::to_f64(&inp.x), check::to_f64(&inp.weight), check::to_f64(&inp.dy));
+    let (x64, w64, dy64) = (harness::to_f64(&inp.x), harness::to_f64(&inp.weight), harness::to_f64(&inp.dy));
     let want = || reference_grad_weight(&s, &x64, &dy64);
     finite_difference("conv2d_grad_weight", &s, &dy64, &w64, want, |w| reference_forward(&s, &x64, w, None))?;
     let x = cx.ctx.tensor_from_f32(&s.x_dims(), &inp.x)?;
@@ -369,8 +368,8 @@ fn check_grad_weight_variant(cx: &mut CheckCx<'_>, spec: &[usize], variant: Opti
 fn check_grad_bias(cx: &mut CheckCx<'_>, spec: &[usize]) -> Result<Comparison> {
     let (s, has_bias) = decode(spec)?;
     let inp = Inputs::new(cx, &s, has_bias);
-    let (x64, w64, dy64) = (check::to_f64(&inp.x), check::to_f64(&inp.weight), check::to_f64(&inp.dy));
-    let b64 = inp.bias.as_deref().map_or_else(|| vec![0.0; s.c_out], check::to_f64);
+    let (x64, w64, dy64) = (harness::to_f64(&inp.x), harness::to_f64(&inp.weight), harness::to_f64(&inp.dy));
+    let b64 = inp.bias.as_deref().map_or_else(|| vec![0.0; s.c_out], harness::to_f64);
     let want = || reference_grad_bias(&s, &dy64);
     finite_difference("conv2d_grad_bias", &s, &dy64, &b64, want, |b| reference_forward(&s, &x64, &w64, Some(b)))?;
     let dy = cx.ctx.tensor_from_f32(&s.y_dims(), &inp.dy)?;
@@ -380,7 +379,7 @@ fn check_grad_bias(cx: &mut CheckCx<'_>, spec: &[usize]) -> Result<Comparison> {
     Ok(compare_sampled(cx, &dbias.download_f32()?, s.n * s.ho * s.wo, |o| reference_grad_bias_at(&s, &dy64, o)))
 }
 
-pub(crate) static CHECKS: &[Check] = &[
+static CHECKS: &[Check] = &[
     Check { name: "conv2d", shapes: SHAPES, run: check_forward },
     // Every forward variant on the odd shapes (a subgroup tile that cannot run a shape
     // on the device runs the plain kernel); the rows above and the preset rows run the
@@ -442,7 +441,7 @@ pub(crate) static CHECKS: &[Check] = &[
 
 /// Golden op `conv2d` (params stride, padding, dilation, groups; inputs x, weight and
 /// optionally bias → y; dy → dx, dweight and, with a bias, dbias).
-pub(crate) fn golden(ctx: &crate::vk::Context, case: &golden::GoldenCase) -> Result<golden::GoldenResult> {
+fn golden(ctx: &crate::vk::Context, case: &golden::GoldenCase) -> Result<golden::GoldenResult> {
     const PARAMS: [&str; 4] = ["stride", "padding", "dilation", "groups"];
     if let Some(unknown) = case.params.keys().find(|k| !PARAMS.contains(&k.as_str())) {
         return Err(Error::InvalidArgument(format!("golden case {}: unknown param `{unknown}` of conv2d (known: {})", case.name, PARAMS.join(", "))));
@@ -508,7 +507,7 @@ const BENCH_SHAPES: [[usize; 7]; 5] = [
     [4, 96, 48, 144, 128, 1, 1],  // U0 UpProjection shortcut conv1x1
 ];
 
-pub(crate) static BENCHES: &[bench::OpBench] = &[
+static BENCHES: &[bench::OpBench] = &[
     bench::OpBench { name: "conv2d/7x7_8to16_4x96x288", prepare: |ctx| bench_case(ctx, 0, Pass::Forward) },
     bench::OpBench { name: "conv2d/3x3_32to32_4x48x144", prepare: |ctx| bench_case(ctx, 1, Pass::Forward) },
     bench::OpBench { name: "conv2d/3x3_256to256_4x6x18", prepare: |ctx| bench_case(ctx, 2, Pass::Forward) },
@@ -528,10 +527,35 @@ pub(crate) static BENCHES: &[bench::OpBench] = &[
 ];
 
 /// One pass of `BENCH_SHAPES[shape]`, prepared as `mvrefine bench convs` prepares its
-/// cases ([`crate::check::conv_bench::prepare`]).
+/// cases ([`prepare`]).
 fn bench_case(ctx: &crate::vk::Context, shape: usize, pass: Pass) -> Result<(bench::Work, bench::RecordRun)> {
     let s = bench_shape(shape)?;
-    crate::check::conv_bench::prepare(ctx, s, false, pass)
+    prepare(ctx, s, false, pass)
+}
+
+/// Records one run of `pass` of `conv` (with its bias in the forward), on tensors
+/// prepared here.
+pub fn prepare(ctx: &crate::vk::Context, s: Conv2dShape, bias: bool, pass: Pass) -> Result<(bench::Work, bench::RecordRun)> {
+    let params = s.params;
+    let weight = bench::input_tensor(ctx, &s.weight_dims())?;
+    let run: bench::RecordRun = match pass {
+        Pass::Forward => {
+            let x = bench::input_tensor(ctx, &s.x_dims())?;
+            let bias = if bias { Some(bench::input_tensor(ctx, &[s.c_out])?) } else { None };
+            let y = ctx.tensor(&s.y_dims(), DType::F32)?;
+            Box::new(move |rec| forward_into(rec, &x, &weight, bias.as_ref(), params, &y))
+        }
+        Pass::GradInput => {
+            let dy = bench::input_tensor(ctx, &s.y_dims())?;
+            let dx = ctx.tensor(&s.x_dims(), DType::F32)?;
+            Box::new(move |rec| grad_input_into(rec, &dy, &weight, params, &dx))
+        }
+        Pass::GradWeight => {
+            let (x, dy) = (bench::input_tensor(ctx, &s.x_dims())?, bench::input_tensor(ctx, &s.y_dims())?);
+            Box::new(move |rec| grad_weight_into(rec, &x, &dy, params, &weight))
+        }
+    };
+    Ok((bench::Work::Flops(2.0 * s.macs()), run))
 }
 
 fn bench_shape(shape: usize) -> Result<Conv2dShape> {
@@ -542,53 +566,9 @@ fn bench_shape(shape: usize) -> Result<Conv2dShape> {
 /// The bias gradient of `BENCH_SHAPES[shape]`'s output, in GB/s of dy read.
 fn bench_grad_bias(ctx: &crate::vk::Context, shape: usize) -> Result<(bench::Work, bench::RecordRun)> {
     let s = bench_shape(shape)?;
-    let dy = ctx.tensor_from_f32(&s.y_dims(), &bench::inputs(s.y_dims().iter().product()))?;
+    let dy = bench::input_tensor(ctx, &s.y_dims())?;
     let dbias = ctx.tensor(&[s.c_out], DType::F32)?;
     Ok((bench::Work::Bytes(4.0 * dy.numel() as f64), Box::new(move |rec| grad_bias_into(rec, &dy, &dbias))))
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// Re-derives PRESET_SHAPES; `MVREFINE_PRINT_SHAPES=1` prints it as the table's source.
-    #[test]
-    fn shapes_cover_the_presets() {
-        let mut derived: Vec<([usize; 11], Vec<(String, Vec<String>)>)> = Vec::new();
-        for preset in crate::model::Preset::ALL {
-            for c in crate::model::preset_convs::forward_convs(preset, 4).unwrap() {
-                let (s, p) = (c.shape, c.shape.params);
-                let conv = [1, s.c_in, s.h, s.w, s.c_out, s.kh, p.stride, p.padding, p.dilation, p.groups, c.bias as usize];
-                // Shapes equal but for the bias are one entry, with a bias if any has one.
-                let at = match derived.iter().position(|(d, _)| d[..10] == conv[..10]) {
-                    Some(i) => {
-                        derived[i].0[10] |= conv[10];
-                        i
-                    }
-                    None => {
-                        derived.push((conv, Vec::new()));
-                        derived.len() - 1
-                    }
-                };
-                let names = &mut derived[at].1;
-                match names.iter_mut().find(|(p, _)| *p == preset.name()) {
-                    Some((_, layers)) => layers.push(c.layer),
-                    None => names.push((preset.name().to_string(), vec![c.layer])),
-                }
-            }
-        }
-        if std::env::var_os("MVREFINE_PRINT_SHAPES").is_some() {
-            for (d, names) in &derived {
-                let who: Vec<String> = names.iter().map(|(p, layers)| format!("{p}: {}", crate::model::preset_convs::layer_summary(layers))).collect();
-                println!("SHAPE     &{d:?}, // {}", who.join("; "));
-            }
-        }
-        let derived: Vec<[usize; 11]> = derived.into_iter().map(|(d, _)| d).collect();
-        let mut table: Vec<Vec<usize>> = PRESET_SHAPES.iter().map(|s| s.to_vec()).collect();
-        let mut derived: Vec<Vec<usize>> = derived.iter().map(|d| d.to_vec()).collect();
-        table.sort();
-        derived.sort();
-        assert_eq!(table, derived, "PRESET_SHAPES differs from the convs of MODEL.md's presets");
-    }
-
-}
+pub(crate) static DEV: OpDev = OpDev { checks: CHECKS, benches: BENCHES, goldens: &[("conv2d", golden)] };

@@ -11,7 +11,7 @@
 //! records it: choose.rs picks the variant for a [`DeviceClass`] under its [`Policy`]
 //! (policy.rs), plan.rs turns it into kernels and workgroups, launch.rs (and
 //! winograd.rs for Winograd's transforms) binds the tensors. reference.rs holds the f64
-//! references, checks.rs kernel-test's rows, the golden op and the benches.
+//! references, checks.rs (the `dev` feature) kernel-test's rows, the golden op and the benches.
 
 use crate::autograd::{Backward, Tape, Var};
 use crate::error::{mismatch, Error, Result};
@@ -19,18 +19,17 @@ use crate::kernels::ids;
 use crate::tensor::{DType, Tensor};
 use crate::vk::Recorder;
 
-mod checks;
+#[cfg(feature = "dev")]
+pub mod checks;
 mod choose;
 mod launch;
 pub mod plan;
 mod policy;
 mod reference;
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;
 mod winograd;
 
-pub use checks::PRESET_SHAPES;
-pub(crate) use checks::{golden, BENCHES, CHECKS};
 pub use choose::{forward_variant, grad_weight_variant, shuffle_variant, ForwardVariant, GradWeightVariant, GRAD_WEIGHT_TILES, ROWS_TILES, ROWS_WIDE_TILES, SUBGROUP_TILES};
 pub use plan::{plan_for, ConvPlan, Pass, PlanKey, Variant};
 pub use policy::{DeviceClass, Policy};

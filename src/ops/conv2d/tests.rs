@@ -1,17 +1,21 @@
 //! The choice and the plans, tested without a device: the variants each kind of shape
 //! gets on a lavapipe-like class, and the plans of every preset conv against the kernels
 //! they recorded before the plans existed (lavapipe_plans.txt).
+//!
+//! The tests over the presets' convs are the `pub(crate)` functions that take the
+//! shapes: model::preset_convs's tests run them with its convs (ops knows no model).
 
 use super::choose::*;
 use super::plan::{self, Pass, PlanKey};
 use super::policy::{DeviceClass, Policy};
 use super::*;
 
-#[test]
-fn forward_variants_are_usable_at_every_subgroup_size() {
+/// Over `presets` (every preset's convs) and, with the `dev` feature, kernel-test's conv shapes.
+pub(crate) fn forward_variants_are_usable_at_every_subgroup_size(presets: &[Conv2dShape]) {
     use ash::vk::SubgroupFeatureFlags as F;
-    let presets = crate::model::Preset::ALL.map(|p| crate::model::preset_convs::forward_convs(p, 4).unwrap());
-    let mut shapes: Vec<Conv2dShape> = presets.iter().flatten().map(|c| c.shape).collect();
+    #[cfg_attr(not(feature = "dev"), allow(unused_mut))]
+    let mut shapes = presets.to_vec();
+    #[cfg(feature = "dev")]
     shapes.extend(checks::SHAPES.iter().map(|s| checks::decode(s).unwrap().0));
     for (size, ops) in [(8, F::BASIC | F::SHUFFLE), (32, F::BASIC | F::SHUFFLE), (64, F::BASIC | F::SHUFFLE), (8, F::BASIC), (32, F::BASIC)] {
         let mut info = crate::vk::device_info::tests::device(0, "test", ash::vk::PhysicalDeviceType::CPU);
@@ -29,17 +33,12 @@ fn forward_variants_are_usable_at_every_subgroup_size() {
     }
 }
 
-/// A device like lavapipe (subgroups of 8 with shuffles) and the paper preset's
-/// convs of one 4-view forward.
-fn lavapipe_like_and_paper_convs() -> (DeviceClass, Vec<crate::model::preset_convs::PresetConv>) {
-    (lavapipe(), crate::model::preset_convs::forward_convs(crate::model::Preset::Paper, 4).unwrap())
-}
-
-#[test]
-fn paper_convs_to_one_channel_take_the_to_one_kernel_forward() {
-    let (class, convs) = lavapipe_like_and_paper_convs();
+/// `paper`: the paper preset's convs of one 4-view forward (as are the other
+/// `paper_*` functions'), on a device like lavapipe (subgroups of 8 with shuffles).
+pub(crate) fn paper_convs_to_one_channel_take_the_to_one_kernel_forward(paper: &[Conv2dShape]) {
+    let class = lavapipe();
     let mut to_one = 0;
-    for s in convs.iter().map(|c| c.shape).filter(|s| s.c_out == 1) {
+    for s in paper.iter().copied().filter(|s| s.c_out == 1) {
         assert_eq!(forward_variant(&class, &s), ForwardVariant::ToOne, "{s:?}");
         let t = transposed(&s).unwrap();
         assert_ne!(grad_input_variant(&class, &s, &t, None), ForwardVariant::ToOne, "{s:?}");
@@ -67,11 +66,10 @@ fn chunk_bounds_that_overflow_32_bits_are_refused() {
     assert!(err.contains("32-bit") && err.contains("split the batch"), "{err}");
 }
 
-#[test]
-fn stride_1_pointwise_grad_weights_run_over_flattened_images() {
-    let (class, convs) = lavapipe_like_and_paper_convs();
+pub(crate) fn stride_1_pointwise_grad_weights_run_over_flattened_images(paper: &[Conv2dShape]) {
+    let class = lavapipe();
     let mut flattened = 0;
-    for s in convs.iter().map(|c| c.shape) {
+    for s in paper.iter().copied() {
         let p = s.params;
         let expected = s.kh == 1 && s.kw == 1 && p.stride == 1 && p.padding == 0;
         let flat = flattened_pointwise(&s);
@@ -93,11 +91,10 @@ fn stride_1_pointwise_grad_weights_run_over_flattened_images() {
     assert!(GradWeightTiling::new(&class.policy, &f, 8, 2).chunks > f.n, "{:?}", GradWeightTiling::new(&class.policy, &f, 8, 2));
 }
 
-#[test]
-fn paper_pointwise_convs_take_the_1x1_kernel_where_it_reads_them() {
-    let (class, convs) = lavapipe_like_and_paper_convs();
+pub(crate) fn paper_pointwise_convs_take_the_1x1_kernel_where_it_reads_them(paper: &[Conv2dShape]) {
+    let class = lavapipe();
     let mut pointwise = 0;
-    for s in convs.iter().map(|c| c.shape).filter(|s| s.kh == 1) {
+    for s in paper.iter().copied().filter(|s| s.kh == 1) {
         let pixels = if s.params.stride == 1 { s.h * s.w } else { s.ho * s.wo };
         let direct = s.params.stride == 2 && s.wo.is_multiple_of(4) && s.w.is_multiple_of(2);
         let strided_pays = s.params.stride == 1 || direct || s.cout_g() >= 128;
@@ -126,7 +123,7 @@ fn paper_pointwise_convs_take_the_1x1_kernel_where_it_reads_them() {
     let sub = subsampled_pointwise(&class, &strided).expect("the S1 shortcut subsamples");
     assert_eq!((sub.h, sub.w, sub.params.stride), (48, 144, 1));
     let mut direct = 0;
-    for s in convs.iter().map(|c| c.shape).filter(|s| s.kh == 1 && s.params.stride == 2) {
+    for s in paper.iter().copied().filter(|s| s.kh == 1 && s.params.stride == 2) {
         let rows_of_quads = s.wo.is_multiple_of(4);
         assert_eq!(strided_pointwise_fits(&class, &s), rows_of_quads, "{s:?}");
         assert_eq!(strided_pointwise_grad_input_fits(&class, &s), rows_of_quads, "{s:?}");
@@ -156,11 +153,10 @@ fn paper_pointwise_convs_take_the_1x1_kernel_where_it_reads_them() {
 /// Winograd, forward and grad input; strided ones never (their grad input reads dy
 /// upsampled); the tile is F(4×4) but on small images, and a conv whose image's
 /// transformed tiles overflow one binding runs the two-row kernel.
-#[test]
-fn paper_3x3_convs_take_winograd_where_it_pays_and_fits() {
-    let (mut class, convs) = lavapipe_like_and_paper_convs();
+pub(crate) fn paper_3x3_convs_take_winograd_where_it_pays_and_fits(paper: &[Conv2dShape]) {
+    let mut class = lavapipe();
     let mut winograd = 0;
-    for s in convs.iter().map(|c| c.shape).filter(|s| s.kh == 3) {
+    for s in paper.iter().copied().filter(|s| s.kh == 3) {
         let t = transposed(&s).unwrap();
         let stride1 = s.params.stride == 1;
         let fours = |s: &Conv2dShape| s.cout_g().is_multiple_of(4) && s.cin_g().is_multiple_of(4);
@@ -193,11 +189,10 @@ fn paper_3x3_convs_take_winograd_where_it_pays_and_fits() {
 /// The grad weight runs as Winograd where the forward's bound holds and a group has
 /// 48 or more output channels: the attention scorer's → 32 convs, the strided convs
 /// and the few-channel ones keep the subgroup kernel; the tile is the forward's.
-#[test]
-fn paper_grad_weights_take_winograd_where_it_pays() {
-    let (class, convs) = lavapipe_like_and_paper_convs();
+pub(crate) fn paper_grad_weights_take_winograd_where_it_pays(paper: &[Conv2dShape]) {
+    let class = lavapipe();
     let mut winograd = 0;
-    for s in convs.iter().map(|c| c.shape) {
+    for s in paper.iter().copied() {
         let pays = s.kh == 3 && s.params.stride == 1 && s.cin_g() * s.cout_g() >= 20 * (s.cin_g() + s.cout_g()) && s.cout_g() >= 48;
         let got = grad_weight_variant(&class, &s);
         if pays {
@@ -227,30 +222,26 @@ fn plan_of(class: DeviceClass, shape: Conv2dShape, pass: Pass, bias: bool) -> pl
     plan::plan(&PlanKey { class, shape, pass, bias, forced: None }).unwrap()
 }
 
-/// The key regression test of the split: every distinct conv of every preset, each pass,
-/// plans the kernels (and specialization constants) that the launchers recorded before
-/// the choice was split from them (lavapipe_plans.txt, from their dispatch stream).
-#[test]
-fn preset_plans_record_the_kernels_recorded_before_the_split() {
-    use crate::model::preset_convs::{distinct, forward_convs};
+/// The key regression test of the split: every distinct conv of every preset
+/// (`(preset, shape, bias)`, in the presets' order), each pass, plans the kernels (and
+/// specialization constants) that the launchers recorded before the choice was split
+/// from them (lavapipe_plans.txt, from their dispatch stream).
+pub(crate) fn preset_plans_record_the_kernels_recorded_before_the_split(convs: &[(String, Conv2dShape, bool)]) {
     let want: Vec<&str> = include_str!("lavapipe_plans.txt").lines().filter(|l| !l.starts_with('#')).collect();
     let mut got = Vec::new();
-    for preset in crate::model::Preset::ALL {
-        for (conv, _) in distinct(&forward_convs(preset, 4).unwrap(), true) {
-            for pass in Pass::ALL {
-                let bias = conv.bias && pass == Pass::Forward;
-                let mut kernels: Vec<String> = Vec::new();
-                for (kernel, spec) in plan_of(lavapipe(), conv.shape, pass, bias).kernels() {
-                    let named = format!("{}{spec:?}", kernel.info().name);
-                    if !kernels.contains(&named) {
-                        kernels.push(named);
-                    }
+    for (preset, s, with_bias) in convs {
+        for pass in Pass::ALL {
+            let bias = *with_bias && pass == Pass::Forward;
+            let mut kernels: Vec<String> = Vec::new();
+            for (kernel, spec) in plan_of(lavapipe(), *s, pass, bias).kernels() {
+                let named = format!("{}{spec:?}", kernel.info().name);
+                if !kernels.contains(&named) {
+                    kernels.push(named);
                 }
-                let s = conv.shape;
-                let groups = if s.params.groups > 1 { format!(" g{}", s.params.groups) } else { String::new() };
-                let shape = format!("{}x{}x{}x{}->{} k{} s{}{groups}", s.n, s.c_in, s.h, s.w, s.c_out, s.kh, s.params.stride);
-                got.push(format!("{preset} {} {shape} bias={bias}: {}", pass.name(), kernels.join(" ")));
             }
+            let groups = if s.params.groups > 1 { format!(" g{}", s.params.groups) } else { String::new() };
+            let shape = format!("{}x{}x{}x{}->{} k{} s{}{groups}", s.n, s.c_in, s.h, s.w, s.c_out, s.kh, s.params.stride);
+            got.push(format!("{preset} {} {shape} bias={bias}: {}", pass.name(), kernels.join(" ")));
         }
     }
     if std::env::var_os("MVREFINE_PRINT_PLANS").is_some() {

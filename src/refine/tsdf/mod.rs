@@ -137,7 +137,8 @@
 //! The f64 reference of allocation and integration is in [`reference`]; its check
 //! (`tsdf` rows of kernel-test) compares the device volume with it.
 
-mod check;
+#[cfg(feature = "dev")]
+pub(crate) mod checks;
 pub mod integrate;
 pub mod marching_tetrahedra;
 pub mod reference;
@@ -147,8 +148,6 @@ use crate::error::{bad_argument, Error, Result};
 use crate::geometry::camera::{check_rigid, mat4_from_rows, Intrinsics, ORTHONORMAL_TOLERANCE};
 use crate::render::mesh::Mesh;
 use crate::tensor::Tensor;
-
-pub(crate) use check::CHECKS;
 
 /// Voxels along each side of a block.
 pub const BLOCK_SIDE: usize = 8;
