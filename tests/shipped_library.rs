@@ -4,7 +4,8 @@
 //! `mvrefine::dev` nor of any op's `checks` module, and do define every function that
 //! include/mvrefine.h declares. The same scan of this test build's own static library
 //! (built with `dev`, which the tests turn on) finds such symbols, so the names it
-//! looks for are the real ones.
+//! looks for are the real ones. (A `.so` never kept them, `dev` or not: the linker drops
+//! code that no exported function reaches. The `.a` is plain object code and did.)
 //!
 //! The release `mvrefine` of the same build (tools/run's) has no `bench`: it says to
 //! build with `--features dev`. The release build is the one tools/run and
@@ -114,8 +115,9 @@ fn the_shipped_library_carries_the_c_api_and_no_checks() {
 
 #[test]
 fn the_dev_build_of_the_library_has_the_symbols_the_scan_looks_for() {
-    // This test's own build: the library with `dev` (the crate's dev-dependency on itself).
-    let a = target_dir().join("debug/libmvrefine.a");
+    // This test's own build of the library, with `dev` (the crate's dev-dependency on
+    // itself); cargo leaves it in deps/ (it names a library's C outputs without a hash).
+    let a = target_dir().join("debug/deps/libmvrefine.a");
     assert!(a.is_file(), "{} is missing (cargo test builds it)", a.display());
     let symbols = defined_symbols(&a, &[]);
     let found = dev_only(&symbols);

@@ -114,15 +114,16 @@ pub(crate) static DEV: OpDev = OpDev { checks: CHECKS, benches: &[], goldens: &[
 
 #[cfg(test)]
 mod tests {
+    use crate::dev::harness::{format_row, run_checks};
     use crate::vk::{CacheDir, Context, Options};
 
     #[test]
     fn the_device_volume_matches_the_f64_reference() {
         let ctx = Context::with_options(Options { validate: true, cache_dir: CacheDir::Disabled, ..Options::from_env() }).expect("context");
-        let rows = crate::dev::registry::run_where(&ctx, |name| name == "tsdf", None, |row| println!("{}", crate::dev::harness::format_row(row)));
+        let rows = run_checks(&ctx, super::CHECKS.iter(), None, |row| println!("{}", format_row(row)));
         assert_eq!(rows.len(), super::CHECKS[0].shapes.len());
         for row in &rows {
-            assert!(row.passed(), "{}", crate::dev::harness::format_row(row));
+            assert!(row.passed(), "{}", format_row(row));
         }
     }
 }
