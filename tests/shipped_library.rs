@@ -2,10 +2,11 @@
 //! release `libmvrefine.so` and `libmvrefine.a` built without the `dev` feature (as
 //! tools/install builds them: `cargo build --release --lib`) define no symbol of
 //! `mvrefine::dev` nor of any op's `checks` module, and do define every function that
-//! include/mvrefine.h declares. The same scan of this test build's own static library
-//! (built with `dev`, which the tests turn on) finds such symbols, so the names it
-//! looks for are the real ones. (A `.so` never kept them, `dev` or not: the linker drops
-//! code that no exported function reaches. The `.a` is plain object code and did.)
+//! include/mvrefine.h declares. The same scan of this test's own executable, which
+//! links the registry of the `dev` build the tests get, finds such symbols, so the
+//! names it looks for are the real ones. (A `.so` never kept them, `dev` or not: the
+//! linker drops code that no exported function reaches; the `.a`, plain object code,
+//! carried them before the feature.)
 //!
 //! The release `mvrefine` of the same build (tools/run's) has no `bench`: it says to
 //! build with `--features dev`. The release build is the one tools/run and
@@ -80,12 +81,13 @@ fn dev_only(symbols: &[String]) -> Vec<&String> {
 /// Every `mvr_*` function that include/mvrefine.h declares.
 fn c_api_functions() -> Vec<String> {
     let header = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("include/mvrefine.h")).expect("read include/mvrefine.h");
-    let mut names: Vec<String> = header
-        .split(|c: char| !(c.is_ascii_alphanumeric() || c == '_' || c == '('))
-        .filter_map(|word| word.strip_suffix('('))
-        .filter(|name| name.starts_with("mvr_"))
-        .map(str::to_owned)
-        .collect();
+    let mut names: Vec<String> = Vec::new();
+    for (at, _) in header.match_indices("mvr_") {
+        let name: String = header[at..].chars().take_while(|c| c.is_ascii_alphanumeric() || *c == '_').collect();
+        if header[at + name.len()..].starts_with('(') {
+            names.push(name);
+        }
+    }
     names.sort();
     names.dedup();
     names
@@ -114,14 +116,15 @@ fn the_shipped_library_carries_the_c_api_and_no_checks() {
 }
 
 #[test]
-fn the_dev_build_of_the_library_has_the_symbols_the_scan_looks_for() {
-    // This test's own build of the library, with `dev` (the crate's dev-dependency on
-    // itself); cargo leaves it in deps/ (it names a library's C outputs without a hash).
-    let a = target_dir().join("debug/deps/libmvrefine.a");
-    assert!(a.is_file(), "{} is missing (cargo test builds it)", a.display());
-    let symbols = defined_symbols(&a, &[]);
+fn the_dev_build_has_the_symbols_the_scan_looks_for() {
+    // Linking the registry links every op's checks::DEV and the checks it names.
+    let checks = std::hint::black_box(mvrefine::dev::registry::checks().count());
+    assert!(checks > 100, "{checks} checks");
+    assert!(std::hint::black_box(mvrefine::dev::harness::header()).starts_with("tolerances"));
+    let exe = std::env::current_exe().expect("the test's path");
+    let symbols = defined_symbols(&exe, &[]);
     let found = dev_only(&symbols);
     for wanted in ["mvrefine::dev::registry::", "mvrefine::dev::harness::", "mvrefine::ops::elu::checks::", "mvrefine::ops::conv2d::checks::"] {
-        assert!(found.iter().any(|s| s.contains(wanted)), "{} has no symbol of {wanted}", a.display());
+        assert!(found.iter().any(|s| s.contains(wanted)), "{} has no symbol of {wanted}", exe.display());
     }
 }
