@@ -1,17 +1,18 @@
-//! The shipped C library carries none of the checks, benches or golden runners: the
-//! release `libmvrefine.so` and `libmvrefine.a` built without the `dev` feature (as
-//! tools/install builds them: `cargo build --release --lib`) define no symbol of
-//! `mvrefine::dev` nor of any op's `checks` module, and do define every function that
-//! include/mvrefine.h declares. The same scan of this test's own executable, which
-//! links the registry of the `dev` build the tests get, finds such symbols, so the
-//! names it looks for are the real ones. (A `.so` never kept them, `dev` or not: the
-//! linker drops code that no exported function reaches; the `.a`, plain object code,
-//! carried them before the feature.)
+//! The shipped C library carries none of the checks, benches or golden runners:
+//! `libmvrefine.so` and `libmvrefine.a` built without the `dev` feature (as tools/install
+//! builds them, `cargo build --release --lib`) define no symbol of `mvrefine::dev` nor of
+//! any op's `checks` module, and do define every function that include/mvrefine.h
+//! declares. The same scan of this test's own executable, which links the registry of
+//! the `dev` build the tests get, finds such symbols, so the names it looks for are the
+//! real ones. (A `.so` never kept them, `dev` or not: the linker drops code that no
+//! exported function reaches; the `.a`, plain object code, carried them before the
+//! feature.)
 //!
-//! The release `mvrefine` of the same build (tools/run's) has no `bench`: it says to
-//! build with `--features dev`. The release build is the one tools/run and
-//! tools/install make (same target folder, profile and features): where they ran,
-//! only a changed crate is rebuilt.
+//! The library is built in this test's own profile, not in release: which code a
+//! feature compiles does not depend on the profile, and the dependencies are then the
+//! ones the tests were built with, so only the crate itself is compiled again (a
+//! release build of a fresh clone would add a quarter of an hour to tools/test). Only
+//! `--lib`: a `--bin mvrefine` without `dev` would replace the CLI the other tests run.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -28,29 +29,25 @@ fn target_dir() -> PathBuf {
 struct Shipped {
     so: PathBuf,
     a: PathBuf,
-    cli: PathBuf,
 }
 
-/// Builds the release library and CLI without features, as tools/install and tools/run do.
+/// Builds the library without features, in this test's profile.
 fn build_shipped() -> Shipped {
     let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
     let manifest = Path::new(env!("CARGO_MANIFEST_DIR")).join("Cargo.toml");
     let out = Command::new(cargo)
-        .args(["build", "--release", "--lib", "--bin", "mvrefine", "--message-format=json-render-diagnostics", "--manifest-path"])
+        .args(["build", "--lib", "--message-format=json-render-diagnostics", "--manifest-path"])
         .arg(&manifest)
         .arg("--target-dir")
         .arg(target_dir())
         .output()
-        .expect("run cargo build --release --lib --bin mvrefine");
-    assert!(out.status.success(), "cargo build --release --lib --bin mvrefine failed:\n{}", String::from_utf8_lossy(&out.stderr));
-    let (mut so, mut a, mut cli) = (None, None, None);
+        .expect("run cargo build --lib");
+    assert!(out.status.success(), "cargo build --lib failed:\n{}", String::from_utf8_lossy(&out.stderr));
+    let (mut so, mut a) = (None, None);
     for line in String::from_utf8_lossy(&out.stdout).lines() {
         let Ok(message) = serde_json::from_str::<serde_json::Value>(line) else { continue };
         if message["reason"] != "compiler-artifact" || message["target"]["name"] != "mvrefine" {
             continue;
-        }
-        if let Some(exe) = message["executable"].as_str() {
-            cli = Some(PathBuf::from(exe));
         }
         for file in message["filenames"].as_array().into_iter().flatten().filter_map(|f| f.as_str()) {
             if file.ends_with(".so") {
@@ -63,7 +60,6 @@ fn build_shipped() -> Shipped {
     Shipped {
         so: so.expect("cargo reported no libmvrefine.so"),
         a: a.expect("cargo reported no libmvrefine.a"),
-        cli: cli.expect("cargo reported no mvrefine executable"),
     }
 }
 
@@ -102,7 +98,7 @@ fn assert_defines_the_c_api(what: &str, symbols: &[String]) {
 
 #[test]
 fn the_shipped_library_carries_the_c_api_and_no_checks() {
-    let Shipped { so, a, cli } = build_shipped();
+    let Shipped { so, a } = build_shipped();
     let dynamic = defined_symbols(&so, &["-D"]);
     assert_defines_the_c_api(&format!("{} (nm -D)", so.display()), &dynamic);
     for (file, symbols) in [(&so, defined_symbols(&so, &[])), (&a, defined_symbols(&a, &[]))] {
@@ -110,9 +106,6 @@ fn the_shipped_library_carries_the_c_api_and_no_checks() {
         assert!(found.is_empty(), "{} defines {} symbols of the dev feature, e.g. {:?}", file.display(), found.len(), &found[..found.len().min(5)]);
     }
     assert_defines_the_c_api(&a.display().to_string(), &defined_symbols(&a, &[]));
-    let bench = Command::new(&cli).args(["bench", "elu"]).output().expect("run the release mvrefine");
-    let stderr = String::from_utf8_lossy(&bench.stderr);
-    assert!(!bench.status.success() && stderr.contains("--features dev"), "mvrefine bench without dev: {:?}, {stderr}", bench.status);
 }
 
 #[test]
