@@ -148,6 +148,14 @@ pub fn shipped_name(path: &str) -> String {
     }
 }
 
+/// `path` as a file written into `dir` names it: relative to `dir` (both made absolute
+/// against the working folder first), so that the file names no path of the machine and
+/// moves with its folder; `path` as it is where no relative path exists.
+pub fn relative_to(dir: &Path, path: &Path) -> PathBuf {
+    let (Ok(dir), Ok(absolute)) = (std::path::absolute(dir), std::path::absolute(path)) else { return path.to_path_buf() };
+    pathdiff::diff_paths(absolute, dir).unwrap_or_else(|| path.to_path_buf())
+}
+
 /// `text` quoted for an error message, cut to its first 80 characters: an error never
 /// repeats a huge input line.
 pub fn excerpt(text: &str) -> String {
@@ -292,6 +300,9 @@ mod tests {
         assert_eq!(shipped_name("/srv/runs/table2/data/views"), "views");
         assert_eq!(shipped_name("data/views"), "data/views");
         assert_eq!(shipped_name("views"), "views");
+        let cwd = std::env::current_dir().unwrap();
+        assert_eq!(relative_to(&cwd.join("runs/a"), &cwd.join("data/views")), Path::new("../../data/views"));
+        assert_eq!(relative_to(Path::new("runs/a"), Path::new("runs/a/lq.obj")), Path::new("lq.obj"), "relative inputs against the working folder");
     }
 
     #[test]

@@ -79,6 +79,9 @@ pub struct Index {
     /// written before the field, [`ids::RULE_1MM`]).
     #[serde(default = "former_id_rule")]
     pub ids: String,
+    /// The meshes and trajectory the views were rendered from, relative to the dataset
+    /// folder (indices written before 2026-12-25: as given to `render`). For the
+    /// record only: nothing reads them back.
     pub lq_mesh: PathBuf,
     pub hq_mesh: PathBuf,
     pub trajectory: PathBuf,
@@ -226,9 +229,9 @@ pub fn render_sharded(ctx: &Context, job: &RenderJob<'_>, cluster: &Cluster, mut
     let index = Index {
         format: FORMAT.into(),
         ids: ids::RULE.into(),
-        lq_mesh: job.lq_mesh.to_path_buf(),
-        hq_mesh: job.hq_mesh.to_path_buf(),
-        trajectory: job.trajectory.to_path_buf(),
+        lq_mesh: crate::files::relative_to(job.out, job.lq_mesh),
+        hq_mesh: crate::files::relative_to(job.out, job.hq_mesh),
+        trajectory: crate::files::relative_to(job.out, job.trajectory),
         rig: job.rig.clone(),
         sampling: job.sampling.clone(),
         near: job.near,

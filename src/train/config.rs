@@ -198,9 +198,8 @@ impl TrainConfig {
     /// run's), so that the file names no path of the machine that made it and the run
     /// folder moves with its data; [`load`](Self::load) resolves them against it.
     pub fn save(&self, path: &Path) -> Result<()> {
-        let run = std::path::absolute(path.parent().unwrap_or(Path::new("."))).map_err(|e| Error::file(path, format!("cannot resolve its folder: {e}")))?;
-        let relative = |p: &Path| std::path::absolute(p).ok().and_then(|p| pathdiff::diff_paths(p, &run)).unwrap_or_else(|| p.to_path_buf());
-        let text = toml::to_string(&self.with_folders(relative)).map_err(|e| Error::file(path, format!("cannot serialise: {e}")))?;
+        let run = path.parent().unwrap_or(Path::new("."));
+        let text = toml::to_string(&self.with_folders(|p| crate::files::relative_to(run, p))).map_err(|e| Error::file(path, format!("cannot serialise: {e}")))?;
         crate::files::write_atomically(path, format!("# mvrefine training run: `mvrefine train --resume DIR`, DIR this file's folder, continues it\n{text}").as_bytes())
     }
 }

@@ -311,15 +311,18 @@ pub fn generate(config: &SynthConfig) -> Result<Scene> {
 pub fn write(config: &SynthConfig, dir: &Path) -> Result<Written> {
     let scene = generate(config)?;
     crate::files::create_dir_all(dir)?;
-    let written = Written {
-        hq: dir.join("hq.obj"),
-        lq: dir.join("lq.obj"),
-        trajectory: dir.join("trajectory.kitti.txt"),
-        parameters: dir.join("synth.json"),
+    // synth.json names the files by their names in `dir` (no machine's path); the
+    // caller gets them in `dir`.
+    let names = Written {
+        hq: "hq.obj".into(),
+        lq: "lq.obj".into(),
+        trajectory: "trajectory.kitti.txt".into(),
+        parameters: "synth.json".into(),
         hq_triangles: scene.hq.triangles.len(),
         lq_triangles: scene.lq.triangles.len(),
         poses: scene.trajectory.poses.len(),
     };
+    let written = Written { hq: dir.join(&names.hq), lq: dir.join(&names.lq), trajectory: dir.join(&names.trajectory), parameters: dir.join(&names.parameters), ..names.clone() };
     scene.hq.write_obj(&written.hq)?;
     scene.lq.write_obj(&written.lq)?;
     scene.trajectory.write_kitti(&written.trajectory)?;
@@ -328,7 +331,7 @@ pub fn write(config: &SynthConfig, dir: &Path) -> Result<Written> {
         "config": config,
         "pose_frame": PoseFrame::Camera,
         "world_frame": "x along the start of the road, y left, z up; road surface at z = 0",
-        "written": written,
+        "written": names,
     });
     let text = serde_json::to_string_pretty(&json).map_err(|e| Error::Internal(format!("cannot write synth.json: {e}")))?;
     crate::files::write_atomically(&written.parameters, text.as_bytes())?;
