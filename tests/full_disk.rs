@@ -211,7 +211,9 @@ fn render_into_a_full_disk_keeps_its_views_and_resumes() {
     let args = |out: &Path| {
         ["render", "--perturbations", "0", "--locations", "4", "--rig", &rig, "--lq", s(&lq), "--hq", s(&hq), "--trajectory", s(&trajectory), "--out", s(out)].map(String::from).to_vec()
     };
-    let whole = scratch.path().join("whole");
+    // At the depth of the disk's `out`: the index names the meshes relative to itself.
+    let whole = scratch.path().join("whole/out");
+    std::fs::create_dir_all(whole.parent().unwrap()).unwrap();
     run(&args(&whole));
     let expected = files(&whole);
     let need = disk_bytes(&whole);
