@@ -364,3 +364,54 @@ fn bad_inputs_are_errors_naming_the_file_and_outputs_stay_as_they_were() {
     assert_eq!(eval::parse_split("all").unwrap(), None, "all: every location");
     common::assert_no_validation_messages(&ctx);
 }
+
+#[test]
+fn overlap_counts_agree_with_the_f64_occlusion_reference_and_the_files_are_written() {
+    use mvrefine::geometry::occlusion;
+    let f = fixture();
+    let ctx = common::context();
+    let (overlap, picture) = eval::overlap::run(&ctx, &f.views, Some(Split::Test), &mut |_, _| {}).unwrap();
+    let locations = test_locations(&f.views);
+    assert_eq!((overlap.locations, overlap.views.len(), picture.location), (locations.len(), 4, locations[locations.len() / 2][0].location));
+    // The reference: per (target, source) the pixels certainly seen, and those whose
+    // landing point lies within 1e-4 px of a rounding boundary (either answer is right).
+    let data = Dataset::open(&f.views).unwrap();
+    let (v, mut certain, mut either, mut surface) = (4, vec![vec![0u64; 4]; 4], vec![vec![0u64; 4]; 4], vec![0u64; 4]);
+    for item in &locations {
+        let item: Vec<&ViewEntry> = item.iter().collect();
+        let batch = Batch::from_dataset(&ctx, &data.load_batch(&ctx, &[item]).unwrap(), 1).unwrap();
+        let (dims, features) = (batch.features.dims().to_vec(), batch.features.download_f32().unwrap());
+        let (h, w) = (dims[2], dims[3]);
+        let idepth: Vec<f64> = (0..v).flat_map(|t| features[t * dims[1] * h * w..][..h * w].iter().map(|&d| f64::from(d))).collect();
+        let ids = batch.ids.download_u32().unwrap();
+        for t in 0..v {
+            surface[t] += idepth[t * h * w..][..h * w].iter().filter(|&&d| d > 0.0).count() as u64;
+        }
+        for pairs in &batch.pairs[0].candidates {
+            let (mask, ambiguous) = occlusion::reference(&pairs.table, &pairs.geometry, &idepth, &ids, &ids, h, w, (h, w), 0, 1e-4);
+            for (q, &(t, n)) in pairs.table.iter().enumerate() {
+                for px in (0..h * w).filter(|&px| idepth[t * h * w + px] > 0.0) {
+                    let i = q * h * w + px;
+                    certain[t][n] += u64::from(mask[i] > 0.5 && !ambiguous[i]);
+                    either[t][n] += u64::from(mask[i] > 0.5 || ambiguous[i]);
+                }
+            }
+        }
+    }
+    assert_eq!(overlap.surface, surface);
+    for t in 0..v {
+        for n in (0..v).filter(|&n| n != t) {
+            let got = overlap.seen[t][n];
+            assert!((certain[t][n]..=either[t][n]).contains(&got), "target {t}, source {n}: {got} seen, the reference {}..={}", certain[t][n], either[t][n]);
+        }
+        let most = overlap.seen[t].iter().max().copied().unwrap();
+        assert!((most..=overlap.surface[t]).contains(&overlap.seen_by_any[t]), "view {t}: seen by any {} outside {most}..={}", overlap.seen_by_any[t], overlap.surface[t]);
+    }
+    assert!(overlap.seen_by_any.iter().any(|&s| s > 0), "a rig of overlapping views shares some pixels: {overlap:?}");
+    let out = f.dir.join("overlap");
+    eval::overlap::write(&out, &overlap, &picture).unwrap();
+    let md = std::fs::read_to_string(out.join("overlap.md")).unwrap();
+    assert!(md.contains("| target \\ source |") && md.contains("any other view"), "{md}");
+    assert_eq!(png_size(&out.join("overlap.png")).1 as usize, 10 + 4 * (24 + 2 * 48 + 10) + 24 + 10, "4 views of 48 rows at zoom 2");
+    common::assert_no_validation_messages(&ctx);
+}

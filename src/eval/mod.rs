@@ -6,6 +6,8 @@
 //! - [`compare_meshes`]: a mesh against a reference mesh in 3-D (accuracy, completeness,
 //!   chamfer, precision, recall and F-score over surface samples);
 //! - [`observed`]: the region a trajectory sees, to compare meshes on it;
+//! - [`overlap`]: how much of each view the other views of its location see (what
+//!   multi-view aggregation has to work with);
 //! - [`crate::metrics`] (iMAE, iRMSE, δ thresholds) and [`crate::plot`] (line plots as
 //!   PNG) sit below both this module and `train`, which shares them;
 //! - [`run`]: evaluates a dataset split and writes `table.md`, `table.csv`,
@@ -15,6 +17,7 @@ pub mod compare_meshes;
 pub mod experiment;
 pub mod mesh_pictures;
 pub mod observed;
+pub mod overlap;
 mod previews;
 mod report;
 

@@ -238,6 +238,19 @@ enum Command {
     /// accuracy, completeness, chamfer, precision, recall and F-score at --tau (docs/refine.md);
     /// with --out also compare.md, compare.csv and each mesh coloured by its distance.
     CompareMeshes(compare::CompareArgs),
+    /// How much the views of a location share: for every target and source view, the
+    /// share of the target's surface the source sees unoccluded (the masks multi-view
+    /// aggregation uses); with --out also overlap.md and overlap.png (one location).
+    Overlap {
+        #[arg(long, value_name = "DIR")]
+        data: PathBuf,
+        /// train, validation, test, or all (every location).
+        #[arg(long, default_value = "all")]
+        split: String,
+        /// Folder for overlap.md and overlap.png.
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+    },
     /// Degrades any mesh by a recipe independent of synth's (decimation, range noise
     /// along the trajectory's viewing rays, bulges, holes, a range limit; docs/degrade.md).
     Degrade(degrade::DegradeArgs),
@@ -389,6 +402,7 @@ fn run(command: Command, cluster: &Cluster) -> mvrefine::Result<()> {
         },
         Command::Experiment { config, out } => experiment(&config, &out),
         Command::Eval { data, split, weights, out, previews, dead_zone } => eval(data, &split, weights, out, previews, &dead_zone),
+        Command::Overlap { data, split, out } => overlap(&data, &split, out.as_deref()),
         Command::CompareMeshes(args) => compare::compare_meshes(&args),
         Command::Degrade(args) => degrade::degrade(&args),
         Command::Refine(args) => refine::refine(cluster, &args),
@@ -501,6 +515,21 @@ fn eval(data: PathBuf, split: &str, weights: Vec<PathBuf>, out: Option<PathBuf>,
     print!("{}", eval::markdown(&rows));
     if let Some(out) = &opts.out {
         println!("wrote {}: table.md, table.csv, distance.csv, distance.png, previews/", out.display());
+    }
+    Ok(())
+}
+
+fn overlap(data: &Path, split: &str, out: Option<&Path>) -> mvrefine::Result<()> {
+    use mvrefine::eval::{self, overlap};
+    let split = eval::parse_split(split)?;
+    let ctx = device_context()?;
+    let bar = progress_bar("{bar:30} {pos}/{len} locations ({elapsed}, {eta} left)");
+    let (table, picture) = overlap::run(&ctx, data, split, &mut |done, total| show_progress(&bar, done, total, ""))?;
+    bar.finish_and_clear();
+    print!("{}", table.markdown());
+    if let Some(out) = out {
+        overlap::write(out, &table, &picture)?;
+        println!("wrote {}: overlap.md, overlap.png (location {})", out.display(), picture.location);
     }
     Ok(())
 }
