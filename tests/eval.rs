@@ -415,3 +415,25 @@ fn overlap_counts_agree_with_the_f64_occlusion_reference_and_the_files_are_writt
     assert_eq!(png_size(&out.join("overlap.png")).1 as usize, 10 + 4 * (24 + 2 * 48 + 10) + 24 + 10, "4 views of 48 rows at zoom 2");
     common::assert_no_validation_messages(&ctx);
 }
+
+#[test]
+fn gradient_check_on_a_rendered_location_reads_the_views_as_rendered_and_passes() {
+    use mvrefine::dev::{gradient_check, harness::Tolerance};
+    let f = fixture();
+    let ctx = common::context();
+    let input = gradient_check::dataset_location(&ctx, &f.views, Split::Test, 1).unwrap();
+    let want = &test_locations(&f.views)[1];
+    assert_eq!((input.locations, input.views, input.height, input.width), (1, 4, 48, 144));
+    for (v, entry) in want.iter().enumerate() {
+        let d_lq = &input.features[v * 8 * 48 * 144..][..48 * 144];
+        assert_eq!(d_lq, idepth(&f.views.join(&entry.lq_file)).as_slice(), "view {v}: channel 0 is the rendered d_lq");
+    }
+    let err = gradient_check::dataset_location(&ctx, &f.views, Split::Test, 9).unwrap_err().to_string();
+    assert!(err.contains("index.json") && err.contains("location index 9") && err.contains("2 locations"), "{err}");
+    let model = Model::load(&ctx, &f.baseline).unwrap();
+    let c = common::uniform(4 * 48 * 144, 3);
+    let check = gradient_check::check(&ctx, &model, &input, &c, &gradient_check::sampled_parameters(&model.config), 1e-4).unwrap();
+    print!("{}", check.markdown(Tolerance::NETWORK_GRADIENT));
+    assert!(check.failures(Tolerance::NETWORK_GRADIENT).is_empty());
+    common::assert_no_validation_messages(&ctx);
+}

@@ -6,12 +6,10 @@
 
 mod common;
 
-use mvrefine::autograd::Var;
+use mvrefine::dev::gradient_check::{self, ref_params, reference_forward as run_reference};
 use mvrefine::dev::harness::Tolerance;
 use mvrefine::model::io::ForwardInput;
-use mvrefine::model::reference::{self, RefInputs, RefParams, RefTensor};
 use mvrefine::model::{sample, Aggregation, Model, ModelConfig, OutputInit, Preset, Step, Transform};
-use mvrefine::ops::{binary, reduce};
 use mvrefine::Context;
 
 /// Every mode: the baseline, then each aggregation with each transform.
@@ -42,24 +40,6 @@ fn run_device(ctx: &Context, model: &Model, input: &ForwardInput) -> DeviceRun {
     DeviceRun { delta: out.delta.value().download_f32().unwrap(), idepth: out.idepth.value().download_f32().unwrap(), masks }
 }
 
-fn ref_params(model: &Model) -> RefParams {
-    model.params.iter().map(|p| (p.name.clone(), RefTensor::new(p.value.dims().to_vec(), p.value.download_f32().unwrap().into_iter().map(f64::from).collect()))).collect()
-}
-
-/// The f64 reference of `config` on `input`, with the device's occlusion masks.
-fn run_reference(config: &ModelConfig, params: &RefParams, input: &ForwardInput, masks: &[Vec<Vec<Vec<f32>>>]) -> reference::RefOutputs {
-    let features: Vec<f64> = input.features.iter().map(|&x| f64::from(x)).collect();
-    let v = input.views;
-    let mask = |b: usize, s: u32, t: usize, n: usize| -> Vec<f64> {
-        let k = (n + v - t) % v;
-        let m = &masks[b][s as usize][k - 1];
-        let hw = m.len() / v;
-        m[t * hw..(t + 1) * hw].iter().map(|&x| f64::from(x)).collect()
-    };
-    let inputs = RefInputs { locations: input.locations, views: v, height: input.height, width: input.width, features: &features, intrinsics: &input.intrinsics, poses: &input.poses, mask: &mask };
-    reference::forward(config, params, &inputs)
-}
-
 /// Fails unless `got` is within `tol` of `want`, on the scale of `want`'s largest |value|.
 fn assert_close(what: &str, got: &[f32], want: &[f64], tol: Tolerance) {
     assert_eq!(got.len(), want.len(), "{what}: lengths");
@@ -86,7 +66,7 @@ fn the_tiny_network_matches_its_f64_reference_in_every_mode() {
             let model = Model::init(&ctx, config, 7).unwrap();
             let run = run_device(&ctx, &model, &input);
             assert!(config.aggregation == Aggregation::None || some_seen(&run), "the views must overlap for the test to mean anything");
-            let want = run_reference(&config, &ref_params(&model), &input, &run.masks);
+            let want = run_reference(&config, &ref_params(&model).unwrap(), &input, &run.masks);
             let what = format!("{locations}×{views} views, {config}");
             assert_close(&format!("{what}: delta"), &run.delta, &want.delta, Tolerance::NETWORK);
             assert_close(&format!("{what}: idepth"), &run.idepth, &want.idepth, Tolerance::NETWORK);
@@ -95,75 +75,19 @@ fn the_tiny_network_matches_its_f64_reference_in_every_mode() {
     common::assert_no_validation_messages(&ctx);
 }
 
-/// Names of a sample of parameters from every kind of block, with an element each.
-fn gradient_sample(config: &ModelConfig) -> Vec<&'static str> {
-    let mut names = vec![
-        "encoder.s0.proj.conv1.weight",
-        "encoder.s0.proj.gn1.weight",
-        "encoder.s1.proj.shortcut.conv.weight",
-        "encoder.s2.res1.gn2.bias",
-        "encoder.e.res5.conv2.weight",
-        "decoder.u3.up.conv1.weight",
-        "decoder.u1.up.shortcut.gn.weight",
-        "decoder.u0.up.conv2.weight",
-        "decoder.out.res2.conv1.weight",
-        "decoder.out.conv.weight",
-        "decoder.out.conv.bias",
-    ];
-    if config.aggregation == Aggregation::Attention {
-        names.extend(["aggregation.s0.scorer.conv1.weight", "aggregation.s2.scorer.conv2.bias", "aggregation.e.scorer.conv3.weight"]);
-    }
-    if config.has_transform() {
-        names.extend(["transform.mlp.0.weight", "transform.mlp.2.bias", "transform.mlp.3.weight", "transform.mlp.3.bias", "transform.s0.p_in.weight", "transform.s1.p_out.bias", "transform.e.p_in.bias"]);
-    }
-    names
-}
-
 #[test]
 fn gradients_through_the_whole_network_match_finite_differences() {
     let ctx = common::context();
     let input = sample::wall(1, 2, 32, 48);
     for config in [ModelConfig::new(Preset::Tiny, Aggregation::Average, Transform::Literal), ModelConfig::new(Preset::Tiny, Aggregation::Attention, Transform::Fused)] {
         let model = Model::init(&ctx, config, 11).unwrap();
-        let n = input.locations * input.views * input.height * input.width;
-        let weights = common::uniform(n, 5);
-        // Device: loss = Σ c·Δ*, its gradient by the tape.
-        let batch = input.upload(&ctx).unwrap();
-        let c = ctx.tensor_from_f32(&[input.views, 1, input.height, input.width], &weights).unwrap();
-        let mut step = Step::training(&ctx, &model.params).unwrap();
-        let out = model.forward(&mut step, &batch).unwrap();
-        let c = step.data(c);
-        let product = binary::mul_var(&mut step.tape, &mut step.rec, &out.delta, &c).unwrap();
-        let loss = reduce::sum_var(&mut step.tape, &mut step.rec, &product).unwrap();
-        let grads = step.backward(&loss).unwrap();
-        let names = gradient_sample(&config);
-        let vars: Vec<Var> = names.iter().map(|name| step.param(name).unwrap()).collect();
-        step.submit().unwrap();
-        let masks: Vec<Vec<Vec<Vec<f32>>>> = out.geometry.iter().map(|g| g.scales.iter().map(|s| s.masks.iter().map(|m| m.download_f32().unwrap()).collect()).collect()).collect();
-
-        // Reference: central differences of the same loss in f64.
-        let base = ref_params(&model);
-        let loss_of = |params: &RefParams| -> f64 { run_reference(&config, params, &input, &masks).delta.iter().zip(&weights).map(|(d, &c)| d * f64::from(c)).sum() };
-        let h = 1e-4;
-        let mut rows = Vec::new();
-        for (name, var) in names.iter().zip(&vars) {
-            let got = grads.get(var).unwrap_or_else(|| panic!("{name} got no gradient")).download_f32().unwrap();
-            let index = (got.len() * 2) / 5;
-            let mut probe = base.clone();
-            let at = |p: &mut RefParams, delta: f64| p.get_mut(*name).unwrap().data[index] = base[*name].data[index] + delta;
-            at(&mut probe, h);
-            let up = loss_of(&probe);
-            at(&mut probe, -h);
-            let down = loss_of(&probe);
-            rows.push((name, index, f64::from(got[index]), (up - down) / (2.0 * h)));
-        }
-        let largest = rows.iter().fold(0.0f64, |m, r| m.max(r.3.abs()));
+        let c = common::uniform(input.locations * input.views * input.height * input.width, 5);
+        let check = gradient_check::check(&ctx, &model, &input, &c, &gradient_check::sampled_parameters(&config), 1e-4).unwrap();
         let tol = Tolerance::NETWORK_GRADIENT;
-        for (name, index, got, fd) in &rows {
-            let scale = fd.abs() + 0.01 * largest;
-            println!("{config}: d loss / d {name}[{index}]: tape {got:.6e}, finite differences {fd:.6e}");
-            assert!(tol.allows((got - fd).abs(), scale), "{config}: {name}[{index}]: tape {got:e} against finite differences {fd:e} ({} tolerance, scale {scale:e})", tol.name);
-        }
+        print!("{}", check.markdown(tol));
+        assert!(check.rows.iter().any(|r| r.finite_difference != 0.0), "{config}: every sampled gradient is zero: the check would mean nothing");
+        let failures = check.failures(tol);
+        assert!(failures.is_empty(), "{config}: outside the {} tolerance: {failures:?}", tol.name);
     }
     common::assert_no_validation_messages(&ctx);
 }

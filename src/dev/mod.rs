@@ -9,6 +9,7 @@
 
 pub mod conv_bench;
 pub mod forward_bench;
+pub mod gradient_check;
 pub mod harness;
 pub mod registry;
 pub mod train_bench;

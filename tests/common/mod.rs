@@ -31,13 +31,7 @@ pub fn assert_no_validation_messages(ctx: &Context) {
 
 /// Reproducible test inputs in [-1, 1] (a small LCG is enough).
 pub fn uniform(n: usize, seed: u64) -> Vec<f32> {
-    let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-    (0..n)
-        .map(|_| {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-        })
-        .collect()
+    mvrefine::dev::harness::lcg_uniform(n, seed)
 }
 
 /// The two triangles of every cell of an `nx` × `ny` grid whose (nx + 1)·(ny + 1)

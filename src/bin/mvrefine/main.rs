@@ -16,6 +16,8 @@ use std::process::ExitCode;
 
 #[cfg(feature = "dev")]
 mod bench;
+#[cfg(feature = "dev")]
+mod check_gradients;
 mod compare;
 mod degrade;
 mod demo;
@@ -48,6 +50,26 @@ enum Command {
     Bench {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true, hide = true)]
         args: Vec<String>,
+    },
+    /// The tape's gradient of a checkpoint's network on one rendered location against
+    /// central differences of the f64 reference, for a sample of parameters of every kind
+    /// of block (L = Σ c·Δ*, fixed c; dev builds only).
+    #[cfg(feature = "dev")]
+    CheckGradients {
+        #[arg(long, value_name = "W")]
+        weights: PathBuf,
+        /// A rendered dataset at the weights' resolution.
+        #[arg(long, value_name = "DIR")]
+        data: PathBuf,
+        /// train, validation or test.
+        #[arg(long, default_value = "validation")]
+        split: String,
+        /// Which location of the split (0 = its first).
+        #[arg(long, default_value_t = 0)]
+        location: usize,
+        /// The central differences' step.
+        #[arg(long, default_value_t = 1e-4)]
+        step: f64,
     },
     /// Renders one view of a mesh into an EXR file (channels idepth, R, G, B, normal.X,
     /// normal.Y, normal.Z, area as f32 and id as u32), with an optional PNG preview.
@@ -400,6 +422,8 @@ fn run(command: Command, cluster: &Cluster) -> mvrefine::Result<()> {
                 train(cluster, Some(config), &out.unwrap_or_default())
             })(),
         },
+        #[cfg(feature = "dev")]
+        Command::CheckGradients { weights, data, split, location, step } => check_gradients::check_gradients(&weights, &data, &split, location, step),
         Command::Experiment { config, out } => experiment(&config, &out),
         Command::Eval { data, split, weights, out, previews, dead_zone } => eval(data, &split, weights, out, previews, &dead_zone),
         Command::Overlap { data, split, out } => overlap(&data, &split, out.as_deref()),

@@ -153,6 +153,18 @@ pub fn finite_difference(op: &str, x: &[f64], want: &[f64], loss: impl Fn(&[f64]
     Ok(())
 }
 
+/// Reproducible values in [-1, 1] from a small LCG: the tests' inputs and the fixed
+/// weights of `mvrefine check-gradients` (the same on every machine and run).
+pub fn lcg_uniform(n: usize, seed: u64) -> Vec<f32> {
+    let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+    (0..n)
+        .map(|_| {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+        })
+        .collect()
+}
+
 /// Indices of the elements a check compares: all `total` of them if at most `count`,
 /// else `count` fixed, spread-out indices (for outputs too big for the f64 reference).
 pub fn sample(total: usize, count: usize) -> Vec<usize> {
