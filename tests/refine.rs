@@ -72,6 +72,14 @@ fn refine_writes_views_points_and_meshes_and_resumes() {
     let outside = mesh.positions.iter().filter(|p| (0..3).any(|k| p[k] < lo[k] - 0.5 || p[k] > hi[k] + 0.5)).count();
     assert!(outside == 0, "{outside} of {} vertices outside the scene's bounds {lo:?}..{hi:?}, e.g. {:?}", mesh.positions.len(), mesh.positions.iter().find(|p| (0..3).any(|k| p[k] < lo[k] - 0.5 || p[k] > hi[k] + 0.5)));
 
+    // The manifest names the inputs relative to the run, no folder of this machine.
+    let manifest: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("refine.json")).unwrap()).unwrap();
+    for field in ["mesh", "trajectory", "weights"] {
+        let path = manifest["options"][field].as_str().unwrap();
+        assert!(Path::new(path).is_relative() && out.join(path).is_file(), "{field}: {path}");
+    }
+    assert_eq!(manifest["options"]["mesh"], "../scene/lq.obj");
+
     // Again with the same options: every location resumes from its files, same results.
     let before = snapshot(&out);
     let o = mvrefine(&args);

@@ -297,6 +297,15 @@ fn rig_for(opts: &RefineOptions, preset: Preset) -> Result<Rig> {
     Ok(rig)
 }
 
+/// The options as `refine.json` records them: the input files relative to the run's
+/// folder, so that a run names no folder of the machine it was made on and still
+/// resumes when the run and its inputs move together.
+fn recorded(opts: &RefineOptions, out: &Path) -> RefineOptions {
+    let base = std::fs::canonicalize(out).unwrap_or_else(|_| out.to_path_buf());
+    let relative = |p: &Path| pathdiff::diff_paths(p, &base).unwrap_or_else(|| p.to_path_buf());
+    RefineOptions { mesh: relative(&opts.mesh), trajectory: relative(&opts.trajectory), rig: opts.rig.as_deref().map(relative), weights: relative(&opts.weights), ..opts.clone() }
+}
+
 /// Refuses a folder that holds something other than this run; true if it holds this run.
 fn check_out_folder(out: &Path, opts: &RefineOptions) -> Result<bool> {
     if out.exists() && !out.is_dir() {
@@ -310,8 +319,10 @@ fn check_out_folder(out: &Path, opts: &RefineOptions) -> Result<bool> {
             return Err(Error::file(&manifest, format!("field `format`: expected {FORMAT:?}")));
         }
         let theirs: RefineOptions = serde_json::from_value(value["options"].clone()).map_err(|e| Error::file(&manifest, format!("field `options`: {e}")))?;
-        if &theirs != opts {
-            let ours = serde_json::to_value(opts).unwrap_or_default();
+        // Manifests written before the paths were recorded relative hold them absolute.
+        let ours = recorded(opts, out);
+        if theirs != ours && &theirs != opts {
+            let ours = serde_json::to_value(&ours).unwrap_or_default();
             let fields: Vec<String> = ours.as_object().into_iter().flatten().filter(|(k, v)| value["options"].get(k.as_str()) != Some(v)).map(|(k, _)| k.clone()).collect();
             return Err(Error::file(out, format!("holds another refine run (its refine.json differs in {}): use another --out, or the same options to resume it", fields.join(", "))));
         }
@@ -391,7 +402,7 @@ pub fn run_on(ctx: &Context, cluster: &Cluster, opts: &RefineOptions, out: &Path
     let _lock = if cluster.is_root() {
         let lock = crate::files::FolderLock::acquire(out)?;
         crate::files::create_dir_all(&out.join("views"))?;
-        let manifest = serde_json::json!({ "format": FORMAT, "options": opts });
+        let manifest = serde_json::json!({ "format": FORMAT, "options": recorded(opts, out) });
         crate::files::write_atomically(&out.join("refine.json"), serde_json::to_string_pretty(&manifest).unwrap_or_default().as_bytes())?;
         Some(lock)
     } else {
