@@ -370,7 +370,8 @@ fn overlap_counts_agree_with_the_f64_occlusion_reference_and_the_files_are_writt
     use mvrefine::geometry::occlusion;
     let f = fixture();
     let ctx = common::context();
-    let (overlap, picture) = eval::overlap::run(&ctx, &f.views, Some(Split::Test), &mut |_, _| {}).unwrap();
+    let measured = eval::overlap::run(&ctx, &f.views, Some(Split::Test), std::slice::from_ref(&f.attention), &mut |_, _| {}).unwrap();
+    let (overlap, picture) = (&measured.overlap, &measured.picture);
     let locations = test_locations(&f.views);
     assert_eq!((overlap.locations, overlap.views.len(), picture.location), (locations.len(), 4, locations[locations.len() / 2][0].location));
     // The reference: per (target, source) the pixels certainly seen, and those whose
@@ -409,9 +410,21 @@ fn overlap_counts_agree_with_the_f64_occlusion_reference_and_the_files_are_writt
     }
     assert!(overlap.seen_by_any.iter().any(|&s| s > 0), "a rig of overlapping views shares some pixels: {overlap:?}");
     let out = f.dir.join("overlap");
-    eval::overlap::write(&out, &overlap, &picture).unwrap();
+    // The errors split by overlap: the two sets together are the eval table's pixels.
+    let errors = measured.errors.as_ref().unwrap();
+    let rows = eval::run(&ctx, &EvalOptions { data: f.views.clone(), split: Some(Split::Test), weights: vec![f.attention.clone()], out: None, previews: 0, dead_zones: Vec::new() }, &mut |_, _, _| {}).unwrap();
+    for m in 0..2 {
+        let mut both = errors.shared[m].clone();
+        both.merge(&errors.alone[m]);
+        assert_eq!(both.count(), rows[m].metrics.count(), "{}", errors.models[m]);
+        for (got, want) in both.columns().iter().zip(rows[m].metrics.columns()) {
+            assert!((got - want).abs() <= 1e-12 * want.abs(), "{}: {got} against the eval table's {want} (sums in another order)", errors.models[m]);
+        }
+    }
+    assert!(errors.shared[0].count() > 0 && errors.alone[0].count() > 0);
+    eval::overlap::write(&out, &measured).unwrap();
     let md = std::fs::read_to_string(out.join("overlap.md")).unwrap();
-    assert!(md.contains("| target \\ source |") && md.contains("any other view"), "{md}");
+    assert!(md.contains("| target \\ source |") && md.contains("any other view") && md.contains("| uncorrected |") && md.contains("| attn (tiny, attention, fused) |"), "{md}");
     assert_eq!(png_size(&out.join("overlap.png")).1 as usize, 10 + 4 * (24 + 2 * 48 + 10) + 24 + 10, "4 views of 48 rows at zoom 2");
     common::assert_no_validation_messages(&ctx);
 }

@@ -4,17 +4,18 @@
 //! (MODEL.md), at full resolution. Aggregating features can only help a pixel some other
 //! view sees: a rig whose views share little gives multi-view little to work with.
 
-use super::{selection_name, views_of};
+use super::{candidate, selection_name, views_of};
 use crate::data::dataset::{Dataset, Split};
 use crate::data::preview::idepth_rgb;
 use crate::error::{Error, Result};
 use crate::model::geometry::{LocationGeometry, LocationViews};
-use crate::model::Batch;
+use crate::metrics::Metrics;
+use crate::model::{Batch, Model};
 use crate::ops::concat;
 use crate::plot::canvas::Canvas;
 use crate::plot::encode_png;
 use crate::vk::Context;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// The counts behind the table, summed over the locations.
 #[derive(Clone, Debug, PartialEq)]
@@ -30,6 +31,42 @@ pub struct Overlap {
     pub seen: Vec<Vec<u64>>,
     /// Per target view: the pixels at least one other view sees.
     pub seen_by_any: Vec<u64>,
+}
+
+/// Each model's errors on the valid pixels (d_hq > 0) another view sees and on the
+/// others (a hole in d_lq is seen by no other view): where aggregation can act and
+/// where it cannot.
+#[derive(Clone, Debug)]
+pub struct ErrorsByOverlap {
+    /// `uncorrected` first, then each weights file by its stem and mode.
+    pub models: Vec<String>,
+    pub shared: Vec<Metrics>,
+    pub alone: Vec<Metrics>,
+}
+
+impl ErrorsByOverlap {
+    /// The table as markdown: iMAE, iRMSE and δ < 1.05 of each model on either set.
+    pub fn markdown(&self) -> String {
+        let (shared, alone) = (self.shared[0].count(), self.alone[0].count());
+        let share = shared as f64 / (shared + alone).max(1) as f64;
+        let mut out = format!(
+            "Errors on the valid pixels (d_hq > 0) that another view sees ({} of {} valid pixels) and on the others:\n\n",
+            percent(share),
+            shared + alone
+        );
+        out += "| model | iMAE, seen by another view | iMAE, by no other | iRMSE, seen | iRMSE, by no other | δ < 1.05, seen | δ < 1.05, by no other |\n|---|---|---|---|---|---|---|\n";
+        for (m, name) in self.models.iter().enumerate() {
+            let (s, a) = (&self.shared[m], &self.alone[m]);
+            out += &format!("| {name} | {:.5} | {:.5} | {:.5} | {:.5} | {:.4} | {:.4} |\n", s.imae(), a.imae(), s.irmse(), a.irmse(), s.thacc(0), a.thacc(0));
+        }
+        out
+    }
+
+    fn add(&mut self, model: usize, pred: &[f32], hq: &[f32], seen_by: &[u8]) {
+        for ((&p, &h), &n) in pred.iter().zip(hq).zip(seen_by) {
+            if n > 0 { &mut self.shared[model] } else { &mut self.alone[model] }.add_pixel(p, h);
+        }
+    }
 }
 
 /// One location's views for the picture: d_lq and how many other views see each pixel.
@@ -99,13 +136,28 @@ fn percent(f: f64) -> String {
     format!("{:.1}%", 100.0 * f)
 }
 
+/// What [`run`] measures.
+pub struct Measured {
+    pub overlap: Overlap,
+    /// The split's middle location (a street's first looks at where the street begins).
+    pub picture: LocationPicture,
+    /// With weights: the errors on shared and unshared pixels.
+    pub errors: Option<ErrorsByOverlap>,
+}
+
 /// Measures the overlap of every location of `split` of the dataset at `data` (the
-/// views as rendered, perturbation 0); also the picture of the split's middle location
-/// (a street's first location looks at where the street begins).
-/// `progress(done, total)` is called per location.
-pub fn run(ctx: &Context, data: &Path, split: Option<Split>, progress: &mut dyn FnMut(usize, usize)) -> Result<(Overlap, LocationPicture)> {
+/// views as rendered, perturbation 0) and, for each of `weights`, the errors on the
+/// pixels another view sees and on the others. `progress(done, total)` is called per
+/// location.
+pub fn run(ctx: &Context, data: &Path, split: Option<Split>, weights: &[PathBuf], progress: &mut dyn FnMut(usize, usize)) -> Result<Measured> {
     let dataset = Dataset::open(data)?;
     let (items, (h, w)) = views_of(&dataset, split)?;
+    let candidates = weights.iter().map(|p| candidate(p, (h, w), data)).collect::<Result<Vec<_>>>()?;
+    let models = candidates.iter().map(|c| Model::load(ctx, &c.path)).collect::<Result<Vec<_>>>()?;
+    let mut errors = (!models.is_empty()).then(|| {
+        let names: Vec<String> = std::iter::once("uncorrected".to_string()).chain(candidates.iter().map(|c| c.model.clone())).collect();
+        ErrorsByOverlap { shared: vec![Metrics::default(); names.len()], alone: vec![Metrics::default(); names.len()], models: names }
+    });
     let names: Vec<String> = items[0].iter().map(|e| e.view_name.clone()).collect();
     let v = names.len();
     if v < 2 {
@@ -134,12 +186,25 @@ pub fn run(ctx: &Context, data: &Path, split: Option<Split>, progress: &mut dyn 
             .map(|t| (0..v).map(|n| if n == t { Vec::new() } else { by_candidate[(n + v - t) % v - 1][t * h * w..(t + 1) * h * w].to_vec() }).collect())
             .collect();
         let seen_by = overlap.add(&idepth, &masks);
+        if let Some(errors) = &mut errors {
+            let hq = loaded.hq_idepth.download_f32()?;
+            let d_hq = |v: usize| &hq[v * h * w..(v + 1) * h * w];
+            for v in 0..items[k].len() {
+                errors.add(0, &idepth[v], d_hq(v), &seen_by[v]);
+            }
+            for (m, model) in models.iter().enumerate() {
+                let pred = model.predict(ctx, &batch)?;
+                for v in 0..items[k].len() {
+                    errors.add(1 + m, &pred[v * h * w..(v + 1) * h * w], d_hq(v), &seen_by[v]);
+                }
+            }
+        }
         if k == items.len() / 2 {
             picture = Some(LocationPicture { location: item[0].location, width: w, height: h, idepth, seen_by });
         }
     }
     progress(items.len(), items.len());
-    Ok((overlap, picture.expect("views_of returns at least one location")))
+    Ok(Measured { overlap, picture: picture.expect("views_of returns at least one location"), errors })
 }
 
 /// The colours of "seen by 1, 2, 3 or more other views" (a colour-blind-safe ramp).
@@ -189,11 +254,21 @@ fn idepth_grey(idepth: &[f32]) -> Vec<u8> {
     idepth_rgb(idepth, None).chunks(3).map(|c| ((u32::from(c[0]) + u32::from(c[1]) + u32::from(c[2])) / 3) as u8).collect()
 }
 
+/// The whole report as markdown: the overlap table, then the errors (with weights).
+pub fn markdown(measured: &Measured) -> String {
+    let mut out = measured.overlap.markdown();
+    if let Some(errors) = &measured.errors {
+        out += "\n";
+        out += &errors.markdown();
+    }
+    out
+}
+
 /// Writes `overlap.md` and `overlap.png` into `out` (each atomically).
-pub fn write(out: &Path, overlap: &Overlap, picture: &LocationPicture) -> Result<()> {
-    let png = picture_png(overlap, picture)?;
+pub fn write(out: &Path, measured: &Measured) -> Result<()> {
+    let png = picture_png(&measured.overlap, &measured.picture)?;
     crate::files::create_dir_all(out)?;
-    crate::files::write_atomically(&out.join("overlap.md"), overlap.markdown().as_bytes())?;
+    crate::files::write_atomically(&out.join("overlap.md"), markdown(measured).as_bytes())?;
     crate::files::write_atomically(&out.join("overlap.png"), &png)
 }
 

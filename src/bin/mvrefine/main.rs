@@ -262,13 +262,17 @@ enum Command {
     CompareMeshes(compare::CompareArgs),
     /// How much the views of a location share: for every target and source view, the
     /// share of the target's surface the source sees unoccluded (the masks multi-view
-    /// aggregation uses); with --out also overlap.md and overlap.png (one location).
+    /// aggregation uses), with --weights each model's errors on those pixels and on the
+    /// others; with --out also overlap.md and overlap.png (one location).
     Overlap {
         #[arg(long, value_name = "DIR")]
         data: PathBuf,
         /// train, validation, test, or all (every location).
         #[arg(long, default_value = "all")]
         split: String,
+        /// Also each checkpoint's errors on the pixels another view sees and on the others.
+        #[arg(long, value_name = "W", num_args = 1..)]
+        weights: Vec<PathBuf>,
         /// Folder for overlap.md and overlap.png.
         #[arg(long, value_name = "DIR")]
         out: Option<PathBuf>,
@@ -426,7 +430,7 @@ fn run(command: Command, cluster: &Cluster) -> mvrefine::Result<()> {
         Command::CheckGradients { weights, data, split, location, step } => check_gradients::check_gradients(&weights, &data, &split, location, step),
         Command::Experiment { config, out } => experiment(&config, &out),
         Command::Eval { data, split, weights, out, previews, dead_zone } => eval(data, &split, weights, out, previews, &dead_zone),
-        Command::Overlap { data, split, out } => overlap(&data, &split, out.as_deref()),
+        Command::Overlap { data, split, weights, out } => overlap(&data, &split, &weights, out.as_deref()),
         Command::CompareMeshes(args) => compare::compare_meshes(&args),
         Command::Degrade(args) => degrade::degrade(&args),
         Command::Refine(args) => refine::refine(cluster, &args),
@@ -543,17 +547,17 @@ fn eval(data: PathBuf, split: &str, weights: Vec<PathBuf>, out: Option<PathBuf>,
     Ok(())
 }
 
-fn overlap(data: &Path, split: &str, out: Option<&Path>) -> mvrefine::Result<()> {
+fn overlap(data: &Path, split: &str, weights: &[PathBuf], out: Option<&Path>) -> mvrefine::Result<()> {
     use mvrefine::eval::{self, overlap};
     let split = eval::parse_split(split)?;
     let ctx = device_context()?;
     let bar = progress_bar("{bar:30} {pos}/{len} locations ({elapsed}, {eta} left)");
-    let (table, picture) = overlap::run(&ctx, data, split, &mut |done, total| show_progress(&bar, done, total, ""))?;
+    let measured = overlap::run(&ctx, data, split, weights, &mut |done, total| show_progress(&bar, done, total, ""))?;
     bar.finish_and_clear();
-    print!("{}", table.markdown());
+    print!("{}", overlap::markdown(&measured));
     if let Some(out) = out {
-        overlap::write(out, &table, &picture)?;
-        println!("wrote {}: overlap.md, overlap.png (location {})", out.display(), picture.location);
+        overlap::write(out, &measured)?;
+        println!("wrote {}: overlap.md, overlap.png (location {})", out.display(), measured.picture.location);
     }
     Ok(())
 }
