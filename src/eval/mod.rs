@@ -5,6 +5,7 @@
 //!
 //! - [`compare_meshes`]: a mesh against a reference mesh in 3-D (accuracy, completeness,
 //!   chamfer, precision, recall and F-score over surface samples);
+//! - [`compare_runs`]: training runs' validation curves side by side (table and plot);
 //! - [`observed`]: the region a trajectory sees, to compare meshes on it;
 //! - [`overlap`]: how much of each view the other views of its location see (what
 //!   multi-view aggregation has to work with);
@@ -14,6 +15,7 @@
 //!   `distance.csv`, `distance.png` and `previews/*.png`.
 
 pub mod compare_meshes;
+pub mod compare_runs;
 pub mod experiment;
 pub mod mesh_pictures;
 pub mod observed;

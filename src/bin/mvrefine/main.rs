@@ -260,6 +260,18 @@ enum Command {
     /// accuracy, completeness, chamfer, precision, recall and F-score at --tau (docs/refine.md);
     /// with --out also compare.md, compare.csv and each mesh coloured by its distance.
     CompareMeshes(compare::CompareArgs),
+    /// Training runs side by side: validation iMAE and δ < 1.05 at every validation step
+    /// from each RUN/metrics.csv, with steps and median time a step (also of runs still
+    /// going); with --out also runs.md and validation.png.
+    CompareRuns {
+        #[arg(required = true, value_name = "RUN")]
+        runs: Vec<PathBuf>,
+        /// Comma-separated names for the runs (default: their folders' names).
+        #[arg(long)]
+        names: Option<String>,
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+    },
     /// How much the views of a location share: for every target and source view, the
     /// share of the target's surface the source sees unoccluded (the masks multi-view
     /// aggregation uses), with --weights each model's errors on those pixels and on the
@@ -430,6 +442,7 @@ fn run(command: Command, cluster: &Cluster) -> mvrefine::Result<()> {
         Command::CheckGradients { weights, data, split, location, step } => check_gradients::check_gradients(&weights, &data, &split, location, step),
         Command::Experiment { config, out } => experiment(&config, &out),
         Command::Eval { data, split, weights, out, previews, dead_zone } => eval(data, &split, weights, out, previews, &dead_zone),
+        Command::CompareRuns { runs, names, out } => compare_runs(&runs, names.as_deref(), out.as_deref()),
         Command::Overlap { data, split, weights, out } => overlap(&data, &split, &weights, out.as_deref()),
         Command::CompareMeshes(args) => compare::compare_meshes(&args),
         Command::Degrade(args) => degrade::degrade(&args),
@@ -543,6 +556,20 @@ fn eval(data: PathBuf, split: &str, weights: Vec<PathBuf>, out: Option<PathBuf>,
     print!("{}", eval::markdown(&rows));
     if let Some(out) = &opts.out {
         println!("wrote {}: table.md, table.csv, distance.csv, distance.png, previews/", out.display());
+    }
+    Ok(())
+}
+
+fn compare_runs(runs: &[PathBuf], names: Option<&str>, out: Option<&Path>) -> mvrefine::Result<()> {
+    use mvrefine::eval::compare_runs;
+    let names: Vec<&str> = names.map(|n| n.split(',').collect()).unwrap_or_default();
+    if !names.is_empty() && names.len() != runs.len() {
+        return Err(Error::InvalidArgument(format!("--names: {} names for {} runs", names.len(), runs.len())));
+    }
+    let curves = runs.iter().enumerate().map(|(k, r)| compare_runs::read(r, names.get(k).copied())).collect::<mvrefine::Result<Vec<_>>>()?;
+    print!("{}", compare_runs::markdown(&curves));
+    if let Some(out) = out {
+        println!("wrote {}: runs.md, validation.png", compare_runs::write(out, &curves)?.display());
     }
     Ok(())
 }
