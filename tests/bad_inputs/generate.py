@@ -381,6 +381,10 @@ case("config/train_nan_lr.toml", RUN.replace("lr_start = 0.0001", "lr_start = na
 case("config/train_data_elsewhere.toml", RUN.replace('data = "/nonexistent"', 'data = "/"'), TRAIN_RESUME, "index.json", setup="run:config.toml", names="index.json",
      note="a run reads the data its config names, wherever that is (the config is the user's); it writes only into the run's folder, here nothing")
 SYNTH = ["mvrefine", "synth", "--config", "{file}", "--out", "{out}/street"]
+COMPARE_RUNS = ["mvrefine", "compare-runs", "{out}/run"]
+METRICS_HEADER = "step,total,data,gradient,consistency,regulariser,lr,grad_norm,seconds,val_imae,val_irmse,val_thacc1.05,val_thacc1.15,val_thacc1.25,val_thacc1.56,val_thacc1.95\n"
+case("config/metrics_no_validation_columns.csv", "step,total,seconds\n1,0.5,3.0\n", COMPARE_RUNS, "no column `val_imae`", setup="run:metrics.csv")
+case("config/metrics_not_a_number.csv", METRICS_HEADER + "1,0.1,0,0,0,0,0.0001,1,3.0,0.02,0.05,seven,0.8,0.9,0.95,0.99\n", COMPARE_RUNS, "`val_thacc1.05`", setup="run:metrics.csv")
 case("config/synth_1e8_blobs.toml", "[degradation]\nfloating_blobs = 100000000\n", SYNTH, "floating_blobs")
 case("config/synth_unknown_field.toml", "lenght = 30.0\n", SYNTH, "unknown field")
 case("config/synth_negative_length.toml", "length = -5.0\n", SYNTH, "length")
