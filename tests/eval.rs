@@ -413,11 +413,12 @@ fn overlap_counts_agree_with_the_f64_occlusion_reference_and_the_files_are_writt
     // The errors split by overlap: the two sets together are the eval table's pixels.
     let errors = measured.errors.as_ref().unwrap();
     let rows = eval::run(&ctx, &EvalOptions { data: f.views.clone(), split: Some(Split::Test), weights: vec![f.attention.clone()], out: None, previews: 0, dead_zones: Vec::new() }, &mut |_, _, _| {}).unwrap();
-    for m in 0..2 {
+    assert_eq!((errors.models.len(), rows.len()), (2, 2));
+    for (m, row) in rows.iter().enumerate() {
         let mut both = errors.shared[m].clone();
         both.merge(&errors.alone[m]);
-        assert_eq!(both.count(), rows[m].metrics.count(), "{}", errors.models[m]);
-        for (got, want) in both.columns().iter().zip(rows[m].metrics.columns()) {
+        assert_eq!(both.count(), row.metrics.count(), "{}", errors.models[m]);
+        for (got, want) in both.columns().iter().zip(row.metrics.columns()) {
             assert!((got - want).abs() <= 1e-12 * want.abs(), "{}: {got} against the eval table's {want} (sums in another order)", errors.models[m]);
         }
     }
