@@ -322,7 +322,9 @@ fn refine_into_a_full_disk_keeps_its_views_and_resumes_to_the_same_meshes() {
     let args = |out: &Path| {
         ["refine", "--mesh", s(&lq), "--trajectory", s(&trajectory), "--weights", s(&weights), "--locations", "3", "--voxel", "0.1", "--also-uncorrected", "--out", s(out)].map(String::from).to_vec()
     };
-    let whole = scratch.path().join("whole");
+    // At the depth of the disk's `out`: refine.json names the inputs relative to the run.
+    let whole = scratch.path().join("whole/out");
+    std::fs::create_dir_all(whole.parent().unwrap()).unwrap();
     run(&args(&whole));
     let expected = files(&whole);
     let plys: u64 = expected.iter().filter(|(f, _)| f.extension().is_some_and(|e| e == "ply")).map(|(_, b)| (b.len() as u64).div_ceil(PAGE) * PAGE).sum();
