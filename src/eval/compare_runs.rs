@@ -13,6 +13,7 @@ pub struct RunCurve {
     /// Steps in `metrics.csv`.
     pub steps: usize,
     pub median_seconds: f64,
+    pub total_seconds: f64,
     /// (step, validation iMAE, validation δ < 1.05) at every validation step.
     pub validation: Vec<(u64, f64, f64)>,
 }
@@ -47,9 +48,10 @@ fn parse(text: &str, path: &Path, name: String) -> Result<RunCurve> {
             validation.push((s as u64, i, t));
         }
     }
+    let total_seconds = times.iter().sum();
     times.sort_by(f64::total_cmp);
     let median_seconds = times.get(times.len() / 2).copied().unwrap_or(f64::NAN);
-    Ok(RunCurve { name, steps: times.len(), median_seconds, validation })
+    Ok(RunCurve { name, steps: times.len(), median_seconds, total_seconds, validation })
 }
 
 /// Validation iMAE (and δ < 1.05) at every step any run validated, a column per run.
@@ -97,8 +99,8 @@ mod tests {
     #[test]
     fn reads_the_validation_steps_and_puts_runs_side_by_side() {
         let a = parse(CSV, Path::new("a/metrics.csv"), "a".into()).unwrap();
-        assert_eq!((a.steps, a.median_seconds, a.validation.clone()), (4, 4.5, vec![(2, 0.02, 0.7), (4, 0.015, 0.75)]));
-        let b = RunCurve { name: "b".into(), steps: 2, median_seconds: 1.0, validation: vec![(2, 0.03, 0.6)] };
+        assert_eq!((a.steps, a.median_seconds, a.total_seconds, a.validation.clone()), (4, 4.5, 16.5, vec![(2, 0.02, 0.7), (4, 0.015, 0.75)]));
+        let b = RunCurve { name: "b".into(), steps: 2, median_seconds: 1.0, total_seconds: 2.0, validation: vec![(2, 0.03, 0.6)] };
         let md = markdown(&[a, b]);
         assert!(md.contains("| 2 | 0.02000 (0.700) | 0.03000 (0.600) |"), "{md}");
         assert!(md.contains("| 4 | 0.01500 (0.750) |  |"), "a step only one run has reached: an empty cell\n{md}");

@@ -245,14 +245,11 @@ struct RunTiming {
 
 impl RunTiming {
     fn of(name: &str, config: &TrainConfig, metrics: &Path) -> Result<RunTiming> {
-        let text = crate::files::read_text(metrics, "training metrics")?;
-        let mut seconds: Vec<f64> = text.lines().skip(1).filter_map(|l| l.split(',').nth(8)?.parse().ok()).collect();
-        let total_hours = seconds.iter().sum::<f64>() / 3600.0;
-        seconds.sort_by(f64::total_cmp);
-        let median_seconds = seconds.get(seconds.len() / 2).copied().unwrap_or(f64::NAN);
+        let curve = super::compare_runs::read(metrics.parent().unwrap_or(Path::new(".")), Some(name))?;
+        let (median_seconds, total_hours) = (curve.median_seconds, curve.total_seconds / 3600.0);
         let data = if config.scenes.is_empty() { format!("rendered views ({})", config.data_name()) } else { format!("on the fly ({})", config.data_name()) };
         let model = format!("{}, {}, {}", config.preset, config.aggregation, config.transform);
-        Ok(RunTiming { name: name.into(), model, seed: config.seed, data, steps: seconds.len(), median_seconds, total_hours })
+        Ok(RunTiming { name: name.into(), model, seed: config.seed, data, steps: curve.steps, median_seconds, total_hours })
     }
 }
 
